@@ -1,0 +1,37 @@
+# cddopt — every target creates the virtual environment if it is missing.
+PYTHON ?= python3
+VENV   ?= .venv
+PY     := $(VENV)/bin/python
+STAMP  := $(VENV)/.installed-stamp
+STUDY  ?= configs/paper.yaml
+
+.PHONY: run test test-all bench lint venv clean
+
+venv: $(STAMP)
+
+$(STAMP): pyproject.toml
+	test -x $(PY) || $(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install --quiet --upgrade pip
+	$(PY) -m pip install --quiet -e '.[dev]'
+	touch $(STAMP)
+
+## the main job: the paper's study on its default settings
+run: $(STAMP)
+	$(VENV)/bin/cddopt modes --radius 0.012 --length 0.53 --length 0.41 --length 0.36 --length 0.33
+	$(VENV)/bin/cddopt lpv --radius 0.012
+
+## the test suite CI runs (slow studies excluded)
+test: $(STAMP)
+	$(PY) -m pytest -m "not slow" -q
+
+test-all: $(STAMP)
+	$(PY) -m pytest -q
+
+bench: $(STAMP)
+	$(PY) benchmarks/run_all.py
+
+lint: $(STAMP)
+	$(PY) -m ruff check cddopt tests benchmarks
+
+clean:
+	rm -rf $(VENV) .pytest_cache .ruff_cache

@@ -1,0 +1,208 @@
+"""Command-line interface (thin layer over the library, one error handler).
+
+Exit codes (also in the README):
+
+==  ==========================================================================
+0   success
+1   the run finished but some jobs failed (rows say why)
+2   bad input: command-line option, study file, parameter out of range
+3   file-system problem: output/cache not writable, refused output directory
+4   internal error (a bug): one line, set CDDOPT_DEBUG=1 for the traceback
+==  ==========================================================================
+"""
+
+from __future__ import annotations
+
+import functools
+import json
+import math
+import os
+from typing import Annotated
+
+import numpy as np
+import typer
+
+from cddopt.errors import CddoptError
+
+EXIT_OK, EXIT_PARTIAL, EXIT_INPUT, EXIT_IO, EXIT_INTERNAL = 0, 1, 2, 3, 4
+
+app = typer.Typer(
+    add_completion=False,
+    no_args_is_help=True,
+    pretty_exceptions_enable=False,
+    help="cddopt — design-space explorer for mechatronic systems with "
+    "configuration-dependent dynamics.",
+)
+
+
+def handled(func):
+    """Turn the project's errors into a one-line message and a documented exit code."""
+
+    @functools.wraps(func)
+    def wrapper(*args, **kwargs):
+        try:
+            return func(*args, **kwargs)
+        except typer.Exit:
+            raise
+        except (CddoptError, ValueError) as exc:
+            _fail(str(exc), EXIT_INPUT)
+        except OSError as exc:
+            _fail(f"{exc.strerror or exc} ({exc.filename})" if exc.filename else str(exc),
+                  EXIT_IO)
+        except KeyboardInterrupt:
+            _fail("interrupted", 130)
+        except Exception as exc:  # noqa: BLE001 — the single last-resort handler
+            if os.environ.get("CDDOPT_DEBUG"):
+                raise
+            _fail(f"internal error: {type(exc).__name__}: {exc} "
+                  "(set CDDOPT_DEBUG=1 for the traceback)", EXIT_INTERNAL)
+
+    return wrapper
+
+
+def command(*args, **kwargs):
+    """``app.command`` with the project error handler around the function."""
+
+    def deco(func):
+        app.command(*args, **kwargs)(handled(func))
+        return func
+
+    return deco
+
+
+def _fail(message: str, code: int = EXIT_INPUT) -> None:
+    typer.echo(f"error: {message}", err=True)
+    raise typer.Exit(code)
+
+
+def _positive(name: str, value: float) -> float:
+    if not (math.isfinite(value) and value > 0):
+        _fail(f"{name} must be > 0, got {value!r}")
+    return value
+
+
+def _jsonable(obj):
+    if isinstance(obj, dict):
+        return {k: _jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_jsonable(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return _jsonable(obj.tolist())
+    if isinstance(obj, (np.floating, float)):
+        v = float(obj)
+        return v if math.isfinite(v) else None
+    if isinstance(obj, np.integer):
+        return int(obj)
+    return obj
+
+
+def emit_json(obj) -> None:
+    """Print exactly one JSON object on stdout."""
+    typer.echo(json.dumps(_jsonable(obj), allow_nan=False))
+
+
+# --------------------------------------------------------------------------- modes
+@command()
+def modes(
+    radius: Annotated[float, typer.Option(help="Beam radius r, m (> 0).")] = 0.012,
+    length: Annotated[list[float] | None, typer.Option(
+        help="Free length l, m, in (0, 0.53]; repeat for several.")] = None,
+    n_elements: Annotated[int, typer.Option(help="Beam elements (>= 1).")] = 100,
+    n_modes: Annotated[int, typer.Option(help="Fixed-interface modes kept by CB (>= 1).")] = 2,
+    theory: Annotated[str, typer.Option(help="euler-bernoulli | timoshenko")] = (
+        "euler-bernoulli"),
+    as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
+) -> None:
+    """Natural frequencies (Hz) of the full FE model, the fixed-interface modes and the
+    Craig–Bampton reduced model, per length."""
+    from cddopt.fem import assemble_beam, fe_modes
+    from cddopt.model import BeamParameters
+    from cddopt.reduction import craig_bampton
+
+    params = BeamParameters()
+    lengths = length or [0.53, 0.43, 0.33]
+    fe_hz, fi_hz, red_hz = [], [], []
+    for l in lengths:
+        fe = assemble_beam(radius, l, params, n_elements, theory)  # type: ignore[arg-type]
+        if not 1 <= n_modes < fe.n_dof - 1 + 1:
+            _fail(f"--n-modes must be in [1, {fe.n_dof - 1}] for {n_elements} elements, "
+                  f"got {n_modes}")
+        cb = craig_bampton(fe, n_modes, params.damping_ratio)
+        fe_hz.append(fe_modes(fe, min(4, fe.n_dof)).freq_hz)
+        fi_hz.append(cb.fixed_interface_hz)
+        red_hz.append(cb.freq_hz)
+    if as_json:
+        emit_json({"radius": radius, "lengths": lengths, "fe_hz": fe_hz,
+                   "fixed_interface_hz": fi_hz, "reduced_hz": red_hz})
+        return
+    typer.echo(f"radius {radius} m, {n_elements} {theory} elements, {n_modes} CB modes")
+    typer.echo(f"{'l [m]':>7} | {'full FE, first 4 [Hz]':>36} | {'fixed-interface [Hz]':>22} "
+               f"| reduced [Hz]")
+    for l, a, b, c in zip(lengths, fe_hz, fi_hz, red_hz, strict=True):
+        typer.echo(f"{l:7.3f} | {' '.join(f'{v:8.2f}' for v in a):>36} | "
+                   f"{' '.join(f'{v:9.2f}' for v in b):>22} | "
+                   f"{' '.join(f'{v:8.2f}' for v in c)}")
+
+
+# --------------------------------------------------------------------------- lpv
+@command()
+def lpv(
+    radius: Annotated[float, typer.Option(help="Beam radius r, m (> 0).")] = 0.012,
+    grid: Annotated[int, typer.Option(help="Grid lengths over [0.33, 0.53] m (>= 2).")] = 20,
+    degree: Annotated[int, typer.Option(help="Polynomial degree of the fit (>= 1).")] = 1,
+    basis: Annotated[str, typer.Option(
+        help="Basis f(l): 'l' (paper) or 'power:K' for l^K, e.g. power:-1.5.")] = "l",
+    n_elements: Annotated[int, typer.Option(help="Beam elements (>= 1).")] = 100,
+    n_modes: Annotated[int, typer.Option(help="Fixed-interface modes kept by CB (>= 1).")] = 2,
+    as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
+) -> None:
+    """Fit the affine LPV models a_g/F_m and a_m/F_m; print coefficients and fit quality."""
+    from cddopt.chain import length_grid, lpv_fit_report
+    from cddopt.lpv import Basis
+
+    if grid < degree + 1:
+        _fail(f"--grid must be >= degree + 1 = {degree + 1} lengths, got {grid}")
+    b = Basis.parse(basis, degree)
+    g = length_grid(grid)
+    model, quality = lpv_fit_report(radius, g, b, n_elements=n_elements, n_modes=n_modes)
+    models = {}
+    for name in ("ag", "am"):
+        m = getattr(model, name)
+        qg, qo = quality[name]
+        laws = (list(m.pole_omega) + list(m.pole_zeta) + list(m.pole_real)
+                + list(m.zero_omega) + list(m.zero_zeta) + list(m.zero_real) + [m.gain])
+        models[name] = {
+            "coefficients": {q.name: q.coefficients() for q in laws},
+            "grid_freq_rel_err": qg.freq_rel_err,
+            "offgrid_freq_rel_err": qo.freq_rel_err,
+            "grid_frf_rel_err": qg.frf_rel_err,
+            "offgrid_frf_rel_err": qo.frf_rel_err,
+            "grid_frf_db_err": qg.frf_db_err,
+            "offgrid_frf_db_err": qo.frf_db_err,
+        }
+    if as_json:
+        emit_json({"radius": radius, "grid": g, "degree": degree, "basis": b.label,
+                   "models": models})
+        return
+    typer.echo(f"radius {radius} m, {grid} lengths over [0.33, 0.53] m, "
+               f"q(l) = sum_j c_j f^j, f = {b.label}, degree {degree}")
+    typer.echo("units: omega rad/s, zeta -, real roots rad/s, gain m/s^2/N; c_0 first")
+    for name, m in models.items():
+        typer.echo(f"\n{name}/F_m")
+        for q, c in m["coefficients"].items():
+            typer.echo(f"  {q:<14} " + " ".join(f"{v: .6e}" for v in c))
+        typer.echo(f"  fit quality (max relative error): natural frequency grid "
+                   f"{100 * m['grid_freq_rel_err']:.3f} %, off-grid "
+                   f"{100 * m['offgrid_freq_rel_err']:.3f} %; FRF 1-1000 Hz grid "
+                   f"{100 * m['grid_frf_rel_err']:.1f} %, off-grid "
+                   f"{100 * m['offgrid_frf_rel_err']:.1f} % "
+                   f"({m['offgrid_frf_db_err']:.2f} dB)")
+
+
+def main() -> None:
+    """Console entry point."""
+    app()
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,384 @@
+"""Stage 1 — parametric finite-element model of the beam + X motor + gripper.
+
+Degrees of freedom (in this order)::
+
+    q = [x, w_0, w_1, θ_1, w_2, θ_2, …, w_N, θ_N]
+
+``x`` is the motor translation, ``w_j`` and ``θ_j`` the lateral deflection (m) and
+rotation (rad) of beam node ``j``; node 0 is the clamp (root), node N the free tip.
+The clamp connects the root translation to the motor through the spring K and fixes
+the root rotation (θ_0 is not a DOF).  The motor carries M plus the beam part above
+the clamp, m_i(l) = (L − l) π r² ρ; the gripper m_g is a point mass on w_N.
+
+The whole structure can translate freely along X, so it has exactly one rigid mode.
+Its stiffness matrix satisfies ``K @ r = 0`` for the rigid vector ``r`` (1 on every
+translation, 0 on every rotation).  A general eigen-solver applied to ``(K, M)``
+returns that mode with an error of order eps·‖K‖/‖M‖ — here ‖K‖ ≈ 1e12 N/m from the
+clamp and short elements, which gives a spurious "rigid" frequency of tenths of a Hz.
+:func:`fe_modes` instead separates the rigid mode exactly: in relative coordinates
+``w_j = x + u_j`` the stiffness no longer involves ``x`` (it is ``blockdiag(0, K_ii)``),
+and the flexible modes are the eigenpairs of ``(K_ii, M_ii − m_ix m_xi / m_xx)``.
+That is exact algebra, not a filter: it is the eigenproblem of the free structure
+with the rigid DOF condensed out through the momentum balance.
+
+References
+----------
+da Silva, Desmet, Van Brussel (2008), Sec. II-A, eq. (1); Sec. III-B.
+Przemieniecki, *Theory of Matrix Structural Analysis* (1968), Timoshenko element.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.linalg as sla
+
+from cddopt.errors import ModelError, ParameterError
+from cddopt.model import BeamParameters, BeamTheory, CircularSection, check_radius
+
+__all__ = ["BeamFE", "FEModes", "assemble_beam", "beam_element", "fe_modes", "free_free_modes"]
+
+_THEORIES: tuple[str, ...] = ("euler-bernoulli", "timoshenko")
+
+
+def _readonly(a: np.ndarray) -> np.ndarray:
+    a = np.ascontiguousarray(a, dtype=float)
+    a.setflags(write=False)
+    return a
+
+
+def beam_element(
+    EI: float, rhoA: float, rhoI: float, le: float, phi: float = 0.0
+) -> tuple[np.ndarray, np.ndarray]:
+    """Stiffness and consistent mass of a 2-node planar beam element.
+
+    Parameters
+    ----------
+    EI : float
+        Bending stiffness, N m².
+    rhoA : float
+        Mass per unit length, kg/m.
+    rhoI : float
+        Rotary inertia per unit length ρI, kg m; 0 for Euler–Bernoulli.
+    le : float
+        Element length, m.
+    phi : float
+        Shear parameter Φ = 12 EI / (κ G A le²); 0 for Euler–Bernoulli.
+
+    Returns
+    -------
+    k, m : ndarray, shape (4, 4)
+        Element matrices for DOFs ``[w_1, θ_1, w_2, θ_2]``.
+
+    Notes
+    -----
+    Timoshenko element of Przemieniecki (1968) with translational and rotary
+    consistent mass; with Φ = 0 and ρI = 0 it reduces to the Euler–Bernoulli
+    element, ``k = EI/le³ [[12, 6le, −12, 6le], …]`` and ``m = ρA le/420 [[156, 22le, 54,
+    −13le], …]``.
+
+    Examples
+    --------
+    >>> k, m = beam_element(1.0, 1.0, 0.0, 1.0)
+    >>> float(k[0, 0]), float(m[0, 0] * 420)
+    (12.0, 156.0)
+    """
+    L = le
+    p = phi
+    c = EI / ((1.0 + p) * L**3)
+    k = c * np.array(
+        [
+            [12.0, 6.0 * L, -12.0, 6.0 * L],
+            [6.0 * L, (4.0 + p) * L**2, -6.0 * L, (2.0 - p) * L**2],
+            [-12.0, -6.0 * L, 12.0, -6.0 * L],
+            [6.0 * L, (2.0 - p) * L**2, -6.0 * L, (4.0 + p) * L**2],
+        ]
+    )
+    ct = rhoA * L / (1.0 + p) ** 2
+    m11 = 13 / 35 + 7 * p / 10 + p**2 / 3
+    m12 = (11 / 210 + 11 * p / 120 + p**2 / 24) * L
+    m13 = 9 / 70 + 3 * p / 10 + p**2 / 6
+    m14 = -(13 / 420 + 3 * p / 40 + p**2 / 24) * L
+    m22 = (1 / 105 + p / 60 + p**2 / 120) * L**2
+    m24 = -(1 / 140 + p / 60 + p**2 / 120) * L**2
+    mt = ct * np.array(
+        [
+            [m11, m12, m13, m14],
+            [m12, m22, -m14, m24],
+            [m13, -m14, m11, -m12],
+            [m14, m24, -m12, m22],
+        ]
+    )
+    cr = rhoI / ((1.0 + p) ** 2 * L)
+    r12 = (1 / 10 - p / 2) * L
+    r22 = (2 / 15 + p / 6 + p**2 / 3) * L**2
+    r24 = (-1 / 30 - p / 6 + p**2 / 6) * L**2
+    mr = cr * np.array(
+        [
+            [6 / 5, r12, -6 / 5, r12],
+            [r12, r22, -r12, r24],
+            [-6 / 5, -r12, 6 / 5, -r12],
+            [r12, r24, -r12, r22],
+        ]
+    )
+    return k, mt + mr
+
+
+@dataclass(frozen=True, slots=True)
+class BeamFE:
+    """Finite-element model of the beam subsystem at one free length.
+
+    Attributes
+    ----------
+    length, radius : float
+        Free length l and beam radius r, m.
+    n_elements : int
+        Number of beam elements on the free length.
+    theory : str
+        ``"euler-bernoulli"`` or ``"timoshenko"``.
+    M, K : ndarray, shape (n_dof, n_dof)
+        Mass (kg, kg m, kg m²) and stiffness matrices in the DOF order of the module.
+    motor_dof, root_dof, tip_dof : int
+        Indices of x, w_0 and w_N.
+    rigid_mode : ndarray, shape (n_dof,)
+        1 on every translation, 0 on every rotation; ``K @ rigid_mode = 0``.
+    lumped_motor_mass : float
+        M + m_i(l), kg (what sits on ``motor_dof`` as a point mass).
+    beam_mass : float
+        Mass of the free length, ρ A l, kg.
+    """
+
+    length: float
+    radius: float
+    n_elements: int
+    theory: str
+    M: np.ndarray
+    K: np.ndarray
+    motor_dof: int
+    root_dof: int
+    tip_dof: int
+    rigid_mode: np.ndarray
+    lumped_motor_mass: float
+    beam_mass: float
+
+    @property
+    def n_dof(self) -> int:
+        return self.M.shape[0]
+
+    @property
+    def total_mass(self) -> float:
+        """Rigid-body mass rᵀ M r, kg."""
+        return float(self.rigid_mode @ self.M @ self.rigid_mode)
+
+    @property
+    def interior(self) -> np.ndarray:
+        """Indices of every DOF but the motor translation (the CB interior set)."""
+        return np.arange(1, self.n_dof)
+
+
+def assemble_beam(
+    radius: float,
+    length: float,
+    params: BeamParameters | None = None,
+    n_elements: int = 100,
+    theory: BeamTheory = "euler-bernoulli",
+) -> BeamFE:
+    """Assemble M(l) and K(l) of the beam + motor + gripper (paper eq. 1).
+
+    Parameters
+    ----------
+    radius : float
+        Beam radius r > 0, m.
+    length : float
+        Free length l in (0, L], m.
+    params : BeamParameters, optional
+        Material, masses and clamp; SPEC §1 defaults if omitted.
+    n_elements : int
+        Number of 2-node elements on the free length, ≥ 1 (default 100).
+    theory : {"euler-bernoulli", "timoshenko"}
+        Element type.  Timoshenko uses G = E/2(1+ν) and κ = 6(1+ν)/(7+6ν).
+
+    Returns
+    -------
+    BeamFE
+
+    Raises
+    ------
+    ParameterError
+        If the radius, length, element count or theory is out of range.
+
+    Examples
+    --------
+    >>> fe = assemble_beam(0.012, 0.53, n_elements=10)
+    >>> fe.n_dof, round(fe.total_mass, 2)
+    (22, 28.07)
+    """
+    params = params or BeamParameters()
+    radius = check_radius(radius)
+    length = params.check_length(length)
+    if isinstance(n_elements, bool) or not isinstance(n_elements, (int, np.integer)) or (
+        n_elements < 1
+    ):
+        raise ParameterError(f"n_elements must be an integer >= 1, got {n_elements!r}")
+    n_elements = int(n_elements)
+    if theory not in _THEORIES:
+        raise ParameterError(f"theory must be one of {_THEORIES}, got {theory!r}")
+
+    sec = CircularSection(radius)
+    E, rho = params.youngs_modulus, params.density
+    EI = E * sec.second_moment
+    rhoA = rho * sec.area
+    le = length / n_elements
+    if theory == "timoshenko":
+        kappa = sec.shear_coefficient(params.poisson_ratio)
+        phi = 12.0 * EI / (kappa * params.shear_modulus() * sec.area * le**2)
+        rhoI = rho * sec.second_moment
+    else:
+        phi, rhoI = 0.0, 0.0
+    ke, me = beam_element(EI, rhoA, rhoI, le, phi)
+
+    # Node j (0..N) has w at 2j and θ at 2j+1 in the "beam numbering" (θ_0 included);
+    # the global vector drops θ_0 and puts x in front.
+    n_beam = 2 * (n_elements + 1)
+    Kb = np.zeros((n_beam, n_beam))
+    Mb = np.zeros((n_beam, n_beam))
+    for e in range(n_elements):
+        s = slice(2 * e, 2 * e + 4)
+        Kb[s, s] += ke
+        Mb[s, s] += me
+    keep = np.r_[0, 2:n_beam]  # drop θ_0 (clamp rotation fixed)
+    n_dof = 1 + keep.size
+    K = np.zeros((n_dof, n_dof))
+    M = np.zeros((n_dof, n_dof))
+    K[1:, 1:] = Kb[np.ix_(keep, keep)]
+    M[1:, 1:] = Mb[np.ix_(keep, keep)]
+
+    motor, root, tip = 0, 1, n_dof - 2
+    k_clamp = params.clamp_stiffness
+    K[motor, motor] += k_clamp
+    K[root, root] += k_clamp
+    K[motor, root] -= k_clamp
+    K[root, motor] -= k_clamp
+    m_above = (params.total_length - length) * rhoA
+    lumped = params.motor_mass + m_above
+    M[motor, motor] += lumped
+    M[tip, tip] += params.gripper_mass
+
+    rigid = np.zeros(n_dof)
+    rigid[0] = 1.0
+    rigid[1] = 1.0
+    rigid[2::2] = 1.0  # w_1 … w_N sit at even indices ≥ 2
+    return BeamFE(
+        length=length,
+        radius=radius,
+        n_elements=n_elements,
+        theory=theory,
+        M=_readonly(0.5 * (M + M.T)),
+        K=_readonly(0.5 * (K + K.T)),
+        motor_dof=motor,
+        root_dof=root,
+        tip_dof=tip,
+        rigid_mode=_readonly(rigid),
+        lumped_motor_mass=lumped,
+        beam_mass=rhoA * length,
+    )
+
+
+@dataclass(frozen=True, slots=True)
+class FEModes:
+    """Free–free modes of the full FE model.
+
+    Attributes
+    ----------
+    freq_hz : ndarray, shape (n,)
+        Natural frequencies, Hz, ascending; ``freq_hz[0] == 0.0`` is the rigid mode.
+    shapes : ndarray, shape (n_dof, n)
+        Mass-normalised mode shapes in physical coordinates.
+    """
+
+    freq_hz: np.ndarray
+    shapes: np.ndarray
+
+
+def free_free_modes(
+    K: np.ndarray, M: np.ndarray, rigid: np.ndarray, n_modes: int, pivot: int = 0
+) -> tuple[np.ndarray, np.ndarray]:
+    """Modes of a structure with exactly one known rigid mode, the rigid mode separated exactly.
+
+    Parameters
+    ----------
+    K, M : ndarray, shape (n, n)
+        Symmetric stiffness and mass; ``K @ rigid`` must vanish (to rounding).
+    rigid : ndarray, shape (n,)
+        The rigid-body vector, with ``rigid[pivot] == 1``.
+    n_modes : int
+        Modes returned, rigid mode first (1 ≤ n_modes ≤ n).
+    pivot : int
+        DOF that carries the rigid coordinate (the boundary/motor DOF).
+
+    Returns
+    -------
+    omega : ndarray, shape (n_modes,)
+        Natural angular frequencies, rad/s; ``omega[0] == 0.0``.
+    shapes : ndarray, shape (n, n_modes)
+        Mass-normalised mode shapes.
+
+    Notes
+    -----
+    With ``q = r x + E u`` (``E`` the unit vectors of every DOF but ``pivot``) the
+    stiffness is ``blockdiag(0, Eᵀ K E)`` because ``K r = 0``; the momentum balance
+    ``m_xx ẍ + m_xu ü = 0`` of the free structure eliminates ``x`` and leaves the
+    flexible eigenproblem ``(Eᵀ K E, Eᵀ M E − m_ux m_xu / m_xx)``.  The rigid mode is
+    therefore exactly 0 rad/s, whatever the spread of the stiffnesses.
+    """
+    K = np.asarray(K, dtype=float)
+    M = np.asarray(M, dtype=float)
+    r = np.asarray(rigid, dtype=float)
+    n = K.shape[0]
+    if not 1 <= n_modes <= n:
+        raise ParameterError(f"n_modes must be in [1, {n}], got {n_modes!r}")
+    if r[pivot] != 1.0:
+        raise ModelError("rigid vector must be 1 on the pivot DOF")
+    scale = max(np.abs(K).max(), np.finfo(float).tiny)
+    if np.abs(K @ r).max() > 1e-9 * scale:
+        raise ModelError("stiffness matrix is not free along the rigid vector (K r != 0)")
+    others = np.array([j for j in range(n) if j != pivot], dtype=int)
+    m_xx = float(r @ M @ r)
+    m_xu = r @ M[:, others]
+    omega = np.zeros(n_modes)
+    shapes = np.zeros((n, n_modes))
+    shapes[:, 0] = r / math.sqrt(m_xx)
+    n_flex = n_modes - 1
+    if n_flex:
+        K_uu = K[np.ix_(others, others)]
+        M_hat = M[np.ix_(others, others)] - np.outer(m_xu, m_xu) / m_xx
+        lam, U = sla.eigh(K_uu, 0.5 * (M_hat + M_hat.T), subset_by_index=[0, n_flex - 1])
+        omega[1:] = np.sqrt(np.maximum(lam, 0.0))
+        x = -(m_xu @ U) / m_xx  # zero momentum of each flexible mode
+        Q = np.outer(r, x)
+        Q[others, :] += U
+        Q /= np.sqrt(np.einsum("ji,jk,ki->i", Q, M, Q))
+        shapes[:, 1:] = Q
+    return omega, shapes
+
+
+def fe_modes(fe: BeamFE, n_modes: int = 4) -> FEModes:
+    """The first ``n_modes`` free–free modes of the full FE model, rigid mode first.
+
+    The rigid mode is separated exactly (module notes), so its frequency is 0.0 Hz and
+    the flexible frequencies are unpolluted by the 2.5e11 N/m clamp stiffness.
+
+    Parameters
+    ----------
+    fe : BeamFE
+    n_modes : int
+        Number of modes returned, rigid mode included (≥ 1).
+
+    Returns
+    -------
+    FEModes
+    """
+    omega, shapes = free_free_modes(fe.K, fe.M, fe.rigid_mode, n_modes, pivot=fe.motor_dof)
+    return FEModes(freq_hz=_readonly(omega / (2 * math.pi)), shapes=_readonly(shapes))

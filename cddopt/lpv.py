@@ -1,0 +1,654 @@
+"""Stages 3–4 — poles, zeros and gain of the SISO models, their affine fit, the LPV model.
+
+What is extracted (per SISO model ``a_g/F_m`` or ``a_m/F_m``, at every grid length)
+----------------------------------------------------------------------------------
+Poles are the eigenvalues of A, zeros the finite generalised eigenvalues of the
+Rosenbrock pencil ``([[A, B], [C, D]], [[I, 0], [0, 0]])``, the gain ``k`` the first
+non-zero Markov parameter (``D`` for the acceleration outputs), so that
+``G(s) = k Π(s − z_j) / Π(s − p_i)``.  The rigid mode gives a double pole at s = 0
+which, for an acceleration output, is cancelled by a double zero at s = 0 (the
+rigid states are unobservable in ``a``); coincident pole/zero pairs within
+``1e-6·max|p|`` are cancelled, leaving the flexible poles and the zeros of the
+"elastic" part.  The gripper path is non-collocated: its zeros are real, in pairs
+±σ (one in each half-plane), not complex.
+
+What is fitted, and why
+-----------------------
+Roots are grouped into *units*: a complex-conjugate pair (stored by its upper
+root) or one real root.  A complex unit is fitted by its natural frequency
+ω_n = |p| (rad/s) and damping ratio ζ = −Re p/|p|, a real unit by its value (rad/s),
+the gain by its value.  ω_n and ζ are what an engineer reads and what the
+realisation needs (``p + p̄ = −2ζω_n``, ``p p̄ = ω_n²``); ζ of the poles is constant
+by construction (modal damping), so fitting it is exact, and a fitted pair can
+never split into two real roots or lose its conjugate symmetry, as an independent
+fit of real and imaginary parts could for small ζ.
+
+Each quantity is fitted by least squares as ``q(l) = Σ_j c_j f(l)^j``, j = 0…degree,
+with the basis ``f(l) = l`` (the paper, degree 1: ``q = q_0 + q_1 l``, eq. 11) or a
+power law ``f(l) = l^k``.  The fit is done in a scaled variable (numpy
+``Polynomial.fit``) so that high degrees stay well conditioned.
+
+Tracking
+--------
+Units are ordered at the first grid length by kind and magnitude.  At each next
+length the position of each branch is predicted by linear extrapolation from the
+two previous lengths, and the new roots are assigned to the predictions by a
+minimum-cost matching (Hungarian algorithm, cost = relative distance).  Two
+branches that *cross* (different slopes) therefore keep their identity through
+the crossing, because each follows its own extrapolated line.  Two branches that
+*collide* and change kind — two real zeros meeting and leaving the axis as a
+complex pair, or the reverse — cannot be fitted by one smooth law per unit; that
+raises :class:`~cddopt.errors.ModelError` naming the length, and the remedy is a
+narrower length range or a grid split there.
+
+Realisation (paper eqs. 12–14)
+------------------------------
+Each pole unit becomes a section; zeros are given to sections in order of
+magnitude (complex zero pairs to complex pole pairs first, real zeros fill the
+remaining slots).  A second-order section with poles p, p̄ and zeros z₁, z₂ is
+``A = [[p+p̄, −pp̄], [1, 0]]``, ``B = [1, 0]ᵀ``, ``C = [−(z₁+z₂)+(p+p̄), z₁z₂−pp̄]``,
+``D = 1`` (eq. 12); with one zero ``C = [1, −z₁], D = 0``; with none
+``C = [0, 1], D = 0``.  First-order sections follow eq. 13.  Sections are chained by
+eq. 14 and the gain multiplies the output.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+import scipy.linalg as sla
+from numpy.polynomial import Polynomial
+from scipy.optimize import linear_sum_assignment
+
+from cddopt.errors import ModelError, ParameterError
+from cddopt.reduction import CBModel
+
+__all__ = [
+    "AffineLPV",
+    "Basis",
+    "FitQuality",
+    "PoleZeroGain",
+    "fit_affine_lpv",
+    "fit_pole_zero_gain",
+    "fit_quality",
+    "pole_zero_gain",
+    "track_roots",
+]
+
+UnitForm = Literal["complex", "real"]
+BasisName = Literal["l", "power"]
+
+
+# --------------------------------------------------------------------------- extraction
+@dataclass(frozen=True, slots=True)
+class PoleZeroGain:
+    """Poles, zeros (rad/s, complex) and gain of one SISO model, rigid pairs cancelled."""
+
+    poles: np.ndarray
+    zeros: np.ndarray
+    gain: float
+
+    def evaluate(self, s: np.ndarray) -> np.ndarray:
+        """G(s) = k Π(s − z) / Π(s − p)."""
+        s = np.asarray(s, dtype=complex)
+        num = np.prod(s[..., None] - self.zeros, axis=-1) if self.zeros.size else 1.0
+        den = np.prod(s[..., None] - self.poles, axis=-1) if self.poles.size else 1.0
+        return self.gain * num / den
+
+
+def _markov_gain(A: np.ndarray, B: np.ndarray, C: np.ndarray, D: np.ndarray,
+                 rel_degree: int) -> float:
+    if rel_degree == 0:
+        return float(D[0, 0])
+    return float((C @ np.linalg.matrix_power(A, rel_degree - 1) @ B)[0, 0])
+
+
+def pole_zero_gain(
+    A: np.ndarray, B: np.ndarray, C: np.ndarray, D: np.ndarray, cancel_tol: float = 1e-6
+) -> PoleZeroGain:
+    """Poles, zeros and gain of a SISO state-space model, coincident pairs cancelled.
+
+    Parameters
+    ----------
+    A, B, C, D : ndarray
+        Shapes (n, n), (n, 1), (1, n), (1, 1).
+    cancel_tol : float
+        Pole/zero pairs closer than ``cancel_tol · max(|p|)`` are cancelled (this removes
+        the rigid-mode pairs at s = 0 of an acceleration output).
+
+    Returns
+    -------
+    PoleZeroGain
+
+    Examples
+    --------
+    Acceleration of a free mass: a/F = 1/m, the double pole at 0 cancels.
+
+    >>> import numpy as np
+    >>> A = np.array([[0., 1.], [0., 0.]]); B = np.array([[0.], [0.5]])
+    >>> pzg = pole_zero_gain(A, B, np.zeros((1, 2)), np.array([[0.5]]))
+    >>> pzg.poles.size, pzg.zeros.size, pzg.gain
+    (0, 0, 0.5)
+    """
+    A = np.asarray(A, float)
+    B = np.asarray(B, float).reshape(-1, 1)
+    C = np.asarray(C, float).reshape(1, -1)
+    D = np.asarray(D, float).reshape(1, 1)
+    n = A.shape[0]
+    poles = np.linalg.eigvals(A)
+    pencil_a = np.block([[A, B], [C, D]])
+    pencil_b = np.zeros((n + 1, n + 1))
+    pencil_b[:n, :n] = np.eye(n)
+    ab = sla.eigvals(pencil_a, pencil_b, homogeneous_eigvals=True)
+    alpha, beta = ab[0], ab[1]
+    scale = max(np.abs(poles).max(), 1.0)
+    finite = np.abs(beta) * scale * 1e8 > np.abs(alpha)
+    zeros = alpha[finite] / beta[finite]
+    rel_degree = poles.size - zeros.size
+    if rel_degree < 0:
+        raise ModelError("model has more zeros than poles")
+    gain = _markov_gain(A, B, C, D, rel_degree)
+    # cancel coincident pairs, closest first
+    tol = cancel_tol * scale
+    poles_l, zeros_l = list(poles), list(zeros)
+    while poles_l and zeros_l:
+        d = np.abs(np.subtract.outer(np.array(poles_l), np.array(zeros_l)))
+        i, j = np.unravel_index(np.argmin(d), d.shape)
+        if d[i, j] > tol:
+            break
+        poles_l.pop(i)
+        zeros_l.pop(j)
+    return PoleZeroGain(poles=_clean(np.array(poles_l, complex)),
+                        zeros=_clean(np.array(zeros_l, complex)), gain=gain)
+
+
+def _clean(roots: np.ndarray) -> np.ndarray:
+    """Make near-real roots exactly real and pairs exactly conjugate."""
+    out = roots.copy()
+    for k, r in enumerate(out):
+        if abs(r.imag) <= 1e-9 * max(abs(r), 1.0):
+            out[k] = r.real
+    return out
+
+
+# --------------------------------------------------------------------------- units
+def _units(roots: np.ndarray) -> tuple[list[complex], list[float]]:
+    """Split roots into complex pairs (upper roots) and real roots."""
+    cplx = sorted((r for r in roots if r.imag > 0), key=abs)
+    real = sorted((float(r.real) for r in roots if r.imag == 0), key=abs)
+    n_lower = sum(1 for r in roots if r.imag < 0)
+    if n_lower != len(cplx):
+        raise ModelError("roots are not in conjugate pairs")
+    return cplx, real
+
+
+@dataclass(frozen=True, slots=True)
+class TrackedRoots:
+    """Root units tracked over a length grid.
+
+    ``complex_roots`` has shape (n_grid, n_complex) (upper roots), ``real_roots`` shape
+    (n_grid, n_real); column k is one branch.
+    """
+
+    complex_roots: np.ndarray
+    real_roots: np.ndarray
+
+
+def _match(previous: list[np.ndarray], current: Sequence[complex]) -> list[int]:
+    """Assign ``current`` roots to branches predicted from ``previous`` rows."""
+    prev = previous[-1]
+    pred = 2 * previous[-1] - previous[-2] if len(previous) >= 2 else prev
+    cur = np.asarray(current, dtype=complex)
+    cost = np.abs(pred[:, None] - cur[None, :]) / np.maximum(np.abs(pred)[:, None], 1e-30)
+    _, col = linear_sum_assignment(cost)
+    return list(col)
+
+
+def track_roots(roots_per_length: Sequence[np.ndarray], lengths: Sequence[float],
+                what: str = "roots") -> TrackedRoots:
+    """Track pole (or zero) branches over the grid; see the module notes.
+
+    Raises
+    ------
+    ModelError
+        If the number of complex pairs or real roots changes between two lengths
+        (two branches collided and changed kind).
+    """
+    rows_c: list[np.ndarray] = []
+    rows_r: list[np.ndarray] = []
+    for k, roots in enumerate(roots_per_length):
+        cplx, real = _units(np.asarray(roots))
+        if k == 0:
+            rows_c.append(np.array(cplx, complex))
+            rows_r.append(np.array(real, float))
+            continue
+        if len(cplx) != rows_c[0].size or len(real) != rows_r[0].size:
+            raise ModelError(
+                f"{what}: {len(cplx)} complex pairs and {len(real)} real roots at "
+                f"l = {lengths[k]:.4g} m, but {rows_c[0].size} and {rows_r[0].size} at "
+                f"l = {lengths[0]:.4g} m — two branches collide and change kind inside "
+                "the length range; narrow the range or split the grid there"
+            )
+        rows_c.append(np.array(cplx, complex)[_match(rows_c, cplx)] if cplx else
+                      np.zeros(0, complex))
+        rows_r.append(np.array(real, float)[_match([r.astype(complex) for r in rows_r], real)]
+                      if real else np.zeros(0))
+    return TrackedRoots(np.array(rows_c).reshape(len(rows_c), -1),
+                        np.array(rows_r).reshape(len(rows_r), -1))
+
+
+# --------------------------------------------------------------------------- basis & fit
+@dataclass(frozen=True, slots=True)
+class Basis:
+    """Basis of the fit, ``q(l) = Σ_{j=0}^{degree} c_j f(l)^j``.
+
+    Parameters
+    ----------
+    name : {"l", "power"}
+        ``f(l) = l`` (the paper) or ``f(l) = l**exponent``.
+    degree : int
+        Polynomial degree in f, ≥ 1.
+    exponent : float
+        Exponent k of the power law (ignored for ``"l"``), ≠ 0.
+    """
+
+    name: BasisName = "l"
+    degree: int = 1
+    exponent: float = 1.0
+
+    def __post_init__(self) -> None:
+        if self.name not in ("l", "power"):
+            raise ParameterError(f"basis must be 'l' or 'power', got {self.name!r}")
+        if isinstance(self.degree, bool) or not isinstance(self.degree, (int, np.integer)) or (
+            self.degree < 1
+        ):
+            raise ParameterError(f"degree must be an integer >= 1, got {self.degree!r}")
+        if self.name == "power" and not (math.isfinite(self.exponent) and self.exponent != 0):
+            raise ParameterError(f"power-law exponent must be finite and != 0, "
+                                 f"got {self.exponent!r}")
+
+    def f(self, length: np.ndarray | float) -> np.ndarray:
+        """The basis function f(l)."""
+        length = np.asarray(length, dtype=float)
+        return length if self.name == "l" else length**self.exponent
+
+    @property
+    def label(self) -> str:
+        return "l" if self.name == "l" else f"l^{self.exponent:g}"
+
+    @classmethod
+    def parse(cls, text: str, degree: int = 1) -> Basis:
+        """``"l"`` or ``"power:K"`` (e.g. ``"power:-1.5"``) → Basis."""
+        text = text.strip()
+        if text == "l":
+            return cls("l", degree)
+        if text.startswith("power:"):
+            try:
+                k = float(text.split(":", 1)[1])
+            except ValueError:
+                raise ParameterError(f"basis must be 'l' or 'power:K' with K a number, "
+                                     f"got {text!r}") from None
+            return cls("power", degree, k)
+        raise ParameterError(f"basis must be 'l' or 'power:K' (e.g. power:-1.5), got {text!r}")
+
+
+@dataclass(frozen=True, slots=True)
+class FittedQuantity:
+    """One fitted scalar law q(l); ``poly`` lives in the scaled variable of f(l)."""
+
+    name: str
+    poly: Polynomial
+
+    def coefficients(self) -> np.ndarray:
+        """Coefficients ``c_j`` of ``q = Σ c_j f(l)^j`` (unscaled, for reporting)."""
+        return self.poly.convert().coef
+
+    def __call__(self, fl: np.ndarray | float) -> np.ndarray:
+        return self.poly(fl)
+
+
+def _fit(name: str, fl: np.ndarray, values: np.ndarray, degree: int) -> FittedQuantity:
+    if fl.size < degree + 1:
+        raise ParameterError(f"a degree-{degree} fit needs at least {degree + 1} grid "
+                             f"lengths, got {fl.size}")
+    return FittedQuantity(name, Polynomial.fit(fl, values, degree))
+
+
+# --------------------------------------------------------------------------- LPV model
+@dataclass(frozen=True, slots=True)
+class _Section:
+    """Realisation plan of one section: which pole unit, which zero units."""
+
+    pole: tuple[UnitForm, int]
+    zeros: tuple[tuple[UnitForm, int], ...]
+
+
+def _plan_sections(n_pc: int, n_pr: int, zc_mag: np.ndarray, zr_mag: np.ndarray,
+                   pc_mag: np.ndarray, pr_mag: np.ndarray) -> list[_Section]:
+    """Give zeros to pole sections in order of magnitude (module notes)."""
+    slots: dict[tuple[UnitForm, int], list[tuple[UnitForm, int]]] = {}
+    order_pc = list(np.argsort(pc_mag))
+    order_pr = list(np.argsort(pr_mag))
+    for k in order_pc:
+        slots[("complex", int(k))] = []
+    for k in order_pr:
+        slots[("real", int(k))] = []
+    cap = {key: (2 if key[0] == "complex" else 1) for key in slots}
+    zc_order = list(np.argsort(zc_mag))
+    if len(zc_order) > n_pc:
+        raise ModelError("more complex zero pairs than complex pole pairs: cannot realise "
+                         "with the sections of eqs. 12-13")
+    for k_pole, k_zero in zip(order_pc, zc_order, strict=False):
+        slots[("complex", int(k_pole))].append(("complex", int(k_zero)))
+    free = [key for key in list(slots) if len(slots[key]) == 0 or key[0] == "complex"]
+    for k_zero in np.argsort(zr_mag):
+        for key in free:
+            used = sum(2 if z[0] == "complex" else 1 for z in slots[key])
+            if used < cap[key]:
+                slots[key].append(("real", int(k_zero)))
+                break
+        else:
+            raise ModelError("more zeros than poles: the model is improper")
+    return [_Section(pole=key, zeros=tuple(v)) for key, v in slots.items()]
+
+
+@dataclass(frozen=True, slots=True)
+class AffineLPV:
+    """SISO LPV model with poles, zeros and gain affine (or polynomial) in f(l).
+
+    Build it with :func:`fit_affine_lpv`.  Evaluate it with :meth:`state_space` (one
+    length) or :meth:`state_space_batch` (an array of lengths, vectorised).
+
+    Attributes
+    ----------
+    output : str
+        ``"ag"`` or ``"am"``.
+    basis : Basis
+    length_range : tuple of float
+        Grid range (m); evaluation outside it is rejected.
+    grid : ndarray
+        Grid lengths the fit was made on, m.
+    pole_omega, pole_zeta, zero_omega, zero_zeta : tuple of FittedQuantity
+        Laws of the complex units.
+    pole_real, zero_real : tuple of FittedQuantity
+        Laws of the real units, rad/s.
+    gain : FittedQuantity
+    tracked_poles, tracked_zeros : TrackedRoots
+        The tracked grid data the fit was made from.
+    tracked_gain : ndarray
+    """
+
+    output: str
+    basis: Basis
+    length_range: tuple[float, float]
+    grid: np.ndarray
+    pole_omega: tuple[FittedQuantity, ...]
+    pole_zeta: tuple[FittedQuantity, ...]
+    pole_real: tuple[FittedQuantity, ...]
+    zero_omega: tuple[FittedQuantity, ...]
+    zero_zeta: tuple[FittedQuantity, ...]
+    zero_real: tuple[FittedQuantity, ...]
+    gain: FittedQuantity
+    tracked_poles: TrackedRoots
+    tracked_zeros: TrackedRoots
+    tracked_gain: np.ndarray
+    sections: tuple[_Section, ...] = field(repr=False)
+
+    @property
+    def n_states(self) -> int:
+        return sum(2 if s.pole[0] == "complex" else 1 for s in self.sections)
+
+    def check_length(self, length: np.ndarray | float) -> np.ndarray:
+        """Return lengths as an array, or raise if any is outside the fitted range."""
+        arr = np.asarray(length, dtype=float)
+        lo, hi = self.length_range
+        tol = 1e-9 * (hi - lo)
+        bad = ~np.isfinite(arr) | (arr < lo - tol) | (arr > hi + tol)
+        if np.any(bad):
+            v = arr[bad].flat[0] if arr.ndim else float(arr)
+            raise ParameterError(f"length {v!r} m is outside the range the LPV model was "
+                                 f"fitted on, [{lo:g}, {hi:g}] m")
+        return arr
+
+    def _roots(self, fl: np.ndarray, omega, zeta, real):
+        w = np.stack([q(fl) for q in omega], -1) if omega else np.zeros(fl.shape + (0,))
+        z = np.stack([q(fl) for q in zeta], -1) if zeta else np.zeros(fl.shape + (0,))
+        r = np.stack([q(fl) for q in real], -1) if real else np.zeros(fl.shape + (0,))
+        return w, z, r
+
+    def pole_zero_gain(self, length: float) -> PoleZeroGain:
+        """Interpolated poles, zeros and gain at one length."""
+        fl = self.basis.f(self.check_length(length))
+        w, z, r = self._roots(fl, self.pole_omega, self.pole_zeta, self.pole_real)
+        pu = w * (-z + 1j * np.sqrt(np.maximum(1 - z**2, 0.0)))
+        poles = np.concatenate([pu, pu.conj(), r.astype(complex)])
+        w, z, r = self._roots(fl, self.zero_omega, self.zero_zeta, self.zero_real)
+        zu = w * (-z + 1j * np.sqrt(np.maximum(1 - z**2, 0.0)))
+        zeros = np.concatenate([zu, zu.conj(), r.astype(complex)])
+        return PoleZeroGain(poles, zeros, float(self.gain(fl)))
+
+    def state_space_batch(
+        self, lengths: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """``A, B, C, D`` at every length, shapes (k, n, n), (k, n, 1), (k, 1, n), (k,).
+
+        Pure array arithmetic on the fitted laws (no eigen-solver), so it is cheap
+        enough to be called along a whole trajectory.
+        """
+        lengths = np.atleast_1d(self.check_length(lengths))
+        fl = self.basis.f(lengths)
+        k = lengths.size
+        pw, pz, pr = self._roots(fl, self.pole_omega, self.pole_zeta, self.pole_real)
+        zw, zz, zr = self._roots(fl, self.zero_omega, self.zero_zeta, self.zero_real)
+        n = self.n_states
+        A = np.zeros((k, n, n))
+        B = np.zeros((k, n, 1))
+        C = np.zeros((k, 1, n))
+        D = np.ones(k)
+        # Chain sections in order: output of section j feeds section j+1 (eq. 14).
+        idx = 0
+        for sec in self.sections:
+            form, p = sec.pole
+            # the section's numerator polynomial coefficients, monic where degree allows
+            zsum = np.zeros(k)
+            zprod = np.ones(k)
+            n_z = 0
+            for zform, j in sec.zeros:
+                if zform == "complex":
+                    zsum = zsum - 2 * zz[:, j] * zw[:, j]  # sum of the pair = −2ζω
+                    zprod = zprod * zw[:, j] ** 2
+                    n_z += 2
+                else:
+                    zsum = zsum + zr[:, j]
+                    zprod = zprod * zr[:, j]
+                    n_z += 1
+            if form == "complex":
+                psum = -2 * pz[:, p] * pw[:, p]
+                pprod = pw[:, p] ** 2
+                As = np.zeros((k, 2, 2))
+                As[:, 0, 0] = psum
+                As[:, 0, 1] = -pprod
+                As[:, 1, 0] = 1.0
+                Bs = np.zeros((k, 2))
+                Bs[:, 0] = 1.0
+                Cs = np.zeros((k, 2))
+                if n_z == 2:
+                    Cs[:, 0] = -zsum + psum
+                    Cs[:, 1] = zprod - pprod
+                    Ds = np.ones(k)
+                elif n_z == 1:
+                    Cs[:, 0] = 1.0
+                    Cs[:, 1] = -zsum
+                    Ds = np.zeros(k)
+                else:
+                    Cs[:, 1] = 1.0
+                    Ds = np.zeros(k)
+                m = 2
+            else:
+                As = pr[:, p].reshape(k, 1, 1)
+                Bs = np.ones((k, 1))
+                if n_z == 1:
+                    Cs = (pr[:, p] - zsum).reshape(k, 1)
+                    Ds = np.ones(k)
+                else:
+                    Cs = np.ones((k, 1))
+                    Ds = np.zeros(k)
+                m = 1
+            s = slice(idx, idx + m)
+            # new section driven by the chain's current output y = C x + D u
+            A[:, s, s] = As
+            A[:, s, :idx] = Bs[:, :, None] * C[:, :, :idx]
+            B[:, s, 0] = Bs * D[:, None]
+            C[:, 0, :idx] = Ds[:, None] * C[:, 0, :idx]
+            C[:, 0, s] = Cs
+            D = Ds * D
+            idx += m
+        g = self.gain(fl)
+        return A, B, C * g[:, None, None], D * g
+
+    def state_space(self, length: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
+        """``A(l), B(l), C(l), D(l)`` at one length (paper eq. 10)."""
+        A, B, C, D = self.state_space_batch(np.array([length]))
+        return A[0], B[0], C[0], float(D[0])
+
+    def frf(self, length: float, freq_hz: np.ndarray) -> np.ndarray:
+        """Frequency response (m/s² per N) of the model frozen at ``length``."""
+        return self.pole_zero_gain(length).evaluate(2j * math.pi * np.asarray(freq_hz))
+
+
+def fit_affine_lpv(models: Sequence[CBModel], output: Literal["ag", "am"],
+                   basis: Basis | None = None) -> AffineLPV:
+    """Extract, track and fit poles, zeros and gain of one SISO model over a length grid.
+
+    Parameters
+    ----------
+    models : sequence of CBModel
+        Reduced models at the grid lengths (ascending or descending; sorted here).
+    output : {"ag", "am"}
+        Which SISO model of F_m → (a_g, a_m).
+    basis : Basis, optional
+        Fit basis; default the paper's ``f(l) = l``, degree 1.
+
+    Returns
+    -------
+    AffineLPV
+
+    Raises
+    ------
+    ParameterError
+        Too few grid lengths for the degree, or an unknown output.
+    ModelError
+        Branches that change kind inside the range (module notes).
+    """
+    if output not in ("ag", "am"):
+        raise ParameterError(f"output must be 'ag' or 'am', got {output!r}")
+    models = sorted(models, key=lambda m: m.length)
+    lengths = np.array([m.length for m in models])
+    pzg = [pole_zero_gain(*m.siso(output)) for m in models]
+    return fit_pole_zero_gain(lengths, pzg, output, basis)
+
+
+def fit_pole_zero_gain(lengths: Sequence[float], pzg: Sequence[PoleZeroGain], output: str,
+                       basis: Basis | None = None) -> AffineLPV:
+    """Track and fit given poles/zeros/gains (rad/s) at ascending ``lengths`` (m).
+
+    The model-independent core of :func:`fit_affine_lpv`.
+    """
+    basis = basis or Basis()
+    lengths = np.asarray(lengths, dtype=float)
+    if lengths.size < 2 or np.any(np.diff(lengths) <= 0):
+        raise ParameterError("the length grid needs at least 2 distinct, ascending lengths")
+    tp = track_roots([p.poles for p in pzg], lengths, f"{output} poles")
+    tz = track_roots([p.zeros for p in pzg], lengths, f"{output} zeros")
+    gains = np.array([p.gain for p in pzg])
+    fl = basis.f(lengths)
+    d = basis.degree
+
+    def cplx_laws(roots: np.ndarray, tag: str):
+        w = tuple(_fit(f"{tag}{k + 1}_omega", fl, np.abs(roots[:, k]), d)
+                  for k in range(roots.shape[1]))
+        z = tuple(_fit(f"{tag}{k + 1}_zeta", fl, -roots[:, k].real / np.abs(roots[:, k]), d)
+                  for k in range(roots.shape[1]))
+        return w, z
+
+    pw, pz = cplx_laws(tp.complex_roots, "pole")
+    zw, zz = cplx_laws(tz.complex_roots, "zero")
+    pr = tuple(_fit(f"pole_real{k + 1}", fl, tp.real_roots[:, k], d)
+               for k in range(tp.real_roots.shape[1]))
+    zr = tuple(_fit(f"zero_real{k + 1}", fl, tz.real_roots[:, k], d)
+               for k in range(tz.real_roots.shape[1]))
+    sections = _plan_sections(
+        tp.complex_roots.shape[1], tp.real_roots.shape[1],
+        np.abs(tz.complex_roots[0]), np.abs(tz.real_roots[0]),
+        np.abs(tp.complex_roots[0]), np.abs(tp.real_roots[0]),
+    )
+    return AffineLPV(
+        output=output,
+        basis=basis,
+        length_range=(float(lengths[0]), float(lengths[-1])),
+        grid=lengths,
+        pole_omega=pw, pole_zeta=pz, pole_real=pr,
+        zero_omega=zw, zero_zeta=zz, zero_real=zr,
+        gain=_fit("gain", fl, gains, d),
+        tracked_poles=tp, tracked_zeros=tz, tracked_gain=gains,
+        sections=tuple(sections),
+    )
+
+
+# --------------------------------------------------------------------------- fit quality
+@dataclass(frozen=True, slots=True)
+class FitQuality:
+    """Largest relative errors of an LPV model against reduced models, as fractions.
+
+    ``freq_rel_err``: largest relative error of any natural frequency (|p| of the poles,
+    |z| of the zeros); ``pole_freq_rel_err`` the same for the poles only;
+    ``frf_rel_err``: largest ``| |G_lpv| − |G_red| | / |G_red|`` over the frequency grid;
+    ``frf_db_err``: largest magnitude error in dB.
+    """
+
+    lengths: np.ndarray
+    freq_rel_err: float
+    pole_freq_rel_err: float
+    frf_rel_err: float
+    frf_db_err: float
+
+
+def _sorted_mags(roots: np.ndarray) -> np.ndarray:
+    return np.sort(np.abs(roots))
+
+
+def fit_quality(lpv: AffineLPV, models: Sequence[CBModel],
+                freq_hz: np.ndarray | None = None) -> FitQuality:
+    """Compare ``lpv`` frozen at each model's length with that reduced model.
+
+    Parameters
+    ----------
+    lpv : AffineLPV
+    models : sequence of CBModel
+        Reduced models at the lengths to check (grid or off-grid, inside the range).
+    freq_hz : ndarray, optional
+        Frequency grid, Hz; default 400 log-spaced points over 1–1000 Hz.
+    """
+    freq_hz = np.geomspace(1.0, 1000.0, 400) if freq_hz is None else np.asarray(freq_hz)
+    s = 2j * math.pi * freq_hz
+    f_err = p_err = frf_err = db_err = 0.0
+    for m in models:
+        ref = pole_zero_gain(*m.siso(lpv.output))
+        fit = lpv.pole_zero_gain(m.length)
+        for a, b, is_pole in ((fit.poles, ref.poles, True), (fit.zeros, ref.zeros, False)):
+            if a.size != b.size:
+                raise ModelError("LPV model and reduced model have different root counts")
+            if a.size:
+                e = float(np.max(np.abs(_sorted_mags(a) - _sorted_mags(b)) / _sorted_mags(b)))
+                f_err = max(f_err, e)
+                if is_pole:
+                    p_err = max(p_err, e)
+        g_ref = np.abs(m.frf(lpv.output, freq_hz))
+        g_fit = np.abs(fit.evaluate(s))
+        frf_err = max(frf_err, float(np.max(np.abs(g_fit - g_ref) / g_ref)))
+        db_err = max(db_err, float(np.max(np.abs(20 * np.log10(g_fit / g_ref)))))
+    return FitQuality(np.array([m.length for m in models]), f_err, p_err, frf_err, db_err)
