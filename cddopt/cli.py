@@ -124,7 +124,7 @@ def modes(
     fe_hz, fi_hz, red_hz = [], [], []
     for l in lengths:
         fe = assemble_beam(radius, l, params, n_elements, theory)  # type: ignore[arg-type]
-        if not 1 <= n_modes < fe.n_dof - 1 + 1:
+        if not 1 <= n_modes <= fe.n_dof - 1:
             _fail(f"--n-modes must be in [1, {fe.n_dof - 1}] for {n_elements} elements, "
                   f"got {n_modes}")
         cb = craig_bampton(fe, n_modes, params.damping_ratio)

@@ -2,8 +2,9 @@
 
 What is extracted (per SISO model ``a_g/F_m`` or ``a_m/F_m``, at every grid length)
 ----------------------------------------------------------------------------------
-Poles are the eigenvalues of A, zeros the finite generalised eigenvalues of the
-Rosenbrock pencil ``([[A, B], [C, D]], [[I, 0], [0, 0]])``, the gain ``k`` the first
+Poles are the eigenvalues of A; zeros the eigenvalues of ``A − B D⁻¹ C`` when D ≠ 0
+(the acceleration outputs), else the finite generalised eigenvalues of the balanced
+Rosenbrock pencil ``([[A, B], [C, 0]], [[I, 0], [0, 0]])``; the gain ``k`` the first
 non-zero Markov parameter (``D`` for the acceleration outputs), so that
 ``G(s) = k Π(s − z_j) / Π(s − p_i)``.  The rigid mode gives a double pole at s = 0
 which, for an acceleration output, is cancelled by a double zero at s = 0 (the
@@ -140,14 +141,30 @@ def pole_zero_gain(
     D = np.asarray(D, float).reshape(1, 1)
     n = A.shape[0]
     poles = np.linalg.eigvals(A)
-    pencil_a = np.block([[A, B], [C, D]])
-    pencil_b = np.zeros((n + 1, n + 1))
-    pencil_b[:n, :n] = np.eye(n)
-    ab = sla.eigvals(pencil_a, pencil_b, homogeneous_eigvals=True)
-    alpha, beta = ab[0], ab[1]
     scale = max(np.abs(poles).max(), 1.0)
-    finite = np.abs(beta) * scale * 1e8 > np.abs(alpha)
-    zeros = alpha[finite] / beta[finite]
+    d = D[0, 0]
+    if d != 0.0 and abs(d) > 1e-12 * np.abs(C).max() * np.abs(B).max() / scale:
+        # biproper: the zeros are the eigenvalues of A − B D⁻¹ C (accurate; the QZ
+        # pencil below loses ~1e-4 on the far real zeros of the gripper path)
+        zeros = np.linalg.eigvals(A - B @ C / d)
+    else:
+        # strictly proper: finite generalised eigenvalues of the Rosenbrock pencil,
+        # after balancing the states so that the QZ algorithm sees comparable entries
+        _, (t, _perm) = sla.matrix_balance(A, permute=False, separate=True)
+        if not np.all(np.isfinite(t) & (t > 0)):
+            t = np.ones(n)
+        Ab = A * (1 / t)[:, None] * t[None, :]
+        Bb = B / t[:, None]
+        Cb = C * t[None, :]
+        Bb = Bb / max(np.abs(Bb).max(), 1e-300)
+        Cb = Cb / max(np.abs(Cb).max(), 1e-300)
+        pencil_a = np.block([[Ab, Bb], [Cb, np.zeros((1, 1))]])
+        pencil_b = np.zeros((n + 1, n + 1))
+        pencil_b[:n, :n] = np.eye(n)
+        ab = sla.eigvals(pencil_a, pencil_b, homogeneous_eigvals=True)
+        alpha, beta = ab[0], ab[1]
+        finite = np.abs(beta) * scale * 1e8 > np.abs(alpha)
+        zeros = alpha[finite] / beta[finite]
     rel_degree = poles.size - zeros.size
     if rel_degree < 0:
         raise ModelError("model has more zeros than poles")

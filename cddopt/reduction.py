@@ -174,8 +174,14 @@ def craig_bampton(
     M_ii = M[np.ix_(i, i)]
     K_ib = K[np.ix_(i, b)]
 
-    # constraint mode and fixed-interface modes
+    # Constraint mode.  K r = 0 for the rigid vector r, so −K_ii⁻¹ K_ib = r_i exactly;
+    # the solve (condition number ~1e12 here) only confirms it, and r_i is used as is.
     psi_c = -sla.solve(K_ii, K_ib, assume_a="pos")
+    r_i = np.asarray(fe.rigid_mode)[i][:, None]
+    if np.abs(psi_c - r_i).max() > 1e-6:
+        raise ModelError("constraint mode is not the rigid translation: the structure is "
+                         "not free along X")
+    psi_c = r_i
     lam, Phi_k = sla.eigh(K_ii, M_ii, subset_by_index=[0, n_modes - 1])
     omega_k = np.sqrt(np.maximum(lam, 0.0))
     m = 1 + n_modes
