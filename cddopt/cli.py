@@ -204,5 +204,8 @@ def main() -> None:
     app()
 
 
+# the study commands (run, report, cache) register themselves on `app`
+from cddopt import cli_study  # noqa: E402,F401
+
 if __name__ == "__main__":
     main()

@@ -1,0 +1,155 @@
+"""One design of a study: build its closed-loop simulator and tune (or evaluate) it.
+
+The adapter between the validated study (pydantic) and the pure stages
+(:mod:`cddopt.simulate`, :mod:`cddopt.tuning`).  Roles:
+
+``lti_fixed``   LTI PID by LM on the study's step trajectory at one fixed length;
+``lti_sweep``   LTI PID by LM on the varying-length trajectory;
+``lpv_interp``  the straight-line schedule through the radius's ``lti_fixed`` gains,
+                evaluated (not optimised) on the varying-length trajectory;
+``lpv_opt``     the six LPV gains by LM, started from ``lpv_interp``.
+
+LTI tunings start from :func:`cddopt.tuning.initial_gains` for the rigid moving mass
+(motor + whole beam + gripper) and ``optimiser.start_bandwidth_hz``.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from typing import Any
+
+import numpy as np
+
+from cddopt.chain import BeamLPV
+from cddopt.controllers import ControllerOptions
+from cddopt.model import FrameCarriage
+from cddopt.simulate import make_simulator
+from cddopt.study.schema import (
+    ConstantLength,
+    PulsesReference,
+    StepReference,
+    Study,
+    SweepLength,
+    TableLength,
+    Trajectory,
+)
+from cddopt.study.serialize import tuning_to_payload
+from cddopt.trajectories import (
+    PiecewiseLinear,
+    constant_length,
+    pulse_train,
+    step_reference,
+    table_length,
+    table_reference,
+    varying_length,
+)
+from cddopt.tuning import (
+    Parametrisation,
+    TuningResult,
+    initial_gains,
+    interpolate_lpv_gains,
+    lpv_parametrisation,
+    lti_parametrisation,
+    tune_pid,
+)
+
+__all__ = ["MAX_STORED_SAMPLES", "build_simulator", "reference_of", "length_of", "tune_job"]
+
+#: Time responses stored per design are decimated to at most this many samples.
+MAX_STORED_SAMPLES = 4001
+
+
+def reference_of(tr: Trajectory) -> PiecewiseLinear:
+    ref = tr.reference
+    if isinstance(ref, StepReference):
+        return step_reference(ref.amplitude, ref.delay)
+    if isinstance(ref, PulsesReference):
+        return pulse_train(ref.amplitude, ref.period, ref.duty, ref.count, ref.delay)
+    return table_reference(ref.times, ref.values)
+
+
+def length_of(tr: Trajectory, study: Study, fixed_length: float | None
+              ) -> PiecewiseLinear | float:
+    if fixed_length is not None:
+        return constant_length(fixed_length)
+    g = study.model.grid
+    ln = tr.length
+    if isinstance(ln, SweepLength) or ln is None:
+        return varying_length(tr.duration, (g.min_length, g.max_length))
+    if isinstance(ln, ConstantLength):
+        return constant_length(ln.length)
+    assert isinstance(ln, TableLength)
+    return table_length(ln.times, ln.values)
+
+
+def controller_options(study: Study, kind: str) -> ControllerOptions:
+    c = study.controller
+    return ControllerOptions(kind=kind, derivative_omega=2 * math.pi * c.derivative_freq_hz,
+                             sample_period=c.sample_period, force_limit=c.force_limit)
+
+
+def build_simulator(study: Study, lpv: BeamLPV, kind: str, trajectory: str,
+                    fixed_length: float | None):
+    tr = study.trajectories[trajectory]
+    kwargs: dict[str, Any] = {}
+    if study.solver.step is not None:
+        kwargs["max_step"] = study.solver.step
+    return make_simulator(study.solver.method, lpv,
+                          FrameCarriage(**study.plant.frame.model_dump()), reference_of(tr),
+                          length_of(tr, study, fixed_length), controller_options(study, kind),
+                          tr.duration, **kwargs)
+
+
+def _tv(res) -> tuple[float, float]:
+    m = res.metrics()
+    return m.tv1, m.tv2
+
+
+def _response(res) -> dict[str, Any]:
+    step = max(1, int(math.ceil(res.t.size / MAX_STORED_SAMPLES)))
+    out = {k: np.ascontiguousarray(getattr(res, k)[::step]) for k in
+           ("t", "r", "l", "x_m", "x_c", "x_g", "encoder", "F_m")}
+    out["stable"] = bool(res.stable)
+    out["reason"] = str(res.reason)
+    return out
+
+
+def _evaluate(sim, gains: np.ndarray, kind: str, message: str) -> tuple[TuningResult, Any]:
+    t0 = time.perf_counter()
+    res = sim.run(gains)
+    tv1, tv2 = _tv(res) if res.stable else (math.inf, math.inf)
+    e = res.r - res.x_g
+    cost = 0.5 * float(e @ e)
+    tr = TuningResult(controller=kind, gains=np.asarray(gains, float), initial_gains=np.asarray(
+        gains, float), success=bool(res.stable), status=1 if res.stable else -1,
+        message=message if res.stable else f"unstable: {res.reason}", n_iterations=0,
+        n_evaluations=1, cost=cost, initial_cost=cost, stable=bool(res.stable), tv1=tv1,
+        tv2=tv2, wall_s=time.perf_counter() - t0)
+    return tr, res
+
+
+def tune_job(study: Study, job, lpv: BeamLPV, start_gains: tuple[np.ndarray, ...],
+             start_lengths: tuple[float, ...], moving_mass: float) -> dict[str, Any]:
+    """Tune or evaluate one design; the payload of the ``tuning`` cache stage."""
+    sim = build_simulator(study, lpv, job.controller, job.trajectory_name, job.fixed_length)
+    opt = study.optimiser
+    if job.role == "lpv_interp":
+        gains = interpolate_lpv_gains(start_lengths, start_gains)
+        result, final = _evaluate(sim, gains, "lpv",
+                                  "interpolated schedule (straight-line fit through the "
+                                  "fixed-length LTI gains), not optimised")
+    else:
+        if job.role == "lpv_opt":
+            param: Parametrisation = lpv_parametrisation(lpv.length_range)
+            x0 = np.asarray(start_gains[0], float)
+        else:
+            param = lti_parametrisation()
+            x0 = initial_gains(moving_mass, opt.start_bandwidth_hz)
+        result = tune_pid(sim.run, x0, param, _tv, max_evaluations=opt.max_evaluations,
+                          ftol=opt.ftol, xtol=opt.xtol, fd_step=opt.fd_step)
+        final = sim.run(result.gains)
+    payload = {"result": tuning_to_payload(result), "response": _response(final)}
+    if final.stable:
+        payload["metrics"] = {k: float(v) for k, v in final.metrics().as_dict().items()}
+    return payload

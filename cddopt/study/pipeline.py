@@ -1,0 +1,381 @@
+"""The study pipeline: cached stages FE → CB → fit → tuning, fanned out over workers.
+
+Stages and their cache keys (``stage_key(stage, version, inputs)``)
+-------------------------------------------------------------------
+======== ======================================================================
+fe       per radius: beam parameters except ζ, radius, mesh, theory, and the grid
+         lengths plus their midpoints (the off-grid check lengths)
+cb       per radius: the ``fe`` key, n_modes, ζ
+fit      per radius: the ``cb`` key, basis, degree
+tuning   per design: the ``fit`` key, frame/carriage, trajectory, controller
+         options, solver, optimiser options, controller kind, fixed length, and
+         (LPV) the keys of the LTI tunings it starts from
+======== ======================================================================
+
+A key holds exactly what its stage depends on, plus its upstream key, so a change
+recomputes only what lies downstream of it: a controller option changes only
+tuning keys; a new radius adds keys for that radius only.
+
+Jobs
+----
+1. model jobs, one per radius: FE → CB → fit (each cached on its own);
+2. LTI jobs: per (radius, Table-I length) on the step, and per radius on the
+   varying-length trajectory;
+3. LPV jobs, per radius: the interpolated schedule (straight-line fit through that
+   radius's fixed-length LTI gains) evaluated on the varying-length trajectory, and
+   the optimised schedule (LM on six gains, started from the interpolated one).
+
+Each phase fans out over :func:`cddopt.study.runner.run_jobs`; workers read and write
+the cache themselves (atomic per entry), results are collected in the parent.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from cddopt.chain import BeamLPV, build_lpv
+from cddopt.fem import assemble_beam
+from cddopt.lpv import Basis, fit_quality
+from cddopt.model import BeamParameters, FrameCarriage
+from cddopt.reduction import craig_bampton
+from cddopt.study.cache import StageCache, stage_key
+from cddopt.study.runner import JobOutcome, run_jobs
+from cddopt.study.schema import Study, Trajectory
+from cddopt.study.serialize import (
+    cb_from_payload,
+    cb_to_payload,
+    fe_from_payload,
+    fe_to_payload,
+    lpv_from_payload,
+    lpv_to_payload,
+    tuning_from_payload,
+    tuning_to_payload,
+)
+from cddopt.tuning import TuningResult
+
+__all__ = ["STAGE_VERSIONS", "Plan", "TuningJob", "plan_study", "run_study"]
+
+#: Bump a stage's version when its computation changes; its entries then miss.
+STAGE_VERSIONS: dict[str, int] = {"fe": 1, "cb": 1, "fit": 1, "tuning": 1}
+
+
+# --------------------------------------------------------------------------- inputs
+def beam_params(study: Study) -> BeamParameters:
+    return BeamParameters(**study.plant.beam.model_dump())
+
+
+def frame_params(study: Study) -> FrameCarriage:
+    return FrameCarriage(**study.plant.frame.model_dump())
+
+
+def grid_lengths(study: Study) -> tuple[np.ndarray, np.ndarray]:
+    g = study.model.grid
+    grid = np.linspace(g.min_length, g.max_length, g.n_lengths)
+    return grid, 0.5 * (grid[1:] + grid[:-1])
+
+
+def _fe_inputs(study: Study, radius: float) -> dict[str, Any]:
+    beam = study.plant.beam.model_dump()
+    beam.pop("damping_ratio")
+    grid, mids = grid_lengths(study)
+    return {"beam": beam, "radius": radius, "fem": study.model.fem.model_dump(),
+            "grid": grid, "offgrid": mids}
+
+
+def _cb_inputs(study: Study, fe_key: str) -> dict[str, Any]:
+    return {"fe": fe_key, "n_modes": study.model.reduction.n_modes,
+            "damping_ratio": study.plant.beam.damping_ratio}
+
+
+def _fit_inputs(study: Study, cb_key: str) -> dict[str, Any]:
+    return {"cb": cb_key, **study.model.fit.model_dump()}
+
+
+# --------------------------------------------------------------------------- model stages
+def _fe_compute(study: Study, radius: float) -> dict[str, Any]:
+    params = beam_params(study)
+    fem = study.model.fem
+    grid, mids = grid_lengths(study)
+    return {
+        "grid": [fe_to_payload(assemble_beam(radius, l, params, fem.n_elements, fem.theory))
+                 for l in grid],
+        "offgrid": [fe_to_payload(assemble_beam(radius, l, params, fem.n_elements, fem.theory))
+                    for l in mids],
+    }
+
+
+def _cb_compute(study: Study, fe_payload: dict[str, Any]) -> dict[str, Any]:
+    n, zeta = study.model.reduction.n_modes, study.plant.beam.damping_ratio
+    return {part: [cb_to_payload(craig_bampton(fe_from_payload(p), n, zeta))
+                   for p in fe_payload[part]] for part in ("grid", "offgrid")}
+
+
+def _fit_compute(study: Study, cb_payload: dict[str, Any]) -> dict[str, Any]:
+    basis = Basis.parse(study.model.fit.basis, study.model.fit.degree)
+    grid = [cb_from_payload(p) for p in cb_payload["grid"]]
+    off = [cb_from_payload(p) for p in cb_payload["offgrid"]]
+    lpv = build_lpv(grid, basis)
+    quality = {}
+    for name in ("ag", "am"):
+        m = getattr(lpv, name)
+        qg, qo = fit_quality(m, grid), fit_quality(m, off)
+        quality[name] = {"grid_freq_rel_err": qg.freq_rel_err,
+                         "offgrid_freq_rel_err": qo.freq_rel_err,
+                         "grid_frf_rel_err": qg.frf_rel_err, "offgrid_frf_rel_err": qo.frf_rel_err,
+                         "grid_frf_db_err": qg.frf_db_err, "offgrid_frf_db_err": qo.frf_db_err}
+    return {"lpv": lpv_to_payload(lpv), "quality": quality,
+            "reduced_hz": np.array([m.freq_hz for m in grid]),
+            "fixed_interface_hz": np.array([m.fixed_interface_hz for m in grid])}
+
+
+@dataclass(frozen=True)
+class ModelJob:
+    study: Study
+    radius: float
+    cache_root: str
+
+
+def model_job(job: ModelJob) -> dict[str, Any]:
+    """FE → CB → fit for one radius, each stage cached; returns keys, hits and the fit."""
+    cache = StageCache(Path(job.cache_root))
+    s, r = job.study, job.radius
+    fe_in = _fe_inputs(s, r)
+    fe_key = stage_key("fe", STAGE_VERSIONS["fe"], fe_in)
+    hits = {}
+    fe_payload: dict[str, Any] | None = None
+
+    def fe_payload_once() -> dict[str, Any]:
+        nonlocal fe_payload
+        if fe_payload is None:
+            fe_payload, hits["fe"] = cache.get_or_compute(
+                "fe", STAGE_VERSIONS["fe"], fe_in, lambda: _fe_compute(s, r))
+        return fe_payload
+
+    cb_in = _cb_inputs(s, fe_key)
+    cb_key = stage_key("cb", STAGE_VERSIONS["cb"], cb_in)
+    fit_in = _fit_inputs(s, cb_key)
+    fit_key = stage_key("fit", STAGE_VERSIONS["fit"], fit_in)
+    cb_payload: dict[str, Any] | None = None
+
+    def cb_payload_once() -> dict[str, Any]:
+        nonlocal cb_payload
+        if cb_payload is None:
+            cb_payload, hits["cb"] = cache.get_or_compute(
+                "cb", STAGE_VERSIONS["cb"], cb_in, lambda: _cb_compute(s, fe_payload_once()))
+        return cb_payload
+
+    fit, hits["fit"] = cache.get_or_compute(
+        "fit", STAGE_VERSIONS["fit"], fit_in, lambda: _fit_compute(s, cb_payload_once()))
+    return {"radius": r, "keys": {"fe": fe_key, "cb": cb_key, "fit": fit_key}, "hits": hits,
+            "fit": fit, "quarantined": [dataclasses.asdict(q) for q in cache.quarantined]}
+
+
+# --------------------------------------------------------------------------- tuning jobs
+@dataclass(frozen=True)
+class TuningJob:
+    """One design to tune (or, for ``role == "lpv_interp"``, to evaluate)."""
+
+    job_id: str
+    role: str  # "lti_fixed" | "lti_sweep" | "lpv_interp" | "lpv_opt"
+    radius: float
+    controller: str  # "lti" | "lpv"
+    trajectory_name: str
+    fixed_length: float | None
+    depends: tuple[str, ...] = ()
+    key: str = ""
+    inputs: dict = field(default_factory=dict, compare=False, hash=False)
+
+
+@dataclass
+class Plan:
+    """Every job of a study with its cache keys (no computation)."""
+
+    study: Study
+    model_keys: dict[float, dict[str, str]]
+    jobs: list[TuningJob]
+
+    def job(self, job_id: str) -> TuningJob:
+        return next(j for j in self.jobs if j.job_id == job_id)
+
+
+def _fmt(x: float) -> str:
+    return f"{x:.4g}"
+
+
+def _tuning_inputs(study: Study, fit_key: str, role: str, controller: str, traj_name: str,
+                   fixed_length: float | None, depends_keys: tuple[str, ...]) -> dict[str, Any]:
+    return {
+        "fit": fit_key, "frame": study.plant.frame.model_dump(),
+        "trajectory": study.trajectories[traj_name].model_dump(), "role": role,
+        "controller_kind": controller, "controller": study.controller.model_dump(),
+        "solver": study.solver.model_dump(), "optimiser": study.optimiser.model_dump(),
+        "fixed_length": fixed_length, "start_from": list(depends_keys),
+    }
+
+
+def plan_study(study: Study) -> Plan:
+    """All jobs and keys of a study, in a deterministic order."""
+    model_keys = {}
+    for r in study.radii:
+        fe_key = stage_key("fe", STAGE_VERSIONS["fe"], _fe_inputs(study, r))
+        cb_key = stage_key("cb", STAGE_VERSIONS["cb"], _cb_inputs(study, fe_key))
+        fit_key = stage_key("fit", STAGE_VERSIONS["fit"], _fit_inputs(study, cb_key))
+        model_keys[r] = {"fe": fe_key, "cb": cb_key, "fit": fit_key}
+    st = study.studies
+    nominal = study.nominal_radius
+    lpv_radii = sorted({*([nominal] if st.table3.enabled else []),
+                        *(study.radii if st.table4.enabled else [])})
+    fixed_radii = sorted({*([nominal] if st.table1.enabled else []), *lpv_radii})
+    sweep_radii = sorted({*(study.radii if st.table2.enabled else []),
+                          *([nominal] if st.table3.enabled else [])})
+    jobs: list[TuningJob] = []
+
+    def add(role, r, controller, traj, length=None, depends=()):
+        job_id = f"r{_fmt(r)}/{role}" + (f"/l{_fmt(length)}" if length is not None else "")
+        dep_keys = tuple(next(j.key for j in jobs if j.job_id == d) for d in depends)
+        inputs = _tuning_inputs(study, model_keys[r]["fit"], role, controller, traj, length,
+                                dep_keys)
+        key = stage_key("tuning", STAGE_VERSIONS["tuning"], inputs)
+        jobs.append(TuningJob(job_id, role, r, controller, traj, length, tuple(depends), key,
+                              inputs))
+        return job_id
+
+    t1 = st.table1
+    fixed_ids: dict[float, list[str]] = {}
+    for r in fixed_radii:
+        fixed_ids[r] = [add("lti_fixed", r, "lti", t1.trajectory, float(l)) for l in t1.lengths]
+    for r in sweep_radii:
+        add("lti_sweep", r, "lti", (st.table2 if st.table2.enabled else st.table3).trajectory)
+    lpv_traj = (st.table4 if st.table4.enabled else st.table3).trajectory
+    for r in lpv_radii:
+        interp = add("lpv_interp", r, "lpv", lpv_traj, None, tuple(fixed_ids[r]))
+        add("lpv_opt", r, "lpv", lpv_traj, None, (interp,))
+    return Plan(study, model_keys, jobs)
+
+
+# --------------------------------------------------------------------------- running
+@dataclass(frozen=True)
+class TuningTask:
+    """What a worker needs: the job, the study, the fitted LPV, and upstream gains."""
+
+    job: TuningJob
+    study: Study
+    lpv_payload: dict[str, Any]
+    start_gains: tuple[np.ndarray, ...]
+    start_lengths: tuple[float, ...]
+    cache_root: str
+
+
+def _moving_mass(study: Study, radius: float) -> float:
+    b = study.plant.beam
+    return b.motor_mass + b.density * math.pi * radius**2 * b.total_length + b.gripper_mass
+
+
+def tuning_task(task: TuningTask) -> dict[str, Any]:
+    """Run one tuning job through the cache; returns the payload and whether it was a hit."""
+    from cddopt.study import design  # the sim adapter (heavy imports in the worker only)
+
+    cache = StageCache(Path(task.cache_root))
+    job = task.job
+
+    def compute() -> dict[str, Any]:
+        lpv = lpv_from_payload(task.lpv_payload)
+        return design.tune_job(task.study, job, lpv, task.start_gains, task.start_lengths,
+                               _moving_mass(task.study, job.radius))
+
+    payload, hit = cache.get_or_compute("tuning", STAGE_VERSIONS["tuning"], job.inputs, compute)
+    return {"job_id": job.job_id, "hit": hit, "payload": payload,
+            "quarantined": [dataclasses.asdict(q) for q in cache.quarantined]}
+
+
+@dataclass
+class StudyRun:
+    """Everything a run produced (collected in the parent)."""
+
+    plan: Plan
+    models: dict[float, dict[str, Any]]
+    results: dict[str, dict[str, Any]]
+    failures: dict[str, str]
+    hits: dict[str, int]
+    misses: dict[str, int]
+    quarantined: list[dict[str, Any]]
+
+    def tuning(self, job_id: str) -> TuningResult | None:
+        r = self.results.get(job_id)
+        return tuning_from_payload(r["result"]) if r else None
+
+
+def run_study(study: Study, cache_root: Path, n_jobs: int = 1, backend: str = "loky",
+              progress: bool | None = None,
+              on_phase: Callable[[str], None] | None = None) -> StudyRun:
+    """Run every job of the study (module notes); failures become rows, not exceptions."""
+    plan = plan_study(study)
+    hits: dict[str, int] = {}
+    misses: dict[str, int] = {}
+    quarantined: list[dict[str, Any]] = []
+    failures: dict[str, str] = {}
+
+    def count(stage: str, hit: bool) -> None:
+        (hits if hit else misses)[stage] = (hits if hit else misses).get(stage, 0) + 1
+
+    if on_phase:
+        on_phase("model stages (FE → CB → fit)")
+    outs = run_jobs(model_job, [ModelJob(study, r, str(cache_root)) for r in study.radii],
+                    n_jobs=min(n_jobs, len(study.radii)), backend=backend, progress=progress,
+                    description="models")
+    models: dict[float, dict[str, Any]] = {}
+    for r, o in zip(study.radii, outs, strict=True):
+        if not o.ok:
+            failures[f"r{_fmt(r)}/model"] = o.error or "failed"
+            continue
+        models[r] = o.value
+        for stage, h in o.value["hits"].items():
+            count(stage, h)
+        quarantined += o.value["quarantined"]
+
+    results: dict[str, dict[str, Any]] = {}
+    phases = [("LTI tunings", {"lti_fixed", "lti_sweep"}), ("LPV schedules", {"lpv_interp"}),
+              ("LPV tunings", {"lpv_opt"})]
+    for label, roles in phases:
+        tasks = []
+        for job in plan.jobs:
+            if job.role not in roles:
+                continue
+            if job.radius not in models:
+                failures[job.job_id] = "model stages failed for this radius"
+                continue
+            missing = [d for d in job.depends if d not in results]
+            if missing:
+                failures[job.job_id] = f"depends on failed job(s) {', '.join(missing)}"
+                continue
+            starts = tuple(np.asarray(results[d]["result"]["gains"]) for d in job.depends)
+            lengths = tuple(float(plan.job(d).fixed_length or 0.0) for d in job.depends)
+            tasks.append(TuningTask(job, study, models[job.radius]["fit"]["lpv"], starts,
+                                    lengths, str(cache_root)))
+        if not tasks:
+            continue
+        if on_phase:
+            on_phase(f"{label}: {len(tasks)} job(s)")
+        outs: list[JobOutcome] = run_jobs(tuning_task, tasks, n_jobs=n_jobs, backend=backend,
+                                          progress=progress, description=label)
+        for task, o in zip(tasks, outs, strict=True):
+            if not o.ok:
+                failures[task.job.job_id] = o.error or "failed"
+                continue
+            count("tuning", o.value["hit"])
+            quarantined += o.value["quarantined"]
+            results[task.job.job_id] = o.value["payload"]
+            res = o.value["payload"]["result"]
+            if not res["success"]:
+                failures[task.job.job_id] = res["message"]
+    return StudyRun(plan, models, results, failures, hits, misses, quarantined)
+
+
+__all__ += ["StudyRun", "model_job", "tuning_task", "tuning_to_payload"]

@@ -1,0 +1,343 @@
+"""The study file: a pydantic model of every setting, SI units, with ranges.
+
+Every field has a type, a unit and an allowed range in its description; unknown keys
+are rejected (``extra="forbid"``).  Defaults are SPEC §1 and the paper's studies, so
+``name: x`` alone is a valid study (the paper's).  Loaded by
+:func:`load_study`, which reports problems as ``file:line:col: field: message``.
+"""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+from typing import Annotated, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+
+from cddopt.model import CATALOGUE_RADII_M, NOMINAL_RADIUS_M
+
+__all__ = ["Study", "load_study", "SAFE_NAME"]
+
+#: Names that end up in file paths: letters, digits, ``-``, ``_``, ``.`` (not leading).
+SAFE_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")
+
+PosFloat = Annotated[float, Field(gt=0, allow_inf_nan=False)]
+NonNegFloat = Annotated[float, Field(ge=0, allow_inf_nan=False)]
+
+
+class _Model(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class BeamSection(_Model):
+    """Beam, motor, clamp and gripper (SPEC §1)."""
+
+    youngs_modulus: PosFloat = Field(2.12e11, description="E, N/m², > 0")
+    density: PosFloat = Field(7800.0, description="ρ, kg/m³, > 0")
+    poisson_ratio: float = Field(0.3, gt=-1.0, lt=0.5, description="ν, –, in (−1, 0.5)")
+    damping_ratio: float = Field(0.01, ge=0.0, lt=1.0,
+                                 description="modal damping ratio ζ of the flexible modes, "
+                                 "in [0, 1)")
+    total_length: PosFloat = Field(0.53, description="L, total beam length, m, > 0")
+    motor_mass: PosFloat = Field(25.0, description="M, X-motor mass, kg, > 0")
+    clamp_stiffness: PosFloat = Field(2.5e11, description="K, motor–clamp stiffness, N/m, > 0")
+    gripper_mass: NonNegFloat = Field(1.2, description="m_g, gripper point mass, kg, ≥ 0")
+
+
+class FrameSection(_Model):
+    """Frame/carriage subsystem (SPEC §1): ground–frame–carriage spring-dampers."""
+
+    frame_mass: PosFloat = Field(169.0, description="frame + Y motors, kg, > 0")
+    frame_stiffness: PosFloat = Field(2.6e7, description="frame to ground, N/m, > 0")
+    frame_damping: NonNegFloat = Field(2500.0, description="frame to ground, N s/m, ≥ 0")
+    carriage_mass: PosFloat = Field(13.9, description="carriage, kg, > 0")
+    carriage_stiffness: PosFloat = Field(9.2e6, description="carriage to frame, N/m, > 0")
+    carriage_damping: NonNegFloat = Field(1000.0, description="carriage to frame, N s/m, ≥ 0")
+
+
+class PlantSection(_Model):
+    beam: BeamSection = Field(default_factory=BeamSection)
+    frame: FrameSection = Field(default_factory=FrameSection)
+
+
+class FemSection(_Model):
+    n_elements: int = Field(100, ge=1, le=2000, description="beam elements, 1…2000")
+    theory: Literal["euler-bernoulli", "timoshenko"] = Field(
+        "euler-bernoulli", description="beam element theory")
+
+
+class ReductionSection(_Model):
+    n_modes: int = Field(2, ge=1, description="fixed-interface modes kept by Craig–Bampton, "
+                         "≥ 1 and < the interior DOFs (2·n_elements + 1)")
+
+
+class GridSection(_Model):
+    n_lengths: int = Field(20, ge=2, le=400, description="grid lengths for the fit, 2…400")
+    min_length: PosFloat = Field(0.33, description="shortest free length of the grid, m, > 0")
+    max_length: PosFloat = Field(0.53, description="longest free length of the grid, m, "
+                                 "≤ total_length")
+
+
+class FitSection(_Model):
+    basis: str = Field("l", description="fit basis f(l): 'l' (paper) or 'power:K' for l^K")
+    degree: int = Field(1, ge=1, le=10, description="polynomial degree in f(l), 1…10, "
+                        "< n_lengths")
+
+    @field_validator("basis")
+    @classmethod
+    def _basis(cls, v: str) -> str:
+        if v == "l":
+            return v
+        m = re.fullmatch(r"power:([-+]?\d+(\.\d*)?([eE][-+]?\d+)?)", v)
+        if not m or float(m.group(1)) == 0:
+            raise ValueError("must be 'l' or 'power:K' with K a non-zero number, "
+                             f"e.g. 'power:-1.5'; got {v!r}")
+        return v
+
+
+class ModelSection(_Model):
+    fem: FemSection = Field(default_factory=FemSection)
+    reduction: ReductionSection = Field(default_factory=ReductionSection)
+    grid: GridSection = Field(default_factory=GridSection)
+    fit: FitSection = Field(default_factory=FitSection)
+
+
+class StepReference(_Model):
+    kind: Literal["step"]
+    amplitude: float = Field(1.0, allow_inf_nan=False, description="step height, m, ≠ 0")
+    delay: NonNegFloat = Field(0.0, description="time of the step, s, ≥ 0")
+
+
+class PulsesReference(_Model):
+    kind: Literal["pulses"]
+    amplitude: float = Field(1.0, allow_inf_nan=False, description="pulse height, m, ≠ 0")
+    period: PosFloat = Field(0.4, description="pulse period, s, > 0")
+    duty: float = Field(0.5, gt=0.0, lt=1.0, description="high fraction of a period, (0, 1)")
+    count: int = Field(5, ge=1, le=10000, description="number of pulses, 1…10000")
+    delay: NonNegFloat = Field(0.0, description="first rising edge, s, ≥ 0")
+
+
+class TableReference(_Model):
+    kind: Literal["table"]
+    times: list[NonNegFloat] = Field(description="knot times, s, ≥ 0, non-decreasing "
+                                     "(repeat a time for a jump)")
+    values: list[Annotated[float, Field(allow_inf_nan=False)]] = Field(
+        description="reference at the knots, m")
+
+    @model_validator(mode="after")
+    def _table(self) -> TableReference:
+        if len(self.times) != len(self.values) or len(self.times) < 1:
+            raise ValueError("times and values must have the same, non-zero length")
+        if any(b < a for a, b in zip(self.times, self.times[1:], strict=False)):
+            raise ValueError("times must be non-decreasing")
+        return self
+
+
+Reference = Annotated[StepReference | PulsesReference | TableReference,
+                      Field(discriminator="kind")]
+
+
+class ConstantLength(_Model):
+    kind: Literal["constant"]
+    length: PosFloat = Field(description="free length, m, inside the fitted grid range")
+
+
+class SweepLength(_Model):
+    kind: Literal["sweep"]
+    """l goes max → min → max of the grid range over the trajectory (paper Fig. 11)."""
+
+
+class TableLength(_Model):
+    kind: Literal["table"]
+    times: list[NonNegFloat] = Field(description="knot times, s, strictly increasing")
+    values: list[PosFloat] = Field(description="free length at the knots, m, inside the "
+                                   "fitted grid range")
+
+    @model_validator(mode="after")
+    def _table(self) -> TableLength:
+        if len(self.times) != len(self.values) or len(self.times) < 1:
+            raise ValueError("times and values must have the same, non-zero length")
+        if any(b <= a for a, b in zip(self.times, self.times[1:], strict=False)):
+            raise ValueError("times must be strictly increasing (the length cannot jump)")
+        return self
+
+
+LengthTrajectory = Annotated[ConstantLength | SweepLength | TableLength,
+                             Field(discriminator="kind")]
+
+
+class Trajectory(_Model):
+    reference: Reference
+    length: LengthTrajectory | None = Field(
+        None, description="length trajectory; omit for the fixed lengths of a study")
+    duration: PosFloat = Field(description="simulated time, s, > 0")
+
+
+def _default_trajectories() -> dict[str, Trajectory]:
+    return {
+        "step": Trajectory(reference=StepReference(kind="step"), duration=0.5),
+        "pulses": Trajectory(reference=PulsesReference(kind="pulses"),
+                             length=SweepLength(kind="sweep"), duration=2.0),
+    }
+
+
+class ControllerSection(_Model):
+    derivative_freq_hz: PosFloat = Field(1000.0, description="derivative filter corner "
+                                         "ω_d/2π, Hz, > 0")
+    sample_period: PosFloat | None = Field(None, description="controller sample period T_s, "
+                                           "s, > 0; null = continuous time")
+    force_limit: PosFloat | None = Field(None, description="motor force saturation, N, > 0; "
+                                         "null = none")
+
+
+class Table1(_Model):
+    """LTI PID optimised on a step at fixed lengths, nominal radius (and, for the LPV
+    starts, every radius of Table IV)."""
+
+    enabled: bool = True
+    lengths: list[PosFloat] = Field([0.33, 0.43, 0.53], min_length=2,
+                                    description="fixed free lengths, m, ≥ 2 distinct, inside "
+                                    "the grid range")
+    trajectory: str = Field("step", description="name of a trajectory in `trajectories`")
+
+
+class SweepStudy(_Model):
+    enabled: bool = True
+    trajectory: str = Field("pulses", description="name of a trajectory in `trajectories`")
+
+
+class StudiesSection(_Model):
+    table1: Table1 = Field(default_factory=Table1)
+    table2: SweepStudy = Field(default_factory=SweepStudy,
+                               description="LTI PID on the varying-length trajectory, per radius")
+    table3: SweepStudy = Field(default_factory=SweepStudy,
+                               description="nominal radius: LTI vs interpolated LPV vs "
+                               "optimised LPV")
+    table4: SweepStudy = Field(default_factory=SweepStudy,
+                               description="optimised LPV PID per radius")
+
+
+class SolverSection(_Model):
+    method: Literal["fast", "reference", "cosim"] = Field(
+        "fast", description="closed-loop solver used inside the optimisation")
+    step: PosFloat | None = Field(None, description="fixed integration step, s; null = the "
+                                  "solver's documented default")
+
+
+class OptimiserSection(_Model):
+    max_evaluations: int = Field(400, ge=10, le=100000, description="simulations per tuning, "
+                                 "10…100000")
+    ftol: float = Field(1e-8, gt=0, lt=1, description="relative cost tolerance, (0, 1)")
+    xtol: float = Field(1e-8, gt=0, lt=1, description="relative step tolerance, (0, 1)")
+    fd_step: float = Field(1e-6, gt=0, lt=0.1, description="finite-difference step in "
+                           "log-gain, (0, 0.1)")
+    start_bandwidth_hz: PosFloat = Field(15.0, description="crossover of the starting PID, "
+                                         "Hz, > 0")
+
+
+class OutputSection(_Model):
+    directory: str = Field("results/{name}", description="run folder; '{name}' is the study "
+                           "name; relative to the current directory")
+    cache: str = Field(".cddopt-cache", description="stage cache folder, relative to the "
+                       "current directory")
+
+
+class Study(_Model):
+    """A cddopt study (see README, "Study file")."""
+
+    name: str = Field(description="study name: letters, digits, '-', '_', '.'; 1–64 chars")
+    description: str = Field("", max_length=2000)
+    plant: PlantSection = Field(default_factory=PlantSection)
+    radii: list[PosFloat] = Field(list(CATALOGUE_RADII_M), min_length=1, max_length=1000,
+                                  description="beam radii, m, > 0, distinct")
+    nominal_radius: PosFloat = Field(NOMINAL_RADIUS_M, description="radius of Tables I and "
+                                     "III, m; must be one of `radii`")
+    model: ModelSection = Field(default_factory=ModelSection)
+    trajectories: dict[str, Trajectory] = Field(default_factory=_default_trajectories)
+    controller: ControllerSection = Field(default_factory=ControllerSection)
+    studies: StudiesSection = Field(default_factory=StudiesSection)
+    solver: SolverSection = Field(default_factory=SolverSection)
+    optimiser: OptimiserSection = Field(default_factory=OptimiserSection)
+    output: OutputSection = Field(default_factory=OutputSection)
+    jobs: int = Field(1, ge=1, le=256, description="parallel workers, 1…256")
+
+    @field_validator("name")
+    @classmethod
+    def _name(cls, v: str) -> str:
+        if not SAFE_NAME.match(v):
+            raise ValueError("must be 1–64 characters of letters, digits, '-', '_', '.', "
+                             f"not starting with '.', '-' or '_'; got {v!r}")
+        return v
+
+    @field_validator("trajectories")
+    @classmethod
+    def _traj_names(cls, v: dict[str, Trajectory]) -> dict[str, Trajectory]:
+        for k in v:
+            if not SAFE_NAME.match(k):
+                raise ValueError(f"trajectory name {k!r} must use letters, digits, '-', '_', "
+                                 "'.'")
+        return v
+
+    @model_validator(mode="after")
+    def _consistency(self) -> Study:
+        beam = self.plant.beam
+        g = self.model.grid
+        if len(set(self.radii)) != len(self.radii):
+            raise ValueError("radii: values must be distinct")
+        if self.nominal_radius not in self.radii:
+            raise ValueError(f"nominal_radius: {self.nominal_radius} m is not one of radii "
+                             f"{self.radii}")
+        if not g.min_length < g.max_length <= beam.total_length * (1 + 1e-12):
+            raise ValueError(f"model.grid: need 0 < min_length < max_length <= total_length "
+                             f"({beam.total_length} m), got [{g.min_length}, {g.max_length}]")
+        if self.model.fit.degree >= g.n_lengths:
+            raise ValueError(f"model.fit.degree: a degree-{self.model.fit.degree} fit needs "
+                             f"at least {self.model.fit.degree + 1} grid lengths, "
+                             f"model.grid.n_lengths is {g.n_lengths}")
+        n_interior = 2 * self.model.fem.n_elements + 1
+        if self.model.reduction.n_modes >= n_interior:
+            raise ValueError(f"model.reduction.n_modes: must be < the {n_interior} interior "
+                             f"DOFs of {self.model.fem.n_elements} elements, got "
+                             f"{self.model.reduction.n_modes}")
+        lo, hi = g.min_length, g.max_length
+        for name, tr in self.trajectories.items():
+            lengths = []
+            if isinstance(tr.length, ConstantLength):
+                lengths = [tr.length.length]
+            elif isinstance(tr.length, TableLength):
+                lengths = tr.length.values
+            for v in lengths:
+                if not lo - 1e-12 <= v <= hi + 1e-12:
+                    raise ValueError(f"trajectories.{name}.length: {v} m leaves the fitted "
+                                     f"length range [{lo}, {hi}] m")
+        studies = self.studies
+        for key in ("table1", "table2", "table3", "table4"):
+            st = getattr(studies, key)
+            if st.enabled and st.trajectory not in self.trajectories:
+                raise ValueError(f"studies.{key}.trajectory: {st.trajectory!r} is not a "
+                                 f"trajectory (have {sorted(self.trajectories)})")
+        t1 = studies.table1
+        if len(set(t1.lengths)) < 2:
+            raise ValueError("studies.table1.lengths: need at least 2 distinct lengths")
+        for v in t1.lengths:
+            if not lo - 1e-12 <= v <= hi + 1e-12:
+                raise ValueError(f"studies.table1.lengths: {v} m is outside the fitted length "
+                                 f"range [{lo}, {hi}] m")
+        if (studies.table3.enabled or studies.table4.enabled) and not t1.lengths:
+            raise ValueError("studies.table1.lengths are needed for the LPV starts")
+        ts = self.controller.sample_period
+        for name, tr in self.trajectories.items():
+            if ts is not None and ts >= tr.duration:
+                raise ValueError(f"controller.sample_period: {ts} s is not shorter than "
+                                 f"trajectories.{name}.duration {tr.duration} s")
+        return self
+
+    def output_directory(self) -> Path:
+        return Path(self.output.directory.replace("{name}", self.name))
+
+
+def load_study(path: str | Path) -> Study:
+    """Load and validate a study file (errors name file, line, column and field)."""
+    from cddopt.study.loader import load_model
+
+    return load_model(path, Study)

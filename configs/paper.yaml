@@ -1,0 +1,66 @@
+# The paper's studies (da Silva, Desmet, Van Brussel 2008, Tables I-IV) on the
+# defaults of SPEC §1. Every value is SI; see README "Study file" for every key.
+name: paper
+description: >-
+  X axis of the pick-and-place robot: LTI and LPV PID tuned by Levenberg-Marquardt
+  on the gripper tracking error, for the four catalogue beam radii.
+
+plant:
+  beam:
+    youngs_modulus: 2.12e11     # N/m^2
+    density: 7800.0             # kg/m^3
+    poisson_ratio: 0.3
+    damping_ratio: 0.01         # modal, flexible modes
+    total_length: 0.53          # m
+    motor_mass: 25.0            # kg
+    clamp_stiffness: 2.5e11     # N/m
+    gripper_mass: 1.2           # kg
+  frame:
+    frame_mass: 169.0           # kg (frame + Y motors)
+    frame_stiffness: 2.6e7      # N/m
+    frame_damping: 2500.0       # N s/m
+    carriage_mass: 13.9         # kg
+    carriage_stiffness: 9.2e6   # N/m
+    carriage_damping: 1000.0    # N s/m
+
+radii: [0.010, 0.012, 0.016, 0.020]   # m, catalogue
+nominal_radius: 0.012                 # m
+
+model:
+  fem: {n_elements: 100, theory: euler-bernoulli}
+  reduction: {n_modes: 2}
+  grid: {n_lengths: 20, min_length: 0.33, max_length: 0.53}
+  fit: {basis: l, degree: 1}          # the paper's affine law p(l) = p0 + p1 l
+
+trajectories:
+  step:                               # Table I: unit step at a fixed length
+    reference: {kind: step, amplitude: 1.0, delay: 0.0}
+    duration: 0.5                     # s
+  pulses:                             # Tables II-IV: pulses while l sweeps (Fig. 11)
+    reference: {kind: pulses, amplitude: 1.0, period: 0.4, duty: 0.5, count: 5, delay: 0.0}
+    length: {kind: sweep}             # 0.53 -> 0.33 -> 0.53 m over the run
+    duration: 2.0                     # s
+
+controller:
+  derivative_freq_hz: 1000.0          # derivative filter corner
+  sample_period: null                 # continuous-time PID
+  force_limit: null                   # no saturation
+
+studies:
+  table1: {enabled: true, lengths: [0.33, 0.43, 0.53], trajectory: step}
+  table2: {enabled: true, trajectory: pulses}
+  table3: {enabled: true, trajectory: pulses}
+  table4: {enabled: true, trajectory: pulses}
+
+solver: {method: fast, step: null}
+optimiser:
+  max_evaluations: 400
+  ftol: 1.0e-8
+  xtol: 1.0e-8
+  fd_step: 1.0e-6
+  start_bandwidth_hz: 15.0
+
+output:
+  directory: results/{name}
+  cache: .cddopt-cache
+jobs: 2
