@@ -499,13 +499,19 @@ def _data_loc(data: Any, loc: Sequence[Any]) -> tuple[tuple[Any, ...], bool]:
     return tuple(out), found
 
 
+def _show_key(key: str) -> str:
+    """A key as typed, or its repr when it would be unreadable in a message."""
+    ok = key and key.isprintable() and key.strip() == key and "." not in key
+    return key if ok else repr(key)
+
+
 def _dotted(path: Sequence[Any]) -> str:
     text = ""
     for part in path:
         if isinstance(part, int):
             text += f"[{part}]"
         else:
-            text += ("." if text else "") + str(part)
+            text += ("." if text else "") + _show_key(str(part))
     return text or "(top level)"
 
 
@@ -550,7 +556,7 @@ def format_validation_error(
             pos_path = path
         pos = loaded.locations.position(pos_path) or (0, 0)
         where = loaded.locations.where(pos_path)
-        msg = str(err.get("msg", "invalid value"))
+        msg = " ".join(str(err.get("msg", "invalid value")).split())
         if kind == "extra_forbidden":
             msg = "unknown key"
             if model_cls is not None and path and isinstance(path[-1], str):
