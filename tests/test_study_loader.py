@@ -404,3 +404,14 @@ def test_fuzz_structured_documents_through_validation(value: object) -> None:
             assert line.startswith("fuzz.yaml"), line
             if not line.endswith("problems in the study file:"):
                 assert LOC.match(line), line
+
+
+def test_fifo_and_device_rejected(tmp_path: Path) -> None:
+    import os
+
+    fifo = tmp_path / "study.yaml"
+    os.mkfifo(fifo)  # opening it for reading would block forever
+    with pytest.raises(StudyFileError, match="not a regular file"):
+        load_yaml(fifo)
+    with pytest.raises(StudyFileError, match="not a regular file"):
+        load_yaml("/dev/zero")

@@ -186,3 +186,17 @@ def _alive(pid: int) -> bool:
         except ProcessLookupError:
             return False
         return True
+
+
+def unpicklable_result(x: int) -> object:
+    if x == 2:
+        import threading
+
+        return threading.Lock()  # cannot be pickled back to the parent
+    return x
+
+
+def test_unpicklable_result_is_a_row() -> None:
+    rows = run_jobs(unpicklable_result, range(4), n_jobs=2)
+    assert [r.ok for r in rows] == [True, True, False, True]
+    assert rows[2].error is not None and not rows[2].error.startswith("WorkerDied")

@@ -9,7 +9,7 @@ hostile one could abuse:
   exponential "billion laughs" file is refused while it is being parsed, before
   anything is expanded,
 - ``%YAML`` / ``%TAG`` directives, merge keys ``<<``, several documents,
-- files larger than :data:`MAX_FILE_BYTES`, text that is not UTF-8, nesting
+- files larger than :data:`MAX_FILE_BYTES` (256 KiB), text that is not UTF-8, nesting
   deeper than :data:`MAX_DEPTH`, non-string mapping keys, duplicate keys, and a
   top level that is not a mapping.
 
@@ -38,6 +38,7 @@ from __future__ import annotations
 import difflib
 import io
 import os
+import stat
 import types
 import typing
 from collections.abc import Iterable, Mapping, Sequence
@@ -71,8 +72,10 @@ __all__ = [
     "validate_model",
 ]
 
-#: Largest study file accepted, in bytes (1 MiB).  A real study file is a few kB.
-MAX_FILE_BYTES: int = 1 << 20
+#: Largest study file accepted, in bytes (256 KiB).  A real study file is a few kB;
+#: the pure-Python parser needs about 6 µs per byte of dense YAML (measured: 4 s for
+#: 0.67 MiB of numbers), so the cap bounds the worst case to about 1.5 s.
+MAX_FILE_BYTES: int = 256 * 1024
 
 #: Deepest nesting of mappings/sequences accepted.
 MAX_DEPTH: int = 64
@@ -305,7 +308,7 @@ def load_yaml_text(text: str, source: str = "<string>") -> LoadedYAML:
     """
     if len(text) > MAX_FILE_BYTES:
         raise StudyFileError(
-            f"{source}: file larger than {MAX_FILE_BYTES} bytes; a study file is a few kB"
+            f"{source}: text larger than {MAX_FILE_BYTES // 1024} KiB; a study file is a few kB"
         )
     if "\ufeff" in text[1:]:
         idx = text.index("\ufeff", 1)
@@ -376,6 +379,15 @@ def load_yaml(path: str | os.PathLike[str]) -> LoadedYAML:
     p = Path(path)
     source = str(path)
     try:
+        info = p.stat()
+        if stat.S_ISDIR(info.st_mode):
+            raise IsADirectoryError(source)
+        if not stat.S_ISREG(info.st_mode):
+            raise StudyFileError(f"{source}: not a regular file")
+        if info.st_size > MAX_FILE_BYTES:
+            raise StudyFileError(
+                f"{source}: file larger than {MAX_FILE_BYTES // 1024} KiB; a study file is a few kB"
+            )
         with p.open("rb") as fh:
             raw = fh.read(MAX_FILE_BYTES + 1)
     except IsADirectoryError:
@@ -384,7 +396,7 @@ def load_yaml(path: str | os.PathLike[str]) -> LoadedYAML:
         raise StudyFileError(f"{source}: cannot read: {exc.strerror or exc}") from None
     if len(raw) > MAX_FILE_BYTES:
         raise StudyFileError(
-            f"{source}: file larger than {MAX_FILE_BYTES} bytes (1 MiB); a study file is a few kB"
+            f"{source}: file larger than {MAX_FILE_BYTES // 1024} KiB; a study file is a few kB"
         )
     try:
         text = raw.decode("utf-8-sig")

@@ -296,6 +296,16 @@ def _worker_call_limited(
     return _worker_call(func, index, job, parent_pid)
 
 
+def _pool_error(err: BaseException | None) -> str:
+    """Row message for a job that broke its pool when run alone."""
+    if err is None:
+        return "WorkerDied: no result"
+    name = type(err).__name__
+    if "Terminated" in name or "BrokenProcessPool" in name or "Broken" in name:
+        return f"WorkerDied: {_format_error(err)}"
+    return _format_error(err)  # e.g. a result that cannot be pickled
+
+
 def _supports_inner_threads(backend: str) -> bool:
     from joblib.parallel import BACKENDS
 
@@ -367,10 +377,6 @@ def _run_parallel(
         for i in remaining:
             err = _one_pass(func, jobs, [i], n_jobs, backend, outcomes, bar)
             if outcomes[i] is None:
-                outcomes[i] = JobOutcome(
-                    index=i,
-                    ok=False,
-                    error=f"WorkerDied: {_format_error(err) if err else 'no result'}",
-                )
+                outcomes[i] = JobOutcome(index=i, ok=False, error=_pool_error(err))
                 bar.advance()
         return
