@@ -13,7 +13,7 @@ import numpy as np
 
 from cddopt.errors import ParameterError
 from cddopt.fem import assemble_beam
-from cddopt.lpv import AffineLPV, Basis, FitQuality, fit_affine_lpv, fit_quality
+from cddopt.lpv import AffineLPV, Basis, FitQuality, GainKind, fit_affine_lpv, fit_quality
 from cddopt.model import LENGTH_RANGE_M, BeamParameters, BeamTheory
 from cddopt.reduction import CBModel, craig_bampton
 
@@ -66,10 +66,11 @@ class BeamLPV:
         return self.ag.check_length(length)
 
 
-def build_lpv(models: Sequence[CBModel], basis: Basis | None = None) -> BeamLPV:
+def build_lpv(models: Sequence[CBModel], basis: Basis | None = None,
+              gain_kind: GainKind = "low-frequency") -> BeamLPV:
     """Fit both SISO LPV models on reduced models over a grid."""
-    return BeamLPV(models[0].radius, fit_affine_lpv(models, "ag", basis),
-                   fit_affine_lpv(models, "am", basis))
+    return BeamLPV(models[0].radius, fit_affine_lpv(models, "ag", basis, gain_kind),
+                   fit_affine_lpv(models, "am", basis, gain_kind))
 
 
 def lpv_fit_report(
@@ -81,6 +82,7 @@ def lpv_fit_report(
     n_modes: int = 2,
     theory: BeamTheory = "euler-bernoulli",
     models: Sequence[CBModel] | None = None,
+    gain_kind: GainKind = "low-frequency",
 ) -> tuple[BeamLPV, dict[str, tuple[FitQuality, FitQuality]]]:
     """Fit the LPV models and measure their quality on the grid and at grid midpoints.
 
@@ -92,7 +94,7 @@ def lpv_fit_report(
         radius, grid, params, n_elements, n_modes, theory)
     mids = 0.5 * (grid[1:] + grid[:-1])
     off = reduced_models(radius, mids, params, n_elements, n_modes, theory)
-    lpv = build_lpv(models, basis)
+    lpv = build_lpv(models, basis, gain_kind)
     quality = {name: (fit_quality(m, models), fit_quality(m, off))
                for name, m in (("ag", lpv.ag), ("am", lpv.am))}
     return lpv, quality

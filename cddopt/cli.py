@@ -152,6 +152,9 @@ def lpv(
     degree: Annotated[int, typer.Option(help="Polynomial degree of the fit (>= 1).")] = 1,
     basis: Annotated[str, typer.Option(
         help="Basis f(l): 'l' (paper) or 'power:K' for l^K, e.g. power:-1.5.")] = "l",
+    gain: Annotated[str, typer.Option(
+        help="Fitted gain: low-frequency (rigid-body G(0)) | high-frequency (k).")] = (
+        "low-frequency"),
     n_elements: Annotated[int, typer.Option(help="Beam elements (>= 1).")] = 100,
     n_modes: Annotated[int, typer.Option(help="Fixed-interface modes kept by CB (>= 1).")] = 2,
     as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
@@ -164,7 +167,10 @@ def lpv(
         _fail(f"--grid must be >= degree + 1 = {degree + 1} lengths, got {grid}")
     b = Basis.parse(basis, degree)
     g = length_grid(grid)
-    model, quality = lpv_fit_report(radius, g, b, n_elements=n_elements, n_modes=n_modes)
+    if gain not in ("low-frequency", "high-frequency"):
+        _fail(f"--gain must be low-frequency or high-frequency, got {gain!r}")
+    model, quality = lpv_fit_report(radius, g, b, n_elements=n_elements, n_modes=n_modes,
+                                    gain_kind=gain)  # type: ignore[arg-type]
     models = {}
     for name in ("ag", "am"):
         m = getattr(model, name)
@@ -182,11 +188,12 @@ def lpv(
         }
     if as_json:
         emit_json({"radius": radius, "grid": g, "degree": degree, "basis": b.label,
-                   "models": models})
+                   "gain": gain, "models": models})
         return
     typer.echo(f"radius {radius} m, {grid} lengths over [0.33, 0.53] m, "
-               f"q(l) = sum_j c_j f^j, f = {b.label}, degree {degree}")
-    typer.echo("units: omega rad/s, zeta -, real roots rad/s, gain m/s^2/N; c_0 first")
+               f"q(l) = sum_j c_j f^j, f = {b.label}, degree {degree}, {gain} gain")
+    typer.echo("units: omega rad/s, zeta -, real roots rad/s, gain m/s^2/N (k or G(0)); "
+               "c_0 first")
     for name, m in models.items():
         typer.echo(f"\n{name}/F_m")
         for q, c in m["coefficients"].items():

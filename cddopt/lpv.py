@@ -24,6 +24,15 @@ by construction (modal damping), so fitting it is exact, and a fitted pair can
 never split into two real roots or lose its conjugate symmetry, as an independent
 fit of real and imaginary parts could for small ζ.
 
+Gain.  Two choices (``gain_kind``): ``"low-frequency"`` (default) fits the rigid-body
+gain ``G(0) = k Π(−z)/Π(−p)`` — for an acceleration output ``1/m_total``, the same for
+a_g and a_m and independent of l — and recovers ``k(l) = G(0)(l) Π(−p(l))/Π(−z(l))``
+from the fitted roots; ``"high-frequency"`` fits ``k`` itself.  Fitting ``k`` lets the
+interpolation error of the roots leak into ``G(0)``, so that a_g and a_m no longer
+carry the same rigid-body mass: with the paper's affine law the gripper then settles
+several % away from the motor in closed loop (a modelling artefact, not physics).
+The low-frequency form keeps that invariant exactly, whatever the basis.
+
 Each quantity is fitted by least squares as ``q(l) = Σ_j c_j f(l)^j``, j = 0…degree,
 with the basis ``f(l) = l`` (the paper, degree 1: ``q = q_0 + q_1 l``, eq. 11) or a
 power law ``f(l) = l^k``.  The fit is done in a scaled variable (numpy
@@ -82,6 +91,8 @@ __all__ = [
 
 UnitForm = Literal["complex", "real"]
 BasisName = Literal["l", "power"]
+GainKind = Literal["low-frequency", "high-frequency"]
+GAIN_KINDS: tuple[str, ...] = ("low-frequency", "high-frequency")
 
 
 # --------------------------------------------------------------------------- extraction
@@ -92,6 +103,11 @@ class PoleZeroGain:
     poles: np.ndarray
     zeros: np.ndarray
     gain: float
+
+    @property
+    def low_frequency_gain(self) -> float:
+        """G(0) = k Π(−z) / Π(−p) (requires no pole at s = 0)."""
+        return float((self.gain * np.prod(-self.zeros) / np.prod(-self.poles)).real)
 
     def evaluate(self, s: np.ndarray) -> np.ndarray:
         """G(s) = k Π(s − z) / Π(s − p)."""
@@ -397,6 +413,9 @@ class AffineLPV:
     tracked_poles, tracked_zeros : TrackedRoots
         The tracked grid data the fit was made from.
     tracked_gain : ndarray
+        The fitted gain quantity at the grid lengths (k or G(0), see ``gain_kind``).
+    gain_kind : {"low-frequency", "high-frequency"}
+        What ``gain`` is a law of (module notes).
     """
 
     output: str
@@ -414,6 +433,16 @@ class AffineLPV:
     tracked_zeros: TrackedRoots
     tracked_gain: np.ndarray
     sections: tuple[_Section, ...] = field(repr=False)
+    gain_kind: str = "low-frequency"
+
+    def _k(self, fl, pw, pr, zw, zr) -> np.ndarray:
+        """High-frequency gain k at f(l) from the fitted law and roots."""
+        g = np.asarray(self.gain(fl), dtype=float)
+        if self.gain_kind == "high-frequency":
+            return g
+        prod_p = np.prod(pw**2, axis=-1) * np.prod(-pr, axis=-1)
+        prod_z = np.prod(zw**2, axis=-1) * np.prod(-zr, axis=-1)
+        return g * prod_p / prod_z
 
     @property
     def n_states(self) -> int:
@@ -446,7 +475,8 @@ class AffineLPV:
         w, z, r = self._roots(fl, self.zero_omega, self.zero_zeta, self.zero_real)
         zu = w * (-z + 1j * np.sqrt(np.maximum(1 - z**2, 0.0)))
         zeros = np.concatenate([zu, zu.conj(), r.astype(complex)])
-        return PoleZeroGain(poles, zeros, float(self.gain(fl)))
+        pw, _, pr = self._roots(fl, self.pole_omega, self.pole_zeta, self.pole_real)
+        return PoleZeroGain(poles, zeros, float(self._k(fl, pw, pr, w, r)))
 
     def state_space_batch(
         self, lengths: np.ndarray
@@ -524,7 +554,7 @@ class AffineLPV:
             C[:, 0, s] = Cs
             D = Ds * D
             idx += m
-        g = self.gain(fl)
+        g = self._k(fl, pw, pr, zw, zr)
         return A, B, C * g[:, None, None], D * g
 
     def state_space(self, length: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
@@ -538,7 +568,8 @@ class AffineLPV:
 
 
 def fit_affine_lpv(models: Sequence[CBModel], output: Literal["ag", "am"],
-                   basis: Basis | None = None) -> AffineLPV:
+                   basis: Basis | None = None, gain_kind: GainKind = "low-frequency"
+                   ) -> AffineLPV:
     """Extract, track and fit poles, zeros and gain of one SISO model over a length grid.
 
     Parameters
@@ -549,6 +580,8 @@ def fit_affine_lpv(models: Sequence[CBModel], output: Literal["ag", "am"],
         Which SISO model of F_m → (a_g, a_m).
     basis : Basis, optional
         Fit basis; default the paper's ``f(l) = l``, degree 1.
+    gain_kind : {"low-frequency", "high-frequency"}
+        Which gain is fitted (module notes).
 
     Returns
     -------
@@ -566,22 +599,26 @@ def fit_affine_lpv(models: Sequence[CBModel], output: Literal["ag", "am"],
     models = sorted(models, key=lambda m: m.length)
     lengths = np.array([m.length for m in models])
     pzg = [pole_zero_gain(*m.siso(output)) for m in models]
-    return fit_pole_zero_gain(lengths, pzg, output, basis)
+    return fit_pole_zero_gain(lengths, pzg, output, basis, gain_kind)
 
 
 def fit_pole_zero_gain(lengths: Sequence[float], pzg: Sequence[PoleZeroGain], output: str,
-                       basis: Basis | None = None) -> AffineLPV:
+                       basis: Basis | None = None, gain_kind: GainKind = "low-frequency"
+                       ) -> AffineLPV:
     """Track and fit given poles/zeros/gains (rad/s) at ascending ``lengths`` (m).
 
     The model-independent core of :func:`fit_affine_lpv`.
     """
     basis = basis or Basis()
+    if gain_kind not in GAIN_KINDS:
+        raise ParameterError(f"gain must be one of {GAIN_KINDS}, got {gain_kind!r}")
     lengths = np.asarray(lengths, dtype=float)
     if lengths.size < 2 or np.any(np.diff(lengths) <= 0):
         raise ParameterError("the length grid needs at least 2 distinct, ascending lengths")
     tp = track_roots([p.poles for p in pzg], lengths, f"{output} poles")
     tz = track_roots([p.zeros for p in pzg], lengths, f"{output} zeros")
-    gains = np.array([p.gain for p in pzg])
+    gains = np.array([p.gain if gain_kind == "high-frequency" else p.low_frequency_gain
+                      for p in pzg])
     fl = basis.f(lengths)
     d = basis.degree
 
@@ -613,6 +650,7 @@ def fit_pole_zero_gain(lengths: Sequence[float], pzg: Sequence[PoleZeroGain], ou
         gain=_fit("gain", fl, gains, d),
         tracked_poles=tp, tracked_zeros=tz, tracked_gain=gains,
         sections=tuple(sections),
+        gain_kind=gain_kind,
     )
 
 

@@ -134,7 +134,7 @@ def synthetic(l):
 
 def test_fit_recovers_known_coefficients():
     l = np.linspace(0.33, 0.53, 6)
-    lpv = fit_pole_zero_gain(l, [synthetic(x) for x in l], "ag", Basis("l", 1))
+    lpv = fit_pole_zero_gain(l, [synthetic(x) for x in l], "ag", Basis("l", 1), "high-frequency")
     np.testing.assert_allclose(lpv.pole_omega[0].coefficients(), [100.0, 50.0], rtol=1e-10)
     np.testing.assert_allclose(lpv.pole_zeta[0].coefficients(), [0.02, 0.01], rtol=1e-9)
     np.testing.assert_allclose(lpv.pole_real[0].coefficients(), [-20.0, -5.0], rtol=1e-10)
@@ -197,6 +197,20 @@ def test_paper_fit_error_is_measured_not_hidden(grid_models):
     # off; a cubic is an order of magnitude better
     assert lin.pole_freq_rel_err > 0.02
     assert cubic.pole_freq_rel_err < lin.pole_freq_rel_err / 10
+
+
+@pytest.mark.parametrize("output", ["ag", "am"])
+def test_low_frequency_gain_is_the_rigid_body_mass_at_any_length(grid_models, output):
+    """Both SISO models must move as one rigid mass at s → 0: G(0) = 1/m_total (constant)."""
+    _, models = grid_models
+    m_total = 25.0 + 7800 * math.pi * 0.012**2 * 0.53 + 1.2
+    lf = fit_affine_lpv(models, output, Basis("l", 1), "low-frequency")
+    hf = fit_affine_lpv(models, output, Basis("l", 1), "high-frequency")
+    for x in (0.345, 0.43, 0.515):
+        assert lf.pole_zero_gain(x).low_frequency_gain == pytest.approx(1 / m_total, rel=1e-9)
+    # fitting k instead lets the root-interpolation error leak into G(0)
+    errs = [abs(hf.pole_zero_gain(x).low_frequency_gain * m_total - 1) for x in (0.345, 0.43)]
+    assert max(errs) > 1e-3
 
 
 def test_length_outside_fit_range_rejected(grid_models):

@@ -40,14 +40,14 @@ from typing import Any
 
 import numpy as np
 
-from cddopt.chain import BeamLPV, build_lpv
+from cddopt.chain import build_lpv
 from cddopt.fem import assemble_beam
 from cddopt.lpv import Basis, fit_quality
 from cddopt.model import BeamParameters, FrameCarriage
 from cddopt.reduction import craig_bampton
 from cddopt.study.cache import StageCache, stage_key
 from cddopt.study.runner import JobOutcome, run_jobs
-from cddopt.study.schema import Study, Trajectory
+from cddopt.study.schema import Study
 from cddopt.study.serialize import (
     cb_from_payload,
     cb_to_payload,
@@ -121,7 +121,7 @@ def _fit_compute(study: Study, cb_payload: dict[str, Any]) -> dict[str, Any]:
     basis = Basis.parse(study.model.fit.basis, study.model.fit.degree)
     grid = [cb_from_payload(p) for p in cb_payload["grid"]]
     off = [cb_from_payload(p) for p in cb_payload["offgrid"]]
-    lpv = build_lpv(grid, basis)
+    lpv = build_lpv(grid, basis, study.model.fit.gain)
     quality = {}
     for name in ("ag", "am"):
         m = getattr(lpv, name)

@@ -82,6 +82,9 @@ class FitSection(_Model):
     basis: str = Field("l", description="fit basis f(l): 'l' (paper) or 'power:K' for l^K")
     degree: int = Field(1, ge=1, le=10, description="polynomial degree in f(l), 1…10, "
                         "< n_lengths")
+    gain: Literal["low-frequency", "high-frequency"] = Field(
+        "low-frequency", description="fitted gain: the rigid-body gain G(0) (keeps a_g and "
+        "a_m consistent) or the high-frequency gain k")
 
     @field_validator("basis")
     @classmethod

@@ -107,6 +107,7 @@ def _affine_to_payload(m: AffineLPV) -> dict[str, Any]:
                           "real": m.tracked_zeros.real_roots},
         "tracked_gain": np.asarray(m.tracked_gain),
         "sections": [_sec(s) for s in m.sections],
+        "gain_kind": m.gain_kind,
     }
 
 
@@ -126,6 +127,7 @@ def _affine_from_payload(p: dict[str, Any]) -> AffineLPV:
                                    np.asarray(p["tracked_zeros"]["real"])),
         tracked_gain=np.asarray(p["tracked_gain"]),
         sections=tuple(_unsec(s) for s in p["sections"]),
+        gain_kind=str(p["gain_kind"]),
     )
 
 
