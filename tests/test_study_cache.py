@@ -434,10 +434,11 @@ def test_sigkill_mid_put_leaves_no_readable_partial_entry(tmp_path: Path) -> Non
     assert not cache.contains("fem", key)
     assert cache.lookup("fem", key).status == "miss"  # a clean miss, not a corrupt read
     assert cache.info()["fem"].temp_files == 1
-    assert cache.sweep_temp() == 1  # its writer is dead
-    assert list(root.rglob("*.tmp")) == []
+    # the rerun recomputes the entry and removes the dead writer's temp file
     _, hit = cache.get_or_compute("fem", 1, {"r": 1}, lambda: {"M": np.ones(10**6)})
     assert hit is False and cache.stats["fem"].quarantined == 0
+    assert list(root.rglob("*.tmp")) == []
+    assert cache.get_or_compute("fem", 1, {"r": 1}, lambda: {})[1] is True
 
 
 def test_sigkill_at_random_moments_never_publishes_partial_entries(tmp_path: Path) -> None:

@@ -15,8 +15,10 @@ One HDF5 file per entry::
 the stage version and the inputs.  An entry is written to a temporary file in
 its own folder, flushed and fsynced, then published with :func:`os.replace`,
 which is atomic on POSIX: a reader sees either no entry or a complete one, and a
-writer killed at any moment leaves at most a temporary file, which is never read
-and is removed by :meth:`StageCache.sweep_temp` (or :meth:`StageCache.clear`).
+writer killed at any moment leaves at most a temporary file, which is never read;
+it is removed when that entry is next published (the rerun after a kill
+recomputes exactly that entry), by :meth:`StageCache.sweep_temp` (writer dead or
+file older than an hour) and by :meth:`StageCache.clear`.
 No HDF5 file is ever opened for writing by two processes, so two runs can share
 one cache without HDF5 ``BlockingIOError``; if both compute the same entry, the
 last ``os.replace`` wins and both files are complete and identical in content.
@@ -809,6 +811,7 @@ class StageCache:
                 raise _cache_error(f"cannot write cache entry {path}", exc) from None
             raise
         self._stat(stage).writes += 1
+        _remove_dead_temps(path.parent, key)
         return path
 
     def get_or_compute(
@@ -1056,6 +1059,25 @@ def _pid_alive(pid: int) -> bool:
     except PermissionError:
         return True
     return True
+
+
+def _remove_dead_temps(folder: Path, key: str) -> None:
+    """Remove temp files of ``key`` left by dead writers on this host (best effort).
+
+    A rerun after a kill recomputes exactly the entries that were being written,
+    so cleaning next to each published entry leaves no temporary file behind.
+    """
+    try:
+        names = os.listdir(folder)
+    except OSError:
+        return
+    for name in names:
+        m = _TEMP_RE.match(name)
+        if m and m["key"] == key and m["host"] == _HOST and not _pid_alive(int(m["pid"])):
+            try:
+                os.unlink(folder / name)
+            except OSError:
+                pass
 
 
 def _rmdir_empty(path: Path) -> None:
