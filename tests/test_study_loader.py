@@ -415,3 +415,25 @@ def test_fifo_and_device_rejected(tmp_path: Path) -> None:
         load_yaml(fifo)
     with pytest.raises(StudyFileError, match="not a regular file"):
         load_yaml("/dev/zero")
+
+
+def test_post_validation_error_is_located(tmp_path: Path) -> None:
+    from cddopt.study.loader import validate_model
+
+    p = write(tmp_path, GOOD)
+    doc = load_yaml(p)
+    study = validate_model(doc, Study)
+    assert study.trajectories[0].duration == 4.0
+    err = doc.error(("trajectories", 0, "duration"), "longer than the fitted range allows")
+    assert isinstance(err, StudyFileError)
+    assert str(err) == f"{p}:7:5: trajectories[0].duration: longer than the fitted range allows"
+
+
+@pytest.mark.parametrize("module", ["loader", "cache", "runner"])
+def test_docstring_examples_run(module: str) -> None:
+    import doctest
+    import importlib
+
+    mod = importlib.import_module(f"cddopt.study.{module}")
+    result = doctest.testmod(mod, optionflags=doctest.ELLIPSIS)
+    assert result.attempted > 0 and result.failed == 0

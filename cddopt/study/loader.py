@@ -157,6 +157,30 @@ class LoadedYAML:
         """``"source:line:col"`` of a data path, see :meth:`Locations.where`."""
         return self.locations.where(path)
 
+    def error(self, path: Sequence[Any], message: str) -> StudyFileError:
+        """A located error for a check made after validation.
+
+        Parameters
+        ----------
+        path : sequence of str or int
+            Data path of the offending value, e.g. ``("trajectories", "pulses",
+            "duration")`` or ``("radii", 2)``.
+        message : str
+            What is wrong, e.g. ``"leaves the fitted length range [0.33, 0.53] m"``.
+
+        Returns
+        -------
+        StudyFileError
+            ``"source:line:col: dotted.path: message"`` (raise it).
+
+        Examples
+        --------
+        >>> doc = load_yaml_text("radii: [0.01, -0.02]\\n", "s.yaml")
+        >>> str(doc.error(("radii", 1), "radius must be > 0 m, got -0.02"))
+        's.yaml:1:15: radii[1]: radius must be > 0 m, got -0.02'
+        """
+        return StudyFileError(f"{self.where(path)}: {_dotted(tuple(path))}: {message}")
+
 
 def _error(source: str, mark: Any, message: str) -> StudyFileError:
     if mark is not None and getattr(mark, "line", None) is not None:
