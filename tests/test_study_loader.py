@@ -152,6 +152,9 @@ REJECT = [
     ("complex-key", "? [1, 2]\n: 3\n", (1, 3), "plain string"),
     ("nul-char", "a: \x00\n", (1, 4), "unacceptable character"),
     ("deep", "a: " + "[" * (MAX_DEPTH + 10) + "]" * (MAX_DEPTH + 10) + "\n", None, "nesting"),
+    ("huge-int", "a: 1\nb: 1" + "0" * 5000 + "\n", (2, 4), "bad int value"),
+    ("huge-hex", "a:\n  - 0x" + "f" * 5000 + "\n", (2, 5), "out of range"),
+    ("huge-key-int", "1" + "0" * 30 + ": x\n", (1, 1), "out of range"),
 ]
 
 
@@ -366,6 +369,7 @@ _TOKENS = st.sampled_from(
         ",", "&x ", "*x", "!!python/object/apply:os.system ", "!foo ", "? ", "'", '"', "#",
         "1e-3", "0x1F", ".inf", "~", "<<: ", "---\n", "...\n", "%YAML 1.1\n", "|\n", ">\n",
         "\t", "\\", "@", "`", "%", "\x00", "\ufeff", "é", "2020-01-01", "true", "on",
+        "9" * 5000, "0x" + "f" * 40, "1e999", "-.nan", "0o17", "1_0",
     ]
 )
 

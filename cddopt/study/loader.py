@@ -266,7 +266,16 @@ class _Converter:
         if name == "str":
             return str(node.value)
         if name in ("int", "float", "bool", "null"):
-            return self._constructor.construct_object(node, deep=True)
+            try:
+                value = self._constructor.construct_object(node, deep=True)
+            except (YAMLError, ValueError, OverflowError, ArithmeticError) as exc:
+                raise _Refused(f"bad {name} value: {_one_line(exc)}", node.start_mark) from None
+            if name == "int" and isinstance(value, int) and value.bit_length() > 64:
+                raise _Refused(
+                    "integer out of range (more than 64 bits); quote it if it is a name",
+                    node.start_mark,
+                )
+            return value
         if name == "timestamp":
             # Dates have no meaning in a study file; keep the text as written.
             return str(node.value)
@@ -552,7 +561,10 @@ def _dotted(path: Sequence[Any]) -> str:
 
 
 def _short_repr(value: Any, limit: int = 60) -> str:
-    text = repr(value)
+    try:
+        text = repr(value)
+    except Exception:  # noqa: BLE001 - e.g. ints too long to print
+        return f"<{type(value).__name__}>"
     return text if len(text) <= limit else text[: limit - 3] + "..."
 
 
