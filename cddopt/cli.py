@@ -213,6 +213,3 @@ def main() -> None:
 
 # the study commands (run, report, cache) register themselves on `app`
 from cddopt import cli_study  # noqa: E402,F401
-
-if __name__ == "__main__":
-    main()

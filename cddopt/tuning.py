@@ -127,17 +127,19 @@ class Parametrisation:
         return len(GAIN_NAMES[self.kind])
 
     def to_gains(self, theta: np.ndarray) -> np.ndarray:
-        v = np.exp(np.asarray(theta, dtype=float))
-        if self.kind == "lti":
-            return v
-        la, lb = self.length_range
-        out = np.empty(6)
-        for j in range(3):
-            ka, kb = v[2 * j], v[2 * j + 1]
-            k1 = (kb - ka) / (lb - la)
-            out[2 * j] = ka - la * k1
-            out[2 * j + 1] = k1
-        return out
+        """Gains of θ; non-finite (never an exception) if a wild step overflows exp."""
+        with np.errstate(over="ignore", invalid="ignore"):
+            v = np.exp(np.asarray(theta, dtype=float))
+            if self.kind == "lti":
+                return v
+            la, lb = self.length_range
+            out = np.empty(6)
+            for j in range(3):
+                ka, kb = v[2 * j], v[2 * j + 1]
+                k1 = (kb - ka) / (lb - la)
+                out[2 * j] = ka - la * k1
+                out[2 * j + 1] = k1
+            return out
 
     def to_theta(self, gains: np.ndarray, floor: float = 1e-9) -> np.ndarray:
         """θ of ``gains``; LPV end values below ``floor·max`` are raised to it."""
@@ -251,6 +253,16 @@ class TuningResult:
         return GAIN_UNITS[self.controller]
 
 
+@dataclass(frozen=True, slots=True)
+class _Unstable:
+    r: np.ndarray
+    stable: bool = False
+
+    @property
+    def x_g(self) -> np.ndarray:
+        return self.r
+
+
 def _residuals(res: Response, penalty: float) -> tuple[np.ndarray, bool]:
     r = np.asarray(res.r, dtype=float)
     xg = np.asarray(res.x_g, dtype=float)
@@ -305,25 +317,33 @@ def tune_pid(
     n_eval = 0
     last: dict[str, np.ndarray] = {}
 
-    def fun(theta: np.ndarray) -> np.ndarray:
+    unstable_residual: list[np.ndarray] = []  # the penalty vector, set by the first run
+
+    def evaluate(theta: np.ndarray) -> np.ndarray:
         nonlocal n_eval
+        gains = param.to_gains(theta)
+        if unstable_residual and not np.all(np.isfinite(gains)):
+            return unstable_residual[0]  # exp overflow of a wild LM step: as unstable
+        n_eval += 1
+        res = simulate(gains)
+        if not unstable_residual:
+            unstable_residual.append(_residuals(_Unstable(res.r), penalty)[0])
+        return _residuals(res, penalty)[0]
+
+    def fun(theta: np.ndarray) -> np.ndarray:
         if "theta" in last and np.array_equal(theta, last["theta"]):
             return last["f"]
-        n_eval += 1
-        f, _ = _residuals(simulate(param.to_gains(theta)), penalty)
+        f = evaluate(theta)
         last["theta"], last["f"] = theta.copy(), f
         return f
 
     def jac(theta: np.ndarray) -> np.ndarray:
-        nonlocal n_eval
         f0 = fun(theta)
         J = np.empty((f0.size, theta.size))
         for j in range(theta.size):
             th = theta.copy()
             th[j] += fd_step
-            n_eval += 1
-            fj, _ = _residuals(simulate(param.to_gains(th)), penalty)
-            J[:, j] = (fj - f0) / fd_step
+            J[:, j] = (evaluate(th) - f0) / fd_step
         return J
 
     f_start = fun(theta0)

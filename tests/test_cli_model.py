@@ -62,7 +62,7 @@ def test_bad_arguments_one_line_error(args, message):
 
 
 def test_subprocess_exit_code_and_no_traceback():
-    p = subprocess.run([sys.executable, "-m", "cddopt.cli", "modes", "--radius", "0"],
+    p = subprocess.run([sys.executable, "-m", "cddopt", "modes", "--radius", "0"],
                        capture_output=True, text=True, check=False)
     assert p.returncode == 2
     assert p.stderr.startswith("error: radius must be > 0")

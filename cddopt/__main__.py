@@ -1,0 +1,5 @@
+"""``python -m cddopt`` — the same as the ``cddopt`` console script."""
+
+from cddopt.cli import main
+
+main()
