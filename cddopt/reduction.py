@@ -148,14 +148,15 @@ def craig_bampton(
 
     Examples
     --------
-    A 3-DOF spring–mass chain (x, u1, u2), free at x; with both interior modes kept the
-    reduced model has the exact free–free frequencies:
+    With every interior mode kept the reduced model has the full model's free–free
+    frequencies, the rigid mode exactly at 0 Hz:
 
-    >>> from cddopt.fem import assemble_beam
+    >>> import numpy as np
+    >>> from cddopt.fem import assemble_beam, fe_modes
     >>> fe = assemble_beam(0.012, 0.43, n_elements=4)
     >>> cb = craig_bampton(fe, n_modes=fe.n_dof - 1)
-    >>> cb.freq_hz[0]
-    0.0
+    >>> float(cb.freq_hz[0]), bool(np.allclose(cb.freq_hz, fe_modes(fe, fe.n_dof).freq_hz))
+    (0.0, True)
     """
     n_int = fe.n_dof - 1
     if isinstance(n_modes, bool) or not isinstance(n_modes, (int, np.integer)) or not (

@@ -103,7 +103,7 @@ def initial_gains(moving_mass: float, bandwidth_hz: float) -> np.ndarray:
     Examples
     --------
     >>> kp, ki, kd = initial_gains(1.0, 1 / (2 * math.pi))  # ω_c = 1 rad/s
-    >>> round(kp, 4), round(ki, 5), round(kd, 4)
+    >>> round(float(kp), 4), round(float(ki), 5), round(float(kd), 4)
     (0.3162, 0.03162, 0.9487)
     """
     if not (moving_mass > 0 and math.isfinite(moving_mass)):
