@@ -163,7 +163,7 @@ def frame_carriage_model(frame: FrameCarriage | None = None) -> MultibodyModel:
     A single mass on a spring, checked against ω = √(k/m):
 
     >>> m = MultibodyModel.from_matrices([[2.0]], [[8.0]], [[0.0]], [1.0], [1.0])
-    >>> float(m.natural_frequencies_hz()[0] * 2 * math.pi)
+    >>> round(float(m.natural_frequencies_hz()[0] * 2 * math.pi), 12)
     2.0
     >>> frame_carriage_model().dof_names
     ('frame', 'carriage')

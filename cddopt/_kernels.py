@@ -1,0 +1,416 @@
+"""Compiled fixed-step kernels of the closed loop (numba, ``cache=True``).
+
+Everything a kernel needs comes in as arguments (C-contiguous float64 / int64 arrays
+and scalars): no module-level constants are frozen into the compiled code.
+
+The open-loop right-hand side is one sparse (CSR) product with the augmented vector
+``w = [x, F_m, e]``::
+
+    ẋ = A_aug(l_block) w,     e = r − c_encᵀ x,
+    F_m = sat(K_P e + K_I z_i + K_D ω_d (e − z_d)),   K_X = K_X0 + l_block K_X1
+
+``A_aug`` holds the plant, the frame/carriage and the controller-state equations;
+its values are prepared per length block, its sparsity pattern is shared.
+
+Status codes returned by the kernels: 0 ok, 1 the output left the divergence bound,
+2 a state became non-finite.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+STATUS_OK, STATUS_BOUND, STATUS_NONFINITE = 0, 1, 2
+
+
+@njit(cache=True, inline="always")
+def _force(e, zi, zd, kp, ki, kd, wd, fmax):
+    f = kp * e + ki * zi + kd * wd * (e - zd)
+    if fmax > 0.0:
+        if f > fmax:
+            f = fmax
+        elif f < -fmax:
+            f = -fmax
+    return f
+
+
+@njit(cache=True, inline="always")
+def _dot(c, x, n):
+    s = 0.0
+    for i in range(n):
+        s += c[i] * x[i]
+    return s
+
+
+@njit(cache=True)
+def _csr_rows(indptr, indices, vals, w, out, lo, hi):
+    for i in range(lo, hi):
+        s = 0.0
+        for k in range(indptr[i], indptr[i + 1]):
+            s += vals[k] * w[indices[k]]
+        out[i] = s
+
+
+@njit(cache=True)
+def _record(x, n, c_m, c_c, c_g, f, out, j):
+    xm = _dot(c_m, x, n)
+    xc = _dot(c_c, x, n)
+    out[j, 0] = xm
+    out[j, 1] = xc
+    out[j, 2] = _dot(c_g, x, n)
+    out[j, 3] = xm - xc
+    out[j, 4] = f
+
+
+@njit(cache=True)
+def _rhs(xs, rr, w, kout, lo, hi, n1, indptr, indices, v, c_enc, c_m, cosim, xc_hold,
+         f_frame, sampled, fhold, kp, ki, kd, wd, fmax, iz_i, iz_d):
+    n = c_enc.size
+    if cosim:
+        e = rr - (_dot(c_m, xs, n) - xc_hold)
+    else:
+        e = rr - _dot(c_enc, xs, n)
+    if sampled:
+        f = fhold
+    else:
+        f = _force(e, xs[iz_i], xs[iz_d], kp, ki, kd, wd, fmax)
+    for i in range(n):
+        w[i] = xs[i]
+    w[n + 1] = e
+    w[n] = f
+    if cosim:
+        if lo < n1:
+            _csr_rows(indptr, indices, v, w, kout, lo, min(hi, n1))
+        if hi > n1:
+            w[n] = f_frame
+            _csr_rows(indptr, indices, v, w, kout, max(lo, n1), hi)
+    else:
+        _csr_rows(indptr, indices, v, w, kout, lo, hi)
+
+
+@njit(cache=True)
+def _rk4(x, h, ra, rb, lo, hi, n1, work, indptr, indices, v, c_enc, c_m, cosim, xc_hold,
+         f_frame, sampled, fhold, kp, ki, kd, wd, fmax, iz_i, iz_d):
+    """One classical RK4 step of size h on rows [lo, hi); r linear from ra to rb."""
+    n = x.size
+    w = work[0]
+    k1 = work[1]
+    k2 = work[2]
+    k3 = work[3]
+    k4 = work[4]
+    xs = work[5]
+    rmid = 0.5 * (ra + rb)
+    for i in range(n):
+        xs[i] = x[i]
+    _rhs(xs, ra, w, k1, lo, hi, n1, indptr, indices, v, c_enc, c_m, cosim, xc_hold,
+         f_frame, sampled, fhold, kp, ki, kd, wd, fmax, iz_i, iz_d)
+    for i in range(lo, hi):
+        xs[i] = x[i] + 0.5 * h * k1[i]
+    _rhs(xs, rmid, w, k2, lo, hi, n1, indptr, indices, v, c_enc, c_m, cosim, xc_hold,
+         f_frame, sampled, fhold, kp, ki, kd, wd, fmax, iz_i, iz_d)
+    for i in range(lo, hi):
+        xs[i] = x[i] + 0.5 * h * k2[i]
+    _rhs(xs, rmid, w, k3, lo, hi, n1, indptr, indices, v, c_enc, c_m, cosim, xc_hold,
+         f_frame, sampled, fhold, kp, ki, kd, wd, fmax, iz_i, iz_d)
+    for i in range(lo, hi):
+        xs[i] = x[i] + h * k3[i]
+    _rhs(xs, rb, w, k4, lo, hi, n1, indptr, indices, v, c_enc, c_m, cosim, xc_hold,
+         f_frame, sampled, fhold, kp, ki, kd, wd, fmax, iz_i, iz_d)
+    for i in range(lo, hi):
+        x[i] += h / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
+
+
+@njit(cache=True)
+def _check(out, j):
+    a = abs(out[j, 3])
+    g = abs(out[j, 2])
+    f = abs(out[j, 4])
+    if not (np.isfinite(a) and np.isfinite(g) and np.isfinite(f)):
+        return STATUS_NONFINITE
+    return STATUS_OK
+
+
+@njit(cache=True)
+def _stage(S, K, indptr, indices, v, enc_idx, enc_val, n, r, kp, ki, kd, wd, fmax,
+           sampled, fhold, iz_i, iz_d):
+    """K[:n] = A_aug(v) [S[:n]; F; e] for the monolithic loop (S[n], S[n+1] set here)."""
+    e = r
+    for k in range(enc_idx.size):
+        e -= enc_val[k] * S[enc_idx[k]]
+    if sampled:
+        f = fhold
+    else:
+        f = kp * e + ki * S[iz_i] + kd * wd * (e - S[iz_d])
+        if fmax > 0.0:
+            if f > fmax:
+                f = fmax
+            elif f < -fmax:
+                f = -fmax
+    S[n] = f
+    S[n + 1] = e
+    for i in range(n):
+        acc = 0.0
+        for k in range(indptr[i], indptr[i + 1]):
+            acc += v[k] * S[indices[k]]
+        K[i] = acc
+
+
+@njit(cache=True)
+def _force_and_slope(X, r, rdot, l, v0, v1, th, indptr, indices, enc_idx, enc_val, gains,
+                     wd, fmax, sampled, fhold, iz_i, iz_d, n):
+    """F_m and dF_m/dt at state X (left limits inside a step: r, ṙ of that step)."""
+    if sampled:
+        return fhold, 0.0
+    kp = gains[0] + l * gains[1]
+    ki = gains[2] + l * gains[3]
+    kd = gains[4] + l * gains[5]
+    e = r
+    for k in range(enc_idx.size):
+        e -= enc_val[k] * X[enc_idx[k]]
+    f = kp * e + ki * X[iz_i] + kd * wd * (e - X[iz_d])
+    if fmax > 0.0 and (f > fmax or f < -fmax):
+        return (fmax if f > 0 else -fmax), 0.0
+    # ė = ṙ − Σ c_k ẋ_k with ẋ_k from the CSR rows of the encoder states
+    X[n] = f
+    X[n + 1] = e
+    edot = rdot
+    for q in range(enc_idx.size):
+        i = enc_idx[q]
+        acc = 0.0
+        for k in range(indptr[i], indptr[i + 1]):
+            acc += (v0[k] + th * (v1[k] - v0[k])) * X[indices[k]]
+        edot -= enc_val[q] * acc
+    zid = e
+    zdd = wd * (e - X[iz_d])
+    return f, (kp + kd * wd) * edot + ki * zid - kd * wd * zdd
+
+
+@njit(cache=True)
+def closed_loop_kernel(x0, hs, kidx, th0, dth, r0, r1, nsub, rec, sample_end, indptr,
+                       indices, vals, lknot, interp, enc_idx, enc_val, c_m, c_c, c_g, gains,
+                       wd, fmax, sampled, iz_i, iz_d, ad, ts, gidx, gsd, gphi, gw, bound,
+                       out):
+    """Monolithic RK4 over the fixed grid ``hs`` (each step split in ``nsub``).
+
+    Step s lies in the length-knot interval ``kidx[s]``; the LPV values and l are
+    interpolated linearly between knots ``k`` and ``k+1`` (when ``interp``) at the
+    middle of each (sub-)step, ``θ = th0[s] + …`` with ``dth[s]`` = step / knot spacing,
+    and held over that (sub-)step (a second-order error in the step, ~1e-9 here).
+    ``r0[s]``, ``r1[s]``: reference at the start (right value) and end (left value) of
+    step s; r is linear inside a step because every breakpoint is a grid node.
+    ``rec[s]``: output row written at the end of step s (−1: none).  ``sample_end[s]``:
+    a controller sample at the end of step s (sampled-data mode).  The encoder row is
+    given sparse (``enc_idx``, ``enc_val``).  Columns of ``out``: x_m, x_c, x_g,
+    encoder, F_m.  Returns ``(status, n_rows_written)``.
+
+    Gripper chain (``gidx`` non-empty, LPV beam): those states are outside the loop
+    (their CSR rows are empty); they are advanced once per step by their exact
+    transition at l(t_mid) (``gphi[gsd[s]]``) driven by the cubic Hermite
+    interpolant of F_m through its values and slopes at both ends of the step
+    (weights ``gw[gsd[s]]`` of F0, F0', F1, F1').
+    """
+    n = x0.size
+    nnz = indices.size
+    ng = gidx.size
+    gnew = np.zeros(max(ng, 1))
+    X = np.zeros(n + 2)
+    S = np.zeros(n + 2)
+    k1 = np.zeros(n)
+    k2 = np.zeros(n)
+    k3 = np.zeros(n)
+    k4 = np.zeros(n)
+    vm = np.empty(nnz)
+    for i in range(n):
+        X[i] = x0[i]
+    fhold = 0.0
+    l = lknot[kidx[0]] + th0[0] * (lknot[kidx[0] + 1] - lknot[kidx[0]])
+    e = r0[0]
+    for k in range(enc_idx.size):
+        e -= enc_val[k] * X[enc_idx[k]]
+    f = _force(e, X[iz_i], X[iz_d], gains[0] + l * gains[1], gains[2] + l * gains[3],
+               gains[4] + l * gains[5], wd, fmax)
+    if sampled:
+        fhold = f
+        X[iz_i] += ts * e
+        X[iz_d] = ad * X[iz_d] + (1.0 - ad) * e
+    _record(X, n, c_m, c_c, c_g, f, out, 0)
+    n_done = 1
+    n_steps = hs.size
+    for k in range(nnz):
+        vm[k] = vals[0, k]
+    lm = lknot[0]
+    kp = gains[0] + lm * gains[1]
+    ki = gains[2] + lm * gains[3]
+    kd = gains[4] + lm * gains[5]
+    for s in range(n_steps):
+        h = hs[s] / nsub
+        kk = kidx[s]
+        la = lknot[kk]
+        dl = lknot[kk + 1] - la
+        dt_sub = dth[s] / nsub
+        dr = (r1[s] - r0[s]) / nsub
+        if ng > 0:
+            rdot = (r1[s] - r0[s]) / hs[s]
+            l_a = la + th0[s] * dl
+            f_a, fd_a = _force_and_slope(X, r0[s], rdot, l_a, vals[kk], vals[kk + 1],
+                                         th0[s] if interp else 0.0, indptr, indices,
+                                         enc_idx, enc_val, gains, wd, fmax, sampled, fhold,
+                                         iz_i, iz_d, n)
+        for j in range(nsub):
+            if interp:
+                tm = th0[s] + (j + 0.5) * dt_sub
+                for k in range(nnz):
+                    vm[k] = vals[kk, k] + tm * (vals[kk + 1, k] - vals[kk, k])
+                lm = la + tm * dl
+                kp = gains[0] + lm * gains[1]
+                ki = gains[2] + lm * gains[3]
+                kd = gains[4] + lm * gains[5]
+            ra = r0[s] + j * dr
+            rb = ra + dr
+            rmid = 0.5 * (ra + rb)
+            for i in range(n):
+                S[i] = X[i]
+            _stage(S, k1, indptr, indices, vm, enc_idx, enc_val, n, ra, kp, ki, kd, wd, fmax,
+                   sampled, fhold, iz_i, iz_d)
+            for i in range(n):
+                S[i] = X[i] + 0.5 * h * k1[i]
+            _stage(S, k2, indptr, indices, vm, enc_idx, enc_val, n, rmid, kp, ki, kd, wd,
+                   fmax, sampled, fhold, iz_i, iz_d)
+            for i in range(n):
+                S[i] = X[i] + 0.5 * h * k2[i]
+            _stage(S, k3, indptr, indices, vm, enc_idx, enc_val, n, rmid, kp, ki, kd, wd,
+                   fmax, sampled, fhold, iz_i, iz_d)
+            for i in range(n):
+                S[i] = X[i] + h * k3[i]
+            _stage(S, k4, indptr, indices, vm, enc_idx, enc_val, n, rb, kp, ki, kd, wd, fmax,
+                   sampled, fhold, iz_i, iz_d)
+            for i in range(n):
+                X[i] += h / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
+        if ng > 0:
+            tb = th0[s] + dth[s] if interp else 0.0
+            f_b, fd_b = _force_and_slope(X, r1[s], rdot, la + tb * dl, vals[kk],
+                                         vals[kk + 1], tb, indptr, indices, enc_idx,
+                                         enc_val, gains, wd, fmax, sampled, fhold, iz_i,
+                                         iz_d, n)
+            gd = gsd[s]
+            for a in range(ng):
+                acc = (gw[gd, 0, a] * f_a + gw[gd, 1, a] * fd_a + gw[gd, 2, a] * f_b
+                       + gw[gd, 3, a] * fd_b)
+                for b in range(ng):
+                    acc += gphi[gd, a, b] * X[gidx[b]]
+                gnew[a] = acc
+            for a in range(ng):
+                X[gidx[a]] = gnew[a]
+        if sample_end[s] or rec[s] >= 0:
+            # right-continuous values at the end of the step
+            rnext = r0[s + 1] if s + 1 < n_steps else r1[s]
+            ln = la + (th0[s] + dth[s]) * dl
+            e = rnext
+            for k in range(enc_idx.size):
+                e -= enc_val[k] * X[enc_idx[k]]
+            f = _force(e, X[iz_i], X[iz_d], gains[0] + ln * gains[1],
+                       gains[2] + ln * gains[3], gains[4] + ln * gains[5], wd, fmax)
+            if sampled and sample_end[s]:
+                fhold = f
+                X[iz_i] += ts * e
+                X[iz_d] = ad * X[iz_d] + (1.0 - ad) * e
+            if rec[s] >= 0:
+                if sampled:
+                    f = fhold
+                j = rec[s]
+                _record(X, n, c_m, c_c, c_g, f, out, j)
+                if _check(out, j) != STATUS_OK:
+                    return STATUS_NONFINITE, j
+                n_done = j + 1
+                if abs(out[j, 3]) > bound or abs(out[j, 2]) > bound:
+                    return STATUS_BOUND, n_done
+    return STATUS_OK, n_done
+
+
+@njit(cache=True)
+def cosim_kernel(x0, hs, kidx, th0, dth, r0, r1, nsub, rec, group_ptr, indptr, indices, vals,
+                 lknot, interp,
+                 c_enc, c_m, c_c, c_g, gains, wd, fmax, iz_i, iz_d, n1, gauss_seidel,
+                 bound, out):
+    """Co-simulation: subsystem 1 = rows [0, n1) (beam + controller), subsystem 2 = rows
+    [n1, n) (frame/carriage), exchanging x_c and F_m by zero-order hold at the start
+    of each macro step (fine steps ``group_ptr[g] … group_ptr[g+1]``, RK4 each).
+
+    Jacobi (``gauss_seidel=False``): both subsystems use the values exchanged at the
+    start of the macro step.  Gauss–Seidel: subsystem 1 is advanced first with x_c
+    held at its start value; subsystem 2 is then advanced with F_m held at subsystem
+    1's output at the end of the macro step.  Recorded F_m is the controller output
+    (computed with the held x_c).  The LPV values are interpolated between length
+    knots at the middle of each fine step.
+    """
+    n = x0.size
+    x = x0.copy()
+    work = np.zeros((6, n + 2))
+    nnz = indices.size
+    v = np.empty(nnz)
+    l0 = lknot[kidx[0]] + th0[0] * (lknot[kidx[0] + 1] - lknot[kidx[0]])
+    e = r0[0] - _dot(c_enc, x, n)
+    f0 = _force(e, x[iz_i], x[iz_d], gains[0] + l0 * gains[1], gains[2] + l0 * gains[3],
+                gains[4] + l0 * gains[5], wd, fmax)
+    _record(x, n, c_m, c_c, c_g, f0, out, 0)
+    n_done = 1
+    n_steps = hs.size
+    for g in range(group_ptr.size - 1):
+        s0 = group_ptr[g]
+        s1 = group_ptr[g + 1]
+        lb = lknot[kidx[s0]] + th0[s0] * (lknot[kidx[s0] + 1] - lknot[kidx[s0]])
+        xc_hold = _dot(c_c, x, n)
+        e = r0[s0] - (_dot(c_m, x, n) - xc_hold)
+        f_hold = _force(e, x[iz_i], x[iz_d], gains[0] + lb * gains[1],
+                        gains[2] + lb * gains[3], gains[4] + lb * gains[5], wd, fmax)
+        n_pass = 2 if gauss_seidel else 1
+        for p in range(n_pass):
+            if gauss_seidel:
+                lo = 0 if p == 0 else n1
+                hi = n1 if p == 0 else n
+            else:
+                lo = 0
+                hi = n
+            if gauss_seidel and p == 1:
+                kq = kidx[s1 - 1]
+                lb = lknot[kq] + (th0[s1 - 1] + dth[s1 - 1]) * (lknot[kq + 1] - lknot[kq])
+                rnext = r0[s1] if s1 < n_steps else r1[s1 - 1]
+                e = rnext - (_dot(c_m, x, n) - xc_hold)
+                f_hold = _force(e, x[iz_i], x[iz_d], gains[0] + lb * gains[1],
+                                gains[2] + lb * gains[3], gains[4] + lb * gains[5], wd,
+                                fmax)
+            for s in range(s0, s1):
+                hsub = hs[s] / nsub
+                kq = kidx[s]
+                tm = th0[s] + 0.5 * dth[s] if interp else 0.0
+                for k in range(nnz):
+                    v[k] = vals[kq, k] + tm * (vals[kq + 1, k] - vals[kq, k])
+                lb = lknot[kq] + tm * (lknot[kq + 1] - lknot[kq])
+                kp = gains[0] + lb * gains[1]
+                ki = gains[2] + lb * gains[3]
+                kd = gains[4] + lb * gains[5]
+                dr = (r1[s] - r0[s]) / nsub
+                for j in range(nsub):
+                    _rk4(x, hsub, r0[s] + j * dr, r0[s] + (j + 1) * dr, lo, hi, n1, work,
+                         indptr, indices, v, c_enc, c_m, True, xc_hold, f_hold, False, 0.0,
+                         kp, ki, kd, wd, fmax, iz_i, iz_d)
+                if rec[s] >= 0:
+                    j = rec[s]
+                    if hi > n1:  # subsystem 2 advanced in this pass
+                        out[j, 1] = _dot(c_c, x, n)
+                    if lo < n1:  # subsystem 1 advanced in this pass
+                        rnext = r0[s + 1] if s + 1 < n_steps else r1[s]
+                        xm = _dot(c_m, x, n)
+                        e = rnext - (xm - xc_hold)
+                        out[j, 0] = xm
+                        out[j, 2] = _dot(c_g, x, n)
+                        out[j, 4] = _force(e, x[iz_i], x[iz_d], kp, ki, kd, wd, fmax)
+                    if hi == n:
+                        out[j, 3] = out[j, 0] - out[j, 1]
+                        if _check(out, j) != STATUS_OK:
+                            return STATUS_NONFINITE, j
+                        n_done = j + 1
+                        if abs(out[j, 3]) > bound or abs(out[j, 2]) > bound:
+                            return STATUS_BOUND, n_done
+    return STATUS_OK, n_done

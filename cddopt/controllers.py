@@ -1,0 +1,184 @@
+"""Stage 5b — PID position controllers: LTI and gain-scheduled (LPV), continuous or sampled.
+
+Control law (SPEC §3, paper eq. 20), acting on the encoder error
+``e = r − (x_m − x_c)`` (m) and producing the motor force F_m (N)::
+
+    C(s) = K_P + K_I / s + K_D · s / (1 + s/ω_d)
+
+    LTI:  K_P, K_I, K_D constant                        (3 gains)
+    LPV:  K_X(l) = K_X0 + l · K_X1,  X ∈ {P, I, D}       (6 gains, order
+          KP0, KP1, KI0, KI1, KD0, KD1; l the free beam length in m)
+
+Units: K_P in N/m, K_I in N/(m s), K_D in N s/m; the LPV slopes K_X1 carry one more
+1/m (e.g. K_P1 in N/m²).  ω_d (rad/s) is the derivative-filter corner, default
+2π·1000 rad/s.
+
+State-space form used by every solver, states ``z = [z_i, z_d]``::
+
+    ż_i = e                       (integral of the error, m s)
+    ż_d = ω_d (e − z_d)           (low-passed error, m)
+    F_m = K_P e + K_I z_i + K_D ω_d (e − z_d)
+
+since ``ω_d (e − z_d) = s/(1 + s/ω_d) e``.  For the LPV PID the scheduled gains multiply
+the states (``K_I(l) z_i``), i.e. the integral itself is not rescaled when l moves —
+the usual gain-scheduling implementation.
+
+Sampled-data option (period T_s): the controller states are updated at ``t_k = k T_s``
+by the step-invariant (ZOH-equivalent) discretisation of the equations above,
+``z_i ← z_i + T_s e_k``, ``z_d ← a z_d + (1 − a) e_k`` with ``a = exp(−ω_d T_s)``, and
+``F_m(t) = F_m(t_k)`` is held (zero-order hold) until the next sample.
+
+Force saturation option: ``F_m ← clip(F_m, −F_max, F_max)`` (no anti-windup).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+
+from cddopt.errors import ParameterError
+
+__all__ = [
+    "ControllerKind",
+    "ControllerOptions",
+    "DEFAULT_DERIVATIVE_OMEGA",
+    "GAIN_NAMES",
+    "expand_gains",
+    "gains_at_length",
+    "pid_state_space",
+]
+
+ControllerKind = Literal["lti", "lpv"]
+#: Default derivative-filter corner ω_d, rad/s (2π · 1000 Hz).
+DEFAULT_DERIVATIVE_OMEGA: float = 2.0 * math.pi * 1000.0
+#: Gain names in the order of the gain vectors.
+GAIN_NAMES: dict[str, tuple[str, ...]] = {
+    "lti": ("KP", "KI", "KD"),
+    "lpv": ("KP0", "KP1", "KI0", "KI1", "KD0", "KD1"),
+}
+
+
+@dataclass(frozen=True, slots=True)
+class ControllerOptions:
+    """Structure of the PID controller; the gains are passed separately.
+
+    Parameters
+    ----------
+    kind : {"lti", "lpv"}
+        Three constant gains, or six gains affine in the length.
+    derivative_omega : float
+        ω_d, rad/s, > 0 (default 2π·1000).
+    sample_period : float or None
+        T_s, s; ``None`` (default) for a continuous-time controller.
+    force_limit : float or None
+        F_max, N; ``None`` (default) for no saturation.
+    """
+
+    kind: ControllerKind = "lti"
+    derivative_omega: float = DEFAULT_DERIVATIVE_OMEGA
+    sample_period: float | None = None
+    force_limit: float | None = None
+
+    def __post_init__(self) -> None:
+        if self.kind not in GAIN_NAMES:
+            raise ParameterError(f"controller kind must be 'lti' or 'lpv', got {self.kind!r}")
+        w = self.derivative_omega
+        if not (isinstance(w, (int, float)) and math.isfinite(w) and w > 0):
+            raise ParameterError(f"derivative_omega must be > 0 rad/s, got {w!r}")
+        ts = self.sample_period
+        if ts is not None and not (math.isfinite(ts) and ts > 0):
+            raise ParameterError(f"sample_period must be > 0 s or None, got {ts!r}")
+        fm = self.force_limit
+        if fm is not None and not (math.isfinite(fm) and fm > 0):
+            raise ParameterError(f"force_limit must be > 0 N or None, got {fm!r}")
+
+    @property
+    def n_gains(self) -> int:
+        return len(GAIN_NAMES[self.kind])
+
+    @property
+    def gain_names(self) -> tuple[str, ...]:
+        return GAIN_NAMES[self.kind]
+
+    def as_dict(self) -> dict:
+        return {"kind": self.kind, "derivative_omega": self.derivative_omega,
+                "sample_period": self.sample_period, "force_limit": self.force_limit}
+
+
+def expand_gains(gains, kind: ControllerKind) -> np.ndarray:
+    """Gain vector → ``[KP0, KP1, KI0, KI1, KD0, KD1]`` (float64, C-contiguous).
+
+    Parameters
+    ----------
+    gains : array_like, shape (3,) for ``"lti"`` or (6,) for ``"lpv"``
+        SI units (module notes).
+    kind : {"lti", "lpv"}
+
+    Raises
+    ------
+    ParameterError
+        Wrong number of gains or non-finite values.
+
+    Examples
+    --------
+    >>> expand_gains([1.0, 2.0, 3.0], "lti").tolist()
+    [1.0, 0.0, 2.0, 0.0, 3.0, 0.0]
+    """
+    if kind not in GAIN_NAMES:
+        raise ParameterError(f"controller kind must be 'lti' or 'lpv', got {kind!r}")
+    try:
+        g = np.asarray(gains, dtype=float).ravel()
+    except (TypeError, ValueError):
+        raise ParameterError(f"gains must be numbers, got {gains!r}") from None
+    n = len(GAIN_NAMES[kind])
+    if g.size != n:
+        raise ParameterError(f"a {kind} PID needs {n} gains {','.join(GAIN_NAMES[kind])}, "
+                             f"got {g.size}")
+    if not np.all(np.isfinite(g)):
+        raise ParameterError(f"gains must be finite, got {g.tolist()!r}")
+    out = np.zeros(6)
+    if kind == "lti":
+        out[0::2] = g
+    else:
+        out[:] = g
+    return np.ascontiguousarray(out)
+
+
+def gains_at_length(gains6: np.ndarray, length: float) -> tuple[float, float, float]:
+    """``(K_P, K_I, K_D)`` at free length ``length`` (m) from the expanded 6-vector."""
+    g = np.asarray(gains6, dtype=float)
+    return (float(g[0] + length * g[1]), float(g[2] + length * g[3]),
+            float(g[4] + length * g[5]))
+
+
+def pid_state_space(kp: float, ki: float, kd: float,
+                    derivative_omega: float = DEFAULT_DERIVATIVE_OMEGA
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
+    """Continuous PID from e (m) to F_m (N): ``ż = A z + B e``, ``F = C z + D e``.
+
+    Returns
+    -------
+    A : ndarray, shape (2, 2)
+    B : ndarray, shape (2,)
+    C : ndarray, shape (2,)
+    D : float
+        ``K_P + K_D ω_d``.
+
+    Examples
+    --------
+    At s = 0.5j the transfer function equals K_P + K_I/s + K_D s/(1 + s/ω_d):
+
+    >>> A, B, C, D = pid_state_space(2.0, 3.0, 0.5, 100.0)
+    >>> s = 0.5j
+    >>> g = C @ np.linalg.solve(s * np.eye(2) - A, B) + D
+    >>> bool(abs(g - (2.0 + 3.0 / s + 0.5 * s / (1 + s / 100.0))) < 1e-12)
+    True
+    """
+    w = float(derivative_omega)
+    A = np.array([[0.0, 0.0], [0.0, -w]])
+    B = np.array([1.0, w])
+    C = np.array([ki, -kd * w])
+    return A, B, C, float(kp + kd * w)

@@ -1,0 +1,283 @@
+"""Stage 5e — simulation results and performance metrics.
+
+Time-domain metrics (SPEC §4), all computed on the output grid of the result:
+
+* **TV** of a response y sampled at t_0 … t_N (y(t_0) = 0, at rest):
+  ``TV(y) = Σ_k |y_{k+1} − y_k| / TV(r)`` where TV(r) is the exact total variation of
+  the reference over [0, T] including its jump at t = 0 (1 for a unit step, 2·count·A
+  for a pulse train).  TV1 uses the encoder ``x_m − x_c``, TV2 the gripper ``x_g``.
+  Ideal: 1.  The output grid must resolve the oscillations that matter; the default
+  output period is 0.1 ms (10 kHz, ≥ 8 samples per period of the fastest beam mode
+  of the catalogue below 1.3 kHz).
+* **overshoot** — ``max_t (y − r_final)·sign(A) / |A|`` after the last reference jump,
+  A the size of that jump (fraction; 0 if the response never exceeds the final value).
+* **settling time (2 %)** — time from the last reference jump until y stays within
+  ``0.02 |A|`` of the final reference value; ``inf`` if it never settles in the run.
+* **RMS gripper error** — ``sqrt(mean((r − x_g)²))`` over the grid, m.
+* **peak force** — ``max |F_m|``, N.
+
+Frequency-domain metrics of a frozen-length loop (:func:`frozen_loop_metrics`): the
+loop ``L(s) = C(s) P(s)`` broken at the controller output, P the transfer F_m → encoder;
+gain margin GM and phase margin PM by python-control ``stability_margins``,
+``M_S = max |1/(1 + L)|`` and ``M_T = max |L/(1 + L)|`` over a dense frequency grid,
+the closed-loop poles, and the bound ``M_T ≤ TV ≤ (2n + 1)·M_T`` (paper eq. 16, n the
+order of the complementary sensitivity T = L/(1 + L)).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from cddopt.errors import ParameterError
+
+__all__ = [
+    "FrozenLoopMetrics",
+    "SimResult",
+    "TimeMetrics",
+    "frozen_loop_metrics",
+    "overshoot",
+    "settling_time",
+    "time_metrics",
+    "total_variation",
+]
+
+
+def _ro(a) -> np.ndarray:
+    a = np.ascontiguousarray(a, dtype=float)
+    a.setflags(write=False)
+    return a
+
+
+@dataclass(frozen=True, slots=True)
+class SimResult:
+    """One closed-loop simulation on its output grid (all arrays shape (n_out,)).
+
+    Attributes
+    ----------
+    t : ndarray
+        Output times, s (uniform, t[0] = 0, t[-1] = duration).
+    r, l : ndarray
+        Reference position (m, right-continuous value) and free length (m).
+    x_m, x_c, x_g : ndarray
+        Motor, carriage and gripper positions, m.
+    encoder : ndarray
+        ``x_m − x_c``, m.
+    F_m : ndarray
+        Motor force, N.
+    stable : bool
+        False if the run diverged, the closed loop frozen at a length of the run has a
+        pole in the right half-plane, or the fixed step is unstable for the loop.
+    reason : str
+        Empty when stable, otherwise why not.  After a divergence the arrays hold the
+        last recorded finite value (never NaN), so residuals stay finite.
+    reference_tv : float
+        Exact total variation of r over the run (m), the TV normaliser.
+    reference_jump_time : float
+        Time of the last jump of r (s), start of the settling-time window.
+    reference_jump : float
+        Size of that jump (m).
+    solver : str
+        ``"fast"``, ``"reference"`` or ``"cosim"``.
+    info : dict
+        Solver settings and counts (step, number of steps, …).
+    """
+
+    t: np.ndarray
+    r: np.ndarray
+    l: np.ndarray
+    x_m: np.ndarray
+    x_c: np.ndarray
+    x_g: np.ndarray
+    encoder: np.ndarray
+    F_m: np.ndarray
+    stable: bool
+    reason: str
+    reference_tv: float
+    reference_jump_time: float
+    reference_jump: float
+    solver: str = ""
+    info: dict = field(default_factory=dict)
+
+    @property
+    def gripper_error(self) -> np.ndarray:
+        """Residual of the tuning problem, ``r − x_g`` (m), paper eq. 17."""
+        return self.r - self.x_g
+
+    def metrics(self) -> TimeMetrics:
+        """Time-domain metrics of this run (module notes)."""
+        return time_metrics(self)
+
+
+def total_variation(y: np.ndarray, reference_tv: float = 1.0) -> float:
+    """``Σ |y_{k+1} − y_k| / reference_tv`` (SPEC §4).
+
+    Examples
+    --------
+    A response that overshoots to 1.2 and settles at 1 has TV = 1.4:
+
+    >>> total_variation(np.array([0.0, 1.2, 1.0]))
+    1.4
+    """
+    if not (math.isfinite(reference_tv) and reference_tv > 0):
+        raise ParameterError(f"reference_tv must be > 0, got {reference_tv!r}")
+    y = np.asarray(y, dtype=float)
+    return float(np.round(np.sum(np.abs(np.diff(y))) / reference_tv, 15))
+
+
+def overshoot(t: np.ndarray, y: np.ndarray, final: float, jump: float,
+              jump_time: float = 0.0) -> float:
+    """Largest excursion beyond ``final`` after ``jump_time``, as a fraction of |jump|."""
+    if jump == 0:
+        return 0.0
+    sel = np.asarray(t) >= jump_time
+    ex = (np.asarray(y)[sel] - final) * math.copysign(1.0, jump)
+    return float(max(ex.max(initial=0.0), 0.0) / abs(jump))
+
+
+def settling_time(t: np.ndarray, y: np.ndarray, final: float, jump: float,
+                  jump_time: float = 0.0, band: float = 0.02) -> float:
+    """Time after ``jump_time`` (s) from which |y − final| ≤ band·|jump| to the end.
+
+    Returns ``inf`` if y is outside the band at the last sample, 0 if never outside.
+    """
+    t = np.asarray(t)
+    y = np.asarray(y)
+    sel = t >= jump_time
+    tt, err = t[sel], np.abs(y[sel] - final)
+    tol = band * abs(jump) if jump != 0 else band
+    out = np.nonzero(err > tol)[0]
+    if out.size == 0:
+        return 0.0
+    if out[-1] == tt.size - 1:
+        return math.inf
+    return float(tt[out[-1] + 1] - jump_time)
+
+
+@dataclass(frozen=True, slots=True)
+class TimeMetrics:
+    """Time-domain metrics of one run (module notes for the definitions)."""
+
+    tv1: float
+    tv2: float
+    overshoot_encoder: float
+    overshoot_gripper: float
+    settling_time_encoder: float
+    settling_time_gripper: float
+    rms_gripper_error: float
+    peak_force: float
+
+    def as_dict(self) -> dict[str, float]:
+        return {k: getattr(self, k) for k in self.__slots__}
+
+
+def time_metrics(res: SimResult) -> TimeMetrics:
+    """Metrics TV1, TV2, overshoot, 2 % settling time, RMS gripper error, peak force."""
+    final = float(res.r[-1])
+    jt, jump = res.reference_jump_time, res.reference_jump
+    return TimeMetrics(
+        tv1=total_variation(res.encoder, res.reference_tv),
+        tv2=total_variation(res.x_g, res.reference_tv),
+        overshoot_encoder=overshoot(res.t, res.encoder, final, jump, jt),
+        overshoot_gripper=overshoot(res.t, res.x_g, final, jump, jt),
+        settling_time_encoder=settling_time(res.t, res.encoder, final, jump, jt),
+        settling_time_gripper=settling_time(res.t, res.x_g, final, jump, jt),
+        rms_gripper_error=float(np.sqrt(np.mean((res.r - res.x_g) ** 2))),
+        peak_force=float(np.max(np.abs(res.F_m))),
+    )
+
+
+# --------------------------------------------------------------------------- frozen loop
+@dataclass(frozen=True, slots=True)
+class FrozenLoopMetrics:
+    """Frequency-domain metrics of the loop frozen at one length.
+
+    Attributes
+    ----------
+    length : float
+        m.
+    poles : ndarray of complex
+        Closed-loop poles, rad/s.
+    stable : bool
+        All poles in the open left half-plane.
+    gain_margin : float
+        GM (linear factor, ``inf`` if the phase never crosses −180°).
+    phase_margin_deg : float
+        PM, degrees.
+    crossover_freq_hz : float
+        Gain crossover frequency of L, Hz.
+    m_s, m_t : float
+        Peaks of |S| and |T| on the frequency grid.
+    order : int
+        n, order of the closed-loop realisation of T (states of the encoder loop).
+    """
+
+    length: float
+    poles: np.ndarray
+    stable: bool
+    gain_margin: float
+    phase_margin_deg: float
+    crossover_freq_hz: float
+    m_s: float
+    m_t: float
+    order: int
+
+    def tv_bound_check(self, tv: float) -> dict:
+        """The paper's check ``M_T ≤ TV ≤ (2n + 1) M_T`` (eq. 16) for a step-response TV."""
+        lo, hi = self.m_t, (2 * self.order + 1) * self.m_t
+        return {"m_t": self.m_t, "tv": tv, "order": self.order, "lower": lo, "upper": hi,
+                "lower_ok": bool(tv >= lo * (1 - 1e-6)), "upper_ok": bool(tv <= hi)}
+
+    def as_dict(self) -> dict:
+        return {"length": self.length, "stable": self.stable,
+                "gain_margin": self.gain_margin, "phase_margin_deg": self.phase_margin_deg,
+                "crossover_freq_hz": self.crossover_freq_hz, "m_s": self.m_s,
+                "m_t": self.m_t, "order": self.order,
+                "poles_real": self.poles.real, "poles_imag": self.poles.imag}
+
+
+def frozen_loop_metrics(A_cl: np.ndarray, plant_ss: tuple, controller_ss: tuple,
+                        length: float, freq_hz: np.ndarray | None = None
+                        ) -> FrozenLoopMetrics:
+    """GM, PM, M_S, M_T and poles of a frozen loop (python-control).
+
+    Parameters
+    ----------
+    A_cl : ndarray, shape (n, n)
+        Closed-loop state matrix (its eigenvalues are the poles).
+    plant_ss : tuple (A, B, C, D)
+        F_m (N) → encoder (m) of the frozen plant.
+    controller_ss : tuple (A, B, C, D)
+        e (m) → F_m (N) of the frozen PID (:func:`cddopt.controllers.pid_state_space`).
+    length : float
+        Free length, m (reported).
+    freq_hz : ndarray, optional
+        Grid for M_S and M_T; default 6000 log-spaced points over 0.01 Hz – 20 kHz.
+    """
+    import control
+
+    freq_hz = np.geomspace(1e-2, 2e4, 6000) if freq_hz is None else np.asarray(freq_hz)
+    P = control.ss(*[np.atleast_2d(np.asarray(m, float)) for m in plant_ss])
+    Ac, Bc, Cc, Dc = controller_ss
+    Cs = control.ss(np.asarray(Ac, float), np.asarray(Bc, float).reshape(-1, 1),
+                    np.asarray(Cc, float).reshape(1, -1), np.array([[float(Dc)]]))
+    L = control.series(Cs, P)
+    omega = 2 * math.pi * freq_hz
+    Lj = np.asarray(L(1j * omega)).ravel()
+    S = 1.0 / (1.0 + Lj)
+    T = Lj * S
+    gm, pm, _, _wpc, wgc, _ = control.stability_margins(L, returnall=False)
+    poles = np.linalg.eigvals(A_cl)
+    return FrozenLoopMetrics(
+        length=float(length),
+        poles=poles,
+        stable=bool(np.all(poles.real < 0)),
+        gain_margin=float(gm) if gm is not None else math.inf,
+        phase_margin_deg=float(pm) if pm is not None else math.inf,
+        crossover_freq_hz=float(wgc) / (2 * math.pi) if wgc is not None else math.nan,
+        m_s=float(np.max(np.abs(S))),
+        m_t=float(np.max(np.abs(T))),
+        order=int(L.nstates),
+    )

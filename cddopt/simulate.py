@@ -1,0 +1,1015 @@
+"""Stage 5 — closed-loop simulation: beam (LPV or Craig–Bampton) + frame/carriage + PID.
+
+The closed loop (SPEC §2.5, paper Sec. III)
+-------------------------------------------
+State ``x = [x_beam, z_i, z_d, x_frame]`` (beam first, the PID states, the frame/
+carriage last, so that the co-simulation subsystems are contiguous)::
+
+    beam (LPV):      ẋ_ag = A_g(l) x_ag + B_g(l) F_m,   a_g = C_g(l) x_ag + D_g(l) F_m
+                     ẋ_am = A_m(l) x_am + B_m(l) F_m,   a_m = C_m(l) x_am + D_m(l) F_m
+                     v̇_g = a_g, ẋ_g = v_g,  v̇_m = a_m, ẋ_m = v_m   (double integrals)
+    beam (reduced):  ẋ_cb = A x_cb + B F_m,  (x_g, x_m) = C_disp x_cb   (CB at one length)
+    frame/carriage:  ż = A_f z + B_f F_m,  x_c = C_f z        (−F_m on the carriage)
+    PID:             e = r − (x_m − x_c),  ż_i = e,  ż_d = ω_d (e − z_d),
+                     F_m = sat(K_P e + K_I z_i + K_D ω_d (e − z_d))
+
+The beam and frame couple only through F_m and the encoder; the Z motion is ideal,
+l(t) follows its trajectory exactly.  Everything but the three (or six) gains is
+gain-independent; it is prepared once per trajectory (:class:`ClosedLoopModel`,
+:class:`FastSimulator`) and reused for every gain set.
+
+Solvers
+-------
+``reference``
+    scipy ``solve_ivp`` (DOP853, rtol 1e-10, atol 1e-12 by default), integrated
+    piecewise between the breakpoints of r(t) and l(t) (and the controller samples),
+    with the LPV model re-evaluated at l(t) in every right-hand-side call.
+``fast``
+    Classical RK4 with a fixed step compiled by numba (:mod:`cddopt._kernels`), all
+    states (beam, PID, frame/carriage) integrated together.  Step (:func:`default_step`):
+    ``h = min(100 µs, 0.65/ω_max)`` with ω_max the larger of ω_d and the stiffest
+    in-loop beam pole at the shortest length, i.e. 100 µs for r ≤ 0.016 m and 50 µs
+    for r = 0.020 m (second mode 7.8e3 rad/s); the grid is refined so that every
+    output time and every breakpoint of r and l is a node (r is linear inside each
+    step, jumps are never stepped over).  The LPV matrices are evaluated at length
+    knots every 1 ms (``DEFAULT_LENGTH_BLOCK``) and interpolated linearly in time to
+    the middle of each step (an error of ~1e-7 of the step amplitude).  Measured
+    against the reference: every signal within 5e-5 of the step amplitude and TV1,
+    TV2 within 1e-5 relative for the four catalogue radii.  Before each run the loop
+    frozen at the extreme lengths is checked: if ρ(A_cl)·h > 2.5 (RK4's limit is
+    2.78) each step is split in ``nsub`` sub-steps (≤ 64), beyond that the run is
+    flagged unstable.
+``cosim``
+    The paper's co-simulation: subsystem 1 (beam + PID) and subsystem 2 (frame/
+    carriage) advanced separately over a fixed macro step H (default 1 ms), exchanging
+    x_c and F_m through a zero-order hold; Jacobi by default (both use the values of
+    the start of the macro step), Gauss–Seidel as option.  Inside a macro step each
+    subsystem is integrated by RK4 with the fast step, so the error measured against
+    the reference is the coupling error, O(H).
+
+Stability
+---------
+A run is flagged ``stable=False`` with a reason when (i) the closed loop frozen at a
+length of the run (extreme lengths) has a pole with Re > 0, (ii) the encoder or
+gripper output exceeds 1e3·max|r| or becomes non-finite (the run stops; the rest of
+the arrays repeat the last finite row), or (iii) the fixed step cannot be made
+stable.  Arrays never contain NaN.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+
+from cddopt.chain import BeamLPV
+from cddopt.controllers import ControllerOptions, expand_gains, pid_state_space
+from cddopt.errors import ParameterError
+from cddopt.metrics import FrozenLoopMetrics, SimResult, frozen_loop_metrics
+from cddopt.model import FrameCarriage
+from cddopt.multibody import MultibodyModel, frame_carriage_model
+from cddopt.reduction import CBModel
+from cddopt.trajectories import (
+    PiecewiseLinear,
+    constant_length,
+    default_pulses,
+    step_reference,
+    varying_length,
+)
+
+__all__ = [
+    "DEFAULT_LENGTH_BLOCK",
+    "DEFAULT_MACRO_STEP",
+    "DEFAULT_OUTPUT_DT",
+    "DEFAULT_STEP",
+    "ClosedLoopModel",
+    "CosimSimulator",
+    "FastSimulator",
+    "ReferenceSimulator",
+    "SolverName",
+    "simulate_closed_loop",
+]
+
+SolverName = Literal["fast", "reference", "cosim"]
+Coupling = Literal["jacobi", "gauss-seidel"]
+#: Largest RK4 step of the fast solver and the co-simulation, s (:func:`default_step`).
+DEFAULT_STEP: float = 1e-4
+#: Output (and TV) sample period, s.
+DEFAULT_OUTPUT_DT: float = 1e-4
+#: Length block of the fast solver: LPV matrices frozen per block, s.
+DEFAULT_LENGTH_BLOCK: float = 1e-3
+#: Co-simulation macro step, s.
+DEFAULT_MACRO_STEP: float = 1e-3
+#: Largest ρ(A_cl)·h accepted per RK4 (sub-)step.
+RK4_RHO_H_MAX: float = 2.5
+#: Largest number of sub-steps per fixed step before a run is declared unstable.
+MAX_SUBSTEPS: int = 64
+#: Divergence bound on the encoder and gripper, in multiples of max|r|.
+DIVERGENCE_FACTOR: float = 1e3
+
+
+# =========================================================================== model
+class ClosedLoopModel:
+    """Gain-independent matrices of the closed loop (module notes for the equations).
+
+    Parameters
+    ----------
+    beam : BeamLPV or CBModel
+        LPV beam model (``plant="lpv"``) or one Craig–Bampton model (``plant="reduced"``,
+        valid at its own length only).
+    frame : MultibodyModel or FrameCarriage, optional
+        Configuration-independent subsystem; default SPEC §1 frame/carriage.
+    controller : ControllerOptions, optional
+        PID structure (LTI/LPV, ω_d, sampling, saturation).
+
+    Attributes
+    ----------
+    n_states : int
+    n_beam : int
+        States of the beam block (subsystem 1 is ``[0, n_beam + 2)``).
+    iz_i, iz_d : int
+        Indices of the PID states.
+    c_m, c_c, c_g, c_enc : ndarray, shape (n_states,)
+        Rows measuring x_m, x_c, x_g and the encoder x_m − x_c (m).
+    """
+
+    def __init__(self, beam: BeamLPV | CBModel, frame: MultibodyModel | FrameCarriage | None
+                 = None, controller: ControllerOptions | None = None) -> None:
+        if isinstance(frame, FrameCarriage) or frame is None:
+            frame = frame_carriage_model(frame)
+        if not isinstance(frame, MultibodyModel):
+            raise ParameterError(f"frame must be a MultibodyModel or FrameCarriage, "
+                                 f"got {type(frame).__name__}")
+        if not isinstance(beam, (BeamLPV, CBModel)):
+            raise ParameterError(f"beam must be a BeamLPV or CBModel, got {type(beam).__name__}")
+        self.beam = beam
+        self.frame = frame
+        self.controller = controller or ControllerOptions()
+        self.plant = "lpv" if isinstance(beam, BeamLPV) else "reduced"
+        if self.plant == "lpv":
+            self._ng = beam.ag.n_states
+            self._nm = beam.am.n_states
+            nb = self._ng + self._nm + 4
+            cg = np.zeros(nb)
+            cm = np.zeros(nb)
+            cg[self._ng + self._nm + 1] = 1.0
+            cm[self._ng + self._nm + 3] = 1.0
+        else:
+            nb = beam.n_states
+            cg = np.asarray(beam.C_disp[0], float)
+            cm = np.asarray(beam.C_disp[1], float)
+        self.n_beam = nb
+        self.iz_i, self.iz_d = nb, nb + 1
+        self.A_f, self.B_f, self.C_f = frame.state_space()
+        nf = self.A_f.shape[0]
+        self.n_states = n = nb + 2 + nf
+        self.n_sub1 = nb + 2
+        self.c_g = np.zeros(n)
+        self.c_g[:nb] = cg
+        self.c_m = np.zeros(n)
+        self.c_m[:nb] = cm
+        self.c_c = np.zeros(n)
+        self.c_c[nb + 2:] = self.C_f
+        self.c_enc = self.c_m - self.c_c
+        for a in ("c_g", "c_m", "c_c", "c_enc"):
+            setattr(self, a, np.ascontiguousarray(getattr(self, a)))
+
+    # ------------------------------------------------------------------ lengths
+    @property
+    def length_range(self) -> tuple[float, float]:
+        """Lengths the beam model is valid for, m."""
+        if self.plant == "lpv":
+            return self.beam.length_range
+        return (self.beam.length, self.beam.length)
+
+    def check_lengths(self, lengths) -> np.ndarray:
+        """Raise :class:`ParameterError` naming the value if a length is out of range."""
+        arr = np.atleast_1d(np.asarray(lengths, dtype=float))
+        if self.plant == "lpv":
+            return self.beam.check_length(arr)
+        l0 = self.beam.length
+        bad = np.abs(arr - l0) > 1e-9 * max(l0, 1.0)
+        if np.any(bad):
+            raise ParameterError(f"length {float(arr[bad][0])!r} m: the reduced (Craig–Bampton)"
+                                 f" plant is valid only at its own length {l0:g} m; use a "
+                                 "constant length or the LPV plant")
+        return arr
+
+    # ------------------------------------------------------------------ matrices
+    def beam_matrices(self, lengths) -> tuple[np.ndarray, np.ndarray]:
+        """``A_b`` (k, n_beam, n_beam) and ``B_b`` (k, n_beam) of the beam block at ``lengths``."""
+        lengths = self.check_lengths(lengths)
+        k = lengths.size
+        nb = self.n_beam
+        A = np.zeros((k, nb, nb))
+        B = np.zeros((k, nb))
+        if self.plant == "reduced":
+            A[:] = self.beam.A
+            B[:] = self.beam.B[:, 0]
+            return A, B
+        ng, nm = self._ng, self._nm
+        Ag, Bg, Cg, Dg = self.beam.ag.state_space_batch(lengths)
+        Am, Bm, Cm, Dm = self.beam.am.state_space_batch(lengths)
+        A[:, :ng, :ng] = Ag
+        A[:, ng:ng + nm, ng:ng + nm] = Am
+        B[:, :ng] = Bg[:, :, 0]
+        B[:, ng:ng + nm] = Bm[:, :, 0]
+        ivg, ixg, ivm, ixm = ng + nm, ng + nm + 1, ng + nm + 2, ng + nm + 3
+        A[:, ivg, :ng] = Cg[:, 0, :]
+        B[:, ivg] = Dg
+        A[:, ixg, ivg] = 1.0
+        A[:, ivm, ng:ng + nm] = Cm[:, 0, :]
+        B[:, ivm] = Dm
+        A[:, ixm, ivm] = 1.0
+        return A, B
+
+    def augmented(self, lengths) -> np.ndarray:
+        """``A_aug`` (k, n, n + 2) with ``ẋ = A_aug [x; F_m; e]`` (continuous PID).
+
+        For a sampled-data controller the PID rows are zero (its states jump at the
+        samples instead).
+        """
+        Ab, Bb = self.beam_matrices(lengths)
+        k = Ab.shape[0]
+        n, nb = self.n_states, self.n_beam
+        Aa = np.zeros((k, n, n + 2))
+        Aa[:, :nb, :nb] = Ab
+        Aa[:, :nb, n] = Bb
+        if self.controller.sample_period is None:
+            wd = self.controller.derivative_omega
+            Aa[:, self.iz_i, n + 1] = 1.0
+            Aa[:, self.iz_d, self.iz_d] = -wd
+            Aa[:, self.iz_d, n + 1] = wd
+        f0 = nb + 2
+        Aa[:, f0:, f0:n] = self.A_f
+        Aa[:, f0:, n] = self.B_f
+        return Aa
+
+    def closed_loop(self, length: float, gains) -> tuple[np.ndarray, np.ndarray]:
+        """Continuous closed loop frozen at ``length`` (no saturation, no sampling).
+
+        Returns
+        -------
+        A_cl : ndarray, shape (n, n)
+        B_r : ndarray, shape (n,)
+            Input vector of the reference r (m).
+        """
+        g6 = expand_gains(gains, self.controller.kind)
+        kp, ki, kd = g6[0] + length * g6[1], g6[2] + length * g6[3], g6[4] + length * g6[5]
+        wd = self.controller.derivative_omega
+        A, bF, be = self._open_loop(float(length))
+        # F = (kp + kd wd) e + ki z_i − kd wd z_d,   e = r − c_enc x
+        dF = -(kp + kd * wd) * self.c_enc
+        dF[self.iz_i] += ki
+        dF[self.iz_d] -= kd * wd
+        A_cl = A + np.outer(bF, dF) - np.outer(be, self.c_enc)
+        B_r = bF * (kp + kd * wd) + be
+        return A_cl, B_r
+
+    def _open_loop(self, length: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Cached gain-independent ``(A, b_F, b_e)`` of the continuous loop at ``length``."""
+        cache = self.__dict__.setdefault("_ol_cache", {})
+        hit = cache.get(length)
+        if hit is not None:
+            return hit
+        wd = self.controller.derivative_omega
+        Ab, Bb = self.beam_matrices([length])
+        n, nb = self.n_states, self.n_beam
+        A = np.zeros((n, n))
+        A[:nb, :nb] = Ab[0]
+        f0 = nb + 2
+        A[f0:, f0:] = self.A_f
+        bF = np.zeros(n)
+        bF[:nb] = Bb[0]
+        bF[f0:] = self.B_f
+        be = np.zeros(n)
+        be[self.iz_i] = 1.0
+        be[self.iz_d] = wd
+        A[self.iz_d, self.iz_d] = -wd
+        if len(cache) < 64:
+            cache[length] = (A, bF, be)
+        return A, bF, be
+
+    def gripper_states(self) -> np.ndarray:
+        """Indices of the gripper chain of an LPV beam (a_g sections, v_g, x_g); empty for
+        a reduced plant, whose modal states all reach the encoder."""
+        if self.plant == "reduced":
+            return np.zeros(0, dtype=np.int64)
+        ng, nm = self._ng, self._nm
+        return np.concatenate([np.arange(ng), [ng + nm, ng + nm + 1]]).astype(np.int64)
+
+    def loop_states(self) -> np.ndarray:
+        """Indices of the states that can influence the encoder (the feedback loop)."""
+        if self.plant == "reduced":
+            return np.arange(self.n_states)
+        ng = self._ng
+        keep = np.ones(self.n_states, dtype=bool)
+        keep[:ng] = False
+        keep[ng + self._nm:ng + self._nm + 2] = False  # v_g, x_g
+        return np.nonzero(keep)[0]
+
+    def plant_to_encoder(self, length: float) -> tuple:
+        """``(A, B, C, D)`` of F_m → encoder x_m − x_c of the plant frozen at ``length``."""
+        Ab, Bb = self.beam_matrices([length])
+        nb, nf = self.n_beam, self.A_f.shape[0]
+        A = np.zeros((nb + nf, nb + nf))
+        A[:nb, :nb] = Ab[0]
+        A[nb:, nb:] = self.A_f
+        B = np.concatenate([Bb[0], self.B_f]).reshape(-1, 1)
+        C = np.concatenate([self.c_m[:nb], -self.C_f]).reshape(1, -1)
+        return A, B, C, np.zeros((1, 1))
+
+    def frozen_metrics(self, length: float, gains) -> FrozenLoopMetrics:
+        """GM, PM, M_S, M_T and closed-loop poles at one length (python-control)."""
+        g6 = expand_gains(gains, self.controller.kind)
+        kp, ki, kd = g6[0] + length * g6[1], g6[2] + length * g6[3], g6[4] + length * g6[5]
+        A_cl, _ = self.closed_loop(length, gains)
+        return frozen_loop_metrics(A_cl, self.plant_to_encoder(length),
+                                   pid_state_space(kp, ki, kd,
+                                                   self.controller.derivative_omega), length)
+
+    def force(self, e, zi, zd, kp, ki, kd):
+        """PID law with saturation (vectorised), N."""
+        wd = self.controller.derivative_omega
+        f = kp * e + ki * zi + kd * wd * (e - zd)
+        fm = self.controller.force_limit
+        return np.clip(f, -fm, fm) if fm is not None else f
+
+
+# =========================================================================== grid
+@dataclass(frozen=True, slots=True)
+class _Grid:
+    t_out: np.ndarray
+    hs: np.ndarray
+    t_start: np.ndarray
+    rec: np.ndarray
+    sample_end: np.ndarray
+    group_ptr: np.ndarray
+    r0: np.ndarray
+    r1: np.ndarray
+    kidx: np.ndarray
+    th0: np.ndarray
+    dth: np.ndarray
+    knots: np.ndarray
+    lknot: np.ndarray
+    interp: bool
+
+
+def _check_positive(name: str, value) -> float:
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise ParameterError(f"{name} must be a number > 0, got {value!r}") from None
+    if not (math.isfinite(v) and v > 0):
+        raise ParameterError(f"{name} must be > 0, got {value!r}")
+    return v
+
+
+def _output_times(duration: float, output_dt: float) -> np.ndarray:
+    n_out = max(1, int(round(duration / output_dt)))
+    if abs(n_out * output_dt - duration) > 1e-9 * duration:
+        raise ParameterError(f"duration {duration!r} s must be a multiple of the output "
+                             f"period {output_dt!r} s")
+    return np.linspace(0.0, duration, n_out + 1)
+
+
+def _merge_nodes(times: list[np.ndarray], duration: float) -> np.ndarray:
+    """Sorted unique nodes in [0, duration]; of two times closer than 1e-9·T the one
+    listed first in ``times`` is kept (breakpoints must come first, so that a jump of r
+    is never moved onto a rounded output time)."""
+    tol = 1e-9 * max(duration, 1e-3)
+    kept = np.array([0.0, duration])
+    for x in times:
+        x = np.atleast_1d(np.asarray(x, dtype=float))
+        x = x[(x >= 0) & (x <= duration)]
+        if x.size == 0:
+            continue
+        kept_sorted = np.sort(kept)
+        idx = np.clip(np.searchsorted(kept_sorted, x), 1, kept_sorted.size - 1)
+        near = np.minimum(np.abs(x - kept_sorted[idx - 1]), np.abs(x - kept_sorted[idx]))
+        new = np.unique(x[near > tol])
+        if new.size:
+            # drop near-duplicates among the new ones
+            new = new[np.concatenate([[True], np.diff(new) > tol])]
+            kept = np.concatenate([kept, new])
+    return np.sort(kept)
+
+
+def _nearest_node(nodes: np.ndarray, times: np.ndarray) -> np.ndarray:
+    idx = np.searchsorted(nodes, times)
+    idx = np.clip(idx, 1, nodes.size - 1)
+    left = nodes[idx - 1]
+    right = nodes[idx]
+    return np.where(np.abs(times - left) <= np.abs(times - right), idx - 1, idx)
+
+
+def _snap(t: np.ndarray, points: np.ndarray, duration: float) -> np.ndarray:
+    """Move times within 1e-9·T of one of ``points`` exactly onto it."""
+    t = np.array(t, dtype=float)
+    if points.size == 0:
+        return t
+    p = np.sort(points)
+    idx = np.clip(np.searchsorted(p, t), 1, max(p.size - 1, 1)) if p.size > 1 else (
+        np.zeros(t.size, dtype=int))
+    for cand in ((idx - 1, idx) if p.size > 1 else (idx,)):
+        near = np.abs(t - p[cand]) <= 1e-9 * max(duration, 1e-3)
+        t[near] = p[cand][near]
+    return t
+
+
+def _build_grid(t_out: np.ndarray, max_step: float, reference: PiecewiseLinear,
+                length: PiecewiseLinear, length_block: float,
+                sample_period: float | None = None, macro_step: float | None = None,
+                refine_window: float = 0.0) -> _Grid:
+    duration = float(t_out[-1])
+    constant = bool(np.all(length.values == length.values[0]))
+    if constant:
+        knots = np.array([0.0, duration])
+    else:
+        n_blk = max(1, int(math.ceil(duration / length_block - 1e-9)))
+        # knots at every step for ``refine_window`` after each jump of r: the force
+        # transient there (derivative kick) is faster than a length block, and the
+        # beam's feedthrough D(l) must then follow l(t) step by step
+        fine = [np.arange(0.0, refine_window, max_step) + tj for tj in reference.jumps]
+        knots = _merge_nodes([length.breakpoints, *fine,
+                              np.arange(n_blk + 1) * length_block], duration)
+    extra = [reference.breakpoints, length.breakpoints, knots]
+    t_samp = t_macro = np.zeros(0)
+    if sample_period is not None:
+        t_samp = np.arange(0, int(math.floor(duration / sample_period + 1e-9)) + 1) * sample_period
+        extra.append(t_samp)
+    if macro_step is not None:
+        t_macro = np.arange(0, int(math.floor(duration / macro_step + 1e-9)) + 1) * macro_step
+        extra.append(t_macro)
+    extra.append(t_out)
+    nodes = _merge_nodes(extra, duration)
+    is_out = np.full(nodes.size, -1, dtype=np.int64)
+    is_out[_nearest_node(nodes, t_out)] = np.arange(t_out.size)
+    is_samp = np.zeros(nodes.size, dtype=bool)
+    if t_samp.size:
+        is_samp[_nearest_node(nodes, t_samp)] = True
+    is_group = np.zeros(nodes.size, dtype=bool)
+    bp = reference.breakpoints
+    is_group[_nearest_node(nodes, bp[(bp > 0) & (bp < duration)])] = True
+    if t_macro.size:
+        is_group[_nearest_node(nodes, t_macro)] = True
+    is_group[0] = True
+    dt = np.diff(nodes)
+    m = np.maximum(1, np.ceil(dt / max_step - 1e-9).astype(np.int64))
+    hs = np.repeat(dt / m, m)
+    first = np.concatenate([[0], np.cumsum(m)[:-1]])
+    t_start = np.repeat(nodes[:-1], m) + (np.arange(hs.size) - np.repeat(first, m)) * hs
+    last_of_node = np.cumsum(m) - 1
+    rec = np.full(hs.size, -1, dtype=np.int64)
+    rec[last_of_node] = is_out[1:]
+    sample_end = np.zeros(hs.size, dtype=np.bool_)
+    sample_end[last_of_node] = is_samp[1:]
+    group_ptr = np.concatenate([first[is_group[:-1]], [hs.size]]).astype(np.int64)
+    t_end = t_start + hs
+    t_end[last_of_node] = nodes[1:]
+    r0 = reference(t_start, "right")
+    r1 = reference(t_end, "left")
+    # length knots: every step lies inside one knot interval (knots are nodes)
+    t_mid = t_start + 0.5 * hs
+    kidx = np.clip(np.searchsorted(knots, t_mid) - 1, 0, knots.size - 2).astype(np.int64)
+    span = knots[kidx + 1] - knots[kidx]
+    th0 = (t_start - knots[kidx]) / span
+    dth = hs / span
+    lknot = length(knots)
+    c = np.ascontiguousarray
+    return _Grid(c(t_out), c(hs), c(t_start), c(rec), c(sample_end), c(group_ptr),
+                 c(r0, dtype=float), c(r1, dtype=float), c(kidx), c(th0), c(dth), c(knots),
+                 c(lknot, dtype=float), not constant)
+
+
+def _defaults(beam, reference, length, duration):
+    if length is None:
+        if isinstance(beam, CBModel):
+            length = constant_length(beam.length)
+        else:
+            length = varying_length(duration, beam.length_range)
+    if reference is None:
+        reference = step_reference() if length.kind == "constant" else default_pulses(duration)
+    if isinstance(length, (int, float)):
+        length = constant_length(length)
+    return reference, length
+
+
+def _jump_info(reference: PiecewiseLinear, duration: float) -> tuple[float, float]:
+    """Time and size of the last jump of r inside [0, duration]."""
+    j = reference.jumps
+    j = j[j <= duration]
+    if j.size == 0:
+        return 0.0, float(reference(0.0) - 0.0)
+    tj = float(j[-1])
+    return tj, float(reference(tj, "right") - reference(tj, "left"))
+
+
+# =========================================================================== simulators
+class _Simulator:
+    """Common preparation of the three solvers (gain-independent)."""
+
+    solver: str = ""
+
+    def __init__(self, beam: BeamLPV | CBModel,
+                 frame: MultibodyModel | FrameCarriage | None = None,
+                 reference: PiecewiseLinear | None = None,
+                 length: PiecewiseLinear | float | None = None,
+                 controller: ControllerOptions | None = None,
+                 duration: float = 2.0, *, output_dt: float = DEFAULT_OUTPUT_DT) -> None:
+        self.duration = _check_positive("duration", duration)
+        self.output_dt = _check_positive("output_dt", output_dt)
+        if self.output_dt > self.duration:
+            raise ParameterError(f"output_dt {output_dt!r} s exceeds the duration "
+                                 f"{duration!r} s")
+        self.model = ClosedLoopModel(beam, frame, controller)
+        self.controller = self.model.controller
+        self.reference, self.length = _defaults(beam, reference, length, self.duration)
+        if not isinstance(self.reference, PiecewiseLinear) or not isinstance(
+                self.length, PiecewiseLinear):
+            raise ParameterError("reference and length must be trajectories "
+                                 "(cddopt.trajectories)")
+        # lengths along the run: every knot inside the run plus both ends
+        kn = self.length.times[(self.length.times > 0) & (self.length.times < self.duration)]
+        self.model.check_lengths(self.length(np.concatenate([[0.0, self.duration], kn])))
+        ts = self.controller.sample_period
+        if ts is not None and ts > self.duration:
+            raise ParameterError(f"sample_period {ts!r} s exceeds the duration")
+        self.reference_tv = self.reference.total_variation(self.duration)
+        if self.reference_tv <= 0:
+            raise ParameterError("the reference does not move in [0, duration]: TV(r) = 0")
+        self.jump_time, self.jump = _jump_info(self.reference, self.duration)
+        self.t = _snap(_output_times(self.duration, self.output_dt),
+                       np.concatenate([self.reference.breakpoints, self.length.breakpoints]),
+                       self.duration)
+        self.r = self.reference(self.t, "right")
+        self.l = self.length(self.t)
+        self.bound = DIVERGENCE_FACTOR * max(float(np.max(np.abs(self.r))), 1e-6)
+        ends = self.length(np.concatenate([[0.0, self.duration], kn]))
+        self._check_lengths_at = np.unique([ends.min(), ends.max()])
+        # states inside the feedback loop (the gripper chain of the LPV beam is an
+        # output filter: its poles are open-loop, it is left out of the check)
+        self._loop_states = self.model.loop_states()
+
+    # ------------------------------------------------------------------ helpers
+    def _frozen_check(self, gains6: np.ndarray) -> tuple[float, str]:
+        """ρ(A_cl) max over the checked lengths, and an instability reason ('' if none)."""
+        rho = 0.0
+        reason = ""
+        for length in self._check_lengths_at:
+            A_cl, _ = self.model.closed_loop(float(length), gains6[0::2] if
+                                             self.controller.kind == "lti" else gains6)
+            A_cl = A_cl[self._loop_states][:, self._loop_states]
+            ev = np.linalg.eigvals(A_cl)
+            if not np.all(np.isfinite(ev)):
+                return math.inf, f"closed loop at l = {length:g} m is not finite"
+            rho = max(rho, float(np.max(np.abs(ev))))
+            mr = float(np.max(ev.real))
+            if mr > 1e-9 * max(rho, 1.0) and not reason:
+                reason = (f"closed loop frozen at l = {length:g} m is unstable: pole with "
+                          f"Re = {mr:.4g} rad/s")
+        return rho, reason
+
+    def _result(self, out: np.ndarray, status: int, n_done: int, reason: str,
+                info: dict) -> SimResult:
+        from cddopt._kernels import STATUS_BOUND, STATUS_NONFINITE
+
+        stable = not reason
+        if status != 0 or n_done < out.shape[0]:
+            k = max(n_done, 1)
+            t_bad = float(self.t[min(k, self.t.size - 1)])
+            if status == STATUS_BOUND:
+                why = (f"diverged: encoder or gripper exceeded {DIVERGENCE_FACTOR:g} x max|r| "
+                       f"at t = {t_bad:.4g} s")
+            elif status == STATUS_NONFINITE:
+                why = f"diverged: non-finite state at t = {t_bad:.4g} s"
+            else:
+                why = f"stopped at t = {t_bad:.4g} s"
+            out[k:] = out[k - 1]
+            reason = f"{reason}; {why}" if reason else why
+            stable = False
+        if not np.all(np.isfinite(out)):
+            bad = ~np.isfinite(out)
+            out[bad] = 0.0
+            stable = False
+            reason = reason or "non-finite values"
+        return SimResult(
+            t=self.t, r=self.r, l=self.l, x_m=out[:, 0].copy(), x_c=out[:, 1].copy(),
+            x_g=out[:, 2].copy(), encoder=out[:, 3].copy(), F_m=out[:, 4].copy(),
+            stable=stable, reason=reason, reference_tv=self.reference_tv,
+            reference_jump_time=self.jump_time, reference_jump=self.jump,
+            solver=self.solver, info=info)
+
+    def frozen_metrics(self, gains) -> FrozenLoopMetrics | None:
+        """Frequency-domain metrics if the length is constant, else ``None``."""
+        if self.length.kind != "constant" and not np.all(
+                self.length.values == self.length.values[0]):
+            return None
+        return self.model.frozen_metrics(float(self.length.values[0]), gains)
+
+    def inputs(self) -> dict:
+        """Description of the run's inputs (for reports and JSON)."""
+        return {"plant": self.model.plant, "radius": float(self.model.beam.radius),
+                "controller": self.controller.as_dict(), "reference": self.reference.describe(),
+                "length": self.length.describe(), "duration": self.duration,
+                "output_dt": self.output_dt, "solver": self.solver}
+
+
+class _FixedStep(_Simulator):
+    def __init__(self, *args, max_step: float = DEFAULT_STEP,
+                 length_block: float = DEFAULT_LENGTH_BLOCK,
+                 macro_step: float | None = None, refine_window: float = 0.0,
+                 **kwargs) -> None:
+        super().__init__(*args, **kwargs)
+        self.max_step = _check_positive("max_step", max_step)
+        self.length_block = _check_positive("length_block", length_block)
+        self.grid = _build_grid(self.t, self.max_step, self.reference, self.length,
+                                self.length_block, self.controller.sample_period, macro_step,
+                                refine_window)
+        Aa = self.model.augmented(self.grid.lknot)
+        mask = np.any(Aa != 0.0, axis=0)
+        rows, cols = np.nonzero(mask)
+        self.indptr = np.ascontiguousarray(
+            np.searchsorted(rows, np.arange(self.model.n_states + 1)), dtype=np.int64)
+        self.indices = np.ascontiguousarray(cols, dtype=np.int64)
+        self.vals = np.ascontiguousarray(Aa[:, rows, cols], dtype=float)
+        self.h_max = float(self.grid.hs.max())
+        self.n_steps = int(self.grid.hs.size)
+        ts = self.controller.sample_period
+        self._ts = float(ts) if ts is not None else 0.0
+        self._ad = math.exp(-self.controller.derivative_omega * ts) if ts is not None else 0.0
+        self._fmax = float(self.controller.force_limit or 0.0)
+        self._x0 = np.zeros(self.model.n_states)
+        nz = np.nonzero(self.model.c_enc)[0]
+        self._enc_idx = np.ascontiguousarray(nz, dtype=np.int64)
+        self._enc_val = np.ascontiguousarray(self.model.c_enc[nz], dtype=float)
+
+    def _substeps(self, gains6: np.ndarray) -> tuple[int, str, float]:
+        rho, reason = self._frozen_check(gains6)
+        if not math.isfinite(rho):
+            return 0, reason, rho
+        nsub = max(1, int(math.ceil(rho * self.h_max / RK4_RHO_H_MAX - 1e-12)))
+        if nsub > MAX_SUBSTEPS:
+            why = (f"fixed step too large for this loop: rho(A_cl)*h = {rho * self.h_max:.3g}"
+                   f" needs {nsub} > {MAX_SUBSTEPS} sub-steps")
+            return 0, f"{reason}; {why}" if reason else why, rho
+        return nsub, reason, rho
+
+    def _failed(self, reason: str, info: dict) -> SimResult:
+        out = np.zeros((self.t.size, 5))
+        return self._result(out, 0, self.t.size, reason, info)
+
+
+class FastSimulator(_FixedStep):
+    """Compiled fixed-step RK4 closed-loop simulator; prepare once, run many gain sets.
+
+    Parameters
+    ----------
+    beam : BeamLPV or CBModel
+        ``plant="lpv"`` or ``plant="reduced"`` (constant length only).
+    frame : MultibodyModel or FrameCarriage, optional
+        Default SPEC §1 frame/carriage.
+    reference : PiecewiseLinear, optional
+        r(t), m; default: unit step for a constant length, else the default pulse train.
+    length : PiecewiseLinear or float, optional
+        l(t), m; default: the default varying case for an LPV beam, the model's own
+        length for a CB beam.
+    controller : ControllerOptions, optional
+        Default continuous LTI PID, ω_d = 2π·1000 rad/s.
+    duration : float
+        T, s (default 2).
+    output_dt : float
+        Output and TV sample period, s (default 1e-4); T must be a multiple of it.
+    max_step : float
+        Largest RK4 step, s (default :data:`DEFAULT_STEP` = 25 µs).
+    length_block : float
+        LPV matrices frozen per block of this duration, s (default 1 ms).
+
+    Notes
+    -----
+    :meth:`run` costs one eigenvalue check per extreme length of the trajectory plus
+    the compiled loop; everything else is prepared in the constructor.  The first
+    call compiles (or loads from numba's cache) the kernel.
+
+    Examples
+    --------
+    >>> from cddopt.chain import build_lpv, length_grid, reduced_models
+    >>> lpv = build_lpv(reduced_models(0.012, length_grid(5), n_elements=20))
+    >>> sim = FastSimulator(lpv, duration=0.2, max_step=5e-5)
+    >>> res = sim.run([3e5, 1e6, 3e3])
+    >>> res.stable, res.t.size
+    (True, 2001)
+    """
+
+    solver = "fast"
+
+    def __init__(self, beam, frame=None, reference=None, length=None, controller=None,
+                 duration: float = 2.0, *, output_dt: float = DEFAULT_OUTPUT_DT,
+                 max_step: float | None = None,
+                 length_block: float = DEFAULT_LENGTH_BLOCK) -> None:
+        if max_step is None:
+            max_step = default_step(ClosedLoopModel(beam, frame, controller))
+        super().__init__(beam, frame, reference, length, controller, duration,
+                         output_dt=output_dt, max_step=max_step, length_block=length_block)
+        # The gripper chain stays inside the RK4 loop: integrating it separately (even
+        # exactly) with another approximation of F_m than the motor chain sees breaks
+        # the consistency of the two double integrals and makes x_g drift.
+        self._gripper = self._gripper_data(np.zeros(0, dtype=np.int64))
+
+    def _gripper_data(self, gidx: np.ndarray) -> dict:
+        """Kernel arguments of the (unused) separate gripper-chain update."""
+        return dict(gidx=np.zeros(0, np.int64), gsd=np.zeros(self.grid.hs.size, np.int64),
+                    gphi=np.zeros((1, 0, 0)), gw=np.zeros((1, 4, 0)))
+
+    def run(self, gains) -> SimResult:
+        """Simulate with ``gains`` (3 for LTI, 6 for LPV; SI units) → :class:`SimResult`."""
+        from cddopt._kernels import closed_loop_kernel
+
+        g6 = expand_gains(gains, self.controller.kind)
+        g = self.grid
+        out = np.zeros((self.t.size, 5))
+        nsub, reason, rho = self._substeps(g6)
+        info = {"max_step": self.h_max, "n_steps": self.n_steps,
+                "substeps": nsub, "rho_h": rho * self.h_max,
+                "length_knots": int(g.knots.size)}
+        if nsub == 0:
+            return self._failed(reason, info)
+        gr = self._gripper
+        status, n_done = closed_loop_kernel(
+            self._x0, g.hs, g.kidx, g.th0, g.dth, g.r0, g.r1, nsub, g.rec, g.sample_end,
+            self.indptr, self.indices, self.vals, g.lknot, g.interp, self._enc_idx,
+            self._enc_val, self.model.c_m, self.model.c_c, self.model.c_g, g6,
+            float(self.controller.derivative_omega), self._fmax,
+            self.controller.sample_period is not None, self.model.iz_i,
+            self.model.iz_d, self._ad, self._ts, gr["gidx"], gr["gsd"], gr["gphi"], gr["gw"],
+            self.bound, out)
+        return self._result(out, int(status), int(n_done), reason, info)
+
+
+def default_step(model: ClosedLoopModel) -> float:
+    """Default RK4 step of the fast solver, s: ``min(1e-4, 0.65 / ω_max)``.
+
+    ω_max (rad/s) is the largest of ω_d and the moduli of the in-loop beam poles at
+    the shortest length of the model (its stiffest mode): 6.3e3 rad/s (ω_d) for
+    r ≤ 0.016 m, 7.8e3 rad/s (second mode) for r = 0.020 m; the grid then uses
+    h = 100 µs or 50 µs (a divisor of the 100 µs output period).
+    """
+    Ab, _ = model.beam_matrices([model.length_range[0]])
+    keep = model.loop_states()
+    keep = keep[keep < model.n_beam]
+    w_beam = float(np.max(np.abs(np.linalg.eigvals(Ab[0][np.ix_(keep, keep)]))))
+    w_max = max(w_beam, float(model.controller.derivative_omega))
+    return min(DEFAULT_STEP, 0.65 / w_max)
+
+
+class CosimSimulator(_FixedStep):
+    """The paper's co-simulation (module notes); same interface as :class:`FastSimulator`.
+
+    Parameters
+    ----------
+    macro_step : float
+        H, s (default 1 ms): exchange period of x_c and F_m (zero-order hold).
+    coupling : {"jacobi", "gauss-seidel"}
+        Jacobi (default): both subsystems use the exchanged values of the start of the
+        macro step; Gauss–Seidel: beam + controller first, then the frame/carriage
+        with the force the controller produced at the end of the macro step.
+    """
+
+    solver = "cosim"
+
+    def __init__(self, beam, frame=None, reference=None, length=None, controller=None,
+                 duration: float = 2.0, *, output_dt: float = DEFAULT_OUTPUT_DT,
+                 max_step: float | None = None,
+                 length_block: float = DEFAULT_LENGTH_BLOCK,
+                 macro_step: float = DEFAULT_MACRO_STEP, coupling: Coupling = "jacobi") -> None:
+        macro_step = _check_positive("macro_step", macro_step)
+        if coupling not in ("jacobi", "gauss-seidel"):
+            raise ParameterError(f"coupling must be 'jacobi' or 'gauss-seidel', got {coupling!r}")
+        if controller is not None and controller.sample_period is not None:
+            raise ParameterError("the co-simulation supports a continuous controller only")
+        if max_step is None:
+            max_step = default_step(ClosedLoopModel(beam, frame, controller))
+        super().__init__(beam, frame, reference, length, controller, duration,
+                         output_dt=output_dt, max_step=min(max_step, macro_step),
+                         length_block=length_block, macro_step=macro_step)
+        self.macro_step = macro_step
+        self.coupling = coupling
+
+    def run(self, gains) -> SimResult:
+        from cddopt._kernels import cosim_kernel
+
+        g6 = expand_gains(gains, self.controller.kind)
+        nsub, reason, rho = self._substeps(g6)
+        info = {"max_step": self.h_max, "n_steps": self.n_steps, "substeps": nsub,
+                "macro_step": self.macro_step, "coupling": self.coupling}
+        if nsub == 0:
+            return self._failed(reason, info)
+        g = self.grid
+        out = np.zeros((self.t.size, 5))
+        status, n_done = cosim_kernel(
+            self._x0, g.hs, g.kidx, g.th0, g.dth, g.r0, g.r1, nsub, g.rec, g.group_ptr,
+            self.indptr, self.indices, self.vals, g.lknot, g.interp, self.model.c_enc,
+            self.model.c_m, self.model.c_c, self.model.c_g, g6,
+            float(self.controller.derivative_omega),
+            self._fmax, self.model.iz_i, self.model.iz_d, self.model.n_sub1,
+            self.coupling == "gauss-seidel", self.bound, out)
+        return self._result(out, int(status), int(n_done), reason, info)
+
+    def inputs(self) -> dict:
+        return {**super().inputs(), "macro_step": self.macro_step, "coupling": self.coupling}
+
+
+class ReferenceSimulator(_Simulator):
+    """Tight-tolerance ``solve_ivp`` yardstick (module notes); same interface.
+
+    Parameters
+    ----------
+    method : str
+        ``solve_ivp`` method (default ``"DOP853"``).
+    rtol, atol : float
+        Tolerances (default 1e-10, 1e-12; rtol must be ≤ 1e-9).
+    """
+
+    solver = "reference"
+
+    def __init__(self, beam, frame=None, reference=None, length=None, controller=None,
+                 duration: float = 2.0, *, output_dt: float = DEFAULT_OUTPUT_DT,
+                 method: str = "DOP853", rtol: float = 1e-10, atol: float = 1e-12) -> None:
+        super().__init__(beam, frame, reference, length, controller, duration,
+                         output_dt=output_dt)
+        if not (0 < rtol <= 1e-9):
+            raise ParameterError(f"the reference solver needs 0 < rtol <= 1e-9, got {rtol!r}")
+        self.method, self.rtol, self.atol = method, float(rtol), float(atol)
+        bps = [self.reference.breakpoints, self.length.breakpoints]
+        ts = self.controller.sample_period
+        if ts is not None:
+            bps.append(np.arange(0, int(math.floor(self.duration / ts + 1e-9)) + 1) * ts)
+        self.nodes = _merge_nodes(bps, self.duration)
+        self._constant = bool(np.all(self.length.values == self.length.values[0]))
+        self._aug_cache: dict[float, np.ndarray] = {}
+        if self._constant:
+            self._aug_cache[float(self.length.values[0])] = self.model.augmented(
+                [float(self.length.values[0])])[0]
+
+    def _aug(self, l: float) -> np.ndarray:
+        a = self._aug_cache.get(l)
+        if a is None:
+            a = self.model.augmented(np.array([min(max(l, self.model.length_range[0]),
+                                                   self.model.length_range[1])]))[0]
+        return a
+
+    def run(self, gains) -> SimResult:
+        from scipy.integrate import solve_ivp
+
+        g6 = expand_gains(gains, self.controller.kind)
+        _, reason = self._frozen_check(g6)
+        m = self.model
+        n = m.n_states
+        wd = self.controller.derivative_omega
+        fm = self.controller.force_limit
+        sampled = self.controller.sample_period is not None
+        ts = self.controller.sample_period or 0.0
+        ad = math.exp(-wd * ts) if sampled else 0.0
+        x = np.zeros(n)
+        states = np.zeros((self.t.size, n))
+        t_tol = 1e-9 * max(self.duration, 1e-3)
+        n_rhs = 0
+        fhold = 0.0
+        status_reason = ""
+        samples = set()
+        if sampled:
+            samp = np.arange(0, int(math.floor(self.duration / ts + 1e-9)) + 1) * ts
+            samples = set(_nearest_node(self.nodes, samp).tolist())
+        fh_at_out = np.zeros(self.t.size)
+
+        def gains_at(l):
+            return g6[0] + l * g6[1], g6[2] + l * g6[3], g6[4] + l * g6[5]
+
+        for k in range(self.nodes.size - 1):
+            a, b = float(self.nodes[k]), float(self.nodes[k + 1])
+            ra = float(self.reference(a, "right"))
+            rb = float(self.reference(b, "left"))
+            if sampled and k in samples:
+                la = float(self.length(a))
+                kp, ki, kd = gains_at(la)
+                e = ra - m.c_enc @ x
+                fhold = float(m.force(e, x[m.iz_i], x[m.iz_d], kp, ki, kd))
+                x[m.iz_i] += ts * e
+                x[m.iz_d] = ad * x[m.iz_d] + (1 - ad) * e
+
+            def rhs(t, xx, a=a, b=b, ra=ra, rb=rb, fhold=fhold):
+                nonlocal n_rhs
+                n_rhs += 1
+                l = float(self.length(t)) if not self._constant else float(self.length.values[0])
+                Aa = self._aug(l)
+                r = ra + (rb - ra) * (t - a) / (b - a)
+                e = r - m.c_enc @ xx
+                if sampled:
+                    f = fhold
+                else:
+                    kp, ki, kd = gains_at(l)
+                    f = kp * e + ki * xx[m.iz_i] + kd * wd * (e - xx[m.iz_d])
+                    if fm is not None:
+                        f = min(max(f, -fm), fm)
+                return Aa[:, :n] @ xx + Aa[:, n] * f + Aa[:, n + 1] * e
+
+            sel = np.nonzero((self.t >= a - t_tol) & (self.t <= b + t_tol))[0]
+            t_eval = np.concatenate([np.clip(self.t[sel], a, b), [b]])
+            if sel.size and t_eval[-2] >= b:
+                t_eval = t_eval[:-1]
+            sol = solve_ivp(rhs, (a, b), x, method=self.method, rtol=self.rtol,
+                            atol=self.atol, t_eval=t_eval)
+            if not sol.success or not np.all(np.isfinite(sol.y)):
+                status_reason = f"solve_ivp failed on [{a:g}, {b:g}] s: {sol.message}"
+                break
+            states[sel] = sol.y[:, :sel.size].T
+            fh_at_out[sel] = fhold  # the next segment overwrites its start (F after a sample)
+            x = sol.y[:, -1].copy()
+            if sel.size and np.max(np.abs(np.concatenate(
+                    [states[sel] @ m.c_enc, states[sel] @ m.c_g]))) > self.bound:
+                status_reason = f"diverged: output exceeded the bound before t = {b:.4g} s"
+                break
+        # outputs; F_m with right-continuous r and the gains at l(t)
+        kp, ki, kd = gains_at(self.l)
+        e = self.r - states @ m.c_enc
+        if sampled:
+            F = fh_at_out
+        else:
+            F = m.force(e, states[:, m.iz_i], states[:, m.iz_d], kp, ki, kd)
+        out = np.column_stack([states @ m.c_m, states @ m.c_c, states @ m.c_g,
+                               states @ m.c_enc, F])
+        info = {"method": self.method, "rtol": self.rtol, "atol": self.atol,
+                "n_rhs": n_rhs, "segments": int(self.nodes.size - 1)}
+        if status_reason:
+            k = int(np.max(np.nonzero(np.any(states != 0, axis=1))[0], initial=0)) + 1
+            res = self._result(out, 0, k, reason, info)
+            return SimResult(**{**{f: getattr(res, f) for f in res.__slots__},
+                                "stable": False,
+                                "reason": f"{res.reason}; {status_reason}".strip("; ")})
+        return self._result(out, 0, self.t.size, reason, info)
+
+
+# =========================================================================== top level
+def simulate_closed_loop(
+    beam: BeamLPV | CBModel,
+    gains,
+    reference: PiecewiseLinear | None = None,
+    length: PiecewiseLinear | float | None = None,
+    *,
+    frame: MultibodyModel | FrameCarriage | None = None,
+    controller: ControllerOptions | None = None,
+    duration: float = 2.0,
+    solver: SolverName = "fast",
+    output_dt: float = DEFAULT_OUTPUT_DT,
+    max_step: float | None = None,
+    macro_step: float = DEFAULT_MACRO_STEP,
+    coupling: Coupling = "jacobi",
+    rtol: float = 1e-10,
+    atol: float = 1e-12,
+) -> SimResult:
+    """Simulate the closed loop once with the chosen solver.
+
+    Parameters
+    ----------
+    beam : BeamLPV or CBModel
+    gains : array_like
+        3 (LTI: K_P N/m, K_I N/(m s), K_D N s/m) or 6 (LPV: KP0, KP1, KI0, KI1, KD0, KD1).
+    reference, length : trajectories, optional
+        See :class:`FastSimulator`.
+    solver : {"fast", "reference", "cosim"}
+    Other parameters are passed to the solver's simulator class.
+
+    Returns
+    -------
+    SimResult
+        ``info["wall_s"]`` holds the seconds of the simulation itself (preparation
+        and the gain run, excluding numba compilation done on an earlier call).
+    """
+    if solver not in ("fast", "reference", "cosim"):
+        raise ParameterError(f"solver must be 'fast', 'reference' or 'cosim', got {solver!r}")
+    t0 = time.perf_counter()
+    if solver == "fast":
+        sim = FastSimulator(beam, frame, reference, length, controller, duration,
+                            output_dt=output_dt, max_step=max_step)
+    elif solver == "cosim":
+        sim = CosimSimulator(beam, frame, reference, length, controller, duration,
+                             output_dt=output_dt, max_step=max_step, macro_step=macro_step,
+                             coupling=coupling)
+    else:
+        sim = ReferenceSimulator(beam, frame, reference, length, controller, duration,
+                                 output_dt=output_dt, rtol=rtol, atol=atol)
+    res = sim.run(gains)
+    res.info["wall_s"] = time.perf_counter() - t0
+    return res
+
+
+def make_simulator(solver: SolverName, beam, frame=None, reference=None, length=None,
+                   controller=None, duration: float = 2.0, **kwargs) -> _Simulator:
+    """The simulator object of ``solver`` (prepared once, :meth:`run` per gain set)."""
+    cls = {"fast": FastSimulator, "cosim": CosimSimulator, "reference": ReferenceSimulator}
+    if solver not in cls:
+        raise ParameterError(f"solver must be 'fast', 'reference' or 'cosim', got {solver!r}")
+    return cls[solver](beam, frame, reference, length, controller, duration, **kwargs)
