@@ -4,7 +4,8 @@ Every table is a list of rows (dicts); :func:`render` prints them as markdown or
 and the JSON form is ``{"table1": [...], "table2": [...], "table3": [...],
 "table4": [...], "tradeoff": [...], "failures": [...]}``.  Gains are in SI units
 (named in the column headers); TV1/TV2 are the total variations of the encoder and
-the gripper divided by that of the reference (ideal 1; the paper asks TV ≤ 2).
+the gripper divided by that of the reference (ideal 1; the paper asks TV ≤ 2); the
+RMS gripper error √(mean (r − x_g)²) (m) is what the optimiser minimises.
 """
 
 from __future__ import annotations
@@ -30,9 +31,10 @@ def _status(res: dict[str, Any]) -> str:
     return "ok" if res["success"] else f"not converged (status {res['status']})"
 
 
-def _metrics(res: dict[str, Any]) -> dict[str, Any]:
+def _metrics(res: dict[str, Any], metrics: dict[str, Any] | None = None) -> dict[str, Any]:
     tv1, tv2 = float(res["tv1"]), float(res["tv2"])
-    return {"TV1": tv1, "TV2": tv2,
+    rms = float(metrics["rms_gripper_error"]) if metrics else None
+    return {"TV1": tv1, "TV2": tv2, "RMS gripper error [m]": rms,
             "TV2<=2": bool(math.isfinite(tv2) and tv2 <= TV_LIMIT),
             "status": _status(res), "message": str(res["message"])}
 
@@ -60,11 +62,11 @@ def build_tables(results: dict[str, Any]) -> dict[str, list[dict[str, Any]]]:
         if j.get("done"):
             res = j["result"]
             row.update(_gains(res, cols))
-            row.update(_metrics(res))
+            row.update(_metrics(res, j.get("metrics")))
         else:
             row.update({name: None for name, _ in cols})
-            row.update({"TV1": None, "TV2": None, "TV2<=2": False, "status": "missing",
-                        "message": results["failures"].get(j["job_id"].replace("/", "__"),
+            row.update({"TV1": None, "TV2": None, "RMS gripper error [m]": None,
+                        "TV2<=2": False, "status": "missing", "message": results["failures"].get(j["job_id"].replace("/", "__"),
                                                            "not run")})
         return row
 
@@ -85,7 +87,7 @@ def build_tables(results: dict[str, Any]) -> dict[str, list[dict[str, Any]]]:
                     if row.get("KP [N/m]") is not None:  # an LTI PID is K0 with K1 = 0
                         row = {"controller": label,
                                **{n: (row[_LTI[i // 2][0]] if i % 2 == 0 else 0.0)
-                                  for n, i in _LPV}, **_metrics(j["result"])}
+                                  for n, i in _LPV}, **_metrics(j["result"], j.get("metrics"))}
                     t3.append(row)
                 else:
                     t3.append(row_of(j, _LPV, {"controller": label}))
@@ -107,9 +109,11 @@ def build_tables(results: dict[str, Any]) -> dict[str, list[dict[str, Any]]]:
                 f1 = model["reduced_hz"][:, 1]
                 row["first mode [Hz]"] = f"{f1.min():.1f}-{f1.max():.1f}"
             if j.get("done"):
-                row.update({k: v for k, v in _metrics(j["result"]).items() if k != "message"})
+                row.update({k: v for k, v in _metrics(j["result"], j.get("metrics")).items()
+                            if k != "message"})
             else:
-                row.update({"TV1": None, "TV2": None, "TV2<=2": False, "status": "missing"})
+                row.update({"TV1": None, "TV2": None, "RMS gripper error [m]": None,
+                            "TV2<=2": False, "status": "missing"})
             trade.append(row)
     tables["tradeoff"] = sorted(trade, key=lambda r: (r["radius [m]"], r["controller"]))
     tables["failures"] = [{"job": k.replace("__", "/"), "reason": v}
