@@ -121,6 +121,18 @@ def _rk4(x, h, ra, rb, lo, hi, n1, work, indptr, indices, v, c_enc, c_m, cosim, 
         x[i] += h / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
 
 
+@njit(cache=True, inline="always")
+def _record_csr(x, optr, oidx, oval, f, out, j):
+    """Rows x_m, x_c, x_g of the output matrix in CSR form (optr has 4 entries)."""
+    for q in range(3):
+        acc = 0.0
+        for k in range(optr[q], optr[q + 1]):
+            acc += oval[k] * x[oidx[k]]
+        out[j, q] = acc
+    out[j, 3] = out[j, 0] - out[j, 1]
+    out[j, 4] = f
+
+
 @njit(cache=True)
 def _check(out, j):
     a = abs(out[j, 3])
@@ -131,7 +143,7 @@ def _check(out, j):
     return STATUS_OK
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _stage(S, K, indptr, indices, v, enc_idx, enc_val, n, r, kp, ki, kd, wd, fmax,
            sampled, fhold, iz_i, iz_d):
     """K[:n] = A_aug(v) [S[:n]; F; e] for the monolithic loop (S[n], S[n+1] set here)."""
@@ -188,7 +200,7 @@ def _force_and_slope(X, r, rdot, l, v0, v1, th, indptr, indices, enc_idx, enc_va
 
 @njit(cache=True)
 def closed_loop_kernel(x0, hs, kidx, th0, dth, r0, r1, nsub, rec, sample_end, indptr,
-                       indices, vals, lknot, interp, enc_idx, enc_val, c_m, c_c, c_g, gains,
+                       indices, vals, lknot, interp, enc_idx, enc_val, optr, oidx, oval, gains,
                        wd, fmax, sampled, iz_i, iz_d, ad, ts, gidx, gsd, gphi, gw, bound,
                        out):
     """Monolithic RK4 over the fixed grid ``hs`` (each step split in ``nsub``).
@@ -234,7 +246,7 @@ def closed_loop_kernel(x0, hs, kidx, th0, dth, r0, r1, nsub, rec, sample_end, in
         fhold = f
         X[iz_i] += ts * e
         X[iz_d] = ad * X[iz_d] + (1.0 - ad) * e
-    _record(X, n, c_m, c_c, c_g, f, out, 0)
+    _record_csr(X, optr, oidx, oval, f, out, 0)
     n_done = 1
     n_steps = hs.size
     for k in range(nnz):
@@ -319,7 +331,7 @@ def closed_loop_kernel(x0, hs, kidx, th0, dth, r0, r1, nsub, rec, sample_end, in
                 if sampled:
                     f = fhold
                 j = rec[s]
-                _record(X, n, c_m, c_c, c_g, f, out, j)
+                _record_csr(X, optr, oidx, oval, f, out, j)
                 if _check(out, j) != STATUS_OK:
                     return STATUS_NONFINITE, j
                 n_done = j + 1
@@ -338,11 +350,11 @@ def cosim_kernel(x0, hs, kidx, th0, dth, r0, r1, nsub, rec, group_ptr, indptr, i
     of each macro step (fine steps ``group_ptr[g] … group_ptr[g+1]``, RK4 each).
 
     Jacobi (``gauss_seidel=False``): both subsystems use the values exchanged at the
-    start of the macro step.  Gauss–Seidel: subsystem 1 is advanced first with x_c
-    held at its start value; subsystem 2 is then advanced with F_m held at subsystem
-    1's output at the end of the macro step.  Recorded F_m is the controller output
-    (computed with the held x_c).  The LPV values are interpolated between length
-    knots at the middle of each fine step.
+    start of the macro step.  Gauss–Seidel: subsystem 2 (frame/carriage) is advanced
+    first with F_m held at its start value; subsystem 1 (beam + controller) is then
+    advanced with x_c held at subsystem 2's new value at the end of the macro step.
+    Recorded F_m is the controller output (computed with the held x_c).  The LPV
+    values are interpolated between length knots at the middle of each fine step.
     """
     n = x0.size
     x = x0.copy()
@@ -367,19 +379,14 @@ def cosim_kernel(x0, hs, kidx, th0, dth, r0, r1, nsub, rec, group_ptr, indptr, i
         n_pass = 2 if gauss_seidel else 1
         for p in range(n_pass):
             if gauss_seidel:
-                lo = 0 if p == 0 else n1
-                hi = n1 if p == 0 else n
+                lo = n1 if p == 0 else 0
+                hi = n if p == 0 else n1
             else:
                 lo = 0
                 hi = n
             if gauss_seidel and p == 1:
-                kq = kidx[s1 - 1]
-                lb = lknot[kq] + (th0[s1 - 1] + dth[s1 - 1]) * (lknot[kq + 1] - lknot[kq])
-                rnext = r0[s1] if s1 < n_steps else r1[s1 - 1]
-                e = rnext - (_dot(c_m, x, n) - xc_hold)
-                f_hold = _force(e, x[iz_i], x[iz_d], gains[0] + lb * gains[1],
-                                gains[2] + lb * gains[3], gains[4] + lb * gains[5], wd,
-                                fmax)
+                # x_c held at the frame's new value (end of the macro step)
+                xc_hold = _dot(c_c, x, n)
             for s in range(s0, s1):
                 hsub = hs[s] / nsub
                 kq = kidx[s]
@@ -406,7 +413,7 @@ def cosim_kernel(x0, hs, kidx, th0, dth, r0, r1, nsub, rec, group_ptr, indptr, i
                         out[j, 0] = xm
                         out[j, 2] = _dot(c_g, x, n)
                         out[j, 4] = _force(e, x[iz_i], x[iz_d], kp, ki, kd, wd, fmax)
-                    if hi == n:
+                    if p == n_pass - 1:  # both subsystems advanced now
                         out[j, 3] = out[j, 0] - out[j, 1]
                         if _check(out, j) != STATUS_OK:
                             return STATUS_NONFINITE, j

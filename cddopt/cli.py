@@ -44,11 +44,11 @@ def handled(func):
             return func(*args, **kwargs)
         except typer.Exit:
             raise
-        except (CddoptError, ValueError) as exc:
-            _fail(str(exc), EXIT_INPUT)
-        except OSError as exc:
+        except OSError as exc:  # first: CacheError is a CddoptError *and* an OSError
             _fail(f"{exc.strerror or exc} ({exc.filename})" if exc.filename else str(exc),
                   EXIT_IO)
+        except (CddoptError, ValueError) as exc:
+            _fail(str(exc), EXIT_INPUT)
         except KeyboardInterrupt:
             _fail("interrupted", 130)
         except Exception as exc:  # noqa: BLE001 — the single last-resort handler
@@ -213,3 +213,4 @@ def main() -> None:
 
 # the study commands (run, report, cache) register themselves on `app`
 from cddopt import cli_study  # noqa: E402,F401
+from cddopt import cli_simulate  # noqa: E402,F401

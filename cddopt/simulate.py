@@ -23,7 +23,9 @@ Solvers
 ``reference``
     scipy ``solve_ivp`` (DOP853, rtol 1e-10, atol 1e-12 by default), integrated
     piecewise between the breakpoints of r(t) and l(t) (and the controller samples),
-    with the LPV model re-evaluated at l(t) in every right-hand-side call.
+    with the LPV model re-evaluated at l(t) in every right-hand-side call (through an
+    exact Chebyshev expansion of its realisation in l, checked to 1e-11 against the
+    model, see ``_ChebyshevInLength``).
 ``fast``
     Classical RK4 with a fixed step compiled by numba (:mod:`cddopt._kernels`), all
     states (beam, PID, frame/carriage) integrated together.  Step (:func:`default_step`):
@@ -43,7 +45,8 @@ Solvers
     The paper's co-simulation: subsystem 1 (beam + PID) and subsystem 2 (frame/
     carriage) advanced separately over a fixed macro step H (default 1 ms), exchanging
     x_c and F_m through a zero-order hold; Jacobi by default (both use the values of
-    the start of the macro step), Gauss–Seidel as option.  Inside a macro step each
+    the start of the macro step), Gauss–Seidel as option (frame/carriage first with the
+    held F_m, then beam + controller with the frame's new x_c).  Inside a macro step each
     subsystem is integrated by RK4 with the fast step, so the error measured against
     the reference is the coupling error, O(H).
 
@@ -67,7 +70,7 @@ import numpy as np
 
 from cddopt.chain import BeamLPV
 from cddopt.controllers import ControllerOptions, expand_gains, pid_state_space
-from cddopt.errors import ParameterError
+from cddopt.errors import ModelError, ParameterError
 from cddopt.metrics import FrozenLoopMetrics, SimResult, frozen_loop_metrics
 from cddopt.model import FrameCarriage
 from cddopt.multibody import MultibodyModel, frame_carriage_model
@@ -90,6 +93,9 @@ __all__ = [
     "FastSimulator",
     "ReferenceSimulator",
     "SolverName",
+    "compile_kernels",
+    "default_step",
+    "make_simulator",
     "simulate_closed_loop",
 ]
 
@@ -312,7 +318,10 @@ class ClosedLoopModel:
         return np.nonzero(keep)[0]
 
     def plant_to_encoder(self, length: float) -> tuple:
-        """``(A, B, C, D)`` of F_m → encoder x_m − x_c of the plant frozen at ``length``."""
+        """``(A, B, C, D)`` of F_m → encoder x_m − x_c of the plant frozen at ``length``.
+
+        The gripper chain of an LPV beam is left out (it does not reach the encoder).
+        """
         Ab, Bb = self.beam_matrices([length])
         nb, nf = self.n_beam, self.A_f.shape[0]
         A = np.zeros((nb + nf, nb + nf))
@@ -320,14 +329,20 @@ class ClosedLoopModel:
         A[nb:, nb:] = self.A_f
         B = np.concatenate([Bb[0], self.B_f]).reshape(-1, 1)
         C = np.concatenate([self.c_m[:nb], -self.C_f]).reshape(1, -1)
-        return A, B, C, np.zeros((1, 1))
+        keep = np.setdiff1d(np.arange(nb + nf), self.gripper_states())
+        return A[np.ix_(keep, keep)], B[keep], C[:, keep], np.zeros((1, 1))
 
     def frozen_metrics(self, length: float, gains) -> FrozenLoopMetrics:
-        """GM, PM, M_S, M_T and closed-loop poles at one length (python-control)."""
+        """GM, PM, M_S, M_T and closed-loop poles at one length (python-control).
+
+        The poles are those of the feedback loop (:meth:`loop_states`); the gripper
+        chain of an LPV beam only filters F_m and keeps its open-loop poles.
+        """
         g6 = expand_gains(gains, self.controller.kind)
         kp, ki, kd = g6[0] + length * g6[1], g6[2] + length * g6[3], g6[4] + length * g6[5]
         A_cl, _ = self.closed_loop(length, gains)
-        return frozen_loop_metrics(A_cl, self.plant_to_encoder(length),
+        keep = self.loop_states()
+        return frozen_loop_metrics(A_cl[np.ix_(keep, keep)], self.plant_to_encoder(length),
                                    pid_state_space(kp, ki, kd,
                                                    self.controller.derivative_omega), length)
 
@@ -486,6 +501,8 @@ def _build_grid(t_out: np.ndarray, max_step: float, reference: PiecewiseLinear,
 
 
 def _defaults(beam, reference, length, duration):
+    if isinstance(length, (int, float, np.floating)):
+        length = constant_length(float(length))
     if length is None:
         if isinstance(beam, CBModel):
             length = constant_length(beam.length)
@@ -646,6 +663,11 @@ class _FixedStep(_Simulator):
         nz = np.nonzero(self.model.c_enc)[0]
         self._enc_idx = np.ascontiguousarray(nz, dtype=np.int64)
         self._enc_val = np.ascontiguousarray(self.model.c_enc[nz], dtype=float)
+        rows_o = np.vstack([self.model.c_m, self.model.c_c, self.model.c_g])
+        ro, co = np.nonzero(rows_o)
+        self._optr = np.ascontiguousarray(np.searchsorted(ro, np.arange(4)), dtype=np.int64)
+        self._oidx = np.ascontiguousarray(co, dtype=np.int64)
+        self._oval = np.ascontiguousarray(rows_o[ro, co], dtype=float)
 
     def _substeps(self, gains6: np.ndarray) -> tuple[int, str, float]:
         rho, reason = self._frozen_check(gains6)
@@ -741,7 +763,7 @@ class FastSimulator(_FixedStep):
         status, n_done = closed_loop_kernel(
             self._x0, g.hs, g.kidx, g.th0, g.dth, g.r0, g.r1, nsub, g.rec, g.sample_end,
             self.indptr, self.indices, self.vals, g.lknot, g.interp, self._enc_idx,
-            self._enc_val, self.model.c_m, self.model.c_c, self.model.c_g, g6,
+            self._enc_val, self._optr, self._oidx, self._oval, g6,
             float(self.controller.derivative_omega), self._fmax,
             self.controller.sample_period is not None, self.model.iz_i,
             self.model.iz_d, self._ad, self._ts, gr["gidx"], gr["gsd"], gr["gphi"], gr["gw"],
@@ -774,8 +796,8 @@ class CosimSimulator(_FixedStep):
         H, s (default 1 ms): exchange period of x_c and F_m (zero-order hold).
     coupling : {"jacobi", "gauss-seidel"}
         Jacobi (default): both subsystems use the exchanged values of the start of the
-        macro step; Gauss–Seidel: beam + controller first, then the frame/carriage
-        with the force the controller produced at the end of the macro step.
+        macro step; Gauss–Seidel: the frame/carriage first (F_m of the start of the
+        macro step), then beam + controller with the new x_c.
     """
 
     solver = "cosim"
@@ -822,6 +844,57 @@ class CosimSimulator(_FixedStep):
         return {**super().inputs(), "macro_step": self.macro_step, "coupling": self.coupling}
 
 
+class _ChebyshevInLength:
+    """``A_aug(l)`` through a Chebyshev expansion of every non-zero entry over [lo, hi].
+
+    The fitted laws of the LPV model are polynomials (or smooth power laws) in l, and so
+    are the entries of its realisation; 40 Chebyshev nodes represent them to rounding
+    error.  The expansion is checked at 64 off-node lengths against the model itself
+    (largest error ≤ 1e-11 of each entry's magnitude, else :class:`ModelError`), so the
+    reference solver still evaluates the LPV model at l(t), only ~20× faster than
+    rebuilding the realisation in every right-hand-side call.
+    """
+
+    def __init__(self, model: ClosedLoopModel, lo: float, hi: float, n_nodes: int = 40):
+        from numpy.polynomial import chebyshev as C
+
+        self.lo, self.hi = float(lo), float(hi)
+        if self.hi <= self.lo:
+            self.hi = self.lo + 1e-9
+        k = np.arange(n_nodes)
+        xn = np.cos(np.pi * (k + 0.5) / n_nodes)
+        A = model.augmented(self._to_l(xn))
+        self.shape = A.shape[1:]
+        flat = A.reshape(n_nodes, -1)
+        self.nz = np.nonzero(np.any(flat != 0, axis=0))[0]
+        self.coef = C.chebfit(xn, flat[:, self.nz], n_nodes - 1)
+        rng = np.random.default_rng(0)
+        lt = rng.uniform(self.lo, self.hi, 64)
+        exact = model.augmented(lt).reshape(64, -1)[:, self.nz]
+        approx = C.chebval(self._to_x(lt), self.coef).T
+        scale = np.max(np.abs(flat[:, self.nz]), axis=0)
+        err = float(np.max(np.abs(approx - exact) / np.maximum(scale, 1e-300)))
+        if err > 1e-11:
+            raise ModelError(f"Chebyshev representation of the LPV model in l is not exact "
+                             f"(relative error {err:.2e}); the length range is too wide")
+        self.max_rel_err = err
+        self._buf = np.zeros(int(np.prod(self.shape)))
+
+    def _to_l(self, x):
+        return self.lo + (np.asarray(x) + 1.0) * 0.5 * (self.hi - self.lo)
+
+    def _to_x(self, l):
+        return 2.0 * (np.asarray(l) - self.lo) / (self.hi - self.lo) - 1.0
+
+    def __call__(self, l: float) -> np.ndarray:
+        from numpy.polynomial import chebyshev as C
+
+        x = min(max(2.0 * (l - self.lo) / (self.hi - self.lo) - 1.0, -1.0), 1.0)
+        out = np.zeros(self._buf.size)
+        out[self.nz] = C.chebval(x, self.coef)
+        return out.reshape(self.shape)
+
+
 class ReferenceSimulator(_Simulator):
     """Tight-tolerance ``solve_ivp`` yardstick (module notes); same interface.
 
@@ -850,13 +923,19 @@ class ReferenceSimulator(_Simulator):
         self.nodes = _merge_nodes(bps, self.duration)
         self._constant = bool(np.all(self.length.values == self.length.values[0]))
         self._aug_cache: dict[float, np.ndarray] = {}
+        self._cheb = None
         if self._constant:
             self._aug_cache[float(self.length.values[0])] = self.model.augmented(
                 [float(self.length.values[0])])[0]
+        else:
+            self._cheb = _ChebyshevInLength(self.model, self._check_lengths_at[0],
+                                            self._check_lengths_at[-1])
 
     def _aug(self, l: float) -> np.ndarray:
         a = self._aug_cache.get(l)
         if a is None:
+            if self._cheb is not None:
+                return self._cheb(l)
             a = self.model.augmented(np.array([min(max(l, self.model.length_range[0]),
                                                    self.model.length_range[1])]))[0]
         return a
@@ -1004,6 +1083,32 @@ def simulate_closed_loop(
     res = sim.run(gains)
     res.info["wall_s"] = time.perf_counter() - t0
     return res
+
+
+def compile_kernels() -> None:
+    """Compile (or load from numba's cache) the kernels on a 2-state toy loop."""
+    from cddopt import _kernels as K
+
+    i64 = np.zeros(1, dtype=np.int64)
+    n = 2
+    hs = np.array([1e-3])
+    f1 = np.ones(1)
+    out = np.zeros((2, 5))
+    indptr = np.array([0, 0, 0], dtype=np.int64)
+    idx = np.zeros(0, dtype=np.int64)
+    vals = np.zeros((2, 0))
+    lk = np.array([0.4, 0.4])
+    z = np.zeros(n)
+    rec = np.array([1], dtype=np.int64)
+    optr = np.zeros(4, dtype=np.int64)
+    K.closed_loop_kernel(z, hs, i64, np.zeros(1), f1, f1, f1, 1, rec, np.zeros(1, np.bool_),
+                         indptr, idx, vals, lk, False, i64, f1, optr, idx, np.zeros(0),
+                         np.zeros(6), 1.0, 0.0,
+                         False, 0, 1, 0.0, 0.0, np.zeros(0, np.int64), i64, np.zeros((1, 0, 0)),
+                         np.zeros((1, 4, 0)), 1e9, out)
+    K.cosim_kernel(z, hs, i64, np.zeros(1), f1, f1, f1, 1, rec,
+                   np.array([0, 1], dtype=np.int64), indptr, idx, vals, lk, False, z, z, z, z,
+                   np.zeros(6), 1.0, 0.0, 0, 1, 1, False, 1e9, out)
 
 
 def make_simulator(solver: SolverName, beam, frame=None, reference=None, length=None,

@@ -1,0 +1,173 @@
+"""``cddopt simulate`` — one closed-loop simulation (thin layer over :mod:`cddopt.simulate`).
+
+JSON output (``--json``): exactly one object with the keys
+
+``inputs``        radius, plant, solver, controller, gains (named), reference, length,
+                  duration, output_dt and the solver settings;
+``metrics``       tv1, tv2, overshoot_encoder, overshoot_gripper, settling_time_encoder,
+                  settling_time_gripper (s; ``null`` if not settled), rms_gripper_error (m),
+                  peak_force (N);
+``stable``        bool; ``reason`` why not ("" if stable);
+``frozen_loop``   for a constant length: gain_margin, phase_margin_deg, crossover_freq_hz,
+                  m_s, m_t, order, poles_real, poles_imag (rad/s), stable, and
+                  ``tv_bound`` = the check M_T ≤ TV1 ≤ (2n+1) M_T (step reference only);
+                  ``null`` for a varying length;
+``solver_info``   step, number of steps, sub-steps, …;
+``wall_s``        seconds of the simulation itself: the gain-independent preparation and
+                  the run, excluding start-up, the model chain (``model_s``) and the
+                  one-off numba compilation/cache load (``compile_s``).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from typing import Annotated
+
+import typer
+
+from cddopt.cli import _fail, command, emit_json
+
+
+def _parse_gains(text: str) -> list[float]:
+    try:
+        vals = [float(v) for v in text.replace(" ", "").split(",") if v != ""]
+    except ValueError:
+        _fail(f"--gains must be comma-separated numbers, got {text!r}")
+    if not all(math.isfinite(v) for v in vals):
+        _fail(f"--gains must be finite, got {text!r}")
+    return vals
+
+
+@command()
+def simulate(
+    radius: Annotated[float, typer.Option(help="Beam radius r, m (> 0).")] = 0.012,
+    controller: Annotated[str, typer.Option(help="lti (3 gains) | lpv (6 gains).")] = "lti",
+    gains: Annotated[str, typer.Option(
+        help="KP,KI,KD (lti; N/m, N/(m s), N s/m) or KP0,KP1,KI0,KI1,KD0,KD1 (lpv, "
+             "K = K0 + l K1).")] = "",
+    reference: Annotated[str | None, typer.Option(
+        help="step | pulses (default: step at a constant length, pulses for the sweep).")
+    ] = None,
+    length: Annotated[float | None, typer.Option(help="Constant free length l, m.")] = None,
+    length_sweep: Annotated[bool, typer.Option(
+        "--length-sweep", help="l goes 0.53 -> 0.33 -> 0.53 m over the run (default).")
+    ] = False,
+    duration: Annotated[float, typer.Option(help="Simulated time T, s (> 0).")] = 2.0,
+    plant: Annotated[str, typer.Option(
+        help="lpv (fitted LPV model) | reduced (exact Craig-Bampton at --length).")] = "lpv",
+    solver: Annotated[str, typer.Option(help="fast | reference | cosim.")] = "fast",
+    output_dt: Annotated[float, typer.Option(help="Output/TV sample period, s.")] = 1e-4,
+    macro_step: Annotated[float, typer.Option(help="cosim macro step H, s.")] = 1e-3,
+    coupling: Annotated[str, typer.Option(help="cosim: jacobi | gauss-seidel.")] = "jacobi",
+    sample_period: Annotated[float | None, typer.Option(
+        help="Sampled-data controller period T_s, s (default continuous).")] = None,
+    force_limit: Annotated[float | None, typer.Option(
+        help="Force saturation F_max, N (default none).")] = None,
+    derivative_freq_hz: Annotated[float, typer.Option(
+        help="Derivative filter corner, Hz (omega_d = 2 pi f).")] = 1000.0,
+    as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
+) -> None:
+    """Simulate the closed loop (LPV or reduced beam + frame/carriage + PID) once and
+    print the metrics TV1, TV2, overshoot, settling time, RMS gripper error, peak force."""
+    from cddopt.chain import build_lpv, length_grid, reduced_models
+    from cddopt.controllers import GAIN_NAMES, ControllerOptions
+    from cddopt.model import LENGTH_RANGE_M, check_radius
+    from cddopt.simulate import compile_kernels, make_simulator
+    from cddopt.trajectories import (
+        constant_length,
+        default_pulses,
+        step_reference,
+        varying_length,
+    )
+
+    check_radius(radius)
+    if controller not in GAIN_NAMES:
+        _fail(f"--controller must be 'lti' or 'lpv', got {controller!r}")
+    if not gains:
+        _fail(f"--gains is required: {','.join(GAIN_NAMES[controller])}")
+    g = _parse_gains(gains)
+    if len(g) != len(GAIN_NAMES[controller]):
+        _fail(f"--controller {controller} needs {len(GAIN_NAMES[controller])} gains "
+              f"{','.join(GAIN_NAMES[controller])}, got {len(g)}")
+    if length is not None and length_sweep:
+        _fail("give either --length L or --length-sweep, not both")
+    if plant not in ("lpv", "reduced"):
+        _fail(f"--plant must be 'lpv' or 'reduced', got {plant!r}")
+    if solver not in ("fast", "reference", "cosim"):
+        _fail(f"--solver must be 'fast', 'reference' or 'cosim', got {solver!r}")
+    if reference not in (None, "step", "pulses"):
+        _fail(f"--reference must be 'step' or 'pulses', got {reference!r}")
+    if coupling not in ("jacobi", "gauss-seidel"):
+        _fail(f"--coupling must be 'jacobi' or 'gauss-seidel', got {coupling!r}")
+    for name, v in (("--duration", duration), ("--output-dt", output_dt),
+                    ("--macro-step", macro_step), ("--derivative-freq-hz", derivative_freq_hz)):
+        if not (math.isfinite(v) and v > 0):
+            _fail(f"{name} must be > 0, got {v!r}")
+    if plant == "reduced" and length is None:
+        _fail("--plant reduced needs a constant --length (the CB model is exact at one "
+              "length only)")
+    lo, hi = LENGTH_RANGE_M
+    if length is not None and not (lo - 1e-12 <= length <= hi + 1e-12):
+        _fail(f"--length {length!r} m is outside the range the LPV model is fitted on, "
+              f"[{lo:g}, {hi:g}] m")
+    ref_kind = reference or ("step" if length is not None else "pulses")
+    opts = ControllerOptions(controller, 2 * math.pi * derivative_freq_hz, sample_period,
+                             force_limit)
+
+    t0 = time.perf_counter()
+    if plant == "reduced":
+        beam = reduced_models(radius, [length])[0]
+    else:
+        beam = build_lpv(reduced_models(radius, length_grid(20)))
+    model_s = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    compile_kernels()
+    compile_s = time.perf_counter() - t0
+
+    ref = step_reference() if ref_kind == "step" else default_pulses(duration)
+    len_traj = constant_length(length) if length is not None else varying_length(duration)
+    kwargs: dict = {"output_dt": output_dt}
+    if solver == "cosim":
+        kwargs.update(macro_step=macro_step, coupling=coupling)
+    t0 = time.perf_counter()
+    sim = make_simulator(solver, beam, None, ref, len_traj, opts, duration, **kwargs)
+    res = sim.run(g)
+    wall_s = time.perf_counter() - t0
+
+    metrics = res.metrics().as_dict()
+    frozen = None
+    if length is not None:
+        fm = sim.frozen_metrics(g)
+        frozen = fm.as_dict()
+        if ref_kind == "step":
+            frozen["tv_bound"] = fm.tv_bound_check(metrics["tv1"])
+    inputs = {**sim.inputs(), "gains": dict(zip(GAIN_NAMES[controller], g, strict=True))}
+    if as_json:
+        emit_json({"inputs": inputs, "metrics": metrics, "stable": res.stable,
+                   "reason": res.reason, "frozen_loop": frozen, "solver_info": res.info,
+                   "wall_s": wall_s, "model_s": model_s, "compile_s": compile_s})
+        return
+    where = f"l = {length:g} m" if length is not None else "l: 0.53 -> 0.33 -> 0.53 m"
+    typer.echo(f"radius {radius:g} m, plant {plant}, solver {solver}, {controller} PID "
+               + ", ".join(f"{k}={v:.6g}" for k, v in inputs["gains"].items()))
+    typer.echo(f"reference {ref_kind}, {where}, T = {duration:g} s, "
+               f"wall {1e3 * wall_s:.2f} ms (model {model_s:.2f} s, compile {compile_s:.2f} s)")
+    typer.echo(f"stable: {'yes' if res.stable else 'NO - ' + res.reason}")
+    typer.echo(f"TV1 (encoder) {metrics['tv1']:.4f}   TV2 (gripper) {metrics['tv2']:.4f}")
+    typer.echo(f"overshoot encoder {100 * metrics['overshoot_encoder']:.2f} %, gripper "
+               f"{100 * metrics['overshoot_gripper']:.2f} %")
+    typer.echo(f"2 % settling encoder {metrics['settling_time_encoder']:.4g} s, gripper "
+               f"{metrics['settling_time_gripper']:.4g} s (after the last reference jump)")
+    typer.echo(f"RMS gripper error {metrics['rms_gripper_error']:.4g} m, peak force "
+               f"{metrics['peak_force']:.4g} N")
+    if frozen is not None:
+        typer.echo(f"frozen loop: GM {frozen['gain_margin']:.3g}, PM "
+                   f"{frozen['phase_margin_deg']:.3g} deg at {frozen['crossover_freq_hz']:.3g}"
+                   f" Hz, M_S {frozen['m_s']:.3g}, M_T {frozen['m_t']:.3g}, "
+                   f"poles {'stable' if frozen['stable'] else 'UNSTABLE'}")
+        if "tv_bound" in frozen:
+            b = frozen["tv_bound"]
+            typer.echo(f"check M_T <= TV1 <= (2n+1) M_T: {b['lower']:.3g} <= {b['tv']:.3g} "
+                       f"<= {b['upper']:.3g} (n = {b['order']}): "
+                       f"{'holds' if b['lower_ok'] and b['upper_ok'] else 'VIOLATED'}")

@@ -1,0 +1,268 @@
+"""Closed-loop simulation: fast vs reference for the catalogue radii, python-control
+frozen loop, cosim convergence, instability detection, trajectories and metrics."""
+
+from __future__ import annotations
+
+import functools
+import math
+
+import control
+import numpy as np
+import pytest
+
+from cddopt.chain import build_lpv, length_grid, reduced_models
+from cddopt.controllers import ControllerOptions
+from cddopt.errors import ParameterError
+from cddopt.metrics import overshoot, settling_time, total_variation
+from cddopt.model import CATALOGUE_RADII_M, FrameCarriage
+from cddopt.simulate import (
+    ClosedLoopModel,
+    CosimSimulator,
+    FastSimulator,
+    ReferenceSimulator,
+    simulate_closed_loop,
+)
+from cddopt.trajectories import (
+    constant_length,
+    default_pulses,
+    default_varying_case,
+    pulse_train,
+    step_reference,
+    table_length,
+    table_reference,
+    varying_length,
+)
+
+GAINS = np.array([1.0e5, 6.0e5, 2.3e3])  # K_P N/m, K_I N/(m s), K_D N s/m
+SIGNALS = ("x_m", "x_c", "x_g", "encoder")
+
+
+@functools.cache
+def lpv_model(radius: float):
+    return build_lpv(reduced_models(radius, length_grid(20)))
+
+
+def _compare(fast, ref, amplitude=1.0):
+    err = {k: float(np.max(np.abs(getattr(fast, k) - getattr(ref, k)))) / amplitude
+           for k in SIGNALS}
+    mf, mr = fast.metrics(), ref.metrics()
+    tv = {"tv1": abs(mf.tv1 / mr.tv1 - 1), "tv2": abs(mf.tv2 / mr.tv2 - 1)}
+    return err, tv
+
+
+# --------------------------------------------------------------------------- fast vs reference
+@pytest.mark.parametrize("radius", CATALOGUE_RADII_M, ids=lambda r: f"r{r * 1e3:g}mm")
+@pytest.mark.parametrize("length", [0.33, 0.53], ids=["l033", "l053"])
+def test_fast_matches_reference_on_a_step(radius, length):
+    lpv = lpv_model(radius)
+    kw = dict(reference=step_reference(), length=constant_length(length), duration=0.3)
+    fast = FastSimulator(lpv, **kw).run(GAINS)
+    ref = ReferenceSimulator(lpv, **kw).run(GAINS)
+    err, tv = _compare(fast, ref)
+    print(f"r={radius} l={length}: max err {max(err.values()):.2e}, TV {tv}")
+    assert fast.stable and ref.stable
+    assert max(err.values()) < 1e-4, err
+    assert max(tv.values()) < 1e-3, tv
+    assert np.max(np.abs(fast.F_m - ref.F_m)) < 1e-3 * np.max(np.abs(ref.F_m))
+
+
+def _varying_case(radius, duration):
+    lpv = lpv_model(radius)
+    r, l = default_varying_case(duration)
+    kw = dict(reference=r, length=l, duration=duration)
+    return FastSimulator(lpv, **kw).run(GAINS), ReferenceSimulator(lpv, **kw).run(GAINS)
+
+
+def test_fast_matches_reference_on_varying_pulses_nominal():
+    fast, ref = _varying_case(0.012, 0.4)
+    err, tv = _compare(fast, ref)
+    print(f"varying r=0.012: max err {max(err.values()):.2e}, TV {tv}")
+    assert max(err.values()) < 1e-4, err
+    assert max(tv.values()) < 1e-3, tv
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("radius", CATALOGUE_RADII_M, ids=lambda r: f"r{r * 1e3:g}mm")
+def test_fast_matches_reference_on_the_default_varying_case(radius):
+    fast, ref = _varying_case(radius, 2.0)
+    err, tv = _compare(fast, ref)
+    print(f"default varying case r={radius}: max err {max(err.values()):.2e}, TV {tv}")
+    assert max(err.values()) < 1e-4, err
+    assert max(tv.values()) < 1e-3, tv
+
+
+# --------------------------------------------------------------------------- python-control
+def test_reduced_plant_matches_independent_python_control_loop():
+    """Frozen loop built from scratch with python-control interconnect + step_response."""
+    cb = reduced_models(0.012, [0.43])[0]
+    kp, ki, kd = GAINS
+    wd = 2 * math.pi * 1000.0
+    beam = control.ss(cb.A, cb.B, cb.C_disp, np.zeros((2, 1)), inputs="F",
+                      outputs=["xg", "xm"], name="beam")
+    f = FrameCarriage()
+    M = np.diag([f.frame_mass, f.carriage_mass])
+    K = np.array([[f.frame_stiffness + f.carriage_stiffness, -f.carriage_stiffness],
+                  [-f.carriage_stiffness, f.carriage_stiffness]])
+    C = np.array([[f.frame_damping + f.carriage_damping, -f.carriage_damping],
+                  [-f.carriage_damping, f.carriage_damping]])
+    Mi = np.linalg.inv(M)
+    Af = np.block([[np.zeros((2, 2)), np.eye(2)], [-Mi @ K, -Mi @ C]])
+    Bf = np.concatenate([np.zeros(2), Mi @ np.array([0.0, -1.0])]).reshape(4, 1)
+    frame = control.ss(Af, Bf, [[0, 1, 0, 0]], [[0]], inputs="F", outputs="xc", name="frame")
+    s = control.tf("s")
+    pid = control.tf2ss(kp + ki / s + kd * s / (1 + s / wd))
+    pid = control.ss(pid.A, pid.B, pid.C, pid.D, inputs="e", outputs="F", name="pid")
+    err = control.summing_junction(["r", "-xm", "xc"], "e", name="err")
+    loop = control.interconnect([beam, frame, pid, err], inplist="r",
+                                outlist=["xg", "xm", "xc"])
+    sim = FastSimulator(cb, reference=step_reference(), length=constant_length(0.43),
+                        duration=0.3)
+    res = sim.run(GAINS)
+    resp = control.step_response(loop, timepts=res.t)
+    y = np.asarray(resp.outputs)
+    assert np.max(np.abs(res.x_g - y[0])) < 1e-4
+    assert np.max(np.abs(res.encoder - (y[1] - y[2]))) < 1e-4
+    # the same loop through the top-level function and the reference solver
+    ref = simulate_closed_loop(cb, GAINS, step_reference(), 0.43, duration=0.3,
+                               solver="reference")
+    assert np.max(np.abs(ref.x_g - y[0])) < 1e-6
+
+
+def test_frozen_loop_metrics_and_tv_bound():
+    lpv = lpv_model(0.012)
+    sim = FastSimulator(lpv, reference=step_reference(), length=0.43, duration=2.0)
+    res = sim.run(GAINS)
+    fm = sim.frozen_metrics(GAINS)
+    assert fm.stable and fm.m_t >= 1.0 and fm.m_s >= 0.0
+    check = fm.tv_bound_check(res.metrics().tv1)
+    print(check)
+    assert check["lower_ok"] and check["upper_ok"]
+    # poles against python-control's own feedback of the same loop
+    m = sim.model
+    P = control.ss(*m.plant_to_encoder(0.43))
+    s = control.tf("s")
+    Cs = GAINS[0] + GAINS[1] / s + GAINS[2] * s / (1 + s / m.controller.derivative_omega)
+    T = control.feedback(control.series(control.tf2ss(Cs), P), 1)
+    assert np.sort_complex(np.round(T.poles(), 3)) == pytest.approx(
+        np.sort_complex(np.round(fm.poles, 3)), rel=1e-6)
+    assert sim.length.kind == "constant"
+    assert FastSimulator(lpv, duration=0.2).frozen_metrics(GAINS) is None
+
+
+# --------------------------------------------------------------------------- cosim
+def test_cosim_converges_to_the_monolithic_reference():
+    lpv = lpv_model(0.012)
+    r, l = step_reference(), constant_length(0.43)
+    ref = ReferenceSimulator(lpv, reference=r, length=l, duration=0.2).run(GAINS)
+    steps = [1e-3, 5e-4, 2.5e-4, 1.25e-4]
+    for coupling in ("jacobi", "gauss-seidel"):
+        errs = []
+        for H in steps:
+            res = CosimSimulator(lpv, reference=r, length=l, duration=0.2, macro_step=H,
+                                 coupling=coupling).run(GAINS)
+            errs.append(max(float(np.max(np.abs(getattr(res, k) - getattr(ref, k))))
+                            for k in SIGNALS))
+        orders = [math.log2(errs[i] / errs[i + 1]) for i in range(len(errs) - 1)]
+        print(f"cosim {coupling}: H {steps} -> error {[f'{e:.3e}' for e in errs]}, "
+              f"order {[f'{o:.2f}' for o in orders]}")
+        assert errs[-1] < errs[0]
+        assert 0.6 < np.mean(orders) < 1.6
+
+
+# --------------------------------------------------------------------------- stability
+def test_unstable_gains_are_flagged_not_nan():
+    lpv = lpv_model(0.012)
+    sim = FastSimulator(lpv, reference=step_reference(), length=0.43, duration=0.5)
+    res = sim.run([-1e5, 6e5, 2.3e3])
+    assert not res.stable and res.reason
+    for k in SIGNALS + ("F_m",):
+        assert np.all(np.isfinite(getattr(res, k)))
+    m = res.metrics()
+    assert math.isfinite(m.tv1) and math.isfinite(m.rms_gripper_error)
+    ref = ReferenceSimulator(lpv, reference=step_reference(), length=0.43,
+                             duration=0.5).run([-1e5, 6e5, 2.3e3])
+    assert not ref.stable and np.all(np.isfinite(ref.x_g))
+
+
+def test_large_steps_are_substepped():
+    lpv = lpv_model(0.012)
+    kw = dict(reference=step_reference(), length=0.43, duration=0.1, output_dt=1e-3)
+    res = FastSimulator(lpv, max_step=1e-3, **kw).run(GAINS)  # rho*h ~ 6 > 2.5
+    assert res.info["substeps"] > 1 and res.stable
+    ref = ReferenceSimulator(lpv, **kw).run(GAINS)
+    assert np.max(np.abs(res.encoder - ref.encoder)) < 1e-2
+
+
+def test_simulator_is_reusable_and_deterministic():
+    lpv = lpv_model(0.012)
+    sim = FastSimulator(lpv, duration=0.2)
+    a = sim.run(GAINS)
+    sim.run(2 * GAINS)
+    b = sim.run(GAINS)
+    assert np.array_equal(a.x_g, b.x_g)
+    assert a.t.shape == a.r.shape == a.x_g.shape == (2001,)
+    assert np.array_equal(a.gripper_error, a.r - a.x_g)
+    lpv6 = FastSimulator(lpv, duration=0.2, controller=ControllerOptions("lpv"))
+    c = lpv6.run([GAINS[0], 0.0, GAINS[1], 0.0, GAINS[2], 0.0])
+    assert np.array_equal(a.x_g, c.x_g)
+
+
+# --------------------------------------------------------------------------- inputs
+def test_lengths_outside_the_fitted_range_are_rejected():
+    lpv = lpv_model(0.012)
+    with pytest.raises(ParameterError, match=r"0\.6.*\[0\.33, 0\.53\]"):
+        FastSimulator(lpv, length=table_length([0, 1], [0.53, 0.6]), duration=1.0)
+    with pytest.raises(ParameterError, match="outside"):
+        ReferenceSimulator(lpv, length=0.2, duration=1.0)
+    cb = reduced_models(0.012, [0.43])[0]
+    with pytest.raises(ParameterError, match="own length"):
+        FastSimulator(cb, length=varying_length(1.0), duration=1.0)
+    with pytest.raises(ParameterError, match="multiple"):
+        FastSimulator(lpv, duration=0.10005)
+
+
+def test_trajectories():
+    p = pulse_train(2.0, 0.1, 0.3, 2, 0.05)
+    assert p([0.0, 0.05, 0.079, 0.08, 0.16, 0.2]).tolist() == [0, 2, 2, 0, 2, 0]
+    assert p(0.08, "left") == 2.0
+    assert p.total_variation(1.0) == pytest.approx(8.0)
+    assert step_reference().total_variation(1.0) == 1.0
+    r, l = default_varying_case(2.0)
+    assert r.jumps.tolist() == pytest.approx(np.arange(10) * 0.2)
+    assert l([0, 1, 2]).tolist() == pytest.approx([0.53, 0.33, 0.53])
+    t = table_reference([0, 1, 1, 2], [0, 1, 3, 3])
+    assert t.jumps.tolist() == [1.0] and t(0.5) == 0.5
+    with pytest.raises(ParameterError):
+        table_length([0, 1, 1], [0.4, 0.4, 0.5])
+    with pytest.raises(ParameterError):
+        pulse_train(duty=1.5)
+    assert default_pulses(1.0).params["period"] == pytest.approx(0.2)
+
+
+def test_pulses_are_not_skipped_by_the_grid():
+    """Every edge of a pulse train is a grid node, also off the output grid."""
+    lpv = lpv_model(0.012)
+    r = pulse_train(1.0, 0.03, 0.5, 3, 0.00513)
+    kw = dict(reference=r, length=0.4, duration=0.1)
+    fast = FastSimulator(lpv, **kw).run(GAINS)
+    ref = ReferenceSimulator(lpv, **kw).run(GAINS)
+    err, _ = _compare(fast, ref)
+    assert max(err.values()) < 1e-4
+
+
+def test_metrics_definitions():
+    t = np.linspace(0, 1, 11)
+    y = np.array([0, 0.5, 1.2, 1.05, 0.99, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0])
+    assert total_variation(y) == pytest.approx(1.2 + 0.15 + 0.06 + 0.01)
+    assert total_variation(2 * y, 2.0) == pytest.approx(total_variation(y))
+    assert overshoot(t, y, 1.0, 1.0) == pytest.approx(0.2)
+    assert settling_time(t, y, 1.0, 1.0) == pytest.approx(0.4)
+    assert settling_time(t, np.zeros(11), 1.0, 1.0) == math.inf
+
+
+def test_model_dimensions():
+    m = ClosedLoopModel(lpv_model(0.012))
+    assert m.n_states == 18 and m.n_beam == 12
+    A_cl, B_r = m.closed_loop(0.43, GAINS)
+    assert A_cl.shape == (18, 18) and B_r.shape == (18,)
+    assert m.loop_states().size == 12

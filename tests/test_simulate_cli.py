@@ -1,0 +1,91 @@
+"""`cddopt simulate` through typer's CliRunner and one real subprocess."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import pytest
+from typer.testing import CliRunner
+
+from cddopt.cli import app
+
+runner = CliRunner()
+GAINS = "1e5,6e5,2.3e3"
+KEYS = {"inputs", "metrics", "stable", "reason", "frozen_loop", "solver_info", "wall_s",
+        "model_s", "compile_s"}
+METRICS = {"tv1", "tv2", "overshoot_encoder", "overshoot_gripper", "settling_time_encoder",
+           "settling_time_gripper", "rms_gripper_error", "peak_force"}
+
+
+def test_simulate_step_json():
+    res = runner.invoke(app, ["simulate", "--radius", "0.012", "--gains", GAINS,
+                              "--length", "0.43", "--duration", "0.5", "--json"])
+    assert res.exit_code == 0, res.output
+    out = json.loads(res.stdout)
+    assert set(out) == KEYS
+    assert set(out["metrics"]) == METRICS
+    assert out["stable"] is True and out["reason"] == ""
+    assert out["inputs"]["gains"] == {"KP": 1e5, "KI": 6e5, "KD": 2.3e3}
+    assert out["inputs"]["reference"]["kind"] == "step"
+    assert out["inputs"]["length"] == {"kind": "constant", "length": 0.43}
+    fl = out["frozen_loop"]
+    assert fl["stable"] and fl["tv_bound"]["lower_ok"] and fl["tv_bound"]["upper_ok"]
+    assert out["wall_s"] > 0 and 1 < out["metrics"]["tv1"] < 10
+
+
+def test_simulate_sweep_reduced_and_solvers_agree():
+    base = ["simulate", "--gains", GAINS, "--duration", "0.2", "--json"]
+    a = json.loads(runner.invoke(app, base + ["--length-sweep"]).stdout)
+    assert a["frozen_loop"] is None and a["inputs"]["reference"]["kind"] == "pulses"
+    assert a["inputs"]["length"]["kind"] == "sweep"
+    fast = json.loads(runner.invoke(app, base + ["--length", "0.43", "--plant",
+                                                 "reduced"]).stdout)
+    ref = json.loads(runner.invoke(app, base + ["--length", "0.43", "--plant", "reduced",
+                                                "--solver", "reference"]).stdout)
+    assert fast["metrics"]["tv2"] == pytest.approx(ref["metrics"]["tv2"], rel=1e-3)
+    co = runner.invoke(app, base + ["--length", "0.43", "--solver", "cosim",
+                                    "--macro-step", "1e-4", "--coupling", "gauss-seidel"])
+    assert co.exit_code == 0, co.output
+    assert json.loads(co.stdout)["inputs"]["coupling"] == "gauss-seidel"
+
+
+def test_simulate_lpv_controller_and_human_output():
+    res = runner.invoke(app, ["simulate", "--controller", "lpv", "--gains",
+                              "1e5,0,6e5,0,2.3e3,0", "--length", "0.43", "--duration", "0.2"])
+    assert res.exit_code == 0, res.output
+    assert "TV1 (encoder)" in res.stdout and "M_T <= TV1" in res.stdout
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--gains", "1,2"], "needs 3 gains"),
+    (["--gains", "a,b,c"], "comma-separated"),
+    (["--gains", GAINS, "--length", "0.7"], "outside the range"),
+    (["--gains", GAINS, "--length", "0.4", "--length-sweep"], "either"),
+    (["--gains", GAINS, "--plant", "reduced"], "constant --length"),
+    (["--gains", GAINS, "--solver", "rk45"], "--solver"),
+    (["--gains", GAINS, "--duration", "-1"], "--duration"),
+    (["--gains", GAINS, "--reference", "ramp"], "--reference"),
+    (["--gains", GAINS, "--radius", "-0.01"], "radius"),
+    ([], "--gains is required"),
+], ids=["ngains", "nan", "length", "both", "reduced", "solver", "duration", "ref", "radius",
+        "nogains"])
+def test_simulate_bad_options_exit_2_one_line(args, message):
+    res = runner.invoke(app, ["simulate", *args])
+    assert res.exit_code == 2
+    err = res.stderr.strip()
+    assert err.startswith("error:") and message in err and "\n" not in err
+    assert "Traceback" not in res.output
+
+
+def test_simulate_real_subprocess_exit_codes():
+    ok = subprocess.run([sys.executable, "-m", "cddopt", "simulate", "--gains", GAINS,
+                         "--length", "0.43", "--duration", "0.1", "--json"],
+                        capture_output=True, text=True, timeout=120)
+    assert ok.returncode == 0, ok.stderr
+    assert set(json.loads(ok.stdout)) == KEYS
+    bad = subprocess.run([sys.executable, "-m", "cddopt", "simulate", "--gains", GAINS,
+                          "--length", "0.9"], capture_output=True, text=True, timeout=120)
+    assert bad.returncode == 2
+    assert bad.stderr.startswith("error:") and "Traceback" not in bad.stderr
