@@ -20,39 +20,114 @@ def _stderr_console(quiet: bool):
     return Console(stderr=True, quiet=quiet)
 
 
-def _safe_output_dir(path: Path, from_study: bool) -> Path:
-    """Refuse a study-file output path that leaves the working directory."""
-    if from_study:
-        if path.is_absolute() or ".." in path.parts:
-            _fail(f"output.directory {str(path)!r} must be a relative path inside the current "
-                  "directory without '..' (use --out to write elsewhere)")
-        cwd = Path.cwd().resolve()
-        resolved = (cwd / path).resolve()
-        if cwd != resolved and cwd not in resolved.parents:
-            _fail(f"output.directory {str(path)!r} resolves to {resolved}, outside the current "
-                  "directory (a symlink?); use --out to write elsewhere")
+def _inside_cwd(path: Path, what: str, option: str) -> Path:
+    """Refuse a study-file path that leaves the current directory through a symlink.
+
+    The schema already refuses absolute paths, '..' and unsafe folder names in
+    ``output.directory``/``output.cache``; this checks where the path really leads.
+    """
+    cwd = Path.cwd().resolve()
+    resolved = (cwd / path).resolve()
+    if resolved == cwd or cwd not in resolved.parents:
+        where = "the current directory itself" if resolved == cwd else "outside the current " \
+            "directory"
+        _fail(f"{what} {str(path)!r} resolves to {resolved}, {where} (a symlink?); refused — "
+              f"use {option} to write elsewhere", EXIT_IO)
     return path
 
 
-def _claim_output_dir(out: Path, study_name: str, force: bool) -> None:
-    """Refuse a folder holding another study's results, unless --force (then keep it aside)."""
-    from cddopt.study.results import RESULTS_FILE, read_results
+def _results_meta(out: Path) -> dict | None:
+    """``/meta`` of ``out/results.h5`` (None if unreadable)."""
+    import h5py
 
+    from cddopt.study.cache import read_payload
+    from cddopt.study.results import RESULTS_FILE
+
+    try:
+        with h5py.File(out / RESULTS_FILE, "r") as f:
+            return read_payload(f["meta"])
+    except Exception:  # noqa: BLE001 — unreadable results count as "another run"
+        return None
+
+
+def _claim_output_dir(out: Path, study, force: bool, keep: dict[str, Path]) -> None:
+    """Refuse a folder holding another run's results, unless --force (then keep it aside).
+
+    The results of the same study with the same settings (a rerun, e.g. after a
+    kill) are simply replaced: they are recomputed identically from the cache.
+    ``keep`` names paths that must not be moved with the folder (the current
+    directory, the study file, the cache).
+    """
+    from cddopt.study.results import RESULTS_FILE
+
+    if out.exists() and not out.is_dir():
+        _fail(f"output folder {out} exists and is not a folder", EXIT_IO)
     if not (out / RESULTS_FILE).is_file():
         return
-    try:
-        other = read_results(out)["meta"]["study_name"]
-    except Exception:  # noqa: BLE001 — unreadable results count as "another run"
-        other = "<unreadable>"
-    if other == study_name:
+    meta = _results_meta(out)
+    if meta is not None and meta.get("study_json") == study.model_dump_json():
         return
+    if meta is None:
+        what = "unreadable results (results.h5)"
+    elif meta.get("study_name") != study.name:
+        what = f"the results of study {meta.get('study_name')!r}"
+    else:
+        what = f"the results of another run of study {study.name!r} with other settings"
     if not force:
-        _fail(f"{out} already holds the results of study {other!r}; choose another --out, or "
-              "pass --force to keep those aside and write here", EXIT_IO)
+        _fail(f"{out} already holds {what}; choose another --out, or pass --force to keep "
+              "those aside and write here", EXIT_IO)
+    real = out.resolve()
+    for label, p in keep.items():
+        rp = p.resolve()
+        if rp == real or real in rp.parents:
+            _fail(f"cannot keep {out} aside: it contains {label} {p}; choose another --out",
+                  EXIT_IO)
     stamp = _dt.datetime.now(_dt.UTC).strftime("%Y%m%dT%H%M%SZ")
-    aside = out.with_name(f"{out.name}.previous-{stamp}")
-    out.rename(aside)
-    typer.echo(f"kept the previous results aside in {aside}", err=True)
+    aside = real.with_name(f"{real.name}.previous-{stamp}")
+    n = 1
+    while aside.exists() or aside.is_symlink():
+        n += 1
+        aside = real.with_name(f"{real.name}.previous-{stamp}-{n}")
+    real.rename(aside)
+    typer.echo(f"kept the previous results ({what}) aside in {aside}", err=True)
+
+
+def _check_writable(folder: Path, what: str) -> None:
+    """Create ``folder`` and write/remove a small probe file; exit 3 if that fails."""
+    import errno
+    import os
+    import secrets
+
+    probe = folder / f".cddopt-probe~{os.getpid()}~{secrets.token_hex(4)}.tmp"
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        with open(probe, "wb") as fh:
+            fh.write(b"\0" * 65536)
+            fh.flush()
+            os.fsync(fh.fileno())
+        probe.unlink()
+    except OSError as exc:
+        try:
+            probe.unlink()
+        except OSError:
+            pass
+        hint = {errno.EROFS: " (read-only file system)", errno.ENOSPC: " (the disk is full)",
+                errno.EDQUOT: " (the disk quota is full)", errno.EACCES: " (permission denied)",
+                errno.EPERM: " (permission denied)"}.get(exc.errno or 0, "")
+        _fail(f"{what} {folder} is not writable: {exc.strerror or exc}{hint}; nothing was "
+              "computed", EXIT_IO)
+
+
+def _write_text_atomic(path: Path, text: str) -> None:
+    import os
+    import secrets
+
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.{secrets.token_hex(4)}.tmp")
+    try:
+        tmp.write_text(text, encoding="utf-8")
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
 
 
 @command()
@@ -80,8 +155,10 @@ def run(
     n_jobs = jobs if jobs is not None else study.jobs
     if n_jobs < 1:
         _fail(f"--jobs must be >= 1, got {n_jobs}")
-    out_dir = out if out is not None else _safe_output_dir(study.output_directory(), True)
-    cache_dir = cache if cache is not None else _safe_output_dir(Path(study.output.cache), True)
+    out_dir = out if out is not None else _inside_cwd(study.output_directory(),
+                                                       "output.directory", "--out")
+    cache_dir = cache if cache is not None else _inside_cwd(Path(study.output.cache),
+                                                            "output.cache", "--cache")
 
     if dry_run:
         from cddopt.study.cache import StageCache
@@ -109,17 +186,29 @@ def run(
         typer.echo(f"{n_hit} of {n_all} stage results cached; nothing written (dry run)")
         return
 
-    _claim_output_dir(out_dir, study.name, force)
+    from cddopt.study.cache import StageCache
+
+    study_text = Path(study_file).read_text(encoding="utf-8")
+    _claim_output_dir(out_dir, study, force, {"the current directory": Path.cwd(),
+                                              "the study file": Path(study_file),
+                                              "the cache": cache_dir})
+    _check_writable(cache_dir, "cache folder")
+    _check_writable(out_dir, "output folder")
+    StageCache(cache_dir).sweep_temp()  # temp files of writers killed earlier
     console = _stderr_console(quiet)
     progress = False if quiet else None
     run_ = run_study(study, cache_dir, n_jobs=n_jobs, progress=progress,
                      on_phase=lambda s: console.print(f"[dim]{s}[/dim]"))
-    payload = build_results_payload(run_, Path(study_file).read_text(encoding="utf-8"))
-    path = write_results(out_dir, payload)
-    tables = build_tables(read_results(out_dir))
-    for fmt, name in (("markdown", "tables.md"), ("csv", "tables.csv")):
-        (out_dir / name).write_text(render(tables, fmt), encoding="utf-8")
-    (out_dir / "tables.json").write_text(json.dumps(_clean(tables), indent=1), encoding="utf-8")
+    payload = build_results_payload(run_, study_text)
+    try:
+        path = write_results(out_dir, payload)
+        tables = build_tables(read_results(out_dir))
+        for fmt, name in (("markdown", "tables.md"), ("csv", "tables.csv")):
+            _write_text_atomic(out_dir / name, render(tables, fmt))
+        _write_text_atomic(out_dir / "tables.json", json.dumps(_clean(tables), indent=1))
+    except OSError as exc:
+        _fail(f"cannot write the results into {out_dir}: {exc}; the stage results are in the "
+              f"cache {cache_dir} (a rerun with another --out reuses them)", EXIT_IO)
     hits, misses = sum(run_.hits.values()), sum(run_.misses.values())
     typer.echo(render(tables, "markdown"))
     typer.echo(f"{len(run_.results)} of {len(run_.plan.jobs)} designs done; stage results: "
@@ -127,6 +216,11 @@ def run(
                + (f"; {len(run_.quarantined)} corrupt cache entries quarantined and recomputed"
                   if run_.quarantined else "")
                + f"; results in {path}")
+    cache_errors = getattr(run_, "cache_errors", [])
+    if cache_errors:
+        _fail(f"{len(cache_errors)} stage result(s) could not be stored in the cache "
+              f"{cache_dir} ({cache_errors[0]}); this run's results are complete in {path}, "
+              "but a rerun will recompute them", EXIT_IO)
     if run_.failures:
         typer.echo(f"{len(run_.failures)} job(s) did not succeed (see the failures table)",
                    err=True)

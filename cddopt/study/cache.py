@@ -822,6 +822,7 @@ class StageCache:
         compute: Callable[[], Mapping[str, Any]],
         *,
         meta: Mapping[str, Any] | None = None,
+        on_store_error: Callable[[CacheError], None] | None = None,
     ) -> tuple[dict[str, Any], bool]:
         """Return the cached payload for these inputs, computing it on a miss.
 
@@ -838,6 +839,11 @@ class StageCache:
         meta : dict, optional
             Extra provenance stored with the entry.  The canonical inputs are
             stored too (``meta["inputs"]``) when shorter than 64 kB.
+        on_store_error : callable, optional
+            Called with the :class:`CacheError` when the computed payload cannot
+            be stored (read-only or full cache); the payload is then returned
+            anyway, so a computed result is not lost.  Without it the error is
+            raised.
 
         Returns
         -------
@@ -849,7 +855,7 @@ class StageCache:
         Raises
         ------
         CacheError
-            The computed payload could not be stored.
+            The computed payload could not be stored (and no ``on_store_error``).
         """
         key = stage_key(stage, version, inputs)
         found = self.lookup(stage, key, version)
@@ -862,7 +868,12 @@ class StageCache:
         text = canonical_json(inputs)
         if len(text) < 65536:
             info.setdefault("inputs", text)
-        self.put(stage, key, payload, version=version, meta=info)
+        try:
+            self.put(stage, key, payload, version=version, meta=info)
+        except CacheError as exc:
+            if on_store_error is None:
+                raise
+            on_store_error(exc)
         return dict(payload), False
 
     # ------------------------------------------------------------------ housekeeping

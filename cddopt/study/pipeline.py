@@ -149,13 +149,15 @@ def model_job(job: ModelJob) -> dict[str, Any]:
     fe_in = _fe_inputs(s, r)
     fe_key = stage_key("fe", STAGE_VERSIONS["fe"], fe_in)
     hits = {}
+    store_errors: list[str] = []
     fe_payload: dict[str, Any] | None = None
 
     def fe_payload_once() -> dict[str, Any]:
         nonlocal fe_payload
         if fe_payload is None:
             fe_payload, hits["fe"] = cache.get_or_compute(
-                "fe", STAGE_VERSIONS["fe"], fe_in, lambda: _fe_compute(s, r))
+                "fe", STAGE_VERSIONS["fe"], fe_in, lambda: _fe_compute(s, r),
+                on_store_error=lambda e: store_errors.append(str(e)))
         return fe_payload
 
     cb_in = _cb_inputs(s, fe_key)
@@ -168,13 +170,16 @@ def model_job(job: ModelJob) -> dict[str, Any]:
         nonlocal cb_payload
         if cb_payload is None:
             cb_payload, hits["cb"] = cache.get_or_compute(
-                "cb", STAGE_VERSIONS["cb"], cb_in, lambda: _cb_compute(s, fe_payload_once()))
+                "cb", STAGE_VERSIONS["cb"], cb_in, lambda: _cb_compute(s, fe_payload_once()),
+                on_store_error=lambda e: store_errors.append(str(e)))
         return cb_payload
 
     fit, hits["fit"] = cache.get_or_compute(
-        "fit", STAGE_VERSIONS["fit"], fit_in, lambda: _fit_compute(s, cb_payload_once()))
+        "fit", STAGE_VERSIONS["fit"], fit_in, lambda: _fit_compute(s, cb_payload_once()),
+        on_store_error=lambda e: store_errors.append(str(e)))
     return {"radius": r, "keys": {"fe": fe_key, "cb": cb_key, "fit": fit_key}, "hits": hits,
-            "fit": fit, "quarantined": [dataclasses.asdict(q) for q in cache.quarantined]}
+            "fit": fit, "quarantined": [dataclasses.asdict(q) for q in cache.quarantined],
+            "store_errors": store_errors}
 
 
 # --------------------------------------------------------------------------- tuning jobs
@@ -290,9 +295,12 @@ def tuning_task(task: TuningTask) -> dict[str, Any]:
         return design.tune_job(task.study, job, lpv, task.start_gains, task.start_lengths,
                                _moving_mass(task.study, job.radius))
 
-    payload, hit = cache.get_or_compute("tuning", STAGE_VERSIONS["tuning"], job.inputs, compute)
+    store_errors: list[str] = []
+    payload, hit = cache.get_or_compute("tuning", STAGE_VERSIONS["tuning"], job.inputs, compute,
+                                        on_store_error=lambda e: store_errors.append(str(e)))
     return {"job_id": job.job_id, "hit": hit, "payload": payload,
-            "quarantined": [dataclasses.asdict(q) for q in cache.quarantined]}
+            "quarantined": [dataclasses.asdict(q) for q in cache.quarantined],
+            "store_errors": store_errors}
 
 
 @dataclass
@@ -306,6 +314,8 @@ class StudyRun:
     hits: dict[str, int]
     misses: dict[str, int]
     quarantined: list[dict[str, Any]]
+    #: Stage results computed but not stored (read-only or full cache): one message each.
+    cache_errors: list[str] = field(default_factory=list)
 
     def tuning(self, job_id: str) -> TuningResult | None:
         r = self.results.get(job_id)
@@ -321,6 +331,7 @@ def run_study(study: Study, cache_root: Path, n_jobs: int = 1, backend: str = "l
     misses: dict[str, int] = {}
     quarantined: list[dict[str, Any]] = []
     failures: dict[str, str] = {}
+    cache_errors: list[str] = []
 
     def count(stage: str, hit: bool) -> None:
         (hits if hit else misses)[stage] = (hits if hit else misses).get(stage, 0) + 1
@@ -339,6 +350,7 @@ def run_study(study: Study, cache_root: Path, n_jobs: int = 1, backend: str = "l
         for stage, h in o.value["hits"].items():
             count(stage, h)
         quarantined += o.value["quarantined"]
+        cache_errors += o.value.get("store_errors", [])
 
     results: dict[str, dict[str, Any]] = {}
     phases = [("LTI tunings", {"lti_fixed", "lti_sweep"}), ("LPV schedules", {"lpv_interp"}),
@@ -371,11 +383,12 @@ def run_study(study: Study, cache_root: Path, n_jobs: int = 1, backend: str = "l
                 continue
             count("tuning", o.value["hit"])
             quarantined += o.value["quarantined"]
+            cache_errors += o.value.get("store_errors", [])
             results[task.job.job_id] = o.value["payload"]
             res = o.value["payload"]["result"]
             if not res["success"]:
                 failures[task.job.job_id] = res["message"]
-    return StudyRun(plan, models, results, failures, hits, misses, quarantined)
+    return StudyRun(plan, models, results, failures, hits, misses, quarantined, cache_errors)
 
 
 __all__ += ["StudyRun", "model_job", "tuning_task", "tuning_to_payload"]

@@ -5,7 +5,8 @@
 
     /meta        study name, study file text, normalised study (JSON), package
                  versions, UTC date, cddopt version, cache keys of every stage
-    /models/<r>  per radius: cache keys, fit quality, reduced-model frequencies (Hz)
+    /models/<r>  per radius: cache keys, fit quality, reduced-model frequencies (Hz),
+                 grid lengths and the fitted LPV pair (``lpv``, the ``fit`` payload)
     /jobs/<id>   per design: role, radius, controller, trajectory, fixed length,
                  cache key, the tuning result (gains, status, message, TV1, TV2, ...),
                  and the time response of the final design (t, r, l, x_m, x_c, x_g,
@@ -78,6 +79,7 @@ def build_results_payload(run, study_text: str) -> dict[str, Any]:
             "reduced_hz": m["fit"]["reduced_hz"],
             "fixed_interface_hz": m["fit"]["fixed_interface_hz"],
             "grid": m["fit"]["lpv"]["ag"]["grid"],
+            "lpv": m["fit"]["lpv"],  # the fitted LPV pair, for the figures of `report`
         }
     jobs = {}
     for job in plan.jobs:
@@ -108,10 +110,31 @@ def write_results(directory: Path, payload: dict[str, Any]) -> Path:
         with h5py.File(tmp, "w", libver=H5_LIBVER, track_order=True) as f:
             write_payload(f, payload)
         os.replace(tmp, path)
-    except OSError as exc:
+    except (OSError, RuntimeError) as exc:  # h5py reports some write errors as RuntimeError
         tmp.unlink(missing_ok=True)
-        raise CacheError(f"cannot write {path}: {exc.strerror or exc}") from None
+        raise CacheError(f"cannot write {path}: {getattr(exc, 'strerror', None) or exc}") from None
+    _remove_dead_temps(directory)
     return path
+
+
+def _remove_dead_temps(directory: Path) -> None:
+    """Remove ``.results.h5.<pid>.*.tmp`` files of writers that are no longer running."""
+    for tmp in directory.glob(f".{RESULTS_FILE}.*.tmp"):
+        parts = tmp.name.split(".")
+        try:
+            pid = int(parts[3])
+        except (IndexError, ValueError):
+            continue
+        if pid == os.getpid():
+            continue
+        try:
+            os.kill(pid, 0)
+            continue  # still running
+        except ProcessLookupError:
+            pass
+        except OSError:
+            continue
+        tmp.unlink(missing_ok=True)
 
 
 def read_results(directory: Path) -> dict[str, Any]:

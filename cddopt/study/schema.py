@@ -12,14 +12,25 @@ import re
 from pathlib import Path
 from typing import Annotated, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    ValidationError,
+    ValidationInfo,
+    field_validator,
+    model_validator,
+)
 
 from cddopt.model import CATALOGUE_RADII_M, NOMINAL_RADIUS_M
 
-__all__ = ["Study", "load_study", "SAFE_NAME"]
+__all__ = ["Study", "load_study", "study_problems", "SAFE_NAME", "SAFE_PATH_PART"]
 
 #: Names that end up in file paths: letters, digits, ``-``, ``_``, ``.`` (not leading).
 SAFE_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")
+
+#: Folder names of ``output.directory`` / ``output.cache`` (a leading '.' is allowed).
+SAFE_PATH_PART = re.compile(r"^[A-Za-z0-9_.-]{1,64}$")
 
 PosFloat = Annotated[float, Field(gt=0, allow_inf_nan=False)]
 NonNegFloat = Annotated[float, Field(ge=0, allow_inf_nan=False)]
@@ -244,6 +255,20 @@ class OutputSection(_Model):
     cache: str = Field(".cddopt-cache", description="stage cache folder, relative to the "
                        "current directory")
 
+    @field_validator("directory", "cache")
+    @classmethod
+    def _relative_inside(cls, v: str) -> str:
+        parts = v.replace("{name}", "x").rstrip("/").split("/")
+        if v.startswith("/") or not v.strip("/"):
+            raise ValueError("must be a non-empty relative path inside the current directory "
+                             "(use --out/--cache to write elsewhere)")
+        for part in parts:
+            if part in ("", ".", "..") or not SAFE_PATH_PART.match(part):
+                raise ValueError("each folder name must be 1–64 letters, digits, '-', '_', "
+                                 "'.', not '.' or '..' (use --out/--cache to write "
+                                 "elsewhere)")
+        return v
+
 
 class Study(_Model):
     """A cddopt study (see README, "Study file")."""
@@ -282,65 +307,140 @@ class Study(_Model):
         return v
 
     @model_validator(mode="after")
-    def _consistency(self) -> Study:
-        beam = self.plant.beam
-        g = self.model.grid
-        if len(set(self.radii)) != len(self.radii):
-            raise ValueError("radii: values must be distinct")
-        if self.nominal_radius not in self.radii:
-            raise ValueError(f"nominal_radius: {self.nominal_radius} m is not one of radii "
-                             f"{self.radii}")
-        if not g.min_length < g.max_length <= beam.total_length * (1 + 1e-12):
-            raise ValueError(f"model.grid: need 0 < min_length < max_length <= total_length "
-                             f"({beam.total_length} m), got [{g.min_length}, {g.max_length}]")
-        if self.model.fit.degree >= g.n_lengths:
-            raise ValueError(f"model.fit.degree: a degree-{self.model.fit.degree} fit needs "
-                             f"at least {self.model.fit.degree + 1} grid lengths, "
-                             f"model.grid.n_lengths is {g.n_lengths}")
-        n_interior = 2 * self.model.fem.n_elements + 1
-        if self.model.reduction.n_modes >= n_interior:
-            raise ValueError(f"model.reduction.n_modes: must be < the {n_interior} interior "
-                             f"DOFs of {self.model.fem.n_elements} elements, got "
-                             f"{self.model.reduction.n_modes}")
-        lo, hi = g.min_length, g.max_length
-        for name, tr in self.trajectories.items():
-            lengths = []
-            if isinstance(tr.length, ConstantLength):
-                lengths = [tr.length.length]
-            elif isinstance(tr.length, TableLength):
-                lengths = tr.length.values
-            for v in lengths:
-                if not lo - 1e-12 <= v <= hi + 1e-12:
-                    raise ValueError(f"trajectories.{name}.length: {v} m leaves the fitted "
-                                     f"length range [{lo}, {hi}] m")
-        studies = self.studies
-        for key in ("table1", "table2", "table3", "table4"):
-            st = getattr(studies, key)
-            if st.enabled and st.trajectory not in self.trajectories:
-                raise ValueError(f"studies.{key}.trajectory: {st.trajectory!r} is not a "
-                                 f"trajectory (have {sorted(self.trajectories)})")
-        t1 = studies.table1
-        if len(set(t1.lengths)) < 2:
-            raise ValueError("studies.table1.lengths: need at least 2 distinct lengths")
-        for v in t1.lengths:
-            if not lo - 1e-12 <= v <= hi + 1e-12:
-                raise ValueError(f"studies.table1.lengths: {v} m is outside the fitted length "
-                                 f"range [{lo}, {hi}] m")
-        if (studies.table3.enabled or studies.table4.enabled) and not t1.lengths:
-            raise ValueError("studies.table1.lengths are needed for the LPV starts")
-        ts = self.controller.sample_period
-        for name, tr in self.trajectories.items():
-            if ts is not None and ts >= tr.duration:
-                raise ValueError(f"controller.sample_period: {ts} s is not shorter than "
-                                 f"trajectories.{name}.duration {tr.duration} s")
+    def _consistency(self, info: ValidationInfo) -> Study:
+        # load_study defers these checks to point each problem at its line
+        if isinstance(info.context, dict) and info.context.get(_DEFER_CHECKS):
+            return self
+        problems = study_problems(self)
+        if problems:
+            path, message = problems[0]
+            raise ValueError(f"{_dotted(path)}: {message}")
         return self
 
     def output_directory(self) -> Path:
         return Path(self.output.directory.replace("{name}", self.name))
 
 
-def load_study(path: str | Path) -> Study:
-    """Load and validate a study file (errors name file, line, column and field)."""
-    from cddopt.study.loader import load_model
+_DEFER_CHECKS = "cddopt_defer_cross_field_checks"
 
-    return load_model(path, Study)
+#: Data path of a setting, e.g. ``("model", "fit", "degree")`` or ``("radii", 2)``.
+StudyPath = tuple[str | int, ...]
+
+
+def _dotted(path: StudyPath) -> str:
+    out = ""
+    for part in path:
+        out += f"[{part}]" if isinstance(part, int) else ("." if out else "") + str(part)
+    return out
+
+
+def _suggest(name: str, choices: list[str]) -> str:
+    import difflib
+
+    close = difflib.get_close_matches(name, choices, n=1, cutoff=0.6)
+    return f"; did you mean {close[0]!r}?" if close else ""
+
+
+def study_problems(study: Study) -> list[tuple[StudyPath, str]]:
+    """Checks that involve several settings, each with the path of the value at fault.
+
+    Parameters
+    ----------
+    study : Study
+        A study whose fields passed their own (single-field) validation.
+
+    Returns
+    -------
+    list of (path, message)
+        Empty when the study is consistent.  ``path`` is the data path of the
+        offending value, used by :func:`load_study` to report its line.
+    """
+    out: list[tuple[StudyPath, str]] = []
+    beam = study.plant.beam
+    g = study.model.grid
+    seen: set[float] = set()
+    for i, r in enumerate(study.radii):
+        if r in seen:
+            out.append((("radii", i), f"radius {r} m appears twice; radii must be distinct"))
+        seen.add(r)
+    if study.nominal_radius not in study.radii:
+        out.append((("nominal_radius",), f"{study.nominal_radius} m is not one of radii "
+                    f"{study.radii}"))
+    if not g.min_length < g.max_length:
+        out.append((("model", "grid", "min_length"), f"need 0 < min_length < max_length, got "
+                    f"[{g.min_length}, {g.max_length}] m"))
+    if g.max_length > beam.total_length * (1 + 1e-12):
+        out.append((("model", "grid", "max_length"), f"{g.max_length} m is longer than the beam: "
+                    f"need max_length <= plant.beam.total_length ({beam.total_length} m)"))
+    if study.model.fit.degree >= g.n_lengths:
+        out.append((("model", "fit", "degree"), f"a degree-{study.model.fit.degree} fit needs "
+                    f"at least {study.model.fit.degree + 1} grid lengths, "
+                    f"model.grid.n_lengths is {g.n_lengths}"))
+    n_interior = 2 * study.model.fem.n_elements + 1
+    if study.model.reduction.n_modes >= n_interior:
+        out.append((("model", "reduction", "n_modes"), f"must be < the {n_interior} interior "
+                    f"DOFs of {study.model.fem.n_elements} elements, got "
+                    f"{study.model.reduction.n_modes}"))
+    lo, hi = g.min_length, g.max_length
+
+    def outside(v: float) -> bool:
+        return not lo - 1e-12 <= v <= hi + 1e-12
+
+    ts = study.controller.sample_period
+    for name, tr in study.trajectories.items():
+        base: StudyPath = ("trajectories", name)
+        if isinstance(tr.length, ConstantLength) and outside(tr.length.length):
+            out.append(((*base, "length", "length"), f"{tr.length.length} m leaves the fitted "
+                        f"length range [{lo}, {hi}] m"))
+        elif isinstance(tr.length, TableLength):
+            for i, v in enumerate(tr.length.values):
+                if outside(v):
+                    out.append(((*base, "length", "values", i), f"{v} m leaves the fitted "
+                                f"length range [{lo}, {hi}] m"))
+        if ts is not None and ts >= tr.duration:
+            out.append((("controller", "sample_period"), f"{ts} s is not shorter than "
+                        f"trajectories.{name}.duration {tr.duration} s"))
+    studies = study.studies
+    names = sorted(study.trajectories)
+    for key in ("table1", "table2", "table3", "table4"):
+        st = getattr(studies, key)
+        if st.enabled and st.trajectory not in study.trajectories:
+            out.append((("studies", key, "trajectory"), f"{st.trajectory!r} is not a trajectory "
+                        f"(have {names}){_suggest(st.trajectory, names)}"))
+    t1 = studies.table1
+    if len(set(t1.lengths)) < 2:
+        out.append((("studies", "table1", "lengths"), "need at least 2 distinct lengths"))
+    for i, v in enumerate(t1.lengths):
+        if outside(v):
+            out.append((("studies", "table1", "lengths", i), f"{v} m is outside the fitted "
+                        f"length range [{lo}, {hi}] m"))
+    return out
+
+
+def load_study(path: str | Path) -> Study:
+    """Load and validate a study file (errors name file, line, column and field).
+
+    Every problem, including those between settings (:func:`study_problems`),
+    is reported as ``file:line:col: dotted.path: message``.
+
+    Raises
+    ------
+    StudyFileError
+        The file cannot be read or parsed, or a setting is invalid.
+    """
+    from cddopt.study.errors import StudyFileError
+    from cddopt.study.loader import format_validation_error, load_yaml
+
+    loaded = load_yaml(path)
+    try:
+        study = Study.model_validate(loaded.data, context={_DEFER_CHECKS: True})
+    except ValidationError as exc:
+        raise format_validation_error(exc, loaded, Study) from None
+    problems = study_problems(study)
+    if not problems:
+        return study
+    located = sorted(((loaded.locations.position(p) or (0, 0)), str(loaded.error(p, m)))
+                     for p, m in problems)
+    n = len(located)
+    header = "" if n == 1 else f"{loaded.source}: {n} problems in the study file:\n"
+    raise StudyFileError(header + "\n".join(text for _, text in located))
