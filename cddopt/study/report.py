@@ -65,9 +65,9 @@ def build_tables(results: dict[str, Any]) -> dict[str, list[dict[str, Any]]]:
             row.update(_metrics(res, j.get("metrics")))
         else:
             row.update({name: None for name, _ in cols})
+            reason = results["failures"].get(j["job_id"].replace("/", "__"), "not run")
             row.update({"TV1": None, "TV2": None, "RMS gripper error [m]": None,
-                        "TV2<=2": False, "status": "missing", "message": results["failures"].get(j["job_id"].replace("/", "__"),
-                                                           "not run")})
+                        "TV2<=2": False, "status": "missing", "message": reason})
         return row
 
     tables: dict[str, list[dict[str, Any]]] = {}
