@@ -246,20 +246,67 @@ def _latest_run() -> Path:
     return runs[-1].parent
 
 
+def _write_figures_and_html(run_dir: Path, results, tables, html_path: Path | None,
+                            figures_dir: Path | None) -> None:
+    """`report --html/--figures`: render every figure once, write the files asked for."""
+    import importlib
+
+    try:
+        fg = importlib.import_module("cddopt.study.figures")
+        from cddopt.study.html import render_html
+    except ImportError as exc:
+        _fail(f"--html and --figures need matplotlib ({exc}); install it with "
+              "pip install 'matplotlib>=3.8'")
+    figs = fg.build_figures(results)
+    images = {f.name: fg.figure_bytes(f, "png") for f in figs}
+    if figures_dir is not None:
+        figures_dir.mkdir(parents=True, exist_ok=True)
+        for f in figs:
+            for fmt in fg.FORMATS:
+                p = figures_dir / f"{f.name}.{fmt}"
+                p.write_bytes(images[f.name] if fmt == "png" else fg.figure_bytes(f, fmt))
+                typer.echo(str(p))
+    if html_path is not None:
+        if html_path.is_dir():
+            html_path = html_path / "report.html"
+        html_path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = html_path.with_name(f".{html_path.name}.tmp")
+        tmp.write_text(render_html(results, tables, figs, images), encoding="utf-8")
+        tmp.replace(html_path)
+        typer.echo(str(html_path))
+
+
 @command()
 def report(
     run_dir: Annotated[Path | None, typer.Argument(help="Run folder (default: the most recent "
                                                    "under results/).", show_default=False)] = None,
     fmt: Annotated[str, typer.Option("--format", help="markdown | csv | json")] = "markdown",
+    html: Annotated[bool, typer.Option("--html", help="Write one self-contained HTML page "
+                                       "(summary, trade-off, tables, figures, study file, "
+                                       "provenance) to RUN_DIR/report.html or --html-path."
+                                       )] = False,
+    html_path: Annotated[Path | None, typer.Option(
+        "--html-path", help="Where to write the HTML page (implies --html).",
+        show_default=False)] = None,
+    figures: Annotated[Path | None, typer.Option(
+        "--figures", help="Write every figure as PNG and SVG into this folder.",
+        show_default=False)] = None,
 ) -> None:
-    """Tables I–IV and the radius × controller trade-off of a finished run."""
+    """Tables I–IV and the radius × controller trade-off of a finished run; with --html
+    or --figures, the figures and the HTML page instead (the paths written are printed)."""
     from cddopt.study.report import build_tables, render
     from cddopt.study.results import read_results
 
     if fmt not in ("markdown", "csv", "json"):
         _fail(f"--format must be markdown, csv or json, got {fmt!r}")
     run_dir = run_dir or _latest_run()
-    tables = build_tables(read_results(run_dir))
+    results = read_results(run_dir)
+    tables = build_tables(results)
+    if html or html_path is not None or figures is not None:
+        _write_figures_and_html(run_dir, results, tables,
+                                (html_path or run_dir / "report.html")
+                                if html or html_path is not None else None, figures)
+        return
     if fmt == "json":
         emit_json(_clean(tables))
     else:

@@ -1,0 +1,245 @@
+"""One self-contained HTML page of a study run: summary, trade-off, tables, figures,
+the study file and the provenance, in that order.
+
+Self-contained: the figures are embedded as PNG data URIs, the style sheet is inline,
+and the page references no URL (no fonts, scripts or images to fetch), so it opens
+offline and can be mailed as one file.  Links inside the page are ``#anchors``.
+
+The summary answers the question the study is run for — which beam and which
+controller — from the trade-off rows of :func:`cddopt.study.report.build_tables`:
+the designs meeting the paper's limit TV2 ≤ 2, or, if none does, the closest ones.
+"""
+
+from __future__ import annotations
+
+import base64
+import html
+import json
+import math
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+from cddopt.study.figures import StudyFigure, figure_bytes
+from cddopt.study.report import _TITLES, TV_LIMIT, _cell
+
+__all__ = ["render_html", "recommendation"]
+
+_CSS = """
+body { font-family: "DejaVu Sans", Arial, Helvetica, sans-serif; margin: 0 auto;
+       max-width: 1180px; padding: 0 24px 48px; color: #1b1b1b; line-height: 1.45; }
+h1 { font-size: 1.6em; margin: 24px 0 4px; }
+h2 { font-size: 1.3em; margin-top: 36px; border-bottom: 2px solid #0072B2;
+     padding-bottom: 3px; }
+h3 { font-size: 1.08em; margin-top: 26px; }
+p.lead { color: #444; margin-top: 0; }
+nav { font-size: 0.92em; margin: 10px 0 0; }
+nav a { margin-right: 14px; color: #0072B2; }
+.verdict { background: #f3f8fc; border-left: 5px solid #0072B2; padding: 10px 16px;
+           margin: 14px 0; font-size: 1.02em; }
+.verdict.none { background: #fdf3ee; border-left-color: #D55E00; }
+table { border-collapse: collapse; margin: 8px 0 16px; font-size: 0.86em; }
+caption { text-align: left; font-weight: bold; padding: 4px 0; }
+th, td { border: 1px solid #c9c9c9; padding: 3px 8px; text-align: right; }
+th { background: #eef1f4; }
+td.text, th.text { text-align: left; }
+tr.meets td { background: #e6f4ee; }
+figure { margin: 18px 0 28px; }
+figure img { max-width: 100%; height: auto; border: 1px solid #ddd; }
+figcaption { font-size: 0.9em; color: #333; max-width: 980px; }
+pre { background: #f6f6f6; border: 1px solid #ddd; padding: 10px; overflow-x: auto;
+      font-size: 0.85em; }
+.small { font-size: 0.85em; color: #555; }
+"""
+
+
+def _e(x: Any) -> str:
+    return html.escape(str(x), quote=True)
+
+
+def _mm(r: float) -> str:
+    return f"{r * 1e3:g} mm"
+
+
+def _fmt_tv(x: Any) -> str:
+    return "—" if x is None or not math.isfinite(float(x)) else f"{float(x):.3g}"
+
+
+def recommendation(tables: Mapping[str, list[dict[str, Any]]]) -> dict[str, Any]:
+    """The designs to pick, from the trade-off rows.
+
+    Returns
+    -------
+    dict
+        ``meets``: rows with TV2 ≤ 2 (best TV2 first); ``ranked``: every stable row by
+        TV2, then TV1; ``unstable``: rows without a finite TV2.
+    """
+    rows = tables.get("tradeoff", [])
+
+    def finite(r):
+        return r.get("TV2") is not None and math.isfinite(float(r["TV2"])) and \
+            r.get("TV1") is not None and math.isfinite(float(r["TV1"]))
+
+    ranked = sorted((r for r in rows if finite(r)), key=lambda r: (r["TV2"], r["TV1"]))
+    return {"meets": [r for r in ranked if r["TV2"] <= TV_LIMIT], "ranked": ranked,
+            "unstable": [r for r in rows if not finite(r)]}
+
+
+def _design(r: dict[str, Any]) -> str:
+    note = "" if r.get("status") == "ok" else f" ({r.get('status')})"
+    return (f"<b>r = {_e(_mm(r['radius [m]']))}</b> with the <b>{_e(r['controller'])}</b>"
+            f"{_e(note)} (TV1 {_fmt_tv(r['TV1'])}, TV2 {_fmt_tv(r['TV2'])})")
+
+
+def _verdict(tables) -> str:
+    rec = recommendation(tables)
+    out = []
+    if not rec["ranked"]:
+        return ('<div class="verdict none">No design of this run has finite TV1 and TV2; '
+                "see the failures table.</div>")
+    if rec["meets"]:
+        best = rec["meets"][0]
+        lightest = min(rec["meets"], key=lambda r: (r["radius [m]"], r["TV2"]))
+        out.append(f'<div class="verdict"><p><b>{len(rec["meets"])} of '
+                   f'{len(tables["tradeoff"])} designs meet the paper\'s limit TV2 ≤ 2.</b> '
+                   f"Best gripper behaviour: {_design(best)}.")
+        if lightest is not best:
+            out.append(f" Lightest beam that meets the limit: {_design(lightest)}.")
+        out.append("</p>")
+    else:
+        best = rec["ranked"][0]
+        out.append(f'<div class="verdict none"><p><b>No design meets the paper\'s limit '
+                   f"TV2 ≤ 2</b> ({len(tables['tradeoff'])} designs). Closest: {_design(best)}."
+                   " By the paper's criterion none of the designs is acceptable.")
+        out.append("</p>")
+    best_tv1 = min(rec["ranked"], key=lambda r: (r["TV1"], r["TV2"]))
+    if best_tv1 is not best:
+        out.append(f"<p>Trade-off: the smoothest motor (lowest TV1) is {_design(best_tv1)}.</p>")
+    per_radius: dict[float, dict[str, Any]] = {}
+    for r in rec["ranked"]:
+        per_radius.setdefault(r["radius [m]"], r)
+    out.append("<p>Best controller per beam: " + "; ".join(
+        f"{_e(_mm(rad))}: {_e(r['controller'])}, TV2 {_fmt_tv(r['TV2'])}"
+        for rad, r in sorted(per_radius.items())) + ".</p>")
+    if rec["unstable"]:
+        out.append("<p>Without a result (unstable or failed): " + "; ".join(
+            f"{_e(_mm(r['radius [m]']))} {_e(r['controller'])} ({_e(r.get('status'))})"
+            for r in rec["unstable"]) + ".</p>")
+    out.append('<p class="small">TV1, TV2: total variation of the encoder and of the gripper '
+               "divided by that of the reference (ideal 1, lower is better), on the "
+               "varying-length pulse train. TV2 ≤ 2 corresponds to M<sub>T</sub> &lt; 2, i.e. "
+               "GM ≥ 1.5 and PM ≥ 29°.</p></div>")
+    return "".join(out)
+
+
+def _table(name: str, rows: list[dict[str, Any]]) -> str:
+    cols = [c for c in dict.fromkeys(k for r in rows for k in r)
+            if c != "message" or name == "failures"]
+    head = "".join(f'<th class="{"text" if c in ("controller", "status", "job", "reason") else ""}'
+                   f'">{_e(c)}</th>' for c in cols)
+    body = []
+    for r in rows:
+        cls = ' class="meets"' if name == "tradeoff" and r.get("TV2<=2") else ""
+        cells = "".join(
+            f'<td class="{"text" if isinstance(r.get(c), str) else ""}">{_e(_cell(r.get(c)))}'
+            "</td>" for c in cols)
+        body.append(f"<tr{cls}>{cells}</tr>")
+    return (f'<table id="table-{_e(name)}"><caption>{_e(_TITLES[name])}</caption>'
+            f"<thead><tr>{head}</tr></thead><tbody>{''.join(body)}</tbody></table>")
+
+
+def _figure(fig: StudyFigure, png: bytes, number: int) -> str:
+    data = base64.b64encode(png).decode("ascii")
+    return (f'<figure id="fig-{_e(fig.name)}"><img src="data:image/png;base64,{data}" '
+            f'alt="{_e(fig.title)}"><figcaption><b>Figure {number}. {_e(fig.title)}.</b> '
+            f'{_e(fig.caption)} <span class="small">Files: {_e(fig.name)}.png, '
+            f"{_e(fig.name)}.svg</span></figcaption></figure>")
+
+
+def _kv_table(tid: str, caption: str, rows: Sequence[tuple[str, str]]) -> str:
+    body = "".join(f'<tr><td class="text">{_e(k)}</td><td class="text">{_e(v)}</td></tr>'
+                   for k, v in rows)
+    return (f'<table id="{_e(tid)}"><caption>{_e(caption)}</caption>'
+            f"<tbody>{body}</tbody></table>")
+
+
+def render_html(results: dict[str, Any], tables: Mapping[str, list[dict[str, Any]]],
+                figures: Sequence[StudyFigure],
+                images: Mapping[str, bytes] | None = None) -> str:
+    """The report page.
+
+    Parameters
+    ----------
+    results : dict
+        :func:`cddopt.study.results.read_results` of the run.
+    tables : dict
+        :func:`cddopt.study.report.build_tables` of the same run.
+    figures : sequence of StudyFigure
+        :func:`cddopt.study.figures.build_figures` of the same run.
+    images : mapping, optional
+        PNG bytes by figure name (rendered here when missing).
+
+    Returns
+    -------
+    str
+        The whole page (UTF-8 text).
+    """
+    meta = results["meta"]
+    study = json.loads(meta["study_json"])
+    images = dict(images or {})
+    number = {f.name: i + 1 for i, f in enumerate(figures)}
+
+    def fig_html(f: StudyFigure) -> str:
+        png = images.get(f.name)
+        if png is None:
+            png = images[f.name] = figure_bytes(f, "png")
+        return _figure(f, png, number[f.name])
+
+    n_jobs = len(results["jobs"])
+    n_done = sum(1 for j in results["jobs"].values() if j.get("done"))
+    parts = ["<!DOCTYPE html>", '<html lang="en"><head><meta charset="utf-8">',
+             '<meta name="viewport" content="width=device-width, initial-scale=1">',
+             f"<title>cddopt report — {_e(study['name'])}</title>",
+             f"<style>{_CSS}</style></head><body>",
+             f"<h1>cddopt study report — {_e(study['name'])}</h1>",
+             f'<p class="lead">{_e(study.get("description") or "")}<br>'
+             f"Radii {_e(', '.join(_mm(r) for r in study['radii']))}; nominal "
+             f"{_e(_mm(study['nominal_radius']))}. {n_done} of {n_jobs} designs done, "
+             f"{len(results['failures'])} with a problem. Run {_e(meta['created_utc'])}.</p>",
+             '<nav><a href="#summary">Summary</a><a href="#tables">Tables</a>'
+             '<a href="#models">Models</a><a href="#responses">Responses</a>'
+             '<a href="#gains">Gains</a><a href="#study">Study file</a>'
+             '<a href="#provenance">Provenance</a></nav>',
+             '<h2 id="summary">Summary: which beam, which controller</h2>',
+             _verdict(tables)]
+    parts += [fig_html(f) for f in figures if f.section == "summary"]
+    if tables.get("tradeoff"):
+        parts.append(_table("tradeoff", tables["tradeoff"]))
+    parts.append('<h2 id="tables">Tables</h2>')
+    for name in ("table1", "table2", "table3", "table4", "failures"):
+        if tables.get(name):
+            parts.append(_table(name, tables[name]))
+    sections = (("models", "Models: FRFs and pole/zero loci"),
+                ("responses", "Closed-loop responses"),
+                ("gains", "Gains against length"))
+    for sec, title in sections:
+        parts.append(f'<h2 id="{sec}">{_e(title)}</h2>')
+        figs = [f for f in figures if f.section == sec]
+        if not figs:
+            parts.append("<p>None in this run.</p>")
+        parts += [fig_html(f) for f in figs]
+    parts.append('<h2 id="study">Study file</h2>')
+    parts.append(f"<pre>{_e(meta['study_file'])}</pre>")
+    parts.append('<h2 id="provenance">Provenance</h2>')
+    parts.append(_kv_table("provenance-run", "Run", [
+        ("study", study["name"]), ("created (UTC)", meta["created_utc"]),
+        ("cache hits per stage", meta.get("cache_hits", "")),
+        ("cache misses per stage", meta.get("cache_misses", ""))]))
+    pk = json.loads(meta["packages"])
+    parts.append(_kv_table("provenance-packages", "Package versions", sorted(pk.items())))
+    keys = json.loads(meta["cache_keys"])
+    rows = [(f"r = {r} m, {stage}", k) for r, ks in sorted(keys.get("models", {}).items())
+            for stage, k in ks.items()]
+    rows += [(job, k) for job, k in keys.get("tuning", {}).items()]
+    parts.append(_kv_table("provenance-keys", "Cache keys (stage entries of this run)", rows))
+    parts.append("</body></html>")
+    return "\n".join(parts) + "\n"
