@@ -144,9 +144,13 @@ def _check(out, j):
 
 
 @njit(cache=True, inline="always")
-def _stage(S, K, indptr, indices, v, enc_idx, enc_val, n, r, kp, ki, kd, wd, fmax,
-           sampled, fhold, iz_i, iz_d):
-    """K[:n] = A_aug(v) [S[:n]; F; e] for the monolithic loop (S[n], S[n+1] set here)."""
+def _stage(S, K, indptr, indices, v, unit_rows, unit_cols, enc_idx, enc_val, n, r, kp, ki,
+           kd, wd, fmax, sampled, fhold, iz_i, iz_d):
+    """K[:n] = A_aug(v) [S[:n]; F; e] for the monolithic loop (S[n], S[n+1] set here).
+
+    Rows ``unit_rows`` are kinematic (ẋ_i = x_j, coefficient 1) and bypass the CSR
+    product (their CSR rows are empty).
+    """
     e = r
     for k in range(enc_idx.size):
         e -= enc_val[k] * S[enc_idx[k]]
@@ -166,42 +170,14 @@ def _stage(S, K, indptr, indices, v, enc_idx, enc_val, n, r, kp, ki, kd, wd, fma
         for k in range(indptr[i], indptr[i + 1]):
             acc += v[k] * S[indices[k]]
         K[i] = acc
-
-
-@njit(cache=True)
-def _force_and_slope(X, r, rdot, l, v0, v1, th, indptr, indices, enc_idx, enc_val, gains,
-                     wd, fmax, sampled, fhold, iz_i, iz_d, n):
-    """F_m and dF_m/dt at state X (left limits inside a step: r, ṙ of that step)."""
-    if sampled:
-        return fhold, 0.0
-    kp = gains[0] + l * gains[1]
-    ki = gains[2] + l * gains[3]
-    kd = gains[4] + l * gains[5]
-    e = r
-    for k in range(enc_idx.size):
-        e -= enc_val[k] * X[enc_idx[k]]
-    f = kp * e + ki * X[iz_i] + kd * wd * (e - X[iz_d])
-    if fmax > 0.0 and (f > fmax or f < -fmax):
-        return (fmax if f > 0 else -fmax), 0.0
-    # ė = ṙ − Σ c_k ẋ_k with ẋ_k from the CSR rows of the encoder states
-    X[n] = f
-    X[n + 1] = e
-    edot = rdot
-    for q in range(enc_idx.size):
-        i = enc_idx[q]
-        acc = 0.0
-        for k in range(indptr[i], indptr[i + 1]):
-            acc += (v0[k] + th * (v1[k] - v0[k])) * X[indices[k]]
-        edot -= enc_val[q] * acc
-    zid = e
-    zdd = wd * (e - X[iz_d])
-    return f, (kp + kd * wd) * edot + ki * zid - kd * wd * zdd
+    for q in range(unit_rows.size):
+        K[unit_rows[q]] = S[unit_cols[q]]
 
 
 @njit(cache=True)
 def closed_loop_kernel(x0, hs, kidx, th0, dth, r0, r1, nsub, rec, sample_end, indptr,
-                       indices, vals, lknot, interp, enc_idx, enc_val, optr, oidx, oval, gains,
-                       wd, fmax, sampled, iz_i, iz_d, ad, ts, gidx, gsd, gphi, gw, bound,
+                       indices, vals, unit_rows, unit_cols, lknot, interp, enc_idx, enc_val,
+                       optr, oidx, oval, gains, wd, fmax, sampled, iz_i, iz_d, ad, ts, bound,
                        out):
     """Monolithic RK4 over the fixed grid ``hs`` (each step split in ``nsub``).
 
@@ -215,17 +191,9 @@ def closed_loop_kernel(x0, hs, kidx, th0, dth, r0, r1, nsub, rec, sample_end, in
     a controller sample at the end of step s (sampled-data mode).  The encoder row is
     given sparse (``enc_idx``, ``enc_val``).  Columns of ``out``: x_m, x_c, x_g,
     encoder, F_m.  Returns ``(status, n_rows_written)``.
-
-    Gripper chain (``gidx`` non-empty, LPV beam): those states are outside the loop
-    (their CSR rows are empty); they are advanced once per step by their exact
-    transition at l(t_mid) (``gphi[gsd[s]]``) driven by the cubic Hermite
-    interpolant of F_m through its values and slopes at both ends of the step
-    (weights ``gw[gsd[s]]`` of F0, F0', F1, F1').
     """
     n = x0.size
     nnz = indices.size
-    ng = gidx.size
-    gnew = np.zeros(max(ng, 1))
     X = np.zeros(n + 2)
     S = np.zeros(n + 2)
     k1 = np.zeros(n)
@@ -262,13 +230,6 @@ def closed_loop_kernel(x0, hs, kidx, th0, dth, r0, r1, nsub, rec, sample_end, in
         dl = lknot[kk + 1] - la
         dt_sub = dth[s] / nsub
         dr = (r1[s] - r0[s]) / nsub
-        if ng > 0:
-            rdot = (r1[s] - r0[s]) / hs[s]
-            l_a = la + th0[s] * dl
-            f_a, fd_a = _force_and_slope(X, r0[s], rdot, l_a, vals[kk], vals[kk + 1],
-                                         th0[s] if interp else 0.0, indptr, indices,
-                                         enc_idx, enc_val, gains, wd, fmax, sampled, fhold,
-                                         iz_i, iz_d, n)
         for j in range(nsub):
             if interp:
                 tm = th0[s] + (j + 0.5) * dt_sub
@@ -283,37 +244,22 @@ def closed_loop_kernel(x0, hs, kidx, th0, dth, r0, r1, nsub, rec, sample_end, in
             rmid = 0.5 * (ra + rb)
             for i in range(n):
                 S[i] = X[i]
-            _stage(S, k1, indptr, indices, vm, enc_idx, enc_val, n, ra, kp, ki, kd, wd, fmax,
-                   sampled, fhold, iz_i, iz_d)
+            _stage(S, k1, indptr, indices, vm, unit_rows, unit_cols, enc_idx, enc_val, n,
+                   ra, kp, ki, kd, wd, fmax, sampled, fhold, iz_i, iz_d)
             for i in range(n):
                 S[i] = X[i] + 0.5 * h * k1[i]
-            _stage(S, k2, indptr, indices, vm, enc_idx, enc_val, n, rmid, kp, ki, kd, wd,
-                   fmax, sampled, fhold, iz_i, iz_d)
+            _stage(S, k2, indptr, indices, vm, unit_rows, unit_cols, enc_idx, enc_val, n,
+                   rmid, kp, ki, kd, wd, fmax, sampled, fhold, iz_i, iz_d)
             for i in range(n):
                 S[i] = X[i] + 0.5 * h * k2[i]
-            _stage(S, k3, indptr, indices, vm, enc_idx, enc_val, n, rmid, kp, ki, kd, wd,
-                   fmax, sampled, fhold, iz_i, iz_d)
+            _stage(S, k3, indptr, indices, vm, unit_rows, unit_cols, enc_idx, enc_val, n,
+                   rmid, kp, ki, kd, wd, fmax, sampled, fhold, iz_i, iz_d)
             for i in range(n):
                 S[i] = X[i] + h * k3[i]
-            _stage(S, k4, indptr, indices, vm, enc_idx, enc_val, n, rb, kp, ki, kd, wd, fmax,
-                   sampled, fhold, iz_i, iz_d)
+            _stage(S, k4, indptr, indices, vm, unit_rows, unit_cols, enc_idx, enc_val, n,
+                   rb, kp, ki, kd, wd, fmax, sampled, fhold, iz_i, iz_d)
             for i in range(n):
                 X[i] += h / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
-        if ng > 0:
-            tb = th0[s] + dth[s] if interp else 0.0
-            f_b, fd_b = _force_and_slope(X, r1[s], rdot, la + tb * dl, vals[kk],
-                                         vals[kk + 1], tb, indptr, indices, enc_idx,
-                                         enc_val, gains, wd, fmax, sampled, fhold, iz_i,
-                                         iz_d, n)
-            gd = gsd[s]
-            for a in range(ng):
-                acc = (gw[gd, 0, a] * f_a + gw[gd, 1, a] * fd_a + gw[gd, 2, a] * f_b
-                       + gw[gd, 3, a] * fd_b)
-                for b in range(ng):
-                    acc += gphi[gd, a, b] * X[gidx[b]]
-                gnew[a] = acc
-            for a in range(ng):
-                X[gidx[a]] = gnew[a]
         if sample_end[s] or rec[s] >= 0:
             # right-continuous values at the end of the step
             rnext = r0[s + 1] if s + 1 < n_steps else r1[s]

@@ -117,6 +117,12 @@ MAX_SUBSTEPS: int = 64
 DIVERGENCE_FACTOR: float = 1e3
 
 
+def _readonly(a: np.ndarray) -> np.ndarray:
+    out = np.array(a, dtype=float, copy=True)
+    out.setflags(write=False)
+    return out
+
+
 # =========================================================================== model
 class ClosedLoopModel:
     """Gain-independent matrices of the closed loop (module notes for the equations).
@@ -437,20 +443,16 @@ def _snap(t: np.ndarray, points: np.ndarray, duration: float) -> np.ndarray:
 
 def _build_grid(t_out: np.ndarray, max_step: float, reference: PiecewiseLinear,
                 length: PiecewiseLinear, length_block: float,
-                sample_period: float | None = None, macro_step: float | None = None,
-                refine_window: float = 0.0) -> _Grid:
+                sample_period: float | None = None, macro_step: float | None = None
+                ) -> _Grid:
     duration = float(t_out[-1])
     constant = bool(np.all(length.values == length.values[0]))
     if constant:
         knots = np.array([0.0, duration])
     else:
         n_blk = max(1, int(math.ceil(duration / length_block - 1e-9)))
-        # knots at every step for ``refine_window`` after each jump of r: the force
-        # transient there (derivative kick) is faster than a length block, and the
-        # beam's feedthrough D(l) must then follow l(t) step by step
-        fine = [np.arange(0.0, refine_window, max_step) + tj for tj in reference.jumps]
-        knots = _merge_nodes([length.breakpoints, *fine,
-                              np.arange(n_blk + 1) * length_block], duration)
+        knots = _merge_nodes([length.breakpoints, np.arange(n_blk + 1) * length_block],
+                             duration)
     extra = [reference.breakpoints, length.breakpoints, knots]
     t_samp = t_macro = np.zeros(0)
     if sample_period is not None:
@@ -613,9 +615,10 @@ class _Simulator:
             out[bad] = 0.0
             stable = False
             reason = reason or "non-finite values"
+        ro = _readonly
         return SimResult(
-            t=self.t, r=self.r, l=self.l, x_m=out[:, 0].copy(), x_c=out[:, 1].copy(),
-            x_g=out[:, 2].copy(), encoder=out[:, 3].copy(), F_m=out[:, 4].copy(),
+            t=ro(self.t), r=ro(self.r), l=ro(self.l), x_m=ro(out[:, 0]), x_c=ro(out[:, 1]),
+            x_g=ro(out[:, 2]), encoder=ro(out[:, 3]), F_m=ro(out[:, 4]),
             stable=stable, reason=reason, reference_tv=self.reference_tv,
             reference_jump_time=self.jump_time, reference_jump=self.jump,
             solver=self.solver, info=info)
@@ -638,14 +641,12 @@ class _Simulator:
 class _FixedStep(_Simulator):
     def __init__(self, *args, max_step: float = DEFAULT_STEP,
                  length_block: float = DEFAULT_LENGTH_BLOCK,
-                 macro_step: float | None = None, refine_window: float = 0.0,
-                 **kwargs) -> None:
+                 macro_step: float | None = None, **kwargs) -> None:
         super().__init__(*args, **kwargs)
         self.max_step = _check_positive("max_step", max_step)
         self.length_block = _check_positive("length_block", length_block)
         self.grid = _build_grid(self.t, self.max_step, self.reference, self.length,
-                                self.length_block, self.controller.sample_period, macro_step,
-                                refine_window)
+                                self.length_block, self.controller.sample_period, macro_step)
         Aa = self.model.augmented(self.grid.lknot)
         mask = np.any(Aa != 0.0, axis=0)
         rows, cols = np.nonzero(mask)
@@ -736,15 +737,23 @@ class FastSimulator(_FixedStep):
             max_step = default_step(ClosedLoopModel(beam, frame, controller))
         super().__init__(beam, frame, reference, length, controller, duration,
                          output_dt=output_dt, max_step=max_step, length_block=length_block)
-        # The gripper chain stays inside the RK4 loop: integrating it separately (even
-        # exactly) with another approximation of F_m than the motor chain sees breaks
-        # the consistency of the two double integrals and makes x_g drift.
-        self._gripper = self._gripper_data(np.zeros(0, dtype=np.int64))
-
-    def _gripper_data(self, gidx: np.ndarray) -> dict:
-        """Kernel arguments of the (unused) separate gripper-chain update."""
-        return dict(gidx=np.zeros(0, np.int64), gsd=np.zeros(self.grid.hs.size, np.int64),
-                    gphi=np.zeros((1, 0, 0)), gw=np.zeros((1, 4, 0)))
+        # Kinematic rows (ẋ_i = x_j with coefficient exactly 1 at every knot) bypass the
+        # CSR product.  (The gripper chain stays inside the RK4 loop: integrating it
+        # separately, even exactly, with another approximation of F_m than the motor
+        # chain sees breaks the consistency of the two double integrals: x_g drifts.)
+        n = self.model.n_states
+        rows = np.repeat(np.arange(n), np.diff(self.indptr))
+        cnt = np.bincount(rows, minlength=n)
+        unit = np.array([i for i in range(n) if cnt[i] == 1
+                         and np.all(self.vals[:, self.indptr[i]] == 1.0)
+                         and self.indices[self.indptr[i]] < n], dtype=np.int64)
+        self._unit_rows = np.ascontiguousarray(unit)
+        self._unit_cols = np.ascontiguousarray(self.indices[self.indptr[unit]], dtype=np.int64)
+        keep = ~np.isin(rows, unit)
+        self.indices = np.ascontiguousarray(self.indices[keep])
+        self.vals = np.ascontiguousarray(self.vals[:, keep])
+        self.indptr = np.ascontiguousarray(np.searchsorted(rows[keep], np.arange(n + 1)),
+                                           dtype=np.int64)
 
     def run(self, gains) -> SimResult:
         """Simulate with ``gains`` (3 for LTI, 6 for LPV; SI units) → :class:`SimResult`."""
@@ -759,32 +768,32 @@ class FastSimulator(_FixedStep):
                 "length_knots": int(g.knots.size)}
         if nsub == 0:
             return self._failed(reason, info)
-        gr = self._gripper
         status, n_done = closed_loop_kernel(
             self._x0, g.hs, g.kidx, g.th0, g.dth, g.r0, g.r1, nsub, g.rec, g.sample_end,
-            self.indptr, self.indices, self.vals, g.lknot, g.interp, self._enc_idx,
-            self._enc_val, self._optr, self._oidx, self._oval, g6,
+            self.indptr, self.indices, self.vals, self._unit_rows, self._unit_cols, g.lknot,
+            g.interp, self._enc_idx, self._enc_val, self._optr, self._oidx, self._oval, g6,
             float(self.controller.derivative_omega), self._fmax,
             self.controller.sample_period is not None, self.model.iz_i,
-            self.model.iz_d, self._ad, self._ts, gr["gidx"], gr["gsd"], gr["gphi"], gr["gw"],
-            self.bound, out)
+            self.model.iz_d, self._ad, self._ts, self.bound, out)
         return self._result(out, int(status), int(n_done), reason, info)
 
 
 def default_step(model: ClosedLoopModel) -> float:
-    """Default RK4 step of the fast solver, s: ``min(1e-4, 0.65 / ω_max)``.
+    """Default RK4 step of the fast solver, s: ``min(100 µs, 0.65/ω_d, 0.5/ω_beam)``.
 
-    ω_max (rad/s) is the largest of ω_d and the moduli of the in-loop beam poles at
-    the shortest length of the model (its stiffest mode): 6.3e3 rad/s (ω_d) for
-    r ≤ 0.016 m, 7.8e3 rad/s (second mode) for r = 0.020 m; the grid then uses
-    h = 100 µs or 50 µs (a divisor of the 100 µs output period).
+    ω_d is the derivative-filter corner (rad/s) and ω_beam the modulus of the
+    stiffest in-loop beam pole at the shortest length of the model (its second mode).
+    The grid uses the largest step ≤ this value that divides the 100 µs output period:
+    100 µs for r = 0.010 and 0.012 m, 50 µs for r = 0.016 m (ω_beam = 6.0e3 rad/s)
+    and r = 0.020 m (7.8e3 rad/s).  Measured against the reference (benchmark): every
+    signal within 4e-5 of the step amplitude, TV1 and TV2 within 1e-5.
     """
     Ab, _ = model.beam_matrices([model.length_range[0]])
     keep = model.loop_states()
     keep = keep[keep < model.n_beam]
     w_beam = float(np.max(np.abs(np.linalg.eigvals(Ab[0][np.ix_(keep, keep)]))))
-    w_max = max(w_beam, float(model.controller.derivative_omega))
-    return min(DEFAULT_STEP, 0.65 / w_max)
+    beam_limit = 0.5 / w_beam if w_beam > 0 else math.inf
+    return min(DEFAULT_STEP, 0.65 / float(model.controller.derivative_omega), beam_limit)
 
 
 class CosimSimulator(_FixedStep):
@@ -1102,10 +1111,8 @@ def compile_kernels() -> None:
     rec = np.array([1], dtype=np.int64)
     optr = np.zeros(4, dtype=np.int64)
     K.closed_loop_kernel(z, hs, i64, np.zeros(1), f1, f1, f1, 1, rec, np.zeros(1, np.bool_),
-                         indptr, idx, vals, lk, False, i64, f1, optr, idx, np.zeros(0),
-                         np.zeros(6), 1.0, 0.0,
-                         False, 0, 1, 0.0, 0.0, np.zeros(0, np.int64), i64, np.zeros((1, 0, 0)),
-                         np.zeros((1, 4, 0)), 1e9, out)
+                         indptr, idx, vals, idx, idx, lk, False, i64, f1, optr, idx,
+                         np.zeros(0), np.zeros(6), 1.0, 0.0, False, 0, 1, 0.0, 0.0, 1e9, out)
     K.cosim_kernel(z, hs, i64, np.zeros(1), f1, f1, f1, 1, rec,
                    np.array([0, 1], dtype=np.int64), indptr, idx, vals, lk, False, z, z, z, z,
                    np.zeros(6), 1.0, 0.0, 0, 1, 1, False, 1e9, out)

@@ -1,0 +1,169 @@
+"""Closed-loop simulation: time per run of the default varying-length pulse case (2 s
+simulated) for the fast, reference and cosim solvers, the numba compile time, and the
+accuracy of each solver against the reference (``make bench``).
+
+Printed tables (medians of repeats in this one process; ratios to fast):
+
+1. timing on r = 0.012 m: preparation (gain-independent, once per trajectory), run
+   median/min, ratio to fast, max error of any signal vs the reference (m per m of
+   step), TV1/TV2 relative error;
+2. numba compilation: first call in a fresh process with an empty cache (compile),
+   and with the cache filled (load);
+3. accuracy per catalogue radius: fast and cosim (H = 1 ms) vs reference on the
+   default varying case and on a step at l = 0.33 m;
+4. cosim error vs macro step H (Jacobi and Gauss–Seidel), observed order.
+
+Set CDDOPT_BENCH_QUICK=1 for fewer repeats (3 reference runs, 1 s simulated is not
+used: the case stays the 2 s default).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+
+import numpy as np
+
+from cddopt.chain import build_lpv, length_grid, reduced_models
+from cddopt.model import CATALOGUE_RADII_M
+from cddopt.simulate import (
+    CosimSimulator,
+    FastSimulator,
+    ReferenceSimulator,
+    compile_kernels,
+)
+from cddopt.trajectories import constant_length, default_varying_case, step_reference
+
+GAINS = np.array([1.0e5, 6.0e5, 2.3e3])  # hand-chosen LTI PID: N/m, N/(m s), N s/m
+SIGNALS = ("x_m", "x_c", "x_g", "encoder")
+QUICK = bool(os.environ.get("CDDOPT_BENCH_QUICK"))
+DURATION = 2.0
+
+
+def _err(a, b) -> float:
+    return max(float(np.max(np.abs(getattr(a, k) - getattr(b, k)))) for k in SIGNALS)
+
+
+def _tv_err(a, b) -> tuple[float, float]:
+    ma, mb = a.metrics(), b.metrics()
+    return abs(ma.tv1 / mb.tv1 - 1), abs(ma.tv2 / mb.tv2 - 1)
+
+
+def _time_runs(sim, n: int) -> tuple[list[float], object]:
+    times, res = [], None
+    for _ in range(n):
+        t0 = time.perf_counter()
+        res = sim.run(GAINS)
+        times.append(time.perf_counter() - t0)
+    return times, res
+
+
+def _compile_times() -> tuple[float, float]:
+    code = ("import time; t = time.perf_counter(); "
+            "from cddopt.simulate import compile_kernels; compile_kernels(); "
+            "print(time.perf_counter() - t)")
+    with tempfile.TemporaryDirectory() as d:
+        env = {**os.environ, "NUMBA_CACHE_DIR": d}
+        cold = float(subprocess.run([sys.executable, "-c", code], env=env, check=True,
+                                    capture_output=True, text=True).stdout)
+        warm = float(subprocess.run([sys.executable, "-c", code], env=env, check=True,
+                                    capture_output=True, text=True).stdout)
+    return cold, warm
+
+
+def main() -> None:
+    compile_kernels()
+    r, l = default_varying_case(DURATION)
+    lpv = build_lpv(reduced_models(0.012, length_grid(20)))
+    print(f"default varying case: {DURATION:g} s, 5 unit pulses, l 0.53 -> 0.33 -> 0.53 m, "
+          f"r = 0.012 m, LTI PID {GAINS.tolist()}")
+
+    # ---------------------------------------------------------------- 1. timing
+    rows = []
+    t0 = time.perf_counter()
+    ref_sim = ReferenceSimulator(lpv, reference=r, length=l, duration=DURATION)
+    prep_ref = time.perf_counter() - t0
+    n_ref = 3 if QUICK else 5
+    t_ref, ref = _time_runs(ref_sim, n_ref)
+    t0 = time.perf_counter()
+    fast_sim = FastSimulator(lpv, reference=r, length=l, duration=DURATION)
+    prep_fast = time.perf_counter() - t0
+    fast_sim.run(GAINS)  # warm-up
+    t_fast, fast = _time_runs(fast_sim, 21)
+    t0 = time.perf_counter()
+    co_sim = CosimSimulator(lpv, reference=r, length=l, duration=DURATION, macro_step=1e-3)
+    prep_co = time.perf_counter() - t0
+    co_sim.run(GAINS)
+    t_co, co = _time_runs(co_sim, 11)
+    tight = ReferenceSimulator(lpv, reference=r, length=l, duration=DURATION, rtol=1e-12,
+                               atol=1e-14).run(GAINS)
+    med_fast = statistics.median(t_fast)
+    for name, prep, times, res, acc_to in (
+            ("fast", prep_fast, t_fast, fast, ref), ("reference", prep_ref, t_ref, ref, tight),
+            ("cosim H=1ms", prep_co, t_co, co, ref)):
+        med = statistics.median(times)
+        tv1, tv2 = _tv_err(res, acc_to)
+        rows.append((name, prep, med, min(times), len(times), med / med_fast,
+                     _err(res, acc_to), tv1, tv2))
+    print("\n| solver | prep [s] | run median [ms] | run min [ms] | repeats | x fast "
+          "| max signal error [m/m] | TV1 rel err | TV2 rel err |")
+    print("|---|---|---|---|---|---|---|---|---|")
+    for name, prep, med, mn, n, ratio, err, tv1, tv2 in rows:
+        print(f"| {name} | {prep:.3f} | {1e3 * med:.2f} | {1e3 * mn:.2f} | {n} | "
+              f"{ratio:.1f} | {err:.2e} | {tv1:.1e} | {tv2:.1e} |")
+    print("(fast and cosim against the reference; the reference (rtol 1e-10) against "
+          "rtol 1e-12, atol 1e-14)")
+    print(f"fast: {fast.info['n_steps']} RK4 steps of {1e6 * fast.info['max_step']:.0f} us, "
+          f"reference: {ref.info['n_rhs']} right-hand-side calls")
+    print(f"speed-up of fast over reference: {statistics.median(t_ref) / med_fast:.0f}x "
+          f"(target >= 500x); fast median {1e3 * med_fast:.2f} ms (target <= 5 ms)")
+
+    # ---------------------------------------------------------------- 2. compile
+    cold, warm = _compile_times()
+    print(f"\nnumba first call: {cold:.2f} s with an empty cache (compile), "
+          f"{warm:.2f} s with the cache filled (load); not part of the run times above")
+
+    # ---------------------------------------------------------------- 3. accuracy
+    print("\n| radius [m] | case | fast max err | fast TV1/TV2 rel err | cosim 1 ms max err "
+          "| ref TV1 | ref TV2 |")
+    print("|---|---|---|---|---|---|---|")
+    for radius in CATALOGUE_RADII_M:
+        m = lpv if radius == 0.012 else build_lpv(reduced_models(radius, length_grid(20)))
+        for case, (rr, ll) in (("varying pulses", (r, l)),
+                               ("step l=0.33", (step_reference(), constant_length(0.33)))):
+            kw = dict(reference=rr, length=ll, duration=DURATION)
+            rf = ref if (radius == 0.012 and case == "varying pulses") else \
+                ReferenceSimulator(m, **kw).run(GAINS)
+            fa = FastSimulator(m, **kw).run(GAINS)
+            cs = CosimSimulator(m, macro_step=1e-3, **kw).run(GAINS)
+            tv1, tv2 = _tv_err(fa, rf)
+            mr = rf.metrics()
+            print(f"| {radius:.3f} | {case} | {_err(fa, rf):.2e} | {tv1:.1e} / {tv2:.1e} | "
+                  f"{_err(cs, rf) if cs.stable else float('nan'):.2e}"
+                  f"{'' if cs.stable else ' (diverged)'} | {mr.tv1:.4f} | {mr.tv2:.4f} |")
+
+    # ---------------------------------------------------------------- 4. cosim vs H
+    print("\n| macro step H [ms] | Jacobi max err | order | Gauss-Seidel max err | order |")
+    print("|---|---|---|---|---|")
+    prev = {}
+    for H in (4e-3, 2e-3, 1e-3, 5e-4, 2.5e-4, 1.25e-4):
+        cells = []
+        for coupling in ("jacobi", "gauss-seidel"):
+            res = CosimSimulator(lpv, reference=r, length=l, duration=DURATION, macro_step=H,
+                                 coupling=coupling).run(GAINS)
+            e = _err(res, ref) if res.stable else math.inf
+            o = (math.log2(prev[coupling] / e) if coupling in prev and math.isfinite(e)
+                 and math.isfinite(prev[coupling]) else math.nan)
+            prev[coupling] = e
+            cells += [f"{e:.3e}" if math.isfinite(e) else "diverged",
+                      f"{o:.2f}" if math.isfinite(o) else "-"]
+        print(f"| {1e3 * H:g} | " + " | ".join(cells) + " |")
+
+
+if __name__ == "__main__":
+    main()
