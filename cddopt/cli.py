@@ -211,6 +211,5 @@ def main() -> None:
     app()
 
 
-# the study commands (run, report, cache) register themselves on `app`
-from cddopt import cli_study  # noqa: E402,F401
-from cddopt import cli_simulate  # noqa: E402,F401
+# the study commands (run, report, cache) and `simulate` register themselves on `app`
+from cddopt import cli_simulate, cli_study  # noqa: E402,F401
