@@ -406,6 +406,13 @@ def _jobs(results, role: str, radius: float | None = None) -> list[dict[str, Any
     return sorted(out, key=lambda j: (j["radius"], j["fixed_length"]))
 
 
+def _status_text(res) -> str:
+    """Empty for a converged stable design, else what went wrong, in parentheses."""
+    if not res["stable"]:
+        return " (unstable)"
+    return "" if res["success"] else " (not converged)"
+
+
 def _tv_text(res) -> str:
     def f(x):
         return f"{float(x):.3g}" if math.isfinite(float(x)) else "—"
@@ -414,11 +421,12 @@ def _tv_text(res) -> str:
 
 def _plot_response(ax, job):
     rsp, jid = job["response"], job["job_id"]
-    ax.plot(rsp["t"], rsp["encoder"], color=PALETTE[0], label="encoder x_m − x_c",
+    # the encoder on top of the gripper (which rings more and would hide it)
+    ax.plot(rsp["t"], rsp["encoder"], color=PALETTE[0], label="encoder x_m − x_c", zorder=3,
             gid=f"resp:{jid}:encoder")
-    ax.plot(rsp["t"], rsp["x_g"], color=PALETTE[1], label="gripper x_g",
+    ax.plot(rsp["t"], rsp["x_g"], color=PALETTE[1], lw=1.0, label="gripper x_g", zorder=2,
             gid=f"resp:{jid}:x_g")
-    ax.plot(rsp["t"], rsp["r"], color="black", ls="--", lw=1.0, label="reference r",
+    ax.plot(rsp["t"], rsp["r"], color="black", ls="--", lw=1.0, label="reference r", zorder=4,
             gid=f"resp:{jid}:r")
     ax.set_ylabel("position [m]")
 
@@ -427,12 +435,14 @@ def _step_figure(results, r: float) -> StudyFigure | None:
     jobs = _jobs(results, "lti_fixed", r)
     if not jobs:
         return None
-    fig, axes = _new(3.0 * len(jobs) + 1.0, 3.4, 1, len(jobs), sharey=True)
+    fig, axes = _new(3.0 * len(jobs) + 1.0, 3.7, 1, len(jobs), sharey=True)
     for ax, j in zip(axes[0], jobs, strict=True):
         _plot_response(ax, j)
-        ax.set_title(f"l = {j['fixed_length']:.3g} m — {_tv_text(j['result'])}", loc="left")
+        ax.set_title(f"l = {j['fixed_length']:.3g} m{_status_text(j['result'])} — "
+                     f"{_tv_text(j['result'])}", loc="left")
         ax.set_xlabel("time [s]")
-    axes[0, 0].legend(loc="lower right")
+    h, lab = axes[0, 0].get_legend_handles_labels()
+    fig.legend(h, lab, loc="outside lower center", ncols=3)
     fig.suptitle(f"Beam r = {r * 1e3:g} mm: LTI PID tuned on the step at fixed lengths")
     return StudyFigure(f"step_{_rkey(r)}", "responses",
                        f"Step responses at fixed lengths, r = {r * 1e3:g} mm",
@@ -444,19 +454,21 @@ def _sweep_figure(results, r: float) -> StudyFigure | None:
     jobs = [j for role in _SWEEP_ROLES for j in _jobs(results, role, r)]
     if not jobs:
         return None
-    fig, axes = _new(3.2 * len(jobs) + 1.0, 4.6, 2, len(jobs), sharex=True, sharey="row",
+    fig, axes = _new(3.2 * len(jobs) + 1.0, 5.0, 2, len(jobs), sharex=True, sharey="row",
                      gridspec_kw={"height_ratios": [3, 1]})
     for k, j in enumerate(jobs):
         ax, axl = axes[0, k], axes[1, k]
         _plot_response(ax, j)
-        status = "" if j["result"]["success"] else " (not converged)"
-        ax.set_title(f"{_ROLE_LABEL[j['role']]}{status}\n{_tv_text(j['result'])}", loc="left")
+        ax.set_title(f"{_ROLE_LABEL[j['role']]}{_status_text(j['result'])}\n"
+                     f"{_tv_text(j['result'])}", loc="left")
         rsp = j["response"]
         axl.plot(rsp["t"], rsp["l"], color=PALETTE[2], label="free length l(t)",
                  gid=f"resp:{j['job_id']}:l")
         axl.set_xlabel("time [s]")
         axl.set_ylabel("l [m]")
-    axes[0, 0].legend(loc="lower right")
+    h, lab = axes[0, 0].get_legend_handles_labels()
+    h2, lab2 = axes[1, 0].get_legend_handles_labels()
+    fig.legend(h + h2, lab + lab2, loc="outside lower center", ncols=4)
     fig.suptitle(f"Beam r = {r * 1e3:g} mm: pulse train while the length varies")
     return StudyFigure(f"sweep_{_rkey(r)}", "responses",
                        f"Pulse-train responses with varying length, r = {r * 1e3:g} mm",
@@ -492,7 +504,7 @@ def _gains_figure(results, r: float) -> StudyFigure | None:
                                              "optimised LPV schedule")):
             for j in jobs:
                 ax.plot(lf, lpv_gain_at(j["result"]["gains"], lf)[i], color=color, ls=ls,
-                        label=label, gid=f"gain:{rk}:{name}:{tag}")
+                        label=label + _status_text(j["result"]), gid=f"gain:{rk}:{name}:{tag}")
         if fixed:
             ax.plot([j["fixed_length"] for j in fixed],
                     [float(j["result"]["gains"][i]) for j in fixed], "o", color="black",
