@@ -29,18 +29,21 @@ Solvers
 ``fast``
     Classical RK4 with a fixed step compiled by numba (:mod:`cddopt._kernels`), all
     states (beam, PID, frame/carriage) integrated together.  Step (:func:`default_step`):
-    ``h = min(100 µs, 0.65/ω_max)`` with ω_max the larger of ω_d and the stiffest
-    in-loop beam pole at the shortest length, i.e. 100 µs for r ≤ 0.016 m and 50 µs
-    for r = 0.020 m (second mode 7.8e3 rad/s); the grid is refined so that every
-    output time and every breakpoint of r and l is a node (r is linear inside each
-    step, jumps are never stepped over).  The LPV matrices are evaluated at length
-    knots every 1 ms (``DEFAULT_LENGTH_BLOCK``) and interpolated linearly in time to
-    the middle of each step (an error of ~1e-7 of the step amplitude).  Measured
-    against the reference: every signal within 5e-5 of the step amplitude and TV1,
-    TV2 within 1e-5 relative for the four catalogue radii.  Before each run the loop
-    frozen at the extreme lengths is checked: if ρ(A_cl)·h > 2.5 (RK4's limit is
-    2.78) each step is split in ``nsub`` sub-steps (≤ 64), beyond that the run is
-    flagged unstable.
+    ``h = min(100 µs, 0.65/ω_d, 0.5/ω_beam)`` with ω_beam the stiffest in-loop beam
+    pole at the shortest length, i.e. 100 µs for r = 0.010, 0.012 m and 50 µs for
+    r = 0.016, 0.020 m (second mode 6.0e3 and 7.8e3 rad/s); the grid is refined so that
+    every output time and every breakpoint of r and l is a node (r is linear inside
+    each step, jumps are never stepped over).  The LPV matrices are evaluated at
+    length knots every 1 ms (``DEFAULT_LENGTH_BLOCK``) and interpolated linearly in
+    time to the middle of each step (second order in the knot spacing: ≤ 3e-5 of the
+    step amplitude on a sweep four times faster than the default one).  Measured
+    against the reference (benchmark, four catalogue radii, step and default varying
+    case): every signal within 4e-5 of the step amplitude, TV1 and TV2 within 1e-5.
+    Before each run the loop frozen at the extreme lengths is checked: if
+    ρ(A_cl)·h > 2.5 (RK4's limit is 2.78) each step is split in ``nsub`` sub-steps
+    (≤ 64), beyond that the run is flagged unstable.  The gripper chain must stay in
+    the same integrator as the motor chain: x_g and x_m are separate double integrals
+    of a_g and a_m, and any difference in how they see F_m makes x_g drift.
 ``cosim``
     The paper's co-simulation: subsystem 1 (beam + PID) and subsystem 2 (frame/
     carriage) advanced separately over a fixed macro step H (default 1 ms), exchanging
