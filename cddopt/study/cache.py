@@ -83,6 +83,8 @@ __all__ = [
     "payload_digest",
     "read_payload",
     "stage_key",
+    "h5_file_image",
+    "write_new_file",
     "write_payload",
 ]
 
@@ -786,19 +788,21 @@ class StageCache:
             path.parent.mkdir(parents=True, exist_ok=True)
         except OSError as exc:
             raise _cache_error(f"cannot create cache folder {path.parent}", exc) from None
+
+        def fill(f: h5py.File) -> None:
+            f.attrs["schema_version"] = SCHEMA_VERSION
+            f.attrs["stage"] = stage
+            f.attrs["stage_version"] = int(version)
+            f.attrs["key"] = key
+            f.attrs["created_utc"] = created
+            f.attrs["cddopt_version"] = _cddopt_version()
+            f.attrs["meta"] = meta_json
+            f.attrs["payload_sha256"] = digest
+            write_payload(f.create_group("payload", track_order=True), payload)
+
+        image = h5_file_image(fill)  # HDF5 never writes to disk itself (see the helper)
         try:
-            with h5py.File(tmp, "w-", libver=H5_LIBVER, track_order=True, **_OPEN_KW) as f:
-                f.attrs["schema_version"] = SCHEMA_VERSION
-                f.attrs["stage"] = stage
-                f.attrs["stage_version"] = int(version)
-                f.attrs["key"] = key
-                f.attrs["created_utc"] = created
-                f.attrs["cddopt_version"] = _cddopt_version()
-                f.attrs["meta"] = meta_json
-                f.attrs["payload_sha256"] = digest
-                write_payload(f.create_group("payload", track_order=True), payload)
-            if self.durable:
-                _fsync_path(tmp)
+            write_new_file(tmp, image, durable=self.durable)
             os.replace(tmp, path)
             if self.durable:
                 _fsync_dir(path.parent)
@@ -1037,6 +1041,35 @@ def _cache_error(what: str, exc: BaseException) -> CacheError:
     err = CacheError(f"{what}: {type(exc).__name__}: {_short(exc)}{hint}")
     err.errno = code  # type: ignore[misc]
     return err
+
+
+def h5_file_image(fill: Callable[[h5py.File], None]) -> bytes:
+    """The bytes of an HDF5 file built in memory by ``fill(file)``.
+
+    Entries and results are built in memory and then written with plain
+    :func:`os.write` (:func:`write_new_file`): a full or read-only disk then
+    raises one clean ``OSError`` instead of HDF5 failing inside its own buffered
+    writes and printing tracebacks when its objects are deallocated.
+    """
+    import io
+
+    buf = io.BytesIO()
+    with h5py.File(buf, "w", libver=H5_LIBVER, track_order=True) as f:
+        fill(f)
+    return buf.getvalue()
+
+
+def write_new_file(path: Path, data: bytes, durable: bool = True) -> None:
+    """Create ``path`` (it must not exist) holding ``data``; fsync it when ``durable``."""
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644)
+    try:
+        view = memoryview(data)
+        while view:
+            view = view[os.write(fd, view):]
+        if durable:
+            os.fsync(fd)
+    finally:
+        os.close(fd)
 
 
 def _fsync_path(path: Path) -> None:

@@ -27,7 +27,7 @@ from typing import Any
 import h5py
 
 from cddopt import __version__
-from cddopt.study.cache import H5_LIBVER, read_payload, write_payload
+from cddopt.study.cache import h5_file_image, read_payload, write_new_file, write_payload
 from cddopt.study.errors import CacheError
 
 __all__ = ["RESULTS_FILE", "package_versions", "read_results", "write_results"]
@@ -107,8 +107,7 @@ def write_results(directory: Path, payload: dict[str, Any]) -> Path:
     path = directory / RESULTS_FILE
     tmp = directory / f".{RESULTS_FILE}.{os.getpid()}.{secrets.token_hex(4)}.tmp"
     try:
-        with h5py.File(tmp, "w", libver=H5_LIBVER, track_order=True) as f:
-            write_payload(f, payload)
+        write_new_file(tmp, h5_file_image(lambda f: write_payload(f, payload)))
         os.replace(tmp, path)
     except (OSError, RuntimeError) as exc:  # h5py reports some write errors as RuntimeError
         tmp.unlink(missing_ok=True)
