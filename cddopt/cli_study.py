@@ -216,6 +216,9 @@ def run(
                + (f"; {len(run_.quarantined)} corrupt cache entries quarantined and recomputed"
                   if run_.quarantined else "")
                + f"; results in {path}")
+    for q in run_.quarantined:
+        typer.echo(f"quarantined {q['stage']} entry {q['key'][:12]}: {q['reason']} (moved to "
+                   f"{q['moved_to']}); recomputed", err=True)
     cache_errors = getattr(run_, "cache_errors", [])
     if cache_errors:
         _fail(f"{len(cache_errors)} stage result(s) could not be stored in the cache "
@@ -339,8 +342,15 @@ def cache_clear(cache: Annotated[Path, typer.Option(help="Cache folder.")] = Pat
         ".cddopt-cache"), stage: Annotated[str | None, typer.Option(
             help="Only this stage (fe, cb, fit, tuning).")] = None) -> None:
     """Delete cached entries (all, or one stage)."""
-    from cddopt.study.cache import StageCache
+    import difflib
 
+    from cddopt.study.cache import StageCache
+    from cddopt.study.pipeline import STAGE_VERSIONS
+
+    if stage is not None and stage not in STAGE_VERSIONS:
+        close = difflib.get_close_matches(stage, list(STAGE_VERSIONS), n=1, cutoff=0.5)
+        _fail(f"--stage {stage!r} is not a stage ({', '.join(STAGE_VERSIONS)})"
+              + (f"; did you mean {close[0]!r}?" if close else ""))
     n = StageCache(cache).clear(stage)
     typer.echo(f"removed {n} entries from {cache}" + (f" (stage {stage})" if stage else ""))
 
