@@ -361,6 +361,8 @@ def test_sigkill_midway_then_rerun_recomputes_only_the_rest(moment, tmp_path, re
     some = next(cache.glob("fe/??/*.h5"))
     dead = some.parent / f".{some.stem}~{os.uname().nodename}~999999~abcdef.tmp"
     dead.write_bytes(some.read_bytes()[:1000])
+    (tmp_path / "results" / "smoke").mkdir(parents=True, exist_ok=True)  # ... and in results
+    (tmp_path / "results" / "smoke" / ".results.h5.999999.abcd1234.tmp").write_bytes(b"\x89HDF")
 
     rerun = subprocess.run([sys.executable, "-m", "cddopt", "run", "smoke.yaml", "-q"],
                            cwd=tmp_path, capture_output=True, text=True, timeout=300)
