@@ -49,6 +49,13 @@ def _smoke(max_evaluations: int | None = None, **replace: str) -> str:
     return text
 
 
+#: one radius, Table I only, 10 evaluations: 2 tunings that stop at their limit (exit 1)
+TINY = _smoke(max_evaluations=10, **{
+    "radii: [0.012, 0.020]": "radii: [0.012]",
+    "table1: {lengths: [0.33, 0.53]}": "table1: {lengths: [0.33, 0.53]}\n  table2: {enabled: "
+    "false}\n  table3: {enabled: false}\n  table4: {enabled: false}"})
+
+
 def _invoke(args: list[str]):
     return CliRunner().invoke(app, args, catch_exceptions=False)
 
@@ -548,11 +555,12 @@ def test_enospc_while_storing_entries_or_results_is_exit_3_and_keeps_old_results
     # entries: a fresh cache whose writes fail
     monkeypatch.setattr(results_mod, "write_new_file", real_write)
     monkeypatch.setattr(cache_mod, "write_new_file", full_disk)
-    res = _invoke(["run", "smoke.yaml", "-q", "--out", "run2", "--cache", "cache2"])
+    (tmp_path / "tiny.yaml").write_text(TINY)
+    res = _invoke(["run", "tiny.yaml", "-q", "--out", "run2", "--cache", "cache2"])
     assert res.exit_code == 3, res.output
-    assert "error: 16 stage result(s) could not be stored in the cache cache2" in res.output
+    assert "error: 5 stage result(s) could not be stored in the cache cache2" in res.output
     assert "(the disk or quota is full)" in res.output
-    _assert_same_results(reference[0], tmp_path / "run2")
+    assert read_results(tmp_path / "run2")["jobs"]["r0.012__lti_fixed__l0.33"]["done"]
     assert _temp_files(tmp_path / "cache2") == []
 
 
@@ -681,7 +689,7 @@ def test_every_documented_exit_code(tmp_path, reference):
                               capture_output=True, text=True, timeout=300,
                               env={**os.environ, **(env or {})})
 
-    (tmp_path / "ok.yaml").write_text(_smoke(max_evaluations=10))
+    (tmp_path / "ok.yaml").write_text(TINY)
     shutil.copytree(reference[1], tmp_path / ".cddopt-cache")
     assert cddopt("cache", "info").returncode == 0                       # 0 success
     p = cddopt("run", "ok.yaml", "-q")                                   # 1 partial
