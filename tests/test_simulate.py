@@ -266,3 +266,17 @@ def test_model_dimensions():
     A_cl, B_r = m.closed_loop(0.43, GAINS)
     assert A_cl.shape == (18, 18) and B_r.shape == (18,)
     assert m.loop_states().size == 12
+
+
+def test_scheduled_gains_on_a_varying_length_match_the_reference():
+    lpv = lpv_model(0.012)
+    r, l = default_varying_case(0.2)
+    opts = ControllerOptions("lpv")
+    g6 = [2.0e5, -2.0e5, 9.0e5, -6.0e5, 3.5e3, -2.5e3]  # K = K0 + l K1, l in m
+    kw = dict(reference=r, length=l, controller=opts, duration=0.2)
+    fast = FastSimulator(lpv, **kw).run(g6)
+    ref = ReferenceSimulator(lpv, **kw).run(g6)
+    err, tv = _compare(fast, ref)
+    assert fast.stable and max(err.values()) < 1e-4 and max(tv.values()) < 1e-3
+    top = simulate_closed_loop(lpv, g6, r, l, controller=opts, duration=0.2)
+    assert np.array_equal(top.x_g, fast.x_g) and top.info["wall_s"] > 0
