@@ -166,7 +166,7 @@ BAD_INPUT = [
     ("unsafe-study-name", "name: ../../etc\n",
      r"s\.yaml:1:1: name: Value error, must be 1–64 characters"),
     ("unsafe-trajectory-name", _smoke(**{"  pulses:\n": "  pul/ses:\n"}),
-     r"trajectories: Value error, trajectory name 'pul/ses' must use letters"),
+     r"s\.yaml:15:3: trajectories\.pul/ses: trajectory name 'pul/ses' must be 1–64"),
     ("output-dotdot", _smoke(**{"directory: results/{name}": "directory: ../elsewhere"}),
      r"s\.yaml:24:3: output\.directory: Value error, each folder name must be"),
     ("output-absolute", _smoke(**{"directory: results/{name}": "directory: /tmp/elsewhere"}),

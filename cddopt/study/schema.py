@@ -294,16 +294,7 @@ class Study(_Model):
     def _name(cls, v: str) -> str:
         if not SAFE_NAME.match(v):
             raise ValueError("must be 1–64 characters of letters, digits, '-', '_', '.', "
-                             f"not starting with '.', '-' or '_'; got {v!r}")
-        return v
-
-    @field_validator("trajectories")
-    @classmethod
-    def _traj_names(cls, v: dict[str, Trajectory]) -> dict[str, Trajectory]:
-        for k in v:
-            if not SAFE_NAME.match(k):
-                raise ValueError(f"trajectory name {k!r} must use letters, digits, '-', '_', "
-                                 "'.'")
+                             "not starting with '.', '-' or '_' (it is used in file paths)")
         return v
 
     @model_validator(mode="after")
@@ -356,6 +347,11 @@ def study_problems(study: Study) -> list[tuple[StudyPath, str]]:
         offending value, used by :func:`load_study` to report its line.
     """
     out: list[tuple[StudyPath, str]] = []
+    for name in study.trajectories:
+        if not SAFE_NAME.match(name):
+            out.append((("trajectories", name), f"trajectory name {name!r} must be 1–64 "
+                        "letters, digits, '-', '_', '.', not starting with '.', '-' or '_' "
+                        "(it is used in file paths)"))
     beam = study.plant.beam
     g = study.model.grid
     seen: set[float] = set()
