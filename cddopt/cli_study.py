@@ -114,6 +114,8 @@ def _check_writable(folder: Path, what: str) -> None:
         hint = {errno.EROFS: " (read-only file system)", errno.ENOSPC: " (the disk is full)",
                 errno.EDQUOT: " (the disk quota is full)", errno.EACCES: " (permission denied)",
                 errno.EPERM: " (permission denied)"}.get(exc.errno or 0, "")
+        if hint[2:-1].lower() in str(exc.strerror).lower():
+            hint = ""
         _fail(f"{what} {folder} is not writable: {exc.strerror or exc}{hint}; nothing was "
               "computed", EXIT_IO)
 

@@ -487,8 +487,8 @@ def test_read_only_folder_is_refused_before_computing_and_nothing_is_lost(
     assert res.exit_code == 3, res.output
     folder = f"{ro / 'cache'}" if which == "cache" else f"{ro / 'run'}"
     label = "cache folder" if which == "cache" else "output folder"
-    assert (f"error: {label} {folder} is not writable: Read-only file system (read-only file "
-            "system); nothing was computed") in res.output
+    assert (f"error: {label} {folder} is not writable: Read-only file system; nothing was "
+            "computed") in res.output
     assert {p: p.read_bytes() for p in ro.rglob("*") if p.is_file()} == before
     if which == "cache":
         res = _invoke(["cache", "clear", "--cache", str(ro / "cache")])
