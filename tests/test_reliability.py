@@ -713,3 +713,19 @@ def test_every_documented_exit_code(tmp_path, reference):
     assert "study file" in table["2"] and "nothing written" in table["2"]
     assert "read-only or full" in table["3"] and "--force" in table["3"]
     assert "CDDOPT_DEBUG=1" in table["4"]
+
+
+@pytest.mark.parametrize(("args", "message"), [
+    (["--jobs", "abc"], "Invalid value for '--jobs' / '-j': 'abc' is not a valid integer"),
+    (["--jobs", "0"], "error: --jobs must be >= 1, got 0"),
+    (["--bogus"], "No such option: --bogus"),
+], ids=["jobs-not-int", "jobs-zero", "unknown-option"])
+def test_bad_command_line_options_are_exit_2_and_write_nothing(args, message, tmp_path,
+                                                               monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "smoke.yaml").write_text(SMOKE_TEXT)
+    res = CliRunner().invoke(app, ["run", "smoke.yaml", *args])
+    assert res.exit_code == 2, res.output
+    flat = " ".join(re.sub("[│╭╮╰╯─]", " ", res.output).split())  # rich's usage box
+    assert message in flat and "Traceback" not in res.output
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["smoke.yaml"]
