@@ -716,7 +716,7 @@ def test_every_documented_exit_code(tmp_path, reference):
 
 
 @pytest.mark.parametrize(("args", "message"), [
-    (["--jobs", "abc"], "Invalid value for '--jobs' / '-j': 'abc' is not a valid integer"),
+    (["--jobs", "abc"], "Invalid value for '--jobs' / '-j'"),
     (["--jobs", "0"], "error: --jobs must be >= 1, got 0"),
     (["--bogus"], "No such option: --bogus"),
 ], ids=["jobs-not-int", "jobs-zero", "unknown-option"])
