@@ -261,6 +261,19 @@ def test_force_never_moves_the_current_directory_or_the_study_file(tmp_path, mon
     assert sorted(p.name for p in tmp_path.iterdir()) == ["results.h5", "smoke.yaml"]
 
 
+def test_unreadable_results_count_as_another_run(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "smoke.yaml").write_text(SMOKE_TEXT)
+    (tmp_path / "results" / "smoke").mkdir(parents=True)
+    (tmp_path / "results" / "smoke" / "results.h5").write_bytes(b"not an HDF5 file")
+    res = _invoke(["run", "smoke.yaml", "-q"])
+    assert res.exit_code == 3, res.output
+    assert "error: results/smoke already holds unreadable results (results.h5); choose " \
+           "another --out, or pass --force" in res.output
+    assert (tmp_path / "results" / "smoke" / "results.h5").read_bytes() == b"not an HDF5 file"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["results", "smoke.yaml"]
+
+
 @pytest.mark.parametrize("which", ["output", "cache"])
 def test_symlink_escaping_the_current_directory_is_refused(which, tmp_path, monkeypatch):
     work, outside = tmp_path / "work", tmp_path / "outside"
