@@ -120,12 +120,6 @@ MAX_SUBSTEPS: int = 64
 DIVERGENCE_FACTOR: float = 1e3
 
 
-def _readonly(a: np.ndarray) -> np.ndarray:
-    out = np.array(a, dtype=float, copy=True)
-    out.setflags(write=False)
-    return out
-
-
 # =========================================================================== model
 class ClosedLoopModel:
     """Gain-independent matrices of the closed loop (module notes for the equations).
@@ -569,6 +563,8 @@ class _Simulator:
                        self.duration)
         self.r = self.reference(self.t, "right")
         self.l = self.length(self.t)
+        for a in (self.t, self.r, self.l):  # shared by every result: read-only
+            a.setflags(write=False)
         self.bound = DIVERGENCE_FACTOR * max(float(np.max(np.abs(self.r))), 1e-6)
         ends = self.length(np.concatenate([[0.0, self.duration], kn]))
         self._check_lengths_at = np.unique([ends.min(), ends.max()])
@@ -618,10 +614,11 @@ class _Simulator:
             out[bad] = 0.0
             stable = False
             reason = reason or "non-finite values"
-        ro = _readonly
+        cols = np.ascontiguousarray(out.T)  # one copy; the fields are read-only views
+        cols.setflags(write=False)
         return SimResult(
-            t=ro(self.t), r=ro(self.r), l=ro(self.l), x_m=ro(out[:, 0]), x_c=ro(out[:, 1]),
-            x_g=ro(out[:, 2]), encoder=ro(out[:, 3]), F_m=ro(out[:, 4]),
+            t=self.t, r=self.r, l=self.l, x_m=cols[0], x_c=cols[1], x_g=cols[2],
+            encoder=cols[3], F_m=cols[4],
             stable=stable, reason=reason, reference_tv=self.reference_tv,
             reference_jump_time=self.jump_time, reference_jump=self.jump,
             solver=self.solver, info=info)
