@@ -72,7 +72,7 @@ def simulate(
     print the metrics TV1, TV2, overshoot, settling time, RMS gripper error, peak force."""
     from cddopt.chain import build_lpv, length_grid, reduced_models
     from cddopt.controllers import GAIN_NAMES, ControllerOptions
-    from cddopt.model import LENGTH_RANGE_M, check_radius
+    from cddopt.model import LENGTH_RANGE_M, BeamParameters, check_radius
     from cddopt.simulate import compile_kernels, make_simulator
     from cddopt.trajectories import (
         constant_length,
@@ -108,7 +108,9 @@ def simulate(
         _fail("--plant reduced needs a constant --length (the CB model is exact at one "
               "length only)")
     lo, hi = LENGTH_RANGE_M
-    if length is not None and not (lo - 1e-12 <= length <= hi + 1e-12):
+    if plant == "reduced" and length is not None:
+        length = BeamParameters().check_length(length)  # CB is exact at any l in (0, L]
+    elif length is not None and not (lo - 1e-12 <= length <= hi + 1e-12):
         _fail(f"--length {length!r} m is outside the range the LPV model is fitted on, "
               f"[{lo:g}, {hi:g}] m")
     ref_kind = reference or ("step" if length is not None else "pulses")
