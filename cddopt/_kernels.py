@@ -367,3 +367,196 @@ def cosim_kernel(x0, hs, kidx, th0, dth, r0, r1, nsub, rec, group_ptr, indptr, i
                         if abs(out[j, 3]) > bound or abs(out[j, 2]) > bound:
                             return STATUS_BOUND, n_done
     return STATUS_OK, n_done
+
+
+@njit(cache=True, inline="always")
+def _stage_batch(S, K, indptr, indices, v, unit_rows, unit_cols, enc_idx, enc_val, n, nb, r,
+                 kp, ki, kd, wd, fmax, sampled, fhold, iz_i, iz_d, e, active):
+    """:func:`_stage` for ``nb`` gain sets at once (last axis = gain set)."""
+    for b in range(nb):
+        e[b] = r
+    for k in range(enc_idx.size):
+        c = enc_val[k]
+        row = enc_idx[k]
+        for b in range(nb):
+            e[b] -= c * S[row, b]
+    for b in range(nb):
+        if sampled:
+            f = fhold[b]
+        else:
+            f = kp[b] * e[b] + ki[b] * S[iz_i, b] + kd[b] * wd * (e[b] - S[iz_d, b])
+            if fmax > 0.0:
+                if f > fmax:
+                    f = fmax
+                elif f < -fmax:
+                    f = -fmax
+        S[n, b] = f
+        S[n + 1, b] = e[b]
+    for i in range(n):
+        for b in range(nb):
+            K[i, b] = 0.0
+        for k in range(indptr[i], indptr[i + 1]):
+            c = v[k]
+            col = indices[k]
+            for b in range(nb):
+                K[i, b] += c * S[col, b]
+    for q in range(unit_rows.size):
+        for b in range(nb):
+            K[unit_rows[q], b] = S[unit_cols[q], b]
+
+
+@njit(cache=True)
+def closed_loop_batch_kernel(x0, hs, kidx, th0, dth, r0, r1, nsub, rec, sample_end, indptr,
+                             indices, vals, unit_rows, unit_cols, lknot, interp, enc_idx,
+                             enc_val, optr, oidx, oval, gains, wd, fmax, sampled, iz_i, iz_d,
+                             ad, ts, bound, out, status, n_done):
+    """:func:`closed_loop_kernel` for the gain sets ``gains`` (nb, 6) at once.
+
+    The gain-independent data are read once per step for all gain sets, and the inner
+    loops run over the gain sets (contiguous, vectorisable).  ``out`` has shape
+    (nb, n_out, 5); ``status[b]``, ``n_done[b]`` as the single kernel returns them.
+    A gain set that diverges is frozen (its rows stop being written).
+    """
+    n = x0.size
+    nb = gains.shape[0]
+    nnz = indices.size
+    X = np.zeros((n + 2, nb))
+    S = np.zeros((n + 2, nb))
+    k1 = np.zeros((n, nb))
+    k2 = np.zeros((n, nb))
+    k3 = np.zeros((n, nb))
+    k4 = np.zeros((n, nb))
+    e = np.zeros(nb)
+    kp = np.zeros(nb)
+    ki = np.zeros(nb)
+    kd = np.zeros(nb)
+    fhold = np.zeros(nb)
+    active = np.ones(nb, dtype=np.bool_)
+    vm = np.empty(nnz)
+    for i in range(n):
+        for b in range(nb):
+            X[i, b] = x0[i]
+    l0 = lknot[kidx[0]] + th0[0] * (lknot[kidx[0] + 1] - lknot[kidx[0]])
+    for b in range(nb):
+        eb = r0[0]
+        for k in range(enc_idx.size):
+            eb -= enc_val[k] * X[enc_idx[k], b]
+        f = _force(eb, X[iz_i, b], X[iz_d, b], gains[b, 0] + l0 * gains[b, 1],
+                   gains[b, 2] + l0 * gains[b, 3], gains[b, 4] + l0 * gains[b, 5], wd, fmax)
+        if sampled:
+            fhold[b] = f
+            X[iz_i, b] += ts * eb
+            X[iz_d, b] = ad * X[iz_d, b] + (1.0 - ad) * eb
+        for q in range(3):
+            acc = 0.0
+            for k in range(optr[q], optr[q + 1]):
+                acc += oval[k] * X[oidx[k], b]
+            out[b, 0, q] = acc
+        out[b, 0, 3] = out[b, 0, 0] - out[b, 0, 1]
+        out[b, 0, 4] = f
+        status[b] = STATUS_OK
+        n_done[b] = 1
+    n_steps = hs.size
+    for k in range(nnz):
+        vm[k] = vals[0, k]
+    lm = lknot[0]
+    for b in range(nb):
+        kp[b] = gains[b, 0] + lm * gains[b, 1]
+        ki[b] = gains[b, 2] + lm * gains[b, 3]
+        kd[b] = gains[b, 4] + lm * gains[b, 5]
+    for s in range(n_steps):
+        h = hs[s] / nsub
+        kk = kidx[s]
+        la = lknot[kk]
+        dl = lknot[kk + 1] - la
+        dt_sub = dth[s] / nsub
+        dr = (r1[s] - r0[s]) / nsub
+        for j in range(nsub):
+            if interp:
+                tm = th0[s] + (j + 0.5) * dt_sub
+                for k in range(nnz):
+                    vm[k] = vals[kk, k] + tm * (vals[kk + 1, k] - vals[kk, k])
+                lm = la + tm * dl
+                for b in range(nb):
+                    kp[b] = gains[b, 0] + lm * gains[b, 1]
+                    ki[b] = gains[b, 2] + lm * gains[b, 3]
+                    kd[b] = gains[b, 4] + lm * gains[b, 5]
+            ra = r0[s] + j * dr
+            rb = ra + dr
+            rmid = 0.5 * (ra + rb)
+            for i in range(n):
+                for b in range(nb):
+                    S[i, b] = X[i, b]
+            _stage_batch(S, k1, indptr, indices, vm, unit_rows, unit_cols, enc_idx, enc_val,
+                         n, nb, ra, kp, ki, kd, wd, fmax, sampled, fhold, iz_i, iz_d, e,
+                         active)
+            for i in range(n):
+                for b in range(nb):
+                    S[i, b] = X[i, b] + 0.5 * h * k1[i, b]
+            _stage_batch(S, k2, indptr, indices, vm, unit_rows, unit_cols, enc_idx, enc_val,
+                         n, nb, rmid, kp, ki, kd, wd, fmax, sampled, fhold, iz_i, iz_d, e,
+                         active)
+            for i in range(n):
+                for b in range(nb):
+                    S[i, b] = X[i, b] + 0.5 * h * k2[i, b]
+            _stage_batch(S, k3, indptr, indices, vm, unit_rows, unit_cols, enc_idx, enc_val,
+                         n, nb, rmid, kp, ki, kd, wd, fmax, sampled, fhold, iz_i, iz_d, e,
+                         active)
+            for i in range(n):
+                for b in range(nb):
+                    S[i, b] = X[i, b] + h * k3[i, b]
+            _stage_batch(S, k4, indptr, indices, vm, unit_rows, unit_cols, enc_idx, enc_val,
+                         n, nb, rb, kp, ki, kd, wd, fmax, sampled, fhold, iz_i, iz_d, e,
+                         active)
+            for i in range(n):
+                for b in range(nb):
+                    X[i, b] += h / 6.0 * (k1[i, b] + 2.0 * k2[i, b] + 2.0 * k3[i, b]
+                                          + k4[i, b])
+        if sample_end[s] or rec[s] >= 0:
+            rnext = r0[s + 1] if s + 1 < n_steps else r1[s]
+            ln = la + (th0[s] + dth[s]) * dl
+            j = rec[s]
+            for b in range(nb):
+                if not active[b]:
+                    continue
+                eb = rnext
+                for k in range(enc_idx.size):
+                    eb -= enc_val[k] * X[enc_idx[k], b]
+                f = _force(eb, X[iz_i, b], X[iz_d, b], gains[b, 0] + ln * gains[b, 1],
+                           gains[b, 2] + ln * gains[b, 3], gains[b, 4] + ln * gains[b, 5],
+                           wd, fmax)
+                if sampled and sample_end[s]:
+                    fhold[b] = f
+                    X[iz_i, b] += ts * eb
+                    X[iz_d, b] = ad * X[iz_d, b] + (1.0 - ad) * eb
+                if j >= 0:
+                    if sampled:
+                        f = fhold[b]
+                    for q in range(3):
+                        acc = 0.0
+                        for k in range(optr[q], optr[q + 1]):
+                            acc += oval[k] * X[oidx[k], b]
+                        out[b, j, q] = acc
+                    out[b, j, 3] = out[b, j, 0] - out[b, j, 1]
+                    out[b, j, 4] = f
+                    if not (np.isfinite(out[b, j, 3]) and np.isfinite(out[b, j, 2])
+                            and np.isfinite(f)):
+                        status[b] = STATUS_NONFINITE
+                        active[b] = False
+                        continue
+                    n_done[b] = j + 1
+                    if abs(out[b, j, 3]) > bound or abs(out[b, j, 2]) > bound:
+                        status[b] = STATUS_BOUND
+                        active[b] = False
+            if j >= 0:
+                any_active = False
+                for b in range(nb):
+                    if active[b]:
+                        any_active = True
+                if not any_active:
+                    return
+            # frozen (diverged) gain sets: keep their states finite
+            for b in range(nb):
+                if not active[b]:
+                    for i in range(n):
+                        X[i, b] = 0.0

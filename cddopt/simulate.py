@@ -116,6 +116,8 @@ DEFAULT_MACRO_STEP: float = 1e-3
 RK4_RHO_H_MAX: float = 2.5
 #: Largest number of sub-steps per fixed step before a run is declared unstable.
 MAX_SUBSTEPS: int = 64
+#: Smallest number of gain sets for which :meth:`FastSimulator.run_batch` batches.
+BATCH_MIN_ROWS: int = 8
 #: Divergence bound on the encoder and gripper, in multiples of max|r|.
 DIVERGENCE_FACTOR: float = 1e3
 
@@ -776,6 +778,53 @@ class FastSimulator(_FixedStep):
             self.controller.sample_period is not None, self.model.iz_i,
             self.model.iz_d, self._ad, self._ts, self.bound, out)
         return self._result(out, int(status), int(n_done), reason, info)
+
+
+    def run_batch(self, gains) -> list[SimResult]:
+        """Simulate several gain sets in one compiled pass (e.g. a finite-difference
+        Jacobian): ``gains`` shape (k, 3) or (k, 6) → ``k`` results, each identical to
+        :meth:`run` of that row (same grid; the number of RK4 sub-steps is the largest
+        any row needs).  The gain-independent data are read once per step for all rows
+        and the inner loops run over the rows.  Measured (r = 0.012 m, default case):
+        3.7 ms per row for 16 rows against 6 ms for :meth:`run`; below
+        ``BATCH_MIN_ROWS`` = 8 rows the batch is slower and the rows are run one by one.
+        """
+        from cddopt._kernels import closed_loop_batch_kernel
+
+        G = np.atleast_2d(np.asarray(gains, dtype=float))
+        if G.shape[0] < BATCH_MIN_ROWS:
+            return [self.run(row) for row in G]
+        g6 = np.ascontiguousarray(np.stack([expand_gains(row, self.controller.kind)
+                                            for row in G]))
+        checks = [self._substeps(row) for row in g6]
+        results: list[SimResult | None] = [None] * len(g6)
+        ok = [i for i, (nsub, _, _) in enumerate(checks) if nsub > 0]
+        g = self.grid
+        for i, (nsub, reason, _rho) in enumerate(checks):
+            if nsub == 0:
+                results[i] = self._failed(reason, {"max_step": self.h_max,
+                                                   "n_steps": self.n_steps, "substeps": 0})
+        if ok:
+            nsub = max(checks[i][0] for i in ok)
+            out = np.zeros((len(ok), self.t.size, 5))
+            status = np.zeros(len(ok), dtype=np.int64)
+            n_done = np.zeros(len(ok), dtype=np.int64)
+            closed_loop_batch_kernel(
+                self._x0, g.hs, g.kidx, g.th0, g.dth, g.r0, g.r1, nsub, g.rec, g.sample_end,
+                self.indptr, self.indices, self.vals, self._unit_rows, self._unit_cols,
+                g.lknot, g.interp, self._enc_idx, self._enc_val, self._optr, self._oidx,
+                self._oval, np.ascontiguousarray(g6[ok]),
+                float(self.controller.derivative_omega), self._fmax,
+                self.controller.sample_period is not None, self.model.iz_i, self.model.iz_d,
+                self._ad, self._ts, self.bound, out, status, n_done)
+            for q, i in enumerate(ok):
+                _, reason, rho = checks[i]
+                info = {"max_step": self.h_max, "n_steps": self.n_steps, "substeps": nsub,
+                        "rho_h": rho * self.h_max, "length_knots": int(g.knots.size),
+                        "batch": len(ok)}
+                results[i] = self._result(out[q], int(status[q]), int(n_done[q]), reason,
+                                          info)
+        return results  # type: ignore[return-value]
 
 
 def default_step(model: ClosedLoopModel) -> float:

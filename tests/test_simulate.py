@@ -280,3 +280,16 @@ def test_scheduled_gains_on_a_varying_length_match_the_reference():
     assert fast.stable and max(err.values()) < 1e-4 and max(tv.values()) < 1e-3
     top = simulate_closed_loop(lpv, g6, r, l, controller=opts, duration=0.2)
     assert np.array_equal(top.x_g, fast.x_g) and top.info["wall_s"] > 0
+
+
+def test_run_batch_equals_run_row_by_row():
+    lpv = lpv_model(0.012)
+    sim = FastSimulator(lpv, duration=0.2)
+    G = np.array([GAINS * f for f in np.linspace(0.5, 1.5, 9)] + [[-1e5, 6e5, 2.3e3]])
+    batch = sim.run_batch(G)
+    assert len(batch) == 10 and batch[0].info.get("batch") == 10
+    for row, res in zip(G, batch, strict=True):
+        one = sim.run(row)
+        assert res.stable == one.stable and res.reason == one.reason
+        assert np.array_equal(res.x_g, one.x_g) and np.array_equal(res.F_m, one.F_m)
+    assert [r.stable for r in sim.run_batch(G[:2])] == [True, True]
