@@ -1162,6 +1162,11 @@ def compile_kernels() -> None:
     K.closed_loop_kernel(z, hs, i64, np.zeros(1), f1, f1, f1, 1, rec, np.zeros(1, np.bool_),
                          indptr, idx, vals, idx, idx, lk, False, i64, f1, optr, idx,
                          np.zeros(0), np.zeros(6), 1.0, 0.0, False, 0, 1, 0.0, 0.0, 1e9, out)
+    K.closed_loop_batch_kernel(z, hs, i64, np.zeros(1), f1, f1, f1, 1, rec,
+                               np.zeros(1, np.bool_), indptr, idx, vals, idx, idx, lk, False,
+                               i64, f1, optr, idx, np.zeros(0), np.zeros((1, 6)), 1.0, 0.0,
+                               False, 0, 1, 0.0, 0.0, 1e9, np.zeros((1, 2, 5)),
+                               np.zeros(1, np.int64), np.zeros(1, np.int64))
     K.cosim_kernel(z, hs, i64, np.zeros(1), f1, f1, f1, 1, rec,
                    np.array([0, 1], dtype=np.int64), indptr, idx, vals, lk, False, z, z, z, z,
                    np.zeros(6), 1.0, 0.0, 0, 1, 1, False, 1e9, out)
