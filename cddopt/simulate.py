@@ -104,6 +104,8 @@ __all__ = [
 
 SolverName = Literal["fast", "reference", "cosim"]
 Coupling = Literal["jacobi", "gauss-seidel"]
+BeamModel = BeamLPV | CBModel
+FrameModel = MultibodyModel | FrameCarriage
 #: Largest RK4 step of the fast solver and the co-simulation, s (:func:`default_step`).
 DEFAULT_STEP: float = 1e-4
 #: Output (and TV) sample period, s.
@@ -731,8 +733,11 @@ class FastSimulator(_FixedStep):
 
     solver = "fast"
 
-    def __init__(self, beam, frame=None, reference=None, length=None, controller=None,
-                 duration: float = 2.0, *, output_dt: float = DEFAULT_OUTPUT_DT,
+    def __init__(self, beam: BeamModel, frame: FrameModel | None = None,
+                 reference: PiecewiseLinear | None = None,
+                 length: PiecewiseLinear | float | None = None,
+                 controller: ControllerOptions | None = None, duration: float = 2.0, *,
+                 output_dt: float = DEFAULT_OUTPUT_DT,
                  max_step: float | None = None,
                  length_block: float = DEFAULT_LENGTH_BLOCK) -> None:
         if max_step is None:
@@ -757,7 +762,7 @@ class FastSimulator(_FixedStep):
         self.indptr = np.ascontiguousarray(np.searchsorted(rows[keep], np.arange(n + 1)),
                                            dtype=np.int64)
 
-    def run(self, gains) -> SimResult:
+    def run(self, gains: np.ndarray | list[float]) -> SimResult:
         """Simulate with ``gains`` (3 for LTI, 6 for LPV; SI units) → :class:`SimResult`."""
         from cddopt._kernels import closed_loop_kernel
 
@@ -780,7 +785,7 @@ class FastSimulator(_FixedStep):
         return self._result(out, int(status), int(n_done), reason, info)
 
 
-    def run_batch(self, gains) -> list[SimResult]:
+    def run_batch(self, gains: np.ndarray) -> list[SimResult]:
         """Simulate several gain sets in one compiled pass (e.g. a finite-difference
         Jacobian): ``gains`` shape (k, 3) or (k, 6) → ``k`` results, each identical to
         :meth:`run` of that row (same grid; the number of RK4 sub-steps is the largest
@@ -860,8 +865,11 @@ class CosimSimulator(_FixedStep):
 
     solver = "cosim"
 
-    def __init__(self, beam, frame=None, reference=None, length=None, controller=None,
-                 duration: float = 2.0, *, output_dt: float = DEFAULT_OUTPUT_DT,
+    def __init__(self, beam: BeamModel, frame: FrameModel | None = None,
+                 reference: PiecewiseLinear | None = None,
+                 length: PiecewiseLinear | float | None = None,
+                 controller: ControllerOptions | None = None, duration: float = 2.0, *,
+                 output_dt: float = DEFAULT_OUTPUT_DT,
                  max_step: float | None = None,
                  length_block: float = DEFAULT_LENGTH_BLOCK,
                  macro_step: float = DEFAULT_MACRO_STEP, coupling: Coupling = "jacobi") -> None:
@@ -878,7 +886,7 @@ class CosimSimulator(_FixedStep):
         self.macro_step = macro_step
         self.coupling = coupling
 
-    def run(self, gains) -> SimResult:
+    def run(self, gains: np.ndarray | list[float]) -> SimResult:
         from cddopt._kernels import cosim_kernel
 
         g6 = expand_gains(gains, self.controller.kind)
@@ -966,8 +974,11 @@ class ReferenceSimulator(_Simulator):
 
     solver = "reference"
 
-    def __init__(self, beam, frame=None, reference=None, length=None, controller=None,
-                 duration: float = 2.0, *, output_dt: float = DEFAULT_OUTPUT_DT,
+    def __init__(self, beam: BeamModel, frame: FrameModel | None = None,
+                 reference: PiecewiseLinear | None = None,
+                 length: PiecewiseLinear | float | None = None,
+                 controller: ControllerOptions | None = None, duration: float = 2.0, *,
+                 output_dt: float = DEFAULT_OUTPUT_DT,
                  method: str = "DOP853", rtol: float = 1e-10, atol: float = 1e-12) -> None:
         super().__init__(beam, frame, reference, length, controller, duration,
                          output_dt=output_dt)
@@ -998,7 +1009,7 @@ class ReferenceSimulator(_Simulator):
                                                    self.model.length_range[1])]))[0]
         return a
 
-    def run(self, gains) -> SimResult:
+    def run(self, gains: np.ndarray | list[float]) -> SimResult:
         from scipy.integrate import solve_ivp
 
         g6 = expand_gains(gains, self.controller.kind)
@@ -1172,8 +1183,11 @@ def compile_kernels() -> None:
                    np.zeros(6), 1.0, 0.0, 0, 1, 1, False, 1e9, out)
 
 
-def make_simulator(solver: SolverName, beam, frame=None, reference=None, length=None,
-                   controller=None, duration: float = 2.0, **kwargs) -> _Simulator:
+def make_simulator(solver: SolverName, beam: BeamModel, frame: FrameModel | None = None,
+                   reference: PiecewiseLinear | None = None,
+                   length: PiecewiseLinear | float | None = None,
+                   controller: ControllerOptions | None = None, duration: float = 2.0,
+                   **kwargs) -> _Simulator:
     """The simulator object of ``solver`` (prepared once, :meth:`run` per gain set)."""
     cls = {"fast": FastSimulator, "cosim": CosimSimulator, "reference": ReferenceSimulator}
     if solver not in cls:
