@@ -204,7 +204,7 @@ def run(
     payload = build_results_payload(run_, study_text)
     try:
         path = write_results(out_dir, payload)
-        tables = build_tables(read_results(out_dir))
+        tables = build_tables(payload)  # the same tree as read_results(out_dir) returns
         for fmt, name in (("markdown", "tables.md"), ("csv", "tables.csv")):
             _write_text_atomic(out_dir / name, render(tables, fmt))
         _write_text_atomic(out_dir / "tables.json", json.dumps(_clean(tables), indent=1))

@@ -40,25 +40,13 @@ from typing import Any
 
 import numpy as np
 
-from cddopt.chain import build_lpv
-from cddopt.fem import assemble_beam
-from cddopt.lpv import Basis, fit_quality
 from cddopt.model import BeamParameters, FrameCarriage
-from cddopt.reduction import craig_bampton
 from cddopt.study.cache import StageCache, stage_key
 from cddopt.study.runner import JobOutcome, run_jobs
 from cddopt.study.schema import Study
-from cddopt.study.serialize import (
-    cb_from_payload,
-    cb_to_payload,
-    fe_from_payload,
-    fe_to_payload,
-    lpv_from_payload,
-    lpv_to_payload,
-    tuning_from_payload,
-    tuning_to_payload,
-)
-from cddopt.tuning import TuningResult
+
+# The physics stages (scipy, numba, python-control) are imported inside the functions
+# that compute: a rerun served from the cache never loads them (~1 s of start-up).
 
 __all__ = ["STAGE_VERSIONS", "Plan", "TuningJob", "plan_study", "run_study"]
 
@@ -100,6 +88,9 @@ def _fit_inputs(study: Study, cb_key: str) -> dict[str, Any]:
 
 # --------------------------------------------------------------------------- model stages
 def _fe_compute(study: Study, radius: float) -> dict[str, Any]:
+    from cddopt.fem import assemble_beam
+    from cddopt.study.serialize import fe_to_payload
+
     params = beam_params(study)
     fem = study.model.fem
     grid, mids = grid_lengths(study)
@@ -112,12 +103,19 @@ def _fe_compute(study: Study, radius: float) -> dict[str, Any]:
 
 
 def _cb_compute(study: Study, fe_payload: dict[str, Any]) -> dict[str, Any]:
+    from cddopt.reduction import craig_bampton
+    from cddopt.study.serialize import cb_to_payload, fe_from_payload
+
     n, zeta = study.model.reduction.n_modes, study.plant.beam.damping_ratio
     return {part: [cb_to_payload(craig_bampton(fe_from_payload(p), n, zeta))
                    for p in fe_payload[part]] for part in ("grid", "offgrid")}
 
 
 def _fit_compute(study: Study, cb_payload: dict[str, Any]) -> dict[str, Any]:
+    from cddopt.chain import build_lpv
+    from cddopt.lpv import Basis, fit_quality
+    from cddopt.study.serialize import cb_from_payload, lpv_to_payload
+
     basis = Basis.parse(study.model.fit.basis, study.model.fit.degree)
     grid = [cb_from_payload(p) for p in cb_payload["grid"]]
     off = [cb_from_payload(p) for p in cb_payload["offgrid"]]
@@ -285,12 +283,13 @@ def _moving_mass(study: Study, radius: float) -> float:
 
 def tuning_task(task: TuningTask) -> dict[str, Any]:
     """Run one tuning job through the cache; returns the payload and whether it was a hit."""
-    from cddopt.study import design  # the sim adapter (heavy imports in the worker only)
-
     cache = StageCache(Path(task.cache_root))
     job = task.job
 
     def compute() -> dict[str, Any]:
+        from cddopt.study import design  # the sim adapter: numba, only on a miss
+        from cddopt.study.serialize import lpv_from_payload
+
         lpv = lpv_from_payload(task.lpv_payload)
         return design.tune_job(task.study, job, lpv, task.start_gains, task.start_lengths,
                                _moving_mass(task.study, job.radius))
@@ -317,9 +316,36 @@ class StudyRun:
     #: Stage results computed but not stored (read-only or full cache): one message each.
     cache_errors: list[str] = field(default_factory=list)
 
-    def tuning(self, job_id: str) -> TuningResult | None:
+    def tuning(self, job_id: str):
+        """The :class:`~cddopt.tuning.TuningResult` of a job, or None."""
+        from cddopt.study.serialize import tuning_from_payload
+
         r = self.results.get(job_id)
         return tuning_from_payload(r["result"]) if r else None
+
+
+def _run_cached_first(func, jobs: list, entries: list[tuple[str, str]], cache_root: Path,
+                      n_jobs: int, backend: str, progress: bool | None,
+                      description: str) -> list[JobOutcome]:
+    """Jobs whose final cache entry exists run here (a read); only the others fan out.
+
+    Starting worker processes costs about a second; a rerun with nothing changed
+    therefore never starts them.  Results are the same either way (same function,
+    same job), so serial and parallel runs stay identical.
+    """
+    cache = StageCache(Path(cache_root))
+    cached = [i for i, (stage, key) in enumerate(entries) if cache.contains(stage, key)]
+    todo = [i for i in range(len(jobs)) if i not in set(cached)]
+    out: list[JobOutcome | None] = [None] * len(jobs)
+    for i, o in zip(cached, run_jobs(func, [jobs[i] for i in cached], n_jobs=1,
+                                     progress=False), strict=True):
+        out[i] = o
+    workers = min(n_jobs, len(todo)) if todo else 1
+    for i, o in zip(todo, run_jobs(func, [jobs[i] for i in todo], n_jobs=workers,
+                                   backend=backend, progress=progress,
+                                   description=description), strict=True):
+        out[i] = o
+    return [o for o in out if o is not None]
 
 
 def run_study(study: Study, cache_root: Path, n_jobs: int = 1, backend: str = "loky",
@@ -338,9 +364,10 @@ def run_study(study: Study, cache_root: Path, n_jobs: int = 1, backend: str = "l
 
     if on_phase:
         on_phase("model stages (FE → CB → fit)")
-    outs = run_jobs(model_job, [ModelJob(study, r, str(cache_root)) for r in study.radii],
-                    n_jobs=min(n_jobs, len(study.radii)), backend=backend, progress=progress,
-                    description="models")
+    outs = _run_cached_first(
+        model_job, [ModelJob(study, r, str(cache_root)) for r in study.radii],
+        [("fit", plan.model_keys[r]["fit"]) for r in study.radii], cache_root, n_jobs, backend,
+        progress, "models")
     models: dict[float, dict[str, Any]] = {}
     for r, o in zip(study.radii, outs, strict=True):
         if not o.ok:
@@ -375,8 +402,8 @@ def run_study(study: Study, cache_root: Path, n_jobs: int = 1, backend: str = "l
             continue
         if on_phase:
             on_phase(f"{label}: {len(tasks)} job(s)")
-        outs: list[JobOutcome] = run_jobs(tuning_task, tasks, n_jobs=n_jobs, backend=backend,
-                                          progress=progress, description=label)
+        outs = _run_cached_first(tuning_task, tasks, [("tuning", t.job.key) for t in tasks],
+                                 cache_root, n_jobs, backend, progress, label)
         for task, o in zip(tasks, outs, strict=True):
             if not o.ok:
                 failures[task.job.job_id] = o.error or "failed"
@@ -391,4 +418,4 @@ def run_study(study: Study, cache_root: Path, n_jobs: int = 1, backend: str = "l
     return StudyRun(plan, models, results, failures, hits, misses, quarantined, cache_errors)
 
 
-__all__ += ["StudyRun", "model_job", "tuning_task", "tuning_to_payload"]
+__all__ += ["StudyRun", "model_job", "tuning_task"]
