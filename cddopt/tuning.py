@@ -51,6 +51,7 @@ from typing import Literal, Protocol
 import numpy as np
 from scipy.optimize import least_squares
 
+from cddopt.controllers import GAIN_NAMES
 from cddopt.errors import ParameterError
 
 __all__ = [
@@ -67,10 +68,6 @@ __all__ = [
 
 ControllerKind = Literal["lti", "lpv"]
 
-GAIN_NAMES: dict[str, tuple[str, ...]] = {
-    "lti": ("KP", "KI", "KD"),
-    "lpv": ("KP0", "KP1", "KI0", "KI1", "KD0", "KD1"),
-}
 GAIN_UNITS: dict[str, tuple[str, ...]] = {
     "lti": ("N/m", "N/(m s)", "N s/m"),
     "lpv": ("N/m", "N/m^2", "N/(m s)", "N/(m^2 s)", "N s/m", "N s/m^2"),
