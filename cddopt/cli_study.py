@@ -150,7 +150,7 @@ def run(
     """Run a study: FE → CB → fit → tuning for every radius × controller, cached."""
     from cddopt.study.pipeline import plan_study, run_study
     from cddopt.study.report import build_tables, render
-    from cddopt.study.results import build_results_payload, read_results, write_results
+    from cddopt.study.results import build_results_payload, write_results
     from cddopt.study.schema import load_study
 
     study = load_study(study_file)

@@ -90,15 +90,23 @@ class BeamParameters:
         return {f.name: getattr(self, f.name) for f in fields(self)}
 
 
+def check_positive(name: str, value: object, unit: str = "") -> float:
+    """Return ``value`` as float if finite and > 0, else raise :class:`ParameterError`.
+
+    The message names the parameter, the allowed range and ``unit`` (e.g. ``" m"``).
+    """
+    try:
+        v = float(value)  # type: ignore[arg-type]
+    except (TypeError, ValueError):
+        raise ParameterError(f"{name} must be a number > 0{unit}, got {value!r}") from None
+    if not (math.isfinite(v) and v > 0.0):
+        raise ParameterError(f"{name} must be > 0{unit}, got {value!r}")
+    return v
+
+
 def check_radius(radius: float) -> float:
     """Return ``radius`` as float if > 0 and finite, else raise :class:`ParameterError`."""
-    try:
-        value = float(radius)
-    except (TypeError, ValueError):
-        raise ParameterError(f"radius must be a number > 0 m, got {radius!r}") from None
-    if not (math.isfinite(value) and value > 0.0):
-        raise ParameterError(f"radius must be > 0 m, got {radius!r}")
-    return value
+    return check_positive("radius", radius, " m")
 
 
 @dataclass(frozen=True, slots=True)

@@ -75,7 +75,7 @@ from cddopt.chain import BeamLPV
 from cddopt.controllers import ControllerOptions, expand_gains, pid_state_space
 from cddopt.errors import ModelError, ParameterError
 from cddopt.metrics import FrozenLoopMetrics, SimResult, frozen_loop_metrics
-from cddopt.model import FrameCarriage
+from cddopt.model import FrameCarriage, check_positive
 from cddopt.multibody import MultibodyModel, frame_carriage_model
 from cddopt.reduction import CBModel
 from cddopt.trajectories import (
@@ -380,16 +380,6 @@ class _Grid:
     interp: bool
 
 
-def _check_positive(name: str, value) -> float:
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        raise ParameterError(f"{name} must be a number > 0, got {value!r}") from None
-    if not (math.isfinite(v) and v > 0):
-        raise ParameterError(f"{name} must be > 0, got {value!r}")
-    return v
-
-
 def _output_times(duration: float, output_dt: float) -> np.ndarray:
     n_out = max(1, int(round(duration / output_dt)))
     if abs(n_out * output_dt - duration) > 1e-9 * duration:
@@ -540,8 +530,8 @@ class _Simulator:
                  length: PiecewiseLinear | float | None = None,
                  controller: ControllerOptions | None = None,
                  duration: float = 2.0, *, output_dt: float = DEFAULT_OUTPUT_DT) -> None:
-        self.duration = _check_positive("duration", duration)
-        self.output_dt = _check_positive("output_dt", output_dt)
+        self.duration = check_positive("duration", duration)
+        self.output_dt = check_positive("output_dt", output_dt)
         if self.output_dt > self.duration:
             raise ParameterError(f"output_dt {output_dt!r} s exceeds the duration "
                                  f"{duration!r} s")
@@ -647,8 +637,8 @@ class _FixedStep(_Simulator):
                  length_block: float = DEFAULT_LENGTH_BLOCK,
                  macro_step: float | None = None, **kwargs) -> None:
         super().__init__(*args, **kwargs)
-        self.max_step = _check_positive("max_step", max_step)
-        self.length_block = _check_positive("length_block", length_block)
+        self.max_step = check_positive("max_step", max_step)
+        self.length_block = check_positive("length_block", length_block)
         self.grid = _build_grid(self.t, self.max_step, self.reference, self.length,
                                 self.length_block, self.controller.sample_period, macro_step)
         Aa = self.model.augmented(self.grid.lknot)
@@ -873,7 +863,7 @@ class CosimSimulator(_FixedStep):
                  max_step: float | None = None,
                  length_block: float = DEFAULT_LENGTH_BLOCK,
                  macro_step: float = DEFAULT_MACRO_STEP, coupling: Coupling = "jacobi") -> None:
-        macro_step = _check_positive("macro_step", macro_step)
+        macro_step = check_positive("macro_step", macro_step)
         if coupling not in ("jacobi", "gauss-seidel"):
             raise ParameterError(f"coupling must be 'jacobi' or 'gauss-seidel', got {coupling!r}")
         if controller is not None and controller.sample_period is not None:
