@@ -39,6 +39,13 @@ Solvers
     step amplitude on a sweep four times faster than the default one).  Measured
     against the reference (benchmark, four catalogue radii, step and default varying
     case): every signal within 4e-5 of the step amplitude, TV1 and TV2 within 1e-5.
+    The step is kept: it is what the accuracy needs (the derivative filter ω_d and the
+    beam's second mode set it), and the speed comes from the kernel instead.  For the
+    default loop (LPV beam with 2 modes, SPEC §1 frame/carriage, continuous PID) the
+    loop runs as straight-line code generated for its sparsity pattern
+    (:mod:`cddopt._kernelgen`, :mod:`cddopt._kernels_unrolled`) — the same operations in
+    the same order as the generic CSR kernel, bitwise the same results, ~1.5 ms instead
+    of ~5.3 ms for the default 2 s case (20 000 steps); other loops use the generic one.
     Before each run the loop frozen at the extreme lengths is checked: if
     ρ(A_cl)·h > 2.5 (RK4's limit is 2.78) each step is split in ``nsub`` sub-steps
     (≤ 64), beyond that the run is flagged unstable.  The gripper chain must stay in
@@ -700,16 +707,33 @@ class FastSimulator(_FixedStep):
         T, s (default 2).
     output_dt : float
         Output and TV sample period, s (default 1e-4); T must be a multiple of it.
-    max_step : float
-        Largest RK4 step, s (default :data:`DEFAULT_STEP` = 25 µs).
+    max_step : float, optional
+        Largest RK4 step, s (default :func:`default_step`: 100 µs for r ≤ 0.012 m,
+        50 µs for r ≥ 0.016 m).
     length_block : float
-        LPV matrices frozen per block of this duration, s (default 1 ms).
+        Spacing of the length knots at which the LPV matrices are evaluated, s (default
+        1 ms); the values are interpolated linearly to the middle of each step.
+    kernel : {"auto", "generic"}
+        ``"auto"`` (default): the unrolled kernel of :mod:`cddopt._kernels_unrolled`
+        when one is shipped for this loop's sparsity pattern, else the generic CSR
+        kernel; ``"generic"``: always the generic one (same results bit for bit,
+        slower; for checks).
 
     Notes
     -----
     :meth:`run` costs one eigenvalue check per extreme length of the trajectory plus
     the compiled loop; everything else is prepared in the constructor.  The first
     call compiles (or loads from numba's cache) the kernel.
+
+    Kernels: the generic kernel (:func:`cddopt._kernels.closed_loop_kernel`) reads the
+    pattern of ``A_aug`` from CSR arrays.  For the default closed loop (LPV beam with
+    2 modes, SPEC §1 frame/carriage, continuous PID, any ω_d, force limit, gains, radius
+    or trajectory) :meth:`run` uses a kernel generated for that pattern
+    (:mod:`cddopt._kernelgen`): straight-line code on scalar locals performing the same
+    floating-point operations in the same order, so the results are bitwise those of
+    the generic kernel, 3-4× faster (default case, r = 0.012 m: ~1.5 ms kernel, ~2 ms
+    per :meth:`run`, against 5.3 / 5.8 ms).  :attr:`kernel` names the one in use, and
+    ``info["kernel"]`` of each result.
 
     Examples
     --------
@@ -729,7 +753,10 @@ class FastSimulator(_FixedStep):
                  controller: ControllerOptions | None = None, duration: float = 2.0, *,
                  output_dt: float = DEFAULT_OUTPUT_DT,
                  max_step: float | None = None,
-                 length_block: float = DEFAULT_LENGTH_BLOCK) -> None:
+                 length_block: float = DEFAULT_LENGTH_BLOCK,
+                 kernel: Literal["auto", "generic"] = "auto") -> None:
+        if kernel not in ("auto", "generic"):
+            raise ParameterError(f"kernel must be 'auto' or 'generic', got {kernel!r}")
         if max_step is None:
             max_step = default_step(ClosedLoopModel(beam, frame, controller))
         super().__init__(beam, frame, reference, length, controller, duration,
@@ -751,6 +778,42 @@ class FastSimulator(_FixedStep):
         self.vals = np.ascontiguousarray(self.vals[:, keep])
         self.indptr = np.ascontiguousarray(np.searchsorted(rows[keep], np.arange(n + 1)),
                                            dtype=np.int64)
+        self._unrolled = self._match_unrolled() if kernel == "auto" else None
+
+    def _match_unrolled(self) -> tuple[str, object, np.ndarray] | None:
+        """``(name, kernel, values)`` of the shipped unrolled kernel whose pattern
+        contains this loop's (:mod:`cddopt._kernelgen`), or ``None`` (generic kernel).
+
+        Applies to a continuous controller with the same states, kinematic rows, encoder
+        and output rows; every product term of this loop must be one of the kernel's
+        (the kernel's other terms get the value 0).
+        """
+        if self.controller.sample_period is not None:
+            return None
+        try:
+            from cddopt import _kernels_unrolled as U
+        except ImportError:  # only while the module is being generated
+            return None
+        from cddopt._kernelgen import pattern_of
+
+        mine = pattern_of(self)
+        same = ("n", "unit_rows", "unit_cols", "enc", "outs", "iz_i", "iz_d")
+        for name, pat in U.PATTERNS.items():
+            if any(mine[k] != pat[k] for k in same):
+                continue
+            pos = {rc: k for k, rc in enumerate(zip(pat["rows"], pat["cols"], strict=True))}
+            idx = [pos.get(rc, -1) for rc in zip(mine["rows"], mine["cols"], strict=True)]
+            if min(idx, default=0) < 0:
+                continue
+            vals = np.zeros((self.vals.shape[0], len(pos)))
+            vals[:, idx] = self.vals
+            return name, U.KERNELS[name], np.ascontiguousarray(vals)
+        return None
+
+    @property
+    def kernel(self) -> str:
+        """Kernel :meth:`run` uses: ``"unrolled:<pattern>"`` or ``"generic"``."""
+        return f"unrolled:{self._unrolled[0]}" if self._unrolled is not None else "generic"
 
     def run(self, gains: np.ndarray | list[float]) -> SimResult:
         """Simulate with ``gains`` (3 for LTI, 6 for LPV; SI units) → :class:`SimResult`."""
@@ -762,9 +825,15 @@ class FastSimulator(_FixedStep):
         nsub, reason, rho = self._substeps(g6)
         info = {"max_step": self.h_max, "n_steps": self.n_steps,
                 "substeps": nsub, "rho_h": rho * self.h_max,
-                "length_knots": int(g.knots.size)}
+                "length_knots": int(g.knots.size), "kernel": self.kernel}
         if nsub == 0:
             return self._failed(reason, info)
+        if self._unrolled is not None:
+            status, n_done = self._unrolled[1](
+                self._x0, g.hs, g.kidx, g.th0, g.dth, g.r0, g.r1, nsub, g.rec,
+                self._unrolled[2], g.lknot, g.interp, g6,
+                float(self.controller.derivative_omega), self._fmax, self.bound, out)
+            return self._result(out, int(status), int(n_done), reason, info)
         status, n_done = closed_loop_kernel(
             self._x0, g.hs, g.kidx, g.th0, g.dth, g.r0, g.r1, nsub, g.rec, g.sample_end,
             self.indptr, self.indices, self.vals, self._unit_rows, self._unit_cols, g.lknot,
@@ -780,14 +849,16 @@ class FastSimulator(_FixedStep):
         Jacobian): ``gains`` shape (k, 3) or (k, 6) → ``k`` results, each identical to
         :meth:`run` of that row (same grid; the number of RK4 sub-steps is the largest
         any row needs).  The gain-independent data are read once per step for all rows
-        and the inner loops run over the rows.  Measured (r = 0.012 m, default case):
-        3.7 ms per row for 16 rows against 6 ms for :meth:`run`; below
-        ``BATCH_MIN_ROWS`` = 8 rows the batch is slower and the rows are run one by one.
+        and the inner loops run over the rows.  Measured with the generic kernel
+        (r = 0.012 m, default case): 3.7 ms per row for 16 rows against 6 ms for
+        :meth:`run`; below ``BATCH_MIN_ROWS`` = 8 rows the batch is slower and the rows
+        are run one by one.  When :meth:`run` uses an unrolled kernel (:attr:`kernel`,
+        ~1.5 ms per run) the rows are always run one by one, which is faster.
         """
         from cddopt._kernels import closed_loop_batch_kernel
 
         G = np.atleast_2d(np.asarray(gains, dtype=float))
-        if G.shape[0] < BATCH_MIN_ROWS:
+        if G.shape[0] < BATCH_MIN_ROWS or self._unrolled is not None:
             return [self.run(row) for row in G]
         g6 = np.ascontiguousarray(np.stack([expand_gains(row, self.controller.kind)
                                             for row in G]))
@@ -1145,7 +1216,8 @@ def simulate_closed_loop(
 
 
 def compile_kernels() -> None:
-    """Compile (or load from numba's cache) the kernels on a 2-state toy loop."""
+    """Compile (or load from numba's cache) the kernels: the generic ones on a 2-state
+    toy loop, the unrolled ones (:mod:`cddopt._kernels_unrolled`) on zeros."""
     from cddopt import _kernels as K
 
     i64 = np.zeros(1, dtype=np.int64)
@@ -1168,6 +1240,14 @@ def compile_kernels() -> None:
                                i64, f1, optr, idx, np.zeros(0), np.zeros((1, 6)), 1.0, 0.0,
                                False, 0, 1, 0.0, 0.0, 1e9, np.zeros((1, 2, 5)),
                                np.zeros(1, np.int64), np.zeros(1, np.int64))
+    try:
+        from cddopt._kernels_unrolled import KERNELS, PATTERNS
+    except ImportError:  # only while the module is being generated
+        KERNELS, PATTERNS = {}, {}
+    for name, kern in KERNELS.items():
+        pat = PATTERNS[name]
+        kern(np.zeros(pat["n"]), hs, i64, np.zeros(1), f1, f1, f1, 1, rec,
+             np.zeros((2, len(pat["rows"]))), lk, False, np.zeros(6), 1.0, 0.0, 1e9, out)
     K.cosim_kernel(z, hs, i64, np.zeros(1), f1, f1, f1, 1, rec,
                    np.array([0, 1], dtype=np.int64), indptr, idx, vals, lk, False, z, z, z, z,
                    np.zeros(6), 1.0, 0.0, 0, 1, 1, False, 1e9, out)

@@ -284,12 +284,14 @@ def test_scheduled_gains_on_a_varying_length_match_the_reference():
 
 def test_run_batch_equals_run_row_by_row():
     lpv = lpv_model(0.012)
-    sim = FastSimulator(lpv, duration=0.2)
     G = np.array([GAINS * f for f in np.linspace(0.5, 1.5, 9)] + [[-1e5, 6e5, 2.3e3]])
-    batch = sim.run_batch(G)
-    assert len(batch) == 10 and batch[0].info.get("batch") == 10
-    for row, res in zip(G, batch, strict=True):
-        one = sim.run(row)
-        assert res.stable == one.stable and res.reason == one.reason
-        assert np.array_equal(res.x_g, one.x_g) and np.array_equal(res.F_m, one.F_m)
-    assert [r.stable for r in sim.run_batch(G[:2])] == [True, True]
+    # the batch kernel (generic pattern); the unrolled kernel runs the rows one by one
+    for kernel, batched in (("generic", 10), ("auto", None)):
+        sim = FastSimulator(lpv, duration=0.2, kernel=kernel)
+        batch = sim.run_batch(G)
+        assert len(batch) == 10 and batch[0].info.get("batch") == batched
+        for row, res in zip(G, batch, strict=True):
+            one = sim.run(row)
+            assert res.stable == one.stable and res.reason == one.reason
+            assert np.array_equal(res.x_g, one.x_g) and np.array_equal(res.F_m, one.F_m)
+        assert [r.stable for r in sim.run_batch(G[:2])] == [True, True]

@@ -1,0 +1,88 @@
+"""The unrolled fast-solver kernels: generated file up to date, chosen for the default
+closed loop, and bitwise equal to the generic CSR kernel."""
+
+from __future__ import annotations
+
+import functools
+
+import numpy as np
+import pytest
+
+from cddopt import _kernelgen
+from cddopt.chain import build_lpv, length_grid, reduced_models
+from cddopt.controllers import ControllerOptions
+from cddopt.errors import ParameterError
+from cddopt.model import CATALOGUE_RADII_M, FrameCarriage
+from cddopt.simulate import FastSimulator
+from cddopt.trajectories import default_varying_case, step_reference
+
+GAINS = np.array([1.0e5, 6.0e5, 2.3e3])
+FIELDS = ("x_m", "x_c", "x_g", "encoder", "F_m")
+
+
+@functools.cache
+def lpv_model(radius: float, n_modes: int = 2):
+    return build_lpv(reduced_models(radius, length_grid(20), n_modes=n_modes))
+
+
+def test_generated_module_is_up_to_date():
+    text = _kernelgen.TARGET.read_text()
+    assert text == _kernelgen.module_source(_kernelgen.shipped_patterns()), (
+        "cddopt/_kernels_unrolled.py is stale: run `python -m cddopt._kernelgen`")
+
+
+@pytest.mark.parametrize("radius", CATALOGUE_RADII_M, ids=lambda r: f"r{r * 1e3:g}mm")
+def test_default_loop_uses_the_unrolled_kernel(radius):
+    r, l = default_varying_case(0.1)
+    lpv = lpv_model(radius)
+    for kw in (dict(reference=r, length=l), dict(reference=step_reference(), length=0.43),
+               dict(controller=ControllerOptions("lpv", force_limit=500.0)),
+               dict(frame=FrameCarriage(frame_mass=120.0, carriage_damping=0.0))):
+        sim = FastSimulator(lpv, duration=0.1, **kw)
+        assert sim.kernel == "unrolled:lpv_2modes", kw
+    # patterns without a shipped kernel fall back to the generic one
+    sampled = FastSimulator(lpv, duration=0.1, controller=ControllerOptions(
+        sample_period=1e-4))
+    assert sampled.kernel == "generic"
+    assert FastSimulator(lpv, duration=0.1, kernel="generic").kernel == "generic"
+    with pytest.raises(ParameterError, match="kernel"):
+        FastSimulator(lpv, duration=0.1, kernel="fast")
+
+
+def _cases():
+    r, l = default_varying_case(0.4)
+    lti, lpv6 = ControllerOptions(), ControllerOptions("lpv")
+    g6 = [2.0e5, -2.0e5, 9.0e5, -6.0e5, 3.5e3, -2.5e3]
+    return {
+        "varying": (dict(reference=r, length=l), GAINS),
+        "step": (dict(reference=step_reference(), length=0.33), GAINS),
+        "lpv-gains": (dict(reference=r, length=l, controller=lpv6), g6),
+        "saturated": (dict(reference=r, length=l, controller=ControllerOptions(
+            force_limit=300.0)), GAINS),
+        "substeps": (dict(reference=r, length=l, max_step=1e-3, output_dt=1e-3), GAINS),
+        "diverging": (dict(reference=r, length=l, controller=lti), [-1e5, 6e5, 2.3e3]),
+        "zero-damping": (dict(reference=r, length=l, frame=FrameCarriage(
+            frame_damping=0.0, carriage_damping=0.0)), GAINS),
+    }
+
+
+@pytest.mark.parametrize("case", list(_cases()))
+def test_unrolled_kernel_is_bitwise_the_generic_one(case):
+    kw, gains = _cases()[case]
+    for radius in (0.012, 0.020):
+        fast = FastSimulator(lpv_model(radius), duration=0.4, **kw)
+        generic = FastSimulator(lpv_model(radius), duration=0.4, kernel="generic", **kw)
+        assert fast.kernel.startswith("unrolled") and generic.kernel == "generic"
+        a, b = fast.run(gains), generic.run(gains)
+        assert (a.stable, a.reason) == (b.stable, b.reason)
+        assert a.stable == (case != "diverging")
+        for f in FIELDS:
+            assert np.array_equal(getattr(a, f), getattr(b, f)), (case, radius, f)
+        if case == "substeps":
+            assert a.info["substeps"] > 1
+
+
+def test_other_mode_counts_run_on_the_generic_kernel():
+    r, l = default_varying_case(0.2)
+    sim = FastSimulator(lpv_model(0.012, 3), reference=r, length=l, duration=0.2)
+    assert sim.kernel == "generic" and sim.run(GAINS).stable
