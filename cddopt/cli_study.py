@@ -36,15 +36,14 @@ def _inside_cwd(path: Path, what: str, option: str) -> Path:
     return path
 
 
-def _results_meta(out: Path) -> dict | None:
-    """``/meta`` of ``out/results.h5`` (None if unreadable)."""
+def _results_meta(path: Path) -> dict | None:
+    """``/meta`` of a results file (None if unreadable)."""
     import h5py
 
     from cddopt.study.cache import read_payload
-    from cddopt.study.results import RESULTS_FILE
 
     try:
-        with h5py.File(out / RESULTS_FILE, "r") as f:
+        with h5py.File(path, "r") as f:
             return read_payload(f["meta"])
     except Exception:  # noqa: BLE001 — unreadable results count as "another run"
         return None
@@ -58,15 +57,16 @@ def _claim_output_dir(out: Path, study, force: bool, keep: dict[str, Path]) -> N
     ``keep`` names paths that must not be moved with the folder (the current
     directory, the study file, the cache).
     """
-    from cddopt.study.results import RESULTS_FILE
+    from cddopt.study.results import result_files
 
     if out.exists() and not out.is_dir():
         _fail(f"output folder {out} exists and is not a folder", EXIT_IO)
-    if not (out / RESULTS_FILE).is_file():
+    metas = [_results_meta(p) for p in result_files(out)] if out.is_dir() else []
+    # shards and full runs of the same study share a folder (`report` merges them)
+    others = [m for m in metas if m is None or m.get("study_json") != study.model_dump_json()]
+    if not others:
         return
-    meta = _results_meta(out)
-    if meta is not None and meta.get("study_json") == study.model_dump_json():
-        return
+    meta = others[0]
     if meta is None:
         what = "unreadable results (results.h5)"
     elif meta.get("study_name") != study.name:
@@ -146,6 +146,14 @@ def run(
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress bar.")] = False,
     force: Annotated[bool, typer.Option(help="Write into a folder holding another study's "
                                         "results (those are kept aside).")] = False,
+    backend: Annotated[str, typer.Option(help="Parallel backend: loky (local processes) | "
+                                         "dask (dask.distributed).")] = "loky",
+    scheduler: Annotated[str | None, typer.Option(
+        help="dask scheduler address (e.g. tcp://host:8786); default: start a LocalCluster "
+             "of --jobs workers. Needs --backend dask.", show_default=False)] = None,
+    shard: Annotated[str | None, typer.Option(
+        help="Run only shard i/N (every N-th radius from the i-th) into the shared cache; "
+             "`cddopt report` merges the shards.", show_default=False)] = None,
 ) -> None:
     """Run a study: FE → CB → fit → tuning for every radius × controller, cached."""
     from cddopt.study.pipeline import plan_study, run_study
@@ -153,10 +161,17 @@ def run(
     from cddopt.study.results import build_results_payload, write_results
     from cddopt.study.schema import load_study
 
+    if backend not in ("loky", "dask"):
+        _fail(f"--backend must be loky or dask, got {backend!r}")
+    if scheduler is not None and backend != "dask":
+        _fail("--scheduler needs --backend dask")
+    shard_ij = _parse_shard(shard) if shard is not None else None
     study = load_study(study_file)
     n_jobs = jobs if jobs is not None else study.jobs
     if n_jobs < 1:
         _fail(f"--jobs must be >= 1, got {n_jobs}")
+    if scheduler is not None and jobs is None:
+        n_jobs = -1  # every worker of the cluster
     out_dir = out if out is not None else _inside_cwd(study.output_directory(),
                                                        "output.directory", "--out")
     cache_dir = cache if cache is not None else _inside_cwd(Path(study.output.cache),
@@ -164,26 +179,36 @@ def run(
 
     if dry_run:
         from cddopt.study.cache import StageCache
+        from cddopt.study.pipeline import shard_radii
 
         c = StageCache(cache_dir)
         plan = plan_study(study)
-        typer.echo(f"study {study.name!r}: {len(study.radii)} radii, {len(plan.jobs)} designs; "
-                   f"cache {cache_dir}; output {out_dir}")
+        radii = set(shard_radii(study, *shard_ij) if shard_ij else study.radii)
+        typer.echo(f"study {study.name!r}: {len(study.radii)} radii, {len(plan.jobs)} designs"
+                   + (f" (shard {shard}: {len(radii)} radii, "
+                      f"{sum(j.radius in radii for j in plan.jobs)} designs)" if shard_ij else "")
+                   + f"; cache {cache_dir}; output {out_dir}")
         n_hit = n_all = 0
-        for r, keys in plan.model_keys.items():
+        model_rows = [(f"r = {r:g} m", r, k) for r, k in plan.model_keys.items()] + \
+            [(f"r = {r:g} m, {v}", r, k) for (r, v), k in plan.variant_model_keys.items()]
+        for label, r, keys in model_rows:
+            if r not in radii:
+                continue
             marks = []
             for stage, key in keys.items():
                 hit = c.contains(stage, key)
                 n_hit += hit
                 n_all += 1
                 marks.append(f"{stage} {'hit' if hit else 'miss'} {key[:10]}")
-            typer.echo(f"  r = {r:g} m: " + ", ".join(marks))
+            typer.echo(f"  {label}: " + ", ".join(marks))
         for j in plan.jobs:
+            if j.radius not in radii:
+                continue
             hit = c.contains("tuning", j.key)
             n_hit += hit
             n_all += 1
             dep = f" (after {', '.join(j.depends)})" if j.depends else ""
-            typer.echo(f"  {j.job_id:<28} {j.controller} on {j.trajectory_name:<8} tuning "
+            typer.echo(f"  {j.job_id:<40} {j.controller} on {j.trajectory_name:<8} tuning "
                        f"{'hit ' if hit else 'miss'} {j.key[:10]}{dep}")
         typer.echo(f"{n_hit} of {n_all} stage results cached; nothing written (dry run)")
         return
@@ -199,9 +224,28 @@ def run(
     StageCache(cache_dir).sweep_temp()  # temp files of writers killed earlier
     console = _stderr_console(quiet)
     progress = False if quiet else None
-    run_ = run_study(study, cache_dir, n_jobs=n_jobs, progress=progress,
-                     on_phase=lambda s: console.print(f"[dim]{s}[/dim]"))
+
+    def go():
+        return run_study(study, cache_dir, n_jobs=n_jobs, backend=backend, progress=progress,
+                         on_phase=lambda s: console.print(f"[dim]{s}[/dim]"), shard=shard_ij)
+
+    if backend == "dask":
+        from cddopt.study.runner import BackendError, dask_cluster
+
+        try:
+            with dask_cluster(scheduler, max(n_jobs, 1)) as client:
+                console.print(f"[dim]dask: {client.scheduler.address}, "
+                              f"{len(client.scheduler_info().get('workers', {}))} worker(s)"
+                              "[/dim]")
+                run_ = go()
+        except BackendError as exc:
+            _fail(str(exc), EXIT_IO)
+    else:
+        run_ = go()
     payload = build_results_payload(run_, study_text)
+    if shard_ij is not None:
+        _finish_shard(run_, payload, out_dir, cache_dir, shard)
+        return
     try:
         path = write_results(out_dir, payload)
         tables = build_tables(payload)  # the same tree as read_results(out_dir) returns
@@ -229,6 +273,40 @@ def run(
     if run_.failures:
         typer.echo(f"{len(run_.failures)} job(s) did not succeed (see the failures table)",
                    err=True)
+        raise typer.Exit(EXIT_PARTIAL)
+
+
+def _parse_shard(text: str) -> tuple[int, int]:
+    import re
+
+    m = re.fullmatch(r"\s*(\d+)\s*/\s*(\d+)\s*", text)
+    if not m or not 1 <= int(m.group(1)) <= int(m.group(2)) <= 10000:
+        _fail(f"--shard must be i/N with 1 <= i <= N <= 10000 (e.g. 2/8), got {text!r}")
+    return int(m.group(1)), int(m.group(2))
+
+
+def _finish_shard(run_, payload, out_dir: Path, cache_dir: Path, shard: str) -> None:
+    """Write the shard's results file and say what it did (no tables: see `report`)."""
+    from cddopt.study.results import SHARDS_DIR, shard_file_name, write_results
+
+    i, n = run_.shard
+    try:
+        path = write_results(out_dir / SHARDS_DIR, payload, shard_file_name(i, n))
+    except OSError as exc:
+        _fail(f"cannot write the shard results into {out_dir}: {exc}; the stage results are in "
+              f"the cache {cache_dir}", EXIT_IO)
+    mine = run_.planned_here()
+    hits, misses = sum(run_.hits.values()), sum(run_.misses.values())
+    typer.echo(f"shard {shard}: {len(mine)} of {len(run_.plan.jobs)} designs of the study are in "
+               f"this shard; {len(run_.results)} done; stage results: {hits} from cache, "
+               f"{misses} computed; results in {path}. `cddopt report {out_dir}` merges the "
+               "shards.")
+    cache_errors = getattr(run_, "cache_errors", [])
+    if cache_errors:
+        _fail(f"{len(cache_errors)} stage result(s) could not be stored in the cache "
+              f"{cache_dir} ({cache_errors[0]}); a rerun will recompute them", EXIT_IO)
+    if run_.failures:
+        typer.echo(f"{len(run_.failures)} job(s) of this shard did not succeed", err=True)
         raise typer.Exit(EXIT_PARTIAL)
 
 
@@ -311,11 +389,32 @@ def report(
         _write_figures_and_html(run_dir, results, tables,
                                 (html_path or run_dir / "report.html")
                                 if html or html_path is not None else None, figures)
+        _say_missing(results)
         return
     if fmt == "json":
         emit_json(_clean(tables))
     else:
         typer.echo(render(tables, fmt), nl=False)
+    _say_missing(results)
+
+
+def _say_missing(results) -> None:
+    """After a merge of shards: which jobs no shard has done (exit 1 if any)."""
+    missing = json.loads(results["meta"].get("missing", "[]") or "[]")
+    merged = json.loads(results["meta"].get("merged_from", "[]") or "[]")
+    if merged:
+        typer.echo(f"merged {len(merged)} result file(s): {', '.join(merged)}", err=True)
+    if not missing:
+        return
+    by_shard: dict[str, list[str]] = {}
+    for m in missing:
+        by_shard.setdefault(m["shard"] or "-", []).append(m["job"])
+    for sh, ids in sorted(by_shard.items()):
+        where = f"shard {sh}" if sh != "-" else "no shard"
+        typer.echo(f"missing: {len(ids)} job(s) of {where} (e.g. {ids[0]}); run "
+                   + (f"`cddopt run STUDY --shard {sh}`" if sh != "-" else "`cddopt run STUDY`"),
+                   err=True)
+    raise typer.Exit(EXIT_PARTIAL)
 
 
 cache_app = typer.Typer(help="Inspect or clear the stage cache.", no_args_is_help=True)

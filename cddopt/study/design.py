@@ -7,7 +7,9 @@ The adapter between the validated study (pydantic) and the pure stages
 ``lti_sweep``   LTI PID by LM on the varying-length trajectory;
 ``lpv_interp``  the straight-line schedule through the radius's ``lti_fixed`` gains,
                 evaluated (not optimised) on the varying-length trajectory;
-``lpv_opt``     the six LPV gains by LM, started from ``lpv_interp``.
+``lpv_opt``     the six LPV gains by LM, started from ``lpv_interp``;
+``robust``      the gains of another design, evaluated (not re-tuned) on a varied
+                plant (design_space variations); no time response is stored.
 
 LTI tunings start from :func:`cddopt.tuning.initial_gains` for the rigid moving mass
 (motor + whole beam + gripper) and ``optimiser.start_bandwidth_hz``.
@@ -134,6 +136,13 @@ def tune_job(study: Study, job, lpv: BeamLPV, start_gains: tuple[np.ndarray, ...
     """Tune or evaluate one design; the payload of the ``tuning`` cache stage."""
     sim = build_simulator(study, lpv, job.controller, job.trajectory_name, job.fixed_length)
     opt = study.optimiser
+    if job.role == "robust":
+        result, final = _evaluate(sim, np.asarray(start_gains[0], float), job.controller,
+                                  f"design evaluated on plant variation {job.variant}")
+        payload: dict[str, Any] = {"result": tuning_to_payload(result)}
+        if final.stable:
+            payload["metrics"] = {k: float(v) for k, v in final.metrics().as_dict().items()}
+        return payload
     if job.role == "lpv_interp":
         gains = interpolate_lpv_gains(start_lengths, start_gains)
         result, final = _evaluate(sim, gains, "lpv",

@@ -401,6 +401,7 @@ def _loci_figure(m: RadiusModels, out: str, results) -> StudyFigure:
 # =========================================================================== responses
 def _jobs(results, role: str, radius: float | None = None) -> list[dict[str, Any]]:
     out = [j for j in results["jobs"].values() if j["role"] == role
+           and j.get("group", "paper") == "paper"
            and (radius is None or math.isclose(j["radius"], radius)) and j.get("done")
            and "response" in j]
     return sorted(out, key=lambda j: (j["radius"], j["fixed_length"]))

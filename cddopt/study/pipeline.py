@@ -24,6 +24,19 @@ Jobs
 3. LPV jobs, per radius: the interpolated schedule (straight-line fit through that
    radius's fixed-length LTI gains) evaluated on the varying-length trajectory, and
    the optimised schedule (LM on six gains, started from the interpolated one).
+4. With a ``design_space`` section, for every radius × trajectory × controller of it
+   the same jobs (ids ``ds/r<r>/<trajectory>/<role>``), and for every variation a
+   ``robust`` job (``ds/r<r>/<trajectory>/<role>/<variation>``): the design's gains
+   evaluated (not re-tuned) on the varied plant, whose model stages run per
+   (radius, variation) with their own cache keys.  A job
+   whose key equals that of a job already planned (e.g. a Table I tuning) is not
+   planned twice.
+
+Shards
+------
+``--shard i/N`` runs the jobs of every N-th radius, starting at the i-th
+(:func:`shard_radii`): all jobs of one radius depend only on that radius, so shards
+never wait for each other and together are exactly the full run.
 
 Each phase fans out over :func:`cddopt.study.runner.run_jobs`; workers read and write
 the cache themselves (atomic per entry), results are collected in the parent.
@@ -43,12 +56,12 @@ import numpy as np
 from cddopt.model import BeamParameters, FrameCarriage
 from cddopt.study.cache import StageCache, stage_key
 from cddopt.study.runner import JobOutcome, run_jobs
-from cddopt.study.schema import Study
+from cddopt.study.schema import Study, varied_study
 
 # The physics stages (scipy, numba, python-control) are imported inside the functions
 # that compute: a rerun served from the cache never loads them (~1 s of start-up).
 
-__all__ = ["STAGE_VERSIONS", "Plan", "TuningJob", "plan_study", "run_study"]
+__all__ = ["STAGE_VERSIONS", "Plan", "TuningJob", "plan_study", "run_study", "shard_radii"]
 
 #: Bump a stage's version when its computation changes; its entries then miss.
 STAGE_VERSIONS: dict[str, int] = {"fe": 1, "cb": 1, "fit": 1, "tuning": 1}
@@ -194,6 +207,10 @@ class TuningJob:
     depends: tuple[str, ...] = ()
     key: str = ""
     inputs: dict = field(default_factory=dict, compare=False, hash=False)
+    #: "paper" (Tables I–IV) or "design" (the design_space sweep).
+    group: str = "paper"
+    #: For ``role == "robust"``: the name of the plant variation.
+    variant: str | None = None
 
 
 @dataclass
@@ -203,9 +220,21 @@ class Plan:
     study: Study
     model_keys: dict[float, dict[str, str]]
     jobs: list[TuningJob]
+    #: Model keys of the varied plants, per (radius, variation name).
+    variant_model_keys: dict[tuple[float, str], dict[str, str]] = field(default_factory=dict)
+    #: The design_space designs: radius, trajectory, controller, job id, robust job ids.
+    designs: list[dict[str, Any]] = field(default_factory=list)
 
     def job(self, job_id: str) -> TuningJob:
         return next(j for j in self.jobs if j.job_id == job_id)
+
+
+def shard_radii(study: Study, index: int, count: int) -> list[float]:
+    """The radii of shard ``index`` of ``count`` (1-based): every count-th one from
+    the index-th, in the order of ``study.radii``."""
+    if not (isinstance(index, int) and isinstance(count, int) and 1 <= index <= count):
+        raise ValueError(f"shard must be i/N with 1 <= i <= N, got {index}/{count}")
+    return [r for k, r in enumerate(study.radii) if k % count == index - 1]
 
 
 def _fmt(x: float) -> str:
@@ -223,14 +252,25 @@ def _tuning_inputs(study: Study, fit_key: str, role: str, controller: str, traj_
     }
 
 
+def _model_keys(study: Study, r: float) -> dict[str, str]:
+    fe_key = stage_key("fe", STAGE_VERSIONS["fe"], _fe_inputs(study, r))
+    cb_key = stage_key("cb", STAGE_VERSIONS["cb"], _cb_inputs(study, fe_key))
+    fit_key = stage_key("fit", STAGE_VERSIONS["fit"], _fit_inputs(study, cb_key))
+    return {"fe": fe_key, "cb": cb_key, "fit": fit_key}
+
+
+def variant_studies(study: Study) -> dict[str, Study]:
+    """The study with each design_space variation applied, by variation name."""
+    ds = study.design_space
+    return {v.name: varied_study(study, v) for v in ds.variations} if ds else {}
+
+
 def plan_study(study: Study) -> Plan:
     """All jobs and keys of a study, in a deterministic order."""
-    model_keys = {}
-    for r in study.radii:
-        fe_key = stage_key("fe", STAGE_VERSIONS["fe"], _fe_inputs(study, r))
-        cb_key = stage_key("cb", STAGE_VERSIONS["cb"], _cb_inputs(study, fe_key))
-        fit_key = stage_key("fit", STAGE_VERSIONS["fit"], _fit_inputs(study, cb_key))
-        model_keys[r] = {"fe": fe_key, "cb": cb_key, "fit": fit_key}
+    model_keys = {r: _model_keys(study, r) for r in study.radii}
+    variants = variant_studies(study)
+    variant_keys = {(r, name): _model_keys(vs, r) for r in study.radii
+                    for name, vs in variants.items()}
     st = study.studies
     nominal = study.nominal_radius
     lpv_radii = sorted({*([nominal] if st.table3.enabled else []),
@@ -240,14 +280,30 @@ def plan_study(study: Study) -> Plan:
                           *([nominal] if st.table3.enabled else [])})
     jobs: list[TuningJob] = []
 
-    def add(role, r, controller, traj, length=None, depends=()):
-        job_id = f"r{_fmt(r)}/{role}" + (f"/l{_fmt(length)}" if length is not None else "")
+    by_key: dict[str, str] = {}
+
+    def add(role, r, controller, traj, length=None, depends=(), group="paper", variant=None):
+        if group == "paper":
+            job_id = f"r{_fmt(r)}/{role}"
+        elif variant:  # ds/r<r>/<trajectory>/<role of the design>/<variation>
+            job_id = f"ds/r{_fmt(r)}/{traj}/{depends[0].split('/')[-1]}"
+        else:
+            job_id = f"ds/r{_fmt(r)}/{traj}/{role}"
+        job_id += (f"/l{_fmt(length)}" if length is not None else "") + \
+            (f"/{variant}" if variant else "")
         dep_keys = tuple(next(j.key for j in jobs if j.job_id == d) for d in depends)
-        inputs = _tuning_inputs(study, model_keys[r]["fit"], role, controller, traj, length,
-                                dep_keys)
+        if variant is None:
+            inputs = _tuning_inputs(study, model_keys[r]["fit"], role, controller, traj,
+                                    length, dep_keys)
+        else:
+            inputs = _tuning_inputs(variants[variant], variant_keys[(r, variant)]["fit"], role,
+                                    controller, traj, length, dep_keys)
         key = stage_key("tuning", STAGE_VERSIONS["tuning"], inputs)
+        if key in by_key:  # the same computation is already planned (e.g. a Table I job)
+            return by_key[key]
+        by_key[key] = job_id
         jobs.append(TuningJob(job_id, role, r, controller, traj, length, tuple(depends), key,
-                              inputs))
+                              inputs, group, variant))
         return job_id
 
     t1 = st.table1
@@ -260,7 +316,33 @@ def plan_study(study: Study) -> Plan:
     for r in lpv_radii:
         interp = add("lpv_interp", r, "lpv", lpv_traj, None, tuple(fixed_ids[r]))
         add("lpv_opt", r, "lpv", lpv_traj, None, (interp,))
-    return Plan(study, model_keys, jobs)
+    designs = _plan_design_space(study, add) if study.design_space else []
+    return Plan(study, model_keys, jobs, variant_keys, designs)
+
+
+def _plan_design_space(study: Study, add: Callable[..., str]) -> list[dict[str, Any]]:
+    ds = study.design_space
+    assert ds is not None
+    t1 = study.studies.table1
+    designs = []
+    for r in study.radii:
+        starts = (tuple(add("lti_fixed", r, "lti", t1.trajectory, float(l), group="design")
+                        for l in t1.lengths) if "lpv" in ds.controllers else ())
+        for traj in ds.trajectories:
+            made = []
+            if "lti" in ds.controllers:
+                made.append(("lti", "lti", add("lti_sweep", r, "lti", traj, group="design")))
+            if "lpv" in ds.controllers:
+                interp = add("lpv_interp", r, "lpv", traj, None, starts, group="design")
+                made.append(("lpv_interp", "lpv", interp))
+                made.append(("lpv_opt", "lpv", add("lpv_opt", r, "lpv", traj, None, (interp,),
+                                                   group="design")))
+            for label, kind, job_id in made:
+                robust = {v.name: add("robust", r, kind, traj, None, (job_id,), group="design",
+                                      variant=v.name) for v in ds.variations}
+                designs.append({"radius": r, "trajectory": traj, "controller": label,
+                                "job_id": job_id, "robust": robust})
+    return designs
 
 
 # --------------------------------------------------------------------------- running
@@ -315,6 +397,15 @@ class StudyRun:
     quarantined: list[dict[str, Any]]
     #: Stage results computed but not stored (read-only or full cache): one message each.
     cache_errors: list[str] = field(default_factory=list)
+    #: ``(i, N)`` when only shard i of N was run.
+    shard: tuple[int, int] | None = None
+
+    def planned_here(self) -> list[TuningJob]:
+        """The jobs this run was asked to do (all, or those of its shard)."""
+        if self.shard is None:
+            return list(self.plan.jobs)
+        radii = set(shard_radii(self.plan.study, *self.shard))
+        return [j for j in self.plan.jobs if j.radius in radii]
 
     def tuning(self, job_id: str):
         """The :class:`~cddopt.tuning.TuningResult` of a job, or None."""
@@ -350,9 +441,15 @@ def _run_cached_first(func, jobs: list, entries: list[tuple[str, str]], cache_ro
 
 def run_study(study: Study, cache_root: Path, n_jobs: int = 1, backend: str = "loky",
               progress: bool | None = None,
-              on_phase: Callable[[str], None] | None = None) -> StudyRun:
-    """Run every job of the study (module notes); failures become rows, not exceptions."""
+              on_phase: Callable[[str], None] | None = None,
+              shard: tuple[int, int] | None = None) -> StudyRun:
+    """Run every job of the study (module notes); failures become rows, not exceptions.
+
+    ``shard=(i, N)`` runs only the jobs of :func:`shard_radii` ``(study, i, N)``; the
+    other jobs are left out of the run (neither results nor failures).
+    """
     plan = plan_study(study)
+    radii = shard_radii(study, *shard) if shard else list(study.radii)
     hits: dict[str, int] = {}
     misses: dict[str, int] = {}
     quarantined: list[dict[str, Any]] = []
@@ -362,18 +459,25 @@ def run_study(study: Study, cache_root: Path, n_jobs: int = 1, backend: str = "l
     def count(stage: str, hit: bool) -> None:
         (hits if hit else misses)[stage] = (hits if hit else misses).get(stage, 0) + 1
 
+    variants = variant_studies(study)
+    model_jobs = [(r, None) for r in radii] + [(r, v) for r in radii for v in variants]
     if on_phase:
-        on_phase("model stages (FE → CB → fit)")
+        on_phase(f"model stages (FE → CB → fit): {len(model_jobs)} plant(s)")
     outs = _run_cached_first(
-        model_job, [ModelJob(study, r, str(cache_root)) for r in study.radii],
-        [("fit", plan.model_keys[r]["fit"]) for r in study.radii], cache_root, n_jobs, backend,
-        progress, "models")
+        model_job, [ModelJob(variants[v] if v else study, r, str(cache_root))
+                    for r, v in model_jobs],
+        [("fit", (plan.variant_model_keys[(r, v)] if v else plan.model_keys[r])["fit"])
+         for r, v in model_jobs], cache_root, n_jobs, backend, progress, "models")
     models: dict[float, dict[str, Any]] = {}
-    for r, o in zip(study.radii, outs, strict=True):
+    variant_models: dict[tuple[float, str], dict[str, Any]] = {}
+    for (r, v), o in zip(model_jobs, outs, strict=True):
         if not o.ok:
-            failures[f"r{_fmt(r)}/model"] = o.error or "failed"
+            failures[f"r{_fmt(r)}/model" + (f"/{v}" if v else "")] = o.error or "failed"
             continue
-        models[r] = o.value
+        if v is None:
+            models[r] = o.value
+        else:
+            variant_models[(r, v)] = o.value
         for stage, h in o.value["hits"].items():
             count(stage, h)
         quarantined += o.value["quarantined"]
@@ -381,14 +485,18 @@ def run_study(study: Study, cache_root: Path, n_jobs: int = 1, backend: str = "l
 
     results: dict[str, dict[str, Any]] = {}
     phases = [("LTI tunings", {"lti_fixed", "lti_sweep"}), ("LPV schedules", {"lpv_interp"}),
-              ("LPV tunings", {"lpv_opt"})]
+              ("LPV tunings", {"lpv_opt"}), ("robustness evaluations", {"robust"})]
+    selected = set(radii)
     for label, roles in phases:
         tasks = []
         for job in plan.jobs:
-            if job.role not in roles:
+            if job.role not in roles or job.radius not in selected:
                 continue
-            if job.radius not in models:
-                failures[job.job_id] = "model stages failed for this radius"
+            model = variant_models.get((job.radius, job.variant)) if job.variant else \
+                models.get(job.radius)
+            if model is None:
+                failures[job.job_id] = "model stages failed for this radius" + (
+                    f" (variation {job.variant})" if job.variant else "")
                 continue
             missing = [d for d in job.depends if d not in results]
             if missing:
@@ -396,8 +504,8 @@ def run_study(study: Study, cache_root: Path, n_jobs: int = 1, backend: str = "l
                 continue
             starts = tuple(np.asarray(results[d]["result"]["gains"]) for d in job.depends)
             lengths = tuple(float(plan.job(d).fixed_length or 0.0) for d in job.depends)
-            tasks.append(TuningTask(job, study, models[job.radius]["fit"]["lpv"], starts,
-                                    lengths, str(cache_root)))
+            tasks.append(TuningTask(job, variants[job.variant] if job.variant else study,
+                                    model["fit"]["lpv"], starts, lengths, str(cache_root)))
         if not tasks:
             continue
         if on_phase:
@@ -413,9 +521,12 @@ def run_study(study: Study, cache_root: Path, n_jobs: int = 1, backend: str = "l
             cache_errors += o.value.get("store_errors", [])
             results[task.job.job_id] = o.value["payload"]
             res = o.value["payload"]["result"]
-            if not res["success"]:
+            # a design unstable on a varied plant is a finding of the robustness view,
+            # not a failed job
+            if not res["success"] and task.job.role != "robust":
                 failures[task.job.job_id] = res["message"]
-    return StudyRun(plan, models, results, failures, hits, misses, quarantined, cache_errors)
+    return StudyRun(plan, models, results, failures, hits, misses, quarantined, cache_errors,
+                    shard=shard)
 
 
 __all__ += ["StudyRun", "model_job", "tuning_task"]

@@ -50,7 +50,7 @@ def build_tables(results: dict[str, Any]) -> dict[str, list[dict[str, Any]]]:
 
     study = json.loads(results["meta"]["study_json"])
     nominal = float(study["nominal_radius"])
-    jobs = list(results["jobs"].values())
+    jobs = [j for j in results["jobs"].values() if j.get("group", "paper") == "paper"]
 
     def find(role, radius=None):
         return sorted((j for j in jobs if j["role"] == role
@@ -116,6 +116,10 @@ def build_tables(results: dict[str, Any]) -> dict[str, list[dict[str, Any]]]:
                             "TV2<=2": False, "status": "missing"})
             trade.append(row)
     tables["tradeoff"] = sorted(trade, key=lambda r: (r["radius [m]"], r["controller"]))
+    if study.get("design_space"):
+        from cddopt.study.design_space import design_space_tables
+
+        tables.update(design_space_tables(results, study))
     tables["failures"] = [{"job": k.replace("__", "/"), "reason": v}
                           for k, v in sorted(results["failures"].items())]
     return tables
@@ -127,6 +131,11 @@ _TITLES = {
     "table3": "Table III — nominal radius: LTI vs interpolated vs optimised LPV PID",
     "table4": "Table IV — optimised LPV PID per radius",
     "tradeoff": "Trade-off — radius × controller on the varying-length trajectory",
+    "design_space": "Design space — every radius × controller × trajectory (worst case over "
+                    "the plant variations)",
+    "pareto": "Design space — Pareto fronts (non-dominated designs) per trajectory",
+    "robustness": "Design space — each design on each plant variation (evaluated, not "
+                  "re-tuned)",
     "failures": "Jobs that did not succeed",
 }
 

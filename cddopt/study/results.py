@@ -12,6 +12,11 @@
                  and the time response of the final design (t, r, l, x_m, x_c, x_g,
                  encoder, F_m; SI units)
     /failures    job id → reason, for every job that did not succeed
+
+A run of one shard (``cddopt run --shard i/N``) writes the same tree to
+``<run>/shards/shard-<i>-of-<N>.h5`` (``meta/shard`` = ``"i/N"``; ``in_run`` marks
+the jobs of that shard); :func:`merge_results` joins the shard files (and a full
+``results.h5`` of the same study) into one tree, listing the jobs no file has done.
 """
 
 from __future__ import annotations
@@ -30,9 +35,11 @@ from cddopt import __version__
 from cddopt.study.cache import h5_file_image, read_payload, write_new_file, write_payload
 from cddopt.study.errors import CacheError
 
-__all__ = ["RESULTS_FILE", "package_versions", "read_results", "write_results"]
+__all__ = ["RESULTS_FILE", "SHARDS_DIR", "merge_results", "package_versions", "read_results",
+           "shard_file_name", "write_results"]
 
 RESULTS_FILE = "results.h5"
+SHARDS_DIR = "shards"
 _PACKAGES = ("numpy", "scipy", "control", "numba", "h5py", "joblib", "pydantic", "ruamel.yaml",
              "typer", "rich")
 
@@ -69,6 +76,8 @@ def build_results_payload(run, study_text: str) -> dict[str, Any]:
                                  sort_keys=True),
         "cache_hits": json.dumps(run.hits, sort_keys=True),
         "cache_misses": json.dumps(run.misses, sort_keys=True),
+        "shard": "" if run.shard is None else f"{run.shard[0]}/{run.shard[1]}",
+        "designs": json.dumps(plan.designs, sort_keys=True),
     }
     models = {}
     for r, m in run.models.items():
@@ -82,12 +91,14 @@ def build_results_payload(run, study_text: str) -> dict[str, Any]:
             "lpv": m["fit"]["lpv"],  # the fitted LPV pair, for the figures of `report`
         }
     jobs = {}
+    here = {j.job_id for j in run.planned_here()}
     for job in plan.jobs:
         entry: dict[str, Any] = {
             "job_id": job.job_id, "role": job.role, "radius": job.radius,
             "controller": job.controller, "trajectory": job.trajectory_name,
             "fixed_length": -1.0 if job.fixed_length is None else job.fixed_length,
-            "key": job.key, "done": job.job_id in run.results,
+            "key": job.key, "done": job.job_id in run.results, "group": job.group,
+            "variant": job.variant or "", "in_run": job.job_id in here,
         }
         if job.job_id in run.results:
             entry.update(run.results[job.job_id])
@@ -96,32 +107,36 @@ def build_results_payload(run, study_text: str) -> dict[str, Any]:
             "failures": {_job_group_name(k): v for k, v in run.failures.items()}}
 
 
-def write_results(directory: Path, payload: dict[str, Any]) -> Path:
-    """Write ``results.h5`` atomically into ``directory`` (created if needed)."""
+def shard_file_name(index: int, count: int) -> str:
+    return f"shard-{index}-of-{count}.h5"
+
+
+def write_results(directory: Path, payload: dict[str, Any], name: str = RESULTS_FILE) -> Path:
+    """Write ``results.h5`` (or ``name``) atomically into ``directory`` (created if needed)."""
     directory = Path(directory)
     try:
         directory.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise CacheError(f"cannot create output folder {directory}: {exc.strerror or exc}") \
             from None
-    path = directory / RESULTS_FILE
-    tmp = directory / f".{RESULTS_FILE}.{os.getpid()}.{secrets.token_hex(4)}.tmp"
+    path = directory / name
+    tmp = directory / f".{name}.{os.getpid()}.{secrets.token_hex(4)}.tmp"
     try:
         write_new_file(tmp, h5_file_image(lambda f: write_payload(f, payload)))
         os.replace(tmp, path)
     except (OSError, RuntimeError) as exc:  # h5py reports some write errors as RuntimeError
         tmp.unlink(missing_ok=True)
         raise CacheError(f"cannot write {path}: {getattr(exc, 'strerror', None) or exc}") from None
-    _remove_dead_temps(directory)
+    _remove_dead_temps(directory, name)
     return path
 
 
-def _remove_dead_temps(directory: Path) -> None:
-    """Remove ``.results.h5.<pid>.*.tmp`` files of writers that are no longer running."""
-    for tmp in directory.glob(f".{RESULTS_FILE}.*.tmp"):
-        parts = tmp.name.split(".")
+def _remove_dead_temps(directory: Path, name: str) -> None:
+    """Remove ``.<name>.<pid>.*.tmp`` files of writers that are no longer running."""
+    for tmp in directory.glob(f".{name}.*.tmp"):
+        parts = tmp.name[len(name) + 2:].split(".")
         try:
-            pid = int(parts[3])
+            pid = int(parts[0])
         except (IndexError, ValueError):
             continue
         if pid == os.getpid():
@@ -136,11 +151,86 @@ def _remove_dead_temps(directory: Path) -> None:
         tmp.unlink(missing_ok=True)
 
 
-def read_results(directory: Path) -> dict[str, Any]:
-    """Read ``results.h5`` of a run folder."""
-    path = Path(directory) / RESULTS_FILE
-    if not path.is_file():
-        raise FileNotFoundError(2, "no results.h5 in the run folder (run `cddopt run` first)",
-                                str(path))
+def _read_file(path: Path) -> dict[str, Any]:
     with h5py.File(path, "r") as f:
         return read_payload(f)
+
+
+def result_files(directory: Path) -> list[Path]:
+    """``results.h5`` and the shard files of a run folder, in a fixed order."""
+    directory = Path(directory)
+    full = [directory / RESULTS_FILE] if (directory / RESULTS_FILE).is_file() else []
+    return full + sorted((directory / SHARDS_DIR).glob("shard-*-of-*.h5"))
+
+
+def read_results(directory: Path) -> dict[str, Any]:
+    """Read a run folder: ``results.h5``, or the merge of its shard files."""
+    files = result_files(directory)
+    if not files:
+        raise FileNotFoundError(2, "no results.h5 and no shard results in the run folder "
+                                "(run `cddopt run` first)", str(Path(directory) / RESULTS_FILE))
+    if len(files) == 1 and files[0].name == RESULTS_FILE:
+        return _read_file(files[0])
+    return merge_results([_read_file(p) for p in files], [p.name for p in files])
+
+
+def merge_results(trees: list[dict[str, Any]], names: list[str]) -> dict[str, Any]:
+    """Join result trees of one study (shards, or a full run): a job is done if any
+    tree has done it.  ``meta/missing`` (JSON) lists the jobs no tree has done, each
+    with the shard ``"i/N"`` it belongs to (for the N of the shard files), and
+    ``meta/merged_from`` the file names.
+
+    Raises
+    ------
+    ValueError
+        The trees come from different studies (or settings).
+    """
+    from cddopt.study.pipeline import shard_radii
+    from cddopt.study.schema import Study
+
+    base = trees[0]
+    for t, n in zip(trees[1:], names[1:], strict=True):
+        if t["meta"]["study_json"] != base["meta"]["study_json"]:
+            raise ValueError(f"{n} and {names[0]} hold results of different studies or "
+                             "settings; remove the stale one (or rerun its shard)")
+    jobs = {k: dict(v) for k, v in base["jobs"].items()}
+    models = dict(base["models"])
+    for t in trees[1:]:
+        models.update({k: v for k, v in t["models"].items() if k not in models})
+        for k, v in t["jobs"].items():
+            if v.get("done") and not jobs[k].get("done"):
+                jobs[k] = dict(v)
+    covered: set[str] = set()
+    failures: dict[str, str] = {}
+    for t in trees:
+        covered.update(k for k, v in t["jobs"].items() if v.get("in_run", True))
+        for k, reason in t["failures"].items():
+            failures.setdefault(k, reason)
+
+    def settled(k: str) -> bool:  # done by some file, and not a failure there
+        j = jobs.get(k)
+        return bool(j and j.get("done") and (j["result"]["success"] or j["role"] == "robust"))
+
+    failures = {k: v for k, v in failures.items() if not settled(k)}
+    counts = sorted({int(t["meta"]["shard"].split("/")[1]) for t in trees
+                     if t["meta"].get("shard")})
+    study = Study.model_validate_json(base["meta"]["study_json"])
+    owner: dict[float, str] = {}
+    if counts:
+        n = counts[-1]
+        for i in range(1, n + 1):
+            for r in shard_radii(study, i, n):
+                owner[r] = f"{i}/{n}"
+    missing = []
+    for k, v in jobs.items():
+        if v.get("done") or k in failures:
+            continue
+        shard = owner.get(float(v["radius"]), "")
+        missing.append({"job": v["job_id"], "shard": shard,
+                        "reason": "not run" if k not in covered else "not finished"})
+        failures[k] = f"missing: shard {shard} not run" if shard and k not in covered \
+            else "missing: not run"
+    meta = dict(base["meta"])
+    meta["merged_from"] = json.dumps(names)
+    meta["missing"] = json.dumps(missing)
+    return {"meta": meta, "models": models, "jobs": jobs, "failures": failures}

@@ -33,16 +33,17 @@ Examples
 
 from __future__ import annotations
 
+import contextlib
 import os
 import sys
 import threading
 import time
 import traceback
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from typing import Any, Generic, TypeVar
 
-__all__ = ["WATCHDOG_PERIOD", "JobOutcome", "run_jobs"]
+__all__ = ["WATCHDOG_PERIOD", "BackendError", "JobOutcome", "dask_cluster", "run_jobs"]
 
 J = TypeVar("J")
 R = TypeVar("R")
@@ -77,6 +78,51 @@ class JobOutcome(Generic[R]):
     error: str | None = None
     traceback: str | None = None
     duration: float = 0.0
+
+
+class BackendError(RuntimeError):
+    """The parallel backend cannot be set up (not installed, scheduler unreachable)."""
+
+
+@contextlib.contextmanager
+def dask_cluster(scheduler: str | None, n_workers: int,
+                 connect_timeout: float = 20.0) -> Iterator[Any]:
+    """A dask.distributed client for ``run_jobs(..., backend="dask")``.
+
+    ``scheduler`` is the address of a running scheduler (``tcp://host:8786``, e.g.
+    one started by dask-jobqueue or ``dask scheduler``); without it a LocalCluster of
+    ``n_workers`` processes × 1 thread is started on this machine (localhost only, no
+    dashboard) and stopped at the end.  Workers get BLAS/OpenMP/numba pools capped at
+    one thread (dask sets ``OMP_NUM_THREADS=1``, ``MKL_NUM_THREADS=1`` and
+    ``OPENBLAS_NUM_THREADS=1`` for its workers; :func:`run_jobs` also caps them at run
+    time, ``threadpoolctl``).  Yields the ``Client``.
+
+    Raises
+    ------
+    BackendError
+        dask.distributed is not installed, or the scheduler cannot be reached.
+    """
+    try:
+        import logging
+
+        from dask.distributed import Client, LocalCluster
+    except ImportError as exc:
+        raise BackendError(f"--backend dask needs dask.distributed ({exc}); install it with "
+                           "pip install 'cddopt[cluster]'") from None
+    if scheduler:
+        try:
+            client = Client(scheduler, timeout=connect_timeout)
+        except (OSError, TimeoutError, ValueError) as exc:
+            raise BackendError(f"cannot connect to the dask scheduler {scheduler!r}: "
+                               f"{' '.join(str(exc).split()) or type(exc).__name__}") from None
+        with client:
+            yield client
+        return
+    cluster = LocalCluster(n_workers=n_workers, threads_per_worker=1, processes=True,
+                           host="127.0.0.1", dashboard_address=None,
+                           silence_logs=logging.ERROR)
+    with cluster, Client(cluster) as client:
+        yield client
 
 
 # --------------------------------------------------------------------------- worker side

@@ -24,7 +24,8 @@ from pydantic import (
 
 from cddopt.model import CATALOGUE_RADII_M, NOMINAL_RADIUS_M
 
-__all__ = ["Study", "load_study", "study_problems", "SAFE_NAME", "SAFE_PATH_PART"]
+__all__ = ["Study", "Variation", "load_study", "study_problems", "varied_study", "SAFE_NAME",
+           "SAFE_PATH_PART"]
 
 #: Names that end up in file paths: letters, digits, ``-``, ``_``, ``.`` (not leading).
 SAFE_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")
@@ -231,6 +232,56 @@ class StudiesSection(_Model):
                                description="optimised LPV PID per radius")
 
 
+#: Plant parameters a variation may scale (the numeric fields of plant.beam / plant.frame).
+VARIABLE_PARAMETERS: tuple[str, ...] = (
+    *(k for k in BeamSection.model_fields if k != "poisson_ratio"),
+    *FrameSection.model_fields,
+)
+
+
+class Variation(_Model):
+    """A plant variation of the robustness view: each design is re-evaluated (not
+    re-tuned) on the nominal plant with these parameters scaled."""
+
+    name: str = Field(description="variation name: letters, digits, '-', '_', '.', '+'; "
+                      "1–32 chars")
+    scale: dict[str, PosFloat] = Field(min_length=1, description="parameter → factor (> 0), "
+                                       "e.g. {youngs_modulus: 1.1}; parameters of plant.beam "
+                                       "and plant.frame")
+
+    @field_validator("name")
+    @classmethod
+    def _name(cls, v: str) -> str:
+        if not re.fullmatch(r"[A-Za-z0-9][A-Za-z0-9_.+-]{0,31}", v):
+            raise ValueError("must be 1–32 letters, digits, '-', '_', '.', '+', starting with a "
+                             "letter or digit")
+        return v
+
+    @field_validator("scale")
+    @classmethod
+    def _known(cls, v: dict[str, float]) -> dict[str, float]:
+        for k in v:
+            if k not in VARIABLE_PARAMETERS:
+                raise ValueError(f"{k!r} is not a plant parameter that can vary"
+                                 f"{_suggest(k, list(VARIABLE_PARAMETERS))}; allowed: "
+                                 f"{', '.join(VARIABLE_PARAMETERS)}")
+        return v
+
+
+class DesignSpaceSection(_Model):
+    """Every radius × controller × trajectory, each design also evaluated on the plant
+    variations (robustness view).  LPV schedules start, as in Table III, from LTI PIDs
+    tuned on ``studies.table1`` (its lengths and trajectory) for each radius."""
+
+    trajectories: list[str] = Field(min_length=1, max_length=20, description="names of "
+                                    "trajectories in `trajectories`, distinct")
+    controllers: list[Literal["lti", "lpv"]] = Field(
+        ["lti", "lpv"], min_length=1, description="lti: LTI PID tuned per trajectory; lpv: "
+        "interpolated and optimised LPV PID per trajectory")
+    variations: list[Variation] = Field([], max_length=50, description="plant variations; "
+                                        "names distinct")
+
+
 class SolverSection(_Model):
     method: Literal["fast", "reference", "cosim"] = Field(
         "fast", description="closed-loop solver used inside the optimisation")
@@ -284,6 +335,9 @@ class Study(_Model):
     trajectories: dict[str, Trajectory] = Field(default_factory=_default_trajectories)
     controller: ControllerSection = Field(default_factory=ControllerSection)
     studies: StudiesSection = Field(default_factory=StudiesSection)
+    design_space: DesignSpaceSection | None = Field(
+        None, description="radius × controller × trajectory sweep with plant variations; "
+        "null = the paper's tables only")
     solver: SolverSection = Field(default_factory=SolverSection)
     optimiser: OptimiserSection = Field(default_factory=OptimiserSection)
     output: OutputSection = Field(default_factory=OutputSection)
@@ -403,6 +457,25 @@ def study_problems(study: Study) -> list[tuple[StudyPath, str]]:
         if st.enabled and st.trajectory not in study.trajectories:
             out.append((("studies", key, "trajectory"), f"{st.trajectory!r} is not a trajectory "
                         f"(have {names}){_suggest(st.trajectory, names)}"))
+    ds = study.design_space
+    if ds is not None:
+        for i, name in enumerate(ds.trajectories):
+            if name not in study.trajectories:
+                out.append((("design_space", "trajectories", i), f"{name!r} is not a trajectory "
+                            f"(have {names}){_suggest(name, names)}"))
+            elif name in ds.trajectories[:i]:
+                out.append((("design_space", "trajectories", i), f"{name!r} appears twice"))
+        if "lpv" in ds.controllers and studies.table1.trajectory not in study.trajectories:
+            out.append((("studies", "table1", "trajectory"), "the LPV designs of design_space "
+                        f"start from LTI tunings on this trajectory; {studies.table1.trajectory!r}"
+                        f" is not one (have {names})"))
+        seen_names: set[str] = set()
+        for i, v in enumerate(ds.variations):
+            if v.name in seen_names:
+                out.append((("design_space", "variations", i, "name"), f"{v.name!r} appears "
+                            "twice; variation names must be distinct"))
+            seen_names.add(v.name)
+            out += _variation_problems(study, v, ("design_space", "variations", i, "scale"))
     t1 = studies.table1
     if len(set(t1.lengths)) < 2:
         out.append((("studies", "table1", "lengths"), "need at least 2 distinct lengths"))
@@ -411,6 +484,36 @@ def study_problems(study: Study) -> list[tuple[StudyPath, str]]:
             out.append((("studies", "table1", "lengths", i), f"{v} m is outside the fitted "
                         f"length range [{lo}, {hi}] m"))
     return out
+
+
+def varied_plant(study: Study, variation: Variation) -> PlantSection:
+    """The plant section with the variation's factors applied (validated)."""
+    beam = study.plant.beam.model_dump()
+    frame = study.plant.frame.model_dump()
+    for k, f in variation.scale.items():
+        (beam if k in beam else frame)[k] *= f
+    return PlantSection(beam=BeamSection(**beam), frame=FrameSection(**frame))
+
+
+def varied_study(study: Study, variation: Variation) -> Study:
+    """The study with the varied plant (the model stages then get their own cache keys)."""
+    return study.model_copy(update={"plant": varied_plant(study, variation)})
+
+
+def _variation_problems(study: Study, variation: Variation, path: StudyPath
+                        ) -> list[tuple[StudyPath, str]]:
+    try:
+        plant = varied_plant(study, variation)
+    except ValidationError as exc:
+        err = exc.errors()[0]
+        field_name = str(err["loc"][-1]) if err["loc"] else "?"
+        return [((*path, field_name), f"the varied value leaves the allowed range: "
+                 f"{err['msg']}")]
+    g = study.model.grid
+    if g.max_length > plant.beam.total_length * (1 + 1e-12):
+        return [((*path, "total_length"), f"the varied beam ({plant.beam.total_length} m) is "
+                 f"shorter than model.grid.max_length ({g.max_length} m)")]
+    return []
 
 
 def load_study(path: str | Path) -> Study:

@@ -1,0 +1,80 @@
+# A design-space exploration of the X axis (README "Design space and clusters"):
+# 9 beam radii × {LTI PID, interpolated LPV PID, optimised LPV PID} × 3 trajectories,
+# each design re-evaluated on 4 plant variations (±10 % bending stiffness E, ±10 %
+# beam mass density ρ) for a robustness view.  108 tuning jobs + 324 evaluations on
+# 45 plant models.  Run:  cddopt run configs/design-space.yaml [--backend dask]
+#                         [--shard i/N]   then   cddopt report results/design-space
+name: design-space
+description: >-
+  Radius 8-24 mm in 2 mm steps, LTI and LPV PID, three pick-and-place trajectories,
+  robustness to ±10 % stiffness and mass; Pareto fronts of TV1 vs TV2 and of beam
+  mass vs TV2.
+
+radii: [0.008, 0.010, 0.012, 0.014, 0.016, 0.018, 0.020, 0.022, 0.024]   # m
+nominal_radius: 0.012                                                     # m
+
+model:
+  # 40 elements: the first flexible mode equals the 100-element value to 0.01 %
+  # (cddopt modes --n-elements 40 vs 100, r = 8 mm, l = 0.33 and 0.53 m).
+  fem: {n_elements: 40, theory: euler-bernoulli}
+  reduction: {n_modes: 2}
+  grid: {n_lengths: 12, min_length: 0.33, max_length: 0.53}
+  # Not the paper's affine law in l (up to 15 % frequency error over this range):
+  # a cubic in l^-1.5 (< 0.01 %, README "Modelling choices"), so that the ranking of
+  # designs is not an artefact of the plant fit.
+  fit: {basis: "power:-1.5", degree: 3}
+
+trajectories:
+  step:                          # the fixed-length LTI tunings the LPV schedules start from
+    reference: {kind: step, amplitude: 1.0, delay: 0.0}
+    duration: 0.5
+  pulses:                        # the paper's Fig. 11: 5 moves while l sweeps 0.53 -> 0.33 -> 0.53 m
+    reference: {kind: pulses, amplitude: 1.0, period: 0.4, duty: 0.5, count: 5, delay: 0.0}
+    length: {kind: sweep}
+    duration: 2.0
+  fast_pulses:                   # twice the move rate
+    reference: {kind: pulses, amplitude: 1.0, period: 0.2, duty: 0.5, count: 10, delay: 0.0}
+    length: {kind: sweep}
+    duration: 2.0
+  pick_cycle:                    # Z goes down (l 0.53 -> 0.33 m in 0.1 s) after each X move, up before the next
+    reference: {kind: pulses, amplitude: 1.0, period: 0.4, duty: 0.5, count: 5, delay: 0.0}
+    length:
+      kind: table
+      times: [0.0, 0.05, 0.15, 0.25, 0.35, 0.45, 0.55, 0.65, 0.75, 0.85, 0.95, 1.05, 1.15,
+              1.25, 1.35, 1.45, 1.55, 1.65, 1.75, 1.85, 1.95, 2.0]
+      values: [0.53, 0.53, 0.33, 0.33, 0.53, 0.53, 0.33, 0.33, 0.53, 0.53, 0.33, 0.33, 0.53,
+               0.53, 0.33, 0.33, 0.53, 0.53, 0.33, 0.33, 0.53, 0.53]
+    duration: 2.0
+
+studies:                         # the paper's tables are not part of this study ...
+  table1: {enabled: false, lengths: [0.33, 0.43, 0.53], trajectory: step}   # ... but its lengths start the LPV designs
+  table2: {enabled: false}
+  table3: {enabled: false}
+  table4: {enabled: false}
+
+design_space:
+  trajectories: [pulses, fast_pulses, pick_cycle]
+  controllers: [lti, lpv]
+  variations:
+    - {name: E-10, scale: {youngs_modulus: 0.9}}
+    - {name: E+10, scale: {youngs_modulus: 1.1}}
+    - {name: rho-10, scale: {density: 0.9}}
+    - {name: rho+10, scale: {density: 1.1}}
+
+controller:
+  derivative_freq_hz: 1000.0
+  sample_period: null
+  force_limit: null
+
+solver: {method: fast, step: null}
+optimiser:
+  max_evaluations: 300
+  ftol: 1.0e-8
+  xtol: 1.0e-8
+  fd_step: 1.0e-6
+  start_bandwidth_hz: 15.0
+
+output:
+  directory: results/{name}
+  cache: .cddopt-cache
+jobs: 2

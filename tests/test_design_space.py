@@ -1,0 +1,270 @@
+"""Design-space studies: schema, plan, Pareto fronts, shards (union == full run, a
+missing shard reported) and the dask backend (== serial)."""
+
+from __future__ import annotations
+
+import json
+import math
+import pathlib
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from cddopt.cli import app
+from cddopt.study.design_space import pareto_front
+from cddopt.study.errors import StudyFileError
+from cddopt.study.pipeline import plan_study, run_study, shard_radii
+from cddopt.study.results import build_results_payload, merge_results, read_results
+from cddopt.study.schema import Study, load_study
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+
+TINY = """\
+name: tiny-ds
+radii: [0.010, 0.012, 0.016]
+nominal_radius: 0.012
+model:
+  fem: {n_elements: 12}
+  grid: {n_lengths: 4, min_length: 0.33, max_length: 0.53}
+trajectories:
+  step:
+    reference: {kind: step}
+    duration: 0.2
+  pulses:
+    reference: {kind: pulses, amplitude: 1.0, period: 0.4, duty: 0.5, count: 1}
+    length: {kind: sweep}
+    duration: 0.4
+  fast:
+    reference: {kind: pulses, amplitude: 1.0, period: 0.2, duty: 0.5, count: 2}
+    length: {kind: sweep}
+    duration: 0.4
+studies:
+  table1: {enabled: false, lengths: [0.33, 0.53]}
+  table2: {enabled: false}
+  table3: {enabled: false}
+  table4: {enabled: false}
+design_space:
+  trajectories: [pulses, fast]
+  controllers: [lti, lpv]
+  variations:
+    - {name: E+10, scale: {youngs_modulus: 1.1}}
+    - {name: frame-soft, scale: {frame_stiffness: 0.5}}
+optimiser: {max_evaluations: 20}
+jobs: 1
+"""
+
+
+@pytest.fixture(scope="module")
+def tiny_file(tmp_path_factory) -> pathlib.Path:
+    p = tmp_path_factory.mktemp("ds") / "tiny.yaml"
+    p.write_text(TINY)
+    return p
+
+
+@pytest.fixture(scope="module")
+def tiny(tiny_file) -> Study:
+    return load_study(tiny_file)
+
+
+# --------------------------------------------------------------------------- schema
+def _load_text(tmp_path, text: str) -> Study:
+    p = tmp_path / "s.yaml"
+    p.write_text(text)
+    return load_study(p)
+
+
+@pytest.mark.parametrize("old, new, where, needle", [
+    ("youngs_modulus: 1.1}", "young_modulus: 1.1}", "s.yaml:28:", "did you mean 'youngs_modulus'"),
+    ("frame_stiffness: 0.5}", "damping_ratio: 200.0}", "s.yaml:29:", "allowed range"),
+    ("[pulses, fast]", "[pulses, fats]", "s.yaml:25:", "did you mean 'fast'"),
+    ("name: frame-soft", "name: E+10", "s.yaml:29:", "appears twice"),
+    ("[lti, lpv]", "[lti, pid]", "s.yaml:26:", "design_space.controllers"),
+])
+def test_bad_design_space_is_located(tmp_path, old, new, where, needle):
+    assert old in TINY
+    with pytest.raises(StudyFileError) as e:
+        _load_text(tmp_path, TINY.replace(old, new))
+    assert where in str(e.value) and needle in str(e.value), str(e.value)
+
+
+# --------------------------------------------------------------------------- plan
+def test_plan_counts_ids_and_variant_keys(tiny):
+    plan = plan_study(tiny)
+    n_r, n_t, n_v = 3, 2, 2
+    # per radius: 2 fixed-length LTI starts, per trajectory LTI + interp + opt;
+    # per design and variation one evaluation
+    assert len(plan.designs) == n_r * n_t * 3
+    assert len(plan.jobs) == n_r * (2 + n_t * 3) + len(plan.designs) * n_v
+    assert len({j.job_id for j in plan.jobs}) == len(plan.jobs)
+    assert len({j.key for j in plan.jobs}) == len(plan.jobs)
+    for r in tiny.radii:
+        nominal = plan.model_keys[r]
+        # a stiffness variation is a new FE model; a frame variation keeps the beam model
+        assert plan.variant_model_keys[(r, "E+10")]["fe"] != nominal["fe"]
+        assert plan.variant_model_keys[(r, "frame-soft")] == nominal
+    robust = [j for j in plan.jobs if j.role == "robust"]
+    assert {j.variant for j in robust} == {"E+10", "frame-soft"}
+    assert all(j.depends[0] in {d["job_id"] for d in plan.designs} for j in robust)
+
+
+def test_design_space_reuses_paper_jobs(tiny):
+    data = tiny.model_dump()
+    for t in ("table1", "table2", "table3", "table4"):
+        data["studies"][t]["enabled"] = True
+    both = Study.model_validate(data)
+    plan = plan_study(both)
+    assert len({j.key for j in plan.jobs}) == len(plan.jobs)  # nothing planned twice
+    ids = {d["job_id"] for d in plan.designs if d["trajectory"] == "pulses"}
+    assert "r0.012/lti_sweep" in ids and "r0.012/lpv_opt" in ids  # the Table II/III jobs
+
+
+def test_shards_partition_the_radii(tiny):
+    for n in (1, 2, 3, 5):
+        parts = [shard_radii(tiny, i, n) for i in range(1, n + 1)]
+        flat = [r for p in parts for r in p]
+        assert sorted(flat) == sorted(tiny.radii) and len(flat) == len(set(flat))
+    assert shard_radii(tiny, 2, 3) == [0.012]
+    with pytest.raises(ValueError, match="1 <= i <= N"):
+        shard_radii(tiny, 4, 3)
+
+
+# --------------------------------------------------------------------------- Pareto
+def test_pareto_front_textbook_example():
+    pts = [(1, 5), (2, 3), (3, 4), (4, 1), (2, 3), (5, 5), (math.inf, 0.0)]
+    assert pareto_front(pts) == [True, True, False, True, True, False, False]
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_pareto_front_is_the_non_dominated_set(seed):
+    rng = np.random.default_rng(seed)
+    pts = [tuple(p) for p in rng.integers(0, 8, size=(40, rng.integers(2, 4)))]
+    front = pareto_front(pts)
+
+    def dominates(q, p):
+        return all(a <= b for a, b in zip(q, p, strict=False)) and q != p
+
+    on = [p for p, f in zip(pts, front, strict=False) if f]
+    off = [p for p, f in zip(pts, front, strict=False) if not f]
+    assert on and not any(dominates(q, p) for q in on for p in on)
+    assert all(any(dominates(q, p) for q in on) for p in off)
+
+
+# --------------------------------------------------------------------------- runs
+def _gains(results) -> dict[str, list[float]]:
+    return {k: list(map(float, j["result"]["gains"])) for k, j in results["jobs"].items()
+            if j.get("done")}
+
+
+@pytest.fixture(scope="module")
+def full_run(tiny, tiny_file, tmp_path_factory):
+    """The tiny study through the CLI, serial: the run folder and its JSON tables."""
+    base = tmp_path_factory.mktemp("full")
+    res = CliRunner().invoke(app, ["run", str(tiny_file), "-q", "--out", str(base / "run"),
+                                   "--cache", str(base / "cache")])
+    assert res.exit_code in (0, 1), res.output
+    rep = CliRunner().invoke(app, ["report", str(base / "run"), "--format", "json"])
+    return base, json.loads(rep.stdout)
+
+
+def test_full_run_has_design_space_tables(tiny, full_run):
+    _, tables = full_run
+    plan = plan_study(tiny)
+    assert len(tables["design_space"]) == len(plan.designs)
+    assert len(tables["robustness"]) == len(plan.designs) * 2
+    assert not tables["table1"] and not tables["tradeoff"]  # the paper's tables are off
+    done = [r for r in tables["design_space"] if r["status"] != "missing"]
+    assert done, tables["failures"]
+    for r in done:
+        assert r["worst TV2"] >= r["TV2"] - 1e-12  # the nominal plant is one of the cases
+        assert r["beam mass [kg]"] == pytest.approx(7800 * math.pi * r["radius [m]"] ** 2 * 0.53)
+    for traj in ("pulses", "fast"):
+        rows = [r for r in done if r["trajectory"] == traj]
+        flags = pareto_front([(r["TV1"], r["TV2"]) for r in rows])
+        assert flags == [r["front TV1-TV2"] for r in rows]
+    assert tables["pareto"]
+
+
+def test_union_of_shards_equals_full_run(tiny_file, full_run, tmp_path):
+    base, full_tables = full_run
+    runner = CliRunner()
+    for i in (1, 2, 3):
+        res = runner.invoke(app, ["run", str(tiny_file), "-q", "--shard", f"{i}/3", "--out",
+                                  str(tmp_path / "run"), "--cache", str(tmp_path / "cache")])
+        assert res.exit_code in (0, 1), res.output
+        assert f"shard {i}/3" in res.output
+    assert sorted(p.name for p in (tmp_path / "run" / "shards").iterdir()) == [
+        "shard-1-of-3.h5", "shard-2-of-3.h5", "shard-3-of-3.h5"]
+    rep = runner.invoke(app, ["report", str(tmp_path / "run"), "--format", "json"])
+    assert rep.exit_code == 0, rep.output  # nothing missing (failed designs are rows)
+    assert json.loads(rep.stdout) == full_tables
+    assert _gains(read_results(tmp_path / "run")) == _gains(read_results(base / "run"))
+
+
+def test_missing_shard_is_reported(tiny, tiny_file, tmp_path):
+    runner = CliRunner()
+    for i in (1, 3):
+        res = runner.invoke(app, ["run", str(tiny_file), "-q", "--shard", f"{i}/3", "--out",
+                                  str(tmp_path / "run"), "--cache", str(tmp_path / "cache")])
+        assert res.exit_code in (0, 1), res.output
+    rep = runner.invoke(app, ["report", str(tmp_path / "run"), "--format", "json"])
+    assert rep.exit_code == 1
+    n_missing = sum(j.radius == 0.012 for j in plan_study(tiny).jobs)
+    assert f"missing: {n_missing} job(s) of shard 2/3" in rep.stderr
+    tables = json.loads(rep.stdout)
+    missing = [f for f in tables["failures"] if f["reason"].startswith("missing")]
+    assert len(missing) == n_missing and all("/r0.012/" in f["job"] for f in missing)
+    assert all(r["status"] == "missing" for r in tables["design_space"]
+               if r["radius [m]"] == 0.012)
+
+
+def test_shards_of_other_studies_do_not_merge(tiny, tiny_file, tmp_path):
+    res = CliRunner().invoke(app, ["run", str(tiny_file), "-q", "--shard", "2/3", "--out",
+                                   str(tmp_path / "run"), "--cache", str(tmp_path / "cache")])
+    assert res.exit_code in (0, 1), res.output
+    other = tmp_path / "other.yaml"
+    other.write_text(TINY.replace("max_evaluations: 20", "max_evaluations: 21"))
+    res = CliRunner().invoke(app, ["run", str(other), "-q", "--shard", "1/3", "--out",
+                                   str(tmp_path / "run"), "--cache", str(tmp_path / "cache")])
+    assert res.exit_code == 3 and "--force" in res.stderr  # refused: nothing overwritten
+    trees = [build_results_payload(run_study(s, tmp_path / "cache", shard=(1, 3)), "")
+             for s in (tiny, load_study(other))]
+    with pytest.raises(ValueError, match="different studies"):
+        merge_results(trees, ["a.h5", "b.h5"])
+
+
+@pytest.mark.parametrize("args, needle", [
+    (["--shard", "0/3"], "--shard must be i/N"),
+    (["--shard", "4/3"], "--shard must be i/N"),
+    (["--shard", "two"], "--shard must be i/N"),
+    (["--backend", "ray"], "--backend must be loky or dask"),
+    (["--scheduler", "tcp://127.0.0.1:8786"], "--scheduler needs --backend dask"),
+])
+def test_bad_run_options(tiny_file, tmp_path, args, needle):
+    res = CliRunner().invoke(app, ["run", str(tiny_file), *args, "--out", str(tmp_path / "o"),
+                                   "--cache", str(tmp_path / "c")])
+    assert res.exit_code == 2 and needle in res.stderr, res.output
+    assert not (tmp_path / "o").exists()
+
+
+def test_unreachable_scheduler_is_a_clear_error():
+    from cddopt.study.runner import BackendError, dask_cluster
+
+    pytest.importorskip("distributed")
+    with pytest.raises(BackendError, match="cannot connect to the dask scheduler"):
+        with dask_cluster("tcp://127.0.0.1:9", 1, connect_timeout=1.0):
+            pass
+
+
+def test_dask_local_cluster_equals_serial(tiny_file, full_run, tmp_path):
+    pytest.importorskip("distributed")
+    base, full_tables = full_run
+    res = CliRunner().invoke(app, ["run", str(tiny_file), "--backend", "dask", "-j", "2",
+                                   "--out", str(tmp_path / "run"),
+                                   "--cache", str(tmp_path / "cache")])
+    assert res.exit_code in (0, 1), res.output
+    assert "2 worker(s)" in res.stderr
+    got, want = read_results(tmp_path / "run"), read_results(base / "run")
+    assert _gains(got) == _gains(want)  # bit-identical gains
+    rep = CliRunner().invoke(app, ["report", str(tmp_path / "run"), "--format", "json"])
+    assert json.loads(rep.stdout) == full_tables
