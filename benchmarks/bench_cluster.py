@@ -1,0 +1,117 @@
+"""Throughput of the design-space study: serial, loky × 2, dask LocalCluster × 2.
+
+Run: ``.venv/bin/python benchmarks/bench_cluster.py [--repeats R] [--radii K]`` (or
+``make bench``).
+
+Workload: a slice of ``configs/design-space.yaml`` — its LTI PID tunings (one per
+radius × trajectory: the first K radii × 3 trajectories, no variations), run through
+:func:`cddopt.study.pipeline.run_study` with the plant models already in the cache
+(they are computed once, first), so the timed part is the tunings alone.  Every
+timed run starts from a copy of that model-only cache; the numba kernels are compiled
+before timing.  One process, this session; medians of ``--repeats`` runs.
+
+Reported: tunings per minute for each backend, the scaling ratio from 1 to 2 workers
+(target ≥ 1.8× on this 2-core machine), the start-up of the dask LocalCluster, and the
+per-job overhead of each backend (median wall time per job of a batch of 200 no-op
+jobs, minus the serial call).
+"""
+
+from __future__ import annotations
+
+import argparse
+import shutil
+import statistics
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _noop(x: int) -> int:
+    return x
+
+
+def _slice(n_radii: int):
+    from cddopt.study.schema import load_study
+
+    study = load_study(ROOT / "configs" / "design-space.yaml")
+    ds = study.design_space.model_copy(update={"controllers": ["lti"], "variations": []})
+    return study.model_copy(update={"radii": study.radii[:n_radii], "design_space": ds,
+                                    "nominal_radius": study.radii[0]})
+
+
+def _timed_run(study, model_cache: Path, tmp: Path, n_jobs: int, backend: str) -> float:
+    from cddopt.study.pipeline import run_study
+
+    cache = tmp / f"cache-{backend}-{n_jobs}-{time.monotonic_ns()}"
+    shutil.copytree(model_cache, cache)
+    t0 = time.perf_counter()
+    run = run_study(study, cache, n_jobs=n_jobs, backend=backend, progress=False)
+    dt = time.perf_counter() - t0
+    n_tuned = run.misses.get("tuning", 0)
+    assert n_tuned == len(run.plan.jobs), (n_tuned, len(run.plan.jobs), run.failures)
+    shutil.rmtree(cache)
+    return dt
+
+
+def _overhead(n_jobs: int, backend: str, n: int = 200) -> float:
+    from cddopt.study.runner import run_jobs
+
+    t0 = time.perf_counter()
+    run_jobs(_noop, list(range(n)), n_jobs=n_jobs, backend=backend, progress=False)
+    return (time.perf_counter() - t0) / n
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--radii", type=int, default=6)
+    args = ap.parse_args()
+    from cddopt.simulate import compile_kernels
+    from cddopt.study.pipeline import ModelJob, model_job, plan_study
+    from cddopt.study.runner import dask_cluster
+
+    compile_kernels()
+    study = _slice(args.radii)
+    n_tunings = len(plan_study(study).jobs)
+    with tempfile.TemporaryDirectory() as tmp:
+        tmp = Path(tmp)
+        model_cache = tmp / "models"
+        for r in study.radii:
+            model_job(ModelJob(study, r, str(model_cache)))
+        times: dict[str, list[float]] = {"serial": [], "loky x 2": [], "dask x 2": []}
+        overhead: dict[str, float] = {}
+        t0 = time.perf_counter()
+        with dask_cluster(None, 2):
+            startup = time.perf_counter() - t0
+            _timed_run(study, model_cache, tmp, 2, "dask")  # warm the workers (imports)
+            for _ in range(args.repeats):
+                times["dask x 2"].append(_timed_run(study, model_cache, tmp, 2, "dask"))
+            _overhead(2, "dask", 20)
+            overhead["dask x 2"] = statistics.median(_overhead(2, "dask") for _ in range(3))
+        _timed_run(study, model_cache, tmp, 2, "loky")  # warm the reusable loky pool
+        for _ in range(args.repeats):
+            times["serial"].append(_timed_run(study, model_cache, tmp, 1, "loky"))
+            times["loky x 2"].append(_timed_run(study, model_cache, tmp, 2, "loky"))
+        overhead["serial"] = statistics.median(_overhead(1, "loky") for _ in range(3))
+        _overhead(2, "loky", 20)
+        overhead["loky x 2"] = statistics.median(_overhead(2, "loky") for _ in range(3))
+
+    print(f"workload: {n_tunings} LTI tunings of configs/design-space.yaml ({args.radii} radii "
+          f"x 3 trajectories, max {study.optimiser.max_evaluations} simulations each), "
+          f"plant models cached; median of {args.repeats}")
+    print(f"{'backend':<10} {'wall [s]':>9} {'tunings/min':>12} {'speed-up':>9} "
+          f"{'overhead/job [ms]':>18}")
+    base = statistics.median(times["serial"])
+    for name, ts in times.items():
+        m = statistics.median(ts)
+        extra = 1e3 * (overhead[name] - overhead["serial"]) if name != "serial" else 0.0
+        print(f"{name:<10} {m:9.2f} {60 * n_tunings / m:12.1f} {base / m:8.2f}x {extra:18.2f}")
+    print(f"scaling 1 -> 2 workers: loky {base / statistics.median(times['loky x 2']):.2f}x, "
+          f"dask {base / statistics.median(times['dask x 2']):.2f}x (target >= 1.8x)")
+    print(f"dask LocalCluster start-up (2 processes x 1 thread): {startup:.2f} s")
+
+
+if __name__ == "__main__":
+    main()
