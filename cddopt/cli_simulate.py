@@ -16,12 +16,23 @@ JSON output (``--json``): exactly one object with the keys
 ``wall_s``        seconds of the simulation itself: the gain-independent preparation and
                   the run, excluding start-up, the model chain (``model_s``) and the
                   one-off numba compilation/cache load (``compile_s``).
+
+``--study FILE.yaml`` takes the model from a study file (loaded and validated by
+:func:`cddopt.study.schema.load_study`; a bad file is reported as for ``cddopt run``:
+``file:line:col: field: message``, exit 2): ``plant.beam`` and ``plant.frame``, the
+chain settings ``model.fem`` / ``model.reduction`` / ``model.grid`` / ``model.fit``
+(the LPV model is fitted on the study's grid, lengths are checked against its range and
+``--length-sweep`` spans it), ``controller.*`` (ω_d, sampling, force limit),
+``solver.method`` and ``solver.step``, and ``nominal_radius`` as the radius.  Options
+given explicitly override the file.  The chain is computed directly (not through the
+study's stage cache, which ``simulate`` never writes); ``inputs.study`` names the file.
 """
 
 from __future__ import annotations
 
 import math
 import time
+from pathlib import Path
 from typing import Annotated
 
 import typer
@@ -41,7 +52,9 @@ def _parse_gains(text: str) -> list[float]:
 
 @command()
 def simulate(
-    radius: Annotated[float, typer.Option(help="Beam radius r, m (> 0).")] = 0.012,
+    radius: Annotated[float | None, typer.Option(
+        help="Beam radius r, m (> 0); default 0.012, or the study's nominal_radius.",
+        show_default=False)] = None,
     controller: Annotated[str, typer.Option(help="lti (3 gains) | lpv (6 gains).")] = "lti",
     gains: Annotated[str, typer.Option(
         help="KP,KI,KD (lti; N/m, N/(m s), N s/m) or KP0,KP1,KI0,KI1,KD0,KD1 (lpv, "
@@ -51,21 +64,31 @@ def simulate(
     ] = None,
     length: Annotated[float | None, typer.Option(help="Constant free length l, m.")] = None,
     length_sweep: Annotated[bool, typer.Option(
-        "--length-sweep", help="l goes 0.53 -> 0.33 -> 0.53 m over the run (default).")
+        "--length-sweep", help="l goes 0.53 -> 0.33 -> 0.53 m (or over the study's grid "
+        "range) during the run (default).")
     ] = False,
     duration: Annotated[float, typer.Option(help="Simulated time T, s (> 0).")] = 2.0,
     plant: Annotated[str, typer.Option(
         help="lpv (fitted LPV model) | reduced (exact Craig-Bampton at --length).")] = "lpv",
-    solver: Annotated[str, typer.Option(help="fast | reference | cosim.")] = "fast",
+    solver: Annotated[str | None, typer.Option(
+        help="fast | reference | cosim; default fast, or the study's solver.method.",
+        show_default=False)] = None,
     output_dt: Annotated[float, typer.Option(help="Output/TV sample period, s.")] = 1e-4,
     macro_step: Annotated[float, typer.Option(help="cosim macro step H, s.")] = 1e-3,
     coupling: Annotated[str, typer.Option(help="cosim: jacobi | gauss-seidel.")] = "jacobi",
     sample_period: Annotated[float | None, typer.Option(
-        help="Sampled-data controller period T_s, s (default continuous).")] = None,
+        help="Sampled-data controller period T_s, s; default continuous, or the study's "
+             "controller.sample_period.", show_default=False)] = None,
     force_limit: Annotated[float | None, typer.Option(
-        help="Force saturation F_max, N (default none).")] = None,
-    derivative_freq_hz: Annotated[float, typer.Option(
-        help="Derivative filter corner, Hz (omega_d = 2 pi f).")] = 1000.0,
+        help="Force saturation F_max, N; default none, or the study's "
+             "controller.force_limit.", show_default=False)] = None,
+    derivative_freq_hz: Annotated[float | None, typer.Option(
+        help="Derivative filter corner, Hz (omega_d = 2 pi f); default 1000, or the "
+             "study's controller.derivative_freq_hz.", show_default=False)] = None,
+    study_file: Annotated[Path | None, typer.Option(
+        "--study", help="Study YAML file: plant, model chain (FE, CB, grid, fit), "
+        "controller options, solver and nominal radius from it; options given explicitly "
+        "override it.", show_default=False)] = None,
     as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
 ) -> None:
     """Simulate the closed loop (LPV or reduced beam + frame/carriage + PID) once and
@@ -81,6 +104,24 @@ def simulate(
         varying_length,
     )
 
+    study = None
+    max_step = None
+    if study_file is not None:
+        from cddopt.study.schema import load_study
+
+        # a bad file raises StudyFileError: `file:line:col: field: message`, exit 2 (as run)
+        study = load_study(study_file)
+        sc = study.controller
+        radius = study.nominal_radius if radius is None else radius
+        solver = study.solver.method if solver is None else solver
+        max_step = study.solver.step
+        sample_period = sc.sample_period if sample_period is None else sample_period
+        force_limit = sc.force_limit if force_limit is None else force_limit
+        if derivative_freq_hz is None:
+            derivative_freq_hz = sc.derivative_freq_hz
+    radius = 0.012 if radius is None else radius
+    solver = "fast" if solver is None else solver
+    derivative_freq_hz = 1000.0 if derivative_freq_hz is None else derivative_freq_hz
     check_radius(radius)
     if controller not in GAIN_NAMES:
         _fail(f"--controller must be 'lti' or 'lpv', got {controller!r}")
@@ -107,9 +148,17 @@ def simulate(
     if plant == "reduced" and length is None:
         _fail("--plant reduced needs a constant --length (the CB model is exact at one "
               "length only)")
-    lo, hi = LENGTH_RANGE_M
+    if study is not None:
+        from cddopt.study.pipeline import beam_params, frame_params, grid_lengths
+
+        grid = grid_lengths(study)[0]
+        lo, hi = float(grid[0]), float(grid[-1])
+        params = beam_params(study)
+    else:
+        lo, hi = LENGTH_RANGE_M
+        params = BeamParameters()
     if plant == "reduced" and length is not None:
-        length = BeamParameters().check_length(length)  # CB is exact at any l in (0, L]
+        length = params.check_length(length)  # CB is exact at any l in (0, L]
     elif length is not None and not (lo - 1e-12 <= length <= hi + 1e-12):
         _fail(f"--length {length!r} m is outside the range the LPV model is fitted on, "
               f"[{lo:g}, {hi:g}] m")
@@ -118,7 +167,20 @@ def simulate(
                              force_limit)
 
     t0 = time.perf_counter()
-    if plant == "reduced":
+    frame = None
+    if study is not None:
+        from cddopt.lpv import Basis
+
+        m = study.model
+        frame = frame_params(study)
+        chain = dict(params=params, n_elements=m.fem.n_elements, n_modes=m.reduction.n_modes,
+                     theory=m.fem.theory)
+        if plant == "reduced":
+            beam = reduced_models(radius, [length], **chain)[0]
+        else:
+            beam = build_lpv(reduced_models(radius, grid, **chain),
+                             Basis.parse(m.fit.basis, m.fit.degree), m.fit.gain)
+    elif plant == "reduced":
         beam = reduced_models(radius, [length])[0]
     else:
         beam = build_lpv(reduced_models(radius, length_grid(20)))
@@ -128,12 +190,15 @@ def simulate(
     compile_s = time.perf_counter() - t0
 
     ref = step_reference() if ref_kind == "step" else default_pulses(duration)
-    len_traj = constant_length(length) if length is not None else varying_length(duration)
+    len_traj = (constant_length(length) if length is not None
+                else varying_length(duration, (lo, hi)))
     kwargs: dict = {"output_dt": output_dt}
     if solver == "cosim":
         kwargs.update(macro_step=macro_step, coupling=coupling)
+    if max_step is not None and solver != "reference":
+        kwargs["max_step"] = max_step
     t0 = time.perf_counter()
-    sim = make_simulator(solver, beam, None, ref, len_traj, opts, duration, **kwargs)
+    sim = make_simulator(solver, beam, frame, ref, len_traj, opts, duration, **kwargs)
     res = sim.run(g)
     wall_s = time.perf_counter() - t0
 
@@ -145,12 +210,16 @@ def simulate(
         if ref_kind == "step":
             frozen["tv_bound"] = fm.tv_bound_check(metrics["tv1"])
     inputs = {**sim.inputs(), "gains": dict(zip(GAIN_NAMES[controller], g, strict=True))}
+    if study_file is not None:
+        inputs["study"] = str(study_file)
     if as_json:
         emit_json({"inputs": inputs, "metrics": metrics, "stable": res.stable,
                    "reason": res.reason, "frozen_loop": frozen, "solver_info": res.info,
                    "wall_s": wall_s, "model_s": model_s, "compile_s": compile_s})
         return
-    where = f"l = {length:g} m" if length is not None else "l: 0.53 -> 0.33 -> 0.53 m"
+    where = f"l = {length:g} m" if length is not None else f"l: {hi:g} -> {lo:g} -> {hi:g} m"
+    if study_file is not None:
+        typer.echo(f"model from study file {study_file}")
     typer.echo(f"radius {radius:g} m, plant {plant}, solver {solver}, {controller} PID "
                + ", ".join(f"{k}={v:.6g}" for k, v in inputs["gains"].items()))
     typer.echo(f"reference {ref_kind}, {where}, T = {duration:g} s, "
