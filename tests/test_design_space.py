@@ -268,3 +268,42 @@ def test_dask_local_cluster_equals_serial(tiny_file, full_run, tmp_path):
     assert _gains(got) == _gains(want)  # bit-identical gains
     rep = CliRunner().invoke(app, ["report", str(tmp_path / "run"), "--format", "json"])
     assert json.loads(rep.stdout) == full_tables
+
+
+# --------------------------------------------------------------------------- figures, HTML
+def test_pareto_figures_plot_the_table_values(full_run):
+    from cddopt.study.figures import _design_space_figures
+
+    base, tables = full_run
+    figs = {f.name: f for f in _design_space_figures(read_results(base / "run"))}
+    assert set(figs) == {"pareto_pulses", "pareto_fast"}
+    for traj in ("pulses", "fast"):
+        lines = figs[f"pareto_{traj}"].lines()
+        rows = [r for r in tables["design_space"] if r["trajectory"] == traj
+                and r["TV1"] is not None and r["TV2"] is not None]
+        assert rows
+        for r in rows:
+            ln = lines[f"ds-tv:{r['job']}"]
+            assert (ln.get_xdata()[0], ln.get_ydata()[0]) == (r["TV1"], r["TV2"])
+            ln = lines[f"ds-mass:{r['job']}"]
+            assert ln.get_xdata()[0] == pytest.approx(r["beam mass [kg]"], rel=1e-12)
+        front = lines["front:tv1-tv2"]
+        on = sorted((r["TV1"], r["TV2"]) for r in rows if r["front TV1-TV2"])
+        # the staircase passes through every front point and nothing else is a corner
+        corners = set(zip(front.get_xdata()[::2], front.get_ydata()[::2], strict=True))
+        assert corners == set(on)
+        for ax in figs[f"pareto_{traj}"].figure.axes[:2]:
+            assert "[" in ax.get_xlabel() and "[" in ax.get_ylabel()
+
+
+def test_html_has_the_design_space_section(full_run, tmp_path):
+    base, tables = full_run
+    out = tmp_path / "r.html"
+    res = CliRunner().invoke(app, ["report", str(base / "run"), "--html-path", str(out)])
+    assert res.exit_code == 0, res.output
+    page = out.read_text()
+    assert 'id="design"' in page and "Pareto fronts" in page
+    assert page.count("data:image/png;base64,") >= 2  # the two pareto figures at least
+    # the summary speaks of each trajectory, not of an (empty) paper trade-off
+    assert "<b>pulses</b>" in page and "<b>fast</b>" in page
+    assert "No design of this run has finite TV1" not in page

@@ -118,7 +118,7 @@ class StudyFigure:
     """One figure of a run: ``name`` (file stem), ``section`` of the HTML page, text."""
 
     name: str
-    section: str  # "summary" | "models" | "responses" | "gains"
+    section: str  # "summary" | "design" | "models" | "responses" | "gains"
     title: str
     caption: str
     figure: Figure
@@ -596,6 +596,95 @@ def _tradeoff_figure(results) -> StudyFigure:
                        "Unstable designs are listed in the box, not plotted.", fig)
 
 
+# =========================================================================== design space
+_DS_MARKER = {"LTI PID": "o", "interpolated LPV PID": "s", "optimised LPV PID": "^"}
+
+
+def _front_line(ax, rows, x: str, y: str, **kw) -> None:
+    """The Pareto front of ``rows`` (already the front) as a staircase in ``x``/``y``."""
+    pts = sorted((float(r[x]), float(r[y])) for r in rows)
+    if not pts:
+        return
+    xs, ys = [pts[0][0]], [pts[0][1]]
+    for px, py in pts[1:]:
+        xs += [px, px]
+        ys += [ys[-1], py]
+    ax.plot(xs, ys, **kw)
+
+
+def _design_space_figures(results) -> list[StudyFigure]:
+    """Per trajectory of the design_space: TV1–TV2 and beam mass–TV2 with the fronts."""
+    from matplotlib import colormaps
+
+    from cddopt.study.design_space import design_rows
+
+    study = json.loads(results["meta"]["study_json"])
+    if not study.get("design_space"):
+        return []
+    rows = design_rows(results, study)
+    radii = sorted({r["radius [m]"] for r in rows})
+    cmap = colormaps["viridis"]
+    color = {r: cmap(0.9 * i / max(len(radii) - 1, 1)) for i, r in enumerate(radii)}
+    figs = []
+    for traj in dict.fromkeys(r["trajectory"] for r in rows):
+        mine = [r for r in rows if r["trajectory"] == traj]
+        ok = [r for r in mine if math.isfinite(r["TV1"]) and math.isfinite(r["TV2"])]
+        left_out = [f"r = {r['radius [m]'] * 1e3:g} mm, {r['controller']}: {r['status']}"
+                    for r in mine if r not in ok]
+        fig, axes = _new(11.0, 4.8, 1, 2)
+        a, b = axes[0]
+        for r in ok:
+            c, mk = color[r["radius [m]"]], _DS_MARKER[r["controller"]]
+            a.plot([r["TV1"]], [r["TV2"]], mk, ms=7, color=c, linestyle="none",
+                   mec="black" if r["front TV1-TV2"] else c, gid=f"ds-tv:{r['job']}")
+            b.plot([r["beam mass [kg]"]], [r["TV2"]], mk, ms=7, color=c, linestyle="none",
+                   gid=f"ds-mass:{r['job']}")
+            if math.isfinite(r["worst TV2"]):
+                b.plot([r["beam mass [kg]"]] * 2, [r["TV2"], r["worst TV2"]], color=c, lw=0.8)
+                b.plot([r["beam mass [kg]"]], [r["worst TV2"]], mk, ms=7, mec=c, mfc="white",
+                       linestyle="none", gid=f"ds-worst:{r['job']}")
+        _front_line(a, [r for r in ok if r["front TV1-TV2"]], "TV1", "TV2", color="black",
+                    lw=1.0, gid="front:tv1-tv2")
+        _front_line(b, [r for r in ok if r["front mass-TV2"]], "beam mass [kg]", "TV2",
+                    color="black", lw=1.0, gid="front:mass-tv2")
+        _front_line(b, [r for r in ok if r["front mass-worst TV2"]
+                        and math.isfinite(r["worst TV2"])], "beam mass [kg]", "worst TV2",
+                    color="black", lw=1.0, ls="--", gid="front:mass-worst-tv2")
+        for ax in (a, b):
+            ax.axhline(TV_LIMIT, color="0.3", lw=1.0, ls=":")
+            ax.set_ylabel("TV2 — gripper [-]")
+        a.set_xlabel("TV1 — encoder [-]")
+        b.set_xlabel("beam mass ρπr²L [kg]")
+        a.set_title("TV1 against TV2 (black edge: on the front)", loc="left")
+        b.set_title("beam mass against TV2: nominal (filled), worst over the variations "
+                    "(hollow)", loc="left", fontsize=8.5)
+        handles = [Line2D([], [], marker="o", ls="none", ms=7, color=color[r],
+                          label=f"r = {r * 1e3:g} mm") for r in radii]
+        handles += [Line2D([], [], marker=m, ls="none", ms=7, color="0.3", label=k)
+                    for k, m in _DS_MARKER.items()]
+        handles += [Line2D([], [], color="black", label="Pareto front (nominal)"),
+                    Line2D([], [], color="black", ls="--", label="front of the worst case"),
+                    Line2D([], [], color="0.3", ls=":", label="TV2 = 2")]
+        b.legend(handles=handles, loc="upper left", bbox_to_anchor=(1.01, 1.0),
+                 borderaxespad=0, fontsize=7.5)
+        if left_out:
+            more = "\n…" if len(left_out) > 12 else ""
+            a.text(0.99, 0.98, "\n".join(left_out[:12]) + more, transform=a.transAxes,
+                   ha="right", va="top", fontsize=6.5, color="0.25",
+                   bbox={"boxstyle": "round", "fc": "white", "ec": "0.7"})
+        fig.suptitle(f"Design space on trajectory {traj!r}: {len(ok)} of {len(mine)} designs "
+                     "stable")
+        figs.append(StudyFigure(
+            f"pareto_{traj}", "design", f"Design space, trajectory {traj}: Pareto fronts",
+            "Every radius (colour) × controller (marker) tuned on this trajectory. Left: motor "
+            "TV1 against gripper TV2, the staircase is the non-dominated front. Right: beam "
+            "mass against TV2 on the nominal plant (filled) and the worst TV2 over the plant "
+            "variations (hollow, joined by a line); solid staircase: front of mass–TV2, "
+            "dashed: front of mass–worst TV2. Unstable or missing designs are listed, not "
+            "plotted.", fig))
+    return figs
+
+
 # =========================================================================== all
 def build_figures(results: dict[str, Any], models: dict[float, RadiusModels] | None = None,
                   cache: Path | None = None) -> list[StudyFigure]:
@@ -615,6 +704,7 @@ def build_figures(results: dict[str, Any], models: dict[float, RadiusModels] | N
             f = _gains_figure(results, r)
             if f:
                 figs.append(f)
+        figs += _design_space_figures(results)
         for f in figs:  # lay out once, then freeze: every save draws the same picture
             f.figure.draw_without_rendering()
             f.figure.set_layout_engine("none")

@@ -131,6 +131,39 @@ def _verdict(tables) -> str:
     return "".join(out)
 
 
+def _design_verdict(tables) -> str:
+    """Per trajectory: the designs meeting TV2 ≤ 2 on every plant, else on the nominal
+    plant, else the lightest design on the beam mass–worst TV2 front."""
+    def label(r) -> str:
+        return (f"{_mm(r['radius [m]'])} with the {r['controller']} (TV1 {_fmt_tv(r['TV1'])}, "
+                f"TV2 {_fmt_tv(r['TV2'])}, worst {_fmt_tv(r['worst TV2'])})")
+
+    def meets(x) -> bool:
+        return x is not None and math.isfinite(x) and x <= TV_LIMIT
+
+    items = []
+    rows = tables["design_space"]
+    for traj in dict.fromkeys(r["trajectory"] for r in rows):
+        mine = sorted((r for r in rows if r["trajectory"] == traj),
+                      key=lambda r: r["beam mass [kg]"])
+        robust = [r for r in mine if meets(r["worst TV2"])]
+        nominal = [r for r in mine if meets(r["TV2"])]
+        front = [r for r in mine if r.get("front mass-worst TV2")]
+        if robust:
+            text = (f"{len(robust)} design(s) meet TV2 ≤ 2 on every plant variation: "
+                    + "; ".join(map(label, robust)))
+        elif nominal:
+            text = (f"{len(nominal)} design(s) meet TV2 ≤ 2 on the nominal plant only: "
+                    + "; ".join(map(label, nominal)))
+        else:
+            text = "no design meets TV2 ≤ 2" + (
+                f"; the lightest on the mass–worst TV2 front is {label(front[0])}"
+                if front else "")
+        items.append(f"<li><b>{_e(traj)}</b>: {_e(text)}</li>")
+    return ('<div class="verdict"><p>Per trajectory (the paper\'s limit TV2 ≤ 2):</p><ul>'
+            + "".join(items) + "</ul></div>")
+
+
 def _table(name: str, rows: list[dict[str, Any]]) -> str:
     cols = [c for c in dict.fromkeys(k for r in rows for k in r)
             if c != "message" or name == "failures"]
@@ -205,15 +238,26 @@ def render_html(results: dict[str, Any], tables: Mapping[str, list[dict[str, Any
              f"Radii {_e(', '.join(_mm(r) for r in study['radii']))}; nominal "
              f"{_e(_mm(study['nominal_radius']))}. {n_done} of {n_jobs} designs done, "
              f"{len(results['failures'])} with a problem. Run {_e(meta['created_utc'])}.</p>",
-             '<nav><a href="#summary">Summary</a><a href="#tables">Tables</a>'
+             '<nav><a href="#summary">Summary</a>'
+             + ('<a href="#design">Design space</a>' if tables.get("design_space") else "")
+             + '<a href="#tables">Tables</a>'
              '<a href="#models">Models</a><a href="#responses">Responses</a>'
              '<a href="#gains">Gains</a><a href="#study">Study file</a>'
              '<a href="#provenance">Provenance</a></nav>',
              '<h2 id="summary">Summary: which beam, which controller</h2>',
-             _verdict(tables)]
+             _verdict(tables) if tables.get("tradeoff") or not tables.get("design_space")
+             else _design_verdict(tables)]
     parts += [fig_html(f) for f in figures if f.section == "summary"]
     if tables.get("tradeoff"):
         parts.append(_table("tradeoff", tables["tradeoff"]))
+    if tables.get("design_space"):
+        parts.append('<h2 id="design">Design space: Pareto fronts and robustness</h2>')
+        if tables.get("tradeoff"):  # else it is the summary already
+            parts.append(_design_verdict(tables))
+        parts += [fig_html(f) for f in figures if f.section == "design"]
+        for name in ("pareto", "design_space", "robustness"):
+            if tables.get(name):
+                parts.append(_table(name, tables[name]))
     parts.append('<h2 id="tables">Tables</h2>')
     for name in ("table1", "table2", "table3", "table4", "failures"):
         if tables.get(name):
