@@ -323,13 +323,16 @@ def _clean(obj):
 
 
 def _latest_run() -> Path:
-    runs = sorted(DEFAULT_RESULTS_ROOT.glob("*/results.h5"), key=lambda p: p.stat().st_mtime)
+    files = [*DEFAULT_RESULTS_ROOT.glob("*/results.h5"),
+             *DEFAULT_RESULTS_ROOT.glob("*/shards/shard-*-of-*.h5")]
+    runs = sorted(files, key=lambda p: p.stat().st_mtime)
     if not runs:
         _fail("no run folder given and none found under results/ (run `cddopt run` first)")
-    return runs[-1].parent
+    last = runs[-1].parent
+    return last.parent if last.name == "shards" else last
 
 
-def _write_figures_and_html(run_dir: Path, results, tables, html_path: Path | None,
+def _write_figures_and_html(results, tables, html_path: Path | None,
                             figures_dir: Path | None) -> None:
     """`report --html/--figures`: render every figure once, write the files asked for."""
     import importlib
@@ -386,7 +389,7 @@ def report(
     results = read_results(run_dir)
     tables = build_tables(results)
     if html or html_path is not None or figures is not None:
-        _write_figures_and_html(run_dir, results, tables,
+        _write_figures_and_html(results, tables,
                                 (html_path or run_dir / "report.html")
                                 if html or html_path is not None else None, figures)
         _say_missing(results)
