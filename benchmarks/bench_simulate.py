@@ -6,7 +6,8 @@ Printed tables (medians of repeats in this one process; ratios to fast):
 
 1. timing on r = 0.012 m: preparation (gain-independent, once per trajectory), run
    median/min, ratio to fast, max error of any signal vs the reference (m per m of
-   step), TV1/TV2 relative error;
+   step), TV1/TV2 relative error; fast with its unrolled kernel and with the generic CSR
+   kernel, and the compiled loop alone vs the Python around it;
 2. numba compilation: first call in a fresh process with an empty cache (compile),
    and with the cache filled (load);
 3. accuracy per catalogue radius: fast and cosim (H = 1 ms) vs reference on the
@@ -63,6 +64,23 @@ def _time_runs(sim, n: int) -> tuple[list[float], object]:
     return times, res
 
 
+def _time_kernel(sim, n: int) -> list[float]:
+    """The compiled loop of ``sim.run`` alone (same arguments, no Python around it)."""
+    from cddopt.controllers import expand_gains
+
+    g, g6 = sim.grid, expand_gains(GAINS, sim.controller.kind)
+    nsub = sim._substeps(g6)[0]
+    out = np.zeros((sim.t.size, 5))
+    _, kern, vals = sim._unrolled
+    times = []
+    for _ in range(n):
+        t0 = time.perf_counter()
+        kern(sim._x0, g.hs, g.kidx, g.th0, g.dth, g.r0, g.r1, nsub, g.rec, vals, g.lknot,
+             g.interp, g6, float(sim.controller.derivative_omega), sim._fmax, sim.bound, out)
+        times.append(time.perf_counter() - t0)
+    return times
+
+
 def _compile_times() -> tuple[float, float]:
     code = ("import time; t = time.perf_counter(); "
             "from cddopt.simulate import compile_kernels; compile_kernels(); "
@@ -96,6 +114,12 @@ def main() -> None:
     fast_sim.run(GAINS)  # warm-up
     t_fast, fast = _time_runs(fast_sim, 21)
     t0 = time.perf_counter()
+    gen_sim = FastSimulator(lpv, reference=r, length=l, duration=DURATION, kernel="generic")
+    prep_gen = time.perf_counter() - t0
+    gen_sim.run(GAINS)
+    t_gen, gen = _time_runs(gen_sim, 21)
+    t_kernel = _time_kernel(fast_sim, 21)
+    t0 = time.perf_counter()
     co_sim = CosimSimulator(lpv, reference=r, length=l, duration=DURATION, macro_step=1e-3)
     prep_co = time.perf_counter() - t0
     co_sim.run(GAINS)
@@ -104,7 +128,9 @@ def main() -> None:
                                atol=1e-14).run(GAINS)
     med_fast = statistics.median(t_fast)
     for name, prep, times, res, acc_to in (
-            ("fast", prep_fast, t_fast, fast, ref), ("reference", prep_ref, t_ref, ref, tight),
+            ("fast", prep_fast, t_fast, fast, ref),
+            ("fast, generic kernel", prep_gen, t_gen, gen, ref),
+            ("reference", prep_ref, t_ref, ref, tight),
             ("cosim H=1ms", prep_co, t_co, co, ref)):
         med = statistics.median(times)
         tv1, tv2 = _tv_err(res, acc_to)
@@ -120,6 +146,11 @@ def main() -> None:
           "rtol 1e-12, atol 1e-14)")
     print(f"fast: {fast.info['n_steps']} RK4 steps of {1e6 * fast.info['max_step']:.0f} us, "
           f"reference: {ref.info['n_rhs']} right-hand-side calls")
+    med_k = statistics.median(t_kernel)
+    print(f"fast kernel: {fast_sim.kernel} (generic: {gen_sim.kernel}, results bitwise "
+          f"equal: {all(np.array_equal(getattr(fast, k), getattr(gen, k)) for k in SIGNALS)})"
+          f"; compiled loop alone {1e3 * med_k:.2f} ms, Python around it (gain expansion, "
+          f"frozen-loop eigenvalue check, result object) {1e3 * (med_fast - med_k):.2f} ms")
     print(f"speed-up of fast over reference: {statistics.median(t_ref) / med_fast:.0f}x "
           f"(target >= 500x); fast median {1e3 * med_fast:.2f} ms (target <= 5 ms)")
 
