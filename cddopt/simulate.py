@@ -38,7 +38,7 @@ Solvers
     time to the middle of each step (second order in the knot spacing: ≤ 3e-5 of the
     step amplitude on a sweep four times faster than the default one).  Measured
     against the reference (benchmark, four catalogue radii, step and default varying
-    case): every signal within 4e-5 of the step amplitude, TV1 and TV2 within 1e-5.
+    case): every signal within 4e-5 of the step amplitude, TV1 and TV2 within 1.5e-5.
     The step is kept: it is what the accuracy needs (the derivative filter ω_d and the
     beam's second mode set it), and the speed comes from the kernel instead.  For the
     default loop (LPV beam with 2 modes, SPEC §1 frame/carriage, continuous PID) the
@@ -901,7 +901,7 @@ def default_step(model: ClosedLoopModel) -> float:
     The grid uses the largest step ≤ this value that divides the 100 µs output period:
     100 µs for r = 0.010 and 0.012 m, 50 µs for r = 0.016 m (ω_beam = 6.0e3 rad/s)
     and r = 0.020 m (7.8e3 rad/s).  Measured against the reference (benchmark): every
-    signal within 4e-5 of the step amplitude, TV1 and TV2 within 1e-5.
+    signal within 4e-5 of the step amplitude, TV1 and TV2 within 1.5e-5.
     """
     Ab, _ = model.beam_matrices([model.length_range[0]])
     keep = model.loop_states()
