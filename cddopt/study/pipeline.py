@@ -38,8 +38,19 @@ Shards
 (:func:`shard_radii`): all jobs of one radius depend only on that radius, so shards
 never wait for each other and together are exactly the full run.
 
-Each phase fans out over :func:`cddopt.study.runner.run_jobs`; workers read and write
-the cache themselves (atomic per entry), results are collected in the parent.
+Execution
+---------
+The model jobs fan out first.  The tuning-stage jobs then run as *chains*
+(:func:`plan_chains`): a job with exactly one dependency (an optimised LPV schedule
+after its interpolated start, a robustness evaluation after its design) runs right
+after it in the same worker, so only a job with several dependencies (the
+interpolated schedule, after the fixed-length LTI tunings) waits for a second *wave*.
+Two waves instead of one barrier per role keep both workers busy (the long chains
+of a wave start first).  Each job is still computed and cached on its own, with the
+same key, by the same function, so the numbers do not depend on the grouping, the
+worker count or the backend.  Each wave fans out over
+:func:`cddopt.study.runner.run_jobs`; workers read and write the cache themselves
+(atomic per entry), results are collected in the parent.
 """
 
 from __future__ import annotations
@@ -415,18 +426,20 @@ class StudyRun:
         return tuning_from_payload(r["result"]) if r else None
 
 
-def _run_cached_first(func, jobs: list, entries: list[tuple[str, str]], cache_root: Path,
-                      n_jobs: int, backend: str, progress: bool | None,
+def _run_cached_first(func, jobs: list, entries: list[list[tuple[str, str]]],
+                      cache_root: Path, n_jobs: int, backend: str, progress: bool | None,
                       description: str) -> list[JobOutcome]:
-    """Jobs whose final cache entry exists run here (a read); only the others fan out.
+    """Jobs whose cache entries all exist run here (reads); only the others fan out.
 
     Starting worker processes costs about a second; a rerun with nothing changed
     therefore never starts them.  Results are the same either way (same function,
     same job), so serial and parallel runs stay identical.
     """
     cache = StageCache(Path(cache_root))
-    cached = [i for i, (stage, key) in enumerate(entries) if cache.contains(stage, key)]
-    todo = [i for i in range(len(jobs)) if i not in set(cached)]
+    cached = [i for i, ents in enumerate(entries)
+              if all(cache.contains(stage, key) for stage, key in ents)]
+    cached_set = set(cached)
+    todo = [i for i in range(len(jobs)) if i not in cached_set]
     out: list[JobOutcome | None] = [None] * len(jobs)
     for i, o in zip(cached, run_jobs(func, [jobs[i] for i in cached], n_jobs=1,
                                      progress=False), strict=True):
@@ -437,6 +450,82 @@ def _run_cached_first(func, jobs: list, entries: list[tuple[str, str]], cache_ro
                                    description=description), strict=True):
         out[i] = o
     return [o for o in out if o is not None]
+
+
+# --------------------------------------------------------------------------- chains
+@dataclass(frozen=True)
+class ChainTask:
+    """Jobs run one after the other in one worker.
+
+    Each job depends only on jobs before it in the chain or on ``upstream`` (gains of
+    finished jobs outside the chain).  ``lpv_payloads[i]`` is None when the model of
+    job i failed (``errors[i]`` says why).
+    """
+
+    jobs: tuple[TuningJob, ...]
+    studies: tuple[Study, ...]
+    lpv_payloads: tuple[dict[str, Any] | None, ...]
+    errors: tuple[str, ...]
+    start_lengths: tuple[tuple[float, ...], ...]
+    upstream: dict[str, np.ndarray]
+    cache_root: str
+
+
+def chain_task(task: ChainTask) -> list[dict[str, Any]]:
+    """Run a chain; one ``{"job_id", "ok", "value" | "error"}`` per job, in order."""
+    from cddopt.study.runner import _format_error
+
+    gains = dict(task.upstream)
+    out: list[dict[str, Any]] = []
+    for job, study, lpv, err, lengths in zip(task.jobs, task.studies, task.lpv_payloads,
+                                             task.errors, task.start_lengths, strict=True):
+        missing = [d for d in job.depends if d not in gains]
+        if lpv is None or missing:
+            out.append({"job_id": job.job_id, "ok": False, "error": err or
+                        f"depends on failed job(s) {', '.join(missing)}"})
+            continue
+        try:
+            value = tuning_task(TuningTask(job, study, lpv, tuple(gains[d] for d in job.depends),
+                                           lengths, task.cache_root))
+        except Exception as exc:  # noqa: BLE001 - a failed job is a row; the chain goes on
+            out.append({"job_id": job.job_id, "ok": False, "error": _format_error(exc)})
+            continue
+        gains[job.job_id] = np.asarray(value["payload"]["result"]["gains"])
+        out.append({"job_id": job.job_id, "ok": True, "value": value})
+    return out
+
+
+#: Relative cost of a job by role, to start the long chains of a wave first.
+_COST = {"lpv_opt": 10.0, "lti_sweep": 5.0, "lti_fixed": 1.0, "lpv_interp": 0.1,
+         "robust": 0.1}
+
+
+def plan_chains(jobs: list[TuningJob]) -> list[list[list[TuningJob]]]:
+    """Group jobs into waves of chains (module notes): a job with exactly one
+    dependency runs right after it in the same chain; a job with several (an
+    interpolated LPV schedule) starts a chain in the wave after those it depends on.
+    Within a wave, chains are ordered by decreasing estimated cost (then plan order),
+    so that the long ones do not finish last."""
+    by_id = {j.job_id: j for j in jobs}
+    chain_of: dict[str, int] = {}
+    chains: list[list[TuningJob]] = []
+    wave_of: list[int] = []
+    for job in jobs:
+        deps = [d for d in job.depends if d in by_id]
+        if len(job.depends) == 1 and deps:
+            k = chain_of[deps[0]]
+            chains[k].append(job)
+        else:
+            k = len(chains)
+            chains.append([job])
+            wave_of.append(1 + max((wave_of[chain_of[d]] for d in deps), default=-1))
+        chain_of[job.job_id] = k
+    waves: list[list[list[TuningJob]]] = [[] for _ in range(max(wave_of, default=-1) + 1)]
+    for k, chain in enumerate(chains):
+        waves[wave_of[k]].append(chain)
+    for w in waves:
+        w.sort(key=lambda c: -sum(_COST.get(j.role, 1.0) for j in c))  # stable: plan order
+    return waves
 
 
 def run_study(study: Study, cache_root: Path, n_jobs: int = 1, backend: str = "loky",
@@ -466,7 +555,7 @@ def run_study(study: Study, cache_root: Path, n_jobs: int = 1, backend: str = "l
     outs = _run_cached_first(
         model_job, [ModelJob(variants[v] if v else study, r, str(cache_root))
                     for r, v in model_jobs],
-        [("fit", (plan.variant_model_keys[(r, v)] if v else plan.model_keys[r])["fit"])
+        [[("fit", (plan.variant_model_keys[(r, v)] if v else plan.model_keys[r])["fit"])]
          for r, v in model_jobs], cache_root, n_jobs, backend, progress, "models")
     models: dict[float, dict[str, Any]] = {}
     variant_models: dict[tuple[float, str], dict[str, Any]] = {}
@@ -484,49 +573,53 @@ def run_study(study: Study, cache_root: Path, n_jobs: int = 1, backend: str = "l
         cache_errors += o.value.get("store_errors", [])
 
     results: dict[str, dict[str, Any]] = {}
-    phases = [("LTI tunings", {"lti_fixed", "lti_sweep"}), ("LPV schedules", {"lpv_interp"}),
-              ("LPV tunings", {"lpv_opt"}), ("robustness evaluations", {"robust"})]
     selected = set(radii)
-    for label, roles in phases:
+    waves = plan_chains([j for j in plan.jobs if j.radius in selected])
+    for w, wave in enumerate(waves):
         tasks = []
-        for job in plan.jobs:
-            if job.role not in roles or job.radius not in selected:
-                continue
-            model = variant_models.get((job.radius, job.variant)) if job.variant else \
-                models.get(job.radius)
-            if model is None:
-                failures[job.job_id] = "model stages failed for this radius" + (
-                    f" (variation {job.variant})" if job.variant else "")
-                continue
-            missing = [d for d in job.depends if d not in results]
-            if missing:
-                failures[job.job_id] = f"depends on failed job(s) {', '.join(missing)}"
-                continue
-            starts = tuple(np.asarray(results[d]["result"]["gains"]) for d in job.depends)
-            lengths = tuple(float(plan.job(d).fixed_length or 0.0) for d in job.depends)
-            tasks.append(TuningTask(job, variants[job.variant] if job.variant else study,
-                                    model["fit"]["lpv"], starts, lengths, str(cache_root)))
-        if not tasks:
-            continue
+        for chain in wave:
+            root = chain[0]
+            upstream = {d: np.asarray(results[d]["result"]["gains"]) for d in root.depends
+                        if d in results}
+            payloads, errors = [], []
+            for job in chain:
+                model = variant_models.get((job.radius, job.variant)) if job.variant else \
+                    models.get(job.radius)
+                payloads.append(model["fit"]["lpv"] if model else None)
+                errors.append("" if model else "model stages failed for this radius" + (
+                    f" (variation {job.variant})" if job.variant else ""))
+            tasks.append(ChainTask(
+                tuple(chain), tuple(variants[j.variant] if j.variant else study for j in chain),
+                tuple(payloads), tuple(errors),
+                tuple(tuple(float(plan.job(d).fixed_length or 0.0) for d in j.depends)
+                      for j in chain), upstream, str(cache_root)))
         if on_phase:
-            on_phase(f"{label}: {len(tasks)} job(s)")
-        outs = _run_cached_first(tuning_task, tasks, [("tuning", t.job.key) for t in tasks],
-                                 cache_root, n_jobs, backend, progress, label)
+            n = sum(len(c) for c in wave)
+            on_phase(f"designs, wave {w + 1} of {len(waves)}: {n} job(s) in {len(wave)} "
+                     "chain(s)")
+        outs = _run_cached_first(chain_task, tasks,
+                                 [[("tuning", j.key) for j in t.jobs] for t in tasks],
+                                 cache_root, n_jobs, backend, progress,
+                                 f"wave {w + 1}/{len(waves)}")
         for task, o in zip(tasks, outs, strict=True):
-            if not o.ok:
-                failures[task.job.job_id] = o.error or "failed"
-                continue
-            count("tuning", o.value["hit"])
-            quarantined += o.value["quarantined"]
-            cache_errors += o.value.get("store_errors", [])
-            results[task.job.job_id] = o.value["payload"]
-            res = o.value["payload"]["result"]
-            # a design unstable on a varied plant is a finding of the robustness view,
-            # not a failed job
-            if not res["success"] and task.job.role != "robust":
-                failures[task.job.job_id] = res["message"]
+            rows = o.value if o.ok else [{"job_id": j.job_id, "ok": False,
+                                          "error": o.error or "failed"} for j in task.jobs]
+            for job, row in zip(task.jobs, rows, strict=True):
+                if not row["ok"]:
+                    failures[job.job_id] = row["error"]
+                    continue
+                value = row["value"]
+                count("tuning", value["hit"])
+                quarantined += value["quarantined"]
+                cache_errors += value.get("store_errors", [])
+                results[job.job_id] = value["payload"]
+                res = value["payload"]["result"]
+                # a design unstable on a varied plant is a finding of the robustness
+                # view, not a failed job
+                if not res["success"] and job.role != "robust":
+                    failures[job.job_id] = res["message"]
     return StudyRun(plan, models, results, failures, hits, misses, quarantined, cache_errors,
                     shard=shard)
 
 
-__all__ += ["StudyRun", "model_job", "tuning_task"]
+__all__ += ["ChainTask", "StudyRun", "chain_task", "model_job", "plan_chains", "tuning_task"]

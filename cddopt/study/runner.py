@@ -380,11 +380,11 @@ def _one_pass(
         call = _worker_call_limited
     with config:
         try:
-            parallel = Parallel(n_jobs=n_jobs, return_as="generator_unordered")
+            parallel = Parallel(n_jobs=n_jobs, return_as="generator_unordered", batch_size=1)
         except ValueError as exc:
             if "return_as" not in str(exc):
                 raise
-            parallel = Parallel(n_jobs=n_jobs, return_as="list")  # e.g. multiprocessing
+            parallel = Parallel(n_jobs=n_jobs, return_as="list", batch_size=1)  # e.g. multiprocessing
         try:
             for outcome in parallel(delayed(call)(func, i, jobs[i], parent) for i in indices):
                 outcomes[outcome.index] = outcome
