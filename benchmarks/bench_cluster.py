@@ -3,10 +3,11 @@
 Run: ``.venv/bin/python benchmarks/bench_cluster.py [--repeats R] [--radii K]`` (or
 ``make bench``).
 
-Workload: a slice of ``configs/design-space.yaml`` — its LTI PID tunings (one per
-radius × trajectory: the first K radii × 3 trajectories, no variations), run through
-:func:`cddopt.study.pipeline.run_study` with the plant models already in the cache
-(they are computed once, first), so the timed part is the tunings alone.  Every
+Workload: ``configs/design-space.yaml`` (``--radii K``: its first K radii; default all
+9) — per radius 3 fixed-length LTI tunings and, per trajectory, an LTI tuning, an
+interpolated LPV schedule, an LPV tuning and 4 robustness evaluations per design —
+run through :func:`cddopt.study.pipeline.run_study` with the plant models already in
+the cache (computed once, first), so the timed part is the tuning stage alone.  Every
 timed run starts from a copy of that model-only cache; the numba kernels are compiled
 before timing.  One process, this session; medians of ``--repeats`` runs.
 
@@ -36,8 +37,7 @@ def _slice(n_radii: int):
     from cddopt.study.schema import load_study
 
     study = load_study(ROOT / "configs" / "design-space.yaml")
-    ds = study.design_space.model_copy(update={"controllers": ["lti"], "variations": []})
-    return study.model_copy(update={"radii": study.radii[:n_radii], "design_space": ds,
+    return study.model_copy(update={"radii": study.radii[:n_radii],
                                     "nominal_radius": study.radii[0]})
 
 
@@ -50,7 +50,7 @@ def _timed_run(study, model_cache: Path, tmp: Path, n_jobs: int, backend: str) -
     run = run_study(study, cache, n_jobs=n_jobs, backend=backend, progress=False)
     dt = time.perf_counter() - t0
     n_tuned = run.misses.get("tuning", 0)
-    assert n_tuned == len(run.plan.jobs), (n_tuned, len(run.plan.jobs), run.failures)
+    assert n_tuned == len(run.results), (n_tuned, len(run.results), run.failures)
     shutil.rmtree(cache)
     return dt
 
@@ -66,20 +66,23 @@ def _overhead(n_jobs: int, backend: str, n: int = 200) -> float:
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--repeats", type=int, default=3)
-    ap.add_argument("--radii", type=int, default=6)
+    ap.add_argument("--radii", type=int, default=9)
     args = ap.parse_args()
     from cddopt.simulate import compile_kernels
-    from cddopt.study.pipeline import ModelJob, model_job, plan_study
+    from cddopt.study.pipeline import ModelJob, model_job, plan_study, variant_studies
     from cddopt.study.runner import dask_cluster
 
     compile_kernels()
     study = _slice(args.radii)
-    n_tunings = len(plan_study(study).jobs)
+    jobs = plan_study(study).jobs
+    n_jobs_total = len(jobs)
+    n_tunings = sum(j.role in ("lti_fixed", "lti_sweep", "lpv_opt") for j in jobs)
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         model_cache = tmp / "models"
-        for r in study.radii:
-            model_job(ModelJob(study, r, str(model_cache)))
+        for s in [study, *variant_studies(study).values()]:
+            for r in study.radii:
+                model_job(ModelJob(s, r, str(model_cache)))
         times: dict[str, list[float]] = {"serial": [], "loky x 2": [], "dask x 2": []}
         overhead: dict[str, float] = {}
         t0 = time.perf_counter()
@@ -98,16 +101,18 @@ def main() -> None:
         _overhead(2, "loky", 20)
         overhead["loky x 2"] = statistics.median(_overhead(2, "loky") for _ in range(3))
 
-    print(f"workload: {n_tunings} LTI tunings of configs/design-space.yaml ({args.radii} radii "
-          f"x 3 trajectories, max {study.optimiser.max_evaluations} simulations each), "
-          f"plant models cached; median of {args.repeats}")
-    print(f"{'backend':<10} {'wall [s]':>9} {'tunings/min':>12} {'speed-up':>9} "
+    print(f"workload: configs/design-space.yaml, {args.radii} radii: {n_jobs_total} jobs = "
+          f"{n_tunings} LM tunings (max {study.optimiser.max_evaluations} simulations each) + "
+          f"{n_jobs_total - n_tunings} schedule/robustness evaluations; plant models cached; "
+          f"median of {args.repeats}")
+    print(f"{'backend':<10} {'wall [s]':>9} {'tunings/min':>12} {'jobs/min':>9} {'speed-up':>9} "
           f"{'overhead/job [ms]':>18}")
     base = statistics.median(times["serial"])
     for name, ts in times.items():
         m = statistics.median(ts)
         extra = 1e3 * (overhead[name] - overhead["serial"]) if name != "serial" else 0.0
-        print(f"{name:<10} {m:9.2f} {60 * n_tunings / m:12.1f} {base / m:8.2f}x {extra:18.2f}")
+        print(f"{name:<10} {m:9.2f} {60 * n_tunings / m:12.1f} {60 * n_jobs_total / m:9.1f} "
+              f"{base / m:8.2f}x {extra:18.2f}")
     print(f"scaling 1 -> 2 workers: loky {base / statistics.median(times['loky x 2']):.2f}x, "
           f"dask {base / statistics.median(times['dask x 2']):.2f}x (target >= 1.8x)")
     print(f"dask LocalCluster start-up (2 processes x 1 thread): {startup:.2f} s")
