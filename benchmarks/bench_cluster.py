@@ -11,7 +11,9 @@ the cache (computed once, first), so the timed part is the tuning stage alone.  
 timed run starts from a copy of that model-only cache; the numba kernels are compiled
 before timing.  One process, this session; medians of ``--repeats`` runs.
 
-Reported: tunings per minute for each backend, the scaling ratio from 1 to 2 workers
+The three backends are timed in turn within each repeat (serial, loky, dask), so a
+slow spell of the (shared, virtual) machine hits them alike.  Reported: tunings per
+minute for each backend, the scaling ratio from 1 to 2 workers
 (target ≥ 1.8× on this 2-core machine), the start-up of the dask LocalCluster, and the
 per-job overhead of each backend (median wall time per job of a batch of 200 no-op
 jobs, minus the serial call).
@@ -85,21 +87,32 @@ def main() -> None:
                 model_job(ModelJob(s, r, str(model_cache)))
         times: dict[str, list[float]] = {"serial": [], "loky x 2": [], "dask x 2": []}
         overhead: dict[str, float] = {}
-        t0 = time.perf_counter()
-        with dask_cluster(None, 2):
-            startup = time.perf_counter() - t0
-            _timed_run(study, model_cache, tmp, 2, "dask")  # warm the workers (imports)
-            for _ in range(args.repeats):
-                times["dask x 2"].append(_timed_run(study, model_cache, tmp, 2, "dask"))
-            _overhead(2, "dask", 20)
-            overhead["dask x 2"] = statistics.median(_overhead(2, "dask") for _ in range(3))
+        startup: list[float] = []
+
+        def dask_run() -> float:
+            # a fresh LocalCluster per run, warmed (imports, numba caches) before timing:
+            # its scheduler thread lives in this process and would slow the serial runs
+            t0 = time.perf_counter()
+            with dask_cluster(None, 2) as client:
+                startup.append(time.perf_counter() - t0)
+                client.run(compile_kernels)
+                dt = _timed_run(study, model_cache, tmp, 2, "dask")
+                if "dask x 2" not in overhead:
+                    _overhead(2, "dask", 20)
+                    overhead["dask x 2"] = statistics.median(_overhead(2, "dask")
+                                                             for _ in range(3))
+            return dt
+
         _timed_run(study, model_cache, tmp, 2, "loky")  # warm the reusable loky pool
+        # interleaved, so that a slow spell of the (shared, virtual) machine hits every
+        # backend alike
         for _ in range(args.repeats):
             times["serial"].append(_timed_run(study, model_cache, tmp, 1, "loky"))
             times["loky x 2"].append(_timed_run(study, model_cache, tmp, 2, "loky"))
-        overhead["serial"] = statistics.median(_overhead(1, "loky") for _ in range(3))
-        _overhead(2, "loky", 20)
-        overhead["loky x 2"] = statistics.median(_overhead(2, "loky") for _ in range(3))
+            times["dask x 2"].append(dask_run())
+        for name, n in (("serial", 1), ("loky x 2", 2)):
+            _overhead(n, "loky", 20)
+            overhead[name] = statistics.median(_overhead(n, "loky") for _ in range(3))
 
     print(f"workload: configs/design-space.yaml, {args.radii} radii: {n_jobs_total} jobs = "
           f"{n_tunings} LM tunings (max {study.optimiser.max_evaluations} simulations each) + "
@@ -113,9 +126,12 @@ def main() -> None:
         extra = 1e3 * (overhead[name] - overhead["serial"]) if name != "serial" else 0.0
         print(f"{name:<10} {m:9.2f} {60 * n_tunings / m:12.1f} {60 * n_jobs_total / m:9.1f} "
               f"{base / m:8.2f}x {extra:18.2f}")
+    print("runs [s]: " + "; ".join(f"{k} " + ", ".join(f"{t:.1f}" for t in v)
+                                   for k, v in times.items()))
     print(f"scaling 1 -> 2 workers: loky {base / statistics.median(times['loky x 2']):.2f}x, "
           f"dask {base / statistics.median(times['dask x 2']):.2f}x (target >= 1.8x)")
-    print(f"dask LocalCluster start-up (2 processes x 1 thread): {startup:.2f} s")
+    print(f"dask LocalCluster start-up (2 processes x 1 thread): median "
+          f"{statistics.median(startup):.2f} s (not in the times above)")
 
 
 if __name__ == "__main__":

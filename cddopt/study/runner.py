@@ -91,8 +91,9 @@ def dask_cluster(scheduler: str | None, n_workers: int,
 
     ``scheduler`` is the address of a running scheduler (``tcp://host:8786``, e.g.
     one started by dask-jobqueue or ``dask scheduler``); without it a LocalCluster of
-    ``n_workers`` processes × 1 thread is started on this machine (localhost only, no
-    dashboard) and stopped at the end.  Workers get BLAS/OpenMP/numba pools capped at
+    ``n_workers`` processes × 1 thread is started on this machine (listening on
+    127.0.0.1 only, its status page on a free port, so that several runs on one host
+    do not collide) and stopped at the end.  Workers get BLAS/OpenMP/numba pools capped at
     one thread (dask sets ``OMP_NUM_THREADS=1``, ``MKL_NUM_THREADS=1`` and
     ``OPENBLAS_NUM_THREADS=1`` for its workers; :func:`run_jobs` also caps them at run
     time, ``threadpoolctl``).  Yields the ``Client``.
@@ -118,11 +119,22 @@ def dask_cluster(scheduler: str | None, n_workers: int,
         with client:
             yield client
         return
-    cluster = LocalCluster(n_workers=n_workers, threads_per_worker=1, processes=True,
-                           host="127.0.0.1", dashboard_address=None,
-                           silence_logs=logging.ERROR)
-    with cluster, Client(cluster) as client:
-        yield client
+    import dask
+
+    # The workers' statistical profiler samples the task thread every 10 ms and the
+    # GIL monitor every 1 ms: CPU taken from the tunings on a machine with one worker
+    # per core.  The nannies hand this configuration to the worker processes.
+    with dask.config.set(_QUIET_WORKERS):
+        cluster = LocalCluster(n_workers=n_workers, threads_per_worker=1, processes=True,
+                               host="127.0.0.1", dashboard_address=":0",
+                               silence_logs=logging.ERROR)
+        with cluster, Client(cluster) as client:
+            yield client
+
+
+#: dask configuration of the LocalCluster workers (see :func:`dask_cluster`).
+_QUIET_WORKERS = {"distributed.worker.profile.enabled": False,
+                  "distributed.admin.system-monitor.gil.enabled": False}
 
 
 # --------------------------------------------------------------------------- worker side
@@ -384,7 +396,8 @@ def _one_pass(
         except ValueError as exc:
             if "return_as" not in str(exc):
                 raise
-            parallel = Parallel(n_jobs=n_jobs, return_as="list", batch_size=1)  # e.g. multiprocessing
+            # e.g. multiprocessing
+            parallel = Parallel(n_jobs=n_jobs, return_as="list", batch_size=1)
         try:
             for outcome in parallel(delayed(call)(func, i, jobs[i], parent) for i in indices):
                 outcomes[outcome.index] = outcome
