@@ -11,8 +11,9 @@ the cache (computed once, first), so the timed part is the tuning stage alone.  
 timed run starts from a copy of that model-only cache; the numba kernels are compiled
 before timing.  One process, this session; medians of ``--repeats`` runs.
 
-The three backends are timed in turn within each repeat (serial, loky, dask), so a
-slow spell of the (shared, virtual) machine hits them alike.  Reported: tunings per
+The three backends are timed in turn within each repeat, in an order that rotates
+from repeat to repeat, so that a slow spell of the (shared, virtual) machine hits
+them alike.  Reported: tunings per
 minute for each backend, the scaling ratio from 1 to 2 workers
 (target ≥ 1.8× on this 2-core machine), the start-up of the dask LocalCluster, and the
 per-job overhead of each backend (median wall time per job of a batch of 200 no-op
@@ -106,10 +107,13 @@ def main() -> None:
         _timed_run(study, model_cache, tmp, 2, "loky")  # warm the reusable loky pool
         # interleaved, so that a slow spell of the (shared, virtual) machine hits every
         # backend alike
-        for _ in range(args.repeats):
-            times["serial"].append(_timed_run(study, model_cache, tmp, 1, "loky"))
-            times["loky x 2"].append(_timed_run(study, model_cache, tmp, 2, "loky"))
-            times["dask x 2"].append(dask_run())
+        runs = {"serial": lambda: _timed_run(study, model_cache, tmp, 1, "loky"),
+                "loky x 2": lambda: _timed_run(study, model_cache, tmp, 2, "loky"),
+                "dask x 2": dask_run}
+        names = list(runs)
+        for k in range(args.repeats):  # the order rotates from repeat to repeat
+            for name in names[k % 3:] + names[:k % 3]:
+                times[name].append(runs[name]())
         for name, n in (("serial", 1), ("loky x 2", 2)):
             _overhead(n, "loky", 20)
             overhead[name] = statistics.median(_overhead(n, "loky") for _ in range(3))
