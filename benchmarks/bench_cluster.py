@@ -86,17 +86,23 @@ def main() -> None:
         for s in [study, *variant_studies(study).values()]:
             for r in study.radii:
                 model_job(ModelJob(s, r, str(model_cache)))
+        # a small slice (first radius, first trajectory) to warm fresh workers with
+        ds = study.design_space.model_copy(update={"trajectories": study.design_space
+                                                   .trajectories[:1]})
+        warm = study.model_copy(update={"radii": study.radii[:1], "design_space": ds})
         times: dict[str, list[float]] = {"serial": [], "loky x 2": [], "dask x 2": []}
         overhead: dict[str, float] = {}
         startup: list[float] = []
 
         def dask_run() -> float:
-            # a fresh LocalCluster per run, warmed (imports, numba caches) before timing:
+            # a fresh LocalCluster per run, warmed (imports, numba caches) by a small
+            # slice of the study before timing, as the loky pool is by its first run:
             # its scheduler thread lives in this process and would slow the serial runs
             t0 = time.perf_counter()
             with dask_cluster(None, 2) as client:
                 startup.append(time.perf_counter() - t0)
                 client.run(compile_kernels)
+                _timed_run(warm, model_cache, tmp, 2, "dask")  # imports, kernels in workers
                 dt = _timed_run(study, model_cache, tmp, 2, "dask")
                 if "dask x 2" not in overhead:
                     _overhead(2, "dask", 20)
