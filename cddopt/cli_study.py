@@ -265,14 +265,17 @@ def run(
     for q in run_.quarantined:
         typer.echo(f"quarantined {q['stage']} entry {q['key'][:12]}: {q['reason']} (moved to "
                    f"{q['moved_to']}); recomputed", err=True)
-    cache_errors = getattr(run_, "cache_errors", [])
-    if cache_errors:
-        _fail(f"{len(cache_errors)} stage result(s) could not be stored in the cache "
-              f"{cache_dir} ({cache_errors[0]}); this run's results are complete in {path}, "
-              "but a rerun will recompute them", EXIT_IO)
+    _exit_status(run_, cache_dir, f"this run's results are complete in {path}, but a rerun "
+                 "will recompute them", "did not succeed (see the failures table)")
+
+
+def _exit_status(run_, cache_dir: Path, kept: str, failed: str) -> None:
+    """Exit 3 if stage results could not be cached, 1 if jobs failed (else return)."""
+    if run_.cache_errors:
+        _fail(f"{len(run_.cache_errors)} stage result(s) could not be stored in the cache "
+              f"{cache_dir} ({run_.cache_errors[0]}); {kept}", EXIT_IO)
     if run_.failures:
-        typer.echo(f"{len(run_.failures)} job(s) did not succeed (see the failures table)",
-                   err=True)
+        typer.echo(f"{len(run_.failures)} job(s) {failed}", err=True)
         raise typer.Exit(EXIT_PARTIAL)
 
 
@@ -301,13 +304,8 @@ def _finish_shard(run_, payload, out_dir: Path, cache_dir: Path, shard: str) -> 
                f"this shard; {len(run_.results)} done; stage results: {hits} from cache, "
                f"{misses} computed; results in {path}. `cddopt report {out_dir}` merges the "
                "shards.")
-    cache_errors = getattr(run_, "cache_errors", [])
-    if cache_errors:
-        _fail(f"{len(cache_errors)} stage result(s) could not be stored in the cache "
-              f"{cache_dir} ({cache_errors[0]}); a rerun will recompute them", EXIT_IO)
-    if run_.failures:
-        typer.echo(f"{len(run_.failures)} job(s) of this shard did not succeed", err=True)
-        raise typer.Exit(EXIT_PARTIAL)
+    _exit_status(run_, cache_dir, "a rerun will recompute them",
+                 "of this shard did not succeed")
 
 
 def _clean(obj):

@@ -473,7 +473,7 @@ class ChainTask:
 
 def chain_task(task: ChainTask) -> list[dict[str, Any]]:
     """Run a chain; one ``{"job_id", "ok", "value" | "error"}`` per job, in order."""
-    from cddopt.study.runner import _format_error
+    from cddopt.study.runner import format_error
 
     gains = dict(task.upstream)
     out: list[dict[str, Any]] = []
@@ -488,7 +488,7 @@ def chain_task(task: ChainTask) -> list[dict[str, Any]]:
             value = tuning_task(TuningTask(job, study, lpv, tuple(gains[d] for d in job.depends),
                                            lengths, task.cache_root))
         except Exception as exc:  # noqa: BLE001 - a failed job is a row; the chain goes on
-            out.append({"job_id": job.job_id, "ok": False, "error": _format_error(exc)})
+            out.append({"job_id": job.job_id, "ok": False, "error": format_error(exc)})
             continue
         gains[job.job_id] = np.asarray(value["payload"]["result"]["gains"])
         out.append({"job_id": job.job_id, "ok": True, "value": value})

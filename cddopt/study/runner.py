@@ -43,7 +43,8 @@ from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from typing import Any, Generic, TypeVar
 
-__all__ = ["WATCHDOG_PERIOD", "BackendError", "JobOutcome", "dask_cluster", "run_jobs"]
+__all__ = ["WATCHDOG_PERIOD", "BackendError", "JobOutcome", "dask_cluster", "format_error",
+           "run_jobs"]
 
 J = TypeVar("J")
 R = TypeVar("R")
@@ -168,7 +169,8 @@ def _ensure_watchdog(parent_pid: int) -> None:
         ).start()
 
 
-def _format_error(exc: BaseException) -> str:
+def format_error(exc: BaseException) -> str:
+    """``"Type: message"`` on one line (whitespace collapsed)."""
     text = " ".join(str(exc).split())
     return f"{type(exc).__name__}: {text}" if text else type(exc).__name__
 
@@ -181,7 +183,7 @@ def _call(func: Callable[[Any], Any], index: int, job: Any) -> JobOutcome[Any]:
         return JobOutcome(
             index=index,
             ok=False,
-            error=_format_error(exc),
+            error=format_error(exc),
             traceback=traceback.format_exc(),
             duration=time.perf_counter() - t0,
         )
@@ -360,8 +362,8 @@ def _pool_error(err: BaseException | None) -> str:
         return "WorkerDied: no result"
     name = type(err).__name__
     if "Terminated" in name or "BrokenProcessPool" in name or "Broken" in name:
-        return f"WorkerDied: {_format_error(err)}"
-    return _format_error(err)  # e.g. a result that cannot be pickled
+        return f"WorkerDied: {format_error(err)}"
+    return format_error(err)  # e.g. a result that cannot be pickled
 
 
 def _supports_inner_threads(backend: str) -> bool:
