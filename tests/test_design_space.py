@@ -14,7 +14,7 @@ from typer.testing import CliRunner
 from cddopt.cli import app
 from cddopt.study.design_space import pareto_front
 from cddopt.study.errors import StudyFileError
-from cddopt.study.pipeline import plan_study, run_study, shard_radii
+from cddopt.study.pipeline import plan_chains, plan_study, run_study, shard_radii
 from cddopt.study.results import build_results_payload, merge_results, read_results
 from cddopt.study.schema import Study, load_study
 
@@ -127,6 +127,55 @@ def test_shards_partition_the_radii(tiny):
     assert shard_radii(tiny, 2, 3) == [0.012]
     with pytest.raises(ValueError, match="1 <= i <= N"):
         shard_radii(tiny, 4, 3)
+
+
+def _check_schedule(jobs, waves):
+    """Every job once; each dependency earlier in its chain or in an earlier wave."""
+    where = {}
+    for w, wave in enumerate(waves):
+        for c, chain in enumerate(wave):
+            for k, job in enumerate(chain):
+                assert job.job_id not in where
+                where[job.job_id] = (w, c, k)
+    assert set(where) == {j.job_id for j in jobs}
+    for job in jobs:
+        w, c, k = where[job.job_id]
+        for d in job.depends:
+            if d not in where:
+                continue  # outside the planned set (another shard's job)
+            dw, dc, dk = where[d]
+            assert dw < w or (dw == w and dc == c and dk < k), (job.job_id, d)
+    return where
+
+
+@pytest.mark.parametrize("tables", [False, True])
+def test_chain_schedule_respects_dependencies(tiny, tables):
+    data = tiny.model_dump()
+    for t in ("table1", "table2", "table3", "table4"):
+        data["studies"][t]["enabled"] = tables
+    study = Study.model_validate(data)
+    jobs = plan_study(study).jobs
+    waves = plan_chains(jobs)
+    where = _check_schedule(jobs, waves)
+    assert len(waves) == 2
+    needed = {d for j in jobs for d in j.depends if len(j.depends) > 1}
+    # the first wave holds only what the second waits for (the fixed-length starts) ...
+    assert {j.job_id for chain in waves[0] for j in chain} == needed
+    # ... a chain nothing waits for (an LTI design and its evaluations) is in the last
+    assert all(where[j.job_id][0] == 1 for j in jobs if j.role == "lti_sweep")
+    # a robustness evaluation runs in the chain of its design, right after it or later
+    for j in jobs:
+        if j.role == "robust":
+            assert where[j.job_id][:2] == where[j.depends[0]][:2]
+    # within a wave the LPV chains (an LM tuning of the schedule each) come first
+    roots = [chain[0].role for chain in waves[1]]
+    first_lti = roots.index("lti_sweep")
+    assert set(roots[:first_lti]) == {"lpv_interp"} and "lpv_interp" not in roots[first_lti:]
+
+
+def test_chain_schedule_of_a_shard(tiny):
+    jobs = [j for j in plan_study(tiny).jobs if j.radius in shard_radii(tiny, 2, 3)]
+    _check_schedule(jobs, plan_chains(jobs))
 
 
 # --------------------------------------------------------------------------- Pareto

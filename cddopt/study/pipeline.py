@@ -45,6 +45,9 @@ The model jobs fan out first.  The tuning-stage jobs then run as *chains*
 after its interpolated start, a robustness evaluation after its design) runs right
 after it in the same worker, so only a job with several dependencies (the
 interpolated schedule, after the fixed-length LTI tunings) waits for a second *wave*.
+A chain nothing waits for (an LTI tuning on a trajectory and its robustness
+evaluations) runs in the last wave, so the first wave is only what the second needs
+and the short independent chains fill the workers while the long LPV chains finish.
 Two waves instead of one barrier per role keep both workers busy (the long chains
 of a wave start first).  Each job is still computed and cached on its own, with the
 same key, by the same function, so the numbers do not depend on the grouping, the
@@ -504,8 +507,9 @@ def plan_chains(jobs: list[TuningJob]) -> list[list[list[TuningJob]]]:
     """Group jobs into waves of chains (module notes): a job with exactly one
     dependency runs right after it in the same chain; a job with several (an
     interpolated LPV schedule) starts a chain in the wave after those it depends on.
-    Within a wave, chains are ordered by decreasing estimated cost (then plan order),
-    so that the long ones do not finish last."""
+    A chain that no other chain depends on runs in the last wave.  Within a wave,
+    chains are ordered by decreasing estimated cost (then plan order), so that the
+    long ones do not finish last."""
     by_id = {j.job_id: j for j in jobs}
     chain_of: dict[str, int] = {}
     chains: list[list[TuningJob]] = []
@@ -520,9 +524,14 @@ def plan_chains(jobs: list[TuningJob]) -> list[list[list[TuningJob]]]:
             chains.append([job])
             wave_of.append(1 + max((wave_of[chain_of[d]] for d in deps), default=-1))
         chain_of[job.job_id] = k
-    waves: list[list[list[TuningJob]]] = [[] for _ in range(max(wave_of, default=-1) + 1)]
+    # a chain no other chain waits for runs in the last wave, after the long chains
+    # there: it fills the workers while those finish instead of delaying them
+    needed = {chain_of[d] for job in jobs for d in job.depends
+              if d in by_id and chain_of[d] != chain_of[job.job_id]}
+    last = max(wave_of, default=-1)
+    waves: list[list[list[TuningJob]]] = [[] for _ in range(last + 1)]
     for k, chain in enumerate(chains):
-        waves[wave_of[k]].append(chain)
+        waves[wave_of[k] if k in needed else last].append(chain)
     for w in waves:
         w.sort(key=lambda c: -sum(_COST.get(j.role, 1.0) for j in c))  # stable: plan order
     return waves
