@@ -200,3 +200,41 @@ def test_unpicklable_result_is_a_row() -> None:
     rows = run_jobs(unpicklable_result, range(4), n_jobs=2)
     assert [r.ok for r in rows] == [True, True, False, True]
     assert rows[2].error is not None and not rows[2].error.startswith("WorkerDied")
+
+
+_CHURN = """
+import resource, sys
+import numpy as np
+from cddopt.study import runner
+
+def churn():  # minor page faults of allocating and freeing 200 arrays of 320 kB
+    f0 = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+    for _ in range(200):
+        a = np.ones(40_000)
+        del a
+    return resource.getrusage(resource.RUSAGE_SELF).ru_minflt - f0
+
+before = churn()
+raised = runner._undo_malloc_trim()
+churn()  # the heap grows once
+print(before, raised, churn(), runner._undo_malloc_trim())
+"""
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="glibc mallopt")
+@pytest.mark.parametrize("trim", ["65536", None])
+def test_worker_started_with_malloc_trim_reuses_its_memory(trim: str | None) -> None:
+    env = {k: v for k, v in os.environ.items() if k != "MALLOC_TRIM_THRESHOLD_"}
+    if trim:
+        env["MALLOC_TRIM_THRESHOLD_"] = trim  # as dask's nannies start their workers
+    out = subprocess.run([sys.executable, "-c", _CHURN], env=env, capture_output=True,
+                         text=True, check=True).stdout.split()
+    before, raised, after, again = int(out[0]), out[1] == "True", int(out[2]), out[3]
+    pages = 40_000 * 8 // 4096
+    if trim:
+        # each array was a fresh mmap: its pages faulted in on every allocation
+        assert before >= 200 * pages * 0.9
+        assert raised and after < before / 20
+    else:  # nothing to undo: glibc's adaptive threshold already reuses the heap
+        assert not raised and before < 200 * pages / 4 and after < 200 * pages / 4
+    assert again == "False"  # once per process

@@ -14,7 +14,10 @@ the run: it becomes a row with ``ok=False`` and ``error="Type: message"``.
 - BLAS/OpenMP/numba thread pools in the workers are capped at one thread
   (``inner_max_num_threads=1``: ``OMP_NUM_THREADS``, ``OPENBLAS_NUM_THREADS``,
   ``MKL_NUM_THREADS``, ``NUMBA_NUM_THREADS``, ... are set before the worker
-  starts), so two workers do not oversubscribe two cores.
+  starts), so two workers do not oversubscribe two cores.  Backends that cannot set
+  them before the start (dask) get them capped at run time (``threadpoolctl``), and
+  a worker started with ``MALLOC_TRIM_THRESHOLD_`` set (what dask's nannies do) gets
+  glibc's large-block reuse back (:func:`_undo_malloc_trim`).
 - Each worker process runs a watchdog thread that exits the worker (``os._exit``)
   within about :data:`WATCHDOG_PERIOD` seconds once its parent process has died
   (it is re-parented), instead of finishing its job and idling as an orphan.
@@ -122,10 +125,9 @@ def dask_cluster(scheduler: str | None, n_workers: int,
         return
     import dask
 
-    # The workers' statistical profiler samples the task thread every 10 ms and the
-    # GIL monitor every 1 ms: CPU taken from the tunings on a machine with one worker
-    # per core.  The nannies hand this configuration to the worker processes.
-    with dask.config.set(_QUIET_WORKERS):
+    # The scheduler, the nannies (both in this process) and the workers read
+    # _LOCAL_CLUSTER_CONFIG when they start; the nannies hand it to the worker processes.
+    with dask.config.set(_LOCAL_CLUSTER_CONFIG):
         cluster = LocalCluster(n_workers=n_workers, threads_per_worker=1, processes=True,
                                host="127.0.0.1", dashboard_address=":0",
                                silence_logs=logging.ERROR)
@@ -133,9 +135,27 @@ def dask_cluster(scheduler: str | None, n_workers: int,
             yield client
 
 
-#: dask configuration of the LocalCluster workers (see :func:`dask_cluster`).
-_QUIET_WORKERS = {"distributed.worker.profile.enabled": False,
-                  "distributed.admin.system-monitor.gil.enabled": False}
+#: dask configuration of the LocalCluster (see :func:`dask_cluster`).  With one worker
+#: per core there is no spare core for dask's own periodic work, so every CPU second it
+#: takes is taken from the tunings (``benchmarks/bench_cluster.py``):
+#:
+#: - the workers' statistical profiler (samples the task thread every 10 ms) and GIL
+#:   monitor (polls every 1 ms) are off;
+#: - the event-loop health check runs every 1 s instead of 20 ms, the system monitor
+#:   every 5 s instead of 0.5 s and without disk counters, the memory monitor every
+#:   1 s instead of 0.1 s (a chain uses a few MB);
+#: - the nannies do not set ``MALLOC_TRIM_THRESHOLD_=65536`` in the workers' environment
+#:   (dask's default): setting it switches off glibc's adaptive mmap threshold, so that
+#:   every array of more than 128 KiB (a simulated response) is a fresh mmap whose pages
+#:   the kernel must fault in and zero; that took 5 s of system CPU per worker in the
+#:   design-space study, against 0.8 s without.
+_LOCAL_CLUSTER_CONFIG = {"distributed.worker.profile.enabled": False,
+                         "distributed.admin.system-monitor.gil.enabled": False,
+                         "distributed.admin.tick.interval": "1s",
+                         "distributed.admin.system-monitor.interval": "5s",
+                         "distributed.admin.system-monitor.disk": False,
+                         "distributed.worker.memory.monitor-interval": "1s",
+                         "distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None}
 
 
 # --------------------------------------------------------------------------- worker side
@@ -348,11 +368,48 @@ _THREAD_VARS = (
 )
 
 
+#: glibc ``mallopt`` parameters (malloc.h) and the values :func:`_undo_malloc_trim` sets.
+_M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD = -1, -3
+_MMAP_THRESHOLD_BYTES = 32 << 20  # glibc's ceiling for the adaptive threshold (64 bit)
+_TRIM_THRESHOLD_BYTES = 64 << 20
+_malloc_checked = False
+
+
+def _undo_malloc_trim() -> bool:
+    """In a process started with ``MALLOC_TRIM_THRESHOLD_`` set, raise glibc's mmap and
+    trim thresholds (once per process); True when they were raised.
+
+    dask's nannies start workers with ``MALLOC_TRIM_THRESHOLD_=65536``, which switches
+    off glibc's adaptive mmap threshold: every block of more than 128 KiB (a simulated
+    response is 160 KiB) is then a fresh ``mmap`` whose pages the kernel faults in and
+    zeroes, and freed heap is handed back to the kernel at once.  In the design-space
+    study that was 5 s of system CPU per worker against 0.8 s with loky
+    (``benchmarks/bench_cluster.py``).  With blocks up to 32 MiB served from the heap
+    and the heap trimmed above 64 MiB free, the workers reuse their memory as loky's do.
+    Elsewhere (no such variable, not glibc) nothing is changed.
+    """
+    global _malloc_checked
+    if _malloc_checked:
+        return False
+    _malloc_checked = True
+    if "MALLOC_TRIM_THRESHOLD_" not in os.environ or not sys.platform.startswith("linux"):
+        return False
+    import ctypes
+
+    try:
+        mallopt = ctypes.CDLL("libc.so.6").mallopt
+    except (OSError, AttributeError):  # not glibc (e.g. musl)
+        return False
+    return (mallopt(_M_MMAP_THRESHOLD, _MMAP_THRESHOLD_BYTES) == 1
+            and mallopt(_M_TRIM_THRESHOLD, _TRIM_THRESHOLD_BYTES) == 1)
+
+
 def _worker_call_limited(
     func: Callable[[Any], Any], index: int, job: Any, parent_pid: int
 ) -> JobOutcome[Any]:
     if os.getpid() != parent_pid:
         _limit_threads_here()
+        _undo_malloc_trim()
     return _worker_call(func, index, job, parent_pid)
 
 
