@@ -3,6 +3,10 @@
 Run: ``.venv/bin/python benchmarks/bench_cluster.py [--repeats R] [--radii K]`` (or
 ``make bench``).
 
+One worker (the base of the scaling ratio) is the serial run with BLAS capped at one
+thread (``threadpoolctl``), as each of the two parallel workers is; the serial run with
+OpenBLAS's default threads (two here) is shown beside it.
+
 Workload: ``configs/design-space.yaml`` (``--radii K``: its first K radii; default all
 9) — per radius 3 fixed-length LTI tunings and, per trajectory, an LTI tuning, an
 interpolated LPV schedule, an LPV tuning and 4 robustness evaluations per design —
@@ -44,13 +48,17 @@ def _slice(n_radii: int):
                                     "nominal_radius": study.radii[0]})
 
 
-def _timed_run(study, model_cache: Path, tmp: Path, n_jobs: int, backend: str) -> float:
+def _timed_run(study, model_cache: Path, tmp: Path, n_jobs: int, backend: str,
+               blas_threads: int | None = None) -> float:
+    from threadpoolctl import threadpool_limits
+
     from cddopt.study.pipeline import run_study
 
     cache = tmp / f"cache-{backend}-{n_jobs}-{time.monotonic_ns()}"
     shutil.copytree(model_cache, cache)
     t0 = time.perf_counter()
-    run = run_study(study, cache, n_jobs=n_jobs, backend=backend, progress=False)
+    with threadpool_limits(blas_threads):  # None: as they are
+        run = run_study(study, cache, n_jobs=n_jobs, backend=backend, progress=False)
     dt = time.perf_counter() - t0
     n_tuned = run.misses.get("tuning", 0)
     assert n_tuned == len(run.results), (n_tuned, len(run.results), run.failures)
@@ -90,7 +98,8 @@ def main() -> None:
         ds = study.design_space.model_copy(update={"trajectories": study.design_space
                                                    .trajectories[:1]})
         warm = study.model_copy(update={"radii": study.radii[:1], "design_space": ds})
-        times: dict[str, list[float]] = {"serial": [], "loky x 2": [], "dask x 2": []}
+        times: dict[str, list[float]] = {"serial": [], "serial, 1 thread": [],
+                                         "loky x 2": [], "dask x 2": []}
         overhead: dict[str, float] = {}
         startup: list[float] = []
 
@@ -114,32 +123,38 @@ def main() -> None:
         # interleaved, so that a slow spell of the (shared, virtual) machine hits every
         # backend alike
         runs = {"serial": lambda: _timed_run(study, model_cache, tmp, 1, "loky"),
+                "serial, 1 thread": lambda: _timed_run(study, model_cache, tmp, 1, "loky", 1),
                 "loky x 2": lambda: _timed_run(study, model_cache, tmp, 2, "loky"),
                 "dask x 2": dask_run}
         names = list(runs)
         for k in range(args.repeats):  # the order rotates from repeat to repeat
-            for name in names[k % 3:] + names[:k % 3]:
+            for name in names[k % len(names):] + names[:k % len(names)]:
                 times[name].append(runs[name]())
         for name, n in (("serial", 1), ("loky x 2", 2)):
             _overhead(n, "loky", 20)
             overhead[name] = statistics.median(_overhead(n, "loky") for _ in range(3))
+        overhead["serial, 1 thread"] = overhead["serial"]
 
     print(f"workload: configs/design-space.yaml, {args.radii} radii: {n_jobs_total} jobs = "
           f"{n_tunings} LM tunings (max {study.optimiser.max_evaluations} simulations each) + "
           f"{n_jobs_total - n_tunings} schedule/robustness evaluations; plant models cached; "
           f"median of {args.repeats}")
-    print(f"{'backend':<10} {'wall [s]':>9} {'tunings/min':>12} {'jobs/min':>9} {'speed-up':>9} "
-          f"{'overhead/job [ms]':>18}")
-    base = statistics.median(times["serial"])
+    print(f"{'backend':<16} {'wall [s]':>9} {'tunings/min':>12} {'jobs/min':>9} "
+          f"{'speed-up':>9} {'overhead/job [ms]':>18}")
+    # one worker is one process with one BLAS thread, as each of the two workers is
+    base = statistics.median(times["serial, 1 thread"])
     for name, ts in times.items():
         m = statistics.median(ts)
-        extra = 1e3 * (overhead[name] - overhead["serial"]) if name != "serial" else 0.0
-        print(f"{name:<10} {m:9.2f} {60 * n_tunings / m:12.1f} {60 * n_jobs_total / m:9.1f} "
+        extra = 1e3 * (overhead[name] - overhead["serial"]) if "serial" not in name else 0.0
+        print(f"{name:<16} {m:9.2f} {60 * n_tunings / m:12.1f} {60 * n_jobs_total / m:9.1f} "
               f"{base / m:8.2f}x {extra:18.2f}")
     print("runs [s]: " + "; ".join(f"{k} " + ", ".join(f"{t:.1f}" for t in v)
                                    for k, v in times.items()))
-    print(f"scaling 1 -> 2 workers: loky {base / statistics.median(times['loky x 2']):.2f}x, "
-          f"dask {base / statistics.median(times['dask x 2']):.2f}x (target >= 1.8x)")
+    default = statistics.median(times["serial"])
+    for name in ("loky x 2", "dask x 2"):
+        m = statistics.median(times[name])
+        print(f"scaling 1 -> 2 workers, {name}: {base / m:.2f}x (target >= 1.8x); against the "
+              f"serial run with its default BLAS threads {default / m:.2f}x")
     print(f"dask LocalCluster start-up (2 processes x 1 thread): median "
           f"{statistics.median(startup):.2f} s (not in the times above)")
 
