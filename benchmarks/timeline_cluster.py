@@ -44,7 +44,7 @@ def timed_chain(task: pipeline.ChainTask) -> dict:
     t0, c0 = time.time(), time.process_time()
     rows = pipeline.chain_task(task)
     return {"rows": rows, "pid": os.getpid(), "t0": t0, "t1": time.time(),
-            "cpu": time.process_time() - c0, "wave": "", "root": task.jobs[0].job_id}
+            "cpu": time.process_time() - c0, "root": task.jobs[0].job_id}
 
 
 def _timed_study(study, cache: Path, n_jobs: int, backend: str) -> None:
