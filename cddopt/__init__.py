@@ -5,3 +5,19 @@ Pipeline (one module per stage): :mod:`cddopt.fem` â†’ :mod:`cddopt.reduction` â
 """
 
 __version__ = "0.1.0"
+
+
+def load_run(path):
+    """Load a finished run: tables as pandas DataFrames, designs' responses as arrays.
+
+    See :func:`cddopt.study.api.load_run` (needs pandas: ``pip install 'cddopt[api]'``).
+
+    Examples
+    --------
+    >>> import cddopt
+    >>> run = cddopt.load_run("results/smoke")                   # doctest: +SKIP
+    >>> run.tables["tradeoff"]                                   # doctest: +SKIP
+    """
+    from cddopt.study.api import load_run as _load_run
+
+    return _load_run(path)

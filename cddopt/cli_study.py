@@ -38,13 +38,10 @@ def _inside_cwd(path: Path, what: str, option: str) -> Path:
 
 def _results_meta(path: Path) -> dict | None:
     """``/meta`` of a results file (None if unreadable)."""
-    import h5py
-
-    from cddopt.study.cache import read_payload
+    from cddopt.study.results import read_meta
 
     try:
-        with h5py.File(path, "r") as f:
-            return read_payload(f["meta"])
+        return read_meta(path)
     except Exception:  # noqa: BLE001 — unreadable results count as "another run"
         return None
 
@@ -154,6 +151,9 @@ def run(
     shard: Annotated[str | None, typer.Option(
         help="Run only shard i/N (every N-th radius from the i-th) into the shared cache; "
              "`cddopt report` merges the shards.", show_default=False)] = None,
+    summary: Annotated[bool, typer.Option(
+        "--summary", help="Print a short verdict (best designs, failures) instead of every "
+        "table; the tables are still written to the run folder.")] = False,
 ) -> None:
     """Run a study: FE → CB → fit → tuning for every radius × controller, cached."""
     from cddopt.study.pipeline import plan_study, run_study
@@ -249,14 +249,17 @@ def run(
     try:
         path = write_results(out_dir, payload)
         tables = build_tables(payload)  # the same tree as read_results(out_dir) returns
-        for fmt, name in (("markdown", "tables.md"), ("csv", "tables.csv")):
-            _write_text_atomic(out_dir / name, render(tables, fmt))
+        from cddopt.study.report import table_files
+
+        _write_text_atomic(out_dir / "tables.md", render(tables, "markdown"))
+        for name, text in table_files(tables).items():  # one loadable CSV per table
+            _write_text_atomic(out_dir / name, text)
         _write_text_atomic(out_dir / "tables.json", json.dumps(_clean(tables), indent=1))
     except OSError as exc:
         _fail(f"cannot write the results into {out_dir}: {exc}; the stage results are in the "
               f"cache {cache_dir} (a rerun with another --out reuses them)", EXIT_IO)
     hits, misses = sum(run_.hits.values()), sum(run_.misses.values())
-    typer.echo(render(tables, "markdown"))
+    typer.echo(_summary(tables) if summary else render(tables, "markdown"))
     typer.echo(f"{len(run_.results)} of {len(run_.plan.jobs)} designs done; stage results: "
                f"{hits} from cache, {misses} computed"
                + (f"; {len(run_.quarantined)} corrupt cache entries quarantined and recomputed"
@@ -267,6 +270,43 @@ def run(
                    f"{q['moved_to']}); recomputed", err=True)
     _exit_status(run_, cache_dir, f"this run's results are complete in {path}, but a rerun "
                  "will recompute them", "did not succeed (see the failures table)")
+
+
+def _summary(tables) -> str:
+    """A few lines: per trajectory (or the trade-off), the designs meeting TV2 <= 2."""
+    import math
+
+    from cddopt.study.report import TV_LIMIT
+
+    def meets(x) -> bool:
+        return x is not None and math.isfinite(x) and x <= TV_LIMIT
+
+    def label(r) -> str:
+        return (f"r = {r['radius [m]'] * 1e3:g} mm {r['controller']} (TV1 {r['TV1']:.3g}, "
+                f"TV2 {r['TV2']:.3g})")
+
+    out = []
+    groups: list[tuple[str, list]] = []
+    if tables.get("tradeoff"):
+        groups.append(("varying-length trajectory", tables["tradeoff"]))
+    for traj in dict.fromkeys(r["trajectory"] for r in tables.get("design_space", [])):
+        groups.append((f"trajectory {traj}", [r for r in tables["design_space"]
+                                              if r["trajectory"] == traj]))
+    for what, rows in groups:
+        ok = sorted((r for r in rows if r.get("TV2") is not None and math.isfinite(r["TV2"])
+                     and math.isfinite(r["TV1"])), key=lambda r: (r["TV2"], r["TV1"]))
+        good = [r for r in ok if meets(r["TV2"])]
+        if good:
+            out.append(f"{what}: {len(good)} of {len(rows)} designs meet TV2 <= "
+                       f"{TV_LIMIT:g}; best {label(good[0])}")
+        elif ok:
+            out.append(f"{what}: no design of {len(rows)} meets TV2 <= {TV_LIMIT:g}; "
+                       f"closest {label(ok[0])}")
+        else:
+            out.append(f"{what}: no stable design of {len(rows)}")
+    if tables.get("failures"):
+        out.append(f"{len(tables['failures'])} job(s) did not succeed (failures.csv)")
+    return "\n".join(out)
 
 
 def _exit_status(run_, cache_dir: Path, kept: str, failed: str) -> None:

@@ -15,7 +15,7 @@ import io
 import math
 from typing import Any
 
-__all__ = ["TV_LIMIT", "build_tables", "render"]
+__all__ = ["TV_LIMIT", "build_tables", "csv_column", "render", "render_csv", "table_files"]
 
 #: The paper's bound: TV ≤ 2 (M_T < 2 ⇒ GM ≥ 1.5, PM ≥ 29°).
 TV_LIMIT = 2.0
@@ -106,8 +106,9 @@ def build_tables(results: dict[str, Any]) -> dict[str, list[dict[str, Any]]]:
                    * beam["total_length"]}
             model = results["models"].get(f"r{j['radius']:.6g}")
             if model is not None:
-                f1 = model["reduced_hz"][:, 1]
-                row["first mode [Hz]"] = f"{f1.min():.1f}-{f1.max():.1f}"
+                f1 = model["reduced_hz"][:, 1]  # column 0 is the rigid-body mode
+                row["first mode min [Hz]"] = float(f1.min())
+                row["first mode max [Hz]"] = float(f1.max())
             if j.get("done"):
                 row.update({k: v for k, v in _metrics(j["result"], j.get("metrics")).items()
                             if k != "message"})
@@ -152,19 +153,67 @@ def _cell(v: Any) -> str:
     return str(v)
 
 
+def csv_column(header: str) -> str:
+    """The CSV (and DataFrame) name of a table column: lower-case words joined by ``_``,
+    then the unit from ``[...]`` (``/`` as ``per``).
+
+    Examples
+    --------
+    >>> [csv_column(h) for h in ("radius [m]", "KI [N/(m s)]", "first mode min [Hz]",
+    ...                          "TV2<=2", "RMS gripper error [m]")]
+    ['radius_m', 'ki_N_per_m_s', 'first_mode_min_hz', 'tv2_le_2', 'rms_gripper_error_m']
+    """
+    import re
+
+    name, _, unit = header.partition("[")
+    name = name.strip().lower().replace("<=", " le ").replace(">=", " ge ")
+    out = re.sub(r"[^0-9a-z]+", "_", name).strip("_")
+    unit = unit.rstrip("]").strip()
+    if unit:
+        unit = "hz" if unit == "Hz" else unit
+        unit = unit.replace("^", "").replace("/", " per ").replace("(", " ").replace(")", " ")
+        out += "_" + re.sub(r"[^0-9A-Za-z]+", "_", unit).strip("_")
+    return out
+
+
+def _csv_value(v: Any) -> Any:
+    if v is None:
+        return ""
+    if isinstance(v, bool):
+        return "True" if v else "False"
+    if isinstance(v, float):
+        return repr(v) if math.isfinite(v) else ("inf" if v > 0 else "-inf" if v < 0 else "")
+    return v
+
+
+def render_csv(rows: list[dict[str, Any]]) -> str:
+    """One table as CSV: a header of :func:`csv_column` names, one line per row.
+
+    Numbers are written in full precision (``repr``), a missing value as an empty
+    field (NaN in pandas), ±∞ as ``inf``; ``pandas.read_csv`` reads every file in one
+    line with a numeric dtype for every numeric column.
+    """
+    cols = list(dict.fromkeys(k for r in rows for k in r))
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow([csv_column(c) for c in cols])
+    for r in rows:
+        w.writerow([_csv_value(r.get(c)) for c in cols])
+    return buf.getvalue()
+
+
+def table_files(tables: dict[str, list[dict[str, Any]]]) -> dict[str, str]:
+    """``{"<table>.csv": text}`` for every non-empty table (one CSV per table)."""
+    return {f"{name}.csv": render_csv(rows) for name, rows in tables.items() if rows}
+
+
 def render(tables: dict[str, list[dict[str, Any]]], fmt: str = "markdown") -> str:
-    """Tables as markdown (one section each) or CSV (a ``table`` column first)."""
+    """Tables as markdown (one section each) or CSV (one block per table, each preceded
+    by a ``# <table>`` line and separated by a blank line; the run folder holds one
+    loadable file per table, :func:`table_files`)."""
     if fmt == "csv":
-        buf = io.StringIO()
-        for name, rows in tables.items():
-            if not rows:
-                continue
-            cols = list(dict.fromkeys(k for r in rows for k in r))
-            w = csv.writer(buf, lineterminator="\n")
-            w.writerow(["table", *cols])
-            for r in rows:
-                w.writerow([name, *(r.get(c, "") if r.get(c) is not None else "" for c in cols)])
-        return buf.getvalue()
+        return "\n".join(f"# {name}\n{render_csv(rows)}" for name, rows in tables.items()
+                         if rows)
     out = []
     for name, rows in tables.items():
         if not rows:

@@ -1,21 +1,46 @@
 """The run folder: ``results.h5`` (gains, metrics, responses, provenance) and tables.
 
-``results.h5`` is one payload tree (see :mod:`cddopt.study.cache`) written atomically
-(temp file + ``os.replace``), with ``libver=("earliest", "v110")``::
+``results.h5`` describes itself (layout version :data:`LAYOUT_VERSION`); it is written
+atomically (temp file + ``os.replace``) with ``libver=("earliest", "v110")`` so that
+h5py, MATLAB ``h5read`` and HDFView open it.  Every numeric dataset carries a
+``units`` attribute (``"1"`` for dimensionless)::
 
-    /meta        study name, study file text, normalised study (JSON), package
-                 versions, UTC date, cddopt version, cache keys of every stage
-    /models/<r>  per radius: cache keys, fit quality, reduced-model frequencies (Hz),
-                 grid lengths and the fitted LPV pair (``lpv``, the ``fit`` payload)
-    /jobs/<id>   per design: role, radius, controller, trajectory, fixed length,
-                 cache key, the tuning result (gains, status, message, TV1, TV2, ...),
-                 and the time response of the final design (t, r, l, x_m, x_c, x_g,
-                 encoder, F_m; SI units)
-    /failures    job id → reason, for every job that did not succeed
+    /                       attrs: format = "cddopt-results", layout_version, study_name,
+                            created_utc, cddopt_version
+    /study_file             the study file as given (UTF-8 text)
+    /meta                   attrs: provenance (cache hits/misses and keys, the design
+                            list, shard); /meta/study_json the normalised study;
+                            /meta/packages attrs: package -> version
+    /models/<r>             one group per radius: radius [m], grid [m] (a dimension
+                            scale "length"), reduced_hz and fixed_interface_hz [Hz]
+                            (rows along grid), quality/<ag|am> attrs (fit errors),
+                            keys attrs (stage cache keys), lpv (the fitted LPV pair in
+                            the stage-cache payload format, for re-simulation)
+    /designs/<id>           one group per design (``/`` of the job id written ``__``):
+                            attrs job_id, role, controller, trajectory, group, variant,
+                            key, done, in_run; radius [m] and fixed_length [m] (-1: the
+                            length varies) datasets;
+      tuning/               attrs success, status, message, n_iterations, n_evaluations,
+                            stable, tv1, tv2 [1], cost, initial_cost [m^2], wall_s [s];
+                            gains/<KP|KI|KD|KP0|...> and initial_gains/... scalar
+                            datasets with units (N/m, N/(m s), N s/m; K1 per metre more);
+                            any array the optimiser reports (e.g. cost_history)
+      metrics/<name>        scalar datasets with units (tv1, tv2, overshoot_*, settling
+                            times [s], rms_gripper_error [m], peak_force [N])
+      response/             t [s] (a dimension scale "time"), r, l, x_m, x_c, x_g,
+                            encoder [m], F_m [N], each attached to t; attrs stable, reason
+    /failures               attrs: design group name -> reason
 
-A run of one shard (``cddopt run --shard i/N``) writes the same tree to
-``<run>/shards/shard-<i>-of-<N>.h5`` (``meta/shard`` = ``"i/N"``; ``in_run`` marks
-the jobs of that shard); :func:`merge_results` joins the shard files (and a full
+MATLAB: ``h5read('results.h5', '/designs/r0.012__lti_sweep/response/x_g')``;
+``h5readatt(file, '/designs/r0.012__lti_sweep/tuning/gains/KP', 'units')``.
+
+:func:`read_results` turns the file back into the nested dict the tables and figures
+use (the same tree :func:`build_results_payload` makes).  A file of the first layout
+(a tagged payload dump, no ``format`` attribute) is refused with a clear message.
+
+A run of one shard (``cddopt run --shard i/N``) writes the same layout to
+``<run>/shards/shard-<i>-of-<N>.h5`` (``meta`` attr ``shard`` = ``"i/N"``; ``in_run``
+marks the jobs of that shard); :func:`merge_results` joins the shard files (and a full
 ``results.h5`` of the same study) into one tree, listing the jobs no file has done.
 """
 
@@ -32,13 +57,18 @@ from typing import Any
 import h5py
 
 from cddopt import __version__
-from cddopt.study.cache import h5_file_image, read_payload, write_new_file, write_payload
-from cddopt.study.errors import CacheError
+import numpy as np
 
-__all__ = ["RESULTS_FILE", "SHARDS_DIR", "merge_results", "package_versions", "read_results",
+from cddopt.study.cache import h5_file_image, read_payload, write_new_file, write_payload
+from cddopt.study.errors import CacheError, StudyFileError
+
+__all__ = ["LAYOUT_VERSION", "RESULTS_FILE", "SHARDS_DIR", "OldLayoutError", "merge_results", "package_versions", "read_results",
            "shard_file_name", "write_results"]
 
 RESULTS_FILE = "results.h5"
+#: Version of the ``results.h5`` layout written here (1 was the tagged payload dump).
+LAYOUT_VERSION = 2
+_FORMAT = "cddopt-results"
 SHARDS_DIR = "shards"
 _PACKAGES = ("numpy", "scipy", "control", "numba", "h5py", "joblib", "pydantic", "ruamel.yaml",
              "typer", "rich")
@@ -122,7 +152,7 @@ def write_results(directory: Path, payload: dict[str, Any], name: str = RESULTS_
     path = directory / name
     tmp = directory / f".{name}.{os.getpid()}.{secrets.token_hex(4)}.tmp"
     try:
-        write_new_file(tmp, h5_file_image(lambda f: write_payload(f, payload)))
+        write_new_file(tmp, h5_file_image(lambda f: write_layout(f, payload)))
         os.replace(tmp, path)
     except (OSError, RuntimeError) as exc:  # h5py reports some write errors as RuntimeError
         tmp.unlink(missing_ok=True)
@@ -153,7 +183,7 @@ def _remove_dead_temps(directory: Path, name: str) -> None:
 
 def _read_file(path: Path) -> dict[str, Any]:
     with h5py.File(path, "r") as f:
-        return read_payload(f)
+        return read_layout(f, path)
 
 
 def result_files(directory: Path) -> list[Path]:
@@ -234,3 +264,269 @@ def merge_results(trees: list[dict[str, Any]], names: list[str]) -> dict[str, An
     meta["merged_from"] = json.dumps(names)
     meta["missing"] = json.dumps(missing)
     return {"meta": meta, "models": models, "jobs": jobs, "failures": failures}
+
+
+# =========================================================================== layout 2
+class OldLayoutError(StudyFileError):
+    """A results file of another layout (rerun the study to rewrite it)."""
+
+
+#: Units of the gains by name (SI; the LPV K1 per metre of free length).
+GAIN_UNITS: dict[str, str] = {
+    "KP": "N/m", "KI": "N/(m s)", "KD": "N s/m",
+    "KP0": "N/m", "KP1": "N/m^2", "KI0": "N/(m s)", "KI1": "N/(m^2 s)",
+    "KD0": "N s/m", "KD1": "N s/m^2",
+}
+#: Units of the time-response channels.
+RESPONSE_UNITS: dict[str, str] = {"t": "s", "r": "m", "l": "m", "x_m": "m", "x_c": "m",
+                                  "x_g": "m", "encoder": "m", "F_m": "N"}
+#: Units of the time-domain metrics (``"1"``: dimensionless).
+METRIC_UNITS: dict[str, str] = {
+    "tv1": "1", "tv2": "1", "overshoot_encoder": "1", "overshoot_gripper": "1",
+    "settling_time_encoder": "s", "settling_time_gripper": "s", "rms_gripper_error": "m",
+    "peak_force": "N", "peak_force_ratio": "1", "saturated_fraction": "1",
+}
+#: Units of the scalar fields and arrays of a tuning result.
+TUNING_UNITS: dict[str, str] = {"tv1": "1", "tv2": "1", "cost": "m^2", "initial_cost": "m^2",
+                                "wall_s": "s", "cost_history": "m^2"}
+_DESIGN_ATTRS = ("job_id", "role", "controller", "trajectory", "key", "done", "group",
+                 "variant", "in_run")
+_LONG_TEXT = 4096  # longer strings go into datasets (attributes are limited to 64 KiB)
+_STR = h5py.string_dtype("utf-8")
+
+
+def _py(v: Any) -> Any:
+    """numpy scalars and bytes from h5py → Python scalars and str."""
+    if isinstance(v, bytes):
+        return v.decode("utf-8")
+    if isinstance(v, np.generic):
+        return v.item()
+    return v
+
+
+def _text(group: h5py.Group, name: str, text: str) -> None:
+    if len(text) > _LONG_TEXT:
+        group.create_dataset(name, data=text, dtype=_STR)
+    else:
+        group.attrs[name] = text
+
+
+def _scalar(group: h5py.Group, name: str, value: float, units: str) -> None:
+    ds = group.create_dataset(name, data=float(value))
+    ds.attrs["units"] = units
+
+
+def _write_gains(group: h5py.Group, name: str, controller: str, gains) -> None:
+    from cddopt.controllers import GAIN_NAMES
+
+    g = group.create_group(name)
+    values = np.asarray(gains, float).ravel()
+    names = GAIN_NAMES.get(controller, ())
+    if len(names) != values.size:
+        names = tuple(f"gain{i}" for i in range(values.size))
+    g.attrs["order"] = ",".join(names)
+    for n, v in zip(names, values, strict=True):
+        _scalar(g, n, v, GAIN_UNITS.get(n, ""))
+
+
+def _read_gains(g: h5py.Group) -> np.ndarray:
+    names = str(_py(g.attrs["order"])).split(",") if g.attrs.get("order") else []
+    return np.array([float(g[n][()]) for n in names], float)
+
+
+def _write_tuning(group: h5py.Group, res: dict[str, Any]) -> None:
+    t = group.create_group("tuning")
+    controller = str(res.get("controller", ""))
+    for k, v in res.items():
+        if k in ("gains", "initial_gains"):
+            _write_gains(t, k, controller, v)
+        elif isinstance(v, np.ndarray) or isinstance(v, list | tuple):
+            ds = t.create_dataset(k, data=np.asarray(v))
+            ds.attrs["units"] = TUNING_UNITS.get(k, "")
+        elif isinstance(v, dict):
+            write_payload(t.create_group(k), v)
+        else:
+            t.attrs[k] = v
+    t.attrs["units"] = ", ".join(f"{k} [{u}]" for k, u in TUNING_UNITS.items() if k in res)
+
+
+def _read_tuning(t: h5py.Group) -> dict[str, Any]:
+    out = {k: _py(v) for k, v in t.attrs.items() if k != "units"}
+    for k, obj in t.items():
+        if k in ("gains", "initial_gains"):
+            out[k] = _read_gains(obj)
+        elif isinstance(obj, h5py.Group):
+            out[k] = read_payload(obj)
+        else:
+            out[k] = obj[()]
+    return out
+
+
+def _write_response(group: h5py.Group, rsp: dict[str, Any]) -> None:
+    g = group.create_group("response")
+    t = np.asarray(rsp["t"], float)
+    ts = g.create_dataset("t", data=t)
+    ts.attrs["units"] = "s"
+    ts.make_scale("time")
+    for k, v in rsp.items():
+        if k == "t":
+            continue
+        if isinstance(v, np.ndarray):
+            ds = g.create_dataset(k, data=v)
+            ds.attrs["units"] = RESPONSE_UNITS.get(k, "")
+            if v.ndim >= 1 and v.shape[0] == t.size:
+                ds.dims[0].attach_scale(ts)
+                ds.dims[0].label = "time"
+        else:
+            g.attrs[k] = v
+
+
+def _read_response(g: h5py.Group) -> dict[str, Any]:
+    out: dict[str, Any] = {k: g[k][()] for k in g}
+    out.update({k: _py(v) for k, v in g.attrs.items()})
+    return out
+
+
+def _write_design(group: h5py.Group, entry: dict[str, Any]) -> None:
+    for k in _DESIGN_ATTRS:
+        group.attrs[k] = entry[k]
+    _scalar(group, "radius", entry["radius"], "m")
+    _scalar(group, "fixed_length", entry["fixed_length"], "m")
+    group["fixed_length"].attrs["note"] = "-1: the length varies along the trajectory"
+    for k, v in entry.items():
+        if k in _DESIGN_ATTRS or k in ("radius", "fixed_length"):
+            continue
+        if k == "result":
+            _write_tuning(group, v)
+        elif k == "response":
+            _write_response(group, v)
+        elif k == "metrics":
+            m = group.create_group("metrics")
+            for name, val in v.items():
+                _scalar(m, name, val, METRIC_UNITS.get(name, ""))
+        elif isinstance(v, dict):  # something added later: the generic payload form
+            write_payload(group.create_group(k), v)
+        else:
+            group.attrs[k] = v
+
+
+def _read_design(g: h5py.Group) -> dict[str, Any]:
+    out: dict[str, Any] = {k: _py(v) for k, v in g.attrs.items()}
+    out["radius"] = float(g["radius"][()])
+    out["fixed_length"] = float(g["fixed_length"][()])
+    for k, obj in g.items():
+        if k == "tuning":
+            out["result"] = _read_tuning(obj)
+        elif k == "response":
+            out["response"] = _read_response(obj)
+        elif k == "metrics":
+            out["metrics"] = {n: float(obj[n][()]) for n in obj}
+        elif k not in ("radius", "fixed_length"):
+            out[k] = read_payload(obj)
+    return out
+
+
+def _write_model(group: h5py.Group, m: dict[str, Any]) -> None:
+    _scalar(group, "radius", m["radius"], "m")
+    grid = group.create_dataset("grid", data=np.asarray(m["grid"], float))
+    grid.attrs["units"] = "m"
+    grid.make_scale("length")
+    for k in ("reduced_hz", "fixed_interface_hz"):
+        ds = group.create_dataset(k, data=np.asarray(m[k], float))
+        ds.attrs["units"] = "Hz"
+        ds.dims[0].attach_scale(grid)
+        ds.dims[0].label = "length"
+    group["reduced_hz"].attrs["note"] = "natural frequencies of the reduced model per grid " \
+        "length; column 0 is the rigid-body mode"
+    keys = group.create_group("keys")
+    keys.attrs.update({k: str(v) for k, v in m["keys"].items()})
+    q = group.create_group("quality")
+    for name, vals in m["quality"].items():
+        qq = q.create_group(name)
+        qq.attrs.update({k: float(v) for k, v in vals.items()})
+    write_payload(group.create_group("lpv"), m["lpv"])
+    for k, v in m.items():
+        if k not in ("radius", "grid", "reduced_hz", "fixed_interface_hz", "keys", "quality",
+                     "lpv"):
+            write_payload(group.create_group(k), v) if isinstance(v, dict) else \
+                group.attrs.__setitem__(k, v)
+
+
+def _read_model(g: h5py.Group) -> dict[str, Any]:
+    out: dict[str, Any] = {k: _py(v) for k, v in g.attrs.items()}
+    out["radius"] = float(g["radius"][()])
+    for k in ("grid", "reduced_hz", "fixed_interface_hz"):
+        out[k] = g[k][()]
+    out["keys"] = {k: str(_py(v)) for k, v in g["keys"].attrs.items()}
+    out["quality"] = {n: {k: float(v) for k, v in q.attrs.items()} for n, q in g["quality"].items()}
+    out["lpv"] = read_payload(g["lpv"])
+    for k, obj in g.items():
+        if k not in out:
+            out[k] = read_payload(obj)
+    return out
+
+
+def write_layout(f: h5py.File, payload: dict[str, Any]) -> None:
+    """Write a results payload (:func:`build_results_payload`) in layout 2 (module notes)."""
+    meta = dict(payload["meta"])
+    f.attrs["format"] = _FORMAT
+    f.attrs["layout_version"] = LAYOUT_VERSION
+    f.attrs["study_name"] = str(meta.get("study_name", ""))
+    f.attrs["created_utc"] = str(meta.get("created_utc", ""))
+    f.attrs["cddopt_version"] = __version__
+    f.create_dataset("study_file", data=str(meta.pop("study_file", "")), dtype=_STR)
+    mg = f.create_group("meta")
+    mg.create_dataset("study_json", data=str(meta.pop("study_json", "")), dtype=_STR)
+    pk = mg.create_group("packages")
+    pk.attrs.update(json.loads(meta.pop("packages", "{}") or "{}"))
+    for k, v in meta.items():
+        _text(mg, k, str(v))
+    models = f.create_group("models")
+    for name, m in payload["models"].items():
+        _write_model(models.create_group(name), m)
+    designs = f.create_group("designs")
+    for name, entry in payload["jobs"].items():
+        _write_design(designs.create_group(name), entry)
+    fail = f.create_group("failures")
+    fail.attrs.update({k: str(v) for k, v in payload["failures"].items()})
+
+
+def read_layout(f: h5py.File, path: Path | str = "results.h5") -> dict[str, Any]:
+    """The results tree of an open layout-2 file (the inverse of :func:`write_layout`).
+
+    Raises
+    ------
+    OldLayoutError
+        The file is not a layout-2 results file.
+    """
+    if _py(f.attrs.get("format", "")) != _FORMAT:
+        raise OldLayoutError(
+            f"{path} was written by an older cddopt (results layout 1, a tagged payload dump); "
+            "rerun the study with `cddopt run STUDY --out <its folder>` to rewrite it in layout "
+            f"{LAYOUT_VERSION} (the stage cache makes that quick)")
+    version = int(_py(f.attrs["layout_version"]))
+    if version != LAYOUT_VERSION:
+        raise OldLayoutError(f"{path} has results layout {version}; this cddopt reads layout "
+                             f"{LAYOUT_VERSION} — rerun the study to rewrite it")
+    mg = f["meta"]
+    meta: dict[str, Any] = {k: str(_py(v)) for k, v in mg.attrs.items()}
+    for k, obj in mg.items():
+        if isinstance(obj, h5py.Dataset):
+            meta[k] = str(_py(obj[()]))
+    meta["study_file"] = str(_py(f["study_file"][()]))
+    meta["packages"] = json.dumps({k: str(_py(v)) for k, v in mg["packages"].attrs.items()},
+                                  sort_keys=True)
+    models = {name: _read_model(g) for name, g in f["models"].items()}
+    jobs = {name: _read_design(g) for name, g in f["designs"].items()}
+    failures = {k: str(_py(v)) for k, v in f["failures"].attrs.items()}
+    return {"meta": meta, "models": models, "jobs": jobs, "failures": failures}
+
+
+def read_meta(path: Path) -> dict[str, Any]:
+    """``meta`` of a results file (study name and normalised study), quickly."""
+    with h5py.File(path, "r") as f:
+        if _py(f.attrs.get("format", "")) != _FORMAT:
+            raise OldLayoutError(f"{path} is not a layout-{LAYOUT_VERSION} results file")
+        mg = f["meta"]
+        return {"study_name": str(_py(f.attrs["study_name"])),
+                "study_json": str(_py(mg["study_json"][()]))}
