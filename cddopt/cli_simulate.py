@@ -7,8 +7,10 @@ JSON output (``--json``): exactly one object with the keys
 ``metrics``       tv1, tv2, overshoot_encoder, overshoot_gripper, settling_time_encoder,
                   settling_time_gripper (s; ``null`` if not settled), rms_gripper_error (m),
                   peak_force (N);
-``stable``        bool; ``reason`` why not ("" if stable);
-``frozen_loop``   for a constant length: gain_margin, phase_margin_deg, crossover_freq_hz,
+``stable``        bool, the one stability verdict (:func:`stability_verdict`: at a
+                  constant length the frozen loop's closed-loop poles, else the
+                  simulator's divergence guard); ``reason`` why not ("" if stable);
+``frozen_loop``   for a constant length: gain_margin (ratio), gain_margin_db, phase_margin_deg, crossover_freq_hz,
                   m_s, m_t, order, poles_real, poles_imag (rad/s), stable, and
                   ``tv_bound`` = the check M_T ≤ TV1 ≤ (2n+1) M_T (step reference only);
                   ``null`` for a varying length;
@@ -24,7 +26,8 @@ chain settings ``model.fem`` / ``model.reduction`` / ``model.grid`` / ``model.fi
 (the LPV model is fitted on the study's grid, lengths are checked against its range and
 ``--length-sweep`` spans it), ``controller.*`` (ω_d, sampling, force limit),
 ``solver.method`` and ``solver.step``, and ``nominal_radius`` as the radius.  Options
-given explicitly override the file.  The chain is computed directly (not through the
+given explicitly override the file.  ``--trajectory NAME`` simulates a named trajectory of the study
+(reference, length profile, duration), as its designs are tuned on.  The chain is computed directly (not through the
 study's stage cache, which ``simulate`` never writes); ``inputs.study`` names the file.
 """
 
@@ -67,7 +70,9 @@ def simulate(
         "--length-sweep", help="l goes 0.53 -> 0.33 -> 0.53 m (or over the study's grid "
         "range) during the run (default).")
     ] = False,
-    duration: Annotated[float, typer.Option(help="Simulated time T, s (> 0).")] = 2.0,
+    duration: Annotated[float | None, typer.Option(
+        help="Simulated time T, s (> 0); default 2, or the --trajectory's duration.",
+        show_default=False)] = None,
     plant: Annotated[str, typer.Option(
         help="lpv (fitted LPV model) | reduced (exact Craig-Bampton at --length).")] = "lpv",
     solver: Annotated[str | None, typer.Option(
@@ -89,6 +94,10 @@ def simulate(
         "--study", help="Study YAML file: plant, model chain (FE, CB, grid, fit), "
         "controller options, solver and nominal radius from it; options given explicitly "
         "override it.", show_default=False)] = None,
+    trajectory: Annotated[str | None, typer.Option(
+        "--trajectory", help="A named trajectory of the --study (its reference, length "
+        "profile and duration), as the study's designs are tuned on.", show_default=False)
+    ] = None,
     as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
 ) -> None:
     """Simulate the closed loop (LPV or reduced beam + frame/carriage + PID) once and
@@ -119,6 +128,18 @@ def simulate(
         force_limit = sc.force_limit if force_limit is None else force_limit
         if derivative_freq_hz is None:
             derivative_freq_hz = sc.derivative_freq_hz
+    tr = None
+    if trajectory is not None:
+        if study is None:
+            _fail("--trajectory needs --study (it names a trajectory of the study file)")
+        if trajectory not in study.trajectories:
+            _fail(f"--trajectory {trajectory!r} is not a trajectory of {study_file}; it has "
+                  + ", ".join(study.trajectories))
+        if reference is not None:
+            _fail("give either --trajectory or --reference, not both")
+        tr = study.trajectories[trajectory]
+        duration = tr.duration if duration is None else duration
+    duration = 2.0 if duration is None else duration
     radius = 0.012 if radius is None else radius
     solver = "fast" if solver is None else solver
     derivative_freq_hz = 1000.0 if derivative_freq_hz is None else derivative_freq_hz
@@ -133,6 +154,9 @@ def simulate(
               f"{','.join(GAIN_NAMES[controller])}, got {len(g)}")
     if length is not None and length_sweep:
         _fail("give either --length L or --length-sweep, not both")
+    if tr is not None and length_sweep:
+        _fail("give either --trajectory or --length-sweep, not both (the trajectory has its "
+              "own length profile; --length L freezes it)")
     if plant not in ("lpv", "reduced"):
         _fail(f"--plant must be 'lpv' or 'reduced', got {plant!r}")
     if solver not in ("fast", "reference", "cosim"):
@@ -163,6 +187,8 @@ def simulate(
         _fail(f"--length {length!r} m is outside the range the LPV model is fitted on, "
               f"[{lo:g}, {hi:g}] m")
     ref_kind = reference or ("step" if length is not None else "pulses")
+    if tr is not None:
+        ref_kind = tr.reference.kind
     opts = ControllerOptions(controller, 2 * math.pi * derivative_freq_hz, sample_period,
                              force_limit)
 
@@ -186,12 +212,19 @@ def simulate(
         beam = build_lpv(reduced_models(radius, length_grid(20)))
     model_s = time.perf_counter() - t0
     t0 = time.perf_counter()
+    numba_notice()
     compile_kernels()
     compile_s = time.perf_counter() - t0
 
-    ref = step_reference() if ref_kind == "step" else default_pulses(duration)
-    len_traj = (constant_length(length) if length is not None
-                else varying_length(duration, (lo, hi)))
+    if tr is not None:
+        from cddopt.study.design import length_of, reference_of
+
+        ref = reference_of(tr)
+        len_traj = length_of(tr, study, length)
+    else:
+        ref = step_reference() if ref_kind == "step" else default_pulses(duration)
+        len_traj = (constant_length(length) if length is not None
+                    else varying_length(duration, (lo, hi)))
     kwargs: dict = {"output_dt": output_dt}
     if solver == "cosim":
         kwargs.update(macro_step=macro_step, coupling=coupling)
@@ -199,32 +232,40 @@ def simulate(
         kwargs["max_step"] = max_step
     t0 = time.perf_counter()
     sim = make_simulator(solver, beam, frame, ref, len_traj, opts, duration, **kwargs)
-    res = sim.run(g)
+    res = quietly(sim.run, g)
     wall_s = time.perf_counter() - t0
 
-    metrics = res.metrics().as_dict()
+    metrics = quietly(lambda: res.metrics().as_dict())
     frozen = None
-    if length is not None:
-        fm = sim.frozen_metrics(g)
+    fm = quietly(sim.frozen_metrics, g) if length is not None else None
+    stable, reason = stability_verdict(res, fm, ki_at(g, controller, length))
+    if fm is not None:
         frozen = fm.as_dict()
-        if ref_kind == "step":
+        frozen["stable"] = stable  # the one verdict (a K_I = 0 integrator pole at 0 aside)
+        frozen["gain_margin_db"] = gain_margin_db(frozen["gain_margin"])
+        if ref_kind == "step" and stable:
             frozen["tv_bound"] = fm.tv_bound_check(metrics["tv1"])
     inputs = {**sim.inputs(), "gains": dict(zip(GAIN_NAMES[controller], g, strict=True))}
     if study_file is not None:
         inputs["study"] = str(study_file)
     if as_json:
-        emit_json({"inputs": inputs, "metrics": metrics, "stable": res.stable,
-                   "reason": res.reason, "frozen_loop": frozen, "solver_info": res.info,
+        emit_json({"inputs": inputs, "metrics": metrics, "stable": stable,
+                   "reason": reason, "frozen_loop": frozen, "solver_info": res.info,
                    "wall_s": wall_s, "model_s": model_s, "compile_s": compile_s})
         return
-    where = f"l = {length:g} m" if length is not None else f"l: {hi:g} -> {lo:g} -> {hi:g} m"
+    where = f"l = {length:g} m" if length is not None else (
+        f"l as in trajectory {trajectory!r}" if tr is not None
+        else f"l: {hi:g} -> {lo:g} -> {hi:g} m")
     if study_file is not None:
-        typer.echo(f"model from study file {study_file}")
+        typer.echo(f"model from study file {study_file}"
+                   + (f", trajectory {trajectory!r}" if trajectory else ""))
     typer.echo(f"radius {radius:g} m, plant {plant}, solver {solver}, {controller} PID "
                + ", ".join(f"{k}={v:.6g}" for k, v in inputs["gains"].items()))
     typer.echo(f"reference {ref_kind}, {where}, T = {duration:g} s, "
                f"wall {1e3 * wall_s:.2f} ms (model {model_s:.2f} s, compile {compile_s:.2f} s)")
-    typer.echo(f"stable: {'yes' if res.stable else 'NO - ' + res.reason}")
+    typer.echo(f"stable: {'yes' if stable else 'NO - ' + reason}")
+    if not stable:
+        typer.echo("(the metrics below are those of an unstable run: not a design result)")
     typer.echo(f"TV1 (encoder) {metrics['tv1']:.4f}   TV2 (gripper) {metrics['tv2']:.4f}")
     typer.echo(f"overshoot encoder {100 * metrics['overshoot_encoder']:.2f} %, gripper "
                f"{100 * metrics['overshoot_gripper']:.2f} %")
@@ -233,12 +274,145 @@ def simulate(
     typer.echo(f"RMS gripper error {metrics['rms_gripper_error']:.4g} m, peak force "
                f"{metrics['peak_force']:.4g} N")
     if frozen is not None:
-        typer.echo(f"frozen loop: GM {frozen['gain_margin']:.3g}, PM "
-                   f"{frozen['phase_margin_deg']:.3g} deg at {frozen['crossover_freq_hz']:.3g}"
-                   f" Hz, M_S {frozen['m_s']:.3g}, M_T {frozen['m_t']:.3g}, "
-                   f"poles {'stable' if frozen['stable'] else 'UNSTABLE'}")
+        typer.echo(_fmt_frozen(frozen))
         if "tv_bound" in frozen:
             b = frozen["tv_bound"]
             typer.echo(f"check M_T <= TV1 <= (2n+1) M_T: {b['lower']:.3g} <= {b['tv']:.3g} "
                        f"<= {b['upper']:.3g} (n = {b['order']}): "
                        f"{'holds' if b['lower_ok'] and b['upper_ok'] else 'VIOLATED'}")
+
+
+# --------------------------------------------------------------------------- shared
+def stability_verdict(res, frozen, ki: float | None = None) -> tuple[bool, str]:
+    """The one stability verdict of a simulation (printed and in ``--json``).
+
+    At a constant length the frozen loop is exactly LTI, so its closed-loop poles
+    decide (a slowly growing oscillation can stay bounded over a short run); the
+    time-domain guard of the simulator (divergence, non-finite states) decides when
+    the length varies, and also when it fired.  With ``K_I = 0`` (``ki``, N/(m s), at
+    that length) the PID's integrator state is a pole exactly at s = 0 that nothing
+    feeds back: it does not make the loop unstable and is not counted.
+    """
+    import numpy as np
+
+    if not res.stable:
+        return False, str(res.reason)
+    if frozen is not None and not frozen.stable:
+        p = np.asarray(frozen.poles)
+        bad = p[p.real >= 0]
+        tol = 1e-9 * max(1.0, float(np.max(np.abs(p))))
+        if ki == 0.0 and bad.size == 1 and abs(bad[0]) <= tol:
+            return True, ""
+        worst = float(np.max(bad.real))
+        return False, (f"{bad.size} closed-loop pole(s) in the closed right half-plane at "
+                       f"l = {frozen.length:g} m (largest real part {worst:.3g} 1/s)")
+    return True, ""
+
+
+def ki_at(gains, controller: str, length: float | None) -> float | None:
+    """K_I (N/(m s)) of a gain vector at a constant length (None if it varies)."""
+    if length is None:
+        return None
+    g = [float(v) for v in gains]
+    return g[1] if controller == "lti" else g[2] + length * g[3]
+
+
+def gain_margin_db(gm: float) -> float:
+    """A gain margin (ratio) in dB: 20 log10(GM); inf stays inf."""
+    return math.inf if not math.isfinite(gm) else 20.0 * math.log10(gm) if gm > 0 else -math.inf
+
+
+def quietly(func, *args, **kwargs):
+    """Run ``func`` with numpy's floating-point warnings silenced: an unstable trial
+    gain set overflows by design, and the verdict says so in one line instead."""
+    import warnings
+
+    import numpy as np
+
+    with warnings.catch_warnings(), np.errstate(all="ignore"):
+        warnings.simplefilter("ignore", RuntimeWarning)
+        return func(*args, **kwargs)
+
+
+def numba_notice() -> None:
+    """One line on stderr before the one-off numba compilation, when its cache is cold."""
+    import os
+
+    import cddopt
+
+    roots = [Path(os.environ["NUMBA_CACHE_DIR"])] if os.environ.get("NUMBA_CACHE_DIR") else []
+    roots.append(Path(cddopt.__file__).parent / "__pycache__")
+    for root in roots:
+        if root.is_dir() and any(root.rglob("_kernels*.nbi")):
+            return
+    typer.echo("compiling the simulation kernels once (numba, ~15-30 s); later runs load "
+               "them from the cache", err=True)
+
+
+def _fmt_frozen(frozen: dict) -> str:
+    return (f"frozen loop at l = {frozen['length']:g} m: GM {frozen['gain_margin_db']:.3g} dB, "
+            f"PM {frozen['phase_margin_deg']:.3g} deg at {frozen['crossover_freq_hz']:.3g} Hz, "
+            f"M_S {frozen['m_s']:.3g}, M_T {frozen['m_t']:.3g}")
+
+
+# --------------------------------------------------------------------------- show
+@command()
+def show(
+    run_dir: Annotated[Path, typer.Argument(help="Run folder (cddopt run's --out).",
+                                            show_default=False)],
+    design: Annotated[str, typer.Argument(
+        help="Design (job) id as in results.h5 and the tables, e.g. r0.012/lti_sweep or "
+             "ds/r0.016/pulses/lpv_opt.", show_default=False)],
+    as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
+    plot: Annotated[Path | None, typer.Option(
+        "--plot", help="Write the design's response, force and (fixed length) loop "
+        "figures as PNG into this folder.", show_default=False)] = None,
+) -> None:
+    """Re-simulate one design of a run (its plant, trajectory, controller options and
+    gains) and print its TV1/TV2 — the same numbers as the tables — and its metrics."""
+    from cddopt.study.reproduce import reproduce_design
+    from cddopt.study.results import read_results
+
+    results = read_results(run_dir)
+    numba_notice()
+    d = quietly(reproduce_design, results, design)
+    stable, reason = stability_verdict(d.result, d.frozen,
+                                       ki_at(d.gain_vector, d.controller, d.fixed_length))
+    metrics = d.result.metrics().as_dict() if d.result.stable else None
+    tv1 = float(metrics["tv1"]) if metrics and stable else math.inf
+    tv2 = float(metrics["tv2"]) if metrics and stable else math.inf
+    frozen = None
+    if d.frozen is not None:
+        frozen = d.frozen.as_dict()
+        frozen["stable"] = stable
+        frozen["gain_margin_db"] = gain_margin_db(frozen["gain_margin"])
+    out = {"run": str(run_dir), "design": d.job_id, "role": d.role, "radius": d.radius,
+           "controller": d.controller, "trajectory": d.trajectory,
+           "fixed_length": d.fixed_length, "variant": d.variant, "gains": d.gains,
+           "tv1": tv1, "tv2": tv2, "table_tv1": d.table_tv1, "table_tv2": d.table_tv2,
+           "stable": stable, "reason": reason, "metrics": metrics, "frozen_loop": frozen}
+    paths = []
+    if plot is not None:
+        from cddopt.study.figures import design_figures, save_figures
+
+        paths = [str(p) for p in save_figures(design_figures(d), plot, ("png",))]
+        out["figures"] = paths
+    if as_json:
+        emit_json(out)
+        return
+    where = (f"l = {d.fixed_length:g} m" if d.fixed_length is not None
+             else "length varying along the trajectory")
+    typer.echo(f"design {d.job_id} of study {d.study.name!r} ({run_dir}): {d.role}, "
+               f"r = {d.radius * 1e3:g} mm, {d.controller} PID, trajectory {d.trajectory!r}, "
+               f"{where}" + (f", plant variation {d.variant}" if d.variant else ""))
+    typer.echo("gains " + ", ".join(f"{k}={v:.6g}" for k, v in d.gains.items()))
+    typer.echo(f"stable: {'yes' if stable else 'NO - ' + reason}")
+    typer.echo(f"TV1 {tv1:.6g}   TV2 {tv2:.6g}   (table: TV1 {d.table_tv1:.6g}, "
+               f"TV2 {d.table_tv2:.6g})")
+    if metrics is not None and stable:
+        typer.echo(f"RMS gripper error {metrics['rms_gripper_error']:.4g} m, peak force "
+                   f"{metrics['peak_force']:.4g} N")
+    if frozen is not None:
+        typer.echo(_fmt_frozen(frozen))
+    for p in paths:
+        typer.echo(p)
