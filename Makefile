@@ -5,7 +5,7 @@ PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed-stamp
 STUDY  ?= configs/paper.yaml
 
-.PHONY: run test test-all bench lint venv clean
+.PHONY: run test test-all bench lint venv clean docs
 
 venv: $(STAMP)
 
@@ -30,6 +30,10 @@ test-all: $(STAMP)
 
 bench: $(STAMP)
 	$(PY) benchmarks/run_all.py
+
+## regenerate the study-file reference from the schema (a test checks it is current)
+docs: $(STAMP)
+	$(VENV)/bin/cddopt schema > docs/study-file.md
 
 lint: $(STAMP)
 	$(PY) -m ruff check cddopt tests benchmarks

@@ -44,6 +44,9 @@ def handled(func):
             return func(*args, **kwargs)
         except typer.Exit:
             raise
+        except BrokenPipeError:  # `cddopt ... | head`: the reader has gone; not an error
+            _quiet_broken_pipe()
+            raise typer.Exit(EXIT_OK) from None
         except OSError as exc:  # first: CacheError is a CddoptError *and* an OSError
             _fail(f"{exc.strerror or exc} ({exc.filename})" if exc.filename else str(exc),
                   EXIT_IO)
@@ -64,10 +67,50 @@ def command(*args, **kwargs):
     """``app.command`` with the project error handler around the function."""
 
     def deco(func):
+        if "help" not in kwargs and func.__doc__:
+            kwargs["help"] = help_text(func.__doc__)
         app.command(*args, **kwargs)(handled(func))
         return func
 
     return deco
+
+
+def help_text(doc: str) -> str:
+    """A docstring as help text: each paragraph on one line (the terminal wraps it), so
+    that the source's line breaks do not show as broken lines in ``--help``."""
+    import inspect
+
+    return "\n\n".join(" ".join(p.split()) for p in inspect.cleandoc(doc).split("\n\n"))
+
+
+def _quiet_broken_pipe() -> None:
+    """Point stdout at /dev/null so that the interpreter's final flush stays silent."""
+    import sys
+
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+    except (OSError, ValueError):
+        pass
+
+
+def _version(value: bool) -> None:
+    if value:
+        from cddopt import __version__
+
+        typer.echo(f"cddopt {__version__}")
+        raise typer.Exit(EXIT_OK)
+
+
+@app.callback(help=help_text("""cddopt — design-space explorer for mechatronic systems
+    with configuration-dependent dynamics.
+
+    Exit codes: 0 ok, 1 some jobs failed, 2 bad input, 3 file-system problem, 4 internal
+    error."""))
+def _main(version: Annotated[bool, typer.Option(
+        "--version", callback=_version, is_eager=True,
+        help="Print the version and exit.")] = False) -> None:
+    """The app-level options (``--version``)."""
 
 
 def _fail(message: str, code: int = EXIT_INPUT) -> None:
@@ -206,9 +249,25 @@ def lpv(
                    f"({m['offgrid_frf_db_err']:.2f} dB)")
 
 
+# --------------------------------------------------------------------------- schema
+@command()
+def schema() -> None:
+    """Print the study-file reference (every key: type, default, unit, range) as markdown;
+    `cddopt schema > docs/study-file.md` regenerates the committed copy."""
+    from cddopt.study.schema_doc import schema_markdown
+
+    typer.echo(schema_markdown(), nl=False)
+
+
 def main() -> None:
     """Console entry point."""
-    app()
+    import sys
+
+    try:
+        app()
+    except BrokenPipeError:  # raised outside a command (e.g. while printing help)
+        _quiet_broken_pipe()
+        sys.exit(EXIT_OK)
 
 
 # the study commands (run, report, cache) and `simulate` register themselves on `app`
