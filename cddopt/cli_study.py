@@ -381,8 +381,25 @@ def _write_figures_and_html(results, tables, html_path: Path | None,
     except ImportError as exc:
         _fail(f"--html and --figures need matplotlib ({exc}); install it with "
               "pip install 'matplotlib>=3.8'")
-    figs = fg.build_figures(results)
-    images = {f.name: fg.figure_bytes(f, "png") for f in figs}
+    import sys
+    import time
+
+    t0 = time.perf_counter()
+    tty = sys.stderr.isatty()
+
+    def progress(step: str, k: int, name: str) -> None:  # one line per step, or in place
+        head = "\r" if tty else ""
+        tail = "\033[K" if tty else ""
+        typer.echo(f"{head}{step}: {name} ({time.perf_counter() - t0:.1f} s){tail}", err=True,
+                   nl=not tty)
+
+    figs = fg.build_figures(results, progress=lambda k, _n, name: progress("figure", k, name))
+    images = {}
+    for k, f in enumerate(figs, 1):
+        images[f.name] = fg.figure_bytes(f, "png")
+        progress(f"image {k}/{len(figs)}", k, f.name)
+    if tty:
+        typer.echo("", err=True)
     if figures_dir is not None:
         figures_dir.mkdir(parents=True, exist_ok=True)
         for f in figs:

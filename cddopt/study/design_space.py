@@ -63,6 +63,18 @@ def _tv(job: dict[str, Any] | None) -> tuple[float, float, bool]:
             float(res["tv2"]) if stable else math.inf, stable)
 
 
+def _gain_columns(job: dict[str, Any] | None) -> dict[str, float | None]:
+    """The six LPV gain columns K = K0 + l·K1 (an LTI PID: K0, with K1 = 0), SI units."""
+    from cddopt.study.report import _LPV
+
+    if job is None or not job.get("done"):
+        return {name: None for name, _ in _LPV}
+    g = [float(v) for v in job["result"]["gains"]]
+    if len(g) == 3:
+        g = [g[0], 0.0, g[1], 0.0, g[2], 0.0]
+    return {name: g[i] for name, i in _LPV}
+
+
 def design_rows(results: dict[str, Any], study: dict[str, Any]) -> list[dict[str, Any]]:
     """One row per design of the design_space, with robustness and front flags."""
     designs = json.loads(results["meta"].get("designs", "[]") or "[]")
@@ -88,7 +100,8 @@ def design_rows(results: dict[str, Any], study: dict[str, Any]) -> list[dict[str
             "trajectory": d["trajectory"], "radius [m]": float(d["radius"]),
             "beam mass [kg]": beam["density"] * math.pi * float(d["radius"]) ** 2
             * beam["total_length"],
-            "controller": _LABEL[d["controller"]], "TV1": tv1, "TV2": tv2,
+            "controller": _LABEL[d["controller"]], **_gain_columns(job),
+            "TV1": tv1, "TV2": tv2,
             "RMS gripper error [m]": metrics.get("rms_gripper_error"),
             "worst TV1": worst1, "worst TV2": worst2,
             "stable plants": f"{n_stable}/{len(var) + 1}",

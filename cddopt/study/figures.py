@@ -75,6 +75,18 @@ FORMATS: tuple[str, ...] = ("png", "svg")
 PALETTE = ("#0072B2", "#D55E00", "#009E73", "#CC79A7", "#E69F00", "#56B4E9", "#F0E442",
            "#000000")
 
+#: Marker shapes, one per radius together with a colour (no two radii look alike).
+MARKERS = ("o", "s", "^", "D", "v", "P", "X", "p", "h", "<", ">", "*")
+
+
+def radius_styles(radii: Sequence[float]) -> dict[float, tuple[str, str]]:
+    """(colour, marker) per radius: the Okabe–Ito colours (qualitative, colour-blind
+    safe) and the marker shapes each cycle, so every pair differs for up to
+    lcm(8, 12) = 24 radii, and radii sharing a colour differ in shape."""
+    return {r: (PALETTE[i % len(PALETTE)], MARKERS[i % len(MARKERS)])
+            for i, r in enumerate(sorted(radii))}
+
+
 #: rcParams on top of matplotlib's default style; nothing else is read from the user's setup.
 STYLE: dict[str, Any] = {
     "font.family": "DejaVu Sans",
@@ -273,30 +285,34 @@ def _frf_legend(ax, lengths, loc: str) -> None:
 
 def _frf_figure(m: RadiusModels, results) -> StudyFigure:
     f = frf_frequencies(m)
-    fig, axes = _new(8.0, 6.0, 2, 1, sharex=True)
+    fig, axes = _new(12.0, 6.4, 2, 2, sharex=True)
     q = results["models"][_rkey(m.radius)]["quality"]
-    for ax, out in zip(axes[:, 0], ("ag", "am"), strict=True):
+    for k, out in enumerate(("ag", "am")):
+        ax, axp = axes[0, k], axes[1, k]
         lpv: AffineLPV = getattr(m.lpv, out)
         for l, cb, c in zip(m.lengths, m.reduced, _length_colors(3), strict=True):
-            ax.loglog(f, np.abs(cb.frf(out, f)), color=c, lw=1.5,
-                      gid=f"frf:{_rkey(m.radius)}:{out}:reduced:{l:.6g}")
-            ax.loglog(f, np.abs(lpv.frf(l, f)), color=c, lw=1.2, ls="--",
-                      gid=f"frf:{_rkey(m.radius)}:{out}:lpv:{l:.6g}")
+            for model, h, ls, lw in (("reduced", cb.frf(out, f), "-", 1.5),
+                                     ("lpv", lpv.frf(l, f), "--", 1.2)):
+                ax.loglog(f, np.abs(h), color=c, lw=lw, ls=ls,
+                          gid=f"frf:{_rkey(m.radius)}:{out}:{model}:{l:.6g}")
+                axp.semilogx(f, np.degrees(np.unwrap(np.angle(h))), color=c, lw=lw, ls=ls,
+                             gid=f"frfphase:{_rkey(m.radius)}:{out}:{model}:{l:.6g}")
+        axp.set_ylabel(f"phase of {out[0]}_{out[1]}/F_m [deg]")
+        axp.set_xlabel("frequency [Hz]")
         qq = q[out]
         ax.set_title(f"{_SISO_LABEL[out]}\nLPV vs reduced, largest magnitude error over "
                      f"1 Hz–1 kHz: {qq['grid_frf_db_err']:.1f} dB on the grid, "
                      f"{qq['offgrid_frf_db_err']:.1f} dB between", loc="left")
         ax.set_ylabel(f"|{out[0]}_{out[1]}/F_m| [(m/s²)/N]")
     _frf_legend(axes[0, 0], m.lengths, "lower left")
-    axes[-1, 0].set_xlabel("frequency [Hz]")
     axes[-1, 0].set_xlim(f[0], f[-1])
     name = f"frf_{_rkey(m.radius)}"
     fig.suptitle(f"Beam r = {m.radius * 1e3:g} mm: acceleration FRFs at three lengths")
-    return StudyFigure(name, "models", f"Acceleration FRFs, r = {m.radius * 1e3:g} mm",
+    return StudyFigure(name, "models", f"Acceleration FRFs (Bode), r = {m.radius * 1e3:g} mm",
                        "Gripper and motor acceleration per newton of motor force at the "
-                       "shortest, middle and longest grid length: the Craig–Bampton reduced "
-                       "model (solid) and the fitted LPV model frozen at that length "
-                       "(dashed). Paper Fig. 4.", fig)
+                       "shortest, middle and longest grid length, magnitude above and phase "
+                       "below: the Craig–Bampton reduced model (solid) and the fitted LPV "
+                       "model frozen at that length (dashed). Paper Fig. 4.", fig)
 
 
 def _frf_disp_figure(m: RadiusModels, frame) -> StudyFigure:
@@ -432,33 +448,45 @@ def _plot_response(ax, job):
     ax.set_ylabel("position [m]")
 
 
+def _plot_force(ax, job) -> None:
+    rsp, jid = job["response"], job["job_id"]
+    ax.plot(rsp["t"], rsp["F_m"], color=PALETTE[3], lw=1.0, gid=f"resp:{jid}:F_m")
+    ax.set_ylabel("F_m [N]")
+    ax.ticklabel_format(axis="y", style="sci", scilimits=(-3, 4))
+
+
 def _step_figure(results, r: float) -> StudyFigure | None:
     jobs = _jobs(results, "lti_fixed", r)
     if not jobs:
         return None
-    fig, axes = _new(3.0 * len(jobs) + 1.0, 3.7, 1, len(jobs), sharey=True)
-    for ax, j in zip(axes[0], jobs, strict=True):
+    fig, axes = _new(3.0 * len(jobs) + 1.0, 5.0, 2, len(jobs), sharex=True, sharey="row",
+                     gridspec_kw={"height_ratios": [3, 1.3]})
+    for k, j in enumerate(jobs):
+        ax = axes[0, k]
         _plot_response(ax, j)
         ax.set_title(f"l = {j['fixed_length']:.3g} m{_status_text(j['result'])} — "
                      f"{_tv_text(j['result'])}", loc="left")
-        ax.set_xlabel("time [s]")
+        _plot_force(axes[1, k], j)
+        axes[1, k].set_xlabel("time [s]")
     h, lab = axes[0, 0].get_legend_handles_labels()
     fig.legend(h, lab, loc="outside lower center", ncols=3)
     fig.suptitle(f"Beam r = {r * 1e3:g} mm: LTI PID tuned on the step at fixed lengths")
     return StudyFigure(f"step_{_rkey(r)}", "responses",
                        f"Step responses at fixed lengths, r = {r * 1e3:g} mm",
                        "Unit-step responses of the LTI PIDs tuned at each fixed length "
-                       "(Table I): encoder and gripper, reference dashed.", fig)
+                       "(Table I): encoder and gripper, reference dashed; the motor force "
+                       "F_m beneath.", fig)
 
 
 def _sweep_figure(results, r: float) -> StudyFigure | None:
     jobs = [j for role in _SWEEP_ROLES for j in _jobs(results, role, r)]
     if not jobs:
         return None
-    fig, axes = _new(3.2 * len(jobs) + 1.0, 5.0, 2, len(jobs), sharex=True, sharey="row",
-                     gridspec_kw={"height_ratios": [3, 1]})
+    fig, axes = _new(3.2 * len(jobs) + 1.0, 6.2, 3, len(jobs), sharex=True, sharey="row",
+                     gridspec_kw={"height_ratios": [3, 1.2, 1]})
     for k, j in enumerate(jobs):
-        ax, axl = axes[0, k], axes[1, k]
+        ax, axl = axes[0, k], axes[2, k]
+        _plot_force(axes[1, k], j)
         _plot_response(ax, j)
         ax.set_title(f"{_ROLE_LABEL[j['role']]}{_status_text(j['result'])}\n"
                      f"{_tv_text(j['result'])}", loc="left")
@@ -468,14 +496,15 @@ def _sweep_figure(results, r: float) -> StudyFigure | None:
         axl.set_xlabel("time [s]")
         axl.set_ylabel("l [m]")
     h, lab = axes[0, 0].get_legend_handles_labels()
-    h2, lab2 = axes[1, 0].get_legend_handles_labels()
+    h2, lab2 = axes[2, 0].get_legend_handles_labels()
     fig.legend(h + h2, lab + lab2, loc="outside lower center", ncols=4)
     fig.suptitle(f"Beam r = {r * 1e3:g} mm: pulse train while the length varies")
     return StudyFigure(f"sweep_{_rkey(r)}", "responses",
                        f"Pulse-train responses with varying length, r = {r * 1e3:g} mm",
                        "Every controller tuned (or, for the interpolated schedule, evaluated) "
                        "on the varying-length trajectory: encoder and gripper, reference "
-                       "dashed, the free length l(t) beneath. Paper Fig. 11.", fig)
+                       "dashed, the motor force F_m and the free length l(t) beneath. Paper "
+                       "Fig. 11.", fig)
 
 
 # =========================================================================== gains
@@ -537,7 +566,7 @@ def _tradeoff_figure(results) -> StudyFigure:
     beam = study["plant"]["beam"]
     designs = tradeoff_designs(results)
     radii = sorted({float(j["radius"]) for j in results["jobs"].values()})
-    color = {r: PALETTE[i % len(PALETTE)] for i, r in enumerate(radii)}
+    color = {r: c for r, (c, _m) in radius_styles(radii).items()}
     fig, axes = _new(9.0, 5.2)
     ax = axes[0, 0]
     left_out, plotted = [], []
@@ -685,29 +714,302 @@ def _design_space_figures(results) -> list[StudyFigure]:
     return figs
 
 
-# =========================================================================== all
-def build_figures(results: dict[str, Any], models: dict[float, RadiusModels] | None = None,
-                  cache: Path | None = None) -> list[StudyFigure]:
-    """Every figure of a run, in the order of the HTML page (module notes)."""
+# =========================================================================== pole-zero map
+def _pzmap_figure(models: dict[float, RadiusModels]) -> StudyFigure:
+    """Poles (×) and zeros (○) of a_g/F_m and a_m/F_m in the s-plane at every grid length,
+    one panel per radius, colour = length."""
+    from matplotlib import colormaps
+
+    radii = sorted(models)
+    ncols = min(3, len(radii))
+    nrows = math.ceil(len(radii) / ncols)
+    fig, axes = _new(3.9 * ncols + 1.2, 3.3 * nrows + 0.6, nrows, ncols)
+    cmap = colormaps["viridis"]
+    for ax, r in zip(axes.flat, radii, strict=False):
+        lpv = models[r].lpv
+        grid = np.asarray(lpv.ag.grid)
+        span = max(float(grid[-1] - grid[0]), 1e-12)
+        for out, mk_z in (("ag", "o"), ("am", "D")):
+            m: AffineLPV = getattr(lpv, out)
+            for i, l in enumerate(grid):
+                c = cmap(0.9 * (l - grid[0]) / span)
+                poles = np.concatenate([m.tracked_poles.complex_roots[i],
+                                        np.conj(m.tracked_poles.complex_roots[i]),
+                                        m.tracked_poles.real_roots[i]])
+                zeros = np.concatenate([m.tracked_zeros.complex_roots[i],
+                                        np.conj(m.tracked_zeros.complex_roots[i]),
+                                        m.tracked_zeros.real_roots[i]])
+                if out == "ag":
+                    ax.plot(poles.real, poles.imag, "x", color=c, ms=5, ls="none",
+                            gid=f"pz:{_rkey(r)}:poles:{l:.6g}")
+                ax.plot(zeros.real, zeros.imag, mk_z, mfc="none", mec=c, ms=4, ls="none",
+                        gid=f"pz:{_rkey(r)}:{out}:zeros:{l:.6g}")
+        ax.axvline(0.0, color="0.3", lw=0.8)
+        ax.set_title(f"r = {r * 1e3:g} mm", loc="left")
+        ax.set_xlabel("Re s [rad/s]")
+        ax.set_ylabel("Im s [rad/s]")
+        ax.set_xscale("symlog", linthresh=10.0)
+    for ax in list(axes.flat)[len(radii):]:
+        ax.set_visible(False)
+    handles = [Line2D([], [], marker="x", ls="none", color="0.3", label="poles (both FRFs)"),
+               Line2D([], [], marker="o", ls="none", mfc="none", mec="0.3",
+                      label="zeros of a_g/F_m"),
+               Line2D([], [], marker="D", ls="none", mfc="none", mec="0.3",
+                      label="zeros of a_m/F_m"),
+               Line2D([], [], color=cmap(0.0), lw=4, label="shortest grid length"),
+               Line2D([], [], color=cmap(0.9), lw=4, label="longest grid length")]
+    fig.legend(handles=handles, loc="outside lower center", ncols=5)
+    fig.suptitle("Pole–zero maps of the beam across the grid lengths (tracked from the "
+                 "reduced models)")
+    return StudyFigure("pzmap", "models", "Pole–zero maps in the s-plane across lengths",
+                       "Poles (×) and zeros (○ gripper, ◇ motor) of a_g/F_m and a_m/F_m at "
+                       "every grid length, coloured from the shortest (dark) to the longest "
+                       "(light) length; real axis symmetric-logarithmic beyond ±10 rad/s.",
+                       fig)
+
+
+# =========================================================================== loops
+def loop_transfer(lpv: BeamLPV, frame, length: float, gains, controller: str,
+                  derivative_omega: float):
+    """The loop gain L(s) = C(s) P(s) at a frozen length (python-control ``StateSpace``):
+    P from F_m (N) to the encoder (m), C the filtered PID on e (m) → F_m (N)."""
+    import control
+
+    from cddopt.controllers import expand_gains, pid_state_space
+
+    g6 = expand_gains(np.asarray(gains, float), controller)
+    kp, ki, kd = (g6[0] + length * g6[1], g6[2] + length * g6[3], g6[4] + length * g6[5])
+    A, B, C, D = ClosedLoopModel(lpv, frame).plant_to_encoder(length)
+    P = control.ss(*[np.atleast_2d(np.asarray(x, float)) for x in (A, B, C, D)])
+    Ac, Bc, Cc, Dc = pid_state_space(kp, ki, kd, derivative_omega)
+    Cs = control.ss(np.asarray(Ac, float), np.asarray(Bc, float).reshape(-1, 1),
+                    np.asarray(Cc, float).reshape(1, -1), np.array([[float(Dc)]]))
+    return control.series(Cs, P)
+
+
+def _plot_loop(axes3, L, title: str, gid: str) -> None:
+    """|L| and ∠L with GM/PM marked, |S| and |T| with M_S/M_T marked."""
+    import control
+
+    freq = np.geomspace(0.1, 2e4, 1500)
+    resp = control.frequency_response(L, 2 * math.pi * freq)
+    Lj = np.asarray(resp.complex).ravel()
+    S, T = 1.0 / (1.0 + Lj), Lj / (1.0 + Lj)
+    gm, pm, _sm, wpc, wgc, _wms = control.stability_margins(L, returnall=False)
+    a, b, c = axes3
+    a.loglog(freq, np.abs(Lj), color=PALETTE[0], gid=f"loop:{gid}:L")
+    a.axhline(1.0, color="0.4", lw=0.8, ls=":")
+    b.semilogx(freq, np.degrees(np.unwrap(np.angle(Lj))), color=PALETTE[0],
+               gid=f"loop:{gid}:phase")
+    b.axhline(-180.0, color="0.4", lw=0.8, ls=":")
+    gm_db = 20 * math.log10(gm) if gm is not None and np.isfinite(gm) and gm > 0 else math.inf
+    if wgc is not None and np.isfinite(wgc):
+        fc = wgc / (2 * math.pi)
+        a.plot([fc], [1.0], "o", color=PALETTE[1], ms=5)
+        b.annotate(f"PM {pm:.3g}°", (fc, -180.0 + pm), fontsize=7.5, color=PALETTE[1])
+        b.plot([fc, fc], [-180.0, -180.0 + pm], color=PALETTE[1], lw=1.5)
+    if wpc is not None and np.isfinite(wpc) and math.isfinite(gm_db) and \
+            freq[0] <= wpc / (2 * math.pi) <= freq[-1]:
+        fp = wpc / (2 * math.pi)
+        a.plot([fp, fp], [1.0, 1.0 / gm], color=PALETTE[2], lw=1.5)
+        a.annotate(f"GM {gm_db:.3g} dB", (fp, 1.0 / gm), fontsize=7.5, color=PALETTE[2])
+    ms, mt = float(np.max(np.abs(S))), float(np.max(np.abs(T)))
+    c.loglog(freq, np.abs(S), color=PALETTE[1], label="|S|", gid=f"loop:{gid}:S")
+    c.loglog(freq, np.abs(T), color=PALETTE[2], label="|T|", gid=f"loop:{gid}:T")
+    c.plot([freq[int(np.argmax(np.abs(S)))]], [ms], "v", color=PALETTE[1], ms=6)
+    c.plot([freq[int(np.argmax(np.abs(T)))]], [mt], "^", color=PALETTE[2], ms=6)
+    c.legend(loc="lower left", title=f"M_S {ms:.3g}, M_T {mt:.3g}", fontsize=7)
+    a.set_title(title + (f"\nGM {gm_db:.3g} dB, PM {pm:.3g}°" if pm is not None else ""),
+                loc="left")
+    a.set_ylabel("|L| [-]")
+    b.set_ylabel("∠L [deg]")
+    c.set_ylabel("|S|, |T| [-]")
+    c.set_xlabel("frequency [Hz]")
+
+
+def _loop_figure(results, m: RadiusModels, frame, wd: float) -> StudyFigure | None:
+    jobs = _jobs(results, "lti_fixed", m.radius)
+    if not jobs:
+        return None
+    fig, axes = _new(3.6 * len(jobs) + 0.8, 7.2, 3, len(jobs), sharex=True)
+    for k, j in enumerate(jobs):
+        L = loop_transfer(m.lpv, frame, float(j["fixed_length"]), j["result"]["gains"],
+                          j["controller"], wd)
+        _plot_loop(axes[:, k], L, f"l = {j['fixed_length']:.3g} m", j["job_id"])
+    fig.suptitle(f"Beam r = {m.radius * 1e3:g} mm: loop gain L = C·P (encoder loop), "
+                 "sensitivity S and complementary sensitivity T of the fixed-length designs")
+    return StudyFigure(f"loop_{_rkey(m.radius)}", "loops",
+                       f"Loop gain, S and T, r = {m.radius * 1e3:g} mm",
+                       "For each LTI PID tuned at a fixed length: |L| and its phase with "
+                       "the gain margin (GM, at the phase crossover) and the phase margin "
+                       "(PM, at the gain crossover) marked, and |S| = |1/(1+L)|, |T| = "
+                       "|L/(1+L)| with their peaks M_S, M_T (python-control "
+                       "frequency_response, stability_margins; LPV plant frozen at l).", fig)
+
+
+# =========================================================================== convergence
+def _cost_figure(results) -> StudyFigure | None:
+    """LM cost against evaluations of every tuned design that reports its history."""
+    jobs = [j for j in results["jobs"].values() if j.get("done")
+            and j.get("group", "paper") == "paper"
+            and np.asarray((j.get("result") or {}).get("cost_history", [])).size > 0]
+    if not jobs:
+        return None
+    radii = sorted({float(j["radius"]) for j in jobs})
+    style = radius_styles(radii)
+    fig, axes = _new(9.0, 4.6)
+    ax = axes[0, 0]
+    ls = {"lti_fixed": ":", "lti_sweep": "-", "lpv_opt": "--"}
+    for j in sorted(jobs, key=lambda j: (j["radius"], j["role"], j["fixed_length"])):
+        h = np.asarray(j["result"]["cost_history"], float).ravel()
+        c, mk = style[float(j["radius"])]
+        ax.semilogy(np.arange(1, h.size + 1), h, color=c, ls=ls.get(j["role"], "-"),
+                    marker=mk, ms=3, markevery=max(1, h.size // 8),
+                    label=f"{j['job_id']}", gid=f"cost:{j['job_id']}")
+    ax.set_xlabel("evaluation [-]")
+    ax.set_ylabel("cost ½Σ(r − x_g)² [m²]")
+    ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=7)
+    fig.suptitle("Levenberg–Marquardt convergence: cost against evaluations")
+    return StudyFigure("convergence", "convergence", "Optimiser convergence",
+                       "The cost the LM optimiser minimises at each simulation it made, per "
+                       "tuned design (colour and marker: radius; line: role).", fig)
+
+
+# =========================================================================== fronts
+_FILL = {"LTI PID": "full", "interpolated LPV PID": "none", "optimised LPV PID": "top"}
+
+
+def _front_responses_figures(results) -> list[StudyFigure]:
+    """Per design-space trajectory: gripper responses and F_m of the designs on a front."""
+    from cddopt.study.design_space import design_rows
+
+    study = json.loads(results["meta"]["study_json"])
+    if not study.get("design_space"):
+        return []
+    rows = design_rows(results, study)
+    style = radius_styles({r["radius [m]"] for r in rows})
+    figs = []
+    for traj in dict.fromkeys(r["trajectory"] for r in rows):
+        front = [r for r in rows if r["trajectory"] == traj and math.isfinite(r["TV2"])
+                 and (r["front mass-TV2"] or r["front TV1-TV2"])]
+        jobs = [(r, results["jobs"].get(r["job"].replace("/", "__"))) for r in front]
+        jobs = [(r, j) for r, j in jobs if j and j.get("done") and "response" in j]
+        if not jobs:
+            continue
+        fig, axes = _new(10.0, 6.0, 2, 1, sharex=True, gridspec_kw={"height_ratios": [3, 1.4]})
+        a, b = axes[:, 0]
+        ref = jobs[0][1]["response"]
+        a.plot(ref["t"], ref["r"], color="black", ls="--", lw=1.0, label="reference r",
+               gid=f"front:{traj}:r")
+        for r, j in jobs:
+            c, mk = style[r["radius [m]"]]
+            rsp = j["response"]
+            lab = f"r = {r['radius [m]'] * 1e3:g} mm, {r['controller']} (TV2 {r['TV2']:.3g})"
+            a.plot(rsp["t"], rsp["x_g"], color=c, lw=1.0, marker=mk, ms=4,
+                   fillstyle=_FILL[r["controller"]], markevery=max(1, rsp["t"].size // 12),
+                   label=lab, gid=f"resp:{j['job_id']}:x_g")
+            b.plot(rsp["t"], rsp["F_m"], color=c, lw=0.9, gid=f"resp:{j['job_id']}:F_m")
+        a.set_ylabel("gripper x_g [m]")
+        b.set_ylabel("F_m [N]")
+        b.set_xlabel("time [s]")
+        b.ticklabel_format(axis="y", style="sci", scilimits=(-3, 4))
+        a.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=7)
+        fig.suptitle(f"Trajectory {traj!r}: the designs on the Pareto fronts")
+        figs.append(StudyFigure(
+            f"front_responses_{traj}", "design", f"Responses of the front designs, {traj}",
+            "Gripper position and motor force of every design on the TV1–TV2 or the beam "
+            "mass–TV2 front of this trajectory (colour and marker: radius; marker fill: "
+            "controller — full LTI, hollow interpolated LPV, half optimised LPV).", fig))
+    return figs
+
+
+# =========================================================================== one design
+def design_figures(d) -> list[StudyFigure]:
+    """Figures of one re-simulated design (``cddopt show --plot``): the response with
+    F_m and l(t), and for a fixed length the loop gain with S and T."""
+    res = d.result
+    job = {"job_id": d.job_id, "response": {k: getattr(res, k) for k in
+                                             ("t", "r", "l", "x_m", "x_c", "x_g", "encoder",
+                                              "F_m")}}
+    stem = d.job_id.replace("/", "__")
+    figs = []
     with _style():
-        models = models if models is not None else load_models(results, cache)
-        frame = frame_params(study_of(results))
-        figs = [_tradeoff_figure(results)]
-        for r in sorted(models):
-            m = models[r]
-            figs += [_frf_figure(m, results), _frf_disp_figure(m, frame),
-                     _loci_figure(m, "ag", results), _loci_figure(m, "am", results)]
-        radii = sorted({float(j["radius"]) for j in results["jobs"].values()})
-        for r in radii:
-            figs += [f for f in (_step_figure(results, r), _sweep_figure(results, r)) if f]
-        for r in radii:
-            f = _gains_figure(results, r)
-            if f:
-                figs.append(f)
-        figs += _design_space_figures(results)
-        for f in figs:  # lay out once, then freeze: every save draws the same picture
+        fig, axes = _new(8.0, 6.4, 3, 1, sharex=True, gridspec_kw={"height_ratios": [3, 1.3, 1]})
+        _plot_response(axes[0, 0], job)
+        axes[0, 0].legend(loc="best", fontsize=7.5)
+        _plot_force(axes[1, 0], job)
+        axes[2, 0].plot(res.t, res.l, color=PALETTE[2], gid=f"resp:{d.job_id}:l")
+        axes[2, 0].set_ylabel("l [m]")
+        axes[2, 0].set_xlabel("time [s]")
+        fig.suptitle(f"{d.job_id}: r = {d.radius * 1e3:g} mm, {d.controller} PID on "
+                     f"{d.trajectory!r}")
+        figs.append(StudyFigure(f"{stem}_response", "responses", "Response", "", fig))
+        if d.fixed_length is not None:
+            from cddopt.study.pipeline import frame_params
+
+            L = loop_transfer(d.sim.model.beam, frame_params(d.study), d.fixed_length,
+                              d.gain_vector, d.controller,
+                              2 * math.pi * d.study.controller.derivative_freq_hz)
+            fig, axes = _new(5.0, 7.2, 3, 1, sharex=True)
+            _plot_loop(axes[:, 0], L, f"{d.job_id}, l = {d.fixed_length:g} m", d.job_id)
+            figs.append(StudyFigure(f"{stem}_loop", "loops", "Loop", "", fig))
+        for f in figs:
             f.figure.draw_without_rendering()
             f.figure.set_layout_engine("none")
+    return figs
+
+
+# =========================================================================== all
+#: With more radii than this, the per-radius model figures (Bode, loci) are drawn for
+#: the nominal radius only (the pole–zero map still shows every radius): a
+#: design-space sweep of 9 radii would otherwise add 36 figures nobody compares.
+MAX_MODEL_RADII = 4
+
+
+def build_figures(results: dict[str, Any], models: dict[float, RadiusModels] | None = None,
+                  cache: Path | None = None, progress=None) -> list[StudyFigure]:
+    """Every figure of a run, in the order of the HTML page (module notes).
+
+    ``progress(done, total, name)`` is called after each figure (e.g. to print a line).
+    """
+    with _style():
+        models = models if models is not None else load_models(results, cache)
+        study = study_of(results)
+        frame = frame_params(study)
+        wd = 2 * math.pi * study.controller.derivative_freq_hz
+        makers = []
+        if tradeoff_designs(results):
+            makers.append(lambda: _tradeoff_figure(results))
+        model_radii = sorted(models) if len(models) <= MAX_MODEL_RADII else \
+            [r for r in sorted(models) if math.isclose(r, study.nominal_radius)]
+        for r in model_radii:
+            m = models[r]
+            makers += [lambda m=m: _frf_figure(m, results),
+                       lambda m=m: _frf_disp_figure(m, frame),
+                       lambda m=m: _loci_figure(m, "ag", results),
+                       lambda m=m: _loci_figure(m, "am", results)]
+        if models:
+            makers.append(lambda: _pzmap_figure(models))
+        radii = sorted({float(j["radius"]) for j in results["jobs"].values()})
+        for r in radii:
+            makers += [lambda r=r: _step_figure(results, r), lambda r=r: _sweep_figure(results, r)]
+        for r in sorted(models):
+            makers.append(lambda r=r: _loop_figure(results, models[r], frame, wd))
+        for r in radii:
+            makers.append(lambda r=r: _gains_figure(results, r))
+        makers.append(lambda: _cost_figure(results))
+        makers.append(lambda: _design_space_figures(results))
+        makers.append(lambda: _front_responses_figures(results))
+        figs: list[StudyFigure] = []
+        for k, make in enumerate(makers):
+            out = make()
+            new = out if isinstance(out, list) else [out] if out is not None else []
+            for f in new:  # lay out once, then freeze: every save draws the same picture
+                f.figure.draw_without_rendering()
+                f.figure.set_layout_engine("none")
+                figs.append(f)
+                if progress is not None:
+                    progress(len(figs), None, f.name)
     return figs
 
 

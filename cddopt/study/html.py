@@ -49,6 +49,32 @@ figcaption { font-size: 0.9em; color: #333; max-width: 980px; }
 pre { background: #f6f6f6; border: 1px solid #ddd; padding: 10px; overflow-x: auto;
       font-size: 0.85em; }
 .small { font-size: 0.85em; color: #555; }
+th.sortable { cursor: pointer; }
+th.sortable:after { content: " \\2195"; color: #888; font-size: 0.8em; }
+"""
+
+#: Click a column header to sort (numbers numerically, "—" last); inline, no resources.
+_SORT_JS = """
+document.querySelectorAll("table.sortable").forEach(function (t) {
+  t.querySelectorAll("th").forEach(function (th, i) {
+    th.classList.add("sortable");
+    th.addEventListener("click", function () {
+      var body = t.tBodies[0], rows = Array.prototype.slice.call(body.rows);
+      var asc = th.getAttribute("data-dir") !== "asc";
+      th.setAttribute("data-dir", asc ? "asc" : "desc");
+      function key(r) {
+        var s = r.cells[i].textContent.trim(), v = parseFloat(s);
+        return s === "inf" ? Infinity : (isNaN(v) ? s : v);
+      }
+      rows.sort(function (a, b) {
+        var x = key(a), y = key(b);
+        if (typeof x === typeof y) { return (x < y ? -1 : x > y ? 1 : 0) * (asc ? 1 : -1); }
+        return typeof x === "number" ? -1 : 1;
+      });
+      rows.forEach(function (r) { body.appendChild(r); });
+    });
+  });
+});
 """
 
 
@@ -176,7 +202,7 @@ def _table(name: str, rows: list[dict[str, Any]]) -> str:
             f'<td class="{"text" if isinstance(r.get(c), str) else ""}">{_e(_cell(r.get(c)))}'
             "</td>" for c in cols)
         body.append(f"<tr{cls}>{cells}</tr>")
-    return (f'<table id="table-{_e(name)}"><caption>{_e(_TITLES[name])}</caption>'
+    return (f'<table id="table-{_e(name)}" class="sortable"><caption>{_e(_TITLES[name])}</caption>'
             f"<thead><tr>{head}</tr></thead><tbody>{''.join(body)}</tbody></table>")
 
 
@@ -219,12 +245,13 @@ def render_html(results: dict[str, Any], tables: Mapping[str, list[dict[str, Any
     meta = results["meta"]
     study = json.loads(meta["study_json"])
     images = dict(images or {})
-    number = {f.name: i + 1 for i, f in enumerate(figures)}
+    number: dict[str, int] = {}  # figures are numbered in the order the page shows them
 
     def fig_html(f: StudyFigure) -> str:
         png = images.get(f.name)
         if png is None:
             png = images[f.name] = figure_bytes(f, "png")
+        number.setdefault(f.name, len(number) + 1)
         return _figure(f, png, number[f.name])
 
     n_jobs = len(results["jobs"])
@@ -242,7 +269,8 @@ def render_html(results: dict[str, Any], tables: Mapping[str, list[dict[str, Any
              + ('<a href="#design">Design space</a>' if tables.get("design_space") else "")
              + '<a href="#tables">Tables</a>'
              '<a href="#models">Models</a><a href="#responses">Responses</a>'
-             '<a href="#gains">Gains</a><a href="#study">Study file</a>'
+             '<a href="#loops">Loops</a><a href="#gains">Gains</a>'
+             '<a href="#convergence">Convergence</a><a href="#study">Study file</a>'
              '<a href="#provenance">Provenance</a></nav>',
              '<h2 id="summary">Summary: which beam, which controller</h2>',
              _verdict(tables) if tables.get("tradeoff") or not tables.get("design_space")
@@ -262,14 +290,21 @@ def render_html(results: dict[str, Any], tables: Mapping[str, list[dict[str, Any
     for name in ("table1", "table2", "table3", "table4", "failures"):
         if tables.get(name):
             parts.append(_table(name, tables[name]))
-    sections = (("models", "Models: FRFs and pole/zero loci"),
-                ("responses", "Closed-loop responses"),
-                ("gains", "Gains against length"))
-    for sec, title in sections:
+    sections = (("models", "Models: Bode plots, pole/zero loci and maps",
+                 "no model figures"),
+                ("responses", "Closed-loop responses and motor force",
+                 "the paper's tables are not part of this study; the responses of the "
+                 "designs on the fronts are in the design-space section"),
+                ("loops", "Loop gain, S and T of the fixed-length designs",
+                 "no fixed-length design of the paper's tables in this run"),
+                ("gains", "Gains against length", "no LPV schedule of the paper's tables"),
+                ("convergence", "Optimiser convergence",
+                 "the tuning results of this run carry no cost history"))
+    for sec, title, none in sections:
         parts.append(f'<h2 id="{sec}">{_e(title)}</h2>')
         figs = [f for f in figures if f.section == sec]
         if not figs:
-            parts.append("<p>None in this run.</p>")
+            parts.append(f'<p class="small">None in this run: {_e(none)}.</p>')
         parts += [fig_html(f) for f in figs]
     parts.append('<h2 id="study">Study file</h2>')
     parts.append(f"<pre>{_e(meta['study_file'])}</pre>")
@@ -285,5 +320,6 @@ def render_html(results: dict[str, Any], tables: Mapping[str, list[dict[str, Any
             for stage, k in ks.items()]
     rows += [(job, k) for job, k in keys.get("tuning", {}).items()]
     parts.append(_kv_table("provenance-keys", "Cache keys (stage entries of this run)", rows))
+    parts.append(f"<script>{_SORT_JS}</script>")
     parts.append("</body></html>")
     return "\n".join(parts) + "\n"
