@@ -7,10 +7,11 @@ JSON output (``--json``): exactly one object with the keys
 ``metrics``       tv1, tv2, overshoot_encoder, overshoot_gripper, settling_time_encoder,
                   settling_time_gripper (s; ``null`` if not settled), rms_gripper_error (m),
                   peak_force (N);
-``stable``        bool, the one stability verdict (:func:`stability_verdict`: at a
+``stable``        bool, the one verdict (:func:`stability_verdict`: at a
                   constant length the frozen loop's closed-loop poles, else the
                   simulator's divergence guard); ``reason`` why not ("" if stable);
-``frozen_loop``   for a constant length: gain_margin (ratio), gain_margin_db, phase_margin_deg, crossover_freq_hz,
+``frozen_loop``   for a constant length: gain_margin (ratio), gain_margin_db,
+                  phase_margin_deg, crossover_freq_hz,
                   m_s, m_t, order, poles_real, poles_imag (rad/s), stable, and
                   ``tv_bound`` = the check M_T ≤ TV1 ≤ (2n+1) M_T (step reference only);
                   ``null`` for a varying length;
@@ -27,7 +28,8 @@ chain settings ``model.fem`` / ``model.reduction`` / ``model.grid`` / ``model.fi
 ``--length-sweep`` spans it), ``controller.*`` (ω_d, sampling, force limit),
 ``solver.method`` and ``solver.step``, and ``nominal_radius`` as the radius.  Options
 given explicitly override the file.  ``--trajectory NAME`` simulates a named trajectory of the study
-(reference, length profile, duration), as its designs are tuned on.  The chain is computed directly (not through the
+(reference, length profile, duration), as its designs are tuned on.  The chain is
+computed directly (not through the
 study's stage cache, which ``simulate`` never writes); ``inputs.study`` names the file.
 """
 

@@ -36,7 +36,8 @@ def _job(results, job_id):
 
 def test_every_figure_of_the_smoke_study_is_built(smoke_results, figures):
     radii = sorted(float(m["radius"]) for m in smoke_results["models"].values())
-    expected = {"tradeoff"} | {f"{p}_r{r:.6g}" for r in radii for p in PER_RADIUS}
+    expected = {"tradeoff", "pzmap"} | {f"{p}_r{r:.6g}" for r in radii for p in PER_RADIUS} \
+        | {f"loop_r{r:.6g}" for r in radii}
     assert set(figures) == expected
     for f in figures.values():
         lines = f.lines()

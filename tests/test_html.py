@@ -108,7 +108,7 @@ def test_page_needs_no_network(page):
     for tag, attr, value in p.attrs:
         if attr in ("src", "href", "srcset", "action", "data", "poster"):
             assert value.startswith(("data:", "#")), (tag, attr, value[:60])
-    assert not p.tags & {"script", "link", "iframe", "object", "embed", "base"}
+    assert not p.tags & {"link", "iframe", "object", "embed", "base"}  # one inline script
     assert "url(" not in text and "@import" not in text
 
 

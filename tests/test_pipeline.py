@@ -140,7 +140,7 @@ def test_smoke_study_end_to_end_through_the_cli(tmp_path, monkeypatch):
     res = runner.invoke(app, ["run", str(SMOKE), "--quiet", "--out", "run", "--cache", "cache"])
     assert res.exit_code in (0, 1), res.output
     assert (tmp_path / "run" / "results.h5").is_file()
-    for name in ("tables.md", "tables.csv", "tables.json"):
+    for name in ("tables.md", "table1.csv", "tradeoff.csv", "tables.json"):
         assert (tmp_path / "run" / name).stat().st_size > 0
     rep = runner.invoke(app, ["report", "run", "--format", "json"])
     assert rep.exit_code == 0, rep.output

@@ -1001,7 +1001,7 @@ def build_figures(results: dict[str, Any], models: dict[float, RadiusModels] | N
         makers.append(lambda: _design_space_figures(results))
         makers.append(lambda: _front_responses_figures(results))
         figs: list[StudyFigure] = []
-        for k, make in enumerate(makers):
+        for make in makers:
             out = make()
             new = out if isinstance(out, list) else [out] if out is not None else []
             for f in new:  # lay out once, then freeze: every save draws the same picture

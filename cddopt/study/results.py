@@ -55,15 +55,14 @@ from pathlib import Path
 from typing import Any
 
 import h5py
-
-from cddopt import __version__
 import numpy as np
 
+from cddopt import __version__
 from cddopt.study.cache import h5_file_image, read_payload, write_new_file, write_payload
 from cddopt.study.errors import CacheError, StudyFileError
 
-__all__ = ["LAYOUT_VERSION", "RESULTS_FILE", "SHARDS_DIR", "OldLayoutError", "merge_results", "package_versions", "read_results",
-           "shard_file_name", "write_results"]
+__all__ = ["LAYOUT_VERSION", "RESULTS_FILE", "SHARDS_DIR", "OldLayoutError", "merge_results",
+           "package_versions", "read_results", "shard_file_name", "write_results"]
 
 RESULTS_FILE = "results.h5"
 #: Version of the ``results.h5`` layout written here (1 was the tagged payload dump).

@@ -1,0 +1,208 @@
+"""Outputs a user loads: one CSV per table (pandas), the self-describing results.h5,
+the Python API, the re-simulated design (`cddopt show`) equal to its table row, the
+study-file reference, and the CLI manners (exit codes through a real subprocess)."""
+
+from __future__ import annotations
+
+import json
+import math
+import pathlib
+import subprocess
+import sys
+
+import _smoke_report
+import h5py
+import numpy as np
+import pandas as pd
+import pytest
+from typer.testing import CliRunner
+
+from cddopt.cli import app
+from cddopt.study.report import build_tables, csv_column, table_files
+from cddopt.study.results import read_results
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+CLI = [sys.executable, "-m", "cddopt"]
+
+
+@pytest.fixture(scope="module")
+def run_dir():
+    return _smoke_report.smoke_run_dir()
+
+
+def test_each_table_csv_reads_in_pandas_with_numeric_columns(run_dir, tmp_path):
+    tables = build_tables(read_results(run_dir))
+    files = table_files(tables)
+    assert {"table1.csv", "table2.csv", "tradeoff.csv", "failures.csv"} <= set(files)
+    for name, text in files.items():
+        (tmp_path / name).write_text(text)
+        df = pd.read_csv(tmp_path / name)
+        rows = tables[name[:-4]]
+        assert len(df) == len(rows), name
+        for header in dict.fromkeys(k for r in rows for k in r):
+            col = csv_column(header)
+            vals = [r.get(header) for r in rows]
+            if all(isinstance(v, float) or v is None for v in vals) and any(
+                    v is not None for v in vals):
+                assert df[col].dtype.kind == "f", (name, col)
+                want = np.array([np.nan if v is None else v for v in vals], float)
+                np.testing.assert_array_equal(df[col].to_numpy(float), want)
+    trade = pd.read_csv(tmp_path / "tradeoff.csv")
+    assert (trade["first_mode_min_hz"] < trade["first_mode_max_hz"]).all()
+
+
+def test_results_h5_has_units_dimension_scales_and_study_text(run_dir):
+    with h5py.File(run_dir / "results.h5", "r") as f:
+        assert f.attrs["format"] == "cddopt-results"
+        assert "name: smoke" in f["study_file"][()].decode()
+        g = f["designs/r0.012__lti_sweep"]
+        assert g["radius"].attrs["units"] == "m"
+        assert [g["tuning/gains"][n].attrs["units"] for n in ("KP", "KI", "KD")] == \
+            ["N/m", "N/(m s)", "N s/m"]
+        lpv = f["designs/r0.012__lpv_opt/tuning/gains"]
+        assert lpv["KP1"].attrs["units"] == "N/m^2"
+        rsp = g["response"]
+        assert rsp["t"].attrs["units"] == "s" and rsp["t"].is_scale
+        for name, unit in (("x_g", "m"), ("encoder", "m"), ("F_m", "N")):
+            ds = rsp[name]
+            assert ds.attrs["units"] == unit
+            assert ds.dims[0][0] == rsp["t"]  # the time scale is attached
+        assert f["models/r0.012/reduced_hz"].dims[0][0] == f["models/r0.012/grid"]
+        assert f["models/r0.012/reduced_hz"].attrs["units"] == "Hz"
+
+
+def test_old_layout_file_is_a_clear_error(tmp_path):
+    from cddopt.study.cache import write_payload
+
+    (tmp_path / "run").mkdir()
+    with h5py.File(tmp_path / "run" / "results.h5", "w") as f:
+        write_payload(f, {"meta": {"study_name": "x"}, "models": {}, "jobs": {},
+                          "failures": {}})
+    res = CliRunner().invoke(app, ["report", str(tmp_path / "run")])
+    assert res.exit_code == 2
+    assert "older cddopt (results layout 1" in res.output and "rerun" in res.output
+
+
+def test_load_run_gives_dataframes_and_arrays(run_dir):
+    import cddopt
+
+    run = cddopt.load_run(run_dir)
+    t2 = run.tables["table2"]
+    assert isinstance(t2, pd.DataFrame) and {"radius_m", "kp_N_per_m", "tv2"} <= set(t2)
+    d = run.design("r0.012/lti_sweep")
+    row = t2[t2["radius_m"] == 0.012].iloc[0]
+    assert d.gains["KP"] == row["kp_N_per_m"] and d.tv2 == row["tv2"]
+    assert d.response["x_g"].shape == d.response["t"].shape
+    assert d.response_frame().index.name == "t"
+    with pytest.raises(KeyError, match="no design"):
+        run.design("r9/none")
+
+
+@pytest.mark.parametrize("job", ["r0.012/lti_sweep", "r0.012/lti_fixed/l0.33",
+                                 "r0.012/lpv_opt"], ids=["sweep", "fixed", "lpv"])
+def test_shown_design_equals_the_table_row(run_dir, job):
+    res = CliRunner().invoke(app, ["show", str(run_dir), job, "--json"])
+    assert res.exit_code == 0, res.output
+    out = json.loads(res.stdout)
+    stored = read_results(run_dir)["jobs"][job.replace("/", "__")]["result"]
+    assert out["tv1"] == pytest.approx(stored["tv1"], rel=1e-9)
+    assert out["tv2"] == pytest.approx(stored["tv2"], rel=1e-9)
+    assert out["stable"] is True
+    if "fixed" in job:
+        fl = out["frozen_loop"]
+        assert fl["gain_margin_db"] == pytest.approx(20 * math.log10(fl["gain_margin"]))
+
+
+def test_show_unknown_design_is_exit_2(run_dir):
+    res = CliRunner().invoke(app, ["show", str(run_dir), "r0.012/lti_swep"])
+    assert res.exit_code == 2 and "did you mean r0.012/lti_sweep" in res.output
+
+
+def test_schema_reference_is_current():
+    from cddopt.study.schema_doc import schema_markdown
+
+    committed = (ROOT / "docs" / "study-file.md").read_text(encoding="utf-8")
+    assert committed == schema_markdown(), "regenerate: make docs"
+    for key in ("`plant.beam.youngs_modulus`", "`model.grid.n_lengths`",
+                "`controller.force_limit`"):
+        assert key in committed
+
+
+def test_version_and_broken_pipe_subprocess(tmp_path):
+    v = subprocess.run([*CLI, "--version"], capture_output=True, text=True, cwd=ROOT)
+    assert v.returncode == 0 and v.stdout.startswith("cddopt ")
+    p = subprocess.run(f"{' '.join(CLI)} run configs/smoke.yaml --dry-run | head -1; "
+                       "exit ${PIPESTATUS[0]}", shell=True, executable="/bin/bash",
+                       capture_output=True, text=True, cwd=ROOT)
+    assert p.returncode == 0, p.stderr
+    assert p.stderr == "" and p.stdout.startswith("study 'smoke'")
+
+
+def test_simulate_verdict_is_one_and_warnings_are_silent():
+    res = subprocess.run([*CLI, "simulate", "--gains", "-1000,0,2000", "--length", "0.4"],
+                         capture_output=True, text=True, cwd=ROOT)
+    assert res.returncode == 0
+    assert "stable: NO" in res.stdout and "UNSTABLE" not in res.stdout
+    ok = subprocess.run([*CLI, "simulate", "--gains", "1000,0,2000", "--length", "0.4"],
+                        capture_output=True, text=True, cwd=ROOT)
+    assert "stable: yes" in ok.stdout and "UNSTABLE" not in ok.stdout
+    big = subprocess.run([*CLI, "simulate", "--gains", "1e9,0,0"], capture_output=True,
+                         text=True, cwd=ROOT)
+    assert big.returncode == 0 and "RuntimeWarning" not in big.stderr
+
+
+def test_simulate_study_trajectory_matches_table2(run_dir):
+    stored = read_results(run_dir)["jobs"]["r0.012__lti_sweep"]["result"]
+    g = ",".join(repr(float(v)) for v in stored["gains"])
+    res = CliRunner().invoke(app, ["simulate", "--study", str(ROOT / "configs/smoke.yaml"),
+                                   "--trajectory", "pulses", "--gains", g, "--json"])
+    assert res.exit_code == 0, res.output
+    assert json.loads(res.stdout)["metrics"]["tv2"] == pytest.approx(stored["tv2"], rel=1e-9)
+    bad = CliRunner().invoke(app, ["simulate", "--study", str(ROOT / "configs/smoke.yaml"),
+                                   "--trajectory", "nope", "--gains", g])
+    assert bad.exit_code == 2 and "is not a trajectory" in bad.output
+
+
+def test_pandas_only_in_the_api_module():
+    for path in (ROOT / "cddopt").rglob("*.py"):
+        if path.name != "api.py":
+            assert "import pandas" not in path.read_text(), path
+
+
+def test_design_space_page_has_a_point_for_every_stable_design(tmp_path):
+    """Tiny design-space study: every stable design is a point of its trajectory's chart,
+    gains are in the table, figures are numbered in order, and the tables sort."""
+    import re
+
+    from test_design_space import TINY
+
+    from cddopt.study import figures as fg
+    from cddopt.study.design_space import design_rows
+    from cddopt.study.html import render_html
+    from cddopt.study.pipeline import run_study
+    from cddopt.study.results import build_results_payload, write_results
+    from cddopt.study.schema import load_study
+
+    (tmp_path / "tiny.yaml").write_text(TINY)
+    run = run_study(load_study(tmp_path / "tiny.yaml"), tmp_path / "cache", progress=False)
+    write_results(tmp_path / "run", build_results_payload(run, TINY))
+    results = read_results(tmp_path / "run")
+    figs = {f.name: f for f in fg.build_figures(results)}
+    assert "tradeoff" not in figs  # no paper designs: no empty chart
+    rows = design_rows(results, json.loads(results["meta"]["study_json"]))
+    for traj in ("pulses", "fast"):
+        lines = figs[f"pareto_{traj}"].lines()
+        stable = [r for r in rows if r["trajectory"] == traj and math.isfinite(r["TV2"])]
+        assert stable
+        for r in stable:
+            ln = lines[f"ds-tv:{r['job']}"]
+            assert ln.get_xdata()[0] == r["TV1"] and ln.get_ydata()[0] == r["TV2"]
+    styles = fg.radius_styles([0.008 + 0.002 * i for i in range(9)])
+    assert len(set(styles.values())) == 9
+    tables = build_tables(results)
+    assert "KP0 [N/m]" in tables["design_space"][0]
+    page = render_html(results, tables, list(figs.values()))
+    nums = [int(n) for n in re.findall(r"<b>Figure (\d+)\.", page)]
+    assert nums == list(range(1, len(nums) + 1))
+    assert 'class="sortable"' in page and "<script>" in page and "src=" not in \
+        re.sub(r'src="data:[^"]*"', "", page)
