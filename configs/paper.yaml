@@ -32,25 +32,42 @@ model:
   grid: {n_lengths: 20, min_length: 0.33, max_length: 0.53}
   fit: {basis: l, degree: 1}          # the paper's affine law p(l) = p0 + p1 l
 
+# The stroke (reference amplitude) is 0.1 m: a feeder-to-board move of a placement head.
+# The paper's unit step is a normalisation of a linear model; once the motor force is
+# limited the stroke matters (a 2 kN motor covers 0.1 m in 2*sqrt(0.1 m / 71 m/s^2) =
+# 0.075 s at best, inside the 0.2 s plateaus of the pulse train).
 trajectories:
-  step:                               # Table I: unit step at a fixed length
-    reference: {kind: step, amplitude: 1.0, delay: 0.0}
+  step:                               # Table I: a step at a fixed length
+    reference: {kind: step, amplitude: 0.1, delay: 0.0}   # m, one stroke
     duration: 0.5                     # s
   pulses:                             # Tables II-IV: pulses while l sweeps (Fig. 11)
-    reference: {kind: pulses, amplitude: 1.0, period: 0.4, duty: 0.5, count: 5, delay: 0.0}
+    reference: {kind: pulses, amplitude: 0.1, period: 0.4, duty: 0.5, count: 5, delay: 0.0}
     length: {kind: sweep}             # 0.53 -> 0.33 -> 0.53 m over the run
     duration: 2.0                     # s
 
 controller:
-  derivative_freq_hz: 1000.0          # derivative filter corner
+  derivative_freq_hz: 1000.0          # derivative filter corner (SPEC default)
   sample_period: null                 # continuous-time PID
-  force_limit: null                   # no saturation
+  # N: peak force of an iron-core linear motor sized for this 28 kg axis (motors of this
+  # class give 1.5-3 kN peak); 2 kN is 7 g on the moving mass.
+  force_limit: 2000.0
+  setpoint_weights:
+    proportional: 1.0                 # b: proportional on the error (the SPEC's PID)
+    # c = 0: derivative on the measurement, the usual industrial choice; on the error
+    # the derivative kicks the motor with K_D*w_d*stroke at every edge of the reference.
+    derivative: 0.0
+  anti_windup: true                   # conditional integration while F_m is saturated
 
 studies:
   table1: {enabled: true, lengths: [0.33, 0.43, 0.53], trajectory: step}
   table2: {enabled: true, trajectory: pulses}
   table3: {enabled: true, trajectory: pulses}
   table4: {enabled: true, trajectory: pulses}
+
+verdict:                              # when a design counts (cddopt.verdict)
+  tv_limit: 2.0                       # the paper's limit on TV2
+  reach_tolerance: 0.02               # every move within 2 % of the stroke by the next edge
+  min_bandwidth_hz: 0.5               # below: no position loop
 
 solver: {method: fast, step: null}
 optimiser:

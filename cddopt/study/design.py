@@ -54,6 +54,7 @@ from cddopt.tuning import (
     lpv_parametrisation,
     lti_parametrisation,
     tune_pid,
+from cddopt.verdict import end_of_move_error, position_bandwidth_hz
 )
 
 __all__ = ["MAX_STORED_SAMPLES", "build_simulator", "reference_of", "length_of", "tune_job"]
@@ -88,7 +89,10 @@ def length_of(tr: Trajectory, study: Study, fixed_length: float | None
 def controller_options(study: Study, kind: str) -> ControllerOptions:
     c = study.controller
     return ControllerOptions(kind=kind, derivative_omega=2 * math.pi * c.derivative_freq_hz,
-                             sample_period=c.sample_period, force_limit=c.force_limit)
+                             sample_period=c.sample_period, force_limit=c.force_limit,
+                             setpoint_weight_p=c.setpoint_weights.proportional,
+                             setpoint_weight_d=c.setpoint_weights.derivative,
+                             anti_windup=c.anti_windup)
 
 
 def build_simulator(study: Study, lpv: BeamLPV, kind: str, trajectory: str,
@@ -117,6 +121,41 @@ def _response(res) -> dict[str, Any]:
     return out
 
 
+def _smallest_kp(gains: np.ndarray, kind: str, length_range: tuple[float, float]) -> float:
+    """Smallest K_P (N/m) of the design over the length range (the LPV schedule is
+    affine in l, so its extremes are at the ends)."""
+    g = np.asarray(gains, dtype=float)
+    if kind == "lti":
+        return float(g[0])
+    return float(min(g[0] + length * g[1] for length in length_range))
+
+
+def design_metrics(sim, res, gains: np.ndarray, kind: str, moving_mass: float
+                   ) -> dict[str, float]:
+    """Time metrics of ``res`` plus what the verdict needs (:mod:`cddopt.verdict`).
+
+    Added to :func:`cddopt.metrics.time_metrics`: ``end_of_move_error`` (gripper, fraction
+    of the stroke, on the full output grid), ``moving_mass`` (kg), ``kp_min`` (N/m) and
+    ``position_bandwidth_hz`` over the run's length range, and for a run at one fixed
+    length the frozen-loop margins ``gain_margin_db``, ``phase_margin_deg``,
+    ``crossover_freq_hz``, ``m_s``, ``m_t`` (python-control, at that length).
+    """
+    out = {k: float(v) for k, v in res.metrics().as_dict().items()}
+    lengths = (float(np.min(res.l)), float(np.max(res.l)))
+    kp_min = _smallest_kp(gains, kind, lengths)
+    out.update(end_of_move_error=end_of_move_error(res.r, res.x_g),
+               moving_mass=float(moving_mass), kp_min=kp_min,
+               position_bandwidth_hz=position_bandwidth_hz(kp_min, moving_mass))
+    fm = sim.frozen_metrics(gains)
+    if fm is not None:
+        gm = fm.gain_margin
+        out.update(gain_margin_db=20 * math.log10(gm) if gm > 0 else -math.inf,
+                   phase_margin_deg=float(fm.phase_margin_deg),
+                   crossover_freq_hz=float(fm.crossover_freq_hz), m_s=float(fm.m_s),
+                   m_t=float(fm.m_t))
+    return out
+
+
 def _evaluate(sim, gains: np.ndarray, kind: str, message: str) -> tuple[TuningResult, Any]:
     t0 = time.perf_counter()
     res = sim.run(gains)
@@ -141,7 +180,8 @@ def tune_job(study: Study, job, lpv: BeamLPV, start_gains: tuple[np.ndarray, ...
                                   f"design evaluated on plant variation {job.variant}")
         payload: dict[str, Any] = {"result": tuning_to_payload(result)}
         if final.stable:
-            payload["metrics"] = {k: float(v) for k, v in final.metrics().as_dict().items()}
+            payload["metrics"] = design_metrics(sim, final, result.gains, job.controller,
+                                                moving_mass)
         return payload
     if job.role == "lpv_interp":
         gains = interpolate_lpv_gains(start_lengths, start_gains)
@@ -160,5 +200,6 @@ def tune_job(study: Study, job, lpv: BeamLPV, start_gains: tuple[np.ndarray, ...
         final = sim.run(result.gains)
     payload = {"result": tuning_to_payload(result), "response": _response(final)}
     if final.stable:
-        payload["metrics"] = {k: float(v) for k, v in final.metrics().as_dict().items()}
+        payload["metrics"] = design_metrics(sim, final, result.gains, job.controller,
+                                            moving_mass)
     return payload

@@ -23,6 +23,8 @@ import math
 from collections.abc import Sequence
 from typing import Any
 
+from cddopt.study.report import _status, _verdict
+
 __all__ = ["design_rows", "design_space_tables", "pareto_front"]
 
 _LABEL = {"lti": "LTI PID", "lpv_interp": "interpolated LPV PID",
@@ -47,6 +49,11 @@ def pareto_front(points: Sequence[tuple[float, ...]]) -> list[bool]:
             for j, q in enumerate(points))
         out.append(not dominated)
     return out
+
+
+def _credible(verdict) -> bool:
+    """A design a machine could run: it fails, at most, the TV2 limit itself."""
+    return all(p.startswith("TV2 =") for p in verdict.problems)
 
 
 def _job(results: dict[str, Any], job_id: str) -> dict[str, Any] | None:
@@ -79,11 +86,13 @@ def design_rows(results: dict[str, Any], study: dict[str, Any]) -> list[dict[str
         worst2 = max([tv2] + [v[1] for v in done_var]) if not missing else math.nan
         metrics = (job or {}).get("metrics") or {}
         if job is None or not job.get("done"):
-            status = "missing"
-        elif not stable:
-            status = "unstable"
+            status, verdict = "missing", None
         else:
-            status = "ok" if job["result"]["success"] else "not converged"
+            status = "ok" if _status(job["result"]) == "ok" else "not converged"
+            verdict = _verdict(job["result"], job.get("metrics"), study)
+        var_verdicts = [_verdict(j["result"], j.get("metrics"), study)
+                        for j in (_job(results, jid) for jid in d["robust"].values())
+                        if j is not None and j.get("done")]
         rows.append({
             "trajectory": d["trajectory"], "radius [m]": float(d["radius"]),
             "beam mass [kg]": beam["density"] * math.pi * float(d["radius"]) ** 2
@@ -92,6 +101,11 @@ def design_rows(results: dict[str, Any], study: dict[str, Any]) -> list[dict[str
             "RMS gripper error [m]": metrics.get("rms_gripper_error"),
             "worst TV1": worst1, "worst TV2": worst2,
             "stable plants": f"{n_stable}/{len(var) + 1}",
+            "meets TV2<=2": bool(verdict and verdict.meets),
+            "meets on every plant": bool(verdict and verdict.meets and not missing
+                                         and all(v.meets for v in var_verdicts)),
+            "verdict": verdict.label if verdict else "not computed",
+            "credible": bool(verdict and _credible(verdict)),
             "status": status, "job": d["job_id"],
         })
     order = {name: i for i, name in enumerate(dict.fromkeys(d["trajectory"] for d in designs))}
@@ -102,7 +116,10 @@ def design_rows(results: dict[str, Any], study: dict[str, Any]) -> list[dict[str
         for name, objectives in (("front TV1-TV2", ("TV1", "TV2")),
                                  ("front mass-TV2", ("beam mass [kg]", "TV2")),
                                  ("front mass-worst TV2", ("beam mass [kg]", "worst TV2"))):
-            flags = pareto_front([tuple(float(r[o]) for o in objectives) for r in mine])
+            # only designs a machine could run compete (stable, a position loop, every
+            # move reached, force within the limit); the others are never on a front
+            flags = pareto_front([tuple(float(r[o]) if r["credible"] else math.inf
+                                        for o in objectives) for r in mine])
             for r, f in zip(mine, flags, strict=True):
                 r[name] = f
     return rows
@@ -124,12 +141,15 @@ def design_space_tables(results: dict[str, Any], study: dict[str, Any]
     robustness = []
     for d in json.loads(results["meta"].get("designs", "[]") or "[]"):
         for name, jid in sorted(d["robust"].items()):
-            tv1, tv2, stable = _tv(_job(results, jid))
+            job = _job(results, jid)
+            tv1, tv2, stable = _tv(job)
+            done = job is not None and job.get("done")
             robustness.append({"trajectory": d["trajectory"], "radius [m]": float(d["radius"]),
                                "controller": _LABEL[d["controller"]], "variation": name,
                                "TV1": tv1, "TV2": tv2,
-                               "status": "missing" if math.isnan(tv1) else
-                               ("ok" if stable else "unstable")})
+                               "verdict": _verdict(job["result"], job.get("metrics"),
+                                                   study).label if done else "not computed",
+                               "status": "ok" if done else "missing"})
     robustness.sort(key=lambda r: (r["trajectory"], r["radius [m]"], r["controller"],
                                    r["variation"]))
     return {"design_space": rows, "pareto": pareto, "robustness": robustness}

@@ -78,7 +78,9 @@ from cddopt.study.schema import Study, varied_study
 __all__ = ["STAGE_VERSIONS", "Plan", "TuningJob", "plan_study", "run_study", "shard_radii"]
 
 #: Bump a stage's version when its computation changes; its entries then miss.
-STAGE_VERSIONS: dict[str, int] = {"fe": 1, "cb": 1, "fit": 1, "tuning": 1}
+#: Roles whose job is an optimisation (the others evaluate given gains).
+TUNED_ROLES: frozenset[str] = frozenset({"lti_fixed", "lti_sweep", "lpv_opt"})
+STAGE_VERSIONS: dict[str, int] = {"fe": 1, "cb": 1, "fit": 1, "tuning": 2}
 
 
 # --------------------------------------------------------------------------- inputs
@@ -623,9 +625,10 @@ def run_study(study: Study, cache_root: Path, n_jobs: int = 1, backend: str = "l
                 cache_errors += value.get("store_errors", [])
                 results[job.job_id] = value["payload"]
                 res = value["payload"]["result"]
-                # a design unstable on a varied plant is a finding of the robustness
-                # view, not a failed job
-                if not res["success"] and job.role != "robust":
+                # an evaluated design (interpolated schedule, robustness) that turns out
+                # unstable is a result, reported by its verdict; a tuning that did not
+                # converge is a failed job
+                if job.role in TUNED_ROLES and not res["success"]:
                     failures[job.job_id] = res["message"]
     return StudyRun(plan, models, results, failures, hits, misses, quarantined, cache_errors,
                     shard=shard)

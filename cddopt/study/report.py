@@ -15,6 +15,10 @@ import io
 import math
 from typing import Any
 
+import numpy as np
+
+from cddopt.verdict import Verdict, judge
+
 __all__ = ["TV_LIMIT", "build_tables", "render"]
 
 #: The paper's bound: TV ≤ 2 (M_T < 2 ⇒ GM ≥ 1.5, PM ≥ 29°).
@@ -26,52 +30,119 @@ _LPV = [("KP0 [N/m]", 0), ("KP1 [N/m^2]", 1), ("KI0 [N/(m s)]", 2), ("KI1 [N/(m^
 
 
 def _status(res: dict[str, Any]) -> str:
-    if not res["stable"]:
-        return "unstable"
-    return "ok" if res["success"] else f"not converged (status {res['status']})"
+    """Whether the job computed its design: ``ok``, or why not (in words)."""
+    if res.get("converged", res["success"] or not res["stable"]):
+        return "ok"
+    return "not converged"
 
 
-def _metrics(res: dict[str, Any], metrics: dict[str, Any] | None = None) -> dict[str, Any]:
+def _verdict(res: dict[str, Any], metrics: dict[str, Any] | None, study: dict[str, Any]
+             ) -> Verdict:
+    """The one verdict of a design (:func:`cddopt.verdict.judge`)."""
+    v = study.get("verdict") or {}
+    limits = {k: float(v[k]) for k in ("tv_limit", "reach_tolerance", "min_bandwidth_hz")
+              if k in v}
+    m = metrics or {}
+    stable = bool(res["stable"]) and bool(metrics)
+    return judge(stable=stable, tv2=float(res["tv2"]),
+                 end_of_move=float(m.get("end_of_move_error", math.inf)),
+                 peak_force=float(m.get("peak_force", math.nan)),
+                 force_limit=study.get("controller", {}).get("force_limit"),
+                 bandwidth_hz=float(m.get("position_bandwidth_hz", math.nan)), **limits)
+
+
+def _metrics(res: dict[str, Any], metrics: dict[str, Any] | None, study: dict[str, Any],
+             margins: bool = False) -> dict[str, Any]:
+    """The columns every design row shares (module notes)."""
     tv1, tv2 = float(res["tv1"]), float(res["tv2"])
-    rms = float(metrics["rms_gripper_error"]) if metrics else None
-    return {"TV1": tv1, "TV2": tv2, "RMS gripper error [m]": rms,
-            "TV2<=2": bool(math.isfinite(tv2) and tv2 <= TV_LIMIT),
-            "status": _status(res), "message": str(res["message"])}
+    m = metrics or {}
+
+    def get(key, scale=1.0):
+        return float(m[key]) * scale if key in m else None
+
+    verdict = _verdict(res, metrics, study)
+    row = {"TV1": tv1, "TV2": tv2, "RMS gripper error [m]": get("rms_gripper_error"),
+           "position bandwidth [Hz]": get("position_bandwidth_hz"),
+           "peak force [N]": get("peak_force"),
+           "saturated [%]": get("saturated_fraction", 100.0),
+           "end-of-move error [%]": get("end_of_move_error", 100.0)}
+    if margins:
+        row.update({"GM [dB]": get("gain_margin_db"), "PM [deg]": get("phase_margin_deg"),
+                    "M_S": get("m_s"), "M_T": get("m_t")})
+    row.update({"meets TV2<=2": verdict.meets, "verdict": verdict.label,
+                "status": _status(res), "message": str(res["message"])})
+    return row
 
 
-def _gains(res: dict[str, Any], cols) -> dict[str, float]:
-    g = res["gains"]
+#: A gain whose term is below this fraction of the largest term of its controller is
+#: shown as 0: a 64-bit drive resolves nothing smaller (and an optimiser leaves such
+#: values as 1e-265 rather than 0).
+GAIN_RESOLUTION = 1e-12
+
+
+def _shown_gains(g: np.ndarray, kind: str, metrics: dict[str, Any] | None,
+                 length_range: tuple[float, float]) -> np.ndarray:
+    """Gains as reported: a term below :data:`GAIN_RESOLUTION` of the largest is 0.
+
+    Each gain is compared as a force per metre of error at the loop's scale
+    ω = 2π·max(1 Hz, position bandwidth): |K_P|, |K_I|/ω, |K_D| ω; an LPV slope K_X1
+    counts with the length span Δl (its largest change of K_X over the range).
+    """
+    g = np.asarray(g, dtype=float).copy()
+    f = max(1.0, float((metrics or {}).get("position_bandwidth_hz") or 1.0))
+    w = 2 * math.pi * f
+    unit = np.array([1.0, 1.0 / w, w])
+    if kind == "lti":
+        terms = np.abs(g) * unit
+    else:
+        span = abs(length_range[1] - length_range[0])
+        terms = np.abs(g) * np.repeat(unit, 2) * np.tile([1.0, span], 3)
+    top = float(np.max(terms)) if np.all(np.isfinite(terms)) else math.inf
+    if math.isfinite(top) and top > 0:
+        g[terms < GAIN_RESOLUTION * top] = 0.0
+    return g
+
+
+def _gains(res: dict[str, Any], cols, metrics=None, length_range=(0.33, 0.53)
+           ) -> dict[str, float]:
+    kind = "lti" if len(cols) == 3 else "lpv"
+    g = _shown_gains(res["gains"], kind, metrics, length_range)
     return {name: float(g[i]) for name, i in cols}
 
 
 def build_tables(results: dict[str, Any]) -> dict[str, list[dict[str, Any]]]:
-    """Tables from :func:`cddopt.study.results.read_results`."""
+    """Tables from :func:`cddopt.study.results.read_results` (module notes)."""
     import json
 
     study = json.loads(results["meta"]["study_json"])
     nominal = float(study["nominal_radius"])
+    grid = study.get("model", {}).get("grid", {})
+    lrange = (float(grid.get("min_length", 0.33)), float(grid.get("max_length", 0.53)))
     jobs = [j for j in results["jobs"].values() if j.get("group", "paper") == "paper"]
+    missing = {"TV1": None, "TV2": None, "RMS gripper error [m]": None,
+               "meets TV2<=2": False}
 
     def find(role, radius=None):
         return sorted((j for j in jobs if j["role"] == role
                        and (radius is None or math.isclose(j["radius"], radius))),
                       key=lambda j: (j["radius"], j["fixed_length"]))
 
-    def row_of(j, cols, extra):
+    def row_of(j, cols, extra, margins=False):
         row = dict(extra)
         if j.get("done"):
             res = j["result"]
-            row.update(_gains(res, cols))
-            row.update(_metrics(res, j.get("metrics")))
+            row.update(_gains(res, cols, j.get("metrics"), lrange))
+            row.update(_metrics(res, j.get("metrics"), study, margins))
         else:
             row.update({name: None for name, _ in cols})
             reason = results["failures"].get(j["job_id"].replace("/", "__"), "not run")
-            row.update({"TV1": None, "TV2": None, "RMS gripper error [m]": None,
-                        "TV2<=2": False, "status": "missing", "message": reason})
+            row.update({**missing, "verdict": "not computed", "status": "missing",
+                        "message": reason})
         return row
 
     tables: dict[str, list[dict[str, Any]]] = {}
-    tables["table1"] = [row_of(j, _LTI, {"radius [m]": nominal, "length [m]": j["fixed_length"]})
+    tables["table1"] = [row_of(j, _LTI, {"radius [m]": nominal, "length [m]": j["fixed_length"]},
+                               margins=True)
                         for j in find("lti_fixed", nominal)] if study["studies"]["table1"][
         "enabled"] else []
     tables["table2"] = [row_of(j, _LTI, {"radius [m]": j["radius"]})
@@ -87,7 +158,8 @@ def build_tables(results: dict[str, Any]) -> dict[str, list[dict[str, Any]]]:
                     if row.get("KP [N/m]") is not None:  # an LTI PID is K0 with K1 = 0
                         row = {"controller": label,
                                **{n: (row[_LTI[i // 2][0]] if i % 2 == 0 else 0.0)
-                                  for n, i in _LPV}, **_metrics(j["result"], j.get("metrics"))}
+                                  for n, i in _LPV},
+                               **_metrics(j["result"], j.get("metrics"), study)}
                     t3.append(row)
                 else:
                     t3.append(row_of(j, _LPV, {"controller": label}))
@@ -109,11 +181,10 @@ def build_tables(results: dict[str, Any]) -> dict[str, list[dict[str, Any]]]:
                 f1 = model["reduced_hz"][:, 1]
                 row["first mode [Hz]"] = f"{f1.min():.1f}-{f1.max():.1f}"
             if j.get("done"):
-                row.update({k: v for k, v in _metrics(j["result"], j.get("metrics")).items()
-                            if k != "message"})
+                row.update({k: v for k, v in _metrics(j["result"], j.get("metrics"),
+                                                      study).items() if k != "message"})
             else:
-                row.update({"TV1": None, "TV2": None, "RMS gripper error [m]": None,
-                            "TV2<=2": False, "status": "missing"})
+                row.update({**missing, "verdict": "not computed", "status": "missing"})
             trade.append(row)
     tables["tradeoff"] = sorted(trade, key=lambda r: (r["radius [m]"], r["controller"]))
     if study.get("design_space"):

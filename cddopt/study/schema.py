@@ -196,6 +196,31 @@ def _default_trajectories() -> dict[str, Trajectory]:
     }
 
 
+class SetpointWeights(_Model):
+    """Set-point weights of the 2-DOF PID; b = c = 1 is the PID on the error (SPEC §3)."""
+
+    proportional: float = Field(1.0, ge=0.0, le=1.0, allow_inf_nan=False,
+                                description="b, weight of r in the proportional term, "
+                                "–, in [0, 1]")
+    derivative: float = Field(1.0, ge=0.0, le=1.0, allow_inf_nan=False,
+                              description="c, weight of r in the derivative term, –, in "
+                              "[0, 1]; 0 = derivative on the measurement")
+
+
+class VerdictSection(_Model):
+    """When a design counts as meeting the limit (cddopt.verdict)."""
+
+    tv_limit: float = Field(2.0, ge=1.0, le=100.0, allow_inf_nan=False,
+                            description="largest TV2 that meets the limit, –, in [1, 100] "
+                            "(the paper: 2)")
+    reach_tolerance: float = Field(0.02, gt=0.0, le=0.5, allow_inf_nan=False,
+                                   description="band around the reference every move must "
+                                   "reach by the next edge, fraction of the stroke, (0, 0.5]")
+    min_bandwidth_hz: float = Field(0.5, gt=0.0, le=1000.0, allow_inf_nan=False,
+                                    description="smallest position bandwidth √(K_P/m)/2π "
+                                    "that counts as a position loop, Hz, (0, 1000]")
+
+
 class ControllerSection(_Model):
     derivative_freq_hz: PosFloat = Field(1000.0, description="derivative filter corner "
                                          "ω_d/2π, Hz, > 0")
@@ -203,6 +228,12 @@ class ControllerSection(_Model):
                                            "s, > 0; null = continuous time")
     force_limit: PosFloat | None = Field(None, description="motor force saturation, N, > 0; "
                                          "null = none")
+    setpoint_weights: SetpointWeights = Field(
+        default_factory=lambda: SetpointWeights(),
+        description="set-point weights b, c of the two-degree-of-freedom PID "
+        "F = K_P (b r − y) + K_I ∫(r − y) + K_D s/(1 + s/ω_d) (c r − y)")
+    anti_windup: bool = Field(True, description="conditional integration while F_m is "
+                              "saturated (only with a force_limit); false only for comparisons")
 
 
 class Table1(_Model):
@@ -340,6 +371,7 @@ class Study(_Model):
         "null = the paper's tables only")
     solver: SolverSection = Field(default_factory=SolverSection)
     optimiser: OptimiserSection = Field(default_factory=OptimiserSection)
+    verdict: VerdictSection = Field(default_factory=VerdictSection)
     output: OutputSection = Field(default_factory=OutputSection)
     jobs: int = Field(1, ge=1, le=256, description="parallel workers, 1…256")
 

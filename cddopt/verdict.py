@@ -1,0 +1,182 @@
+"""Stage 7 — the verdict on one design: would a control engineer sign it?
+
+A design "meets TV2 ≤ 2" (the paper's limit, SPEC §4) only when *every* condition
+below holds; otherwise the verdict names the first condition that fails, in this
+order:
+
+1. **stable** — the closed loop is stable (frozen-length poles and the time run);
+2. **a position loop** — the proportional gain gives the rigid moving mass m a
+   position bandwidth ``f_p = √(K_P/m) / 2π`` of at least ``min_bandwidth_hz``
+   (default 0.5 Hz: a loop slower than that cannot position the axis within the
+   0.2 s moves of the paper's pulse train; K_P ≈ 0 is a velocity servo, which is
+   never recommended).  For an LPV PID the smallest K_P over the length range counts;
+3. **reaches the reference** — at the end of every plateau of r (just before the next
+   jump of the reference, and at the end of the run) the gripper is within
+   ``reach_tolerance`` (default 2 %, the usual settling band) of the stroke from the
+   reference, and ``TV2 ≥ 1 − 2·reach_tolerance`` (a response that covers each
+   stroke to within the band has at least that total variation; a TV well below 1
+   means the output never got there);
+4. **within the force limit** — the peak motor force is at most the motor's limit
+   (always true in a run that saturates F_m at that limit; when the study sets no
+   limit the force is reported but cannot be checked, and the verdict says so);
+5. **TV2 ≤ tv_limit** (default 2).
+
+Pure: plain numbers in, a frozen :class:`Verdict` out.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = [
+    "DEFAULT_MIN_BANDWIDTH_HZ",
+    "DEFAULT_REACH_TOLERANCE",
+    "DEFAULT_TV_LIMIT",
+    "Verdict",
+    "end_of_move_error",
+    "judge",
+    "position_bandwidth_hz",
+]
+
+#: The paper's limit on TV2 (M_T < 2 ⇒ GM ≥ 1.5, PM ≥ 29°).
+DEFAULT_TV_LIMIT: float = 2.0
+#: Band around the reference a move must reach, as a fraction of the stroke (the usual
+#: 2 % settling band).
+DEFAULT_REACH_TOLERANCE: float = 0.02
+#: Smallest position bandwidth that counts as a position loop, Hz (a period of 2 s:
+#: slower than the whole pulse train of the paper's study).
+DEFAULT_MIN_BANDWIDTH_HZ: float = 0.5
+
+
+def position_bandwidth_hz(kp: float, moving_mass: float) -> float:
+    """``√(K_P/m) / 2π`` (Hz): the undamped natural frequency of a rigid mass m (kg)
+    under a proportional position gain K_P (N/m); 0 for K_P ≤ 0.
+
+    Examples
+    --------
+    >>> round(position_bandwidth_hz(28.0 * (2 * math.pi * 30.0) ** 2, 28.0), 9)
+    30.0
+    """
+    if not (moving_mass > 0 and math.isfinite(moving_mass)):
+        raise ValueError(f"moving_mass must be > 0 kg, got {moving_mass!r}")
+    if not math.isfinite(kp):
+        return math.inf if kp > 0 else 0.0
+    return math.sqrt(kp / moving_mass) / (2 * math.pi) if kp > 0 else 0.0
+
+
+def end_of_move_error(r: np.ndarray, y: np.ndarray) -> float:
+    """Largest ``|r − y|`` at the end of a plateau of r, as a fraction of the stroke.
+
+    The plateau ends are the samples just before each change of r (a jump of a step or
+    pulse train) and the last sample; the stroke is ``max r − min r`` over the run.
+    For a reference without plateaus (a ramp that never stops) only the last sample
+    counts.
+
+    Examples
+    --------
+    A pulse 0 → 1 → 0 that reaches 0.9 before falling back:
+
+    >>> r = np.array([0.0, 1, 1, 1, 0, 0])
+    >>> y = np.array([0.0, 0.3, 0.7, 0.9, 0.4, 0.01])
+    >>> round(end_of_move_error(r, y), 6)
+    0.1
+    """
+    r = np.asarray(r, dtype=float)
+    y = np.asarray(y, dtype=float)
+    stroke = float(np.max(r) - np.min(r)) if r.size else 0.0
+    if r.size < 2 or stroke <= 0:
+        return math.inf
+    change = np.nonzero(np.diff(r) != 0.0)[0]
+    # the sample before a change ends a plateau if r was constant on the sample before it
+    ends = [k for k in change if k >= 1 and r[k] == r[k - 1]]
+    ends.append(r.size - 1)
+    err = np.abs(r[ends] - y[ends])
+    if not np.all(np.isfinite(err)):
+        return math.inf
+    return float(np.max(err)) / stroke
+
+
+@dataclass(frozen=True, slots=True)
+class Verdict:
+    """Outcome of :func:`judge`.
+
+    Attributes
+    ----------
+    meets : bool
+        The design meets ``TV2 ≤ tv_limit`` and every credibility condition.
+    label : str
+        One line: ``"meets TV2 ≤ 2"`` or the first failed condition, in words.
+    problems : tuple of str
+        Every failed condition, in the order of the module notes.
+    notes : tuple of str
+        What could not be checked (e.g. no force limit given).
+    """
+
+    meets: bool
+    label: str
+    problems: tuple[str, ...]
+    notes: tuple[str, ...] = ()
+
+    def as_dict(self) -> dict:
+        return {"meets": self.meets, "label": self.label, "problems": list(self.problems),
+                "notes": list(self.notes)}
+
+
+def judge(*, stable: bool, tv2: float, end_of_move: float, peak_force: float,
+          force_limit: float | None, bandwidth_hz: float,
+          tv_limit: float = DEFAULT_TV_LIMIT,
+          reach_tolerance: float = DEFAULT_REACH_TOLERANCE,
+          min_bandwidth_hz: float = DEFAULT_MIN_BANDWIDTH_HZ) -> Verdict:
+    """Verdict on one design (module notes).
+
+    Parameters
+    ----------
+    stable : bool
+    tv2 : float
+        TV of the gripper / TV of the reference, –.
+    end_of_move : float
+        :func:`end_of_move_error` of the gripper, fraction of the stroke.
+    peak_force : float
+        max |F_m|, N.
+    force_limit : float or None
+        The motor's limit, N; ``None``: not given.
+    bandwidth_hz : float
+        Smallest :func:`position_bandwidth_hz` over the length range, Hz.
+    tv_limit, reach_tolerance, min_bandwidth_hz : float
+        Module constants by default.
+
+    Examples
+    --------
+    An axis that never moves has TV2 = 0 ≤ 2, and still does not meet the limit:
+
+    >>> judge(stable=True, tv2=0.0, end_of_move=1.0, peak_force=0.0, force_limit=2000.0,
+    ...       bandwidth_hz=0.0).label
+    'no position loop (position bandwidth 0 Hz < 0.5 Hz)'
+    """
+    problems: list[str] = []
+    notes: list[str] = []
+    if not stable:
+        problems.append("unstable")
+    if not bandwidth_hz >= min_bandwidth_hz:
+        problems.append(f"no position loop (position bandwidth {bandwidth_hz:.3g} Hz < "
+                        f"{min_bandwidth_hz:g} Hz)")
+    tv_floor = 1.0 - 2.0 * reach_tolerance
+    if stable:
+        if not end_of_move <= reach_tolerance:
+            problems.append(f"does not reach the reference (end-of-move error "
+                            f"{100 * end_of_move:.3g} % of the stroke > "
+                            f"{100 * reach_tolerance:g} %)")
+        elif not tv2 >= tv_floor:
+            problems.append(f"does not reach the reference (TV2 = {tv2:.3g} < {tv_floor:g})")
+    if force_limit is None:
+        notes.append(f"no force limit given: peak force {peak_force:.4g} N not checked")
+    elif not peak_force <= force_limit * (1 + 1e-9):
+        problems.append(f"peak force {peak_force:.4g} N exceeds the limit {force_limit:g} N")
+    if stable and not tv2 <= tv_limit:
+        problems.append(f"TV2 = {tv2:.3g} > {tv_limit:g}")
+    meets = not problems
+    label = f"meets TV2 ≤ {tv_limit:g}" if meets else problems[0]
+    return Verdict(meets, label, tuple(problems), tuple(notes))

@@ -1,0 +1,91 @@
+"""The verdict on a design (cddopt.verdict): no design a control engineer would reject
+is ever reported as meeting TV2 ≤ 2."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
+from cddopt.trajectories import pulse_train
+from cddopt.verdict import end_of_move_error, judge, position_bandwidth_hz
+
+GOOD = dict(stable=True, tv2=1.3, end_of_move=0.001, peak_force=1500.0, force_limit=2000.0,
+            bandwidth_hz=30.0)
+
+
+def test_a_good_design_meets_the_limit():
+    v = judge(**GOOD)
+    assert v.meets and v.label == "meets TV2 ≤ 2" and not v.problems
+
+
+@pytest.mark.parametrize("change, first", [
+    ({"stable": False}, "unstable"),
+    ({"bandwidth_hz": 0.0}, "no position loop"),
+    ({"end_of_move": 0.3}, "does not reach the reference"),
+    ({"tv2": 0.5}, "does not reach the reference"),
+    ({"peak_force": 2500.0}, "peak force"),
+    ({"tv2": 2.5}, "TV2 = 2.5 > 2"),
+], ids=["unstable", "no-position-loop", "end-error", "tv-below-1", "force", "tv-limit"])
+def test_each_condition_fails_the_design(change, first):
+    v = judge(**{**GOOD, **change})
+    assert not v.meets
+    assert v.label.startswith(first)
+
+
+def test_an_axis_that_never_moves_is_not_a_design():
+    # gains all zero: the gripper stays at 0, TV2 = 0 <= 2, no force at all
+    v = judge(stable=True, tv2=0.0, end_of_move=1.0, peak_force=0.0, force_limit=500.0,
+              bandwidth_hz=position_bandwidth_hz(0.0, 28.0))
+    assert not v.meets
+    assert "no position loop" in v.problems[0]
+    assert any("does not reach the reference" in p for p in v.problems)
+
+
+@given(tv2=st.floats(0.0, 0.9599, allow_nan=False))
+def test_a_tv_below_one_never_meets_the_limit(tv2):
+    assert not judge(**{**GOOD, "tv2": tv2}).meets
+
+
+def test_no_force_limit_is_said_not_hidden():
+    v = judge(**{**GOOD, "force_limit": None, "peak_force": 1e7})
+    assert v.meets  # nothing to check against ...
+    assert "not checked" in v.notes[0]  # ... and the verdict says so
+
+
+def test_position_bandwidth_is_the_rigid_mass_natural_frequency():
+    m, f = 28.1, 31.0
+    assert position_bandwidth_hz(m * (2 * math.pi * f) ** 2, m) == pytest.approx(f, rel=1e-12)
+    assert position_bandwidth_hz(-1.0, m) == 0.0
+
+
+def test_end_of_move_error_of_a_first_order_lag_is_analytic():
+    # y' = (r - y)/tau on a pulse train: at the end of a plateau of length T the error is
+    # (its value at the edge) * exp(-T/tau); the first rise from rest leaves exp(-T/tau)
+    # of the stroke, the first fall then leaves (1 - e)(e) ... the largest is the first
+    # rise's e = exp(-T/tau) with T = duty * period.
+    amp, period, duty, count, tau = 0.1, 0.4, 0.5, 3, 0.05
+    ref = pulse_train(amp, period, duty, count)
+    t = np.linspace(0.0, period * count, 24001)
+    r = ref(t, "right")
+    y = np.zeros_like(t)
+    dt = t[1] - t[0]
+    a = math.exp(-dt / tau)
+    for k in range(1, t.size):  # exact for r held constant over each step
+        y[k] = r[k - 1] + (y[k - 1] - r[k - 1]) * a
+    e = math.exp(-duty * period / tau)
+    # plateau ends are one sample before each edge: one dt less of decay
+    expected = math.exp(-(duty * period - dt) / tau)
+    assert end_of_move_error(r, y) == pytest.approx(expected, rel=1e-6)
+    assert e < 0.02 and end_of_move_error(r, y) < 0.02
+
+
+def test_end_of_move_error_sees_a_move_that_never_ends():
+    ref = pulse_train(0.1, 0.4, 0.5, 2)
+    t = np.linspace(0.0, 0.8, 801)
+    r = ref(t, "right")
+    assert end_of_move_error(r, np.zeros_like(r)) == pytest.approx(1.0)
+    assert end_of_move_error(r, r) == 0.0
