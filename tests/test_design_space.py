@@ -229,9 +229,14 @@ def test_full_run_has_design_space_tables(tiny, full_run):
         assert r["beam mass [kg]"] == pytest.approx(7800 * math.pi * r["radius [m]"] ** 2 * 0.53)
     for traj in ("pulses", "fast"):
         rows = [r for r in done if r["trajectory"] == traj]
-        flags = pareto_front([(r["TV1"], r["TV2"]) for r in rows])
+        # only credible designs compete (a position loop, every move reached, ...)
+        flags = pareto_front([(r["TV1"], r["TV2"]) if r["credible"] else (math.inf, math.inf)
+                              for r in rows])
         assert flags == [r["front TV1-TV2"] for r in rows]
-    assert tables["pareto"]
+        assert not any(r["front TV1-TV2"] or r["front mass-TV2"] for r in rows
+                       if not r["credible"])
+        for r in rows:  # credible: it fails at most the TV2 limit itself
+            assert r["credible"] == (r["meets TV2<=2"] or r["verdict"].startswith("TV2 ="))
 
 
 def test_union_of_shards_equals_full_run(tiny_file, full_run, tmp_path):

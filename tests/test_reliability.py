@@ -647,15 +647,19 @@ def test_gain_sets_that_destabilise_the_loop_become_rows(tmp_path, monkeypatch):
         "jobs: 1": "controller: {sample_period: 0.02}\njobs: 1"}))
     assert res.exit_code == 1, res.output
     assert "10 of 10 designs done" in res.output
-    assert "10 job(s) did not succeed (see the failures table)" in res.output
+    # the 8 tunings failed; the 2 evaluated (interpolated) schedules are results
+    assert "8 job(s) did not succeed (see the failures table)" in res.output
     fails = results["failures"]
+    assert "r0.012__lpv_interp" not in fails and "r0.02__lpv_interp" not in fails
     assert re.match(r"unstable: diverged: encoder or gripper exceeded 1000 x max\|r\| at t = ",
-                    fails["r0.012__lpv_interp"])
+                    results["jobs"]["r0.012__lpv_interp"]["result"]["message"])
     assert "final gains give an unstable loop (diverged" in fails["r0.012__lti_sweep"]
     for job in results["jobs"].values():
         assert job["done"] and job["result"]["stable"] is False
         assert job["result"]["status"] != 1 or not job["result"]["success"]
-    assert "| r0.012/lpv_interp | unstable: diverged" in res.output
+    assert "| 0.012 | interpolated LPV PID |" in res.output
+    row = next(ln for ln in res.output.splitlines() if "| 0.012 | interpolated LPV PID |" in ln)
+    assert "| unstable |" in row and "| no |" in row  # its verdict, not a failed job
 
 
 def test_optimisations_at_their_iteration_limit_become_rows(tmp_path, monkeypatch):
@@ -668,7 +672,7 @@ def test_optimisations_at_their_iteration_limit_become_rows(tmp_path, monkeypatc
     for k in limit:
         r = results["jobs"][k]["result"]
         assert r["success"] is False and r["status"] == 0 and r["n_evaluations"] > 0
-    assert "not converged (status 0)" in res.output
+    assert "not converged" in res.output
     ok = [k for k, j in results["jobs"].items() if k not in results["failures"]]
     assert all(results["jobs"][k]["done"] for k in ok)
 

@@ -54,8 +54,8 @@ from cddopt.tuning import (
     lpv_parametrisation,
     lti_parametrisation,
     tune_pid,
-from cddopt.verdict import end_of_move_error, position_bandwidth_hz
 )
+from cddopt.verdict import end_of_move_error, position_bandwidth_hz
 
 __all__ = ["MAX_STORED_SAMPLES", "build_simulator", "reference_of", "length_of", "tune_job"]
 
@@ -89,10 +89,7 @@ def length_of(tr: Trajectory, study: Study, fixed_length: float | None
 def controller_options(study: Study, kind: str) -> ControllerOptions:
     c = study.controller
     return ControllerOptions(kind=kind, derivative_omega=2 * math.pi * c.derivative_freq_hz,
-                             sample_period=c.sample_period, force_limit=c.force_limit,
-                             setpoint_weight_p=c.setpoint_weights.proportional,
-                             setpoint_weight_d=c.setpoint_weights.derivative,
-                             anti_windup=c.anti_windup)
+                             sample_period=c.sample_period, force_limit=c.force_limit)
 
 
 def build_simulator(study: Study, lpv: BeamLPV, kind: str, trajectory: str,

@@ -20,7 +20,7 @@ from collections.abc import Mapping, Sequence
 from typing import Any
 
 from cddopt.study.figures import StudyFigure, figure_bytes
-from cddopt.study.report import _TITLES, TV_LIMIT, _cell
+from cddopt.study.report import _TITLES, _cell
 
 __all__ = ["render_html", "recommendation"]
 
@@ -70,8 +70,11 @@ def recommendation(tables: Mapping[str, list[dict[str, Any]]]) -> dict[str, Any]
     Returns
     -------
     dict
-        ``meets``: rows with TV2 ≤ 2 (best TV2 first); ``ranked``: every stable row by
-        TV2, then TV1; ``unstable``: rows without a finite TV2.
+        ``meets``: rows whose verdict meets TV2 ≤ 2 (:mod:`cddopt.verdict`: stable, a
+        position loop, every move reached, force within the limit; best TV2 first);
+        ``ranked``: every credible stable row (it fails at most the TV2 limit) by TV2,
+        then TV1; ``unstable``: rows without a finite TV2; ``rejected``: stable rows a
+        machine could not run (no position loop, a move not reached, too much force).
     """
     rows = tables.get("tradeoff", [])
 
@@ -79,9 +82,15 @@ def recommendation(tables: Mapping[str, list[dict[str, Any]]]) -> dict[str, Any]
         return r.get("TV2") is not None and math.isfinite(float(r["TV2"])) and \
             r.get("TV1") is not None and math.isfinite(float(r["TV1"]))
 
-    ranked = sorted((r for r in rows if finite(r)), key=lambda r: (r["TV2"], r["TV1"]))
-    return {"meets": [r for r in ranked if r["TV2"] <= TV_LIMIT], "ranked": ranked,
-            "unstable": [r for r in rows if not finite(r)]}
+    def credible(r):
+        v = str(r.get("verdict", ""))
+        return bool(r.get("meets TV2<=2")) or v.startswith("TV2 =")
+
+    ranked = sorted((r for r in rows if finite(r) and credible(r)),
+                    key=lambda r: (r["TV2"], r["TV1"]))
+    return {"meets": [r for r in ranked if r.get("meets TV2<=2")], "ranked": ranked,
+            "unstable": [r for r in rows if not finite(r)],
+            "rejected": [r for r in rows if finite(r) and not credible(r)]}
 
 
 def _design(r: dict[str, Any]) -> str:
@@ -94,8 +103,10 @@ def _verdict(tables) -> str:
     rec = recommendation(tables)
     out = []
     if not rec["ranked"]:
-        return ('<div class="verdict none">No design of this run has finite TV1 and TV2; '
-                "see the failures table.</div>")
+        why = "; ".join(f"{_mm(r['radius [m]'])} {r['controller']}: {r.get('verdict')}"
+                        for r in rec["rejected"])
+        return ('<div class="verdict none">No design of this run is one a machine could '
+                "run" + (f" ({_e(why)})" if why else "; see the failures table") + ".</div>")
     if rec["meets"]:
         best = rec["meets"][0]
         lightest = min(rec["meets"], key=lambda r: (r["radius [m]"], r["TV2"]))
@@ -120,6 +131,10 @@ def _verdict(tables) -> str:
     out.append("<p>Best controller per beam: " + "; ".join(
         f"{_e(_mm(rad))}: {_e(r['controller'])}, TV2 {_fmt_tv(r['TV2'])}"
         for rad, r in sorted(per_radius.items())) + ".</p>")
+    if rec["rejected"]:
+        out.append("<p>Rejected (a machine could not run them): " + "; ".join(
+            f"{_e(_mm(r['radius [m]']))} {_e(r['controller'])} ({_e(r.get('verdict'))})"
+            for r in rec["rejected"]) + ".</p>")
     if rec["unstable"]:
         out.append("<p>Without a result (unstable or failed): " + "; ".join(
             f"{_e(_mm(r['radius [m]']))} {_e(r['controller'])} ({_e(r.get('status'))})"
@@ -138,16 +153,14 @@ def _design_verdict(tables) -> str:
         return (f"{_mm(r['radius [m]'])} with the {r['controller']} (TV1 {_fmt_tv(r['TV1'])}, "
                 f"TV2 {_fmt_tv(r['TV2'])}, worst {_fmt_tv(r['worst TV2'])})")
 
-    def meets(x) -> bool:
-        return x is not None and math.isfinite(x) and x <= TV_LIMIT
 
     items = []
     rows = tables["design_space"]
     for traj in dict.fromkeys(r["trajectory"] for r in rows):
         mine = sorted((r for r in rows if r["trajectory"] == traj),
                       key=lambda r: r["beam mass [kg]"])
-        robust = [r for r in mine if meets(r["worst TV2"])]
-        nominal = [r for r in mine if meets(r["TV2"])]
+        robust = [r for r in mine if r.get("meets on every plant")]
+        nominal = [r for r in mine if r.get("meets TV2<=2")]
         front = [r for r in mine if r.get("front mass-worst TV2")]
         if robust:
             text = (f"{len(robust)} design(s) meet TV2 ≤ 2 on every plant variation: "
@@ -171,7 +184,7 @@ def _table(name: str, rows: list[dict[str, Any]]) -> str:
                    f'">{_e(c)}</th>' for c in cols)
     body = []
     for r in rows:
-        cls = ' class="meets"' if name == "tradeoff" and r.get("TV2<=2") else ""
+        cls = ' class="meets"' if name == "tradeoff" and r.get("meets TV2<=2") else ""
         cells = "".join(
             f'<td class="{"text" if isinstance(r.get(c), str) else ""}">{_e(_cell(r.get(c)))}'
             "</td>" for c in cols)
