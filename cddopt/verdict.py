@@ -179,4 +179,6 @@ def judge(*, stable: bool, tv2: float, end_of_move: float, peak_force: float,
         problems.append(f"TV2 = {tv2:.3g} > {tv_limit:g}")
     meets = not problems
     label = f"meets TV2 ≤ {tv_limit:g}" if meets else problems[0]
+    if meets and notes:
+        label += f" ({notes[0]})"
     return Verdict(meets, label, tuple(problems), tuple(notes))

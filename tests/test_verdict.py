@@ -53,7 +53,7 @@ def test_a_tv_below_one_never_meets_the_limit(tv2):
 def test_no_force_limit_is_said_not_hidden():
     v = judge(**{**GOOD, "force_limit": None, "peak_force": 1e7})
     assert v.meets  # nothing to check against ...
-    assert "not checked" in v.notes[0]  # ... and the verdict says so
+    assert "not checked" in v.notes[0] and "not checked" in v.label  # ... and it says so
 
 
 def test_position_bandwidth_is_the_rigid_mass_natural_frequency():
@@ -89,3 +89,41 @@ def test_end_of_move_error_sees_a_move_that_never_ends():
     r = ref(t, "right")
     assert end_of_move_error(r, np.zeros_like(r)) == pytest.approx(1.0)
     assert end_of_move_error(r, r) == 0.0
+
+
+# --------------------------------------------------------------------------- whole study
+def test_a_500_newton_study_never_recommends_a_design_without_gains(tmp_path, monkeypatch):
+    """A study whose motor is far too weak for its gains: whatever the tuner ends with,
+    no design without a position loop, or that does not reach the reference, is
+    reported as meeting the limit, in the tables or in the HTML summary."""
+    import json
+    import pathlib
+
+    from typer.testing import CliRunner
+
+    from cddopt.cli import app
+    from cddopt.study.html import recommendation
+
+    smoke = (pathlib.Path(__file__).resolve().parents[1] / "configs" / "smoke.yaml").read_text()
+    text = smoke.replace("jobs: 1", "controller: {force_limit: 500.0}\njobs: 1")
+    text = text.replace("radii: [0.012, 0.020]", "radii: [0.012]")
+    assert "force_limit: 500.0" in text
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "s.yaml").write_text(text)
+    runner = CliRunner()
+    res = runner.invoke(app, ["run", "s.yaml", "-q", "--out", "run", "--cache", "cache"])
+    assert res.exit_code in (0, 1), res.output
+    rep = runner.invoke(app, ["report", "run", "--format", "json"])
+    tables = json.loads(rep.stdout)
+    rows = [r for name in ("table1", "table2", "table3", "table4", "tradeoff")
+            for r in tables[name]]
+    assert rows
+    for r in rows:
+        if r.get("meets TV2<=2"):
+            assert r["position bandwidth [Hz]"] >= 0.5, r
+            assert r["end-of-move error [%]"] <= 2.0 and r["TV2"] >= 0.96, r
+            assert r["peak force [N]"] <= 500.0 * (1 + 1e-9), r
+            gains = [v for k, v in r.items() if k.startswith("KP")]
+            assert any(g > 0 for g in gains), r
+    for r in recommendation(tables)["meets"]:
+        assert r["meets TV2<=2"] and r["position bandwidth [Hz]"] >= 0.5

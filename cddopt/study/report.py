@@ -187,6 +187,9 @@ def build_tables(results: dict[str, Any]) -> dict[str, list[dict[str, Any]]]:
                 row.update({**missing, "verdict": "not computed", "status": "missing"})
             trade.append(row)
     tables["tradeoff"] = sorted(trade, key=lambda r: (r["radius [m]"], r["controller"]))
+    from cddopt.study.conclusions import paper_conclusions
+
+    tables["conclusions"] = paper_conclusions(tables)
     if study.get("design_space"):
         from cddopt.study.design_space import design_space_tables
 
@@ -202,6 +205,7 @@ _TITLES = {
     "table3": "Table III — nominal radius: LTI vs interpolated vs optimised LPV PID",
     "table4": "Table IV — optimised LPV PID per radius",
     "tradeoff": "Trade-off — radius × controller on the varying-length trajectory",
+    "conclusions": "The paper's conclusions (Sec. IV–V), checked on this run",
     "design_space": "Design space — every radius × controller × trajectory (worst case over "
                     "the plant variations)",
     "pareto": "Design space — Pareto fronts (non-dominated designs) per trajectory",
