@@ -159,7 +159,7 @@ def test_cli_report_html_and_figures(tmp_path, monkeypatch):
     # (rendered before build_figures is replaced, or the cache would call the stand-in)
     figs = _smoke_report.smoke_figures()
     _smoke_report.smoke_pngs(), _smoke_report.smoke_svgs()
-    monkeypatch.setattr(fg, "build_figures", lambda results: list(figs))
+    monkeypatch.setattr(fg, "build_figures", lambda results, **kw: list(figs))
     monkeypatch.setattr(fg, "figure_bytes", _smoke_report.cached_figure_bytes)
     run_dir = _smoke_report.smoke_run_dir()
     runner = CliRunner()

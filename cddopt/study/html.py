@@ -291,6 +291,8 @@ def render_html(results: dict[str, Any], tables: Mapping[str, list[dict[str, Any
     parts += [fig_html(f) for f in figures if f.section == "summary"]
     if tables.get("tradeoff"):
         parts.append(_table("tradeoff", tables["tradeoff"]))
+    if tables.get("conclusions"):
+        parts.append(_table("conclusions", tables["conclusions"]))
     if tables.get("design_space"):
         parts.append('<h2 id="design">Design space: Pareto fronts and robustness</h2>')
         if tables.get("tradeoff"):  # else it is the summary already
