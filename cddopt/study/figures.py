@@ -181,8 +181,12 @@ def three_lengths(grid: np.ndarray) -> tuple[float, float, float]:
     return float(g[0]), float(g[len(g) // 2]), float(g[-1])
 
 
-def load_models(results: dict[str, Any], cache: Path | None = None) -> dict[float, RadiusModels]:
+def load_models(results: dict[str, Any], cache: Path | None = None,
+                reduced_for: Sequence[float] | None = None) -> dict[float, RadiusModels]:
     """LPV and reduced models of every radius of a run (module notes for the sources).
+
+    ``reduced_for``: the radii whose reduced models are recomputed (default all; the
+    others get an empty ``reduced``, enough for the pole–zero map).
 
     Raises
     ------
@@ -198,10 +202,12 @@ def load_models(results: dict[str, Any], cache: Path | None = None) -> dict[floa
         r = float(entry["radius"])
         grid = np.asarray(entry["grid"], float)
         lengths = three_lengths(grid)
-        red = tuple(reduced_models(r, lengths, params, fem.n_elements, n_modes, fem.theory))
+        wanted = reduced_for is None or any(math.isclose(r, x) for x in reduced_for)
+        red = tuple(reduced_models(r, lengths, params, fem.n_elements, n_modes, fem.theory)) \
+            if wanted else ()
         idx = [int(np.argmin(np.abs(grid - l))) for l in lengths]
         stored = np.asarray(entry["reduced_hz"])[idx]
-        got = np.array([m.freq_hz for m in red])
+        got = np.array([m.freq_hz for m in red]) if red else stored
         if not np.allclose(got, stored, rtol=1e-6, atol=1e-9):
             raise ValueError(f"r = {r:g} m: the reduced models recomputed for the figures "
                              f"({got[:, 1:].round(3).tolist()} Hz) differ from those of the run "
@@ -626,7 +632,8 @@ def _tradeoff_figure(results) -> StudyFigure:
 
 
 # =========================================================================== design space
-_DS_MARKER = {"LTI PID": "o", "interpolated LPV PID": "s", "optimised LPV PID": "^"}
+#: Marker fill by controller in the design-space charts (the shape is the radius's).
+_FILL = {"LTI PID": "full", "interpolated LPV PID": "none", "optimised LPV PID": "top"}
 
 
 def _front_line(ax, rows, x: str, y: str, **kw) -> None:
@@ -643,8 +650,6 @@ def _front_line(ax, rows, x: str, y: str, **kw) -> None:
 
 def _design_space_figures(results) -> list[StudyFigure]:
     """Per trajectory of the design_space: TV1–TV2 and beam mass–TV2 with the fronts."""
-    from matplotlib import colormaps
-
     from cddopt.study.design_space import design_rows
 
     study = json.loads(results["meta"]["study_json"])
@@ -652,8 +657,7 @@ def _design_space_figures(results) -> list[StudyFigure]:
         return []
     rows = design_rows(results, study)
     radii = sorted({r["radius [m]"] for r in rows})
-    cmap = colormaps["viridis"]
-    color = {r: cmap(0.9 * i / max(len(radii) - 1, 1)) for i, r in enumerate(radii)}
+    style = radius_styles(radii)
     figs = []
     for traj in dict.fromkeys(r["trajectory"] for r in rows):
         mine = [r for r in rows if r["trajectory"] == traj]
@@ -663,14 +667,18 @@ def _design_space_figures(results) -> list[StudyFigure]:
         fig, axes = _new(11.0, 4.8, 1, 2)
         a, b = axes[0]
         for r in ok:
-            c, mk = color[r["radius [m]"]], _DS_MARKER[r["controller"]]
-            a.plot([r["TV1"]], [r["TV2"]], mk, ms=7, color=c, linestyle="none",
-                   mec="black" if r["front TV1-TV2"] else c, gid=f"ds-tv:{r['job']}")
-            b.plot([r["beam mass [kg]"]], [r["TV2"]], mk, ms=7, color=c, linestyle="none",
-                   gid=f"ds-mass:{r['job']}")
+            c, mk = style[r["radius [m]"]]
+            fill = _FILL[r["controller"]]
+            if r["front TV1-TV2"]:  # a grey ring behind the marker: on the front
+                a.plot([r["TV1"]], [r["TV2"]], "o", ms=14, mfc="none", mec="0.55", mew=1.0,
+                       linestyle="none", zorder=1)
+            a.plot([r["TV1"]], [r["TV2"]], mk, ms=7, color=c, mec=c, mew=1.3, fillstyle=fill,
+                   linestyle="none", gid=f"ds-tv:{r['job']}", zorder=2)
+            b.plot([r["beam mass [kg]"]], [r["TV2"]], mk, ms=7, color=c, mec=c, mew=1.3,
+                   fillstyle=fill, linestyle="none", gid=f"ds-mass:{r['job']}", zorder=2)
             if math.isfinite(r["worst TV2"]):
                 b.plot([r["beam mass [kg]"]] * 2, [r["TV2"], r["worst TV2"]], color=c, lw=0.8)
-                b.plot([r["beam mass [kg]"]], [r["worst TV2"]], mk, ms=7, mec=c, mfc="white",
+                b.plot([r["beam mass [kg]"]], [r["worst TV2"]], "_", ms=10, mew=1.6, color=c,
                        linestyle="none", gid=f"ds-worst:{r['job']}")
         _front_line(a, [r for r in ok if r["front TV1-TV2"]], "TV1", "TV2", color="black",
                     lw=1.0, gid="front:tv1-tv2")
@@ -684,13 +692,13 @@ def _design_space_figures(results) -> list[StudyFigure]:
             ax.set_ylabel("TV2 — gripper [-]")
         a.set_xlabel("TV1 — encoder [-]")
         b.set_xlabel("beam mass ρπr²L [kg]")
-        a.set_title("TV1 against TV2 (black edge: on the front)", loc="left")
-        b.set_title("beam mass against TV2: nominal (filled), worst over the variations "
-                    "(hollow)", loc="left", fontsize=8.5)
-        handles = [Line2D([], [], marker="o", ls="none", ms=7, color=color[r],
+        a.set_title("TV1 against TV2 (grey ring: on the front)", loc="left")
+        b.set_title("beam mass against TV2: nominal (marker), worst over the variations "
+                    "(bar)", loc="left", fontsize=8.5)
+        handles = [Line2D([], [], marker=style[r][1], ls="none", ms=7, color=style[r][0],
                           label=f"r = {r * 1e3:g} mm") for r in radii]
-        handles += [Line2D([], [], marker=m, ls="none", ms=7, color="0.3", label=k)
-                    for k, m in _DS_MARKER.items()]
+        handles += [Line2D([], [], marker="o", ls="none", ms=7, color="0.3", fillstyle=f,
+                           label=k) for k, f in _FILL.items()]
         handles += [Line2D([], [], color="black", label="Pareto front (nominal)"),
                     Line2D([], [], color="black", ls="--", label="front of the worst case"),
                     Line2D([], [], color="0.3", ls=":", label="TV2 = 2")]
@@ -705,12 +713,13 @@ def _design_space_figures(results) -> list[StudyFigure]:
                      "stable")
         figs.append(StudyFigure(
             f"pareto_{traj}", "design", f"Design space, trajectory {traj}: Pareto fronts",
-            "Every radius (colour) × controller (marker) tuned on this trajectory. Left: motor "
-            "TV1 against gripper TV2, the staircase is the non-dominated front. Right: beam "
-            "mass against TV2 on the nominal plant (filled) and the worst TV2 over the plant "
-            "variations (hollow, joined by a line); solid staircase: front of mass–TV2, "
-            "dashed: front of mass–worst TV2. Unstable or missing designs are listed, not "
-            "plotted.", fig))
+            "Every radius (colour and marker shape, Okabe–Ito colours) × controller (marker "
+            "fill: full LTI, hollow interpolated LPV, half optimised LPV) tuned on this "
+            "trajectory. Left: motor TV1 against gripper TV2, the staircase is the "
+            "non-dominated front (designs on it ringed). Right: beam mass against TV2 on the "
+            "nominal plant (marker) and the worst TV2 over the plant variations (bar, joined "
+            "by a line); solid staircase: front of mass–TV2, dashed: front of mass–worst TV2. "
+            "Unstable or missing designs are listed, not plotted.", fig))
     return figs
 
 
@@ -876,7 +885,6 @@ def _cost_figure(results) -> StudyFigure | None:
 
 
 # =========================================================================== fronts
-_FILL = {"LTI PID": "full", "interpolated LPV PID": "none", "optimised LPV PID": "top"}
 
 
 def _front_responses_figures(results) -> list[StudyFigure]:
@@ -973,15 +981,20 @@ def build_figures(results: dict[str, Any], models: dict[float, RadiusModels] | N
     ``progress(done, total, name)`` is called after each figure (e.g. to print a line).
     """
     with _style():
-        models = models if models is not None else load_models(results, cache)
         study = study_of(results)
+        radii_all = sorted(float(m["radius"]) for m in results["models"].values())
+        if models is None:
+            models = load_models(results, cache, radii_all if len(radii_all) <= MAX_MODEL_RADII
+                                 else [study.nominal_radius])
         frame = frame_params(study)
         wd = 2 * math.pi * study.controller.derivative_freq_hz
         makers = []
         if tradeoff_designs(results):
             makers.append(lambda: _tradeoff_figure(results))
-        model_radii = sorted(models) if len(models) <= MAX_MODEL_RADII else \
-            [r for r in sorted(models) if math.isclose(r, study.nominal_radius)]
+        model_radii = [r for r in sorted(models) if models[r].reduced] \
+            if len(models) <= MAX_MODEL_RADII else \
+            [r for r in sorted(models) if math.isclose(r, study.nominal_radius)
+             and models[r].reduced]
         for r in model_radii:
             m = models[r]
             makers += [lambda m=m: _frf_figure(m, results),

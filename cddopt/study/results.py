@@ -303,6 +303,33 @@ def _py(v: Any) -> Any:
     return v
 
 
+def _f64(group: h5py.Group, name: str) -> float:
+    """A scalar float64 dataset, read through h5py's low-level API (the high-level
+    ``ds[()]`` costs ~4× more per dataset, and a design-space run has thousands)."""
+    ds = h5py.h5d.open(group.id, name.encode())
+    out = np.empty((), np.float64)
+    ds.read(h5py.h5s.ALL, h5py.h5s.ALL, out)
+    return float(out)
+
+
+def _attrs(obj: h5py.HLObject) -> dict[str, Any]:
+    """Every scalar attribute of ``obj`` as Python values, read through the low-level API
+    (as :class:`h5py.AttributeManager` does, without its per-attribute overhead)."""
+    out: dict[str, Any] = {}
+    oid = obj.id
+    for i in range(h5py.h5a.get_num_attrs(oid)):
+        a = h5py.h5a.open(oid, index=i)
+        name = a.name.decode("utf-8")
+        dt = a.dtype
+        if a.shape != ():
+            out[name] = obj.attrs[name]
+            continue
+        arr = np.zeros((), dtype=dt)
+        a.read(arr, mtype=h5py.h5t.py_create(dt))
+        out[name] = _py(arr[()])
+    return out
+
+
 def _text(group: h5py.Group, name: str, text: str) -> None:
     if len(text) > _LONG_TEXT:
         group.create_dataset(name, data=text, dtype=_STR)
@@ -330,7 +357,7 @@ def _write_gains(group: h5py.Group, name: str, controller: str, gains) -> None:
 
 def _read_gains(g: h5py.Group) -> np.ndarray:
     names = str(_py(g.attrs["order"])).split(",") if g.attrs.get("order") else []
-    return np.array([float(g[n][()]) for n in names], float)
+    return np.array([_f64(g, n) for n in names], float)
 
 
 def _write_tuning(group: h5py.Group, res: dict[str, Any]) -> None:
@@ -350,11 +377,13 @@ def _write_tuning(group: h5py.Group, res: dict[str, Any]) -> None:
 
 
 def _read_tuning(t: h5py.Group) -> dict[str, Any]:
-    out = {k: _py(v) for k, v in t.attrs.items() if k != "units"}
-    for k, obj in t.items():
+    out = {k: v for k, v in _attrs(t).items() if k != "units"}
+    for k in t:
         if k in ("gains", "initial_gains"):
-            out[k] = _read_gains(obj)
-        elif isinstance(obj, h5py.Group):
+            out[k] = _read_gains(t[k])
+            continue
+        obj = t[k]
+        if isinstance(obj, h5py.Group):
             out[k] = read_payload(obj)
         else:
             out[k] = obj[()]
@@ -410,18 +439,19 @@ def _write_design(group: h5py.Group, entry: dict[str, Any]) -> None:
 
 
 def _read_design(g: h5py.Group) -> dict[str, Any]:
-    out: dict[str, Any] = {k: _py(v) for k, v in g.attrs.items()}
-    out["radius"] = float(g["radius"][()])
-    out["fixed_length"] = float(g["fixed_length"][()])
-    for k, obj in g.items():
+    out: dict[str, Any] = _attrs(g)
+    out["radius"] = _f64(g, "radius")
+    out["fixed_length"] = _f64(g, "fixed_length")
+    for k in g:
         if k == "tuning":
-            out["result"] = _read_tuning(obj)
+            out["result"] = _read_tuning(g[k])
         elif k == "response":
-            out["response"] = _read_response(obj)
+            out["response"] = _read_response(g[k])
         elif k == "metrics":
-            out["metrics"] = {n: float(obj[n][()]) for n in obj}
+            m = g[k]
+            out["metrics"] = {n: _f64(m, n) for n in m}
         elif k not in ("radius", "fixed_length"):
-            out[k] = read_payload(obj)
+            out[k] = read_payload(g[k])
     return out
 
 
