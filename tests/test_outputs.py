@@ -206,3 +206,51 @@ def test_design_space_page_has_a_point_for_every_stable_design(tmp_path):
     assert nums == list(range(1, len(nums) + 1))
     assert 'class="sortable"' in page and "<script>" in page and "src=" not in \
         re.sub(r'src="data:[^"]*"', "", page)
+
+
+def test_cost_history_is_stored_and_plotted_when_present(run_dir, tmp_path):
+    """A tuning result that reports its cost history (an array) keeps it in results.h5
+    (a dataset with units) and gets the convergence figure; without it, no figure."""
+    from cddopt.study import figures as fg
+    from cddopt.study.results import write_results
+
+    results = read_results(run_dir)
+    assert fg._cost_figure(results) is None
+    history = np.array([3.0, 2.0, 1.5, 1.25])
+    job = results["jobs"]["r0.012__lti_sweep"]
+    job["result"]["cost_history"] = history
+    write_results(tmp_path, results)
+    with h5py.File(tmp_path / "results.h5", "r") as f:
+        assert f["designs/r0.012__lti_sweep/tuning/cost_history"].attrs["units"] == "m^2"
+    back = read_results(tmp_path)
+    np.testing.assert_array_equal(back["jobs"]["r0.012__lti_sweep"]["result"]["cost_history"],
+                                  history)
+    fig = fg._cost_figure(back)
+    ln = fig.lines()["cost:r0.012/lti_sweep"]
+    np.testing.assert_array_equal(ln.get_ydata(), history)
+    np.testing.assert_array_equal(ln.get_xdata(), [1, 2, 3, 4])
+
+
+def test_run_summary_is_short_and_keeps_the_exit_code(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    import shutil
+
+    shutil.copytree(_smoke_report.smoke_run_dir().parent / "cache", tmp_path / "cache")
+    res = CliRunner().invoke(app, ["run", str(ROOT / "configs/smoke.yaml"), "-q", "--summary",
+                                   "--out", "run", "--cache", "cache"])
+    assert res.exit_code == 1  # one job of the smoke study does not converge
+    assert "varying-length trajectory:" in res.stdout and "|" not in res.stdout
+    assert len(res.stdout.splitlines()) <= 5
+    assert (tmp_path / "run" / "table2.csv").is_file()
+
+
+@pytest.mark.slow
+def test_numba_notice_only_when_the_cache_is_cold(tmp_path):
+    import os
+
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path / "numba")}
+    cmd = [*CLI, "simulate", "--gains", "1000,1,2000", "--length", "0.4"]
+    cold = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT, env=env)
+    assert cold.returncode == 0 and "compiling the simulation kernels once" in cold.stderr
+    warm = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT, env=env)
+    assert warm.returncode == 0 and "compiling" not in warm.stderr
