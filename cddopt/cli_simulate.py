@@ -342,11 +342,11 @@ def numba_notice() -> None:
 
     import cddopt
 
-    roots = [Path(os.environ["NUMBA_CACHE_DIR"])] if os.environ.get("NUMBA_CACHE_DIR") else []
-    roots.append(Path(cddopt.__file__).parent / "__pycache__")
-    for root in roots:
-        if root.is_dir() and any(root.rglob("_kernels*.nbi")):
-            return
+    # numba looks in NUMBA_CACHE_DIR when it is set, else in __pycache__ beside the source
+    root = Path(os.environ["NUMBA_CACHE_DIR"]) if os.environ.get("NUMBA_CACHE_DIR") else \
+        Path(cddopt.__file__).parent / "__pycache__"
+    if root.is_dir() and any(root.rglob("_kernels*.nbi")):
+        return
     typer.echo("compiling the simulation kernels once (numba, ~15-30 s); later runs load "
                "them from the cache", err=True)
 

@@ -149,6 +149,7 @@ def design_space_tables(results: dict[str, Any], study: dict[str, Any]
         if fronts:
             pareto.append({"trajectory": r["trajectory"], "radius [m]": r["radius [m]"],
                            "controller": r["controller"], "beam mass [kg]": r["beam mass [kg]"],
+                           **{k: v for k, v in r.items() if k.startswith("K")},
                            "TV1": r["TV1"], "TV2": r["TV2"], "worst TV2": r["worst TV2"],
                            "on fronts": ", ".join(fronts)})
     robustness = []

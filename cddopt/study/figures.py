@@ -898,9 +898,14 @@ def _front_responses_figures(results) -> list[StudyFigure]:
     style = radius_styles({r["radius [m]"] for r in rows})
     figs = []
     for traj in dict.fromkeys(r["trajectory"] for r in rows):
-        front = [r for r in rows if r["trajectory"] == traj and math.isfinite(r["TV2"])
-                 and (r["front mass-TV2"] or r["front TV1-TV2"])]
-        jobs = [(r, results["jobs"].get(r["job"].replace("/", "__"))) for r in front]
+        stable = [r for r in rows if r["trajectory"] == traj and math.isfinite(r["TV2"])]
+        front = [r for r in stable if r["front mass-TV2"] or r["front TV1-TV2"]]
+        # no design a machine could run is on a front: show the lowest TV2 instead
+        what = "the designs on the Pareto fronts" if front else \
+            f"no design is on a front (none passes the verdict); the {min(4, len(stable))} " \
+            "stable designs of lowest TV2"
+        chosen = front or sorted(stable, key=lambda r: (r["TV2"], r["TV1"]))[:4]
+        jobs = [(r, results["jobs"].get(r["job"].replace("/", "__"))) for r in chosen]
         jobs = [(r, j) for r, j in jobs if j and j.get("done") and "response" in j]
         if not jobs:
             continue
@@ -914,6 +919,7 @@ def _front_responses_figures(results) -> list[StudyFigure]:
             rsp = j["response"]
             lab = f"r = {r['radius [m]'] * 1e3:g} mm, {r['controller']} (TV2 {r['TV2']:.3g})"
             a.plot(rsp["t"], rsp["x_g"], color=c, lw=1.0, marker=mk, ms=4,
+                   ls={"LTI PID": "-", "interpolated LPV PID": "--"}.get(r["controller"], ":"),
                    fillstyle=_FILL[r["controller"]], markevery=max(1, rsp["t"].size // 12),
                    label=lab, gid=f"resp:{j['job_id']}:x_g")
             b.plot(rsp["t"], rsp["F_m"], color=c, lw=0.9, gid=f"resp:{j['job_id']}:F_m")
@@ -922,12 +928,13 @@ def _front_responses_figures(results) -> list[StudyFigure]:
         b.set_xlabel("time [s]")
         b.ticklabel_format(axis="y", style="sci", scilimits=(-3, 4))
         a.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=7)
-        fig.suptitle(f"Trajectory {traj!r}: the designs on the Pareto fronts")
+        fig.suptitle(f"Trajectory {traj!r}: {what}")
         figs.append(StudyFigure(
             f"front_responses_{traj}", "design", f"Responses of the front designs, {traj}",
-            "Gripper position and motor force of every design on the TV1–TV2 or the beam "
-            "mass–TV2 front of this trajectory (colour and marker: radius; marker fill: "
-            "controller — full LTI, hollow interpolated LPV, half optimised LPV).", fig))
+            f"Gripper position and motor force of {what} (a design is on a front when it is "
+            "on the TV1–TV2 or the beam mass–TV2 front of this trajectory; colour and marker: "
+            "radius; marker fill and line: controller — full and solid LTI, hollow and dashed "
+            "interpolated LPV, half and dotted optimised LPV).", fig))
     return figs
 
 
