@@ -380,9 +380,19 @@ def show(
     d = quietly(reproduce_design, results, design)
     stable, reason = stability_verdict(d.result, d.frozen,
                                        ki_at(d.gain_vector, d.controller, d.fixed_length))
-    metrics = d.result.metrics().as_dict() if d.result.stable else None
+    import json
+
+    from cddopt.study.design import design_metrics
+    from cddopt.study.pipeline import _moving_mass
+    from cddopt.study.report import _verdict
+
+    metrics = quietly(design_metrics, d.sim, d.result, d.gain_vector, d.controller,
+                      _moving_mass(d.study, d.radius)) if d.result.stable else None
     tv1 = float(metrics["tv1"]) if metrics and stable else math.inf
     tv2 = float(metrics["tv2"]) if metrics and stable else math.inf
+    # the table's verdict (cddopt.verdict), from the re-simulated metrics
+    verdict = _verdict({"stable": stable, "tv2": tv2}, metrics if stable else None,
+                       json.loads(d.study.model_dump_json()))
     frozen = None
     if d.frozen is not None:
         frozen = d.frozen.as_dict()
@@ -392,7 +402,8 @@ def show(
            "controller": d.controller, "trajectory": d.trajectory,
            "fixed_length": d.fixed_length, "variant": d.variant, "gains": d.gains,
            "tv1": tv1, "tv2": tv2, "table_tv1": d.table_tv1, "table_tv2": d.table_tv2,
-           "stable": stable, "reason": reason, "metrics": metrics, "frozen_loop": frozen}
+           "stable": stable, "reason": reason, "verdict": verdict.as_dict(),
+           "metrics": metrics, "frozen_loop": frozen}
     paths = []
     if plot is not None:
         from cddopt.study.figures import design_figures, save_figures
@@ -409,6 +420,7 @@ def show(
                f"{where}" + (f", plant variation {d.variant}" if d.variant else ""))
     typer.echo("gains " + ", ".join(f"{k}={v:.6g}" for k, v in d.gains.items()))
     typer.echo(f"stable: {'yes' if stable else 'NO - ' + reason}")
+    typer.echo(f"verdict: {verdict.label}")
     typer.echo(f"TV1 {tv1:.6g}   TV2 {tv2:.6g}   (table: TV1 {d.table_tv1:.6g}, "
                f"TV2 {d.table_tv2:.6g})")
     if metrics is not None and stable:

@@ -235,8 +235,8 @@ def csv_column(header: str) -> str:
     Examples
     --------
     >>> [csv_column(h) for h in ("radius [m]", "KI [N/(m s)]", "first mode min [Hz]",
-    ...                          "TV2<=2", "RMS gripper error [m]")]
-    ['radius_m', 'ki_N_per_m_s', 'first_mode_min_hz', 'tv2_le_2', 'rms_gripper_error_m']
+    ...                          "TV2<=2", "saturated [%]")]
+    ['radius_m', 'ki_N_per_m_s', 'first_mode_min_hz', 'tv2_le_2', 'saturated_pct']
     """
     import re
 
@@ -245,7 +245,7 @@ def csv_column(header: str) -> str:
     out = re.sub(r"[^0-9a-z]+", "_", name).strip("_")
     unit = unit.rstrip("]").strip()
     if unit:
-        unit = "hz" if unit == "Hz" else unit
+        unit = {"Hz": "hz", "%": "pct"}.get(unit, unit)
         unit = unit.replace("^", "").replace("/", " per ").replace("(", " ").replace(")", " ")
         out += "_" + re.sub(r"[^0-9A-Za-z]+", "_", unit).strip("_")
     return out
