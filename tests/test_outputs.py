@@ -99,7 +99,8 @@ def test_load_run_gives_dataframes_and_arrays(run_dir):
 
 
 @pytest.mark.parametrize("job", ["r0.012/lti_sweep", "r0.012/lti_fixed/l0.33",
-                                 "r0.012/lpv_opt"], ids=["sweep", "fixed", "lpv"])
+                                 "r0.012/lpv_interp", "r0.012/lpv_opt"],
+                         ids=["sweep", "fixed", "interp", "lpv"])
 def test_shown_design_equals_the_table_row(run_dir, job):
     res = CliRunner().invoke(app, ["show", str(run_dir), job, "--json"])
     assert res.exit_code == 0, res.output
@@ -206,6 +207,16 @@ def test_design_space_page_has_a_point_for_every_stable_design(tmp_path):
     assert nums == list(range(1, len(nums) + 1))
     assert 'class="sortable"' in page and "<script>" in page and "src=" not in \
         re.sub(r'src="data:[^"]*"', "", page)
+    # a robustness evaluation (varied plant, refitted or from the cache) re-simulates exactly
+    from cddopt.study.reproduce import reproduce_design
+
+    robust = next(j for j in results["jobs"].values() if j["role"] == "robust"
+                  and j["result"]["stable"])
+    for cache in (tmp_path / "cache", tmp_path / "no-cache"):
+        d = reproduce_design(results, robust["job_id"], cache=cache)
+        m = d.result.metrics()
+        assert m.tv1 == pytest.approx(robust["result"]["tv1"], rel=1e-9)
+        assert m.tv2 == pytest.approx(robust["result"]["tv2"], rel=1e-9)
 
 
 def test_cost_history_is_stored_and_plotted_when_present(run_dir, tmp_path):
