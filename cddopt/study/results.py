@@ -514,13 +514,13 @@ def write_layout(f: h5py.File, payload: dict[str, Any]) -> None:
     for k, v in meta.items():
         _text(mg, k, str(v))
     models = f.create_group("models")
-    for name, m in payload["models"].items():
+    for name, m in payload.get("models", {}).items():
         _write_model(models.create_group(name), m)
     designs = f.create_group("designs")
-    for name, entry in payload["jobs"].items():
+    for name, entry in payload.get("jobs", {}).items():
         _write_design(designs.create_group(name), entry)
     fail = f.create_group("failures")
-    fail.attrs.update({k: str(v) for k, v in payload["failures"].items()})
+    fail.attrs.update({k: str(v) for k, v in payload.get("failures", {}).items()})
 
 
 def read_layout(f: h5py.File, path: Path | str = "results.h5") -> dict[str, Any]:
