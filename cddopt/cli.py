@@ -107,7 +107,7 @@ def modes(
     radius: Annotated[float, typer.Option(help="Beam radius r, m (> 0).")] = 0.012,
     length: Annotated[list[float] | None, typer.Option(
         help="Free length l, m, in (0, 0.53]; repeat for several.")] = None,
-    n_elements: Annotated[int, typer.Option(help="Beam elements (>= 1).")] = 100,
+    n_elements: Annotated[int, typer.Option(help="Beam elements, 1...1000.")] = 100,
     n_modes: Annotated[int, typer.Option(help="Fixed-interface modes kept by CB (>= 1).")] = 2,
     theory: Annotated[str, typer.Option(help="euler-bernoulli | timoshenko")] = (
         "euler-bernoulli"),
@@ -155,7 +155,7 @@ def lpv(
     gain: Annotated[str, typer.Option(
         help="Fitted gain: low-frequency (rigid-body G(0)) | high-frequency (k).")] = (
         "low-frequency"),
-    n_elements: Annotated[int, typer.Option(help="Beam elements (>= 1).")] = 100,
+    n_elements: Annotated[int, typer.Option(help="Beam elements, 1...1000.")] = 100,
     n_modes: Annotated[int, typer.Option(help="Fixed-interface modes kept by CB (>= 1).")] = 2,
     as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
 ) -> None:

@@ -36,9 +36,10 @@ import numpy as np
 import scipy.linalg as sla
 
 from cddopt.errors import ModelError, ParameterError
-from cddopt.model import BeamParameters, BeamTheory, CircularSection, check_radius
+from cddopt.model import MAX_ELEMENTS, BeamParameters, BeamTheory, CircularSection, check_radius
 
-__all__ = ["BeamFE", "FEModes", "assemble_beam", "beam_element", "fe_modes", "free_free_modes"]
+__all__ = ["BeamFE", "FEModes", "assemble_beam", "beam_element", "check_rigid_vector", "fe_modes",
+           "free_free_modes", "lowest_eigenpairs", "rigid_residual_bound"]
 
 _THEORIES: tuple[str, ...] = ("euler-bernoulli", "timoshenko")
 
@@ -218,10 +219,11 @@ def assemble_beam(
     params = params or BeamParameters()
     radius = check_radius(radius)
     length = params.check_length(length)
-    if isinstance(n_elements, bool) or not isinstance(n_elements, (int, np.integer)) or (
-        n_elements < 1
+    if isinstance(n_elements, bool) or not isinstance(n_elements, (int, np.integer)) or not (
+        1 <= n_elements <= MAX_ELEMENTS
     ):
-        raise ParameterError(f"n_elements must be an integer >= 1, got {n_elements!r}")
+        raise ParameterError(f"n_elements must be an integer in [1, {MAX_ELEMENTS}] (rounding "
+                             f"limit, see cddopt.model.MAX_ELEMENTS), got {n_elements!r}")
     n_elements = int(n_elements)
     if theory not in _THEORIES:
         raise ParameterError(f"theory must be one of {_THEORIES}, got {theory!r}")
@@ -302,6 +304,96 @@ class FEModes:
     shapes: np.ndarray
 
 
+def lowest_eigenpairs(K: np.ndarray, M: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """The ``n`` lowest eigenpairs of ``K φ = λ M φ`` (K, M symmetric positive definite),
+    accurate to a few eps relative whatever the mesh size.
+
+    Parameters
+    ----------
+    K, M : ndarray, shape (N, N)
+        Stiffness and mass, positive definite.
+    n : int
+        Number of eigenpairs, 1 ≤ n ≤ N.
+
+    Returns
+    -------
+    lam : ndarray, shape (n,)
+        Eigenvalues ω², (rad/s)², ascending.
+    phi : ndarray, shape (N, n)
+        Mass-normalised eigenvectors, ``φᵀ M φ = I``.
+
+    Notes
+    -----
+    A direct ``eigh(K, M)`` has an absolute eigenvalue error of order eps·λ_max, and
+    λ_max of a beam mesh grows as n_elements⁴ (shortest element, ``EI/(ρA le⁴)``): at
+    2000 elements eps·λ_max exceeds ω₁² itself and the first mode came out 51 % off.
+    The inverted problem ``M φ = μ K φ``, μ = 1/λ, after the Jacobi scaling
+    ``D = diag(M)^-½`` (a congruence: same eigenvalues, eigenvectors ``D ψ``), has the
+    wanted modes as its *largest* μ, and its absolute error eps·‖D M D‖·‖(D K D)⁻¹‖ is at
+    most eps·cond(D M D)·μ_max (Rayleigh quotient of the lowest eigenvector of
+    ``D K D``): a relative error of eps·cond(D M D) on λ₁, independent of the mesh
+    (cond(D M D) is that of the element mass pattern and of the tip mass, ~1e4).
+    """
+    K = np.asarray(K, dtype=float)
+    M = np.asarray(M, dtype=float)
+    N = K.shape[0]
+    d = 1.0 / np.sqrt(np.diag(M))
+    Ks = K * d[:, None] * d[None, :]
+    Ms = M * d[:, None] * d[None, :]
+    mu, psi = sla.eigh(0.5 * (Ms + Ms.T), 0.5 * (Ks + Ks.T), subset_by_index=[N - n, N - 1])
+    order = np.argsort(mu)[::-1]
+    mu, psi = mu[order], psi[:, order]
+    phi = psi * d[:, None]
+    phi /= np.sqrt(np.einsum("ji,jk,ki->i", phi, M, phi))
+    return 1.0 / mu, phi
+
+
+def rigid_residual_bound(K: np.ndarray, r: np.ndarray) -> np.ndarray:
+    """Rounding bound on ``K @ r`` for a vector ``r`` that ``K`` annihilates exactly, per row.
+
+    Parameters
+    ----------
+    K : ndarray, shape (n, n)
+        Stiffness, N/m (or N/rad for rotation rows).
+    r : ndarray, shape (n,)
+        Candidate rigid-body vector.
+
+    Returns
+    -------
+    ndarray, shape (n,)
+        ``(k + 8) · eps · (|K| |r|)_i`` with ``k`` the non-zeros of the densest row.
+
+    Notes
+    -----
+    Componentwise error analysis (Higham, *Accuracy and Stability of Numerical
+    Algorithms*, 2nd ed., §3.5): the computed ``fl(K r)`` of a row with ``k`` non-zero
+    products differs from the exact one by at most ``γ_k (|K||r|)_i ≈ k·eps·(|K||r|)_i``;
+    the entries of ``K`` themselves carry the rounding of their element formula
+    (``EI/le³`` times a constant: ≈ 5 operations) and of the assembly (≤ 2 additions
+    per entry, two elements and the clamp spring), ≤ 8 eps relative, hence ``k + 8``.
+    The bound is independent of the mesh's condition number (which reaches 1e13 at
+    400 elements, where a solve-based test ``K_ii⁻¹ K_ib ≈ −r_i`` loses 1e-6 to
+    conditioning alone) and, being relative to each row's own magnitude, still
+    detects a stiffness to ground of ~1e3 N/m at 2000 elements.
+    """
+    absk = np.abs(K)
+    k = int(np.count_nonzero(absk, axis=1).max()) if K.size else 0
+    return (k + 8) * np.finfo(float).eps * (absk @ np.abs(r))
+
+
+def check_rigid_vector(K: np.ndarray, r: np.ndarray) -> None:
+    """Raise :class:`ModelError` unless ``K @ r`` vanishes to rounding (see
+    :func:`rigid_residual_bound`): the structure must be free along ``r``."""
+    res = np.abs(K @ r)
+    bound = rigid_residual_bound(K, r)
+    bad = res > bound
+    if np.any(bad):
+        j = int(np.argmax(np.where(bad, res - bound, -np.inf)))
+        raise ModelError(f"stiffness matrix is not free along the rigid vector: |(K r)_{j}| "
+                         f"= {res[j]:.3e} exceeds its rounding bound {bound[j]:.3e} (a "
+                         "stiffness to ground?)")
+
+
 def free_free_modes(
     K: np.ndarray, M: np.ndarray, rigid: np.ndarray, n_modes: int, pivot: int = 0
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -341,9 +433,7 @@ def free_free_modes(
         raise ParameterError(f"n_modes must be in [1, {n}], got {n_modes!r}")
     if r[pivot] != 1.0:
         raise ModelError("rigid vector must be 1 on the pivot DOF")
-    scale = max(np.abs(K).max(), np.finfo(float).tiny)
-    if np.abs(K @ r).max() > 1e-9 * scale:
-        raise ModelError("stiffness matrix is not free along the rigid vector (K r != 0)")
+    check_rigid_vector(K, r)
     others = np.array([j for j in range(n) if j != pivot], dtype=int)
     m_xx = float(r @ M @ r)
     m_xu = r @ M[:, others]
@@ -354,7 +444,7 @@ def free_free_modes(
     if n_flex:
         K_uu = K[np.ix_(others, others)]
         M_hat = M[np.ix_(others, others)] - np.outer(m_xu, m_xu) / m_xx
-        lam, U = sla.eigh(K_uu, 0.5 * (M_hat + M_hat.T), subset_by_index=[0, n_flex - 1])
+        lam, U = lowest_eigenpairs(K_uu, 0.5 * (M_hat + M_hat.T), n_flex)
         omega[1:] = np.sqrt(np.maximum(lam, 0.0))
         x = -(m_xu @ U) / m_xx  # zero momentum of each flexible mode
         Q = np.outer(r, x)

@@ -19,6 +19,15 @@ CATALOGUE_RADII_M: tuple[float, ...] = (0.010, 0.012, 0.016, 0.020)
 NOMINAL_RADIUS_M: float = 0.012
 #: Working range of the free length, m.
 LENGTH_RANGE_M: tuple[float, float] = (0.33, 0.53)
+#: Largest beam mesh, elements.  In double precision the first eigenvalue of the
+#: assembled stiffness is determined only to eps·κ, κ = |φ₁|ᵀ|K||φ₁| / φ₁ᵀKφ₁ ≈ 3.8·n⁴
+#: (measured, any radius and length: the shortest element's EI/le³ against the first
+#: mode's curvature); f₁ = √λ₁/2π then carries a worst-case rounding error ≈ 1.9·eps·n⁴:
+#: 4e-4 at 1000 elements (measured: ≤ 3e-5 from the 100-element value, catalogue radii,
+#: l = 0.33…0.53 m) but 1.4e-2 at 2000 (measured 2.4e-4, erratic).  The cubic Hermite
+#: element converges as h⁴ and is within 1e-6 of the analytic frequencies from 50
+#: elements, so finer meshes buy nothing.
+MAX_ELEMENTS: int = 1000
 
 
 def _check_positive(obj: object, *names: str) -> None:

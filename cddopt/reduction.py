@@ -9,8 +9,9 @@ beam DOF.  With the interior partition ``i`` and boundary ``b``::
 ``Φ_k`` holds the ``n`` lowest fixed-interface normal modes (x held at 0), mass
 normalised, so ``Φ_kᵀ M_ii Φ_k = I`` and ``Φ_kᵀ K_ii Φ_k = diag(ω_k²)``.  For this
 structure the constraint mode is the rigid translation, so the reduced boundary
-stiffness ``K_bb − K_bi K_ii⁻¹ K_ib`` is zero in exact arithmetic; it is computed,
-checked to vanish to rounding relative to K_bb, and then set to exactly 0.
+stiffness ``K_bb − K_bi K_ii⁻¹ K_ib`` is zero in exact arithmetic; ``K r = 0`` is
+checked row by row against its rounding bound, the condensed row is checked to vanish
+to rounding, and then set to exactly 0.
 
 Damping: modal damping ζ on the flexible modes of the *reduced* model (its
 free–free modes, rigid mode undamped), i.e. ``C_r = M_r Φ_r diag(0, 2ζω_1, …) Φ_rᵀ M_r``.
@@ -37,7 +38,14 @@ import numpy as np
 import scipy.linalg as sla
 
 from cddopt.errors import ModelError, ParameterError
-from cddopt.fem import BeamFE, _readonly, free_free_modes
+from cddopt.fem import (
+    BeamFE,
+    _readonly,
+    check_rigid_vector,
+    free_free_modes,
+    lowest_eigenpairs,
+    rigid_residual_bound,
+)
 
 __all__ = ["CBModel", "Output", "craig_bampton"]
 
@@ -175,15 +183,15 @@ def craig_bampton(
     M_ii = M[np.ix_(i, i)]
     K_ib = K[np.ix_(i, b)]
 
-    # Constraint mode.  K r = 0 for the rigid vector r, so −K_ii⁻¹ K_ib = r_i exactly;
-    # the solve (condition number ~1e12 here) only confirms it, and r_i is used as is.
-    psi_c = -sla.solve(K_ii, K_ib, assume_a="pos")
-    r_i = np.asarray(fe.rigid_mode)[i][:, None]
-    if np.abs(psi_c - r_i).max() > 1e-6:
-        raise ModelError("constraint mode is not the rigid translation: the structure is "
-                         "not free along X")
-    psi_c = r_i
-    lam, Phi_k = sla.eigh(K_ii, M_ii, subset_by_index=[0, n_modes - 1])
+    # Constraint mode.  K r = 0 for the rigid vector r, so −K_ii⁻¹ K_ib = r_i exactly
+    # (rows i of K r = K_ii r_i + K_ib); r_i is used as is.  What is checked is that
+    # premise, K r = 0 to rounding, row by row (fem.rigid_residual_bound) — not the
+    # solve −K_ii⁻¹ K_ib, whose forward error grows with cond(K_ii) ∝ n_elements⁴
+    # (4.7e12 at 400 elements) and is a property of the solver, not of the structure.
+    r = np.asarray(fe.rigid_mode)
+    check_rigid_vector(K, r)
+    psi_c = r[i][:, None]
+    lam, Phi_k = lowest_eigenpairs(K_ii, M_ii, n_modes)  # mesh-independent accuracy
     omega_k = np.sqrt(np.maximum(lam, 0.0))
     m = 1 + n_modes
     Psi = np.zeros((fe.n_dof, m))
@@ -192,9 +200,13 @@ def craig_bampton(
     Psi[i, 1:] = Phi_k
     M_r = Psi.T @ M @ Psi
     K_r = Psi.T @ K @ Psi
-    # The boundary is free: its condensed stiffness must vanish (module notes).
-    k_bb = K[fe.motor_dof, fe.motor_dof]
-    if abs(K_r[0, 0]) > 1e-8 * k_bb or np.abs(K_r[0, 1:]).max() > 1e-6 * max(lam.max(), 1.0):
+    # The boundary is free: its condensed stiffness row Ψ_cᵀ K Ψ = (K r)ᵀ Ψ must vanish
+    # (module notes) — to the rounding of K r (bounded above) carried through Ψ, plus
+    # that of the n_dof-term dot products themselves.
+    eps = np.finfo(float).eps
+    row_bound = (rigid_residual_bound(K, r) @ np.abs(Psi)
+                 + fe.n_dof * eps * (np.abs(r) @ np.abs(K) @ np.abs(Psi)))
+    if np.any(np.abs(K_r[0]) > row_bound):
         raise ModelError(
             f"condensed boundary stiffness {K_r[0, 0]:.3e} N/m is not ~0: the structure "
             "is not free along X"

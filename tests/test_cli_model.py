@@ -47,7 +47,8 @@ def test_lpv_json_schema():
     [
         (["modes", "--radius", "-0.01"], "radius must be > 0"),
         (["modes", "--length", "0.7"], "length must be in (0, 0.53]"),
-        (["modes", "--n-elements", "0"], "n_elements must be an integer >= 1"),
+        (["modes", "--n-elements", "0"], "n_elements must be an integer in [1, 1000]"),
+        (["modes", "--n-elements", "1001"], "n_elements must be an integer in [1, 1000]"),
         (["modes", "--n-elements", "3", "--n-modes", "9"], "--n-modes must be in [1, 7]"),
         (["lpv", "--grid", "2", "--degree", "2"], "--grid must be >= degree + 1"),
         (["lpv", "--basis", "cubic"], "basis must be 'l' or 'power:K'"),

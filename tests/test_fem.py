@@ -9,9 +9,9 @@ import pytest
 import scipy.linalg as sla
 from scipy.optimize import brentq
 
-from cddopt.errors import ParameterError
-from cddopt.fem import assemble_beam, beam_element, fe_modes
-from cddopt.model import BeamParameters, CircularSection
+from cddopt.errors import ModelError, ParameterError
+from cddopt.fem import assemble_beam, beam_element, fe_modes, free_free_modes
+from cddopt.model import MAX_ELEMENTS, BeamParameters, CircularSection
 
 PARAMS = BeamParameters()
 R = 0.012
@@ -187,8 +187,9 @@ def test_timoshenko_tends_to_euler_bernoulli_for_slender_beam():
         ({"length": 0.0}, r"length must be in \(0, 0.53\]"),
         ({"length": 0.54}, r"length must be in \(0, 0.53\]"),
         ({"length": "x"}, "length must be a number"),
-        ({"n_elements": 0}, "n_elements must be an integer >= 1"),
-        ({"n_elements": 2.5}, "n_elements must be an integer >= 1"),
+        ({"n_elements": 0}, r"n_elements must be an integer in \[1, 1000\]"),
+        ({"n_elements": 2.5}, r"n_elements must be an integer in \[1, 1000\]"),
+        ({"n_elements": MAX_ELEMENTS + 1}, r"n_elements must be an integer in \[1, 1000\]"),
         ({"theory": "rayleigh"}, "theory must be one of"),
     ],
     ids=lambda v: str(v) if isinstance(v, dict) else "",
@@ -202,3 +203,55 @@ def test_bad_input_is_rejected(kwargs, match):
 def test_any_length_in_range_and_any_radius_accepted():
     for l in (1e-3, 0.1, 0.53):
         assert assemble_beam(0.5, l, n_elements=5).length == pytest.approx(l)
+
+
+# ------------------------------------------------------------------ fine meshes (issue 15)
+@pytest.mark.parametrize("n_elements", [400, pytest.param(MAX_ELEMENTS, marks=pytest.mark.slow)])
+@pytest.mark.parametrize("length", [0.33, 0.53], ids=lambda l: f"l={l}")
+def test_fine_mesh_reduces_and_matches_cantilever_with_tip_mass(n_elements, length):
+    """Every mesh the schema accepts reduces (the rigid-mode check used to fail from 400
+    elements on) and its modes match the analytic cantilever with tip mass."""
+    from cddopt.reduction import craig_bampton
+
+    fe = assemble_beam(R, length, PARAMS, n_elements=n_elements)
+    cb = craig_bampton(fe, 2)
+    exact = cantilever_tip_mass_hz(length, PARAMS.gripper_mass, 2)
+    # worst-case rounding of f1 at 1000 elements is 4e-4 (cddopt.model.MAX_ELEMENTS); the
+    # finite clamp (2.5e11 N/m) moves the exact rigid-clamp value by ~1e-5
+    np.testing.assert_allclose(cb.fixed_interface_hz, exact, rtol=1e-4)
+    # the free-free modes of the full model agree with those of the reduced one below
+    # the kept modes' range (CB with two modes is exact to ~1e-4 on the first)
+    full = fe_modes(fe, 3).freq_hz
+    assert full[0] == 0.0 and cb.freq_hz[0] == 0.0
+    np.testing.assert_allclose(cb.freq_hz[1], full[1], rtol=1e-4)
+
+
+@pytest.mark.slow
+def test_fine_mesh_timoshenko_converged():
+    """Timoshenko at the largest mesh equals its own 100-element value (h⁴ convergence)."""
+    from cddopt.reduction import craig_bampton
+
+    coarse = craig_bampton(assemble_beam(R, 0.33, PARAMS, 100, "timoshenko"), 2)
+    fine = craig_bampton(assemble_beam(R, 0.33, PARAMS, MAX_ELEMENTS, "timoshenko"), 2)
+    np.testing.assert_allclose(fine.fixed_interface_hz, coarse.fixed_interface_hz, rtol=1e-4)
+    np.testing.assert_allclose(fine.freq_hz[1:], coarse.freq_hz[1:], rtol=1e-4)
+
+
+@pytest.mark.parametrize("n_elements", [10, MAX_ELEMENTS])
+def test_rigid_check_detects_a_small_stiffness_to_ground(n_elements):
+    """The rounding-based rigid-mode check still sees a 1e3 N/m spring to ground at the
+    tip (≈ 1e-13 of the largest stiffness at 1000 elements), and passes without it."""
+    import dataclasses
+
+    from cddopt.reduction import craig_bampton
+
+    fe = assemble_beam(R, 0.33, PARAMS, n_elements=n_elements)
+    craig_bampton(fe, 2)
+    free_free_modes(fe.K, fe.M, fe.rigid_mode, 2, pivot=fe.motor_dof)
+    K = np.array(fe.K)
+    K[fe.tip_dof, fe.tip_dof] += 1e3
+    grounded = dataclasses.replace(fe, K=K)
+    with pytest.raises(ModelError, match="not free along"):
+        craig_bampton(grounded, 2)
+    with pytest.raises(ModelError, match="not free along"):
+        free_free_modes(K, fe.M, fe.rigid_mode, 2, pivot=fe.motor_dof)

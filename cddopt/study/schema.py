@@ -22,7 +22,7 @@ from pydantic import (
     model_validator,
 )
 
-from cddopt.model import CATALOGUE_RADII_M, NOMINAL_RADIUS_M
+from cddopt.model import CATALOGUE_RADII_M, MAX_ELEMENTS, NOMINAL_RADIUS_M
 
 __all__ = ["Study", "Variation", "load_study", "study_problems", "varied_study", "SAFE_NAME",
            "SAFE_PATH_PART"]
@@ -73,7 +73,9 @@ class PlantSection(_Model):
 
 
 class FemSection(_Model):
-    n_elements: int = Field(100, ge=1, le=2000, description="beam elements, 1…2000")
+    n_elements: int = Field(100, ge=1, le=MAX_ELEMENTS, description=(
+        f"beam elements, 1…{MAX_ELEMENTS} (the worst-case rounding error of the first "
+        "frequency grows as n⁴, 4e-4 at 1000; see cddopt.model.MAX_ELEMENTS)"))
     theory: Literal["euler-bernoulli", "timoshenko"] = Field(
         "euler-bernoulli", description="beam element theory")
 
