@@ -35,7 +35,6 @@ from dataclasses import dataclass
 from typing import Literal
 
 import numpy as np
-import scipy.linalg as sla
 
 from cddopt.errors import ModelError, ParameterError
 from cddopt.fem import (
@@ -181,7 +180,6 @@ def craig_bampton(
     i = fe.interior
     K_ii = K[np.ix_(i, i)]
     M_ii = M[np.ix_(i, i)]
-    K_ib = K[np.ix_(i, b)]
 
     # Constraint mode.  K r = 0 for the rigid vector r, so −K_ii⁻¹ K_ib = r_i exactly
     # (rows i of K r = K_ii r_i + K_ib); r_i is used as is.  What is checked is that
