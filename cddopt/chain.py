@@ -6,18 +6,29 @@ is the uncached composition used by the CLI commands and by tests.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
 from cddopt.errors import ParameterError
 from cddopt.fem import assemble_beam
-from cddopt.lpv import AffineLPV, Basis, FitQuality, GainKind, fit_affine_lpv, fit_quality
+from cddopt.lpv import (
+    AffineLPV,
+    Basis,
+    BasisChoice,
+    FitQuality,
+    GainKind,
+    auto_candidates,
+    fit_affine_lpv,
+    fit_quality,
+    select_basis,
+)
 from cddopt.model import LENGTH_RANGE_M, BeamParameters, BeamTheory
 from cddopt.reduction import CBModel, craig_bampton
 
-__all__ = ["BeamLPV", "build_lpv", "length_grid", "reduced_models", "lpv_fit_report"]
+__all__ = ["BeamLPV", "basis_summary", "build_lpv", "fit_beam_lpv", "length_grid", "lpv_fit_report",
+           "midpoints", "reduced_models"]
 
 
 def length_grid(n_lengths: int = 20, length_range: tuple[float, float] = LENGTH_RANGE_M
@@ -73,28 +84,88 @@ def build_lpv(models: Sequence[CBModel], basis: Basis | None = None,
                    fit_affine_lpv(models, "am", basis, gain_kind))
 
 
+def midpoints(grid: Sequence[float]) -> np.ndarray:
+    """Midpoints between consecutive (sorted) grid lengths, m: where off-grid errors are
+    measured."""
+    g = np.sort(np.asarray(grid, dtype=float))
+    return 0.5 * (g[1:] + g[:-1])
+
+
+def fit_beam_lpv(
+    models: Sequence[CBModel],
+    basis: Basis | str,
+    degree: int = 1,
+    gain_kind: GainKind = "low-frequency",
+    offgrid: Sequence[CBModel] | Callable[[], Sequence[CBModel]] | None = None,
+) -> tuple[BeamLPV, BasisChoice | None]:
+    """Fit both SISO LPV models with a given basis or, for ``basis="auto"``, the best one.
+
+    Parameters
+    ----------
+    models : sequence of CBModel
+        Reduced models on the grid.
+    basis : Basis or str
+        A :class:`Basis`, a text for :meth:`Basis.parse`, or ``"auto"``
+        (:func:`cddopt.lpv.select_basis` over :func:`cddopt.lpv.auto_candidates`).
+    degree : int
+        Degree in f(l) when ``basis`` is a text.
+    gain_kind : {"low-frequency", "high-frequency"}
+    offgrid : sequence of CBModel, or a callable returning them
+        Fresh reduced models between the grid lengths; required (only) for ``"auto"``,
+        called only then.
+
+    Returns
+    -------
+    (BeamLPV, BasisChoice or None)
+        The choice is None unless ``basis == "auto"``.
+    """
+    if isinstance(basis, str) and basis.strip() == "auto":
+        if offgrid is None:
+            raise ParameterError("basis 'auto' needs the off-grid reduced models")
+        off = offgrid() if callable(offgrid) else offgrid
+        choice = select_basis(models, off, auto_candidates(degree), gain_kind)
+        return build_lpv(models, choice.basis, gain_kind), choice
+    b = Basis.parse(basis, degree) if isinstance(basis, str) else basis
+    return build_lpv(models, b, gain_kind), None
+
+
+def basis_summary(requested: str, lpv: BeamLPV, offgrid_freq_rel_err: float,
+                  choice: BasisChoice | None) -> dict:
+    """What was fitted, for reports: the requested and chosen basis, the chosen one's
+    off-grid natural-frequency error (fraction) and every candidate's (one, the chosen,
+    unless ``requested == "auto"``)."""
+    b = lpv.ag.basis
+    cands = choice.candidates if choice is not None else ((b, offgrid_freq_rel_err),)
+    return {"requested": requested, "chosen": b.spec, "label": b.label, "degree": b.degree,
+            "offgrid_freq_rel_err": float(offgrid_freq_rel_err),
+            "candidates": [{"basis": c.spec, "label": c.label, "offgrid_freq_rel_err": float(e)}
+                           for c, e in cands]}
+
+
 def lpv_fit_report(
     radius: float,
     grid: np.ndarray,
-    basis: Basis,
+    basis: Basis | str,
     params: BeamParameters | None = None,
     n_elements: int = 100,
     n_modes: int = 2,
     theory: BeamTheory = "euler-bernoulli",
     models: Sequence[CBModel] | None = None,
     gain_kind: GainKind = "low-frequency",
-) -> tuple[BeamLPV, dict[str, tuple[FitQuality, FitQuality]]]:
+    degree: int = 1,
+) -> tuple[BeamLPV, dict[str, tuple[FitQuality, FitQuality]], BasisChoice | None]:
     """Fit the LPV models and measure their quality on the grid and at grid midpoints.
 
     Off-grid models are computed fresh (FE + CB) at the midpoints between grid lengths.
-    Returns the LPV pair and ``{"ag": (grid_quality, offgrid_quality), "am": …}``.
+    ``basis`` as for :func:`fit_beam_lpv` (``degree`` applies to a text basis).
+    Returns the LPV pair, ``{"ag": (grid_quality, offgrid_quality), "am": …}`` and the
+    basis choice (None unless ``basis == "auto"``).
     """
     grid = np.sort(np.asarray(grid, dtype=float))
     models = list(models) if models is not None else reduced_models(
         radius, grid, params, n_elements, n_modes, theory)
-    mids = 0.5 * (grid[1:] + grid[:-1])
-    off = reduced_models(radius, mids, params, n_elements, n_modes, theory)
-    lpv = build_lpv(models, basis, gain_kind)
+    off = reduced_models(radius, midpoints(grid), params, n_elements, n_modes, theory)
+    lpv, choice = fit_beam_lpv(models, basis, degree, gain_kind, off)
     quality = {name: (fit_quality(m, models), fit_quality(m, off))
                for name, m in (("ag", lpv.ag), ("am", lpv.am))}
-    return lpv, quality
+    return lpv, quality, choice

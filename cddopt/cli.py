@@ -151,7 +151,8 @@ def lpv(
     grid: Annotated[int, typer.Option(help="Grid lengths over [0.33, 0.53] m (>= 2).")] = 20,
     degree: Annotated[int, typer.Option(help="Polynomial degree of the fit (>= 1).")] = 1,
     basis: Annotated[str, typer.Option(
-        help="Basis f(l): 'l' (paper) or 'power:K' for l^K, e.g. power:-1.5.")] = "l",
+        help="Basis f(l): 'l' (paper), 'power:K' for l^K (e.g. power:-1.5), or 'auto' "
+             "(the l^k of least off-grid frequency error).")] = "l",
     gain: Annotated[str, typer.Option(
         help="Fitted gain: low-frequency (rigid-body G(0)) | high-frequency (k).")] = (
         "low-frequency"),
@@ -160,17 +161,21 @@ def lpv(
     as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
 ) -> None:
     """Fit the affine LPV models a_g/F_m and a_m/F_m; print coefficients and fit quality."""
-    from cddopt.chain import length_grid, lpv_fit_report
+    from cddopt.chain import basis_summary, length_grid, lpv_fit_report
     from cddopt.lpv import Basis
 
     if grid < degree + 1:
         _fail(f"--grid must be >= degree + 1 = {degree + 1} lengths, got {grid}")
-    b = Basis.parse(basis, degree)
+    b = basis if basis.strip() == "auto" else Basis.parse(basis, degree)
     g = length_grid(grid)
     if gain not in ("low-frequency", "high-frequency"):
         _fail(f"--gain must be low-frequency or high-frequency, got {gain!r}")
-    model, quality = lpv_fit_report(radius, g, b, n_elements=n_elements, n_modes=n_modes,
-                                    gain_kind=gain)  # type: ignore[arg-type]
+    model, quality, choice = lpv_fit_report(radius, g, b, n_elements=n_elements,
+                                            n_modes=n_modes, gain_kind=gain,  # type: ignore
+                                            degree=degree)
+    b = model.ag.basis
+    selection = basis_summary(basis.strip(), model,
+                              max(q[1].freq_rel_err for q in quality.values()), choice)
     models = {}
     for name in ("ag", "am"):
         m = getattr(model, name)
@@ -188,10 +193,15 @@ def lpv(
         }
     if as_json:
         emit_json({"radius": radius, "grid": g, "degree": degree, "basis": b.label,
-                   "gain": gain, "models": models})
+                   "basis_selection": selection, "gain": gain, "models": models})
         return
     typer.echo(f"radius {radius} m, {grid} lengths over [0.33, 0.53] m, "
                f"q(l) = sum_j c_j f^j, f = {b.label}, degree {degree}, {gain} gain")
+    if choice is not None:
+        typer.echo(f"basis auto: f = {b.label} chosen, off-grid natural-frequency error "
+                   f"{100 * selection['offgrid_freq_rel_err']:.3f} %; candidates: "
+                   + ", ".join(f"{c['label']} {100 * c['offgrid_freq_rel_err']:.3f} %"
+                               for c in selection["candidates"]))
     typer.echo("units: omega rad/s, zeta -, real roots rad/s, gain m/s^2/N (k or G(0)); "
                "c_0 first")
     for name, m in models.items():

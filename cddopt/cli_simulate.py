@@ -169,7 +169,7 @@ def simulate(
     t0 = time.perf_counter()
     frame = None
     if study is not None:
-        from cddopt.lpv import Basis
+        from cddopt.chain import fit_beam_lpv, midpoints
 
         m = study.model
         frame = frame_params(study)
@@ -178,8 +178,9 @@ def simulate(
         if plant == "reduced":
             beam = reduced_models(radius, [length], **chain)[0]
         else:
-            beam = build_lpv(reduced_models(radius, grid, **chain),
-                             Basis.parse(m.fit.basis, m.fit.degree), m.fit.gain)
+            beam = fit_beam_lpv(reduced_models(radius, grid, **chain), m.fit.basis,
+                                m.fit.degree, m.fit.gain,
+                                lambda: reduced_models(radius, midpoints(grid), **chain))[0]
     elif plant == "reduced":
         beam = reduced_models(radius, [length])[0]
     else:

@@ -157,7 +157,7 @@ def run(
 ) -> None:
     """Run a study: FE → CB → fit → tuning for every radius × controller, cached."""
     from cddopt.study.pipeline import plan_study, run_study
-    from cddopt.study.report import build_tables, render
+    from cddopt.study.report import build_tables, fit_table, render
     from cddopt.study.results import build_results_payload, write_results
     from cddopt.study.schema import load_study
 
@@ -257,6 +257,7 @@ def run(
               f"cache {cache_dir} (a rerun with another --out reuses them)", EXIT_IO)
     hits, misses = sum(run_.hits.values()), sum(run_.misses.values())
     typer.echo(render(tables, "markdown"))
+    typer.echo(render({"fit": fit_table(payload)}, "markdown"))
     typer.echo(f"{len(run_.results)} of {len(run_.plan.jobs)} designs done; stage results: "
                f"{hits} from cache, {misses} computed"
                + (f"; {len(run_.quarantined)} corrupt cache entries quarantined and recomputed"

@@ -38,6 +38,17 @@ with the basis ``f(l) = l`` (the paper, degree 1: ``q = q_0 + q_1 l``, eq. 11) o
 power law ``f(l) = l^k``.  The fit is done in a scaled variable (numpy
 ``Polynomial.fit``) so that high degrees stay well conditioned.
 
+Choosing f (``basis: auto``).  The paper's eq. 11 leaves f open ("an analytical
+function of the scheduling parameter").  :func:`select_basis` fits every candidate
+of :data:`AUTO_EXPONENTS` at the given degree and keeps the one with the smallest
+*off-grid* natural-frequency error — against reduced models computed afresh at the
+grid midpoints, so a basis is judged where it interpolates, not where it was fitted.
+The candidates bracket the physics: a clamped–free beam has ω ∝ l⁻² (bare beam,
+ω = (βl)²√(EI/ρA)/l²); a tip mass M that dominates the beam's mass gives
+ω₁ ≈ √(3EI/(M l³)) ∝ l⁻¹·⁵; the 1.2 kg gripper on a 0.3–1.3 kg free length is in
+between.  −1 and −2.5, −3 sit outside that bracket on either side, so a minimum at
+an end of the list is visible as such; 1 is the paper's law.
+
 Tracking
 --------
 Units are ordered at the first grid length by kind and magnitude.  At each next
@@ -78,14 +89,19 @@ from cddopt.errors import ModelError, ParameterError
 from cddopt.reduction import CBModel
 
 __all__ = [
+    "AUTO_EXPONENTS",
     "AffineLPV",
     "Basis",
+    "BasisChoice",
     "FitQuality",
     "PoleZeroGain",
+    "auto_candidates",
     "fit_affine_lpv",
     "fit_pole_zero_gain",
     "fit_quality",
     "pole_zero_gain",
+    "select_basis",
+    "select_basis_from_roots",
     "track_roots",
 ]
 
@@ -313,6 +329,11 @@ class Basis:
     def label(self) -> str:
         return "l" if self.name == "l" else f"l^{self.exponent:g}"
 
+    @property
+    def spec(self) -> str:
+        """The text :meth:`parse` reads back: ``"l"`` or ``"power:K"``."""
+        return "l" if self.name == "l" else f"power:{self.exponent:g}"
+
     @classmethod
     def parse(cls, text: str, degree: int = 1) -> Basis:
         """``"l"`` or ``"power:K"`` (e.g. ``"power:-1.5"``) → Basis."""
@@ -326,7 +347,11 @@ class Basis:
                 raise ParameterError(f"basis must be 'l' or 'power:K' with K a number, "
                                      f"got {text!r}") from None
             return cls("power", degree, k)
-        raise ParameterError(f"basis must be 'l' or 'power:K' (e.g. power:-1.5), got {text!r}")
+        if text == "auto":
+            raise ParameterError("basis 'auto' is not one basis: it is chosen among "
+                                 "candidates by cddopt.lpv.select_basis")
+        raise ParameterError(f"basis must be 'l' or 'power:K' (e.g. power:-1.5), or 'auto', "
+                             f"got {text!r}")
 
 
 @dataclass(frozen=True, slots=True)
@@ -676,6 +701,17 @@ def _sorted_mags(roots: np.ndarray) -> np.ndarray:
     return np.sort(np.abs(roots))
 
 
+def _root_freq_errors(fit: PoleZeroGain, ref: PoleZeroGain) -> tuple[float, float]:
+    """Largest relative natural-frequency error of the poles and of the zeros."""
+    out = []
+    for a, b in ((fit.poles, ref.poles), (fit.zeros, ref.zeros)):
+        if a.size != b.size:
+            raise ModelError("LPV model and reduced model have different root counts")
+        out.append(float(np.max(np.abs(_sorted_mags(a) - _sorted_mags(b)) / _sorted_mags(b)))
+                   if a.size else 0.0)
+    return out[0], out[1]
+
+
 def fit_quality(lpv: AffineLPV, models: Sequence[CBModel],
                 freq_hz: np.ndarray | None = None) -> FitQuality:
     """Compare ``lpv`` frozen at each model's length with that reduced model.
@@ -694,16 +730,137 @@ def fit_quality(lpv: AffineLPV, models: Sequence[CBModel],
     for m in models:
         ref = pole_zero_gain(*m.siso(lpv.output))
         fit = lpv.pole_zero_gain(m.length)
-        for a, b, is_pole in ((fit.poles, ref.poles, True), (fit.zeros, ref.zeros, False)):
-            if a.size != b.size:
-                raise ModelError("LPV model and reduced model have different root counts")
-            if a.size:
-                e = float(np.max(np.abs(_sorted_mags(a) - _sorted_mags(b)) / _sorted_mags(b)))
-                f_err = max(f_err, e)
-                if is_pole:
-                    p_err = max(p_err, e)
+        e_pole, e_zero = _root_freq_errors(fit, ref)
+        f_err = max(f_err, e_pole, e_zero)
+        p_err = max(p_err, e_pole)
         g_ref = np.abs(m.frf(lpv.output, freq_hz))
         g_fit = np.abs(fit.evaluate(s))
         frf_err = max(frf_err, float(np.max(np.abs(g_fit - g_ref) / g_ref)))
         db_err = max(db_err, float(np.max(np.abs(20 * np.log10(g_fit / g_ref)))))
     return FitQuality(np.array([m.length for m in models]), f_err, p_err, frf_err, db_err)
+
+
+# --------------------------------------------------------------------------- basis choice
+#: Exponents k of the candidates f(l) = l^k of ``basis: auto``, in tie-break order (the
+#: paper's f = l first); see the module notes for why these.
+AUTO_EXPONENTS: tuple[float, ...] = (1.0, -1.0, -1.5, -2.0, -2.5, -3.0)
+
+#: Two candidates whose off-grid errors differ by less than this (a fraction of the
+#: frequency) are tied and the earlier one of the list wins: least-squares rounding is
+#: ~1e-15, any model difference worth a choice is many orders above 1e-9.
+TIE_TOLERANCE: float = 1e-9
+
+
+def auto_candidates(degree: int = 1,
+                    exponents: Sequence[float] = AUTO_EXPONENTS) -> tuple[Basis, ...]:
+    """The candidate bases of ``basis: auto`` at ``degree`` (k = 1 is the paper's ``l``)."""
+    return tuple(Basis("l", degree) if k == 1.0 else Basis("power", degree, float(k))
+                 for k in exponents)
+
+
+@dataclass(frozen=True, slots=True)
+class BasisChoice:
+    """The basis kept by :func:`select_basis` and the error of every candidate.
+
+    Attributes
+    ----------
+    basis : Basis
+        The chosen basis.
+    error : float
+        Its off-grid natural-frequency error: the largest relative error of any pole or
+        zero natural frequency, over both SISO models and every off-grid length (fraction).
+    candidates : tuple of (Basis, float)
+        Every candidate with its error, in the order tried.
+    """
+
+    basis: Basis
+    error: float
+    candidates: tuple[tuple[Basis, float], ...]
+
+
+RootData = tuple[Sequence[float], Sequence[PoleZeroGain]]
+
+
+def select_basis_from_roots(grid: dict[str, RootData], offgrid: dict[str, RootData],
+                            candidates: Sequence[Basis],
+                            gain_kind: GainKind = "low-frequency") -> BasisChoice:
+    """Pick the candidate basis with the smallest off-grid natural-frequency error.
+
+    Parameters
+    ----------
+    grid : dict
+        ``{output: (lengths, poles/zeros/gains)}`` the fit is made on (ascending lengths,
+        m; roots in rad/s), one entry per SISO model.
+    offgrid : dict
+        The same outputs at the lengths where the error is measured (inside the range).
+    candidates : sequence of Basis
+        Tried in order; ties (within :data:`TIE_TOLERANCE`) go to the earlier one.
+    gain_kind : {"low-frequency", "high-frequency"}
+
+    Returns
+    -------
+    BasisChoice
+
+    Examples
+    --------
+    Data made exactly as ω(l) = 40 + 8 l⁻²: the l⁻² basis is exact off the grid.
+
+    >>> import numpy as np
+    >>> def pzg(l):
+    ...     p = (40 + 8 * l**-2) * complex(-0.01, np.sqrt(1 - 1e-4))
+    ...     return PoleZeroGain(np.array([p, p.conjugate()]), np.zeros(0, complex), 1.0)
+    >>> l = np.linspace(0.33, 0.53, 6); mid = (l[1:] + l[:-1]) / 2
+    >>> c = select_basis_from_roots({"am": (l, [pzg(x) for x in l])},
+    ...                             {"am": (mid, [pzg(x) for x in mid])}, auto_candidates(1))
+    >>> c.basis.label, c.error < 1e-12
+    ('l^-2', True)
+    """
+    if not candidates:
+        raise ParameterError("basis selection needs at least one candidate")
+    if set(grid) != set(offgrid) or not grid:
+        raise ParameterError("grid and off-grid data must hold the same, non-empty outputs")
+    scored: list[tuple[Basis, float]] = []
+    for basis in candidates:
+        err = 0.0
+        for output, (lengths, pzg) in grid.items():
+            lpv = fit_pole_zero_gain(lengths, pzg, output, basis, gain_kind)
+            for length, ref in zip(*offgrid[output], strict=True):
+                err = max(err, *_root_freq_errors(lpv.pole_zero_gain(float(length)), ref))
+        scored.append((basis, err))
+    best = min(e for _, e in scored)
+    chosen = next((b, e) for b, e in scored if e <= best + TIE_TOLERANCE)
+    return BasisChoice(chosen[0], chosen[1], tuple(scored))
+
+
+def select_basis(models: Sequence[CBModel], offgrid_models: Sequence[CBModel],
+                 candidates: Sequence[Basis] | None = None,
+                 gain_kind: GainKind = "low-frequency",
+                 outputs: Sequence[str] = ("ag", "am")) -> BasisChoice:
+    """:func:`select_basis_from_roots` on reduced models (the ``basis: auto`` of a study).
+
+    Parameters
+    ----------
+    models : sequence of CBModel
+        Reduced models on the fit grid.
+    offgrid_models : sequence of CBModel
+        Reduced models computed afresh between the grid lengths (the study's midpoints).
+    candidates : sequence of Basis, optional
+        Default :func:`auto_candidates` at degree 1.
+    gain_kind : {"low-frequency", "high-frequency"}
+    outputs : sequence of {"ag", "am"}
+        SISO models whose errors count (default both).
+
+    Returns
+    -------
+    BasisChoice
+        The error is the ``offgrid_freq_rel_err`` of :func:`fit_quality`, worst of the
+        outputs.
+    """
+    candidates = auto_candidates(1) if candidates is None else candidates
+
+    def data(ms: Sequence[CBModel]) -> dict[str, RootData]:
+        ms = sorted(ms, key=lambda m: m.length)
+        lengths = [m.length for m in ms]
+        return {o: (lengths, [pole_zero_gain(*m.siso(o)) for m in ms]) for o in outputs}
+
+    return select_basis_from_roots(data(models), data(offgrid_models), candidates, gain_kind)

@@ -30,7 +30,11 @@ model:
   fem: {n_elements: 100, theory: euler-bernoulli}
   reduction: {n_modes: 2}
   grid: {n_lengths: 20, min_length: 0.33, max_length: 0.53}
-  fit: {basis: l, degree: 1}          # the paper's affine law p(l) = p0 + p1 l
+  # p(l) = p0 + p1 f(l) (eq. 11, degree 1); f is left open by the paper. auto keeps the
+  # f = l^k (k = 1, -1, -1.5, -2, -2.5, -3) with the least off-grid frequency error: a
+  # clamped beam's frequencies go as l^-2, a dominant tip mass makes the first l^-1.5,
+  # the 1.2 kg gripper sits in between; k = 1 is the paper's affine law (12 % off-grid).
+  fit: {basis: auto, degree: 1}
 
 trajectories:
   step:                               # Table I: unit step at a fixed length

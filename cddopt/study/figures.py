@@ -56,8 +56,8 @@ try:
 except ImportError as exc:  # pragma: no cover - matplotlib is a main dependency
     raise ImportError("figures need matplotlib (pip install 'matplotlib>=3.8')") from exc
 
-from cddopt.chain import BeamLPV, build_lpv, reduced_models
-from cddopt.lpv import AffineLPV, Basis
+from cddopt.chain import BeamLPV, fit_beam_lpv, midpoints, reduced_models
+from cddopt.lpv import AffineLPV
 from cddopt.reduction import CBModel
 from cddopt.simulate import ClosedLoopModel
 from cddopt.study.pipeline import beam_params, frame_params
@@ -206,9 +206,10 @@ def load_models(results: dict[str, Any], cache: Path | None = None) -> dict[floa
                     lpv, source = lpv_from_payload(fit["lpv"]), "cache"
             if lpv is None:
                 models = reduced_models(r, grid, params, fem.n_elements, n_modes, fem.theory)
-                lpv = build_lpv(models, Basis.parse(study.model.fit.basis,
-                                                    study.model.fit.degree),
-                                study.model.fit.gain)
+                fit = study.model.fit
+                off = (reduced_models(r, midpoints(grid), params, fem.n_elements, n_modes,
+                                      fem.theory) if fit.basis == "auto" else None)
+                lpv = fit_beam_lpv(models, fit.basis, fit.degree, fit.gain, off)[0]
         out[r] = RadiusModels(r, lpv, lengths, red, source)
     return out
 

@@ -78,7 +78,7 @@ from cddopt.study.schema import Study, varied_study
 __all__ = ["STAGE_VERSIONS", "Plan", "TuningJob", "plan_study", "run_study", "shard_radii"]
 
 #: Bump a stage's version when its computation changes; its entries then miss.
-STAGE_VERSIONS: dict[str, int] = {"fe": 1, "cb": 1, "fit": 1, "tuning": 1}
+STAGE_VERSIONS: dict[str, int] = {"fe": 1, "cb": 2, "fit": 2, "tuning": 1}
 
 
 # --------------------------------------------------------------------------- inputs
@@ -139,14 +139,14 @@ def _cb_compute(study: Study, fe_payload: dict[str, Any]) -> dict[str, Any]:
 
 
 def _fit_compute(study: Study, cb_payload: dict[str, Any]) -> dict[str, Any]:
-    from cddopt.chain import build_lpv
-    from cddopt.lpv import Basis, fit_quality
+    from cddopt.chain import basis_summary, fit_beam_lpv
+    from cddopt.lpv import fit_quality
     from cddopt.study.serialize import cb_from_payload, lpv_to_payload
 
-    basis = Basis.parse(study.model.fit.basis, study.model.fit.degree)
+    fit = study.model.fit
     grid = [cb_from_payload(p) for p in cb_payload["grid"]]
     off = [cb_from_payload(p) for p in cb_payload["offgrid"]]
-    lpv = build_lpv(grid, basis, study.model.fit.gain)
+    lpv, choice = fit_beam_lpv(grid, fit.basis, fit.degree, fit.gain, off)
     quality = {}
     for name in ("ag", "am"):
         m = getattr(lpv, name)
@@ -155,7 +155,9 @@ def _fit_compute(study: Study, cb_payload: dict[str, Any]) -> dict[str, Any]:
                          "offgrid_freq_rel_err": qo.freq_rel_err,
                          "grid_frf_rel_err": qg.frf_rel_err, "offgrid_frf_rel_err": qo.frf_rel_err,
                          "grid_frf_db_err": qg.frf_db_err, "offgrid_frf_db_err": qo.frf_db_err}
-    return {"lpv": lpv_to_payload(lpv), "quality": quality,
+    basis = basis_summary(fit.basis, lpv,
+                          max(quality[n]["offgrid_freq_rel_err"] for n in ("ag", "am")), choice)
+    return {"lpv": lpv_to_payload(lpv), "quality": quality, "basis": basis,
             "reduced_hz": np.array([m.freq_hz for m in grid]),
             "fixed_interface_hz": np.array([m.fixed_interface_hz for m in grid])}
 

@@ -15,7 +15,7 @@ import io
 import math
 from typing import Any
 
-__all__ = ["TV_LIMIT", "build_tables", "render"]
+__all__ = ["TV_LIMIT", "build_tables", "fit_table", "render"]
 
 #: The paper's bound: TV ≤ 2 (M_T < 2 ⇒ GM ≥ 1.5, PM ≥ 29°).
 TV_LIMIT = 2.0
@@ -177,3 +177,37 @@ def render(tables: dict[str, list[dict[str, Any]]], fmt: str = "markdown") -> st
             out.append("| " + " | ".join(_cell(r.get(c)) for c in cols) + " |")
         out.append("")
     return "\n".join(out)
+
+
+# --------------------------------------------------------------------------- model fit
+_TITLES["fit"] = ("Model fit — basis f(l) of the LPV laws per radius, off-grid natural-frequency "
+                  "error (worst pole/zero, a_g and a_m, at the grid midpoints)")
+
+
+def fit_table(results: dict[str, Any]) -> list[dict[str, Any]]:
+    """The ``fit`` table: per radius, the requested and chosen basis and the off-grid
+    natural-frequency error (%) of the chosen one and of every candidate tried.
+
+    Reads ``results["models"][*]["basis"]`` (the fit stage's basis summary); a run made
+    before that was stored gets its basis from the LPV payload and its error from the
+    fit quality, without candidates.
+    """
+    rows = []
+    for entry in sorted(results["models"].values(), key=lambda m: float(m["radius"])):
+        sel = entry.get("basis")
+        if sel is None:
+            b = entry["lpv"]["ag"]["basis"]
+            label = "l" if str(b["name"]) == "l" else f"l^{float(b['exponent']):g}"
+            err = max(float(q["offgrid_freq_rel_err"]) for q in entry["quality"].values())
+            sel = {"requested": "?", "label": label, "degree": int(b["degree"]),
+                   "offgrid_freq_rel_err": err, "candidates": []}
+        row: dict[str, Any] = {"radius [m]": float(entry["radius"]),
+                               "basis (study)": str(sel["requested"]),
+                               "chosen f(l)": str(sel["label"]), "degree": int(sel["degree"]),
+                               "off-grid freq. error [%]": 100 * float(
+                                   sel["offgrid_freq_rel_err"])}
+        if len(sel["candidates"]) > 1:
+            for c in sel["candidates"]:
+                row[f"f={c['label']} [%]"] = 100 * float(c["offgrid_freq_rel_err"])
+        rows.append(row)
+    return rows

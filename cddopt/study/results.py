@@ -85,6 +85,7 @@ def build_results_payload(run, study_text: str) -> dict[str, Any]:
             "radius": float(r),
             "keys": m["keys"],
             "quality": m["fit"]["quality"],
+            "basis": m["fit"]["basis"],  # requested/chosen basis and candidates' errors
             "reduced_hz": m["fit"]["reduced_hz"],
             "fixed_interface_hz": m["fit"]["fixed_interface_hz"],
             "grid": m["fit"]["lpv"]["ag"]["grid"],

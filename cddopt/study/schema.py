@@ -93,7 +93,9 @@ class GridSection(_Model):
 
 
 class FitSection(_Model):
-    basis: str = Field("l", description="fit basis f(l): 'l' (paper) or 'power:K' for l^K")
+    basis: str = Field("l", description="fit basis f(l): 'l' (paper), 'power:K' for l^K, or "
+                       "'auto' (the candidate l^k, k in 1, -1, -1.5, -2, -2.5, -3, with the "
+                       "smallest off-grid frequency error at this degree)")
     degree: int = Field(1, ge=1, le=10, description="polynomial degree in f(l), 1…10, "
                         "< n_lengths")
     gain: Literal["low-frequency", "high-frequency"] = Field(
@@ -103,12 +105,12 @@ class FitSection(_Model):
     @field_validator("basis")
     @classmethod
     def _basis(cls, v: str) -> str:
-        if v == "l":
+        if v in ("l", "auto"):
             return v
         m = re.fullmatch(r"power:([-+]?\d+(\.\d*)?([eE][-+]?\d+)?)", v)
         if not m or float(m.group(1)) == 0:
-            raise ValueError("must be 'l' or 'power:K' with K a non-zero number, "
-                             f"e.g. 'power:-1.5'; got {v!r}")
+            raise ValueError("must be 'l', 'power:K' with K a non-zero number (e.g. "
+                             f"'power:-1.5'), or 'auto'; got {v!r}")
         return v
 
 
