@@ -32,7 +32,7 @@ def test_lpv_json_schema():
     res = runner.invoke(app, ["lpv", "--grid", "5", "--n-elements", "20", "--json"])
     assert res.exit_code == 0, res.output
     out = json.loads(res.stdout)
-    assert set(out) == {"radius", "grid", "degree", "basis", "gain", "models"}
+    assert set(out) == {"radius", "grid", "degree", "basis", "basis_selection", "gain", "models"}
     assert out["basis"] == "l" and out["degree"] == 1 and len(out["grid"]) == 5
     for name in ("ag", "am"):
         m = out["models"][name]

@@ -139,6 +139,7 @@ def test_smoke_study_end_to_end_through_the_cli(tmp_path, monkeypatch):
     runner = CliRunner()
     res = runner.invoke(app, ["run", str(SMOKE), "--quiet", "--out", "run", "--cache", "cache"])
     assert res.exit_code in (0, 1), res.output
+    assert "Model fit" in res.stdout  # the fit table (basis and off-grid error per radius)
     assert (tmp_path / "run" / "results.h5").is_file()
     for name in ("tables.md", "tables.csv", "tables.json"):
         assert (tmp_path / "run" / name).stat().st_size > 0
