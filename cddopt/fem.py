@@ -306,7 +306,7 @@ class FEModes:
 
 def lowest_eigenpairs(K: np.ndarray, M: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
     """The ``n`` lowest eigenpairs of ``K φ = λ M φ`` (K, M symmetric positive definite),
-    accurate to a few eps relative whatever the mesh size.
+    without the eps·λ_max error of a direct solve.
 
     Parameters
     ----------
@@ -331,8 +331,12 @@ def lowest_eigenpairs(K: np.ndarray, M: np.ndarray, n: int) -> tuple[np.ndarray,
     ``D = diag(M)^-½`` (a congruence: same eigenvalues, eigenvectors ``D ψ``), has the
     wanted modes as its *largest* μ, and its absolute error eps·‖D M D‖·‖(D K D)⁻¹‖ is at
     most eps·cond(D M D)·μ_max (Rayleigh quotient of the lowest eigenvector of
-    ``D K D``): a relative error of eps·cond(D M D) on λ₁, independent of the mesh
-    (cond(D M D) is that of the element mass pattern and of the tip mass, ~1e4).
+    ``D K D``): a relative error of eps·cond(D M D) on λ₁ from the solve, independent of
+    the mesh (cond(D M D) = 7 measured at 1500 elements).  What remains is the rounding
+    of the stored K itself, which moves λ₁ by up to eps·|φ₁|ᵀ|K||φ₁|/λ₁ ≈ 3.8·eps·n⁴
+    and sets :data:`cddopt.model.MAX_ELEMENTS` (measured first-mode errors against the
+    analytic cantilever, r = 12 mm, l = 0.33 m: 1e-6 up to 800 elements and ≤ 3e-5 at
+    1000 with this solve; 2.7e-4 at 400, 1.7e-2 at 800 and 0.51 at 2000 with the direct one).
     """
     K = np.asarray(K, dtype=float)
     M = np.asarray(M, dtype=float)
@@ -340,7 +344,12 @@ def lowest_eigenpairs(K: np.ndarray, M: np.ndarray, n: int) -> tuple[np.ndarray,
     d = 1.0 / np.sqrt(np.diag(M))
     Ks = K * d[:, None] * d[None, :]
     Ms = M * d[:, None] * d[None, :]
-    mu, psi = sla.eigh(0.5 * (Ms + Ms.T), 0.5 * (Ks + Ks.T), subset_by_index=[N - n, N - 1])
+    try:
+        mu, psi = sla.eigh(0.5 * (Ms + Ms.T), 0.5 * (Ks + Ks.T),
+                           subset_by_index=[N - n, N - 1])
+    except np.linalg.LinAlgError:
+        raise ModelError("stiffness matrix is not positive definite once the rigid mode is "
+                         "removed: the structure has another mechanism") from None
     order = np.argsort(mu)[::-1]
     mu, psi = mu[order], psi[:, order]
     phi = psi * d[:, None]
