@@ -4,25 +4,62 @@ Problem
 -------
 ``min_S ½ Σ_i (r_i − x_g,i(S))²`` over the gains S, where ``r`` and ``x_g`` are the
 reference and the gripper position on the simulation's output grid.  Solved with
-scipy ``least_squares(method="lm")`` (MINPACK ``lmder``) and a finite-difference
-Jacobian computed here (forward differences on the fixed-step simulator, one extra
-simulation per variable and iteration; the fixed-step simulator is deterministic, so
-the default step is safe — NOTES).
+scipy ``least_squares(method="lm")`` (MINPACK ``lmder``, the paper's method) and a
+forward-difference Jacobian computed here (one extra simulation per variable and
+iteration; the fixed-step simulator is deterministic, so the default step is safe —
+NOTES).
 
-Scaling
--------
-The gains span orders of magnitude (K_p ~ 1e5 N/m, K_d ~ 1e3 N s/m, K_i ~ 1e6 N/(m s)),
-so the optimiser works on logarithms:
+The physical box
+----------------
+The gains are confined to a box derived from the plant's rigid moving mass ``m`` (kg;
+motor + whole beam + gripper), in the coordinates of the rigid-body loop
+``m s² + K_D s + K_P`` (the PID on the double integrator ``1/(m s²)``)::
 
-* LTI: ``θ = ln(K_p, K_i, K_d)``;
-* LPV (``K(l) = K_0 + l K_1``, eq. 20): ``θ = ln(K(l_a), K(l_b))`` for each of K_p,
-  K_i, K_d, the schedule's values at the two ends ``l_a, l_b`` of the length range.
-  The schedule is linear between two positive end values, so every gain stays
-  positive over the whole range, and all six variables have the same scale.
+    f_bw = √(K_P / m) / 2π          position bandwidth, Hz
+    ζ    = K_D / (2 √(m K_P))       damping ratio of the rigid-body loop
+    ρ    = ω_i / (2π f_bw),  ω_i = K_I / K_P   integrator zero over the bandwidth
+
+:class:`GainBox` holds the ranges (defaults and their reasons in
+:data:`DEFAULT_BANDWIDTH_RANGE_HZ`, :data:`DEFAULT_DAMPING_RANGE`,
+:data:`DEFAULT_INTEGRAL_RATIO_RANGE`).  Inversely ``K_P = m ω²``, ``K_D = 2 ζ m ω``,
+``K_I = ρ ω K_P`` with ``ω = 2π f_bw``.
+
+Optimiser variables
+-------------------
+Each box coordinate ``x ∈ [x_lo, x_hi]`` is reached from an unconstrained variable
+``u`` by ``ln x = c + h sin(u / h)`` with ``c`` the middle and ``h`` the half-width
+of ``[ln x_lo, ln x_hi]`` (the sine transform MINUIT uses for doubly bounded
+parameters): smooth, ``d ln x / du = 1`` at the centre (a step in ``u`` is a relative
+change of the coordinate, so one finite-difference step suits all), and every ``u`` —
+even ±1e300 or ±inf — lands in the closed box, so a wild LM step can neither overflow
+a gain nor leave the box.  LM itself stays unconstrained (``method="lm"``).  Why a
+sine and not tanh/logistic: near an edge those approach it exponentially, so when the
+optimum is at the edge (K_I at its floor is typical: the integrator only hurts a
+tracking cost) LM creeps towards it for hundreds of simulations, and a start far out
+in u sees no gradient at all — measured, LM from 25 Hz on the rigid-mass test stuck
+at the K_I floor.  With the sine an edge is reached at finite u, where the cost is
+quadratic in u, and a step past it folds back into the box.
+
+* LTI: ``θ = (u_f, u_ζ, u_ρ)``.
+* LPV (``K(l) = K_0 + l K_1``, eq. 20): the schedule's values at the two ends
+  ``l_a, l_b`` of the length range, each a point of the box:
+  ``θ = (u_f(l_a), u_f(l_b), u_ζ(l_a), u_ζ(l_b), u_ρ(l_a), u_ρ(l_b))``;
   ``K_1 = (K(l_b) − K(l_a)) / (l_b − l_a)``, ``K_0 = K(l_a) − l_a K_1``.
+  Between the ends every gain is a convex combination of its end values, so K_P(l),
+  hence f_bw(l), stays inside its range over the whole length range, as do ζ(l) ≤ ζ_hi
+  (``K_D ≤ 2 ζ_hi √(m K_P)`` is a convex set, √ being concave) and ρ(l) ≥ ρ_lo (the set
+  ``K_I ≥ ρ_lo K_P^{3/2}/√m`` is convex).  The other two sides, ζ ≥ ζ_lo and ρ ≤ ρ_hi,
+  hold at the ends and inside up to a factor ``2√q/(1+q)`` where ``q`` is the ratio of
+  the end bandwidths (0.94 for q = 2, 0.8 for q = 4):
+  :meth:`Parametrisation.schedule_range` reports the exact range over the schedule.
 
-A step in θ is a relative change of the gains, so one finite-difference step
-(``fd_step`` in θ, default 1e-6) suits every gain.
+Several starts
+--------------
+:func:`tune_pid` takes several starting gain sets.  Each start is *screened* by one
+simulation; LM runs from the ``n_full`` best-screened starts (default 1), to
+convergence or to the remaining evaluation budget, and the best final cost wins.
+The cost of every simulation, in the order run, is kept (``cost_history``), and
+each start's final cost (its screening cost if LM did not run from it).
 
 Unstable candidates
 -------------------
@@ -32,12 +69,12 @@ penalty 10: ten times worse than not moving at all).  It is finite, so MINPACK s
 rejects the step and raises its damping; the final result records whether the loop
 of the returned gains is stable.
 
-Starting point
---------------
-:func:`initial_gains` — loop shaping of a PID on the rigid moving mass ``m`` (the
-double integrator ``1/(m s²)``) for a crossover ``ω_c``: derivative zero at ``ω_c/3``,
-integrator zero at ``ω_c/10``, unit loop gain at ``ω_c``:
-``K_p = m ω_c² / √10``, ``K_d = 3 K_p / ω_c``, ``K_i = K_p ω_c / 10``.
+Evaluation budget
+-----------------
+``max_evaluations`` counts simulations (screening, LM and finite-difference ones) of
+the whole tuning.  When it is used up inside an LM run, the run stops and keeps the
+best point it has simulated; the result says "not converged: stopped at the
+evaluation limit".
 """
 
 from __future__ import annotations
@@ -45,7 +82,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Literal, Protocol
 
 import numpy as np
@@ -55,10 +92,17 @@ from cddopt.controllers import GAIN_NAMES
 from cddopt.errors import ParameterError
 
 __all__ = [
+    "DEFAULT_BANDWIDTH_RANGE_HZ",
+    "DEFAULT_DAMPING_RANGE",
+    "DEFAULT_FULL_RUNS",
+    "DEFAULT_INTEGRAL_RATIO_RANGE",
+    "DEFAULT_START_BANDWIDTHS_HZ",
     "GAIN_NAMES",
     "GAIN_UNITS",
+    "GainBox",
     "Parametrisation",
     "TuningResult",
+    "box_start",
     "initial_gains",
     "interpolate_lpv_gains",
     "lpv_parametrisation",
@@ -73,6 +117,59 @@ GAIN_UNITS: dict[str, tuple[str, ...]] = {
     "lpv": ("N/m", "N/m^2", "N/(m s)", "N/(m^2 s)", "N s/m", "N s/m^2"),
 }
 
+#: Position bandwidth f_bw range, Hz.  Lower 0.5 Hz: below it the rigid loop's settling
+#: time (≈ 4/(ζ ω) = 1.3 s at ζ = 1) exceeds three pulse periods (0.4 s) and is of the
+#: order of a whole run — no longer a position loop (the K_P → 0 "velocity servo" the
+#: unbounded tuner found); it is still two decades below the first beam mode (32 Hz at
+#: l = 0.53 m), so it does not restrict designs that respect the mode.  Upper 200 Hz:
+#: three times the top of the first-mode band (32–66 Hz, SPEC §1) — a rigid-body loop
+#: beyond it would have to control the beam modes, which a collocated PID on the
+#: encoder cannot — and 1/5 of the derivative-filter corner (1000 Hz), where the
+#: filter's phase lag at the bandwidth is still only atan(1/5) = 11°.
+DEFAULT_BANDWIDTH_RANGE_HZ: tuple[float, float] = (0.5, 200.0)
+#: Damping ratio ζ range of the rigid-body loop.  Lower 0.1: the rigid loop overshoots
+#: by exp(−πζ/√(1−ζ²)) = 73 % — a lightly damped servo nobody runs a pick-and-place
+#: axis with.  Upper 5: the loop's slow real pole sits at ω(ζ − √(ζ²−1)) ≈ ω/10, i.e.
+#: beyond it K_D dominates and the loop is a velocity servo with a weak position trim
+#: (its "bandwidth" loses meaning), and the derivative's high-frequency gain K_D ω_d
+#: that amplifies encoder noise grows with ζ.
+DEFAULT_DAMPING_RANGE: tuple[float, float] = (0.1, 5.0)
+#: Integrator-zero ratio ρ = ω_i / ω_bw range.  Upper 1: an integrator zero at the
+#: bandwidth already costs 45° of phase there; above it the integral action destabilises
+#: the rigid loop.  Lower 1e-3: the integrator's time constant is then 1000/ω_bw
+#: (1.6 s at 100 Hz, 32 s at 5 Hz) — longer than a run, so integral action (needed to
+#: remove a steady force such as friction or cable drag) would not act at all; the cost
+#: is flat below it, and a flat direction only lets LM drift.
+DEFAULT_INTEGRAL_RATIO_RANGE: tuple[float, float] = (1e-3, 1.0)
+#: Default LTI start bandwidths f_bw, Hz: one start on each side of the nominal beam's
+#: first-mode band (32–66 Hz over the length range, SPEC §1) and one low.  5 Hz: a soft
+#: loop whose force stays small (it suits a tight force limit); 15 Hz: half the lowest
+#: first mode (32 Hz at l = 0.53 m), the usual rule for a rigid-body loop below a
+#: flexible mode; 40 Hz: inside the band, where a loop that drives through the mode
+#: can win at the short lengths.  The cost has separate basins (measured on the
+#: paper's plant: LM from 2 Hz stopped at a higher local minimum than from 5–15 Hz).
+DEFAULT_START_BANDWIDTHS_HZ: tuple[float, ...] = (5.0, 15.0, 40.0)
+#: LM runs of a multi-start tuning, from the best-screened starts.  One: on the paper's
+#: plant (r = 0.012 m, pulses, force limits 500 N, 2000 N and none) LM from the
+#: best-screened of 5, 15, 40 Hz ended within 1e-4 (relative) of the best of LM runs
+#: from all of 2, 5, 15, 40, 100 Hz, at a third of the cost.
+DEFAULT_FULL_RUNS: int = 1
+#: Start damping ratio: critically damped rigid loop (no overshoot, fastest without).
+START_DAMPING: float = 1.0
+#: Start integrator ratio: integrator zero a decade below the bandwidth (textbook PID).
+START_INTEGRAL_RATIO: float = 0.1
+#: A start is placed no closer to an edge than ``|sin(u/h)| = 0.9`` (5 % of the
+#: log-range inside it): on an edge the sine map is stationary (d x/du = 0), so LM
+#: could never move a coordinate off it — an interpolated LPV schedule with K_I ≤ 0 at
+#: one end would keep K_I at its floor there.
+START_INSET: float = 0.9
+#: Relative cost decrease per LM iteration below which coordinates at an edge are
+#: fixed there (:func:`_lm_run`): 1e-4 — far above ftol, far below the decrease of an
+#: iteration that is still getting somewhere (1e-2…1e-1 measured on the paper's plant).
+EDGE_STALL: float = 1e-4
+#: A coordinate within this relative distance of a box edge counts as "at the bound".
+AT_BOUND_RTOL: float = 0.01
+
 
 class Response(Protocol):
     """What a simulation must return for tuning (:class:`cddopt.metrics.SimResult`)."""
@@ -83,19 +180,23 @@ class Response(Protocol):
 
 
 def initial_gains(moving_mass: float, bandwidth_hz: float) -> np.ndarray:
-    """PID start ``[K_p, K_i, K_d]`` for a double integrator of mass ``moving_mass`` (kg).
+    """Loop-shaping PID ``[K_p, K_i, K_d]`` for a double integrator of mass ``moving_mass``.
+
+    Derivative zero at ``ω_c/3``, integrator zero at ``ω_c/10``, unit loop gain at the
+    crossover ``ω_c = 2π bandwidth_hz``: ``K_p = m ω_c² / √10``, ``K_d = 3 K_p / ω_c``,
+    ``K_i = K_p ω_c / 10``.  (The tuner's starts are :func:`box_start`.)
 
     Parameters
     ----------
     moving_mass : float
         Rigid mass moved by F_m, kg (motor + whole beam + gripper).
     bandwidth_hz : float
-        Target crossover frequency f_c, Hz (ω_c = 2π f_c).
+        Target crossover frequency f_c, Hz.
 
     Returns
     -------
     ndarray, shape (3,)
-        K_p (N/m), K_i (N/(m s)), K_d (N s/m); see the module notes.
+        K_p (N/m), K_i (N/(m s)), K_d (N s/m).
 
     Examples
     --------
@@ -103,8 +204,7 @@ def initial_gains(moving_mass: float, bandwidth_hz: float) -> np.ndarray:
     >>> round(float(kp), 4), round(float(ki), 5), round(float(kd), 4)
     (0.3162, 0.03162, 0.9487)
     """
-    if not (moving_mass > 0 and math.isfinite(moving_mass)):
-        raise ParameterError(f"moving_mass must be > 0 kg, got {moving_mass!r}")
+    _check_mass(moving_mass)
     if not (bandwidth_hz > 0 and math.isfinite(bandwidth_hz)):
         raise ParameterError(f"bandwidth_hz must be > 0 Hz, got {bandwidth_hz!r}")
     wc = 2 * math.pi * bandwidth_hz
@@ -112,61 +212,226 @@ def initial_gains(moving_mass: float, bandwidth_hz: float) -> np.ndarray:
     return np.array([kp, kp * wc / 10.0, 3.0 * kp / wc])
 
 
+def _check_mass(m: float) -> None:
+    if not (isinstance(m, (int, float)) and math.isfinite(m) and m > 0):
+        raise ParameterError(f"moving_mass must be > 0 kg, got {m!r}")
+
+
+def _check_range(name: str, unit: str, rng) -> tuple[float, float]:
+    try:
+        lo, hi = (float(v) for v in rng)
+    except (TypeError, ValueError):
+        raise ParameterError(f"{name} must be a pair (min, max){unit}, got {rng!r}") from None
+    if not (0 < lo < hi < math.inf):
+        raise ParameterError(f"{name} must satisfy 0 < min < max < inf{unit}, got {rng!r}")
+    return lo, hi
+
+
+@dataclass(frozen=True, slots=True)
+class GainBox:
+    """Physical box of PID gains for a rigid moving mass (module notes).
+
+    Parameters
+    ----------
+    moving_mass : float
+        m, kg (motor + whole beam + gripper).
+    bandwidth_hz : (float, float)
+        Range of the position bandwidth ``f_bw = √(K_P/m)/2π``, Hz.
+    damping : (float, float)
+        Range of the rigid-loop damping ratio ``ζ = K_D / (2√(m K_P))``.
+    integral_ratio : (float, float)
+        Range of ``ρ = (K_I/K_P) / (2π f_bw)``.
+
+    Examples
+    --------
+    >>> box = GainBox(1.0)
+    >>> kp, ki, kd = box.gains(1 / (2 * math.pi), 1.0, 0.1)   # ω = 1 rad/s
+    >>> round(float(kp), 6), round(float(ki), 6), round(float(kd), 6)
+    (1.0, 0.1, 2.0)
+    >>> [round(float(c), 6) for c in box.coordinates([kp, ki, kd])]
+    [0.159155, 1.0, 0.1]
+    """
+
+    moving_mass: float
+    bandwidth_hz: tuple[float, float] = DEFAULT_BANDWIDTH_RANGE_HZ
+    damping: tuple[float, float] = DEFAULT_DAMPING_RANGE
+    integral_ratio: tuple[float, float] = DEFAULT_INTEGRAL_RATIO_RANGE
+    _log_lo: np.ndarray = field(init=False, repr=False, compare=False)
+    _log_hi: np.ndarray = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        _check_mass(self.moving_mass)
+        b = _check_range("bandwidth_hz", " Hz", self.bandwidth_hz)
+        z = _check_range("damping", "", self.damping)
+        q = _check_range("integral_ratio", "", self.integral_ratio)
+        object.__setattr__(self, "bandwidth_hz", b)
+        object.__setattr__(self, "damping", z)
+        object.__setattr__(self, "integral_ratio", q)
+        object.__setattr__(self, "_log_lo", np.log([b[0], z[0], q[0]]))
+        object.__setattr__(self, "_log_hi", np.log([b[1], z[1], q[1]]))
+
+    @property
+    def ranges(self) -> tuple[tuple[float, float], ...]:
+        return (self.bandwidth_hz, self.damping, self.integral_ratio)
+
+    def gains(self, bandwidth_hz, damping, integral_ratio) -> np.ndarray:
+        """``[K_P, K_I, K_D]`` (N/m, N/(m s), N s/m) of box coordinates (arrays broadcast)."""
+        w = 2 * np.pi * np.asarray(bandwidth_hz, dtype=float)
+        m = self.moving_mass
+        kp = m * w**2
+        return np.stack([kp, np.asarray(integral_ratio, dtype=float) * w * kp,
+                         2 * np.asarray(damping, dtype=float) * m * w])
+
+    def coordinates(self, gains) -> np.ndarray:
+        """``[f_bw (Hz), ζ, ρ]`` of ``[K_P, K_I, K_D]``; needs K_P > 0 (else NaN)."""
+        kp, ki, kd = (np.asarray(g, dtype=float) for g in gains)
+        m = self.moving_mass
+        with np.errstate(divide="ignore", invalid="ignore"):
+            w = np.sqrt(kp / m)
+            return np.stack([w / (2 * np.pi), kd / (2 * np.sqrt(m * kp)), ki / (kp * w)])
+
+    def project(self, gains) -> tuple[np.ndarray, bool]:
+        """Box coordinates of ``gains`` clipped into the box, and whether any was moved.
+
+        A gain set with K_P ≤ 0 (or non-finite) is taken to the lowest bandwidth; a
+        non-positive K_I or K_D to the lowest integrator ratio or damping.
+        """
+        c = self.coordinates(gains)
+        shape = (3,) + (1,) * (c.ndim - 1)
+        lo = np.exp(self._log_lo).reshape(shape)
+        hi = np.exp(self._log_hi).reshape(shape)
+        c = np.where(np.isfinite(c) & (c > 0), c, lo)
+        out = np.clip(c, lo, hi)
+        moved = not np.allclose(out, c, rtol=1e-12, atol=0.0)
+        return out, moved
+
+    # --- unconstrained variables: ln x = c + h tanh(u/h) ---------------------------
+    def _centre_half(self) -> tuple[np.ndarray, np.ndarray]:
+        return 0.5 * (self._log_lo + self._log_hi), 0.5 * (self._log_hi - self._log_lo)
+
+    def from_free(self, u: np.ndarray) -> np.ndarray:
+        """Box coordinates (3, …) of unconstrained variables u (3, …); always inside."""
+        c, h = self._centre_half()
+        u = np.asarray(u, dtype=float)
+        shape = (3,) + (1,) * (u.ndim - 1)
+        c, h = c.reshape(shape), h.reshape(shape)
+        with np.errstate(over="ignore", invalid="ignore"):
+            t = np.sin(u / h)
+        # ±inf → the edge it points to, NaN → the centre: never a NaN gain
+        t = np.where(np.isfinite(u), t, np.where(np.isnan(u), 0.0, np.sign(u)))
+        return np.clip(np.exp(c + h * t), np.exp(self._log_lo.reshape(shape)),
+                       np.exp(self._log_hi.reshape(shape)))
+
+    def to_free(self, coords: np.ndarray, inset: float = 1.0) -> np.ndarray:
+        """Unconstrained variables (principal branch, ``|u| ≤ π h/2``) of box coordinates,
+        each first moved to ``|sin(u/h)| ≤ inset`` (1: only clipped into the box)."""
+        c, h = self._centre_half()
+        x = np.asarray(coords, dtype=float)
+        shape = (3,) + (1,) * (x.ndim - 1)
+        c, h = c.reshape(shape), h.reshape(shape)
+        return h * np.arcsin(np.clip((np.log(x) - c) / h, -inset, inset))
+
+    def edges(self, coords: np.ndarray, rtol: float = AT_BOUND_RTOL) -> list[tuple[int, str]]:
+        """``(coordinate index, "lower"|"upper")`` of coordinates within ``rtol`` of an edge."""
+        out = []
+        for i, ((lo, hi), x) in enumerate(zip(self.ranges, np.asarray(coords, float),
+                                              strict=True)):
+            if x <= lo * (1 + rtol):
+                out.append((i, "lower"))
+            elif x >= hi / (1 + rtol):
+                out.append((i, "upper"))
+        return out
+
+
+def box_start(box: GainBox, bandwidth_hz: float, damping: float = START_DAMPING,
+              integral_ratio: float = START_INTEGRAL_RATIO) -> np.ndarray:
+    """Start gains ``[K_P, K_I, K_D]`` at a position bandwidth (Hz), clipped into ``box``.
+
+    Examples
+    --------
+    >>> box = GainBox(1.0, bandwidth_hz=(0.01, 10.0))
+    >>> box_start(box, 1 / (2 * math.pi)).round(6).tolist()   # ω = 1 rad/s, ζ = 1
+    [1.0, 0.1, 2.0]
+    """
+    if not (isinstance(bandwidth_hz, (int, float)) and math.isfinite(bandwidth_hz)
+            and bandwidth_hz > 0):
+        raise ParameterError(f"start bandwidth must be > 0 Hz, got {bandwidth_hz!r}")
+    coords = np.clip([bandwidth_hz, damping, integral_ratio],
+                     [r[0] for r in box.ranges], [r[1] for r in box.ranges])
+    return box.gains(*coords)
+
+
 @dataclass(frozen=True, slots=True)
 class Parametrisation:
     """Map between optimiser variables θ and controller gains (module notes)."""
 
     kind: ControllerKind
+    box: GainBox
     length_range: tuple[float, float] = (0.33, 0.53)
 
     @property
     def n(self) -> int:
         return len(GAIN_NAMES[self.kind])
 
-    def to_gains(self, theta: np.ndarray) -> np.ndarray:
-        """Gains of θ; non-finite (never an exception) if a wild step overflows exp."""
-        with np.errstate(over="ignore", invalid="ignore"):
-            v = np.exp(np.asarray(theta, dtype=float))
-            if self.kind == "lti":
-                return v
-            la, lb = self.length_range
-            out = np.empty(6)
-            for j in range(3):
-                ka, kb = v[2 * j], v[2 * j + 1]
-                k1 = (kb - ka) / (lb - la)
-                out[2 * j] = ka - la * k1
-                out[2 * j + 1] = k1
-            return out
+    def end_coordinates(self, theta: np.ndarray) -> np.ndarray:
+        """Box coordinates ``[f_bw, ζ, ρ]`` (3, k): k = 1 (LTI) or the 2 ends (LPV)."""
+        th = np.asarray(theta, dtype=float)
+        if th.shape != (self.n,):
+            raise ParameterError(f"{self.kind} tuning needs {self.n} variables, got {th.size}")
+        return self.box.from_free(th.reshape(3, -1))
 
-    def to_theta(self, gains: np.ndarray, floor: float = 1e-9) -> np.ndarray:
-        """θ of ``gains``; LPV end values below ``floor·max`` are raised to it."""
+    def to_gains(self, theta: np.ndarray) -> np.ndarray:
+        """Gains (``GAIN_NAMES[kind]`` order) of θ; finite and in the box for every θ."""
+        ends = self.box.gains(*self.end_coordinates(theta))  # (3 gains, k)
+        if self.kind == "lti":
+            return ends[:, 0].copy()
+        la, lb = self.length_range
+        k1 = (ends[:, 1] - ends[:, 0]) / (lb - la)
+        k0 = ends[:, 0] - la * k1
+        return np.column_stack([k0, k1]).ravel()
+
+    def end_gains(self, gains: np.ndarray) -> np.ndarray:
+        """``[K_P, K_I, K_D]`` (3, k) of a gain vector: itself (LTI) or at both ends (LPV)."""
         g = np.asarray(gains, dtype=float)
         if g.shape != (self.n,):
             raise ParameterError(f"{self.kind} PID needs {self.n} gains "
                                  f"{GAIN_NAMES[self.kind]}, got {g.size}")
         if self.kind == "lti":
-            if np.any(g <= 0) or not np.all(np.isfinite(g)):
-                raise ParameterError(f"LTI gains must be finite and > 0, got {g.tolist()}")
-            return np.log(g)
-        la, lb = self.length_range
-        ends = []
-        for j in range(3):
-            k0, k1 = g[2 * j], g[2 * j + 1]
-            ends += [k0 + la * k1, k0 + lb * k1]
-        ends = np.array(ends)
-        ends = np.maximum(ends, floor * max(np.abs(ends).max(), 1.0))
-        return np.log(ends)
+            return g.reshape(3, 1)
+        k0, k1 = g[0::2], g[1::2]
+        return np.column_stack([k0 + l * k1 for l in self.length_range])
+
+    def to_theta(self, gains: np.ndarray, inset: float = START_INSET
+                 ) -> tuple[np.ndarray, bool]:
+        """θ of ``gains`` projected into the box — a coordinate beyond ``inset``
+        (:data:`START_INSET`) is moved in to it — and whether the projection moved them."""
+        coords, moved = self.box.project(self.end_gains(gains))
+        theta = self.box.to_free(coords, inset).ravel()
+        back = self.box.from_free(theta.reshape(3, -1))
+        return theta, bool(moved or not np.allclose(back, coords, rtol=1e-9, atol=0.0))
+
+    def schedule_range(self, gains: np.ndarray, n: int = 41) -> np.ndarray:
+        """Min and max of ``[f_bw, ζ, ρ]`` over the length range (rows), shape (3, 2)."""
+        g = np.asarray(gains, dtype=float)
+        if self.kind == "lti":
+            c = self.box.coordinates(g)
+            return np.column_stack([c, c])
+        ls = np.linspace(*self.length_range, n)
+        c = self.box.coordinates(g[0::2][:, None] + ls * g[1::2][:, None])
+        return np.column_stack([c.min(axis=1), c.max(axis=1)])
 
 
-def lti_parametrisation() -> Parametrisation:
-    return Parametrisation("lti")
+def lti_parametrisation(box: GainBox) -> Parametrisation:
+    """θ ↔ ``[K_P, K_I, K_D]`` inside ``box``."""
+    return Parametrisation("lti", box)
 
 
-def lpv_parametrisation(length_range: tuple[float, float]) -> Parametrisation:
+def lpv_parametrisation(length_range: tuple[float, float], box: GainBox) -> Parametrisation:
+    """θ ↔ ``[KP0, KP1, KI0, KI1, KD0, KD1]`` with both ends of the schedule in ``box``."""
     lo, hi = length_range
     if not (0 < lo < hi):
         raise ParameterError(f"length range must satisfy 0 < min < max, got {length_range!r}")
-    return Parametrisation("lpv", (float(lo), float(hi)))
+    return Parametrisation("lpv", box, (float(lo), float(hi)))
 
 
 def interpolate_lpv_gains(lengths: Sequence[float], lti_gains: Sequence[np.ndarray]
@@ -207,23 +472,40 @@ class TuningResult:
     gains : ndarray
         Final gains, ``GAIN_NAMES[controller]`` order, units ``GAIN_UNITS[controller]``.
     initial_gains : ndarray
+        Start of the LM run that won (after projection into the box).
     success : bool
-        The optimiser met a convergence criterion *and* the final loop is stable.
+        ``converged`` *and* the final loop is stable.
     status : int
-        scipy ``least_squares`` status (−1…4; 0 = evaluation limit reached).
+        For programs: scipy ``least_squares`` status of the winning run (1 gtol, 2 ftol,
+        3 xtol, 4 ftol and xtol; 0 evaluation limit).  (A design evaluated without
+        tuning, :mod:`cddopt.study.design`, carries 1 if stable, −1 if not.)
     message : str
+        In words: converged or not and why, gains at a box edge, projection of the
+        start, instability of the final loop.
     n_iterations : int
-        LM iterations (Jacobian evaluations).
+        LM iterations (Jacobian evaluations), all runs.
     n_evaluations : int
-        Closed-loop simulations run, finite-difference ones included.
+        Closed-loop simulations run, all starts, finite-difference ones included.
     cost, initial_cost : float
-        ½ Σ (r_i − x_g,i)², m².
+        ½ Σ (r_i − x_g,i)², m²: final, and at the winning run's start.
     stable : bool
         The final gains give a stable closed loop.
     tv1, tv2 : float
         Total variations of the encoder and the gripper of the final design (SPEC §4).
     wall_s : float
         Seconds spent in this tuning.
+    converged : bool
+        The winning LM run met a tolerance (not stopped by the evaluation limit).
+    cost_history : ndarray
+        Cost of every simulation in the order run (screening, LM, finite differences;
+        all starts), m².
+    start_gains : ndarray, shape (k, n)
+        Every start (after projection into the box).
+    start_costs : ndarray, shape (k,)
+        Final cost of each start: after its LM run, or its screening cost if LM did
+        not run from it.
+    at_bounds : tuple of str
+        Box edges the final gains sit at (e.g. ``"K_P upper"``), empty if none.
     """
 
     controller: str
@@ -240,6 +522,11 @@ class TuningResult:
     tv1: float
     tv2: float
     wall_s: float
+    converged: bool = False
+    cost_history: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    start_gains: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
+    start_costs: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    at_bounds: tuple[str, ...] = ()
 
     @property
     def gain_names(self) -> tuple[str, ...]:
@@ -265,112 +552,275 @@ def _residuals(res: Response, penalty: float) -> tuple[np.ndarray, bool]:
     xg = np.asarray(res.x_g, dtype=float)
     e = r - xg
     if not res.stable or not np.all(np.isfinite(e)):
-        c = math.sqrt(penalty * float(r @ r) / r.size) if r.size else 1.0
+        c = math.sqrt(2 * penalty * _half_square(r) / r.size) if r.size else 1.0
         return np.full(r.size, max(c, 1e-300)), False
     return e, True
 
 
+def _half_square(f: np.ndarray) -> float:
+    """½ Σ f².  (Not ``f @ f``: on a loaded 2-core machine OpenBLAS threads made that
+    20 001-sample dot product take 11 ms — longer than a simulation; einsum, 8 µs.)"""
+    return 0.5 * float(np.einsum("i,i->", f, f))
+
+
+class _BudgetSpent(Exception):
+    """Raised inside the LM callbacks when the evaluation budget is used up."""
+
+
+_COORD = (("K_P", "Hz position bandwidth"), ("K_D", "damping ratio"),
+          ("K_I", "× the position bandwidth: integrator zero"))
+_REASONS = {
+    1: "gradient below gtol = {gtol:g}",
+    2: "relative cost change below ftol = {ftol:g}",
+    3: "relative step below xtol = {xtol:g}",
+    4: "relative cost change below ftol = {ftol:g} and relative step below xtol = {xtol:g}",
+}
+
+
+def _edge_words(param: Parametrisation, gains: np.ndarray) -> tuple[list[str], list[str]]:
+    """Short tags (``"K_P upper"``) and phrases for coordinates at a box edge."""
+    coords = param.box.coordinates(param.end_gains(gains))  # (3, k)
+    tags, words = [], []
+    for k in range(coords.shape[1]):
+        where = "" if param.kind == "lti" else f" at l = {param.length_range[k]:g} m"
+        for i, side in param.box.edges(coords[:, k]):
+            name, unit = _COORD[i]
+            value = param.box.ranges[i][0 if side == "lower" else 1]
+            detail = (f"{value:g} {unit}" if i == 0 else f"{unit} {value:g}" if i == 1
+                      else f"integrator zero at {value:g} × the position bandwidth")
+            tags.append(f"{name}{where.replace(' at l = ', '@')} {side}")
+            words.append(f"{name}{where} at its {side} bound ({detail})")
+    return tags, words
+
+
+class _AtEdge(Exception):
+    """Raised inside LM when free coordinates reached a box edge and progress stalled."""
+
+    def __init__(self, which: np.ndarray) -> None:
+        super().__init__()
+        self.which = which
+
+
+def _lm_run(evaluate, history: list[float], param: Parametrisation, theta0: np.ndarray,
+            screened: tuple[np.ndarray, Response], limit: int, *, ftol: float, xtol: float,
+            fd_step: float) -> dict:
+    """One LM run from ``theta0`` (already simulated: ``screened``) with edge freezing.
+
+    Active set: at an edge the sine map is stationary, so a residual that still wants
+    to go past the edge has a vanishing Jacobian column there and Gauss–Newton creeps
+    (measured: hundreds of simulations at ζ's upper edge).  When, at an accepted point,
+    free coordinates lie within :data:`AT_BOUND_RTOL` of an edge and the last
+    iteration lowered the cost by less than :data:`EDGE_STALL`, they are fixed on the
+    edge and LM restarts on the others (at most once per variable).
+    """
+    theta_all = theta0.copy()
+    free = np.ones(theta0.size, dtype=bool)
+    f_start, res_start = screened
+    best = {"cost": _half_square(f_start), "theta": theta0.copy(), "response": res_start}
+    cache = {"theta": theta0.copy(), "f": f_start}
+    n_jac = 0
+    status = 0
+    half = np.repeat(param.box._centre_half()[1], theta0.size // 3)  # θ is (3, k) row-major
+
+    def full(x: np.ndarray) -> np.ndarray:
+        th = theta_all.copy()
+        th[free] = x
+        return th
+
+    def fun(x: np.ndarray) -> np.ndarray:
+        th = full(x)
+        if np.array_equal(th, cache["theta"]):
+            return cache["f"]
+        if len(history) >= limit:
+            raise _BudgetSpent
+        f, res = evaluate(th)
+        cache["theta"], cache["f"] = th, f
+        if history[-1] < best["cost"]:
+            best.update(cost=history[-1], theta=th.copy(), response=res)
+        return f
+
+    last_cost = [math.inf]
+
+    def jac(x: np.ndarray) -> np.ndarray:
+        nonlocal n_jac
+        f0 = fun(x)
+        th = full(x)
+        c0 = _half_square(f0)
+        s = np.sin(th / half)  # where each coordinate sits: ±1 on an edge
+        near = free & (half * (1 - np.abs(s)) <= AT_BOUND_RTOL)  # ln-distance to the edge
+        if near.any() and last_cost[0] - c0 <= EDGE_STALL * c0:
+            raise _AtEdge(near)
+        last_cost[0] = c0
+        if len(history) + x.size > limit:
+            raise _BudgetSpent
+        n_jac += 1
+        J = np.empty((f0.size, x.size))
+        for j in range(x.size):
+            xj = x.copy()
+            xj[j] += fd_step
+            J[:, j] = (fun_fd(xj) - f0) / fd_step
+        return J
+
+    def fun_fd(x: np.ndarray) -> np.ndarray:
+        return evaluate(full(x))[0]
+
+    while True:
+        try:
+            # x_scale=1: θ is scaled already (d ln x / du = 1 at the centre); scipy's
+            # default for lm since 1.16, "jac" (column norms), blows a near-zero column
+            # (a coordinate at an edge) up into huge steps that fold around the sine
+            sol = least_squares(fun, theta_all[free], jac=jac, method="lm", ftol=ftol,
+                                xtol=xtol, gtol=1e-12, max_nfev=limit, x_scale=1.0)
+            status = int(sol.status)
+            break
+        except _BudgetSpent:
+            status = 0
+            break
+        except _AtEdge as edge:
+            th = best["theta"].copy()
+            on = edge.which
+            th[on] = np.sign(np.sin(th[on] / half[on])) * half[on] * (math.pi / 2)
+            theta_all = th
+            free = free & ~on
+            last_cost[0] = math.inf
+            if not free.any():
+                status = 2  # nothing left to move: every coordinate on an edge
+                fun(theta_all[free])
+                break
+    # LM accepts only steps that lower the cost, so its answer is the best point
+    # ``fun`` saw; taking that also serves a run cut short by the budget
+    return {"cost": float(best["cost"]), "theta": best["theta"], "status": status,
+            "iterations": n_jac, "response": best["response"]}
+
+
 def tune_pid(
     simulate: Callable[[np.ndarray], Response],
-    start_gains: np.ndarray,
+    starts: np.ndarray | Sequence[np.ndarray],
     param: Parametrisation,
     metrics: Callable[[Response], tuple[float, float]],
     *,
     max_evaluations: int = 400,
+    n_full: int = DEFAULT_FULL_RUNS,
     ftol: float = 1e-8,
     xtol: float = 1e-8,
     fd_step: float = 1e-6,
     penalty: float = 10.0,
 ) -> TuningResult:
-    """Tune PID gains by Levenberg–Marquardt on the gripper tracking error.
+    """Tune PID gains inside the physical box by Levenberg–Marquardt, from several starts.
 
     Parameters
     ----------
     simulate : callable
         ``simulate(gains) -> Response`` (gains in ``GAIN_NAMES[param.kind]`` order).
-    start_gains : ndarray
-        Starting gains (natural units).
+    starts : ndarray, shape (n,) or (k, n)
+        Starting gain sets (natural units); each is projected into the box.
     param : Parametrisation
-        LTI or LPV variables (module notes).
+        LTI or LPV variables and the box (module notes).
     metrics : callable
         ``metrics(response) -> (tv1, tv2)`` for the final design.
     max_evaluations : int
-        Limit on simulations (finite-difference ones included).
+        Limit on simulations of the whole tuning (screening, LM, finite differences).
+    n_full : int
+        LM runs, from the best-screened starts (module notes); the remaining budget is
+        shared equally, a run's unused share passing to the next.
     ftol, xtol : float
         MINPACK tolerances on relative cost reduction and step.
     fd_step : float
-        Forward-difference step in θ (a relative change of the gains).
+        Forward-difference step in θ (a relative change of a box coordinate).
     penalty : float
         Cost of an unstable candidate as a multiple of ½ Σ r² (module notes).
 
     Returns
     -------
     TuningResult
+        ``cost_history`` holds every simulation's cost; ``start_costs`` each start's.
+
+    Raises
+    ------
+    ParameterError
+        Bad starts, or ``max_evaluations`` too small for one LM iteration.
     """
     t0 = time.perf_counter()
-    if max_evaluations < param.n + 2:
-        raise ParameterError(f"max_evaluations must be >= {param.n + 2}, got {max_evaluations}")
-    theta0 = param.to_theta(start_gains)
-    n_eval = 0
-    last: dict[str, np.ndarray] = {}
+    S = np.atleast_2d(np.asarray(starts, dtype=float))
+    if S.ndim != 2 or S.shape[1] != param.n or S.shape[0] < 1:
+        raise ParameterError(f"starts must have shape (k, {param.n}) for a {param.kind} PID, "
+                             f"got {np.shape(starts)}")
+    if not np.all(np.isfinite(S)):
+        raise ParameterError("starting gains must be finite")
+    k = S.shape[0]
+    if not (isinstance(n_full, int) and 1 <= n_full):
+        raise ParameterError(f"n_full must be an integer >= 1, got {n_full!r}")
+    n_full = min(n_full, k)
+    need = k + param.n + 1
+    if max_evaluations < need:
+        raise ParameterError(f"max_evaluations must be >= {need} ({k} screening + "
+                             f"{param.n + 1} for one LM iteration), got {max_evaluations}")
+    thetas, moved = zip(*(param.to_theta(s) for s in S), strict=True)
+    history: list[float] = []
 
-    unstable_residual: list[np.ndarray] = []  # the penalty vector, set by the first run
+    def evaluate(theta: np.ndarray) -> tuple[np.ndarray, Response]:
+        if len(history) >= max_evaluations:
+            raise _BudgetSpent
+        res = simulate(param.to_gains(theta))
+        f, _ = _residuals(res, penalty)
+        history.append(_half_square(f))
+        return f, res
 
-    def evaluate(theta: np.ndarray) -> np.ndarray:
-        nonlocal n_eval
-        gains = param.to_gains(theta)
-        if unstable_residual and not np.all(np.isfinite(gains)):
-            return unstable_residual[0]  # exp overflow of a wild LM step: as unstable
-        n_eval += 1
-        res = simulate(gains)
-        if not unstable_residual:
-            unstable_residual.append(_residuals(_Unstable(res.r), penalty)[0])
-        return _residuals(res, penalty)[0]
+    # screening: one simulation per start
+    screened = [evaluate(th) for th in thetas]
+    screen_cost = np.array(history, dtype=float)
+    final_costs = screen_cost.copy()
+    order = [int(i) for i in np.argsort(screen_cost, kind="stable")[:n_full]]
+    n_iter = 0
+    runs = []  # (cost, start index, theta, status, iterations)
+    for q, i in enumerate(order):
+        share = (max_evaluations - len(history)) // (n_full - q)
+        run = _lm_run(evaluate, history, param, thetas[i], screened[i], len(history) + share,
+                      ftol=ftol, xtol=xtol, fd_step=fd_step)
+        n_iter += run["iterations"]
+        final_costs[i] = run["cost"]
+        runs.append((float(run["cost"]), i, run["theta"], run["status"], run["iterations"],
+                     run["response"]))
 
-    def fun(theta: np.ndarray) -> np.ndarray:
-        if "theta" in last and np.array_equal(theta, last["theta"]):
-            return last["f"]
-        f = evaluate(theta)
-        last["theta"], last["f"] = theta.copy(), f
-        return f
-
-    def jac(theta: np.ndarray) -> np.ndarray:
-        f0 = fun(theta)
-        J = np.empty((f0.size, theta.size))
-        for j in range(theta.size):
-            th = theta.copy()
-            th[j] += fd_step
-            J[:, j] = (evaluate(th) - f0) / fd_step
-        return J
-
-    f_start = fun(theta0)
-    initial_cost = 0.5 * float(f_start @ f_start)
-    # MINPACK counts its own function calls; leave room for the Jacobian's simulations
-    max_nfev = max(1, max_evaluations // (param.n + 1))
-    sol = least_squares(fun, theta0, jac=jac, method="lm", ftol=ftol, xtol=xtol,
-                        gtol=1e-12, max_nfev=max_nfev)
-    gains = param.to_gains(sol.x)
-    final = simulate(gains)
-    n_eval += 1
+    _, i_best, th_best, status, iters, final = min(runs, key=lambda r: (r[0], r[1]))
+    gains = param.to_gains(th_best)
     e, stable = _residuals(final, penalty)
     tv1, tv2 = metrics(final) if stable else (math.inf, math.inf)
-    converged = sol.status > 0
-    message = sol.message if stable else (
-        f"{sol.message}; final gains give an unstable loop"
-        + (f" ({final.reason})" if getattr(final, "reason", "") else ""))
+    converged = status > 0
+    tags, words = _edge_words(param, gains)
+    n_eval = len(history)
+    if converged:
+        head = "converged" + (f" with {', '.join(words)}" if words else "")
+        message = f"{head}: " + _REASONS[status].format(ftol=ftol, xtol=xtol, gtol=1e-12) + \
+            f" after {iters} iterations"
+    else:
+        message = (f"not converged: stopped at the evaluation limit ({max_evaluations} "
+                   "simulations)" + (f"; best point has {', '.join(words)}" if words else ""))
+    if k > 1:
+        message += f"; best of {k} starts (LM from {n_full})"
+    if moved[i_best]:
+        message += "; start projected into the gain box"
+    if not stable:
+        message += "; final gains give an unstable loop" + (
+            f" ({final.reason})" if getattr(final, "reason", "") else "")
     return TuningResult(
         controller=param.kind,
         gains=gains,
-        initial_gains=np.asarray(start_gains, dtype=float).copy(),
+        initial_gains=param.to_gains(thetas[i_best]),
         success=bool(converged and stable),
-        status=int(sol.status),
+        status=int(status),
         message=message,
-        n_iterations=int(sol.njev or 0),
+        n_iterations=int(n_iter),
         n_evaluations=n_eval,
-        cost=0.5 * float(e @ e),
-        initial_cost=initial_cost,
+        cost=_half_square(e),
+        initial_cost=float(screen_cost[i_best]),
         stable=stable,
         tv1=float(tv1),
         tv2=float(tv2),
         wall_s=time.perf_counter() - t0,
+        converged=bool(converged),
+        cost_history=np.asarray(history, dtype=float),
+        start_gains=np.stack([param.to_gains(th) for th in thetas]),
+        start_costs=final_costs,
+        at_bounds=tuple(tags),
     )

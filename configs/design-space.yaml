@@ -67,12 +67,16 @@ controller:
   force_limit: null
 
 solver: {method: fast, step: null}
-optimiser:
-  max_evaluations: 300
-  ftol: 1.0e-8
+optimiser:                            # LM tuning inside the physical gain box (README "Tuning")
+  max_evaluations: 300                # simulations per tuning, all starts included
+  ftol: 1.0e-8                        # relative cost change at which LM stops
   xtol: 1.0e-8
   fd_step: 1.0e-6
-  start_bandwidth_hz: 15.0
+  start_bandwidths_hz: [5.0, 15.0, 40.0]   # LTI starts: below / half of / inside the 32-66 Hz first mode
+  full_runs: 1                        # LM from the best-screened start
+  bandwidth_range_hz: [0.5, 200.0]    # f_bw = sqrt(K_P/m)/2pi
+  damping_range: [0.1, 5.0]           # zeta = K_D / (2 sqrt(m K_P))
+  integral_ratio_range: [1.0e-3, 1.0] # (K_I/K_P) / (2 pi f_bw)
 
 output:
   directory: results/{name}

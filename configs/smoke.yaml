@@ -19,7 +19,7 @@ trajectories:
 studies:
   table1: {lengths: [0.33, 0.53]}
 optimiser:
-  max_evaluations: 200
+  max_evaluations: 200                 # simulations per tuning, all starts included
 output:
   directory: results/{name}
   cache: .cddopt-cache

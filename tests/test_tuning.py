@@ -1,4 +1,5 @@
-"""LM tuning core: gain recovery on an independent simulator, scaling, unstable guard."""
+"""LM tuning: the physical gain box, recovery on an independent simulator, a bounded
+optimum against scipy's ``trf`` with bounds, multi-start, messages, cost history."""
 
 from __future__ import annotations
 
@@ -8,9 +9,13 @@ from dataclasses import dataclass
 import numpy as np
 import pytest
 from scipy import signal
+from scipy.optimize import least_squares
 
 from cddopt.errors import ParameterError
 from cddopt.tuning import (
+    DEFAULT_BANDWIDTH_RANGE_HZ,
+    GainBox,
+    box_start,
     initial_gains,
     interpolate_lpv_gains,
     lpv_parametrisation,
@@ -21,6 +26,7 @@ from cddopt.tuning import (
 MASS = 28.0
 T = np.linspace(0.0, 0.6, 1201)
 WD = 2 * math.pi * 1000
+BOX = GainBox(MASS)
 
 
 @dataclass
@@ -48,6 +54,22 @@ def pid_double_integrator(gains, r):
     return y, True
 
 
+def target_problem(true_gains):
+    r = np.where(T > 0.01, 1.0, 0.0)
+    target, _ = pid_double_integrator(true_gains, r)
+
+    def simulate(g):
+        y, ok = pid_double_integrator(g, r)
+        return Resp(target, y, ok)
+
+    return simulate
+
+
+def no_metrics(_res):
+    return (1.0, 1.0)
+
+
+# ---------------------------------------------------------------- the box
 def test_initial_gains_rule():
     kp, ki, kd = initial_gains(MASS, 10.0)
     wc = 2 * math.pi * 10
@@ -56,22 +78,181 @@ def test_initial_gains_rule():
     assert ki == pytest.approx(kp * wc / 10)
 
 
-@pytest.mark.parametrize("start_factor", [0.5, 2.0], ids=["below", "above"])
-def test_lm_recovers_gains_that_produced_a_target(start_factor):
-    true = initial_gains(MASS, 12.0)
-    r = np.where(T > 0.01, 1.0, 0.0)
-    target, _ = pid_double_integrator(true, r)
+def test_box_coordinates_are_the_rigid_loop_of_the_gains():
+    kp, ki, kd = box_start(BOX, 10.0, damping=0.7, integral_ratio=0.05)
+    # m s² + K_D s + K_P: ω_n² = K_P/m, 2 ζ ω_n = K_D/m (textbook second-order loop)
+    poles = np.roots([MASS, kd, kp])
+    wn = abs(poles[0])
+    assert wn / (2 * math.pi) == pytest.approx(10.0, rel=1e-12)
+    assert -poles[0].real / wn == pytest.approx(0.7, rel=1e-12)
+    assert ki / kp == pytest.approx(0.05 * 2 * math.pi * 10.0, rel=1e-12)
 
-    def simulate(g):
-        y, ok = pid_double_integrator(g, r)
-        return Resp(target, y, ok)
 
-    res = tune_pid(simulate, true * start_factor, lti_parametrisation(),
-                   lambda s: (1.0, 1.0), max_evaluations=400)
-    assert res.success, res.message
+EXTREME = [0.0, 1.0, -1.0, 30.0, -30.0, 1e300, -1e300, math.inf, -math.inf, math.nan]
+
+
+def _inside(box, coords, rtol=1e-12):
+    for (lo, hi), c in zip(box.ranges, coords, strict=True):
+        assert np.all(np.isfinite(c))
+        assert np.all(c >= lo * (1 - rtol)) and np.all(c <= hi * (1 + rtol)), (c, lo, hi)
+
+
+@pytest.mark.parametrize("kind", ["lti", "lpv"])
+def test_every_theta_maps_to_finite_gains_inside_the_box(kind):
+    p = lti_parametrisation(BOX) if kind == "lti" else lpv_parametrisation((0.33, 0.53), BOX)
+    rng = np.random.default_rng(7)
+    thetas = [np.full(p.n, v) for v in EXTREME] + list(rng.normal(0, 50, size=(200, p.n)))
+    thetas += [rng.choice(EXTREME, size=p.n) for _ in range(50)]
+    for th in thetas:
+        g = p.to_gains(th)
+        assert g.shape == (p.n,) and np.all(np.isfinite(g)), th
+        # LPV: rebuilding the ends from K_0 + l K_1 rounds at ~eps × the end ratio (up to
+        # ~1e11 for K_I between the box corners)
+        _inside(BOX, BOX.coordinates(p.end_gains(g)), rtol=1e-12 if kind == "lti" else 1e-4)
+        if kind == "lpv":  # K_P(l) between its end values: in its range over all l
+            lo, hi = p.schedule_range(g)[0]
+            assert lo >= BOX.bandwidth_hz[0] * (1 - 1e-9)
+            assert hi <= BOX.bandwidth_hz[1] * (1 + 1e-9)
+
+
+@pytest.mark.parametrize("kind", ["lti", "lpv"])
+def test_round_trip_inside_the_box(kind):
+    p = lti_parametrisation(BOX) if kind == "lti" else lpv_parametrisation((0.33, 0.53), BOX)
+    rng = np.random.default_rng(3)
+    for _ in range(50):  # |u| ≤ 1 keeps |sin(u/h)| < START_INSET for every coordinate
+        th = rng.uniform(-1.0, 1.0, size=p.n)
+        g = p.to_gains(th)
+        th2, moved = p.to_theta(g)
+        assert not moved
+        np.testing.assert_allclose(th2, th, rtol=1e-9, atol=1e-9)
+        np.testing.assert_allclose(p.to_gains(th2), g, rtol=1e-12)
+
+
+def test_projection_into_the_box():
+    # an interpolated schedule with a negative K_I at one end and a too-low K_P
+    p = lpv_parametrisation((0.33, 0.53), BOX)
+    ka = box_start(BOX, 20.0)
+    kb = np.array([1e-3, -50.0, 1e4])  # K_P far below the 0.5 Hz floor, K_I < 0
+    k1 = (kb - ka) / 0.2
+    g = np.column_stack([ka - 0.33 * k1, k1]).ravel()
+    th, moved = p.to_theta(g)
+    assert moved
+    coords = BOX.coordinates(p.end_gains(p.to_gains(th)))
+    np.testing.assert_allclose(coords[:, 0], [20.0, 1.0, 0.1], rtol=1e-9)
+    # moved inside the floor by 5 % of the log-range (START_INSET), off the edge where
+    # the sine map is stationary
+    for i, c in ((0, coords[0, 1]), (2, coords[2, 1])):
+        lo, hi = BOX.ranges[i]
+        assert math.log(c / lo) == pytest.approx(0.05 * math.log(hi / lo), rel=1e-9)
+
+
+@pytest.mark.parametrize("bad", [dict(moving_mass=0.0), dict(moving_mass=math.nan),
+                                 dict(bandwidth_hz=(10.0, 1.0)), dict(damping=(0.0, 1.0)),
+                                 dict(integral_ratio=(1e-3, math.inf))],
+                         ids=["mass0", "massnan", "bw-reversed", "zeta0", "ratio-inf"])
+def test_bad_box(bad):
+    kw = dict(moving_mass=MASS) | bad
+    with pytest.raises(ParameterError):
+        GainBox(**kw)
+
+
+# ---------------------------------------------------------------- optimisation
+@pytest.mark.parametrize("start_hz", [6.0, 25.0], ids=["below", "above"])
+def test_lm_recovers_gains_that_produced_a_target(start_hz):
+    true = box_start(BOX, 12.0, damping=0.8, integral_ratio=0.05)
+    res = tune_pid(target_problem(true), box_start(BOX, start_hz), lti_parametrisation(BOX),
+                   no_metrics, max_evaluations=400, ftol=1e-10, xtol=1e-10)
+    assert res.success and res.converged, res.message
     np.testing.assert_allclose(res.gains, true, rtol=1e-4)
     assert res.cost < 1e-10 * res.initial_cost
     assert res.n_iterations >= 1 and res.n_evaluations > res.n_iterations
+    assert res.message.startswith("converged: ") and "iterations" in res.message
+    assert "bound" not in res.message and res.at_bounds == ()
+
+
+def test_bounded_optimum_matches_trf_with_bounds_and_says_at_bound():
+    # the target came from ζ = 8, outside the box (ζ ≤ 5): the best in-box design has
+    # ζ at its upper bound.  scipy's trf with explicit bounds on the box coordinates
+    # (ln f_bw, ln ζ, ln ρ) solves the same problem another way.
+    target_coords = (10.0, 8.0, 0.05)
+    true = BOX.gains(*target_coords)
+    simulate = target_problem(true)
+    res = tune_pid(simulate, box_start(BOX, 15.0), lti_parametrisation(BOX), no_metrics,
+                   max_evaluations=600, ftol=1e-10, xtol=1e-10)
+
+    def f(logc):
+        out = simulate(BOX.gains(*np.exp(logc)))
+        return out.r - out.x_g
+
+    lo = np.log([r[0] for r in BOX.ranges])
+    hi = np.log([r[1] for r in BOX.ranges])
+    ref = least_squares(f, np.log([15.0, 1.0, 0.1]), bounds=(lo, hi), method="trf",
+                        x_scale="jac", ftol=1e-12, xtol=1e-12, gtol=1e-12)
+    assert ref.cost > 1e-8  # the bound matters: the target is not reachable
+    assert res.cost == pytest.approx(ref.cost, rel=1e-3)
+    coords = BOX.coordinates(res.gains)
+    assert coords[1] == pytest.approx(BOX.damping[1], rel=0.01)
+    assert res.converged
+    assert "K_D upper" in res.at_bounds
+    assert res.message.startswith("converged with K_D at its upper bound (damping ratio 5)")
+
+
+def test_evaluation_limit_is_said_in_words():
+    true = box_start(BOX, 12.0, damping=0.8, integral_ratio=0.05)
+    res = tune_pid(target_problem(true), box_start(BOX, 3.0), lti_parametrisation(BOX),
+                   no_metrics, max_evaluations=12)
+    assert not res.converged and not res.success and res.status == 0
+    assert res.message.startswith("not converged: stopped at the evaluation limit "
+                                  "(12 simulations)")
+    assert res.n_evaluations <= 12 and res.cost_history.size == res.n_evaluations
+    assert res.cost <= res.initial_cost  # it keeps the best point it simulated
+
+
+def _two_basins():
+    """A cost with two minima in f_bw (ln f = ln 4 and ln 60), the one at 60 Hz deeper;
+    ζ and ρ enter as a bowl around 1 and 0.1.  Residuals, not a simulation."""
+    def simulate(g):
+        f, z, q = BOX.coordinates(g)
+        x = math.log(f)
+        well = (x - math.log(4.0)) * (x - math.log(60.0))
+        tilt = 0.3 * (x - math.log(60.0))
+        e = np.array([well, tilt, math.log(z), math.log(q / 0.1)])
+        return Resp(np.zeros(4), -e, True)
+    return simulate
+
+
+def test_multistart_returns_the_best_of_the_starts_and_records_every_one():
+    simulate = _two_basins()
+    starts = np.stack([box_start(BOX, f) for f in (3.0, 40.0)])
+    res = tune_pid(simulate, starts, lti_parametrisation(BOX), no_metrics, n_full=2,
+                   max_evaluations=400, ftol=1e-12, xtol=1e-12)
+    assert res.start_costs.shape == (2,) and res.start_gains.shape == (2, 3)
+    assert res.cost == pytest.approx(res.start_costs.min(), rel=1e-12)
+    assert res.start_costs[1] < res.start_costs[0]  # the deeper basin, from 40 Hz
+    assert BOX.coordinates(res.gains)[0] == pytest.approx(60.0, rel=0.05)
+    assert "best of 2 starts (LM from 2)" in res.message
+    # every simulation's cost, screening first, in order
+    assert res.cost_history.size == res.n_evaluations
+    np.testing.assert_allclose(res.cost_history[:2], [0.5 * np.sum(_e(simulate, s) ** 2)
+                                                      for s in starts])
+    assert res.cost_history.min() == pytest.approx(res.cost, rel=1e-12)
+
+
+def _e(simulate, g):
+    out = simulate(g)
+    return out.r - out.x_g
+
+
+def test_single_full_run_starts_from_the_best_screened():
+    simulate = _two_basins()
+    starts = np.stack([box_start(BOX, f) for f in (3.0, 40.0, 100.0)])
+    screened = [0.5 * np.sum(_e(simulate, s) ** 2) for s in starts]
+    res = tune_pid(simulate, starts, lti_parametrisation(BOX), no_metrics, n_full=1,
+                   max_evaluations=400)
+    best = int(np.argmin(screened))
+    np.testing.assert_allclose(res.initial_gains, starts[best], rtol=1e-9)
+    np.testing.assert_allclose(np.delete(res.start_costs, best), np.delete(screened, best))
+    assert res.start_costs[best] == pytest.approx(res.cost)
 
 
 def test_unstable_candidates_get_a_finite_penalty_and_result_says_so():
@@ -80,21 +261,24 @@ def test_unstable_candidates_get_a_finite_penalty_and_result_says_so():
     def simulate(g):
         return Resp(r, np.full(T.size, np.nan), False, "diverged")
 
-    res = tune_pid(simulate, np.array([1e5, 1e6, 1e3]), lti_parametrisation(),
-                   lambda s: (1.0, 1.0), max_evaluations=40)
+    res = tune_pid(simulate, box_start(BOX, 10.0), lti_parametrisation(BOX), no_metrics,
+                   max_evaluations=40)
     assert not res.stable and not res.success
     assert math.isfinite(res.cost) and res.cost == pytest.approx(10 * 0.5 * T.size)
     assert "unstable" in res.message and "diverged" in res.message
+    assert np.all(res.cost_history == pytest.approx(10 * 0.5 * T.size))
 
 
-def test_lpv_parametrisation_round_trip_and_positivity():
-    p = lpv_parametrisation((0.33, 0.53))
-    g = np.array([2e5, -1.5e5, 1e6, 5e5, 900.0, 300.0])
-    np.testing.assert_allclose(p.to_gains(p.to_theta(g)), g, rtol=1e-12)
-    for theta in np.random.default_rng(1).normal(10, 3, size=(20, 6)):
-        k = p.to_gains(theta)
-        for l in (0.33, 0.43, 0.53):
-            assert np.all(k[0::2] + l * k[1::2] > 0)
+def test_bad_inputs():
+    p = lti_parametrisation(BOX)
+    with pytest.raises(ParameterError, match="starts must have shape"):
+        tune_pid(_two_basins(), np.ones(2), p, no_metrics)
+    with pytest.raises(ParameterError, match="max_evaluations must be >= 5"):
+        tune_pid(_two_basins(), box_start(BOX, 5.0), p, no_metrics, max_evaluations=4)
+    with pytest.raises(ParameterError, match="needs 3 gains"):
+        p.to_theta(np.array([1.0, 1.0]))
+    with pytest.raises(ParameterError, match="start bandwidth"):
+        box_start(BOX, -1.0)
 
 
 def test_interpolated_lpv_is_a_straight_line_fit():
@@ -105,8 +289,52 @@ def test_interpolated_lpv_is_a_straight_line_fit():
         interpolate_lpv_gains([0.4], [G[0]])
 
 
-def test_bad_lti_gains():
-    with pytest.raises(ParameterError, match="LTI gains must be finite and > 0"):
-        lti_parametrisation().to_theta(np.array([1.0, -1.0, 1.0]))
-    with pytest.raises(ParameterError, match="needs 3 gains"):
-        lti_parametrisation().to_theta(np.array([1.0, 1.0]))
+# ---------------------------------------------------------------- on the beam plant
+@pytest.fixture(scope="module")
+def small_beam():
+    from cddopt.chain import build_lpv, length_grid, reduced_models
+
+    r = 0.012
+    lpv = build_lpv(reduced_models(r, length_grid(5), n_elements=20))
+    mass = 25 + 7800 * math.pi * r**2 * 0.53 + 1.2
+    return lpv, mass
+
+
+def test_tight_force_limit_never_gives_zero_gains(small_beam):
+    """500 N on the 0.1 m pulse train: the old tuner ended with all gains 0."""
+    from cddopt.controllers import ControllerOptions
+    from cddopt.simulate import FastSimulator
+    from cddopt.trajectories import pulse_train, varying_length
+
+    lpv, mass = small_beam
+    box = GainBox(mass)
+    sim = FastSimulator(lpv, None, pulse_train(0.1, 0.4, 0.5, 2), varying_length(0.8),
+                        ControllerOptions("lti", force_limit=500.0), 0.8)
+    starts = np.stack([box_start(box, f) for f in (5.0, 15.0, 40.0)])
+    res = tune_pid(sim.run, starts, lti_parametrisation(box), no_metrics, max_evaluations=300)
+    assert np.all(res.gains > 0)
+    assert res.gains[0] >= mass * (2 * math.pi * DEFAULT_BANDWIDTH_RANGE_HZ[0]) ** 2 * (1 - 1e-9)
+    assert res.stable and res.cost < min(res.cost_history[:3])
+    assert res.message.split(":")[0] in ("converged", "not converged") or \
+        res.message.startswith("converged with")
+
+
+def test_result_survives_the_cache_round_trip(tmp_path):
+    from cddopt.study.cache import StageCache, stage_key
+    from cddopt.study.serialize import tuning_from_payload, tuning_to_payload
+
+    true = box_start(BOX, 12.0, damping=8.0 / 1.6, integral_ratio=0.05)
+    res = tune_pid(target_problem(true * np.array([1.0, 1.0, 1.3])),
+                   np.stack([box_start(BOX, f) for f in (5.0, 15.0)]),
+                   lti_parametrisation(BOX), no_metrics, max_evaluations=200)
+    cache = StageCache(tmp_path)
+    key = stage_key("tuning", 2, {"x": 1})
+    cache.put("tuning", key, {"result": tuning_to_payload(res)}, version=2)
+    back = tuning_from_payload(cache.get("tuning", key)["result"])
+    for name in res.__slots__:
+        a, b = getattr(res, name), getattr(back, name)
+        if isinstance(a, np.ndarray):
+            np.testing.assert_array_equal(a, b)
+        else:
+            assert a == b, name
+    assert back.cost_history.size == res.n_evaluations

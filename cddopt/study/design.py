@@ -11,8 +11,13 @@ The adapter between the validated study (pydantic) and the pure stages
 ``robust``      the gains of another design, evaluated (not re-tuned) on a varied
                 plant (design_space variations); no time response is stored.
 
-LTI tunings start from :func:`cddopt.tuning.initial_gains` for the rigid moving mass
-(motor + whole beam + gripper) and ``optimiser.start_bandwidth_hz``.
+Every tuning keeps the gains inside the physical box :class:`cddopt.tuning.GainBox` of
+the rigid moving mass (motor + whole beam + gripper) and the ``optimiser`` ranges
+(``bandwidth_range_hz``, ``damping_range``, ``integral_ratio_range``).  LTI tunings
+start from :func:`cddopt.tuning.box_start` at each of ``optimiser.start_bandwidths_hz``
+(screened by one simulation each, LM from the ``optimiser.full_runs`` best); ``lpv_opt``
+starts from the interpolated schedule, projected into the box (the result's message
+says so when the projection moved it).
 """
 
 from __future__ import annotations
@@ -47,9 +52,10 @@ from cddopt.trajectories import (
     varying_length,
 )
 from cddopt.tuning import (
+    GainBox,
     Parametrisation,
     TuningResult,
-    initial_gains,
+    box_start,
     interpolate_lpv_gains,
     lpv_parametrisation,
     lti_parametrisation,
@@ -121,13 +127,16 @@ def _evaluate(sim, gains: np.ndarray, kind: str, message: str) -> tuple[TuningRe
     t0 = time.perf_counter()
     res = sim.run(gains)
     tv1, tv2 = _tv(res) if res.stable else (math.inf, math.inf)
-    e = res.r - res.x_g
-    cost = 0.5 * float(e @ e)
-    tr = TuningResult(controller=kind, gains=np.asarray(gains, float), initial_gains=np.asarray(
-        gains, float), success=bool(res.stable), status=1 if res.stable else -1,
-        message=message if res.stable else f"unstable: {res.reason}", n_iterations=0,
-        n_evaluations=1, cost=cost, initial_cost=cost, stable=bool(res.stable), tv1=tv1,
-        tv2=tv2, wall_s=time.perf_counter() - t0)
+    e = np.asarray(res.r - res.x_g, dtype=float)
+    cost = 0.5 * float(np.einsum("i,i->", e, e))  # not e @ e: OpenBLAS threads (tuning.py)
+    g = np.asarray(gains, float)
+    tr = TuningResult(controller=kind, gains=g, initial_gains=g, success=bool(res.stable),
+                      status=1 if res.stable else -1, message=message if res.stable else f"unstable: {res.reason}",
+                      n_iterations=0, n_evaluations=1, cost=cost, initial_cost=cost,
+                      stable=bool(res.stable), tv1=tv1, tv2=tv2,
+                      wall_s=time.perf_counter() - t0, converged=False,
+                      cost_history=np.array([cost]), start_gains=g.reshape(1, -1),
+                      start_costs=np.array([cost]), at_bounds=())
     return tr, res
 
 
@@ -149,14 +158,17 @@ def tune_job(study: Study, job, lpv: BeamLPV, start_gains: tuple[np.ndarray, ...
                                   "interpolated schedule (straight-line fit through the "
                                   "fixed-length LTI gains), not optimised")
     else:
+        box = GainBox(moving_mass, tuple(opt.bandwidth_range_hz), tuple(opt.damping_range),
+                      tuple(opt.integral_ratio_range))
         if job.role == "lpv_opt":
-            param: Parametrisation = lpv_parametrisation(lpv.length_range)
-            x0 = np.asarray(start_gains[0], float)
+            param: Parametrisation = lpv_parametrisation(lpv.length_range, box)
+            x0 = np.asarray(start_gains[0], float).reshape(1, -1)
         else:
-            param = lti_parametrisation()
-            x0 = initial_gains(moving_mass, opt.start_bandwidth_hz)
+            param = lti_parametrisation(box)
+            x0 = np.stack([box_start(box, f) for f in opt.start_bandwidths_hz])
         result = tune_pid(sim.run, x0, param, _tv, max_evaluations=opt.max_evaluations,
-                          ftol=opt.ftol, xtol=opt.xtol, fd_step=opt.fd_step)
+                          n_full=opt.full_runs, ftol=opt.ftol, xtol=opt.xtol,
+                          fd_step=opt.fd_step)
         final = sim.run(result.gains)
     payload = {"result": tuning_to_payload(result), "response": _response(final)}
     if final.stable:

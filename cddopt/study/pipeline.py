@@ -78,7 +78,7 @@ from cddopt.study.schema import Study, varied_study
 __all__ = ["STAGE_VERSIONS", "Plan", "TuningJob", "plan_study", "run_study", "shard_radii"]
 
 #: Bump a stage's version when its computation changes; its entries then miss.
-STAGE_VERSIONS: dict[str, int] = {"fe": 1, "cb": 1, "fit": 1, "tuning": 1}
+STAGE_VERSIONS: dict[str, int] = {"fe": 1, "cb": 1, "fit": 1, "tuning": 2}
 
 
 # --------------------------------------------------------------------------- inputs

@@ -289,15 +289,64 @@ class SolverSection(_Model):
                                   "solver's documented default")
 
 
+Pair = tuple[PosFloat, PosFloat]
+
+
 class OptimiserSection(_Model):
+    """LM tuning settings (:mod:`cddopt.tuning`); the gain box and its reasons are there.
+
+    Defaults: the box ranges of :mod:`cddopt.tuning` (``DEFAULT_*_RANGE*``); starts 5,
+    15, 40 Hz (below, at half of, and inside the nominal beam's first-mode band 32–66
+    Hz); one LM run from the best-screened start; ``ftol`` 1e-8 and 400 simulations —
+    measured on the paper's plant (r = 0.012 m, 0.1 m pulses, force limits none, 2000 N,
+    500 N): LTI tunings converged in 58–182 simulations, LPV in 117–329 (README
+    "Tuning").
+    """
+
     max_evaluations: int = Field(400, ge=10, le=100000, description="simulations per tuning, "
-                                 "10…100000")
+                                 "all starts and finite differences included, 10…100000")
     ftol: float = Field(1e-8, gt=0, lt=1, description="relative cost tolerance, (0, 1)")
     xtol: float = Field(1e-8, gt=0, lt=1, description="relative step tolerance, (0, 1)")
-    fd_step: float = Field(1e-6, gt=0, lt=0.1, description="finite-difference step in "
-                           "log-gain, (0, 0.1)")
-    start_bandwidth_hz: PosFloat = Field(15.0, description="crossover of the starting PID, "
-                                         "Hz, > 0")
+    fd_step: float = Field(1e-6, gt=0, lt=0.1, description="finite-difference step of the "
+                           "optimiser variables (≈ relative change of a box coordinate), "
+                           "(0, 0.1)")
+    start_bandwidths_hz: list[PosFloat] = Field(
+        [5.0, 15.0, 40.0], min_length=1, max_length=10,
+        description="position bandwidths of the LTI starts, Hz, 1…10 values inside "
+                    "bandwidth_range_hz")
+    full_runs: int = Field(1, ge=1, le=10, description="LM runs, from the best-screened "
+                           "starts, 1…number of starts")
+    bandwidth_range_hz: Pair = Field(
+        (0.5, 200.0), description="[min, max] position bandwidth f_bw = √(K_P/m)/2π, Hz, "
+        "0 < min < max")
+    damping_range: Pair = Field(
+        (0.1, 5.0), description="[min, max] damping ratio ζ = K_D/(2√(m K_P)) of the "
+        "rigid-body loop, 0 < min < max")
+    integral_ratio_range: Pair = Field(
+        (1e-3, 1.0), description="[min, max] integrator zero K_I/K_P over 2π f_bw, "
+        "0 < min < max")
+
+    @model_validator(mode="after")
+    def _consistent(self) -> OptimiserSection:
+        for name in ("bandwidth_range_hz", "damping_range", "integral_ratio_range"):
+            lo, hi = getattr(self, name)
+            if not lo < hi:
+                raise ValueError(f"{name} must be [min, max] with min < max, got "
+                                 f"[{lo:g}, {hi:g}]")
+        lo, hi = self.bandwidth_range_hz
+        out = [f for f in self.start_bandwidths_hz if not lo <= f <= hi]
+        if out:
+            raise ValueError(f"start_bandwidths_hz must lie inside bandwidth_range_hz "
+                             f"[{lo:g}, {hi:g}] Hz, got {', '.join(f'{f:g}' for f in out)}")
+        if self.full_runs > len(self.start_bandwidths_hz):
+            raise ValueError(f"full_runs must be 1…{len(self.start_bandwidths_hz)} (the number "
+                             f"of start_bandwidths_hz), got {self.full_runs}")
+        need = len(self.start_bandwidths_hz) + 7
+        if self.max_evaluations < need:
+            raise ValueError(f"max_evaluations must be >= {need} (one screening simulation per "
+                             "start + 7 for one LM iteration of the 6 LPV gains), got "
+                             f"{self.max_evaluations}")
+        return self
 
 
 class OutputSection(_Model):

@@ -142,17 +142,23 @@ def lpv_from_payload(p: dict[str, Any]) -> BeamLPV:
 
 # --------------------------------------------------------------------------- tuning
 _TUNING_FIELDS = ("controller", "success", "status", "message", "n_iterations",
-                  "n_evaluations", "cost", "initial_cost", "stable", "tv1", "tv2", "wall_s")
+                  "n_evaluations", "cost", "initial_cost", "stable", "tv1", "tv2", "wall_s",
+                  "converged")
+_TUNING_ARRAYS = ("gains", "initial_gains", "cost_history", "start_gains", "start_costs")
 
 
 def tuning_to_payload(t: TuningResult) -> dict[str, Any]:
-    out = {k: getattr(t, k) for k in _TUNING_FIELDS}
-    out["gains"] = np.asarray(t.gains)
-    out["initial_gains"] = np.asarray(t.initial_gains)
+    """``cost_history`` (cost of every simulation, in order) lets a report plot LM
+    progress; ``at_bounds`` is stored as one ``";"``-joined string ("" if none)."""
+    out: dict[str, Any] = {k: getattr(t, k) for k in _TUNING_FIELDS}
+    out.update({k: np.asarray(getattr(t, k), dtype=float) for k in _TUNING_ARRAYS})
+    out["at_bounds"] = ";".join(t.at_bounds)
     return out
 
 
 def tuning_from_payload(p: dict[str, Any]) -> TuningResult:
     kw = {k: p[k] for k in _TUNING_FIELDS}
-    return TuningResult(gains=np.asarray(p["gains"]), initial_gains=np.asarray(p["initial_gains"]),
-                        **kw)
+    kw["converged"] = bool(kw["converged"])
+    arrays = {k: np.asarray(p[k], dtype=float) for k in _TUNING_ARRAYS}
+    bounds = str(p["at_bounds"])
+    return TuningResult(**kw, **arrays, at_bounds=tuple(bounds.split(";")) if bounds else ())
