@@ -1,28 +1,50 @@
-"""LM tuning: time per tuning, and the finite-difference Jacobian checked and timed.
+"""LM tuning inside the gain box: time, simulations and cost per tuning, against the old
+unbounded single-start tuner; and the finite-difference Jacobian checked.
 
-Run: ``.venv/bin/python benchmarks/bench_tuning.py`` (or ``make bench``).
+Run: ``.venv/bin/python benchmarks/bench_tuning.py [--repeats N]`` (or ``make bench``).
 
-For the nominal radius on the default varying-length case (2 s, fast solver):
-* one LTI and one LPV tuning (median of 3 wall times, simulations counted);
-* the forward-difference Jacobian the tuner uses (step 1e-6 in log-gain) against a
-  central-difference one with step 1e-4 (an independent estimate, O(h²)): relative
-  error per column, and the time of one Jacobian.  (At the optimum K_P and K_I sit
-  near zero — θ very negative — so their columns vanish and their relative error is
-  noise on a zero column: look at |column|.)
+Case (the paper's plant and the study's final defaults): r = 0.012 m, 100 elements,
+20 lengths, 2 modes; 0.1 m pulse train (period 0.4 s, 5 pulses) while the length
+sweeps 0.53 → 0.33 → 0.53 m over 2 s; force limit 2000 N (also none and 500 N for the
+LTI tuning); fast solver.
+
+* LTI: starts 5, 15, 40 Hz, screened, LM from the best (the study default) — median
+  wall time of ``--repeats`` runs, simulations, cost; the old tuner (LM on ln K from
+  the one loop-shaping start at 15 Hz crossover, no box) on the same case.
+* LPV: from the interpolated schedule of LTI tunings on a 0.1 m step at 0.33, 0.43,
+  0.53 m (projected into the box), as the study does.
+* Jacobian: forward differences (step 1e-6 in θ) against central ones (1e-4) at the
+  LTI start and optimum.
 """
 
 from __future__ import annotations
 
+import argparse
+import math
 import statistics
 import time
 
 import numpy as np
+from scipy.optimize import least_squares
 
 from cddopt.chain import build_lpv, length_grid, reduced_models
 from cddopt.controllers import ControllerOptions
 from cddopt.simulate import FastSimulator
-from cddopt.trajectories import default_varying_case
-from cddopt.tuning import initial_gains, lpv_parametrisation, lti_parametrisation, tune_pid
+from cddopt.trajectories import constant_length, pulse_train, step_reference, varying_length
+from cddopt.tuning import (
+    DEFAULT_START_BANDWIDTHS_HZ,
+    GainBox,
+    box_start,
+    initial_gains,
+    interpolate_lpv_gains,
+    lpv_parametrisation,
+    lti_parametrisation,
+    tune_pid,
+)
+
+RADIUS = 0.012
+STROKE = 0.1  # m
+FORCE_LIMIT = 2000.0  # N
 
 
 def tv(res):
@@ -30,33 +52,100 @@ def tv(res):
     return m.tv1, m.tv2
 
 
+def cost_of(res) -> float:
+    e = np.asarray(res.r - res.x_g, float)
+    return 0.5 * float(np.einsum("i,i->", e, e))
+
+
+def old_tuner(sim, x0: np.ndarray, max_evaluations: int = 400) -> tuple[np.ndarray, float, int,
+                                                                          float]:
+    """The tuner before the box: LM on θ = ln K from one start, forward differences."""
+    n = [0]
+    t0 = time.perf_counter()
+
+    def f(th):
+        n[0] += 1
+        with np.errstate(over="ignore"):
+            g = np.exp(th)
+        if not np.all(np.isfinite(g)):
+            return np.full(sim.t.size, 1e3)
+        r = sim.run(g)
+        return r.r - r.x_g if r.stable else np.full(r.r.size, 1e3)
+
+    def jac(th):
+        f0 = f(th)
+        return np.column_stack([(f(th + 1e-6 * e) - f0) / 1e-6 for e in np.eye(th.size)])
+
+    try:
+        sol = least_squares(f, np.log(x0), jac=jac, method="lm", ftol=1e-8, xtol=1e-8,
+                            gtol=1e-12, max_nfev=max_evaluations // 4)
+        g = np.exp(sol.x)
+    except ValueError:  # overflow of a gain
+        g = x0
+    return g, cost_of(sim.run(g)), n[0], time.perf_counter() - t0
+
+
 def main() -> None:
-    radius = 0.012
-    lpv = build_lpv(reduced_models(radius, length_grid(20)))
-    ref, length = default_varying_case(2.0)
-    mass = 25 + 7800 * np.pi * radius**2 * 0.53 + 1.2
-    sim = FastSimulator(lpv, None, ref, length, None, 2.0)
-    x0 = initial_gains(mass, 15.0)
-    sim.run(x0)  # compile / load the kernel
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--repeats", type=int, default=5)
+    args = ap.parse_args()
+    t0 = time.perf_counter()
+    lpv = build_lpv(reduced_models(RADIUS, length_grid(20), n_elements=100))
+    print(f"model r = {RADIUS} m, 100 elements, 20 lengths: {time.perf_counter() - t0:.1f} s")
+    mass = 25 + 7800 * math.pi * RADIUS**2 * 0.53 + 1.2
+    box = GainBox(mass)
+    ref = pulse_train(STROKE, 0.4, 0.5, 5, 0.0)
+    length = varying_length(2.0, (0.33, 0.53))
+    starts = np.stack([box_start(box, f) for f in DEFAULT_START_BANDWIDTHS_HZ])
 
-    runs = []
-    for _ in range(3):
-        res = tune_pid(sim.run, x0, lti_parametrisation(), tv)
-        runs.append(res)
+    print(f"\nLTI tuning, {STROKE} m pulses, 2 s, starts {DEFAULT_START_BANDWIDTHS_HZ} Hz "
+          f"(median of {args.repeats})")
+    for limit in (FORCE_LIMIT, None, 500.0):
+        sim = FastSimulator(lpv, None, ref, length, ControllerOptions("lti", force_limit=limit),
+                            2.0)
+        sim.run(starts[0])  # compile / load the kernel
+        runs = [tune_pid(sim.run, starts, lti_parametrisation(box), tv)
+                for _ in range(args.repeats)]
+        res = runs[0]
+        w = statistics.median(r.wall_s for r in runs)
+        c = box.coordinates(res.gains)
+        print(f"  force limit {limit} N: {w:.3f} s, {res.n_evaluations} simulations "
+              f"({1e3 * w / res.n_evaluations:.2f} ms each), {res.n_iterations} iterations, "
+              f"cost {res.cost:.5g} m^2 (start costs {np.array2string(res.start_costs, precision=4)})"
+              f"; f_bw {c[0]:.3g} Hz, zeta {c[1]:.3g}, rho {c[2]:.3g}; {res.message}")
+        og, oc, on, ow = old_tuner(sim, initial_gains(mass, 15.0))
+        print(f"    old tuner: {ow:.3f} s, {on} simulations, cost {oc:.5g} m^2, gains "
+              f"{np.array2string(og, precision=3)}")
+
+    print("\nLPV tuning from the interpolated schedule, force limit 2000 N")
+    fixed = []
+    for l in (0.33, 0.43, 0.53):
+        s = FastSimulator(lpv, None, step_reference(STROKE), constant_length(l),
+                          ControllerOptions("lti", force_limit=FORCE_LIMIT), 0.5)
+        r = tune_pid(s.run, starts, lti_parametrisation(box), tv)
+        fixed.append(r.gains)
+        print(f"  LTI on the step at l = {l} m: {r.wall_s:.3f} s, {r.n_evaluations} "
+              f"simulations; {r.message}")
+    interp = interpolate_lpv_gains((0.33, 0.43, 0.53), fixed)
+    simv = FastSimulator(lpv, None, ref, length,
+                         ControllerOptions("lpv", force_limit=FORCE_LIMIT), 2.0)
+    pv = lpv_parametrisation((0.33, 0.53), box)
+    simv.run(interp)
+    runs = [tune_pid(simv.run, interp, pv, tv) for _ in range(args.repeats)]
+    res = runs[0]
     w = statistics.median(r.wall_s for r in runs)
-    print(f"LTI tuning: {w:.2f} s, {runs[0].n_evaluations} simulations "
-          f"({1e3 * w / runs[0].n_evaluations:.2f} ms each), {runs[0].n_iterations} iterations")
+    print(f"  LPV: {w:.3f} s (median of {args.repeats}), {res.n_evaluations} simulations, "
+          f"{res.n_iterations} iterations, cost {res.cost:.5g} m^2 (interpolated "
+          f"{cost_of(simv.run(interp)):.5g}); schedule range [f_bw, zeta, rho] "
+          f"{np.array2string(pv.schedule_range(res.gains), precision=3)}; {res.message}")
 
-    simv = FastSimulator(lpv, None, ref, length, ControllerOptions(kind="lpv"), 2.0)
-    g6 = np.array([x0[0], 0.0, x0[1], 0.0, x0[2], 0.0])  # the LTI start, unscheduled
-    resv = tune_pid(simv.run, g6, lpv_parametrisation((0.33, 0.53)), tv)
-    print(f"LPV tuning: {resv.wall_s:.2f} s, {resv.n_evaluations} simulations, "
-          f"{resv.n_iterations} iterations")
-
-    # Jacobian check at the LTI optimum and at the start point
-    p = lti_parametrisation()
-    for label, gains in (("start", x0), ("optimum", runs[0].gains)):
-        theta = p.to_theta(gains)
+    # Jacobian check at the LTI start and optimum (2000 N)
+    sim = FastSimulator(lpv, None, ref, length,
+                        ControllerOptions("lti", force_limit=FORCE_LIMIT), 2.0)
+    p = lti_parametrisation(box)
+    opt = tune_pid(sim.run, starts, p, tv).gains
+    for label, gains in (("start", starts[1]), ("optimum", opt)):
+        theta, _ = p.to_theta(gains)
 
         def f(th):
             r = sim.run(p.to_gains(th))
@@ -70,10 +159,10 @@ def main() -> None:
                                  for e in np.eye(3)])
         err = np.linalg.norm(J_fwd - J_cen, axis=0) / np.maximum(np.linalg.norm(J_cen, axis=0),
                                                                1e-300)
-        print(f"Jacobian at the {label} (gains {np.array2string(gains, precision=3)}): "
-              f"|column| {np.array2string(np.linalg.norm(J_cen, axis=0), precision=2)} m, "
-              f"forward vs central relative error {np.array2string(err, precision=2)}; "
-              f"one forward Jacobian {1e3 * t_j:.1f} ms")
+        print(f"Jacobian at the {label}: |column| "
+              f"{np.array2string(np.linalg.norm(J_cen, axis=0), precision=2)} m, forward vs "
+              f"central relative error {np.array2string(err, precision=2)}; one forward "
+              f"Jacobian {1e3 * t_j:.1f} ms")
 
 
 if __name__ == "__main__":

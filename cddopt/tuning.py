@@ -86,7 +86,6 @@ from dataclasses import dataclass, field
 from typing import Literal, Protocol
 
 import numpy as np
-from scipy.optimize import least_squares
 
 from cddopt.controllers import GAIN_NAMES
 from cddopt.errors import ParameterError
@@ -613,6 +612,8 @@ def _lm_run(evaluate, history: list[float], param: Parametrisation, theta0: np.n
     iteration lowered the cost by less than :data:`EDGE_STALL`, they are fixed on the
     edge and LM restarts on the others (at most once per variable).
     """
+    from scipy.optimize import least_squares  # here: the study schema imports this module
+
     theta_all = theta0.copy()
     free = np.ones(theta0.size, dtype=bool)
     f_start, res_start = screened

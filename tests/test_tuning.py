@@ -4,6 +4,7 @@ optimum against scipy's ``trf`` with bounds, multi-start, messages, cost history
 from __future__ import annotations
 
 import math
+import pathlib
 from dataclasses import dataclass
 
 import numpy as np
@@ -338,3 +339,48 @@ def test_result_survives_the_cache_round_trip(tmp_path):
         else:
             assert a == b, name
     assert back.cost_history.size == res.n_evaluations
+
+
+# ---------------------------------------------------------------- study file settings
+SMOKE_OPT = "optimiser:\n  max_evaluations: 200                 # simulations per tuning, all starts included\n"
+
+
+@pytest.mark.parametrize("extra, needle", [
+    ("  start_bandwidths_hz: [5.0, 300.0]\n", "start_bandwidths_hz must lie inside "
+     "bandwidth_range_hz [0.5, 200] Hz, got 300"),
+    ("  damping_range: [2.0, 1.0]\n", "damping_range must be [min, max] with min < max"),
+    ("  bandwidth_range_hz: [0.0, 100.0]\n", "bandwidth_range_hz"),
+    ("  full_runs: 4\n", "full_runs must be 1…3"),
+    ("  start_bandwidths_hz: [1, 2, 3, 4, 5, 6, 7, 8, 9]\n  max_evaluations: 15\n",
+     "max_evaluations must be >= 16"),
+], ids=["start-outside", "reversed", "zero", "full-runs", "budget"])
+def test_bad_optimiser_settings_are_located_and_named(tmp_path, extra, needle):
+    from cddopt.study.errors import StudyFileError
+    from cddopt.study.schema import load_study
+
+    text = (pathlib.Path(__file__).parents[1] / "configs" / "smoke.yaml").read_text()
+    assert SMOKE_OPT in text
+    body = SMOKE_OPT if "max_evaluations" not in extra else "optimiser:\n"
+    p = tmp_path / "s.yaml"
+    p.write_text(text.replace(SMOKE_OPT, body + extra))
+    with pytest.raises(StudyFileError) as e:
+        load_study(p)
+    msg = str(e.value)
+    assert msg.startswith(f"{p}:") and "optimiser" in msg and needle in msg, msg
+
+
+def test_shipped_studies_keep_the_box_defaults_of_the_tuner():
+    from cddopt.study.schema import load_study
+    from cddopt.tuning import (
+        DEFAULT_DAMPING_RANGE,
+        DEFAULT_INTEGRAL_RATIO_RANGE,
+        DEFAULT_START_BANDWIDTHS_HZ,
+    )
+
+    root = pathlib.Path(__file__).parents[1] / "configs"
+    for name in ("paper.yaml", "design-space.yaml", "smoke.yaml"):
+        o = load_study(root / name).optimiser
+        assert tuple(o.bandwidth_range_hz) == DEFAULT_BANDWIDTH_RANGE_HZ, name
+        assert tuple(o.damping_range) == DEFAULT_DAMPING_RANGE, name
+        assert tuple(o.integral_ratio_range) == DEFAULT_INTEGRAL_RATIO_RANGE, name
+        assert tuple(o.start_bandwidths_hz) == DEFAULT_START_BANDWIDTHS_HZ, name

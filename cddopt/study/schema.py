@@ -23,6 +23,13 @@ from pydantic import (
 )
 
 from cddopt.model import CATALOGUE_RADII_M, NOMINAL_RADIUS_M
+from cddopt.tuning import (
+    DEFAULT_BANDWIDTH_RANGE_HZ,
+    DEFAULT_DAMPING_RANGE,
+    DEFAULT_FULL_RUNS,
+    DEFAULT_INTEGRAL_RATIO_RANGE,
+    DEFAULT_START_BANDWIDTHS_HZ,
+)
 
 __all__ = ["Study", "Variation", "load_study", "study_problems", "varied_study", "SAFE_NAME",
            "SAFE_PATH_PART"]
@@ -311,19 +318,19 @@ class OptimiserSection(_Model):
                            "optimiser variables (≈ relative change of a box coordinate), "
                            "(0, 0.1)")
     start_bandwidths_hz: list[PosFloat] = Field(
-        [5.0, 15.0, 40.0], min_length=1, max_length=10,
+        list(DEFAULT_START_BANDWIDTHS_HZ), min_length=1, max_length=10,
         description="position bandwidths of the LTI starts, Hz, 1…10 values inside "
                     "bandwidth_range_hz")
-    full_runs: int = Field(1, ge=1, le=10, description="LM runs, from the best-screened "
+    full_runs: int = Field(DEFAULT_FULL_RUNS, ge=1, le=10, description="LM runs, from the best-screened "
                            "starts, 1…number of starts")
     bandwidth_range_hz: Pair = Field(
-        (0.5, 200.0), description="[min, max] position bandwidth f_bw = √(K_P/m)/2π, Hz, "
+        DEFAULT_BANDWIDTH_RANGE_HZ, description="[min, max] position bandwidth f_bw = √(K_P/m)/2π, Hz, "
         "0 < min < max")
     damping_range: Pair = Field(
-        (0.1, 5.0), description="[min, max] damping ratio ζ = K_D/(2√(m K_P)) of the "
+        DEFAULT_DAMPING_RANGE, description="[min, max] damping ratio ζ = K_D/(2√(m K_P)) of the "
         "rigid-body loop, 0 < min < max")
     integral_ratio_range: Pair = Field(
-        (1e-3, 1.0), description="[min, max] integrator zero K_I/K_P over 2π f_bw, "
+        DEFAULT_INTEGRAL_RATIO_RANGE, description="[min, max] integrator zero K_I/K_P over 2π f_bw, "
         "0 < min < max")
 
     @model_validator(mode="after")
