@@ -111,7 +111,8 @@ def main() -> None:
         c = box.coordinates(res.gains)
         print(f"  force limit {limit} N: {w:.3f} s, {res.n_evaluations} simulations "
               f"({1e3 * w / res.n_evaluations:.2f} ms each), {res.n_iterations} iterations, "
-              f"cost {res.cost:.5g} m^2 (start costs {np.array2string(res.start_costs, precision=4)})"
+              f"cost {res.cost:.5g} m^2 (start costs "
+              f"{np.array2string(res.start_costs, precision=4)})"
               f"; f_bw {c[0]:.3g} Hz, zeta {c[1]:.3g}, rho {c[2]:.3g}; {res.message}")
         og, oc, on, ow = old_tuner(sim, initial_gains(mass, 15.0))
         print(f"    old tuner: {ow:.3f} s, {on} simulations, cost {oc:.5g} m^2, gains "

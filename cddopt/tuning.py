@@ -476,7 +476,8 @@ class TuningResult:
         ``converged`` *and* the final loop is stable.
     status : int
         For programs: scipy ``least_squares`` status of the winning run (1 gtol, 2 ftol,
-        3 xtol, 4 ftol and xtol; 0 evaluation limit).  (A design evaluated without
+        3 xtol, 4 ftol and xtol; 0 evaluation limit) — or 5: every variable ended on a
+        box edge (:func:`_lm_run`).  (A design evaluated without
         tuning, :mod:`cddopt.study.design`, carries 1 if stable, −1 if not.)
     message : str
         In words: converged or not and why, gains at a box edge, projection of the
@@ -573,6 +574,7 @@ _REASONS = {
     2: "relative cost change below ftol = {ftol:g}",
     3: "relative step below xtol = {xtol:g}",
     4: "relative cost change below ftol = {ftol:g} and relative step below xtol = {xtol:g}",
+    5: "every variable reached a box edge and was fixed there",
 }
 
 
@@ -587,7 +589,8 @@ def _edge_words(param: Parametrisation, gains: np.ndarray) -> tuple[list[str], l
             value = param.box.ranges[i][0 if side == "lower" else 1]
             detail = (f"{value:g} {unit}" if i == 0 else f"{unit} {value:g}" if i == 1
                       else f"integrator zero at {value:g} × the position bandwidth")
-            tags.append(f"{name}{where.replace(' at l = ', '@')} {side}")
+            tags.append(f"{name}{'' if param.kind == 'lti' else f'(l={param.length_range[k]:g} m)'}"
+                        f" {side}")
             words.append(f"{name}{where} at its {side} bound ({detail})")
     return tags, words
 
@@ -685,7 +688,7 @@ def _lm_run(evaluate, history: list[float], param: Parametrisation, theta0: np.n
             free = free & ~on
             last_cost[0] = math.inf
             if not free.any():
-                status = 2  # nothing left to move: every coordinate on an edge
+                status = 5  # nothing left to move: every coordinate on an edge
                 fun(theta_all[free])
                 break
     # LM accepts only steps that lower the cost, so its answer is the best point

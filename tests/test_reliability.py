@@ -663,11 +663,12 @@ def test_optimisations_at_their_iteration_limit_become_rows(tmp_path, monkeypatc
     assert res.exit_code == 1, res.output
     assert "10 of 10 designs done" in res.output
     limit = {k: v for k, v in results["failures"].items()
-             if v == "The maximum number of function evaluations is exceeded."}
+             if v.startswith("not converged: stopped at the evaluation limit (10 simulations)")}
     assert limit, results["failures"]
     for k in limit:
         r = results["jobs"][k]["result"]
-        assert r["success"] is False and r["status"] == 0 and r["n_evaluations"] > 0
+        assert r["success"] is False and r["status"] == 0 and r["converged"] is False
+        assert 0 < r["n_evaluations"] <= 10 and r["cost_history"].size == r["n_evaluations"]
     assert "not converged (status 0)" in res.output
     ok = [k for k, j in results["jobs"].items() if k not in results["failures"]]
     assert all(results["jobs"][k]["done"] for k in ok)

@@ -342,7 +342,8 @@ def test_result_survives_the_cache_round_trip(tmp_path):
 
 
 # ---------------------------------------------------------------- study file settings
-SMOKE_OPT = "optimiser:\n  max_evaluations: 200                 # simulations per tuning, all starts included\n"
+SMOKE_OPT = ("optimiser:\n  max_evaluations: 200                 # simulations per tuning, "
+             "all starts included\n")
 
 
 @pytest.mark.parametrize("extra, needle", [

@@ -128,10 +128,11 @@ def _evaluate(sim, gains: np.ndarray, kind: str, message: str) -> tuple[TuningRe
     res = sim.run(gains)
     tv1, tv2 = _tv(res) if res.stable else (math.inf, math.inf)
     e = np.asarray(res.r - res.x_g, dtype=float)
-    cost = 0.5 * float(np.einsum("i,i->", e, e))  # not e @ e: OpenBLAS threads (tuning.py)
+    cost = 0.5 * float(np.einsum("i,i->", e, e))  # not e @ e: BLAS threads (tuning.py)
     g = np.asarray(gains, float)
     tr = TuningResult(controller=kind, gains=g, initial_gains=g, success=bool(res.stable),
-                      status=1 if res.stable else -1, message=message if res.stable else f"unstable: {res.reason}",
+                      status=1 if res.stable else -1,
+                      message=message if res.stable else f"unstable: {res.reason}",
                       n_iterations=0, n_evaluations=1, cost=cost, initial_cost=cost,
                       stable=bool(res.stable), tv1=tv1, tv2=tv2,
                       wall_s=time.perf_counter() - t0, converged=False,

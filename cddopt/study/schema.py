@@ -321,17 +321,17 @@ class OptimiserSection(_Model):
         list(DEFAULT_START_BANDWIDTHS_HZ), min_length=1, max_length=10,
         description="position bandwidths of the LTI starts, Hz, 1…10 values inside "
                     "bandwidth_range_hz")
-    full_runs: int = Field(DEFAULT_FULL_RUNS, ge=1, le=10, description="LM runs, from the best-screened "
-                           "starts, 1…number of starts")
+    full_runs: int = Field(DEFAULT_FULL_RUNS, ge=1, le=10, description="LM runs, from the "
+                           "best-screened starts, 1…number of starts")
     bandwidth_range_hz: Pair = Field(
-        DEFAULT_BANDWIDTH_RANGE_HZ, description="[min, max] position bandwidth f_bw = √(K_P/m)/2π, Hz, "
-        "0 < min < max")
+        DEFAULT_BANDWIDTH_RANGE_HZ, description="[min, max] position bandwidth "
+        "f_bw = √(K_P/m)/2π, Hz, 0 < min < max")
     damping_range: Pair = Field(
         DEFAULT_DAMPING_RANGE, description="[min, max] damping ratio ζ = K_D/(2√(m K_P)) of the "
         "rigid-body loop, 0 < min < max")
     integral_ratio_range: Pair = Field(
-        DEFAULT_INTEGRAL_RATIO_RANGE, description="[min, max] integrator zero K_I/K_P over 2π f_bw, "
-        "0 < min < max")
+        DEFAULT_INTEGRAL_RATIO_RANGE, description="[min, max] integrator zero K_I/K_P over "
+        "2π f_bw, 0 < min < max")
 
     @model_validator(mode="after")
     def _consistent(self) -> OptimiserSection:
