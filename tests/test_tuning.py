@@ -385,3 +385,25 @@ def test_shipped_studies_keep_the_box_defaults_of_the_tuner():
         assert tuple(o.damping_range) == DEFAULT_DAMPING_RANGE, name
         assert tuple(o.integral_ratio_range) == DEFAULT_INTEGRAL_RATIO_RANGE, name
         assert tuple(o.start_bandwidths_hz) == DEFAULT_START_BANDWIDTHS_HZ, name
+
+
+def test_lpv_start_outside_the_box_is_projected_and_said():
+    """A bowl in the box coordinates at both ends, minimum at (20 Hz, 0.7, 0.05) at
+    l = 0.33 m and (10 Hz, 1.2, 0.05) at 0.53 m; the start has K_I < 0 at one end."""
+    p = lpv_parametrisation((0.33, 0.53), BOX)
+    want = np.log([[20.0, 10.0], [0.7, 1.2], [0.05, 0.05]])
+
+    def simulate(g):
+        e = (np.log(BOX.coordinates(p.end_gains(g))) - want).ravel()
+        return Resp(np.zeros(6), -e, True)
+
+    ka, kb = box_start(BOX, 15.0), np.array(box_start(BOX, 12.0)) * [1.0, -1.0, 1.0]
+    k1 = (kb - ka) / 0.2
+    start = np.column_stack([ka - 0.33 * k1, k1]).ravel()
+    res = tune_pid(simulate, start, p, no_metrics, max_evaluations=400, ftol=1e-12,
+                   xtol=1e-12)
+    assert res.converged and res.stable, res.message
+    assert "start projected into the gain box" in res.message
+    np.testing.assert_allclose(np.log(BOX.coordinates(p.end_gains(res.gains))), want,
+                               atol=1e-6)
+    assert res.cost < 1e-12
