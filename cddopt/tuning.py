@@ -151,7 +151,8 @@ DEFAULT_START_BANDWIDTHS_HZ: tuple[float, ...] = (5.0, 15.0, 40.0)
 #: LM runs of a multi-start tuning, from the best-screened starts.  One: on the paper's
 #: plant (r = 0.012 m, pulses, force limits 500 N, 2000 N and none) LM from the
 #: best-screened of 5, 15, 40 Hz ended within 1e-4 (relative) of the best of LM runs
-#: from all of 2, 5, 15, 40, 100 Hz, at a third of the cost.
+#: from all of 2, 5, 15, 40, 100 Hz, at a third of the cost; for r = 0.010 and 0.016 m
+#: (2000 N) LM from all three starts ended at the same cost as from the best-screened.
 DEFAULT_FULL_RUNS: int = 1
 #: Start damping ratio: critically damped rigid loop (no overshoot, fastest without).
 START_DAMPING: float = 1.0
