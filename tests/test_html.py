@@ -132,24 +132,33 @@ def test_page_order_summary_first_then_tables_figures_study_provenance(page):
 
 
 def test_summary_names_the_design_to_pick():
+    def row(r, ctrl, tv1, tv2, verdict, status="ok"):
+        return {"radius [m]": r, "controller": ctrl, "TV1": tv1, "TV2": tv2, "status": status,
+                "verdict": verdict, "meets TV2<=2": verdict.startswith("meets")}
+
     rows = [
-        {"radius [m]": 0.012, "controller": "LTI PID", "TV1": 1.5, "TV2": 2.6, "status": "ok"},
-        {"radius [m]": 0.016, "controller": "optimised LPV PID", "TV1": 1.4, "TV2": 1.8,
-         "status": "ok"},
-        {"radius [m]": 0.02, "controller": "LTI PID", "TV1": 1.2, "TV2": 1.7, "status": "ok"},
-        {"radius [m]": 0.01, "controller": "LTI PID", "TV1": float("inf"),
-         "TV2": float("inf"), "status": "unstable"},
+        row(0.012, "LTI PID", 1.5, 2.6, "TV2 = 2.6 > 2"),
+        row(0.016, "optimised LPV PID", 1.4, 1.8, "meets TV2 ≤ 2"),
+        row(0.02, "LTI PID", 1.2, 1.7, "meets TV2 ≤ 2"),
+        row(0.01, "LTI PID", float("inf"), float("inf"), "unstable"),
+        # the best TV2 of all, and an axis that never reaches its moves: never picked
+        row(0.01, "optimised LPV PID", 0.3, 0.3,
+            "no position loop (position bandwidth 0 Hz < 0.5 Hz)"),
     ]
     rec = recommendation({"tradeoff": rows})
     assert [r["radius [m]"] for r in rec["meets"]] == [0.02, 0.016]
     assert [r["radius [m]"] for r in rec["unstable"]] == [0.01]
+    assert [r["controller"] for r in rec["rejected"]] == ["optimised LPV PID"]
     from cddopt.study.html import _verdict
 
     v = _verdict({"tradeoff": rows})
-    assert "2 of 4 designs meet" in v and "r = 20 mm</b> with the <b>LTI PID" in v
+    assert "2 of 5 designs meet" in v and "r = 20 mm</b> with the <b>LTI PID" in v
     assert "Lightest beam that meets the limit: <b>r = 16 mm" in v
+    assert "Rejected (a machine could not run them): 10 mm optimised LPV PID (no position" in v
     none = _verdict({"tradeoff": rows[:1]})
     assert "No design meets" in none and "r = 12 mm" in none
+    only_bad = _verdict({"tradeoff": rows[-1:]})
+    assert "No design of this run is one a machine could run" in only_bad
 
 
 def test_cli_report_html_and_figures(tmp_path, monkeypatch):

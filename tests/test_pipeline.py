@@ -147,7 +147,8 @@ def test_smoke_study_end_to_end_through_the_cli(tmp_path, monkeypatch):
     tables = json.loads(rep.stdout)
     # the tables the run wrote (from memory) equal those `report` rebuilds from results.h5
     assert json.loads((tmp_path / "run" / "tables.json").read_text()) == tables
-    assert set(tables) == {"table1", "table2", "table3", "table4", "tradeoff", "failures"}
+    assert set(tables) == {"table1", "table2", "table3", "table4", "tradeoff", "conclusions",
+                           "failures"}
     assert len(tables["table1"]) == 2 and len(tables["table2"]) == 2
     assert [r["controller"] for r in tables["table3"]] == [
         "LTI PID", "interpolated LPV PID", "optimised LPV PID"]
