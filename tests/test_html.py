@@ -90,7 +90,8 @@ def test_page_embeds_every_figure_as_png(page):
 def test_page_holds_every_table_cell_for_cell(page):
     _, p, tables, _, _ = page
     shown = [n for n, rows in tables.items() if rows]
-    assert {"table1", "table2", "table3", "table4", "tradeoff", "failures"} <= set(shown)
+    # (the failures table is shown only when a job failed; the smoke run has none)
+    assert {"table1", "table2", "table3", "table4", "tradeoff"} <= set(shown)
     for name in shown:
         rows = tables[name]
         html_rows = p.tables[f"table-{name}"]
