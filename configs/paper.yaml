@@ -30,7 +30,11 @@ model:
   fem: {n_elements: 100, theory: euler-bernoulli}
   reduction: {n_modes: 2}
   grid: {n_lengths: 20, min_length: 0.33, max_length: 0.53}
-  fit: {basis: l, degree: 1}          # the paper's affine law p(l) = p0 + p1 l
+  # p(l) = p0 + p1 f(l) (eq. 11, degree 1); f is left open by the paper. auto keeps the
+  # f = l^k (k = 1, -1, -1.5, -2, -2.5, -3) with the least off-grid frequency error: a
+  # clamped beam's frequencies go as l^-2, a dominant tip mass makes the first l^-1.5,
+  # the 1.2 kg gripper sits in between; k = 1 is the paper's affine law (12 % off-grid).
+  fit: {basis: auto, degree: 1}
 
 # The stroke (reference amplitude) is 0.1 m: a feeder-to-board move of a placement head.
 # The paper's unit step is a normalisation of a linear model; once the motor force is
@@ -70,12 +74,16 @@ verdict:                              # when a design counts (cddopt.verdict)
   min_bandwidth_hz: 0.5               # below: no position loop
 
 solver: {method: fast, step: null}
-optimiser:
-  max_evaluations: 400
-  ftol: 1.0e-8
+optimiser:                            # LM tuning inside the physical gain box (README "Tuning")
+  max_evaluations: 400                # simulations per tuning, all starts included
+  ftol: 1.0e-8                        # relative cost change at which LM stops
   xtol: 1.0e-8
   fd_step: 1.0e-6
-  start_bandwidth_hz: 15.0
+  start_bandwidths_hz: [5.0, 15.0, 40.0]   # LTI starts: below / half of / inside the 32-66 Hz first mode
+  full_runs: 1                        # LM from the best-screened start
+  bandwidth_range_hz: [0.5, 200.0]    # f_bw = sqrt(K_P/m)/2pi
+  damping_range: [0.1, 5.0]           # zeta = K_D / (2 sqrt(m K_P))
+  integral_ratio_range: [1.0e-3, 1.0] # (K_I/K_P) / (2 pi f_bw)
 
 output:
   directory: results/{name}

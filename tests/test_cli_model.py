@@ -32,7 +32,7 @@ def test_lpv_json_schema():
     res = runner.invoke(app, ["lpv", "--grid", "5", "--n-elements", "20", "--json"])
     assert res.exit_code == 0, res.output
     out = json.loads(res.stdout)
-    assert set(out) == {"radius", "grid", "degree", "basis", "gain", "models"}
+    assert set(out) == {"radius", "grid", "degree", "basis", "basis_selection", "gain", "models"}
     assert out["basis"] == "l" and out["degree"] == 1 and len(out["grid"]) == 5
     for name in ("ag", "am"):
         m = out["models"][name]
@@ -47,7 +47,8 @@ def test_lpv_json_schema():
     [
         (["modes", "--radius", "-0.01"], "radius must be > 0"),
         (["modes", "--length", "0.7"], "length must be in (0, 0.53]"),
-        (["modes", "--n-elements", "0"], "n_elements must be an integer >= 1"),
+        (["modes", "--n-elements", "0"], "n_elements must be an integer in [1, 1000]"),
+        (["modes", "--n-elements", "1001"], "n_elements must be an integer in [1, 1000]"),
         (["modes", "--n-elements", "3", "--n-modes", "9"], "--n-modes must be in [1, 7]"),
         (["lpv", "--grid", "2", "--degree", "2"], "--grid must be >= degree + 1"),
         (["lpv", "--basis", "cubic"], "basis must be 'l' or 'power:K'"),

@@ -22,7 +22,14 @@ from pydantic import (
     model_validator,
 )
 
-from cddopt.model import CATALOGUE_RADII_M, NOMINAL_RADIUS_M
+from cddopt.model import CATALOGUE_RADII_M, MAX_ELEMENTS, NOMINAL_RADIUS_M
+from cddopt.tuning import (
+    DEFAULT_BANDWIDTH_RANGE_HZ,
+    DEFAULT_DAMPING_RANGE,
+    DEFAULT_FULL_RUNS,
+    DEFAULT_INTEGRAL_RATIO_RANGE,
+    DEFAULT_START_BANDWIDTHS_HZ,
+)
 
 __all__ = ["Study", "Variation", "load_study", "study_problems", "varied_study", "SAFE_NAME",
            "SAFE_PATH_PART"]
@@ -73,7 +80,9 @@ class PlantSection(_Model):
 
 
 class FemSection(_Model):
-    n_elements: int = Field(100, ge=1, le=2000, description="beam elements, 1…2000")
+    n_elements: int = Field(100, ge=1, le=MAX_ELEMENTS, description=(
+        f"beam elements, 1…{MAX_ELEMENTS} (the worst-case rounding error of the first "
+        "frequency grows as n⁴, 4e-4 at 1000; see cddopt.model.MAX_ELEMENTS)"))
     theory: Literal["euler-bernoulli", "timoshenko"] = Field(
         "euler-bernoulli", description="beam element theory")
 
@@ -91,7 +100,9 @@ class GridSection(_Model):
 
 
 class FitSection(_Model):
-    basis: str = Field("l", description="fit basis f(l): 'l' (paper) or 'power:K' for l^K")
+    basis: str = Field("l", description="fit basis f(l): 'l' (paper), 'power:K' for l^K, or "
+                       "'auto' (the candidate l^k, k in 1, -1, -1.5, -2, -2.5, -3, with the "
+                       "smallest off-grid frequency error at this degree)")
     degree: int = Field(1, ge=1, le=10, description="polynomial degree in f(l), 1…10, "
                         "< n_lengths")
     gain: Literal["low-frequency", "high-frequency"] = Field(
@@ -101,12 +112,12 @@ class FitSection(_Model):
     @field_validator("basis")
     @classmethod
     def _basis(cls, v: str) -> str:
-        if v == "l":
+        if v in ("l", "auto"):
             return v
         m = re.fullmatch(r"power:([-+]?\d+(\.\d*)?([eE][-+]?\d+)?)", v)
         if not m or float(m.group(1)) == 0:
-            raise ValueError("must be 'l' or 'power:K' with K a non-zero number, "
-                             f"e.g. 'power:-1.5'; got {v!r}")
+            raise ValueError("must be 'l', 'power:K' with K a non-zero number (e.g. "
+                             f"'power:-1.5'), or 'auto'; got {v!r}")
         return v
 
 
@@ -320,15 +331,64 @@ class SolverSection(_Model):
                                   "solver's documented default")
 
 
+Pair = tuple[PosFloat, PosFloat]
+
+
 class OptimiserSection(_Model):
+    """LM tuning settings (:mod:`cddopt.tuning`); the gain box and its reasons are there.
+
+    Defaults: the box ranges of :mod:`cddopt.tuning` (``DEFAULT_*_RANGE*``); starts 5,
+    15, 40 Hz (below, at half of, and inside the nominal beam's first-mode band 32–66
+    Hz); one LM run from the best-screened start; ``ftol`` 1e-8 and 400 simulations —
+    measured on the paper's plant (r = 0.012 m, 0.1 m pulses, force limits none, 2000 N,
+    500 N): LTI tunings converged in 58–182 simulations, LPV in 117–329 (README
+    "Tuning").
+    """
+
     max_evaluations: int = Field(400, ge=10, le=100000, description="simulations per tuning, "
-                                 "10…100000")
+                                 "all starts and finite differences included, 10…100000")
     ftol: float = Field(1e-8, gt=0, lt=1, description="relative cost tolerance, (0, 1)")
     xtol: float = Field(1e-8, gt=0, lt=1, description="relative step tolerance, (0, 1)")
-    fd_step: float = Field(1e-6, gt=0, lt=0.1, description="finite-difference step in "
-                           "log-gain, (0, 0.1)")
-    start_bandwidth_hz: PosFloat = Field(15.0, description="crossover of the starting PID, "
-                                         "Hz, > 0")
+    fd_step: float = Field(1e-6, gt=0, lt=0.1, description="finite-difference step of the "
+                           "optimiser variables (≈ relative change of a box coordinate), "
+                           "(0, 0.1)")
+    start_bandwidths_hz: list[PosFloat] = Field(
+        list(DEFAULT_START_BANDWIDTHS_HZ), min_length=1, max_length=10,
+        description="position bandwidths of the LTI starts, Hz, 1…10 values inside "
+                    "bandwidth_range_hz")
+    full_runs: int = Field(DEFAULT_FULL_RUNS, ge=1, le=10, description="LM runs, from the "
+                           "best-screened starts, 1…number of starts")
+    bandwidth_range_hz: Pair = Field(
+        DEFAULT_BANDWIDTH_RANGE_HZ, description="[min, max] position bandwidth "
+        "f_bw = √(K_P/m)/2π, Hz, 0 < min < max")
+    damping_range: Pair = Field(
+        DEFAULT_DAMPING_RANGE, description="[min, max] damping ratio ζ = K_D/(2√(m K_P)) of the "
+        "rigid-body loop, 0 < min < max")
+    integral_ratio_range: Pair = Field(
+        DEFAULT_INTEGRAL_RATIO_RANGE, description="[min, max] integrator zero K_I/K_P over "
+        "2π f_bw, 0 < min < max")
+
+    @model_validator(mode="after")
+    def _consistent(self) -> OptimiserSection:
+        for name in ("bandwidth_range_hz", "damping_range", "integral_ratio_range"):
+            lo, hi = getattr(self, name)
+            if not lo < hi:
+                raise ValueError(f"{name} must be [min, max] with min < max, got "
+                                 f"[{lo:g}, {hi:g}]")
+        lo, hi = self.bandwidth_range_hz
+        out = [f for f in self.start_bandwidths_hz if not lo <= f <= hi]
+        if out:
+            raise ValueError(f"start_bandwidths_hz must lie inside bandwidth_range_hz "
+                             f"[{lo:g}, {hi:g}] Hz, got {', '.join(f'{f:g}' for f in out)}")
+        if self.full_runs > len(self.start_bandwidths_hz):
+            raise ValueError(f"full_runs must be 1…{len(self.start_bandwidths_hz)} (the number "
+                             f"of start_bandwidths_hz), got {self.full_runs}")
+        need = len(self.start_bandwidths_hz) + 7
+        if self.max_evaluations < need:
+            raise ValueError(f"max_evaluations must be >= {need} (one screening simulation per "
+                             "start + 7 for one LM iteration of the 6 LPV gains), got "
+                             f"{self.max_evaluations}")
+        return self
 
 
 class OutputSection(_Model):
