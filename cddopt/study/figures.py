@@ -872,6 +872,7 @@ def _cost_figure(results) -> StudyFigure | None:
     ls = {"lti_fixed": ":", "lti_sweep": "-", "lpv_opt": "--"}
     for j in sorted(jobs, key=lambda j: (j["radius"], j["role"], j["fixed_length"])):
         h = np.asarray(j["result"]["cost_history"], float).ravel()
+        h = np.where(np.isfinite(h) & (h > 0), h, np.nan)  # a guarded (diverged) trial
         c, mk = style[float(j["radius"])]
         ax.semilogy(np.arange(1, h.size + 1), h, color=c, ls=ls.get(j["role"], "-"),
                     marker=mk, ms=3, markevery=max(1, h.size // 8),

@@ -291,7 +291,8 @@ METRIC_UNITS: dict[str, str] = {
 }
 #: Units of the scalar fields and arrays of a tuning result.
 TUNING_UNITS: dict[str, str] = {"tv1": "1", "tv2": "1", "cost": "m^2", "initial_cost": "m^2",
-                                "wall_s": "s", "cost_history": "m^2"}
+                                "wall_s": "s", "cost_history": "m^2", "start_costs": "m^2",
+                                "start_gains": "SI, the units of gains/ in their order"}
 _DESIGN_ATTRS = ("job_id", "role", "controller", "trajectory", "key", "done", "group",
                  "variant", "in_run")
 _LONG_TEXT = 4096  # longer strings go into datasets (attributes are limited to 64 KiB)
