@@ -640,7 +640,8 @@ _FILL = {"LTI PID": "full", "interpolated LPV PID": "none", "optimised LPV PID":
 def _front_line(ax, rows, x: str, y: str, **kw) -> None:
     """The Pareto front of ``rows`` (already the front) as a staircase in ``x``/``y``."""
     pts = sorted((float(r[x]), float(r[y])) for r in rows)
-    if not pts:
+    if not pts:  # no design passes the verdict: an empty front (the line stays, empty)
+        ax.plot([], [], **kw)
         return
     xs, ys = [pts[0][0]], [pts[0][1]]
     for px, py in pts[1:]:
@@ -688,6 +689,9 @@ def _design_space_figures(results) -> list[StudyFigure]:
         _front_line(b, [r for r in ok if r["front mass-worst TV2"]
                         and math.isfinite(r["worst TV2"])], "beam mass [kg]", "worst TV2",
                     color="black", lw=1.0, ls="--", gid="front:mass-worst-tv2")
+        if not any(r["front TV1-TV2"] for r in ok):
+            a.text(0.02, 0.02, "no front: no design passes the verdict (see the table)",
+                   transform=a.transAxes, fontsize=7.5, color="0.25")
         for ax in (a, b):
             ax.axhline(TV_LIMIT, color="0.3", lw=1.0, ls=":")
             ax.set_ylabel("TV2 — gripper [-]")
