@@ -299,13 +299,17 @@ def _summary(tables) -> str:
     for what, rows in groups:
         ok = sorted((r for r in rows if r.get("TV2") is not None and math.isfinite(r["TV2"])
                      and math.isfinite(r["TV1"])), key=lambda r: (r["TV2"], r["TV1"]))
-        good = [r for r in ok if meets(r["TV2"])]
+        # the tables' verdict when they carry one (stable, reaches every move, force
+        # within the limit, TV2 <= 2), else the TV2 limit alone
+        good = [r for r in ok if (r["meets TV2<=2"] if "meets TV2<=2" in r
+                                  else meets(r["TV2"]))]
         if good:
             out.append(f"{what}: {len(good)} of {len(rows)} designs meet TV2 <= "
                        f"{TV_LIMIT:g}; best {label(good[0])}")
         elif ok:
-            out.append(f"{what}: no design of {len(rows)} meets TV2 <= {TV_LIMIT:g}; "
-                       f"closest {label(ok[0])}")
+            out.append(f"{what}: no design of {len(rows)} meets TV2 <= {TV_LIMIT:g} with the "
+                       f"verdict; lowest TV2 {label(ok[0])}"
+                       + (f": {ok[0]['verdict']}" if ok[0].get("verdict") else ""))
         else:
             out.append(f"{what}: no stable design of {len(rows)}")
     if tables.get("failures"):
