@@ -269,3 +269,18 @@ def test_numba_notice_only_when_the_cache_is_cold(tmp_path):
     assert cold.returncode == 0 and "compiling the simulation kernels once" in cold.stderr
     warm = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT, env=env)
     assert warm.returncode == 0 and "compiling" not in warm.stderr
+
+
+def test_run_of_another_study_schema_is_a_clear_error(run_dir, tmp_path):
+    from cddopt.study.results import write_results
+
+    results = read_results(run_dir)
+    study = json.loads(results["meta"]["study_json"])
+    study["optimiser"]["retired_setting"] = 1.0  # a key this schema does not know
+    results["meta"]["study_json"] = json.dumps(study)
+    write_results(tmp_path / "run", results)
+    for args in (["report", str(tmp_path / "run"), "--html"],
+                 ["show", str(tmp_path / "run"), "r0.012/lti_sweep"]):
+        res = CliRunner().invoke(app, args)
+        assert res.exit_code == 2, res.output
+        assert "another study schema (optimiser.retired_setting" in res.output

@@ -172,7 +172,9 @@ def _rkey(r: float) -> str:
 
 
 def study_of(results: dict[str, Any]) -> Study:
-    return Study.model_validate_json(results["meta"]["study_json"])
+    from cddopt.study.results import study_of_results
+
+    return study_of_results(results)
 
 
 def three_lengths(grid: np.ndarray) -> tuple[float, float, float]:

@@ -105,7 +105,9 @@ def reproduce_design(results: dict[str, Any], job_id: str,
     from cddopt.study.serialize import lpv_from_payload
 
     j = find_job(results, job_id)
-    study = Study.model_validate_json(results["meta"]["study_json"])
+    from cddopt.study.results import study_of_results
+
+    study = study_of_results(results)
     radius = float(j["radius"])
     variant = str(j.get("variant") or "")
     if variant:

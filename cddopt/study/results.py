@@ -564,3 +564,27 @@ def read_meta(path: Path) -> dict[str, Any]:
         mg = f["meta"]
         return {"study_name": str(_py(f.attrs["study_name"])),
                 "study_json": str(_py(mg["study_json"][()]))}
+
+
+def study_of_results(results: dict[str, Any]):
+    """The :class:`~cddopt.study.schema.Study` a run was made with (its stored, normalised
+    study); a clear error when this cddopt's schema no longer accepts it.
+
+    Raises
+    ------
+    OldLayoutError
+        The run was made by a cddopt with another study schema (rerun the study).
+    """
+    from pydantic import ValidationError
+
+    from cddopt.study.schema import Study
+
+    try:
+        return Study.model_validate_json(results["meta"]["study_json"])
+    except ValidationError as exc:
+        problems = "; ".join(f"{'.'.join(str(p) for p in e['loc'])}: {e['msg']}"
+                             for e in exc.errors()[:3])
+        raise OldLayoutError(
+            f"this run was made by a cddopt with another study schema ({problems}); rerun "
+            "the study with this version (`cddopt run STUDY`) to report or re-simulate it"
+        ) from None
