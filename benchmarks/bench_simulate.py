@@ -76,7 +76,8 @@ def _time_kernel(sim, n: int) -> list[float]:
     for _ in range(n):
         t0 = time.perf_counter()
         kern(sim._x0, g.hs, g.kidx, g.th0, g.dth, g.r0, g.r1, nsub, g.rec, vals, g.lknot,
-             g.interp, g6, float(sim.controller.derivative_omega), sim._fmax, sim.bound, out)
+             g.interp, g6, float(sim.controller.derivative_omega), sim._fmax, sim._bw,
+             sim._cw, sim._clamp, sim.bound, out)
         times.append(time.perf_counter() - t0)
     return times
 

@@ -88,9 +88,18 @@ def _enc(p: Pattern, r: str, x: list[str]) -> str:
     return s
 
 
-def _force_lines(ind: str, f: str, e: str, zi: str, zd: str, kp: str, ki: str,
+def _errors_lines(ind: str, p: Pattern, r: str, x: list[str]) -> list[str]:
+    """e = r − y, e_p = b r − y, e_d = c r − y (encoder terms subtracted one by one)."""
+    return [f"{ind}e = {_enc(p, r, x)}",
+            f"{ind}ep = {_enc(p, f'bw * {r}', x)}",
+            f"{ind}ed = {_enc(p, f'cw * {r}', x)}"]
+
+
+def _force_lines(ind: str, f: str, zi: str, zd: str, kp: str, ki: str,
                  kd: str) -> list[str]:
-    return [f"{ind}{f} = {kp} * {e} + {ki} * {zi} + {kd} * wd * ({e} - {zd})",
+    """fu = F_u of the 2-DOF PID and f = sat(fu) (from e_p, e_d)."""
+    return [f"{ind}fu = {kp} * ep + {ki} * {zi} + {kd} * wd * (ed - {zd})",
+            f"{ind}{f} = fu",
             f"{ind}if fmax > 0.0:",
             f"{ind}    if {f} > fmax:",
             f"{ind}        {f} = fmax",
@@ -122,7 +131,7 @@ def kernel_source(name: str, p: Pattern) -> str:
     a("")
     a("@njit(cache=True)")
     a(f"def rk4_{name}(xinit, hs, kidx, th0, dth, r0, r1, nsub, rec, vals, lknot, interp,")
-    a("        gains, wd, fmax, bound, out):")
+    a("        gains, wd, fmax, bw, cw, clamp, bound, out):")
     a(f'    """Unrolled RK4 of pattern ``{name}`` ({n} states, {nnz} product terms, '
       f'{len(unit)} kinematic rows)."""')
     for i in range(n):
@@ -130,8 +139,8 @@ def kernel_source(name: str, p: Pattern) -> str:
     a("    n_steps = hs.size")
     a("    k0 = kidx[0]")
     a("    l = lknot[k0] + th0[0] * (lknot[k0 + 1] - lknot[k0])")
-    a(f"    e = {_enc(p, 'r0[0]', X)}")
-    L.extend(_force_lines("    ", "f", "e", X[p["iz_i"]], X[p["iz_d"]],
+    L.extend(_errors_lines("    ", p, "r0[0]", X))
+    L.extend(_force_lines("    ", "f", X[p["iz_i"]], X[p["iz_d"]],
                           "(gains[0] + l * gains[1])", "(gains[2] + l * gains[3])",
                           "(gains[4] + l * gains[5])"))
     L.extend(_record_lines("    ", p, X, "0", "f"))
@@ -172,15 +181,20 @@ def kernel_source(name: str, p: Pattern) -> str:
             for i in range(n):
                 if i in read:  # the states a stage reads (x_g is only an output)
                     a(f"{ind}s{i} = x{i} + {coef} * {pk}{i}")
-        a(f"{ind}e = {_enc(p, r, src)}")
-        L.extend(_force_lines(ind, "f", "e", src[p["iz_i"]], src[p["iz_d"]], "kp", "ki",
-                              "kd"))
-        w = [*src, "f", "e"]
+        L.extend(_errors_lines(ind, p, r, src))
+        L.extend(_force_lines(ind, "f", src[p["iz_i"]], src[p["iz_d"]], "kp", "ki", "kd"))
+        w = [*src, "f"]
         terms: list[list[str]] = [[] for _ in range(n)]
         for k, (i, jcol) in enumerate(zip(p["rows"], p["cols"], strict=True)):
             terms[i].append(f"{V[k]} * {w[jcol]}")
         for i in range(n):
-            if i in unit:
+            if i == p["iz_i"]:  # conditional integration (anti-windup clamp)
+                a(f"{ind}{kname}{i} = e")
+                a(f"{ind}if clamp and (fu > fmax or fu < -fmax) and e * fu > 0.0:")
+                a(f"{ind}    {kname}{i} = 0.0")
+            elif i == p["iz_d"]:
+                a(f"{ind}{kname}{i} = -wd * {src[i]} + wd * ed")
+            elif i in unit:
                 a(f"{ind}{kname}{i} = {src[unit[i]]}")
             else:
                 a(f"{ind}{kname}{i} = {_sum(terms[i])}")
@@ -191,8 +205,8 @@ def kernel_source(name: str, p: Pattern) -> str:
     ind = "            "
     a(f"{ind}rnext = r0[s + 1] if s + 1 < n_steps else r1[s]")
     a(f"{ind}ln = la + (th0[s] + dth[s]) * dl")
-    a(f"{ind}e = {_enc(p, 'rnext', X)}")
-    L.extend(_force_lines(ind, "f", "e", X[p["iz_i"]], X[p["iz_d"]],
+    L.extend(_errors_lines(ind, p, "rnext", X))
+    L.extend(_force_lines(ind, "f", X[p["iz_i"]], X[p["iz_d"]],
                           "(gains[0] + ln * gains[1])", "(gains[2] + ln * gains[3])",
                           "(gains[4] + ln * gains[5])"))
     L.extend(_record_lines(ind, p, X, "jrow", "f"))

@@ -3,14 +3,21 @@
 Everything a kernel needs comes in as arguments (C-contiguous float64 / int64 arrays
 and scalars): no module-level constants are frozen into the compiled code.
 
-The open-loop right-hand side is one sparse (CSR) product with the augmented vector
-``w = [x, F_m, e]``::
+The plant right-hand side is one sparse (CSR) product with the augmented vector
+``w = [x, F_m]``; the two controller rows are computed explicitly (the 2-DOF PID of
+:mod:`cddopt.controllers`, set-point weights b, c; the clamp makes ż_i conditional)::
 
-    ẋ = A_aug(l_block) w,     e = r − c_encᵀ x,
-    F_m = sat(K_P e + K_I z_i + K_D ω_d (e − z_d)),   K_X = K_X0 + l_block K_X1
+    ẋ = A_aug(l_block) w    (rows z_i, z_d of A_aug are zero),
+    y = c_encᵀ x,   e = r − y,   e_p = b r − y,   e_d = c r − y,
+    F_u = K_P e_p + K_I z_i + K_D ω_d (e_d − z_d),   F_m = sat(F_u),
+    ż_i = 0 if (clamp and |F_u| > F_max and e F_u > 0) else e,
+    ż_d = −ω_d z_d + ω_d e_d,                       K_X = K_X0 + l_block K_X1
 
-``A_aug`` holds the plant, the frame/carriage and the controller-state equations;
-its values are prepared per length block, its sparsity pattern is shared.
+(each of e, e_p, e_d is ``b r`` minus the encoder terms one by one, and ż_d is written
+as the CSR row ``0 + (−ω_d) z_d + ω_d e`` was, so that b = c = 1 without a clamp gives
+the operations of the 1-DOF law bit for bit).  ``A_aug`` holds the plant and the
+frame/carriage; its values are prepared per length block, its sparsity pattern is
+shared.  ``clamp`` is true when a force limit is set and anti-windup is on.
 
 Status codes returned by the kernels: 0 ok, 1 the output left the divergence bound,
 2 a state became non-finite.
@@ -25,14 +32,21 @@ STATUS_OK, STATUS_BOUND, STATUS_NONFINITE = 0, 1, 2
 
 
 @njit(cache=True, inline="always")
-def _force(e, zi, zd, kp, ki, kd, wd, fmax):
-    f = kp * e + ki * zi + kd * wd * (e - zd)
+def _force(ep, ed, zi, zd, kp, ki, kd, wd, fmax):
+    """F_m = sat(F_u) of the 2-DOF PID (e_p = b r − y, e_d = c r − y)."""
+    f = kp * ep + ki * zi + kd * wd * (ed - zd)
     if fmax > 0.0:
         if f > fmax:
             f = fmax
         elif f < -fmax:
             f = -fmax
     return f
+
+
+@njit(cache=True, inline="always")
+def _clamped(e, fu, fmax, clamp):
+    """Conditional integration: hold z_i when saturated and e would push further."""
+    return clamp and (fu > fmax or fu < -fmax) and e * fu > 0.0
 
 
 @njit(cache=True, inline="always")
@@ -65,19 +79,22 @@ def _record(x, n, c_m, c_c, c_g, f, out, j):
 
 @njit(cache=True)
 def _rhs(xs, rr, w, kout, lo, hi, n1, indptr, indices, v, c_enc, c_m, cosim, xc_hold,
-         f_frame, sampled, fhold, kp, ki, kd, wd, fmax, iz_i, iz_d):
+         f_frame, sampled, fhold, kp, ki, kd, wd, fmax, iz_i, iz_d, bw, cw, clamp):
     n = c_enc.size
     if cosim:
-        e = rr - (_dot(c_m, xs, n) - xc_hold)
+        y = _dot(c_m, xs, n) - xc_hold
     else:
-        e = rr - _dot(c_enc, xs, n)
+        y = _dot(c_enc, xs, n)
+    e = rr - y
+    ep = bw * rr - y
+    ed = cw * rr - y
+    fu = kp * ep + ki * xs[iz_i] + kd * wd * (ed - xs[iz_d])
     if sampled:
         f = fhold
     else:
-        f = _force(e, xs[iz_i], xs[iz_d], kp, ki, kd, wd, fmax)
+        f = _force(ep, ed, xs[iz_i], xs[iz_d], kp, ki, kd, wd, fmax)
     for i in range(n):
         w[i] = xs[i]
-    w[n + 1] = e
     w[n] = f
     if cosim:
         if lo < n1:
@@ -87,11 +104,14 @@ def _rhs(xs, rr, w, kout, lo, hi, n1, indptr, indices, v, c_enc, c_m, cosim, xc_
             _csr_rows(indptr, indices, v, w, kout, max(lo, n1), hi)
     else:
         _csr_rows(indptr, indices, v, w, kout, lo, hi)
+    if not sampled and lo <= iz_i < hi:
+        kout[iz_d] = -wd * xs[iz_d] + wd * ed
+        kout[iz_i] = 0.0 if _clamped(e, fu, fmax, clamp) else e
 
 
 @njit(cache=True)
 def _rk4(x, h, ra, rb, lo, hi, n1, work, indptr, indices, v, c_enc, c_m, cosim, xc_hold,
-         f_frame, sampled, fhold, kp, ki, kd, wd, fmax, iz_i, iz_d):
+         f_frame, sampled, fhold, kp, ki, kd, wd, fmax, iz_i, iz_d, bw, cw, clamp):
     """One classical RK4 step of size h on rows [lo, hi); r linear from ra to rb."""
     n = x.size
     w = work[0]
@@ -104,19 +124,19 @@ def _rk4(x, h, ra, rb, lo, hi, n1, work, indptr, indices, v, c_enc, c_m, cosim, 
     for i in range(n):
         xs[i] = x[i]
     _rhs(xs, ra, w, k1, lo, hi, n1, indptr, indices, v, c_enc, c_m, cosim, xc_hold,
-         f_frame, sampled, fhold, kp, ki, kd, wd, fmax, iz_i, iz_d)
+         f_frame, sampled, fhold, kp, ki, kd, wd, fmax, iz_i, iz_d, bw, cw, clamp)
     for i in range(lo, hi):
         xs[i] = x[i] + 0.5 * h * k1[i]
     _rhs(xs, rmid, w, k2, lo, hi, n1, indptr, indices, v, c_enc, c_m, cosim, xc_hold,
-         f_frame, sampled, fhold, kp, ki, kd, wd, fmax, iz_i, iz_d)
+         f_frame, sampled, fhold, kp, ki, kd, wd, fmax, iz_i, iz_d, bw, cw, clamp)
     for i in range(lo, hi):
         xs[i] = x[i] + 0.5 * h * k2[i]
     _rhs(xs, rmid, w, k3, lo, hi, n1, indptr, indices, v, c_enc, c_m, cosim, xc_hold,
-         f_frame, sampled, fhold, kp, ki, kd, wd, fmax, iz_i, iz_d)
+         f_frame, sampled, fhold, kp, ki, kd, wd, fmax, iz_i, iz_d, bw, cw, clamp)
     for i in range(lo, hi):
         xs[i] = x[i] + h * k3[i]
     _rhs(xs, rb, w, k4, lo, hi, n1, indptr, indices, v, c_enc, c_m, cosim, xc_hold,
-         f_frame, sampled, fhold, kp, ki, kd, wd, fmax, iz_i, iz_d)
+         f_frame, sampled, fhold, kp, ki, kd, wd, fmax, iz_i, iz_d, bw, cw, clamp)
     for i in range(lo, hi):
         x[i] += h / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
 
@@ -145,26 +165,33 @@ def _check(out, j):
 
 @njit(cache=True, inline="always")
 def _stage(S, K, indptr, indices, v, unit_rows, unit_cols, enc_idx, enc_val, n, r, kp, ki,
-           kd, wd, fmax, sampled, fhold, iz_i, iz_d):
-    """K[:n] = A_aug(v) [S[:n]; F; e] for the monolithic loop (S[n], S[n+1] set here).
+           kd, wd, fmax, sampled, fhold, iz_i, iz_d, bw, cw, clamp):
+    """K[:n] = A_aug(v) [S[:n]; F] plus the PID rows, monolithic loop (S[n] set here).
 
     Rows ``unit_rows`` are kinematic (ẋ_i = x_j, coefficient 1) and bypass the CSR
-    product (their CSR rows are empty).
+    product (their CSR rows are empty); the PID rows are empty in the CSR and written
+    after it (continuous controller; zero for a sampled one).
     """
     e = r
+    ep = bw * r
+    ed = cw * r
     for k in range(enc_idx.size):
-        e -= enc_val[k] * S[enc_idx[k]]
+        c = enc_val[k] * S[enc_idx[k]]
+        e -= c
+        ep -= c
+        ed -= c
+    fu = 0.0
     if sampled:
         f = fhold
     else:
-        f = kp * e + ki * S[iz_i] + kd * wd * (e - S[iz_d])
+        fu = kp * ep + ki * S[iz_i] + kd * wd * (ed - S[iz_d])
+        f = fu
         if fmax > 0.0:
             if f > fmax:
                 f = fmax
             elif f < -fmax:
                 f = -fmax
     S[n] = f
-    S[n + 1] = e
     for i in range(n):
         acc = 0.0
         for k in range(indptr[i], indptr[i + 1]):
@@ -172,13 +199,44 @@ def _stage(S, K, indptr, indices, v, unit_rows, unit_cols, enc_idx, enc_val, n, 
         K[i] = acc
     for q in range(unit_rows.size):
         K[unit_rows[q]] = S[unit_cols[q]]
+    if not sampled:
+        K[iz_d] = -wd * S[iz_d] + wd * ed
+        K[iz_i] = 0.0 if _clamped(e, fu, fmax, clamp) else e
+
+
+@njit(cache=True, inline="always")
+def _sample(X, r, enc_idx, enc_val, kp, ki, kd, wd, fmax, iz_i, iz_d, bw, cw, clamp, update,
+            ad, ts):
+    """F_m = sat(F_u) at the state X and reference r (right-continuous values); with
+    ``update`` also the sampled-data controller update of X[iz_i], X[iz_d] (module notes
+    of :mod:`cddopt.controllers`)."""
+    e = r
+    ep = bw * r
+    ed = cw * r
+    for k in range(enc_idx.size):
+        c = enc_val[k] * X[enc_idx[k]]
+        e -= c
+        ep -= c
+        ed -= c
+    fu = kp * ep + ki * X[iz_i] + kd * wd * (ed - X[iz_d])
+    f = fu
+    if fmax > 0.0:
+        if f > fmax:
+            f = fmax
+        elif f < -fmax:
+            f = -fmax
+    if update:
+        if not _clamped(e, fu, fmax, clamp):
+            X[iz_i] += ts * e
+        X[iz_d] = ad * X[iz_d] + (1.0 - ad) * ed
+    return f
 
 
 @njit(cache=True)
 def closed_loop_kernel(x0, hs, kidx, th0, dth, r0, r1, nsub, rec, sample_end, indptr,
                        indices, vals, unit_rows, unit_cols, lknot, interp, enc_idx, enc_val,
-                       optr, oidx, oval, gains, wd, fmax, sampled, iz_i, iz_d, ad, ts, bound,
-                       out):
+                       optr, oidx, oval, gains, wd, fmax, sampled, iz_i, iz_d, ad, ts, bw, cw,
+                       clamp, bound, out):
     """Monolithic RK4 over the fixed grid ``hs`` (each step split in ``nsub``).
 
     Step s lies in the length-knot interval ``kidx[s]``; the LPV values and l are
@@ -190,12 +248,13 @@ def closed_loop_kernel(x0, hs, kidx, th0, dth, r0, r1, nsub, rec, sample_end, in
     ``rec[s]``: output row written at the end of step s (−1: none).  ``sample_end[s]``:
     a controller sample at the end of step s (sampled-data mode).  The encoder row is
     given sparse (``enc_idx``, ``enc_val``).  Columns of ``out``: x_m, x_c, x_g,
-    encoder, F_m.  Returns ``(status, n_rows_written)``.
+    encoder, F_m.  ``bw``, ``cw``: set-point weights b, c; ``clamp``: conditional
+    integration in saturation.  Returns ``(status, n_rows_written)``.
     """
     n = x0.size
     nnz = indices.size
-    X = np.zeros(n + 2)
-    S = np.zeros(n + 2)
+    X = np.zeros(n + 1)
+    S = np.zeros(n + 1)
     k1 = np.zeros(n)
     k2 = np.zeros(n)
     k3 = np.zeros(n)
@@ -205,15 +264,11 @@ def closed_loop_kernel(x0, hs, kidx, th0, dth, r0, r1, nsub, rec, sample_end, in
         X[i] = x0[i]
     fhold = 0.0
     l = lknot[kidx[0]] + th0[0] * (lknot[kidx[0] + 1] - lknot[kidx[0]])
-    e = r0[0]
-    for k in range(enc_idx.size):
-        e -= enc_val[k] * X[enc_idx[k]]
-    f = _force(e, X[iz_i], X[iz_d], gains[0] + l * gains[1], gains[2] + l * gains[3],
-               gains[4] + l * gains[5], wd, fmax)
+    f = _sample(X, r0[0], enc_idx, enc_val, gains[0] + l * gains[1],
+                gains[2] + l * gains[3], gains[4] + l * gains[5], wd, fmax, iz_i, iz_d,
+                bw, cw, clamp, sampled, ad, ts)
     if sampled:
         fhold = f
-        X[iz_i] += ts * e
-        X[iz_d] = ad * X[iz_d] + (1.0 - ad) * e
     _record_csr(X, optr, oidx, oval, f, out, 0)
     n_done = 1
     n_steps = hs.size
@@ -245,34 +300,30 @@ def closed_loop_kernel(x0, hs, kidx, th0, dth, r0, r1, nsub, rec, sample_end, in
             for i in range(n):
                 S[i] = X[i]
             _stage(S, k1, indptr, indices, vm, unit_rows, unit_cols, enc_idx, enc_val, n,
-                   ra, kp, ki, kd, wd, fmax, sampled, fhold, iz_i, iz_d)
+                   ra, kp, ki, kd, wd, fmax, sampled, fhold, iz_i, iz_d, bw, cw, clamp)
             for i in range(n):
                 S[i] = X[i] + 0.5 * h * k1[i]
             _stage(S, k2, indptr, indices, vm, unit_rows, unit_cols, enc_idx, enc_val, n,
-                   rmid, kp, ki, kd, wd, fmax, sampled, fhold, iz_i, iz_d)
+                   rmid, kp, ki, kd, wd, fmax, sampled, fhold, iz_i, iz_d, bw, cw, clamp)
             for i in range(n):
                 S[i] = X[i] + 0.5 * h * k2[i]
             _stage(S, k3, indptr, indices, vm, unit_rows, unit_cols, enc_idx, enc_val, n,
-                   rmid, kp, ki, kd, wd, fmax, sampled, fhold, iz_i, iz_d)
+                   rmid, kp, ki, kd, wd, fmax, sampled, fhold, iz_i, iz_d, bw, cw, clamp)
             for i in range(n):
                 S[i] = X[i] + h * k3[i]
             _stage(S, k4, indptr, indices, vm, unit_rows, unit_cols, enc_idx, enc_val, n,
-                   rb, kp, ki, kd, wd, fmax, sampled, fhold, iz_i, iz_d)
+                   rb, kp, ki, kd, wd, fmax, sampled, fhold, iz_i, iz_d, bw, cw, clamp)
             for i in range(n):
                 X[i] += h / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
         if sample_end[s] or rec[s] >= 0:
             # right-continuous values at the end of the step
             rnext = r0[s + 1] if s + 1 < n_steps else r1[s]
             ln = la + (th0[s] + dth[s]) * dl
-            e = rnext
-            for k in range(enc_idx.size):
-                e -= enc_val[k] * X[enc_idx[k]]
-            f = _force(e, X[iz_i], X[iz_d], gains[0] + ln * gains[1],
-                       gains[2] + ln * gains[3], gains[4] + ln * gains[5], wd, fmax)
+            f = _sample(X, rnext, enc_idx, enc_val, gains[0] + ln * gains[1],
+                        gains[2] + ln * gains[3], gains[4] + ln * gains[5], wd, fmax, iz_i,
+                        iz_d, bw, cw, clamp, sampled and sample_end[s], ad, ts)
             if sampled and sample_end[s]:
                 fhold = f
-                X[iz_i] += ts * e
-                X[iz_d] = ad * X[iz_d] + (1.0 - ad) * e
             if rec[s] >= 0:
                 if sampled:
                     f = fhold
@@ -290,7 +341,7 @@ def closed_loop_kernel(x0, hs, kidx, th0, dth, r0, r1, nsub, rec, sample_end, in
 def cosim_kernel(x0, hs, kidx, th0, dth, r0, r1, nsub, rec, group_ptr, indptr, indices, vals,
                  lknot, interp,
                  c_enc, c_m, c_c, c_g, gains, wd, fmax, iz_i, iz_d, n1, gauss_seidel,
-                 bound, out):
+                 bw, cw, clamp, bound, out):
     """Co-simulation: subsystem 1 = rows [0, n1) (beam + controller), subsystem 2 = rows
     [n1, n) (frame/carriage), exchanging x_c and F_m by zero-order hold at the start
     of each macro step (fine steps ``group_ptr[g] … group_ptr[g+1]``, RK4 each).
@@ -304,13 +355,13 @@ def cosim_kernel(x0, hs, kidx, th0, dth, r0, r1, nsub, rec, group_ptr, indptr, i
     """
     n = x0.size
     x = x0.copy()
-    work = np.zeros((6, n + 2))
+    work = np.zeros((6, n + 1))
     nnz = indices.size
     v = np.empty(nnz)
     l0 = lknot[kidx[0]] + th0[0] * (lknot[kidx[0] + 1] - lknot[kidx[0]])
-    e = r0[0] - _dot(c_enc, x, n)
-    f0 = _force(e, x[iz_i], x[iz_d], gains[0] + l0 * gains[1], gains[2] + l0 * gains[3],
-                gains[4] + l0 * gains[5], wd, fmax)
+    y = _dot(c_enc, x, n)
+    f0 = _force(bw * r0[0] - y, cw * r0[0] - y, x[iz_i], x[iz_d], gains[0] + l0 * gains[1],
+                gains[2] + l0 * gains[3], gains[4] + l0 * gains[5], wd, fmax)
     _record(x, n, c_m, c_c, c_g, f0, out, 0)
     n_done = 1
     n_steps = hs.size
@@ -319,9 +370,10 @@ def cosim_kernel(x0, hs, kidx, th0, dth, r0, r1, nsub, rec, group_ptr, indptr, i
         s1 = group_ptr[g + 1]
         lb = lknot[kidx[s0]] + th0[s0] * (lknot[kidx[s0] + 1] - lknot[kidx[s0]])
         xc_hold = _dot(c_c, x, n)
-        e = r0[s0] - (_dot(c_m, x, n) - xc_hold)
-        f_hold = _force(e, x[iz_i], x[iz_d], gains[0] + lb * gains[1],
-                        gains[2] + lb * gains[3], gains[4] + lb * gains[5], wd, fmax)
+        y = _dot(c_m, x, n) - xc_hold
+        f_hold = _force(bw * r0[s0] - y, cw * r0[s0] - y, x[iz_i], x[iz_d],
+                        gains[0] + lb * gains[1], gains[2] + lb * gains[3],
+                        gains[4] + lb * gains[5], wd, fmax)
         n_pass = 2 if gauss_seidel else 1
         for p in range(n_pass):
             if gauss_seidel:
@@ -347,7 +399,7 @@ def cosim_kernel(x0, hs, kidx, th0, dth, r0, r1, nsub, rec, group_ptr, indptr, i
                 for j in range(nsub):
                     _rk4(x, hsub, r0[s] + j * dr, r0[s] + (j + 1) * dr, lo, hi, n1, work,
                          indptr, indices, v, c_enc, c_m, True, xc_hold, f_hold, False, 0.0,
-                         kp, ki, kd, wd, fmax, iz_i, iz_d)
+                         kp, ki, kd, wd, fmax, iz_i, iz_d, bw, cw, clamp)
                 if rec[s] >= 0:
                     j = rec[s]
                     if hi > n1:  # subsystem 2 advanced in this pass
@@ -355,10 +407,11 @@ def cosim_kernel(x0, hs, kidx, th0, dth, r0, r1, nsub, rec, group_ptr, indptr, i
                     if lo < n1:  # subsystem 1 advanced in this pass
                         rnext = r0[s + 1] if s + 1 < n_steps else r1[s]
                         xm = _dot(c_m, x, n)
-                        e = rnext - (xm - xc_hold)
+                        y = xm - xc_hold
                         out[j, 0] = xm
                         out[j, 2] = _dot(c_g, x, n)
-                        out[j, 4] = _force(e, x[iz_i], x[iz_d], kp, ki, kd, wd, fmax)
+                        out[j, 4] = _force(bw * rnext - y, cw * rnext - y, x[iz_i], x[iz_d],
+                                           kp, ki, kd, wd, fmax)
                     if p == n_pass - 1:  # both subsystems advanced now
                         out[j, 3] = out[j, 0] - out[j, 1]
                         if _check(out, j) != STATUS_OK:
@@ -371,27 +424,33 @@ def cosim_kernel(x0, hs, kidx, th0, dth, r0, r1, nsub, rec, group_ptr, indptr, i
 
 @njit(cache=True, inline="always")
 def _stage_batch(S, K, indptr, indices, v, unit_rows, unit_cols, enc_idx, enc_val, n, nb, r,
-                 kp, ki, kd, wd, fmax, sampled, fhold, iz_i, iz_d, e, active):
+                 kp, ki, kd, wd, fmax, sampled, fhold, iz_i, iz_d, e, ep, ed, fu, bw, cw,
+                 clamp):
     """:func:`_stage` for ``nb`` gain sets at once (last axis = gain set)."""
     for b in range(nb):
         e[b] = r
+        ep[b] = bw * r
+        ed[b] = cw * r
     for k in range(enc_idx.size):
         c = enc_val[k]
         row = enc_idx[k]
         for b in range(nb):
-            e[b] -= c * S[row, b]
+            p = c * S[row, b]
+            e[b] -= p
+            ep[b] -= p
+            ed[b] -= p
     for b in range(nb):
         if sampled:
             f = fhold[b]
         else:
-            f = kp[b] * e[b] + ki[b] * S[iz_i, b] + kd[b] * wd * (e[b] - S[iz_d, b])
+            fu[b] = kp[b] * ep[b] + ki[b] * S[iz_i, b] + kd[b] * wd * (ed[b] - S[iz_d, b])
+            f = fu[b]
             if fmax > 0.0:
                 if f > fmax:
                     f = fmax
                 elif f < -fmax:
                     f = -fmax
         S[n, b] = f
-        S[n + 1, b] = e[b]
     for i in range(n):
         for b in range(nb):
             K[i, b] = 0.0
@@ -403,13 +462,43 @@ def _stage_batch(S, K, indptr, indices, v, unit_rows, unit_cols, enc_idx, enc_va
     for q in range(unit_rows.size):
         for b in range(nb):
             K[unit_rows[q], b] = S[unit_cols[q], b]
+    if not sampled:
+        for b in range(nb):
+            K[iz_d, b] = -wd * S[iz_d, b] + wd * ed[b]
+            K[iz_i, b] = 0.0 if _clamped(e[b], fu[b], fmax, clamp) else e[b]
+
+
+@njit(cache=True, inline="always")
+def _sample_batch(X, b, r, enc_idx, enc_val, kp, ki, kd, wd, fmax, iz_i, iz_d, bw, cw, clamp,
+                  update, ad, ts):
+    """:func:`_sample` for column ``b`` of the batch state ``X``."""
+    e = r
+    ep = bw * r
+    ed = cw * r
+    for k in range(enc_idx.size):
+        c = enc_val[k] * X[enc_idx[k], b]
+        e -= c
+        ep -= c
+        ed -= c
+    fu = kp * ep + ki * X[iz_i, b] + kd * wd * (ed - X[iz_d, b])
+    f = fu
+    if fmax > 0.0:
+        if f > fmax:
+            f = fmax
+        elif f < -fmax:
+            f = -fmax
+    if update:
+        if not _clamped(e, fu, fmax, clamp):
+            X[iz_i, b] += ts * e
+        X[iz_d, b] = ad * X[iz_d, b] + (1.0 - ad) * ed
+    return f
 
 
 @njit(cache=True)
 def closed_loop_batch_kernel(x0, hs, kidx, th0, dth, r0, r1, nsub, rec, sample_end, indptr,
                              indices, vals, unit_rows, unit_cols, lknot, interp, enc_idx,
                              enc_val, optr, oidx, oval, gains, wd, fmax, sampled, iz_i, iz_d,
-                             ad, ts, bound, out, status, n_done):
+                             ad, ts, bw, cw, clamp, bound, out, status, n_done):
     """:func:`closed_loop_kernel` for the gain sets ``gains`` (nb, 6) at once.
 
     The gain-independent data are read once per step for all gain sets, and the inner
@@ -420,13 +509,16 @@ def closed_loop_batch_kernel(x0, hs, kidx, th0, dth, r0, r1, nsub, rec, sample_e
     n = x0.size
     nb = gains.shape[0]
     nnz = indices.size
-    X = np.zeros((n + 2, nb))
-    S = np.zeros((n + 2, nb))
+    X = np.zeros((n + 1, nb))
+    S = np.zeros((n + 1, nb))
     k1 = np.zeros((n, nb))
     k2 = np.zeros((n, nb))
     k3 = np.zeros((n, nb))
     k4 = np.zeros((n, nb))
     e = np.zeros(nb)
+    ep = np.zeros(nb)
+    ed = np.zeros(nb)
+    fu = np.zeros(nb)
     kp = np.zeros(nb)
     ki = np.zeros(nb)
     kd = np.zeros(nb)
@@ -438,15 +530,11 @@ def closed_loop_batch_kernel(x0, hs, kidx, th0, dth, r0, r1, nsub, rec, sample_e
             X[i, b] = x0[i]
     l0 = lknot[kidx[0]] + th0[0] * (lknot[kidx[0] + 1] - lknot[kidx[0]])
     for b in range(nb):
-        eb = r0[0]
-        for k in range(enc_idx.size):
-            eb -= enc_val[k] * X[enc_idx[k], b]
-        f = _force(eb, X[iz_i, b], X[iz_d, b], gains[b, 0] + l0 * gains[b, 1],
-                   gains[b, 2] + l0 * gains[b, 3], gains[b, 4] + l0 * gains[b, 5], wd, fmax)
+        f = _sample_batch(X, b, r0[0], enc_idx, enc_val, gains[b, 0] + l0 * gains[b, 1],
+                          gains[b, 2] + l0 * gains[b, 3], gains[b, 4] + l0 * gains[b, 5], wd,
+                          fmax, iz_i, iz_d, bw, cw, clamp, sampled, ad, ts)
         if sampled:
             fhold[b] = f
-            X[iz_i, b] += ts * eb
-            X[iz_d, b] = ad * X[iz_d, b] + (1.0 - ad) * eb
         for q in range(3):
             acc = 0.0
             for k in range(optr[q], optr[q + 1]):
@@ -489,25 +577,25 @@ def closed_loop_batch_kernel(x0, hs, kidx, th0, dth, r0, r1, nsub, rec, sample_e
                     S[i, b] = X[i, b]
             _stage_batch(S, k1, indptr, indices, vm, unit_rows, unit_cols, enc_idx, enc_val,
                          n, nb, ra, kp, ki, kd, wd, fmax, sampled, fhold, iz_i, iz_d, e,
-                         active)
+                         ep, ed, fu, bw, cw, clamp)
             for i in range(n):
                 for b in range(nb):
                     S[i, b] = X[i, b] + 0.5 * h * k1[i, b]
             _stage_batch(S, k2, indptr, indices, vm, unit_rows, unit_cols, enc_idx, enc_val,
                          n, nb, rmid, kp, ki, kd, wd, fmax, sampled, fhold, iz_i, iz_d, e,
-                         active)
+                         ep, ed, fu, bw, cw, clamp)
             for i in range(n):
                 for b in range(nb):
                     S[i, b] = X[i, b] + 0.5 * h * k2[i, b]
             _stage_batch(S, k3, indptr, indices, vm, unit_rows, unit_cols, enc_idx, enc_val,
                          n, nb, rmid, kp, ki, kd, wd, fmax, sampled, fhold, iz_i, iz_d, e,
-                         active)
+                         ep, ed, fu, bw, cw, clamp)
             for i in range(n):
                 for b in range(nb):
                     S[i, b] = X[i, b] + h * k3[i, b]
             _stage_batch(S, k4, indptr, indices, vm, unit_rows, unit_cols, enc_idx, enc_val,
                          n, nb, rb, kp, ki, kd, wd, fmax, sampled, fhold, iz_i, iz_d, e,
-                         active)
+                         ep, ed, fu, bw, cw, clamp)
             for i in range(n):
                 for b in range(nb):
                     X[i, b] += h / 6.0 * (k1[i, b] + 2.0 * k2[i, b] + 2.0 * k3[i, b]
@@ -519,16 +607,12 @@ def closed_loop_batch_kernel(x0, hs, kidx, th0, dth, r0, r1, nsub, rec, sample_e
             for b in range(nb):
                 if not active[b]:
                     continue
-                eb = rnext
-                for k in range(enc_idx.size):
-                    eb -= enc_val[k] * X[enc_idx[k], b]
-                f = _force(eb, X[iz_i, b], X[iz_d, b], gains[b, 0] + ln * gains[b, 1],
-                           gains[b, 2] + ln * gains[b, 3], gains[b, 4] + ln * gains[b, 5],
-                           wd, fmax)
+                f = _sample_batch(X, b, rnext, enc_idx, enc_val, gains[b, 0] + ln * gains[b, 1],
+                                  gains[b, 2] + ln * gains[b, 3], gains[b, 4] + ln * gains[b, 5],
+                                  wd, fmax, iz_i, iz_d, bw, cw, clamp,
+                                  sampled and sample_end[s], ad, ts)
                 if sampled and sample_end[s]:
                     fhold[b] = f
-                    X[iz_i, b] += ts * eb
-                    X[iz_d, b] = ad * X[iz_d, b] + (1.0 - ad) * eb
                 if j >= 0:
                     if sampled:
                         f = fhold[b]

@@ -20,8 +20,8 @@ from cddopt._kernels import STATUS_BOUND, STATUS_NONFINITE, STATUS_OK
 PATTERNS = {
     'lpv_2modes': {
         'n': 18,
-        'rows': (0, 0, 0, 2, 2, 2, 2, 2, 4, 4, 4, 6, 6, 6, 6, 6, 8, 8, 8, 8, 8, 10, 10, 10, 10, 10, 12, 13, 13, 16, 16, 16, 16, 17, 17, 17, 17, 17),
-        'cols': (0, 1, 18, 0, 1, 2, 3, 18, 4, 5, 18, 4, 5, 6, 7, 18, 0, 1, 2, 3, 18, 4, 5, 6, 7, 18, 19, 13, 19, 14, 15, 16, 17, 14, 15, 16, 17, 18),
+        'rows': (0, 0, 0, 2, 2, 2, 2, 2, 4, 4, 4, 6, 6, 6, 6, 6, 8, 8, 8, 8, 8, 10, 10, 10, 10, 10, 16, 16, 16, 16, 17, 17, 17, 17, 17),
+        'cols': (0, 1, 18, 0, 1, 2, 3, 18, 4, 5, 18, 4, 5, 6, 7, 18, 0, 1, 2, 3, 18, 4, 5, 6, 7, 18, 14, 15, 16, 17, 14, 15, 16, 17, 18),
         'unit_rows': (1, 3, 5, 7, 9, 11, 14, 15),
         'unit_cols': (0, 2, 4, 6, 8, 10, 16, 17),
         'enc': ((11, 1.0), (15, -1.0)),
@@ -34,8 +34,8 @@ PATTERNS = {
 
 @njit(cache=True)
 def rk4_lpv_2modes(xinit, hs, kidx, th0, dth, r0, r1, nsub, rec, vals, lknot, interp,
-        gains, wd, fmax, bound, out):
-    """Unrolled RK4 of pattern ``lpv_2modes`` (18 states, 38 product terms, 8 kinematic rows)."""
+        gains, wd, fmax, bw, cw, clamp, bound, out):
+    """Unrolled RK4 of pattern ``lpv_2modes`` (18 states, 35 product terms, 8 kinematic rows)."""
     x0 = xinit[0]
     x1 = xinit[1]
     x2 = xinit[2]
@@ -58,7 +58,10 @@ def rk4_lpv_2modes(xinit, hs, kidx, th0, dth, r0, r1, nsub, rec, vals, lknot, in
     k0 = kidx[0]
     l = lknot[k0] + th0[0] * (lknot[k0 + 1] - lknot[k0])
     e = ((r0[0] - 1.0 * x11) - -1.0 * x15)
-    f = (gains[0] + l * gains[1]) * e + (gains[2] + l * gains[3]) * x12 + (gains[4] + l * gains[5]) * wd * (e - x13)
+    ep = ((bw * r0[0] - 1.0 * x11) - -1.0 * x15)
+    ed = ((cw * r0[0] - 1.0 * x11) - -1.0 * x15)
+    fu = (gains[0] + l * gains[1]) * ep + (gains[2] + l * gains[3]) * x12 + (gains[4] + l * gains[5]) * wd * (ed - x13)
+    f = fu
     if fmax > 0.0:
         if f > fmax:
             f = fmax
@@ -105,9 +108,6 @@ def rk4_lpv_2modes(xinit, hs, kidx, th0, dth, r0, r1, nsub, rec, vals, lknot, in
     v32 = vals[0, 32]
     v33 = vals[0, 33]
     v34 = vals[0, 34]
-    v35 = vals[0, 35]
-    v36 = vals[0, 36]
-    v37 = vals[0, 37]
     lm = lknot[0]
     kp = gains[0] + lm * gains[1]
     ki = gains[2] + lm * gains[3]
@@ -157,9 +157,6 @@ def rk4_lpv_2modes(xinit, hs, kidx, th0, dth, r0, r1, nsub, rec, vals, lknot, in
                 v32 = vals[kk, 32] + tm * (vals[kk + 1, 32] - vals[kk, 32])
                 v33 = vals[kk, 33] + tm * (vals[kk + 1, 33] - vals[kk, 33])
                 v34 = vals[kk, 34] + tm * (vals[kk + 1, 34] - vals[kk, 34])
-                v35 = vals[kk, 35] + tm * (vals[kk + 1, 35] - vals[kk, 35])
-                v36 = vals[kk, 36] + tm * (vals[kk + 1, 36] - vals[kk, 36])
-                v37 = vals[kk, 37] + tm * (vals[kk + 1, 37] - vals[kk, 37])
                 lm = la + tm * dl
                 kp = gains[0] + lm * gains[1]
                 ki = gains[2] + lm * gains[3]
@@ -168,7 +165,10 @@ def rk4_lpv_2modes(xinit, hs, kidx, th0, dth, r0, r1, nsub, rec, vals, lknot, in
             rb = ra + dr
             rmid = 0.5 * (ra + rb)
             e = ((ra - 1.0 * x11) - -1.0 * x15)
-            f = kp * e + ki * x12 + kd * wd * (e - x13)
+            ep = ((bw * ra - 1.0 * x11) - -1.0 * x15)
+            ed = ((cw * ra - 1.0 * x11) - -1.0 * x15)
+            fu = kp * ep + ki * x12 + kd * wd * (ed - x13)
+            f = fu
             if fmax > 0.0:
                 if f > fmax:
                     f = fmax
@@ -186,12 +186,14 @@ def rk4_lpv_2modes(xinit, hs, kidx, th0, dth, r0, r1, nsub, rec, vals, lknot, in
             a9 = x8
             a10 = 0.0 + v21 * x4 + v22 * x5 + v23 * x6 + v24 * x7 + v25 * f
             a11 = x10
-            a12 = 0.0 + v26 * e
-            a13 = 0.0 + v27 * x13 + v28 * e
+            a12 = e
+            if clamp and (fu > fmax or fu < -fmax) and e * fu > 0.0:
+                a12 = 0.0
+            a13 = -wd * x13 + wd * ed
             a14 = x16
             a15 = x17
-            a16 = 0.0 + v29 * x14 + v30 * x15 + v31 * x16 + v32 * x17
-            a17 = 0.0 + v33 * x14 + v34 * x15 + v35 * x16 + v36 * x17 + v37 * f
+            a16 = 0.0 + v26 * x14 + v27 * x15 + v28 * x16 + v29 * x17
+            a17 = 0.0 + v30 * x14 + v31 * x15 + v32 * x16 + v33 * x17 + v34 * f
             s0 = x0 + 0.5 * h * a0
             s1 = x1 + 0.5 * h * a1
             s2 = x2 + 0.5 * h * a2
@@ -210,7 +212,10 @@ def rk4_lpv_2modes(xinit, hs, kidx, th0, dth, r0, r1, nsub, rec, vals, lknot, in
             s16 = x16 + 0.5 * h * a16
             s17 = x17 + 0.5 * h * a17
             e = ((rmid - 1.0 * s11) - -1.0 * s15)
-            f = kp * e + ki * s12 + kd * wd * (e - s13)
+            ep = ((bw * rmid - 1.0 * s11) - -1.0 * s15)
+            ed = ((cw * rmid - 1.0 * s11) - -1.0 * s15)
+            fu = kp * ep + ki * s12 + kd * wd * (ed - s13)
+            f = fu
             if fmax > 0.0:
                 if f > fmax:
                     f = fmax
@@ -228,12 +233,14 @@ def rk4_lpv_2modes(xinit, hs, kidx, th0, dth, r0, r1, nsub, rec, vals, lknot, in
             b9 = s8
             b10 = 0.0 + v21 * s4 + v22 * s5 + v23 * s6 + v24 * s7 + v25 * f
             b11 = s10
-            b12 = 0.0 + v26 * e
-            b13 = 0.0 + v27 * s13 + v28 * e
+            b12 = e
+            if clamp and (fu > fmax or fu < -fmax) and e * fu > 0.0:
+                b12 = 0.0
+            b13 = -wd * s13 + wd * ed
             b14 = s16
             b15 = s17
-            b16 = 0.0 + v29 * s14 + v30 * s15 + v31 * s16 + v32 * s17
-            b17 = 0.0 + v33 * s14 + v34 * s15 + v35 * s16 + v36 * s17 + v37 * f
+            b16 = 0.0 + v26 * s14 + v27 * s15 + v28 * s16 + v29 * s17
+            b17 = 0.0 + v30 * s14 + v31 * s15 + v32 * s16 + v33 * s17 + v34 * f
             s0 = x0 + 0.5 * h * b0
             s1 = x1 + 0.5 * h * b1
             s2 = x2 + 0.5 * h * b2
@@ -252,7 +259,10 @@ def rk4_lpv_2modes(xinit, hs, kidx, th0, dth, r0, r1, nsub, rec, vals, lknot, in
             s16 = x16 + 0.5 * h * b16
             s17 = x17 + 0.5 * h * b17
             e = ((rmid - 1.0 * s11) - -1.0 * s15)
-            f = kp * e + ki * s12 + kd * wd * (e - s13)
+            ep = ((bw * rmid - 1.0 * s11) - -1.0 * s15)
+            ed = ((cw * rmid - 1.0 * s11) - -1.0 * s15)
+            fu = kp * ep + ki * s12 + kd * wd * (ed - s13)
+            f = fu
             if fmax > 0.0:
                 if f > fmax:
                     f = fmax
@@ -270,12 +280,14 @@ def rk4_lpv_2modes(xinit, hs, kidx, th0, dth, r0, r1, nsub, rec, vals, lknot, in
             c9 = s8
             c10 = 0.0 + v21 * s4 + v22 * s5 + v23 * s6 + v24 * s7 + v25 * f
             c11 = s10
-            c12 = 0.0 + v26 * e
-            c13 = 0.0 + v27 * s13 + v28 * e
+            c12 = e
+            if clamp and (fu > fmax or fu < -fmax) and e * fu > 0.0:
+                c12 = 0.0
+            c13 = -wd * s13 + wd * ed
             c14 = s16
             c15 = s17
-            c16 = 0.0 + v29 * s14 + v30 * s15 + v31 * s16 + v32 * s17
-            c17 = 0.0 + v33 * s14 + v34 * s15 + v35 * s16 + v36 * s17 + v37 * f
+            c16 = 0.0 + v26 * s14 + v27 * s15 + v28 * s16 + v29 * s17
+            c17 = 0.0 + v30 * s14 + v31 * s15 + v32 * s16 + v33 * s17 + v34 * f
             s0 = x0 + h * c0
             s1 = x1 + h * c1
             s2 = x2 + h * c2
@@ -294,7 +306,10 @@ def rk4_lpv_2modes(xinit, hs, kidx, th0, dth, r0, r1, nsub, rec, vals, lknot, in
             s16 = x16 + h * c16
             s17 = x17 + h * c17
             e = ((rb - 1.0 * s11) - -1.0 * s15)
-            f = kp * e + ki * s12 + kd * wd * (e - s13)
+            ep = ((bw * rb - 1.0 * s11) - -1.0 * s15)
+            ed = ((cw * rb - 1.0 * s11) - -1.0 * s15)
+            fu = kp * ep + ki * s12 + kd * wd * (ed - s13)
+            f = fu
             if fmax > 0.0:
                 if f > fmax:
                     f = fmax
@@ -312,12 +327,14 @@ def rk4_lpv_2modes(xinit, hs, kidx, th0, dth, r0, r1, nsub, rec, vals, lknot, in
             d9 = s8
             d10 = 0.0 + v21 * s4 + v22 * s5 + v23 * s6 + v24 * s7 + v25 * f
             d11 = s10
-            d12 = 0.0 + v26 * e
-            d13 = 0.0 + v27 * s13 + v28 * e
+            d12 = e
+            if clamp and (fu > fmax or fu < -fmax) and e * fu > 0.0:
+                d12 = 0.0
+            d13 = -wd * s13 + wd * ed
             d14 = s16
             d15 = s17
-            d16 = 0.0 + v29 * s14 + v30 * s15 + v31 * s16 + v32 * s17
-            d17 = 0.0 + v33 * s14 + v34 * s15 + v35 * s16 + v36 * s17 + v37 * f
+            d16 = 0.0 + v26 * s14 + v27 * s15 + v28 * s16 + v29 * s17
+            d17 = 0.0 + v30 * s14 + v31 * s15 + v32 * s16 + v33 * s17 + v34 * f
             x0 += h / 6.0 * (a0 + 2.0 * b0 + 2.0 * c0 + d0)
             x1 += h / 6.0 * (a1 + 2.0 * b1 + 2.0 * c1 + d1)
             x2 += h / 6.0 * (a2 + 2.0 * b2 + 2.0 * c2 + d2)
@@ -341,7 +358,10 @@ def rk4_lpv_2modes(xinit, hs, kidx, th0, dth, r0, r1, nsub, rec, vals, lknot, in
             rnext = r0[s + 1] if s + 1 < n_steps else r1[s]
             ln = la + (th0[s] + dth[s]) * dl
             e = ((rnext - 1.0 * x11) - -1.0 * x15)
-            f = (gains[0] + ln * gains[1]) * e + (gains[2] + ln * gains[3]) * x12 + (gains[4] + ln * gains[5]) * wd * (e - x13)
+            ep = ((bw * rnext - 1.0 * x11) - -1.0 * x15)
+            ed = ((cw * rnext - 1.0 * x11) - -1.0 * x15)
+            fu = (gains[0] + ln * gains[1]) * ep + (gains[2] + ln * gains[3]) * x12 + (gains[4] + ln * gains[5]) * wd * (ed - x13)
+            f = fu
             if fmax > 0.0:
                 if f > fmax:
                     f = fmax

@@ -1,13 +1,24 @@
 """Stage 5b — PID position controllers: LTI and gain-scheduled (LPV), continuous or sampled.
 
-Control law (SPEC §3, paper eq. 20), acting on the encoder error
-``e = r − (x_m − x_c)`` (m) and producing the motor force F_m (N)::
+Control law (SPEC §3, paper eq. 20): a two-degree-of-freedom PID with set-point
+weights b (proportional) and c (derivative), acting on the reference r (m) and the
+encoder y = x_m − x_c (m), producing the unsaturated force F_u and the motor force
+F_m (N)::
 
-    C(s) = K_P + K_I / s + K_D · s / (1 + s/ω_d)
+    F_u = K_P (b r − y) + K_I ∫ e dt + K_D · s/(1 + s/ω_d) (c r − y),   e = r − y
+    F_m = sat(F_u) = clip(F_u, −F_max, F_max)        (when a force limit is set)
 
     LTI:  K_P, K_I, K_D constant                        (3 gains)
     LPV:  K_X(l) = K_X0 + l · K_X1,  X ∈ {P, I, D}       (6 gains, order
           KP0, KP1, KI0, KI1, KD0, KD1; l the free beam length in m)
+
+b = c = 1 (the default, SPEC §3) is the one-degree-of-freedom parallel PID on the error
+``C(s) = K_P + K_I/s + K_D s/(1 + s/ω_d)``; c = 0 puts the derivative on the measurement
+only (no derivative kick at a step of r, the common industrial choice), b < 1 softens
+the proportional kick.  The feedback path (y → F) does not depend on b and c, so the
+loop gain, the margins and the closed-loop poles do not either; only the zeros of the
+r → y transfer move.  The integral always acts on the full error e, so the steady state
+is exact for any b, c.
 
 Units: K_P in N/m, K_I in N/(m s), K_D in N s/m; the LPV slopes K_X1 carry one more
 1/m (e.g. K_P1 in N/m²).  ω_d (rad/s) is the derivative-filter corner, default
@@ -15,20 +26,32 @@ Units: K_P in N/m, K_I in N/(m s), K_D in N s/m; the LPV slopes K_X1 carry one m
 
 State-space form used by every solver, states ``z = [z_i, z_d]``::
 
-    ż_i = e                       (integral of the error, m s)
-    ż_d = ω_d (e − z_d)           (low-passed error, m)
-    F_m = K_P e + K_I z_i + K_D ω_d (e − z_d)
+    e   = r − y,     e_d = c r − y
+    ż_i = e                          (integral of the error, m s; see anti-windup)
+    ż_d = ω_d (e_d − z_d)            (low-passed derivative error, m)
+    F_u = K_P (b r − y) + K_I z_i + K_D ω_d (e_d − z_d)
 
-since ``ω_d (e − z_d) = s/(1 + s/ω_d) e``.  For the LPV PID the scheduled gains multiply
-the states (``K_I(l) z_i``), i.e. the integral itself is not rescaled when l moves —
-the usual gain-scheduling implementation.
+since ``ω_d (e_d − z_d) = s/(1 + s/ω_d) e_d``.  For the LPV PID the scheduled gains
+multiply the states (``K_I(l) z_i``), i.e. the integral itself is not rescaled when l
+moves — the usual gain-scheduling implementation.
+
+Anti-windup (active whenever a force limit is set, ``anti_windup=True``): conditional
+integration (clamping)::
+
+    ż_i = 0   if |F_u| > F_max and e · F_u > 0      (integrating would push further
+    ż_i = e   otherwise                                into saturation)
+
+Clamping needs no tuning parameter of its own (back-calculation needs a tracking time
+constant T_t, which would be one more design choice) and is the usual choice in motor
+drives.  While clamped the integral holds its value; it resumes as soon as the error
+changes sign or the force leaves saturation.  ``anti_windup=False`` integrates e always
+(for tests and comparisons only).
 
 Sampled-data option (period T_s): the controller states are updated at ``t_k = k T_s``
 by the step-invariant (ZOH-equivalent) discretisation of the equations above,
-``z_i ← z_i + T_s e_k``, ``z_d ← a z_d + (1 − a) e_k`` with ``a = exp(−ω_d T_s)``, and
-``F_m(t) = F_m(t_k)`` is held (zero-order hold) until the next sample.
-
-Force saturation option: ``F_m ← clip(F_m, −F_max, F_max)`` (no anti-windup).
+``z_i ← z_i + T_s e_k`` (unless clamped at t_k by the rule above, evaluated on F_u,k),
+``z_d ← a z_d + (1 − a) e_d,k`` with ``a = exp(−ω_d T_s)``, and ``F_m(t) = sat(F_u,k)`` is
+held (zero-order hold) until the next sample.
 """
 
 from __future__ import annotations
@@ -48,6 +71,7 @@ __all__ = [
     "GAIN_NAMES",
     "expand_gains",
     "gains_at_length",
+    "pid2dof_state_space",
     "pid_state_space",
 ]
 
@@ -75,12 +99,27 @@ class ControllerOptions:
         T_s, s; ``None`` (default) for a continuous-time controller.
     force_limit : float or None
         F_max, N; ``None`` (default) for no saturation.
+    setpoint_weight_p : float
+        b in [0, 1], weight of r in the proportional term (default 1: the 1-DOF PID
+        of SPEC §3).
+    setpoint_weight_d : float
+        c in [0, 1], weight of r in the derivative term (default 1; 0 = derivative on
+        the measurement).
+    anti_windup : bool
+        Conditional integration while the force saturates (default True; only acts
+        with a force limit; False for tests and comparisons).
     """
 
     kind: ControllerKind = "lti"
     derivative_omega: float = DEFAULT_DERIVATIVE_OMEGA
     sample_period: float | None = None
     force_limit: float | None = None
+    #: b = 1: the SPEC's parallel PID on the error (no set-point weighting).
+    setpoint_weight_p: float = 1.0
+    #: c = 1: the SPEC's parallel PID on the error (no set-point weighting).
+    setpoint_weight_d: float = 1.0
+    #: Clamping on: without it a saturated loop winds the integral up and overshoots.
+    anti_windup: bool = True
 
     def __post_init__(self) -> None:
         if self.kind not in GAIN_NAMES:
@@ -94,6 +133,14 @@ class ControllerOptions:
         fm = self.force_limit
         if fm is not None and not (math.isfinite(fm) and fm > 0):
             raise ParameterError(f"force_limit must be > 0 N or None, got {fm!r}")
+        for name in ("setpoint_weight_p", "setpoint_weight_d"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and not isinstance(v, bool)
+                    and math.isfinite(v) and 0.0 <= v <= 1.0):
+                raise ParameterError(f"{name} must be a number in [0, 1], got {v!r}")
+        if not isinstance(self.anti_windup, (bool, np.bool_)):
+            raise ParameterError(f"anti_windup must be true or false, got "
+                                 f"{self.anti_windup!r}")
 
     @property
     def n_gains(self) -> int:
@@ -105,7 +152,16 @@ class ControllerOptions:
 
     def as_dict(self) -> dict:
         return {"kind": self.kind, "derivative_omega": self.derivative_omega,
-                "sample_period": self.sample_period, "force_limit": self.force_limit}
+                "sample_period": self.sample_period, "force_limit": self.force_limit,
+                "setpoint_weight_p": self.setpoint_weight_p,
+                "setpoint_weight_d": self.setpoint_weight_d,
+                "anti_windup": self.anti_windup}
+
+    @property
+    def clamping(self) -> bool:
+        """Whether the integral is clamped in saturation (a limit is set and anti-windup
+        is on)."""
+        return self.force_limit is not None and bool(self.anti_windup)
 
 
 def expand_gains(gains, kind: ControllerKind) -> np.ndarray:
@@ -182,3 +238,51 @@ def pid_state_space(kp: float, ki: float, kd: float,
     B = np.array([1.0, w])
     C = np.array([ki, -kd * w])
     return A, B, C, float(kp + kd * w)
+
+
+def pid2dof_state_space(kp: float, ki: float, kd: float,
+                        derivative_omega: float = DEFAULT_DERIVATIVE_OMEGA,
+                        b: float = 1.0, c: float = 1.0
+                        ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Continuous 2-DOF PID from ``[r, y]`` (m) to the unsaturated force F_u (N).
+
+    ``ż = A z + B [r; y]``, ``F_u = C z + D [r; y]`` with ``z = [z_i, z_d]`` (module
+    notes; no saturation, no anti-windup: the linear part).
+
+    Parameters
+    ----------
+    kp, ki, kd : float
+        K_P (N/m), K_I (N/(m s)), K_D (N s/m) at the length of interest.
+    derivative_omega : float
+        ω_d, rad/s.
+    b, c : float
+        Set-point weights of the proportional and derivative terms.
+
+    Returns
+    -------
+    A : ndarray, shape (2, 2)
+    B : ndarray, shape (2, 2)
+        Columns: r, y.
+    C : ndarray, shape (1, 2)
+    D : ndarray, shape (1, 2)
+        ``[K_P b + K_D ω_d c, −(K_P + K_D ω_d)]``.
+
+    Examples
+    --------
+    From y the law is −C(s) of the 1-DOF PID; from r it is
+    ``K_P b + K_I/s + K_D c s/(1 + s/ω_d)``:
+
+    >>> A, B, C, D = pid2dof_state_space(2.0, 3.0, 0.5, 100.0, b=0.5, c=0.0)
+    >>> s = 0.5j
+    >>> G = C @ np.linalg.solve(s * np.eye(2) - A, B) + D
+    >>> bool(abs(G[0, 0] - (2.0 * 0.5 + 3.0 / s)) < 1e-12)
+    True
+    >>> bool(abs(G[0, 1] + (2.0 + 3.0 / s + 0.5 * s / (1 + s / 100.0))) < 1e-12)
+    True
+    """
+    w = float(derivative_omega)
+    A = np.array([[0.0, 0.0], [0.0, -w]])
+    B = np.array([[1.0, -1.0], [w * c, -w]])
+    C = np.array([[ki, -kd * w]])
+    D = np.array([[kp * b + kd * w * c, -(kp + kd * w)]])
+    return A, B, C, D

@@ -15,6 +15,9 @@ Time-domain metrics (SPEC §4), all computed on the output grid of the result:
   ``0.02 |A|`` of the final reference value; ``inf`` if it never settles in the run.
 * **RMS gripper error** — ``sqrt(mean((r − x_g)²))`` over the grid, m.
 * **peak force** — ``max |F_m|``, N.
+* **saturated fraction** — fraction of the output samples at which the motor force is
+  at its limit, ``|F_m| ≥ (1 − 1e-9) F_max`` (the 1e-9 absorbs the rounding of the
+  clip); 0 when the run had no force limit.
 
 Frequency-domain metrics of a frozen-length loop (:func:`frozen_loop_metrics`): the
 loop ``L(s) = C(s) P(s)`` broken at the controller output, P the transfer F_m → encoder;
@@ -83,6 +86,8 @@ class SimResult:
         ``"fast"``, ``"reference"`` or ``"cosim"``.
     info : dict
         Solver settings and counts (step, number of steps, …).
+    force_limit : float or None
+        F_max the run used, N (``None``: no saturation).
     """
 
     t: np.ndarray
@@ -100,6 +105,7 @@ class SimResult:
     reference_jump: float
     solver: str = ""
     info: dict = field(default_factory=dict)
+    force_limit: float | None = None
 
     @property
     def gripper_error(self) -> np.ndarray:
@@ -168,14 +174,19 @@ class TimeMetrics:
     settling_time_gripper: float
     rms_gripper_error: float
     peak_force: float
+    saturated_fraction: float = 0.0
 
     def as_dict(self) -> dict[str, float]:
         return {k: getattr(self, k) for k in self.__slots__}
 
 
 def time_metrics(res: SimResult) -> TimeMetrics:
-    """Metrics TV1, TV2, overshoot, 2 % settling time, RMS gripper error, peak force."""
+    """Metrics TV1, TV2, overshoot, 2 % settling time, RMS gripper error, peak force,
+    saturated fraction."""
     final = float(res.r[-1])
+    fmax = res.force_limit
+    sat = (float(np.mean(np.abs(res.F_m) >= (1.0 - 1e-9) * fmax))
+           if fmax is not None else 0.0)
     jt, jump = res.reference_jump_time, res.reference_jump
     return TimeMetrics(
         tv1=total_variation(res.encoder, res.reference_tv),
@@ -186,6 +197,7 @@ def time_metrics(res: SimResult) -> TimeMetrics:
         settling_time_gripper=settling_time(res.t, res.x_g, final, jump, jt),
         rms_gripper_error=float(np.sqrt(np.mean((res.r - res.x_g) ** 2))),
         peak_force=float(np.max(np.abs(res.F_m))),
+        saturated_fraction=sat,
     )
 
 

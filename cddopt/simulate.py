@@ -10,8 +10,16 @@ carriage last, so that the co-simulation subsystems are contiguous)::
                      v̇_g = a_g, ẋ_g = v_g,  v̇_m = a_m, ẋ_m = v_m   (double integrals)
     beam (reduced):  ẋ_cb = A x_cb + B F_m,  (x_g, x_m) = C_disp x_cb   (CB at one length)
     frame/carriage:  ż = A_f z + B_f F_m,  x_c = C_f z        (−F_m on the carriage)
-    PID:             e = r − (x_m − x_c),  ż_i = e,  ż_d = ω_d (e − z_d),
-                     F_m = sat(K_P e + K_I z_i + K_D ω_d (e − z_d))
+    PID (2-DOF):     y = x_m − x_c,  e = r − y,  e_d = c r − y,
+                     F_u = K_P (b r − y) + K_I z_i + K_D ω_d (e_d − z_d),  F_m = sat(F_u)
+                     ż_i = e  (0 while clamped: |F_u| > F_max and e F_u > 0),
+                     ż_d = ω_d (e_d − z_d)
+
+b, c are the set-point weights (b = c = 1: the PID on the error e; c = 0: derivative
+on the measurement), the clamp is the conditional-integration anti-windup of
+:mod:`cddopt.controllers`, active when a force limit is set.  In every solver the
+plant and frame/carriage rows are a linear map of ``[x; F_m]`` (``A_aug``) and the two
+PID rows are computed explicitly from e, e_d and the clamp.
 
 The beam and frame couple only through F_m and the encoder; the Z motion is ideal,
 l(t) follows its trajectory exactly.  Everything but the three (or six) gains is
@@ -247,22 +255,18 @@ class ClosedLoopModel:
         return A, B
 
     def augmented(self, lengths) -> np.ndarray:
-        """``A_aug`` (k, n, n + 2) with ``ẋ = A_aug [x; F_m; e]`` (continuous PID).
+        """``A_aug`` (k, n, n + 1) with ``ẋ = A_aug [x; F_m]`` for all but the PID rows.
 
-        For a sampled-data controller the PID rows are zero (its states jump at the
-        samples instead).
+        The PID rows (``iz_i``, ``iz_d``) are zero: the solvers compute ż_i and ż_d
+        from e, e_d and the anti-windup clamp (module notes), or, for a sampled-data
+        controller, update the states at the samples.
         """
         Ab, Bb = self.beam_matrices(lengths)
         k = Ab.shape[0]
         n, nb = self.n_states, self.n_beam
-        Aa = np.zeros((k, n, n + 2))
+        Aa = np.zeros((k, n, n + 1))
         Aa[:, :nb, :nb] = Ab
         Aa[:, :nb, n] = Bb
-        if self.controller.sample_period is None:
-            wd = self.controller.derivative_omega
-            Aa[:, self.iz_i, n + 1] = 1.0
-            Aa[:, self.iz_d, self.iz_d] = -wd
-            Aa[:, self.iz_d, n + 1] = wd
         f0 = nb + 2
         Aa[:, f0:, f0:n] = self.A_f
         Aa[:, f0:, n] = self.B_f
@@ -270,6 +274,10 @@ class ClosedLoopModel:
 
     def closed_loop(self, length: float, gains) -> tuple[np.ndarray, np.ndarray]:
         """Continuous closed loop frozen at ``length`` (no saturation, no sampling).
+
+        ``ẋ = A_cl x + B_r r``.  A_cl does not depend on the set-point weights b, c
+        (the feedback path y → F is the same); B_r does:
+        ``B_r = b_F (K_P b + K_D ω_d c) + e_{z_i} + ω_d c e_{z_d}``.
 
         Returns
         -------
@@ -280,13 +288,19 @@ class ClosedLoopModel:
         g6 = expand_gains(gains, self.controller.kind)
         kp, ki, kd = g6[0] + length * g6[1], g6[2] + length * g6[3], g6[4] + length * g6[5]
         wd = self.controller.derivative_omega
+        bw = self.controller.setpoint_weight_p
+        cw = self.controller.setpoint_weight_d
         A, bF, be = self._open_loop(float(length))
-        # F = (kp + kd wd) e + ki z_i − kd wd z_d,   e = r − c_enc x
+        # F = (kp b + kd wd c) r − (kp + kd wd) y + ki z_i − kd wd z_d,   y = c_enc x
+        # ż_i = r − y,   ż_d = wd (c r − y − z_d)
         dF = -(kp + kd * wd) * self.c_enc
         dF[self.iz_i] += ki
         dF[self.iz_d] -= kd * wd
         A_cl = A + np.outer(bF, dF) - np.outer(be, self.c_enc)
-        B_r = bF * (kp + kd * wd) + be
+        br = np.zeros(self.n_states)
+        br[self.iz_i] = 1.0
+        br[self.iz_d] = wd * cw
+        B_r = bF * (kp * bw + kd * wd * cw) + br
         return A_cl, B_r
 
     def _open_loop(self, length: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -360,12 +374,25 @@ class ClosedLoopModel:
                                    pid_state_space(kp, ki, kd,
                                                    self.controller.derivative_omega), length)
 
-    def force(self, e, zi, zd, kp, ki, kd):
-        """PID law with saturation (vectorised), N."""
+    def force(self, r, y, zi, zd, kp, ki, kd, saturate: bool = True):
+        """2-DOF PID law (vectorised), N: ``sat(F_u)``, or F_u with ``saturate=False``.
+
+        ``r`` reference (m), ``y`` encoder (m), ``zi``, ``zd`` the PID states.
+        """
         wd = self.controller.derivative_omega
-        f = kp * e + ki * zi + kd * wd * (e - zd)
+        bw = self.controller.setpoint_weight_p
+        cw = self.controller.setpoint_weight_d
+        f = kp * (bw * r - y) + ki * zi + kd * wd * ((cw * r - y) - zd)
         fm = self.controller.force_limit
-        return np.clip(f, -fm, fm) if fm is not None else f
+        return np.clip(f, -fm, fm) if (fm is not None and saturate) else f
+
+    def clamped(self, e, fu):
+        """Whether the anti-windup holds z_i (vectorised): a force limit is set,
+        anti-windup is on, ``|F_u| > F_max`` and ``e · F_u > 0``."""
+        if not self.controller.clamping:
+            return np.zeros(np.shape(fu), dtype=bool)
+        fm = self.controller.force_limit
+        return (np.abs(fu) > fm) & (e * fu > 0)
 
 
 # =========================================================================== grid
@@ -622,7 +649,7 @@ class _Simulator:
             encoder=cols[3], F_m=cols[4],
             stable=stable, reason=reason, reference_tv=self.reference_tv,
             reference_jump_time=self.jump_time, reference_jump=self.jump,
-            solver=self.solver, info=info)
+            solver=self.solver, info=info, force_limit=self.controller.force_limit)
 
     def frozen_metrics(self, gains) -> FrozenLoopMetrics | None:
         """Frequency-domain metrics if the length is constant, else ``None``."""
@@ -661,6 +688,9 @@ class _FixedStep(_Simulator):
         self._ts = float(ts) if ts is not None else 0.0
         self._ad = math.exp(-self.controller.derivative_omega * ts) if ts is not None else 0.0
         self._fmax = float(self.controller.force_limit or 0.0)
+        self._bw = float(self.controller.setpoint_weight_p)
+        self._cw = float(self.controller.setpoint_weight_d)
+        self._clamp = bool(self.controller.clamping)
         self._x0 = np.zeros(self.model.n_states)
         nz = np.nonzero(self.model.c_enc)[0]
         self._enc_idx = np.ascontiguousarray(nz, dtype=np.int64)
@@ -832,7 +862,8 @@ class FastSimulator(_FixedStep):
             status, n_done = self._unrolled[1](
                 self._x0, g.hs, g.kidx, g.th0, g.dth, g.r0, g.r1, nsub, g.rec,
                 self._unrolled[2], g.lknot, g.interp, g6,
-                float(self.controller.derivative_omega), self._fmax, self.bound, out)
+                float(self.controller.derivative_omega), self._fmax, self._bw, self._cw,
+                self._clamp, self.bound, out)
             return self._result(out, int(status), int(n_done), reason, info)
         status, n_done = closed_loop_kernel(
             self._x0, g.hs, g.kidx, g.th0, g.dth, g.r0, g.r1, nsub, g.rec, g.sample_end,
@@ -840,7 +871,8 @@ class FastSimulator(_FixedStep):
             g.interp, self._enc_idx, self._enc_val, self._optr, self._oidx, self._oval, g6,
             float(self.controller.derivative_omega), self._fmax,
             self.controller.sample_period is not None, self.model.iz_i,
-            self.model.iz_d, self._ad, self._ts, self.bound, out)
+            self.model.iz_d, self._ad, self._ts, self._bw, self._cw, self._clamp, self.bound,
+            out)
         return self._result(out, int(status), int(n_done), reason, info)
 
 
@@ -882,7 +914,8 @@ class FastSimulator(_FixedStep):
                 self._oval, np.ascontiguousarray(g6[ok]),
                 float(self.controller.derivative_omega), self._fmax,
                 self.controller.sample_period is not None, self.model.iz_i, self.model.iz_d,
-                self._ad, self._ts, self.bound, out, status, n_done)
+                self._ad, self._ts, self._bw, self._cw, self._clamp, self.bound, out, status,
+                n_done)
             for q, i in enumerate(ok):
                 _, reason, rho = checks[i]
                 info = {"max_step": self.h_max, "n_steps": self.n_steps, "substeps": nsub,
@@ -964,7 +997,7 @@ class CosimSimulator(_FixedStep):
             self.model.c_m, self.model.c_c, self.model.c_g, g6,
             float(self.controller.derivative_omega),
             self._fmax, self.model.iz_i, self.model.iz_d, self.model.n_sub1,
-            self.coupling == "gauss-seidel", self.bound, out)
+            self.coupling == "gauss-seidel", self._bw, self._cw, self._clamp, self.bound, out)
         return self._result(out, int(status), int(n_done), reason, info)
 
     def inputs(self) -> dict:
@@ -1079,6 +1112,9 @@ class ReferenceSimulator(_Simulator):
         n = m.n_states
         wd = self.controller.derivative_omega
         fm = self.controller.force_limit
+        bw = self.controller.setpoint_weight_p
+        cw = self.controller.setpoint_weight_d
+        clamp = self.controller.clamping
         sampled = self.controller.sample_period is not None
         ts = self.controller.sample_period or 0.0
         ad = math.exp(-wd * ts) if sampled else 0.0
@@ -1104,10 +1140,12 @@ class ReferenceSimulator(_Simulator):
             if sampled and k in samples:
                 la = float(self.length(a))
                 kp, ki, kd = gains_at(la)
-                e = ra - m.c_enc @ x
-                fhold = float(m.force(e, x[m.iz_i], x[m.iz_d], kp, ki, kd))
-                x[m.iz_i] += ts * e
-                x[m.iz_d] = ad * x[m.iz_d] + (1 - ad) * e
+                y = float(m.c_enc @ x)
+                fu = float(m.force(ra, y, x[m.iz_i], x[m.iz_d], kp, ki, kd, saturate=False))
+                fhold = float(m.force(ra, y, x[m.iz_i], x[m.iz_d], kp, ki, kd))
+                if not m.clamped(ra - y, fu):
+                    x[m.iz_i] += ts * (ra - y)
+                x[m.iz_d] = ad * x[m.iz_d] + (1 - ad) * (cw * ra - y)
 
             def rhs(t, xx, a=a, b=b, ra=ra, rb=rb, fhold=fhold):
                 nonlocal n_rhs
@@ -1115,15 +1153,19 @@ class ReferenceSimulator(_Simulator):
                 l = float(self.length(t)) if not self._constant else float(self.length.values[0])
                 Aa = self._aug(l)
                 r = ra + (rb - ra) * (t - a) / (b - a)
-                e = r - m.c_enc @ xx
+                y = m.c_enc @ xx
+                e = r - y
                 if sampled:
-                    f = fhold
-                else:
-                    kp, ki, kd = gains_at(l)
-                    f = kp * e + ki * xx[m.iz_i] + kd * wd * (e - xx[m.iz_d])
-                    if fm is not None:
-                        f = min(max(f, -fm), fm)
-                return Aa[:, :n] @ xx + Aa[:, n] * f + Aa[:, n + 1] * e
+                    dx = Aa[:, :n] @ xx + Aa[:, n] * fhold
+                    return dx  # the PID rows of A_aug are zero: states jump at samples
+                kp, ki, kd = gains_at(l)
+                ed = cw * r - y
+                fu = kp * (bw * r - y) + ki * xx[m.iz_i] + kd * wd * (ed - xx[m.iz_d])
+                f = fu if fm is None else min(max(fu, -fm), fm)
+                dx = Aa[:, :n] @ xx + Aa[:, n] * f
+                dx[m.iz_i] = 0.0 if (clamp and abs(fu) > fm and e * fu > 0) else e
+                dx[m.iz_d] = wd * (ed - xx[m.iz_d])
+                return dx
 
             sel = np.nonzero((self.t >= a - t_tol) & (self.t <= b + t_tol))[0]
             t_eval = np.concatenate([np.clip(self.t[sel], a, b), [b]])
@@ -1143,11 +1185,11 @@ class ReferenceSimulator(_Simulator):
                 break
         # outputs; F_m with right-continuous r and the gains at l(t)
         kp, ki, kd = gains_at(self.l)
-        e = self.r - states @ m.c_enc
         if sampled:
             F = fh_at_out
         else:
-            F = m.force(e, states[:, m.iz_i], states[:, m.iz_d], kp, ki, kd)
+            F = m.force(self.r, states @ m.c_enc, states[:, m.iz_i], states[:, m.iz_d], kp, ki,
+                        kd)
         out = np.column_stack([states @ m.c_m, states @ m.c_c, states @ m.c_g,
                                states @ m.c_enc, F])
         info = {"method": self.method, "rtol": self.rtol, "atol": self.atol,
@@ -1234,11 +1276,12 @@ def compile_kernels() -> None:
     optr = np.zeros(4, dtype=np.int64)
     K.closed_loop_kernel(z, hs, i64, np.zeros(1), f1, f1, f1, 1, rec, np.zeros(1, np.bool_),
                          indptr, idx, vals, idx, idx, lk, False, i64, f1, optr, idx,
-                         np.zeros(0), np.zeros(6), 1.0, 0.0, False, 0, 1, 0.0, 0.0, 1e9, out)
+                         np.zeros(0), np.zeros(6), 1.0, 0.0, False, 0, 1, 0.0, 0.0, 1.0, 1.0,
+                         False, 1e9, out)
     K.closed_loop_batch_kernel(z, hs, i64, np.zeros(1), f1, f1, f1, 1, rec,
                                np.zeros(1, np.bool_), indptr, idx, vals, idx, idx, lk, False,
                                i64, f1, optr, idx, np.zeros(0), np.zeros((1, 6)), 1.0, 0.0,
-                               False, 0, 1, 0.0, 0.0, 1e9, np.zeros((1, 2, 5)),
+                               False, 0, 1, 0.0, 0.0, 1.0, 1.0, False, 1e9, np.zeros((1, 2, 5)),
                                np.zeros(1, np.int64), np.zeros(1, np.int64))
     try:
         from cddopt._kernels_unrolled import KERNELS, PATTERNS
@@ -1247,10 +1290,11 @@ def compile_kernels() -> None:
     for name, kern in KERNELS.items():
         pat = PATTERNS[name]
         kern(np.zeros(pat["n"]), hs, i64, np.zeros(1), f1, f1, f1, 1, rec,
-             np.zeros((2, len(pat["rows"]))), lk, False, np.zeros(6), 1.0, 0.0, 1e9, out)
+             np.zeros((2, len(pat["rows"]))), lk, False, np.zeros(6), 1.0, 0.0, 1.0, 1.0,
+             False, 1e9, out)
     K.cosim_kernel(z, hs, i64, np.zeros(1), f1, f1, f1, 1, rec,
                    np.array([0, 1], dtype=np.int64), indptr, idx, vals, lk, False, z, z, z, z,
-                   np.zeros(6), 1.0, 0.0, 0, 1, 1, False, 1e9, out)
+                   np.zeros(6), 1.0, 0.0, 0, 1, 1, False, 1.0, 1.0, False, 1e9, out)
 
 
 def make_simulator(solver: SolverName, beam: BeamModel, frame: FrameModel | None = None,
