@@ -82,6 +82,14 @@ def simulate(
     force_limit: Annotated[float | None, typer.Option(
         help="Force saturation F_max, N; default none, or the study's "
              "controller.force_limit.", show_default=False)] = None,
+    setpoint_weights: Annotated[str | None, typer.Option(
+        help="Set-point weights B,C of the 2-DOF PID, each in [0, 1] (proportional, "
+             "derivative); default 1,1 (PID on the error), or the study's controller.",
+        show_default=False)] = None,
+    no_anti_windup: Annotated[bool, typer.Option(
+        "--no-anti-windup", help="Integrate the error also in saturation (for "
+        "comparisons; default: conditional integration when a force limit is set).")
+    ] = False,
     derivative_freq_hz: Annotated[float | None, typer.Option(
         help="Derivative filter corner, Hz (omega_d = 2 pi f); default 1000, or the "
              "study's controller.derivative_freq_hz.", show_default=False)] = None,
@@ -119,6 +127,19 @@ def simulate(
         force_limit = sc.force_limit if force_limit is None else force_limit
         if derivative_freq_hz is None:
             derivative_freq_hz = sc.derivative_freq_hz
+    weights = (1.0, 1.0)
+    if study is not None:
+        weights = (getattr(study.controller, "setpoint_weight_p", 1.0),
+                   getattr(study.controller, "setpoint_weight_d", 1.0))
+    if setpoint_weights is not None:
+        try:
+            weights = tuple(float(v) for v in setpoint_weights.replace(" ", "").split(","))
+        except ValueError:
+            _fail(f"--setpoint-weights must be B,C (two numbers in [0, 1]), "
+                  f"got {setpoint_weights!r}")
+        if len(weights) != 2:
+            _fail(f"--setpoint-weights must be B,C (two numbers in [0, 1]), "
+                  f"got {setpoint_weights!r}")
     radius = 0.012 if radius is None else radius
     solver = "fast" if solver is None else solver
     derivative_freq_hz = 1000.0 if derivative_freq_hz is None else derivative_freq_hz
@@ -164,7 +185,8 @@ def simulate(
               f"[{lo:g}, {hi:g}] m")
     ref_kind = reference or ("step" if length is not None else "pulses")
     opts = ControllerOptions(controller, 2 * math.pi * derivative_freq_hz, sample_period,
-                             force_limit)
+                             force_limit, setpoint_weight_p=weights[0],
+                             setpoint_weight_d=weights[1], anti_windup=not no_anti_windup)
 
     t0 = time.perf_counter()
     frame = None
