@@ -70,7 +70,7 @@ def _time_kernel(sim, n: int) -> list[float]:
 
     g, g6 = sim.grid, expand_gains(GAINS, sim.controller.kind)
     nsub = sim._substeps(g6)[0]
-    out = np.zeros((sim.t.size, 5))
+    out = np.zeros((sim.t.size, 6))
     _, kern, vals = sim._unrolled
     times = []
     for _ in range(n):

@@ -113,6 +113,7 @@ def _record_lines(ind: str, p: Pattern, x: list[str], j: str, f: str) -> list[st
         lines.append(f"{ind}out[{j}, {q}] = " + _sum([f"{v!r} * {x[i]}" for i, v in terms]))
     lines.append(f"{ind}out[{j}, 3] = out[{j}, 0] - out[{j}, 1]")
     lines.append(f"{ind}out[{j}, 4] = {f}")
+    lines.append(f"{ind}out[{j}, 5] = {x[p['iz_i']]}")
     return lines
 
 

@@ -142,8 +142,9 @@ def _rk4(x, h, ra, rb, lo, hi, n1, work, indptr, indices, v, c_enc, c_m, cosim, 
 
 
 @njit(cache=True, inline="always")
-def _record_csr(x, optr, oidx, oval, f, out, j):
-    """Rows x_m, x_c, x_g of the output matrix in CSR form (optr has 4 entries)."""
+def _record_csr(x, optr, oidx, oval, f, out, j, iz_i):
+    """Rows x_m, x_c, x_g of the output matrix in CSR form (optr has 4 entries), the
+    encoder, F_m and the integral state z_i."""
     for q in range(3):
         acc = 0.0
         for k in range(optr[q], optr[q + 1]):
@@ -151,6 +152,7 @@ def _record_csr(x, optr, oidx, oval, f, out, j):
         out[j, q] = acc
     out[j, 3] = out[j, 0] - out[j, 1]
     out[j, 4] = f
+    out[j, 5] = x[iz_i]
 
 
 @njit(cache=True)
@@ -248,7 +250,7 @@ def closed_loop_kernel(x0, hs, kidx, th0, dth, r0, r1, nsub, rec, sample_end, in
     ``rec[s]``: output row written at the end of step s (−1: none).  ``sample_end[s]``:
     a controller sample at the end of step s (sampled-data mode).  The encoder row is
     given sparse (``enc_idx``, ``enc_val``).  Columns of ``out``: x_m, x_c, x_g,
-    encoder, F_m.  ``bw``, ``cw``: set-point weights b, c; ``clamp``: conditional
+    encoder, F_m, z_i.  ``bw``, ``cw``: set-point weights b, c; ``clamp``: conditional
     integration in saturation.  Returns ``(status, n_rows_written)``.
     """
     n = x0.size
@@ -269,7 +271,7 @@ def closed_loop_kernel(x0, hs, kidx, th0, dth, r0, r1, nsub, rec, sample_end, in
                 bw, cw, clamp, sampled, ad, ts)
     if sampled:
         fhold = f
-    _record_csr(X, optr, oidx, oval, f, out, 0)
+    _record_csr(X, optr, oidx, oval, f, out, 0, iz_i)
     n_done = 1
     n_steps = hs.size
     for k in range(nnz):
@@ -328,7 +330,7 @@ def closed_loop_kernel(x0, hs, kidx, th0, dth, r0, r1, nsub, rec, sample_end, in
                 if sampled:
                     f = fhold
                 j = rec[s]
-                _record_csr(X, optr, oidx, oval, f, out, j)
+                _record_csr(X, optr, oidx, oval, f, out, j, iz_i)
                 if _check(out, j) != STATUS_OK:
                     return STATUS_NONFINITE, j
                 n_done = j + 1
@@ -363,6 +365,7 @@ def cosim_kernel(x0, hs, kidx, th0, dth, r0, r1, nsub, rec, group_ptr, indptr, i
     f0 = _force(bw * r0[0] - y, cw * r0[0] - y, x[iz_i], x[iz_d], gains[0] + l0 * gains[1],
                 gains[2] + l0 * gains[3], gains[4] + l0 * gains[5], wd, fmax)
     _record(x, n, c_m, c_c, c_g, f0, out, 0)
+    out[0, 5] = x[iz_i]
     n_done = 1
     n_steps = hs.size
     for g in range(group_ptr.size - 1):
@@ -412,6 +415,7 @@ def cosim_kernel(x0, hs, kidx, th0, dth, r0, r1, nsub, rec, group_ptr, indptr, i
                         out[j, 2] = _dot(c_g, x, n)
                         out[j, 4] = _force(bw * rnext - y, cw * rnext - y, x[iz_i], x[iz_d],
                                            kp, ki, kd, wd, fmax)
+                        out[j, 5] = x[iz_i]
                     if p == n_pass - 1:  # both subsystems advanced now
                         out[j, 3] = out[j, 0] - out[j, 1]
                         if _check(out, j) != STATUS_OK:
@@ -503,7 +507,7 @@ def closed_loop_batch_kernel(x0, hs, kidx, th0, dth, r0, r1, nsub, rec, sample_e
 
     The gain-independent data are read once per step for all gain sets, and the inner
     loops run over the gain sets (contiguous, vectorisable).  ``out`` has shape
-    (nb, n_out, 5); ``status[b]``, ``n_done[b]`` as the single kernel returns them.
+    (nb, n_out, 6); ``status[b]``, ``n_done[b]`` as the single kernel returns them.
     A gain set that diverges is frozen (its rows stop being written).
     """
     n = x0.size
@@ -542,6 +546,7 @@ def closed_loop_batch_kernel(x0, hs, kidx, th0, dth, r0, r1, nsub, rec, sample_e
             out[b, 0, q] = acc
         out[b, 0, 3] = out[b, 0, 0] - out[b, 0, 1]
         out[b, 0, 4] = f
+        out[b, 0, 5] = X[iz_i, b]
         status[b] = STATUS_OK
         n_done[b] = 1
     n_steps = hs.size
@@ -623,6 +628,7 @@ def closed_loop_batch_kernel(x0, hs, kidx, th0, dth, r0, r1, nsub, rec, sample_e
                         out[b, j, q] = acc
                     out[b, j, 3] = out[b, j, 0] - out[b, j, 1]
                     out[b, j, 4] = f
+                    out[b, j, 5] = X[iz_i, b]
                     if not (np.isfinite(out[b, j, 3]) and np.isfinite(out[b, j, 2])
                             and np.isfinite(f)):
                         status[b] = STATUS_NONFINITE

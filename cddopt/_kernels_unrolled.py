@@ -72,6 +72,7 @@ def rk4_lpv_2modes(xinit, hs, kidx, th0, dth, r0, r1, nsub, rec, vals, lknot, in
     out[0, 2] = 0.0 + 1.0 * x9
     out[0, 3] = out[0, 0] - out[0, 1]
     out[0, 4] = f
+    out[0, 5] = x12
     n_done = 1
     v0 = vals[0, 0]
     v1 = vals[0, 1]
@@ -372,6 +373,7 @@ def rk4_lpv_2modes(xinit, hs, kidx, th0, dth, r0, r1, nsub, rec, vals, lknot, in
             out[jrow, 2] = 0.0 + 1.0 * x9
             out[jrow, 3] = out[jrow, 0] - out[jrow, 1]
             out[jrow, 4] = f
+            out[jrow, 5] = x12
             if not (np.isfinite(abs(out[jrow, 3])) and np.isfinite(abs(out[jrow, 2]))
                     and np.isfinite(abs(f))):
                 return STATUS_NONFINITE, jrow

@@ -88,6 +88,9 @@ class SimResult:
         Solver settings and counts (step, number of steps, …).
     force_limit : float or None
         F_max the run used, N (``None``: no saturation).
+    z_i : ndarray or None
+        Integral state of the PID, ``∫ e dt`` while not clamped by the anti-windup
+        (m s); ``None`` if the solver did not record it.
     """
 
     t: np.ndarray
@@ -106,6 +109,7 @@ class SimResult:
     solver: str = ""
     info: dict = field(default_factory=dict)
     force_limit: float | None = None
+    z_i: np.ndarray | None = None
 
     @property
     def gripper_error(self) -> np.ndarray:

@@ -47,6 +47,11 @@ Solvers
     step amplitude on a sweep four times faster than the default one).  Measured
     against the reference (benchmark, four catalogue radii, step and default varying
     case): every signal within 4e-5 of the step amplitude, TV1 and TV2 within 1.5e-5.
+    A force limit alone keeps this (saturated 2-DOF LPV pulses, clamp off: 1.4e-5).  While
+    the anti-windup clamp switches, ż_i is discontinuous inside a step and RK4 is only
+    first order there: measured 1.3e-4 of the step amplitude at the default 100 µs step
+    (5e-5 at 25 µs, 1.5e-5 at 12.5 µs) on 0.05 m pulses at a varying length saturating
+    half of the time (F_max = 1 kN); the tests hold such runs to 2e-4.
     The step is kept: it is what the accuracy needs (the derivative filter ω_d and the
     beam's second mode set it), and the speed comes from the kernel instead.  For the
     default loop (LPV beam with 2 modes, SPEC §1 frame/carriage, continuous PID) the
@@ -646,7 +651,7 @@ class _Simulator:
         cols.setflags(write=False)
         return SimResult(
             t=self.t, r=self.r, l=self.l, x_m=cols[0], x_c=cols[1], x_g=cols[2],
-            encoder=cols[3], F_m=cols[4],
+            encoder=cols[3], F_m=cols[4], z_i=cols[5],
             stable=stable, reason=reason, reference_tv=self.reference_tv,
             reference_jump_time=self.jump_time, reference_jump=self.jump,
             solver=self.solver, info=info, force_limit=self.controller.force_limit)
@@ -713,7 +718,7 @@ class _FixedStep(_Simulator):
         return nsub, reason, rho
 
     def _failed(self, reason: str, info: dict) -> SimResult:
-        out = np.zeros((self.t.size, 5))
+        out = np.zeros((self.t.size, 6))
         return self._result(out, 0, self.t.size, reason, info)
 
 
@@ -757,8 +762,9 @@ class FastSimulator(_FixedStep):
 
     Kernels: the generic kernel (:func:`cddopt._kernels.closed_loop_kernel`) reads the
     pattern of ``A_aug`` from CSR arrays.  For the default closed loop (LPV beam with
-    2 modes, SPEC §1 frame/carriage, continuous PID, any ω_d, force limit, gains, radius
-    or trajectory) :meth:`run` uses a kernel generated for that pattern
+    2 modes, SPEC §1 frame/carriage, continuous PID, any ω_d, force limit, set-point
+    weights, anti-windup, gains, radius or trajectory) :meth:`run` uses a kernel
+    generated for that pattern
     (:mod:`cddopt._kernelgen`): straight-line code on scalar locals performing the same
     floating-point operations in the same order, so the results are bitwise those of
     the generic kernel, 3-4× faster (default case, r = 0.012 m: ~1.5 ms kernel, ~2 ms
@@ -851,7 +857,7 @@ class FastSimulator(_FixedStep):
 
         g6 = expand_gains(gains, self.controller.kind)
         g = self.grid
-        out = np.zeros((self.t.size, 5))
+        out = np.zeros((self.t.size, 6))
         nsub, reason, rho = self._substeps(g6)
         info = {"max_step": self.h_max, "n_steps": self.n_steps,
                 "substeps": nsub, "rho_h": rho * self.h_max,
@@ -904,7 +910,7 @@ class FastSimulator(_FixedStep):
                                                    "n_steps": self.n_steps, "substeps": 0})
         if ok:
             nsub = max(checks[i][0] for i in ok)
-            out = np.zeros((len(ok), self.t.size, 5))
+            out = np.zeros((len(ok), self.t.size, 6))
             status = np.zeros(len(ok), dtype=np.int64)
             n_done = np.zeros(len(ok), dtype=np.int64)
             closed_loop_batch_kernel(
@@ -990,7 +996,7 @@ class CosimSimulator(_FixedStep):
         if nsub == 0:
             return self._failed(reason, info)
         g = self.grid
-        out = np.zeros((self.t.size, 5))
+        out = np.zeros((self.t.size, 6))
         status, n_done = cosim_kernel(
             self._x0, g.hs, g.kidx, g.th0, g.dth, g.r0, g.r1, nsub, g.rec, g.group_ptr,
             self.indptr, self.indices, self.vals, g.lknot, g.interp, self.model.c_enc,
@@ -1191,7 +1197,7 @@ class ReferenceSimulator(_Simulator):
             F = m.force(self.r, states @ m.c_enc, states[:, m.iz_i], states[:, m.iz_d], kp, ki,
                         kd)
         out = np.column_stack([states @ m.c_m, states @ m.c_c, states @ m.c_g,
-                               states @ m.c_enc, F])
+                               states @ m.c_enc, F, states[:, m.iz_i]])
         info = {"method": self.method, "rtol": self.rtol, "atol": self.atol,
                 "n_rhs": n_rhs, "segments": int(self.nodes.size - 1)}
         if status_reason:
@@ -1266,7 +1272,7 @@ def compile_kernels() -> None:
     n = 2
     hs = np.array([1e-3])
     f1 = np.ones(1)
-    out = np.zeros((2, 5))
+    out = np.zeros((2, 6))
     indptr = np.array([0, 0, 0], dtype=np.int64)
     idx = np.zeros(0, dtype=np.int64)
     vals = np.zeros((2, 0))
@@ -1281,7 +1287,7 @@ def compile_kernels() -> None:
     K.closed_loop_batch_kernel(z, hs, i64, np.zeros(1), f1, f1, f1, 1, rec,
                                np.zeros(1, np.bool_), indptr, idx, vals, idx, idx, lk, False,
                                i64, f1, optr, idx, np.zeros(0), np.zeros((1, 6)), 1.0, 0.0,
-                               False, 0, 1, 0.0, 0.0, 1.0, 1.0, False, 1e9, np.zeros((1, 2, 5)),
+                               False, 0, 1, 0.0, 0.0, 1.0, 1.0, False, 1e9, np.zeros((1, 2, 6)),
                                np.zeros(1, np.int64), np.zeros(1, np.int64))
     try:
         from cddopt._kernels_unrolled import KERNELS, PATTERNS

@@ -1,5 +1,5 @@
-"""PID controllers: gain vectors, options, transfer function, closed form on a double
-integrator (all three solvers)."""
+"""PID controllers: gain vectors, options (incl. the 2-DOF set-point weights), transfer
+functions, closed form on a double integrator (all three solvers)."""
 
 from __future__ import annotations
 
@@ -14,6 +14,7 @@ from cddopt.controllers import (
     ControllerOptions,
     expand_gains,
     gains_at_length,
+    pid2dof_state_space,
     pid_state_space,
 )
 from cddopt.errors import ParameterError
@@ -133,3 +134,43 @@ def test_force_saturation_and_sampling_are_applied():
             fast = res
     ref = res
     assert np.max(np.abs(fast.x_m - ref.x_m)) < 1e-6
+
+
+# --------------------------------------------------------------------------- 2-DOF PID
+@pytest.mark.parametrize(("field", "value"), [
+    ("setpoint_weight_p", 1.5), ("setpoint_weight_d", -0.1), ("setpoint_weight_p", math.nan),
+    ("setpoint_weight_d", math.nan), ("setpoint_weight_d", math.inf),
+    ("setpoint_weight_p", "1")], ids=["b1.5", "c-0.1", "bnan", "cnan", "cinf", "bstr"])
+def test_setpoint_weights_outside_0_1_are_rejected_naming_the_field(field, value):
+    with pytest.raises(ParameterError, match=rf"{field} must be a number in \[0, 1\]"):
+        ControllerOptions(**{field: value})
+
+
+def test_options_defaults_and_as_dict_carry_the_2dof_fields():
+    o = ControllerOptions()
+    assert (o.setpoint_weight_p, o.setpoint_weight_d, o.anti_windup) == (1.0, 1.0, True)
+    assert not o.clamping  # no force limit: nothing to clamp
+    o = ControllerOptions("lpv", force_limit=300.0, setpoint_weight_p=0.5,
+                          setpoint_weight_d=0.0, anti_windup=False)
+    d = o.as_dict()
+    assert (d["setpoint_weight_p"], d["setpoint_weight_d"], d["anti_windup"]) == (0.5, 0.0,
+                                                                               False)
+    assert not o.clamping
+    assert ControllerOptions(force_limit=300.0).clamping
+    with pytest.raises(ParameterError, match="anti_windup"):
+        ControllerOptions(anti_windup="no")
+
+
+@pytest.mark.parametrize(("b", "c"), [(1.0, 1.0), (0.5, 0.0), (0.0, 0.3)])
+def test_pid2dof_state_space_matches_the_weighted_parallel_form(b, c):
+    """r column: K_P b + K_I/s + K_D c s/(1 + s/ω_d); y column: −C(s) of the 1-DOF PID."""
+    kp, ki, kd, wd = 3.0e4, 2.0e5, 1.2e3, 2 * math.pi * 300.0
+    A, B, C, D = pid2dof_state_space(kp, ki, kd, wd, b, c)
+    A1, B1, C1, D1 = pid_state_space(kp, ki, kd, wd)
+    for s in (0.3j, 40j, 2e3 + 5e3j):
+        G = (C @ np.linalg.solve(s * np.eye(2) - A, B) + D).ravel()
+        deriv = s / (1 + s / wd)
+        assert G[0] == pytest.approx(kp * b + ki / s + kd * c * deriv, rel=1e-12)
+        assert G[1] == pytest.approx(-(kp + ki / s + kd * deriv), rel=1e-12)
+        g1 = C1 @ np.linalg.solve(s * np.eye(2) - A1, B1) + D1
+        assert G[1] == pytest.approx(-g1, rel=1e-12)

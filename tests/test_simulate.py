@@ -20,6 +20,7 @@ from cddopt.simulate import (
     CosimSimulator,
     FastSimulator,
     ReferenceSimulator,
+    make_simulator,
     simulate_closed_loop,
 )
 from cddopt.trajectories import (
@@ -295,3 +296,147 @@ def test_run_batch_equals_run_row_by_row():
             assert res.stable == one.stable and res.reason == one.reason
             assert np.array_equal(res.x_g, one.x_g) and np.array_equal(res.F_m, one.F_m)
         assert [r.stable for r in sim.run_batch(G[:2])] == [True, True]
+
+
+# --------------------------------------------------------------------------- 2-DOF PID
+G6_AT_04 = [0.5e5, 1.5e5, 7.0e5, -2.0e5, 1.9e3, 1.0e3]  # LPV gains; at l = 0.4 m: 1.1e5,
+#                                                         6.2e5, 2.3e3 (K = K0 + l K1)
+STROKE = 0.1  # m, step height of the 2-DOF checks
+
+
+def _frozen_plant(model: ClosedLoopModel, length: float):
+    """F_m → [encoder, gripper] of the plant frozen at ``length`` (python-control)."""
+    Ab, Bb = model.beam_matrices([length])
+    nb, nf = model.n_beam, model.A_f.shape[0]
+    A = np.block([[Ab[0], np.zeros((nb, nf))], [np.zeros((nf, nb)), model.A_f]])
+    B = np.concatenate([Bb[0], model.B_f]).reshape(-1, 1)
+    C = np.vstack([np.concatenate([model.c_m[:nb], -model.C_f]),
+                   np.concatenate([model.c_g[:nb], np.zeros(nf)])])
+    return control.ss(A, B, C, np.zeros((2, 1)), inputs="F", outputs=["y", "xg"],
+                      name="plant")
+
+
+def _interconnected_2dof(model, length, gains):
+    """The 2-DOF loop closed by python-control: plant + pid2dof_state_space, r → y, x_g, F."""
+    from cddopt.controllers import expand_gains, gains_at_length, pid2dof_state_space
+
+    opts = model.controller
+    kp, ki, kd = gains_at_length(expand_gains(gains, opts.kind), length)
+    Ac, Bc, Cc, Dc = pid2dof_state_space(kp, ki, kd, opts.derivative_omega,
+                                         opts.setpoint_weight_p, opts.setpoint_weight_d)
+    pid = control.ss(Ac, Bc, Cc, Dc, inputs=["r", "y"], outputs="F", name="pid")
+    return control.interconnect([_frozen_plant(model, length), pid], inplist="r",
+                                outlist=["y", "xg", "F"])
+
+
+@pytest.mark.parametrize(("kind", "gains"), [("lti", GAINS), ("lpv", G6_AT_04)],
+                         ids=["lti", "lpv"])
+def test_2dof_pid_matches_a_python_control_interconnection(kind, gains):
+    """b = 0.5, c = 0 at a frozen length, no force limit: every solver against the loop
+    closed by python-control (exact discretisation of a step)."""
+    lpv = lpv_model(0.012)
+    length = 0.4
+    opts = ControllerOptions(kind, setpoint_weight_p=0.5, setpoint_weight_d=0.0)
+    kw = dict(reference=step_reference(STROKE), length=constant_length(length),
+              controller=opts, duration=0.3)
+    fast = FastSimulator(lpv, **kw)
+    assert fast.kernel.startswith("unrolled")
+    runs = {"fast": fast.run(gains),
+            "generic": FastSimulator(lpv, kernel="generic", **kw).run(gains),
+            "cosim": CosimSimulator(lpv, macro_step=1e-5, **kw).run(gains),
+            "reference": ReferenceSimulator(lpv, **kw).run(gains)}
+    loop = _interconnected_2dof(ClosedLoopModel(lpv, None, opts), length, gains)
+    t = runs["fast"].t
+    y = np.asarray(control.forced_response(loop, t, np.full(t.size, STROKE)).outputs)
+    # the proportional kick is halved (b = 0.5) and there is no derivative kick (c = 0)
+    kp = expand_gains_at(gains, kind, length)[0]
+    assert y[2, 0] == pytest.approx(0.5 * kp * STROKE, rel=1e-12)
+    for name, res in runs.items():
+        assert res.stable, name
+        assert np.max(np.abs(res.encoder - y[0])) / STROKE < 1e-4, name
+        assert np.max(np.abs(res.x_g - y[1])) / STROKE < 1e-4, name
+        if name != "cosim":  # the co-simulation's F_m sees x_c held over H
+            assert np.max(np.abs(res.F_m - y[2])) < 1e-4 * np.max(np.abs(y[2])), name
+    # the frozen closed loop of the model: same poles for any b, c; B_r carries b, c
+    model = ClosedLoopModel(lpv, None, opts)
+    A_cl, B_r = model.closed_loop(length, gains)
+    A_1, B_1 = ClosedLoopModel(lpv, None, ControllerOptions(kind)).closed_loop(length, gains)
+    assert np.array_equal(A_cl, A_1) and not np.allclose(B_r, B_1)
+    sys_cl = control.ss(A_cl, B_r.reshape(-1, 1), model.c_enc.reshape(1, -1), [[0.0]])
+    y_cl = np.asarray(control.forced_response(sys_cl, t, np.full(t.size, STROKE)).outputs)
+    assert np.max(np.abs(y_cl - y[0])) / STROKE < 1e-9
+
+
+def expand_gains_at(gains, kind, length):
+    from cddopt.controllers import expand_gains, gains_at_length
+
+    return gains_at_length(expand_gains(gains, kind), length)
+
+
+def _windup_bound(res) -> np.ndarray:
+    """Largest |z_i| the clamp allows up to each output time: z_i changes only while not
+    clamped, i.e. not (|F_m| = F_max and e·F_m > 0), and then by at most |e| per second.
+    An output interval counts as unclamped if either end is, with the larger |e|."""
+    e = res.r - res.encoder
+    fm = res.force_limit
+    clamped = (np.abs(res.F_m) >= (1 - 1e-9) * fm) & (e * res.F_m > 0)
+    free = ~(clamped[:-1] & clamped[1:])
+    inc = np.diff(res.t) * np.maximum(np.abs(e[:-1]), np.abs(e[1:])) * free
+    return np.concatenate([[0.0], np.cumsum(inc)])
+
+
+@pytest.mark.parametrize("solver", ["fast", "cosim", "reference", "fast-sampled",
+                                    "reference-sampled"])
+def test_anti_windup_bounds_the_integral_and_cuts_the_overshoot(solver):
+    """A 0.1 m step with F_max = 200 N (saturated most of the run) and a large K_I."""
+    lpv = lpv_model(0.012)
+    gains = [1.0e5, 2.0e6, 2.3e3]
+    name, _, sampled = solver.partition("-")
+    runs = {}
+    for aw in (True, False):
+        opts = ControllerOptions(force_limit=200.0, anti_windup=aw,
+                                 sample_period=1e-4 if sampled else None)
+        runs[aw] = make_simulator(name, lpv, None, step_reference(STROKE),
+                                  constant_length(0.4), opts, 0.3).run(gains)
+    on, off = runs[True], runs[False]
+    assert on.stable and off.stable and on.force_limit == 200.0
+    assert on.metrics().saturated_fraction > 0.5  # saturated for a long time
+    assert np.all(np.abs(on.z_i) <= _windup_bound(on) * (1 + 1e-9))
+    # without the clamp the integral winds up far beyond what the clamp allows
+    assert np.max(np.abs(off.z_i) - _windup_bound(off)) > 10 * np.max(_windup_bound(on))
+    assert on.metrics().overshoot_encoder < off.metrics().overshoot_encoder
+
+
+def test_saturated_2dof_lpv_run_agrees_across_solvers():
+    """Varying length, b = 0.5, c = 0, F_max = 1 kN, clamp on: unrolled = generic and
+    batch = run bit for bit; the reference within the stated accuracy of a clamped run."""
+    lpv = lpv_model(0.012)
+    g6 = [2.0e5, -2.0e5, 9.0e5, -6.0e5, 3.5e3, -2.5e3]
+    amp = 0.05
+    opts = ControllerOptions("lpv", force_limit=1000.0, setpoint_weight_p=0.5,
+                             setpoint_weight_d=0.0)
+    kw = dict(reference=pulse_train(amp, 0.1, 0.5, 2),
+              length=varying_length(0.2, lpv.length_range), controller=opts, duration=0.2)
+    fast, generic = FastSimulator(lpv, **kw), FastSimulator(lpv, kernel="generic", **kw)
+    assert fast.kernel.startswith("unrolled")
+    a, b = fast.run(g6), generic.run(g6)
+    sat = a.metrics().saturated_fraction
+    assert 0.2 < sat < 0.8  # the clamp switches on and off
+    assert sat == pytest.approx(np.mean(np.abs(a.F_m) >= (1 - 1e-9) * 1000.0))
+    for f in (*SIGNALS, "F_m", "z_i"):
+        assert np.array_equal(getattr(a, f), getattr(b, f)), f
+    rows = np.array([g6]) * np.linspace(0.9, 1.1, 8)[:, None]
+    batch = generic.run_batch(rows)
+    assert batch[0].info.get("batch") == 8
+    for row, res in zip(rows, batch, strict=True):
+        one = generic.run(row)
+        for f in (*SIGNALS, "F_m", "z_i"):
+            assert np.array_equal(getattr(res, f), getattr(one, f)), f
+    ref = ReferenceSimulator(lpv, **kw).run(g6)
+    err, tv = _compare(a, ref, amp)
+    assert max(err.values()) < 2e-4 and max(tv.values()) < 1e-3
+
+
+def test_no_force_limit_means_no_saturated_fraction():
+    res = FastSimulator(lpv_model(0.012), duration=0.05).run(GAINS)
+    assert res.force_limit is None and res.metrics().saturated_fraction == 0.0

@@ -17,7 +17,7 @@ from cddopt.simulate import FastSimulator
 from cddopt.trajectories import default_varying_case, step_reference
 
 GAINS = np.array([1.0e5, 6.0e5, 2.3e3])
-FIELDS = ("x_m", "x_c", "x_g", "encoder", "F_m")
+FIELDS = ("x_m", "x_c", "x_g", "encoder", "F_m", "z_i")
 
 
 @functools.cache
@@ -59,6 +59,11 @@ def _cases():
         "lpv-gains": (dict(reference=r, length=l, controller=lpv6), g6),
         "saturated": (dict(reference=r, length=l, controller=ControllerOptions(
             force_limit=300.0)), GAINS),
+        "2dof-clamped": (dict(reference=r, length=l, controller=ControllerOptions(
+            "lpv", force_limit=3000.0, setpoint_weight_p=0.5, setpoint_weight_d=0.0)), g6),
+        "2dof-no-anti-windup": (dict(reference=r, length=l, controller=ControllerOptions(
+            "lpv", force_limit=3000.0, setpoint_weight_p=0.7, setpoint_weight_d=0.2,
+            anti_windup=False)), g6),
         "substeps": (dict(reference=r, length=l, max_step=1e-3, output_dt=1e-3), GAINS),
         "diverging": (dict(reference=r, length=l, controller=lti), [-1e5, 6e5, 2.3e3]),
         "zero-damping": (dict(reference=r, length=l, frame=FrameCarriage(
