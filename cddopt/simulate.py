@@ -156,7 +156,8 @@ class ClosedLoopModel:
     frame : MultibodyModel or FrameCarriage, optional
         Configuration-independent subsystem; default SPEC §1 frame/carriage.
     controller : ControllerOptions, optional
-        PID structure (LTI/LPV, ω_d, sampling, saturation).
+        PID structure (LTI/LPV, ω_d, sampling, saturation, set-point weights b, c,
+        anti-windup).
 
     Attributes
     ----------
@@ -1139,19 +1140,23 @@ class ReferenceSimulator(_Simulator):
         def gains_at(l):
             return g6[0] + l * g6[1], g6[2] + l * g6[3], g6[4] + l * g6[5]
 
+        def sample(t, r, x):
+            """Controller sample at t (r right-continuous): update x in place, → F held."""
+            kp, ki, kd = gains_at(float(self.length(t)))
+            y = float(m.c_enc @ x)
+            fu = float(m.force(r, y, x[m.iz_i], x[m.iz_d], kp, ki, kd, saturate=False))
+            f = float(m.force(r, y, x[m.iz_i], x[m.iz_d], kp, ki, kd))
+            if not m.clamped(r - y, fu):
+                x[m.iz_i] += ts * (r - y)
+            x[m.iz_d] = ad * x[m.iz_d] + (1 - ad) * (cw * r - y)
+            return f
+
         for k in range(self.nodes.size - 1):
             a, b = float(self.nodes[k]), float(self.nodes[k + 1])
             ra = float(self.reference(a, "right"))
             rb = float(self.reference(b, "left"))
             if sampled and k in samples:
-                la = float(self.length(a))
-                kp, ki, kd = gains_at(la)
-                y = float(m.c_enc @ x)
-                fu = float(m.force(ra, y, x[m.iz_i], x[m.iz_d], kp, ki, kd, saturate=False))
-                fhold = float(m.force(ra, y, x[m.iz_i], x[m.iz_d], kp, ki, kd))
-                if not m.clamped(ra - y, fu):
-                    x[m.iz_i] += ts * (ra - y)
-                x[m.iz_d] = ad * x[m.iz_d] + (1 - ad) * (cw * ra - y)
+                fhold = sample(a, ra, x)
 
             def rhs(t, xx, a=a, b=b, ra=ra, rb=rb, fhold=fhold):
                 nonlocal n_rhs
@@ -1189,6 +1194,10 @@ class ReferenceSimulator(_Simulator):
                     [states[sel] @ m.c_enc, states[sel] @ m.c_g]))) > self.bound:
                 status_reason = f"diverged: output exceeded the bound before t = {b:.4g} s"
                 break
+        if sampled and not status_reason and (self.nodes.size - 1) in samples:
+            # a sample at t = T itself: the last output row shows it (as the fast solver)
+            fh_at_out[-1] = sample(self.duration, float(self.r[-1]), x)
+            states[-1] = x
         # outputs; F_m with right-continuous r and the gains at l(t)
         kp, ki, kd = gains_at(self.l)
         if sampled:

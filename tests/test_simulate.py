@@ -440,3 +440,32 @@ def test_saturated_2dof_lpv_run_agrees_across_solvers():
 def test_no_force_limit_means_no_saturated_fraction():
     res = FastSimulator(lpv_model(0.012), duration=0.05).run(GAINS)
     assert res.force_limit is None and res.metrics().saturated_fraction == 0.0
+
+
+@pytest.mark.parametrize("solver", ["fast", "reference"])
+def test_sampled_2dof_pid_matches_a_discrete_python_control_loop(solver):
+    """T_s = 0.5 ms, b = 0.5, c = 0: the plant discretised exactly (ZOH, python-control
+    ``sample_system``) closed with the step-invariant controller of the module notes."""
+    lpv = lpv_model(0.012)
+    length, ts = 0.4, 5e-4
+    kp, ki, kd = GAINS
+    opts = ControllerOptions(sample_period=ts, setpoint_weight_p=0.5, setpoint_weight_d=0.0)
+    res = make_simulator(solver, lpv, None, step_reference(STROKE), constant_length(length),
+                         opts, 0.1).run(GAINS)
+    model = ClosedLoopModel(lpv, None, opts)
+    plant = control.sample_system(_frozen_plant(model, length), ts, method="zoh")
+    wd = opts.derivative_omega
+    a = math.exp(-wd * ts)
+    b, c = 0.5, 0.0
+    pid = control.ss([[1.0, 0.0], [0.0, a]], [[ts, -ts], [(1 - a) * c, -(1 - a)]],
+                     [[ki, -kd * wd]], [[kp * b + kd * wd * c, -(kp + kd * wd)]], ts,
+                     inputs=["r", "y"], outputs="F", name="pid")
+    loop = control.interconnect([plant, pid], inplist="r", outlist=["y", "xg", "F"], dt=ts)
+    k = np.arange(int(round(0.1 / ts)) + 1)
+    y = np.asarray(control.forced_response(loop, k * ts, np.full(k.size, STROKE)).outputs)
+    at = np.round(k * ts / res.t[1]).astype(int)  # output grid 0.1 ms: every 5th sample
+    assert res.stable
+    assert np.max(np.abs(res.encoder[at] - y[0])) / STROKE < 1e-6
+    assert np.max(np.abs(res.x_g[at] - y[1])) / STROKE < 1e-6
+    # F sees the encoder through K_P + K_D ω_d ≈ 1.5e7 N/m: RK4's 1e-9 m shows as ~0.03 N
+    assert np.max(np.abs(res.F_m[at] - y[2])) < 1e-5 * np.max(np.abs(y[2]))

@@ -16,7 +16,7 @@ GAINS = "1e5,6e5,2.3e3"
 KEYS = {"inputs", "metrics", "stable", "reason", "frozen_loop", "solver_info", "wall_s",
         "model_s", "compile_s"}
 METRICS = {"tv1", "tv2", "overshoot_encoder", "overshoot_gripper", "settling_time_encoder",
-           "settling_time_gripper", "rms_gripper_error", "peak_force"}
+           "settling_time_gripper", "rms_gripper_error", "peak_force", "saturated_fraction"}
 
 
 def test_simulate_step_json():
@@ -89,3 +89,23 @@ def test_simulate_real_subprocess_exit_codes():
                           "--length", "0.9"], capture_output=True, text=True, timeout=120)
     assert bad.returncode == 2
     assert bad.stderr.startswith("error:") and "Traceback" not in bad.stderr
+
+
+def test_simulate_setpoint_weights_and_anti_windup_options():
+    base = ["simulate", "--gains", "1e5,2e6,2.3e3", "--length", "0.4", "--duration", "0.5",
+            "--force-limit", "3000", "--json"]
+    runs = {}
+    for extra in ([], ["--no-anti-windup"], ["--setpoint-weights", "0.5,0"]):
+        res = runner.invoke(app, base + extra)
+        assert res.exit_code == 0, res.output
+        runs[tuple(extra)] = json.loads(res.stdout)
+    c = runs[("--setpoint-weights", "0.5,0")]["inputs"]["controller"]
+    assert (c["setpoint_weight_p"], c["setpoint_weight_d"], c["anti_windup"]) == (0.5, 0.0, True)
+    assert runs[("--no-anti-windup",)]["inputs"]["controller"]["anti_windup"] is False
+    assert runs[()]["metrics"]["saturated_fraction"] > 0.5
+    # the wound-up integral overshoots more
+    assert (runs[("--no-anti-windup",)]["metrics"]["overshoot_encoder"]
+            > runs[()]["metrics"]["overshoot_encoder"])
+    for bad in ("1.5,0", "0.5", "a,b"):
+        res = runner.invoke(app, base + ["--setpoint-weights", bad])
+        assert res.exit_code == 2 and "setpoint" in res.output, (bad, res.output)
