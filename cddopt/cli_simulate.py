@@ -84,7 +84,8 @@ def simulate(
              "controller.force_limit.", show_default=False)] = None,
     setpoint_weights: Annotated[str | None, typer.Option(
         help="Set-point weights B,C of the 2-DOF PID, each in [0, 1] (proportional, "
-             "derivative); default 1,1 (PID on the error), or the study's controller.",
+             "derivative); default 1,1 (PID on the error), or the study's "
+             "controller.setpoint_weights.",
         show_default=False)] = None,
     no_anti_windup: Annotated[bool, typer.Option(
         "--no-anti-windup", help="Integrate the error also in saturation (for "
@@ -128,9 +129,11 @@ def simulate(
         if derivative_freq_hz is None:
             derivative_freq_hz = sc.derivative_freq_hz
     weights = (1.0, 1.0)
+    anti_windup = not no_anti_windup
     if study is not None:
-        weights = (getattr(study.controller, "setpoint_weight_p", 1.0),
-                   getattr(study.controller, "setpoint_weight_d", 1.0))
+        sw = study.controller.setpoint_weights
+        weights = (sw.proportional, sw.derivative)
+        anti_windup = study.controller.anti_windup and not no_anti_windup
     if setpoint_weights is not None:
         try:
             weights = tuple(float(v) for v in setpoint_weights.replace(" ", "").split(","))
@@ -186,7 +189,7 @@ def simulate(
     ref_kind = reference or ("step" if length is not None else "pulses")
     opts = ControllerOptions(controller, 2 * math.pi * derivative_freq_hz, sample_period,
                              force_limit, setpoint_weight_p=weights[0],
-                             setpoint_weight_d=weights[1], anti_windup=not no_anti_windup)
+                             setpoint_weight_d=weights[1], anti_windup=anti_windup)
 
     t0 = time.perf_counter()
     frame = None

@@ -136,3 +136,24 @@ def test_missing_study_file_exits_2(tmp_path):
                               "--gains", GAINS])
     assert res.exit_code == 2 and res.stderr.startswith("error:")
     assert "nope.yaml" in res.stderr
+
+
+def test_study_setpoint_weights_and_anti_windup_equal_the_flags(tmp_path):
+    path = _study(tmp_path, """\
+        name: cli-sim-2dof
+        controller:
+          force_limit: 3000.0
+          setpoint_weights: {proportional: 0.5, derivative: 0.0}
+          anti_windup: false
+        """, "w.yaml")
+    case = ["--gains", GAINS, "--length", "0.43", "--duration", "0.2"]
+    a = _json("--study", str(path), *case)
+    b = _json("--force-limit", "3000", "--setpoint-weights", "0.5,0", "--no-anti-windup",
+              *case)
+    c = a["inputs"]["controller"]
+    assert (c["setpoint_weight_p"], c["setpoint_weight_d"], c["anti_windup"]) == (0.5, 0.0,
+                                                                               False)
+    assert _strip(a) == _strip(b)
+    # a flag overrides the study's weights
+    d = _json("--study", str(path), "--setpoint-weights", "1,1", *case)
+    assert d["inputs"]["controller"]["setpoint_weight_p"] == 1.0
