@@ -6,7 +6,9 @@ of every RK4 step walks index arrays, and ~5 ms of the ~6 ms of a default run we
 there.  For a *fixed* pattern the same arithmetic can be written out as straight-line
 code on scalar locals (state, stage slopes and LPV values in registers, the kinematic
 rows ``ẋ_i = x_j`` and the ±1 encoder/output rows folded away, no index arrays, no
-branch on the controller mode): 3-4× faster.
+branch on the controller mode): 3-4× faster.  The two PID rows are written out as the
+generic kernel computes them (ż_i = e unless the anti-windup clamp holds it, one
+branch; ż_d = −ω_d z_d + ω_d e_d), from e, e_p = b r − y and e_d = c r − y.
 
 The unrolled code performs exactly the floating-point operations of the generic
 kernel in the same order (each row's products summed from 0.0 in column order, the
