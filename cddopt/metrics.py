@@ -241,7 +241,12 @@ class FrozenLoopMetrics:
     order: int
 
     def tv_bound_check(self, tv: float) -> dict:
-        """The paper's check ``M_T ≤ TV ≤ (2n + 1) M_T`` (eq. 16) for a step-response TV."""
+        """The paper's check ``M_T ≤ TV ≤ (2n + 1) M_T`` (eq. 16) for a step-response TV.
+
+        M_T is the peak of T = L/(1 + L), the transfer r → y of the PID on the error
+        (set-point weights b = c = 1).  With b or c < 1 the step response is that of
+        another transfer (same poles, other zeros), and the check does not apply to it.
+        """
         lo, hi = self.m_t, (2 * self.order + 1) * self.m_t
         return {"m_t": self.m_t, "tv": tv, "order": self.order, "lower": lo, "upper": hi,
                 "lower_ok": bool(tv >= lo * (1 - 1e-6)), "upper_ok": bool(tv <= hi)}
