@@ -22,7 +22,7 @@ from pydantic import (
     model_validator,
 )
 
-from cddopt.model import CATALOGUE_RADII_M, NOMINAL_RADIUS_M
+from cddopt.model import CATALOGUE_RADII_M, MAX_ELEMENTS, NOMINAL_RADIUS_M
 from cddopt.tuning import (
     DEFAULT_BANDWIDTH_RANGE_HZ,
     DEFAULT_DAMPING_RANGE,
@@ -80,7 +80,9 @@ class PlantSection(_Model):
 
 
 class FemSection(_Model):
-    n_elements: int = Field(100, ge=1, le=2000, description="beam elements, 1…2000")
+    n_elements: int = Field(100, ge=1, le=MAX_ELEMENTS, description=(
+        f"beam elements, 1…{MAX_ELEMENTS} (the worst-case rounding error of the first "
+        "frequency grows as n⁴, 4e-4 at 1000; see cddopt.model.MAX_ELEMENTS)"))
     theory: Literal["euler-bernoulli", "timoshenko"] = Field(
         "euler-bernoulli", description="beam element theory")
 
@@ -98,7 +100,9 @@ class GridSection(_Model):
 
 
 class FitSection(_Model):
-    basis: str = Field("l", description="fit basis f(l): 'l' (paper) or 'power:K' for l^K")
+    basis: str = Field("l", description="fit basis f(l): 'l' (paper), 'power:K' for l^K, or "
+                       "'auto' (the candidate l^k, k in 1, -1, -1.5, -2, -2.5, -3, with the "
+                       "smallest off-grid frequency error at this degree)")
     degree: int = Field(1, ge=1, le=10, description="polynomial degree in f(l), 1…10, "
                         "< n_lengths")
     gain: Literal["low-frequency", "high-frequency"] = Field(
@@ -108,12 +112,12 @@ class FitSection(_Model):
     @field_validator("basis")
     @classmethod
     def _basis(cls, v: str) -> str:
-        if v == "l":
+        if v in ("l", "auto"):
             return v
         m = re.fullmatch(r"power:([-+]?\d+(\.\d*)?([eE][-+]?\d+)?)", v)
         if not m or float(m.group(1)) == 0:
-            raise ValueError("must be 'l' or 'power:K' with K a non-zero number, "
-                             f"e.g. 'power:-1.5'; got {v!r}")
+            raise ValueError("must be 'l', 'power:K' with K a non-zero number (e.g. "
+                             f"'power:-1.5'), or 'auto'; got {v!r}")
         return v
 
 
