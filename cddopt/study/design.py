@@ -95,7 +95,10 @@ def length_of(tr: Trajectory, study: Study, fixed_length: float | None
 def controller_options(study: Study, kind: str) -> ControllerOptions:
     c = study.controller
     return ControllerOptions(kind=kind, derivative_omega=2 * math.pi * c.derivative_freq_hz,
-                             sample_period=c.sample_period, force_limit=c.force_limit)
+                             sample_period=c.sample_period, force_limit=c.force_limit,
+                             setpoint_weight_p=c.setpoint_weights.proportional,
+                             setpoint_weight_d=c.setpoint_weights.derivative,
+                             anti_windup=c.anti_windup)
 
 
 def build_simulator(study: Study, lpv: BeamLPV, kind: str, trajectory: str,

@@ -80,7 +80,7 @@ __all__ = ["STAGE_VERSIONS", "Plan", "TuningJob", "plan_study", "run_study", "sh
 #: Bump a stage's version when its computation changes; its entries then miss.
 #: Roles whose job is an optimisation (the others evaluate given gains).
 TUNED_ROLES: frozenset[str] = frozenset({"lti_fixed", "lti_sweep", "lpv_opt"})
-STAGE_VERSIONS: dict[str, int] = {"fe": 1, "cb": 2, "fit": 2, "tuning": 3}
+STAGE_VERSIONS: dict[str, int] = {"fe": 1, "cb": 2, "fit": 2, "tuning": 4}
 
 
 # --------------------------------------------------------------------------- inputs
