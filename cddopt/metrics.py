@@ -219,7 +219,11 @@ class FrozenLoopMetrics:
     stable : bool
         All poles in the open left half-plane.
     gain_margin : float
-        GM (linear factor, ``inf`` if the phase never crosses −180°).
+        GM, the factor by which the loop gain may *rise* before instability (linear;
+        the smallest |L|⁻¹ at a phase crossover with |L| < 1; ``inf`` if none).
+    gain_reduction_margin : float
+        The factor by which it may *fall* (the largest |L|⁻¹ < 1 at a phase crossover:
+        a PID on a double integrator is conditionally stable; 0 if none).
     phase_margin_deg : float
         PM, degrees.
     crossover_freq_hz : float
@@ -234,6 +238,7 @@ class FrozenLoopMetrics:
     poles: np.ndarray
     stable: bool
     gain_margin: float
+    gain_reduction_margin: float
     phase_margin_deg: float
     crossover_freq_hz: float
     m_s: float
@@ -253,7 +258,9 @@ class FrozenLoopMetrics:
 
     def as_dict(self) -> dict:
         return {"length": self.length, "stable": self.stable,
-                "gain_margin": self.gain_margin, "phase_margin_deg": self.phase_margin_deg,
+                "gain_margin": self.gain_margin,
+                "gain_reduction_margin": self.gain_reduction_margin,
+                "phase_margin_deg": self.phase_margin_deg,
                 "crossover_freq_hz": self.crossover_freq_hz, "m_s": self.m_s,
                 "m_t": self.m_t, "order": self.order,
                 "poles_real": self.poles.real, "poles_imag": self.poles.imag}
@@ -289,13 +296,24 @@ def frozen_loop_metrics(A_cl: np.ndarray, plant_ss: tuple, controller_ss: tuple,
     Lj = np.asarray(L(1j * omega)).ravel()
     S = 1.0 / (1.0 + Lj)
     T = Lj * S
-    gm, pm, _, _wpc, wgc, _ = control.stability_margins(L, returnall=False)
+    _, pm, _, _wpc, wgc, _ = control.stability_margins(L, returnall=False)
+    gms, _, _, _, _, _ = control.stability_margins(L, returnall=True)
+    gms = np.atleast_1d(np.asarray(gms, dtype=float))
+    gms = gms[np.isfinite(gms) & (gms > 0)]
+    # a PID on a double integrator is conditionally stable: the phase also crosses −180°
+    # below the crossover, where lowering the gain destabilises.  GM is the margin of a
+    # gain *increase* (the phase crossovers with |L| < 1), the one M_T < 2 ⇒ GM ≥ 1.5
+    # speaks of; the margin of a gain reduction is reported apart.
+    up, down = gms[gms > 1.0], gms[gms < 1.0]
+    gm = float(up.min()) if up.size else math.inf
+    gm_down = float(down.max()) if down.size else 0.0
     poles = np.linalg.eigvals(A_cl)
     return FrozenLoopMetrics(
         length=float(length),
         poles=poles,
         stable=bool(np.all(poles.real < 0)),
-        gain_margin=float(gm) if gm is not None else math.inf,
+        gain_margin=gm,
+        gain_reduction_margin=gm_down,
         phase_margin_deg=float(pm) if pm is not None else math.inf,
         crossover_freq_hz=float(wgc) / (2 * math.pi) if wgc is not None else math.nan,
         m_s=float(np.max(np.abs(S))),

@@ -71,7 +71,8 @@ def end_of_move_error(r: np.ndarray, y: np.ndarray) -> float:
     """Largest ``|r − y|`` at the end of a plateau of r, as a fraction of the stroke.
 
     The plateau ends are the samples just before each change of r (a jump of a step or
-    pulse train) and the last sample; the stroke is ``max r − min r`` over the run.
+    pulse train) and the last sample; the stroke is the range of r and of the rest
+    position ``y[0]`` the run starts from (so a step at t = 0 counts).
     For a reference without plateaus (a ramp that never stops) only the last sample
     counts.
 
@@ -86,7 +87,9 @@ def end_of_move_error(r: np.ndarray, y: np.ndarray) -> float:
     """
     r = np.asarray(r, dtype=float)
     y = np.asarray(y, dtype=float)
-    stroke = float(np.max(r) - np.min(r)) if r.size else 0.0
+    # the run starts at rest at y[0]: a step at t = 0 moves from there
+    span = np.concatenate([r, y[:1]])
+    stroke = float(np.max(span) - np.min(span)) if r.size else 0.0
     if r.size < 2 or stroke <= 0:
         return math.inf
     change = np.nonzero(np.diff(r) != 0.0)[0]

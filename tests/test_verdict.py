@@ -127,3 +127,45 @@ def test_a_500_newton_study_never_recommends_a_design_without_gains(tmp_path, mo
             assert any(g > 0 for g in gains), r
     for r in recommendation(tables)["meets"]:
         assert r["meets TV2<=2"] and r["position bandwidth [Hz]"] >= 0.5
+
+
+def test_a_step_at_time_zero_has_the_stroke_from_rest():
+    r = np.full(5, 0.1)  # the step is in r(0+): every sample is on the plateau
+    y = np.array([0.0, 0.05, 0.09, 0.099, 0.0995])
+    assert end_of_move_error(r, y) == pytest.approx(0.005, rel=1e-9)
+
+
+def test_gain_margins_of_a_conditionally_stable_pid_loop():
+    """A PID on a mass with a first-order actuator lag: the phase crosses −180° below
+    the crossover (lowering the gain destabilises) and above it (raising does).  The
+    margins are found here by a dense frequency scan of L(jω), independently of
+    python-control's stability_margins."""
+    from cddopt.controllers import pid_state_space
+    from cddopt.metrics import frozen_loop_metrics
+
+    m, tau = 28.0, 1.0 / (2 * math.pi * 300.0)
+    kp, ki, kd, wd = 8e5, 2e7, 1.2e4, 2 * math.pi * 1000.0
+    # plant 1/(m s² (τ s + 1)): states [x, v, F_lag]
+    A = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0 / m], [0.0, 0.0, -1.0 / tau]])
+    B = np.array([[0.0], [0.0], [1.0 / tau]])
+    C = np.array([[1.0, 0.0, 0.0]])
+    Ac, Bc, Cc, Dc = pid_state_space(kp, ki, kd, wd)
+    n = 5  # closed loop: plant + PID, u = Cc z + Dc (−x)
+    A_cl = np.zeros((n, n))
+    A_cl[:3, :3] = A - B @ (Dc * C)
+    A_cl[:3, 3:] = B @ Cc.reshape(1, -1)
+    A_cl[3:, :3] = -np.outer(Bc, C[0])
+    A_cl[3:, 3:] = Ac
+    fm = frozen_loop_metrics(A_cl, (A, B, C, np.zeros((1, 1))), (Ac, Bc, Cc, Dc), 0.4)
+
+    w = np.geomspace(1.0, 1e5, 400001)
+    s = 1j * w
+    L = (kp + ki / s + kd * s / (1 + s / wd)) / (m * s**2 * (tau * s + 1))
+    ph = np.unwrap(np.angle(L))
+    ph -= 2 * np.pi * np.round((ph[0] + 1.5 * np.pi) / (2 * np.pi))  # −270° at low ω
+    k = np.nonzero(np.diff(np.sign(ph + np.pi)) != 0)[0]
+    inv = 1.0 / np.abs(L[k])
+    assert fm.stable
+    assert fm.gain_margin == pytest.approx(inv[inv > 1].min(), rel=1e-3)
+    assert fm.gain_reduction_margin == pytest.approx(inv[inv < 1].max(), rel=1e-3)
+    assert fm.gain_margin > 1 > fm.gain_reduction_margin > 0

@@ -88,7 +88,7 @@ def design_rows(results: dict[str, Any], study: dict[str, Any]) -> list[dict[str
         if job is None or not job.get("done"):
             status, verdict = "missing", None
         else:
-            status = "ok" if _status(job["result"]) == "ok" else "not converged"
+            status = _status(job["result"], job["role"])
             verdict = _verdict(job["result"], job.get("metrics"), study)
         var_verdicts = [_verdict(j["result"], j.get("metrics"), study)
                         for j in (_job(results, jid) for jid in d["robust"].values())

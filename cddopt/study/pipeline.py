@@ -69,6 +69,7 @@ import numpy as np
 
 from cddopt.model import BeamParameters, FrameCarriage
 from cddopt.study.cache import StageCache, stage_key
+from cddopt.study.report import TUNED_ROLES
 from cddopt.study.runner import JobOutcome, run_jobs
 from cddopt.study.schema import Study, varied_study
 
@@ -78,8 +79,6 @@ from cddopt.study.schema import Study, varied_study
 __all__ = ["STAGE_VERSIONS", "Plan", "TuningJob", "plan_study", "run_study", "shard_radii"]
 
 #: Bump a stage's version when its computation changes; its entries then miss.
-#: Roles whose job is an optimisation (the others evaluate given gains).
-TUNED_ROLES: frozenset[str] = frozenset({"lti_fixed", "lti_sweep", "lpv_opt"})
 STAGE_VERSIONS: dict[str, int] = {"fe": 1, "cb": 2, "fit": 2, "tuning": 4}
 
 

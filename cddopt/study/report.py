@@ -29,8 +29,15 @@ _LPV = [("KP0 [N/m]", 0), ("KP1 [N/m^2]", 1), ("KI0 [N/(m s)]", 2), ("KI1 [N/(m^
         ("KD0 [N s/m]", 4), ("KD1 [N s/m^2]", 5)]
 
 
-def _status(res: dict[str, Any]) -> str:
-    """Whether the job computed its design: ``ok``, or why not (in words)."""
+#: Roles whose job is an optimisation; the others evaluate given gains.
+TUNED_ROLES = frozenset({"lti_fixed", "lti_sweep", "lpv_opt"})
+
+
+def _status(res: dict[str, Any], role: str) -> str:
+    """Whether the job computed its design: ``ok``, ``evaluated`` (given gains, no
+    optimisation), or ``not converged``."""
+    if role not in TUNED_ROLES:
+        return "evaluated"
     if res.get("converged", res["success"] or not res["stable"]):
         return "ok"
     return "not converged"
@@ -52,7 +59,7 @@ def _verdict(res: dict[str, Any], metrics: dict[str, Any] | None, study: dict[st
 
 
 def _metrics(res: dict[str, Any], metrics: dict[str, Any] | None, study: dict[str, Any],
-             margins: bool = False) -> dict[str, Any]:
+             role: str, margins: bool = False) -> dict[str, Any]:
     """The columns every design row shares (module notes)."""
     tv1, tv2 = float(res["tv1"]), float(res["tv2"])
     m = metrics or {}
@@ -70,7 +77,7 @@ def _metrics(res: dict[str, Any], metrics: dict[str, Any] | None, study: dict[st
         row.update({"GM [dB]": get("gain_margin_db"), "PM [deg]": get("phase_margin_deg"),
                     "M_S": get("m_s"), "M_T": get("m_t")})
     row.update({"meets TV2<=2": verdict.meets, "verdict": verdict.label,
-                "status": _status(res), "message": str(res["message"])})
+                "status": _status(res, role), "message": str(res["message"])})
     return row
 
 
@@ -132,7 +139,7 @@ def build_tables(results: dict[str, Any]) -> dict[str, list[dict[str, Any]]]:
         if j.get("done"):
             res = j["result"]
             row.update(_gains(res, cols, j.get("metrics"), lrange))
-            row.update(_metrics(res, j.get("metrics"), study, margins))
+            row.update(_metrics(res, j.get("metrics"), study, j["role"], margins))
         else:
             row.update({name: None for name, _ in cols})
             reason = results["failures"].get(j["job_id"].replace("/", "__"), "not run")
@@ -159,7 +166,7 @@ def build_tables(results: dict[str, Any]) -> dict[str, list[dict[str, Any]]]:
                         row = {"controller": label,
                                **{n: (row[_LTI[i // 2][0]] if i % 2 == 0 else 0.0)
                                   for n, i in _LPV},
-                               **_metrics(j["result"], j.get("metrics"), study)}
+                               **_metrics(j["result"], j.get("metrics"), study, j["role"])}
                     t3.append(row)
                 else:
                     t3.append(row_of(j, _LPV, {"controller": label}))
@@ -182,7 +189,7 @@ def build_tables(results: dict[str, Any]) -> dict[str, list[dict[str, Any]]]:
                 row["first mode [Hz]"] = f"{f1.min():.1f}-{f1.max():.1f}"
             if j.get("done"):
                 row.update({k: v for k, v in _metrics(j["result"], j.get("metrics"),
-                                                      study).items() if k != "message"})
+                                                      study, j["role"]).items() if k != "message"})
             else:
                 row.update({**missing, "verdict": "not computed", "status": "missing"})
             trade.append(row)
