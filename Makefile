@@ -18,7 +18,7 @@ $(STAMP): pyproject.toml
 ## the main job: the paper's study on its default settings
 run: $(STAMP)
 	$(VENV)/bin/cddopt modes --radius 0.012 --length 0.53 --length 0.41 --length 0.36 --length 0.33
-	$(VENV)/bin/cddopt run $(STUDY); test $$? -le 1
+	$(VENV)/bin/cddopt run $(STUDY) --force
 	@echo "results in results/paper/ (cddopt report results/paper)"
 
 ## the test suite CI runs (slow studies excluded)

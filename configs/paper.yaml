@@ -75,7 +75,9 @@ verdict:                              # when a design counts (cddopt.verdict)
 
 solver: {method: fast, step: null}
 optimiser:                            # LM tuning inside the physical gain box (README "Tuning")
-  max_evaluations: 400                # simulations per tuning, all starts included
+  # simulations per tuning, all starts included: the most any tuning of this study needs
+  # is 776 (r = 10 mm, optimised LPV PID: the saturated cost is flat); 1000 leaves margin
+  max_evaluations: 1000
   ftol: 1.0e-8                        # relative cost change at which LM stops
   xtol: 1.0e-8
   fd_step: 1.0e-6
