@@ -8,6 +8,8 @@ Exit codes (also in the README):
 2   bad input: command-line option, study file, parameter out of range
 3   file-system problem: output/cache not writable, refused output directory
 4   internal error (a bug): one line, set CDDOPT_DEBUG=1 for the traceback
+130 interrupted (Ctrl-C)
+143 terminated (SIGTERM)
 ==  ==========================================================================
 """
 
@@ -25,6 +27,34 @@ import typer
 from cddopt.errors import CddoptError
 
 EXIT_OK, EXIT_PARTIAL, EXIT_INPUT, EXIT_IO, EXIT_INTERNAL = 0, 1, 2, 3, 4
+#: 128 + SIGTERM, what a shell reports for a process ended by SIGTERM.
+EXIT_TERMINATED = 143
+
+
+class Terminated(KeyboardInterrupt):
+    """Raised in the main thread on SIGTERM, so it unwinds like Ctrl-C (workers are
+    stopped, temporary files removed, locks released) and ends with exit 143."""
+
+
+def _on_sigterm(signum, frame) -> None:
+    raise Terminated()
+
+
+def _shutdown_workers() -> None:
+    """Stop loky's reusable worker pool, if one was started (no orphans, no leaked
+    semaphores reported by the resource tracker at exit)."""
+    import sys
+
+    if "joblib" not in sys.modules:
+        return
+    try:
+        from joblib.externals.loky import reusable_executor
+
+        executor = getattr(reusable_executor, "_executor", None)
+        if executor is not None:
+            executor.shutdown(wait=True, kill_workers=True)
+    except Exception:  # noqa: BLE001 - best effort while exiting
+        pass
 
 app = typer.Typer(
     add_completion=False,
@@ -49,7 +79,12 @@ def handled(func):
                   EXIT_IO)
         except (CddoptError, ValueError) as exc:
             _fail(str(exc), EXIT_INPUT)
+        except Terminated:
+            _shutdown_workers()
+            _fail("terminated (SIGTERM); the stage results finished so far are in the cache, "
+                  "a rerun continues from there", EXIT_TERMINATED)
         except KeyboardInterrupt:
+            _shutdown_workers()
             _fail("interrupted", 130)
         except Exception as exc:  # noqa: BLE001 — the single last-resort handler
             if os.environ.get("CDDOPT_DEBUG"):
@@ -207,7 +242,10 @@ def lpv(
 
 
 def main() -> None:
-    """Console entry point."""
+    """Console entry point (SIGTERM is handled like Ctrl-C, with exit 143)."""
+    import signal
+
+    signal.signal(signal.SIGTERM, _on_sigterm)
     app()
 
 

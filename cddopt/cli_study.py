@@ -49,7 +49,7 @@ def _results_meta(path: Path) -> dict | None:
         return None
 
 
-def _claim_output_dir(out: Path, study, force: bool, keep: dict[str, Path]) -> None:
+def _claim_output_dir(out: Path, study, force: bool, keep: dict[str, Path]) -> bool:
     """Refuse a folder holding another run's results, unless --force (then keep it aside).
 
     The results of the same study with the same settings (a rerun, e.g. after a
@@ -65,7 +65,7 @@ def _claim_output_dir(out: Path, study, force: bool, keep: dict[str, Path]) -> N
     # shards and full runs of the same study share a folder (`report` merges them)
     others = [m for m in metas if m is None or m.get("study_json") != study.model_dump_json()]
     if not others:
-        return
+        return False
     meta = others[0]
     if meta is None:
         what = "unreadable results (results.h5)"
@@ -90,6 +90,7 @@ def _claim_output_dir(out: Path, study, force: bool, keep: dict[str, Path]) -> N
         aside = real.with_name(f"{real.name}.previous-{stamp}-{n}")
     real.rename(aside)
     typer.echo(f"kept the previous results ({what}) aside in {aside}", err=True)
+    return True
 
 
 def _check_writable(folder: Path, what: str) -> None:
@@ -121,15 +122,9 @@ def _check_writable(folder: Path, what: str) -> None:
 
 
 def _write_text_atomic(path: Path, text: str) -> None:
-    import os
-    import secrets
+    from cddopt.study import fsio
 
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.{secrets.token_hex(4)}.tmp")
-    try:
-        tmp.write_text(text, encoding="utf-8")
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
+    fsio.atomic_write(path, text)
 
 
 @command()
@@ -156,9 +151,7 @@ def run(
              "`cddopt report` merges the shards.", show_default=False)] = None,
 ) -> None:
     """Run a study: FE → CB → fit → tuning for every radius × controller, cached."""
-    from cddopt.study.pipeline import plan_study, run_study
-    from cddopt.study.report import build_tables, render
-    from cddopt.study.results import build_results_payload, write_results
+    from cddopt.study.pipeline import plan_study
     from cddopt.study.schema import load_study
 
     if backend not in ("loky", "dask"):
@@ -213,14 +206,50 @@ def run(
         typer.echo(f"{n_hit} of {n_all} stage results cached; nothing written (dry run)")
         return
 
-    from cddopt.study.cache import StageCache
+    import contextlib
 
     study_text = Path(study_file).read_text(encoding="utf-8")
-    _claim_output_dir(out_dir, study, force, {"the current directory": Path.cwd(),
-                                              "the study file": Path(study_file),
-                                              "the cache": cache_dir})
     _check_writable(cache_dir, "cache folder")
     _check_writable(out_dir, "output folder")
+    with contextlib.ExitStack() as locks:
+        _lock_run_folders(locks, out_dir, cache_dir, shard_ij is not None)
+        moved = _claim_output_dir(out_dir, study, force, {"the current directory": Path.cwd(),
+                                                          "the study file": Path(study_file),
+                                                          "the cache": cache_dir})
+        if moved:  # the lock went aside with the old folder: lock the new one
+            _lock_run_folders(locks, out_dir, None, shard_ij is not None)
+        _run_locked(study, study_text, out_dir, cache_dir, n_jobs, backend, scheduler, quiet,
+                    shard, shard_ij)
+
+
+def _lock_run_folders(locks, out_dir: Path, cache_dir: Path | None, shard: bool) -> None:
+    """One run per output folder at a time (shards of one run share it); runs share the
+    cache, and `cache clear` waits for them (:func:`cddopt.study.fsio.folder_lock`)."""
+    from cddopt.study import fsio
+
+    try:
+        locks.enter_context(fsio.folder_lock(
+            out_dir, "output folder", shared=shard,
+            advice="wait for that run to finish, or choose another --out"))
+        if cache_dir is not None:
+            locks.enter_context(fsio.folder_lock(
+                cache_dir, "cache", shared=True,
+                advice="wait for `cddopt cache clear` to finish"))
+    except fsio.FolderBusy as exc:
+        _fail(str(exc), EXIT_IO)
+    except OSError as exc:
+        _fail(f"cannot lock {out_dir}: {exc.strerror or exc}", EXIT_IO)
+
+
+def _run_locked(study, study_text: str, out_dir: Path, cache_dir: Path, n_jobs: int,
+                backend: str, scheduler: str | None, quiet: bool, shard: str | None,
+                shard_ij: tuple[int, int] | None) -> None:
+    """`cddopt run` once its folders are locked and claimed."""
+    from cddopt.study.cache import StageCache
+    from cddopt.study.pipeline import run_study
+    from cddopt.study.report import build_tables, render
+    from cddopt.study.results import build_results_payload, write_results
+
     StageCache(cache_dir).sweep_temp()  # temp files of writers killed earlier
     console = _stderr_console(quiet)
     progress = False if quiet else None
@@ -343,20 +372,23 @@ def _write_figures_and_html(results, tables, html_path: Path | None,
               "pip install 'matplotlib>=3.8'")
     figs = fg.build_figures(results)
     images = {f.name: fg.figure_bytes(f, "png") for f in figs}
+    from cddopt.study import fsio
+
+    if html_path is not None:
+        if html_path.is_dir() and not html_path.is_symlink():
+            html_path = html_path / "report.html"
+        fsio.check_target(html_path)  # refuse a device, FIFO or symlink before writing figures
     if figures_dir is not None:
         figures_dir.mkdir(parents=True, exist_ok=True)
         for f in figs:
             for fmt in fg.FORMATS:
                 p = figures_dir / f"{f.name}.{fmt}"
-                p.write_bytes(images[f.name] if fmt == "png" else fg.figure_bytes(f, fmt))
+                fsio.atomic_write(p, images[f.name] if fmt == "png" else fg.figure_bytes(f, fmt),
+                                  durable=False)
                 typer.echo(str(p))
     if html_path is not None:
-        if html_path.is_dir():
-            html_path = html_path / "report.html"
         html_path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = html_path.with_name(f".{html_path.name}.tmp")
-        tmp.write_text(render_html(results, tables, figs, images), encoding="utf-8")
-        tmp.replace(html_path)
+        fsio.atomic_write(html_path, render_html(results, tables, figs, images))
         typer.echo(str(html_path))
 
 
@@ -453,6 +485,16 @@ def cache_clear(cache: Annotated[Path, typer.Option(help="Cache folder.")] = Pat
         close = difflib.get_close_matches(stage, list(STAGE_VERSIONS), n=1, cutoff=0.5)
         _fail(f"--stage {stage!r} is not a stage ({', '.join(STAGE_VERSIONS)})"
               + (f"; did you mean {close[0]!r}?" if close else ""))
-    n = StageCache(cache).clear(stage)
+    from cddopt.study import fsio
+
+    if not cache.is_dir():
+        typer.echo(f"removed 0 entries from {cache} (no such folder)")
+        return
+    try:
+        with fsio.folder_lock(cache, "cache", advice="a run is using it; clear the cache "
+                              "once it has finished"):
+            n = StageCache(cache).clear(stage)
+    except fsio.FolderBusy as exc:
+        _fail(str(exc), EXIT_IO)
     typer.echo(f"removed {n} entries from {cache}" + (f" (stage {stage})" if stage else ""))
 

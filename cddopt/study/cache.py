@@ -6,22 +6,27 @@ One HDF5 file per entry::
 
     <root>/CACHEDIR.TAG                       (marks the folder as a cache for backup tools)
     <root>/<stage>/<key[:2]>/<key>.h5         a published entry
-    <root>/<stage>/<key[:2]>/.<key>~<host>~<pid>~<token>.tmp
+    <root>/<stage>/<key[:2]>/.<key>.h5~<host>~<pid>~<token>.tmp
                                               an entry being written (never read)
     <root>/quarantine/<stage>/<key>.<utc>.<pid>.h5 (+ .reason.txt)
                                               entries found corrupt, moved aside
 
 ``key`` is :func:`stage_key` — the sha256 of a canonical JSON of the stage name,
-the stage version and the inputs.  An entry is written to a temporary file in
-its own folder, flushed and fsynced, then published with :func:`os.replace`,
-which is atomic on POSIX: a reader sees either no entry or a complete one, and a
+the stage version and the inputs.  Every file is written by
+:func:`cddopt.study.fsio.atomic_write`: to a temporary file in its own folder
+(``O_EXCL``, ``O_NOFOLLOW``, random name), flushed and fsynced, then published
+with a hard link that fails if the entry exists (first writer wins), which is
+atomic on POSIX: a reader sees either no entry or a complete one, and a
 writer killed at any moment leaves at most a temporary file, which is never read;
 it is removed when that entry is next published (the rerun after a kill
 recomputes exactly that entry), by :meth:`StageCache.sweep_temp` (writer dead or
-file older than an hour) and by :meth:`StageCache.clear`.
+file older than an hour) and by :meth:`StageCache.clear` (writer dead; a live
+writer's temporary file is left to it).
 No HDF5 file is ever opened for writing by two processes, so two runs can share
-one cache without HDF5 ``BlockingIOError``; if both compute the same entry, the
-last ``os.replace`` wins and both files are complete and identical in content.
+one cache without HDF5 ``BlockingIOError``.  If both compute the same entry, the
+second finds it published and checks that it holds the payload it computed: one
+key never holds two different payloads (:class:`CacheConflict` otherwise — a stage
+that is not deterministic — and the stored entry is kept and used).
 
 Each entry's root attributes hold the cache schema version
 (:data:`SCHEMA_VERSION`), the stage name and version, the key, the creation time
@@ -57,8 +62,6 @@ import json
 import logging
 import os
 import re
-import secrets
-import socket
 import struct
 import time
 from collections.abc import Callable, Iterator, Mapping
@@ -69,7 +72,8 @@ from typing import Any, Literal
 import h5py
 import numpy as np
 
-from cddopt.study.errors import CacheError
+from cddopt.study import fsio
+from cddopt.study.errors import CacheConflict, CacheError
 
 __all__ = [
     "H5_LOCKING",
@@ -84,7 +88,7 @@ __all__ = [
     "read_payload",
     "stage_key",
     "h5_file_image",
-    "write_new_file",
+    "CacheConflict",
     "write_payload",
 ]
 
@@ -100,10 +104,8 @@ _KIND = "cddopt_kind"
 _QUARANTINE = "quarantine"
 _STAGE_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")
 _KEY_RE = re.compile(r"^[0-9a-f]{64}$")
-_TEMP_RE = re.compile(r"^\.(?P<key>[0-9a-f]{64})~(?P<host>[^~]*)~(?P<pid>\d+)~[0-9a-f]+\.tmp$")
 _INT64_MIN, _INT64_MAX = -(2**63), 2**63 - 1
 _ARRAY_KINDS = set("biufcSU")
-_HOST = socket.gethostname().replace("~", "-")
 _CACHEDIR_TAG = (
     "Signature: 8a477f597d28d172789f06886806bc55\n"
     "# This file is a cache directory tag created by cddopt.\n"
@@ -638,8 +640,14 @@ class StageCache:
         """Whether a published entry file exists (not verified; see :meth:`lookup`)."""
         return self.entry_path(stage, key).is_file()
 
-    def lookup(self, stage: str, key: str, version: int | None = None) -> CacheLookup:
+    def lookup(self, stage: str, key: str, version: int | None = None,
+               validate: Callable[[dict[str, Any]], Any] | None = None) -> CacheLookup:
         """Read an entry, verifying it; quarantine it if it is corrupt.
+
+        Before any data is read, the sizes the file declares for its datasets are
+        bounded by the file's own size (entries are written uncompressed, so a
+        dataset cannot hold more bytes than the file): a small file declaring a
+        huge dataset is corrupt, not read.
 
         Parameters
         ----------
@@ -647,6 +655,9 @@ class StageCache:
             Stage name and :func:`stage_key`.
         version : int, optional
             Expected stage version; an entry of another version is corrupt.
+        validate : callable, optional
+            ``validate(payload)`` raises if the payload is not the structure the
+            stage writes (keys, shapes, dtypes); such an entry is corrupt too.
 
         Returns
         -------
@@ -666,7 +677,7 @@ class StageCache:
             log.warning("cache entry %s cannot be accessed: %s", path, exc)
             return CacheLookup("miss")
         try:
-            payload = self._read_entry(path, stage, key, version)
+            payload = self._read_entry(path, stage, key, version, validate)
         except _Corrupt as exc:
             reason = str(exc)
             moved = self._quarantine(path, stage, key, reason, ident)
@@ -688,7 +699,8 @@ class StageCache:
         return self.lookup(stage, key, version).payload
 
     def _read_entry(
-        self, path: Path, stage: str, key: str, version: int | None
+        self, path: Path, stage: str, key: str, version: int | None,
+        validate: Callable[[dict[str, Any]], Any] | None = None,
     ) -> dict[str, Any]:
         try:
             with h5py.File(path, "r", **_OPEN_KW) as f:
@@ -702,6 +714,7 @@ class StageCache:
                 if version is not None and stored_version != int(version):
                     raise _Corrupt(f"stage version {stored_version}, expected {version}")
                 expected = _as_str(attrs.get("payload_sha256"))
+                _check_declared_sizes(f, path.stat().st_size)
                 payload = read_payload(f["payload"])
         except _Corrupt:
             raise
@@ -713,6 +726,12 @@ class StageCache:
             raise _Corrupt(f"undecodable payload ({_short(exc)})") from None
         if actual != expected:
             raise _Corrupt("checksum mismatch")
+        if validate is not None:
+            try:
+                validate(payload)
+            except Exception as exc:  # noqa: BLE001 - any failure: not what the stage writes
+                raise _Corrupt(f"not the structure stage {stage!r} writes "
+                               f"({type(exc).__name__}: {_short(exc)})") from None
         return payload
 
     def _quarantine(
@@ -734,10 +753,9 @@ class StageCache:
         except OSError:
             return None
         try:
-            dest.with_suffix(".reason.txt").write_text(
-                f"stage: {stage}\nkey: {key}\nreason: {reason}\nfound: {stamp}\n",
-                encoding="utf-8",
-            )
+            fsio.atomic_write(dest.with_suffix(".reason.txt"),
+                              f"stage: {stage}\nkey: {key}\nreason: {reason}\nfound: {stamp}\n",
+                              durable=False)
         except OSError:
             pass
         return dest
@@ -782,7 +800,6 @@ class StageCache:
         digest = payload_digest(payload)  # validates the payload before touching disk
         meta_json = json.dumps(dict(meta or {}), sort_keys=True, default=str)
         created = _dt.datetime.now(_dt.UTC).isoformat(timespec="microseconds")
-        tmp = path.parent / f".{key}~{_HOST}~{os.getpid()}~{secrets.token_hex(6)}.tmp"
         try:
             self._ensure_root()
             path.parent.mkdir(parents=True, exist_ok=True)
@@ -802,21 +819,38 @@ class StageCache:
 
         image = h5_file_image(fill)  # HDF5 never writes to disk itself (see the helper)
         try:
-            write_new_file(tmp, image, durable=self.durable)
-            os.replace(tmp, path)
-            if self.durable:
-                _fsync_dir(path.parent)
-        except BaseException as exc:
-            try:
-                tmp.unlink()
-            except OSError:
-                pass
-            if isinstance(exc, (OSError, RuntimeError)):
-                raise _cache_error(f"cannot write cache entry {path}", exc) from None
-            raise
+            fsio.atomic_write(path, image, durable=self.durable, exclusive=True)
+        except FileExistsError:
+            # another writer published this key first (first writer wins): it must
+            # hold the same payload, or a stage is not deterministic
+            self._check_same(path, stage, key, version, digest, image)
+        except (OSError, RuntimeError) as exc:
+            raise _cache_error(f"cannot write cache entry {path}", exc) from None
         self._stat(stage).writes += 1
-        _remove_dead_temps(path.parent, key)
+        fsio.remove_dead_temps(path.parent, path.name)
         return path
+
+    def _check_same(self, path: Path, stage: str, key: str, version: int, digest: str,
+                    image: bytes) -> None:
+        """The entry at ``path`` appeared while we computed it: keep it if it holds the
+        payload we computed, replace it if it is unreadable, else raise
+        :class:`CacheConflict` (two payloads for one key)."""
+        try:
+            self._read_entry(path, stage, key, version)
+        except _Corrupt:
+            try:
+                fsio.atomic_write(path, image, durable=self.durable)
+            except (OSError, RuntimeError) as exc:
+                raise _cache_error(f"cannot write cache entry {path}", exc) from None
+            return
+        with h5py.File(path, "r", **_OPEN_KW) as f:
+            stored = _as_str(f.attrs.get("payload_sha256"))
+        if stored != digest:
+            raise CacheConflict(
+                f"cache entry {path} already holds a different result for this key "
+                f"(sha256 {stored[:12] if stored else '?'}… against {digest[:12]}… computed "
+                f"here): stage {stage!r} did not give the same answer twice; the stored one "
+                "is kept and used")
 
     def get_or_compute(
         self,
@@ -827,6 +861,7 @@ class StageCache:
         *,
         meta: Mapping[str, Any] | None = None,
         on_store_error: Callable[[CacheError], None] | None = None,
+        validate: Callable[[dict[str, Any]], Any] | None = None,
     ) -> tuple[dict[str, Any], bool]:
         """Return the cached payload for these inputs, computing it on a miss.
 
@@ -847,7 +882,11 @@ class StageCache:
             Called with the :class:`CacheError` when the computed payload cannot
             be stored (read-only or full cache); the payload is then returned
             anyway, so a computed result is not lost.  Without it the error is
-            raised.
+            raised.  When the entry was published meanwhile by another process with
+            a different payload (:class:`CacheConflict`), the stored payload is
+            returned, so that every process uses one answer per key.
+        validate : callable, optional
+            Structure check of a stored payload (see :meth:`lookup`).
 
         Returns
         -------
@@ -862,7 +901,7 @@ class StageCache:
             The computed payload could not be stored (and no ``on_store_error``).
         """
         key = stage_key(stage, version, inputs)
-        found = self.lookup(stage, key, version)
+        found = self.lookup(stage, key, version, validate)
         if found.payload is not None:
             return found.payload, True
         payload = compute()
@@ -874,6 +913,13 @@ class StageCache:
             info.setdefault("inputs", text)
         try:
             self.put(stage, key, payload, version=version, meta=info)
+        except CacheConflict as exc:
+            # every process must see one answer per key: use the stored one
+            if on_store_error is None:
+                raise
+            on_store_error(exc)
+            stored = self.lookup(stage, key, version).payload
+            return (stored if stored is not None else dict(payload)), False
         except CacheError as exc:
             if on_store_error is None:
                 raise
@@ -886,7 +932,7 @@ class StageCache:
         tag = self.root / "CACHEDIR.TAG"
         if not tag.exists():
             try:
-                tag.write_text(_CACHEDIR_TAG, encoding="ascii")
+                fsio.atomic_write(tag, _CACHEDIR_TAG, durable=False)
             except OSError:
                 pass
 
@@ -924,7 +970,7 @@ class StageCache:
                         size += p.stat().st_size
                     except OSError:
                         pass
-                elif _TEMP_RE.match(p.name):
+                elif fsio.is_temp_file(p.name):
                     temps += 1
             qdir = qroot / stage
             quarantined = len(list(qdir.glob("*.h5"))) if qdir.is_dir() else 0
@@ -946,10 +992,9 @@ class StageCache:
         now = time.time()
         for stage in self.stages():
             for p in self._stage_files(stage):
-                m = _TEMP_RE.match(p.name)
-                if not m:
+                if not fsio.is_temp_file(p.name):
                     continue
-                stale = m["host"] == _HOST and not _pid_alive(int(m["pid"]))
+                stale = not fsio.temp_owner_alive(p.name)
                 try:
                     stale = stale or (now - p.stat().st_mtime) > max_age
                     if stale:
@@ -985,7 +1030,9 @@ class StageCache:
             for s in stages:
                 for p in self._stage_files(s):
                     is_entry = p.name.endswith(".h5") and _KEY_RE.match(p.name[:-3])
-                    if is_entry or _TEMP_RE.match(p.name):
+                    # a live writer's temp file is its own: it publishes it, or removes it
+                    dead_temp = fsio.is_temp_file(p.name) and not fsio.temp_owner_alive(p.name)
+                    if is_entry or dead_temp:
                         p.unlink(missing_ok=True)
                         removed += bool(is_entry)
                 qdir = self.root / _QUARANTINE / s
@@ -1011,6 +1058,28 @@ class StageCache:
 
 
 # =========================================================================== helpers
+def _check_declared_sizes(f: h5py.File, file_size: int) -> None:
+    """Raise :class:`_Corrupt` if the datasets declare more bytes than the file holds."""
+    total = 0
+
+    def visit(name: str, obj: Any) -> None:
+        nonlocal total
+        if not isinstance(obj, h5py.Dataset) or obj.shape is None:
+            return
+        n = int(np.prod(obj.shape, dtype=object))
+        item = obj.dtype.itemsize if obj.dtype.kind != "O" else 1  # vlen: >= 1 byte each
+        declared = n * item
+        if declared > file_size:
+            raise _Corrupt(f"dataset {name} declares {declared} bytes ({obj.shape}, "
+                           f"{obj.dtype}) in a file of {file_size} bytes; not read")
+        total += declared
+        if total > file_size:
+            raise _Corrupt(f"datasets declare more than the {file_size} bytes of the file; "
+                           "not read")
+
+    f.visititems(visit)
+
+
 def _as_int(value: Any) -> int | None:
     try:
         return None if value is None else int(value)
@@ -1057,71 +1126,6 @@ def h5_file_image(fill: Callable[[h5py.File], None]) -> bytes:
     with h5py.File(buf, "w", libver=H5_LIBVER, track_order=True) as f:
         fill(f)
     return buf.getvalue()
-
-
-def write_new_file(path: Path, data: bytes, durable: bool = True) -> None:
-    """Create ``path`` (it must not exist) holding ``data``; fsync it when ``durable``."""
-    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644)
-    try:
-        view = memoryview(data)
-        while view:
-            view = view[os.write(fd, view):]
-        if durable:
-            os.fsync(fd)
-    finally:
-        os.close(fd)
-
-
-def _fsync_path(path: Path) -> None:
-    fd = os.open(path, os.O_RDONLY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
-
-
-def _fsync_dir(path: Path) -> None:
-    try:
-        fd = os.open(path, os.O_RDONLY | getattr(os, "O_DIRECTORY", 0))
-    except OSError:
-        return
-    try:
-        os.fsync(fd)
-    except OSError:
-        pass
-    finally:
-        os.close(fd)
-
-
-def _pid_alive(pid: int) -> bool:
-    if pid <= 0:
-        return False
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    return True
-
-
-def _remove_dead_temps(folder: Path, key: str) -> None:
-    """Remove temp files of ``key`` left by dead writers on this host (best effort).
-
-    A rerun after a kill recomputes exactly the entries that were being written,
-    so cleaning next to each published entry leaves no temporary file behind.
-    """
-    try:
-        names = os.listdir(folder)
-    except OSError:
-        return
-    for name in names:
-        m = _TEMP_RE.match(name)
-        if m and m["key"] == key and m["host"] == _HOST and not _pid_alive(int(m["pid"])):
-            try:
-                os.unlink(folder / name)
-            except OSError:
-                pass
 
 
 def _rmdir_empty(path: Path) -> None:

@@ -24,3 +24,12 @@ class CacheError(CddoptError, OSError):
     Raised only after any partial temporary file has been removed, so nothing
     already stored in the cache is lost or damaged.
     """
+
+
+class CacheConflict(CacheError):
+    """A cache entry holds a different payload than the one computed for its key.
+
+    Stage results are deterministic (the same inputs give the same bits wherever
+    they are computed), so this means a stage broke that contract; the entry
+    stored first is kept, and every process uses it.
+    """

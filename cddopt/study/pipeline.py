@@ -160,6 +160,96 @@ def _fit_compute(study: Study, cb_payload: dict[str, Any]) -> dict[str, Any]:
             "fixed_interface_hz": np.array([m.fixed_interface_hz for m in grid])}
 
 
+# --------------------------------------------------------------------------- payload checks
+# A cached payload passed its checksum, so it is what some writer stored; these check
+# that it is what *this* stage writes (keys, types, shapes, dtypes) before anything
+# downstream uses it.  A payload that fails is quarantined and recomputed.
+def _array(p: Any, what: str, ndim: int, kind: str = "f",
+           shape: tuple[int | None, ...] | None = None) -> np.ndarray:
+    if not isinstance(p, np.ndarray) or p.dtype.kind not in kind or p.ndim != ndim:
+        got = (f"{p.dtype} array of shape {p.shape}" if isinstance(p, np.ndarray)
+               else type(p).__name__)
+        raise ValueError(f"{what} must be a {ndim}-d array of kind {kind!r}, got {got}")
+    if shape is not None and any(s is not None and s != n for s, n in zip(shape, p.shape,
+                                                                           strict=True)):
+        raise ValueError(f"{what} has shape {p.shape}, expected {shape}")
+    return p
+
+
+def _parts(p: Any, n_grid: int) -> dict[str, list]:
+    if not isinstance(p, dict):
+        raise ValueError(f"payload must be a dict, got {type(p).__name__}")
+    for part, n in (("grid", n_grid), ("offgrid", n_grid - 1)):
+        if not isinstance(p.get(part), list) or len(p[part]) != n:
+            raise ValueError(f"{part} must be a list of {n} models")
+    return p
+
+
+def _check_fe(study: Study, p: dict[str, Any]) -> None:
+    from cddopt.study.serialize import fe_from_payload
+
+    for part in _parts(p, study.model.grid.n_lengths).values():
+        for x in part:
+            fe = fe_from_payload(x)
+            n = fe.M.shape[0]
+            _array(fe.M, "M", 2, shape=(n, n))
+            _array(fe.K, "K", 2, shape=(n, n))
+            if fe.n_elements != study.model.fem.n_elements:
+                raise ValueError(f"n_elements {fe.n_elements}, expected "
+                                 f"{study.model.fem.n_elements}")
+
+
+def _check_cb(study: Study, p: dict[str, Any]) -> None:
+    from cddopt.study.serialize import cb_from_payload
+
+    for part in (_parts(p, study.model.grid.n_lengths)[k] for k in ("grid", "offgrid")):
+        for x in part:
+            cb = cb_from_payload(x)
+            if cb.n_modes != study.model.reduction.n_modes:
+                raise ValueError(f"n_modes {cb.n_modes}, expected "
+                                 f"{study.model.reduction.n_modes}")
+            n = cb.A.shape[0] if isinstance(cb.A, np.ndarray) else -1
+            _array(cb.A, "A", 2, shape=(n, n))
+            _array(cb.B, "B", 2, shape=(n, None))
+
+
+def _check_fit(study: Study, p: dict[str, Any]) -> None:
+    from cddopt.study.serialize import lpv_from_payload
+
+    if not isinstance(p, dict) or not isinstance(p.get("lpv"), dict):
+        raise ValueError("'lpv' must be a group of the fitted models")
+    lpv_from_payload(p["lpv"])
+    n = study.model.grid.n_lengths
+    _array(p.get("reduced_hz"), "reduced_hz", 2, shape=(n, None))
+    _array(p.get("fixed_interface_hz"), "fixed_interface_hz", 2, shape=(n, None))
+    q = p.get("quality")
+    if not isinstance(q, dict) or set(q) != {"ag", "am"}:
+        raise ValueError("'quality' must hold 'ag' and 'am'")
+    for name, v in q.items():
+        if not isinstance(v, dict) or not all(isinstance(x, float) for x in v.values()):
+            raise ValueError(f"quality.{name} must map names to floats")
+
+
+def _check_tuning(job: TuningJob, p: dict[str, Any]) -> None:
+    from cddopt.study.serialize import tuning_from_payload
+
+    if not isinstance(p, dict) or not isinstance(p.get("result"), dict):
+        raise ValueError("'result' must be a group")
+    res = tuning_from_payload(p["result"])
+    n_gains = 3 if job.controller == "lti" else 6
+    _array(res.gains, "result.gains", 1, shape=(n_gains,))
+    if "response" in p:
+        r = p["response"]
+        if not isinstance(r, dict):
+            raise ValueError("'response' must be a group")
+        t = _array(r.get("t"), "response.t", 1)
+        for k in ("r", "l", "x_m", "x_c", "x_g", "encoder", "F_m"):
+            _array(r.get(k), f"response.{k}", 1, shape=t.shape)
+    if "metrics" in p and (not isinstance(p["metrics"], dict) or not all(
+            isinstance(v, float) for v in p["metrics"].values())):
+        raise ValueError("'metrics' must map names to floats")
+
+
 @dataclass(frozen=True)
 class ModelJob:
     study: Study
@@ -182,7 +272,8 @@ def model_job(job: ModelJob) -> dict[str, Any]:
         if fe_payload is None:
             fe_payload, hits["fe"] = cache.get_or_compute(
                 "fe", STAGE_VERSIONS["fe"], fe_in, lambda: _fe_compute(s, r),
-                on_store_error=lambda e: store_errors.append(str(e)))
+                on_store_error=lambda e: store_errors.append(str(e)),
+                validate=lambda p: _check_fe(s, p))
         return fe_payload
 
     cb_in = _cb_inputs(s, fe_key)
@@ -196,12 +287,14 @@ def model_job(job: ModelJob) -> dict[str, Any]:
         if cb_payload is None:
             cb_payload, hits["cb"] = cache.get_or_compute(
                 "cb", STAGE_VERSIONS["cb"], cb_in, lambda: _cb_compute(s, fe_payload_once()),
-                on_store_error=lambda e: store_errors.append(str(e)))
+                on_store_error=lambda e: store_errors.append(str(e)),
+                validate=lambda p: _check_cb(s, p))
         return cb_payload
 
     fit, hits["fit"] = cache.get_or_compute(
         "fit", STAGE_VERSIONS["fit"], fit_in, lambda: _fit_compute(s, cb_payload_once()),
-        on_store_error=lambda e: store_errors.append(str(e)))
+        on_store_error=lambda e: store_errors.append(str(e)),
+        validate=lambda p: _check_fit(s, p))
     return {"radius": r, "keys": {"fe": fe_key, "cb": cb_key, "fit": fit_key}, "hits": hits,
             "fit": fit, "quarantined": [dataclasses.asdict(q) for q in cache.quarantined],
             "store_errors": store_errors}
@@ -387,12 +480,18 @@ def tuning_task(task: TuningTask) -> dict[str, Any]:
         from cddopt.study.serialize import lpv_from_payload
 
         lpv = lpv_from_payload(task.lpv_payload)
-        return design.tune_job(task.study, job, lpv, task.start_gains, task.start_lengths,
-                               _moving_mass(task.study, job.radius))
+        payload = design.tune_job(task.study, job, lpv, task.start_gains, task.start_lengths,
+                                  _moving_mass(task.study, job.radius))
+        # the wall time is provenance, not a result: it differs at every computation,
+        # so it is kept out of the payload (one key, one payload: cache module notes)
+        timing["wall_s"] = payload["result"].pop("wall_s", None)
+        return payload
 
+    timing: dict[str, Any] = {}
     store_errors: list[str] = []
     payload, hit = cache.get_or_compute("tuning", STAGE_VERSIONS["tuning"], job.inputs, compute,
-                                        on_store_error=lambda e: store_errors.append(str(e)))
+                                        on_store_error=lambda e: store_errors.append(str(e)),
+                                        meta=timing, validate=lambda p: _check_tuning(job, p))
     return {"job_id": job.job_id, "hit": hit, "payload": payload,
             "quarantined": [dataclasses.asdict(q) for q in cache.quarantined],
             "store_errors": store_errors}

@@ -1,7 +1,7 @@
 """The run folder: ``results.h5`` (gains, metrics, responses, provenance) and tables.
 
 ``results.h5`` is one payload tree (see :mod:`cddopt.study.cache`) written atomically
-(temp file + ``os.replace``), with ``libver=("earliest", "v110")``::
+(:func:`cddopt.study.fsio.atomic_write`), with ``libver=("earliest", "v110")``::
 
     /meta        study name, study file text, normalised study (JSON), package
                  versions, UTC date, cddopt version, cache keys of every stage
@@ -23,8 +23,6 @@ from __future__ import annotations
 
 import datetime as _dt
 import json
-import os
-import secrets
 from importlib import metadata
 from pathlib import Path
 from typing import Any
@@ -32,11 +30,12 @@ from typing import Any
 import h5py
 
 from cddopt import __version__
-from cddopt.study.cache import h5_file_image, read_payload, write_new_file, write_payload
+from cddopt.study import fsio
+from cddopt.study.cache import h5_file_image, read_payload, write_payload
 from cddopt.study.errors import CacheError
 
 __all__ = ["RESULTS_FILE", "SHARDS_DIR", "merge_results", "package_versions", "read_results",
-           "shard_file_name", "write_results"]
+           "shard_file_name", "write_results", "ResultsFileError"]
 
 RESULTS_FILE = "results.h5"
 SHARDS_DIR = "shards"
@@ -112,7 +111,8 @@ def shard_file_name(index: int, count: int) -> str:
 
 
 def write_results(directory: Path, payload: dict[str, Any], name: str = RESULTS_FILE) -> Path:
-    """Write ``results.h5`` (or ``name``) atomically into ``directory`` (created if needed)."""
+    """Write ``results.h5`` (or ``name``) atomically into ``directory`` (created if needed),
+    through :func:`cddopt.study.fsio.atomic_write` (never through a symlink)."""
     directory = Path(directory)
     try:
         directory.mkdir(parents=True, exist_ok=True)
@@ -120,40 +120,36 @@ def write_results(directory: Path, payload: dict[str, Any], name: str = RESULTS_
         raise CacheError(f"cannot create output folder {directory}: {exc.strerror or exc}") \
             from None
     path = directory / name
-    tmp = directory / f".{name}.{os.getpid()}.{secrets.token_hex(4)}.tmp"
     try:
-        write_new_file(tmp, h5_file_image(lambda f: write_payload(f, payload)))
-        os.replace(tmp, path)
+        fsio.atomic_write(path, h5_file_image(lambda f: write_payload(f, payload)))
+    except fsio.OutputRefused:
+        raise
     except (OSError, RuntimeError) as exc:  # h5py reports some write errors as RuntimeError
-        tmp.unlink(missing_ok=True)
         raise CacheError(f"cannot write {path}: {getattr(exc, 'strerror', None) or exc}") from None
-    _remove_dead_temps(directory, name)
+    fsio.remove_dead_temps(directory, name)
     return path
 
 
-def _remove_dead_temps(directory: Path, name: str) -> None:
-    """Remove ``.<name>.<pid>.*.tmp`` files of writers that are no longer running."""
-    for tmp in directory.glob(f".{name}.*.tmp"):
-        parts = tmp.name[len(name) + 2:].split(".")
-        try:
-            pid = int(parts[0])
-        except (IndexError, ValueError):
-            continue
-        if pid == os.getpid():
-            continue
-        try:
-            os.kill(pid, 0)
-            continue  # still running
-        except ProcessLookupError:
-            pass
-        except OSError:
-            continue
-        tmp.unlink(missing_ok=True)
+class ResultsFileError(CacheError):
+    """A results file exists but cannot be read as one (truncated, not HDF5, wrong tree)."""
 
 
 def _read_file(path: Path) -> dict[str, Any]:
-    with h5py.File(path, "r") as f:
-        return read_payload(f)
+    try:
+        with h5py.File(path, "r") as f:
+            tree = read_payload(f)
+    except Exception as exc:  # noqa: BLE001 - any unreadable file is reported with its path
+        text = " ".join(str(exc).split())[:200]
+        raise ResultsFileError(f"cannot read the results file {path}: {type(exc).__name__}: "
+                               f"{text} (truncated, or not written by cddopt run; rerun the "
+                               "study to rewrite it)") from None
+    missing = [k for k in ("meta", "models", "jobs", "failures") if not isinstance(
+        tree.get(k), dict)]
+    if missing or not isinstance(tree["meta"].get("study_json"), str):
+        raise ResultsFileError(f"the results file {path} is not a cddopt results tree "
+                               f"(missing or malformed: {', '.join(missing) or 'meta/study_json'})"
+                               "; rerun the study to rewrite it")
+    return tree
 
 
 def result_files(directory: Path) -> list[Path]:

@@ -11,6 +11,10 @@ the run: it becomes a row with ``ok=False`` and ``error="Type: message"``.
   bar on stderr advances per finished job), and then put back in job order.
   Serial and parallel runs give identical results: the same function is called
   on the same (pickled) job.
+- Every job runs with its BLAS/OpenMP pools at one thread (:func:`pinned_threads`),
+  wherever it runs: in this process (``n_jobs == 1``, or the parent's share of a
+  run) as in any worker, so a job's result is bit-identical whatever the backend,
+  the worker count and the thread settings of the environment.
 - BLAS/OpenMP/numba thread pools in the workers are capped at one thread
   (``inner_max_num_threads=1``: ``OMP_NUM_THREADS``, ``OPENBLAS_NUM_THREADS``,
   ``MKL_NUM_THREADS``, ``NUMBA_NUM_THREADS``, ... are set before the worker
@@ -47,7 +51,7 @@ from dataclasses import dataclass
 from typing import Any, Generic, TypeVar
 
 __all__ = ["WATCHDOG_PERIOD", "BackendError", "JobOutcome", "dask_cluster", "format_error",
-           "run_jobs"]
+           "pinned_threads", "run_jobs"]
 
 J = TypeVar("J")
 R = TypeVar("R")
@@ -195,10 +199,26 @@ def format_error(exc: BaseException) -> str:
     return f"{type(exc).__name__}: {text}" if text else type(exc).__name__
 
 
+@contextlib.contextmanager
+def pinned_threads() -> Iterator[None]:
+    """BLAS and OpenMP pools at one thread for the duration of the block.
+
+    The numbers of a stage must not depend on where it runs (module notes): a
+    multi-threaded BLAS splits a product differently with the thread count, which
+    changes the last bits of e.g. the Craig–Bampton eigenvectors.  Every job runs
+    inside this block, in the parent as in every worker of every backend.
+    """
+    from threadpoolctl import threadpool_limits
+
+    with threadpool_limits(limits=1):
+        yield
+
+
 def _call(func: Callable[[Any], Any], index: int, job: Any) -> JobOutcome[Any]:
     t0 = time.perf_counter()
     try:
-        value = func(job)
+        with pinned_threads():
+            value = func(job)
     except Exception as exc:  # noqa: BLE001 - a failed job is a row, not a crash
         return JobOutcome(
             index=index,

@@ -153,6 +153,9 @@ def tuning_to_payload(t: TuningResult) -> dict[str, Any]:
 
 
 def tuning_from_payload(p: dict[str, Any]) -> TuningResult:
-    kw = {k: p[k] for k in _TUNING_FIELDS}
+    # the pipeline keeps the wall time out of cached payloads (it is provenance, and
+    # differs at every computation): nan when absent
+    kw = {k: p[k] for k in _TUNING_FIELDS if k != "wall_s"}
+    kw["wall_s"] = float(p.get("wall_s", float("nan")))
     return TuningResult(gains=np.asarray(p["gains"]), initial_gains=np.asarray(p["initial_gains"]),
                         **kw)

@@ -1,0 +1,320 @@
+"""The one way cddopt writes an output file: atomically, never through a symlink.
+
+Every file cddopt writes — ``results.h5``, the shard files, ``tables.*``,
+``report.html``, figures, cache entries — goes through :func:`atomic_write`:
+
+1. The target must be absent or a regular file.  A symlink (even one pointing at a
+   regular file), a directory, a FIFO, a socket or a device (``/dev/null``) is
+   refused with :class:`OutputRefused` (an ``OSError``: the CLI exits 3).
+2. The data goes to a temporary file beside the target, named
+   ``.<target>~<host>~<pid>~<random>.tmp`` and created with
+   ``O_CREAT | O_EXCL | O_NOFOLLOW``: a name planted in advance (a symlink to
+   somewhere else, or any file) makes the open fail instead of being followed or
+   reused.  The random part is 64 bits from :mod:`secrets`.
+3. The temporary file is flushed (``fsync`` when ``durable``), the target checked
+   again, and the temporary file renamed over the target (:func:`os.replace`,
+   atomic on POSIX: a reader sees the old file or the new one, never a part), or,
+   with ``exclusive=True``, hard-linked to it (fails if the target appeared
+   meanwhile: first writer wins).
+4. On any failure the temporary file is removed; the target is untouched.
+
+A writer killed between steps 2 and 3 leaves its temporary file behind; the host
+and pid in its name let :func:`remove_dead_temps` remove it once that process is
+gone, and never while it is alive (``cddopt cache clear`` relies on that).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import re
+import secrets
+import socket
+import stat
+from collections.abc import Iterator
+from pathlib import Path
+
+from cddopt.errors import CddoptError
+
+__all__ = ["HOST", "LOCK_NAME", "TEMP_RE", "FolderBusy", "OutputRefused", "atomic_write",
+           "check_target", "folder_lock", "is_temp_file", "remove_dead_temps",
+           "temp_owner_alive"]
+
+#: Host name as written into temporary file names (``~`` replaced).
+HOST: str = socket.gethostname().replace("~", "-")
+
+#: ``.<target>~<host>~<pid>~<hex>.tmp`` — the only temporary-file scheme of cddopt.
+TEMP_RE = re.compile(r"^\.(?P<target>.+)~(?P<host>[^~/]*)~(?P<pid>\d+)~(?P<token>[0-9a-f]+)\.tmp$")
+
+_NOFOLLOW = getattr(os, "O_NOFOLLOW", 0)
+_CLOEXEC = getattr(os, "O_CLOEXEC", 0)
+
+
+class OutputRefused(CddoptError, OSError):
+    """An output path is not a place cddopt writes to (symlink, device, FIFO, folder)."""
+
+
+def _kind(mode: int) -> str:
+    if stat.S_ISLNK(mode):
+        return "a symbolic link"
+    if stat.S_ISDIR(mode):
+        return "a folder"
+    if stat.S_ISFIFO(mode):
+        return "a FIFO (named pipe)"
+    if stat.S_ISCHR(mode) or stat.S_ISBLK(mode):
+        return "a device"
+    if stat.S_ISSOCK(mode):
+        return "a socket"
+    return "not a regular file"
+
+
+def check_target(path: str | Path) -> Path:
+    """Refuse an output path that exists and is not a regular file.
+
+    Parameters
+    ----------
+    path : path-like
+        The file about to be written.
+
+    Returns
+    -------
+    Path
+
+    Raises
+    ------
+    OutputRefused
+        ``path`` is a symbolic link, a folder, a FIFO, a socket or a device.
+    """
+    path = Path(path)
+    try:
+        st = os.lstat(path)
+    except FileNotFoundError:
+        return path
+    if not stat.S_ISREG(st.st_mode):
+        raise OutputRefused(f"refusing to write {path}: it is {_kind(st.st_mode)}; cddopt "
+                            "writes only regular files (give a path to a new or regular file)")
+    return path
+
+
+def atomic_write(path: str | Path, data: bytes | str, *, durable: bool = True,
+                 exclusive: bool = False, mode: int = 0o644) -> Path:
+    """Write ``data`` to ``path`` atomically (module notes).
+
+    Parameters
+    ----------
+    path : path-like
+        The target; its folder must exist.
+    data : bytes or str
+        The content (``str`` is written as UTF-8).
+    durable : bool
+        ``fsync`` the file before publishing it and the folder after.
+    exclusive : bool
+        Publish only if the target does not exist (``FileExistsError`` otherwise,
+        the existing file untouched).
+    mode : int
+        Permission bits of a new file (before the umask).
+
+    Returns
+    -------
+    Path
+        ``path``.
+
+    Raises
+    ------
+    OutputRefused
+        The target is not a regular file (see :func:`check_target`).
+    FileExistsError
+        ``exclusive`` and the target exists.
+    OSError
+        The folder is not writable, the disk is full, ...; nothing is left behind.
+    """
+    path = check_target(path)
+    if isinstance(data, str):
+        data = data.encode("utf-8")
+    tmp = path.parent / f".{path.name}~{HOST}~{os.getpid()}~{secrets.token_hex(8)}.tmp"
+    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL | _NOFOLLOW | _CLOEXEC, mode)
+    try:
+        try:
+            view = memoryview(data)
+            while view:
+                view = view[os.write(fd, view):]
+            if durable:
+                os.fsync(fd)
+        finally:
+            os.close(fd)
+        check_target(path)  # again: it may have been replaced while we wrote
+        if exclusive:
+            os.link(tmp, path, follow_symlinks=False)
+            os.unlink(tmp)
+        else:
+            os.replace(tmp, path)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except OSError:
+            pass
+        raise
+    if durable:
+        _fsync_dir(path.parent)
+    return path
+
+
+def _fsync_dir(path: Path) -> None:
+    try:
+        fd = os.open(path, os.O_RDONLY | getattr(os, "O_DIRECTORY", 0))
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
+
+
+def is_temp_file(name: str) -> bool:
+    """Whether a file name is one of :func:`atomic_write`'s temporary files."""
+    return TEMP_RE.match(name) is not None
+
+
+def _pid_alive(pid: int) -> bool:
+    if pid <= 0:
+        return False
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def temp_owner_alive(name: str) -> bool:
+    """Whether the writer of a temporary file may still be writing it.
+
+    True for a file of another host (its process cannot be checked from here)
+    and for a running process of this host; False for a dead writer of this host
+    or a name that is not a temporary file.
+    """
+    m = TEMP_RE.match(name)
+    if not m:
+        return False
+    if m["host"] != HOST:
+        return True
+    pid = int(m["pid"])
+    return pid == os.getpid() or _pid_alive(pid)
+
+
+def remove_dead_temps(folder: str | Path, target: str | None = None) -> int:
+    """Remove the temporary files in ``folder`` whose writer (this host) has died.
+
+    Parameters
+    ----------
+    folder : path-like
+    target : str, optional
+        Only the temporary files of this target name.
+
+    Returns
+    -------
+    int
+        Number of files removed (best effort: errors are ignored).
+    """
+    try:
+        names = os.listdir(folder)
+    except OSError:
+        return 0
+    removed = 0
+    for name in names:
+        m = TEMP_RE.match(name)
+        if not m or (target is not None and m["target"] != target):
+            continue
+        if temp_owner_alive(name):
+            continue
+        try:
+            os.unlink(Path(folder) / name)
+            removed += 1
+        except OSError:
+            pass
+    return removed
+
+
+# --------------------------------------------------------------------------- folder locks
+#: Name of the lock file inside a locked folder (run folder or cache).
+LOCK_NAME = ".cddopt.lock"
+
+
+class FolderBusy(CddoptError, OSError):
+    """A folder is locked by another running cddopt process (the CLI exits 3)."""
+
+
+def _holder_text(fd: int) -> str:
+    try:
+        os.lseek(fd, 0, os.SEEK_SET)
+        text = os.read(fd, 4096).decode("utf-8", "replace").strip()
+    except OSError:
+        text = ""
+    return " ".join(text.split()) or "holder unknown"
+
+
+@contextlib.contextmanager
+def folder_lock(folder: str | Path, what: str, *, shared: bool = False,
+                advice: str = "wait for it to finish") -> Iterator[Path]:
+    """Hold an ``fcntl.flock`` lock on ``folder/.cddopt.lock`` for the block.
+
+    Parameters
+    ----------
+    folder : path-like
+        Created if missing.
+    what : str
+        What the folder is, for the message (``"output folder"``, ``"cache"``).
+    shared : bool
+        Take a shared lock (several holders: shards of one run, runs using one
+        cache) instead of an exclusive one.
+    advice : str
+        What to do when the folder is busy, for the message.
+
+    Yields
+    ------
+    Path
+        The lock file.  An exclusive holder writes its pid, host, start time (UTC)
+        and command line into it; a shared holder appends them.  The lock goes
+        with the process: a killed holder releases it at once.
+
+    Raises
+    ------
+    FolderBusy
+        Another process holds the lock (exclusively, or shared when an exclusive
+        one is asked for); the message names it.
+    OutputRefused
+        The lock file is not a regular file.
+    """
+    import datetime as _dt
+    import fcntl
+    import sys
+
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    path = check_target(folder / LOCK_NAME)
+    fd = os.open(path, os.O_RDWR | os.O_CREAT | _NOFOLLOW | _CLOEXEC, 0o644)
+    try:
+        try:
+            fcntl.flock(fd, (fcntl.LOCK_SH if shared else fcntl.LOCK_EX) | fcntl.LOCK_NB)
+        except BlockingIOError:
+            raise FolderBusy(f"{what} {folder} is in use by another cddopt process "
+                             f"({_holder_text(fd)}); {advice}") from None
+        started = _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds")
+        line = (f"pid {os.getpid()} on host {HOST}, started {started}: "
+                f"{' '.join(os.path.basename(a) if i == 0 else a for i, a in enumerate(sys.argv))}"
+                "\n")[:1000]
+        try:
+            if shared:
+                os.lseek(fd, 0, os.SEEK_END)
+            else:
+                os.ftruncate(fd, 0)
+                os.lseek(fd, 0, os.SEEK_SET)
+            os.write(fd, line.encode("utf-8", "replace"))
+        except OSError:
+            pass  # the lock holds without its note
+        yield path
+    finally:
+        os.close(fd)  # releases the lock
