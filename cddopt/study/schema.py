@@ -8,6 +8,7 @@ are rejected (``extra="forbid"``).  Defaults are SPEC §1 and the paper's studie
 
 from __future__ import annotations
 
+import math
 import re
 from pathlib import Path
 from typing import Annotated, Literal
@@ -25,7 +26,8 @@ from pydantic import (
 from cddopt.model import CATALOGUE_RADII_M, NOMINAL_RADIUS_M
 
 __all__ = ["Study", "Variation", "load_study", "study_problems", "varied_study", "SAFE_NAME",
-           "SAFE_PATH_PART"]
+           "SAFE_PATH_PART", "MAX_RADIUS_M", "MAX_SIMULATION_BYTES", "MAX_STEPS_PER_SIMULATION",
+           "work_problems"]
 
 #: Names that end up in file paths: letters, digits, ``-``, ``_``, ``.`` (not leading).
 SAFE_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")
@@ -38,7 +40,9 @@ NonNegFloat = Annotated[float, Field(ge=0, allow_inf_nan=False)]
 
 
 class _Model(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    # strict: a boolean is not a number (`n_elements: true` is not 1) and a number is
+    # not a string; ints are accepted where floats are expected
+    model_config = ConfigDict(extra="forbid", frozen=True, strict=True)
 
 
 class BeamSection(_Model):
@@ -386,6 +390,76 @@ def _suggest(name: str, choices: list[str]) -> str:
     return f"; did you mean {close[0]!r}?" if close else ""
 
 
+#: Largest beam radius accepted, m.  At r = 0.1 m the 0.53 m beam has L/r = 5.3, the
+#: limit of beam theory (Euler–Bernoulli and Timoshenko need a slender beam), and it
+#: weighs 130 kg, five times the 25 kg X motor: no longer the flexible beam of this
+#: machine.  A larger value is almost always a radius given in mm.
+MAX_RADIUS_M: float = 0.1
+
+#: Largest number of fixed integration steps per simulation.  At ~1e7 RK4 steps/s of
+#: the compiled fast solver a tuning of 400 simulations of 1e8 steps would take hours;
+#: the paper's studies need 2e4 (2 s at 100 µs).
+MAX_STEPS_PER_SIMULATION: float = 1e8
+
+#: Largest estimated memory of one simulation's output, bytes (2 GiB: well inside
+#: what one worker of a laptop or a cluster node can hold, twice over on 2 workers).
+MAX_SIMULATION_BYTES: float = 2 * 2**30
+
+#: Bytes per output sample of a simulation: ~32 float64 signals (time, reference,
+#: length, positions, encoder, force, the closed-loop states), 8 bytes each.
+_BYTES_PER_SAMPLE: int = 32 * 8
+
+#: Output (and TV) sample period of the simulations, s (``simulate.DEFAULT_OUTPUT_DT``;
+#: restated here so that validation does not import the physics modules).
+_OUTPUT_DT: float = 1e-4
+
+#: Largest fixed RK4 step of the fast solver, s (``simulate.DEFAULT_STEP``), and its
+#: bound from the derivative filter, ``0.65/ω_d`` (``simulate.default_step``).
+_DEFAULT_STEP: float = 1e-4
+_DERIVATIVE_STEP_FACTOR: float = 0.65
+
+
+def work_problems(study: Study) -> list[tuple[StudyPath, str]]:
+    """Refuse studies whose simulations exceed :data:`MAX_STEPS_PER_SIMULATION` steps or
+    :data:`MAX_SIMULATION_BYTES` of output, before anything runs.
+
+    The step of a simulation is the smallest of ``solver.step`` (or the fast solver's
+    100 µs), ``0.65/(2π derivative_freq_hz)`` and ``controller.sample_period`` (each
+    sample instant is a node of the integration grid); the output has one sample per
+    100 µs.  The message gives the estimate and names the setting that sets it.
+    """
+    out: list[tuple[StudyPath, str]] = []
+    c = study.controller
+    candidates: list[tuple[float, StudyPath, str]] = [
+        (study.solver.step if study.solver.step is not None else _DEFAULT_STEP,
+         ("solver", "step"), "solver.step" if study.solver.step is not None
+         else "the fast solver's largest step"),
+        (_DERIVATIVE_STEP_FACTOR / (2 * math.pi * c.derivative_freq_hz),
+         ("controller", "derivative_freq_hz"), "the derivative filter (0.65/ω_d)")]
+    if c.sample_period is not None:
+        candidates.append((c.sample_period, ("controller", "sample_period"),
+                           "controller.sample_period"))
+    h, h_path, h_why = min(candidates, key=lambda x: x[0])
+    for name, tr in study.trajectories.items():
+        steps = tr.duration / h
+        n_out = tr.duration / _OUTPUT_DT
+        mem = n_out * _BYTES_PER_SAMPLE
+        if steps > MAX_STEPS_PER_SIMULATION:
+            culprit = ("trajectories", name, "duration") if h >= _DEFAULT_STEP * 0.999 \
+                else h_path
+            out.append((culprit, f"a simulation of trajectory {name!r} would take "
+                        f"{steps:.3g} integration steps ({tr.duration:g} s at a step of "
+                        f"{h:.3g} s, set by {h_why}); the limit is "
+                        f"{MAX_STEPS_PER_SIMULATION:.0e} steps per simulation"))
+        elif mem > MAX_SIMULATION_BYTES:
+            out.append((("trajectories", name, "duration"), f"a simulation of "
+                        f"{tr.duration:g} s would need about {mem / 2**30:.3g} GiB "
+                        f"({n_out:.3g} output samples of {_BYTES_PER_SAMPLE} bytes); the "
+                        f"limit is {MAX_SIMULATION_BYTES / 2**30:g} GiB, i.e. a duration of "
+                        f"at most {MAX_SIMULATION_BYTES / _BYTES_PER_SAMPLE * _OUTPUT_DT:.0f} s"))
+    return out
+
+
 def study_problems(study: Study) -> list[tuple[StudyPath, str]]:
     """Checks that involve several settings, each with the path of the value at fault.
 
@@ -410,10 +484,17 @@ def study_problems(study: Study) -> list[tuple[StudyPath, str]]:
     g = study.model.grid
     seen: set[float] = set()
     for i, r in enumerate(study.radii):
+        if r > MAX_RADIUS_M:
+            out.append((("radii", i), f"radius {r:g} m is above {MAX_RADIUS_M} m (a beam "
+                        f"of L/r < {beam.total_length / MAX_RADIUS_M:.3g} is no longer "
+                        "slender); radii are in metres — did you give mm?"))
         if r in seen:
             out.append((("radii", i), f"radius {r} m appears twice; radii must be distinct"))
         seen.add(r)
-    if study.nominal_radius not in study.radii:
+    if study.nominal_radius > MAX_RADIUS_M:
+        out.append((("nominal_radius",), f"{study.nominal_radius:g} m is above "
+                    f"{MAX_RADIUS_M} m; radii are in metres — did you give mm?"))
+    elif study.nominal_radius not in study.radii:
         out.append((("nominal_radius",), f"{study.nominal_radius} m is not one of radii "
                     f"{study.radii}"))
     if not g.min_length < g.max_length:
@@ -421,7 +502,8 @@ def study_problems(study: Study) -> list[tuple[StudyPath, str]]:
                     f"[{g.min_length}, {g.max_length}] m"))
     if g.max_length > beam.total_length * (1 + 1e-12):
         out.append((("model", "grid", "max_length"), f"{g.max_length} m is longer than the beam: "
-                    f"need max_length <= plant.beam.total_length ({beam.total_length} m)"))
+                    f"need max_length <= plant.beam.total_length ({beam.total_length} m); "
+                    "lengths are in metres — did you give mm?"))
     if study.model.fit.degree >= g.n_lengths:
         out.append((("model", "fit", "degree"), f"a degree-{study.model.fit.degree} fit needs "
                     f"at least {study.model.fit.degree + 1} grid lengths, "
@@ -436,17 +518,21 @@ def study_problems(study: Study) -> list[tuple[StudyPath, str]]:
     def outside(v: float) -> bool:
         return not lo - 1e-12 <= v <= hi + 1e-12
 
+    def mm(v: float) -> str:
+        return (f"; it is longer than the beam ({beam.total_length} m): lengths are in "
+                "metres — did you give mm?") if v > beam.total_length else ""
+
     ts = study.controller.sample_period
     for name, tr in study.trajectories.items():
         base: StudyPath = ("trajectories", name)
         if isinstance(tr.length, ConstantLength) and outside(tr.length.length):
             out.append(((*base, "length", "length"), f"{tr.length.length} m leaves the fitted "
-                        f"length range [{lo}, {hi}] m"))
+                        f"length range [{lo}, {hi}] m{mm(tr.length.length)}"))
         elif isinstance(tr.length, TableLength):
             for i, v in enumerate(tr.length.values):
                 if outside(v):
                     out.append(((*base, "length", "values", i), f"{v} m leaves the fitted "
-                                f"length range [{lo}, {hi}] m"))
+                                f"length range [{lo}, {hi}] m{mm(v)}"))
         if ts is not None and ts >= tr.duration:
             out.append((("controller", "sample_period"), f"{ts} s is not shorter than "
                         f"trajectories.{name}.duration {tr.duration} s"))
@@ -482,7 +568,8 @@ def study_problems(study: Study) -> list[tuple[StudyPath, str]]:
     for i, v in enumerate(t1.lengths):
         if outside(v):
             out.append((("studies", "table1", "lengths", i), f"{v} m is outside the fitted "
-                        f"length range [{lo}, {hi}] m"))
+                        f"length range [{lo}, {hi}] m{mm(v)}"))
+    out += work_problems(study)
     return out
 
 
