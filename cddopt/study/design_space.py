@@ -86,7 +86,7 @@ def design_rows(results: dict[str, Any], study: dict[str, Any]) -> list[dict[str
             status = "ok" if job["result"]["success"] else "not converged"
         rows.append({
             "trajectory": d["trajectory"], "radius [m]": float(d["radius"]),
-            "beam mass [kg]": beam["density"] * math.pi * float(d["radius"]) ** 2
+            "beam mass [kg]": beam["density"] * math.pi * (float(d["radius"]) * float(d["radius"]))
             * beam["total_length"],
             "controller": _LABEL[d["controller"]], "TV1": tv1, "TV2": tv2,
             "RMS gripper error [m]": metrics.get("rms_gripper_error"),

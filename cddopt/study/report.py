@@ -101,8 +101,9 @@ def build_tables(results: dict[str, Any]) -> dict[str, list[dict[str, Any]]]:
     beam = study["plant"]["beam"]
     for role in ("lti_sweep", "lpv_interp", "lpv_opt"):
         for j in find(role):
+            r = float(j["radius"])  # r * r, not r ** 2: overflows to inf, never raises
             row = {"radius [m]": j["radius"], "controller": label[role],
-                   "beam mass [kg]": beam["density"] * math.pi * j["radius"] ** 2
+                   "beam mass [kg]": beam["density"] * math.pi * (r * r)
                    * beam["total_length"]}
             model = results["models"].get(f"r{j['radius']:.6g}")
             if model is not None:
