@@ -23,6 +23,7 @@ from cddopt.errors import CddoptError
 from cddopt.study.cache import (
     H5_LOCKING,
     SCHEMA_VERSION,
+    CacheLookup,
     StageCache,
     canonical_json,
     payload_digest,
@@ -30,7 +31,7 @@ from cddopt.study.cache import (
     stage_key,
     write_payload,
 )
-from cddopt.study.errors import CacheError
+from cddopt.study.errors import CacheConflict, CacheError
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -265,13 +266,34 @@ def test_layout_attributes_and_libver(tmp_path: Path) -> None:
     assert isinstance(H5_LOCKING, bool)
 
 
-def test_put_overwrites_atomically_and_leaves_no_temp(tmp_path: Path) -> None:
+def test_one_key_never_holds_two_payloads(tmp_path: Path) -> None:
+    """Issue 15: a shared cache held different payloads under one key (the last
+    os.replace won).  Now the first writer wins; the same payload again is fine, a
+    different one is a CacheConflict, and get_or_compute then uses the stored one."""
     cache = StageCache(tmp_path)
     key = stage_key("s", 1, {})
     cache.put("s", key, {"v": 1}, version=1)
-    cache.put("s", key, {"v": 2}, version=1)
-    assert cache.get("s", key) == {"v": 2}
+    cache.put("s", key, {"v": 1}, version=1)  # a second writer of the same result
+    with pytest.raises(CacheConflict, match="different result for this key"):
+        cache.put("s", key, {"v": 2}, version=1)
+    assert cache.get("s", key) == {"v": 1}
     assert list(tmp_path.rglob("*.tmp")) == []
+    # a process that computed another payload while the entry was published meanwhile
+    # (simulated: lookup misses once) ends up with the stored payload, and says so
+    other = StageCache(tmp_path)
+    real_lookup = other.lookup
+    calls = []
+
+    def miss_once(*a, **k):
+        calls.append(1)
+        return CacheLookup("miss") if len(calls) == 1 else real_lookup(*a, **k)
+
+    other.lookup = miss_once  # type: ignore[method-assign]
+    errors: list[Exception] = []
+    payload, hit = other.get_or_compute("s", 1, {}, lambda: {"v": 2},
+                                        on_store_error=errors.append)
+    assert payload == {"v": 1} and hit is False
+    assert len(errors) == 1 and isinstance(errors[0], CacheConflict)
 
 
 # ---------------------------------------------------------------- corruption
@@ -413,11 +435,10 @@ def test_sigkill_mid_put_leaves_no_readable_partial_entry(tmp_path: Path) -> Non
         import os, sys, time, numpy as np
         from cddopt.study.cache import StageCache, stage_key
         cache = StageCache({str(root)!r})
-        real_replace = os.replace
-        def stalled_replace(src, dst):
+        def stalled_link(src, dst, **kw):
             print("WRITTEN", flush=True)   # temp file complete, not yet published
             time.sleep(60)
-        os.replace = stalled_replace
+        os.link = stalled_link
         cache.put("fem", stage_key("fem", 1, {{"r": 1}}), {{"M": np.ones(10**6)}}, version=1)
     """)
     try:
@@ -480,18 +501,24 @@ def test_two_processes_share_one_cache(tmp_path: Path) -> None:
         import sys, numpy as np
         from cddopt.study.cache import StageCache
         cache = StageCache({str(root)!r})
-        me = int(sys.argv[1]); hits = 0
+        me = int(sys.argv[1]); hits = 0; conflicts = []; seen = {{}}
         for rep in range(3):
             for i in range(12):
+                # "who" differs between the processes: one key, two payloads; every
+                # process must end up with the stored one
                 p, hit = cache.get_or_compute(
                     "tuning", 1, {{"i": i}},
-                    lambda: {{"gains": np.full(50_000, float(i)), "who": me}})
+                    lambda: {{"gains": np.full(50_000, float(i)), "who": me}},
+                    on_store_error=conflicts.append)
                 assert np.all(p["gains"] == float(i)), (i, p)
                 hits += hit
+                if rep == 2:
+                    seen[i] = p["who"]
             for i in range(6):   # private keys too
                 cache.get_or_compute("fit", 1, {{"i": i, "me": me}},
                                      lambda: {{"x": np.arange(1000.0) * i}})
-        print("OK", hits, cache.stats["tuning"].quarantined)
+        print("OK", hits, cache.stats["tuning"].quarantined,
+              ",".join(str(seen[i]) for i in range(12)))
     """
     env = dict(os.environ, PYTHONPATH=str(REPO))
     procs = [
@@ -504,6 +531,10 @@ def test_two_processes_share_one_cache(tmp_path: Path) -> None:
         assert p.returncode == 0, err
         assert out.startswith("OK") and out.split()[2] == "0", out
         assert "BlockingIOError" not in err
+    assert outs[0][0].split()[3] == outs[1][0].split()[3]  # one answer per key, everywhere
+    stored = [StageCache(root).get("tuning", stage_key("tuning", 1, {"i": i}))["who"]
+              for i in range(12)]
+    assert ",".join(map(str, stored)) == outs[0][0].split()[3]
     info = StageCache(root).info()
     assert info["tuning"].entries == 12 and info["fit"].entries == 12
     assert info["tuning"].temp_files == 0 and info["fit"].temp_files == 0
@@ -620,8 +651,8 @@ def test_sweep_keeps_live_writers_temp(tmp_path: Path) -> None:
     import socket
 
     host = socket.gethostname()
-    live = folder / f".{key}~{host}~{os.getpid()}~abc123.tmp"
-    dead = folder / f".{key}~{host}~999999999~abc124.tmp"
+    live = folder / f".{key}.h5~{host}~{os.getpid()}~abc123.tmp"
+    dead = folder / f".{key}.h5~{host}~999999999~abc124.tmp"
     live.write_bytes(b"x")
     dead.write_bytes(b"x")
     assert cache.sweep_temp() == 1
