@@ -209,36 +209,40 @@ def run(
     import contextlib
 
     study_text = Path(study_file).read_text(encoding="utf-8")
-    _check_writable(cache_dir, "cache folder")
-    _check_writable(out_dir, "output folder")
     with contextlib.ExitStack() as locks:
-        _lock_run_folders(locks, out_dir, cache_dir, shard_ij is not None)
+        locked_out = out_dir.is_dir()
+        if locked_out:  # lock before looking at what it holds
+            _lock_folder(locks, out_dir, "output folder", shard_ij is not None)
         moved = _claim_output_dir(out_dir, study, force, {"the current directory": Path.cwd(),
                                                           "the study file": Path(study_file),
                                                           "the cache": cache_dir})
-        if moved:  # the lock went aside with the old folder: lock the new one
-            _lock_run_folders(locks, out_dir, None, shard_ij is not None)
+        _check_writable(cache_dir, "cache folder")
+        _check_writable(out_dir, "output folder")
+        _lock_folder(locks, cache_dir, "cache", True)
+        if moved or not locked_out:
+            # a new folder, or the old one went aside with its lock: lock this one, and
+            # check again that no other run has written into it meanwhile
+            _lock_folder(locks, out_dir, "output folder", shard_ij is not None)
+            _claim_output_dir(out_dir, study, force=False, keep={})
         _run_locked(study, study_text, out_dir, cache_dir, n_jobs, backend, scheduler, quiet,
                     shard, shard_ij)
 
 
-def _lock_run_folders(locks, out_dir: Path, cache_dir: Path | None, shard: bool) -> None:
-    """One run per output folder at a time (shards of one run share it); runs share the
-    cache, and `cache clear` waits for them (:func:`cddopt.study.fsio.folder_lock`)."""
+def _lock_folder(locks, folder: Path, what: str, shared: bool) -> None:
+    """Lock ``folder`` for this run (:func:`cddopt.study.fsio.folder_lock`): one run per
+    output folder at a time (the shards of one run share it); runs share the cache,
+    and `cache clear` waits for them.  Exit 3 naming the holder if it is busy."""
     from cddopt.study import fsio
 
+    advice = ("wait for that run to finish, or choose another --out" if what != "cache"
+              else "wait for `cddopt cache clear` to finish")
     try:
-        locks.enter_context(fsio.folder_lock(
-            out_dir, "output folder", shared=shard,
-            advice="wait for that run to finish, or choose another --out"))
-        if cache_dir is not None:
-            locks.enter_context(fsio.folder_lock(
-                cache_dir, "cache", shared=True,
-                advice="wait for `cddopt cache clear` to finish"))
+        locks.enter_context(fsio.folder_lock(folder, what, shared=shared, advice=advice))
     except fsio.FolderBusy as exc:
         _fail(str(exc), EXIT_IO)
-    except OSError as exc:
-        _fail(f"cannot lock {out_dir}: {exc.strerror or exc}", EXIT_IO)
+    except OSError:
+        _check_writable(folder, f"{what} folder" if what == "cache" else what)
+        raise
 
 
 def _run_locked(study, study_text: str, out_dir: Path, cache_dir: Path, n_jobs: int,
@@ -486,6 +490,7 @@ def cache_clear(cache: Annotated[Path, typer.Option(help="Cache folder.")] = Pat
         _fail(f"--stage {stage!r} is not a stage ({', '.join(STAGE_VERSIONS)})"
               + (f"; did you mean {close[0]!r}?" if close else ""))
     from cddopt.study import fsio
+    from cddopt.study.errors import CacheError
 
     if not cache.is_dir():
         typer.echo(f"removed 0 entries from {cache} (no such folder)")
@@ -496,5 +501,10 @@ def cache_clear(cache: Annotated[Path, typer.Option(help="Cache folder.")] = Pat
             n = StageCache(cache).clear(stage)
     except fsio.FolderBusy as exc:
         _fail(str(exc), EXIT_IO)
+    except (fsio.OutputRefused, CacheError):
+        raise
+    except OSError:
+        # no lock file can be made (a read-only cache): no run can write there either
+        n = StageCache(cache).clear(stage)
     typer.echo(f"removed {n} entries from {cache}" + (f" (stage {stage})" if stage else ""))
 

@@ -379,10 +379,11 @@ def test_sigkill_midway_then_rerun_recomputes_only_the_rest(moment, tmp_path, re
     assert not (tmp_path / "results" / "smoke" / "results.h5").exists()
     # a writer killed mid-entry leaves a temp file: simulate one of a dead process
     some = next(cache.glob("fe/??/*.h5"))
-    dead = some.parent / f".{some.stem}~{os.uname().nodename}~999999~abcdef.tmp"
+    dead = some.parent / f".{some.name}~{os.uname().nodename}~999999~abcdef.tmp"
     dead.write_bytes(some.read_bytes()[:1000])
     (tmp_path / "results" / "smoke").mkdir(parents=True, exist_ok=True)  # ... and in results
-    (tmp_path / "results" / "smoke" / ".results.h5.999999.abcd1234.tmp").write_bytes(b"\x89HDF")
+    (tmp_path / "results" / "smoke"
+     / f".results.h5~{os.uname().nodename}~999999~abcd1234.tmp").write_bytes(b"\x89HDF")
 
     rerun = subprocess.run([sys.executable, "-m", "cddopt", "run", "smoke.yaml", "-q"],
                            cwd=tmp_path, capture_output=True, text=True, timeout=300)
@@ -553,12 +554,16 @@ def test_enospc_while_storing_entries_or_results_is_exit_3_and_keeps_old_results
     shutil.copytree(reference[1], tmp_path / "cache")
     shutil.copytree(reference[0], tmp_path / "run")
     old = (tmp_path / "run" / "results.h5").read_bytes()
-    real_write = cache_mod.write_new_file
+    import types
 
-    def full_disk(path, data, durable=True):
+    from cddopt.study import fsio
+
+    def full_disk(path, data, **kw):
         raise OSError(errno.ENOSPC, "No space left on device", str(path))
 
-    monkeypatch.setattr(results_mod, "write_new_file", full_disk)
+    # the one writer (fsio.atomic_write) fails, as seen from one module at a time
+    failing = types.SimpleNamespace(**{**vars(fsio), "atomic_write": full_disk})
+    monkeypatch.setattr(results_mod, "fsio", failing)
     res = _invoke(["run", "smoke.yaml", "-q", "--out", "run", "--cache", "cache"])
     assert res.exit_code == 3, res.output
     assert "error: cannot write the results into run: cannot write run/results.h5: No space " \
@@ -566,8 +571,8 @@ def test_enospc_while_storing_entries_or_results_is_exit_3_and_keeps_old_results
     assert (tmp_path / "run" / "results.h5").read_bytes() == old
     assert _temp_files(tmp_path / "run", tmp_path / "cache") == []
     # entries: a fresh cache whose writes fail
-    monkeypatch.setattr(results_mod, "write_new_file", real_write)
-    monkeypatch.setattr(cache_mod, "write_new_file", full_disk)
+    monkeypatch.setattr(results_mod, "fsio", fsio)
+    monkeypatch.setattr(cache_mod, "fsio", failing)
     (tmp_path / "tiny.yaml").write_text(TINY)
     res = _invoke(["run", "tiny.yaml", "-q", "--out", "run2", "--cache", "cache2"])
     assert res.exit_code == 3, res.output

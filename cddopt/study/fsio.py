@@ -277,8 +277,9 @@ def folder_lock(folder: str | Path, what: str, *, shared: bool = False,
     ------
     Path
         The lock file.  An exclusive holder writes its pid, host, start time (UTC)
-        and command line into it; a shared holder appends them.  The lock goes
-        with the process: a killed holder releases it at once.
+        and command line into it, and removes it when it is done; a shared holder
+        appends them (and leaves the file).  The lock goes with the process: a
+        killed holder releases it at once (its file stays, unlocked, and is reused).
 
     Raises
     ------
@@ -294,20 +295,32 @@ def folder_lock(folder: str | Path, what: str, *, shared: bool = False,
 
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
-    path = check_target(folder / LOCK_NAME)
-    fd = os.open(path, os.O_RDWR | os.O_CREAT | _NOFOLLOW | _CLOEXEC, 0o644)
-    try:
+    path = folder / LOCK_NAME
+    while True:
+        check_target(path)
+        fd = os.open(path, os.O_RDWR | os.O_CREAT | _NOFOLLOW | _CLOEXEC, 0o644)
         try:
             fcntl.flock(fd, (fcntl.LOCK_SH if shared else fcntl.LOCK_EX) | fcntl.LOCK_NB)
         except BlockingIOError:
+            holder = _holder_text(fd)
+            os.close(fd)
             raise FolderBusy(f"{what} {folder} is in use by another cddopt process "
-                             f"({_holder_text(fd)}); {advice}") from None
+                             f"({holder}); {advice}") from None
+        except BaseException:
+            os.close(fd)
+            raise
+        if _same_file(path, fd):
+            break
+        os.close(fd)  # the holder before us removed the file: lock the new one
+    try:
         started = _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds")
         line = (f"pid {os.getpid()} on host {HOST}, started {started}: "
                 f"{' '.join(os.path.basename(a) if i == 0 else a for i, a in enumerate(sys.argv))}"
                 "\n")[:1000]
         try:
             if shared:
+                if os.fstat(fd).st_size > 65536:  # keep the notes of shared holders short
+                    os.ftruncate(fd, 0)
                 os.lseek(fd, 0, os.SEEK_END)
             else:
                 os.ftruncate(fd, 0)
@@ -317,4 +330,19 @@ def folder_lock(folder: str | Path, what: str, *, shared: bool = False,
             pass  # the lock holds without its note
         yield path
     finally:
+        if not shared and _same_file(path, fd):
+            # an exclusive holder removes its lock file (a process that opened it
+            # meanwhile sees that it is gone and locks a new one: see the loop above)
+            try:
+                os.unlink(path)
+            except OSError:
+                pass
         os.close(fd)  # releases the lock
+
+
+def _same_file(path: Path, fd: int) -> bool:
+    try:
+        a, b = os.stat(path, follow_symlinks=False), os.fstat(fd)
+    except OSError:
+        return False
+    return (a.st_ino, a.st_dev) == (b.st_ino, b.st_dev)
