@@ -368,6 +368,13 @@ def _write_figures_and_html(results, tables, html_path: Path | None,
     """`report --html/--figures`: render every figure once, write the files asked for."""
     import importlib
 
+    from cddopt.study import fsio
+
+    if html_path is not None:
+        if html_path.is_dir() and not html_path.is_symlink():
+            html_path = html_path / "report.html"
+        fsio.check_target(html_path)  # a device, FIFO or symlink: refused before any work
+
     try:
         fg = importlib.import_module("cddopt.study.figures")
         from cddopt.study.html import render_html
@@ -376,12 +383,6 @@ def _write_figures_and_html(results, tables, html_path: Path | None,
               "pip install 'matplotlib>=3.8'")
     figs = fg.build_figures(results)
     images = {f.name: fg.figure_bytes(f, "png") for f in figs}
-    from cddopt.study import fsio
-
-    if html_path is not None:
-        if html_path.is_dir() and not html_path.is_symlink():
-            html_path = html_path / "report.html"
-        fsio.check_target(html_path)  # refuse a device, FIFO or symlink before writing figures
     if figures_dir is not None:
         figures_dir.mkdir(parents=True, exist_ok=True)
         for f in figs:

@@ -724,12 +724,14 @@ def figure_bytes(fig: StudyFigure, fmt: str) -> bytes:
 def save_figures(figs: Sequence[StudyFigure], directory: Path,
                  formats: Sequence[str] = FORMATS) -> list[Path]:
     """Write every figure as ``<name>.<fmt>`` into ``directory`` (created if needed)."""
+    from cddopt.study import fsio
+
     directory = Path(directory)
     directory.mkdir(parents=True, exist_ok=True)
     paths = []
     for f in figs:
         for fmt in formats:
             p = directory / f"{f.name}.{fmt}"
-            p.write_bytes(figure_bytes(f, fmt))
+            fsio.atomic_write(p, figure_bytes(f, fmt), durable=False)  # the one writer
             paths.append(p)
     return paths
