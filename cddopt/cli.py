@@ -15,16 +15,31 @@ Exit codes (also in the README):
 
 from __future__ import annotations
 
-import functools
-import json
-import math
 import os
-from typing import Annotated
 
-import numpy as np
-import typer
+#: BLAS/OpenMP thread-count variables, set to one before numpy is first imported.
+#: Stage results are bit-identical wherever they are computed (README "Determinism"):
+#: workers (loky, dask) start their BLAS with one thread, and an OpenBLAS started with
+#: several threads and limited to one at run time takes another code path than one
+#: started with one (measured: the Craig–Bampton fixed-interface frequencies of a
+#: 100-element beam differ in the last bits).  So this process starts the same way,
+#: whatever the caller's environment says.  (Threads gain nothing here: the matrices
+#: are small, and the parallelism of a run is its workers, one per core.)
+BLAS_THREAD_VARS: tuple[str, ...] = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS",
+                                     "MKL_NUM_THREADS", "BLIS_NUM_THREADS",
+                                     "VECLIB_MAXIMUM_THREADS", "NUMEXPR_NUM_THREADS")
+for _var in BLAS_THREAD_VARS:
+    os.environ[_var] = "1"
 
-from cddopt.errors import CddoptError
+import functools  # noqa: E402
+import json  # noqa: E402
+import math  # noqa: E402
+from typing import Annotated  # noqa: E402
+
+import numpy as np  # noqa: E402
+import typer  # noqa: E402
+
+from cddopt.errors import CddoptError  # noqa: E402
 
 EXIT_OK, EXIT_PARTIAL, EXIT_INPUT, EXIT_IO, EXIT_INTERNAL = 0, 1, 2, 3, 4
 #: 128 + SIGTERM, what a shell reports for a process ended by SIGTERM.
