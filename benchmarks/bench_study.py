@@ -51,9 +51,18 @@ def main() -> None:
         warm = [run(cmd, tmp, env)[0] for _ in range(3)]
         rep = subprocess.run([sys.executable, "-m", "cddopt", "report", "run", "--format",
                               "json"], cwd=tmp, capture_output=True, text=True, check=True)
+        import h5py
+
         from cddopt.study.results import read_results
 
-        rows = [(j["job_id"], float(j["result"]["wall_s"]), int(j["result"]["n_evaluations"]))
+        def wall_s(key: str) -> float:
+            # a tuning's wall time is provenance: kept in its cache entry's meta, not in
+            # the payload (stage results are bit-identical, timings are not)
+            with h5py.File(tmp / "cache" / "tuning" / key[:2] / f"{key}.h5", "r") as f:
+                w = json.loads(f.attrs["meta"]).get("wall_s")
+            return float("nan") if w is None else float(w)
+
+        rows = [(j["job_id"], wall_s(j["key"]), int(j["result"]["n_evaluations"]))
                 for j in read_results(tmp / "run")["jobs"].values() if "result" in j]
     print(f"study {study.name}, --jobs {args.jobs}, exit code {rc}")
     print(f"{'cold (empty caches, compile included)':<44} {cold:8.2f} s   target <= 30 s")

@@ -1,0 +1,137 @@
+"""How much the tables move when the model is perturbed at rounding level.
+
+Run: ``.venv/bin/python benchmarks/perturb_reproducibility.py [STUDY] [--rel 1e-12]
+[--jobs N]`` (default: configs/smoke.yaml).
+
+The study is run twice with the CLI (real subprocesses, empty caches, in a temporary
+folder): as given, and with Young's modulus ``plant.beam.youngs_modulus`` multiplied by
+``1 + rel``.  A change of 1e-12 relative is far below anything measurable about a
+beam; it is the size of a rounding difference, so how much each table number moves is
+the reproducibility of a design: a result that moves by more than its last printed
+digit is decided by rounding, not by the physics.
+
+For every table (Tables I–IV, trade-off, design space, ...) the script prints, over
+all its numeric cells (gains, TV1, TV2, RMS errors, ...), the largest relative change
+``|b - a| / max(|a|, tiny)``, the column where it happens, and the cells whose status
+changed (e.g. a design stable in one run and unstable in the other).
+
+Bit-identical reruns of one study are a separate contract, tested in
+``tests/test_repro_contract.py``; this measures sensitivity, not determinism.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import re
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+#: Relative changes below this are rounding of the change itself (float64 epsilon).
+TINY = 1e-300
+
+
+def _run(study: Path, cwd: Path, jobs: int) -> dict:
+    cmd = [sys.executable, "-m", "cddopt", "run", str(study), "--quiet", "--jobs", str(jobs),
+           "--out", "run", "--cache", "cache"]
+    p = subprocess.run(cmd, cwd=cwd, env=dict(os.environ), capture_output=True, text=True,
+                       check=False)
+    if p.returncode not in (0, 1):
+        print(p.stdout[-2000:], p.stderr[-2000:], file=sys.stderr)
+        raise SystemExit(f"run of {study} failed with exit code {p.returncode}")
+    return json.loads((cwd / "run" / "tables.json").read_text(encoding="utf-8"))
+
+
+def _perturbed(text: str, rel: float) -> str:
+    """The study text with plant.beam.youngs_modulus multiplied by 1 + rel."""
+    from cddopt.study.schema import BeamSection
+
+    m = re.search(r"^(\s*)youngs_modulus:\s*([^\s#,}]+)", text, flags=re.M)
+    if m:
+        e = float(m.group(2)) * (1 + rel)
+        return text[:m.start(2)] + repr(e) + text[m.end(2):]
+    e = BeamSection().youngs_modulus * (1 + rel)
+    if re.search(r"^plant:", text, flags=re.M):
+        if re.search(r"^  beam:", text, flags=re.M):
+            return re.sub(r"^  beam:[ \t]*\n", f"  beam:\n    youngs_modulus: {e!r}\n", text,
+                          count=1, flags=re.M)
+        return re.sub(r"^plant:[ \t]*\n", f"plant:\n  beam:\n    youngs_modulus: {e!r}\n",
+                      text, count=1, flags=re.M)
+    return text.rstrip("\n") + f"\nplant:\n  beam:\n    youngs_modulus: {e!r}\n"
+
+
+def compare(a: dict, b: dict) -> list[tuple[str, float, str, str, float, int, int]]:
+    """Per table: (name, max relative change of a cell, its column, "value -> value",
+    max change relative to the largest value of its column, rows, rows whose status
+    changed).  The second measure keeps a gain that is ~0 in both runs (e.g. KI =
+    3e-8 -> 1e-10) from dominating.
+
+    Rows are matched by position: both runs are of one study, whose tables list the
+    same designs in the same order."""
+    out = []
+    for name, rows_a in a.items():
+        rows_b = b.get(name, [])
+        worst, where, values = 0.0, "", ""
+        changed = abs(len(rows_a) - len(rows_b))
+        scale: dict[str, float] = {}  # largest |value| of each column (nominal run)
+        for ra in rows_a:
+            for col, va in ra.items():
+                if isinstance(va, (int, float)) and not isinstance(va, bool) and \
+                        math.isfinite(va):
+                    scale[col] = max(scale.get(col, 0.0), abs(va))
+        worst_col = 0.0
+        for ra, rb in zip(rows_a, rows_b, strict=False):
+            if ra.get("status") != rb.get("status"):
+                changed += 1
+            for col, va in ra.items():
+                vb = rb.get(col)
+                if isinstance(va, bool) or not isinstance(va, (int, float)) or \
+                        not isinstance(vb, (int, float)) or isinstance(vb, bool):
+                    continue
+                if not (math.isfinite(va) and math.isfinite(vb)):
+                    continue
+                rel = abs(vb - va) / max(abs(va), TINY)
+                worst_col = max(worst_col, abs(vb - va) / max(scale.get(col, 0.0), TINY))
+                if rel > worst:
+                    worst, where, values = rel, col, f"{va:.6g} -> {vb:.6g}"
+        out.append((name, worst, where, values, worst_col, len(rows_a), changed))
+    return out
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("study", nargs="?", default=str(ROOT / "configs" / "smoke.yaml"))
+    ap.add_argument("--rel", type=float, default=1e-12,
+                    help="relative perturbation of Young's modulus (default 1e-12)")
+    ap.add_argument("--jobs", type=int, default=2)
+    args = ap.parse_args()
+    study = Path(args.study).resolve()
+    text = study.read_text(encoding="utf-8")
+    with tempfile.TemporaryDirectory() as tmp:
+        base, pert = Path(tmp) / "nominal", Path(tmp) / "perturbed"
+        base.mkdir()
+        pert.mkdir()
+        (base / study.name).write_text(text, encoding="utf-8")
+        (pert / study.name).write_text(_perturbed(text, args.rel), encoding="utf-8")
+        a = _run(base / study.name, base, args.jobs)
+        b = _run(pert / study.name, pert, args.jobs)
+    rows = compare(a, b)
+    print(f"study {study.name}: Young's modulus x (1 + {args.rel:g}); max relative change of "
+          "the numbers of each table")
+    print(f"| {'table':<10} | rows | max rel. change | column {'':<16} | {'values':<27} | "
+          "max change / column max | status changed |")
+    print(f"|{'-' * 12}|------|-----------------|{'-' * 25}|{'-' * 29}|"
+          "-------------------------|----------------|")
+    for name, worst, where, values, worst_col, n, changed in rows:
+        if n == 0 or name == "failures":
+            continue
+        print(f"| {name:<10} | {n:4d} | {worst:15.3g} | {where:<23} | {values:<27} | "
+              f"{worst_col:23.3g} | {changed:14d} |")
+
+if __name__ == "__main__":
+    main()
