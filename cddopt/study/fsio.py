@@ -248,12 +248,14 @@ class FolderBusy(CddoptError, OSError):
 
 
 def _holder_text(fd: int) -> str:
+    """The holder notes of a lock file: the last three, one line each."""
     try:
         os.lseek(fd, 0, os.SEEK_SET)
-        text = os.read(fd, 4096).decode("utf-8", "replace").strip()
+        text = os.read(fd, 65536).decode("utf-8", "replace")
     except OSError:
         text = ""
-    return " ".join(text.split()) or "holder unknown"
+    lines = [" ".join(line.split()) for line in text.splitlines() if line.strip()]
+    return "; ".join(lines[-3:]) or "holder unknown"
 
 
 @contextlib.contextmanager
@@ -300,6 +302,14 @@ def folder_lock(folder: str | Path, what: str, *, shared: bool = False,
         check_target(path)
         fd = os.open(path, os.O_RDWR | os.O_CREAT | _NOFOLLOW | _CLOEXEC, 0o644)
         try:
+            alone = False
+            if shared:  # alone? then the notes of earlier holders are stale: drop them
+                try:
+                    fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+                    alone = True
+                    os.ftruncate(fd, 0)
+                except (BlockingIOError, OSError):
+                    pass
             fcntl.flock(fd, (fcntl.LOCK_SH if shared else fcntl.LOCK_EX) | fcntl.LOCK_NB)
         except BlockingIOError:
             holder = _holder_text(fd)
@@ -314,12 +324,14 @@ def folder_lock(folder: str | Path, what: str, *, shared: bool = False,
         os.close(fd)  # the holder before us removed the file: lock the new one
     try:
         started = _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds")
-        line = (f"pid {os.getpid()} on host {HOST}, started {started}: "
-                f"{' '.join(os.path.basename(a) if i == 0 else a for i, a in enumerate(sys.argv))}"
-                "\n")[:1000]
+        argv = list(sys.argv) or [""]
+        argv[0] = "cddopt" if argv[0].endswith(("__main__.py", "cddopt")) else \
+            os.path.basename(argv[0])
+        line = f"pid {os.getpid()} on host {HOST}, started {started}: {' '.join(argv)}"
+        line = " ".join(line.split())[:1000] + "\n"
         try:
             if shared:
-                if os.fstat(fd).st_size > 65536:  # keep the notes of shared holders short
+                if not alone and os.fstat(fd).st_size > 65536:  # keep the notes short
                     os.ftruncate(fd, 0)
                 os.lseek(fd, 0, os.SEEK_END)
             else:
