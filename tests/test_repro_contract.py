@@ -114,6 +114,41 @@ def test_results_are_bit_identical_whatever_jobs_and_threads(smoke_runs, other):
     assert diffs == [], f"results.h5 of --jobs 1 and {other} differ in {diffs[:10]}"
 
 
+@pytest.mark.slow
+def test_dask_and_shards_give_the_same_bits(smoke_runs):
+    """Finding 1.1 for the other backends: a dask LocalCluster, and two shards into one
+    folder (each shard file holds the same bits as the full run for its jobs)."""
+    pytest.importorskip("dask.distributed")
+    base = smoke_runs["base"]
+    r = _cli("run", "smoke.yaml", "-q", "--jobs", "2", "--backend", "dask", "--out", "dask",
+             "--cache", "cd", cwd=base)
+    assert r.returncode in (0, 1), r.stderr
+    assert _bitwise_differences(smoke_runs["j1"] / "results.h5", base / "dask" / "results.h5") \
+        == []
+    for i in (1, 2):
+        r = _cli("run", "smoke.yaml", "-q", "--shard", f"{i}/2", "--out", "sh", "--cache", "cs",
+                 cwd=base)
+        assert r.returncode in (0, 1), r.stderr
+    full = _datasets(smoke_runs["j1"] / "results.h5")
+    compared = 0
+    for shard in sorted((base / "sh" / "shards").glob("shard-*.h5")):
+        with h5py.File(shard, "r") as f:
+            mine = {f"jobs/{k}" for k in f["jobs"] if f["jobs"][k]["in_run"][()]}
+        for name, (value, _dtype, _attrs) in _datasets(shard).items():
+            if not (name.startswith("models/") or any(name.startswith(j + "/") for j in mine)):
+                continue
+            if name.endswith("/in_run"):
+                continue
+            ref = full[name][0]
+            same = (value.tolist() == ref.tolist() if isinstance(value, np.ndarray) and
+                    value.dtype.kind == "O" else
+                    value.tobytes() == ref.tobytes() if isinstance(value, np.ndarray)
+                    else value == ref)
+            assert same, f"{shard.name}: {name} differs from the full run"
+            compared += 1
+    assert compared > 100
+
+
 def test_every_job_runs_with_one_blas_thread_even_in_the_parent():
     """Finding 1.2: the parent computed stages with the process's BLAS thread count."""
     from threadpoolctl import threadpool_info, threadpool_limits
