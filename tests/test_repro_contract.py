@@ -185,6 +185,7 @@ def test_report_html_path_dev_null_is_refused(smoke_runs):
     assert stat.S_ISCHR(after.st_mode) and after.st_ino == before.st_ino
 
 
+@pytest.mark.slow  # ~20 s: renders every figure of the page
 def test_planted_temp_symlink_is_not_followed(smoke_runs, tmp_path):
     """Finding 2.2: a planted `.report.html.tmp -> ../victim.txt` was written through."""
     run = tmp_path / "run"
@@ -231,6 +232,20 @@ def test_atomic_write_refuses_what_is_not_a_regular_file(tmp_path, kind):
         fsio.atomic_write(target, "data")
     assert other.read_text() == "keep"
     assert not list(tmp_path.glob(".*.tmp"))
+
+
+def test_atomic_write_never_writes_through_a_planted_temp_name(tmp_path):
+    """Finding 2.2 without the page: names planted beside the target (the old fixed
+    temp name, and a symlink at every name of the old schemes) are not used."""
+    victim = tmp_path / "victim.txt"
+    victim.write_text("keep me")
+    run = tmp_path / "run"
+    run.mkdir()
+    for name in (".tables.md.tmp", f".tables.md.{os.getpid()}.tmp"):
+        (run / name).symlink_to("../victim.txt")
+    fsio.atomic_write(run / "tables.md", "| a |\n")
+    assert victim.read_text() == "keep me"
+    assert (run / "tables.md").read_text() == "| a |\n" and not (run / "tables.md").is_symlink()
 
 
 def test_atomic_write_replaces_a_regular_file_and_leaves_no_temp(tmp_path):
