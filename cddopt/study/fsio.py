@@ -26,6 +26,7 @@ gone, and never while it is alive (``cddopt cache clear`` relies on that).
 from __future__ import annotations
 
 import contextlib
+import errno
 import os
 import re
 import secrets
@@ -47,6 +48,8 @@ HOST: str = socket.gethostname().replace("~", "-")
 TEMP_RE = re.compile(r"^\.(?P<target>.+)~(?P<host>[^~/]*)~(?P<pid>\d+)~(?P<token>[0-9a-f]+)\.tmp$")
 
 _NOFOLLOW = getattr(os, "O_NOFOLLOW", 0)
+#: errno of ``os.link`` on file systems without hard links (some FUSE, SMB, FAT).
+_NO_HARD_LINKS = {errno.EPERM, errno.ENOTSUP, errno.EOPNOTSUPP, errno.ENOSYS}
 _CLOEXEC = getattr(os, "O_CLOEXEC", 0)
 
 
@@ -144,8 +147,19 @@ def atomic_write(path: str | Path, data: bytes | str, *, durable: bool = True,
             os.close(fd)
         check_target(path)  # again: it may have been replaced while we wrote
         if exclusive:
-            os.link(tmp, path, follow_symlinks=False)
-            os.unlink(tmp)
+            try:
+                os.link(tmp, path, follow_symlinks=False)
+            except OSError as exc:
+                if exc.errno not in _NO_HARD_LINKS:
+                    raise
+                # a file system without hard links: check, then rename (a concurrent
+                # writer of the same target may win the last rename; the cache then
+                # still holds one complete file)
+                if os.path.lexists(path):
+                    raise FileExistsError(errno.EEXIST, "exists", str(path)) from None
+                os.replace(tmp, path)
+            else:
+                os.unlink(tmp)
         else:
             os.replace(tmp, path)
     except BaseException:
