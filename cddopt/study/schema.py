@@ -46,10 +46,39 @@ PosFloat = Annotated[float, Field(gt=0, allow_inf_nan=False)]
 NonNegFloat = Annotated[float, Field(ge=0, allow_inf_nan=False)]
 
 
+def _is_tuple_type(annotation: object) -> bool:
+    """Whether a field annotation is a tuple type (or an optional/union of one)."""
+    import types
+    import typing
+
+    origin = typing.get_origin(annotation)
+    if origin is tuple or annotation is tuple:
+        return True
+    if origin in (typing.Union, types.UnionType):
+        return any(_is_tuple_type(a) for a in typing.get_args(annotation))
+    if origin is typing.Annotated:
+        return _is_tuple_type(typing.get_args(annotation)[0])
+    return False
+
+
 class _Model(BaseModel):
     # strict: a boolean is not a number (`n_elements: true` is not 1) and a number is
     # not a string; ints are accepted where floats are expected
     model_config = ConfigDict(extra="forbid", frozen=True, strict=True)
+
+    @model_validator(mode="before")
+    @classmethod
+    def _lists_as_tuples(cls, data: object) -> object:
+        # YAML has no tuples: a list given for a tuple-typed setting is that tuple
+        # (strict mode would refuse it)
+        if not isinstance(data, dict):
+            return data
+        out = dict(data)
+        for name, f in cls.model_fields.items():
+            for key in (name, f.alias):
+                if key in out and isinstance(out[key], list) and _is_tuple_type(f.annotation):
+                    out[key] = tuple(out[key])
+        return out
 
 
 class BeamSection(_Model):
