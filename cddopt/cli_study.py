@@ -251,7 +251,7 @@ def _run_locked(study, study_text: str, out_dir: Path, cache_dir: Path, n_jobs: 
     """`cddopt run` once its folders are locked and claimed."""
     from cddopt.study.cache import StageCache
     from cddopt.study.pipeline import run_study
-    from cddopt.study.report import build_tables, render
+    from cddopt.study.report import build_tables, fit_table, render
     from cddopt.study.results import build_results_payload, write_results
 
     StageCache(cache_dir).sweep_temp()  # temp files of writers killed earlier
@@ -290,6 +290,7 @@ def _run_locked(study, study_text: str, out_dir: Path, cache_dir: Path, n_jobs: 
               f"cache {cache_dir} (a rerun with another --out reuses them)", EXIT_IO)
     hits, misses = sum(run_.hits.values()), sum(run_.misses.values())
     typer.echo(render(tables, "markdown"))
+    typer.echo(render({"fit": fit_table(payload)}, "markdown"))
     typer.echo(f"{len(run_.results)} of {len(run_.plan.jobs)} designs done; stage results: "
                f"{hits} from cache, {misses} computed"
                + (f"; {len(run_.quarantined)} corrupt cache entries quarantined and recomputed"
