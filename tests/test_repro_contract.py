@@ -412,7 +412,10 @@ def _plant_entry(path: Path, stage: str, key: str, build, payload_for_digest) ->
     """An entry file with every attribute right and a valid sha256 of its payload."""
     path.parent.mkdir(parents=True, exist_ok=True)
     with h5py.File(path, "w", libver=("earliest", "v110"), track_order=True) as f:
-        f.attrs.update({"schema_version": SCHEMA_VERSION, "stage": stage, "stage_version": 1,
+        from cddopt.study.pipeline import STAGE_VERSIONS
+
+        f.attrs.update({"schema_version": SCHEMA_VERSION, "stage": stage,
+                        "stage_version": STAGE_VERSIONS[stage],
                         "key": key, "created_utc": "2026-01-01T00:00:00+00:00",
                         "cddopt_version": "x", "meta": "{}",
                         "payload_sha256": payload_digest(payload_for_digest)})
