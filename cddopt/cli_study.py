@@ -46,7 +46,7 @@ def _results_meta(path: Path) -> dict | None:
         return None
 
 
-def _claim_output_dir(out: Path, study, force: bool, keep: dict[str, Path]) -> None:
+def _claim_output_dir(out: Path, study, force: bool, keep: dict[str, Path]) -> bool:
     """Refuse a folder holding another run's results, unless --force (then keep it aside).
 
     The results of the same study with the same settings (a rerun, e.g. after a
@@ -62,7 +62,7 @@ def _claim_output_dir(out: Path, study, force: bool, keep: dict[str, Path]) -> N
     # shards and full runs of the same study share a folder (`report` merges them)
     others = [m for m in metas if m is None or m.get("study_json") != study.model_dump_json()]
     if not others:
-        return
+        return False
     meta = others[0]
     if meta is None:
         what = "unreadable results (results.h5)"
@@ -87,6 +87,7 @@ def _claim_output_dir(out: Path, study, force: bool, keep: dict[str, Path]) -> N
         aside = real.with_name(f"{real.name}.previous-{stamp}-{n}")
     real.rename(aside)
     typer.echo(f"kept the previous results ({what}) aside in {aside}", err=True)
+    return True
 
 
 def _check_writable(folder: Path, what: str) -> None:
@@ -118,15 +119,9 @@ def _check_writable(folder: Path, what: str) -> None:
 
 
 def _write_text_atomic(path: Path, text: str) -> None:
-    import os
-    import secrets
+    from cddopt.study import fsio
 
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.{secrets.token_hex(4)}.tmp")
-    try:
-        tmp.write_text(text, encoding="utf-8")
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
+    fsio.atomic_write(path, text)
 
 
 @command()
@@ -156,9 +151,7 @@ def run(
         "table; the tables are still written to the run folder.")] = False,
 ) -> None:
     """Run a study: FE → CB → fit → tuning for every radius × controller, cached."""
-    from cddopt.study.pipeline import plan_study, run_study
-    from cddopt.study.report import build_tables, fit_table, render
-    from cddopt.study.results import build_results_payload, write_results
+    from cddopt.study.pipeline import plan_study
     from cddopt.study.schema import load_study
 
     if backend not in ("loky", "dask"):
@@ -213,14 +206,54 @@ def run(
         typer.echo(f"{n_hit} of {n_all} stage results cached; nothing written (dry run)")
         return
 
-    from cddopt.study.cache import StageCache
+    import contextlib
 
     study_text = Path(study_file).read_text(encoding="utf-8")
-    _claim_output_dir(out_dir, study, force, {"the current directory": Path.cwd(),
-                                              "the study file": Path(study_file),
-                                              "the cache": cache_dir})
-    _check_writable(cache_dir, "cache folder")
-    _check_writable(out_dir, "output folder")
+    with contextlib.ExitStack() as locks:
+        locked_out = out_dir.is_dir()
+        if locked_out:  # lock before looking at what it holds
+            _lock_folder(locks, out_dir, "output folder", shard_ij is not None)
+        moved = _claim_output_dir(out_dir, study, force, {"the current directory": Path.cwd(),
+                                                          "the study file": Path(study_file),
+                                                          "the cache": cache_dir})
+        _check_writable(cache_dir, "cache folder")
+        _check_writable(out_dir, "output folder")
+        _lock_folder(locks, cache_dir, "cache", True)
+        if moved or not locked_out:
+            # a new folder, or the old one went aside with its lock: lock this one, and
+            # check again that no other run has written into it meanwhile
+            _lock_folder(locks, out_dir, "output folder", shard_ij is not None)
+            _claim_output_dir(out_dir, study, force=False, keep={})
+        _run_locked(study, study_text, out_dir, cache_dir, n_jobs, backend, scheduler, quiet,
+                    shard, shard_ij, summary)
+
+
+def _lock_folder(locks, folder: Path, what: str, shared: bool) -> None:
+    """Lock ``folder`` for this run (:func:`cddopt.study.fsio.folder_lock`): one run per
+    output folder at a time (the shards of one run share it); runs share the cache,
+    and `cache clear` waits for them.  Exit 3 naming the holder if it is busy."""
+    from cddopt.study import fsio
+
+    advice = ("wait for that run to finish, or choose another --out" if what != "cache"
+              else "wait for `cddopt cache clear` to finish")
+    try:
+        locks.enter_context(fsio.folder_lock(folder, what, shared=shared, advice=advice))
+    except fsio.FolderBusy as exc:
+        _fail(str(exc), EXIT_IO)
+    except OSError:
+        _check_writable(folder, f"{what} folder" if what == "cache" else what)
+        raise
+
+
+def _run_locked(study, study_text: str, out_dir: Path, cache_dir: Path, n_jobs: int,
+                backend: str, scheduler: str | None, quiet: bool, shard: str | None,
+                shard_ij: tuple[int, int] | None, summary: bool = False) -> None:
+    """`cddopt run` once its folders are locked and claimed."""
+    from cddopt.study.cache import StageCache
+    from cddopt.study.pipeline import run_study
+    from cddopt.study.report import build_tables, fit_table, render
+    from cddopt.study.results import build_results_payload, write_results
+
     StageCache(cache_dir).sweep_temp()  # temp files of writers killed earlier
     console = _stderr_console(quiet)
     progress = False if quiet else None
@@ -383,6 +416,13 @@ def _write_figures_and_html(results, tables, html_path: Path | None,
     """`report --html/--figures`: render every figure once, write the files asked for."""
     import importlib
 
+    from cddopt.study import fsio
+
+    if html_path is not None:
+        if html_path.is_dir() and not html_path.is_symlink():
+            html_path = html_path / "report.html"
+        fsio.check_target(html_path)  # a device, FIFO or symlink: refused before any work
+
     try:
         fg = importlib.import_module("cddopt.study.figures")
         from cddopt.study.html import render_html
@@ -413,15 +453,12 @@ def _write_figures_and_html(results, tables, html_path: Path | None,
         for f in figs:
             for fmt in fg.FORMATS:
                 p = figures_dir / f"{f.name}.{fmt}"
-                p.write_bytes(images[f.name] if fmt == "png" else fg.figure_bytes(f, fmt))
+                fsio.atomic_write(p, images[f.name] if fmt == "png" else fg.figure_bytes(f, fmt),
+                                  durable=False)
                 typer.echo(str(p))
     if html_path is not None:
-        if html_path.is_dir():
-            html_path = html_path / "report.html"
         html_path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = html_path.with_name(f".{html_path.name}.tmp")
-        tmp.write_text(render_html(results, tables, figs, images), encoding="utf-8")
-        tmp.replace(html_path)
+        fsio.atomic_write(html_path, render_html(results, tables, figs, images))
         typer.echo(str(html_path))
 
 
@@ -518,6 +555,22 @@ def cache_clear(cache: Annotated[Path, typer.Option(help="Cache folder.")] = Pat
         close = difflib.get_close_matches(stage, list(STAGE_VERSIONS), n=1, cutoff=0.5)
         _fail(f"--stage {stage!r} is not a stage ({', '.join(STAGE_VERSIONS)})"
               + (f"; did you mean {close[0]!r}?" if close else ""))
-    n = StageCache(cache).clear(stage)
+    from cddopt.study import fsio
+    from cddopt.study.errors import CacheError
+
+    if not cache.is_dir():
+        typer.echo(f"removed 0 entries from {cache} (no such folder)")
+        return
+    try:
+        with fsio.folder_lock(cache, "cache", advice="a run is using it; clear the cache "
+                              "once it has finished"):
+            n = StageCache(cache).clear(stage)
+    except fsio.FolderBusy as exc:
+        _fail(str(exc), EXIT_IO)
+    except (fsio.OutputRefused, CacheError):
+        raise
+    except OSError:
+        # no lock file can be made (a read-only cache): no run can write there either
+        n = StageCache(cache).clear(stage)
     typer.echo(f"removed {n} entries from {cache}" + (f" (stage {stage})" if stage else ""))
 

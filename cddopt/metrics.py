@@ -15,6 +15,9 @@ Time-domain metrics (SPEC §4), all computed on the output grid of the result:
   ``0.02 |A|`` of the final reference value; ``inf`` if it never settles in the run.
 * **RMS gripper error** — ``sqrt(mean((r − x_g)²))`` over the grid, m.
 * **peak force** — ``max |F_m|``, N.
+* **saturated fraction** — fraction of the output samples at which the motor force is
+  at its limit, ``|F_m| ≥ (1 − 1e-9) F_max`` (the 1e-9 absorbs the rounding of the
+  clip); 0 when the run had no force limit.
 
 Frequency-domain metrics of a frozen-length loop (:func:`frozen_loop_metrics`): the
 loop ``L(s) = C(s) P(s)`` broken at the controller output, P the transfer F_m → encoder;
@@ -83,6 +86,11 @@ class SimResult:
         ``"fast"``, ``"reference"`` or ``"cosim"``.
     info : dict
         Solver settings and counts (step, number of steps, …).
+    force_limit : float or None
+        F_max the run used, N (``None``: no saturation).
+    z_i : ndarray or None
+        Integral state of the PID, ``∫ e dt`` while not clamped by the anti-windup
+        (m s); ``None`` if the solver did not record it.
     """
 
     t: np.ndarray
@@ -100,6 +108,8 @@ class SimResult:
     reference_jump: float
     solver: str = ""
     info: dict = field(default_factory=dict)
+    force_limit: float | None = None
+    z_i: np.ndarray | None = None
 
     @property
     def gripper_error(self) -> np.ndarray:
@@ -168,14 +178,19 @@ class TimeMetrics:
     settling_time_gripper: float
     rms_gripper_error: float
     peak_force: float
+    saturated_fraction: float = 0.0
 
     def as_dict(self) -> dict[str, float]:
         return {k: getattr(self, k) for k in self.__slots__}
 
 
 def time_metrics(res: SimResult) -> TimeMetrics:
-    """Metrics TV1, TV2, overshoot, 2 % settling time, RMS gripper error, peak force."""
+    """Metrics TV1, TV2, overshoot, 2 % settling time, RMS gripper error, peak force,
+    saturated fraction."""
     final = float(res.r[-1])
+    fmax = res.force_limit
+    sat = (float(np.mean(np.abs(res.F_m) >= (1.0 - 1e-9) * fmax))
+           if fmax is not None else 0.0)
     jt, jump = res.reference_jump_time, res.reference_jump
     return TimeMetrics(
         tv1=total_variation(res.encoder, res.reference_tv),
@@ -186,6 +201,7 @@ def time_metrics(res: SimResult) -> TimeMetrics:
         settling_time_gripper=settling_time(res.t, res.x_g, final, jump, jt),
         rms_gripper_error=float(np.sqrt(np.mean((res.r - res.x_g) ** 2))),
         peak_force=float(np.max(np.abs(res.F_m))),
+        saturated_fraction=sat,
     )
 
 
@@ -203,7 +219,11 @@ class FrozenLoopMetrics:
     stable : bool
         All poles in the open left half-plane.
     gain_margin : float
-        GM (linear factor, ``inf`` if the phase never crosses −180°).
+        GM, the factor by which the loop gain may *rise* before instability (linear;
+        the smallest |L|⁻¹ at a phase crossover with |L| < 1; ``inf`` if none).
+    gain_reduction_margin : float
+        The factor by which it may *fall* (the largest |L|⁻¹ < 1 at a phase crossover:
+        a PID on a double integrator is conditionally stable; 0 if none).
     phase_margin_deg : float
         PM, degrees.
     crossover_freq_hz : float
@@ -218,6 +238,7 @@ class FrozenLoopMetrics:
     poles: np.ndarray
     stable: bool
     gain_margin: float
+    gain_reduction_margin: float
     phase_margin_deg: float
     crossover_freq_hz: float
     m_s: float
@@ -225,14 +246,21 @@ class FrozenLoopMetrics:
     order: int
 
     def tv_bound_check(self, tv: float) -> dict:
-        """The paper's check ``M_T ≤ TV ≤ (2n + 1) M_T`` (eq. 16) for a step-response TV."""
+        """The paper's check ``M_T ≤ TV ≤ (2n + 1) M_T`` (eq. 16) for a step-response TV.
+
+        M_T is the peak of T = L/(1 + L), the transfer r → y of the PID on the error
+        (set-point weights b = c = 1).  With b or c < 1 the step response is that of
+        another transfer (same poles, other zeros), and the check does not apply to it.
+        """
         lo, hi = self.m_t, (2 * self.order + 1) * self.m_t
         return {"m_t": self.m_t, "tv": tv, "order": self.order, "lower": lo, "upper": hi,
                 "lower_ok": bool(tv >= lo * (1 - 1e-6)), "upper_ok": bool(tv <= hi)}
 
     def as_dict(self) -> dict:
         return {"length": self.length, "stable": self.stable,
-                "gain_margin": self.gain_margin, "phase_margin_deg": self.phase_margin_deg,
+                "gain_margin": self.gain_margin,
+                "gain_reduction_margin": self.gain_reduction_margin,
+                "phase_margin_deg": self.phase_margin_deg,
                 "crossover_freq_hz": self.crossover_freq_hz, "m_s": self.m_s,
                 "m_t": self.m_t, "order": self.order,
                 "poles_real": self.poles.real, "poles_imag": self.poles.imag}
@@ -268,13 +296,24 @@ def frozen_loop_metrics(A_cl: np.ndarray, plant_ss: tuple, controller_ss: tuple,
     Lj = np.asarray(L(1j * omega)).ravel()
     S = 1.0 / (1.0 + Lj)
     T = Lj * S
-    gm, pm, _, _wpc, wgc, _ = control.stability_margins(L, returnall=False)
+    _, pm, _, _wpc, wgc, _ = control.stability_margins(L, returnall=False)
+    gms, _, _, _, _, _ = control.stability_margins(L, returnall=True)
+    gms = np.atleast_1d(np.asarray(gms, dtype=float))
+    gms = gms[np.isfinite(gms) & (gms > 0)]
+    # a PID on a double integrator is conditionally stable: the phase also crosses −180°
+    # below the crossover, where lowering the gain destabilises.  GM is the margin of a
+    # gain *increase* (the phase crossovers with |L| < 1), the one M_T < 2 ⇒ GM ≥ 1.5
+    # speaks of; the margin of a gain reduction is reported apart.
+    up, down = gms[gms > 1.0], gms[gms < 1.0]
+    gm = float(up.min()) if up.size else math.inf
+    gm_down = float(down.max()) if down.size else 0.0
     poles = np.linalg.eigvals(A_cl)
     return FrozenLoopMetrics(
         length=float(length),
         poles=poles,
         stable=bool(np.all(poles.real < 0)),
-        gain_margin=float(gm) if gm is not None else math.inf,
+        gain_margin=gm,
+        gain_reduction_margin=gm_down,
         phase_margin_deg=float(pm) if pm is not None else math.inf,
         crossover_freq_hz=float(wgc) / (2 * math.pi) if wgc is not None else math.nan,
         m_s=float(np.max(np.abs(S))),

@@ -100,14 +100,14 @@ def design_rows(results: dict[str, Any], study: dict[str, Any]) -> list[dict[str
         if job is None or not job.get("done"):
             status, verdict = "missing", None
         else:
-            status = "ok" if _status(job["result"]) == "ok" else "not converged"
+            status = _status(job["result"], job["role"])
             verdict = _verdict(job["result"], job.get("metrics"), study)
         var_verdicts = [_verdict(j["result"], j.get("metrics"), study)
                         for j in (_job(results, jid) for jid in d["robust"].values())
                         if j is not None and j.get("done")]
         rows.append({
             "trajectory": d["trajectory"], "radius [m]": float(d["radius"]),
-            "beam mass [kg]": beam["density"] * math.pi * float(d["radius"]) ** 2
+            "beam mass [kg]": beam["density"] * math.pi * (float(d["radius"]) * float(d["radius"]))
             * beam["total_length"],
             "controller": _LABEL[d["controller"]], **_gain_columns(job),
             "TV1": tv1, "TV2": tv2,

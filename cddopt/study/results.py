@@ -1,9 +1,9 @@
 """The run folder: ``results.h5`` (gains, metrics, responses, provenance) and tables.
 
-``results.h5`` describes itself (layout version :data:`LAYOUT_VERSION`); it is written
-atomically (temp file + ``os.replace``) with ``libver=("earliest", "v110")`` so that
-h5py, MATLAB ``h5read`` and HDFView open it.  Every numeric dataset carries a
-``units`` attribute (``"1"`` for dimensionless)::
+``results.h5`` describes itself (layout version :data:`LAYOUT_VERSION`); it is
+written atomically (:func:`cddopt.study.fsio.atomic_write`) with
+``libver=("earliest", "v110")`` so that h5py, MATLAB ``h5read`` and HDFView open it.
+Every numeric dataset carries a ``units`` attribute (``"1"`` for dimensionless)::
 
     /                       attrs: format = "cddopt-results", layout_version, study_name,
                             created_utc, cddopt_version
@@ -48,8 +48,6 @@ from __future__ import annotations
 
 import datetime as _dt
 import json
-import os
-import secrets
 from importlib import metadata
 from pathlib import Path
 from typing import Any
@@ -58,11 +56,13 @@ import h5py
 import numpy as np
 
 from cddopt import __version__
-from cddopt.study.cache import h5_file_image, read_payload, write_new_file, write_payload
+from cddopt.study import fsio
+from cddopt.study.cache import h5_file_image, read_payload, write_payload
 from cddopt.study.errors import CacheError, StudyFileError
 
-__all__ = ["LAYOUT_VERSION", "RESULTS_FILE", "SHARDS_DIR", "OldLayoutError", "merge_results",
-           "package_versions", "read_results", "shard_file_name", "write_results"]
+__all__ = ["LAYOUT_VERSION", "RESULTS_FILE", "SHARDS_DIR", "OldLayoutError", "ResultsFileError",
+           "merge_results", "package_versions", "read_results", "shard_file_name",
+           "write_results"]
 
 RESULTS_FILE = "results.h5"
 #: Version of the ``results.h5`` layout written here (1 was the tagged payload dump).
@@ -142,7 +142,8 @@ def shard_file_name(index: int, count: int) -> str:
 
 
 def write_results(directory: Path, payload: dict[str, Any], name: str = RESULTS_FILE) -> Path:
-    """Write ``results.h5`` (or ``name``) atomically into ``directory`` (created if needed)."""
+    """Write ``results.h5`` (or ``name``) atomically into ``directory`` (created if needed),
+    through :func:`cddopt.study.fsio.atomic_write` (never through a symlink)."""
     directory = Path(directory)
     try:
         directory.mkdir(parents=True, exist_ok=True)
@@ -150,40 +151,36 @@ def write_results(directory: Path, payload: dict[str, Any], name: str = RESULTS_
         raise CacheError(f"cannot create output folder {directory}: {exc.strerror or exc}") \
             from None
     path = directory / name
-    tmp = directory / f".{name}.{os.getpid()}.{secrets.token_hex(4)}.tmp"
     try:
-        write_new_file(tmp, h5_file_image(lambda f: write_layout(f, payload)))
-        os.replace(tmp, path)
+        fsio.atomic_write(path, h5_file_image(lambda f: write_layout(f, payload)))
+    except fsio.OutputRefused:
+        raise
     except (OSError, RuntimeError) as exc:  # h5py reports some write errors as RuntimeError
-        tmp.unlink(missing_ok=True)
         raise CacheError(f"cannot write {path}: {getattr(exc, 'strerror', None) or exc}") from None
-    _remove_dead_temps(directory, name)
+    fsio.remove_dead_temps(directory, name)
     return path
 
 
-def _remove_dead_temps(directory: Path, name: str) -> None:
-    """Remove ``.<name>.<pid>.*.tmp`` files of writers that are no longer running."""
-    for tmp in directory.glob(f".{name}.*.tmp"):
-        parts = tmp.name[len(name) + 2:].split(".")
-        try:
-            pid = int(parts[0])
-        except (IndexError, ValueError):
-            continue
-        if pid == os.getpid():
-            continue
-        try:
-            os.kill(pid, 0)
-            continue  # still running
-        except ProcessLookupError:
-            pass
-        except OSError:
-            continue
-        tmp.unlink(missing_ok=True)
+class ResultsFileError(CacheError):
+    """A results file exists but cannot be read as one (truncated, not HDF5, wrong tree)."""
 
 
 def _read_file(path: Path) -> dict[str, Any]:
-    with h5py.File(path, "r") as f:
-        return read_layout(f, path)
+    try:
+        with h5py.File(path, "r") as f:
+            tree = read_layout(f, path)
+    except OldLayoutError:
+        raise
+    except Exception as exc:  # noqa: BLE001 - any unreadable file is reported with its path
+        text = " ".join(str(exc).split())[:200]
+        raise ResultsFileError(f"cannot read the results file {path}: {type(exc).__name__}: "
+                               f"{text} (truncated, or not written by cddopt run; rerun the "
+                               "study to rewrite it)") from None
+    if not isinstance(tree["meta"].get("study_json"), str) or not tree["meta"]["study_json"]:
+        raise ResultsFileError(f"the results file {path} is not a cddopt results tree "
+                               "(missing or malformed: meta/study_json); rerun the study to "
+                               "rewrite it")
+    return tree
 
 
 def result_files(directory: Path) -> list[Path]:
