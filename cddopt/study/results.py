@@ -531,6 +531,8 @@ def read_layout(f: h5py.File, path: Path | str = "results.h5") -> dict[str, Any]
         The file is not a layout-2 results file.
     """
     if _py(f.attrs.get("format", "")) != _FORMAT:
+        if _py(f.attrs.get("cddopt_kind", "")) != "dict" or "meta" not in f:
+            raise ValueError("no results layout (neither this one nor the first)")
         raise OldLayoutError(
             f"{path} was written by an older cddopt (results layout 1, a tagged payload dump); "
             "rerun the study with `cddopt run STUDY --out <its folder>` to rewrite it in layout "
