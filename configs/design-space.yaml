@@ -26,18 +26,18 @@ model:
 
 trajectories:
   step:                          # the fixed-length LTI tunings the LPV schedules start from
-    reference: {kind: step, amplitude: 1.0, delay: 0.0}
+    reference: {kind: step, amplitude: 0.1, delay: 0.0}   # m: one 0.1 m stroke (as paper.yaml)
     duration: 0.5
   pulses:                        # the paper's Fig. 11: 5 moves while l sweeps 0.53 -> 0.33 -> 0.53 m
-    reference: {kind: pulses, amplitude: 1.0, period: 0.4, duty: 0.5, count: 5, delay: 0.0}
+    reference: {kind: pulses, amplitude: 0.1, period: 0.4, duty: 0.5, count: 5, delay: 0.0}
     length: {kind: sweep}
     duration: 2.0
   fast_pulses:                   # twice the move rate
-    reference: {kind: pulses, amplitude: 1.0, period: 0.2, duty: 0.5, count: 10, delay: 0.0}
+    reference: {kind: pulses, amplitude: 0.1, period: 0.2, duty: 0.5, count: 10, delay: 0.0}
     length: {kind: sweep}
     duration: 2.0
   pick_cycle:                    # Z goes down (l 0.53 -> 0.33 m in 0.1 s) after each X move, up before the next
-    reference: {kind: pulses, amplitude: 1.0, period: 0.4, duty: 0.5, count: 5, delay: 0.0}
+    reference: {kind: pulses, amplitude: 0.1, period: 0.4, duty: 0.5, count: 5, delay: 0.0}
     length:
       kind: table
       times: [0.0, 0.05, 0.15, 0.25, 0.35, 0.45, 0.55, 0.65, 0.75, 0.85, 0.95, 1.05, 1.15,
@@ -61,14 +61,19 @@ design_space:
     - {name: rho-10, scale: {density: 0.9}}
     - {name: rho+10, scale: {density: 1.1}}
 
+# The machine of paper.yaml (docs/model.md §5): 0.1 m strokes, a 2 kN motor, derivative on
+# the measurement, anti-windup.  fast_pulses' 0.1 s moves are still feasible at 2 kN
+# (a 0.1 m bang-bang move takes 0.075 s on the 28 kg axis).
 controller:
   derivative_freq_hz: 1000.0
   sample_period: null
-  force_limit: null
+  force_limit: 2000.0                 # N, peak force of a linear motor for this axis
+  setpoint_weights: {proportional: 1.0, derivative: 0.0}   # derivative on the measurement
+  anti_windup: true
 
 solver: {method: fast, step: null}
 optimiser:                            # LM tuning inside the physical gain box (README "Tuning")
-  max_evaluations: 300                # simulations per tuning, all starts included
+  max_evaluations: 1000               # simulations per tuning (as paper.yaml: saturated costs are flat)
   ftol: 1.0e-8                        # relative cost change at which LM stops
   xtol: 1.0e-8
   fd_step: 1.0e-6
