@@ -67,7 +67,8 @@ def main() -> None:
     wall = time.perf_counter() - t0
     after = resource.getrusage(resource.RUSAGE_CHILDREN)
     print(f"{'cddopt report --html (fresh process)':<44s} wall {wall:7.2f} s   user "
-          f"{after.ru_utime - before.ru_utime:6.2f} s   sys {after.ru_stime - before.ru_stime:5.2f} s")
+          f"{after.ru_utime - before.ru_utime:6.2f} s   sys "
+          f"{after.ru_stime - before.ru_stime:5.2f} s")
 
 
 if __name__ == "__main__":

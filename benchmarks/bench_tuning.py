@@ -6,7 +6,7 @@ Run: ``.venv/bin/python benchmarks/bench_tuning.py [--repeats N]`` (or ``make be
 Case (the paper's plant and the study's final defaults): r = 0.012 m, 100 elements,
 20 lengths, 2 modes; 0.1 m pulse train (period 0.4 s, 5 pulses) while the length
 sweeps 0.53 → 0.33 → 0.53 m over 2 s; force limit 2000 N (also none and 500 N for the
-LTI tuning); fast solver.
+LTI tuning); derivative on the measurement (c = 0); fast solver.
 
 * LTI: starts 5, 15, 40 Hz, screened, LM from the best (the study default) — median
   wall time of ``--repeats`` runs, simulations, cost; the old tuner (LM on ln K from
@@ -41,6 +41,9 @@ from cddopt.tuning import (
     lti_parametrisation,
     tune_pid,
 )
+
+#: derivative on the measurement (c = 0), as the shipped study
+C0 = {"setpoint_weight_d": 0.0}
 
 RADIUS = 0.012
 STROKE = 0.1  # m
@@ -101,8 +104,8 @@ def main() -> None:
     print(f"\nLTI tuning, {STROKE} m pulses, 2 s, starts {DEFAULT_START_BANDWIDTHS_HZ} Hz "
           f"(median of {args.repeats})")
     for limit in (FORCE_LIMIT, None, 500.0):
-        sim = FastSimulator(lpv, None, ref, length, ControllerOptions("lti", force_limit=limit),
-                            2.0)
+        opts = ControllerOptions("lti", force_limit=limit, **C0)
+        sim = FastSimulator(lpv, None, ref, length, opts, 2.0)
         sim.run(starts[0])  # compile / load the kernel
         runs = [tune_pid(sim.run, starts, lti_parametrisation(box), tv)
                 for _ in range(args.repeats)]
@@ -122,14 +125,14 @@ def main() -> None:
     fixed = []
     for l in (0.33, 0.43, 0.53):
         s = FastSimulator(lpv, None, step_reference(STROKE), constant_length(l),
-                          ControllerOptions("lti", force_limit=FORCE_LIMIT), 0.5)
+                          ControllerOptions("lti", force_limit=FORCE_LIMIT, **C0), 0.5)
         r = tune_pid(s.run, starts, lti_parametrisation(box), tv)
         fixed.append(r.gains)
         print(f"  LTI on the step at l = {l} m: {r.wall_s:.3f} s, {r.n_evaluations} "
               f"simulations; {r.message}")
     interp = interpolate_lpv_gains((0.33, 0.43, 0.53), fixed)
     simv = FastSimulator(lpv, None, ref, length,
-                         ControllerOptions("lpv", force_limit=FORCE_LIMIT), 2.0)
+                         ControllerOptions("lpv", force_limit=FORCE_LIMIT, **C0), 2.0)
     pv = lpv_parametrisation((0.33, 0.53), box)
     simv.run(interp)
     runs = [tune_pid(simv.run, interp, pv, tv) for _ in range(args.repeats)]
@@ -142,7 +145,7 @@ def main() -> None:
 
     # Jacobian check at the LTI start and optimum (2000 N)
     sim = FastSimulator(lpv, None, ref, length,
-                        ControllerOptions("lti", force_limit=FORCE_LIMIT), 2.0)
+                        ControllerOptions("lti", force_limit=FORCE_LIMIT, **C0), 2.0)
     p = lti_parametrisation(box)
     opt = tune_pid(sim.run, starts, p, tv).gains
     for label, gains in (("start", starts[1]), ("optimum", opt)):
