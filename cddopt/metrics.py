@@ -266,6 +266,10 @@ class FrozenLoopMetrics:
                 "poles_real": self.poles.real, "poles_imag": self.poles.imag}
 
 
+#: Gain margins above this factor (120 dB) are rounding-level crossovers: reported as inf.
+GM_NOISE_FLOOR: float = 1e6
+
+
 def frozen_loop_metrics(A_cl: np.ndarray, plant_ss: tuple, controller_ss: tuple,
                         length: float, freq_hz: np.ndarray | None = None
                         ) -> FrozenLoopMetrics:
@@ -299,7 +303,9 @@ def frozen_loop_metrics(A_cl: np.ndarray, plant_ss: tuple, controller_ss: tuple,
     _, pm, _, _wpc, wgc, _ = control.stability_margins(L, returnall=False)
     gms, _, _, _, _, _ = control.stability_margins(L, returnall=True)
     gms = np.atleast_1d(np.asarray(gms, dtype=float))
-    gms = gms[np.isfinite(gms) & (gms > 0)]
+    # a crossover where |L| < 1e-6 (GM > 120 dB) lies where the loop gain is at the
+    # rounding level of its realisation: no margin anyone could use, reported as inf
+    gms = gms[np.isfinite(gms) & (gms > 0) & (gms < GM_NOISE_FLOOR)]
     # a PID on a double integrator is conditionally stable: the phase also crosses −180°
     # below the crossover, where lowering the gain destabilises.  GM is the margin of a
     # gain *increase* (the phase crossovers with |L| < 1), the one M_T < 2 ⇒ GM ≥ 1.5
