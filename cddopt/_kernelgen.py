@@ -29,7 +29,7 @@ from typing import Any
 
 #: Unrolled kernels shipped: name → keyword arguments of the model chain
 #: (:func:`cddopt.chain.reduced_models`) whose default closed loop (LPV beam,
-#: SPEC §1 frame/carriage, continuous PID) defines the pattern.
+#: docs/model.md §1 frame/carriage, continuous PID) defines the pattern.
 SHIPPED: dict[str, dict[str, Any]] = {
     "lpv_2modes": {"n_modes": 2},  # the default and the paper's model
 }

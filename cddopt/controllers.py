@@ -1,6 +1,6 @@
 """Stage 5b — PID position controllers: LTI and gain-scheduled (LPV), continuous or sampled.
 
-Control law (SPEC §3, paper eq. 20): a two-degree-of-freedom PID with set-point
+Control law (docs/model.md §3, paper eq. 20): a two-degree-of-freedom PID with set-point
 weights b (proportional) and c (derivative), acting on the reference r (m) and the
 encoder y = x_m − x_c (m), producing the unsaturated force F_u and the motor force
 F_m (N)::
@@ -12,7 +12,7 @@ F_m (N)::
     LPV:  K_X(l) = K_X0 + l · K_X1,  X ∈ {P, I, D}       (6 gains, order
           KP0, KP1, KI0, KI1, KD0, KD1; l the free beam length in m)
 
-b = c = 1 (the default, SPEC §3) is the one-degree-of-freedom parallel PID on the error
+b = c = 1 (the default, docs/model.md §3) is the one-degree-of-freedom parallel PID on the error
 ``C(s) = K_P + K_I/s + K_D s/(1 + s/ω_d)``; c = 0 puts the derivative on the measurement
 only (no derivative kick at a step of r, the common industrial choice), b < 1 softens
 the proportional kick.  The feedback path (y → F) does not depend on b and c, so the
@@ -101,7 +101,7 @@ class ControllerOptions:
         F_max, N; ``None`` (default) for no saturation.
     setpoint_weight_p : float
         b in [0, 1], weight of r in the proportional term (default 1: the 1-DOF PID
-        of SPEC §3).
+        of docs/model.md §3).
     setpoint_weight_d : float
         c in [0, 1], weight of r in the derivative term (default 1; 0 = derivative on
         the measurement).
@@ -114,9 +114,9 @@ class ControllerOptions:
     derivative_omega: float = DEFAULT_DERIVATIVE_OMEGA
     sample_period: float | None = None
     force_limit: float | None = None
-    #: b = 1: the SPEC's parallel PID on the error (no set-point weighting).
+    #: b = 1: the standard (docs/model.md §3) parallel PID on the error (no set-point weighting).
     setpoint_weight_p: float = 1.0
-    #: c = 1: the SPEC's parallel PID on the error (no set-point weighting).
+    #: c = 1: the standard (docs/model.md §3) parallel PID on the error (no set-point weighting).
     setpoint_weight_d: float = 1.0
     #: Clamping on: without it a saturated loop winds the integral up and overshoots.
     anti_windup: bool = True

@@ -195,7 +195,7 @@ def assemble_beam(
     length : float
         Free length l in (0, L], m.
     params : BeamParameters, optional
-        Material, masses and clamp; SPEC §1 defaults if omitted.
+        Material, masses and clamp; docs/model.md §1 defaults if omitted.
     n_elements : int
         Number of 2-node elements on the free length, ≥ 1 (default 100).
     theory : {"euler-bernoulli", "timoshenko"}

@@ -1,6 +1,6 @@
 """Stage 5e — simulation results and performance metrics.
 
-Time-domain metrics (SPEC §4), all computed on the output grid of the result:
+Time-domain metrics (docs/model.md §4), all computed on the output grid of the result:
 
 * **TV** of a response y sampled at t_0 … t_N (y(t_0) = 0, at rest):
   ``TV(y) = Σ_k |y_{k+1} − y_k| / TV(r)`` where TV(r) is the exact total variation of
@@ -122,7 +122,7 @@ class SimResult:
 
 
 def total_variation(y: np.ndarray, reference_tv: float = 1.0) -> float:
-    """``Σ |y_{k+1} − y_k| / reference_tv`` (SPEC §4).
+    """``Σ |y_{k+1} − y_k| / reference_tv`` (docs/model.md §4).
 
     Examples
     --------

@@ -1,6 +1,6 @@
 """Physical inputs of the pick-and-place X axis, as frozen dataclasses in SI units.
 
-Defaults are those of SPEC §1 (da Silva, Desmet, Van Brussel 2008, Sec. III-B).
+Defaults are those of docs/model.md §1 (da Silva, Desmet, Van Brussel 2008, Sec. III-B).
 """
 
 from __future__ import annotations
@@ -13,7 +13,7 @@ from cddopt.errors import ParameterError
 
 BeamTheory = Literal["euler-bernoulli", "timoshenko"]
 
-#: Catalogue radii of the beam (SPEC §1), m.
+#: Catalogue radii of the beam (docs/model.md §1), m.
 CATALOGUE_RADII_M: tuple[float, ...] = (0.010, 0.012, 0.016, 0.020)
 #: Nominal radius, m.
 NOMINAL_RADIUS_M: float = 0.012
@@ -144,7 +144,7 @@ class CircularSection:
 
 @dataclass(frozen=True, slots=True)
 class FrameCarriage:
-    """Configuration-independent frame/carriage subsystem (SPEC §1), SI units.
+    """Configuration-independent frame/carriage subsystem (docs/model.md §1), SI units.
 
     Topology: ground —(k_frame, c_frame)— frame —(k_carriage, c_carriage)— carriage.
     The motor force F_m acts on the X motor and its reaction −F_m on the carriage.

@@ -1,6 +1,6 @@
 """Stage 5a — the configuration-independent subsystem as a linear multibody model.
 
-The frame/carriage of SPEC §1 is a chain of two rigid bodies on springs and dampers::
+The frame/carriage of docs/model.md §1 is a chain of two rigid bodies on springs and dampers::
 
     ground —(k_f, c_f)— frame (m_f) —(k_c, c_c)— carriage (m_c)
 
@@ -58,9 +58,9 @@ class MultibodyModel:
         Mass (kg), stiffness (N/m) and damping (N s/m) matrices; M symmetric positive
         definite, K and C symmetric positive semidefinite.
     force : ndarray, shape (n_dof,)
-        Influence vector of the motor force F_m (−1 on the carriage for SPEC §1).
+        Influence vector of the motor force F_m (−1 on the carriage for docs/model.md §1).
     output : ndarray, shape (n_dof,)
-        Measurement vector of the position sent to the encoder (x_c for SPEC §1), m.
+        Measurement vector of the position sent to the encoder (x_c for docs/model.md §1), m.
     dof_names : tuple of str
         Names of the coordinates, e.g. ``("frame", "carriage")``.
     """
@@ -146,12 +146,12 @@ class MultibodyModel:
 
 
 def frame_carriage_model(frame: FrameCarriage | None = None) -> MultibodyModel:
-    """The frame/carriage chain of SPEC §1 (module notes for the matrices).
+    """The frame/carriage chain of docs/model.md §1 (module notes for the matrices).
 
     Parameters
     ----------
     frame : FrameCarriage, optional
-        Masses (kg), stiffnesses (N/m) and dampings (N s/m); default SPEC §1 values.
+        Masses (kg), stiffnesses (N/m) and dampings (N s/m); default docs/model.md §1 values.
 
     Returns
     -------

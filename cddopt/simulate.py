@@ -1,6 +1,6 @@
 """Stage 5 — closed-loop simulation: beam (LPV or Craig–Bampton) + frame/carriage + PID.
 
-The closed loop (SPEC §2.5, paper Sec. III)
+The closed loop (docs/model.md §2.5, paper Sec. III)
 -------------------------------------------
 State ``x = [x_beam, z_i, z_d, x_frame]`` (beam first, the PID states, the frame/
 carriage last, so that the co-simulation subsystems are contiguous)::
@@ -54,7 +54,7 @@ Solvers
     half of the time (F_max = 1 kN); the tests hold such runs to 2e-4.
     The step is kept: it is what the accuracy needs (the derivative filter ω_d and the
     beam's second mode set it), and the speed comes from the kernel instead.  For the
-    default loop (LPV beam with 2 modes, SPEC §1 frame/carriage, continuous PID) the
+    default loop (LPV beam with 2 modes, docs/model.md §1 frame/carriage, continuous PID) the
     loop runs as straight-line code generated for its sparsity pattern
     (:mod:`cddopt._kernelgen`, :mod:`cddopt._kernels_unrolled`) — the same operations in
     the same order as the generic CSR kernel, bitwise the same results, ~1.5 ms instead
@@ -154,7 +154,7 @@ class ClosedLoopModel:
         LPV beam model (``plant="lpv"``) or one Craig–Bampton model (``plant="reduced"``,
         valid at its own length only).
     frame : MultibodyModel or FrameCarriage, optional
-        Configuration-independent subsystem; default SPEC §1 frame/carriage.
+        Configuration-independent subsystem; default docs/model.md §1 frame/carriage.
     controller : ControllerOptions, optional
         PID structure (LTI/LPV, ω_d, sampling, saturation, set-point weights b, c,
         anti-windup).
@@ -731,7 +731,7 @@ class FastSimulator(_FixedStep):
     beam : BeamLPV or CBModel
         ``plant="lpv"`` or ``plant="reduced"`` (constant length only).
     frame : MultibodyModel or FrameCarriage, optional
-        Default SPEC §1 frame/carriage.
+        Default docs/model.md §1 frame/carriage.
     reference : PiecewiseLinear, optional
         r(t), m; default: unit step for a constant length, else the default pulse train.
     length : PiecewiseLinear or float, optional
@@ -763,7 +763,7 @@ class FastSimulator(_FixedStep):
 
     Kernels: the generic kernel (:func:`cddopt._kernels.closed_loop_kernel`) reads the
     pattern of ``A_aug`` from CSR arrays.  For the default closed loop (LPV beam with
-    2 modes, SPEC §1 frame/carriage, continuous PID, any ω_d, force limit, set-point
+    2 modes, docs/model.md §1 frame/carriage, continuous PID, any ω_d, force limit, set-point
     weights, anti-windup, gains, radius or trajectory) :meth:`run` uses a kernel
     generated for that pattern
     (:mod:`cddopt._kernelgen`): straight-line code on scalar locals performing the same

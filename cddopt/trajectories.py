@@ -17,7 +17,7 @@ Lengths (m)
     * :func:`constant_length`;
     * :func:`table_length` — continuous piecewise-linear table (no jumps: the Z
       drive moves the beam, it cannot teleport it);
-    * :func:`varying_length` — the default varying case (SPEC §4, paper Fig. 11):
+    * :func:`varying_length` — the default varying case (docs/model.md §4, paper Fig. 11):
       l goes linearly 0.53 → 0.33 m over the first half of the run and back to
       0.53 m over the second half, while :func:`default_pulses` runs.
 
@@ -227,7 +227,7 @@ def table_length(times, values) -> PiecewiseLinear:
 
 def varying_length(duration: float = 2.0,
                    length_range: tuple[float, float] = LENGTH_RANGE_M) -> PiecewiseLinear:
-    """Length triangle max → min → max (m) over ``duration`` (s) (SPEC §4, Fig. 11)."""
+    """Length triangle max → min → max (m) over ``duration`` (s) (docs/model.md §4, Fig. 11)."""
     T = _finite("duration", duration, positive=True)
     lo, hi = (float(x) for x in length_range)
     if not 0 < lo < hi:

@@ -7,7 +7,7 @@ reference and the gripper position on the simulation's output grid.  Solved with
 scipy ``least_squares(method="lm")`` (MINPACK ``lmder``, the paper's method) and a
 forward-difference Jacobian computed here (one extra simulation per variable and
 iteration; the fixed-step simulator is deterministic, so the default step is safe —
-NOTES).
+docs/model.md §7).
 
 The physical box
 ----------------
@@ -121,7 +121,7 @@ GAIN_UNITS: dict[str, tuple[str, ...]] = {
 #: order of a whole run — no longer a position loop (the K_P → 0 "velocity servo" the
 #: unbounded tuner found); it is still two decades below the first beam mode (32 Hz at
 #: l = 0.53 m), so it does not restrict designs that respect the mode.  Upper 200 Hz:
-#: three times the top of the first-mode band (32–66 Hz, SPEC §1) — a rigid-body loop
+#: three times the top of the first-mode band (32–66 Hz, docs/model.md §1) — a rigid-body loop
 #: beyond it would have to control the beam modes, which a collocated PID on the
 #: encoder cannot — and 1/5 of the derivative-filter corner (1000 Hz), where the
 #: filter's phase lag at the bandwidth is still only atan(1/5) = 11°.
@@ -141,7 +141,7 @@ DEFAULT_DAMPING_RANGE: tuple[float, float] = (0.1, 5.0)
 #: is flat below it, and a flat direction only lets LM drift.
 DEFAULT_INTEGRAL_RATIO_RANGE: tuple[float, float] = (1e-3, 1.0)
 #: Default LTI start bandwidths f_bw, Hz: one start on each side of the nominal beam's
-#: first-mode band (32–66 Hz over the length range, SPEC §1) and one low.  5 Hz: a soft
+#: first-mode band (32–66 Hz over the length range, docs/model.md §1) and one low.  5 Hz: a soft
 #: loop whose force stays small (it suits a tight force limit); 15 Hz: half the lowest
 #: first mode (32 Hz at l = 0.53 m), the usual rule for a rigid-body loop below a
 #: flexible mode; 40 Hz: inside the band, where a loop that drives through the mode
@@ -492,7 +492,7 @@ class TuningResult:
     stable : bool
         The final gains give a stable closed loop.
     tv1, tv2 : float
-        Total variations of the encoder and the gripper of the final design (SPEC §4).
+        Total variations of the encoder and the gripper of the final design (docs/model.md §4).
     wall_s : float
         Seconds spent in this tuning.
     converged : bool

@@ -1,6 +1,6 @@
 """Stage 7 — the verdict on one design: would a control engineer sign it?
 
-A design "meets TV2 ≤ 2" (the paper's limit, SPEC §4) only when *every* condition
+A design "meets TV2 ≤ 2" (the paper's limit, docs/model.md §4) only when *every* condition
 below holds; otherwise the verdict names the first condition that fails, in this
 order:
 

@@ -2,7 +2,7 @@
 # Everything else as in paper.yaml (README, "Sensitivity").
 #
 # The paper's studies (da Silva, Desmet, Van Brussel 2008, Tables I-IV) on the
-# defaults of SPEC §1. Every value is SI; see README "Study file" for every key.
+# defaults of docs/model.md §1. Every value is SI; see README "Study file" for every key.
 name: paper-derivative-on-error
 description: >-
   X axis of the pick-and-place robot: LTI and LPV PID tuned by Levenberg-Marquardt
@@ -53,16 +53,16 @@ trajectories:
     duration: 2.0                     # s
 
 controller:
-  derivative_freq_hz: 1000.0          # derivative filter corner (SPEC default)
+  derivative_freq_hz: 1000.0          # derivative filter corner (docs/model.md §3 default)
   sample_period: null                 # continuous-time PID
   # N: peak force of an iron-core linear motor sized for this 28 kg axis (motors of this
   # class give 1.5-3 kN peak); 2 kN is 7 g on the moving mass.
   force_limit: 2000.0
   setpoint_weights:
-    proportional: 1.0                 # b: proportional on the error (the SPEC's PID)
+    proportional: 1.0                 # b: proportional on the error (the standard (docs/model.md §3) PID)
     # c = 0: derivative on the measurement, the usual industrial choice; on the error
     # the derivative kicks the motor with K_D*w_d*stroke at every edge of the reference.
-    derivative: 1.0                   # VARIANT: derivative on the error (the SPEC's PID)
+    derivative: 1.0                   # VARIANT: derivative on the error (the standard (docs/model.md §3) PID)
   anti_windup: true                   # conditional integration while F_m is saturated
 
 studies:

@@ -1,4 +1,4 @@
-"""Tables I–IV of SPEC §5 and the radius × controller trade-off, from a run's results.
+"""Tables I–IV of docs/model.md §5 and the radius × controller trade-off, from a run's results.
 
 Every table is a list of rows (dicts); :func:`render` prints them as markdown or CSV,
 and the JSON form is ``{"table1": [...], "table2": [...], "table3": [...],

@@ -1,7 +1,7 @@
 """The study file: a pydantic model of every setting, SI units, with ranges.
 
 Every field has a type, a unit and an allowed range in its description; unknown keys
-are rejected (``extra="forbid"``).  Defaults are SPEC §1 and the paper's studies, so
+are rejected (``extra="forbid"``).  Defaults are docs/model.md §1 and the paper's studies, so
 ``name: x`` alone is a valid study (the paper's).  Loaded by
 :func:`load_study`, which reports problems as ``file:line:col: field: message``.
 """
@@ -82,7 +82,7 @@ class _Model(BaseModel):
 
 
 class BeamSection(_Model):
-    """Beam, motor, clamp and gripper (SPEC §1)."""
+    """Beam, motor, clamp and gripper (docs/model.md §1)."""
 
     youngs_modulus: PosFloat = Field(2.12e11, description="E, N/m², > 0")
     density: PosFloat = Field(7800.0, description="ρ, kg/m³, > 0")
@@ -97,7 +97,7 @@ class BeamSection(_Model):
 
 
 class FrameSection(_Model):
-    """Frame/carriage subsystem (SPEC §1): ground–frame–carriage spring-dampers."""
+    """Frame/carriage subsystem (docs/model.md §1): ground–frame–carriage spring-dampers."""
 
     frame_mass: PosFloat = Field(169.0, description="frame + Y motors, kg, > 0")
     frame_stiffness: PosFloat = Field(2.6e7, description="frame to ground, N/m, > 0")
@@ -241,7 +241,7 @@ def _default_trajectories() -> dict[str, Trajectory]:
 
 
 class SetpointWeights(_Model):
-    """Set-point weights of the 2-DOF PID; b = c = 1 is the PID on the error (SPEC §3)."""
+    """Set-point weights of the 2-DOF PID; b = c = 1 is the PID on the error (docs/model.md §3)."""
 
     proportional: float = Field(1.0, ge=0.0, le=1.0, allow_inf_nan=False,
                                 description="b, weight of r in the proportional term, "
