@@ -1,6 +1,4 @@
-# The paper's pipeline on a reduced grid, for CI: runs in seconds.  It keeps the schema
-# defaults (unit steps, no force limit, derivative on the error): a check of the pipeline,
-# not a design study; its verdicts say why its designs are not ones a machine could run.
+# The pipeline on a reduced grid with the schema defaults, for CI: a check, not a design.
 name: smoke
 description: Two radii, coarse mesh and grid, short trajectories, few LM evaluations.
 radii: [0.012, 0.020]

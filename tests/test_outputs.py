@@ -111,7 +111,10 @@ def test_shown_design_equals_the_table_row(run_dir, job):
     assert out["stable"] is True
     if "fixed" in job:
         fl = out["frozen_loop"]
-        assert fl["gain_margin_db"] == pytest.approx(20 * math.log10(fl["gain_margin"]))
+        if fl["gain_margin"] is None:  # JSON null: no phase crossover above |L| = 1e-6
+            assert fl["gain_margin_db"] is None
+        else:
+            assert fl["gain_margin_db"] == pytest.approx(20 * math.log10(fl["gain_margin"]))
 
 
 def test_show_unknown_design_is_exit_2(run_dir):

@@ -732,7 +732,8 @@ def test_every_documented_exit_code(tmp_path, reference):
     assert p.returncode == 4
     assert p.stderr.strip() == ("error: internal error: KeyError: 'bug' (set CDDOPT_DEBUG=1 "
                                 "for the traceback)")
-    assert "unstable" in table["1"] and "iteration limit" in table["1"]
+    assert "did not converge" in table["1"] and "iteration limit" in table["1"]
+    assert "unstable" in table["0"] and "a result" in table["0"]  # an evaluated design
     assert "study file" in table["2"] and "nothing written" in table["2"]
     assert "read-only or full" in table["3"] and "--force" in table["3"]
     assert "CDDOPT_DEBUG=1" in table["4"]
