@@ -41,6 +41,7 @@ __all__ = [
     "SimResult",
     "TimeMetrics",
     "frozen_loop_metrics",
+    "loop_margins",
     "overshoot",
     "settling_time",
     "time_metrics",
@@ -270,6 +271,43 @@ class FrozenLoopMetrics:
 GM_NOISE_FLOOR: float = 1e6
 
 
+def loop_margins(L) -> dict[str, float]:
+    """Margins of a loop gain ``L`` (python-control LTI system), the one definition the
+    tables and the figures use.
+
+    A PID on a double integrator is conditionally stable: the phase crosses −180° below
+    the gain crossover too, where *lowering* the gain destabilises.  ``gm`` is the margin
+    of a gain *increase* (the smallest 1/|L| > 1 at a phase crossover; the one
+    M_T < 2 ⇒ GM ≥ 1.5 speaks of), ``gm_reduction`` that of a decrease (the largest
+    1/|L| < 1; 0 if none).  A crossover where |L| < 1e-6 (GM > 120 dB) lies at the
+    rounding level of the realisation: no usable margin, counted as none (inf).
+
+    Returns
+    -------
+    dict
+        ``gm``, ``w_gm`` (rad/s, nan if none), ``gm_reduction``, ``w_gm_reduction``,
+        ``pm_deg`` (the smallest phase margin, inf if |L| never crosses 1) and ``w_gc``
+        (its gain crossover, rad/s, nan if none).
+    """
+    import control
+
+    _, pm, _, _, wgc, _ = control.stability_margins(L, returnall=False)
+    gms, _, _, wpcs, _, _ = control.stability_margins(L, returnall=True)
+    gms = np.atleast_1d(np.asarray(gms, dtype=float))
+    wpcs = np.atleast_1d(np.asarray(wpcs, dtype=float))
+    keep = np.isfinite(gms) & (gms > 0) & (gms < GM_NOISE_FLOOR)
+    gms, wpcs = gms[keep], wpcs[keep]
+    up, down = gms > 1.0, gms < 1.0
+    iu = int(np.argmin(np.where(up, gms, np.inf))) if np.any(up) else -1
+    idn = int(np.argmax(np.where(down, gms, -np.inf))) if np.any(down) else -1
+    return {"gm": float(gms[iu]) if iu >= 0 else math.inf,
+            "w_gm": float(wpcs[iu]) if iu >= 0 else math.nan,
+            "gm_reduction": float(gms[idn]) if idn >= 0 else 0.0,
+            "w_gm_reduction": float(wpcs[idn]) if idn >= 0 else math.nan,
+            "pm_deg": float(pm) if pm is not None and np.isfinite(pm) else math.inf,
+            "w_gc": float(wgc) if wgc is not None and np.isfinite(wgc) else math.nan}
+
+
 def frozen_loop_metrics(A_cl: np.ndarray, plant_ss: tuple, controller_ss: tuple,
                         length: float, freq_hz: np.ndarray | None = None
                         ) -> FrozenLoopMetrics:
@@ -300,19 +338,8 @@ def frozen_loop_metrics(A_cl: np.ndarray, plant_ss: tuple, controller_ss: tuple,
     Lj = np.asarray(L(1j * omega)).ravel()
     S = 1.0 / (1.0 + Lj)
     T = Lj * S
-    _, pm, _, _wpc, wgc, _ = control.stability_margins(L, returnall=False)
-    gms, _, _, _, _, _ = control.stability_margins(L, returnall=True)
-    gms = np.atleast_1d(np.asarray(gms, dtype=float))
-    # a crossover where |L| < 1e-6 (GM > 120 dB) lies where the loop gain is at the
-    # rounding level of its realisation: no margin anyone could use, reported as inf
-    gms = gms[np.isfinite(gms) & (gms > 0) & (gms < GM_NOISE_FLOOR)]
-    # a PID on a double integrator is conditionally stable: the phase also crosses −180°
-    # below the crossover, where lowering the gain destabilises.  GM is the margin of a
-    # gain *increase* (the phase crossovers with |L| < 1), the one M_T < 2 ⇒ GM ≥ 1.5
-    # speaks of; the margin of a gain reduction is reported apart.
-    up, down = gms[gms > 1.0], gms[gms < 1.0]
-    gm = float(up.min()) if up.size else math.inf
-    gm_down = float(down.max()) if down.size else 0.0
+    mg = loop_margins(L)
+    gm, gm_down, pm, wgc = mg["gm"], mg["gm_reduction"], mg["pm_deg"], mg["w_gc"]
     poles = np.linalg.eigvals(A_cl)
     return FrozenLoopMetrics(
         length=float(length),
@@ -320,8 +347,8 @@ def frozen_loop_metrics(A_cl: np.ndarray, plant_ss: tuple, controller_ss: tuple,
         stable=bool(np.all(poles.real < 0)),
         gain_margin=gm,
         gain_reduction_margin=gm_down,
-        phase_margin_deg=float(pm) if pm is not None else math.inf,
-        crossover_freq_hz=float(wgc) / (2 * math.pi) if wgc is not None else math.nan,
+        phase_margin_deg=pm,
+        crossover_freq_hz=wgc / (2 * math.pi),
         m_s=float(np.max(np.abs(S))),
         m_t=float(np.max(np.abs(T))),
         order=int(L.nstates),

@@ -58,6 +58,7 @@ except ImportError as exc:  # pragma: no cover - matplotlib is a main dependency
 
 from cddopt.chain import BeamLPV, fit_beam_lpv, midpoints, reduced_models
 from cddopt.lpv import AffineLPV
+from cddopt.metrics import loop_margins
 from cddopt.reduction import CBModel
 from cddopt.simulate import ClosedLoopModel
 from cddopt.study.pipeline import beam_params, frame_params
@@ -811,32 +812,37 @@ def _plot_loop(axes3, L, title: str, gid: str) -> None:
     resp = control.frequency_response(L, 2 * math.pi * freq)
     Lj = np.asarray(resp.complex).ravel()
     S, T = 1.0 / (1.0 + Lj), Lj / (1.0 + Lj)
-    gm, pm, _sm, wpc, wgc, _wms = control.stability_margins(L, returnall=False)
+    mg = loop_margins(L)  # the tables' definition (cddopt.metrics)
+    gm, pm, wgc = mg["gm"], mg["pm_deg"], mg["w_gc"]
     a, b, c = axes3
     a.loglog(freq, np.abs(Lj), color=PALETTE[0], gid=f"loop:{gid}:L")
     a.axhline(1.0, color="0.4", lw=0.8, ls=":")
-    b.semilogx(freq, np.degrees(np.unwrap(np.angle(Lj))), color=PALETTE[0],
-               gid=f"loop:{gid}:phase")
+    phase = np.degrees(np.unwrap(np.angle(Lj)))
+    if np.isfinite(wgc) and np.isfinite(pm):  # the branch on which the PM is read
+        ic = int(np.argmin(np.abs(freq - wgc / (2 * math.pi))))
+        phase -= 360.0 * np.round((phase[ic] - (-180.0 + pm)) / 360.0)
+    b.semilogx(freq, phase, color=PALETTE[0], gid=f"loop:{gid}:phase")
     b.axhline(-180.0, color="0.4", lw=0.8, ls=":")
-    gm_db = 20 * math.log10(gm) if gm is not None and np.isfinite(gm) and gm > 0 else math.inf
-    if wgc is not None and np.isfinite(wgc):
+    gm_db = 20 * math.log10(gm) if math.isfinite(gm) else math.inf
+    if np.isfinite(wgc):
         fc = wgc / (2 * math.pi)
         a.plot([fc], [1.0], "o", color=PALETTE[1], ms=5)
         b.annotate(f"PM {pm:.3g}°", (fc, -180.0 + pm), fontsize=7.5, color=PALETTE[1])
         b.plot([fc, fc], [-180.0, -180.0 + pm], color=PALETTE[1], lw=1.5)
-    if wpc is not None and np.isfinite(wpc) and math.isfinite(gm_db) and \
-            freq[0] <= wpc / (2 * math.pi) <= freq[-1]:
-        fp = wpc / (2 * math.pi)
-        a.plot([fp, fp], [1.0, 1.0 / gm], color=PALETTE[2], lw=1.5)
-        a.annotate(f"GM {gm_db:.3g} dB", (fp, 1.0 / gm), fontsize=7.5, color=PALETTE[2])
+    for g, w, label in ((gm, mg["w_gm"], "GM"),
+                        (mg["gm_reduction"], mg["w_gm_reduction"], "GM (reduction)")):
+        if np.isfinite(w) and g > 0 and freq[0] <= w / (2 * math.pi) <= freq[-1]:
+            fp = w / (2 * math.pi)
+            a.plot([fp, fp], [1.0, 1.0 / g], color=PALETTE[2], lw=1.5)
+            a.annotate(f"{label} {20 * math.log10(g):.3g} dB", (fp, 1.0 / g), fontsize=7.5,
+                       color=PALETTE[2])
     ms, mt = float(np.max(np.abs(S))), float(np.max(np.abs(T)))
     c.loglog(freq, np.abs(S), color=PALETTE[1], label="|S|", gid=f"loop:{gid}:S")
     c.loglog(freq, np.abs(T), color=PALETTE[2], label="|T|", gid=f"loop:{gid}:T")
     c.plot([freq[int(np.argmax(np.abs(S)))]], [ms], "v", color=PALETTE[1], ms=6)
     c.plot([freq[int(np.argmax(np.abs(T)))]], [mt], "^", color=PALETTE[2], ms=6)
     c.legend(loc="lower left", title=f"M_S {ms:.3g}, M_T {mt:.3g}", fontsize=7)
-    a.set_title(title + (f"\nGM {gm_db:.3g} dB, PM {pm:.3g}°" if pm is not None else ""),
-                loc="left")
+    a.set_title(title + f"\nGM {gm_db:.3g} dB, PM {pm:.3g}°", loc="left")
     a.set_ylabel("|L| [-]")
     b.set_ylabel("∠L [deg]")
     c.set_ylabel("|S|, |T| [-]")
