@@ -133,7 +133,8 @@ def test_dask_and_shards_give_the_same_bits(smoke_runs):
     compared = 0
     for shard in sorted((base / "sh" / "shards").glob("shard-*.h5")):
         with h5py.File(shard, "r") as f:
-            mine = {f"jobs/{k}" for k in f["jobs"] if f["jobs"][k]["in_run"][()]}
+            # results layout 2: one group per design, in_run an attribute
+            mine = {f"designs/{k}" for k in f["designs"] if f["designs"][k].attrs["in_run"]}
         for name, (value, _dtype, _attrs) in _datasets(shard).items():
             if not (name.startswith("models/") or any(name.startswith(j + "/") for j in mine)):
                 continue
