@@ -46,6 +46,8 @@ DEFAULT_TV_LIMIT: float = 2.0
 #: Band around the reference a move must reach, as a fraction of the stroke (the usual
 #: 2 % settling band).
 DEFAULT_REACH_TOLERANCE: float = 0.02
+#: How the one problem that leaves a design credible (:attr:`Verdict.credible`) begins.
+TV2_PROBLEM: str = "TV2 = "
 #: Smallest position bandwidth that counts as a position loop, Hz (a period of 2 s:
 #: slower than the whole pulse train of the paper's study).
 DEFAULT_MIN_BANDWIDTH_HZ: float = 0.5
@@ -123,6 +125,11 @@ class Verdict:
     problems: tuple[str, ...]
     notes: tuple[str, ...] = ()
 
+    @property
+    def credible(self) -> bool:
+        """A design a machine could run: it fails, at most, the TV2 limit itself."""
+        return all(p.startswith(TV2_PROBLEM) for p in self.problems)
+
     def as_dict(self) -> dict:
         return {"meets": self.meets, "label": self.label, "problems": list(self.problems),
                 "notes": list(self.notes)}
@@ -179,7 +186,7 @@ def judge(*, stable: bool, tv2: float, end_of_move: float, peak_force: float,
     elif not peak_force <= force_limit * (1 + 1e-9):
         problems.append(f"peak force {peak_force:.4g} N exceeds the limit {force_limit:g} N")
     if stable and not tv2 <= tv_limit:
-        problems.append(f"TV2 = {tv2:.3g} > {tv_limit:g}")
+        problems.append(f"{TV2_PROBLEM}{tv2:.3g} > {tv_limit:g}")
     meets = not problems
     label = f"meets TV2 ≤ {tv_limit:g}" if meets else problems[0]
     if meets and notes:

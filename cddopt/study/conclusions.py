@@ -29,6 +29,8 @@ from __future__ import annotations
 import math
 from typing import Any
 
+from cddopt.study.report import credible_row
+
 __all__ = ["paper_conclusions"]
 
 #: C2: a TV2 change smaller than this fraction is no improvement.
@@ -46,11 +48,6 @@ def _kendall(x: list[float], y: list[float]) -> float:
                 s += 1 if d > 0 else -1
             pairs += 1
     return s / pairs if pairs else math.nan
-
-
-def _credible(row: dict[str, Any]) -> bool:
-    v = str(row.get("verdict", ""))
-    return bool(row.get("meets TV2<=2")) or v.startswith("TV2 =")
 
 
 def _tv(row: dict[str, Any] | None, key: str = "TV2") -> float:
@@ -72,7 +69,7 @@ def _tradeoff(rows: list[dict[str, Any]], table: str, what: str) -> dict[str, An
                 f"TV1 {_tv(thin, 'TV1'):.3g} → {_tv(thick, 'TV1'):.3g}, TV2 {_tv(thin):.3g} → "
                 f"{_tv(thick):.3g} (Kendall τ: TV1 {tau1:+.2f}, TV2 {tau2:+.2f})")
     return {"reproduced": ok, "evidence": evidence,
-            "credible": all(_credible(r) for r in rows)}
+            "credible": all(credible_row(r) for r in rows)}
 
 
 def paper_conclusions(tables: dict[str, list[dict[str, Any]]]) -> list[dict[str, Any]]:
@@ -102,13 +99,13 @@ def paper_conclusions(tables: dict[str, list[dict[str, Any]]]) -> list[dict[str,
         unstable = not math.isfinite(_tv(interp))
         ok = unstable or _tv(interp) >= (1 - NO_IMPROVEMENT) * _tv(lti)
         add(2, "Table III: the interpolated LPV PID is no improvement on the LTI PID",
-            {"reproduced": ok, "credible": _credible(lti),
+            {"reproduced": ok, "credible": credible_row(lti),
              "evidence": f"TV2 interpolated {_tv(interp):.3g} ({interp.get('verdict')}) vs "
                          f"LTI {_tv(lti):.3g}"})
     if lti and interp and opt:
         ok = _tv(opt) < _tv(lti) and (not math.isfinite(_tv(interp)) or _tv(opt) < _tv(interp))
         add(3, "Table III: the optimised LPV PID beats the LTI and the interpolated LPV PID",
-            {"reproduced": ok, "credible": _credible(opt),
+            {"reproduced": ok, "credible": credible_row(opt),
              "evidence": f"TV2 optimised {_tv(opt):.3g} vs LTI {_tv(lti):.3g} and "
                          f"interpolated {_tv(interp):.3g}"})
     thick = max(t2, key=lambda r: r["radius [m]"])
@@ -116,7 +113,7 @@ def paper_conclusions(tables: dict[str, list[dict[str, Any]]]) -> list[dict[str,
         ok = _tv(opt) <= (1 + SIMILAR) * _tv(thick)
         add(4, "the nominal radius with the optimised LPV PID does about as well as the "
             "thickest beam with the LTI PID",
-            {"reproduced": ok, "credible": _credible(opt) and _credible(thick),
+            {"reproduced": ok, "credible": credible_row(opt) and credible_row(thick),
              "evidence": f"TV2 {_tv(opt):.3g} (optimised LPV) vs {_tv(thick):.3g} "
                          f"(r = {1e3 * thick['radius [m]']:g} mm, LTI); within "
                          f"{100 * SIMILAR:g} % counts"})

@@ -51,11 +51,6 @@ def pareto_front(points: Sequence[tuple[float, ...]]) -> list[bool]:
     return out
 
 
-def _credible(verdict) -> bool:
-    """A design a machine could run: it fails, at most, the TV2 limit itself."""
-    return all(p.startswith("TV2 =") for p in verdict.problems)
-
-
 def _job(results: dict[str, Any], job_id: str) -> dict[str, Any] | None:
     return results["jobs"].get(job_id.replace("/", "__"))
 
@@ -118,7 +113,7 @@ def design_rows(results: dict[str, Any], study: dict[str, Any]) -> list[dict[str
             "meets on every plant": bool(verdict and verdict.meets and not missing
                                          and all(v.meets for v in var_verdicts)),
             "verdict": verdict.label if verdict else "not computed",
-            "credible": bool(verdict and _credible(verdict)),
+            "credible": bool(verdict and verdict.credible),
             "status": status, "job": d["job_id"],
         })
     order = {name: i for i, name in enumerate(dict.fromkeys(d["trajectory"] for d in designs))}

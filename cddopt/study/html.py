@@ -20,7 +20,7 @@ from collections.abc import Mapping, Sequence
 from typing import Any
 
 from cddopt.study.figures import StudyFigure, figure_bytes
-from cddopt.study.report import _TITLES, _cell
+from cddopt.study.report import _TITLES, _cell, credible_row
 
 __all__ = ["render_html", "recommendation"]
 
@@ -108,15 +108,11 @@ def recommendation(tables: Mapping[str, list[dict[str, Any]]]) -> dict[str, Any]
         return r.get("TV2") is not None and math.isfinite(float(r["TV2"])) and \
             r.get("TV1") is not None and math.isfinite(float(r["TV1"]))
 
-    def credible(r):
-        v = str(r.get("verdict", ""))
-        return bool(r.get("meets TV2<=2")) or v.startswith("TV2 =")
-
-    ranked = sorted((r for r in rows if finite(r) and credible(r)),
+    ranked = sorted((r for r in rows if finite(r) and credible_row(r)),
                     key=lambda r: (r["TV2"], r["TV1"]))
     return {"meets": [r for r in ranked if r.get("meets TV2<=2")], "ranked": ranked,
             "unstable": [r for r in rows if not finite(r)],
-            "rejected": [r for r in rows if finite(r) and not credible(r)]}
+            "rejected": [r for r in rows if finite(r) and not credible_row(r)]}
 
 
 def _design(r: dict[str, Any]) -> str:

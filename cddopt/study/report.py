@@ -17,7 +17,7 @@ from typing import Any
 
 import numpy as np
 
-from cddopt.verdict import Verdict, judge
+from cddopt.verdict import TV2_PROBLEM, Verdict, judge
 
 __all__ = ["TV_LIMIT", "build_tables", "csv_column", "fit_table", "render", "render_csv",
            "table_files"]
@@ -80,6 +80,13 @@ def _metrics(res: dict[str, Any], metrics: dict[str, Any] | None, study: dict[st
     row.update({"meets TV2<=2": verdict.meets, "verdict": verdict.label,
                 "status": _status(res, role), "message": str(res["message"])})
     return row
+
+
+def credible_row(row: dict[str, Any]) -> bool:
+    """A table row of a design a machine could run (:attr:`cddopt.verdict.Verdict.credible`:
+    it meets the limit, or fails only TV2 ≤ limit)."""
+    return bool(row.get("meets TV2<=2")) or str(row.get("verdict", "")).startswith(
+        TV2_PROBLEM)
 
 
 #: A gain whose term is below this fraction of the largest term of its controller is
