@@ -34,36 +34,9 @@ SHIPPED: dict[str, dict[str, Any]] = {
     "lpv_2modes": {"n_modes": 2},  # the default and the paper's model
 }
 
+#: A loop's sparsity pattern, the plain data :meth:`cddopt.simulate.FastSimulator.pattern`
+#: returns.
 Pattern = dict[str, Any]
-
-
-def pattern_of(sim) -> Pattern:
-    """The sparsity pattern of a prepared :class:`cddopt.simulate.FastSimulator`.
-
-    Plain data (ints, float tuples): number of states, the (row, column) of every
-    product term of ``ẋ = A_aug [x; F_m; e]`` in CSR order, the kinematic rows, the
-    encoder and output rows (index, coefficient), the PID state indices.
-    """
-    import numpy as np
-
-    n = int(sim.model.n_states)
-    rows = np.repeat(np.arange(n), np.diff(sim.indptr))
-    outs = tuple(
-        tuple((int(sim._oidx[k]), float(sim._oval[k]))
-              for k in range(int(sim._optr[q]), int(sim._optr[q + 1])))
-        for q in range(3))
-    return {
-        "n": n,
-        "rows": tuple(int(i) for i in rows),
-        "cols": tuple(int(j) for j in sim.indices),
-        "unit_rows": tuple(int(i) for i in sim._unit_rows),
-        "unit_cols": tuple(int(j) for j in sim._unit_cols),
-        "enc": tuple((int(i), float(v)) for i, v in zip(sim._enc_idx, sim._enc_val,
-                                                         strict=True)),
-        "outs": outs,
-        "iz_i": int(sim.model.iz_i),
-        "iz_d": int(sim.model.iz_d),
-    }
 
 
 def shipped_patterns() -> dict[str, Pattern]:
@@ -74,7 +47,7 @@ def shipped_patterns() -> dict[str, Pattern]:
     out = {}
     for name, kw in SHIPPED.items():
         lpv = build_lpv(reduced_models(0.012, length_grid(5), n_elements=20, **kw))
-        out[name] = pattern_of(FastSimulator(lpv, duration=0.01))
+        out[name] = FastSimulator(lpv, duration=0.01).pattern()
     return out
 
 

@@ -817,6 +817,34 @@ class FastSimulator(_FixedStep):
                                            dtype=np.int64)
         self._unrolled = self._match_unrolled() if kernel == "auto" else None
 
+    def pattern(self) -> dict[str, object]:
+        """The sparsity pattern of this prepared loop, as plain data (ints, floats, tuples).
+
+        Number of states ``n``, the (row, column) of every product term of
+        ``ẋ = A_aug [x; F_m; e]`` in CSR order (``rows``, ``cols``), the kinematic rows
+        (``unit_rows``, ``unit_cols``), the encoder and output rows (index, coefficient;
+        ``enc``, ``outs``), the PID state indices (``iz_i``, ``iz_d``).  The unrolled
+        kernels are generated from it (:mod:`cddopt._kernelgen`) and matched against it.
+        """
+        n = int(self.model.n_states)
+        rows = np.repeat(np.arange(n), np.diff(self.indptr))
+        outs = tuple(
+            tuple((int(self._oidx[k]), float(self._oval[k]))
+                  for k in range(int(self._optr[q]), int(self._optr[q + 1])))
+            for q in range(3))
+        return {
+            "n": n,
+            "rows": tuple(int(i) for i in rows),
+            "cols": tuple(int(j) for j in self.indices),
+            "unit_rows": tuple(int(i) for i in self._unit_rows),
+            "unit_cols": tuple(int(j) for j in self._unit_cols),
+            "enc": tuple((int(i), float(v)) for i, v in zip(self._enc_idx, self._enc_val,
+                                                             strict=True)),
+            "outs": outs,
+            "iz_i": int(self.model.iz_i),
+            "iz_d": int(self.model.iz_d),
+        }
+
     def _match_unrolled(self) -> tuple[str, object, np.ndarray] | None:
         """``(name, kernel, values)`` of the shipped unrolled kernel whose pattern
         contains this loop's (:mod:`cddopt._kernelgen`), or ``None`` (generic kernel).
@@ -831,9 +859,7 @@ class FastSimulator(_FixedStep):
             from cddopt import _kernels_unrolled as U
         except ImportError:  # only while the module is being generated
             return None
-        from cddopt._kernelgen import pattern_of
-
-        mine = pattern_of(self)
+        mine = self.pattern()
         same = ("n", "unit_rows", "unit_cols", "enc", "outs", "iz_i", "iz_d")
         for name, pat in U.PATTERNS.items():
             if any(mine[k] != pat[k] for k in same):
