@@ -42,7 +42,7 @@ from typing import Annotated
 
 import typer
 
-from cddopt.cli import _fail, command, emit_json
+from cddopt.cli_app import _fail, command, emit_json
 
 
 def _parse_gains(text: str) -> list[float]:

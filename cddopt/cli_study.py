@@ -9,7 +9,7 @@ from typing import Annotated
 
 import typer
 
-from cddopt.cli import EXIT_IO, EXIT_PARTIAL, _fail, app, command, emit_json, handled
+from cddopt.cli_app import EXIT_IO, EXIT_PARTIAL, _fail, app, command, emit_json, handled
 
 DEFAULT_RESULTS_ROOT = Path("results")
 
