@@ -29,7 +29,7 @@ from __future__ import annotations
 import math
 from typing import Any
 
-from cddopt.study.report import credible_row
+from cddopt.study.rows import credible_row
 
 __all__ = ["paper_conclusions"]
 

@@ -23,7 +23,7 @@ import math
 from collections.abc import Sequence
 from typing import Any
 
-from cddopt.study.report import _status, _verdict
+from cddopt.study.rows import _status, _verdict
 
 __all__ = ["design_rows", "design_space_tables", "pareto_front"]
 
@@ -67,7 +67,7 @@ def _tv(job: dict[str, Any] | None) -> tuple[float, float, bool]:
 
 def _gain_columns(job: dict[str, Any] | None) -> dict[str, float | None]:
     """The six LPV gain columns K = K0 + l·K1 (an LTI PID: K0, with K1 = 0), SI units."""
-    from cddopt.study.report import _LPV
+    from cddopt.study.rows import _LPV
 
     if job is None or not job.get("done"):
         return {name: None for name, _ in _LPV}

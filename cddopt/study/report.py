@@ -17,47 +17,20 @@ from typing import Any
 
 import numpy as np
 
-from cddopt.verdict import TV2_PROBLEM, Verdict, judge
+from cddopt.study.rows import (  # noqa: F401 - TUNED_ROLES, credible_row, _verdict re-exported
+    _LPV,
+    _LTI,
+    TUNED_ROLES,
+    _status,
+    _verdict,
+    credible_row,
+)
 
 __all__ = ["TV_LIMIT", "build_tables", "csv_column", "fit_table", "render", "render_csv",
            "table_files"]
 
 #: The paper's bound: TV ≤ 2 (M_T < 2 ⇒ GM ≥ 1.5, PM ≥ 29°).
 TV_LIMIT = 2.0
-
-_LTI = [("KP [N/m]", 0), ("KI [N/(m s)]", 1), ("KD [N s/m]", 2)]
-_LPV = [("KP0 [N/m]", 0), ("KP1 [N/m^2]", 1), ("KI0 [N/(m s)]", 2), ("KI1 [N/(m^2 s)]", 3),
-        ("KD0 [N s/m]", 4), ("KD1 [N s/m^2]", 5)]
-
-
-#: Roles whose job is an optimisation; the others evaluate given gains.
-TUNED_ROLES = frozenset({"lti_fixed", "lti_sweep", "lpv_opt"})
-
-
-def _status(res: dict[str, Any], role: str) -> str:
-    """Whether the job computed its design: ``ok``, ``evaluated`` (given gains, no
-    optimisation), or ``not converged``."""
-    if role not in TUNED_ROLES:
-        return "evaluated"
-    if res.get("converged", res["success"] or not res["stable"]):
-        return "ok"
-    return "not converged"
-
-
-def _verdict(res: dict[str, Any], metrics: dict[str, Any] | None, study: dict[str, Any]
-             ) -> Verdict:
-    """The one verdict of a design (:func:`cddopt.verdict.judge`)."""
-    v = study.get("verdict") or {}
-    limits = {k: float(v[k]) for k in ("tv_limit", "reach_tolerance", "min_bandwidth_hz")
-              if k in v}
-    m = metrics or {}
-    stable = bool(res["stable"]) and bool(metrics)
-    return judge(stable=stable, tv2=float(res["tv2"]),
-                 end_of_move=float(m.get("end_of_move_error", math.inf)),
-                 peak_force=float(m.get("peak_force", math.nan)),
-                 force_limit=study.get("controller", {}).get("force_limit"),
-                 bandwidth_hz=float(m.get("position_bandwidth_hz", math.nan)), **limits)
-
 
 def _metrics(res: dict[str, Any], metrics: dict[str, Any] | None, study: dict[str, Any],
              role: str, margins: bool = False) -> dict[str, Any]:
@@ -80,13 +53,6 @@ def _metrics(res: dict[str, Any], metrics: dict[str, Any] | None, study: dict[st
     row.update({"meets TV2<=2": verdict.meets, "verdict": verdict.label,
                 "status": _status(res, role), "message": str(res["message"])})
     return row
-
-
-def credible_row(row: dict[str, Any]) -> bool:
-    """A table row of a design a machine could run (:attr:`cddopt.verdict.Verdict.credible`:
-    it meets the limit, or fails only TV2 ≤ limit)."""
-    return bool(row.get("meets TV2<=2")) or str(row.get("verdict", "")).startswith(
-        TV2_PROBLEM)
 
 
 #: A gain whose term is below this fraction of the largest term of its controller is
