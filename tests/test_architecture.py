@@ -1,4 +1,5 @@
-"""The physics core stays pure: stage modules import no I/O or orchestration library."""
+"""The physics core stays pure: stage modules import no I/O or orchestration library,
+and nothing of the orchestration package ``cddopt.study`` built on them."""
 
 from __future__ import annotations
 
@@ -19,10 +20,15 @@ def test_stage_module_is_pure(name):
     if not path.exists():
         pytest.skip(f"{name}.py not written yet")
     tree = ast.parse(path.read_text())
-    imported = set()
+    modules = set()
     for node in ast.walk(tree):
         if isinstance(node, ast.Import):
-            imported |= {a.name.split(".")[0] for a in node.names}
+            modules |= {a.name for a in node.names}
         elif isinstance(node, ast.ImportFrom) and node.module:
-            imported.add(node.module.split(".")[0])
+            modules.add(node.module)
+            if node.module == "cddopt":  # `from cddopt import study`
+                modules |= {f"cddopt.{a.name}" for a in node.names}
+    imported = {m.split(".")[0] for m in modules}
     assert not imported & FORBIDDEN, f"{name}.py imports {imported & FORBIDDEN}"
+    study = sorted(m for m in modules if m == "cddopt.study" or m.startswith("cddopt.study."))
+    assert not study, f"{name}.py imports {study} (the physics may not use the orchestration)"
