@@ -1071,7 +1071,6 @@ class _ChebyshevInLength:
             raise ModelError(f"Chebyshev representation of the LPV model in l is not exact "
                              f"(relative error {err:.2e}); the length range is too wide")
         self.max_rel_err = err
-        self._buf = np.zeros(int(np.prod(self.shape)))
 
     def _to_l(self, x):
         return self.lo + (np.asarray(x) + 1.0) * 0.5 * (self.hi - self.lo)
@@ -1083,7 +1082,7 @@ class _ChebyshevInLength:
         from numpy.polynomial import chebyshev as C
 
         x = min(max(2.0 * (l - self.lo) / (self.hi - self.lo) - 1.0, -1.0), 1.0)
-        out = np.zeros(self._buf.size)
+        out = np.zeros(int(np.prod(self.shape)))
         out[self.nz] = C.chebval(x, self.coef)
         return out.reshape(self.shape)
 
