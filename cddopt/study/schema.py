@@ -23,7 +23,15 @@ from pydantic import (
     model_validator,
 )
 
-from cddopt.model import CATALOGUE_RADII_M, MAX_ELEMENTS, NOMINAL_RADIUS_M
+from cddopt.model import (
+    CATALOGUE_RADII_M,
+    LENGTH_RANGE_M,
+    MAX_ELEMENTS,
+    NOMINAL_RADIUS_M,
+    BeamParameters,
+    FrameCarriage,
+)
+from cddopt.trajectories import pulse_train, step_reference
 from cddopt.tuning import (
     DEFAULT_BANDWIDTH_RANGE_HZ,
     DEFAULT_DAMPING_RANGE,
@@ -61,6 +69,20 @@ def _is_tuple_type(annotation: object) -> bool:
     return False
 
 
+def _signature_default(function: object, name: str) -> object:
+    """The default of argument ``name`` of ``function`` (one source for the trajectories)."""
+    import inspect
+
+    return inspect.signature(function).parameters[name].default
+
+
+# The physical defaults are the model's (cddopt/model.py, cddopt/trajectories.py): the
+# reasons for each value are written there, and a study file with the section omitted
+# builds the same plant as the library's defaults.
+_BEAM = BeamParameters()
+_FRAME = FrameCarriage()
+
+
 class _Model(BaseModel):
     # strict: a boolean is not a number (`n_elements: true` is not 1) and a number is
     # not a string; ints are accepted where floats are expected
@@ -84,27 +106,27 @@ class _Model(BaseModel):
 class BeamSection(_Model):
     """Beam, motor, clamp and gripper (docs/model.md §1)."""
 
-    youngs_modulus: PosFloat = Field(2.12e11, description="E, N/m², > 0")
-    density: PosFloat = Field(7800.0, description="ρ, kg/m³, > 0")
-    poisson_ratio: float = Field(0.3, gt=-1.0, lt=0.5, description="ν, –, in (−1, 0.5)")
-    damping_ratio: float = Field(0.01, ge=0.0, lt=1.0,
+    youngs_modulus: PosFloat = Field(_BEAM.youngs_modulus, description="E, N/m², > 0")
+    density: PosFloat = Field(_BEAM.density, description="ρ, kg/m³, > 0")
+    poisson_ratio: float = Field(_BEAM.poisson_ratio, gt=-1.0, lt=0.5, description="ν, –, in (−1, 0.5)")
+    damping_ratio: float = Field(_BEAM.damping_ratio, ge=0.0, lt=1.0,
                                  description="modal damping ratio ζ of the flexible modes, "
                                  "in [0, 1)")
-    total_length: PosFloat = Field(0.53, description="L, total beam length, m, > 0")
-    motor_mass: PosFloat = Field(25.0, description="M, X-motor mass, kg, > 0")
-    clamp_stiffness: PosFloat = Field(2.5e11, description="K, motor–clamp stiffness, N/m, > 0")
-    gripper_mass: NonNegFloat = Field(1.2, description="m_g, gripper point mass, kg, ≥ 0")
+    total_length: PosFloat = Field(_BEAM.total_length, description="L, total beam length, m, > 0")
+    motor_mass: PosFloat = Field(_BEAM.motor_mass, description="M, X-motor mass, kg, > 0")
+    clamp_stiffness: PosFloat = Field(_BEAM.clamp_stiffness, description="K, motor–clamp stiffness, N/m, > 0")
+    gripper_mass: NonNegFloat = Field(_BEAM.gripper_mass, description="m_g, gripper point mass, kg, ≥ 0")
 
 
 class FrameSection(_Model):
     """Frame/carriage subsystem (docs/model.md §1): ground–frame–carriage spring-dampers."""
 
-    frame_mass: PosFloat = Field(169.0, description="frame + Y motors, kg, > 0")
-    frame_stiffness: PosFloat = Field(2.6e7, description="frame to ground, N/m, > 0")
-    frame_damping: NonNegFloat = Field(2500.0, description="frame to ground, N s/m, ≥ 0")
-    carriage_mass: PosFloat = Field(13.9, description="carriage, kg, > 0")
-    carriage_stiffness: PosFloat = Field(9.2e6, description="carriage to frame, N/m, > 0")
-    carriage_damping: NonNegFloat = Field(1000.0, description="carriage to frame, N s/m, ≥ 0")
+    frame_mass: PosFloat = Field(_FRAME.frame_mass, description="frame + Y motors, kg, > 0")
+    frame_stiffness: PosFloat = Field(_FRAME.frame_stiffness, description="frame to ground, N/m, > 0")
+    frame_damping: NonNegFloat = Field(_FRAME.frame_damping, description="frame to ground, N s/m, ≥ 0")
+    carriage_mass: PosFloat = Field(_FRAME.carriage_mass, description="carriage, kg, > 0")
+    carriage_stiffness: PosFloat = Field(_FRAME.carriage_stiffness, description="carriage to frame, N/m, > 0")
+    carriage_damping: NonNegFloat = Field(_FRAME.carriage_damping, description="carriage to frame, N s/m, ≥ 0")
 
 
 class PlantSection(_Model):
@@ -127,8 +149,8 @@ class ReductionSection(_Model):
 
 class GridSection(_Model):
     n_lengths: int = Field(20, ge=2, le=400, description="grid lengths for the fit, 2…400")
-    min_length: PosFloat = Field(0.33, description="shortest free length of the grid, m, > 0")
-    max_length: PosFloat = Field(0.53, description="longest free length of the grid, m, "
+    min_length: PosFloat = Field(LENGTH_RANGE_M[0], description="shortest free length of the grid, m, > 0")
+    max_length: PosFloat = Field(LENGTH_RANGE_M[1], description="longest free length of the grid, m, "
                                  "≤ total_length")
 
 
@@ -163,17 +185,24 @@ class ModelSection(_Model):
 
 class StepReference(_Model):
     kind: Literal["step"]
-    amplitude: float = Field(1.0, allow_inf_nan=False, description="step height, m, ≠ 0")
-    delay: NonNegFloat = Field(0.0, description="time of the step, s, ≥ 0")
+    amplitude: float = Field(_signature_default(step_reference, "amplitude"),
+                             allow_inf_nan=False, description="step height, m, ≠ 0")
+    delay: NonNegFloat = Field(_signature_default(step_reference, "delay"),
+                               description="time of the step, s, ≥ 0")
 
 
 class PulsesReference(_Model):
     kind: Literal["pulses"]
-    amplitude: float = Field(1.0, allow_inf_nan=False, description="pulse height, m, ≠ 0")
-    period: PosFloat = Field(0.4, description="pulse period, s, > 0")
-    duty: float = Field(0.5, gt=0.0, lt=1.0, description="high fraction of a period, (0, 1)")
-    count: int = Field(5, ge=1, le=10000, description="number of pulses, 1…10000")
-    delay: NonNegFloat = Field(0.0, description="first rising edge, s, ≥ 0")
+    amplitude: float = Field(_signature_default(pulse_train, "amplitude"),
+                             allow_inf_nan=False, description="pulse height, m, ≠ 0")
+    period: PosFloat = Field(_signature_default(pulse_train, "period"),
+                             description="pulse period, s, > 0")
+    duty: float = Field(_signature_default(pulse_train, "duty"), gt=0.0, lt=1.0,
+                        description="high fraction of a period, (0, 1)")
+    count: int = Field(_signature_default(pulse_train, "count"), ge=1, le=10000,
+                       description="number of pulses, 1…10000")
+    delay: NonNegFloat = Field(_signature_default(pulse_train, "delay"),
+                               description="first rising edge, s, ≥ 0")
 
 
 class TableReference(_Model):
