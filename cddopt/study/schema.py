@@ -108,25 +108,33 @@ class BeamSection(_Model):
 
     youngs_modulus: PosFloat = Field(_BEAM.youngs_modulus, description="E, N/m², > 0")
     density: PosFloat = Field(_BEAM.density, description="ρ, kg/m³, > 0")
-    poisson_ratio: float = Field(_BEAM.poisson_ratio, gt=-1.0, lt=0.5, description="ν, –, in (−1, 0.5)")
+    poisson_ratio: float = Field(_BEAM.poisson_ratio, gt=-1.0, lt=0.5,
+                                 description="ν, –, in (−1, 0.5)")
     damping_ratio: float = Field(_BEAM.damping_ratio, ge=0.0, lt=1.0,
                                  description="modal damping ratio ζ of the flexible modes, "
                                  "in [0, 1)")
-    total_length: PosFloat = Field(_BEAM.total_length, description="L, total beam length, m, > 0")
+    total_length: PosFloat = Field(_BEAM.total_length,
+                                   description="L, total beam length, m, > 0")
     motor_mass: PosFloat = Field(_BEAM.motor_mass, description="M, X-motor mass, kg, > 0")
-    clamp_stiffness: PosFloat = Field(_BEAM.clamp_stiffness, description="K, motor–clamp stiffness, N/m, > 0")
-    gripper_mass: NonNegFloat = Field(_BEAM.gripper_mass, description="m_g, gripper point mass, kg, ≥ 0")
+    clamp_stiffness: PosFloat = Field(_BEAM.clamp_stiffness,
+                                      description="K, motor–clamp stiffness, N/m, > 0")
+    gripper_mass: NonNegFloat = Field(_BEAM.gripper_mass,
+                                      description="m_g, gripper point mass, kg, ≥ 0")
 
 
 class FrameSection(_Model):
     """Frame/carriage subsystem (docs/model.md §1): ground–frame–carriage spring-dampers."""
 
     frame_mass: PosFloat = Field(_FRAME.frame_mass, description="frame + Y motors, kg, > 0")
-    frame_stiffness: PosFloat = Field(_FRAME.frame_stiffness, description="frame to ground, N/m, > 0")
-    frame_damping: NonNegFloat = Field(_FRAME.frame_damping, description="frame to ground, N s/m, ≥ 0")
+    frame_stiffness: PosFloat = Field(_FRAME.frame_stiffness,
+                                      description="frame to ground, N/m, > 0")
+    frame_damping: NonNegFloat = Field(_FRAME.frame_damping,
+                                       description="frame to ground, N s/m, ≥ 0")
     carriage_mass: PosFloat = Field(_FRAME.carriage_mass, description="carriage, kg, > 0")
-    carriage_stiffness: PosFloat = Field(_FRAME.carriage_stiffness, description="carriage to frame, N/m, > 0")
-    carriage_damping: NonNegFloat = Field(_FRAME.carriage_damping, description="carriage to frame, N s/m, ≥ 0")
+    carriage_stiffness: PosFloat = Field(_FRAME.carriage_stiffness,
+                                         description="carriage to frame, N/m, > 0")
+    carriage_damping: NonNegFloat = Field(_FRAME.carriage_damping,
+                                          description="carriage to frame, N s/m, ≥ 0")
 
 
 class PlantSection(_Model):
@@ -149,8 +157,10 @@ class ReductionSection(_Model):
 
 class GridSection(_Model):
     n_lengths: int = Field(20, ge=2, le=400, description="grid lengths for the fit, 2…400")
-    min_length: PosFloat = Field(LENGTH_RANGE_M[0], description="shortest free length of the grid, m, > 0")
-    max_length: PosFloat = Field(LENGTH_RANGE_M[1], description="longest free length of the grid, m, "
+    min_length: PosFloat = Field(LENGTH_RANGE_M[0],
+                                 description="shortest free length of the grid, m, > 0")
+    max_length: PosFloat = Field(LENGTH_RANGE_M[1],
+                                 description="longest free length of the grid, m, "
                                  "≤ total_length")
 
 
