@@ -546,15 +546,14 @@ def cache_clear(cache: Annotated[Path, typer.Option(help="Cache folder.")] = Pat
         ".cddopt-cache"), stage: Annotated[str | None, typer.Option(
             help="Only this stage (fe, cb, fit, tuning).")] = None) -> None:
     """Delete cached entries (all, or one stage)."""
-    import difflib
-
+    from cddopt.errors import did_you_mean
     from cddopt.study.cache import StageCache
     from cddopt.study.pipeline import STAGE_VERSIONS
 
     if stage is not None and stage not in STAGE_VERSIONS:
-        close = difflib.get_close_matches(stage, list(STAGE_VERSIONS), n=1, cutoff=0.5)
+        hint = did_you_mean(stage, STAGE_VERSIONS, cutoff=0.5)
         _fail(f"--stage {stage!r} is not a stage ({', '.join(STAGE_VERSIONS)})"
-              + (f"; did you mean {close[0]!r}?" if close else ""))
+              + (f"; {hint}" if hint else ""))
     from cddopt.study import fsio
     from cddopt.study.errors import CacheError
 

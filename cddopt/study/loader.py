@@ -35,7 +35,6 @@ True
 
 from __future__ import annotations
 
-import difflib
 import io
 import os
 import stat
@@ -58,6 +57,7 @@ from ruamel.yaml.events import (
 )
 from ruamel.yaml.nodes import MappingNode, Node, ScalarNode, SequenceNode
 
+from cddopt.errors import did_you_mean
 from cddopt.study.errors import StudyFileError
 
 __all__ = [
@@ -609,9 +609,9 @@ def format_validation_error(
             msg = "unknown key"
             if model_cls is not None and path and isinstance(path[-1], str):
                 allowed = _allowed_names(_models_at(model_cls, path[:-1]))
-                close = difflib.get_close_matches(path[-1], allowed, n=1, cutoff=0.6)
-                if close:
-                    msg += f" (did you mean {close[0]!r}?)"
+                hint = did_you_mean(path[-1], allowed)
+                if hint:
+                    msg += f" ({hint})"
                 elif allowed:
                     msg += f" (allowed: {', '.join(allowed)})"
         elif kind != "missing" and "input" in err and not isinstance(err["input"], dict):

@@ -17,6 +17,7 @@ from typing import Any
 
 import numpy as np
 
+from cddopt.errors import closest_names
 from cddopt.study.schema import Study, varied_study
 
 __all__ = ["Reproduced", "find_job", "reproduce_design"]
@@ -51,13 +52,11 @@ class Reproduced:
 
 def find_job(results: dict[str, Any], job_id: str) -> dict[str, Any]:
     """The job entry of ``job_id`` (``/`` or ``__`` separated); a clear error otherwise."""
-    import difflib
-
     jobs = results["jobs"]
     j = jobs.get(job_id.replace("/", "__"))
     if j is None:
         ids = [v["job_id"] for v in jobs.values()]
-        close = difflib.get_close_matches(job_id, ids, n=3, cutoff=0.5)
+        close = closest_names(job_id, ids, n=3, cutoff=0.5)
         hint = f"; did you mean {', '.join(close)}?" if close else \
             f"; the run has {len(ids)} designs, e.g. {', '.join(ids[:4])}"
         raise ValueError(f"design {job_id!r} is not in this run{hint}")

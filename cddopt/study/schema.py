@@ -23,6 +23,7 @@ from pydantic import (
     model_validator,
 )
 
+from cddopt.errors import did_you_mean
 from cddopt.model import (
     CATALOGUE_RADII_M,
     LENGTH_RANGE_M,
@@ -544,10 +545,8 @@ def _dotted(path: StudyPath) -> str:
 
 
 def _suggest(name: str, choices: list[str]) -> str:
-    import difflib
-
-    close = difflib.get_close_matches(name, choices, n=1, cutoff=0.6)
-    return f"; did you mean {close[0]!r}?" if close else ""
+    hint = did_you_mean(name, choices)
+    return f"; {hint}" if hint else ""
 
 
 #: Largest beam radius accepted, m.  At r = 0.1 m the 0.53 m beam has L/r = 5.3, the
