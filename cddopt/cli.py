@@ -36,10 +36,10 @@ import json  # noqa: E402
 import math  # noqa: E402
 from typing import Annotated  # noqa: E402
 
-import numpy as np  # noqa: E402
 import typer  # noqa: E402
 
 from cddopt.errors import CddoptError  # noqa: E402
+from cddopt.jsonsafe import finite_or_none  # noqa: E402
 
 EXIT_OK, EXIT_PARTIAL, EXIT_INPUT, EXIT_IO, EXIT_INTERNAL = 0, 1, 2, 3, 4
 #: 128 + SIGTERM, what a shell reports for a process ended by SIGTERM.
@@ -174,19 +174,7 @@ def _positive(name: str, value: float) -> float:
     return value
 
 
-def _jsonable(obj):
-    if isinstance(obj, dict):
-        return {k: _jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_jsonable(v) for v in obj]
-    if isinstance(obj, np.ndarray):
-        return _jsonable(obj.tolist())
-    if isinstance(obj, (np.floating, float)):
-        v = float(obj)
-        return v if math.isfinite(v) else None
-    if isinstance(obj, np.integer):
-        return int(obj)
-    return obj
+_jsonable = finite_or_none
 
 
 def emit_json(obj) -> None:

@@ -10,6 +10,7 @@ from typing import Annotated
 import typer
 
 from cddopt.cli import EXIT_IO, EXIT_PARTIAL, _fail, app, command, emit_json, handled
+from cddopt.jsonsafe import finite_or_none
 
 DEFAULT_RESULTS_ROOT = Path("results")
 
@@ -287,7 +288,7 @@ def _run_locked(study, study_text: str, out_dir: Path, cache_dir: Path, n_jobs: 
         _write_text_atomic(out_dir / "tables.md", render(tables, "markdown"))
         for name, text in table_files(tables).items():  # one loadable CSV per table
             _write_text_atomic(out_dir / name, text)
-        _write_text_atomic(out_dir / "tables.json", json.dumps(_clean(tables), indent=1))
+        _write_text_atomic(out_dir / "tables.json", json.dumps(finite_or_none(tables), indent=1))
     except OSError as exc:
         _fail(f"cannot write the results into {out_dir}: {exc}; the stage results are in the "
               f"cache {cache_dir} (a rerun with another --out reuses them)", EXIT_IO)
@@ -389,18 +390,6 @@ def _finish_shard(run_, payload, out_dir: Path, cache_dir: Path, shard: str) -> 
                  "of this shard did not succeed")
 
 
-def _clean(obj):
-    import math
-
-    if isinstance(obj, dict):
-        return {k: _clean(v) for k, v in obj.items()}
-    if isinstance(obj, list):
-        return [_clean(v) for v in obj]
-    if isinstance(obj, float) and not math.isfinite(obj):
-        return None
-    return obj
-
-
 def _latest_run() -> Path:
     files = [*DEFAULT_RESULTS_ROOT.glob("*/results.h5"),
              *DEFAULT_RESULTS_ROOT.glob("*/shards/shard-*-of-*.h5")]
@@ -495,7 +484,7 @@ def report(
         _say_missing(results)
         return
     if fmt == "json":
-        emit_json(_clean(tables))
+        emit_json(finite_or_none(tables))
     else:
         typer.echo(render(tables, fmt), nl=False)
     _say_missing(results)

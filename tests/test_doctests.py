@@ -7,8 +7,8 @@ import importlib
 
 import pytest
 
-MODULES = ["cddopt.errors", "cddopt.fem", "cddopt.reduction", "cddopt.lpv", "cddopt.tuning",
-           "cddopt.chain"]
+MODULES = ["cddopt.errors", "cddopt.jsonsafe", "cddopt.fem", "cddopt.reduction", "cddopt.lpv",
+           "cddopt.tuning", "cddopt.chain"]
 
 
 @pytest.mark.parametrize("name", MODULES)
