@@ -43,6 +43,7 @@ from typing import Annotated
 import typer
 
 from cddopt.cli import _fail, command, emit_json
+from cddopt.solvers import SOLVERS, SOLVERS_TEXT
 
 
 def _parse_gains(text: str) -> list[float]:
@@ -185,8 +186,8 @@ def simulate(
               "own length profile; --length L freezes it)")
     if plant not in ("lpv", "reduced"):
         _fail(f"--plant must be 'lpv' or 'reduced', got {plant!r}")
-    if solver not in ("fast", "reference", "cosim"):
-        _fail(f"--solver must be 'fast', 'reference' or 'cosim', got {solver!r}")
+    if solver not in SOLVERS:
+        _fail(f"--solver must be {SOLVERS_TEXT}, got {solver!r}")
     if reference not in (None, "step", "pulses"):
         _fail(f"--reference must be 'step' or 'pulses', got {reference!r}")
     if coupling not in ("jacobi", "gauss-seidel"):

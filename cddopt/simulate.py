@@ -98,6 +98,7 @@ from cddopt.metrics import FrozenLoopMetrics, SimResult, frozen_loop_metrics
 from cddopt.model import FrameCarriage, check_positive
 from cddopt.multibody import MultibodyModel, frame_carriage_model
 from cddopt.reduction import CBModel
+from cddopt.solvers import SOLVERS, SOLVERS_TEXT, SolverName
 from cddopt.trajectories import (
     PiecewiseLinear,
     constant_length,
@@ -122,7 +123,6 @@ __all__ = [
     "simulate_closed_loop",
 ]
 
-SolverName = Literal["fast", "reference", "cosim"]
 Coupling = Literal["jacobi", "gauss-seidel"]
 BeamModel = BeamLPV | CBModel
 FrameModel = MultibodyModel | FrameCarriage
@@ -1254,8 +1254,8 @@ def simulate_closed_loop(
         ``info["wall_s"]`` holds the seconds of the simulation itself (preparation
         and the gain run, excluding numba compilation done on an earlier call).
     """
-    if solver not in ("fast", "reference", "cosim"):
-        raise ParameterError(f"solver must be 'fast', 'reference' or 'cosim', got {solver!r}")
+    if solver not in SOLVERS:
+        raise ParameterError(f"solver must be {SOLVERS_TEXT}, got {solver!r}")
     t0 = time.perf_counter()
     if solver == "fast":
         sim = FastSimulator(beam, frame, reference, length, controller, duration,
@@ -1320,5 +1320,5 @@ def make_simulator(solver: SolverName, beam: BeamModel, frame: FrameModel | None
     """The simulator object of ``solver`` (prepared once, :meth:`run` per gain set)."""
     cls = {"fast": FastSimulator, "cosim": CosimSimulator, "reference": ReferenceSimulator}
     if solver not in cls:
-        raise ParameterError(f"solver must be 'fast', 'reference' or 'cosim', got {solver!r}")
+        raise ParameterError(f"solver must be {SOLVERS_TEXT}, got {solver!r}")
     return cls[solver](beam, frame, reference, length, controller, duration, **kwargs)

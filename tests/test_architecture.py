@@ -9,7 +9,7 @@ import pytest
 
 PKG = pathlib.Path(__file__).resolve().parents[1] / "cddopt"
 STAGES = ["model", "errors", "fem", "reduction", "lpv", "chain", "multibody", "controllers",
-          "trajectories", "simulate", "metrics", "tuning", "verdict"]
+          "trajectories", "simulate", "metrics", "tuning", "verdict", "solvers", "jsonsafe"]
 FORBIDDEN = {"yaml", "ruamel", "pydantic", "h5py", "joblib", "dask", "typer", "rich"}
 
 

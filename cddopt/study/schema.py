@@ -32,6 +32,7 @@ from cddopt.model import (
     BeamParameters,
     FrameCarriage,
 )
+from cddopt.solvers import SolverName
 from cddopt.trajectories import pulse_train, step_reference
 from cddopt.tuning import (
     DEFAULT_BANDWIDTH_RANGE_HZ,
@@ -398,7 +399,7 @@ class DesignSpaceSection(_Model):
 
 
 class SolverSection(_Model):
-    method: Literal["fast", "reference", "cosim"] = Field(
+    method: SolverName = Field(
         "fast", description="closed-loop solver used inside the optimisation")
     step: PosFloat | None = Field(None, description="fixed integration step, s; null = the "
                                   "solver's documented default")
