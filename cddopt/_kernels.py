@@ -32,15 +32,34 @@ STATUS_OK, STATUS_BOUND, STATUS_NONFINITE = 0, 1, 2
 
 
 @njit(cache=True, inline="always")
-def _force(ep, ed, zi, zd, kp, ki, kd, wd, fmax):
-    """F_m = sat(F_u) of the 2-DOF PID (e_p = b r − y, e_d = c r − y)."""
-    f = kp * ep + ki * zi + kd * wd * (ed - zd)
+def _sat(f, fmax):
+    """clip(f, −F_max, F_max); no limit when ``fmax`` is 0."""
     if fmax > 0.0:
         if f > fmax:
             f = fmax
         elif f < -fmax:
             f = -fmax
     return f
+
+
+@njit(cache=True, inline="always")
+def _force(ep, ed, zi, zd, kp, ki, kd, wd, fmax):
+    """F_m = sat(F_u) of the 2-DOF PID (e_p = b r − y, e_d = c r − y)."""
+    return _sat(kp * ep + ki * zi + kd * wd * (ed - zd), fmax)
+
+
+@njit(cache=True, inline="always")
+def _errors(X, r, enc_idx, enc_val, bw, cw):
+    """``(e, e_p, e_d) = (r − y, b r − y, c r − y)``, y the encoder row applied to X."""
+    e = r
+    ep = bw * r
+    ed = cw * r
+    for k in range(enc_idx.size):
+        c = enc_val[k] * X[enc_idx[k]]
+        e -= c
+        ep -= c
+        ed -= c
+    return e, ep, ed
 
 
 @njit(cache=True, inline="always")
@@ -174,25 +193,13 @@ def _stage(S, K, indptr, indices, v, unit_rows, unit_cols, enc_idx, enc_val, n, 
     product (their CSR rows are empty); the PID rows are empty in the CSR and written
     after it (continuous controller; zero for a sampled one).
     """
-    e = r
-    ep = bw * r
-    ed = cw * r
-    for k in range(enc_idx.size):
-        c = enc_val[k] * S[enc_idx[k]]
-        e -= c
-        ep -= c
-        ed -= c
+    e, ep, ed = _errors(S, r, enc_idx, enc_val, bw, cw)
     fu = 0.0
     if sampled:
         f = fhold
     else:
         fu = kp * ep + ki * S[iz_i] + kd * wd * (ed - S[iz_d])
-        f = fu
-        if fmax > 0.0:
-            if f > fmax:
-                f = fmax
-            elif f < -fmax:
-                f = -fmax
+        f = _sat(fu, fmax)
     S[n] = f
     for i in range(n):
         acc = 0.0
@@ -212,21 +219,9 @@ def _sample(X, r, enc_idx, enc_val, kp, ki, kd, wd, fmax, iz_i, iz_d, bw, cw, cl
     """F_m = sat(F_u) at the state X and reference r (right-continuous values); with
     ``update`` also the sampled-data controller update of X[iz_i], X[iz_d] (module notes
     of :mod:`cddopt.controllers`)."""
-    e = r
-    ep = bw * r
-    ed = cw * r
-    for k in range(enc_idx.size):
-        c = enc_val[k] * X[enc_idx[k]]
-        e -= c
-        ep -= c
-        ed -= c
+    e, ep, ed = _errors(X, r, enc_idx, enc_val, bw, cw)
     fu = kp * ep + ki * X[iz_i] + kd * wd * (ed - X[iz_d])
-    f = fu
-    if fmax > 0.0:
-        if f > fmax:
-            f = fmax
-        elif f < -fmax:
-            f = -fmax
+    f = _sat(fu, fmax)
     if update:
         if not _clamped(e, fu, fmax, clamp):
             X[iz_i] += ts * e
@@ -448,12 +443,7 @@ def _stage_batch(S, K, indptr, indices, v, unit_rows, unit_cols, enc_idx, enc_va
             f = fhold[b]
         else:
             fu[b] = kp[b] * ep[b] + ki[b] * S[iz_i, b] + kd[b] * wd * (ed[b] - S[iz_d, b])
-            f = fu[b]
-            if fmax > 0.0:
-                if f > fmax:
-                    f = fmax
-                elif f < -fmax:
-                    f = -fmax
+            f = _sat(fu[b], fmax)
         S[n, b] = f
     for i in range(n):
         for b in range(nb):
@@ -485,12 +475,7 @@ def _sample_batch(X, b, r, enc_idx, enc_val, kp, ki, kd, wd, fmax, iz_i, iz_d, b
         ep -= c
         ed -= c
     fu = kp * ep + ki * X[iz_i, b] + kd * wd * (ed - X[iz_d, b])
-    f = fu
-    if fmax > 0.0:
-        if f > fmax:
-            f = fmax
-        elif f < -fmax:
-            f = -fmax
+    f = _sat(fu, fmax)
     if update:
         if not _clamped(e, fu, fmax, clamp):
             X[iz_i, b] += ts * e
