@@ -9,7 +9,16 @@ from typing import Annotated
 
 import typer
 
-from cddopt.cli_app import EXIT_IO, EXIT_PARTIAL, _fail, app, command, emit_json, handled
+from cddopt.cli_app import (
+    EXIT_IO,
+    EXIT_PARTIAL,
+    _fail,
+    _shutdown_workers,
+    app,
+    command,
+    emit_json,
+    handled,
+)
 from cddopt.jsonsafe import finite_or_none
 
 DEFAULT_RESULTS_ROOT = Path("results")
@@ -260,8 +269,15 @@ def _run_locked(study, study_text: str, out_dir: Path, cache_dir: Path, n_jobs: 
     progress = False if quiet else None
 
     def go():
-        return run_study(study, cache_dir, n_jobs=n_jobs, backend=backend, progress=progress,
-                         on_phase=lambda s: console.print(f"[dim]{s}[/dim]"), shard=shard_ij)
+        try:
+            return run_study(study, cache_dir, n_jobs=n_jobs, backend=backend,
+                             progress=progress,
+                             on_phase=lambda s: console.print(f"[dim]{s}[/dim]"),
+                             shard=shard_ij)
+        except KeyboardInterrupt:  # Ctrl-C or SIGTERM: the workers were killed mid-write
+            _shutdown_workers()
+            _remove_dead_cache_temps(cache_dir)
+            raise
 
     if backend == "dask":
         from cddopt.study.runner import BackendError, dask_cluster
@@ -562,3 +578,11 @@ def cache_clear(cache: Annotated[Path, typer.Option(help="Cache folder.")] = Pat
         n = StageCache(cache).clear(stage)
     typer.echo(f"removed {n} entries from {cache}" + (f" (stage {stage})" if stage else ""))
 
+
+def _remove_dead_cache_temps(cache_dir: Path) -> None:
+    """Remove the temporary files that killed workers left in the cache's entry folders
+    (``<cache>/<stage>/<xx>/``; their writers are dead, so nothing live is touched)."""
+    from cddopt.study import fsio
+
+    for folder in cache_dir.glob("*/*/"):
+        fsio.remove_dead_temps(folder)
