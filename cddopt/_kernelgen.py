@@ -34,7 +34,7 @@ SHIPPED: dict[str, dict[str, Any]] = {
     "lpv_2modes": {"n_modes": 2},  # the default and the paper's model
 }
 
-#: A loop's sparsity pattern, the plain data :meth:`cddopt.simulate.FastSimulator.pattern`
+#: A loop's sparsity pattern, the plain data :meth:`cddopt.fixed_step.FastSimulator.pattern`
 #: returns.
 Pattern = dict[str, Any]
 
@@ -42,7 +42,7 @@ Pattern = dict[str, Any]
 def shipped_patterns() -> dict[str, Pattern]:
     """The patterns of :data:`SHIPPED`, computed from small models of the chain."""
     from cddopt.chain import build_lpv, length_grid, reduced_models
-    from cddopt.simulate import FastSimulator
+    from cddopt.fixed_step import FastSimulator
 
     out = {}
     for name, kw in SHIPPED.items():

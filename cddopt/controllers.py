@@ -203,11 +203,18 @@ def expand_gains(gains, kind: ControllerKind) -> np.ndarray:
     return np.ascontiguousarray(out)
 
 
-def gains_at_length(gains6: np.ndarray, length: float) -> tuple[float, float, float]:
-    """``(K_P, K_I, K_D)`` at free length ``length`` (m) from the expanded 6-vector."""
+def gains_at_length(gains6: np.ndarray, length):
+    """``(K_P, K_I, K_D)`` at free length ``length`` (m) from the expanded 6-vector.
+
+    ``K_X = K_X0 + l K_X1`` (the arithmetic of every solver, kernels included).  A
+    scalar ``length`` gives three floats; an array of lengths (m) gives three arrays of
+    its shape.
+    """
     g = np.asarray(gains6, dtype=float)
-    return (float(g[0] + length * g[1]), float(g[2] + length * g[3]),
-            float(g[4] + length * g[5]))
+    kp, ki, kd = g[0] + length * g[1], g[2] + length * g[3], g[4] + length * g[5]
+    if np.ndim(length) == 0:
+        return float(kp), float(ki), float(kd)
+    return kp, ki, kd
 
 
 def pid_state_space(kp: float, ki: float, kd: float,

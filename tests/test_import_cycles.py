@@ -100,9 +100,9 @@ def test_graph_sees_module_level_and_deferred_imports():
     g = import_graph()
     # module level (`from cddopt.model import …`) and inside a function
     # (`from cddopt._kernels import closed_loop_kernel` in FastSimulator.run)
-    assert "cddopt.model" in g["cddopt.simulate"]
-    assert "cddopt._kernels" in g["cddopt.simulate"]
-    assert "cddopt.simulate" in g["cddopt._kernelgen"]
+    assert "cddopt.fixed_step" in g["cddopt.simulate"]
+    assert "cddopt._kernels" in g["cddopt.fixed_step"]
+    assert "cddopt.fixed_step" in g["cddopt._kernelgen"]
 
 
 def test_package_has_no_import_cycles():

@@ -1,0 +1,630 @@
+"""The fixed-step simulators: compiled RK4 (``fast``) and the co-simulation (``cosim``).
+
+This module owns the simulator base class shared with the reference solver
+(:class:`Simulator`: trajectories, output times, the frozen-loop check, the result),
+the fixed-step preparation (CSR pattern of ``A_aug`` on the time grid of
+:mod:`cddopt.timegrid`, :class:`KernelArgs`), :class:`FastSimulator`,
+:class:`CosimSimulator`, :func:`default_step` and :func:`compile_kernels`.  The
+compiled loops are in :mod:`cddopt._kernels` and :mod:`cddopt._kernels_unrolled`; the
+closed loop they integrate is :class:`cddopt.closed_loop.ClosedLoopModel`
+(docs/model.md §2.5, numerical notes in §7).
+
+Solvers
+-------
+``fast``
+    Classical RK4 with a fixed step compiled by numba (:mod:`cddopt._kernels`), all
+    states (beam, PID, frame/carriage) integrated together.  Step (:func:`default_step`):
+    ``h = min(100 µs, 0.65/ω_d, 0.5/ω_beam)`` with ω_beam the stiffest in-loop beam
+    pole at the shortest length, i.e. 100 µs for r = 0.010, 0.012 m and 50 µs for
+    r = 0.016, 0.020 m (second mode 6.0e3 and 7.8e3 rad/s); the grid is refined so that
+    every output time and every breakpoint of r and l is a node (r is linear inside
+    each step, jumps are never stepped over).  The LPV matrices are evaluated at
+    length knots every 1 ms (``DEFAULT_LENGTH_BLOCK``) and interpolated linearly in
+    time to the middle of each step (second order in the knot spacing: ≤ 3e-5 of the
+    step amplitude on a sweep four times faster than the default one).  Measured
+    against the reference (benchmark, four catalogue radii, step and default varying
+    case): every signal within 4e-5 of the step amplitude, TV1 and TV2 within 1.5e-5.
+    A force limit alone keeps this (saturated 2-DOF LPV pulses, clamp off: 1.4e-5).  While
+    the anti-windup clamp switches, ż_i is discontinuous inside a step and RK4 is only
+    first order there: measured 1.3e-4 of the step amplitude at the default 100 µs step
+    (5e-5 at 25 µs, 1.5e-5 at 12.5 µs) on 0.05 m pulses at a varying length saturating
+    half of the time (F_max = 1 kN); the tests hold such runs to 2e-4.
+    The step is kept: it is what the accuracy needs (the derivative filter ω_d and the
+    beam's second mode set it), and the speed comes from the kernel instead.  For the
+    default loop (LPV beam with 2 modes, docs/model.md §1 frame/carriage, continuous PID) the
+    loop runs as straight-line code generated for its sparsity pattern
+    (:mod:`cddopt._kernelgen`, :mod:`cddopt._kernels_unrolled`) — the same operations in
+    the same order as the generic CSR kernel, bitwise the same results, ~1.5 ms instead
+    of ~5.3 ms for the default 2 s case (20 000 steps); other loops use the generic one.
+    Before each run the loop frozen at the extreme lengths is checked: if
+    ρ(A_cl)·h > 2.5 (RK4's limit is 2.78) each step is split in ``nsub`` sub-steps
+    (≤ 64), beyond that the run is flagged unstable.  The gripper chain must stay in
+    the same integrator as the motor chain: x_g and x_m are separate double integrals
+    of a_g and a_m, and any difference in how they see F_m makes x_g drift.
+``cosim``
+    The paper's co-simulation: subsystem 1 (beam + PID) and subsystem 2 (frame/
+    carriage) advanced separately over a fixed macro step H (default 1 ms), exchanging
+    x_c and F_m through a zero-order hold; Jacobi by default (both use the values of
+    the start of the macro step), Gauss–Seidel as option (frame/carriage first with the
+    held F_m, then beam + controller with the frame's new x_c).  Inside a macro step each
+    subsystem is integrated by RK4 with the fast step, so the error measured against
+    the reference is the coupling error, O(H).
+
+Stability
+---------
+A run is flagged ``stable=False`` with a reason when (i) the closed loop frozen at a
+length of the run (extreme lengths) has a pole with Re > 0, (ii) the encoder or
+gripper output exceeds 1e3·max|r| or becomes non-finite (the run stops; the rest of
+the arrays repeat the last finite row), or (iii) the fixed step cannot be made
+stable.  Arrays never contain NaN.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Literal
+
+import numpy as np
+
+from cddopt.closed_loop import BeamModel, ClosedLoopModel, FrameModel
+from cddopt.controllers import ControllerOptions, expand_gains
+from cddopt.errors import ParameterError
+from cddopt.metrics import FrozenLoopMetrics, SimResult
+from cddopt.model import check_positive
+from cddopt.timegrid import (
+    DEFAULT_LENGTH_BLOCK,
+    DEFAULT_OUTPUT_DT,
+    build_grid,
+    default_trajectories,
+    jump_info,
+    output_times,
+    snap,
+)
+from cddopt.trajectories import PiecewiseLinear
+
+__all__ = [
+    "BATCH_MIN_ROWS",
+    "DEFAULT_MACRO_STEP",
+    "DEFAULT_STEP",
+    "DIVERGENCE_FACTOR",
+    "MAX_SUBSTEPS",
+    "RK4_RHO_H_MAX",
+    "Coupling",
+    "CosimSimulator",
+    "FastSimulator",
+    "Simulator",
+    "compile_kernels",
+    "default_step",
+]
+
+Coupling = Literal["jacobi", "gauss-seidel"]
+#: Largest RK4 step of the fast solver and the co-simulation, s (:func:`default_step`).
+DEFAULT_STEP: float = 1e-4
+#: Co-simulation macro step, s.
+DEFAULT_MACRO_STEP: float = 1e-3
+#: Largest ρ(A_cl)·h accepted per RK4 (sub-)step.
+RK4_RHO_H_MAX: float = 2.5
+#: Largest number of sub-steps per fixed step before a run is declared unstable.
+MAX_SUBSTEPS: int = 64
+#: Smallest number of gain sets for which :meth:`FastSimulator.run_batch` batches.
+BATCH_MIN_ROWS: int = 8
+#: Divergence bound on the encoder and gripper, in multiples of max|r|.
+DIVERGENCE_FACTOR: float = 1e3
+
+
+class Simulator:
+    """Common preparation of the three solvers (gain-independent)."""
+
+    solver: str = ""
+
+    def __init__(self, beam: BeamModel,
+                 frame: FrameModel | None = None,
+                 reference: PiecewiseLinear | None = None,
+                 length: PiecewiseLinear | float | None = None,
+                 controller: ControllerOptions | None = None,
+                 duration: float = 2.0, *, output_dt: float = DEFAULT_OUTPUT_DT) -> None:
+        self.duration = check_positive("duration", duration)
+        self.output_dt = check_positive("output_dt", output_dt)
+        if self.output_dt > self.duration:
+            raise ParameterError(f"output_dt {output_dt!r} s exceeds the duration "
+                                 f"{duration!r} s")
+        self.model = ClosedLoopModel(beam, frame, controller)
+        self.controller = self.model.controller
+        self.reference, self.length = default_trajectories(beam, reference, length, self.duration)
+        if not isinstance(self.reference, PiecewiseLinear) or not isinstance(
+                self.length, PiecewiseLinear):
+            raise ParameterError("reference and length must be trajectories "
+                                 "(cddopt.trajectories)")
+        # lengths along the run: every knot inside the run plus both ends
+        kn = self.length.times[(self.length.times > 0) & (self.length.times < self.duration)]
+        self.model.check_lengths(self.length(np.concatenate([[0.0, self.duration], kn])))
+        ts = self.controller.sample_period
+        if ts is not None and ts > self.duration:
+            raise ParameterError(f"sample_period {ts!r} s exceeds the duration")
+        self.reference_tv = self.reference.total_variation(self.duration)
+        if self.reference_tv <= 0:
+            raise ParameterError("the reference does not move in [0, duration]: TV(r) = 0")
+        self.jump_time, self.jump = jump_info(self.reference, self.duration)
+        self.t = snap(output_times(self.duration, self.output_dt),
+                       np.concatenate([self.reference.breakpoints, self.length.breakpoints]),
+                       self.duration)
+        self.r = self.reference(self.t, "right")
+        self.l = self.length(self.t)
+        for a in (self.t, self.r, self.l):  # shared by every result: read-only
+            a.setflags(write=False)
+        self.bound = DIVERGENCE_FACTOR * max(float(np.max(np.abs(self.r))), 1e-6)
+        ends = self.length(np.concatenate([[0.0, self.duration], kn]))
+        self._check_lengths_at = np.unique([ends.min(), ends.max()])
+        # states inside the feedback loop (the gripper chain of the LPV beam is an
+        # output filter: its poles are open-loop, it is left out of the check)
+        self._loop_states = self.model.loop_states()
+
+    # ------------------------------------------------------------------ helpers
+    def _frozen_check(self, gains6: np.ndarray) -> tuple[float, str]:
+        """ρ(A_cl) max over the checked lengths, and an instability reason ('' if none)."""
+        rho = 0.0
+        reason = ""
+        for length in self._check_lengths_at:
+            A_cl, _ = self.model.closed_loop(float(length), gains6[0::2] if
+                                             self.controller.kind == "lti" else gains6)
+            A_cl = A_cl[self._loop_states][:, self._loop_states]
+            ev = np.linalg.eigvals(A_cl)
+            if not np.all(np.isfinite(ev)):
+                return math.inf, f"closed loop at l = {length:g} m is not finite"
+            rho = max(rho, float(np.max(np.abs(ev))))
+            mr = float(np.max(ev.real))
+            if mr > 1e-9 * max(rho, 1.0) and not reason:
+                reason = (f"closed loop frozen at l = {length:g} m is unstable: pole with "
+                          f"Re = {mr:.4g} rad/s")
+        return rho, reason
+
+    def _result(self, out: np.ndarray, status: int, n_done: int, reason: str,
+                info: dict) -> SimResult:
+        from cddopt._kernels import STATUS_BOUND, STATUS_NONFINITE
+
+        stable = not reason
+        if status != 0 or n_done < out.shape[0]:
+            k = max(n_done, 1)
+            t_bad = float(self.t[min(k, self.t.size - 1)])
+            if status == STATUS_BOUND:
+                why = (f"diverged: encoder or gripper exceeded {DIVERGENCE_FACTOR:g} x max|r| "
+                       f"at t = {t_bad:.4g} s")
+            elif status == STATUS_NONFINITE:
+                why = f"diverged: non-finite state at t = {t_bad:.4g} s"
+            else:
+                why = f"stopped at t = {t_bad:.4g} s"
+            out[k:] = out[k - 1]
+            reason = f"{reason}; {why}" if reason else why
+            stable = False
+        if not np.all(np.isfinite(out)):
+            bad = ~np.isfinite(out)
+            out[bad] = 0.0
+            stable = False
+            reason = reason or "non-finite values"
+        cols = np.ascontiguousarray(out.T)  # one copy; the fields are read-only views
+        cols.setflags(write=False)
+        return SimResult(
+            t=self.t, r=self.r, l=self.l, x_m=cols[0], x_c=cols[1], x_g=cols[2],
+            encoder=cols[3], F_m=cols[4], z_i=cols[5],
+            stable=stable, reason=reason, reference_tv=self.reference_tv,
+            reference_jump_time=self.jump_time, reference_jump=self.jump,
+            solver=self.solver, info=info, force_limit=self.controller.force_limit)
+
+    def frozen_metrics(self, gains) -> FrozenLoopMetrics | None:
+        """Frequency-domain metrics if the length is constant, else ``None``."""
+        if self.length.kind != "constant" and not np.all(
+                self.length.values == self.length.values[0]):
+            return None
+        return self.model.frozen_metrics(float(self.length.values[0]), gains)
+
+    def inputs(self) -> dict:
+        """Description of the run's inputs (for reports and JSON)."""
+        return {"plant": self.model.plant, "radius": float(self.model.beam.radius),
+                "controller": self.controller.as_dict(), "reference": self.reference.describe(),
+                "length": self.length.describe(), "duration": self.duration,
+                "output_dt": self.output_dt, "solver": self.solver}
+
+
+class _FixedStep(Simulator):
+    def __init__(self, *args, max_step: float = DEFAULT_STEP,
+                 length_block: float = DEFAULT_LENGTH_BLOCK,
+                 macro_step: float | None = None, **kwargs) -> None:
+        super().__init__(*args, **kwargs)
+        self.max_step = check_positive("max_step", max_step)
+        self.length_block = check_positive("length_block", length_block)
+        self.grid = build_grid(self.t, self.max_step, self.reference, self.length,
+                                self.length_block, self.controller.sample_period, macro_step)
+        Aa = self.model.augmented(self.grid.lknot)
+        mask = np.any(Aa != 0.0, axis=0)
+        rows, cols = np.nonzero(mask)
+        self.indptr = np.ascontiguousarray(
+            np.searchsorted(rows, np.arange(self.model.n_states + 1)), dtype=np.int64)
+        self.indices = np.ascontiguousarray(cols, dtype=np.int64)
+        self.vals = np.ascontiguousarray(Aa[:, rows, cols], dtype=float)
+        self.h_max = float(self.grid.hs.max())
+        self.n_steps = int(self.grid.hs.size)
+        ts = self.controller.sample_period
+        self._ts = float(ts) if ts is not None else 0.0
+        self._ad = math.exp(-self.controller.derivative_omega * ts) if ts is not None else 0.0
+        self._fmax = float(self.controller.force_limit or 0.0)
+        self._bw = float(self.controller.setpoint_weight_p)
+        self._cw = float(self.controller.setpoint_weight_d)
+        self._clamp = bool(self.controller.clamping)
+        self._x0 = np.zeros(self.model.n_states)
+        nz = np.nonzero(self.model.c_enc)[0]
+        self._enc_idx = np.ascontiguousarray(nz, dtype=np.int64)
+        self._enc_val = np.ascontiguousarray(self.model.c_enc[nz], dtype=float)
+        rows_o = np.vstack([self.model.c_m, self.model.c_c, self.model.c_g])
+        ro, co = np.nonzero(rows_o)
+        self._optr = np.ascontiguousarray(np.searchsorted(ro, np.arange(4)), dtype=np.int64)
+        self._oidx = np.ascontiguousarray(co, dtype=np.int64)
+        self._oval = np.ascontiguousarray(rows_o[ro, co], dtype=float)
+
+    def _substeps(self, gains6: np.ndarray) -> tuple[int, str, float]:
+        rho, reason = self._frozen_check(gains6)
+        if not math.isfinite(rho):
+            return 0, reason, rho
+        nsub = max(1, int(math.ceil(rho * self.h_max / RK4_RHO_H_MAX - 1e-12)))
+        if nsub > MAX_SUBSTEPS:
+            why = (f"fixed step too large for this loop: rho(A_cl)*h = {rho * self.h_max:.3g}"
+                   f" needs {nsub} > {MAX_SUBSTEPS} sub-steps")
+            return 0, f"{reason}; {why}" if reason else why, rho
+        return nsub, reason, rho
+
+    def _failed(self, reason: str, info: dict) -> SimResult:
+        out = np.zeros((self.t.size, 6))
+        return self._result(out, 0, self.t.size, reason, info)
+
+
+class FastSimulator(_FixedStep):
+    """Compiled fixed-step RK4 closed-loop simulator; prepare once, run many gain sets.
+
+    Parameters
+    ----------
+    beam : BeamLPV or CBModel
+        ``plant="lpv"`` or ``plant="reduced"`` (constant length only).
+    frame : MultibodyModel or FrameCarriage, optional
+        Default docs/model.md §1 frame/carriage.
+    reference : PiecewiseLinear, optional
+        r(t), m; default: unit step for a constant length, else the default pulse train.
+    length : PiecewiseLinear or float, optional
+        l(t), m; default: the default varying case for an LPV beam, the model's own
+        length for a CB beam.
+    controller : ControllerOptions, optional
+        Default continuous LTI PID, ω_d = 2π·1000 rad/s.
+    duration : float
+        T, s (default 2).
+    output_dt : float
+        Output and TV sample period, s (default 1e-4); T must be a multiple of it.
+    max_step : float, optional
+        Largest RK4 step, s (default :func:`default_step`: 100 µs for r ≤ 0.012 m,
+        50 µs for r ≥ 0.016 m).
+    length_block : float
+        Spacing of the length knots at which the LPV matrices are evaluated, s (default
+        1 ms); the values are interpolated linearly to the middle of each step.
+    kernel : {"auto", "generic"}
+        ``"auto"`` (default): the unrolled kernel of :mod:`cddopt._kernels_unrolled`
+        when one is shipped for this loop's sparsity pattern, else the generic CSR
+        kernel; ``"generic"``: always the generic one (same results bit for bit,
+        slower; for checks).
+
+    Notes
+    -----
+    :meth:`run` costs one eigenvalue check per extreme length of the trajectory plus
+    the compiled loop; everything else is prepared in the constructor.  The first
+    call compiles (or loads from numba's cache) the kernel.
+
+    Kernels: the generic kernel (:func:`cddopt._kernels.closed_loop_kernel`) reads the
+    pattern of ``A_aug`` from CSR arrays.  For the default closed loop (LPV beam with
+    2 modes, docs/model.md §1 frame/carriage, continuous PID, any ω_d, force limit, set-point
+    weights, anti-windup, gains, radius or trajectory) :meth:`run` uses a kernel
+    generated for that pattern
+    (:mod:`cddopt._kernelgen`): straight-line code on scalar locals performing the same
+    floating-point operations in the same order, so the results are bitwise those of
+    the generic kernel, 3-4× faster (default case, r = 0.012 m: ~1.5 ms kernel, ~2 ms
+    per :meth:`run`, against 5.3 / 5.8 ms).  :attr:`kernel` names the one in use, and
+    ``info["kernel"]`` of each result.
+
+    Examples
+    --------
+    >>> from cddopt.chain import build_lpv, length_grid, reduced_models
+    >>> lpv = build_lpv(reduced_models(0.012, length_grid(5), n_elements=20))
+    >>> sim = FastSimulator(lpv, duration=0.2, max_step=5e-5)
+    >>> res = sim.run([3e5, 1e6, 3e3])
+    >>> res.stable, res.t.size
+    (True, 2001)
+    """
+
+    solver = "fast"
+
+    def __init__(self, beam: BeamModel, frame: FrameModel | None = None,
+                 reference: PiecewiseLinear | None = None,
+                 length: PiecewiseLinear | float | None = None,
+                 controller: ControllerOptions | None = None, duration: float = 2.0, *,
+                 output_dt: float = DEFAULT_OUTPUT_DT,
+                 max_step: float | None = None,
+                 length_block: float = DEFAULT_LENGTH_BLOCK,
+                 kernel: Literal["auto", "generic"] = "auto") -> None:
+        if kernel not in ("auto", "generic"):
+            raise ParameterError(f"kernel must be 'auto' or 'generic', got {kernel!r}")
+        if max_step is None:
+            max_step = default_step(ClosedLoopModel(beam, frame, controller))
+        super().__init__(beam, frame, reference, length, controller, duration,
+                         output_dt=output_dt, max_step=max_step, length_block=length_block)
+        # Kinematic rows (ẋ_i = x_j with coefficient exactly 1 at every knot) bypass the
+        # CSR product.  (The gripper chain stays inside the RK4 loop: integrating it
+        # separately, even exactly, with another approximation of F_m than the motor
+        # chain sees breaks the consistency of the two double integrals: x_g drifts.)
+        n = self.model.n_states
+        rows = np.repeat(np.arange(n), np.diff(self.indptr))
+        cnt = np.bincount(rows, minlength=n)
+        unit = np.array([i for i in range(n) if cnt[i] == 1
+                         and np.all(self.vals[:, self.indptr[i]] == 1.0)
+                         and self.indices[self.indptr[i]] < n], dtype=np.int64)
+        self._unit_rows = np.ascontiguousarray(unit)
+        self._unit_cols = np.ascontiguousarray(self.indices[self.indptr[unit]], dtype=np.int64)
+        keep = ~np.isin(rows, unit)
+        self.indices = np.ascontiguousarray(self.indices[keep])
+        self.vals = np.ascontiguousarray(self.vals[:, keep])
+        self.indptr = np.ascontiguousarray(np.searchsorted(rows[keep], np.arange(n + 1)),
+                                           dtype=np.int64)
+        self._unrolled = self._match_unrolled() if kernel == "auto" else None
+
+    def pattern(self) -> dict[str, object]:
+        """The sparsity pattern of this prepared loop, as plain data (ints, floats, tuples).
+
+        Number of states ``n``, the (row, column) of every product term of
+        ``ẋ = A_aug [x; F_m; e]`` in CSR order (``rows``, ``cols``), the kinematic rows
+        (``unit_rows``, ``unit_cols``), the encoder and output rows (index, coefficient;
+        ``enc``, ``outs``), the PID state indices (``iz_i``, ``iz_d``).  The unrolled
+        kernels are generated from it (:mod:`cddopt._kernelgen`) and matched against it.
+        """
+        n = int(self.model.n_states)
+        rows = np.repeat(np.arange(n), np.diff(self.indptr))
+        outs = tuple(
+            tuple((int(self._oidx[k]), float(self._oval[k]))
+                  for k in range(int(self._optr[q]), int(self._optr[q + 1])))
+            for q in range(3))
+        return {
+            "n": n,
+            "rows": tuple(int(i) for i in rows),
+            "cols": tuple(int(j) for j in self.indices),
+            "unit_rows": tuple(int(i) for i in self._unit_rows),
+            "unit_cols": tuple(int(j) for j in self._unit_cols),
+            "enc": tuple((int(i), float(v)) for i, v in zip(self._enc_idx, self._enc_val,
+                                                             strict=True)),
+            "outs": outs,
+            "iz_i": int(self.model.iz_i),
+            "iz_d": int(self.model.iz_d),
+        }
+
+    def _match_unrolled(self) -> tuple[str, object, np.ndarray] | None:
+        """``(name, kernel, values)`` of the shipped unrolled kernel whose pattern
+        contains this loop's (:mod:`cddopt._kernelgen`), or ``None`` (generic kernel).
+
+        Applies to a continuous controller with the same states, kinematic rows, encoder
+        and output rows; every product term of this loop must be one of the kernel's
+        (the kernel's other terms get the value 0).
+        """
+        if self.controller.sample_period is not None:
+            return None
+        try:
+            from cddopt import _kernels_unrolled as U
+        except ImportError:  # only while the module is being generated
+            return None
+        mine = self.pattern()
+        same = ("n", "unit_rows", "unit_cols", "enc", "outs", "iz_i", "iz_d")
+        for name, pat in U.PATTERNS.items():
+            if any(mine[k] != pat[k] for k in same):
+                continue
+            pos = {rc: k for k, rc in enumerate(zip(pat["rows"], pat["cols"], strict=True))}
+            idx = [pos.get(rc, -1) for rc in zip(mine["rows"], mine["cols"], strict=True)]
+            if min(idx, default=0) < 0:
+                continue
+            vals = np.zeros((self.vals.shape[0], len(pos)))
+            vals[:, idx] = self.vals
+            return name, U.KERNELS[name], np.ascontiguousarray(vals)
+        return None
+
+    @property
+    def kernel(self) -> str:
+        """Kernel :meth:`run` uses: ``"unrolled:<pattern>"`` or ``"generic"``."""
+        return f"unrolled:{self._unrolled[0]}" if self._unrolled is not None else "generic"
+
+    def run(self, gains: np.ndarray | list[float]) -> SimResult:
+        """Simulate with ``gains`` (3 for LTI, 6 for LPV; SI units) → :class:`SimResult`."""
+        from cddopt._kernels import closed_loop_kernel
+
+        g6 = expand_gains(gains, self.controller.kind)
+        g = self.grid
+        out = np.zeros((self.t.size, 6))
+        nsub, reason, rho = self._substeps(g6)
+        info = {"max_step": self.h_max, "n_steps": self.n_steps,
+                "substeps": nsub, "rho_h": rho * self.h_max,
+                "length_knots": int(g.knots.size), "kernel": self.kernel}
+        if nsub == 0:
+            return self._failed(reason, info)
+        if self._unrolled is not None:
+            status, n_done = self._unrolled[1](
+                self._x0, g.hs, g.kidx, g.th0, g.dth, g.r0, g.r1, nsub, g.rec,
+                self._unrolled[2], g.lknot, g.interp, g6,
+                float(self.controller.derivative_omega), self._fmax, self._bw, self._cw,
+                self._clamp, self.bound, out)
+            return self._result(out, int(status), int(n_done), reason, info)
+        status, n_done = closed_loop_kernel(
+            self._x0, g.hs, g.kidx, g.th0, g.dth, g.r0, g.r1, nsub, g.rec, g.sample_end,
+            self.indptr, self.indices, self.vals, self._unit_rows, self._unit_cols, g.lknot,
+            g.interp, self._enc_idx, self._enc_val, self._optr, self._oidx, self._oval, g6,
+            float(self.controller.derivative_omega), self._fmax,
+            self.controller.sample_period is not None, self.model.iz_i,
+            self.model.iz_d, self._ad, self._ts, self._bw, self._cw, self._clamp, self.bound,
+            out)
+        return self._result(out, int(status), int(n_done), reason, info)
+
+
+    def run_batch(self, gains: np.ndarray) -> list[SimResult]:
+        """Simulate several gain sets in one compiled pass (e.g. a finite-difference
+        Jacobian): ``gains`` shape (k, 3) or (k, 6) → ``k`` results, each identical to
+        :meth:`run` of that row (same grid; the number of RK4 sub-steps is the largest
+        any row needs).  The gain-independent data are read once per step for all rows
+        and the inner loops run over the rows.  Measured with the generic kernel
+        (r = 0.012 m, default case): 3.7 ms per row for 16 rows against 6 ms for
+        :meth:`run`; below ``BATCH_MIN_ROWS`` = 8 rows the batch is slower and the rows
+        are run one by one.  When :meth:`run` uses an unrolled kernel (:attr:`kernel`,
+        ~1.5 ms per run) the rows are always run one by one, which is faster.
+        """
+        from cddopt._kernels import closed_loop_batch_kernel
+
+        G = np.atleast_2d(np.asarray(gains, dtype=float))
+        if G.shape[0] < BATCH_MIN_ROWS or self._unrolled is not None:
+            return [self.run(row) for row in G]
+        g6 = np.ascontiguousarray(np.stack([expand_gains(row, self.controller.kind)
+                                            for row in G]))
+        checks = [self._substeps(row) for row in g6]
+        results: list[SimResult | None] = [None] * len(g6)
+        ok = [i for i, (nsub, _, _) in enumerate(checks) if nsub > 0]
+        g = self.grid
+        for i, (nsub, reason, _rho) in enumerate(checks):
+            if nsub == 0:
+                results[i] = self._failed(reason, {"max_step": self.h_max,
+                                                   "n_steps": self.n_steps, "substeps": 0})
+        if ok:
+            nsub = max(checks[i][0] for i in ok)
+            out = np.zeros((len(ok), self.t.size, 6))
+            status = np.zeros(len(ok), dtype=np.int64)
+            n_done = np.zeros(len(ok), dtype=np.int64)
+            closed_loop_batch_kernel(
+                self._x0, g.hs, g.kidx, g.th0, g.dth, g.r0, g.r1, nsub, g.rec, g.sample_end,
+                self.indptr, self.indices, self.vals, self._unit_rows, self._unit_cols,
+                g.lknot, g.interp, self._enc_idx, self._enc_val, self._optr, self._oidx,
+                self._oval, np.ascontiguousarray(g6[ok]),
+                float(self.controller.derivative_omega), self._fmax,
+                self.controller.sample_period is not None, self.model.iz_i, self.model.iz_d,
+                self._ad, self._ts, self._bw, self._cw, self._clamp, self.bound, out, status,
+                n_done)
+            for q, i in enumerate(ok):
+                _, reason, rho = checks[i]
+                info = {"max_step": self.h_max, "n_steps": self.n_steps, "substeps": nsub,
+                        "rho_h": rho * self.h_max, "length_knots": int(g.knots.size),
+                        "batch": len(ok)}
+                results[i] = self._result(out[q], int(status[q]), int(n_done[q]), reason,
+                                          info)
+        return results  # type: ignore[return-value]
+
+
+def default_step(model: ClosedLoopModel) -> float:
+    """Default RK4 step of the fast solver, s: ``min(100 µs, 0.65/ω_d, 0.5/ω_beam)``.
+
+    ω_d is the derivative-filter corner (rad/s) and ω_beam the modulus of the
+    stiffest in-loop beam pole at the shortest length of the model (its second mode).
+    The grid uses the largest step ≤ this value that divides the 100 µs output period:
+    100 µs for r = 0.010 and 0.012 m, 50 µs for r = 0.016 m (ω_beam = 6.0e3 rad/s)
+    and r = 0.020 m (7.8e3 rad/s).  Measured against the reference (benchmark): every
+    signal within 4e-5 of the step amplitude, TV1 and TV2 within 1.5e-5.
+    """
+    Ab, _ = model.beam_matrices([model.length_range[0]])
+    keep = model.loop_states()
+    keep = keep[keep < model.n_beam]
+    w_beam = float(np.max(np.abs(np.linalg.eigvals(Ab[0][np.ix_(keep, keep)]))))
+    beam_limit = 0.5 / w_beam if w_beam > 0 else math.inf
+    return min(DEFAULT_STEP, 0.65 / float(model.controller.derivative_omega), beam_limit)
+
+
+class CosimSimulator(_FixedStep):
+    """The paper's co-simulation (module notes); same interface as :class:`FastSimulator`.
+
+    Parameters
+    ----------
+    macro_step : float
+        H, s (default 1 ms): exchange period of x_c and F_m (zero-order hold).
+    coupling : {"jacobi", "gauss-seidel"}
+        Jacobi (default): both subsystems use the exchanged values of the start of the
+        macro step; Gauss–Seidel: the frame/carriage first (F_m of the start of the
+        macro step), then beam + controller with the new x_c.
+    """
+
+    solver = "cosim"
+
+    def __init__(self, beam: BeamModel, frame: FrameModel | None = None,
+                 reference: PiecewiseLinear | None = None,
+                 length: PiecewiseLinear | float | None = None,
+                 controller: ControllerOptions | None = None, duration: float = 2.0, *,
+                 output_dt: float = DEFAULT_OUTPUT_DT,
+                 max_step: float | None = None,
+                 length_block: float = DEFAULT_LENGTH_BLOCK,
+                 macro_step: float = DEFAULT_MACRO_STEP, coupling: Coupling = "jacobi") -> None:
+        macro_step = check_positive("macro_step", macro_step)
+        if coupling not in ("jacobi", "gauss-seidel"):
+            raise ParameterError(f"coupling must be 'jacobi' or 'gauss-seidel', got {coupling!r}")
+        if controller is not None and controller.sample_period is not None:
+            raise ParameterError("the co-simulation supports a continuous controller only")
+        if max_step is None:
+            max_step = default_step(ClosedLoopModel(beam, frame, controller))
+        super().__init__(beam, frame, reference, length, controller, duration,
+                         output_dt=output_dt, max_step=min(max_step, macro_step),
+                         length_block=length_block, macro_step=macro_step)
+        self.macro_step = macro_step
+        self.coupling = coupling
+
+    def run(self, gains: np.ndarray | list[float]) -> SimResult:
+        from cddopt._kernels import cosim_kernel
+
+        g6 = expand_gains(gains, self.controller.kind)
+        nsub, reason, rho = self._substeps(g6)
+        info = {"max_step": self.h_max, "n_steps": self.n_steps, "substeps": nsub,
+                "macro_step": self.macro_step, "coupling": self.coupling}
+        if nsub == 0:
+            return self._failed(reason, info)
+        g = self.grid
+        out = np.zeros((self.t.size, 6))
+        status, n_done = cosim_kernel(
+            self._x0, g.hs, g.kidx, g.th0, g.dth, g.r0, g.r1, nsub, g.rec, g.group_ptr,
+            self.indptr, self.indices, self.vals, g.lknot, g.interp, self.model.c_enc,
+            self.model.c_m, self.model.c_c, self.model.c_g, g6,
+            float(self.controller.derivative_omega),
+            self._fmax, self.model.iz_i, self.model.iz_d, self.model.n_sub1,
+            self.coupling == "gauss-seidel", self._bw, self._cw, self._clamp, self.bound, out)
+        return self._result(out, int(status), int(n_done), reason, info)
+
+    def inputs(self) -> dict:
+        return {**super().inputs(), "macro_step": self.macro_step, "coupling": self.coupling}
+
+
+def compile_kernels() -> None:
+    """Compile (or load from numba's cache) the kernels: the generic ones on a 2-state
+    toy loop, the unrolled ones (:mod:`cddopt._kernels_unrolled`) on zeros."""
+    from cddopt import _kernels as K
+
+    i64 = np.zeros(1, dtype=np.int64)
+    n = 2
+    hs = np.array([1e-3])
+    f1 = np.ones(1)
+    out = np.zeros((2, 6))
+    indptr = np.array([0, 0, 0], dtype=np.int64)
+    idx = np.zeros(0, dtype=np.int64)
+    vals = np.zeros((2, 0))
+    lk = np.array([0.4, 0.4])
+    z = np.zeros(n)
+    rec = np.array([1], dtype=np.int64)
+    optr = np.zeros(4, dtype=np.int64)
+    K.closed_loop_kernel(z, hs, i64, np.zeros(1), f1, f1, f1, 1, rec, np.zeros(1, np.bool_),
+                         indptr, idx, vals, idx, idx, lk, False, i64, f1, optr, idx,
+                         np.zeros(0), np.zeros(6), 1.0, 0.0, False, 0, 1, 0.0, 0.0, 1.0, 1.0,
+                         False, 1e9, out)
+    K.closed_loop_batch_kernel(z, hs, i64, np.zeros(1), f1, f1, f1, 1, rec,
+                               np.zeros(1, np.bool_), indptr, idx, vals, idx, idx, lk, False,
+                               i64, f1, optr, idx, np.zeros(0), np.zeros((1, 6)), 1.0, 0.0,
+                               False, 0, 1, 0.0, 0.0, 1.0, 1.0, False, 1e9, np.zeros((1, 2, 6)),
+                               np.zeros(1, np.int64), np.zeros(1, np.int64))
+    try:
+        from cddopt._kernels_unrolled import KERNELS, PATTERNS
+    except ImportError:  # only while the module is being generated
+        KERNELS, PATTERNS = {}, {}
+    for name, kern in KERNELS.items():
+        pat = PATTERNS[name]
+        kern(np.zeros(pat["n"]), hs, i64, np.zeros(1), f1, f1, f1, 1, rec,
+             np.zeros((2, len(pat["rows"]))), lk, False, np.zeros(6), 1.0, 0.0, 1.0, 1.0,
+             False, 1e9, out)
+    K.cosim_kernel(z, hs, i64, np.zeros(1), f1, f1, f1, 1, rec,
+                   np.array([0, 1], dtype=np.int64), indptr, idx, vals, lk, False, z, z, z, z,
+                   np.zeros(6), 1.0, 0.0, 0, 1, 1, False, 1.0, 1.0, False, 1e9, out)

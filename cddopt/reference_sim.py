@@ -1,0 +1,237 @@
+"""The reference simulator: a tight-tolerance ``solve_ivp`` yardstick of the closed loop.
+
+This module owns :class:`ReferenceSimulator` and the exact Chebyshev representation of
+the LPV realisation in l that it evaluates in every right-hand-side call
+(:class:`_ChebyshevInLength`).  The fixed-step solvers (:mod:`cddopt.fixed_step`) are
+measured against it; the closed loop is :class:`cddopt.closed_loop.ClosedLoopModel`
+(docs/model.md §2.5; §7: an adaptive solver must be restarted at every discontinuity
+of the reference, so it is integrated piecewise between breakpoints).
+
+Solver
+------
+``reference``
+    scipy ``solve_ivp`` (DOP853, rtol 1e-10, atol 1e-12 by default), integrated
+    piecewise between the breakpoints of r(t) and l(t) (and the controller samples),
+    with the LPV model re-evaluated at l(t) in every right-hand-side call (through an
+    exact Chebyshev expansion of its realisation in l, checked to 1e-11 against the
+    model, see ``_ChebyshevInLength``).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from cddopt.closed_loop import BeamModel, ClosedLoopModel, FrameModel
+from cddopt.controllers import ControllerOptions, expand_gains, gains_at_length
+from cddopt.errors import ModelError, ParameterError
+from cddopt.fixed_step import Simulator
+from cddopt.metrics import SimResult
+from cddopt.timegrid import DEFAULT_OUTPUT_DT, merge_nodes, nearest_node
+from cddopt.trajectories import PiecewiseLinear
+
+__all__ = ["ReferenceSimulator"]
+
+
+class _ChebyshevInLength:
+    """``A_aug(l)`` through a Chebyshev expansion of every non-zero entry over [lo, hi].
+
+    The fitted laws of the LPV model are polynomials (or smooth power laws) in l, and so
+    are the entries of its realisation; 40 Chebyshev nodes represent them to rounding
+    error.  The expansion is checked at 64 off-node lengths against the model itself
+    (largest error ≤ 1e-11 of each entry's magnitude, else :class:`ModelError`), so the
+    reference solver still evaluates the LPV model at l(t), only ~20× faster than
+    rebuilding the realisation in every right-hand-side call.
+    """
+
+    def __init__(self, model: ClosedLoopModel, lo: float, hi: float, n_nodes: int = 40):
+        from numpy.polynomial import chebyshev as C
+
+        self.lo, self.hi = float(lo), float(hi)
+        if self.hi <= self.lo:
+            self.hi = self.lo + 1e-9
+        k = np.arange(n_nodes)
+        xn = np.cos(np.pi * (k + 0.5) / n_nodes)
+        A = model.augmented(self._to_l(xn))
+        self.shape = A.shape[1:]
+        flat = A.reshape(n_nodes, -1)
+        self.nz = np.nonzero(np.any(flat != 0, axis=0))[0]
+        self.coef = C.chebfit(xn, flat[:, self.nz], n_nodes - 1)
+        rng = np.random.default_rng(0)
+        lt = rng.uniform(self.lo, self.hi, 64)
+        exact = model.augmented(lt).reshape(64, -1)[:, self.nz]
+        approx = C.chebval(self._to_x(lt), self.coef).T
+        scale = np.max(np.abs(flat[:, self.nz]), axis=0)
+        err = float(np.max(np.abs(approx - exact) / np.maximum(scale, 1e-300)))
+        if err > 1e-11:
+            raise ModelError(f"Chebyshev representation of the LPV model in l is not exact "
+                             f"(relative error {err:.2e}); the length range is too wide")
+        self.max_rel_err = err
+
+    def _to_l(self, x):
+        return self.lo + (np.asarray(x) + 1.0) * 0.5 * (self.hi - self.lo)
+
+    def _to_x(self, l):
+        return 2.0 * (np.asarray(l) - self.lo) / (self.hi - self.lo) - 1.0
+
+    def __call__(self, l: float) -> np.ndarray:
+        from numpy.polynomial import chebyshev as C
+
+        x = min(max(2.0 * (l - self.lo) / (self.hi - self.lo) - 1.0, -1.0), 1.0)
+        out = np.zeros(int(np.prod(self.shape)))
+        out[self.nz] = C.chebval(x, self.coef)
+        return out.reshape(self.shape)
+
+
+class ReferenceSimulator(Simulator):
+    """Tight-tolerance ``solve_ivp`` yardstick (module notes); same interface.
+
+    Parameters
+    ----------
+    method : str
+        ``solve_ivp`` method (default ``"DOP853"``).
+    rtol, atol : float
+        Tolerances (default 1e-10, 1e-12; rtol must be ≤ 1e-9).
+    """
+
+    solver = "reference"
+
+    def __init__(self, beam: BeamModel, frame: FrameModel | None = None,
+                 reference: PiecewiseLinear | None = None,
+                 length: PiecewiseLinear | float | None = None,
+                 controller: ControllerOptions | None = None, duration: float = 2.0, *,
+                 output_dt: float = DEFAULT_OUTPUT_DT,
+                 method: str = "DOP853", rtol: float = 1e-10, atol: float = 1e-12) -> None:
+        super().__init__(beam, frame, reference, length, controller, duration,
+                         output_dt=output_dt)
+        if not (0 < rtol <= 1e-9):
+            raise ParameterError(f"the reference solver needs 0 < rtol <= 1e-9, got {rtol!r}")
+        self.method, self.rtol, self.atol = method, float(rtol), float(atol)
+        bps = [self.reference.breakpoints, self.length.breakpoints]
+        ts = self.controller.sample_period
+        if ts is not None:
+            bps.append(np.arange(0, int(math.floor(self.duration / ts + 1e-9)) + 1) * ts)
+        self.nodes = merge_nodes(bps, self.duration)
+        self._constant = bool(np.all(self.length.values == self.length.values[0]))
+        self._aug_cache: dict[float, np.ndarray] = {}
+        self._cheb = None
+        if self._constant:
+            self._aug_cache[float(self.length.values[0])] = self.model.augmented(
+                [float(self.length.values[0])])[0]
+        else:
+            self._cheb = _ChebyshevInLength(self.model, self._check_lengths_at[0],
+                                            self._check_lengths_at[-1])
+
+    def _aug(self, l: float) -> np.ndarray:
+        a = self._aug_cache.get(l)
+        if a is None:
+            if self._cheb is not None:
+                return self._cheb(l)
+            a = self.model.augmented(np.array([min(max(l, self.model.length_range[0]),
+                                                   self.model.length_range[1])]))[0]
+        return a
+
+    def run(self, gains: np.ndarray | list[float]) -> SimResult:
+        from scipy.integrate import solve_ivp
+
+        g6 = expand_gains(gains, self.controller.kind)
+        _, reason = self._frozen_check(g6)
+        m = self.model
+        n = m.n_states
+        wd = self.controller.derivative_omega
+        fm = self.controller.force_limit
+        bw = self.controller.setpoint_weight_p
+        cw = self.controller.setpoint_weight_d
+        clamp = self.controller.clamping
+        sampled = self.controller.sample_period is not None
+        ts = self.controller.sample_period or 0.0
+        ad = math.exp(-wd * ts) if sampled else 0.0
+        x = np.zeros(n)
+        states = np.zeros((self.t.size, n))
+        t_tol = 1e-9 * max(self.duration, 1e-3)
+        n_rhs = 0
+        fhold = 0.0
+        status_reason = ""
+        samples = set()
+        if sampled:
+            samp = np.arange(0, int(math.floor(self.duration / ts + 1e-9)) + 1) * ts
+            samples = set(nearest_node(self.nodes, samp).tolist())
+        fh_at_out = np.zeros(self.t.size)
+
+        def sample(t, r, x):
+            """Controller sample at t (r right-continuous): update x in place, → F held."""
+            kp, ki, kd = gains_at_length(g6, float(self.length(t)))
+            y = float(m.c_enc @ x)
+            fu = float(m.force(r, y, x[m.iz_i], x[m.iz_d], kp, ki, kd, saturate=False))
+            f = float(m.force(r, y, x[m.iz_i], x[m.iz_d], kp, ki, kd))
+            if not m.clamped(r - y, fu):
+                x[m.iz_i] += ts * (r - y)
+            x[m.iz_d] = ad * x[m.iz_d] + (1 - ad) * (cw * r - y)
+            return f
+
+        for k in range(self.nodes.size - 1):
+            a, b = float(self.nodes[k]), float(self.nodes[k + 1])
+            ra = float(self.reference(a, "right"))
+            rb = float(self.reference(b, "left"))
+            if sampled and k in samples:
+                fhold = sample(a, ra, x)
+
+            def rhs(t, xx, a=a, b=b, ra=ra, rb=rb, fhold=fhold):
+                nonlocal n_rhs
+                n_rhs += 1
+                l = float(self.length(t)) if not self._constant else float(self.length.values[0])
+                Aa = self._aug(l)
+                r = ra + (rb - ra) * (t - a) / (b - a)
+                y = m.c_enc @ xx
+                e = r - y
+                if sampled:
+                    dx = Aa[:, :n] @ xx + Aa[:, n] * fhold
+                    return dx  # the PID rows of A_aug are zero: states jump at samples
+                kp, ki, kd = gains_at_length(g6, l)
+                ed = cw * r - y
+                fu = kp * (bw * r - y) + ki * xx[m.iz_i] + kd * wd * (ed - xx[m.iz_d])
+                f = fu if fm is None else min(max(fu, -fm), fm)
+                dx = Aa[:, :n] @ xx + Aa[:, n] * f
+                dx[m.iz_i] = 0.0 if (clamp and abs(fu) > fm and e * fu > 0) else e
+                dx[m.iz_d] = wd * (ed - xx[m.iz_d])
+                return dx
+
+            sel = np.nonzero((self.t >= a - t_tol) & (self.t <= b + t_tol))[0]
+            t_eval = np.concatenate([np.clip(self.t[sel], a, b), [b]])
+            if sel.size and t_eval[-2] >= b:
+                t_eval = t_eval[:-1]
+            sol = solve_ivp(rhs, (a, b), x, method=self.method, rtol=self.rtol,
+                            atol=self.atol, t_eval=t_eval)
+            if not sol.success or not np.all(np.isfinite(sol.y)):
+                status_reason = f"solve_ivp failed on [{a:g}, {b:g}] s: {sol.message}"
+                break
+            states[sel] = sol.y[:, :sel.size].T
+            fh_at_out[sel] = fhold  # the next segment overwrites its start (F after a sample)
+            x = sol.y[:, -1].copy()
+            if sel.size and np.max(np.abs(np.concatenate(
+                    [states[sel] @ m.c_enc, states[sel] @ m.c_g]))) > self.bound:
+                status_reason = f"diverged: output exceeded the bound before t = {b:.4g} s"
+                break
+        if sampled and not status_reason and (self.nodes.size - 1) in samples:
+            # a sample at t = T itself: the last output row shows it (as the fast solver)
+            fh_at_out[-1] = sample(self.duration, float(self.r[-1]), x)
+            states[-1] = x
+        # outputs; F_m with right-continuous r and the gains at l(t)
+        kp, ki, kd = gains_at_length(g6, self.l)
+        if sampled:
+            F = fh_at_out
+        else:
+            F = m.force(self.r, states @ m.c_enc, states[:, m.iz_i], states[:, m.iz_d], kp, ki,
+                        kd)
+        out = np.column_stack([states @ m.c_m, states @ m.c_c, states @ m.c_g,
+                               states @ m.c_enc, F, states[:, m.iz_i]])
+        info = {"method": self.method, "rtol": self.rtol, "atol": self.atol,
+                "n_rhs": n_rhs, "segments": int(self.nodes.size - 1)}
+        if status_reason:
+            k = int(np.max(np.nonzero(np.any(states != 0, axis=1))[0], initial=0)) + 1
+            res = self._result(out, 0, k, reason, info)
+            return SimResult(**{**{f: getattr(res, f) for f in res.__slots__},
+                                "stable": False,
+                                "reason": f"{res.reason}; {status_reason}".strip("; ")})
+        return self._result(out, 0, self.t.size, reason, info)
