@@ -68,16 +68,15 @@ def _time_kernel(sim, n: int) -> list[float]:
     """The compiled loop of ``sim.run`` alone (same arguments, no Python around it)."""
     from cddopt.controllers import expand_gains
 
-    g, g6 = sim.grid, expand_gains(GAINS, sim.controller.kind)
+    g6 = expand_gains(GAINS, sim.controller.kind)
     nsub = sim._substeps(g6)[0]
     out = np.zeros((sim.t.size, 6))
-    _, kern, vals = sim._unrolled
+    _, kern = sim._unrolled
+    args = sim.kernel_args.unrolled(g6, nsub, out)  # built once: the loop alone is timed
     times = []
     for _ in range(n):
         t0 = time.perf_counter()
-        kern(sim._x0, g.hs, g.kidx, g.th0, g.dth, g.r0, g.r1, nsub, g.rec, vals, g.lknot,
-             g.interp, g6, float(sim.controller.derivative_omega), sim._fmax, sim._bw,
-             sim._cw, sim._clamp, sim.bound, out)
+        kern(*args)
         times.append(time.perf_counter() - t0)
     return times
 

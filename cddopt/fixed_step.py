@@ -62,6 +62,7 @@ stable.  Arrays never contain NaN.
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 from typing import Literal
 
 import numpy as np
@@ -74,6 +75,7 @@ from cddopt.model import check_positive
 from cddopt.timegrid import (
     DEFAULT_LENGTH_BLOCK,
     DEFAULT_OUTPUT_DT,
+    Grid,
     build_grid,
     default_trajectories,
     jump_info,
@@ -92,6 +94,7 @@ __all__ = [
     "Coupling",
     "CosimSimulator",
     "FastSimulator",
+    "KernelArgs",
     "Simulator",
     "compile_kernels",
     "default_step",
@@ -110,6 +113,129 @@ MAX_SUBSTEPS: int = 64
 BATCH_MIN_ROWS: int = 8
 #: Divergence bound on the encoder and gripper, in multiples of max|r|.
 DIVERGENCE_FACTOR: float = 1e3
+
+
+@dataclass(frozen=True, slots=True)
+class KernelArgs:
+    """The gain-independent arguments of the compiled kernels, one record per simulator.
+
+    Built once by each fixed-step simulator (:meth:`_FixedStep._kernel_args`, after the
+    loop's CSR pattern and the unrolled-kernel match are known); :meth:`closed_loop`,
+    :meth:`batch`, :meth:`unrolled` and :meth:`cosim` return the positional argument
+    tuple of :func:`cddopt._kernels.closed_loop_kernel`,
+    :func:`~cddopt._kernels.closed_loop_batch_kernel`, the ``rk4_<name>`` kernels of
+    :mod:`cddopt._kernels_unrolled` and :func:`~cddopt._kernels.cosim_kernel`, in each
+    kernel's order, with the per-run ``gains``, ``nsub`` and output arrays added.  Each
+    kernel's argument order is written here once; the runs and :func:`compile_kernels`
+    splat the tuple.
+
+    Choice: a Python-side record rather than a numba namedtuple argument.  The njit
+    signatures stay as they are (plain C-contiguous arrays and scalars), so numba's
+    on-disk cache, the compiled types and the kernels' arithmetic are untouched;
+    building the tuple costs ~1 µs per run against the ~1.5 ms of the compiled loop.
+
+    Attributes
+    ----------
+    grid : Grid
+        The fixed-step grid (:mod:`cddopt.timegrid`).
+    x0 : ndarray, shape (n,)
+        Initial state (zeros: the loop starts at rest).
+    indptr, indices, vals : ndarray
+        CSR pattern of ``A_aug`` (all but the PID and kinematic rows) and its values per
+        length knot, shape (n_knots, nnz).
+    unit_rows, unit_cols : ndarray of int64
+        Kinematic rows ``ẋ_i = x_j`` (empty for the co-simulation).
+    enc_idx, enc_val : ndarray
+        Sparse encoder row x_m − x_c.
+    optr, oidx, oval : ndarray
+        Output rows x_m, x_c, x_g in CSR form.
+    wd : float
+        ω_d, rad/s.
+    fmax : float
+        Force limit, N (0: none).
+    sampled : bool
+        Sampled-data controller.
+    iz_i, iz_d : int
+        Indices of the PID states.
+    ad, ts : float
+        ``exp(−ω_d T_s)`` and the sample period T_s, s (0 for a continuous controller).
+    bw, cw : float
+        Set-point weights b, c.
+    clamp : bool
+        Conditional integration in saturation (force limit and anti-windup).
+    bound : float
+        Divergence bound on the encoder and gripper, m.
+    c_enc, c_m, c_c, c_g : ndarray, shape (n,)
+        Dense output rows (co-simulation kernel).
+    n1 : int
+        States of subsystem 1 (beam + controller) of the co-simulation.
+    gauss_seidel : bool
+        Co-simulation coupling.
+    unrolled_vals : ndarray or None
+        Values of the matched unrolled kernel's product terms per knot, or ``None``.
+    """
+
+    grid: Grid
+    x0: np.ndarray
+    indptr: np.ndarray
+    indices: np.ndarray
+    vals: np.ndarray
+    unit_rows: np.ndarray
+    unit_cols: np.ndarray
+    enc_idx: np.ndarray
+    enc_val: np.ndarray
+    optr: np.ndarray
+    oidx: np.ndarray
+    oval: np.ndarray
+    wd: float
+    fmax: float
+    sampled: bool
+    iz_i: int
+    iz_d: int
+    ad: float
+    ts: float
+    bw: float
+    cw: float
+    clamp: bool
+    bound: float
+    c_enc: np.ndarray
+    c_m: np.ndarray
+    c_c: np.ndarray
+    c_g: np.ndarray
+    n1: int
+    gauss_seidel: bool = False
+    unrolled_vals: np.ndarray | None = None
+
+    def closed_loop(self, gains: np.ndarray, nsub: int, out: np.ndarray) -> tuple:
+        """Arguments of :func:`cddopt._kernels.closed_loop_kernel`."""
+        g = self.grid
+        return (self.x0, g.hs, g.kidx, g.th0, g.dth, g.r0, g.r1, nsub, g.rec, g.sample_end,
+                self.indptr, self.indices, self.vals, self.unit_rows, self.unit_cols,
+                g.lknot, g.interp, self.enc_idx, self.enc_val, self.optr, self.oidx,
+                self.oval, gains, self.wd, self.fmax, self.sampled, self.iz_i, self.iz_d,
+                self.ad, self.ts, self.bw, self.cw, self.clamp, self.bound, out)
+
+    def batch(self, gains: np.ndarray, nsub: int, out: np.ndarray, status: np.ndarray,
+              n_done: np.ndarray) -> tuple:
+        """Arguments of :func:`cddopt._kernels.closed_loop_batch_kernel` (``gains``
+        shape (k, 6), ``out`` (k, n_out, 6), ``status``/``n_done`` (k,))."""
+        return (*self.closed_loop(gains, nsub, out), status, n_done)
+
+    def unrolled(self, gains: np.ndarray, nsub: int, out: np.ndarray) -> tuple:
+        """Arguments of an unrolled kernel ``rk4_<name>`` (:mod:`cddopt._kernels_unrolled`)."""
+        g = self.grid
+        return (self.x0, g.hs, g.kidx, g.th0, g.dth, g.r0, g.r1, nsub, g.rec,
+                self.unrolled_vals, g.lknot, g.interp, gains, self.wd, self.fmax, self.bw,
+                self.cw, self.clamp, self.bound, out)
+
+    def cosim(self, gains: np.ndarray, nsub: int, out: np.ndarray) -> tuple:
+        """Arguments of :func:`cddopt._kernels.cosim_kernel`."""
+        g = self.grid
+        return (self.x0, g.hs, g.kidx, g.th0, g.dth, g.r0, g.r1, nsub, g.rec, g.group_ptr,
+                self.indptr, self.indices, self.vals, g.lknot, g.interp, self.c_enc,
+                self.c_m, self.c_c, self.c_g, gains, self.wd, self.fmax, self.iz_i,
+                self.iz_d, self.n1, self.gauss_seidel, self.bw, self.cw, self.clamp,
+                self.bound, out)
 
 
 class Simulator:
@@ -243,14 +369,6 @@ class _FixedStep(Simulator):
         self.vals = np.ascontiguousarray(Aa[:, rows, cols], dtype=float)
         self.h_max = float(self.grid.hs.max())
         self.n_steps = int(self.grid.hs.size)
-        ts = self.controller.sample_period
-        self._ts = float(ts) if ts is not None else 0.0
-        self._ad = math.exp(-self.controller.derivative_omega * ts) if ts is not None else 0.0
-        self._fmax = float(self.controller.force_limit or 0.0)
-        self._bw = float(self.controller.setpoint_weight_p)
-        self._cw = float(self.controller.setpoint_weight_d)
-        self._clamp = bool(self.controller.clamping)
-        self._x0 = np.zeros(self.model.n_states)
         nz = np.nonzero(self.model.c_enc)[0]
         self._enc_idx = np.ascontiguousarray(nz, dtype=np.int64)
         self._enc_val = np.ascontiguousarray(self.model.c_enc[nz], dtype=float)
@@ -259,6 +377,25 @@ class _FixedStep(Simulator):
         self._optr = np.ascontiguousarray(np.searchsorted(ro, np.arange(4)), dtype=np.int64)
         self._oidx = np.ascontiguousarray(co, dtype=np.int64)
         self._oval = np.ascontiguousarray(rows_o[ro, co], dtype=float)
+
+    def _kernel_args(self, unit_rows: np.ndarray, unit_cols: np.ndarray, *,
+                     gauss_seidel: bool = False,
+                     unrolled_vals: np.ndarray | None = None) -> KernelArgs:
+        """The :class:`KernelArgs` of this prepared loop (its final CSR pattern)."""
+        c = self.controller
+        ts = c.sample_period
+        m = self.model
+        return KernelArgs(
+            grid=self.grid, x0=np.zeros(m.n_states), indptr=self.indptr,
+            indices=self.indices, vals=self.vals, unit_rows=unit_rows, unit_cols=unit_cols,
+            enc_idx=self._enc_idx, enc_val=self._enc_val, optr=self._optr, oidx=self._oidx,
+            oval=self._oval, wd=float(c.derivative_omega), fmax=float(c.force_limit or 0.0),
+            sampled=ts is not None, iz_i=m.iz_i, iz_d=m.iz_d,
+            ad=math.exp(-c.derivative_omega * ts) if ts is not None else 0.0,
+            ts=float(ts) if ts is not None else 0.0, bw=float(c.setpoint_weight_p),
+            cw=float(c.setpoint_weight_d), clamp=bool(c.clamping), bound=self.bound,
+            c_enc=m.c_enc, c_m=m.c_m, c_c=m.c_c, c_g=m.c_g, n1=m.n_sub1,
+            gauss_seidel=gauss_seidel, unrolled_vals=unrolled_vals)
 
     def _substeps(self, gains6: np.ndarray) -> tuple[int, str, float]:
         rho, reason = self._frozen_check(gains6)
@@ -368,7 +505,12 @@ class FastSimulator(_FixedStep):
         self.vals = np.ascontiguousarray(self.vals[:, keep])
         self.indptr = np.ascontiguousarray(np.searchsorted(rows[keep], np.arange(n + 1)),
                                            dtype=np.int64)
-        self._unrolled = self._match_unrolled() if kernel == "auto" else None
+        match = self._match_unrolled() if kernel == "auto" else None
+        #: ``(pattern name, kernel)`` of the unrolled kernel in use, or ``None``.
+        self._unrolled = match[:2] if match is not None else None
+        self.kernel_args = self._kernel_args(
+            self._unit_rows, self._unit_cols,
+            unrolled_vals=match[2] if match is not None else None)
 
     def pattern(self) -> dict[str, object]:
         """The sparsity pattern of this prepared loop, as plain data (ints, floats, tuples).
@@ -445,20 +587,9 @@ class FastSimulator(_FixedStep):
         if nsub == 0:
             return self._failed(reason, info)
         if self._unrolled is not None:
-            status, n_done = self._unrolled[1](
-                self._x0, g.hs, g.kidx, g.th0, g.dth, g.r0, g.r1, nsub, g.rec,
-                self._unrolled[2], g.lknot, g.interp, g6,
-                float(self.controller.derivative_omega), self._fmax, self._bw, self._cw,
-                self._clamp, self.bound, out)
-            return self._result(out, int(status), int(n_done), reason, info)
-        status, n_done = closed_loop_kernel(
-            self._x0, g.hs, g.kidx, g.th0, g.dth, g.r0, g.r1, nsub, g.rec, g.sample_end,
-            self.indptr, self.indices, self.vals, self._unit_rows, self._unit_cols, g.lknot,
-            g.interp, self._enc_idx, self._enc_val, self._optr, self._oidx, self._oval, g6,
-            float(self.controller.derivative_omega), self._fmax,
-            self.controller.sample_period is not None, self.model.iz_i,
-            self.model.iz_d, self._ad, self._ts, self._bw, self._cw, self._clamp, self.bound,
-            out)
+            status, n_done = self._unrolled[1](*self.kernel_args.unrolled(g6, nsub, out))
+        else:
+            status, n_done = closed_loop_kernel(*self.kernel_args.closed_loop(g6, nsub, out))
         return self._result(out, int(status), int(n_done), reason, info)
 
 
@@ -493,15 +624,8 @@ class FastSimulator(_FixedStep):
             out = np.zeros((len(ok), self.t.size, 6))
             status = np.zeros(len(ok), dtype=np.int64)
             n_done = np.zeros(len(ok), dtype=np.int64)
-            closed_loop_batch_kernel(
-                self._x0, g.hs, g.kidx, g.th0, g.dth, g.r0, g.r1, nsub, g.rec, g.sample_end,
-                self.indptr, self.indices, self.vals, self._unit_rows, self._unit_cols,
-                g.lknot, g.interp, self._enc_idx, self._enc_val, self._optr, self._oidx,
-                self._oval, np.ascontiguousarray(g6[ok]),
-                float(self.controller.derivative_omega), self._fmax,
-                self.controller.sample_period is not None, self.model.iz_i, self.model.iz_d,
-                self._ad, self._ts, self._bw, self._cw, self._clamp, self.bound, out, status,
-                n_done)
+            closed_loop_batch_kernel(*self.kernel_args.batch(
+                np.ascontiguousarray(g6[ok]), nsub, out, status, n_done))
             for q, i in enumerate(ok):
                 _, reason, rho = checks[i]
                 info = {"max_step": self.h_max, "n_steps": self.n_steps, "substeps": nsub,
@@ -565,6 +689,9 @@ class CosimSimulator(_FixedStep):
                          length_block=length_block, macro_step=macro_step)
         self.macro_step = macro_step
         self.coupling = coupling
+        no_rows = np.zeros(0, dtype=np.int64)
+        self.kernel_args = self._kernel_args(no_rows, no_rows,
+                                             gauss_seidel=coupling == "gauss-seidel")
 
     def run(self, gains: np.ndarray | list[float]) -> SimResult:
         from cddopt._kernels import cosim_kernel
@@ -575,19 +702,32 @@ class CosimSimulator(_FixedStep):
                 "macro_step": self.macro_step, "coupling": self.coupling}
         if nsub == 0:
             return self._failed(reason, info)
-        g = self.grid
         out = np.zeros((self.t.size, 6))
-        status, n_done = cosim_kernel(
-            self._x0, g.hs, g.kidx, g.th0, g.dth, g.r0, g.r1, nsub, g.rec, g.group_ptr,
-            self.indptr, self.indices, self.vals, g.lknot, g.interp, self.model.c_enc,
-            self.model.c_m, self.model.c_c, self.model.c_g, g6,
-            float(self.controller.derivative_omega),
-            self._fmax, self.model.iz_i, self.model.iz_d, self.model.n_sub1,
-            self.coupling == "gauss-seidel", self._bw, self._cw, self._clamp, self.bound, out)
+        status, n_done = cosim_kernel(*self.kernel_args.cosim(g6, nsub, out))
         return self._result(out, int(status), int(n_done), reason, info)
 
     def inputs(self) -> dict:
         return {**super().inputs(), "macro_step": self.macro_step, "coupling": self.coupling}
+
+
+def _toy_kernel_args(n: int, nnz: int = 0) -> KernelArgs:
+    """:class:`KernelArgs` of an ``n``-state toy loop of one 1 ms step with ``nnz`` zero
+    product terms (the argument types of every real loop, for :func:`compile_kernels`)."""
+    i64 = np.zeros(1, dtype=np.int64)
+    f1 = np.ones(1)
+    idx = np.zeros(0, dtype=np.int64)
+    z = np.zeros(n)
+    grid = Grid(t_out=np.array([0.0, 1e-3]), hs=np.array([1e-3]), t_start=np.zeros(1),
+                rec=np.array([1], dtype=np.int64), sample_end=np.zeros(1, np.bool_),
+                group_ptr=np.array([0, 1], dtype=np.int64), r0=f1, r1=f1, kidx=i64,
+                th0=np.zeros(1), dth=f1, knots=np.array([0.0, 1e-3]),
+                lknot=np.array([0.4, 0.4]), interp=False)
+    return KernelArgs(
+        grid=grid, x0=z, indptr=np.zeros(n + 1, dtype=np.int64), indices=idx,
+        vals=np.zeros((2, 0)), unit_rows=idx, unit_cols=idx, enc_idx=i64, enc_val=f1,
+        optr=np.zeros(4, dtype=np.int64), oidx=idx, oval=np.zeros(0), wd=1.0, fmax=0.0,
+        sampled=False, iz_i=0, iz_d=1, ad=0.0, ts=0.0, bw=1.0, cw=1.0, clamp=False,
+        bound=1e9, c_enc=z, c_m=z, c_c=z, c_g=z, n1=1, unrolled_vals=np.zeros((2, nnz)))
 
 
 def compile_kernels() -> None:
@@ -595,36 +735,16 @@ def compile_kernels() -> None:
     toy loop, the unrolled ones (:mod:`cddopt._kernels_unrolled`) on zeros."""
     from cddopt import _kernels as K
 
-    i64 = np.zeros(1, dtype=np.int64)
-    n = 2
-    hs = np.array([1e-3])
-    f1 = np.ones(1)
+    toy = _toy_kernel_args(2)
     out = np.zeros((2, 6))
-    indptr = np.array([0, 0, 0], dtype=np.int64)
-    idx = np.zeros(0, dtype=np.int64)
-    vals = np.zeros((2, 0))
-    lk = np.array([0.4, 0.4])
-    z = np.zeros(n)
-    rec = np.array([1], dtype=np.int64)
-    optr = np.zeros(4, dtype=np.int64)
-    K.closed_loop_kernel(z, hs, i64, np.zeros(1), f1, f1, f1, 1, rec, np.zeros(1, np.bool_),
-                         indptr, idx, vals, idx, idx, lk, False, i64, f1, optr, idx,
-                         np.zeros(0), np.zeros(6), 1.0, 0.0, False, 0, 1, 0.0, 0.0, 1.0, 1.0,
-                         False, 1e9, out)
-    K.closed_loop_batch_kernel(z, hs, i64, np.zeros(1), f1, f1, f1, 1, rec,
-                               np.zeros(1, np.bool_), indptr, idx, vals, idx, idx, lk, False,
-                               i64, f1, optr, idx, np.zeros(0), np.zeros((1, 6)), 1.0, 0.0,
-                               False, 0, 1, 0.0, 0.0, 1.0, 1.0, False, 1e9, np.zeros((1, 2, 6)),
-                               np.zeros(1, np.int64), np.zeros(1, np.int64))
+    K.closed_loop_kernel(*toy.closed_loop(np.zeros(6), 1, out))
+    K.closed_loop_batch_kernel(*toy.batch(np.zeros((1, 6)), 1, np.zeros((1, 2, 6)),
+                                          np.zeros(1, np.int64), np.zeros(1, np.int64)))
     try:
         from cddopt._kernels_unrolled import KERNELS, PATTERNS
     except ImportError:  # only while the module is being generated
         KERNELS, PATTERNS = {}, {}
     for name, kern in KERNELS.items():
         pat = PATTERNS[name]
-        kern(np.zeros(pat["n"]), hs, i64, np.zeros(1), f1, f1, f1, 1, rec,
-             np.zeros((2, len(pat["rows"]))), lk, False, np.zeros(6), 1.0, 0.0, 1.0, 1.0,
-             False, 1e9, out)
-    K.cosim_kernel(z, hs, i64, np.zeros(1), f1, f1, f1, 1, rec,
-                   np.array([0, 1], dtype=np.int64), indptr, idx, vals, lk, False, z, z, z, z,
-                   np.zeros(6), 1.0, 0.0, 0, 1, 1, False, 1.0, 1.0, False, 1e9, out)
+        kern(*_toy_kernel_args(pat["n"], len(pat["rows"])).unrolled(np.zeros(6), 1, out))
+    K.cosim_kernel(*toy.cosim(np.zeros(6), 1, out))
