@@ -92,107 +92,131 @@ def _record_lines(ind: str, p: Pattern, x: list[str], j: str, f: str) -> list[st
     return lines
 
 
-def kernel_source(name: str, p: Pattern) -> str:
-    """Source of one unrolled kernel ``rk4_<name>`` (same contract as the continuous,
-    monolithic path of :func:`cddopt._kernels.closed_loop_kernel`)."""
+def _prologue_lines(name: str, p: Pattern, X: list[str]) -> list[str]:
+    """Signature, docstring, the initial state, output row 0 and the values and gains of
+    the first knot."""
+    n, nnz = p["n"], len(p["rows"])
+    L = ["", "", "@njit(cache=True)",
+         f"def rk4_{name}(xinit, hs, kidx, th0, dth, r0, r1, nsub, rec, vals, lknot, interp,",
+         "        gains, wd, fmax, bw, cw, clamp, bound, out):",
+         f'    """Unrolled RK4 of pattern ``{name}`` ({n} states, {nnz} product terms, '
+         f'{len(p["unit_rows"])} kinematic rows)."""']
+    L += [f"    x{i} = xinit[{i}]" for i in range(n)]
+    L += ["    n_steps = hs.size",
+          "    k0 = kidx[0]",
+          "    l = lknot[k0] + th0[0] * (lknot[k0 + 1] - lknot[k0])"]
+    L += _errors_lines("    ", p, "r0[0]", X)
+    L += _force_lines("    ", "f", X[p["iz_i"]], X[p["iz_d"]], "(gains[0] + l * gains[1])",
+                      "(gains[2] + l * gains[3])", "(gains[4] + l * gains[5])")
+    L += _record_lines("    ", p, X, "0", "f")
+    L.append("    n_done = 1")
+    L += [f"    v{k} = vals[0, {k}]" for k in range(nnz)]
+    L += ["    lm = lknot[0]",
+          "    kp = gains[0] + lm * gains[1]",
+          "    ki = gains[2] + lm * gains[3]",
+          "    kd = gains[4] + lm * gains[5]"]
+    return L
+
+
+def _step_head_lines(nnz: int) -> list[str]:
+    """The step and sub-step loops' heads: step size, knot interval, the LPV values and
+    gains interpolated to the middle of the sub-step, r at its start, middle and end."""
+    L = ["    for s in range(n_steps):",
+         "        h = hs[s] / nsub",
+         "        kk = kidx[s]",
+         "        la = lknot[kk]",
+         "        dl = lknot[kk + 1] - la",
+         "        dt_sub = dth[s] / nsub",
+         "        dr = (r1[s] - r0[s]) / nsub",
+         "        for j in range(nsub):",
+         "            if interp:",
+         "                tm = th0[s] + (j + 0.5) * dt_sub"]
+    L += [f"                v{k} = vals[kk, {k}] + tm * (vals[kk + 1, {k}] - vals[kk, {k}])"
+          for k in range(nnz)]
+    L += ["                lm = la + tm * dl",
+          "                kp = gains[0] + lm * gains[1]",
+          "                ki = gains[2] + lm * gains[3]",
+          "                kd = gains[4] + lm * gains[5]",
+          "            ra = r0[s] + j * dr",
+          "            rb = ra + dr",
+          "            rmid = 0.5 * (ra + rb)"]
+    return L
+
+
+def _slope_lines(ind: str, p: Pattern, kname: str, src: list[str]) -> list[str]:
+    """Slope ``<kname>i`` of every state at the stage state ``src`` (the CSR product, the
+    kinematic rows, the two PID rows with the anti-windup clamp)."""
     n = p["n"]
-    nnz = len(p["rows"])
     unit = dict(zip(p["unit_rows"], p["unit_cols"], strict=True))
-    X = [f"x{i}" for i in range(n)]
-    S = [f"s{i}" for i in range(n)]
-    V = [f"v{k}" for k in range(nnz)]
-    L: list[str] = []
-    a = L.append
-    a("")
-    a("")
-    a("@njit(cache=True)")
-    a(f"def rk4_{name}(xinit, hs, kidx, th0, dth, r0, r1, nsub, rec, vals, lknot, interp,")
-    a("        gains, wd, fmax, bw, cw, clamp, bound, out):")
-    a(f'    """Unrolled RK4 of pattern ``{name}`` ({n} states, {nnz} product terms, '
-      f'{len(unit)} kinematic rows)."""')
+    w = [*src, "f"]
+    terms: list[list[str]] = [[] for _ in range(n)]
+    for k, (i, jcol) in enumerate(zip(p["rows"], p["cols"], strict=True)):
+        terms[i].append(f"v{k} * {w[jcol]}")
+    L = []
     for i in range(n):
-        a(f"    x{i} = xinit[{i}]")
-    a("    n_steps = hs.size")
-    a("    k0 = kidx[0]")
-    a("    l = lknot[k0] + th0[0] * (lknot[k0 + 1] - lknot[k0])")
-    L.extend(_errors_lines("    ", p, "r0[0]", X))
-    L.extend(_force_lines("    ", "f", X[p["iz_i"]], X[p["iz_d"]],
-                          "(gains[0] + l * gains[1])", "(gains[2] + l * gains[3])",
-                          "(gains[4] + l * gains[5])"))
-    L.extend(_record_lines("    ", p, X, "0", "f"))
-    a("    n_done = 1")
-    for k in range(nnz):
-        a(f"    v{k} = vals[0, {k}]")
-    a("    lm = lknot[0]")
-    a("    kp = gains[0] + lm * gains[1]")
-    a("    ki = gains[2] + lm * gains[3]")
-    a("    kd = gains[4] + lm * gains[5]")
-    a("    for s in range(n_steps):")
-    a("        h = hs[s] / nsub")
-    a("        kk = kidx[s]")
-    a("        la = lknot[kk]")
-    a("        dl = lknot[kk + 1] - la")
-    a("        dt_sub = dth[s] / nsub")
-    a("        dr = (r1[s] - r0[s]) / nsub")
-    a("        for j in range(nsub):")
-    a("            if interp:")
-    a("                tm = th0[s] + (j + 0.5) * dt_sub")
-    for k in range(nnz):
-        a(f"                v{k} = vals[kk, {k}] + tm * (vals[kk + 1, {k}] - vals[kk, {k}])")
-    a("                lm = la + tm * dl")
-    a("                kp = gains[0] + lm * gains[1]")
-    a("                ki = gains[2] + lm * gains[3]")
-    a("                kd = gains[4] + lm * gains[5]")
-    a("            ra = r0[s] + j * dr")
-    a("            rb = ra + dr")
-    a("            rmid = 0.5 * (ra + rb)")
+        if i == p["iz_i"]:  # conditional integration (anti-windup clamp)
+            L += [f"{ind}{kname}{i} = e",
+                  f"{ind}if clamp and (fu > fmax or fu < -fmax) and e * fu > 0.0:",
+                  f"{ind}    {kname}{i} = 0.0"]
+        elif i == p["iz_d"]:
+            L.append(f"{ind}{kname}{i} = -wd * {src[i]} + wd * ed")
+        elif i in unit:
+            L.append(f"{ind}{kname}{i} = {src[unit[i]]}")
+        else:
+            L.append(f"{ind}{kname}{i} = {_sum(terms[i])}")
+    return L
+
+
+def _rk4_lines(p: Pattern, X: list[str]) -> list[str]:
+    """The four RK4 stages of a sub-step and the update of the state."""
+    n = p["n"]
+    S = [f"s{i}" for i in range(n)]
     read = ({j for j in p["cols"] if j < n} | set(p["unit_cols"]) | {i for i, _ in p["enc"]}
             | {p["iz_i"], p["iz_d"]})
     ind = "            "
     stages = (("a", X, "ra", None), ("b", S, "rmid", ("a", "0.5 * h")),
               ("c", S, "rmid", ("b", "0.5 * h")), ("d", S, "rb", ("c", "h")))
+    L: list[str] = []
     for kname, src, r, prev in stages:
         if prev is not None:
             pk, coef = prev
-            for i in range(n):
-                if i in read:  # the states a stage reads (x_g is only an output)
-                    a(f"{ind}s{i} = x{i} + {coef} * {pk}{i}")
-        L.extend(_errors_lines(ind, p, r, src))
-        L.extend(_force_lines(ind, "f", src[p["iz_i"]], src[p["iz_d"]], "kp", "ki", "kd"))
-        w = [*src, "f"]
-        terms: list[list[str]] = [[] for _ in range(n)]
-        for k, (i, jcol) in enumerate(zip(p["rows"], p["cols"], strict=True)):
-            terms[i].append(f"{V[k]} * {w[jcol]}")
-        for i in range(n):
-            if i == p["iz_i"]:  # conditional integration (anti-windup clamp)
-                a(f"{ind}{kname}{i} = e")
-                a(f"{ind}if clamp and (fu > fmax or fu < -fmax) and e * fu > 0.0:")
-                a(f"{ind}    {kname}{i} = 0.0")
-            elif i == p["iz_d"]:
-                a(f"{ind}{kname}{i} = -wd * {src[i]} + wd * ed")
-            elif i in unit:
-                a(f"{ind}{kname}{i} = {src[unit[i]]}")
-            else:
-                a(f"{ind}{kname}{i} = {_sum(terms[i])}")
-    for i in range(n):
-        a(f"{ind}x{i} += h / 6.0 * (a{i} + 2.0 * b{i} + 2.0 * c{i} + d{i})")
-    a("        jrow = rec[s]")
-    a("        if jrow >= 0:")
+            # the states a stage reads (x_g is only an output)
+            L += [f"{ind}s{i} = x{i} + {coef} * {pk}{i}" for i in range(n) if i in read]
+        L += _errors_lines(ind, p, r, src)
+        L += _force_lines(ind, "f", src[p["iz_i"]], src[p["iz_d"]], "kp", "ki", "kd")
+        L += _slope_lines(ind, p, kname, src)
+    L += [f"{ind}x{i} += h / 6.0 * (a{i} + 2.0 * b{i} + 2.0 * c{i} + d{i})" for i in range(n)]
+    return L
+
+
+def _output_lines(p: Pattern, X: list[str]) -> list[str]:
+    """At the end of a step with an output row: F_m with the right-continuous r, the row,
+    the non-finite and divergence checks; the kernel's final return."""
     ind = "            "
-    a(f"{ind}rnext = r0[s + 1] if s + 1 < n_steps else r1[s]")
-    a(f"{ind}ln = la + (th0[s] + dth[s]) * dl")
-    L.extend(_errors_lines(ind, p, "rnext", X))
-    L.extend(_force_lines(ind, "f", X[p["iz_i"]], X[p["iz_d"]],
-                          "(gains[0] + ln * gains[1])", "(gains[2] + ln * gains[3])",
-                          "(gains[4] + ln * gains[5])"))
-    L.extend(_record_lines(ind, p, X, "jrow", "f"))
-    a(f"{ind}if not (np.isfinite(abs(out[jrow, 3])) and np.isfinite(abs(out[jrow, 2]))")
-    a(f"{ind}        and np.isfinite(abs(f))):")
-    a(f"{ind}    return STATUS_NONFINITE, jrow")
-    a(f"{ind}n_done = jrow + 1")
-    a(f"{ind}if abs(out[jrow, 3]) > bound or abs(out[jrow, 2]) > bound:")
-    a(f"{ind}    return STATUS_BOUND, n_done")
-    a("    return STATUS_OK, n_done")
+    L = ["        jrow = rec[s]",
+         "        if jrow >= 0:",
+         f"{ind}rnext = r0[s + 1] if s + 1 < n_steps else r1[s]",
+         f"{ind}ln = la + (th0[s] + dth[s]) * dl"]
+    L += _errors_lines(ind, p, "rnext", X)
+    L += _force_lines(ind, "f", X[p["iz_i"]], X[p["iz_d"]], "(gains[0] + ln * gains[1])",
+                      "(gains[2] + ln * gains[3])", "(gains[4] + ln * gains[5])")
+    L += _record_lines(ind, p, X, "jrow", "f")
+    L += [f"{ind}if not (np.isfinite(abs(out[jrow, 3])) and np.isfinite(abs(out[jrow, 2]))",
+          f"{ind}        and np.isfinite(abs(f))):",
+          f"{ind}    return STATUS_NONFINITE, jrow",
+          f"{ind}n_done = jrow + 1",
+          f"{ind}if abs(out[jrow, 3]) > bound or abs(out[jrow, 2]) > bound:",
+          f"{ind}    return STATUS_BOUND, n_done",
+          "    return STATUS_OK, n_done"]
+    return L
+
+
+def kernel_source(name: str, p: Pattern) -> str:
+    """Source of one unrolled kernel ``rk4_<name>`` (same contract as the continuous,
+    monolithic path of :func:`cddopt._kernels.closed_loop_kernel`)."""
+    X = [f"x{i}" for i in range(p["n"])]
+    L = (_prologue_lines(name, p, X) + _step_head_lines(len(p["rows"])) + _rk4_lines(p, X)
+         + _output_lines(p, X))
     return "\n".join(L) + "\n"
 
 

@@ -229,6 +229,58 @@ def _sample(X, r, enc_idx, enc_val, kp, ki, kd, wd, fmax, iz_i, iz_d, bw, cw, cl
     return f
 
 
+@njit(cache=True, inline="always")
+def _gains_at(gains, l):
+    """``(K_P, K_I, K_D)`` at length l: ``K_X = K_X0 + l K_X1`` (``gains`` the 6-vector)."""
+    return gains[0] + l * gains[1], gains[2] + l * gains[3], gains[4] + l * gains[5]
+
+
+@njit(cache=True, inline="always")
+def _interp_vals(vals, kk, tm, vm):
+    """``vm = vals[kk] + tm (vals[kk + 1] − vals[kk])``: the LPV values at θ = tm."""
+    for k in range(vm.size):
+        vm[k] = vals[kk, k] + tm * (vals[kk + 1, k] - vals[kk, k])
+
+
+@njit(cache=True, inline="always")
+def _rk4_step(X, S, k1, k2, k3, k4, h, ra, rb, indptr, indices, vm, unit_rows, unit_cols,
+              enc_idx, enc_val, n, kp, ki, kd, wd, fmax, sampled, fhold, iz_i, iz_d, bw, cw,
+              clamp):
+    """One classical RK4 step of size h of the monolithic loop (:func:`_stage` per
+    stage), r linear from ``ra`` to ``rb``; X is advanced in place."""
+    rmid = 0.5 * (ra + rb)
+    for i in range(n):
+        S[i] = X[i]
+    _stage(S, k1, indptr, indices, vm, unit_rows, unit_cols, enc_idx, enc_val, n,
+           ra, kp, ki, kd, wd, fmax, sampled, fhold, iz_i, iz_d, bw, cw, clamp)
+    for i in range(n):
+        S[i] = X[i] + 0.5 * h * k1[i]
+    _stage(S, k2, indptr, indices, vm, unit_rows, unit_cols, enc_idx, enc_val, n,
+           rmid, kp, ki, kd, wd, fmax, sampled, fhold, iz_i, iz_d, bw, cw, clamp)
+    for i in range(n):
+        S[i] = X[i] + 0.5 * h * k2[i]
+    _stage(S, k3, indptr, indices, vm, unit_rows, unit_cols, enc_idx, enc_val, n,
+           rmid, kp, ki, kd, wd, fmax, sampled, fhold, iz_i, iz_d, bw, cw, clamp)
+    for i in range(n):
+        S[i] = X[i] + h * k3[i]
+    _stage(S, k4, indptr, indices, vm, unit_rows, unit_cols, enc_idx, enc_val, n,
+           rb, kp, ki, kd, wd, fmax, sampled, fhold, iz_i, iz_d, bw, cw, clamp)
+    for i in range(n):
+        X[i] += h / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
+
+
+@njit(cache=True, inline="always")
+def _record_row(X, optr, oidx, oval, f, out, j, iz_i, bound):
+    """Write output row j (:func:`_record_csr`) → STATUS_NONFINITE, STATUS_BOUND (the
+    encoder or gripper beyond ``bound``) or STATUS_OK."""
+    _record_csr(X, optr, oidx, oval, f, out, j, iz_i)
+    if _check(out, j) != STATUS_OK:
+        return STATUS_NONFINITE
+    if abs(out[j, 3]) > bound or abs(out[j, 2]) > bound:
+        return STATUS_BOUND
+    return STATUS_OK
+
+
 @njit(cache=True)
 def closed_loop_kernel(x0, hs, kidx, th0, dth, r0, r1, nsub, rec, sample_end, indptr,
                        indices, vals, unit_rows, unit_cols, lknot, interp, enc_idx, enc_val,
@@ -249,32 +301,28 @@ def closed_loop_kernel(x0, hs, kidx, th0, dth, r0, r1, nsub, rec, sample_end, in
     integration in saturation.  Returns ``(status, n_rows_written)``.
     """
     n = x0.size
-    nnz = indices.size
     X = np.zeros(n + 1)
     S = np.zeros(n + 1)
     k1 = np.zeros(n)
     k2 = np.zeros(n)
     k3 = np.zeros(n)
     k4 = np.zeros(n)
-    vm = np.empty(nnz)
+    vm = np.empty(indices.size)
     for i in range(n):
         X[i] = x0[i]
     fhold = 0.0
     l = lknot[kidx[0]] + th0[0] * (lknot[kidx[0] + 1] - lknot[kidx[0]])
-    f = _sample(X, r0[0], enc_idx, enc_val, gains[0] + l * gains[1],
-                gains[2] + l * gains[3], gains[4] + l * gains[5], wd, fmax, iz_i, iz_d,
-                bw, cw, clamp, sampled, ad, ts)
+    kp, ki, kd = _gains_at(gains, l)
+    f = _sample(X, r0[0], enc_idx, enc_val, kp, ki, kd, wd, fmax, iz_i, iz_d, bw, cw, clamp,
+                sampled, ad, ts)
     if sampled:
         fhold = f
     _record_csr(X, optr, oidx, oval, f, out, 0, iz_i)
     n_done = 1
     n_steps = hs.size
-    for k in range(nnz):
+    for k in range(vm.size):
         vm[k] = vals[0, k]
-    lm = lknot[0]
-    kp = gains[0] + lm * gains[1]
-    ki = gains[2] + lm * gains[3]
-    kd = gains[4] + lm * gains[5]
+    kp, ki, kd = _gains_at(gains, lknot[0])
     for s in range(n_steps):
         h = hs[s] / nsub
         kk = kidx[s]
@@ -285,53 +333,58 @@ def closed_loop_kernel(x0, hs, kidx, th0, dth, r0, r1, nsub, rec, sample_end, in
         for j in range(nsub):
             if interp:
                 tm = th0[s] + (j + 0.5) * dt_sub
-                for k in range(nnz):
-                    vm[k] = vals[kk, k] + tm * (vals[kk + 1, k] - vals[kk, k])
-                lm = la + tm * dl
-                kp = gains[0] + lm * gains[1]
-                ki = gains[2] + lm * gains[3]
-                kd = gains[4] + lm * gains[5]
+                _interp_vals(vals, kk, tm, vm)
+                kp, ki, kd = _gains_at(gains, la + tm * dl)
             ra = r0[s] + j * dr
-            rb = ra + dr
-            rmid = 0.5 * (ra + rb)
-            for i in range(n):
-                S[i] = X[i]
-            _stage(S, k1, indptr, indices, vm, unit_rows, unit_cols, enc_idx, enc_val, n,
-                   ra, kp, ki, kd, wd, fmax, sampled, fhold, iz_i, iz_d, bw, cw, clamp)
-            for i in range(n):
-                S[i] = X[i] + 0.5 * h * k1[i]
-            _stage(S, k2, indptr, indices, vm, unit_rows, unit_cols, enc_idx, enc_val, n,
-                   rmid, kp, ki, kd, wd, fmax, sampled, fhold, iz_i, iz_d, bw, cw, clamp)
-            for i in range(n):
-                S[i] = X[i] + 0.5 * h * k2[i]
-            _stage(S, k3, indptr, indices, vm, unit_rows, unit_cols, enc_idx, enc_val, n,
-                   rmid, kp, ki, kd, wd, fmax, sampled, fhold, iz_i, iz_d, bw, cw, clamp)
-            for i in range(n):
-                S[i] = X[i] + h * k3[i]
-            _stage(S, k4, indptr, indices, vm, unit_rows, unit_cols, enc_idx, enc_val, n,
-                   rb, kp, ki, kd, wd, fmax, sampled, fhold, iz_i, iz_d, bw, cw, clamp)
-            for i in range(n):
-                X[i] += h / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
+            _rk4_step(X, S, k1, k2, k3, k4, h, ra, ra + dr, indptr, indices, vm, unit_rows,
+                      unit_cols, enc_idx, enc_val, n, kp, ki, kd, wd, fmax, sampled, fhold,
+                      iz_i, iz_d, bw, cw, clamp)
         if sample_end[s] or rec[s] >= 0:
             # right-continuous values at the end of the step
             rnext = r0[s + 1] if s + 1 < n_steps else r1[s]
-            ln = la + (th0[s] + dth[s]) * dl
-            f = _sample(X, rnext, enc_idx, enc_val, gains[0] + ln * gains[1],
-                        gains[2] + ln * gains[3], gains[4] + ln * gains[5], wd, fmax, iz_i,
-                        iz_d, bw, cw, clamp, sampled and sample_end[s], ad, ts)
+            kpn, kin, kdn = _gains_at(gains, la + (th0[s] + dth[s]) * dl)
+            f = _sample(X, rnext, enc_idx, enc_val, kpn, kin, kdn, wd, fmax, iz_i, iz_d, bw,
+                        cw, clamp, sampled and sample_end[s], ad, ts)
             if sampled and sample_end[s]:
                 fhold = f
-            if rec[s] >= 0:
-                if sampled:
-                    f = fhold
-                j = rec[s]
-                _record_csr(X, optr, oidx, oval, f, out, j, iz_i)
-                if _check(out, j) != STATUS_OK:
-                    return STATUS_NONFINITE, j
+            j = rec[s]
+            if j >= 0:
+                st = _record_row(X, optr, oidx, oval, fhold if sampled else f, out, j, iz_i,
+                                 bound)
+                if st == STATUS_NONFINITE:
+                    return st, j
                 n_done = j + 1
-                if abs(out[j, 3]) > bound or abs(out[j, 2]) > bound:
-                    return STATUS_BOUND, n_done
+                if st == STATUS_BOUND:
+                    return st, n_done
     return STATUS_OK, n_done
+
+
+@njit(cache=True, inline="always")
+def _cosim_record(x, n, out, j, s, n_steps, r0, r1, lo, hi, n1, last, xc_hold, c_m, c_c, c_g,
+                  kp, ki, kd, wd, fmax, iz_i, iz_d, bw, cw, bound):
+    """Output row j of the co-simulation after fine step s of a pass over rows [lo, hi):
+    x_c if subsystem 2 advanced, x_m, x_g, F_m (with the held x_c) and z_i if subsystem
+    1 did; on the ``last`` pass the encoder and the status (:func:`_record_row`), else
+    STATUS_OK."""
+    if hi > n1:  # subsystem 2 advanced in this pass
+        out[j, 1] = _dot(c_c, x, n)
+    if lo < n1:  # subsystem 1 advanced in this pass
+        rnext = r0[s + 1] if s + 1 < n_steps else r1[s]
+        xm = _dot(c_m, x, n)
+        y = xm - xc_hold
+        out[j, 0] = xm
+        out[j, 2] = _dot(c_g, x, n)
+        out[j, 4] = _force(bw * rnext - y, cw * rnext - y, x[iz_i], x[iz_d], kp, ki, kd,
+                           wd, fmax)
+        out[j, 5] = x[iz_i]
+    if not last:
+        return STATUS_OK
+    out[j, 3] = out[j, 0] - out[j, 1]
+    if _check(out, j) != STATUS_OK:
+        return STATUS_NONFINITE
+    if abs(out[j, 3]) > bound or abs(out[j, 2]) > bound:
+        return STATUS_BOUND
+    return STATUS_OK
 
 
 @njit(cache=True)
@@ -353,71 +406,54 @@ def cosim_kernel(x0, hs, kidx, th0, dth, r0, r1, nsub, rec, group_ptr, indptr, i
     n = x0.size
     x = x0.copy()
     work = np.zeros((6, n + 1))
-    nnz = indices.size
-    v = np.empty(nnz)
+    v = np.empty(indices.size)
     l0 = lknot[kidx[0]] + th0[0] * (lknot[kidx[0] + 1] - lknot[kidx[0]])
     y = _dot(c_enc, x, n)
-    f0 = _force(bw * r0[0] - y, cw * r0[0] - y, x[iz_i], x[iz_d], gains[0] + l0 * gains[1],
-                gains[2] + l0 * gains[3], gains[4] + l0 * gains[5], wd, fmax)
+    kp, ki, kd = _gains_at(gains, l0)
+    f0 = _force(bw * r0[0] - y, cw * r0[0] - y, x[iz_i], x[iz_d], kp, ki, kd, wd, fmax)
     _record(x, n, c_m, c_c, c_g, f0, out, 0)
     out[0, 5] = x[iz_i]
     n_done = 1
     n_steps = hs.size
+    n_pass = 2 if gauss_seidel else 1
     for g in range(group_ptr.size - 1):
         s0 = group_ptr[g]
         s1 = group_ptr[g + 1]
         lb = lknot[kidx[s0]] + th0[s0] * (lknot[kidx[s0] + 1] - lknot[kidx[s0]])
         xc_hold = _dot(c_c, x, n)
         y = _dot(c_m, x, n) - xc_hold
-        f_hold = _force(bw * r0[s0] - y, cw * r0[s0] - y, x[iz_i], x[iz_d],
-                        gains[0] + lb * gains[1], gains[2] + lb * gains[3],
-                        gains[4] + lb * gains[5], wd, fmax)
-        n_pass = 2 if gauss_seidel else 1
+        kp, ki, kd = _gains_at(gains, lb)
+        f_hold = _force(bw * r0[s0] - y, cw * r0[s0] - y, x[iz_i], x[iz_d], kp, ki, kd, wd,
+                        fmax)
         for p in range(n_pass):
-            if gauss_seidel:
-                lo = n1 if p == 0 else 0
-                hi = n if p == 0 else n1
-            else:
-                lo = 0
-                hi = n
+            # Gauss–Seidel: the frame/carriage rows first, then beam + controller
+            lo = (n1 if p == 0 else 0) if gauss_seidel else 0
+            hi = (n if p == 0 else n1) if gauss_seidel else n
             if gauss_seidel and p == 1:
                 # x_c held at the frame's new value (end of the macro step)
                 xc_hold = _dot(c_c, x, n)
             for s in range(s0, s1):
-                hsub = hs[s] / nsub
                 kq = kidx[s]
                 tm = th0[s] + 0.5 * dth[s] if interp else 0.0
-                for k in range(nnz):
-                    v[k] = vals[kq, k] + tm * (vals[kq + 1, k] - vals[kq, k])
-                lb = lknot[kq] + tm * (lknot[kq + 1] - lknot[kq])
-                kp = gains[0] + lb * gains[1]
-                ki = gains[2] + lb * gains[3]
-                kd = gains[4] + lb * gains[5]
+                _interp_vals(vals, kq, tm, v)
+                kp, ki, kd = _gains_at(gains, lknot[kq] + tm * (lknot[kq + 1] - lknot[kq]))
+                hsub = hs[s] / nsub
                 dr = (r1[s] - r0[s]) / nsub
                 for j in range(nsub):
                     _rk4(x, hsub, r0[s] + j * dr, r0[s] + (j + 1) * dr, lo, hi, n1, work,
                          indptr, indices, v, c_enc, c_m, True, xc_hold, f_hold, False, 0.0,
                          kp, ki, kd, wd, fmax, iz_i, iz_d, bw, cw, clamp)
-                if rec[s] >= 0:
-                    j = rec[s]
-                    if hi > n1:  # subsystem 2 advanced in this pass
-                        out[j, 1] = _dot(c_c, x, n)
-                    if lo < n1:  # subsystem 1 advanced in this pass
-                        rnext = r0[s + 1] if s + 1 < n_steps else r1[s]
-                        xm = _dot(c_m, x, n)
-                        y = xm - xc_hold
-                        out[j, 0] = xm
-                        out[j, 2] = _dot(c_g, x, n)
-                        out[j, 4] = _force(bw * rnext - y, cw * rnext - y, x[iz_i], x[iz_d],
-                                           kp, ki, kd, wd, fmax)
-                        out[j, 5] = x[iz_i]
-                    if p == n_pass - 1:  # both subsystems advanced now
-                        out[j, 3] = out[j, 0] - out[j, 1]
-                        if _check(out, j) != STATUS_OK:
-                            return STATUS_NONFINITE, j
+                j = rec[s]
+                if j >= 0:
+                    st = _cosim_record(x, n, out, j, s, n_steps, r0, r1, lo, hi, n1,
+                                       p == n_pass - 1, xc_hold, c_m, c_c, c_g, kp, ki, kd,
+                                       wd, fmax, iz_i, iz_d, bw, cw, bound)
+                    if st == STATUS_NONFINITE:
+                        return st, j
+                    if p == n_pass - 1:
                         n_done = j + 1
-                        if abs(out[j, 3]) > bound or abs(out[j, 2]) > bound:
-                            return STATUS_BOUND, n_done
+                    if st == STATUS_BOUND:
+                        return st, n_done
     return STATUS_OK, n_done
 
 
@@ -483,6 +519,104 @@ def _sample_batch(X, b, r, enc_idx, enc_val, kp, ki, kd, wd, fmax, iz_i, iz_d, b
     return f
 
 
+@njit(cache=True, inline="always")
+def _gains_at_batch(gains, l, kp, ki, kd):
+    """:func:`_gains_at` for every gain set (rows of ``gains``) into ``kp``, ``ki``, ``kd``."""
+    for b in range(gains.shape[0]):
+        kp[b] = gains[b, 0] + l * gains[b, 1]
+        ki[b] = gains[b, 2] + l * gains[b, 3]
+        kd[b] = gains[b, 4] + l * gains[b, 5]
+
+
+@njit(cache=True, inline="always")
+def _record_batch(X, b, optr, oidx, oval, f, out, j, iz_i):
+    """:func:`_record_csr` for gain set ``b``: row j of ``out[b]``."""
+    for q in range(3):
+        acc = 0.0
+        for k in range(optr[q], optr[q + 1]):
+            acc += oval[k] * X[oidx[k], b]
+        out[b, j, q] = acc
+    out[b, j, 3] = out[b, j, 0] - out[b, j, 1]
+    out[b, j, 4] = f
+    out[b, j, 5] = X[iz_i, b]
+
+
+@njit(cache=True, inline="always")
+def _rk4_step_batch(X, work, h, ra, rb, indptr, indices, vm, unit_rows, unit_cols, enc_idx,
+                    enc_val, n, nb, gk, wd, fmax, sampled, fhold, iz_i, iz_d, errs, bw, cw,
+                    clamp):
+    """:func:`_rk4_step` for ``nb`` gain sets at once (:func:`_stage_batch` per stage).
+
+    ``work = (S, k1, k2, k3, k4)``, ``gk = (kp, ki, kd)``, ``errs = (e, ep, ed, fu)``:
+    the stage state, the slopes, the gains and the per-set scratch, grouped so that
+    the call stays below CPython's 30 positional arguments (beyond them it compiles to
+    a ``*args`` call, which numba cannot inline).
+    """
+    S, k1, k2, k3, k4 = work
+    kp, ki, kd = gk
+    e, ep, ed, fu = errs
+    rmid = 0.5 * (ra + rb)
+    for i in range(n):
+        for b in range(nb):
+            S[i, b] = X[i, b]
+    _stage_batch(S, k1, indptr, indices, vm, unit_rows, unit_cols, enc_idx, enc_val,
+                 n, nb, ra, kp, ki, kd, wd, fmax, sampled, fhold, iz_i, iz_d, e,
+                 ep, ed, fu, bw, cw, clamp)
+    for i in range(n):
+        for b in range(nb):
+            S[i, b] = X[i, b] + 0.5 * h * k1[i, b]
+    _stage_batch(S, k2, indptr, indices, vm, unit_rows, unit_cols, enc_idx, enc_val,
+                 n, nb, rmid, kp, ki, kd, wd, fmax, sampled, fhold, iz_i, iz_d, e,
+                 ep, ed, fu, bw, cw, clamp)
+    for i in range(n):
+        for b in range(nb):
+            S[i, b] = X[i, b] + 0.5 * h * k2[i, b]
+    _stage_batch(S, k3, indptr, indices, vm, unit_rows, unit_cols, enc_idx, enc_val,
+                 n, nb, rmid, kp, ki, kd, wd, fmax, sampled, fhold, iz_i, iz_d, e,
+                 ep, ed, fu, bw, cw, clamp)
+    for i in range(n):
+        for b in range(nb):
+            S[i, b] = X[i, b] + h * k3[i, b]
+    _stage_batch(S, k4, indptr, indices, vm, unit_rows, unit_cols, enc_idx, enc_val,
+                 n, nb, rb, kp, ki, kd, wd, fmax, sampled, fhold, iz_i, iz_d, e,
+                 ep, ed, fu, bw, cw, clamp)
+    for i in range(n):
+        for b in range(nb):
+            X[i, b] += h / 6.0 * (k1[i, b] + 2.0 * k2[i, b] + 2.0 * k3[i, b]
+                                  + k4[i, b])
+
+
+@njit(cache=True, inline="always")
+def _end_of_step_batch(X, active, status, n_done, fhold, j, rnext, ln, gains, enc_idx,
+                       enc_val, optr, oidx, oval, wd, fmax, iz_i, iz_d, bw, cw, clamp,
+                       sampled, update, ad, ts, bound, out):
+    """At the end of a step with a sample or an output row j (−1: none), for every active
+    gain set: the sample (:func:`_sample_batch`, the controller update when ``update``;
+    with ``sampled`` the recorded F_m is the held one),
+    the output row, the checks; a gain set that fails is made inactive."""
+    for b in range(gains.shape[0]):
+        if not active[b]:
+            continue
+        f = _sample_batch(X, b, rnext, enc_idx, enc_val, gains[b, 0] + ln * gains[b, 1],
+                          gains[b, 2] + ln * gains[b, 3], gains[b, 4] + ln * gains[b, 5],
+                          wd, fmax, iz_i, iz_d, bw, cw, clamp, update, ad, ts)
+        if update:
+            fhold[b] = f
+        if j >= 0:
+            if sampled:  # sampled-data controller: F_m is the held value
+                f = fhold[b]
+            _record_batch(X, b, optr, oidx, oval, f, out, j, iz_i)
+            if not (np.isfinite(out[b, j, 3]) and np.isfinite(out[b, j, 2])
+                    and np.isfinite(f)):
+                status[b] = STATUS_NONFINITE
+                active[b] = False
+                continue
+            n_done[b] = j + 1
+            if abs(out[b, j, 3]) > bound or abs(out[b, j, 2]) > bound:
+                status[b] = STATUS_BOUND
+                active[b] = False
+
+
 @njit(cache=True)
 def closed_loop_batch_kernel(x0, hs, kidx, th0, dth, r0, r1, nsub, rec, sample_end, indptr,
                              indices, vals, unit_rows, unit_cols, lknot, interp, enc_idx,
@@ -497,7 +631,6 @@ def closed_loop_batch_kernel(x0, hs, kidx, th0, dth, r0, r1, nsub, rec, sample_e
     """
     n = x0.size
     nb = gains.shape[0]
-    nnz = indices.size
     X = np.zeros((n + 1, nb))
     S = np.zeros((n + 1, nb))
     k1 = np.zeros((n, nb))
@@ -513,35 +646,27 @@ def closed_loop_batch_kernel(x0, hs, kidx, th0, dth, r0, r1, nsub, rec, sample_e
     kd = np.zeros(nb)
     fhold = np.zeros(nb)
     active = np.ones(nb, dtype=np.bool_)
-    vm = np.empty(nnz)
+    vm = np.empty(indices.size)
     for i in range(n):
         for b in range(nb):
             X[i, b] = x0[i]
     l0 = lknot[kidx[0]] + th0[0] * (lknot[kidx[0] + 1] - lknot[kidx[0]])
+    _gains_at_batch(gains, l0, kp, ki, kd)
     for b in range(nb):
-        f = _sample_batch(X, b, r0[0], enc_idx, enc_val, gains[b, 0] + l0 * gains[b, 1],
-                          gains[b, 2] + l0 * gains[b, 3], gains[b, 4] + l0 * gains[b, 5], wd,
-                          fmax, iz_i, iz_d, bw, cw, clamp, sampled, ad, ts)
+        f = _sample_batch(X, b, r0[0], enc_idx, enc_val, kp[b], ki[b], kd[b], wd, fmax, iz_i,
+                          iz_d, bw, cw, clamp, sampled, ad, ts)
         if sampled:
             fhold[b] = f
-        for q in range(3):
-            acc = 0.0
-            for k in range(optr[q], optr[q + 1]):
-                acc += oval[k] * X[oidx[k], b]
-            out[b, 0, q] = acc
-        out[b, 0, 3] = out[b, 0, 0] - out[b, 0, 1]
-        out[b, 0, 4] = f
-        out[b, 0, 5] = X[iz_i, b]
+        _record_batch(X, b, optr, oidx, oval, f, out, 0, iz_i)
         status[b] = STATUS_OK
         n_done[b] = 1
     n_steps = hs.size
-    for k in range(nnz):
+    for k in range(vm.size):
         vm[k] = vals[0, k]
-    lm = lknot[0]
-    for b in range(nb):
-        kp[b] = gains[b, 0] + lm * gains[b, 1]
-        ki[b] = gains[b, 2] + lm * gains[b, 3]
-        kd[b] = gains[b, 4] + lm * gains[b, 5]
+    _gains_at_batch(gains, lknot[0], kp, ki, kd)
+    work = (S, k1, k2, k3, k4)
+    gk = (kp, ki, kd)
+    errs = (e, ep, ed, fu)
     for s in range(n_steps):
         h = hs[s] / nsub
         kk = kidx[s]
@@ -552,84 +677,21 @@ def closed_loop_batch_kernel(x0, hs, kidx, th0, dth, r0, r1, nsub, rec, sample_e
         for j in range(nsub):
             if interp:
                 tm = th0[s] + (j + 0.5) * dt_sub
-                for k in range(nnz):
-                    vm[k] = vals[kk, k] + tm * (vals[kk + 1, k] - vals[kk, k])
-                lm = la + tm * dl
-                for b in range(nb):
-                    kp[b] = gains[b, 0] + lm * gains[b, 1]
-                    ki[b] = gains[b, 2] + lm * gains[b, 3]
-                    kd[b] = gains[b, 4] + lm * gains[b, 5]
+                _interp_vals(vals, kk, tm, vm)
+                _gains_at_batch(gains, la + tm * dl, kp, ki, kd)
             ra = r0[s] + j * dr
-            rb = ra + dr
-            rmid = 0.5 * (ra + rb)
-            for i in range(n):
-                for b in range(nb):
-                    S[i, b] = X[i, b]
-            _stage_batch(S, k1, indptr, indices, vm, unit_rows, unit_cols, enc_idx, enc_val,
-                         n, nb, ra, kp, ki, kd, wd, fmax, sampled, fhold, iz_i, iz_d, e,
-                         ep, ed, fu, bw, cw, clamp)
-            for i in range(n):
-                for b in range(nb):
-                    S[i, b] = X[i, b] + 0.5 * h * k1[i, b]
-            _stage_batch(S, k2, indptr, indices, vm, unit_rows, unit_cols, enc_idx, enc_val,
-                         n, nb, rmid, kp, ki, kd, wd, fmax, sampled, fhold, iz_i, iz_d, e,
-                         ep, ed, fu, bw, cw, clamp)
-            for i in range(n):
-                for b in range(nb):
-                    S[i, b] = X[i, b] + 0.5 * h * k2[i, b]
-            _stage_batch(S, k3, indptr, indices, vm, unit_rows, unit_cols, enc_idx, enc_val,
-                         n, nb, rmid, kp, ki, kd, wd, fmax, sampled, fhold, iz_i, iz_d, e,
-                         ep, ed, fu, bw, cw, clamp)
-            for i in range(n):
-                for b in range(nb):
-                    S[i, b] = X[i, b] + h * k3[i, b]
-            _stage_batch(S, k4, indptr, indices, vm, unit_rows, unit_cols, enc_idx, enc_val,
-                         n, nb, rb, kp, ki, kd, wd, fmax, sampled, fhold, iz_i, iz_d, e,
-                         ep, ed, fu, bw, cw, clamp)
-            for i in range(n):
-                for b in range(nb):
-                    X[i, b] += h / 6.0 * (k1[i, b] + 2.0 * k2[i, b] + 2.0 * k3[i, b]
-                                          + k4[i, b])
+            _rk4_step_batch(X, work, h, ra, ra + dr, indptr, indices, vm, unit_rows,
+                            unit_cols, enc_idx, enc_val, n, nb, gk, wd, fmax, sampled, fhold,
+                            iz_i, iz_d, errs, bw, cw, clamp)
         if sample_end[s] or rec[s] >= 0:
             rnext = r0[s + 1] if s + 1 < n_steps else r1[s]
-            ln = la + (th0[s] + dth[s]) * dl
             j = rec[s]
-            for b in range(nb):
-                if not active[b]:
-                    continue
-                f = _sample_batch(X, b, rnext, enc_idx, enc_val, gains[b, 0] + ln * gains[b, 1],
-                                  gains[b, 2] + ln * gains[b, 3], gains[b, 4] + ln * gains[b, 5],
-                                  wd, fmax, iz_i, iz_d, bw, cw, clamp,
-                                  sampled and sample_end[s], ad, ts)
-                if sampled and sample_end[s]:
-                    fhold[b] = f
-                if j >= 0:
-                    if sampled:
-                        f = fhold[b]
-                    for q in range(3):
-                        acc = 0.0
-                        for k in range(optr[q], optr[q + 1]):
-                            acc += oval[k] * X[oidx[k], b]
-                        out[b, j, q] = acc
-                    out[b, j, 3] = out[b, j, 0] - out[b, j, 1]
-                    out[b, j, 4] = f
-                    out[b, j, 5] = X[iz_i, b]
-                    if not (np.isfinite(out[b, j, 3]) and np.isfinite(out[b, j, 2])
-                            and np.isfinite(f)):
-                        status[b] = STATUS_NONFINITE
-                        active[b] = False
-                        continue
-                    n_done[b] = j + 1
-                    if abs(out[b, j, 3]) > bound or abs(out[b, j, 2]) > bound:
-                        status[b] = STATUS_BOUND
-                        active[b] = False
-            if j >= 0:
-                any_active = False
-                for b in range(nb):
-                    if active[b]:
-                        any_active = True
-                if not any_active:
-                    return
+            _end_of_step_batch(X, active, status, n_done, fhold, j, rnext,
+                               la + (th0[s] + dth[s]) * dl, gains, enc_idx, enc_val, optr,
+                               oidx, oval, wd, fmax, iz_i, iz_d, bw, cw, clamp,
+                               sampled, sampled and sample_end[s], ad, ts, bound, out)
+            if j >= 0 and not np.any(active):
+                return
             # frozen (diverged) gain sets: keep their states finite
             for b in range(nb):
                 if not active[b]:

@@ -133,10 +133,42 @@ class ReferenceSimulator(Simulator):
         return a
 
     def run(self, gains: np.ndarray | list[float]) -> SimResult:
-        from scipy.integrate import solve_ivp
-
+        """Simulate with ``gains`` (3 for LTI, 6 for LPV; SI units) → :class:`SimResult`."""
         g6 = expand_gains(gains, self.controller.kind)
         _, reason = self._frozen_check(g6)
+        states, fh_at_out, n_rhs, status_reason = self._integrate(g6)
+        out = self._outputs(g6, states, fh_at_out)
+        info = {"method": self.method, "rtol": self.rtol, "atol": self.atol,
+                "n_rhs": n_rhs, "segments": int(self.nodes.size - 1)}
+        if status_reason:
+            k = int(np.max(np.nonzero(np.any(states != 0, axis=1))[0], initial=0)) + 1
+            res = self._result(out, 0, k, reason, info)
+            return SimResult(**{**{f: getattr(res, f) for f in res.__slots__},
+                                "stable": False,
+                                "reason": f"{res.reason}; {status_reason}".strip("; ")})
+        return self._result(out, 0, self.t.size, reason, info)
+
+    def _sample(self, g6: np.ndarray, t: float, r: float, x: np.ndarray) -> float:
+        """Sampled-data controller sample at t (r right-continuous): update the PID states
+        of x in place (:mod:`cddopt.controllers`), → the F_m held until the next one, N."""
+        m = self.model
+        ts = self.controller.sample_period
+        ad = math.exp(-self.controller.derivative_omega * ts)
+        cw = self.controller.setpoint_weight_d
+        kp, ki, kd = gains_at_length(g6, float(self.length(t)))
+        y = float(m.c_enc @ x)
+        fu = float(m.force(r, y, x[m.iz_i], x[m.iz_d], kp, ki, kd, saturate=False))
+        f = float(m.force(r, y, x[m.iz_i], x[m.iz_d], kp, ki, kd))
+        if not m.clamped(r - y, fu):
+            x[m.iz_i] += ts * (r - y)
+        x[m.iz_d] = ad * x[m.iz_d] + (1 - ad) * (cw * r - y)
+        return f
+
+    def _segment_rhs(self, g6: np.ndarray, a: float, b: float, ra: float, rb: float,
+                     fhold: float, calls: list[int]):
+        """Right-hand side ``f(t, x)`` of the closed loop on the segment [a, b] (s) between
+        breakpoints, r linear from ``ra`` to ``rb`` (m), ``A_aug`` at l(t); a sampled
+        controller holds F_m = ``fhold``.  ``calls[0]`` counts the calls."""
         m = self.model
         n = m.n_states
         wd = self.controller.derivative_omega
@@ -145,64 +177,61 @@ class ReferenceSimulator(Simulator):
         cw = self.controller.setpoint_weight_d
         clamp = self.controller.clamping
         sampled = self.controller.sample_period is not None
-        ts = self.controller.sample_period or 0.0
-        ad = math.exp(-wd * ts) if sampled else 0.0
-        x = np.zeros(n)
-        states = np.zeros((self.t.size, n))
+
+        def rhs(t, xx):
+            calls[0] += 1
+            l = float(self.length(t)) if not self._constant else float(self.length.values[0])
+            Aa = self._aug(l)
+            r = ra + (rb - ra) * (t - a) / (b - a)
+            y = m.c_enc @ xx
+            e = r - y
+            if sampled:
+                dx = Aa[:, :n] @ xx + Aa[:, n] * fhold
+                return dx  # the PID rows of A_aug are zero: states jump at samples
+            kp, ki, kd = gains_at_length(g6, l)
+            ed = cw * r - y
+            fu = kp * (bw * r - y) + ki * xx[m.iz_i] + kd * wd * (ed - xx[m.iz_d])
+            f = fu if fm is None else min(max(fu, -fm), fm)
+            dx = Aa[:, :n] @ xx + Aa[:, n] * f
+            dx[m.iz_i] = 0.0 if (clamp and abs(fu) > fm and e * fu > 0) else e
+            dx[m.iz_d] = wd * (ed - xx[m.iz_d])
+            return dx
+
+        return rhs
+
+    def _integrate(self, g6: np.ndarray) -> tuple[np.ndarray, np.ndarray, int, str]:
+        """``solve_ivp`` segment by segment between the breakpoints (and samples) →
+        states at the output times, the held F_m there (sampled controller), the number
+        of right-hand-side calls and a failure reason ('' if none)."""
+        from scipy.integrate import solve_ivp
+
+        m = self.model
+        sampled = self.controller.sample_period is not None
+        x = np.zeros(m.n_states)
+        states = np.zeros((self.t.size, m.n_states))
         t_tol = 1e-9 * max(self.duration, 1e-3)
-        n_rhs = 0
+        calls = [0]
         fhold = 0.0
         status_reason = ""
         samples = set()
         if sampled:
+            ts = self.controller.sample_period
             samp = np.arange(0, int(math.floor(self.duration / ts + 1e-9)) + 1) * ts
             samples = set(nearest_node(self.nodes, samp).tolist())
         fh_at_out = np.zeros(self.t.size)
-
-        def sample(t, r, x):
-            """Controller sample at t (r right-continuous): update x in place, → F held."""
-            kp, ki, kd = gains_at_length(g6, float(self.length(t)))
-            y = float(m.c_enc @ x)
-            fu = float(m.force(r, y, x[m.iz_i], x[m.iz_d], kp, ki, kd, saturate=False))
-            f = float(m.force(r, y, x[m.iz_i], x[m.iz_d], kp, ki, kd))
-            if not m.clamped(r - y, fu):
-                x[m.iz_i] += ts * (r - y)
-            x[m.iz_d] = ad * x[m.iz_d] + (1 - ad) * (cw * r - y)
-            return f
-
         for k in range(self.nodes.size - 1):
             a, b = float(self.nodes[k]), float(self.nodes[k + 1])
             ra = float(self.reference(a, "right"))
             rb = float(self.reference(b, "left"))
             if sampled and k in samples:
-                fhold = sample(a, ra, x)
-
-            def rhs(t, xx, a=a, b=b, ra=ra, rb=rb, fhold=fhold):
-                nonlocal n_rhs
-                n_rhs += 1
-                l = float(self.length(t)) if not self._constant else float(self.length.values[0])
-                Aa = self._aug(l)
-                r = ra + (rb - ra) * (t - a) / (b - a)
-                y = m.c_enc @ xx
-                e = r - y
-                if sampled:
-                    dx = Aa[:, :n] @ xx + Aa[:, n] * fhold
-                    return dx  # the PID rows of A_aug are zero: states jump at samples
-                kp, ki, kd = gains_at_length(g6, l)
-                ed = cw * r - y
-                fu = kp * (bw * r - y) + ki * xx[m.iz_i] + kd * wd * (ed - xx[m.iz_d])
-                f = fu if fm is None else min(max(fu, -fm), fm)
-                dx = Aa[:, :n] @ xx + Aa[:, n] * f
-                dx[m.iz_i] = 0.0 if (clamp and abs(fu) > fm and e * fu > 0) else e
-                dx[m.iz_d] = wd * (ed - xx[m.iz_d])
-                return dx
-
+                fhold = self._sample(g6, a, ra, x)
             sel = np.nonzero((self.t >= a - t_tol) & (self.t <= b + t_tol))[0]
             t_eval = np.concatenate([np.clip(self.t[sel], a, b), [b]])
             if sel.size and t_eval[-2] >= b:
                 t_eval = t_eval[:-1]
-            sol = solve_ivp(rhs, (a, b), x, method=self.method, rtol=self.rtol,
-                            atol=self.atol, t_eval=t_eval)
+            sol = solve_ivp(self._segment_rhs(g6, a, b, ra, rb, fhold, calls), (a, b), x,
+                            method=self.method, rtol=self.rtol, atol=self.atol,
+                            t_eval=t_eval)
             if not sol.success or not np.all(np.isfinite(sol.y)):
                 status_reason = f"solve_ivp failed on [{a:g}, {b:g}] s: {sol.message}"
                 break
@@ -215,23 +244,20 @@ class ReferenceSimulator(Simulator):
                 break
         if sampled and not status_reason and (self.nodes.size - 1) in samples:
             # a sample at t = T itself: the last output row shows it (as the fast solver)
-            fh_at_out[-1] = sample(self.duration, float(self.r[-1]), x)
+            fh_at_out[-1] = self._sample(g6, self.duration, float(self.r[-1]), x)
             states[-1] = x
-        # outputs; F_m with right-continuous r and the gains at l(t)
-        kp, ki, kd = gains_at_length(g6, self.l)
-        if sampled:
+        return states, fh_at_out, calls[0], status_reason
+
+    def _outputs(self, g6: np.ndarray, states: np.ndarray, fh_at_out: np.ndarray
+                 ) -> np.ndarray:
+        """Output columns x_m, x_c, x_g, encoder, F_m, z_i at the output times; F_m with
+        the right-continuous r and the gains at l(t) (the held F_m of a sampled one)."""
+        m = self.model
+        if self.controller.sample_period is not None:
             F = fh_at_out
         else:
+            kp, ki, kd = gains_at_length(g6, self.l)
             F = m.force(self.r, states @ m.c_enc, states[:, m.iz_i], states[:, m.iz_d], kp, ki,
                         kd)
-        out = np.column_stack([states @ m.c_m, states @ m.c_c, states @ m.c_g,
-                               states @ m.c_enc, F, states[:, m.iz_i]])
-        info = {"method": self.method, "rtol": self.rtol, "atol": self.atol,
-                "n_rhs": n_rhs, "segments": int(self.nodes.size - 1)}
-        if status_reason:
-            k = int(np.max(np.nonzero(np.any(states != 0, axis=1))[0], initial=0)) + 1
-            res = self._result(out, 0, k, reason, info)
-            return SimResult(**{**{f: getattr(res, f) for f in res.__slots__},
-                                "stable": False,
-                                "reason": f"{res.reason}; {status_reason}".strip("; ")})
-        return self._result(out, 0, self.t.size, reason, info)
+        return np.column_stack([states @ m.c_m, states @ m.c_c, states @ m.c_g,
+                                states @ m.c_enc, F, states[:, m.iz_i]])
