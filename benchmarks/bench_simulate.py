@@ -31,13 +31,9 @@ import time
 import numpy as np
 
 from cddopt.chain import build_lpv, length_grid, reduced_models
+from cddopt.fixed_step import CosimSimulator, FastSimulator, compile_kernels
 from cddopt.model import CATALOGUE_RADII_M
-from cddopt.simulate import (
-    CosimSimulator,
-    FastSimulator,
-    ReferenceSimulator,
-    compile_kernels,
-)
+from cddopt.reference_sim import ReferenceSimulator
 from cddopt.trajectories import constant_length, default_varying_case, step_reference
 
 GAINS = np.array([1.0e5, 6.0e5, 2.3e3])  # hand-chosen LTI PID: N/m, N/(m s), N s/m

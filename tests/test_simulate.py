@@ -469,3 +469,18 @@ def test_sampled_2dof_pid_matches_a_discrete_python_control_loop(solver):
     assert np.max(np.abs(res.x_g[at] - y[1])) / STROKE < 1e-6
     # F sees the encoder through K_P + K_D ω_d ≈ 1.5e7 N/m: RK4's 1e-9 m shows as ~0.03 N
     assert np.max(np.abs(res.F_m[at] - y[2])) < 1e-5 * np.max(np.abs(y[2]))
+
+
+def test_gains_at_length_on_an_array_is_the_scalar_form_elementwise():
+    """The reference solver evaluates the LPV gains on the output times' lengths in one
+    call; each element must be bit for bit the scalar K_X0 + l K_X1 of the kernels."""
+    from cddopt.controllers import expand_gains, gains_at_length
+
+    g6 = expand_gains([1.0e5, 2.0e4, 6.0e5, 1.0e5, 2.3e3, 5.0e2], "lpv")
+    lengths = np.linspace(0.33, 0.53, 7)
+    arrays = gains_at_length(g6, lengths)
+    for q, l in enumerate(lengths):
+        scalar = gains_at_length(g6, float(l))
+        assert all(isinstance(v, float) for v in scalar)
+        assert [a[q] for a in arrays] == list(scalar)
+    assert arrays[0][3] == g6[0] + lengths[3] * g6[1]

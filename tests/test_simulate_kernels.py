@@ -12,8 +12,8 @@ from cddopt import _kernelgen
 from cddopt.chain import build_lpv, length_grid, reduced_models
 from cddopt.controllers import ControllerOptions
 from cddopt.errors import ParameterError
+from cddopt.fixed_step import FastSimulator
 from cddopt.model import CATALOGUE_RADII_M, FrameCarriage
-from cddopt.simulate import FastSimulator
 from cddopt.trajectories import default_varying_case, step_reference
 
 GAINS = np.array([1.0e5, 6.0e5, 2.3e3])
@@ -91,3 +91,55 @@ def test_other_mode_counts_run_on_the_generic_kernel():
     r, l = default_varying_case(0.2)
     sim = FastSimulator(lpv_model(0.012, 3), reference=r, length=l, duration=0.2)
     assert sim.kernel == "generic" and sim.run(GAINS).stable
+
+
+# ------------------------------------------------------------ kernel-argument record
+def test_kernel_args_match_each_kernel_signature():
+    """Each tuple of the record has the kernel's number of arguments, and the named
+    ones sit where the kernel's signature puts them."""
+    import inspect
+
+    from cddopt import _kernels as K
+    from cddopt import _kernels_unrolled as U
+    from cddopt.fixed_step import CosimSimulator
+
+    r, l = default_varying_case(0.02)
+    lpv = lpv_model(0.012)
+    g6 = np.arange(6.0)
+    out = np.zeros((3, 6))
+    fast = FastSimulator(lpv, reference=r, length=l, duration=0.02)
+    gen = FastSimulator(lpv, reference=r, length=l, duration=0.02, kernel="generic")
+    co = CosimSimulator(lpv, reference=r, length=l, duration=0.02, coupling="gauss-seidel")
+    st = np.zeros(1, np.int64)
+    cases = [(K.closed_loop_kernel, gen.kernel_args.closed_loop(g6, 3, out)),
+             (K.closed_loop_batch_kernel, gen.kernel_args.batch(g6[None], 3, out, st, st)),
+             (U.KERNELS["lpv_2modes"], fast.kernel_args.unrolled(g6, 3, out)),
+             (K.cosim_kernel, co.kernel_args.cosim(g6, 3, out))]
+    for kern, args in cases:
+        names = list(inspect.signature(kern.py_func).parameters)
+        assert len(args) == len(names), kern.__name__
+        where = dict(zip(names, args, strict=True))
+        assert where["gains"] is g6 or where["gains"].base is g6
+        assert where["nsub"] == 3
+        assert where["out"] is out
+        assert where["hs"] is fast.grid.hs or where["hs"] is gen.grid.hs or \
+            where["hs"] is co.grid.hs
+        assert where["bound"] > 0 and where["wd"] == float(fast.controller.derivative_omega)
+    assert dict(zip(list(inspect.signature(K.cosim_kernel.py_func).parameters),
+                    cases[3][1], strict=True))["gauss_seidel"] is True
+    assert fast.kernel_args.unrolled_vals is not None and gen.kernel_args.unrolled_vals is None
+
+
+def test_simulate_reexports_the_split_modules():
+    """``cddopt.simulate`` keeps the names its importers use (the CLI, the study
+    package, the benchmarks) as the very objects of the modules that define them."""
+    from cddopt import closed_loop, fixed_step, reference_sim, simulate, timegrid
+
+    home = {"ClosedLoopModel": closed_loop, "FastSimulator": fixed_step,
+            "CosimSimulator": fixed_step, "compile_kernels": fixed_step,
+            "default_step": fixed_step, "DEFAULT_STEP": fixed_step,
+            "DEFAULT_MACRO_STEP": fixed_step, "ReferenceSimulator": reference_sim,
+            "DEFAULT_OUTPUT_DT": timegrid, "DEFAULT_LENGTH_BLOCK": timegrid}
+    for name, mod in home.items():
+        assert name in simulate.__all__
+        assert getattr(simulate, name) is getattr(mod, name), name
