@@ -236,37 +236,11 @@ def _gains_at(gains, l):
 
 
 @njit(cache=True, inline="always")
-def _interp_vals(vals, kk, tm, vm):
-    """``vm = vals[kk] + tm (vals[kk + 1] − vals[kk])``: the LPV values at θ = tm."""
-    for k in range(vm.size):
+def _interp_vals(vals, kk, tm, vm, nnz):
+    """``vm = vals[kk] + tm (vals[kk + 1] − vals[kk])``: the LPV values at θ = tm (``nnz``
+    the number of values, passed so that the loop bound is a local)."""
+    for k in range(nnz):
         vm[k] = vals[kk, k] + tm * (vals[kk + 1, k] - vals[kk, k])
-
-
-@njit(cache=True, inline="always")
-def _rk4_step(X, S, k1, k2, k3, k4, h, ra, rb, indptr, indices, vm, unit_rows, unit_cols,
-              enc_idx, enc_val, n, kp, ki, kd, wd, fmax, sampled, fhold, iz_i, iz_d, bw, cw,
-              clamp):
-    """One classical RK4 step of size h of the monolithic loop (:func:`_stage` per
-    stage), r linear from ``ra`` to ``rb``; X is advanced in place."""
-    rmid = 0.5 * (ra + rb)
-    for i in range(n):
-        S[i] = X[i]
-    _stage(S, k1, indptr, indices, vm, unit_rows, unit_cols, enc_idx, enc_val, n,
-           ra, kp, ki, kd, wd, fmax, sampled, fhold, iz_i, iz_d, bw, cw, clamp)
-    for i in range(n):
-        S[i] = X[i] + 0.5 * h * k1[i]
-    _stage(S, k2, indptr, indices, vm, unit_rows, unit_cols, enc_idx, enc_val, n,
-           rmid, kp, ki, kd, wd, fmax, sampled, fhold, iz_i, iz_d, bw, cw, clamp)
-    for i in range(n):
-        S[i] = X[i] + 0.5 * h * k2[i]
-    _stage(S, k3, indptr, indices, vm, unit_rows, unit_cols, enc_idx, enc_val, n,
-           rmid, kp, ki, kd, wd, fmax, sampled, fhold, iz_i, iz_d, bw, cw, clamp)
-    for i in range(n):
-        S[i] = X[i] + h * k3[i]
-    _stage(S, k4, indptr, indices, vm, unit_rows, unit_cols, enc_idx, enc_val, n,
-           rb, kp, ki, kd, wd, fmax, sampled, fhold, iz_i, iz_d, bw, cw, clamp)
-    for i in range(n):
-        X[i] += h / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
 
 
 @njit(cache=True, inline="always")
@@ -301,15 +275,10 @@ def closed_loop_kernel(x0, hs, kidx, th0, dth, r0, r1, nsub, rec, sample_end, in
     integration in saturation.  Returns ``(status, n_rows_written)``.
     """
     n = x0.size
-    X = np.zeros(n + 1)
+    X = np.zeros(n + 1)  # the state, then F_m (the stage product reads [x; F_m])
     S = np.zeros(n + 1)
-    k1 = np.zeros(n)
-    k2 = np.zeros(n)
-    k3 = np.zeros(n)
-    k4 = np.zeros(n)
-    vm = np.empty(indices.size)
-    for i in range(n):
-        X[i] = x0[i]
+    k1, k2, k3, k4 = np.zeros(n), np.zeros(n), np.zeros(n), np.zeros(n)
+    X[:n] = x0
     fhold = 0.0
     l = lknot[kidx[0]] + th0[0] * (lknot[kidx[0] + 1] - lknot[kidx[0]])
     kp, ki, kd = _gains_at(gains, l)
@@ -320,8 +289,8 @@ def closed_loop_kernel(x0, hs, kidx, th0, dth, r0, r1, nsub, rec, sample_end, in
     _record_csr(X, optr, oidx, oval, f, out, 0, iz_i)
     n_done = 1
     n_steps = hs.size
-    for k in range(vm.size):
-        vm[k] = vals[0, k]
+    nnz = indices.size
+    vm = vals[0].copy()  # the LPV values of the (sub-)step, knot 0 while l is constant
     kp, ki, kd = _gains_at(gains, lknot[0])
     for s in range(n_steps):
         h = hs[s] / nsub
@@ -333,12 +302,29 @@ def closed_loop_kernel(x0, hs, kidx, th0, dth, r0, r1, nsub, rec, sample_end, in
         for j in range(nsub):
             if interp:
                 tm = th0[s] + (j + 0.5) * dt_sub
-                _interp_vals(vals, kk, tm, vm)
+                _interp_vals(vals, kk, tm, vm, nnz)
                 kp, ki, kd = _gains_at(gains, la + tm * dl)
             ra = r0[s] + j * dr
-            _rk4_step(X, S, k1, k2, k3, k4, h, ra, ra + dr, indptr, indices, vm, unit_rows,
-                      unit_cols, enc_idx, enc_val, n, kp, ki, kd, wd, fmax, sampled, fhold,
-                      iz_i, iz_d, bw, cw, clamp)
+            rb = ra + dr
+            rmid = 0.5 * (ra + rb)
+            for i in range(n):
+                S[i] = X[i]
+            _stage(S, k1, indptr, indices, vm, unit_rows, unit_cols, enc_idx, enc_val, n,
+                   ra, kp, ki, kd, wd, fmax, sampled, fhold, iz_i, iz_d, bw, cw, clamp)
+            for i in range(n):
+                S[i] = X[i] + 0.5 * h * k1[i]
+            _stage(S, k2, indptr, indices, vm, unit_rows, unit_cols, enc_idx, enc_val, n,
+                   rmid, kp, ki, kd, wd, fmax, sampled, fhold, iz_i, iz_d, bw, cw, clamp)
+            for i in range(n):
+                S[i] = X[i] + 0.5 * h * k2[i]
+            _stage(S, k3, indptr, indices, vm, unit_rows, unit_cols, enc_idx, enc_val, n,
+                   rmid, kp, ki, kd, wd, fmax, sampled, fhold, iz_i, iz_d, bw, cw, clamp)
+            for i in range(n):
+                S[i] = X[i] + h * k3[i]
+            _stage(S, k4, indptr, indices, vm, unit_rows, unit_cols, enc_idx, enc_val, n,
+                   rb, kp, ki, kd, wd, fmax, sampled, fhold, iz_i, iz_d, bw, cw, clamp)
+            for i in range(n):
+                X[i] += h / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
         if sample_end[s] or rec[s] >= 0:
             # right-continuous values at the end of the step
             rnext = r0[s + 1] if s + 1 < n_steps else r1[s]
@@ -406,7 +392,8 @@ def cosim_kernel(x0, hs, kidx, th0, dth, r0, r1, nsub, rec, group_ptr, indptr, i
     n = x0.size
     x = x0.copy()
     work = np.zeros((6, n + 1))
-    v = np.empty(indices.size)
+    nnz = indices.size
+    v = np.empty(nnz)
     l0 = lknot[kidx[0]] + th0[0] * (lknot[kidx[0] + 1] - lknot[kidx[0]])
     y = _dot(c_enc, x, n)
     kp, ki, kd = _gains_at(gains, l0)
@@ -435,7 +422,7 @@ def cosim_kernel(x0, hs, kidx, th0, dth, r0, r1, nsub, rec, group_ptr, indptr, i
             for s in range(s0, s1):
                 kq = kidx[s]
                 tm = th0[s] + 0.5 * dth[s] if interp else 0.0
-                _interp_vals(vals, kq, tm, v)
+                _interp_vals(vals, kq, tm, v, nnz)
                 kp, ki, kd = _gains_at(gains, lknot[kq] + tm * (lknot[kq + 1] - lknot[kq]))
                 hsub = hs[s] / nsub
                 dr = (r1[s] - r0[s]) / nsub
@@ -646,7 +633,8 @@ def closed_loop_batch_kernel(x0, hs, kidx, th0, dth, r0, r1, nsub, rec, sample_e
     kd = np.zeros(nb)
     fhold = np.zeros(nb)
     active = np.ones(nb, dtype=np.bool_)
-    vm = np.empty(indices.size)
+    nnz = indices.size
+    vm = np.empty(nnz)
     for i in range(n):
         for b in range(nb):
             X[i, b] = x0[i]
@@ -661,7 +649,7 @@ def closed_loop_batch_kernel(x0, hs, kidx, th0, dth, r0, r1, nsub, rec, sample_e
         status[b] = STATUS_OK
         n_done[b] = 1
     n_steps = hs.size
-    for k in range(vm.size):
+    for k in range(nnz):
         vm[k] = vals[0, k]
     _gains_at_batch(gains, lknot[0], kp, ki, kd)
     work = (S, k1, k2, k3, k4)
@@ -677,7 +665,7 @@ def closed_loop_batch_kernel(x0, hs, kidx, th0, dth, r0, r1, nsub, rec, sample_e
         for j in range(nsub):
             if interp:
                 tm = th0[s] + (j + 0.5) * dt_sub
-                _interp_vals(vals, kk, tm, vm)
+                _interp_vals(vals, kk, tm, vm, nnz)
                 _gains_at_batch(gains, la + tm * dl, kp, ki, kd)
             ra = r0[s] + j * dr
             _rk4_step_batch(X, work, h, ra, ra + dr, indptr, indices, vm, unit_rows,
