@@ -17,8 +17,9 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from cddopt.study.cache import StageCache, stage_key  # noqa: E402
+from cddopt.study.cache import StageCache  # noqa: E402
 from cddopt.study.errors import StudyFileError  # noqa: E402
+from cddopt.study.keys import stage_key  # noqa: E402
 from cddopt.study.loader import MAX_FILE_BYTES, load_yaml_text  # noqa: E402
 
 

@@ -72,7 +72,7 @@ def test_results_h5_has_units_dimension_scales_and_study_text(run_dir):
 
 
 def test_old_layout_file_is_a_clear_error(tmp_path):
-    from cddopt.study.cache import write_payload
+    from cddopt.study.h5codec import write_payload
 
     (tmp_path / "run").mkdir()
     with h5py.File(tmp_path / "run" / "results.h5", "w") as f:

@@ -23,7 +23,8 @@ import numpy as np
 import pytest
 
 from cddopt.study import fsio
-from cddopt.study.cache import SCHEMA_VERSION, StageCache, payload_digest
+from cddopt.study.cache import SCHEMA_VERSION, StageCache
+from cddopt.study.h5codec import payload_digest
 from cddopt.study.results import read_results, write_results
 
 ROOT = Path(__file__).resolve().parents[1]

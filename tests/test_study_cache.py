@@ -20,18 +20,10 @@ from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
 from cddopt.errors import CddoptError
-from cddopt.study.cache import (
-    H5_LOCKING,
-    SCHEMA_VERSION,
-    CacheLookup,
-    StageCache,
-    canonical_json,
-    payload_digest,
-    read_payload,
-    stage_key,
-    write_payload,
-)
+from cddopt.study.cache import SCHEMA_VERSION, CacheLookup, StageCache
 from cddopt.study.errors import CacheConflict, CacheError
+from cddopt.study.h5codec import H5_LOCKING, payload_digest, read_payload, write_payload
+from cddopt.study.keys import canonical_json, stage_key
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -433,7 +425,8 @@ def test_sigkill_mid_put_leaves_no_readable_partial_entry(tmp_path: Path) -> Non
     root = tmp_path / "cache"
     proc = _run_py(f"""
         import os, sys, time, numpy as np
-        from cddopt.study.cache import StageCache, stage_key
+        from cddopt.study.cache import StageCache
+        from cddopt.study.keys import stage_key
         cache = StageCache({str(root)!r})
         def stalled_link(src, dst, **kw):
             print("WRITTEN", flush=True)   # temp file complete, not yet published
@@ -468,7 +461,8 @@ def test_sigkill_at_random_moments_never_publishes_partial_entries(tmp_path: Pat
     for trial in range(4):
         proc = _run_py(f"""
             import numpy as np
-            from cddopt.study.cache import StageCache, stage_key
+            from cddopt.study.cache import StageCache
+            from cddopt.study.keys import stage_key
             cache = StageCache({str(root)!r}, durable=False)
             print("GO", flush=True)
             for i in range(1000):
@@ -577,7 +571,8 @@ def test_read_only_cache_gives_cache_error_and_keeps_entries(tmp_path: Path) -> 
             f.chmod(0o444)
         res = _unprivileged_python(f"""
             import numpy as np
-            from cddopt.study.cache import StageCache, stage_key
+            from cddopt.study.cache import StageCache
+            from cddopt.study.keys import stage_key
             from cddopt.study.errors import CacheError
             cache = StageCache({str(root)!r})
             p, hit = cache.get_or_compute("fem", 1, {{"r": 1}}, lambda: 1 / 0)

@@ -321,7 +321,8 @@ def test_tight_force_limit_never_gives_zero_gains(small_beam):
 
 
 def test_result_survives_the_cache_round_trip(tmp_path):
-    from cddopt.study.cache import StageCache, stage_key
+    from cddopt.study.cache import StageCache
+    from cddopt.study.keys import stage_key
     from cddopt.study.serialize import tuning_from_payload, tuning_to_payload
 
     true = box_start(BOX, 12.0, damping=8.0 / 1.6, integral_ratio=0.05)

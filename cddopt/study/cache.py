@@ -1,4 +1,11 @@
-"""Content-addressed HDF5 cache of stage results, safe against kills and corruption.
+"""The stage store: content-addressed HDF5 entries, safe against kills and corruption.
+
+This module owns :class:`StageCache` (lookup, put, get-or-compute, the records of
+hits, misses and quarantined entries), the entry layout and attributes, the
+quarantine, and ``cache info/clear`` and the temp-file sweep.  What a key is lives in
+:mod:`cddopt.study.keys`, how a payload is encoded in HDF5 (and its checksum) in
+:mod:`cddopt.study.h5codec`, how a file is written and a folder locked in
+:mod:`cddopt.study.fsio`.
 
 Layout
 ------
@@ -11,8 +18,8 @@ One HDF5 file per entry::
     <root>/quarantine/<stage>/<key>.<utc>.<pid>.h5 (+ .reason.txt)
                                               entries found corrupt, moved aside
 
-``key`` is :func:`stage_key` — the sha256 of a canonical JSON of the stage name,
-the stage version and the inputs.  Every file is written by
+``key`` is :func:`~cddopt.study.keys.stage_key` — the sha256 of a canonical JSON of
+the stage name, the stage version and the inputs.  Every file is written by
 :func:`cddopt.study.fsio.atomic_write`: to a temporary file in its own folder
 (``O_EXCL``, ``O_NOFOLLOW``, random name), flushed and fsynced, then published
 with a hard link that fails if the entry exists (first writer wins), which is
@@ -31,38 +38,24 @@ that is not deterministic — and the stored entry is kept and used).
 Each entry's root attributes hold the cache schema version
 (:data:`SCHEMA_VERSION`), the stage name and version, the key, the creation time
 (UTC, ISO 8601), the cddopt version, a JSON ``meta`` string and the sha256 of the
-payload (:func:`payload_digest`).  On read, an entry that cannot be opened
-(truncated), whose checksum does not match (bit flip), whose schema/stage
+payload (:func:`~cddopt.study.h5codec.payload_digest`).  On read, an entry that
+cannot be opened (truncated), whose checksum does not match (bit flip), whose schema/stage
 version or key is not the expected one, or that cannot be decoded, is moved to
 ``quarantine/`` and reported as a miss with a reason
 (:class:`CacheLookup`), so the caller recomputes it and can say so.
-
-Files are created with ``libver=("earliest", "v110")`` so that HDF5 1.10
-readers (e.g. MATLAB's ``h5read``; MATLAB shows arrays transposed) can open
-them, and opened with ``locking="best-effort"`` (network file systems) when the
-installed h5py/HDF5 support it (:data:`H5_LOCKING`).
-
-Payloads
---------
-A payload is a ``dict`` with ``str`` keys (non-empty, without ``/``, not ``.``)
-whose values are, recursively: ``dict``, ``list``, ``tuple``, ``str``,
-``bytes``, ``bool``, ``int``, ``float``, ``None``, numpy scalars and numpy arrays
-of boolean, integer, float, complex, bytes (``S``) or unicode (``U``) dtype.
-Round trips are exact: values, dtypes, shapes (including empty and 0-d
-arrays), key order, and the Python type of every scalar.
+Entries are HDF5 files of format <= 1.10, opened with ``locking="best-effort"`` where
+supported (:mod:`cddopt.study.h5codec`); a payload is what
+:func:`~cddopt.study.h5codec.write_payload` stores.
 """
 
 from __future__ import annotations
 
-import dataclasses
 import datetime as _dt
 import errno
-import hashlib
 import json
 import logging
 import os
 import re
-import struct
 import time
 from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass, field
@@ -70,26 +63,37 @@ from pathlib import Path
 from typing import Any, Literal
 
 import h5py
-import numpy as np
 
 from cddopt.study import fsio
 from cddopt.study.errors import CacheConflict, CacheError
+from cddopt.study.h5codec import (
+    OPEN_KW,
+    OversizedData,
+    check_declared_sizes,
+    h5_file_image,
+    payload_digest,
+    read_payload,
+    write_payload,
+)
+from cddopt.study.keys import (
+    KEY_RE,
+    QUARANTINE,
+    STAGE_RE,
+    canonical_json,
+    check_key,
+    check_stage,
+    stage_key,  # also re-exported: cddopt.study.pipeline imports it from here
+)
 
 __all__ = [
-    "H5_LOCKING",
     "SCHEMA_VERSION",
+    "CacheConflict",
     "CacheLookup",
     "QuarantineRecord",
     "StageCache",
     "StageInfo",
     "StageStats",
-    "canonical_json",
-    "payload_digest",
-    "read_payload",
     "stage_key",
-    "h5_file_image",
-    "CacheConflict",
-    "write_payload",
 ]
 
 log = logging.getLogger(__name__)
@@ -97,431 +101,11 @@ log = logging.getLogger(__name__)
 #: Version of the on-disk entry format; entries of another version are quarantined.
 SCHEMA_VERSION: int = 1
 
-#: Oldest/newest HDF5 file-format versions used when writing.
-H5_LIBVER: tuple[str, str] = ("earliest", "v110")
-
-_KIND = "cddopt_kind"
-_QUARANTINE = "quarantine"
-_STAGE_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")
-_KEY_RE = re.compile(r"^[0-9a-f]{64}$")
-_INT64_MIN, _INT64_MAX = -(2**63), 2**63 - 1
-_ARRAY_KINDS = set("biufcSU")
 _CACHEDIR_TAG = (
     "Signature: 8a477f597d28d172789f06886806bc55\n"
     "# This file is a cache directory tag created by cddopt.\n"
     "# For information about cache directory tags see https://bford.info/cachedir/\n"
 )
-
-
-def _locking_supported() -> bool:
-    import inspect
-
-    if "locking" not in inspect.signature(h5py.File.__init__).parameters:
-        return False
-    v = h5py.version.hdf5_version_tuple
-    return v >= (1, 12, 1) or ((1, 10, 7) <= v < (1, 11, 0))
-
-
-#: True when ``h5py.File(..., locking="best-effort")`` is supported here.
-H5_LOCKING: bool = _locking_supported()
-_OPEN_KW: dict[str, Any] = {"locking": "best-effort"} if H5_LOCKING else {}
-
-
-# =========================================================================== keys
-def _canon(obj: Any, where: str) -> Any:
-    """Convert ``obj`` into JSON-able data, exactly and deterministically."""
-    if obj is None or isinstance(obj, (bool, str)):
-        return obj
-    if isinstance(obj, np.ndarray):
-        if obj.dtype.kind not in "biufc":
-            raise TypeError(f"{where}: array of dtype {obj.dtype} cannot be hashed")
-        return {
-            "__ndarray__": {
-                "dtype": obj.dtype.str,
-                "shape": list(obj.shape),
-                "data": _canon(obj.tolist(), where),
-            }
-        }
-    if isinstance(obj, np.generic):
-        return _canon(obj.item(), where)
-    if isinstance(obj, int):
-        return int(obj)
-    if isinstance(obj, float):
-        return float(obj)  # json writes floats with repr(): exact, round-trippable
-    if isinstance(obj, complex):
-        return {"__complex__": [obj.real, obj.imag]}
-    if isinstance(obj, Mapping):
-        out = {}
-        for k, v in obj.items():
-            if not isinstance(k, str):
-                raise TypeError(f"{where}: mapping keys must be str, got {k!r}")
-            out[k] = _canon(v, f"{where}.{k}")
-        return out
-    if isinstance(obj, (list, tuple)):
-        return [_canon(v, f"{where}[{i}]") for i, v in enumerate(obj)]
-    if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
-        fields = {f.name: getattr(obj, f.name) for f in dataclasses.fields(obj)}
-        return {"__dataclass__": type(obj).__name__, **_canon(fields, where)}
-    dump = getattr(obj, "model_dump", None)  # pydantic models
-    if callable(dump):
-        return {"__model__": type(obj).__name__, **_canon(dump(mode="python"), where)}
-    raise TypeError(f"{where}: cannot hash a value of type {type(obj).__name__}")
-
-
-def canonical_json(obj: Any) -> str:
-    """Canonical JSON text of ``obj`` (the text :func:`stage_key` hashes).
-
-    Keys sorted, no whitespace, floats written with ``repr`` (shortest exact
-    form; ``1.0`` and ``1`` differ, as do ``0.0`` and ``-0.0``), numpy arrays as
-    ``{"__ndarray__": {"dtype", "shape", "data"}}``, numpy scalars as Python
-    scalars, tuples as lists, dataclasses and pydantic models as their fields
-    plus the class name.
-
-    Parameters
-    ----------
-    obj : Any
-        Nested mappings (str keys), sequences, scalars, arrays, dataclasses.
-
-    Returns
-    -------
-    str
-
-    Raises
-    ------
-    TypeError
-        A value of an unsupported type (its path is in the message).
-    """
-    return json.dumps(
-        _canon(obj, "inputs"),
-        sort_keys=True,
-        separators=(",", ":"),
-        ensure_ascii=False,
-        allow_nan=True,
-    )
-
-
-def stage_key(stage: str, version: int, inputs: Mapping[str, Any]) -> str:
-    """Cache key of a stage result: sha256 of the stage, its version and inputs.
-
-    Parameters
-    ----------
-    stage : str
-        Stage name (``[A-Za-z0-9][A-Za-z0-9_.-]*``, at most 64 characters).
-    version : int
-        Stage version; bump it when the stage's computation changes.
-    inputs : mapping
-        Exactly the inputs the stage depends on (validated, SI units).
-
-    Returns
-    -------
-    str
-        64 lowercase hex digits.
-
-    Notes
-    -----
-    No source code is hashed and ``joblib.hash`` is not used, so keys are
-    stable across Python, numpy and joblib versions.
-
-    Examples
-    --------
-    >>> k = stage_key("fem", 1, {"radius": 0.012, "n_elements": 12})
-    >>> k == stage_key("fem", 1, {"n_elements": 12, "radius": 0.012})
-    True
-    >>> k == stage_key("fem", 2, {"radius": 0.012, "n_elements": 12})
-    False
-    """
-    _check_stage(stage)
-    if isinstance(version, bool) or not isinstance(version, (int, np.integer)):
-        raise TypeError(f"version must be an int, got {version!r}")
-    text = canonical_json({"stage": stage, "version": int(version), "inputs": inputs})
-    return hashlib.sha256(text.encode("utf-8")).hexdigest()
-
-
-def _check_stage(stage: str) -> None:
-    if not isinstance(stage, str) or not _STAGE_RE.match(stage) or stage == _QUARANTINE:
-        raise ValueError(
-            f"stage must match {_STAGE_RE.pattern} and not be {_QUARANTINE!r}, got {stage!r}"
-        )
-
-
-def _check_key(key: str) -> None:
-    if not isinstance(key, str) or not _KEY_RE.match(key):
-        raise ValueError(f"key must be 64 lowercase hex digits, got {key!r}")
-
-
-# =========================================================================== payloads
-def _str_ok_for_hdf5(s: str) -> bool:
-    if "\x00" in s:
-        return False
-    try:
-        s.encode("utf-8")
-    except UnicodeEncodeError:
-        return False
-    return True
-
-
-def _classify(value: Any) -> str:
-    """Storage kind of a payload value (the same for a value and its round trip)."""
-    if value is None:
-        return "none"
-    if isinstance(value, np.ndarray):
-        if value.dtype.kind not in _ARRAY_KINDS:
-            raise TypeError(f"arrays of dtype {value.dtype} cannot be stored")
-        if value.dtype.kind == "U" and not all(
-            _str_ok_for_hdf5(s) for s in value.ravel().tolist()
-        ):
-            raise ValueError("unicode arrays with NUL or unencodable characters cannot be stored")
-        return "ndarray"
-    if isinstance(value, np.generic):
-        if value.dtype.kind not in _ARRAY_KINDS or value.dtype.kind == "U":
-            if isinstance(value, np.str_):
-                return "str" if _str_ok_for_hdf5(str(value)) else "str_bytes"
-            raise TypeError(f"numpy scalars of dtype {value.dtype} cannot be stored")
-        return "npscalar"
-    if isinstance(value, bool):
-        return "bool"
-    if isinstance(value, int):
-        return "int" if _INT64_MIN <= value <= _INT64_MAX else "bigint"
-    if isinstance(value, float):
-        return "float"
-    if isinstance(value, str):
-        return "str" if _str_ok_for_hdf5(value) else "str_bytes"
-    if isinstance(value, bytes):
-        return "bytes"
-    if isinstance(value, Mapping):
-        return "dict"
-    if isinstance(value, tuple):
-        return "tuple"
-    if isinstance(value, list):
-        if value:
-            types = {type(v) for v in value}
-            if types == {str} and all(_str_ok_for_hdf5(v) for v in value):
-                return "list_str"
-            if types == {float}:
-                return "list_float"
-            if types == {bool}:
-                return "list_bool"
-            if types == {int} and all(_INT64_MIN <= v <= _INT64_MAX for v in value):
-                return "list_int"
-        return "list"
-    raise TypeError(f"values of type {type(value).__name__} cannot be stored in a payload")
-
-
-def _check_name(name: Any) -> str:
-    if not isinstance(name, str) or not name or "/" in name or name == "." or "\x00" in name:
-        raise ValueError(f"payload keys must be non-empty str without '/', got {name!r}")
-    return name
-
-
-def _feed(h: Any, tag: str, data: bytes) -> None:
-    tb = tag.encode()
-    h.update(struct.pack("<Q", len(tb)) + tb + struct.pack("<Q", len(data)) + data)
-
-
-def _digest_value(h: Any, value: Any) -> None:
-    kind = _classify(value)
-    if kind == "none":
-        _feed(h, kind, b"")
-    elif kind in ("ndarray", "npscalar"):
-        arr = np.ascontiguousarray(value) if kind == "ndarray" else np.asarray(value)
-        shape = ",".join(map(str, arr.shape))
-        _feed(h, f"{kind}:{arr.dtype.str}:{shape}", arr.tobytes())
-    elif kind == "bool":
-        _feed(h, kind, b"\x01" if value else b"\x00")
-    elif kind in ("int", "bigint"):
-        _feed(h, kind, str(int(value)).encode())
-    elif kind == "float":
-        _feed(h, kind, struct.pack("<d", value))
-    elif kind in ("str", "str_bytes"):
-        _feed(h, "str", str(value).encode("utf-8", "surrogatepass"))
-    elif kind == "bytes":
-        _feed(h, kind, bytes(value))
-    elif kind == "dict":
-        _feed(h, kind, str(len(value)).encode())
-        for k in value:  # insertion order is part of what round-trips
-            _feed(h, "key", _check_name(k).encode("utf-8", "surrogatepass"))
-            _digest_value(h, value[k])
-    else:  # list, tuple and the typed lists
-        _feed(h, "tuple" if kind == "tuple" else "list", str(len(value)).encode())
-        for v in value:
-            _digest_value(h, v)
-
-
-def payload_digest(payload: Mapping[str, Any]) -> str:
-    """sha256 of a payload's content, independent of how it is stored.
-
-    Parameters
-    ----------
-    payload : dict
-        A payload (see the module docstring).
-
-    Returns
-    -------
-    str
-        64 hex digits; equal for a payload and its HDF5 round trip.
-
-    Raises
-    ------
-    TypeError, ValueError
-        The payload holds a value that cannot be stored.
-    """
-    if not isinstance(payload, Mapping):
-        raise TypeError(f"a payload must be a dict, got {type(payload).__name__}")
-    h = hashlib.sha256()
-    _digest_value(h, payload)
-    return h.hexdigest()
-
-
-def _write_value(group: h5py.Group, name: str, value: Any) -> None:
-    kind = _classify(value)
-    str_dt = h5py.string_dtype("utf-8")
-    if kind == "dict":
-        g = group.create_group(name, track_order=True)
-        for k, v in value.items():
-            _write_value(g, _check_name(k), v)
-        obj: Any = g
-    elif kind in ("list", "tuple"):
-        g = group.create_group(name, track_order=True)
-        g.attrs["length"] = len(value)
-        for i, v in enumerate(value):
-            _write_value(g, str(i), v)
-        obj = g
-    elif kind == "none":
-        obj = group.create_dataset(name, data=h5py.Empty("f"))
-    elif kind == "ndarray":
-        arr = np.asarray(value)
-        if arr.dtype.kind == "U":
-            data = np.array(arr.ravel().tolist(), dtype=object).reshape(arr.shape)
-            obj = group.create_dataset(name, shape=arr.shape, dtype=str_dt)
-            if arr.size:
-                obj[...] = data
-        else:
-            obj = group.create_dataset(name, data=arr)
-        obj.attrs["dtype"] = arr.dtype.str
-    elif kind == "npscalar":
-        obj = group.create_dataset(name, data=value)
-        obj.attrs["dtype"] = value.dtype.str
-    elif kind == "bool":
-        obj = group.create_dataset(name, data=np.bool_(value))
-    elif kind == "int":
-        obj = group.create_dataset(name, data=np.int64(value))
-    elif kind == "bigint":
-        obj = group.create_dataset(name, data=str(int(value)), dtype=str_dt)
-    elif kind == "float":
-        obj = group.create_dataset(name, data=np.float64(value))
-    elif kind == "str":
-        obj = group.create_dataset(name, data=str(value), dtype=str_dt)
-    elif kind == "str_bytes":
-        raw = str(value).encode("utf-8", "surrogatepass")
-        obj = group.create_dataset(name, data=np.frombuffer(raw, dtype=np.uint8))
-    elif kind == "bytes":
-        obj = group.create_dataset(name, data=np.frombuffer(bytes(value), dtype=np.uint8))
-    elif kind == "list_str":
-        obj = group.create_dataset(name, data=np.array(value, dtype=object), dtype=str_dt)
-    elif kind == "list_float":
-        obj = group.create_dataset(name, data=np.array(value, dtype=np.float64))
-    elif kind == "list_int":
-        obj = group.create_dataset(name, data=np.array(value, dtype=np.int64))
-    elif kind == "list_bool":
-        obj = group.create_dataset(name, data=np.array(value, dtype=np.bool_))
-    else:  # pragma: no cover - _classify covers every kind above
-        raise TypeError(kind)
-    obj.attrs[_KIND] = kind
-
-
-def _read_value(obj: Any) -> Any:
-    kind = obj.attrs[_KIND]
-    if isinstance(kind, bytes):
-        kind = kind.decode()
-    if kind == "dict":
-        return {name: _read_value(obj[name]) for name in obj}
-    if kind in ("list", "tuple"):
-        n = int(obj.attrs["length"])
-        if len(obj) != n:
-            raise ValueError(f"list {obj.name} has {len(obj)} items, expected {n}")
-        items = [_read_value(obj[str(i)]) for i in range(n)]
-        return tuple(items) if kind == "tuple" else items
-    if kind == "none":
-        return None
-    if kind == "ndarray":
-        dtype = np.dtype(obj.attrs["dtype"])
-        if dtype.kind == "U":
-            values = obj.asstr()[...] if obj.size else np.empty(obj.shape, dtype=object)
-            return np.array(np.asarray(values, dtype=object).tolist(), dtype=dtype).reshape(
-                obj.shape
-            )
-        arr = obj[...]
-        if arr.dtype != dtype:
-            raise ValueError(f"{obj.name}: stored dtype {arr.dtype}, expected {dtype}")
-        return arr
-    if kind == "npscalar":
-        dtype = np.dtype(obj.attrs["dtype"])
-        val = obj[()]
-        if val.dtype != dtype:
-            raise ValueError(f"{obj.name}: stored dtype {val.dtype}, expected {dtype}")
-        return val
-    if kind == "bool":
-        return bool(obj[()])
-    if kind == "int":
-        return int(obj[()])
-    if kind == "bigint":
-        return int(obj.asstr()[()])
-    if kind == "float":
-        return float(obj[()])
-    if kind == "str":
-        return obj.asstr()[()]
-    if kind == "str_bytes":
-        return obj[...].tobytes().decode("utf-8", "surrogatepass")
-    if kind == "bytes":
-        return obj[...].tobytes()
-    if kind == "list_str":
-        return list(obj.asstr()[...].tolist())
-    if kind == "list_float":
-        return [float(v) for v in obj[...].tolist()]
-    if kind == "list_int":
-        return [int(v) for v in obj[...].tolist()]
-    if kind == "list_bool":
-        return [bool(v) for v in obj[...].tolist()]
-    raise ValueError(f"{obj.name}: unknown stored kind {kind!r}")
-
-
-def write_payload(group: h5py.Group, payload: Mapping[str, Any]) -> None:
-    """Write a payload as children of an open HDF5 group (see module docstring).
-
-    Parameters
-    ----------
-    group : h5py.Group
-        An empty group (or file) opened for writing.
-    payload : dict
-        The payload.
-
-    Raises
-    ------
-    TypeError, ValueError
-        The payload holds a value that cannot be stored.
-    """
-    if not isinstance(payload, Mapping):
-        raise TypeError(f"a payload must be a dict, got {type(payload).__name__}")
-    for k, v in payload.items():
-        _write_value(group, _check_name(k), v)
-    group.attrs[_KIND] = "dict"
-
-
-def read_payload(group: h5py.Group) -> dict[str, Any]:
-    """Read a payload written by :func:`write_payload`.
-
-    Parameters
-    ----------
-    group : h5py.Group
-
-    Returns
-    -------
-    dict
-    """
-    out = _read_value(group)
-    if not isinstance(out, dict):
-        raise ValueError(f"{group.name} does not hold a payload")
-    return out
 
 
 # =========================================================================== the cache
@@ -606,6 +190,7 @@ class StageCache:
     Examples
     --------
     >>> import tempfile
+    >>> import numpy as np
     >>> cache = StageCache(tempfile.mkdtemp())
     >>> calls = []
     >>> def compute():
@@ -628,8 +213,8 @@ class StageCache:
     # ------------------------------------------------------------------ paths
     def entry_path(self, stage: str, key: str) -> Path:
         """Path of the entry file ``root/<stage>/<key[:2]>/<key>.h5``."""
-        _check_stage(stage)
-        _check_key(key)
+        check_stage(stage)
+        check_key(key)
         return self.root / stage / key[:2] / f"{key}.h5"
 
     def _stat(self, stage: str) -> StageStats:
@@ -703,7 +288,7 @@ class StageCache:
         validate: Callable[[dict[str, Any]], Any] | None = None,
     ) -> dict[str, Any]:
         try:
-            with h5py.File(path, "r", **_OPEN_KW) as f:
+            with h5py.File(path, "r", **OPEN_KW) as f:
                 attrs = f.attrs
                 schema = _as_int(attrs.get("schema_version"))
                 if schema != SCHEMA_VERSION:
@@ -714,10 +299,12 @@ class StageCache:
                 if version is not None and stored_version != int(version):
                     raise _Corrupt(f"stage version {stored_version}, expected {version}")
                 expected = _as_str(attrs.get("payload_sha256"))
-                _check_declared_sizes(f, path.stat().st_size)
+                check_declared_sizes(f, path.stat().st_size)
                 payload = read_payload(f["payload"])
         except _Corrupt:
             raise
+        except OversizedData as exc:
+            raise _Corrupt(str(exc)) from None
         except Exception as exc:  # noqa: BLE001 - anything unreadable is corrupt
             raise _Corrupt(f"unreadable ({type(exc).__name__}: {_short(exc)})") from None
         try:
@@ -738,7 +325,7 @@ class StageCache:
         self, path: Path, stage: str, key: str, reason: str, ident: os.stat_result
     ) -> Path | None:
         stamp = _dt.datetime.now(_dt.UTC).strftime("%Y%m%dT%H%M%S%fZ")
-        dest_dir = self.root / _QUARANTINE / stage
+        dest_dir = self.root / QUARANTINE / stage
         dest = dest_dir / f"{key}.{stamp}.{os.getpid()}.h5"
         try:
             now = os.stat(path)
@@ -843,7 +430,7 @@ class StageCache:
             except (OSError, RuntimeError) as exc:
                 raise _cache_error(f"cannot write cache entry {path}", exc) from None
             return
-        with h5py.File(path, "r", **_OPEN_KW) as f:
+        with h5py.File(path, "r", **OPEN_KW) as f:
             stored = _as_str(f.attrs.get("payload_sha256"))
         if stored != digest:
             raise CacheConflict(
@@ -943,7 +530,7 @@ class StageCache:
         return sorted(
             p.name
             for p in self.root.iterdir()
-            if p.is_dir() and p.name != _QUARANTINE and _STAGE_RE.match(p.name)
+            if p.is_dir() and p.name != QUARANTINE and STAGE_RE.match(p.name)
         )
 
     def _stage_files(self, stage: str) -> Iterator[Path]:
@@ -957,14 +544,14 @@ class StageCache:
     def info(self) -> dict[str, StageInfo]:
         """Number and total size of entries, temp files and quarantined entries per stage."""
         out: dict[str, StageInfo] = {}
-        qroot = self.root / _QUARANTINE
+        qroot = self.root / QUARANTINE
         names = set(self.stages())
         if qroot.is_dir():
             names |= {p.name for p in qroot.iterdir() if p.is_dir()}
         for stage in sorted(names):
             entries = size = temps = 0
             for p in self._stage_files(stage):
-                if p.name.endswith(".h5") and _KEY_RE.match(p.name[:-3]):
+                if p.name.endswith(".h5") and KEY_RE.match(p.name[:-3]):
                     entries += 1
                     try:
                         size += p.stat().st_size
@@ -1024,25 +611,25 @@ class StageCache:
         """
         stages = [stage] if stage is not None else self.stages()
         if stage is not None:
-            _check_stage(stage)
+            check_stage(stage)
         removed = 0
         try:
             for s in stages:
                 for p in self._stage_files(s):
-                    is_entry = p.name.endswith(".h5") and _KEY_RE.match(p.name[:-3])
+                    is_entry = p.name.endswith(".h5") and KEY_RE.match(p.name[:-3])
                     # a live writer's temp file is its own: it publishes it, or removes it
                     dead_temp = fsio.is_temp_file(p.name) and not fsio.temp_owner_alive(p.name)
                     if is_entry or dead_temp:
                         p.unlink(missing_ok=True)
                         removed += bool(is_entry)
-                qdir = self.root / _QUARANTINE / s
+                qdir = self.root / QUARANTINE / s
                 if stage is not None and qdir.is_dir():
                     for p in qdir.iterdir():
                         if p.suffix in (".h5", ".txt"):
                             p.unlink(missing_ok=True)
                 _rmdir_empty(self.root / s)
             if stage is None:
-                qroot = self.root / _QUARANTINE
+                qroot = self.root / QUARANTINE
                 if qroot.is_dir():
                     for qdir in qroot.iterdir():
                         if qdir.is_dir():
@@ -1051,35 +638,13 @@ class StageCache:
                                     p.unlink(missing_ok=True)
                     _rmdir_empty(qroot)
             else:
-                _rmdir_empty(self.root / _QUARANTINE)
+                _rmdir_empty(self.root / QUARANTINE)
         except OSError as exc:
             raise _cache_error(f"cannot clear cache {self.root}", exc) from None
         return removed
 
 
 # =========================================================================== helpers
-def _check_declared_sizes(f: h5py.File, file_size: int) -> None:
-    """Raise :class:`_Corrupt` if the datasets declare more bytes than the file holds."""
-    total = 0
-
-    def visit(name: str, obj: Any) -> None:
-        nonlocal total
-        if not isinstance(obj, h5py.Dataset) or obj.shape is None:
-            return
-        n = int(np.prod(obj.shape, dtype=object))
-        item = obj.dtype.itemsize if obj.dtype.kind != "O" else 1  # vlen: >= 1 byte each
-        declared = n * item
-        if declared > file_size:
-            raise _Corrupt(f"dataset {name} declares {declared} bytes ({obj.shape}, "
-                           f"{obj.dtype}) in a file of {file_size} bytes; not read")
-        total += declared
-        if total > file_size:
-            raise _Corrupt(f"datasets declare more than the {file_size} bytes of the file; "
-                           "not read")
-
-    f.visititems(visit)
-
-
 def _as_int(value: Any) -> int | None:
     try:
         return None if value is None else int(value)
@@ -1111,23 +676,6 @@ def _cache_error(what: str, exc: BaseException) -> CacheError:
     err.errno = code  # type: ignore[misc]
     return err
 
-
-def h5_file_image(fill: Callable[[h5py.File], None]) -> bytes:
-    """The bytes of an HDF5 file built in memory by ``fill(file)``.
-
-    Entries and results are built in memory and then written with plain
-    :func:`os.write` (:func:`write_new_file`): a full or read-only disk then
-    raises one clean ``OSError`` instead of HDF5 failing inside its own buffered
-    writes and printing tracebacks when its objects are deallocated.
-    """
-    import io
-
-    buf = io.BytesIO()
-    with h5py.File(buf, "w", libver=H5_LIBVER, track_order=True) as f:
-        fill(f)
-    return buf.getvalue()
-
-
 def _rmdir_empty(path: Path) -> None:
     if not path.is_dir():
         return
@@ -1149,5 +697,3 @@ def _cddopt_version() -> str:
     except ImportError:  # pragma: no cover
         return "unknown"
     return str(__version__)
-
-

@@ -57,8 +57,8 @@ import numpy as np
 
 from cddopt import __version__
 from cddopt.study import fsio
-from cddopt.study.cache import h5_file_image, read_payload, write_payload
 from cddopt.study.errors import CacheError, StudyFileError
+from cddopt.study.h5codec import h5_file_image, read_payload, write_payload
 
 __all__ = ["LAYOUT_VERSION", "RESULTS_FILE", "SHARDS_DIR", "OldLayoutError", "ResultsFileError",
            "merge_results", "package_versions", "read_results", "shard_file_name",
