@@ -56,7 +56,6 @@ import json
 import logging
 import os
 import re
-import time
 from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -385,26 +384,22 @@ class StageCache:
         """
         path = self.entry_path(stage, key)
         digest = payload_digest(payload)  # validates the payload before touching disk
-        meta_json = json.dumps(dict(meta or {}), sort_keys=True, default=str)
-        created = _dt.datetime.now(_dt.UTC).isoformat(timespec="microseconds")
+        attrs = {
+            "schema_version": SCHEMA_VERSION,
+            "stage": stage,
+            "stage_version": int(version),
+            "key": key,
+            "created_utc": _dt.datetime.now(_dt.UTC).isoformat(timespec="microseconds"),
+            "cddopt_version": _cddopt_version(),
+            "meta": json.dumps(dict(meta or {}), sort_keys=True, default=str),
+            "payload_sha256": digest,
+        }
         try:
             self._ensure_root()
             path.parent.mkdir(parents=True, exist_ok=True)
         except OSError as exc:
             raise _cache_error(f"cannot create cache folder {path.parent}", exc) from None
-
-        def fill(f: h5py.File) -> None:
-            f.attrs["schema_version"] = SCHEMA_VERSION
-            f.attrs["stage"] = stage
-            f.attrs["stage_version"] = int(version)
-            f.attrs["key"] = key
-            f.attrs["created_utc"] = created
-            f.attrs["cddopt_version"] = _cddopt_version()
-            f.attrs["meta"] = meta_json
-            f.attrs["payload_sha256"] = digest
-            write_payload(f.create_group("payload", track_order=True), payload)
-
-        image = h5_file_image(fill)  # HDF5 never writes to disk itself (see the helper)
+        image = _entry_image(attrs, payload)
         try:
             fsio.atomic_write(path, image, durable=self.durable, exclusive=True)
         except FileExistsError:
@@ -533,13 +528,19 @@ class StageCache:
             if p.is_dir() and p.name != QUARANTINE and STAGE_RE.match(p.name)
         )
 
-    def _stage_files(self, stage: str) -> Iterator[Path]:
+    def _entry_folders(self, stage: str) -> Iterator[Path]:
+        """The ``<root>/<stage>/<xx>/`` folders of one stage, in order."""
         base = self.root / stage
         if not base.is_dir():
             return
         for sub in sorted(base.iterdir()):
             if sub.is_dir() and re.fullmatch(r"[0-9a-f]{2}", sub.name):
-                yield from sorted(sub.iterdir())
+                yield sub
+
+    def _stage_files(self, stage: str) -> Iterator[Path]:
+        """Every file in the entry folders of one stage, in order."""
+        for sub in self._entry_folders(stage):
+            yield from sorted(sub.iterdir())
 
     def info(self) -> dict[str, StageInfo]:
         """Number and total size of entries, temp files and quarantined entries per stage."""
@@ -551,7 +552,7 @@ class StageCache:
         for stage in sorted(names):
             entries = size = temps = 0
             for p in self._stage_files(stage):
-                if p.name.endswith(".h5") and KEY_RE.match(p.name[:-3]):
+                if _is_entry_name(p.name):
                     entries += 1
                     try:
                         size += p.stat().st_size
@@ -574,30 +575,36 @@ class StageCache:
         -------
         int
             Number of files removed.
+
+        Raises
+        ------
+        CacheError
+            A temporary file could not be removed.
         """
         removed = 0
-        now = time.time()
         for stage in self.stages():
-            for p in self._stage_files(stage):
-                if not fsio.is_temp_file(p.name):
-                    continue
-                stale = not fsio.temp_owner_alive(p.name)
-                try:
-                    stale = stale or (now - p.stat().st_mtime) > max_age
-                    if stale:
-                        p.unlink()
-                        removed += 1
-                except FileNotFoundError:
-                    pass
-                except OSError as exc:
-                    raise _cache_error(f"cannot remove temporary file {p}", exc) from None
+            for folder in self._entry_folders(stage):
+                removed += fsio.remove_dead_temps(folder, max_age=max_age,
+                                                  on_error=_temp_not_removed)
         return removed
+
+    def remove_dead_temps(self) -> int:
+        """Remove, best effort, the temporary files of dead writers in every entry and
+        quarantine folder (``<root>/*/*/``): what the workers of an interrupted run left.
+
+        Returns
+        -------
+        int
+            Number of files removed.
+        """
+        return sum(fsio.remove_dead_temps(folder) for folder in self.root.glob("*/*/"))
 
     def clear(self, stage: str | None = None) -> int:
         """Delete the entries of one stage, or of every stage and the quarantine.
 
-        Only files the cache itself creates are removed (entries, temp files,
-        quarantined entries and their reasons), then the folders left empty.
+        Only files the cache itself creates are removed (entries, temp files of
+        dead writers, quarantined entries and their reasons), then the folders left
+        empty; a live writer's temp file is its own: it publishes it, or removes it.
 
         Returns
         -------
@@ -613,38 +620,71 @@ class StageCache:
         if stage is not None:
             check_stage(stage)
         removed = 0
+        qroot = self.root / QUARANTINE
         try:
             for s in stages:
-                for p in self._stage_files(s):
-                    is_entry = p.name.endswith(".h5") and KEY_RE.match(p.name[:-3])
-                    # a live writer's temp file is its own: it publishes it, or removes it
-                    dead_temp = fsio.is_temp_file(p.name) and not fsio.temp_owner_alive(p.name)
-                    if is_entry or dead_temp:
-                        p.unlink(missing_ok=True)
-                        removed += bool(is_entry)
-                qdir = self.root / QUARANTINE / s
-                if stage is not None and qdir.is_dir():
-                    for p in qdir.iterdir():
-                        if p.suffix in (".h5", ".txt"):
-                            p.unlink(missing_ok=True)
+                removed += self._clear_entries(s)
+                if stage is not None:
+                    _remove_quarantined(qroot / s)
                 _rmdir_empty(self.root / s)
-            if stage is None:
-                qroot = self.root / QUARANTINE
-                if qroot.is_dir():
-                    for qdir in qroot.iterdir():
-                        if qdir.is_dir():
-                            for p in qdir.iterdir():
-                                if p.suffix in (".h5", ".txt"):
-                                    p.unlink(missing_ok=True)
-                    _rmdir_empty(qroot)
-            else:
-                _rmdir_empty(self.root / QUARANTINE)
+            if stage is None and qroot.is_dir():
+                for qdir in qroot.iterdir():
+                    _remove_quarantined(qdir)
+            _rmdir_empty(qroot)
         except OSError as exc:
             raise _cache_error(f"cannot clear cache {self.root}", exc) from None
         return removed
 
+    def _clear_entries(self, stage: str) -> int:
+        """Remove the entries of one stage and its dead writers' temp files; count entries."""
+        removed = 0
+        for folder in self._entry_folders(stage):
+            for p in sorted(folder.iterdir()):
+                if _is_entry_name(p.name):
+                    p.unlink(missing_ok=True)
+                    removed += 1
+            fsio.remove_dead_temps(folder, on_error=_reraise)
+        return removed
+
 
 # =========================================================================== helpers
+def _entry_image(attrs: Mapping[str, Any], payload: Mapping[str, Any]) -> bytes:
+    """The bytes of an entry file: root attributes ``attrs``, the payload in ``/payload``.
+
+    Built in memory: HDF5 never writes to disk itself (see
+    :func:`~cddopt.study.h5codec.h5_file_image`).
+    """
+    def fill(f: h5py.File) -> None:
+        for name, value in attrs.items():
+            f.attrs[name] = value
+        write_payload(f.create_group("payload", track_order=True), payload)
+
+    return h5_file_image(fill)
+
+
+def _is_entry_name(name: str) -> bool:
+    """Whether a file name is a published entry's (``<key>.h5``)."""
+    return name.endswith(".h5") and KEY_RE.match(name[:-3]) is not None
+
+
+def _remove_quarantined(qdir: Path) -> None:
+    """Remove the quarantined entries and their reasons in ``qdir`` (if it is a folder)."""
+    if qdir.is_dir():
+        for p in qdir.iterdir():
+            if p.suffix in (".h5", ".txt"):
+                p.unlink(missing_ok=True)
+
+
+def _reraise(path: Path, exc: OSError) -> None:
+    """``on_error`` of :func:`cddopt.study.fsio.remove_dead_temps`: raise the error."""
+    raise exc
+
+
+def _temp_not_removed(path: Path, exc: OSError) -> None:
+    """``on_error`` of the sweep: a :class:`CacheError` naming the file."""
+    raise _cache_error(f"cannot remove temporary file {path}", exc) from None
+
+
 def _as_int(value: Any) -> int | None:
     try:
         return None if value is None else int(value)

@@ -20,7 +20,12 @@ Every file cddopt writes — ``results.h5``, the shard files, ``tables.*``,
 
 A writer killed between steps 2 and 3 leaves its temporary file behind; the host
 and pid in its name let :func:`remove_dead_temps` remove it once that process is
-gone, and never while it is alive (``cddopt cache clear`` relies on that).
+gone, and never while it is alive (``cddopt cache clear`` relies on that).  That is
+the one cleaner of temporary files, and :func:`temp_path` the one temporary-name
+scheme (the write probe of :func:`probe_writable` uses it too).
+
+Folder locks (:func:`folder_lock`): one run per output folder, runs sharing a cache,
+``cache clear`` alone.
 """
 
 from __future__ import annotations
@@ -32,14 +37,15 @@ import re
 import secrets
 import socket
 import stat
-from collections.abc import Iterator
+import time
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 from cddopt.errors import CddoptError
 
 __all__ = ["HOST", "LOCK_NAME", "TEMP_RE", "FolderBusy", "OutputRefused", "atomic_write",
-           "check_target", "folder_lock", "is_temp_file", "remove_dead_temps",
-           "temp_owner_alive"]
+           "check_target", "folder_lock", "is_temp_file", "probe_writable",
+           "remove_dead_temps", "temp_owner_alive", "temp_path"]
 
 #: Host name as written into temporary file names (``~`` replaced).
 HOST: str = socket.gethostname().replace("~", "-")
@@ -134,34 +140,15 @@ def atomic_write(path: str | Path, data: bytes | str, *, durable: bool = True,
     path = check_target(path)
     if isinstance(data, str):
         data = data.encode("utf-8")
-    tmp = path.parent / f".{path.name}~{HOST}~{os.getpid()}~{secrets.token_hex(8)}.tmp"
-    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL | _NOFOLLOW | _CLOEXEC, mode)
+    tmp = temp_path(path)
+    fd = _create_new(tmp, mode)
     try:
         try:
-            view = memoryview(data)
-            while view:
-                view = view[os.write(fd, view):]
-            if durable:
-                os.fsync(fd)
+            _write_all(fd, data, durable)
         finally:
             os.close(fd)
         check_target(path)  # again: it may have been replaced while we wrote
-        if exclusive:
-            try:
-                os.link(tmp, path, follow_symlinks=False)
-            except OSError as exc:
-                if exc.errno not in _NO_HARD_LINKS:
-                    raise
-                # a file system without hard links: check, then rename (a concurrent
-                # writer of the same target may win the last rename; the cache then
-                # still holds one complete file)
-                if os.path.lexists(path):
-                    raise FileExistsError(errno.EEXIST, "exists", str(path)) from None
-                os.replace(tmp, path)
-            else:
-                os.unlink(tmp)
-        else:
-            os.replace(tmp, path)
+        _publish(tmp, path, exclusive)
     except BaseException:
         try:
             os.unlink(tmp)
@@ -171,6 +158,76 @@ def atomic_write(path: str | Path, data: bytes | str, *, durable: bool = True,
     if durable:
         _fsync_dir(path.parent)
     return path
+
+
+def temp_path(path: str | Path) -> Path:
+    """A new temporary name beside ``path``: ``.<name>~<host>~<pid>~<random>.tmp``."""
+    path = Path(path)
+    return path.parent / f".{path.name}~{HOST}~{os.getpid()}~{secrets.token_hex(8)}.tmp"
+
+
+def _create_new(path: Path, mode: int = 0o644) -> int:
+    """Open a new file for writing: fails if any file, or a symlink, has that name."""
+    return os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL | _NOFOLLOW | _CLOEXEC, mode)
+
+
+def _write_all(fd: int, data: bytes, durable: bool) -> None:
+    """Write every byte of ``data`` to ``fd`` (``fsync`` it when ``durable``)."""
+    view = memoryview(data)
+    while view:
+        view = view[os.write(fd, view):]
+    if durable:
+        os.fsync(fd)
+
+
+def _publish(tmp: Path, path: Path, exclusive: bool) -> None:
+    """Rename ``tmp`` over ``path``, or with ``exclusive`` hard-link it (first writer wins)."""
+    if not exclusive:
+        os.replace(tmp, path)
+        return
+    try:
+        os.link(tmp, path, follow_symlinks=False)
+    except OSError as exc:
+        if exc.errno not in _NO_HARD_LINKS:
+            raise
+        # a file system without hard links: check, then rename (a concurrent
+        # writer of the same target may win the last rename; the cache then
+        # still holds one complete file)
+        if os.path.lexists(path):
+            raise FileExistsError(errno.EEXIST, "exists", str(path)) from None
+        os.replace(tmp, path)
+    else:
+        os.unlink(tmp)
+
+
+def probe_writable(folder: str | Path, size: int = 65536) -> None:
+    """Create ``folder``, then write, ``fsync`` and remove a probe file of ``size`` bytes.
+
+    The probe has a temporary-file name (:func:`temp_path`), so a probe left by a
+    killed process is recognised and removed like any other temporary file.
+
+    Raises
+    ------
+    OSError
+        The folder cannot be created or is not writable (read-only, full, ...);
+        the probe is removed.
+    """
+    folder = Path(folder)
+    probe = temp_path(folder / "cddopt-probe")
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        fd = _create_new(probe)
+        try:
+            _write_all(fd, b"\0" * size, durable=True)
+        finally:
+            os.close(fd)
+        probe.unlink()
+    except OSError:
+        try:
+            probe.unlink()
+        except OSError:
+            pass
+        raise
 
 
 def _fsync_dir(path: Path) -> None:
@@ -219,36 +276,53 @@ def temp_owner_alive(name: str) -> bool:
     return pid == os.getpid() or _pid_alive(pid)
 
 
-def remove_dead_temps(folder: str | Path, target: str | None = None) -> int:
+def remove_dead_temps(folder: str | Path, target: str | None = None, *,
+                      max_age: float | None = None,
+                      on_error: Callable[[Path, OSError], None] | None = None) -> int:
     """Remove the temporary files in ``folder`` whose writer (this host) has died.
+
+    The one cleaner of temporary files: the cache's sweep and ``clear``, a run
+    interrupted by Ctrl-C/SIGTERM and every publish of a file use it.
 
     Parameters
     ----------
     folder : path-like
     target : str, optional
         Only the temporary files of this target name.
+    max_age : float, optional
+        Also remove a live writer's file last modified more than ``max_age``
+        seconds ago (s).
+    on_error : callable, optional
+        ``on_error(path, exc)`` for a file that cannot be removed (a vanished file
+        is not an error); without it such errors are ignored (best effort).
 
     Returns
     -------
     int
-        Number of files removed (best effort: errors are ignored).
+        Number of files removed.
     """
     try:
         names = os.listdir(folder)
     except OSError:
         return 0
+    now = time.time()
     removed = 0
     for name in names:
         m = TEMP_RE.match(name)
         if not m or (target is not None and m["target"] != target):
             continue
-        if temp_owner_alive(name):
-            continue
+        path = Path(folder) / name
         try:
-            os.unlink(Path(folder) / name)
+            if temp_owner_alive(name) and \
+                    (max_age is None or now - path.stat().st_mtime <= max_age):
+                continue
+            path.unlink()
             removed += 1
-        except OSError:
+        except FileNotFoundError:
             pass
+        except OSError as exc:
+            if on_error is not None:
+                on_error(path, exc)
     return removed
 
 
@@ -305,65 +379,84 @@ def folder_lock(folder: str | Path, what: str, *, shared: bool = False,
     OutputRefused
         The lock file is not a regular file.
     """
-    import datetime as _dt
-    import fcntl
-    import sys
-
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     path = folder / LOCK_NAME
-    while True:
-        check_target(path)
-        fd = os.open(path, os.O_RDWR | os.O_CREAT | _NOFOLLOW | _CLOEXEC, 0o644)
-        try:
-            alone = False
-            if shared:  # alone? then the notes of earlier holders are stale: drop them
-                try:
-                    fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-                    alone = True
-                    os.ftruncate(fd, 0)
-                except (BlockingIOError, OSError):
-                    pass
-            fcntl.flock(fd, (fcntl.LOCK_SH if shared else fcntl.LOCK_EX) | fcntl.LOCK_NB)
-        except BlockingIOError:
-            holder = _holder_text(fd)
-            os.close(fd)
-            raise FolderBusy(f"{what} {folder} is in use by another cddopt process "
-                             f"({holder}); {advice}") from None
-        except BaseException:
-            os.close(fd)
-            raise
-        if _same_file(path, fd):
-            break
-        os.close(fd)  # the holder before us removed the file: lock the new one
+    fd, alone = _acquire(path, folder, what, shared, advice)
     try:
-        started = _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds")
-        argv = list(sys.argv) or [""]
-        argv[0] = "cddopt" if argv[0].endswith(("__main__.py", "cddopt")) else \
-            os.path.basename(argv[0])
-        line = f"pid {os.getpid()} on host {HOST}, started {started}: {' '.join(argv)}"
-        line = " ".join(line.split())[:1000] + "\n"
-        try:
-            if shared:
-                if not alone and os.fstat(fd).st_size > 65536:  # keep the notes short
-                    os.ftruncate(fd, 0)
-                os.lseek(fd, 0, os.SEEK_END)
-            else:
-                os.ftruncate(fd, 0)
-                os.lseek(fd, 0, os.SEEK_SET)
-            os.write(fd, line.encode("utf-8", "replace"))
-        except OSError:
-            pass  # the lock holds without its note
+        _write_holder_note(fd, shared, alone)
         yield path
     finally:
         if not shared and _same_file(path, fd):
             # an exclusive holder removes its lock file (a process that opened it
-            # meanwhile sees that it is gone and locks a new one: see the loop above)
+            # meanwhile sees that it is gone and locks a new one: see _acquire)
             try:
                 os.unlink(path)
             except OSError:
                 pass
         os.close(fd)  # releases the lock
+
+
+def _acquire(path: Path, folder: Path, what: str, shared: bool,
+             advice: str) -> tuple[int, bool]:
+    """Open and lock the lock file ``path``; return its descriptor and whether we are alone."""
+    while True:
+        fd, alone = _try_lock(path, folder, what, shared, advice)
+        if _same_file(path, fd):
+            return fd, alone
+        os.close(fd)  # the holder before us removed the file: lock the new one
+
+
+def _try_lock(path: Path, folder: Path, what: str, shared: bool,
+              advice: str) -> tuple[int, bool]:
+    """One attempt to lock ``path`` without waiting; :class:`FolderBusy` if it is held."""
+    import fcntl
+
+    check_target(path)
+    fd = os.open(path, os.O_RDWR | os.O_CREAT | _NOFOLLOW | _CLOEXEC, 0o644)
+    try:
+        alone = False
+        if shared:  # alone? then the notes of earlier holders are stale: drop them
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+                alone = True
+                os.ftruncate(fd, 0)
+            except (BlockingIOError, OSError):
+                pass
+        fcntl.flock(fd, (fcntl.LOCK_SH if shared else fcntl.LOCK_EX) | fcntl.LOCK_NB)
+    except BlockingIOError:
+        holder = _holder_text(fd)
+        os.close(fd)
+        raise FolderBusy(f"{what} {folder} is in use by another cddopt process "
+                         f"({holder}); {advice}") from None
+    except BaseException:
+        os.close(fd)
+        raise
+    return fd, alone
+
+
+def _write_holder_note(fd: int, shared: bool, alone: bool) -> None:
+    """Write who holds the lock (pid, host, UTC start, command line) into the lock file."""
+    import datetime as _dt
+    import sys
+
+    started = _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds")
+    argv = list(sys.argv) or [""]
+    argv[0] = "cddopt" if argv[0].endswith(("__main__.py", "cddopt")) else \
+        os.path.basename(argv[0])
+    line = f"pid {os.getpid()} on host {HOST}, started {started}: {' '.join(argv)}"
+    line = " ".join(line.split())[:1000] + "\n"
+    try:
+        if shared:
+            if not alone and os.fstat(fd).st_size > 65536:  # keep the notes short
+                os.ftruncate(fd, 0)
+            os.lseek(fd, 0, os.SEEK_END)
+        else:
+            os.ftruncate(fd, 0)
+            os.lseek(fd, 0, os.SEEK_SET)
+        os.write(fd, line.encode("utf-8", "replace"))
+    except OSError:
+        pass  # the lock holds without its note
 
 
 def _same_file(path: Path, fd: int) -> bool:
