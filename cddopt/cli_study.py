@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import contextlib
 import datetime as _dt
 import json
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Annotated
 
@@ -103,22 +105,12 @@ def _claim_output_dir(out: Path, study, force: bool, keep: dict[str, Path]) -> b
 def _check_writable(folder: Path, what: str) -> None:
     """Create ``folder`` and write/remove a small probe file; exit 3 if that fails."""
     import errno
-    import os
-    import secrets
 
-    probe = folder / f".cddopt-probe~{os.getpid()}~{secrets.token_hex(4)}.tmp"
+    from cddopt.study import fsio
+
     try:
-        folder.mkdir(parents=True, exist_ok=True)
-        with open(probe, "wb") as fh:
-            fh.write(b"\0" * 65536)
-            fh.flush()
-            os.fsync(fh.fileno())
-        probe.unlink()
+        fsio.probe_writable(folder)
     except OSError as exc:
-        try:
-            probe.unlink()
-        except OSError:
-            pass
         hint = {errno.EROFS: " (read-only file system)", errno.ENOSPC: " (the disk is full)",
                 errno.EDQUOT: " (the disk quota is full)", errno.EACCES: " (permission denied)",
                 errno.EPERM: " (permission denied)"}.get(exc.errno or 0, "")
@@ -126,12 +118,6 @@ def _check_writable(folder: Path, what: str) -> None:
             hint = ""
         _fail(f"{what} {folder} is not writable: {exc.strerror or exc}{hint}; nothing was "
               "computed", EXIT_IO)
-
-
-def _write_text_atomic(path: Path, text: str) -> None:
-    from cddopt.study import fsio
-
-    fsio.atomic_write(path, text)
 
 
 @command()
@@ -161,70 +147,95 @@ def run(
         "table; the tables are still written to the run folder.")] = False,
 ) -> None:
     """Run a study: FE → CB → fit → tuning for every radius × controller, cached."""
-    from cddopt.study.pipeline import plan_study
     from cddopt.study.schema import load_study
 
-    if backend not in ("loky", "dask"):
-        _fail(f"--backend must be loky or dask, got {backend!r}")
-    if scheduler is not None and backend != "dask":
-        _fail("--scheduler needs --backend dask")
+    _check_backend(backend, scheduler)
     shard_ij = _parse_shard(shard) if shard is not None else None
     study = load_study(study_file)
-    n_jobs = jobs if jobs is not None else study.jobs
-    if n_jobs < 1:
-        _fail(f"--jobs must be >= 1, got {n_jobs}")
-    if scheduler is not None and jobs is None:
-        n_jobs = -1  # every worker of the cluster
+    n_jobs = _n_jobs(jobs, study.jobs, scheduler)
     out_dir = out if out is not None else _inside_cwd(study.output_directory(),
                                                        "output.directory", "--out")
     cache_dir = cache if cache is not None else _inside_cwd(Path(study.output.cache),
                                                             "output.cache", "--cache")
-
     if dry_run:
-        from cddopt.study.cache import StageCache
-        from cddopt.study.pipeline import shard_radii
+        _dry_run(study, cache_dir, out_dir, shard, shard_ij)
+        return
+    study_text = Path(study_file).read_text(encoding="utf-8")
+    with _run_folders_locked(study, Path(study_file), out_dir, cache_dir, force,
+                             shard_ij is not None):
+        _run_locked(study, study_text, out_dir, cache_dir, n_jobs, backend, scheduler, quiet,
+                    shard, shard_ij, summary)
 
-        c = StageCache(cache_dir)
-        plan = plan_study(study)
-        radii = set(shard_radii(study, *shard_ij) if shard_ij else study.radii)
-        typer.echo(f"study {study.name!r}: {len(study.radii)} radii, {len(plan.jobs)} designs"
-                   + (f" (shard {shard}: {len(radii)} radii, "
-                      f"{sum(j.radius in radii for j in plan.jobs)} designs)" if shard_ij else "")
-                   + f"; cache {cache_dir}; output {out_dir}")
-        n_hit = n_all = 0
-        model_rows = [(f"r = {r:g} m", r, k) for r, k in plan.model_keys.items()] + \
-            [(f"r = {r:g} m, {v}", r, k) for (r, v), k in plan.variant_model_keys.items()]
-        for label, r, keys in model_rows:
-            if r not in radii:
-                continue
-            marks = []
-            for stage, key in keys.items():
-                hit = c.contains(stage, key)
-                n_hit += hit
-                n_all += 1
-                marks.append(f"{stage} {'hit' if hit else 'miss'} {key[:10]}")
-            typer.echo(f"  {label}: " + ", ".join(marks))
-        for j in plan.jobs:
-            if j.radius not in radii:
-                continue
-            hit = c.contains("tuning", j.key)
+
+def _check_backend(backend: str, scheduler: str | None) -> None:
+    """Exit 2 unless ``--backend`` is known and ``--scheduler`` goes with dask."""
+    if backend not in ("loky", "dask"):
+        _fail(f"--backend must be loky or dask, got {backend!r}")
+    if scheduler is not None and backend != "dask":
+        _fail("--scheduler needs --backend dask")
+
+
+def _n_jobs(jobs: int | None, study_jobs: int, scheduler: str | None) -> int:
+    """The number of workers: ``--jobs``, else the study's; -1 (every cluster worker)
+    with a scheduler and no ``--jobs``; exit 2 if below 1."""
+    n_jobs = jobs if jobs is not None else study_jobs
+    if n_jobs < 1:
+        _fail(f"--jobs must be >= 1, got {n_jobs}")
+    if scheduler is not None and jobs is None:
+        n_jobs = -1  # every worker of the cluster
+    return n_jobs
+
+
+def _dry_run(study, cache_dir: Path, out_dir: Path, shard: str | None,
+             shard_ij: tuple[int, int] | None) -> None:
+    """`run --dry-run`: the plan with each stage's cache hit or miss; nothing written."""
+    from cddopt.study.cache import StageCache
+    from cddopt.study.pipeline import plan_study, shard_radii
+
+    c = StageCache(cache_dir)
+    plan = plan_study(study)
+    radii = set(shard_radii(study, *shard_ij) if shard_ij else study.radii)
+    typer.echo(f"study {study.name!r}: {len(study.radii)} radii, {len(plan.jobs)} designs"
+               + (f" (shard {shard}: {len(radii)} radii, "
+                  f"{sum(j.radius in radii for j in plan.jobs)} designs)" if shard_ij else "")
+               + f"; cache {cache_dir}; output {out_dir}")
+    n_hit = n_all = 0
+    model_rows = [(f"r = {r:g} m", r, k) for r, k in plan.model_keys.items()] + \
+        [(f"r = {r:g} m, {v}", r, k) for (r, v), k in plan.variant_model_keys.items()]
+    for label, r, keys in model_rows:
+        if r not in radii:
+            continue
+        marks = []
+        for stage, key in keys.items():
+            hit = c.contains(stage, key)
             n_hit += hit
             n_all += 1
-            dep = f" (after {', '.join(j.depends)})" if j.depends else ""
-            typer.echo(f"  {j.job_id:<40} {j.controller} on {j.trajectory_name:<8} tuning "
-                       f"{'hit ' if hit else 'miss'} {j.key[:10]}{dep}")
-        typer.echo(f"{n_hit} of {n_all} stage results cached; nothing written (dry run)")
-        return
+            marks.append(f"{stage} {'hit' if hit else 'miss'} {key[:10]}")
+        typer.echo(f"  {label}: " + ", ".join(marks))
+    for j in plan.jobs:
+        if j.radius not in radii:
+            continue
+        hit = c.contains("tuning", j.key)
+        n_hit += hit
+        n_all += 1
+        dep = f" (after {', '.join(j.depends)})" if j.depends else ""
+        typer.echo(f"  {j.job_id:<40} {j.controller} on {j.trajectory_name:<8} tuning "
+                   f"{'hit ' if hit else 'miss'} {j.key[:10]}{dep}")
+    typer.echo(f"{n_hit} of {n_all} stage results cached; nothing written (dry run)")
 
-    import contextlib
 
-    study_text = Path(study_file).read_text(encoding="utf-8")
+@contextlib.contextmanager
+def _run_folders_locked(study, study_file: Path, out_dir: Path, cache_dir: Path, force: bool,
+                        sharded: bool) -> Iterator[None]:
+    """Lock the output folder and the cache (shared) for the block, after claiming the
+    output folder (another run's results refused, or kept aside with --force) and
+    checking that both folders are writable."""
     with contextlib.ExitStack() as locks:
         locked_out = out_dir.is_dir()
         if locked_out:  # lock before looking at what it holds
-            _lock_folder(locks, out_dir, "output folder", shard_ij is not None)
+            _lock_folder(locks, out_dir, "output folder", sharded)
         moved = _claim_output_dir(out_dir, study, force, {"the current directory": Path.cwd(),
-                                                          "the study file": Path(study_file),
+                                                          "the study file": study_file,
                                                           "the cache": cache_dir})
         _check_writable(cache_dir, "cache folder")
         _check_writable(out_dir, "output folder")
@@ -232,10 +243,9 @@ def run(
         if moved or not locked_out:
             # a new folder, or the old one went aside with its lock: lock this one, and
             # check again that no other run has written into it meanwhile
-            _lock_folder(locks, out_dir, "output folder", shard_ij is not None)
+            _lock_folder(locks, out_dir, "output folder", sharded)
             _claim_output_dir(out_dir, study, force=False, keep={})
-        _run_locked(study, study_text, out_dir, cache_dir, n_jobs, backend, scheduler, quiet,
-                    shard, shard_ij, summary)
+        yield
 
 
 def _lock_folder(locks, folder: Path, what: str, shared: bool) -> None:
@@ -260,54 +270,16 @@ def _run_locked(study, study_text: str, out_dir: Path, cache_dir: Path, n_jobs: 
                 shard_ij: tuple[int, int] | None, summary: bool = False) -> None:
     """`cddopt run` once its folders are locked and claimed."""
     from cddopt.study.cache import StageCache
-    from cddopt.study.pipeline import run_study
-    from cddopt.study.report import build_tables, fit_table, render
-    from cddopt.study.results import build_results_payload, write_results
+    from cddopt.study.report import fit_table, render
+    from cddopt.study.results import build_results_payload
 
     StageCache(cache_dir).sweep_temp()  # temp files of writers killed earlier
-    console = _stderr_console(quiet)
-    progress = False if quiet else None
-
-    def go():
-        try:
-            return run_study(study, cache_dir, n_jobs=n_jobs, backend=backend,
-                             progress=progress,
-                             on_phase=lambda s: console.print(f"[dim]{s}[/dim]"),
-                             shard=shard_ij)
-        except KeyboardInterrupt:  # Ctrl-C or SIGTERM: the workers were killed mid-write
-            _shutdown_workers()
-            _remove_dead_cache_temps(cache_dir)
-            raise
-
-    if backend == "dask":
-        from cddopt.study.runner import BackendError, dask_cluster
-
-        try:
-            with dask_cluster(scheduler, max(n_jobs, 1)) as client:
-                console.print(f"[dim]dask: {client.scheduler.address}, "
-                              f"{len(client.scheduler_info().get('workers', {}))} worker(s)"
-                              "[/dim]")
-                run_ = go()
-        except BackendError as exc:
-            _fail(str(exc), EXIT_IO)
-    else:
-        run_ = go()
+    run_ = _run_pipeline(study, cache_dir, n_jobs, backend, scheduler, quiet, shard_ij)
     payload = build_results_payload(run_, study_text)
     if shard_ij is not None:
         _finish_shard(run_, payload, out_dir, cache_dir, shard)
         return
-    try:
-        path = write_results(out_dir, payload)
-        tables = build_tables(payload)  # the same tree as read_results(out_dir) returns
-        from cddopt.study.report import table_files
-
-        _write_text_atomic(out_dir / "tables.md", render(tables, "markdown"))
-        for name, text in table_files(tables).items():  # one loadable CSV per table
-            _write_text_atomic(out_dir / name, text)
-        _write_text_atomic(out_dir / "tables.json", json.dumps(finite_or_none(tables), indent=1))
-    except OSError as exc:
-        _fail(f"cannot write the results into {out_dir}: {exc}; the stage results are in the "
-              f"cache {cache_dir} (a rerun with another --out reuses them)", EXIT_IO)
+    path, tables = _write_run_files(payload, out_dir, cache_dir)
     hits, misses = sum(run_.hits.values()), sum(run_.misses.values())
     if summary:
         typer.echo(_summary(tables))
@@ -324,6 +296,61 @@ def _run_locked(study, study_text: str, out_dir: Path, cache_dir: Path, n_jobs: 
                    f"{q['moved_to']}); recomputed", err=True)
     _exit_status(run_, cache_dir, f"this run's results are complete in {path}, but a rerun "
                  "will recompute them", "did not succeed (see the failures table)")
+
+
+def _run_pipeline(study, cache_dir: Path, n_jobs: int, backend: str, scheduler: str | None,
+                  quiet: bool, shard_ij: tuple[int, int] | None):
+    """Run the study's stages on the chosen backend; on Ctrl-C/SIGTERM stop the workers
+    and remove the temporary files they left in the cache."""
+    from cddopt.study.cache import StageCache
+    from cddopt.study.pipeline import run_study
+
+    console = _stderr_console(quiet)
+    progress = False if quiet else None
+
+    def go():
+        try:
+            return run_study(study, cache_dir, n_jobs=n_jobs, backend=backend,
+                             progress=progress,
+                             on_phase=lambda s: console.print(f"[dim]{s}[/dim]"),
+                             shard=shard_ij)
+        except KeyboardInterrupt:  # Ctrl-C or SIGTERM: the workers were killed mid-write
+            _shutdown_workers()
+            StageCache(cache_dir).remove_dead_temps()
+            raise
+
+    if backend != "dask":
+        return go()
+    from cddopt.study.runner import BackendError, dask_cluster
+
+    try:
+        with dask_cluster(scheduler, max(n_jobs, 1)) as client:
+            console.print(f"[dim]dask: {client.scheduler.address}, "
+                          f"{len(client.scheduler_info().get('workers', {}))} worker(s)"
+                          "[/dim]")
+            return go()
+    except BackendError as exc:
+        _fail(str(exc), EXIT_IO)
+
+
+def _write_run_files(payload, out_dir: Path, cache_dir: Path):
+    """Write results.h5, tables.md, one CSV per table and tables.json into ``out_dir``;
+    return the results path and the tables (exit 3 if they cannot be written)."""
+    from cddopt.study import fsio
+    from cddopt.study.report import build_tables, render, table_files
+    from cddopt.study.results import write_results
+
+    try:
+        path = write_results(out_dir, payload)
+        tables = build_tables(payload)  # the same tree as read_results(out_dir) returns
+        fsio.atomic_write(out_dir / "tables.md", render(tables, "markdown"))
+        for name, text in table_files(tables).items():  # one loadable CSV per table
+            fsio.atomic_write(out_dir / name, text)
+        fsio.atomic_write(out_dir / "tables.json", json.dumps(finite_or_none(tables), indent=1))
+    except OSError as exc:
+        _fail(f"cannot write the results into {out_dir}: {exc}; the stage results are in the "
+              f"cache {cache_dir} (a rerun with another --out reuses them)", EXIT_IO)
+    return path, tables
 
 
 def _summary(tables) -> str:
@@ -577,12 +604,3 @@ def cache_clear(cache: Annotated[Path, typer.Option(help="Cache folder.")] = Pat
         # no lock file can be made (a read-only cache): no run can write there either
         n = StageCache(cache).clear(stage)
     typer.echo(f"removed {n} entries from {cache}" + (f" (stage {stage})" if stage else ""))
-
-
-def _remove_dead_cache_temps(cache_dir: Path) -> None:
-    """Remove the temporary files that killed workers left in the cache's entry folders
-    (``<cache>/<stage>/<xx>/``; their writers are dead, so nothing live is touched)."""
-    from cddopt.study import fsio
-
-    for folder in cache_dir.glob("*/*/"):
-        fsio.remove_dead_temps(folder)

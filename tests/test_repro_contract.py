@@ -263,8 +263,6 @@ def test_every_output_goes_through_the_one_writer():
     allowed = {
         # moves a corrupt entry aside (a rename inside the cache, not an output write)
         ("cddopt/study/cache.py", "os.replace(path, dest)"),
-        # probes that a folder is writable with a uniquely named file it removes at once
-        ("cddopt/cli_study.py", 'with open(probe, "wb") as fh:'),
         # the developer tool that regenerates a source file of the package
         ("cddopt/_kernelgen.py", "TARGET.write_text(module_source(shipped_patterns()))"),
     }
