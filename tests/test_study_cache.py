@@ -655,3 +655,73 @@ def test_sweep_keeps_live_writers_temp(tmp_path: Path) -> None:
     old = time.time() - 7200
     os.utime(live, (old, old))
     assert cache.sweep_temp(max_age=3600) == 1
+
+
+def _temp(folder: Path, target: str, pid: int, token: str) -> Path:
+    """A temporary file of ``target`` as fsio names it, written by ``pid`` on this host."""
+    from cddopt.study import fsio
+
+    p = folder / f".{target}~{fsio.HOST}~{pid}~{token}.tmp"
+    p.write_bytes(b"x")
+    return p
+
+
+def test_clear_removes_dead_writers_temps_and_keeps_live_ones(tmp_path: Path) -> None:
+    cache = StageCache(tmp_path)
+    key = stage_key("fem", 1, {})
+    cache.put("fem", key, {"x": 1}, version=1)
+    folder = cache.entry_path("fem", key).parent
+    live = _temp(folder, f"{key}.h5", os.getpid(), "aa01")
+    dead = _temp(folder, f"{key}.h5", 999999999, "aa02")
+    assert cache.clear("fem") == 1  # entries counted, temp files not
+    assert live.exists() and not dead.exists() and not cache.contains("fem", key)
+
+
+def test_remove_dead_temps_covers_entry_and_quarantine_folders(tmp_path: Path) -> None:
+    """What an interrupted run's workers leave: temps in <stage>/<xx>/ and quarantine/."""
+    cache = StageCache(tmp_path)
+    key = stage_key("fit", 1, {})
+    entries = tmp_path / "fit" / key[:2]
+    quarantine = tmp_path / "quarantine" / "fit"
+    entries.mkdir(parents=True)
+    quarantine.mkdir(parents=True)
+    dead = [_temp(entries, f"{key}.h5", 999999999, "bb01"),
+            _temp(quarantine, f"{key}.x.reason.txt", 999999999, "bb02")]
+    live = _temp(entries, f"{key}.h5", os.getpid(), "bb03")
+    assert cache.remove_dead_temps() == 2
+    assert not any(p.exists() for p in dead) and live.exists()
+
+
+def test_the_one_cleaner_ages_live_temps_and_reports_errors(tmp_path: Path) -> None:
+    from cddopt.study import fsio
+
+    live = _temp(tmp_path, "t.csv", os.getpid(), "cc01")
+    other = _temp(tmp_path, "u.csv", 999999999, "cc02")
+    stuck = tmp_path / f".v.csv~{fsio.HOST}~999999999~cc03.tmp"
+    stuck.mkdir()  # cannot be unlinked: reported, not raised, not counted
+    errors: list[Path] = []
+    assert fsio.remove_dead_temps(tmp_path, "t.csv") == 0  # live, young: kept
+    old = time.time() - 7200
+    os.utime(live, (old, old))
+    assert fsio.remove_dead_temps(tmp_path, "t.csv", max_age=3600) == 1
+    assert fsio.remove_dead_temps(tmp_path, on_error=lambda p, e: errors.append(p)) == 1
+    assert not live.exists() and not other.exists() and errors == [stuck]
+    assert fsio.remove_dead_temps(tmp_path) == 0  # best effort: ignored without on_error
+
+
+def test_write_probe_uses_the_temp_scheme_and_leaves_nothing(tmp_path: Path,
+                                                              monkeypatch) -> None:
+    from cddopt.study import fsio
+
+    folder = tmp_path / "new" / "run"
+    fsio.probe_writable(folder)
+    assert folder.is_dir() and list(folder.iterdir()) == []
+    assert fsio.is_temp_file(fsio.temp_path(folder / "cddopt-probe").name)
+
+    def full(fd, data):
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(fsio.os, "write", full)
+    with pytest.raises(OSError, match="No space left"):
+        fsio.probe_writable(folder)
+    assert list(folder.iterdir()) == []  # the probe is removed after a failure
