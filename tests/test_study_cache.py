@@ -20,18 +20,10 @@ from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
 from cddopt.errors import CddoptError
-from cddopt.study.cache import (
-    H5_LOCKING,
-    SCHEMA_VERSION,
-    CacheLookup,
-    StageCache,
-    canonical_json,
-    payload_digest,
-    read_payload,
-    stage_key,
-    write_payload,
-)
+from cddopt.study.cache import SCHEMA_VERSION, CacheLookup, StageCache
 from cddopt.study.errors import CacheConflict, CacheError
+from cddopt.study.h5codec import H5_LOCKING, payload_digest, read_payload, write_payload
+from cddopt.study.keys import canonical_json, stage_key
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -433,7 +425,8 @@ def test_sigkill_mid_put_leaves_no_readable_partial_entry(tmp_path: Path) -> Non
     root = tmp_path / "cache"
     proc = _run_py(f"""
         import os, sys, time, numpy as np
-        from cddopt.study.cache import StageCache, stage_key
+        from cddopt.study.cache import StageCache
+        from cddopt.study.keys import stage_key
         cache = StageCache({str(root)!r})
         def stalled_link(src, dst, **kw):
             print("WRITTEN", flush=True)   # temp file complete, not yet published
@@ -468,7 +461,8 @@ def test_sigkill_at_random_moments_never_publishes_partial_entries(tmp_path: Pat
     for trial in range(4):
         proc = _run_py(f"""
             import numpy as np
-            from cddopt.study.cache import StageCache, stage_key
+            from cddopt.study.cache import StageCache
+            from cddopt.study.keys import stage_key
             cache = StageCache({str(root)!r}, durable=False)
             print("GO", flush=True)
             for i in range(1000):
@@ -577,7 +571,8 @@ def test_read_only_cache_gives_cache_error_and_keeps_entries(tmp_path: Path) -> 
             f.chmod(0o444)
         res = _unprivileged_python(f"""
             import numpy as np
-            from cddopt.study.cache import StageCache, stage_key
+            from cddopt.study.cache import StageCache
+            from cddopt.study.keys import stage_key
             from cddopt.study.errors import CacheError
             cache = StageCache({str(root)!r})
             p, hit = cache.get_or_compute("fem", 1, {{"r": 1}}, lambda: 1 / 0)
@@ -660,3 +655,73 @@ def test_sweep_keeps_live_writers_temp(tmp_path: Path) -> None:
     old = time.time() - 7200
     os.utime(live, (old, old))
     assert cache.sweep_temp(max_age=3600) == 1
+
+
+def _temp(folder: Path, target: str, pid: int, token: str) -> Path:
+    """A temporary file of ``target`` as fsio names it, written by ``pid`` on this host."""
+    from cddopt.study import fsio
+
+    p = folder / f".{target}~{fsio.HOST}~{pid}~{token}.tmp"
+    p.write_bytes(b"x")
+    return p
+
+
+def test_clear_removes_dead_writers_temps_and_keeps_live_ones(tmp_path: Path) -> None:
+    cache = StageCache(tmp_path)
+    key = stage_key("fem", 1, {})
+    cache.put("fem", key, {"x": 1}, version=1)
+    folder = cache.entry_path("fem", key).parent
+    live = _temp(folder, f"{key}.h5", os.getpid(), "aa01")
+    dead = _temp(folder, f"{key}.h5", 999999999, "aa02")
+    assert cache.clear("fem") == 1  # entries counted, temp files not
+    assert live.exists() and not dead.exists() and not cache.contains("fem", key)
+
+
+def test_remove_dead_temps_covers_entry_and_quarantine_folders(tmp_path: Path) -> None:
+    """What an interrupted run's workers leave: temps in <stage>/<xx>/ and quarantine/."""
+    cache = StageCache(tmp_path)
+    key = stage_key("fit", 1, {})
+    entries = tmp_path / "fit" / key[:2]
+    quarantine = tmp_path / "quarantine" / "fit"
+    entries.mkdir(parents=True)
+    quarantine.mkdir(parents=True)
+    dead = [_temp(entries, f"{key}.h5", 999999999, "bb01"),
+            _temp(quarantine, f"{key}.x.reason.txt", 999999999, "bb02")]
+    live = _temp(entries, f"{key}.h5", os.getpid(), "bb03")
+    assert cache.remove_dead_temps() == 2
+    assert not any(p.exists() for p in dead) and live.exists()
+
+
+def test_the_one_cleaner_ages_live_temps_and_reports_errors(tmp_path: Path) -> None:
+    from cddopt.study import fsio
+
+    live = _temp(tmp_path, "t.csv", os.getpid(), "cc01")
+    other = _temp(tmp_path, "u.csv", 999999999, "cc02")
+    stuck = tmp_path / f".v.csv~{fsio.HOST}~999999999~cc03.tmp"
+    stuck.mkdir()  # cannot be unlinked: reported, not raised, not counted
+    errors: list[Path] = []
+    assert fsio.remove_dead_temps(tmp_path, "t.csv") == 0  # live, young: kept
+    old = time.time() - 7200
+    os.utime(live, (old, old))
+    assert fsio.remove_dead_temps(tmp_path, "t.csv", max_age=3600) == 1
+    assert fsio.remove_dead_temps(tmp_path, on_error=lambda p, e: errors.append(p)) == 1
+    assert not live.exists() and not other.exists() and errors == [stuck]
+    assert fsio.remove_dead_temps(tmp_path) == 0  # best effort: ignored without on_error
+
+
+def test_write_probe_uses_the_temp_scheme_and_leaves_nothing(tmp_path: Path,
+                                                              monkeypatch) -> None:
+    from cddopt.study import fsio
+
+    folder = tmp_path / "new" / "run"
+    fsio.probe_writable(folder)
+    assert folder.is_dir() and list(folder.iterdir()) == []
+    assert fsio.is_temp_file(fsio.temp_path(folder / "cddopt-probe").name)
+
+    def full(fd, data):
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(fsio.os, "write", full)
+    with pytest.raises(OSError, match="No space left"):
+        fsio.probe_writable(folder)
+    assert list(folder.iterdir()) == []  # the probe is removed after a failure
