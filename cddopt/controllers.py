@@ -212,7 +212,7 @@ def gains_at_length(gains6: np.ndarray, length):
     """
     g = np.asarray(gains6, dtype=float)
     kp, ki, kd = g[0] + length * g[1], g[2] + length * g[3], g[4] + length * g[5]
-    if np.ndim(length) == 0:
+    if isinstance(length, float) or np.ndim(length) == 0:  # (float first: the hot path)
         return float(kp), float(ki), float(kd)
     return kp, ki, kd
 
