@@ -243,18 +243,6 @@ def _interp_vals(vals, kk, tm, vm, nnz):
         vm[k] = vals[kk, k] + tm * (vals[kk + 1, k] - vals[kk, k])
 
 
-@njit(cache=True, inline="always")
-def _record_row(X, optr, oidx, oval, f, out, j, iz_i, bound):
-    """Write output row j (:func:`_record_csr`) → STATUS_NONFINITE, STATUS_BOUND (the
-    encoder or gripper beyond ``bound``) or STATUS_OK."""
-    _record_csr(X, optr, oidx, oval, f, out, j, iz_i)
-    if _check(out, j) != STATUS_OK:
-        return STATUS_NONFINITE
-    if abs(out[j, 3]) > bound or abs(out[j, 2]) > bound:
-        return STATUS_BOUND
-    return STATUS_OK
-
-
 @njit(cache=True)
 def closed_loop_kernel(x0, hs, kidx, th0, dth, r0, r1, nsub, rec, sample_end, indptr,
                        indices, vals, unit_rows, unit_cols, lknot, interp, enc_idx, enc_val,
@@ -333,44 +321,17 @@ def closed_loop_kernel(x0, hs, kidx, th0, dth, r0, r1, nsub, rec, sample_end, in
                         cw, clamp, sampled and sample_end[s], ad, ts)
             if sampled and sample_end[s]:
                 fhold = f
-            j = rec[s]
-            if j >= 0:
-                st = _record_row(X, optr, oidx, oval, fhold if sampled else f, out, j, iz_i,
-                                 bound)
-                if st == STATUS_NONFINITE:
-                    return st, j
+            if rec[s] >= 0:
+                if sampled:
+                    f = fhold
+                j = rec[s]
+                _record_csr(X, optr, oidx, oval, f, out, j, iz_i)
+                if _check(out, j) != STATUS_OK:
+                    return STATUS_NONFINITE, j
                 n_done = j + 1
-                if st == STATUS_BOUND:
-                    return st, n_done
+                if abs(out[j, 3]) > bound or abs(out[j, 2]) > bound:
+                    return STATUS_BOUND, n_done
     return STATUS_OK, n_done
-
-
-@njit(cache=True, inline="always")
-def _cosim_record(x, n, out, j, s, n_steps, r0, r1, lo, hi, n1, last, xc_hold, c_m, c_c, c_g,
-                  kp, ki, kd, wd, fmax, iz_i, iz_d, bw, cw, bound):
-    """Output row j of the co-simulation after fine step s of a pass over rows [lo, hi):
-    x_c if subsystem 2 advanced, x_m, x_g, F_m (with the held x_c) and z_i if subsystem
-    1 did; on the ``last`` pass the encoder and the status (:func:`_record_row`), else
-    STATUS_OK."""
-    if hi > n1:  # subsystem 2 advanced in this pass
-        out[j, 1] = _dot(c_c, x, n)
-    if lo < n1:  # subsystem 1 advanced in this pass
-        rnext = r0[s + 1] if s + 1 < n_steps else r1[s]
-        xm = _dot(c_m, x, n)
-        y = xm - xc_hold
-        out[j, 0] = xm
-        out[j, 2] = _dot(c_g, x, n)
-        out[j, 4] = _force(bw * rnext - y, cw * rnext - y, x[iz_i], x[iz_d], kp, ki, kd,
-                           wd, fmax)
-        out[j, 5] = x[iz_i]
-    if not last:
-        return STATUS_OK
-    out[j, 3] = out[j, 0] - out[j, 1]
-    if _check(out, j) != STATUS_OK:
-        return STATUS_NONFINITE
-    if abs(out[j, 3]) > bound or abs(out[j, 2]) > bound:
-        return STATUS_BOUND
-    return STATUS_OK
 
 
 @njit(cache=True)
@@ -430,17 +391,26 @@ def cosim_kernel(x0, hs, kidx, th0, dth, r0, r1, nsub, rec, group_ptr, indptr, i
                     _rk4(x, hsub, r0[s] + j * dr, r0[s] + (j + 1) * dr, lo, hi, n1, work,
                          indptr, indices, v, c_enc, c_m, True, xc_hold, f_hold, False, 0.0,
                          kp, ki, kd, wd, fmax, iz_i, iz_d, bw, cw, clamp)
-                j = rec[s]
-                if j >= 0:
-                    st = _cosim_record(x, n, out, j, s, n_steps, r0, r1, lo, hi, n1,
-                                       p == n_pass - 1, xc_hold, c_m, c_c, c_g, kp, ki, kd,
-                                       wd, fmax, iz_i, iz_d, bw, cw, bound)
-                    if st == STATUS_NONFINITE:
-                        return st, j
-                    if p == n_pass - 1:
+                if rec[s] >= 0:
+                    j = rec[s]
+                    if hi > n1:  # subsystem 2 advanced in this pass
+                        out[j, 1] = _dot(c_c, x, n)
+                    if lo < n1:  # subsystem 1 advanced in this pass
+                        rnext = r0[s + 1] if s + 1 < n_steps else r1[s]
+                        xm = _dot(c_m, x, n)
+                        y = xm - xc_hold
+                        out[j, 0] = xm
+                        out[j, 2] = _dot(c_g, x, n)
+                        out[j, 4] = _force(bw * rnext - y, cw * rnext - y, x[iz_i], x[iz_d],
+                                           kp, ki, kd, wd, fmax)
+                        out[j, 5] = x[iz_i]
+                    if p == n_pass - 1:  # both subsystems advanced now
+                        out[j, 3] = out[j, 0] - out[j, 1]
+                        if _check(out, j) != STATUS_OK:
+                            return STATUS_NONFINITE, j
                         n_done = j + 1
-                    if st == STATUS_BOUND:
-                        return st, n_done
+                        if abs(out[j, 3]) > bound or abs(out[j, 2]) > bound:
+                            return STATUS_BOUND, n_done
     return STATUS_OK, n_done
 
 
