@@ -165,6 +165,32 @@ def craig_bampton(
     >>> float(cb.freq_hz[0]), bool(np.allclose(cb.freq_hz, fe_modes(fe, fe.n_dof).freq_hz))
     (0.0, True)
     """
+    n_modes = _check_cb_arguments(fe, n_modes, damping_ratio)
+    Psi, lam, omega_k = _cb_transformation(fe, n_modes)
+    M_r, K_r = _reduced_mass_stiffness(fe, Psi, lam)
+    omega_r, Phi_r, zeta, C_r = _reduced_modes_damping(M_r, K_r, damping_ratio)
+    A, B, C_acc, D_acc, C_disp = _modal_state_space(fe, Psi, Phi_r, omega_r, zeta)
+    return CBModel(
+        length=fe.length,
+        radius=fe.radius,
+        n_modes=n_modes,
+        damping_ratio=float(damping_ratio),
+        fixed_interface_hz=_readonly(omega_k / (2 * math.pi)),
+        Psi=_readonly(Psi),
+        M_r=_readonly(M_r),
+        K_r=_readonly(K_r),
+        C_r=_readonly(0.5 * (C_r + C_r.T)),
+        freq_hz=_readonly(omega_r / (2 * math.pi)),
+        A=_readonly(A),
+        B=_readonly(B),
+        C_acc=_readonly(C_acc),
+        D_acc=_readonly(D_acc),
+        C_disp=_readonly(C_disp),
+    )
+
+
+def _check_cb_arguments(fe: BeamFE, n_modes: int, damping_ratio: float) -> int:
+    """``n_modes`` as an int in [1, n_dof − 1] and ζ in [0, 1), or a ParameterError."""
     n_int = fe.n_dof - 1
     if isinstance(n_modes, bool) or not isinstance(n_modes, (int, np.integer)) or not (
         1 <= n_modes <= n_int
@@ -174,7 +200,11 @@ def craig_bampton(
         )
     if not (0.0 <= damping_ratio < 1.0):
         raise ParameterError(f"damping_ratio must be in [0, 1), got {damping_ratio!r}")
-    n_modes = int(n_modes)
+    return int(n_modes)
+
+
+def _cb_transformation(fe: BeamFE, n_modes: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Ψ = [[1, 0], [−K_ii⁻¹K_ib, Φ_k]], ω_k² and ω_k (rad/s) (docs/model.md §2, eqs. 3–4)."""
     M, K = np.asarray(fe.M), np.asarray(fe.K)
     b = np.array([fe.motor_dof])
     i = fe.interior
@@ -196,6 +226,15 @@ def craig_bampton(
     Psi[b, 0] = 1.0
     Psi[i, :1] = psi_c
     Psi[i, 1:] = Phi_k
+    return Psi, lam, omega_k
+
+
+def _reduced_mass_stiffness(fe: BeamFE, Psi: np.ndarray, lam: np.ndarray
+                            ) -> tuple[np.ndarray, np.ndarray]:
+    """M_r = Ψᵀ M Ψ, K_r = blockdiag(0, ω_k²) once Ψ_cᵀ K Ψ ≈ 0 (docs/model.md §2, eq. 5)."""
+    M, K = np.asarray(fe.M), np.asarray(fe.K)
+    r = np.asarray(fe.rigid_mode)
+    m = Psi.shape[1]
     M_r = Psi.T @ M @ Psi
     K_r = Psi.T @ K @ Psi
     # The boundary is free: its condensed stiffness row Ψ_cᵀ K Ψ = (K r)ᵀ Ψ must vanish
@@ -212,15 +251,26 @@ def craig_bampton(
     K_r = np.zeros((m, m))
     K_r[1:, 1:] = np.diag(lam)
     M_r = 0.5 * (M_r + M_r.T)
+    return M_r, K_r
 
+
+def _reduced_modes_damping(M_r: np.ndarray, K_r: np.ndarray, damping_ratio: float
+                           ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """ω_r (rad/s), Φ_r, ζ and C_r = M_r Φ_r diag(2ζω_r) Φ_rᵀ M_r (docs/model.md §2, eq. 5)."""
+    m = M_r.shape[0]
     rigid = np.zeros(m)
     rigid[0] = 1.0
     omega_r, Phi_r = free_free_modes(K_r, M_r, rigid, m, pivot=0)
     zeta = np.full(m, float(damping_ratio))
     zeta[0] = 0.0
     C_r = M_r @ Phi_r @ np.diag(2.0 * zeta * omega_r) @ Phi_r.T @ M_r
+    return omega_r, Phi_r, zeta, C_r
 
-    # modal state space
+
+def _modal_state_space(fe: BeamFE, Psi: np.ndarray, Phi_r: np.ndarray, omega_r: np.ndarray,
+                       zeta: np.ndarray) -> tuple[np.ndarray, ...]:
+    """A = [[0, I], [−Ω², −2ζΩ]], B = [0; Φ_rᵀΨ_uᵀ], C, D (docs/model.md §2, eqs. 7–9)."""
+    m = Psi.shape[1]
     Psi_u = Psi[fe.motor_dof]  # force influence (row of Ψ at the motor)
     Psi_y = Psi[[fe.tip_dof, fe.motor_dof]]  # (x_g, x_m)
     b_modal = Phi_r.T @ Psi_u
@@ -234,20 +284,4 @@ def craig_bampton(
     C_acc = C_disp_q @ A[m:, :]
     D_acc = (C_disp_q @ b_modal)[:, None]
     C_disp = np.hstack([C_disp_q, np.zeros((2, m))])
-    return CBModel(
-        length=fe.length,
-        radius=fe.radius,
-        n_modes=n_modes,
-        damping_ratio=float(damping_ratio),
-        fixed_interface_hz=_readonly(omega_k / (2 * math.pi)),
-        Psi=_readonly(Psi),
-        M_r=_readonly(M_r),
-        K_r=_readonly(K_r),
-        C_r=_readonly(0.5 * (C_r + C_r.T)),
-        freq_hz=_readonly(omega_r / (2 * math.pi)),
-        A=_readonly(A),
-        B=_readonly(B),
-        C_acc=_readonly(C_acc),
-        D_acc=_readonly(D_acc),
-        C_disp=_readonly(C_disp),
-    )
+    return A, B, C_acc, D_acc, C_disp
