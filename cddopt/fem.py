@@ -219,6 +219,32 @@ def assemble_beam(
     params = params or BeamParameters()
     radius = check_radius(radius)
     length = params.check_length(length)
+    n_elements = _check_mesh(n_elements, theory)
+    sec = CircularSection(radius)
+    EI, rhoA, rhoI, le, phi = _section_properties(sec, params, length / n_elements, theory)
+    ke, me = beam_element(EI, rhoA, rhoI, le, phi)
+    K, M = _assemble_free_length(ke, me, n_elements)
+    motor, root, tip = 0, 1, K.shape[0] - 2
+    lumped = _add_clamp_and_point_masses(K, M, params, length, rhoA, motor, root, tip)
+    rigid = _rigid_vector(K.shape[0])
+    return BeamFE(
+        length=length,
+        radius=radius,
+        n_elements=n_elements,
+        theory=theory,
+        M=_readonly(0.5 * (M + M.T)),
+        K=_readonly(0.5 * (K + K.T)),
+        motor_dof=motor,
+        root_dof=root,
+        tip_dof=tip,
+        rigid_mode=_readonly(rigid),
+        lumped_motor_mass=lumped,
+        beam_mass=rhoA * length,
+    )
+
+
+def _check_mesh(n_elements: int, theory: str) -> int:
+    """``n_elements`` as an int in [1, MAX_ELEMENTS] and a known theory, or a ParameterError."""
     if isinstance(n_elements, bool) or not isinstance(n_elements, (int, np.integer)) or not (
         1 <= n_elements <= MAX_ELEMENTS
     ):
@@ -227,20 +253,27 @@ def assemble_beam(
     n_elements = int(n_elements)
     if theory not in _THEORIES:
         raise ParameterError(f"theory must be one of {_THEORIES}, got {theory!r}")
+    return n_elements
 
-    sec = CircularSection(radius)
+
+def _section_properties(sec: CircularSection, params: BeamParameters, le: float, theory: str
+                        ) -> tuple[float, float, float, float, float]:
+    """EI, ρA, ρI, le and Φ = 12 EI / (κ G A le²) of one element (docs/model.md §2, 2.1 FE)."""
     E, rho = params.youngs_modulus, params.density
     EI = E * sec.second_moment
     rhoA = rho * sec.area
-    le = length / n_elements
     if theory == "timoshenko":
         kappa = sec.shear_coefficient(params.poisson_ratio)
         phi = 12.0 * EI / (kappa * params.shear_modulus() * sec.area * le**2)
         rhoI = rho * sec.second_moment
     else:
         phi, rhoI = 0.0, 0.0
-    ke, me = beam_element(EI, rhoA, rhoI, le, phi)
+    return EI, rhoA, rhoI, le, phi
 
+
+def _assemble_free_length(ke: np.ndarray, me: np.ndarray, n_elements: int
+                          ) -> tuple[np.ndarray, np.ndarray]:
+    """K, M of the free length in the module's DOF order, θ_0 dropped, x (still 0) in front."""
     # Node j (0..N) has w at 2j and θ at 2j+1 in the "beam numbering" (θ_0 included);
     # the global vector drops θ_0 and puts x in front.
     n_beam = 2 * (n_elements + 1)
@@ -256,36 +289,32 @@ def assemble_beam(
     M = np.zeros((n_dof, n_dof))
     K[1:, 1:] = Kb[np.ix_(keep, keep)]
     M[1:, 1:] = Mb[np.ix_(keep, keep)]
+    return K, M
 
-    motor, root, tip = 0, 1, n_dof - 2
+
+def _add_clamp_and_point_masses(K: np.ndarray, M: np.ndarray, params: BeamParameters,
+                                length: float, rhoA: float, motor: int, root: int, tip: int
+                                ) -> float:
+    """Add the clamp spring (x–w_0), M + m_i(l) on x and m_g on w_N in place; M + m_i(l), kg."""
     k_clamp = params.clamp_stiffness
     K[motor, motor] += k_clamp
     K[root, root] += k_clamp
     K[motor, root] -= k_clamp
     K[root, motor] -= k_clamp
-    m_above = (params.total_length - length) * rhoA
+    m_above = (params.total_length - length) * rhoA  # m_i(l) = (L − l) ρA (docs/model.md §1)
     lumped = params.motor_mass + m_above
     M[motor, motor] += lumped
     M[tip, tip] += params.gripper_mass
+    return lumped
 
+
+def _rigid_vector(n_dof: int) -> np.ndarray:
+    """r: 1 on x and on every w_j, 0 on every θ_j (so K r = 0)."""
     rigid = np.zeros(n_dof)
     rigid[0] = 1.0
     rigid[1] = 1.0
     rigid[2::2] = 1.0  # w_1 … w_N sit at even indices ≥ 2
-    return BeamFE(
-        length=length,
-        radius=radius,
-        n_elements=n_elements,
-        theory=theory,
-        M=_readonly(0.5 * (M + M.T)),
-        K=_readonly(0.5 * (K + K.T)),
-        motor_dof=motor,
-        root_dof=root,
-        tip_dof=tip,
-        rigid_mode=_readonly(rigid),
-        lumped_motor_mass=lumped,
-        beam_mass=rhoA * length,
-    )
+    return rigid
 
 
 @dataclass(frozen=True, slots=True)
