@@ -604,6 +604,76 @@ class _AtEdge(Exception):
         self.which = which
 
 
+class _EdgeFreezingLM:
+    """The LM callbacks of one run: residuals, forward-difference Jacobian, edge freezing."""
+
+    def __init__(self, evaluate, history: list[float], param: Parametrisation,
+                 theta0: np.ndarray, screened: tuple[np.ndarray, Response], limit: int,
+                 fd_step: float) -> None:
+        self.evaluate, self.history, self.limit, self.fd_step = evaluate, history, limit, fd_step
+        self.theta_all = theta0.copy()
+        self.free = np.ones(theta0.size, dtype=bool)
+        f_start, res_start = screened
+        self.best = {"cost": _half_square(f_start), "theta": theta0.copy(), "response": res_start}
+        self.cache = {"theta": theta0.copy(), "f": f_start}
+        self.n_jac = 0
+        self.half = np.repeat(param.box._centre_half()[1], theta0.size // 3)  # θ is (3, k)
+        self.last_cost = math.inf
+
+    def full(self, x: np.ndarray) -> np.ndarray:
+        """θ with the free coordinates set to ``x`` (the frozen ones on their edges)."""
+        th = self.theta_all.copy()
+        th[self.free] = x
+        return th
+
+    def fun(self, x: np.ndarray) -> np.ndarray:
+        """Residuals at ``x``, one simulation (the last point is cached); tracks the best."""
+        th = self.full(x)
+        if np.array_equal(th, self.cache["theta"]):
+            return self.cache["f"]
+        if len(self.history) >= self.limit:
+            raise _BudgetSpent
+        f, res = self.evaluate(th)
+        self.cache["theta"], self.cache["f"] = th, f
+        if self.history[-1] < self.best["cost"]:
+            self.best.update(cost=self.history[-1], theta=th.copy(), response=res)
+        return f
+
+    def jac(self, x: np.ndarray) -> np.ndarray:
+        """Forward differences J_j = (f(x + h e_j) − f(x)) / h, or _AtEdge when stalled there."""
+        f0 = self.fun(x)
+        th = self.full(x)
+        c0 = _half_square(f0)
+        s = np.sin(th / self.half)  # where each coordinate sits: ±1 on an edge
+        near = self.free & (self.half * (1 - np.abs(s)) <= AT_BOUND_RTOL)  # ln-distance
+        if near.any() and self.last_cost - c0 <= EDGE_STALL * c0:
+            raise _AtEdge(near)
+        self.last_cost = c0
+        if len(self.history) + x.size > self.limit:
+            raise _BudgetSpent
+        self.n_jac += 1
+        J = np.empty((f0.size, x.size))
+        for j in range(x.size):
+            xj = x.copy()
+            xj[j] += self.fd_step
+            J[:, j] = (self.fun_fd(xj) - f0) / self.fd_step
+        return J
+
+    def fun_fd(self, x: np.ndarray) -> np.ndarray:
+        """Residuals at a finite-difference point (not cached, not a candidate)."""
+        return self.evaluate(self.full(x))[0]
+
+    def freeze(self, on: np.ndarray) -> bool:
+        """Fix the coordinates ``on`` on their edges at the best point; True if any is left free."""
+        half = self.half
+        th = self.best["theta"].copy()
+        th[on] = np.sign(np.sin(th[on] / half[on])) * half[on] * (math.pi / 2)
+        self.theta_all = th
+        self.free = self.free & ~on
+        self.last_cost = math.inf
+        return bool(self.free.any())
+
+
 def _lm_run(evaluate, history: list[float], param: Parametrisation, theta0: np.ndarray,
             screened: tuple[np.ndarray, Response], limit: int, *, ftol: float, xtol: float,
             fd_step: float) -> dict:
@@ -618,84 +688,29 @@ def _lm_run(evaluate, history: list[float], param: Parametrisation, theta0: np.n
     """
     from scipy.optimize import least_squares  # here: the study schema imports this module
 
-    theta_all = theta0.copy()
-    free = np.ones(theta0.size, dtype=bool)
-    f_start, res_start = screened
-    best = {"cost": _half_square(f_start), "theta": theta0.copy(), "response": res_start}
-    cache = {"theta": theta0.copy(), "f": f_start}
-    n_jac = 0
-    status = 0
-    half = np.repeat(param.box._centre_half()[1], theta0.size // 3)  # θ is (3, k) row-major
-
-    def full(x: np.ndarray) -> np.ndarray:
-        th = theta_all.copy()
-        th[free] = x
-        return th
-
-    def fun(x: np.ndarray) -> np.ndarray:
-        th = full(x)
-        if np.array_equal(th, cache["theta"]):
-            return cache["f"]
-        if len(history) >= limit:
-            raise _BudgetSpent
-        f, res = evaluate(th)
-        cache["theta"], cache["f"] = th, f
-        if history[-1] < best["cost"]:
-            best.update(cost=history[-1], theta=th.copy(), response=res)
-        return f
-
-    last_cost = [math.inf]
-
-    def jac(x: np.ndarray) -> np.ndarray:
-        nonlocal n_jac
-        f0 = fun(x)
-        th = full(x)
-        c0 = _half_square(f0)
-        s = np.sin(th / half)  # where each coordinate sits: ±1 on an edge
-        near = free & (half * (1 - np.abs(s)) <= AT_BOUND_RTOL)  # ln-distance to the edge
-        if near.any() and last_cost[0] - c0 <= EDGE_STALL * c0:
-            raise _AtEdge(near)
-        last_cost[0] = c0
-        if len(history) + x.size > limit:
-            raise _BudgetSpent
-        n_jac += 1
-        J = np.empty((f0.size, x.size))
-        for j in range(x.size):
-            xj = x.copy()
-            xj[j] += fd_step
-            J[:, j] = (fun_fd(xj) - f0) / fd_step
-        return J
-
-    def fun_fd(x: np.ndarray) -> np.ndarray:
-        return evaluate(full(x))[0]
-
+    lm = _EdgeFreezingLM(evaluate, history, param, theta0, screened, limit, fd_step)
     while True:
         try:
             # x_scale=1: θ is scaled already (d ln x / du = 1 at the centre); scipy's
             # default for lm since 1.16, "jac" (column norms), blows a near-zero column
             # (a coordinate at an edge) up into huge steps that fold around the sine
-            sol = least_squares(fun, theta_all[free], jac=jac, method="lm", ftol=ftol,
-                                xtol=xtol, gtol=1e-12, max_nfev=limit, x_scale=1.0)
+            sol = least_squares(lm.fun, lm.theta_all[lm.free], jac=lm.jac, method="lm",
+                                ftol=ftol, xtol=xtol, gtol=1e-12, max_nfev=limit, x_scale=1.0)
             status = int(sol.status)
             break
         except _BudgetSpent:
             status = 0
             break
         except _AtEdge as edge:
-            th = best["theta"].copy()
-            on = edge.which
-            th[on] = np.sign(np.sin(th[on] / half[on])) * half[on] * (math.pi / 2)
-            theta_all = th
-            free = free & ~on
-            last_cost[0] = math.inf
-            if not free.any():
+            if not lm.freeze(edge.which):
                 status = 5  # nothing left to move: every coordinate on an edge
-                fun(theta_all[free])
+                lm.fun(lm.theta_all[lm.free])
                 break
     # LM accepts only steps that lower the cost, so its answer is the best point
     # ``fun`` saw; taking that also serves a run cut short by the budget
+    best = lm.best
     return {"cost": float(best["cost"]), "theta": best["theta"], "status": status,
-            "iterations": n_jac, "response": best["response"]}
+            "iterations": lm.n_jac, "response": best["response"]}
 
 
 def tune_pid(
@@ -746,6 +761,19 @@ def tune_pid(
         Bad starts, or ``max_evaluations`` too small for one LM iteration.
     """
     t0 = time.perf_counter()
+    S, n_full = _checked_starts(starts, param, n_full, max_evaluations)
+    thetas, moved = zip(*(param.to_theta(s) for s in S), strict=True)
+    history: list[float] = []
+    evaluate = _counting_evaluator(simulate, param, penalty, history, max_evaluations)
+    runs = _screen_and_run(evaluate, history, param, thetas, moved, n_full, max_evaluations,
+                           ftol=ftol, xtol=xtol, fd_step=fd_step)
+    return _tuning_result(param, runs, history, metrics, penalty, t0,
+                          max_evaluations=max_evaluations, n_full=n_full, ftol=ftol, xtol=xtol)
+
+
+def _checked_starts(starts, param: Parametrisation, n_full: int, max_evaluations: int
+                    ) -> tuple[np.ndarray, int]:
+    """The starts as a finite (k, n) array and min(n_full, k), or a ParameterError."""
     S = np.atleast_2d(np.asarray(starts, dtype=float))
     if S.ndim != 2 or S.shape[1] != param.n or S.shape[0] < 1:
         raise ParameterError(f"starts must have shape (k, {param.n}) for a {param.kind} PID, "
@@ -760,8 +788,12 @@ def tune_pid(
     if max_evaluations < need:
         raise ParameterError(f"max_evaluations must be >= {need} ({k} screening + "
                              f"{param.n + 1} for one LM iteration), got {max_evaluations}")
-    thetas, moved = zip(*(param.to_theta(s) for s in S), strict=True)
-    history: list[float] = []
+    return S, n_full
+
+
+def _counting_evaluator(simulate: Callable[[np.ndarray], Response], param: Parametrisation,
+                        penalty: float, history: list[float], max_evaluations: int):
+    """``evaluate(θ) -> (residuals, response)``: one simulation, its cost ½ Σ f² in history."""
 
     def evaluate(theta: np.ndarray) -> tuple[np.ndarray, Response]:
         if len(history) >= max_evaluations:
@@ -771,13 +803,32 @@ def tune_pid(
         history.append(_half_square(f))
         return f, res
 
-    # screening: one simulation per start
+    return evaluate
+
+
+@dataclass(frozen=True, slots=True)
+class _Runs:
+    """The starts (θ, projected or not), their screening and final costs, and the LM runs."""
+
+    thetas: tuple[np.ndarray, ...]
+    moved: tuple[bool, ...]
+    screen_cost: np.ndarray
+    final_costs: np.ndarray
+    #: (cost, start index, theta, status, iterations, response) per LM run.
+    runs: list[tuple]
+    n_iter: int
+
+
+def _screen_and_run(evaluate, history: list[float], param: Parametrisation, thetas, moved,
+                    n_full: int, max_evaluations: int, *, ftol: float, xtol: float,
+                    fd_step: float) -> _Runs:
+    """Screen every start by one simulation, then LM from the n_full best (module notes)."""
     screened = [evaluate(th) for th in thetas]
     screen_cost = np.array(history, dtype=float)
     final_costs = screen_cost.copy()
     order = [int(i) for i in np.argsort(screen_cost, kind="stable")[:n_full]]
     n_iter = 0
-    runs = []  # (cost, start index, theta, status, iterations)
+    runs = []  # (cost, start index, theta, status, iterations, response)
     for q, i in enumerate(order):
         share = (max_evaluations - len(history)) // (n_full - q)
         run = _lm_run(evaluate, history, param, thetas[i], screened[i], len(history) + share,
@@ -786,15 +837,14 @@ def tune_pid(
         final_costs[i] = run["cost"]
         runs.append((float(run["cost"]), i, run["theta"], run["status"], run["iterations"],
                      run["response"]))
+    return _Runs(tuple(thetas), tuple(moved), screen_cost, final_costs, runs, n_iter)
 
-    _, i_best, th_best, status, iters, final = min(runs, key=lambda r: (r[0], r[1]))
-    gains = param.to_gains(th_best)
-    e, stable = _residuals(final, penalty)
-    tv1, tv2 = metrics(final) if stable else (math.inf, math.inf)
-    converged = status > 0
-    tags, words = _edge_words(param, gains)
-    n_eval = len(history)
-    if converged:
+
+def _tuning_message(status: int, iters: int, words: list[str], *, max_evaluations: int,
+                    k: int, n_full: int, moved: bool, stable: bool, final: Response,
+                    ftol: float, xtol: float) -> str:
+    """The result's message: converged or not and why, box edges, starts, projection, stability."""
+    if status > 0:
         head = "converged" + (f" with {', '.join(words)}" if words else "")
         message = f"{head}: " + _REASONS[status].format(ftol=ftol, xtol=xtol, gtol=1e-12) + \
             f" after {iters} iterations"
@@ -803,29 +853,47 @@ def tune_pid(
                    "simulations)" + (f"; best point has {', '.join(words)}" if words else ""))
     if k > 1:
         message += f"; best of {k} starts (LM from {n_full})"
-    if moved[i_best]:
+    if moved:
         message += "; start projected into the gain box"
     if not stable:
         message += "; final gains give an unstable loop" + (
             f" ({final.reason})" if getattr(final, "reason", "") else "")
+    return message
+
+
+def _tuning_result(param: Parametrisation, runs: _Runs, history: list[float],
+                   metrics: Callable[[Response], tuple[float, float]], penalty: float,
+                   t0: float, *, max_evaluations: int, n_full: int, ftol: float,
+                   xtol: float) -> TuningResult:
+    """The TuningResult of the best run (lowest cost, then lowest start index)."""
+    _, i_best, th_best, status, iters, final = min(runs.runs, key=lambda r: (r[0], r[1]))
+    gains = param.to_gains(th_best)
+    e, stable = _residuals(final, penalty)
+    tv1, tv2 = metrics(final) if stable else (math.inf, math.inf)
+    converged = status > 0
+    tags, words = _edge_words(param, gains)
+    n_eval = len(history)
+    message = _tuning_message(status, iters, words, max_evaluations=max_evaluations,
+                              k=len(runs.thetas), n_full=n_full, moved=runs.moved[i_best],
+                              stable=stable, final=final, ftol=ftol, xtol=xtol)
     return TuningResult(
         controller=param.kind,
         gains=gains,
-        initial_gains=param.to_gains(thetas[i_best]),
+        initial_gains=param.to_gains(runs.thetas[i_best]),
         success=bool(converged and stable),
         status=int(status),
         message=message,
-        n_iterations=int(n_iter),
+        n_iterations=int(runs.n_iter),
         n_evaluations=n_eval,
         cost=_half_square(e),
-        initial_cost=float(screen_cost[i_best]),
+        initial_cost=float(runs.screen_cost[i_best]),
         stable=stable,
         tv1=float(tv1),
         tv2=float(tv2),
         wall_s=time.perf_counter() - t0,
         converged=bool(converged),
         cost_history=np.asarray(history, dtype=float),
-        start_gains=np.stack([param.to_gains(th) for th in thetas]),
-        start_costs=final_costs,
+        start_gains=np.stack([param.to_gains(th) for th in runs.thetas]),
+        start_costs=runs.final_costs,
         at_bounds=tuple(tags),
     )
