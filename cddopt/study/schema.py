@@ -634,14 +634,26 @@ def study_problems(study: Study) -> list[tuple[StudyPath, str]]:
         Empty when the study is consistent.  ``path`` is the data path of the
         offending value, used by :func:`load_study` to report its line.
     """
+    return (_name_problems(study) + _radius_problems(study) + _model_problems(study)
+            + _trajectory_problems(study) + _reference_problems(study)
+            + _table1_problems(study) + work_problems(study))
+
+
+def _name_problems(study: Study) -> list[tuple[StudyPath, str]]:
+    """Trajectory names that are not safe file-name parts."""
     out: list[tuple[StudyPath, str]] = []
     for name in study.trajectories:
         if not SAFE_NAME.match(name):
             out.append((("trajectories", name), f"trajectory name {name!r} must be 1–64 "
                         "letters, digits, '-', '_', '.', not starting with '.', '-' or '_' "
                         "(it is used in file paths)"))
+    return out
+
+
+def _radius_problems(study: Study) -> list[tuple[StudyPath, str]]:
+    """Radii above the slender-beam limit or repeated, and a nominal radius not among them."""
+    out: list[tuple[StudyPath, str]] = []
     beam = study.plant.beam
-    g = study.model.grid
     seen: set[float] = set()
     for i, r in enumerate(study.radii):
         if r > MAX_RADIUS_M:
@@ -657,6 +669,14 @@ def study_problems(study: Study) -> list[tuple[StudyPath, str]]:
     elif study.nominal_radius not in study.radii:
         out.append((("nominal_radius",), f"{study.nominal_radius} m is not one of radii "
                     f"{study.radii}"))
+    return out
+
+
+def _model_problems(study: Study) -> list[tuple[StudyPath, str]]:
+    """The length grid against the beam, the fit degree against it, n_modes against the mesh."""
+    out: list[tuple[StudyPath, str]] = []
+    beam = study.plant.beam
+    g = study.model.grid
     if not g.min_length < g.max_length:
         out.append((("model", "grid", "min_length"), f"need 0 < min_length < max_length, got "
                     f"[{g.min_length}, {g.max_length}] m"))
@@ -673,29 +693,46 @@ def study_problems(study: Study) -> list[tuple[StudyPath, str]]:
         out.append((("model", "reduction", "n_modes"), f"must be < the {n_interior} interior "
                     f"DOFs of {study.model.fem.n_elements} elements, got "
                     f"{study.model.reduction.n_modes}"))
-    lo, hi = g.min_length, g.max_length
+    return out
 
-    def outside(v: float) -> bool:
-        return not lo - 1e-12 <= v <= hi + 1e-12
 
-    def mm(v: float) -> str:
-        return (f"; it is longer than the beam ({beam.total_length} m): lengths are in "
-                "metres — did you give mm?") if v > beam.total_length else ""
+def _outside(study: Study, v: float) -> bool:
+    """The length ``v`` (m) leaves the fitted range (to 1e-12 m)."""
+    g = study.model.grid
+    return not g.min_length - 1e-12 <= v <= g.max_length + 1e-12
 
+
+def _mm_hint(study: Study, v: float) -> str:
+    """A "did you give mm?" tail when the length ``v`` (m) is longer than the beam."""
+    total = study.plant.beam.total_length
+    return (f"; it is longer than the beam ({total} m): lengths are in "
+            "metres — did you give mm?") if v > total else ""
+
+
+def _trajectory_problems(study: Study) -> list[tuple[StudyPath, str]]:
+    """Trajectory lengths outside the fitted range, sample periods not shorter than a run."""
+    out: list[tuple[StudyPath, str]] = []
+    lo, hi = study.model.grid.min_length, study.model.grid.max_length
     ts = study.controller.sample_period
     for name, tr in study.trajectories.items():
         base: StudyPath = ("trajectories", name)
-        if isinstance(tr.length, ConstantLength) and outside(tr.length.length):
+        if isinstance(tr.length, ConstantLength) and _outside(study, tr.length.length):
             out.append(((*base, "length", "length"), f"{tr.length.length} m leaves the fitted "
-                        f"length range [{lo}, {hi}] m{mm(tr.length.length)}"))
+                        f"length range [{lo}, {hi}] m{_mm_hint(study, tr.length.length)}"))
         elif isinstance(tr.length, TableLength):
             for i, v in enumerate(tr.length.values):
-                if outside(v):
+                if _outside(study, v):
                     out.append(((*base, "length", "values", i), f"{v} m leaves the fitted "
-                                f"length range [{lo}, {hi}] m{mm(v)}"))
+                                f"length range [{lo}, {hi}] m{_mm_hint(study, v)}"))
         if ts is not None and ts >= tr.duration:
             out.append((("controller", "sample_period"), f"{ts} s is not shorter than "
                         f"trajectories.{name}.duration {tr.duration} s"))
+    return out
+
+
+def _reference_problems(study: Study) -> list[tuple[StudyPath, str]]:
+    """Tables and design space naming unknown or repeated trajectories, repeated variations."""
+    out: list[tuple[StudyPath, str]] = []
     studies = study.studies
     names = sorted(study.trajectories)
     for key in ("table1", "table2", "table3", "table4"):
@@ -722,14 +759,20 @@ def study_problems(study: Study) -> list[tuple[StudyPath, str]]:
                             "twice; variation names must be distinct"))
             seen_names.add(v.name)
             out += _variation_problems(study, v, ("design_space", "variations", i, "scale"))
-    t1 = studies.table1
+    return out
+
+
+def _table1_problems(study: Study) -> list[tuple[StudyPath, str]]:
+    """Table I lengths: at least two distinct, each inside the fitted range."""
+    out: list[tuple[StudyPath, str]] = []
+    lo, hi = study.model.grid.min_length, study.model.grid.max_length
+    t1 = study.studies.table1
     if len(set(t1.lengths)) < 2:
         out.append((("studies", "table1", "lengths"), "need at least 2 distinct lengths"))
     for i, v in enumerate(t1.lengths):
-        if outside(v):
+        if _outside(study, v):
             out.append((("studies", "table1", "lengths", i), f"{v} m is outside the fitted "
-                        f"length range [{lo}, {hi}] m{mm(v)}"))
-    out += work_problems(study)
+                        f"length range [{lo}, {hi}] m{_mm_hint(study, v)}"))
     return out
 
 
