@@ -253,35 +253,59 @@ def render_html(results: dict[str, Any], tables: Mapping[str, list[dict[str, Any
     """
     meta = results["meta"]
     study = json.loads(meta["study_json"])
-    images = dict(images or {})
-    number: dict[str, int] = {}  # figures are numbered in the order the page shows them
+    fig_html = _FigureHTML(images)
+    parts = _head(results, tables, study)
+    parts += _summary(tables, figures, fig_html)
+    parts += _tables_and_figures(tables, figures, fig_html)
+    parts += _provenance(meta, study)
+    parts.append(f"<script>{_SORT_JS}</script>")
+    parts.append("</body></html>")
+    return "\n".join(parts) + "\n"
 
-    def fig_html(f: StudyFigure) -> str:
-        png = images.get(f.name)
+
+class _FigureHTML:
+    """A figure's HTML, numbered in the order the page shows them (PNG rendered if missing)."""
+
+    def __init__(self, images: Mapping[str, bytes] | None) -> None:
+        self.images = dict(images or {})
+        self.number: dict[str, int] = {}
+
+    def __call__(self, f: StudyFigure) -> str:
+        png = self.images.get(f.name)
         if png is None:
-            png = images[f.name] = figure_bytes(f, "png")
-        number.setdefault(f.name, len(number) + 1)
-        return _figure(f, png, number[f.name])
+            png = self.images[f.name] = figure_bytes(f, "png")
+        self.number.setdefault(f.name, len(self.number) + 1)
+        return _figure(f, png, self.number[f.name])
 
+
+def _head(results: dict[str, Any], tables: Mapping[str, list[dict[str, Any]]],
+          study: dict[str, Any]) -> list[str]:
+    """Doctype, title, style, heading, lead paragraph and the navigation bar."""
+    meta = results["meta"]
     n_jobs = len(results["jobs"])
     n_done = sum(1 for j in results["jobs"].values() if j.get("done"))
-    parts = ["<!DOCTYPE html>", '<html lang="en"><head><meta charset="utf-8">',
-             '<meta name="viewport" content="width=device-width, initial-scale=1">',
-             f"<title>cddopt report — {_e(study['name'])}</title>",
-             f"<style>{_CSS}</style></head><body>",
-             f"<h1>cddopt study report — {_e(study['name'])}</h1>",
-             f'<p class="lead">{_e(study.get("description") or "")}<br>'
-             f"Radii {_e(', '.join(_mm(r) for r in study['radii']))}; nominal "
-             f"{_e(_mm(study['nominal_radius']))}. {n_done} of {n_jobs} designs done, "
-             f"{len(results['failures'])} with a problem. Run {_e(meta['created_utc'])}.</p>",
-             '<nav><a href="#summary">Summary</a>'
-             + ('<a href="#design">Design space</a>' if tables.get("design_space") else "")
-             + '<a href="#tables">Tables</a>'
-             '<a href="#models">Models</a><a href="#responses">Responses</a>'
-             '<a href="#loops">Loops</a><a href="#gains">Gains</a>'
-             '<a href="#convergence">Convergence</a><a href="#study">Study file</a>'
-             '<a href="#provenance">Provenance</a></nav>',
-             '<h2 id="summary">Summary: which beam, which controller</h2>',
+    return ["<!DOCTYPE html>", '<html lang="en"><head><meta charset="utf-8">',
+            '<meta name="viewport" content="width=device-width, initial-scale=1">',
+            f"<title>cddopt report — {_e(study['name'])}</title>",
+            f"<style>{_CSS}</style></head><body>",
+            f"<h1>cddopt study report — {_e(study['name'])}</h1>",
+            f'<p class="lead">{_e(study.get("description") or "")}<br>'
+            f"Radii {_e(', '.join(_mm(r) for r in study['radii']))}; nominal "
+            f"{_e(_mm(study['nominal_radius']))}. {n_done} of {n_jobs} designs done, "
+            f"{len(results['failures'])} with a problem. Run {_e(meta['created_utc'])}.</p>",
+            '<nav><a href="#summary">Summary</a>'
+            + ('<a href="#design">Design space</a>' if tables.get("design_space") else "")
+            + '<a href="#tables">Tables</a>'
+            '<a href="#models">Models</a><a href="#responses">Responses</a>'
+            '<a href="#loops">Loops</a><a href="#gains">Gains</a>'
+            '<a href="#convergence">Convergence</a><a href="#study">Study file</a>'
+            '<a href="#provenance">Provenance</a></nav>']
+
+
+def _summary(tables: Mapping[str, list[dict[str, Any]]], figures: Sequence[StudyFigure],
+             fig_html: _FigureHTML) -> list[str]:
+    """Summary (verdict, figures, trade-off, conclusions), then the design space if any."""
+    parts = ['<h2 id="summary">Summary: which beam, which controller</h2>',
              _verdict(tables) if tables.get("tradeoff") or not tables.get("design_space")
              else _design_verdict(tables)]
     parts += [fig_html(f) for f in figures if f.section == "summary"]
@@ -297,29 +321,42 @@ def render_html(results: dict[str, Any], tables: Mapping[str, list[dict[str, Any
         for name in ("pareto", "design_space", "robustness"):
             if tables.get(name):
                 parts.append(_table(name, tables[name]))
-    parts.append('<h2 id="tables">Tables</h2>')
+    return parts
+
+
+#: The figure sections after the tables: id, title, and what "none" means there.
+_FIGURE_SECTIONS = (
+    ("models", "Models: Bode plots, pole/zero loci and maps", "no model figures"),
+    ("responses", "Closed-loop responses and motor force",
+     "the paper's tables are not part of this study; the responses of the "
+     "designs on the fronts are in the design-space section"),
+    ("loops", "Loop gain, S and T of the fixed-length designs",
+     "no fixed-length design of the paper's tables in this run"),
+    ("gains", "Gains against length", "no LPV schedule of the paper's tables"),
+    ("convergence", "Optimiser convergence",
+     "the tuning results of this run carry no cost history"))
+
+
+def _tables_and_figures(tables: Mapping[str, list[dict[str, Any]]],
+                        figures: Sequence[StudyFigure], fig_html: _FigureHTML) -> list[str]:
+    """The paper's tables and the failures, then one section per figure kind."""
+    parts = ['<h2 id="tables">Tables</h2>']
     for name in ("table1", "table2", "table3", "table4", "failures"):
         if tables.get(name):
             parts.append(_table(name, tables[name]))
-    sections = (("models", "Models: Bode plots, pole/zero loci and maps",
-                 "no model figures"),
-                ("responses", "Closed-loop responses and motor force",
-                 "the paper's tables are not part of this study; the responses of the "
-                 "designs on the fronts are in the design-space section"),
-                ("loops", "Loop gain, S and T of the fixed-length designs",
-                 "no fixed-length design of the paper's tables in this run"),
-                ("gains", "Gains against length", "no LPV schedule of the paper's tables"),
-                ("convergence", "Optimiser convergence",
-                 "the tuning results of this run carry no cost history"))
-    for sec, title, none in sections:
+    for sec, title, none in _FIGURE_SECTIONS:
         parts.append(f'<h2 id="{sec}">{_e(title)}</h2>')
         figs = [f for f in figures if f.section == sec]
         if not figs:
             parts.append(f'<p class="small">None in this run: {_e(none)}.</p>')
         parts += [fig_html(f) for f in figs]
-    parts.append('<h2 id="study">Study file</h2>')
-    parts.append(f"<pre>{_e(meta['study_file'])}</pre>")
-    parts.append('<h2 id="provenance">Provenance</h2>')
+    return parts
+
+
+def _provenance(meta: dict[str, Any], study: dict[str, Any]) -> list[str]:
+    """The study file and the provenance tables (run, package versions, cache keys)."""
+    parts = ['<h2 id="study">Study file</h2>', f"<pre>{_e(meta['study_file'])}</pre>",
+             '<h2 id="provenance">Provenance</h2>']
     parts.append(_kv_table("provenance-run", "Run", [
         ("study", study["name"]), ("created (UTC)", meta["created_utc"]),
         ("cache hits per stage", meta.get("cache_hits", "")),
@@ -331,6 +368,4 @@ def render_html(results: dict[str, Any], tables: Mapping[str, list[dict[str, Any
             for stage, k in ks.items()]
     rows += [(job, k) for job, k in keys.get("tuning", {}).items()]
     parts.append(_kv_table("provenance-keys", "Cache keys (stage entries of this run)", rows))
-    parts.append(f"<script>{_SORT_JS}</script>")
-    parts.append("</body></html>")
-    return "\n".join(parts) + "\n"
+    return parts
