@@ -91,85 +91,65 @@ def _gains(res: dict[str, Any], cols, metrics=None, length_range=(0.33, 0.53)
     return {name: float(g[i]) for name, i in cols}
 
 
-def build_tables(results: dict[str, Any]) -> dict[str, list[dict[str, Any]]]:
-    """Tables from :func:`cddopt.study.results.read_results` (module notes)."""
-    import json
+#: The row of a job that did not finish: no metrics, not a design that meets the bound.
+_MISSING = {"TV1": None, "TV2": None, "RMS gripper error [m]": None, "meets TV2<=2": False}
+#: The controllers of Table III and of the trade-off, in their order, with their labels.
+_CONTROLLERS = (("lti_sweep", "LTI PID"), ("lpv_interp", "interpolated LPV PID"),
+                ("lpv_opt", "optimised LPV PID"))
 
-    study = json.loads(results["meta"]["study_json"])
-    nominal = float(study["nominal_radius"])
-    grid = study.get("model", {}).get("grid", {})
-    lrange = (float(grid.get("min_length", 0.33)), float(grid.get("max_length", 0.53)))
-    jobs = [j for j in results["jobs"].values() if j.get("group", "paper") == "paper"]
-    missing = {"TV1": None, "TV2": None, "RMS gripper error [m]": None,
-               "meets TV2<=2": False}
 
-    def find(role, radius=None):
-        return sorted((j for j in jobs if j["role"] == role
+class _PaperJobs:
+    """The paper-table jobs of a run and the row of one (gains, then the shared columns)."""
+
+    def __init__(self, results: dict[str, Any]) -> None:
+        import json
+
+        self.results = results
+        self.study = json.loads(results["meta"]["study_json"])
+        self.nominal = float(self.study["nominal_radius"])
+        grid = self.study.get("model", {}).get("grid", {})
+        self.lrange = (float(grid.get("min_length", 0.33)), float(grid.get("max_length", 0.53)))
+        self.jobs = [j for j in results["jobs"].values() if j.get("group", "paper") == "paper"]
+
+    def find(self, role: str, radius: float | None = None) -> list[dict[str, Any]]:
+        """The jobs of ``role`` (at ``radius``, m), by radius then fixed length."""
+        return sorted((j for j in self.jobs if j["role"] == role
                        and (radius is None or math.isclose(j["radius"], radius))),
                       key=lambda j: (j["radius"], j["fixed_length"]))
 
-    def row_of(j, cols, extra, margins=False):
+    def row_of(self, j: dict[str, Any], cols, extra: dict[str, Any], margins: bool = False
+               ) -> dict[str, Any]:
+        """``extra``, the gains ``cols`` and the shared columns of job ``j`` (or why missing)."""
         row = dict(extra)
         if j.get("done"):
             res = j["result"]
-            row.update(_gains(res, cols, j.get("metrics"), lrange))
-            row.update(_metrics(res, j.get("metrics"), study, j["role"], margins))
+            row.update(_gains(res, cols, j.get("metrics"), self.lrange))
+            row.update(_metrics(res, j.get("metrics"), self.study, j["role"], margins))
         else:
             row.update({name: None for name, _ in cols})
-            reason = results["failures"].get(j["job_id"].replace("/", "__"), "not run")
-            row.update({**missing, "verdict": "not computed", "status": "missing",
+            reason = self.results["failures"].get(j["job_id"].replace("/", "__"), "not run")
+            row.update({**_MISSING, "verdict": "not computed", "status": "missing",
                         "message": reason})
         return row
 
+
+def build_tables(results: dict[str, Any]) -> dict[str, list[dict[str, Any]]]:
+    """Tables from :func:`cddopt.study.results.read_results` (module notes)."""
+    run = _PaperJobs(results)
+    study, nominal = run.study, run.nominal
+    enabled = {k: study["studies"][k]["enabled"] for k in ("table1", "table2", "table4")}
     tables: dict[str, list[dict[str, Any]]] = {}
-    tables["table1"] = [row_of(j, _LTI, {"radius [m]": nominal, "length [m]": j["fixed_length"]},
-                               margins=True)
-                        for j in find("lti_fixed", nominal)] if study["studies"]["table1"][
-        "enabled"] else []
-    tables["table2"] = [row_of(j, _LTI, {"radius [m]": j["radius"]})
-                        for j in find("lti_sweep")] if study["studies"]["table2"][
-        "enabled"] else []
-    t3 = []
-    if study["studies"]["table3"]["enabled"]:
-        for role, label in (("lti_sweep", "LTI PID"), ("lpv_interp", "interpolated LPV PID"),
-                            ("lpv_opt", "optimised LPV PID")):
-            for j in find(role, nominal):
-                if role == "lti_sweep":
-                    row = row_of(j, _LTI, {"controller": label})
-                    if row.get("KP [N/m]") is not None:  # an LTI PID is K0 with K1 = 0
-                        row = {"controller": label,
-                               **{n: (row[_LTI[i // 2][0]] if i % 2 == 0 else 0.0)
-                                  for n, i in _LPV},
-                               **_metrics(j["result"], j.get("metrics"), study, j["role"])}
-                    t3.append(row)
-                else:
-                    t3.append(row_of(j, _LPV, {"controller": label}))
-    tables["table3"] = t3
-    tables["table4"] = [{"radius [m]": j["radius"], **{k: v for k, v in row_of(j, _LPV, {}).items()
-                                                        if not k.startswith("K")}}
-                        for j in find("lpv_opt")] if study["studies"]["table4"]["enabled"] else []
-    trade = []
-    label = {"lti_sweep": "LTI PID", "lpv_interp": "interpolated LPV PID",
-             "lpv_opt": "optimised LPV PID"}
-    beam = study["plant"]["beam"]
-    for role in ("lti_sweep", "lpv_interp", "lpv_opt"):
-        for j in find(role):
-            r = float(j["radius"])  # r * r, not r ** 2: overflows to inf, never raises
-            row = {"radius [m]": j["radius"], "controller": label[role],
-                   "beam mass [kg]": beam["density"] * math.pi * (r * r)
-                   * beam["total_length"]}
-            model = results["models"].get(f"r{j['radius']:.6g}")
-            if model is not None:
-                f1 = model["reduced_hz"][:, 1]  # column 0 is the rigid-body mode
-                row["first mode min [Hz]"] = float(f1.min())
-                row["first mode max [Hz]"] = float(f1.max())
-            if j.get("done"):
-                row.update({k: v for k, v in _metrics(j["result"], j.get("metrics"),
-                                                      study, j["role"]).items() if k != "message"})
-            else:
-                row.update({**missing, "verdict": "not computed", "status": "missing"})
-            trade.append(row)
-    tables["tradeoff"] = sorted(trade, key=lambda r: (r["radius [m]"], r["controller"]))
+    tables["table1"] = [run.row_of(j, _LTI, {"radius [m]": nominal,
+                                             "length [m]": j["fixed_length"]}, margins=True)
+                        for j in run.find("lti_fixed", nominal)] if enabled["table1"] else []
+    tables["table2"] = [run.row_of(j, _LTI, {"radius [m]": j["radius"]})
+                        for j in run.find("lti_sweep")] if enabled["table2"] else []
+    tables["table3"] = _table3(run)
+    tables["table4"] = [{"radius [m]": j["radius"],
+                         **{k: v for k, v in run.row_of(j, _LPV, {}).items()
+                            if not k.startswith("K")}}
+                        for j in run.find("lpv_opt")] if enabled["table4"] else []
+    tables["tradeoff"] = _tradeoff(run)
     from cddopt.study.conclusions import paper_conclusions
 
     tables["conclusions"] = paper_conclusions(tables)
@@ -180,6 +160,52 @@ def build_tables(results: dict[str, Any]) -> dict[str, list[dict[str, Any]]]:
     tables["failures"] = [{"job": k.replace("__", "/"), "reason": v}
                           for k, v in sorted(results["failures"].items())]
     return tables
+
+
+def _table3(run: _PaperJobs) -> list[dict[str, Any]]:
+    """Table III: LTI (as K0 with K1 = 0), interpolated and optimised LPV PID, nominal r."""
+    t3: list[dict[str, Any]] = []
+    if not run.study["studies"]["table3"]["enabled"]:
+        return t3
+    for role, label in _CONTROLLERS:
+        for j in run.find(role, run.nominal):
+            if role == "lti_sweep":
+                row = run.row_of(j, _LTI, {"controller": label})
+                if row.get("KP [N/m]") is not None:  # an LTI PID is K0 with K1 = 0
+                    row = {"controller": label,
+                           **{n: (row[_LTI[i // 2][0]] if i % 2 == 0 else 0.0)
+                              for n, i in _LPV},
+                           **_metrics(j["result"], j.get("metrics"), run.study, j["role"])}
+                t3.append(row)
+            else:
+                t3.append(run.row_of(j, _LPV, {"controller": label}))
+    return t3
+
+
+def _tradeoff(run: _PaperJobs) -> list[dict[str, Any]]:
+    """Radius × controller rows: beam mass ρπr²L, first-mode range over l, shared columns."""
+    trade = []
+    label = dict(_CONTROLLERS)
+    beam = run.study["plant"]["beam"]
+    for role, _ in _CONTROLLERS:
+        for j in run.find(role):
+            r = float(j["radius"])  # r * r, not r ** 2: overflows to inf, never raises
+            row = {"radius [m]": j["radius"], "controller": label[role],
+                   "beam mass [kg]": beam["density"] * math.pi * (r * r)
+                   * beam["total_length"]}
+            model = run.results["models"].get(f"r{j['radius']:.6g}")
+            if model is not None:
+                f1 = model["reduced_hz"][:, 1]  # column 0 is the rigid-body mode
+                row["first mode min [Hz]"] = float(f1.min())
+                row["first mode max [Hz]"] = float(f1.max())
+            if j.get("done"):
+                row.update({k: v for k, v in _metrics(j["result"], j.get("metrics"),
+                                                      run.study, j["role"]).items()
+                            if k != "message"})
+            else:
+                row.update({**_MISSING, "verdict": "not computed", "status": "missing"})
+            trade.append(row)
+    return sorted(trade, key=lambda r: (r["radius [m]"], r["controller"]))
 
 
 _TITLES = {
