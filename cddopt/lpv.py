@@ -171,38 +171,49 @@ def pole_zero_gain(
     B = np.asarray(B, float).reshape(-1, 1)
     C = np.asarray(C, float).reshape(1, -1)
     D = np.asarray(D, float).reshape(1, 1)
-    n = A.shape[0]
     poles = np.linalg.eigvals(A)
     scale = max(np.abs(poles).max(), 1.0)
-    d = D[0, 0]
-    if d != 0.0 and abs(d) > 1e-12 * np.abs(C).max() * np.abs(B).max() / scale:
-        # biproper: the zeros are the eigenvalues of A − B D⁻¹ C (accurate; the QZ
-        # pencil below loses ~1e-4 on the far real zeros of the gripper path)
-        zeros = np.linalg.eigvals(A - B @ C / d)
-    else:
-        # strictly proper: finite generalised eigenvalues of the Rosenbrock pencil,
-        # after balancing the states so that the QZ algorithm sees comparable entries
-        _, (t, _perm) = sla.matrix_balance(A, permute=False, separate=True)
-        if not np.all(np.isfinite(t) & (t > 0)):
-            t = np.ones(n)
-        Ab = A * (1 / t)[:, None] * t[None, :]
-        Bb = B / t[:, None]
-        Cb = C * t[None, :]
-        Bb = Bb / max(np.abs(Bb).max(), 1e-300)
-        Cb = Cb / max(np.abs(Cb).max(), 1e-300)
-        pencil_a = np.block([[Ab, Bb], [Cb, np.zeros((1, 1))]])
-        pencil_b = np.zeros((n + 1, n + 1))
-        pencil_b[:n, :n] = np.eye(n)
-        ab = sla.eigvals(pencil_a, pencil_b, homogeneous_eigvals=True)
-        alpha, beta = ab[0], ab[1]
-        finite = np.abs(beta) * scale * 1e8 > np.abs(alpha)
-        zeros = alpha[finite] / beta[finite]
+    zeros = _transmission_zeros(A, B, C, D, scale)
     rel_degree = poles.size - zeros.size
     if rel_degree < 0:
         raise ModelError("model has more zeros than poles")
     gain = _markov_gain(A, B, C, D, rel_degree)
-    # cancel coincident pairs, closest first
-    tol = cancel_tol * scale
+    poles_l, zeros_l = _cancel_pairs(poles, zeros, cancel_tol * scale)
+    return PoleZeroGain(poles=_clean(np.array(poles_l, complex)),
+                        zeros=_clean(np.array(zeros_l, complex)), gain=gain)
+
+
+def _transmission_zeros(A: np.ndarray, B: np.ndarray, C: np.ndarray, D: np.ndarray,
+                        scale: float) -> np.ndarray:
+    """Zeros of C (sI − A)⁻¹ B + D: eig(A − B D⁻¹ C) if biproper, else the Rosenbrock pencil."""
+    n = A.shape[0]
+    d = D[0, 0]
+    if d != 0.0 and abs(d) > 1e-12 * np.abs(C).max() * np.abs(B).max() / scale:
+        # biproper: the zeros are the eigenvalues of A − B D⁻¹ C (accurate; the QZ
+        # pencil below loses ~1e-4 on the far real zeros of the gripper path)
+        return np.linalg.eigvals(A - B @ C / d)
+    # strictly proper: finite generalised eigenvalues of the Rosenbrock pencil,
+    # after balancing the states so that the QZ algorithm sees comparable entries
+    _, (t, _perm) = sla.matrix_balance(A, permute=False, separate=True)
+    if not np.all(np.isfinite(t) & (t > 0)):
+        t = np.ones(n)
+    Ab = A * (1 / t)[:, None] * t[None, :]
+    Bb = B / t[:, None]
+    Cb = C * t[None, :]
+    Bb = Bb / max(np.abs(Bb).max(), 1e-300)
+    Cb = Cb / max(np.abs(Cb).max(), 1e-300)
+    pencil_a = np.block([[Ab, Bb], [Cb, np.zeros((1, 1))]])
+    pencil_b = np.zeros((n + 1, n + 1))
+    pencil_b[:n, :n] = np.eye(n)
+    ab = sla.eigvals(pencil_a, pencil_b, homogeneous_eigvals=True)
+    alpha, beta = ab[0], ab[1]
+    finite = np.abs(beta) * scale * 1e8 > np.abs(alpha)
+    return alpha[finite] / beta[finite]
+
+
+def _cancel_pairs(poles: np.ndarray, zeros: np.ndarray, tol: float
+                  ) -> tuple[list[complex], list[complex]]:
+    """Poles and zeros left after cancelling pole/zero pairs closer than ``tol``, closest first."""
     poles_l, zeros_l = list(poles), list(zeros)
     while poles_l and zeros_l:
         d = np.abs(np.subtract.outer(np.array(poles_l), np.array(zeros_l)))
@@ -211,8 +222,7 @@ def pole_zero_gain(
             break
         poles_l.pop(i)
         zeros_l.pop(j)
-    return PoleZeroGain(poles=_clean(np.array(poles_l, complex)),
-                        zeros=_clean(np.array(zeros_l, complex)), gain=gain)
+    return poles_l, zeros_l
 
 
 def _clean(roots: np.ndarray) -> np.ndarray:
@@ -414,6 +424,61 @@ def _plan_sections(n_pc: int, n_pr: int, zc_mag: np.ndarray, zr_mag: np.ndarray,
     return [_Section(pole=key, zeros=tuple(v)) for key, v in slots.items()]
 
 
+def _numerator(sec: _Section, k: int, zw: np.ndarray, zz: np.ndarray, zr: np.ndarray
+               ) -> tuple[np.ndarray, np.ndarray, int]:
+    """Sum, product and count of a section's zeros at k lengths (docs/model.md §2, eq. 12)."""
+    zsum = np.zeros(k)
+    zprod = np.ones(k)
+    n_z = 0
+    for zform, j in sec.zeros:
+        if zform == "complex":
+            zsum = zsum - 2 * zz[:, j] * zw[:, j]  # sum of the pair = −2ζω
+            zprod = zprod * zw[:, j] ** 2
+            n_z += 2
+        else:
+            zsum = zsum + zr[:, j]
+            zprod = zprod * zr[:, j]
+            n_z += 1
+    return zsum, zprod, n_z
+
+
+def _section_realisation(pole: tuple[str, int], k: int, pw: np.ndarray, pz: np.ndarray,
+                         pr: np.ndarray, zsum: np.ndarray, zprod: np.ndarray, n_z: int):
+    """As, Bs, Cs, Ds and order of a 2nd- or 1st-order section (docs/model.md §2, eqs. 12–13)."""
+    form, p = pole
+    if form == "complex":
+        psum = -2 * pz[:, p] * pw[:, p]
+        pprod = pw[:, p] ** 2
+        As = np.zeros((k, 2, 2))
+        As[:, 0, 0] = psum
+        As[:, 0, 1] = -pprod
+        As[:, 1, 0] = 1.0
+        Bs = np.zeros((k, 2))
+        Bs[:, 0] = 1.0
+        Cs = np.zeros((k, 2))
+        if n_z == 2:
+            Cs[:, 0] = -zsum + psum
+            Cs[:, 1] = zprod - pprod
+            Ds = np.ones(k)
+        elif n_z == 1:
+            Cs[:, 0] = 1.0
+            Cs[:, 1] = -zsum
+            Ds = np.zeros(k)
+        else:
+            Cs[:, 1] = 1.0
+            Ds = np.zeros(k)
+        return As, Bs, Cs, Ds, 2
+    As = pr[:, p].reshape(k, 1, 1)
+    Bs = np.ones((k, 1))
+    if n_z == 1:
+        Cs = (pr[:, p] - zsum).reshape(k, 1)
+        Ds = np.ones(k)
+    else:
+        Cs = np.ones((k, 1))
+        Ds = np.zeros(k)
+    return As, Bs, Cs, Ds, 1
+
+
 @dataclass(frozen=True, slots=True)
 class AffineLPV:
     """SISO LPV model with poles, zeros and gain affine (or polynomial) in f(l).
@@ -524,52 +589,8 @@ class AffineLPV:
         # Chain sections in order: output of section j feeds section j+1 (eq. 14).
         idx = 0
         for sec in self.sections:
-            form, p = sec.pole
-            # the section's numerator polynomial coefficients, monic where degree allows
-            zsum = np.zeros(k)
-            zprod = np.ones(k)
-            n_z = 0
-            for zform, j in sec.zeros:
-                if zform == "complex":
-                    zsum = zsum - 2 * zz[:, j] * zw[:, j]  # sum of the pair = −2ζω
-                    zprod = zprod * zw[:, j] ** 2
-                    n_z += 2
-                else:
-                    zsum = zsum + zr[:, j]
-                    zprod = zprod * zr[:, j]
-                    n_z += 1
-            if form == "complex":
-                psum = -2 * pz[:, p] * pw[:, p]
-                pprod = pw[:, p] ** 2
-                As = np.zeros((k, 2, 2))
-                As[:, 0, 0] = psum
-                As[:, 0, 1] = -pprod
-                As[:, 1, 0] = 1.0
-                Bs = np.zeros((k, 2))
-                Bs[:, 0] = 1.0
-                Cs = np.zeros((k, 2))
-                if n_z == 2:
-                    Cs[:, 0] = -zsum + psum
-                    Cs[:, 1] = zprod - pprod
-                    Ds = np.ones(k)
-                elif n_z == 1:
-                    Cs[:, 0] = 1.0
-                    Cs[:, 1] = -zsum
-                    Ds = np.zeros(k)
-                else:
-                    Cs[:, 1] = 1.0
-                    Ds = np.zeros(k)
-                m = 2
-            else:
-                As = pr[:, p].reshape(k, 1, 1)
-                Bs = np.ones((k, 1))
-                if n_z == 1:
-                    Cs = (pr[:, p] - zsum).reshape(k, 1)
-                    Ds = np.ones(k)
-                else:
-                    Cs = np.ones((k, 1))
-                    Ds = np.zeros(k)
-                m = 1
+            zsum, zprod, n_z = _numerator(sec, k, zw, zz, zr)
+            As, Bs, Cs, Ds, m = _section_realisation(sec.pole, k, pw, pz, pr, zsum, zprod, n_z)
             s = slice(idx, idx + m)
             # new section driven by the chain's current output y = C x + D u
             A[:, s, s] = As
