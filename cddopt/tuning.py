@@ -617,7 +617,7 @@ class _EdgeFreezingLM:
         self.best = {"cost": _half_square(f_start), "theta": theta0.copy(), "response": res_start}
         self.cache = {"theta": theta0.copy(), "f": f_start}
         self.n_jac = 0
-        self.half = np.repeat(param.box._centre_half()[1], theta0.size // 3)  # θ is (3, k)
+        self.half = np.repeat(param.box._centre_half()[1], theta0.size // 3)  # θ: (3, k) row-major
         self.last_cost = math.inf
 
     def full(self, x: np.ndarray) -> np.ndarray:
