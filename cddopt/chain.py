@@ -17,11 +17,10 @@ from cddopt.lpv import (
     AffineLPV,
     Basis,
     BasisChoice,
-    FitQuality,
     GainKind,
     auto_candidates,
     fit_affine_lpv,
-    fit_quality,
+    fit_quality_table,
     select_basis,
 )
 from cddopt.model import LENGTH_RANGE_M, BeamParameters, BeamTheory
@@ -153,12 +152,13 @@ def lpv_fit_report(
     models: Sequence[CBModel] | None = None,
     gain_kind: GainKind = "low-frequency",
     degree: int = 1,
-) -> tuple[BeamLPV, dict[str, tuple[FitQuality, FitQuality]], BasisChoice | None]:
+) -> tuple[BeamLPV, dict[str, dict[str, float]], BasisChoice | None]:
     """Fit the LPV models and measure their quality on the grid and at grid midpoints.
 
     Off-grid models are computed fresh (FE + CB) at the midpoints between grid lengths.
     ``basis`` as for :func:`fit_beam_lpv` (``degree`` applies to a text basis).
-    Returns the LPV pair, ``{"ag": (grid_quality, offgrid_quality), "am": …}`` and the
+    Returns the LPV pair, the fit-quality record ``{"ag": {...}, "am": {...}}`` of
+    :func:`cddopt.lpv.fit_quality_table` (the one the study's fit stage stores) and the
     basis choice (None unless ``basis == "auto"``).
     """
     grid = np.sort(np.asarray(grid, dtype=float))
@@ -166,6 +166,4 @@ def lpv_fit_report(
         radius, grid, params, n_elements, n_modes, theory)
     off = reduced_models(radius, midpoints(grid), params, n_elements, n_modes, theory)
     lpv, choice = fit_beam_lpv(models, basis, degree, gain_kind, off)
-    quality = {name: (fit_quality(m, models), fit_quality(m, off))
-               for name, m in (("ag", lpv.ag), ("am", lpv.am))}
-    return lpv, quality, choice
+    return lpv, fit_quality_table({"ag": lpv.ag, "am": lpv.am}, models, off), choice

@@ -107,22 +107,14 @@ def lpv(
                                             degree=degree)
     b = model.ag.basis
     selection = basis_summary(basis.strip(), model,
-                              max(q[1].freq_rel_err for q in quality.values()), choice)
+                              max(q["offgrid_freq_rel_err"] for q in quality.values()), choice)
     models = {}
     for name in ("ag", "am"):
         m = getattr(model, name)
-        qg, qo = quality[name]
         laws = (list(m.pole_omega) + list(m.pole_zeta) + list(m.pole_real)
                 + list(m.zero_omega) + list(m.zero_zeta) + list(m.zero_real) + [m.gain])
-        models[name] = {
-            "coefficients": {q.name: q.coefficients() for q in laws},
-            "grid_freq_rel_err": qg.freq_rel_err,
-            "offgrid_freq_rel_err": qo.freq_rel_err,
-            "grid_frf_rel_err": qg.frf_rel_err,
-            "offgrid_frf_rel_err": qo.frf_rel_err,
-            "grid_frf_db_err": qg.frf_db_err,
-            "offgrid_frf_db_err": qo.frf_db_err,
-        }
+        models[name] = {"coefficients": {q.name: q.coefficients() for q in laws},
+                        **quality[name]}
     if as_json:
         emit_json({"radius": radius, "grid": g, "degree": degree, "basis": b.label,
                    "basis_selection": selection, "gain": gain, "models": models})

@@ -37,8 +37,9 @@ from __future__ import annotations
 
 import math
 import time
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Any
 
 import typer
 
@@ -54,6 +55,212 @@ def _parse_gains(text: str) -> list[float]:
     if not all(math.isfinite(v) for v in vals):
         _fail(f"--gains must be finite, got {text!r}")
     return vals
+
+
+@dataclass
+class _Request:
+    """The options of one ``cddopt simulate``, resolved: the study file's values where an
+    option was not given, then the defaults (:func:`_resolve`)."""
+
+    radius: float
+    controller: str
+    gains: list[float]
+    reference: str | None
+    length: float | None
+    length_sweep: bool
+    duration: float
+    plant: str
+    solver: str
+    output_dt: float
+    macro_step: float
+    coupling: str
+    sample_period: float | None
+    force_limit: float | None
+    weights: tuple[float, ...]
+    anti_windup: bool
+    derivative_freq_hz: float
+    study_file: Path | None
+    trajectory: str | None
+    study: Any = None
+    tr: Any = None
+    max_step: float | None = None
+
+
+def _resolve(radius, controller, reference, length, length_sweep, duration, plant,
+             solver, output_dt, macro_step, coupling, sample_period, force_limit,
+             setpoint_weights, no_anti_windup, derivative_freq_hz, study_file,
+             trajectory) -> _Request:
+    """Step 1: the study file (if any) under the options given, then the defaults."""
+    study = None
+    max_step = None
+    if study_file is not None:
+        from cddopt.study.schema import load_study
+
+        # a bad file raises StudyFileError: `file:line:col: field: message`, exit 2 (as run)
+        study = load_study(study_file)
+        sc = study.controller
+        radius = study.nominal_radius if radius is None else radius
+        solver = study.solver.method if solver is None else solver
+        max_step = study.solver.step
+        sample_period = sc.sample_period if sample_period is None else sample_period
+        force_limit = sc.force_limit if force_limit is None else force_limit
+        if derivative_freq_hz is None:
+            derivative_freq_hz = sc.derivative_freq_hz
+    tr = None
+    if trajectory is not None:
+        if study is None:
+            _fail("--trajectory needs --study (it names a trajectory of the study file)")
+        if trajectory not in study.trajectories:
+            _fail(f"--trajectory {trajectory!r} is not a trajectory of {study_file}; it has "
+                  + ", ".join(study.trajectories))
+        if reference is not None:
+            _fail("give either --trajectory or --reference, not both")
+        tr = study.trajectories[trajectory]
+        duration = tr.duration if duration is None else duration
+    weights, anti_windup = _setpoint_options(study, setpoint_weights, no_anti_windup)
+    return _Request(
+        radius=0.012 if radius is None else radius, controller=controller,
+        gains=[], reference=reference, length=length, length_sweep=length_sweep,
+        duration=2.0 if duration is None else duration, plant=plant,
+        solver="fast" if solver is None else solver, output_dt=output_dt,
+        macro_step=macro_step, coupling=coupling, sample_period=sample_period,
+        force_limit=force_limit, weights=weights, anti_windup=anti_windup,
+        derivative_freq_hz=1000.0 if derivative_freq_hz is None else derivative_freq_hz,
+        study_file=study_file, trajectory=trajectory, study=study, tr=tr,
+        max_step=max_step)
+
+
+def _setpoint_options(study, setpoint_weights: str | None, no_anti_windup: bool
+                      ) -> tuple[tuple[float, ...], bool]:
+    """Set-point weights (b, c) and anti-windup: the study's, under the options."""
+    weights: tuple[float, ...] = (1.0, 1.0)
+    anti_windup = not no_anti_windup
+    if study is not None:
+        sw = study.controller.setpoint_weights
+        weights = (sw.proportional, sw.derivative)
+        anti_windup = study.controller.anti_windup and not no_anti_windup
+    if setpoint_weights is not None:
+        try:
+            weights = tuple(float(v) for v in setpoint_weights.replace(" ", "").split(","))
+        except ValueError:
+            _fail(f"--setpoint-weights must be B,C (two numbers in [0, 1]), "
+                  f"got {setpoint_weights!r}")
+        if len(weights) != 2:
+            _fail(f"--setpoint-weights must be B,C (two numbers in [0, 1]), "
+                  f"got {setpoint_weights!r}")
+    return weights, anti_windup
+
+
+def _validate(q: _Request, gains: str) -> None:
+    """Step 2: every option in its range (one ``error: …`` line and exit 2 otherwise);
+    sets ``q.gains``."""
+    from cddopt.controllers import GAIN_NAMES
+    from cddopt.model import check_radius
+
+    check_radius(q.radius)
+    if q.controller not in GAIN_NAMES:
+        _fail(f"--controller must be 'lti' or 'lpv', got {q.controller!r}")
+    if not gains:
+        _fail(f"--gains is required: {','.join(GAIN_NAMES[q.controller])}")
+    q.gains = _parse_gains(gains)
+    if len(q.gains) != len(GAIN_NAMES[q.controller]):
+        _fail(f"--controller {q.controller} needs {len(GAIN_NAMES[q.controller])} gains "
+              f"{','.join(GAIN_NAMES[q.controller])}, got {len(q.gains)}")
+    if q.length is not None and q.length_sweep:
+        _fail("give either --length L or --length-sweep, not both")
+    if q.tr is not None and q.length_sweep:
+        _fail("give either --trajectory or --length-sweep, not both (the trajectory has its "
+              "own length profile; --length L freezes it)")
+    if q.plant not in ("lpv", "reduced"):
+        _fail(f"--plant must be 'lpv' or 'reduced', got {q.plant!r}")
+    if q.solver not in SOLVERS:
+        _fail(f"--solver must be {SOLVERS_TEXT}, got {q.solver!r}")
+    if q.reference not in (None, "step", "pulses"):
+        _fail(f"--reference must be 'step' or 'pulses', got {q.reference!r}")
+    if q.coupling not in ("jacobi", "gauss-seidel"):
+        _fail(f"--coupling must be 'jacobi' or 'gauss-seidel', got {q.coupling!r}")
+    for name, v in (("--duration", q.duration), ("--output-dt", q.output_dt),
+                    ("--macro-step", q.macro_step),
+                    ("--derivative-freq-hz", q.derivative_freq_hz)):
+        if not (math.isfinite(v) and v > 0):
+            _fail(f"{name} must be > 0, got {v!r}")
+    if q.plant == "reduced" and q.length is None:
+        _fail("--plant reduced needs a constant --length (the CB model is exact at one "
+              "length only)")
+
+
+def _length_range(q: _Request) -> tuple[float, float]:
+    """Step 3: the length range of the LPV model, m (the study's grid, or the paper's);
+    checks ``--length`` against it (any l in (0, L] for the exact reduced plant)."""
+    from cddopt.model import LENGTH_RANGE_M, BeamParameters
+    from cddopt.study import physics
+
+    if q.study is not None:
+        grid = physics.grid_lengths(q.study)[0]
+        lo, hi = float(grid[0]), float(grid[-1])
+        params = physics.beam_params(q.study)
+    else:
+        lo, hi = LENGTH_RANGE_M
+        params = BeamParameters()
+    if q.plant == "reduced" and q.length is not None:
+        q.length = params.check_length(q.length)  # CB is exact at any l in (0, L]
+    elif q.length is not None and not (lo - 1e-12 <= q.length <= hi + 1e-12):
+        _fail(f"--length {q.length!r} m is outside the range the LPV model is fitted on, "
+              f"[{lo:g}, {hi:g}] m")
+    return lo, hi
+
+
+def _controller_options(q: _Request):
+    """The PID options: the study's controller section under the options given."""
+    from cddopt.controllers import ControllerOptions
+
+    return ControllerOptions(q.controller, 2 * math.pi * q.derivative_freq_hz,
+                             q.sample_period, q.force_limit, setpoint_weight_p=q.weights[0],
+                             setpoint_weight_d=q.weights[1], anti_windup=q.anti_windup)
+
+
+def _beam_model(q: _Request):
+    """Step 4: the beam model, and the frame (None: the default one).  With a study,
+    through the study → physics adapter, the same stage functions as the pipeline's
+    (so the LPV model is bit for bit the one the study's designs are tuned with)."""
+    from cddopt.chain import build_lpv, length_grid, reduced_models
+    from cddopt.study import physics
+
+    if q.study is not None:
+        frame = physics.frame_params(q.study)
+        if q.plant == "reduced":
+            return physics.reduced_at(q.study, q.radius, [q.length])[0], frame
+        return physics.fit_radius(q.study, q.radius), frame
+    if q.plant == "reduced":
+        return reduced_models(q.radius, [q.length])[0], None
+    return build_lpv(reduced_models(q.radius, length_grid(20))), None
+
+
+def _trajectory(q: _Request, ref_kind: str, lo: float, hi: float):
+    """Step 5: the reference and the length profile."""
+    from cddopt.study import physics
+    from cddopt.trajectories import constant_length, default_pulses, step_reference, varying_length
+
+    if q.tr is not None:
+        return physics.reference_of(q.tr), physics.length_of(q.tr, q.study, q.length)
+    ref = step_reference() if ref_kind == "step" else default_pulses(q.duration)
+    return ref, (constant_length(q.length) if q.length is not None
+                 else varying_length(q.duration, (lo, hi)))
+
+
+def _outcome(q: _Request, sim, res, ref_kind: str) -> tuple[dict, bool, str, dict | None]:
+    """Step 7: metrics, the one stability verdict and the frozen-loop record."""
+    metrics = quietly(lambda: res.metrics().as_dict())
+    frozen = None
+    fm = quietly(sim.frozen_metrics, q.gains) if q.length is not None else None
+    stable, reason = stability_verdict(res, fm, ki_at(q.gains, q.controller, q.length))
+    if fm is not None:
+        frozen = fm.as_dict()
+        frozen["stable"] = stable  # the one verdict (a K_I = 0 integrator pole at 0 aside)
+        frozen["gain_margin_db"] = gain_margin_db(frozen["gain_margin"])
+        if ref_kind == "step" and stable:
+            frozen["tv_bound"] = fm.tv_bound_check(metrics["tv1"])
+    return metrics, stable, reason, frozen
 
 
 @command()
@@ -114,183 +321,72 @@ def simulate(
 ) -> None:
     """Simulate the closed loop (LPV or reduced beam + frame/carriage + PID) once and
     print the metrics TV1, TV2, overshoot, settling time, RMS gripper error, peak force."""
-    from cddopt.chain import build_lpv, length_grid, reduced_models
-    from cddopt.controllers import GAIN_NAMES, ControllerOptions
-    from cddopt.model import LENGTH_RANGE_M, BeamParameters, check_radius
+    q = _resolve(radius, controller, reference, length, length_sweep, duration, plant, solver,
+                 output_dt, macro_step, coupling, sample_period, force_limit,
+                 setpoint_weights, no_anti_windup, derivative_freq_hz, study_file, trajectory)
+    _validate(q, gains)
+    _run_simulation(q, as_json)
+
+
+def _run_simulation(q: _Request, as_json: bool) -> None:
+    """Steps 3-8 of ``cddopt simulate``: model, simulation, verdict, output."""
+    from cddopt.controllers import GAIN_NAMES
     from cddopt.simulate import compile_kernels, make_simulator
-    from cddopt.trajectories import (
-        constant_length,
-        default_pulses,
-        step_reference,
-        varying_length,
-    )
 
-    study = None
-    max_step = None
-    if study_file is not None:
-        from cddopt.study.schema import load_study
-
-        # a bad file raises StudyFileError: `file:line:col: field: message`, exit 2 (as run)
-        study = load_study(study_file)
-        sc = study.controller
-        radius = study.nominal_radius if radius is None else radius
-        solver = study.solver.method if solver is None else solver
-        max_step = study.solver.step
-        sample_period = sc.sample_period if sample_period is None else sample_period
-        force_limit = sc.force_limit if force_limit is None else force_limit
-        if derivative_freq_hz is None:
-            derivative_freq_hz = sc.derivative_freq_hz
-    tr = None
-    if trajectory is not None:
-        if study is None:
-            _fail("--trajectory needs --study (it names a trajectory of the study file)")
-        if trajectory not in study.trajectories:
-            _fail(f"--trajectory {trajectory!r} is not a trajectory of {study_file}; it has "
-                  + ", ".join(study.trajectories))
-        if reference is not None:
-            _fail("give either --trajectory or --reference, not both")
-        tr = study.trajectories[trajectory]
-        duration = tr.duration if duration is None else duration
-    duration = 2.0 if duration is None else duration
-    weights = (1.0, 1.0)
-    anti_windup = not no_anti_windup
-    if study is not None:
-        sw = study.controller.setpoint_weights
-        weights = (sw.proportional, sw.derivative)
-        anti_windup = study.controller.anti_windup and not no_anti_windup
-    if setpoint_weights is not None:
-        try:
-            weights = tuple(float(v) for v in setpoint_weights.replace(" ", "").split(","))
-        except ValueError:
-            _fail(f"--setpoint-weights must be B,C (two numbers in [0, 1]), "
-                  f"got {setpoint_weights!r}")
-        if len(weights) != 2:
-            _fail(f"--setpoint-weights must be B,C (two numbers in [0, 1]), "
-                  f"got {setpoint_weights!r}")
-    radius = 0.012 if radius is None else radius
-    solver = "fast" if solver is None else solver
-    derivative_freq_hz = 1000.0 if derivative_freq_hz is None else derivative_freq_hz
-    check_radius(radius)
-    if controller not in GAIN_NAMES:
-        _fail(f"--controller must be 'lti' or 'lpv', got {controller!r}")
-    if not gains:
-        _fail(f"--gains is required: {','.join(GAIN_NAMES[controller])}")
-    g = _parse_gains(gains)
-    if len(g) != len(GAIN_NAMES[controller]):
-        _fail(f"--controller {controller} needs {len(GAIN_NAMES[controller])} gains "
-              f"{','.join(GAIN_NAMES[controller])}, got {len(g)}")
-    if length is not None and length_sweep:
-        _fail("give either --length L or --length-sweep, not both")
-    if tr is not None and length_sweep:
-        _fail("give either --trajectory or --length-sweep, not both (the trajectory has its "
-              "own length profile; --length L freezes it)")
-    if plant not in ("lpv", "reduced"):
-        _fail(f"--plant must be 'lpv' or 'reduced', got {plant!r}")
-    if solver not in SOLVERS:
-        _fail(f"--solver must be {SOLVERS_TEXT}, got {solver!r}")
-    if reference not in (None, "step", "pulses"):
-        _fail(f"--reference must be 'step' or 'pulses', got {reference!r}")
-    if coupling not in ("jacobi", "gauss-seidel"):
-        _fail(f"--coupling must be 'jacobi' or 'gauss-seidel', got {coupling!r}")
-    for name, v in (("--duration", duration), ("--output-dt", output_dt),
-                    ("--macro-step", macro_step), ("--derivative-freq-hz", derivative_freq_hz)):
-        if not (math.isfinite(v) and v > 0):
-            _fail(f"{name} must be > 0, got {v!r}")
-    if plant == "reduced" and length is None:
-        _fail("--plant reduced needs a constant --length (the CB model is exact at one "
-              "length only)")
-    if study is not None:
-        from cddopt.study.pipeline import beam_params, frame_params, grid_lengths
-
-        grid = grid_lengths(study)[0]
-        lo, hi = float(grid[0]), float(grid[-1])
-        params = beam_params(study)
-    else:
-        lo, hi = LENGTH_RANGE_M
-        params = BeamParameters()
-    if plant == "reduced" and length is not None:
-        length = params.check_length(length)  # CB is exact at any l in (0, L]
-    elif length is not None and not (lo - 1e-12 <= length <= hi + 1e-12):
-        _fail(f"--length {length!r} m is outside the range the LPV model is fitted on, "
-              f"[{lo:g}, {hi:g}] m")
-    ref_kind = reference or ("step" if length is not None else "pulses")
-    if tr is not None:
-        ref_kind = tr.reference.kind
-    opts = ControllerOptions(controller, 2 * math.pi * derivative_freq_hz, sample_period,
-                             force_limit, setpoint_weight_p=weights[0],
-                             setpoint_weight_d=weights[1], anti_windup=anti_windup)
+    lo, hi = _length_range(q)
+    ref_kind = q.tr.reference.kind if q.tr is not None else (
+        q.reference or ("step" if q.length is not None else "pulses"))
+    opts = _controller_options(q)
 
     t0 = time.perf_counter()
-    frame = None
-    if study is not None:
-        from cddopt.chain import fit_beam_lpv, midpoints
-
-        m = study.model
-        frame = frame_params(study)
-        chain = dict(params=params, n_elements=m.fem.n_elements, n_modes=m.reduction.n_modes,
-                     theory=m.fem.theory)
-        if plant == "reduced":
-            beam = reduced_models(radius, [length], **chain)[0]
-        else:
-            beam = fit_beam_lpv(reduced_models(radius, grid, **chain), m.fit.basis,
-                                m.fit.degree, m.fit.gain,
-                                lambda: reduced_models(radius, midpoints(grid), **chain))[0]
-    elif plant == "reduced":
-        beam = reduced_models(radius, [length])[0]
-    else:
-        beam = build_lpv(reduced_models(radius, length_grid(20)))
+    beam, frame = _beam_model(q)
     model_s = time.perf_counter() - t0
     t0 = time.perf_counter()
     numba_notice()
     compile_kernels()
     compile_s = time.perf_counter() - t0
 
-    if tr is not None:
-        from cddopt.study.design import length_of, reference_of
-
-        ref = reference_of(tr)
-        len_traj = length_of(tr, study, length)
-    else:
-        ref = step_reference() if ref_kind == "step" else default_pulses(duration)
-        len_traj = (constant_length(length) if length is not None
-                    else varying_length(duration, (lo, hi)))
-    kwargs: dict = {"output_dt": output_dt}
-    if solver == "cosim":
-        kwargs.update(macro_step=macro_step, coupling=coupling)
-    if max_step is not None and solver != "reference":
-        kwargs["max_step"] = max_step
+    # step 6: simulate
+    ref, len_traj = _trajectory(q, ref_kind, lo, hi)
+    kwargs: dict = {"output_dt": q.output_dt}
+    if q.solver == "cosim":
+        kwargs.update(macro_step=q.macro_step, coupling=q.coupling)
+    if q.max_step is not None and q.solver != "reference":
+        kwargs["max_step"] = q.max_step
     t0 = time.perf_counter()
-    sim = make_simulator(solver, beam, frame, ref, len_traj, opts, duration, **kwargs)
-    res = quietly(sim.run, g)
+    sim = make_simulator(q.solver, beam, frame, ref, len_traj, opts, q.duration, **kwargs)
+    res = quietly(sim.run, q.gains)
     wall_s = time.perf_counter() - t0
 
-    metrics = quietly(lambda: res.metrics().as_dict())
-    frozen = None
-    fm = quietly(sim.frozen_metrics, g) if length is not None else None
-    stable, reason = stability_verdict(res, fm, ki_at(g, controller, length))
-    if fm is not None:
-        frozen = fm.as_dict()
-        frozen["stable"] = stable  # the one verdict (a K_I = 0 integrator pole at 0 aside)
-        frozen["gain_margin_db"] = gain_margin_db(frozen["gain_margin"])
-        if ref_kind == "step" and stable:
-            frozen["tv_bound"] = fm.tv_bound_check(metrics["tv1"])
-    inputs = {**sim.inputs(), "gains": dict(zip(GAIN_NAMES[controller], g, strict=True))}
-    if study_file is not None:
-        inputs["study"] = str(study_file)
+    metrics, stable, reason, frozen = _outcome(q, sim, res, ref_kind)
+    inputs = {**sim.inputs(), "gains": dict(zip(GAIN_NAMES[q.controller], q.gains,
+                                                strict=True))}
+    if q.study_file is not None:
+        inputs["study"] = str(q.study_file)
     if as_json:
         emit_json({"inputs": inputs, "metrics": metrics, "stable": stable,
                    "reason": reason, "frozen_loop": frozen, "solver_info": res.info,
                    "wall_s": wall_s, "model_s": model_s, "compile_s": compile_s})
         return
-    where = f"l = {length:g} m" if length is not None else (
-        f"l as in trajectory {trajectory!r}" if tr is not None
+    _print_simulation(q, inputs, ref_kind, (lo, hi), (wall_s, model_s, compile_s), metrics,
+                      stable, reason, frozen)
+
+
+def _print_simulation(q: _Request, inputs: dict, ref_kind: str, length_range, times,
+                      metrics: dict, stable: bool, reason: str, frozen: dict | None) -> None:
+    """Step 8: the text report of ``cddopt simulate``."""
+    lo, hi = length_range
+    wall_s, model_s, compile_s = times
+    where = f"l = {q.length:g} m" if q.length is not None else (
+        f"l as in trajectory {q.trajectory!r}" if q.tr is not None
         else f"l: {hi:g} -> {lo:g} -> {hi:g} m")
-    if study_file is not None:
-        typer.echo(f"model from study file {study_file}"
-                   + (f", trajectory {trajectory!r}" if trajectory else ""))
-    typer.echo(f"radius {radius:g} m, plant {plant}, solver {solver}, {controller} PID "
+    if q.study_file is not None:
+        typer.echo(f"model from study file {q.study_file}"
+                   + (f", trajectory {q.trajectory!r}" if q.trajectory else ""))
+    typer.echo(f"radius {q.radius:g} m, plant {q.plant}, solver {q.solver}, "
+               f"{q.controller} PID "
                + ", ".join(f"{k}={v:.6g}" for k, v in inputs["gains"].items()))
-    typer.echo(f"reference {ref_kind}, {where}, T = {duration:g} s, "
+    typer.echo(f"reference {ref_kind}, {where}, T = {q.duration:g} s, "
                f"wall {1e3 * wall_s:.2f} ms (model {model_s:.2f} s, compile {compile_s:.2f} s)")
     typer.echo(f"stable: {'yes' if stable else 'NO - ' + reason}")
     if not stable:
@@ -405,16 +501,30 @@ def show(
     results = read_results(run_dir)
     numba_notice()
     d = quietly(reproduce_design, results, design)
-    stable, reason = stability_verdict(d.result, d.frozen,
-                                       ki_at(d.gain_vector, d.controller, d.fixed_length))
+    out = _show_record(run_dir, d)
+    if plot is not None:
+        from cddopt.study.figures import design_figures, save_figures
+
+        out["figures"] = [str(p) for p in save_figures(design_figures(d), plot, ("png",))]
+    if as_json:
+        emit_json(out)
+        return
+    _print_show(run_dir, d, out)
+
+
+def _show_record(run_dir: Path, d) -> dict[str, Any]:
+    """The re-simulated design ``d`` (:class:`~cddopt.study.reproduce.Reproduced`):
+    its verdict and metrics, as in the tables (the ``--json`` object)."""
     import json
 
     from cddopt.study.design import design_metrics
-    from cddopt.study.pipeline import _moving_mass
+    from cddopt.study.physics import moving_mass
     from cddopt.study.report import _verdict
 
+    stable, reason = stability_verdict(d.result, d.frozen,
+                                       ki_at(d.gain_vector, d.controller, d.fixed_length))
     metrics = quietly(design_metrics, d.sim, d.result, d.gain_vector, d.controller,
-                      _moving_mass(d.study, d.radius)) if d.result.stable else None
+                      moving_mass(d.study, d.radius)) if d.result.stable else None
     tv1 = float(metrics["tv1"]) if metrics and stable else math.inf
     tv2 = float(metrics["tv2"]) if metrics and stable else math.inf
     # the table's verdict (cddopt.verdict), from the re-simulated metrics
@@ -425,35 +535,31 @@ def show(
         frozen = d.frozen.as_dict()
         frozen["stable"] = stable
         frozen["gain_margin_db"] = gain_margin_db(frozen["gain_margin"])
-    out = {"run": str(run_dir), "design": d.job_id, "role": d.role, "radius": d.radius,
-           "controller": d.controller, "trajectory": d.trajectory,
-           "fixed_length": d.fixed_length, "variant": d.variant, "gains": d.gains,
-           "tv1": tv1, "tv2": tv2, "table_tv1": d.table_tv1, "table_tv2": d.table_tv2,
-           "stable": stable, "reason": reason, "verdict": verdict.as_dict(),
-           "metrics": metrics, "frozen_loop": frozen}
-    paths = []
-    if plot is not None:
-        from cddopt.study.figures import design_figures, save_figures
+    return {"run": str(run_dir), "design": d.job_id, "role": d.role, "radius": d.radius,
+            "controller": d.controller, "trajectory": d.trajectory,
+            "fixed_length": d.fixed_length, "variant": d.variant, "gains": d.gains,
+            "tv1": tv1, "tv2": tv2, "table_tv1": d.table_tv1, "table_tv2": d.table_tv2,
+            "stable": stable, "reason": reason, "verdict": verdict.as_dict(),
+            "metrics": metrics, "frozen_loop": frozen}
 
-        paths = [str(p) for p in save_figures(design_figures(d), plot, ("png",))]
-        out["figures"] = paths
-    if as_json:
-        emit_json(out)
-        return
+
+def _print_show(run_dir: Path, d, out: dict[str, Any]) -> None:
+    """The text report of ``cddopt show``."""
     where = (f"l = {d.fixed_length:g} m" if d.fixed_length is not None
              else "length varying along the trajectory")
     typer.echo(f"design {d.job_id} of study {d.study.name!r} ({run_dir}): {d.role}, "
                f"r = {d.radius * 1e3:g} mm, {d.controller} PID, trajectory {d.trajectory!r}, "
                f"{where}" + (f", plant variation {d.variant}" if d.variant else ""))
     typer.echo("gains " + ", ".join(f"{k}={v:.6g}" for k, v in d.gains.items()))
-    typer.echo(f"stable: {'yes' if stable else 'NO - ' + reason}")
-    typer.echo(f"verdict: {verdict.label}")
-    typer.echo(f"TV1 {tv1:.6g}   TV2 {tv2:.6g}   (table: TV1 {d.table_tv1:.6g}, "
+    typer.echo(f"stable: {'yes' if out['stable'] else 'NO - ' + out['reason']}")
+    typer.echo(f"verdict: {out['verdict']['label']}")
+    typer.echo(f"TV1 {out['tv1']:.6g}   TV2 {out['tv2']:.6g}   (table: TV1 {d.table_tv1:.6g}, "
                f"TV2 {d.table_tv2:.6g})")
-    if metrics is not None and stable:
+    metrics = out["metrics"]
+    if metrics is not None and out["stable"]:
         typer.echo(f"RMS gripper error {metrics['rms_gripper_error']:.4g} m, peak force "
                    f"{metrics['peak_force']:.4g} N")
-    if frozen is not None:
-        typer.echo(_fmt_frozen(frozen))
-    for p in paths:
+    if out["frozen_loop"] is not None:
+        typer.echo(_fmt_frozen(out["frozen_loop"]))
+    for p in out.get("figures", []):
         typer.echo(p)

@@ -76,7 +76,8 @@ eq. 14 and the gain multiplies the output.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+import re
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Literal
 
@@ -99,6 +100,7 @@ __all__ = [
     "fit_affine_lpv",
     "fit_pole_zero_gain",
     "fit_quality",
+    "fit_quality_table",
     "pole_zero_gain",
     "select_basis",
     "select_basis_from_roots",
@@ -336,22 +338,27 @@ class Basis:
 
     @classmethod
     def parse(cls, text: str, degree: int = 1) -> Basis:
-        """``"l"`` or ``"power:K"`` (e.g. ``"power:-1.5"``) → Basis."""
+        """``"l"`` or ``"power:K"`` (e.g. ``"power:-1.5"``, K a non-zero decimal number)
+        → Basis; the one basis syntax (the study file's ``model.fit.basis`` is checked
+        with it)."""
         text = text.strip()
         if text == "l":
             return cls("l", degree)
         if text.startswith("power:"):
-            try:
-                k = float(text.split(":", 1)[1])
-            except ValueError:
+            m = _POWER_SYNTAX.fullmatch(text)
+            if m is None:
                 raise ParameterError(f"basis must be 'l' or 'power:K' with K a number, "
-                                     f"got {text!r}") from None
-            return cls("power", degree, k)
+                                     f"got {text!r}")
+            return cls("power", degree, float(m.group(1)))
         if text == "auto":
             raise ParameterError("basis 'auto' is not one basis: it is chosen among "
                                  "candidates by cddopt.lpv.select_basis")
         raise ParameterError(f"basis must be 'l' or 'power:K' (e.g. power:-1.5), or 'auto', "
                              f"got {text!r}")
+
+
+#: ``power:K`` with K a decimal number (digits before the point, optional exponent).
+_POWER_SYNTAX = re.compile(r"power:([-+]?\d+(\.\d*)?([eE][-+]?\d+)?)")
 
 
 @dataclass(frozen=True, slots=True)
@@ -738,6 +745,33 @@ def fit_quality(lpv: AffineLPV, models: Sequence[CBModel],
         frf_err = max(frf_err, float(np.max(np.abs(g_fit - g_ref) / g_ref)))
         db_err = max(db_err, float(np.max(np.abs(20 * np.log10(g_fit / g_ref)))))
     return FitQuality(np.array([m.length for m in models]), f_err, p_err, frf_err, db_err)
+
+
+def fit_quality_table(lpvs: Mapping[str, AffineLPV], grid: Sequence[CBModel],
+                      offgrid: Sequence[CBModel]) -> dict[str, dict[str, float]]:
+    """The fit-quality record of each LPV model, on the grid and off it (fractions; dB).
+
+    Parameters
+    ----------
+    lpvs : mapping of str to AffineLPV
+        The fitted models by name (``{"ag": …, "am": …}``); the record keeps this order.
+    grid, offgrid : sequence of CBModel
+        Reduced models on the fit grid and between its lengths (:func:`fit_quality`).
+
+    Returns
+    -------
+    dict
+        Per name: ``grid_freq_rel_err``, ``offgrid_freq_rel_err``, ``grid_frf_rel_err``,
+        ``offgrid_frf_rel_err``, ``grid_frf_db_err``, ``offgrid_frf_db_err`` (what the
+        study's fit stage stores and ``cddopt lpv`` prints).
+    """
+    out = {}
+    for name, m in lpvs.items():
+        qg, qo = fit_quality(m, grid), fit_quality(m, offgrid)
+        out[name] = {"grid_freq_rel_err": qg.freq_rel_err, "offgrid_freq_rel_err": qo.freq_rel_err,
+                     "grid_frf_rel_err": qg.frf_rel_err, "offgrid_frf_rel_err": qo.frf_rel_err,
+                     "grid_frf_db_err": qg.frf_db_err, "offgrid_frf_db_err": qo.frf_db_err}
+    return out
 
 
 # --------------------------------------------------------------------------- basis choice

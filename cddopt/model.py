@@ -84,6 +84,15 @@ class BeamParameters:
         """G = E / (2 (1 + ν)), N/m²."""
         return self.youngs_modulus / (2.0 * (1.0 + self.poisson_ratio))
 
+    def beam_mass(self, radius: float) -> float:
+        """Mass of the whole beam, ρ π r² L, kg (``radius`` r in m)."""
+        return self.density * math.pi * radius**2 * self.total_length
+
+    def moving_mass(self, radius: float) -> float:
+        """Rigid mass the X motor accelerates, m = M + ρ π r² L + m_g, kg (docs/model.md §1):
+        motor, whole beam (the part above the clamp moves with the motor too) and gripper."""
+        return self.motor_mass + self.beam_mass(radius) + self.gripper_mass
+
     def check_length(self, length: float) -> float:
         """Return ``length`` as float if it lies in (0, L], else raise :class:`ParameterError`."""
         try:

@@ -12,7 +12,7 @@ import pytest
 
 from cddopt.chain import reduced_models
 from cddopt.study import figures as fg
-from cddopt.study.pipeline import beam_params, frame_params
+from cddopt.study.physics import beam_params, frame_params
 from cddopt.study.report import TV_LIMIT
 from cddopt.study.serialize import lpv_from_payload
 

@@ -91,8 +91,10 @@ def test_second_run_computes_nothing(smoke, smoke_run, monkeypatch):
         calls.append(a)
         raise AssertionError("a stage function ran on a cache hit")
 
-    for name in ("_fe_compute", "_cb_compute", "_fit_compute"):
-        monkeypatch.setattr(pipeline, name, boom)
+    from cddopt.study import physics
+
+    for name in ("fe_stage", "cb_stage", "fit_stage"):
+        monkeypatch.setattr(physics, name, boom)
     from cddopt.study import design
 
     monkeypatch.setattr(design, "tune_job", boom)

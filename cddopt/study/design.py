@@ -1,7 +1,8 @@
 """One design of a study: build its closed-loop simulator and tune (or evaluate) it.
 
-The adapter between the validated study (pydantic) and the pure stages
-(:mod:`cddopt.simulate`, :mod:`cddopt.tuning`).  Roles:
+The ``tuning`` stage of the pipeline: the simulator comes from the study → physics
+adapter (:func:`cddopt.study.physics.build_simulator`), the tuning from
+:mod:`cddopt.tuning`.  Roles:
 
 ``lti_fixed``   LTI PID by LM on the study's step trajectory at one fixed length;
 ``lti_sweep``   LTI PID by LM on the varying-length trajectory;
@@ -29,28 +30,9 @@ from typing import Any
 import numpy as np
 
 from cddopt.chain import BeamLPV
-from cddopt.controllers import ControllerOptions
-from cddopt.model import FrameCarriage
-from cddopt.simulate import make_simulator
-from cddopt.study.schema import (
-    ConstantLength,
-    PulsesReference,
-    StepReference,
-    Study,
-    SweepLength,
-    TableLength,
-    Trajectory,
-)
+from cddopt.study.physics import build_simulator
+from cddopt.study.schema import Study
 from cddopt.study.serialize import tuning_to_payload
-from cddopt.trajectories import (
-    PiecewiseLinear,
-    constant_length,
-    pulse_train,
-    step_reference,
-    table_length,
-    table_reference,
-    varying_length,
-)
 from cddopt.tuning import (
     GainBox,
     Parametrisation,
@@ -63,54 +45,10 @@ from cddopt.tuning import (
 )
 from cddopt.verdict import end_of_move_error, position_bandwidth_hz
 
-__all__ = ["MAX_STORED_SAMPLES", "build_simulator", "reference_of", "length_of", "tune_job"]
+__all__ = ["MAX_STORED_SAMPLES", "design_metrics", "tune_job"]
 
 #: Time responses stored per design are decimated to at most this many samples.
 MAX_STORED_SAMPLES = 4001
-
-
-def reference_of(tr: Trajectory) -> PiecewiseLinear:
-    ref = tr.reference
-    if isinstance(ref, StepReference):
-        return step_reference(ref.amplitude, ref.delay)
-    if isinstance(ref, PulsesReference):
-        return pulse_train(ref.amplitude, ref.period, ref.duty, ref.count, ref.delay)
-    return table_reference(ref.times, ref.values)
-
-
-def length_of(tr: Trajectory, study: Study, fixed_length: float | None
-              ) -> PiecewiseLinear | float:
-    if fixed_length is not None:
-        return constant_length(fixed_length)
-    g = study.model.grid
-    ln = tr.length
-    if isinstance(ln, SweepLength) or ln is None:
-        return varying_length(tr.duration, (g.min_length, g.max_length))
-    if isinstance(ln, ConstantLength):
-        return constant_length(ln.length)
-    assert isinstance(ln, TableLength)
-    return table_length(ln.times, ln.values)
-
-
-def controller_options(study: Study, kind: str) -> ControllerOptions:
-    c = study.controller
-    return ControllerOptions(kind=kind, derivative_omega=2 * math.pi * c.derivative_freq_hz,
-                             sample_period=c.sample_period, force_limit=c.force_limit,
-                             setpoint_weight_p=c.setpoint_weights.proportional,
-                             setpoint_weight_d=c.setpoint_weights.derivative,
-                             anti_windup=c.anti_windup)
-
-
-def build_simulator(study: Study, lpv: BeamLPV, kind: str, trajectory: str,
-                    fixed_length: float | None):
-    tr = study.trajectories[trajectory]
-    kwargs: dict[str, Any] = {}
-    if study.solver.step is not None:
-        kwargs["max_step"] = study.solver.step
-    return make_simulator(study.solver.method, lpv,
-                          FrameCarriage(**study.plant.frame.model_dump()), reference_of(tr),
-                          length_of(tr, study, fixed_length), controller_options(study, kind),
-                          tr.duration, **kwargs)
 
 
 def _tv(res) -> tuple[float, float]:
@@ -207,10 +145,19 @@ def tune_job(study: Study, job, lpv: BeamLPV, start_gains: tuple[np.ndarray, ...
         else:
             param = lti_parametrisation(box)
             x0 = np.stack([box_start(box, f) for f in opt.start_bandwidths_hz])
-        result = tune_pid(sim.run, x0, param, _tv, max_evaluations=opt.max_evaluations,
+        # tune_pid simulates the final gains itself and hands that response to
+        # ``metrics`` (once, when the final loop is stable): keep it instead of
+        # simulating the same gains again (same simulator, same gains: the same numbers)
+        finals: list[Any] = []
+
+        def tv_of_final(res) -> tuple[float, float]:
+            finals.append(res)
+            return _tv(res)
+
+        result = tune_pid(sim.run, x0, param, tv_of_final, max_evaluations=opt.max_evaluations,
                           n_full=opt.full_runs, ftol=opt.ftol, xtol=opt.xtol,
                           fd_step=opt.fd_step)
-        final = sim.run(result.gains)
+        final = finals[0] if len(finals) == 1 else sim.run(result.gains)
     payload = {"result": tuning_to_payload(result), "response": _response(final)}
     if final.stable:
         payload["metrics"] = design_metrics(sim, final, result.gains, job.controller,

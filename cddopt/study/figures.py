@@ -56,12 +56,13 @@ try:
 except ImportError as exc:  # pragma: no cover - matplotlib is a main dependency
     raise ImportError("figures need matplotlib (pip install 'matplotlib>=3.8')") from exc
 
-from cddopt.chain import BeamLPV, fit_beam_lpv, midpoints, reduced_models
+from cddopt.chain import BeamLPV
 from cddopt.lpv import AffineLPV
 from cddopt.metrics import loop_margins
+from cddopt.model import BeamParameters
 from cddopt.reduction import CBModel
 from cddopt.simulate import ClosedLoopModel
-from cddopt.study.pipeline import beam_params, frame_params
+from cddopt.study.physics import fit_radius, frame_params, reduced_at
 from cddopt.study.report import TV_LIMIT
 from cddopt.study.schema import Study
 from cddopt.study.serialize import lpv_from_payload
@@ -198,16 +199,13 @@ def load_models(results: dict[str, Any], cache: Path | None = None,
         (the run was made by another version of the model code).
     """
     study = study_of(results)
-    params = beam_params(study)
-    fem, n_modes = study.model.fem, study.model.reduction.n_modes
     out: dict[float, RadiusModels] = {}
     for entry in results["models"].values():
         r = float(entry["radius"])
         grid = np.asarray(entry["grid"], float)
         lengths = three_lengths(grid)
         wanted = reduced_for is None or any(math.isclose(r, x) for x in reduced_for)
-        red = tuple(reduced_models(r, lengths, params, fem.n_elements, n_modes, fem.theory)) \
-            if wanted else ()
+        red = tuple(reduced_at(study, r, lengths)) if wanted else ()
         idx = [int(np.argmin(np.abs(grid - l))) for l in lengths]
         stored = np.asarray(entry["reduced_hz"])[idx]
         got = np.array([m.freq_hz for m in red]) if red else stored
@@ -225,12 +223,8 @@ def load_models(results: dict[str, Any], cache: Path | None = None,
                 fit = StageCache(Path(cache)).get("fit", entry["keys"]["fit"])
                 if fit is not None:
                     lpv, source = lpv_from_payload(fit["lpv"]), "cache"
-            if lpv is None:
-                models = reduced_models(r, grid, params, fem.n_elements, n_modes, fem.theory)
-                fit = study.model.fit
-                off = (reduced_models(r, midpoints(grid), params, fem.n_elements, n_modes,
-                                      fem.theory) if fit.basis == "auto" else None)
-                lpv = fit_beam_lpv(models, fit.basis, fit.degree, fit.gain, off)[0]
+            if lpv is None:  # FE → CB → fit of the study's grid, as the run did
+                lpv = fit_radius(study, r)
         out[r] = RadiusModels(r, lpv, lengths, red, source)
     return out
 
@@ -573,7 +567,7 @@ def tradeoff_designs(results) -> list[dict[str, Any]]:
 
 def _tradeoff_figure(results) -> StudyFigure:
     study = json.loads(results["meta"]["study_json"])
-    beam = study["plant"]["beam"]
+    beam = BeamParameters(**study["plant"]["beam"])
     designs = tradeoff_designs(results)
     radii = sorted({float(j["radius"]) for j in results["jobs"].values()})
     color = {r: c for r, (c, _m) in radius_styles(radii).items()}
@@ -611,7 +605,7 @@ def _tradeoff_figure(results) -> StudyFigure:
     ax.set_title(f"{n_ok} of {len(designs)} designs meet TV2 ≤ 2 "
                  "(lower is better on both axes; ideal 1, 1)", loc="left")
     handles = [Line2D([], [], marker="o", ls="none", ms=8, color=color[r],
-                      label=f"r = {r * 1e3:g} mm ({beam['density'] * math.pi * r ** 2 * beam['total_length']:.2f} kg beam)")  # noqa: E501
+                      label=f"r = {r * 1e3:g} mm ({beam.beam_mass(r):.2f} kg beam)")
                for r in radii]
     handles += [Line2D([], [], marker=_ROLE_MARKER[k], ls="none", ms=8, color="0.3",
                        label=_ROLE_LABEL[k]) for k in _SWEEP_ROLES]
@@ -663,72 +657,83 @@ def _design_space_figures(results) -> list[StudyFigure]:
     rows = design_rows(results, study)
     radii = sorted({r["radius [m]"] for r in rows})
     style = radius_styles(radii)
-    figs = []
-    for traj in dict.fromkeys(r["trajectory"] for r in rows):
-        mine = [r for r in rows if r["trajectory"] == traj]
-        ok = [r for r in mine if math.isfinite(r["TV1"]) and math.isfinite(r["TV2"])]
-        left_out = [f"r = {r['radius [m]'] * 1e3:g} mm, {r['controller']}: {r['status']}"
-                    for r in mine if r not in ok]
-        fig, axes = _new(11.0, 4.8, 1, 2)
-        a, b = axes[0]
-        for r in ok:
-            c, mk = style[r["radius [m]"]]
-            fill = _FILL[r["controller"]]
-            if r["front TV1-TV2"]:  # a grey ring behind the marker: on the front
-                a.plot([r["TV1"]], [r["TV2"]], "o", ms=14, mfc="none", mec="0.55", mew=1.0,
-                       linestyle="none", zorder=1)
-            a.plot([r["TV1"]], [r["TV2"]], mk, ms=7, color=c, mec=c, mew=1.3, fillstyle=fill,
-                   linestyle="none", gid=f"ds-tv:{r['job']}", zorder=2)
-            b.plot([r["beam mass [kg]"]], [r["TV2"]], mk, ms=7, color=c, mec=c, mew=1.3,
-                   fillstyle=fill, linestyle="none", gid=f"ds-mass:{r['job']}", zorder=2)
-            if math.isfinite(r["worst TV2"]):
-                b.plot([r["beam mass [kg]"]] * 2, [r["TV2"], r["worst TV2"]], color=c, lw=0.8)
-                b.plot([r["beam mass [kg]"]], [r["worst TV2"]], "_", ms=10, mew=1.6, color=c,
-                       linestyle="none", gid=f"ds-worst:{r['job']}")
-        _front_line(a, [r for r in ok if r["front TV1-TV2"]], "TV1", "TV2", color="black",
-                    lw=1.0, gid="front:tv1-tv2")
-        _front_line(b, [r for r in ok if r["front mass-TV2"]], "beam mass [kg]", "TV2",
-                    color="black", lw=1.0, gid="front:mass-tv2")
-        _front_line(b, [r for r in ok if r["front mass-worst TV2"]
-                        and math.isfinite(r["worst TV2"])], "beam mass [kg]", "worst TV2",
-                    color="black", lw=1.0, ls="--", gid="front:mass-worst-tv2")
-        if not any(r["front TV1-TV2"] for r in ok):
-            a.text(0.02, 0.02, "no front: no design passes the verdict (see the table)",
-                   transform=a.transAxes, fontsize=7.5, color="0.25")
-        for ax in (a, b):
-            ax.axhline(TV_LIMIT, color="0.3", lw=1.0, ls=":")
-            ax.set_ylabel("TV2 — gripper [-]")
-        a.set_xlabel("TV1 — encoder [-]")
-        b.set_xlabel("beam mass ρπr²L [kg]")
-        a.set_title("TV1 against TV2 (grey ring: on the front)", loc="left")
-        b.set_title("beam mass against TV2: nominal (marker), worst over the variations "
-                    "(bar)", loc="left", fontsize=8.5)
-        handles = [Line2D([], [], marker=style[r][1], ls="none", ms=7, color=style[r][0],
-                          label=f"r = {r * 1e3:g} mm") for r in radii]
-        handles += [Line2D([], [], marker="o", ls="none", ms=7, color="0.3", fillstyle=f,
-                           label=k) for k, f in _FILL.items()]
-        handles += [Line2D([], [], color="black", label="Pareto front (nominal)"),
-                    Line2D([], [], color="black", ls="--", label="front of the worst case"),
-                    Line2D([], [], color="0.3", ls=":", label="TV2 = 2")]
-        b.legend(handles=handles, loc="upper left", bbox_to_anchor=(1.01, 1.0),
-                 borderaxespad=0, fontsize=7.5)
-        if left_out:
-            more = "\n…" if len(left_out) > 12 else ""
-            a.text(0.99, 0.98, "\n".join(left_out[:12]) + more, transform=a.transAxes,
-                   ha="right", va="top", fontsize=6.5, color="0.25",
-                   bbox={"boxstyle": "round", "fc": "white", "ec": "0.7"})
-        fig.suptitle(f"Design space on trajectory {traj!r}: {len(ok)} of {len(mine)} designs "
-                     "stable")
-        figs.append(StudyFigure(
-            f"pareto_{traj}", "design", f"Design space, trajectory {traj}: Pareto fronts",
-            "Every radius (colour and marker shape, Okabe–Ito colours) × controller (marker "
-            "fill: full LTI, hollow interpolated LPV, half optimised LPV) tuned on this "
-            "trajectory. Left: motor TV1 against gripper TV2, the staircase is the "
-            "non-dominated front (designs on it ringed). Right: beam mass against TV2 on the "
-            "nominal plant (marker) and the worst TV2 over the plant variations (bar, joined "
-            "by a line); solid staircase: front of mass–TV2, dashed: front of mass–worst TV2. "
-            "Unstable or missing designs are listed, not plotted.", fig))
-    return figs
+    return [_design_space_figure(traj, [r for r in rows if r["trajectory"] == traj], radii,
+                                 style)
+            for traj in dict.fromkeys(r["trajectory"] for r in rows)]
+
+
+def _design_space_points(a, b, ok: list[dict[str, Any]],
+                         style: dict[float, tuple[str, str]]) -> None:
+    """The designs of one trajectory on TV1–TV2 (``a``) and beam mass–TV2 (``b``), and
+    their fronts."""
+    for r in ok:
+        c, mk = style[r["radius [m]"]]
+        fill = _FILL[r["controller"]]
+        if r["front TV1-TV2"]:  # a grey ring behind the marker: on the front
+            a.plot([r["TV1"]], [r["TV2"]], "o", ms=14, mfc="none", mec="0.55", mew=1.0,
+                   linestyle="none", zorder=1)
+        a.plot([r["TV1"]], [r["TV2"]], mk, ms=7, color=c, mec=c, mew=1.3, fillstyle=fill,
+               linestyle="none", gid=f"ds-tv:{r['job']}", zorder=2)
+        b.plot([r["beam mass [kg]"]], [r["TV2"]], mk, ms=7, color=c, mec=c, mew=1.3,
+               fillstyle=fill, linestyle="none", gid=f"ds-mass:{r['job']}", zorder=2)
+        if math.isfinite(r["worst TV2"]):
+            b.plot([r["beam mass [kg]"]] * 2, [r["TV2"], r["worst TV2"]], color=c, lw=0.8)
+            b.plot([r["beam mass [kg]"]], [r["worst TV2"]], "_", ms=10, mew=1.6, color=c,
+                   linestyle="none", gid=f"ds-worst:{r['job']}")
+    _front_line(a, [r for r in ok if r["front TV1-TV2"]], "TV1", "TV2", color="black",
+                lw=1.0, gid="front:tv1-tv2")
+    _front_line(b, [r for r in ok if r["front mass-TV2"]], "beam mass [kg]", "TV2",
+                color="black", lw=1.0, gid="front:mass-tv2")
+    _front_line(b, [r for r in ok if r["front mass-worst TV2"]
+                    and math.isfinite(r["worst TV2"])], "beam mass [kg]", "worst TV2",
+                color="black", lw=1.0, ls="--", gid="front:mass-worst-tv2")
+
+
+def _design_space_figure(traj: str, mine: list[dict[str, Any]], radii: list[float],
+                         style: dict[float, tuple[str, str]]) -> StudyFigure:
+    """The Pareto figure of one trajectory of the design space."""
+    ok = [r for r in mine if math.isfinite(r["TV1"]) and math.isfinite(r["TV2"])]
+    left_out = [f"r = {r['radius [m]'] * 1e3:g} mm, {r['controller']}: {r['status']}"
+                for r in mine if r not in ok]
+    fig, axes = _new(11.0, 4.8, 1, 2)
+    a, b = axes[0]
+    _design_space_points(a, b, ok, style)
+    if not any(r["front TV1-TV2"] for r in ok):
+        a.text(0.02, 0.02, "no front: no design passes the verdict (see the table)",
+               transform=a.transAxes, fontsize=7.5, color="0.25")
+    for ax in (a, b):
+        ax.axhline(TV_LIMIT, color="0.3", lw=1.0, ls=":")
+        ax.set_ylabel("TV2 — gripper [-]")
+    a.set_xlabel("TV1 — encoder [-]")
+    b.set_xlabel("beam mass ρπr²L [kg]")
+    a.set_title("TV1 against TV2 (grey ring: on the front)", loc="left")
+    b.set_title("beam mass against TV2: nominal (marker), worst over the variations "
+                "(bar)", loc="left", fontsize=8.5)
+    handles = [Line2D([], [], marker=style[r][1], ls="none", ms=7, color=style[r][0],
+                      label=f"r = {r * 1e3:g} mm") for r in radii]
+    handles += [Line2D([], [], marker="o", ls="none", ms=7, color="0.3", fillstyle=f,
+                       label=k) for k, f in _FILL.items()]
+    handles += [Line2D([], [], color="black", label="Pareto front (nominal)"),
+                Line2D([], [], color="black", ls="--", label="front of the worst case"),
+                Line2D([], [], color="0.3", ls=":", label="TV2 = 2")]
+    b.legend(handles=handles, loc="upper left", bbox_to_anchor=(1.01, 1.0),
+             borderaxespad=0, fontsize=7.5)
+    if left_out:
+        more = "\n…" if len(left_out) > 12 else ""
+        a.text(0.99, 0.98, "\n".join(left_out[:12]) + more, transform=a.transAxes,
+               ha="right", va="top", fontsize=6.5, color="0.25",
+               bbox={"boxstyle": "round", "fc": "white", "ec": "0.7"})
+    fig.suptitle(f"Design space on trajectory {traj!r}: {len(ok)} of {len(mine)} designs "
+                 "stable")
+    return StudyFigure(
+        f"pareto_{traj}", "design", f"Design space, trajectory {traj}: Pareto fronts",
+        "Every radius (colour and marker shape, Okabe–Ito colours) × controller (marker "
+        "fill: full LTI, hollow interpolated LPV, half optimised LPV) tuned on this "
+        "trajectory. Left: motor TV1 against gripper TV2, the staircase is the "
+        "non-dominated front (designs on it ringed). Right: beam mass against TV2 on the "
+        "nominal plant (marker) and the worst TV2 over the plant variations (bar, joined "
+        "by a line); solid staircase: front of mass–TV2, dashed: front of mass–worst TV2. "
+        "Unstable or missing designs are listed, not plotted.", fig)
 
 
 # =========================================================================== pole-zero map
@@ -974,8 +979,6 @@ def design_figures(d) -> list[StudyFigure]:
                      f"{d.trajectory!r}")
         figs.append(StudyFigure(f"{stem}_response", "responses", "Response", "", fig))
         if d.fixed_length is not None:
-            from cddopt.study.pipeline import frame_params
-
             L = loop_transfer(d.sim.model.beam, frame_params(d.study), d.fixed_length,
                               d.gain_vector, d.controller,
                               2 * math.pi * d.study.controller.derivative_freq_hz)

@@ -59,7 +59,6 @@ worker count or the backend.  Each wave fans out over
 from __future__ import annotations
 
 import dataclasses
-import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -67,8 +66,9 @@ from typing import Any
 
 import numpy as np
 
-from cddopt.model import BeamParameters, FrameCarriage
+from cddopt.study import physics
 from cddopt.study.cache import StageCache, stage_key
+from cddopt.study.physics import grid_lengths
 from cddopt.study.report import TUNED_ROLES
 from cddopt.study.runner import JobOutcome, run_jobs
 from cddopt.study.schema import Study, varied_study
@@ -83,20 +83,6 @@ STAGE_VERSIONS: dict[str, int] = {"fe": 1, "cb": 2, "fit": 2, "tuning": 5}
 
 
 # --------------------------------------------------------------------------- inputs
-def beam_params(study: Study) -> BeamParameters:
-    return BeamParameters(**study.plant.beam.model_dump())
-
-
-def frame_params(study: Study) -> FrameCarriage:
-    return FrameCarriage(**study.plant.frame.model_dump())
-
-
-def grid_lengths(study: Study) -> tuple[np.ndarray, np.ndarray]:
-    g = study.model.grid
-    grid = np.linspace(g.min_length, g.max_length, g.n_lengths)
-    return grid, 0.5 * (grid[1:] + grid[:-1])
-
-
 def _fe_inputs(study: Study, radius: float) -> dict[str, Any]:
     beam = study.plant.beam.model_dump()
     beam.pop("damping_ratio")
@@ -112,55 +98,6 @@ def _cb_inputs(study: Study, fe_key: str) -> dict[str, Any]:
 
 def _fit_inputs(study: Study, cb_key: str) -> dict[str, Any]:
     return {"cb": cb_key, **study.model.fit.model_dump()}
-
-
-# --------------------------------------------------------------------------- model stages
-def _fe_compute(study: Study, radius: float) -> dict[str, Any]:
-    from cddopt.fem import assemble_beam
-    from cddopt.study.serialize import fe_to_payload
-
-    params = beam_params(study)
-    fem = study.model.fem
-    grid, mids = grid_lengths(study)
-    return {
-        "grid": [fe_to_payload(assemble_beam(radius, l, params, fem.n_elements, fem.theory))
-                 for l in grid],
-        "offgrid": [fe_to_payload(assemble_beam(radius, l, params, fem.n_elements, fem.theory))
-                    for l in mids],
-    }
-
-
-def _cb_compute(study: Study, fe_payload: dict[str, Any]) -> dict[str, Any]:
-    from cddopt.reduction import craig_bampton
-    from cddopt.study.serialize import cb_to_payload, fe_from_payload
-
-    n, zeta = study.model.reduction.n_modes, study.plant.beam.damping_ratio
-    return {part: [cb_to_payload(craig_bampton(fe_from_payload(p), n, zeta))
-                   for p in fe_payload[part]] for part in ("grid", "offgrid")}
-
-
-def _fit_compute(study: Study, cb_payload: dict[str, Any]) -> dict[str, Any]:
-    from cddopt.chain import basis_summary, fit_beam_lpv
-    from cddopt.lpv import fit_quality
-    from cddopt.study.serialize import cb_from_payload, lpv_to_payload
-
-    fit = study.model.fit
-    grid = [cb_from_payload(p) for p in cb_payload["grid"]]
-    off = [cb_from_payload(p) for p in cb_payload["offgrid"]]
-    lpv, choice = fit_beam_lpv(grid, fit.basis, fit.degree, fit.gain, off)
-    quality = {}
-    for name in ("ag", "am"):
-        m = getattr(lpv, name)
-        qg, qo = fit_quality(m, grid), fit_quality(m, off)
-        quality[name] = {"grid_freq_rel_err": qg.freq_rel_err,
-                         "offgrid_freq_rel_err": qo.freq_rel_err,
-                         "grid_frf_rel_err": qg.frf_rel_err, "offgrid_frf_rel_err": qo.frf_rel_err,
-                         "grid_frf_db_err": qg.frf_db_err, "offgrid_frf_db_err": qo.frf_db_err}
-    basis = basis_summary(fit.basis, lpv,
-                          max(quality[n]["offgrid_freq_rel_err"] for n in ("ag", "am")), choice)
-    return {"lpv": lpv_to_payload(lpv), "quality": quality, "basis": basis,
-            "reduced_hz": np.array([m.freq_hz for m in grid]),
-            "fixed_interface_hz": np.array([m.fixed_interface_hz for m in grid])}
 
 
 # --------------------------------------------------------------------------- payload checks
@@ -274,7 +211,7 @@ def model_job(job: ModelJob) -> dict[str, Any]:
         nonlocal fe_payload
         if fe_payload is None:
             fe_payload, hits["fe"] = cache.get_or_compute(
-                "fe", STAGE_VERSIONS["fe"], fe_in, lambda: _fe_compute(s, r),
+                "fe", STAGE_VERSIONS["fe"], fe_in, lambda: physics.fe_stage(s, r),
                 on_store_error=lambda e: store_errors.append(str(e)),
                 validate=lambda p: _check_fe(s, p))
         return fe_payload
@@ -289,13 +226,13 @@ def model_job(job: ModelJob) -> dict[str, Any]:
         nonlocal cb_payload
         if cb_payload is None:
             cb_payload, hits["cb"] = cache.get_or_compute(
-                "cb", STAGE_VERSIONS["cb"], cb_in, lambda: _cb_compute(s, fe_payload_once()),
+                "cb", STAGE_VERSIONS["cb"], cb_in, lambda: physics.cb_stage(s, fe_payload_once()),
                 on_store_error=lambda e: store_errors.append(str(e)),
                 validate=lambda p: _check_cb(s, p))
         return cb_payload
 
     fit, hits["fit"] = cache.get_or_compute(
-        "fit", STAGE_VERSIONS["fit"], fit_in, lambda: _fit_compute(s, cb_payload_once()),
+        "fit", STAGE_VERSIONS["fit"], fit_in, lambda: physics.fit_stage(s, cb_payload_once()),
         on_store_error=lambda e: store_errors.append(str(e)),
         validate=lambda p: _check_fit(s, p))
     return {"radius": r, "keys": {"fe": fe_key, "cb": cb_key, "fit": fit_key}, "hits": hits,
@@ -468,11 +405,6 @@ class TuningTask:
     cache_root: str
 
 
-def _moving_mass(study: Study, radius: float) -> float:
-    b = study.plant.beam
-    return b.motor_mass + b.density * math.pi * radius**2 * b.total_length + b.gripper_mass
-
-
 def tuning_task(task: TuningTask) -> dict[str, Any]:
     """Run one tuning job through the cache; returns the payload and whether it was a hit."""
     cache = StageCache(Path(task.cache_root))
@@ -484,7 +416,7 @@ def tuning_task(task: TuningTask) -> dict[str, Any]:
 
         lpv = lpv_from_payload(task.lpv_payload)
         payload = design.tune_job(task.study, job, lpv, task.start_gains, task.start_lengths,
-                                  _moving_mass(task.study, job.radius))
+                                  physics.moving_mass(task.study, job.radius))
         # the wall time is provenance, not a result: it differs at every computation,
         # so it is kept out of the payload (one key, one payload: cache module notes)
         timing["wall_s"] = payload["result"].pop("wall_s", None)
@@ -639,27 +571,32 @@ def plan_chains(jobs: list[TuningJob]) -> list[list[list[TuningJob]]]:
     return waves
 
 
-def run_study(study: Study, cache_root: Path, n_jobs: int = 1, backend: str = "loky",
-              progress: bool | None = None,
-              on_phase: Callable[[str], None] | None = None,
-              shard: tuple[int, int] | None = None) -> StudyRun:
-    """Run every job of the study (module notes); failures become rows, not exceptions.
+@dataclass
+class _Tally:
+    """What the waves of a run add up: stage hits and misses, quarantined entries,
+    failed jobs (id → message) and cache entries not stored."""
 
-    ``shard=(i, N)`` runs only the jobs of :func:`shard_radii` ``(study, i, N)``; the
-    other jobs are left out of the run (neither results nor failures).
-    """
-    plan = plan_study(study)
-    radii = shard_radii(study, *shard) if shard else list(study.radii)
-    hits: dict[str, int] = {}
-    misses: dict[str, int] = {}
-    quarantined: list[dict[str, Any]] = []
-    failures: dict[str, str] = {}
-    cache_errors: list[str] = []
+    hits: dict[str, int] = field(default_factory=dict)
+    misses: dict[str, int] = field(default_factory=dict)
+    quarantined: list[dict[str, Any]] = field(default_factory=list)
+    failures: dict[str, str] = field(default_factory=dict)
+    cache_errors: list[str] = field(default_factory=list)
 
-    def count(stage: str, hit: bool) -> None:
-        (hits if hit else misses)[stage] = (hits if hit else misses).get(stage, 0) + 1
+    def count(self, stage: str, hit: bool) -> None:
+        d = self.hits if hit else self.misses
+        d[stage] = d.get(stage, 0) + 1
 
-    variants = variant_studies(study)
+    def add(self, value: dict[str, Any]) -> None:
+        """The cache record of one model or tuning job's value."""
+        self.quarantined += value["quarantined"]
+        self.cache_errors += value.get("store_errors", [])
+
+
+def _run_models(study: Study, plan: Plan, radii: list[float], variants: dict[str, Study],
+                cache_root: Path, n_jobs: int, backend: str, progress: bool | None,
+                on_phase: Callable[[str], None] | None, tally: _Tally
+                ) -> tuple[dict[float, dict[str, Any]], dict[tuple[float, str], dict[str, Any]]]:
+    """Step 1: the model jobs (FE → CB → fit) of every radius and plant variation."""
     model_jobs = [(r, None) for r in radii] + [(r, v) for r in radii for v in variants]
     if on_phase:
         on_phase(f"model stages (FE → CB → fit): {len(model_jobs)} plant(s)")
@@ -672,38 +609,87 @@ def run_study(study: Study, cache_root: Path, n_jobs: int = 1, backend: str = "l
     variant_models: dict[tuple[float, str], dict[str, Any]] = {}
     for (r, v), o in zip(model_jobs, outs, strict=True):
         if not o.ok:
-            failures[f"r{_fmt(r)}/model" + (f"/{v}" if v else "")] = o.error or "failed"
+            tally.failures[f"r{_fmt(r)}/model" + (f"/{v}" if v else "")] = o.error or "failed"
             continue
         if v is None:
             models[r] = o.value
         else:
             variant_models[(r, v)] = o.value
         for stage, h in o.value["hits"].items():
-            count(stage, h)
-        quarantined += o.value["quarantined"]
-        cache_errors += o.value.get("store_errors", [])
+            tally.count(stage, h)
+        tally.add(o.value)
+    return models, variant_models
 
+
+def _chain_tasks(wave: list[list[TuningJob]], study: Study, plan: Plan,
+                 variants: dict[str, Study], models: dict[float, dict[str, Any]],
+                 variant_models: dict[tuple[float, str], dict[str, Any]],
+                 results: dict[str, dict[str, Any]], cache_root: Path) -> list[ChainTask]:
+    """Step 2, per wave: one :class:`ChainTask` per chain, with its fitted models and
+    the gains of the finished jobs it starts from."""
+    tasks = []
+    for chain in wave:
+        root = chain[0]
+        upstream = {d: np.asarray(results[d]["result"]["gains"]) for d in root.depends
+                    if d in results}
+        payloads, errors = [], []
+        for job in chain:
+            model = variant_models.get((job.radius, job.variant)) if job.variant else \
+                models.get(job.radius)
+            payloads.append(model["fit"]["lpv"] if model else None)
+            errors.append("" if model else "model stages failed for this radius" + (
+                f" (variation {job.variant})" if job.variant else ""))
+        tasks.append(ChainTask(
+            tuple(chain), tuple(variants[j.variant] if j.variant else study for j in chain),
+            tuple(payloads), tuple(errors),
+            tuple(tuple(float(plan.job(d).fixed_length or 0.0) for d in j.depends)
+                  for j in chain), upstream, str(cache_root)))
+    return tasks
+
+
+def _collect_wave(tasks: list[ChainTask], outs: list[JobOutcome],
+                  results: dict[str, dict[str, Any]], tally: _Tally) -> None:
+    """Step 3, per wave: each job's payload into ``results``, or its failure."""
+    for task, o in zip(tasks, outs, strict=True):
+        rows = o.value if o.ok else [{"job_id": j.job_id, "ok": False,
+                                      "error": o.error or "failed"} for j in task.jobs]
+        for job, row in zip(task.jobs, rows, strict=True):
+            if not row["ok"]:
+                tally.failures[job.job_id] = row["error"]
+                continue
+            value = row["value"]
+            tally.count("tuning", value["hit"])
+            tally.add(value)
+            results[job.job_id] = value["payload"]
+            res = value["payload"]["result"]
+            # an evaluated design (interpolated schedule, robustness) that turns out
+            # unstable is a result, reported by its verdict; a tuning that did not
+            # converge is a failed job
+            if job.role in TUNED_ROLES and not res["success"]:
+                tally.failures[job.job_id] = res["message"]
+
+
+def run_study(study: Study, cache_root: Path, n_jobs: int = 1, backend: str = "loky",
+              progress: bool | None = None,
+              on_phase: Callable[[str], None] | None = None,
+              shard: tuple[int, int] | None = None) -> StudyRun:
+    """Run every job of the study (module notes); failures become rows, not exceptions.
+
+    ``shard=(i, N)`` runs only the jobs of :func:`shard_radii` ``(study, i, N)``; the
+    other jobs are left out of the run (neither results nor failures).
+    """
+    plan = plan_study(study)
+    radii = shard_radii(study, *shard) if shard else list(study.radii)
+    tally = _Tally()
+    variants = variant_studies(study)
+    models, variant_models = _run_models(study, plan, radii, variants, cache_root, n_jobs,
+                                         backend, progress, on_phase, tally)
     results: dict[str, dict[str, Any]] = {}
     selected = set(radii)
     waves = plan_chains([j for j in plan.jobs if j.radius in selected])
     for w, wave in enumerate(waves):
-        tasks = []
-        for chain in wave:
-            root = chain[0]
-            upstream = {d: np.asarray(results[d]["result"]["gains"]) for d in root.depends
-                        if d in results}
-            payloads, errors = [], []
-            for job in chain:
-                model = variant_models.get((job.radius, job.variant)) if job.variant else \
-                    models.get(job.radius)
-                payloads.append(model["fit"]["lpv"] if model else None)
-                errors.append("" if model else "model stages failed for this radius" + (
-                    f" (variation {job.variant})" if job.variant else ""))
-            tasks.append(ChainTask(
-                tuple(chain), tuple(variants[j.variant] if j.variant else study for j in chain),
-                tuple(payloads), tuple(errors),
-                tuple(tuple(float(plan.job(d).fixed_length or 0.0) for d in j.depends)
-                      for j in chain), upstream, str(cache_root)))
+        tasks = _chain_tasks(wave, study, plan, variants, models, variant_models, results,
+                             cache_root)
         if on_phase:
             n = sum(len(c) for c in wave)
             on_phase(f"designs, wave {w + 1} of {len(waves)}: {n} job(s) in {len(wave)} "
@@ -712,26 +698,9 @@ def run_study(study: Study, cache_root: Path, n_jobs: int = 1, backend: str = "l
                                  [[("tuning", j.key) for j in t.jobs] for t in tasks],
                                  cache_root, n_jobs, backend, progress,
                                  f"wave {w + 1}/{len(waves)}")
-        for task, o in zip(tasks, outs, strict=True):
-            rows = o.value if o.ok else [{"job_id": j.job_id, "ok": False,
-                                          "error": o.error or "failed"} for j in task.jobs]
-            for job, row in zip(task.jobs, rows, strict=True):
-                if not row["ok"]:
-                    failures[job.job_id] = row["error"]
-                    continue
-                value = row["value"]
-                count("tuning", value["hit"])
-                quarantined += value["quarantined"]
-                cache_errors += value.get("store_errors", [])
-                results[job.job_id] = value["payload"]
-                res = value["payload"]["result"]
-                # an evaluated design (interpolated schedule, robustness) that turns out
-                # unstable is a result, reported by its verdict; a tuning that did not
-                # converge is a failed job
-                if job.role in TUNED_ROLES and not res["success"]:
-                    failures[job.job_id] = res["message"]
-    return StudyRun(plan, models, results, failures, hits, misses, quarantined, cache_errors,
-                    shard=shard)
+        _collect_wave(tasks, outs, results, tally)
+    return StudyRun(plan, models, results, tally.failures, tally.hits, tally.misses,
+                    tally.quarantined, tally.cache_errors, shard=shard)
 
 
 __all__ += ["ChainTask", "StudyRun", "chain_task", "model_job", "plan_chains", "tuning_task"]

@@ -4,7 +4,7 @@ The design's plant, trajectory, controller options and gains all come from the r
 the normalised study stored in ``results.h5`` (with the design's plant variation
 applied for a robustness evaluation), the fitted LPV model stored with the radius
 (a varied plant: the stage cache, else refitted — FE → CB → fit is deterministic),
-and the simulator built by :func:`cddopt.study.design.build_simulator`, the same
+and the simulator built by :func:`cddopt.study.physics.build_simulator`, the same
 adapter the tuning used, so that every controller option of the study is followed.
 """
 
@@ -67,7 +67,8 @@ def find_job(results: dict[str, Any], job_id: str) -> dict[str, Any]:
 
 
 def _variant_lpv(study: Study, radius: float, cache: Path | None):
-    from cddopt.study.pipeline import _cb_compute, _fe_compute, _fit_compute, _model_keys
+    from cddopt.study.physics import fit_radius
+    from cddopt.study.pipeline import _model_keys
     from cddopt.study.serialize import lpv_from_payload
 
     if cache is not None and Path(cache).is_dir():
@@ -76,8 +77,7 @@ def _variant_lpv(study: Study, radius: float, cache: Path | None):
         fit = StageCache(Path(cache)).get("fit", _model_keys(study, radius)["fit"])
         if fit is not None:
             return lpv_from_payload(fit["lpv"])
-    fit = _fit_compute(study, _cb_compute(study, _fe_compute(study, radius)))
-    return lpv_from_payload(fit["lpv"])
+    return fit_radius(study, radius)
 
 
 def reproduce_design(results: dict[str, Any], job_id: str,
@@ -100,7 +100,7 @@ def reproduce_design(results: dict[str, Any], job_id: str,
         No such design in the run, or it was not computed.
     """
     from cddopt.controllers import GAIN_NAMES
-    from cddopt.study.design import build_simulator
+    from cddopt.study.physics import build_simulator
     from cddopt.study.serialize import lpv_from_payload
 
     j = find_job(results, job_id)

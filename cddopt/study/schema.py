@@ -179,12 +179,20 @@ class FitSection(_Model):
     @field_validator("basis")
     @classmethod
     def _basis(cls, v: str) -> str:
-        if v in ("l", "auto"):
+        # the syntax is Basis.parse's (one grammar for the study file and `cddopt lpv`);
+        # the file keeps the text as written, so it must not need stripping
+        if v == "auto":
             return v
-        m = re.fullmatch(r"power:([-+]?\d+(\.\d*)?([eE][-+]?\d+)?)", v)
-        if not m or float(m.group(1)) == 0:
+        from cddopt.errors import ParameterError
+        from cddopt.lpv import Basis  # scipy: only when a file names a basis
+
+        try:
+            if v != v.strip():
+                raise ParameterError("surrounding spaces")
+            Basis.parse(v)
+        except ParameterError:
             raise ValueError("must be 'l', 'power:K' with K a non-zero number (e.g. "
-                             f"'power:-1.5'), or 'auto'; got {v!r}")
+                             f"'power:-1.5'), or 'auto'; got {v!r}") from None
         return v
 
 
