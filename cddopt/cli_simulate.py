@@ -28,9 +28,15 @@ chain settings ``model.fem`` / ``model.reduction`` / ``model.grid`` / ``model.fi
 ``--length-sweep`` spans it), ``controller.*`` (ω_d, sampling, force limit),
 ``solver.method`` and ``solver.step``, and ``nominal_radius`` as the radius.  Options
 given explicitly override the file.  ``--trajectory NAME`` simulates a named trajectory of the study
-(reference, length profile, duration), as its designs are tuned on.  The chain is
-computed directly (not through the
-study's stage cache, which ``simulate`` never writes); ``inputs.study`` names the file.
+(reference, length profile, duration), as its designs are tuned on.  The model comes
+from the study → physics adapter (:mod:`cddopt.study.physics`), through the same stage
+functions FE → CB → fit as the pipeline's, so it is bit for bit the model the study's
+designs are tuned with; they are computed here, not read from the study's stage cache
+(which ``simulate`` never writes).  ``inputs.study`` names the file.
+
+Steps: :func:`_resolve` (the study under the options), :func:`_validate`,
+:func:`_length_range`, :func:`_beam_model`, :func:`_trajectory`, the simulation,
+:func:`_outcome` (metrics and verdict), :func:`_print_simulation`.
 """
 
 from __future__ import annotations

@@ -13,7 +13,6 @@ import pytest
 from typer.testing import CliRunner
 
 from cddopt.cli import app
-from cddopt.study import pipeline
 from cddopt.study.pipeline import plan_study, run_study
 from cddopt.study.results import read_results
 from cddopt.study.schema import Study, load_study

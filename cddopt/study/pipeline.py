@@ -16,6 +16,11 @@ A key holds exactly what its stage depends on, plus its upstream key, so a chang
 recomputes only what lies downstream of it: a controller option changes only
 tuning keys; a new radius adds keys for that radius only.
 
+The stages compute through the study → physics adapter (:mod:`cddopt.study.physics`:
+``fe_stage``, ``cb_stage``, ``fit_stage``; the tuning stage in
+:mod:`cddopt.study.design`), the same functions ``cddopt simulate --study``, ``cddopt
+show`` and the figures use; this module keys, caches and schedules them.
+
 Jobs
 ----
 1. model jobs, one per radius: FE → CB → fit (each cached on its own);
