@@ -66,7 +66,8 @@ def _parse_gains(text: str) -> list[float]:
 @dataclass
 class _Request:
     """The options of one ``cddopt simulate``, resolved: the study file's values where an
-    option was not given, then the defaults (:func:`_resolve`)."""
+    option was not given, then the defaults (:func:`_resolve`); the controller options
+    are resolved with the study's controller section (:func:`_controller_options`)."""
 
     radius: float
     controller: str
@@ -80,11 +81,12 @@ class _Request:
     output_dt: float
     macro_step: float
     coupling: str
+    #: the controller options given (None: the study's, else the defaults)
     sample_period: float | None
     force_limit: float | None
-    weights: tuple[float, ...]
-    anti_windup: bool
-    derivative_freq_hz: float
+    weights: tuple[float, ...] | None
+    no_anti_windup: bool
+    derivative_freq_hz: float | None
     study_file: Path | None
     trajectory: str | None
     study: Any = None
@@ -104,14 +106,9 @@ def _resolve(radius, controller, reference, length, length_sweep, duration, plan
 
         # a bad file raises StudyFileError: `file:line:col: field: message`, exit 2 (as run)
         study = load_study(study_file)
-        sc = study.controller
         radius = study.nominal_radius if radius is None else radius
         solver = study.solver.method if solver is None else solver
         max_step = study.solver.step
-        sample_period = sc.sample_period if sample_period is None else sample_period
-        force_limit = sc.force_limit if force_limit is None else force_limit
-        if derivative_freq_hz is None:
-            derivative_freq_hz = sc.derivative_freq_hz
     tr = None
     if trajectory is not None:
         if study is None:
@@ -123,38 +120,32 @@ def _resolve(radius, controller, reference, length, length_sweep, duration, plan
             _fail("give either --trajectory or --reference, not both")
         tr = study.trajectories[trajectory]
         duration = tr.duration if duration is None else duration
-    weights, anti_windup = _setpoint_options(study, setpoint_weights, no_anti_windup)
+    weights = _setpoint_weights(setpoint_weights)
     return _Request(
         radius=0.012 if radius is None else radius, controller=controller,
         gains=[], reference=reference, length=length, length_sweep=length_sweep,
         duration=2.0 if duration is None else duration, plant=plant,
         solver="fast" if solver is None else solver, output_dt=output_dt,
         macro_step=macro_step, coupling=coupling, sample_period=sample_period,
-        force_limit=force_limit, weights=weights, anti_windup=anti_windup,
-        derivative_freq_hz=1000.0 if derivative_freq_hz is None else derivative_freq_hz,
+        force_limit=force_limit, weights=weights, no_anti_windup=no_anti_windup,
+        derivative_freq_hz=derivative_freq_hz,
         study_file=study_file, trajectory=trajectory, study=study, tr=tr,
         max_step=max_step)
 
 
-def _setpoint_options(study, setpoint_weights: str | None, no_anti_windup: bool
-                      ) -> tuple[tuple[float, ...], bool]:
-    """Set-point weights (b, c) and anti-windup: the study's, under the options."""
-    weights: tuple[float, ...] = (1.0, 1.0)
-    anti_windup = not no_anti_windup
-    if study is not None:
-        sw = study.controller.setpoint_weights
-        weights = (sw.proportional, sw.derivative)
-        anti_windup = study.controller.anti_windup and not no_anti_windup
-    if setpoint_weights is not None:
-        try:
-            weights = tuple(float(v) for v in setpoint_weights.replace(" ", "").split(","))
-        except ValueError:
-            _fail(f"--setpoint-weights must be B,C (two numbers in [0, 1]), "
-                  f"got {setpoint_weights!r}")
-        if len(weights) != 2:
-            _fail(f"--setpoint-weights must be B,C (two numbers in [0, 1]), "
-                  f"got {setpoint_weights!r}")
-    return weights, anti_windup
+def _setpoint_weights(setpoint_weights: str | None) -> tuple[float, ...] | None:
+    """``--setpoint-weights B,C`` as two numbers (None if not given)."""
+    if setpoint_weights is None:
+        return None
+    try:
+        weights = tuple(float(v) for v in setpoint_weights.replace(" ", "").split(","))
+    except ValueError:
+        _fail(f"--setpoint-weights must be B,C (two numbers in [0, 1]), "
+              f"got {setpoint_weights!r}")
+    if len(weights) != 2:
+        _fail(f"--setpoint-weights must be B,C (two numbers in [0, 1]), "
+              f"got {setpoint_weights!r}")
+    return weights
 
 
 def _validate(q: _Request, gains: str) -> None:
@@ -188,7 +179,7 @@ def _validate(q: _Request, gains: str) -> None:
     for name, v in (("--duration", q.duration), ("--output-dt", q.output_dt),
                     ("--macro-step", q.macro_step),
                     ("--derivative-freq-hz", q.derivative_freq_hz)):
-        if not (math.isfinite(v) and v > 0):
+        if v is not None and not (math.isfinite(v) and v > 0):
             _fail(f"{name} must be > 0, got {v!r}")
     if q.plant == "reduced" and q.length is None:
         _fail("--plant reduced needs a constant --length (the CB model is exact at one "
@@ -217,12 +208,27 @@ def _length_range(q: _Request) -> tuple[float, float]:
 
 
 def _controller_options(q: _Request):
-    """The PID options: the study's controller section under the options given."""
-    from cddopt.controllers import ControllerOptions
+    """The PID options: the study's controller section (through the adapter) or the
+    defaults of :class:`~cddopt.controllers.ControllerOptions`, under the options given."""
+    import dataclasses
 
-    return ControllerOptions(q.controller, 2 * math.pi * q.derivative_freq_hz,
-                             q.sample_period, q.force_limit, setpoint_weight_p=q.weights[0],
-                             setpoint_weight_d=q.weights[1], anti_windup=q.anti_windup)
+    from cddopt.controllers import ControllerOptions
+    from cddopt.study import physics
+
+    base = (physics.controller_options(q.study, q.controller) if q.study is not None
+            else ControllerOptions(q.controller))
+    given: dict[str, Any] = {}
+    if q.derivative_freq_hz is not None:
+        given["derivative_omega"] = 2 * math.pi * q.derivative_freq_hz
+    if q.sample_period is not None:
+        given["sample_period"] = q.sample_period
+    if q.force_limit is not None:
+        given["force_limit"] = q.force_limit
+    if q.weights is not None:
+        given.update(setpoint_weight_p=q.weights[0], setpoint_weight_d=q.weights[1])
+    if q.no_anti_windup:
+        given["anti_windup"] = False
+    return dataclasses.replace(base, **given) if given else base
 
 
 def _beam_model(q: _Request):
