@@ -23,6 +23,7 @@ import math
 from collections.abc import Sequence
 from typing import Any
 
+from cddopt.model import BeamParameters
 from cddopt.study.rows import _status, _verdict
 
 __all__ = ["design_rows", "design_space_tables", "pareto_front"]
@@ -80,7 +81,7 @@ def _gain_columns(job: dict[str, Any] | None) -> dict[str, float | None]:
 def design_rows(results: dict[str, Any], study: dict[str, Any]) -> list[dict[str, Any]]:
     """One row per design of the design_space, with robustness and front flags."""
     designs = json.loads(results["meta"].get("designs", "[]") or "[]")
-    beam = study["plant"]["beam"]
+    beam = BeamParameters(**study["plant"]["beam"])
     rows = []
     for d in designs:
         job = _job(results, d["job_id"])
@@ -102,8 +103,7 @@ def design_rows(results: dict[str, Any], study: dict[str, Any]) -> list[dict[str
                         if j is not None and j.get("done")]
         rows.append({
             "trajectory": d["trajectory"], "radius [m]": float(d["radius"]),
-            "beam mass [kg]": beam["density"] * math.pi * (float(d["radius"]) * float(d["radius"]))
-            * beam["total_length"],
+            "beam mass [kg]": beam.beam_mass(float(d["radius"])),
             "controller": _LABEL[d["controller"]], **_gain_columns(job),
             "TV1": tv1, "TV2": tv2,
             "RMS gripper error [m]": metrics.get("rms_gripper_error"),
