@@ -20,7 +20,6 @@ LTI tuning); derivative on the measurement (c = 0); fast solver.
 from __future__ import annotations
 
 import argparse
-import math
 import statistics
 import time
 
@@ -29,6 +28,7 @@ from scipy.optimize import least_squares
 
 from cddopt.chain import build_lpv, length_grid, reduced_models
 from cddopt.controllers import ControllerOptions
+from cddopt.model import BeamParameters
 from cddopt.simulate import FastSimulator
 from cddopt.trajectories import constant_length, pulse_train, step_reference, varying_length
 from cddopt.tuning import (
@@ -95,7 +95,7 @@ def main() -> None:
     t0 = time.perf_counter()
     lpv = build_lpv(reduced_models(RADIUS, length_grid(20), n_elements=100))
     print(f"model r = {RADIUS} m, 100 elements, 20 lengths: {time.perf_counter() - t0:.1f} s")
-    mass = 25 + 7800 * math.pi * RADIUS**2 * 0.53 + 1.2
+    mass = BeamParameters().moving_mass(RADIUS)  # kg, docs/model.md §1
     box = GainBox(mass)
     ref = pulse_train(STROKE, 0.4, 0.5, 5, 0.0)
     length = varying_length(2.0, (0.33, 0.53))
