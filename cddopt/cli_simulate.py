@@ -140,8 +140,7 @@ def _setpoint_weights(setpoint_weights: str | None) -> tuple[float, ...] | None:
     try:
         weights = tuple(float(v) for v in setpoint_weights.replace(" ", "").split(","))
     except ValueError:
-        _fail(f"--setpoint-weights must be B,C (two numbers in [0, 1]), "
-              f"got {setpoint_weights!r}")
+        weights = ()
     if len(weights) != 2:
         _fail(f"--setpoint-weights must be B,C (two numbers in [0, 1]), "
               f"got {setpoint_weights!r}")
