@@ -13,6 +13,16 @@ Time-domain metrics (docs/model.md §4), all computed on the output grid of the 
   A the size of that jump (fraction; 0 if the response never exceeds the final value).
 * **settling time (2 %)** — time from the last reference jump until y stays within
   ``0.02 |A|`` of the final reference value; ``inf`` if it never settles in the run.
+* **move-and-settle time** (:func:`move_settle_times`) — the moves are found from the
+  sampled reference: a *plateau* is a maximal run of samples of exactly constant r, a
+  *move* is what leads into a plateau (a jump, or the samples of a ramp or profile
+  between two plateaus; the run starts at rest at y(t_0), so r(t_0) ≠ y(t_0) is a move
+  at t_0).  A move starts at the last sample of the plateau before it (a ramp) or at
+  its first changed sample (a jump of one sample).  Its settle time is the time from
+  that start until y stays within ``band`` (m) of the move's target (the plateau's r)
+  for the rest of the plateau: the first sample from which it stays inside, so the
+  answer is late by less than one output period; NaN if y is outside the band at the
+  plateau's last sample ("never settles" before the next move starts).
 * **RMS gripper error** — ``sqrt(mean((r − x_g)²))`` over the grid, m.
 * **peak force** — ``max |F_m|``, N.
 * **saturated fraction** — fraction of the output samples at which the motor force is
@@ -38,10 +48,13 @@ from cddopt.errors import ParameterError
 
 __all__ = [
     "FrozenLoopMetrics",
+    "MoveSettle",
     "SimResult",
     "TimeMetrics",
     "frozen_loop_metrics",
     "loop_margins",
+    "move_settle_times",
+    "plateaus",
     "overshoot",
     "settling_time",
     "time_metrics",
@@ -165,6 +178,135 @@ def settling_time(t: np.ndarray, y: np.ndarray, final: float, jump: float,
     if out[-1] == tt.size - 1:
         return math.inf
     return float(tt[out[-1] + 1] - jump_time)
+
+
+def plateaus(r: np.ndarray) -> list[tuple[int, int]]:
+    """``(first, last)`` sample indices of every plateau of r: a maximal run of at least
+    two samples of exactly the same value (module notes).
+
+    Examples
+    --------
+    >>> plateaus(np.array([0.0, 0, 1, 1, 1, 0.5, 0.2, 0.2]))
+    [(0, 1), (2, 4), (6, 7)]
+    """
+    r = np.asarray(r, dtype=float)
+    if r.size < 2:
+        return []
+    same = np.diff(r) == 0.0
+    # runs of True in ``same``: samples k..k+1 equal; a plateau spans first..last+1
+    edges = np.diff(np.concatenate([[0], same.astype(np.int8), [0]]))
+    starts = np.nonzero(edges == 1)[0]
+    stops = np.nonzero(edges == -1)[0]
+    return [(int(a), int(b)) for a, b in zip(starts, stops, strict=True)]
+
+
+@dataclass(frozen=True, slots=True)
+class MoveSettle:
+    """The moves of a run and the settle time of each (:func:`move_settle_times`).
+
+    Attributes
+    ----------
+    start : ndarray
+        Start of each move, s.
+    target : ndarray
+        Its target (the value of r on the plateau it leads into), m.
+    settle_time : ndarray
+        Time from the start until the output stays inside the band for the rest of the
+        plateau, s; NaN: it never settles before the next move (or the end of the run).
+    band : float
+        The band, m.
+    """
+
+    start: np.ndarray
+    target: np.ndarray
+    settle_time: np.ndarray
+    band: float
+
+    @property
+    def n_moves(self) -> int:
+        return int(self.settle_time.size)
+
+    @property
+    def n_never(self) -> int:
+        """Moves that never settle."""
+        return int(np.count_nonzero(np.isnan(self.settle_time)))
+
+    @property
+    def worst(self) -> float:
+        """Longest settle time, s; NaN if any move never settles (or there is no move)."""
+        if self.n_moves == 0 or self.n_never:
+            return math.nan
+        return float(np.max(self.settle_time))
+
+    @property
+    def mean(self) -> float:
+        """Mean settle time over all moves, s; NaN if any never settles (or no move)."""
+        if self.n_moves == 0 or self.n_never:
+            return math.nan
+        return float(np.mean(self.settle_time))
+
+    def summary(self) -> dict[str, float]:
+        """The scalar metrics of a design: ``settle_time_worst``, ``settle_time_mean``
+        (s, NaN when a move never settles), ``settle_moves``, ``settle_never`` (counts)."""
+        return {"settle_time_worst": self.worst, "settle_time_mean": self.mean,
+                "settle_moves": float(self.n_moves), "settle_never": float(self.n_never)}
+
+
+def move_settle_times(t: np.ndarray, r: np.ndarray, y: np.ndarray, band: float
+                      ) -> MoveSettle:
+    """Settle time of every move of ``r`` for the output ``y`` (module notes).
+
+    Parameters
+    ----------
+    t, r, y : ndarray, shape (n,)
+        Output times (s), reference and output (m), on the same grid.
+    band : float
+        Half-width of the band around each target, m, > 0.
+
+    Examples
+    --------
+    A step at t = 0 to 1 (from rest at 0) followed by a return to 0 at t = 4:
+
+    >>> t = np.arange(8.0)
+    >>> r = np.array([1.0, 1, 1, 1, 0, 0, 0, 0])
+    >>> y = np.array([0.0, 0.5, 0.95, 1.0, 0.9, 0.3, 0.2, 0.25])
+    >>> m = move_settle_times(t, r, y, band=0.1)
+    >>> m.settle_time.tolist()     # 2 s; the second move never settles
+    [2.0, nan]
+    >>> m.n_never, m.worst
+    (1, nan)
+    """
+    if not (isinstance(band, (int, float)) and math.isfinite(band) and band > 0):
+        raise ParameterError(f"settle band must be > 0 m, got {band!r}")
+    t = np.asarray(t, dtype=float)
+    r = np.asarray(r, dtype=float)
+    y = np.asarray(y, dtype=float)
+    starts, targets, times = [], [], []
+    prev_last = None  # last sample of the plateau before (None: the rest at y[0])
+    for first, last in plateaus(r):
+        if prev_last is None:
+            if first == 0 and r[0] == y[0]:
+                prev_last = last  # the run starts at rest on its first plateau: no move
+                continue
+            # a move from the rest at y[0]: a jump at t_0, or a ramp from t_0
+            t_start = t[0]
+        elif first == prev_last + 1:
+            t_start = t[first]  # a jump: r already has the new value at this sample
+        else:
+            t_start = t[prev_last]  # a ramp: r leaves the plateau after its last sample
+        prev_last = last
+        err = np.abs(y[first:last + 1] - r[first])
+        out = np.nonzero(~(err <= band))[0]  # NaN counts as outside
+        if out.size == 0:
+            settled = t[first] - t_start
+        elif out[-1] == last - first:
+            settled = math.nan
+        else:
+            settled = t[first + out[-1] + 1] - t_start
+        starts.append(t_start)
+        targets.append(r[first])
+        times.append(settled)
+    return MoveSettle(_ro(starts), _ro(targets), _ro(times), float(band))
 
 
 @dataclass(frozen=True, slots=True)

@@ -2,8 +2,10 @@
 
 Problem
 -------
-``min_S ½ Σ_i (r_i − x_g,i(S))²`` over the gains S, where ``r`` and ``x_g`` are the
-reference and the gripper position on the simulation's output grid.  Solved with
+``min_S ½ Σ_i f_i(S)²`` over the gains S.  The residuals f are the objective's
+(:class:`Tracking`, :class:`MoveAndSettle`, docs/model.md §2.7); the paper's (eq. 17,
+``objective="tracking"``) are ``f_i = r_i − x_g,i(S)``, ``r`` and ``x_g`` the reference
+and the gripper position on the simulation's output grid.  Solved with
 scipy ``least_squares(method="lm")`` (MINPACK ``lmder``, the paper's method) and a
 forward-difference Jacobian computed here (one extra simulation per variable and
 iteration; the fixed-step simulator is deterministic, so the default step is safe —
@@ -95,17 +97,22 @@ __all__ = [
     "DEFAULT_DAMPING_RANGE",
     "DEFAULT_FULL_RUNS",
     "DEFAULT_INTEGRAL_RATIO_RANGE",
+    "DEFAULT_SETTLE_WINDOW",
     "DEFAULT_START_BANDWIDTHS_HZ",
     "GAIN_NAMES",
     "GAIN_UNITS",
     "GainBox",
+    "MoveAndSettle",
+    "OBJECTIVES",
     "Parametrisation",
+    "Tracking",
     "TuningResult",
     "box_start",
     "initial_gains",
     "interpolate_lpv_gains",
     "lpv_parametrisation",
     "lti_parametrisation",
+    "make_objective",
     "tune_pid",
 ]
 
@@ -177,6 +184,112 @@ class Response(Protocol):
     r: np.ndarray
     x_g: np.ndarray
     stable: bool
+
+
+# --------------------------------------------------------------------------- objectives
+#: The objectives of a tuning (``optimiser.objective``), docs/model.md §2.7.
+OBJECTIVES: tuple[str, ...] = ("tracking", "move_and_settle")
+#: Fraction of each plateau of r, at its end, in which :class:`MoveAndSettle` asks for the
+#: gripper inside the band: the second half.  The first half is the move's time budget
+#: (the paper's pulses: 0.1 s for a 0.1 m move that takes at least 0.075 s at 2 kN on
+#: 28 kg), the second the dwell in which a placement head picks or places.
+DEFAULT_SETTLE_WINDOW: float = 0.5
+#: Weight of the settle term: an RMS error of one band over the settle windows costs as
+#: much as an RMS tracking error of one whole stroke (the most a move that gets there can
+#: cost); so outside the band settling dominates, inside it the two trade.
+SETTLE_WEIGHT: float = 1.0
+#: TV2 excess, as a fraction of the limit, that costs as much as one band in the settle
+#: windows (a soft constraint: zero below the limit, steep above it).
+TV_EXCESS_SCALE: float = 0.01
+
+
+class Tracking:
+    """The paper's residuals (eq. 17): ``f_i = r_i − x_g,i`` (m), every output sample."""
+
+    name = "tracking"
+
+    def residuals(self, res: Response) -> np.ndarray:
+        return np.asarray(res.r, dtype=float) - np.asarray(res.x_g, dtype=float)
+
+    def still(self, r: np.ndarray) -> np.ndarray:
+        """Residuals of an axis that never moves (the gripper at rest at 0)."""
+        return np.asarray(r, dtype=float)
+
+
+class MoveAndSettle:
+    """Move-and-settle residuals (docs/model.md §2.7), dimensionless::
+
+        f = [ e_i / (A √N)                          i = 1…N     tracking (eq. 17, scaled)
+              √w_s e_j / (b √N_W)                   j ∈ W       gripper in the band
+              max(0, TV2 − TV_max) / (s TV_max) ]               TV2 ≤ TV_max (soft)
+
+    ``e = r − x_g`` (m) on the N output samples, A the stroke (range of r and of the rest
+    position 0), b the settle band (m), W the settle windows — the last ``window``
+    fraction of the samples of every plateau of r (:func:`cddopt.metrics.plateaus`),
+    N_W their count — w_s = :data:`SETTLE_WEIGHT`, s = :data:`TV_EXCESS_SCALE`.  Every
+    term is a smooth (quadratic) function of the response except the TV2 hinge, which is
+    continuous; a band-sized error is 1 in the second block, far above rounding.
+    """
+
+    name = "move_and_settle"
+
+    def __init__(self, band: float, tv_limit: float, window: float = DEFAULT_SETTLE_WINDOW
+                 ) -> None:
+        for name, v, hi in (("settle band", band, math.inf), ("tv_limit", tv_limit, math.inf),
+                            ("settle window", window, 1.0)):
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and 0 < v <= hi):
+                raise ParameterError(f"{name} must be in (0, {hi:g}], got {v!r}")
+        self.band, self.tv_limit, self.window = float(band), float(tv_limit), float(window)
+        self._r: np.ndarray | None = None
+        self._idx = np.zeros(0, dtype=np.intp)
+        self._scale = (1.0, 1.0)
+
+    def _layout(self, r: np.ndarray) -> tuple[np.ndarray, float, float]:
+        """Settle-window indices and the two scales of ``r`` (computed once per reference)."""
+        if self._r is None or not np.array_equal(self._r, r):
+            from cddopt.metrics import plateaus
+
+            idx = [np.arange(last - int(math.floor(self.window * (last - first))), last + 1)
+                   for first, last in plateaus(r)]
+            self._idx = np.concatenate(idx) if idx else np.zeros(0, dtype=np.intp)
+            stroke = float(max(np.max(r), 0.0) - min(np.min(r), 0.0)) if r.size else 0.0
+            stroke = stroke if stroke > 0 else 1.0
+            n_w = max(self._idx.size, 1)
+            self._scale = (1.0 / (stroke * math.sqrt(r.size)),
+                           math.sqrt(SETTLE_WEIGHT) / (self.band * math.sqrt(n_w)))
+            self._r = r.copy()
+        return self._idx, *self._scale
+
+    def _stack(self, r: np.ndarray, e: np.ndarray, tv2: float) -> np.ndarray:
+        idx, s_track, s_settle = self._layout(r)
+        excess = max(0.0, tv2 - self.tv_limit) / (TV_EXCESS_SCALE * self.tv_limit)
+        return np.concatenate([e * s_track, e[idx] * s_settle, [excess]])
+
+    def residuals(self, res: Response) -> np.ndarray:
+        r = np.asarray(res.r, dtype=float)
+        xg = np.asarray(res.x_g, dtype=float)
+        ref_tv = getattr(res, "reference_tv", None)
+        if ref_tv is None:  # the reference's TV from the rest position 0
+            ref_tv = float(np.sum(np.abs(np.diff(np.concatenate([[0.0], r])))))
+        tv2 = float(np.sum(np.abs(np.diff(xg)))) / ref_tv if ref_tv > 0 else 0.0
+        return self._stack(r, r - xg, tv2)
+
+    def still(self, r: np.ndarray) -> np.ndarray:
+        r = np.asarray(r, dtype=float)
+        return self._stack(r, r, 0.0)
+
+
+def make_objective(name: str = "tracking", *, band: float | None = None,
+                   tv_limit: float | None = None, window: float = DEFAULT_SETTLE_WINDOW):
+    """The objective ``name`` (:data:`OBJECTIVES`); ``move_and_settle`` needs the band (m)
+    and the TV2 limit."""
+    if name == "tracking":
+        return Tracking()
+    if name == "move_and_settle":
+        if band is None or tv_limit is None:
+            raise ParameterError("move_and_settle needs the settle band (m) and the TV2 limit")
+        return MoveAndSettle(band, tv_limit, window)
+    raise ParameterError(f"objective must be one of {', '.join(OBJECTIVES)}, got {name!r}")
 
 
 def initial_gains(moving_mass: float, bandwidth_hz: float) -> np.ndarray:
@@ -548,13 +661,15 @@ class _Unstable:
         return self.r
 
 
-def _residuals(res: Response, penalty: float) -> tuple[np.ndarray, bool]:
-    r = np.asarray(res.r, dtype=float)
-    xg = np.asarray(res.x_g, dtype=float)
-    e = r - xg
+def _residuals(res: Response, penalty: float, objective=None) -> tuple[np.ndarray, bool]:
+    """The objective's residuals of ``res`` and True, or for an unstable (or non-finite)
+    response the constant vector whose cost is ``penalty`` × that of not moving, and False."""
+    obj = Tracking() if objective is None else objective
+    e = obj.residuals(res)
     if not res.stable or not np.all(np.isfinite(e)):
-        c = math.sqrt(2 * penalty * _half_square(r) / r.size) if r.size else 1.0
-        return np.full(r.size, max(c, 1e-300)), False
+        still = obj.still(res.r)
+        c = math.sqrt(2 * penalty * _half_square(still) / still.size) if still.size else 1.0
+        return np.full(still.size, max(c, 1e-300)), False
     return e, True
 
 
@@ -725,6 +840,7 @@ def tune_pid(
     xtol: float = 1e-8,
     fd_step: float = 1e-6,
     penalty: float = 10.0,
+    objective: Tracking | MoveAndSettle | None = None,
 ) -> TuningResult:
     """Tune PID gains inside the physical box by Levenberg–Marquardt, from several starts.
 
@@ -748,7 +864,9 @@ def tune_pid(
     fd_step : float
         Forward-difference step in θ (a relative change of a box coordinate).
     penalty : float
-        Cost of an unstable candidate as a multiple of ½ Σ r² (module notes).
+        Cost of an unstable candidate as a multiple of that of not moving (module notes).
+    objective : Tracking or MoveAndSettle, optional
+        The residuals (:func:`make_objective`); default the paper's, :class:`Tracking`.
 
     Returns
     -------
@@ -764,10 +882,12 @@ def tune_pid(
     S, n_full = _checked_starts(starts, param, n_full, max_evaluations)
     thetas, moved = zip(*(param.to_theta(s) for s in S), strict=True)
     history: list[float] = []
-    evaluate = _counting_evaluator(simulate, param, penalty, history, max_evaluations)
+    objective = Tracking() if objective is None else objective
+    evaluate = _counting_evaluator(simulate, param, penalty, history, max_evaluations,
+                                   objective)
     runs = _screen_and_run(evaluate, history, param, thetas, moved, n_full, max_evaluations,
                            ftol=ftol, xtol=xtol, fd_step=fd_step)
-    return _tuning_result(param, runs, history, metrics, penalty, t0,
+    return _tuning_result(param, runs, history, metrics, (penalty, objective), t0,
                           max_evaluations=max_evaluations, n_full=n_full, ftol=ftol, xtol=xtol)
 
 
@@ -792,14 +912,15 @@ def _checked_starts(starts, param: Parametrisation, n_full: int, max_evaluations
 
 
 def _counting_evaluator(simulate: Callable[[np.ndarray], Response], param: Parametrisation,
-                        penalty: float, history: list[float], max_evaluations: int):
+                        penalty: float, history: list[float], max_evaluations: int,
+                        objective=None):
     """``evaluate(θ) -> (residuals, response)``: one simulation, its cost ½ Σ f² in history."""
 
     def evaluate(theta: np.ndarray) -> tuple[np.ndarray, Response]:
         if len(history) >= max_evaluations:
             raise _BudgetSpent
         res = simulate(param.to_gains(theta))
-        f, _ = _residuals(res, penalty)
+        f, _ = _residuals(res, penalty, objective)
         history.append(_half_square(f))
         return f, res
 
@@ -842,7 +963,7 @@ def _screen_and_run(evaluate, history: list[float], param: Parametrisation, thet
 
 def _tuning_message(status: int, iters: int, words: list[str], *, max_evaluations: int,
                     k: int, n_full: int, moved: bool, stable: bool, final: Response,
-                    ftol: float, xtol: float) -> str:
+                    ftol: float, xtol: float, disagree: str = "") -> str:
     """The result's message: converged or not and why, box edges, starts, projection, stability."""
     if status > 0:
         head = "converged" + (f" with {', '.join(words)}" if words else "")
@@ -853,6 +974,8 @@ def _tuning_message(status: int, iters: int, words: list[str], *, max_evaluation
                    "simulations)" + (f"; best point has {', '.join(words)}" if words else ""))
     if k > 1:
         message += f"; best of {k} starts (LM from {n_full})"
+    if disagree:
+        message += f"; {disagree}"
     if moved:
         message += "; start projected into the gain box"
     if not stable:
@@ -861,21 +984,46 @@ def _tuning_message(status: int, iters: int, words: list[str], *, max_evaluation
     return message
 
 
+#: Relative gain difference beyond which two LM runs ended at different designs: 1 %.
+START_AGREEMENT_RTOL: float = 0.01
+#: How the tuning message says that LM runs from different starts ended apart.
+STARTS_DISAGREE: str = "starts disagree"
+
+
+def _start_disagreement(param: Parametrisation, runs: _Runs, i_best: int) -> str:
+    """Words for the LM runs that ended more than :data:`START_AGREEMENT_RTOL` from the
+    kept design (every gain at both ends of an LPV schedule compared), "" if none."""
+    best = next(r for r in runs.runs if r[1] == i_best)
+    g_best = param.end_gains(param.to_gains(best[2]))
+    apart = []
+    for cost, i, theta, *_ in runs.runs:
+        if i == i_best:
+            continue
+        g = param.end_gains(param.to_gains(theta))
+        rel = float(np.max(np.abs(g - g_best) / np.abs(g_best)))
+        if rel > START_AGREEMENT_RTOL:
+            apart.append(f"start {i + 1} ended {100 * rel:.3g} % away at cost "
+                         f"{cost:.6g} (kept: {best[0]:.6g})")
+    return f"{STARTS_DISAGREE}: {'; '.join(apart)}" if apart else ""
+
+
 def _tuning_result(param: Parametrisation, runs: _Runs, history: list[float],
-                   metrics: Callable[[Response], tuple[float, float]], penalty: float,
-                   t0: float, *, max_evaluations: int, n_full: int, ftol: float,
-                   xtol: float) -> TuningResult:
+                   metrics: Callable[[Response], tuple[float, float]],
+                   penalty: tuple[float, Tracking | MoveAndSettle], t0: float, *,
+                   max_evaluations: int, n_full: int, ftol: float, xtol: float
+                   ) -> TuningResult:
     """The TuningResult of the best run (lowest cost, then lowest start index)."""
     _, i_best, th_best, status, iters, final = min(runs.runs, key=lambda r: (r[0], r[1]))
     gains = param.to_gains(th_best)
-    e, stable = _residuals(final, penalty)
+    e, stable = _residuals(final, *penalty)
     tv1, tv2 = metrics(final) if stable else (math.inf, math.inf)
     converged = status > 0
     tags, words = _edge_words(param, gains)
     n_eval = len(history)
     message = _tuning_message(status, iters, words, max_evaluations=max_evaluations,
                               k=len(runs.thetas), n_full=n_full, moved=runs.moved[i_best],
-                              stable=stable, final=final, ftol=ftol, xtol=xtol)
+                              stable=stable, final=final, ftol=ftol, xtol=xtol,
+                              disagree=_start_disagreement(param, runs, i_best))
     return TuningResult(
         controller=param.kind,
         gains=gains,

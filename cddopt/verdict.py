@@ -34,6 +34,7 @@ import numpy as np
 __all__ = [
     "DEFAULT_MIN_BANDWIDTH_HZ",
     "DEFAULT_REACH_TOLERANCE",
+    "DEFAULT_SETTLE_BAND",
     "DEFAULT_TV_LIMIT",
     "Verdict",
     "end_of_move_error",
@@ -48,6 +49,12 @@ DEFAULT_TV_LIMIT: float = 2.0
 DEFAULT_REACH_TOLERANCE: float = 0.02
 #: How the one problem that leaves a design credible (:attr:`Verdict.credible`) begins.
 TV2_PROBLEM: str = "TV2 = "
+#: Settle band of a move, m: the gripper has settled when it stays within this distance
+#: of the move's target.  50 µm: the placement accuracy of a chip shooter (±50 µm at
+#: 3σ for 0402 chips on machines of this class); a head that is still further off than
+#: that cannot place.  Reported (settle times), not judged: the verdict's condition is
+#: ``reach_tolerance``.
+DEFAULT_SETTLE_BAND: float = 50e-6
 #: Smallest position bandwidth that counts as a position loop, Hz (a period of 2 s:
 #: slower than the whole pulse train of the paper's study).
 DEFAULT_MIN_BANDWIDTH_HZ: float = 0.5

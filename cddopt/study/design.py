@@ -30,6 +30,7 @@ from typing import Any
 import numpy as np
 
 from cddopt.chain import BeamLPV
+from cddopt.metrics import move_settle_times
 from cddopt.study.physics import build_simulator
 from cddopt.study.schema import Study
 from cddopt.study.serialize import tuning_to_payload
@@ -41,11 +42,12 @@ from cddopt.tuning import (
     interpolate_lpv_gains,
     lpv_parametrisation,
     lti_parametrisation,
+    make_objective,
     tune_pid,
 )
-from cddopt.verdict import end_of_move_error, position_bandwidth_hz
+from cddopt.verdict import DEFAULT_SETTLE_BAND, end_of_move_error, position_bandwidth_hz
 
-__all__ = ["MAX_STORED_SAMPLES", "design_metrics", "tune_job"]
+__all__ = ["MAX_STORED_SAMPLES", "design_metrics", "study_objective", "tune_job"]
 
 #: Time responses stored per design are decimated to at most this many samples.
 MAX_STORED_SAMPLES = 4001
@@ -74,12 +76,16 @@ def _smallest_kp(gains: np.ndarray, kind: str, length_range: tuple[float, float]
     return float(min(g[0] + length * g[1] for length in length_range))
 
 
-def design_metrics(sim, res, gains: np.ndarray, kind: str, moving_mass: float
-                   ) -> dict[str, float]:
+def design_metrics(sim, res, gains: np.ndarray, kind: str, moving_mass: float,
+                   settle_band: float = DEFAULT_SETTLE_BAND) -> dict[str, float]:
     """Time metrics of ``res`` plus what the verdict needs (:mod:`cddopt.verdict`).
 
     Added to :func:`cddopt.metrics.time_metrics`: ``end_of_move_error`` (gripper, fraction
-    of the stroke, on the full output grid), ``moving_mass`` (kg), ``kp_min`` (N/m) and
+    of the stroke, on the full output grid), the gripper's move-and-settle times in the
+    band ``settle_band`` (m) on the full output grid
+    (:meth:`cddopt.metrics.MoveSettle.summary`: ``settle_time_worst``,
+    ``settle_time_mean`` in s, NaN when a move never settles; ``settle_moves``,
+    ``settle_never``), ``moving_mass`` (kg), ``kp_min`` (N/m) and
     ``position_bandwidth_hz`` over the run's length range, and for a run at one fixed
     length the frozen-loop margins ``gain_margin_db``, ``phase_margin_deg``,
     ``crossover_freq_hz``, ``m_s``, ``m_t`` (python-control, at that length).
@@ -88,6 +94,7 @@ def design_metrics(sim, res, gains: np.ndarray, kind: str, moving_mass: float
     lengths = (float(np.min(res.l)), float(np.max(res.l)))
     kp_min = _smallest_kp(gains, kind, lengths)
     out.update(end_of_move_error=end_of_move_error(res.r, res.x_g),
+               **move_settle_times(res.t, res.r, res.x_g, settle_band).summary(),
                moving_mass=float(moving_mass), kp_min=kp_min,
                position_bandwidth_hz=position_bandwidth_hz(kp_min, moving_mass))
     fm = sim.frozen_metrics(gains)
@@ -100,11 +107,12 @@ def design_metrics(sim, res, gains: np.ndarray, kind: str, moving_mass: float
     return out
 
 
-def _evaluate(sim, gains: np.ndarray, kind: str, message: str) -> tuple[TuningResult, Any]:
+def _evaluate(sim, gains: np.ndarray, kind: str, message: str, objective
+              ) -> tuple[TuningResult, Any]:
     t0 = time.perf_counter()
     res = sim.run(gains)
     tv1, tv2 = _tv(res) if res.stable else (math.inf, math.inf)
-    e = np.asarray(res.r - res.x_g, dtype=float)
+    e = np.asarray(objective.residuals(res), dtype=float)  # the cost the tunings minimise
     cost = 0.5 * float(np.einsum("i,i->", e, e))  # not e @ e: BLAS threads (tuning.py)
     g = np.asarray(gains, float)
     tr = TuningResult(controller=kind, gains=g, initial_gains=g, success=bool(res.stable),
@@ -125,17 +133,19 @@ def tune_job(study: Study, job, lpv: BeamLPV, start_gains: tuple[np.ndarray, ...
     opt = study.optimiser
     if job.role == "robust":
         result, final = _evaluate(sim, np.asarray(start_gains[0], float), job.controller,
-                                  f"design evaluated on plant variation {job.variant}")
+                                  f"design evaluated on plant variation {job.variant}",
+                                  study_objective(study))
         payload: dict[str, Any] = {"result": tuning_to_payload(result)}
         if final.stable:
             payload["metrics"] = design_metrics(sim, final, result.gains, job.controller,
-                                                moving_mass)
+                                                moving_mass, study.verdict.settle_band)
         return payload
     if job.role == "lpv_interp":
         gains = interpolate_lpv_gains(start_lengths, start_gains)
         result, final = _evaluate(sim, gains, "lpv",
                                   "interpolated schedule (straight-line fit through the "
-                                  "fixed-length LTI gains), not optimised")
+                                  "fixed-length LTI gains), not optimised",
+                                  study_objective(study))
     else:
         box = GainBox(moving_mass, tuple(opt.bandwidth_range_hz), tuple(opt.damping_range),
                       tuple(opt.integral_ratio_range))
@@ -156,10 +166,17 @@ def tune_job(study: Study, job, lpv: BeamLPV, start_gains: tuple[np.ndarray, ...
 
         result = tune_pid(sim.run, x0, param, tv_of_final, max_evaluations=opt.max_evaluations,
                           n_full=opt.full_runs, ftol=opt.ftol, xtol=opt.xtol,
-                          fd_step=opt.fd_step)
+                          fd_step=opt.fd_step, objective=study_objective(study))
         final = finals[0] if len(finals) == 1 else sim.run(result.gains)
     payload = {"result": tuning_to_payload(result), "response": _response(final)}
     if final.stable:
         payload["metrics"] = design_metrics(sim, final, result.gains, job.controller,
-                                            moving_mass)
+                                            moving_mass, study.verdict.settle_band)
     return payload
+
+
+def study_objective(study: Study):
+    """The tuning objective of ``study`` (``optimiser.objective``, docs/model.md §2.7)."""
+    opt = study.optimiser
+    return make_objective(opt.objective, band=study.verdict.settle_band,
+                          tv_limit=study.verdict.tv_limit, window=opt.settle_window)

@@ -208,7 +208,7 @@ def _table(name: str, rows: list[dict[str, Any]]) -> str:
     for r in rows:
         cls = ' class="meets"' if name == "tradeoff" and r.get("meets TV2<=2") else ""
         cells = "".join(
-            f'<td class="{"text" if isinstance(r.get(c), str) else ""}">{_e(_cell(r.get(c)))}'
+            f'<td class="{"text" if isinstance(r.get(c), str) else ""}">{_e(_cell(r.get(c), c))}'
             "</td>" for c in cols)
         body.append(f"<tr{cls}>{cells}</tr>")
     return (f'<table id="table-{_e(name)}" class="sortable"><caption>{_e(_TITLES[name])}</caption>'

@@ -84,7 +84,7 @@ from cddopt.study.schema import Study, varied_study
 __all__ = ["STAGE_VERSIONS", "Plan", "TuningJob", "plan_study", "run_study", "shard_radii"]
 
 #: Bump a stage's version when its computation changes; its entries then miss.
-STAGE_VERSIONS: dict[str, int] = {"fe": 1, "cb": 2, "fit": 2, "tuning": 5}
+STAGE_VERSIONS: dict[str, int] = {"fe": 1, "cb": 2, "fit": 2, "tuning": 6}
 
 
 # --------------------------------------------------------------------------- inputs
@@ -300,6 +300,9 @@ def _tuning_inputs(study: Study, fit_key: str, role: str, controller: str, traj_
         "trajectory": study.trajectories[traj_name].model_dump(), "role": role,
         "controller_kind": controller, "controller": study.controller.model_dump(),
         "solver": study.solver.model_dump(), "optimiser": study.optimiser.model_dump(),
+        # the settle band sets the settle metrics, it and the TV2 limit the move_and_settle
+        # objective
+        "verdict": {k: getattr(study.verdict, k) for k in ("settle_band", "tv_limit")},
         "fixed_length": fixed_length, "start_from": list(depends_keys),
     }
 

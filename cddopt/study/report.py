@@ -46,13 +46,32 @@ def _metrics(res: dict[str, Any], metrics: dict[str, Any] | None, study: dict[st
            "position bandwidth [Hz]": get("position_bandwidth_hz"),
            "peak force [N]": get("peak_force"),
            "saturated [%]": get("saturated_fraction", 100.0),
-           "end-of-move error [%]": get("end_of_move_error", 100.0)}
+           "end-of-move error [%]": get("end_of_move_error", 100.0),
+           **settle_columns(m)}
     if margins:
         row.update({"GM [dB]": get("gain_margin_db"), "PM [deg]": get("phase_margin_deg"),
                     "M_S": get("m_s"), "M_T": get("m_t")})
     row.update({"meets TV2<=2": verdict.meets, "verdict": verdict.label,
                 "status": _status(res, role), "message": str(res["message"])})
     return row
+
+
+#: The move-and-settle columns (:func:`settle_columns`); a NaN settle time is a move that
+#: never settles, printed in words.
+SETTLE_COLUMNS = ("settle worst [s]", "settle mean [s]", "moves never settled")
+
+
+def settle_columns(m: dict[str, Any]) -> dict[str, Any]:
+    """Worst and mean move-and-settle time (s; NaN: some move never settles, in the
+    markdown "never settles") and the count of moves that never settle, from a design's
+    metrics (:func:`cddopt.study.design.design_metrics`); None for a run made before
+    they were computed."""
+    if "settle_time_worst" not in m:
+        return dict.fromkeys(SETTLE_COLUMNS)
+    never, moves = int(m["settle_never"]), int(m["settle_moves"])
+    return {SETTLE_COLUMNS[0]: float(m["settle_time_worst"]),
+            SETTLE_COLUMNS[1]: float(m["settle_time_mean"]),
+            SETTLE_COLUMNS[2]: f"{never} of {moves}"}
 
 
 #: A gain whose term is below this fraction of the largest term of its controller is
@@ -224,12 +243,14 @@ _TITLES = {
 }
 
 
-def _cell(v: Any) -> str:
+def _cell(v: Any, column: str = "") -> str:
     if v is None:
         return "—"
     if isinstance(v, bool):
         return "yes" if v else "no"
     if isinstance(v, float):
+        if math.isnan(v) and column in SETTLE_COLUMNS:
+            return "never settles"
         if not math.isfinite(v):
             return "inf"
         return f"{v:.4g}" if abs(v) < 1e4 or v == 0 else f"{v:.4e}"
@@ -306,7 +327,7 @@ def render(tables: dict[str, list[dict[str, Any]]], fmt: str = "markdown") -> st
         out.append("| " + " | ".join(cols) + " |")
         out.append("|" + "|".join("---" for _ in cols) + "|")
         for r in rows:
-            out.append("| " + " | ".join(_cell(r.get(c)) for c in cols) + " |")
+            out.append("| " + " | ".join(_cell(r.get(c), c) for c in cols) + " |")
         out.append("")
     return "\n".join(out)
 

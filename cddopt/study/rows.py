@@ -11,6 +11,7 @@ from __future__ import annotations
 import math
 from typing import Any
 
+from cddopt.tuning import STARTS_DISAGREE
 from cddopt.verdict import TV2_PROBLEM, Verdict, judge
 
 _LTI = [("KP [N/m]", 0), ("KI [N/(m s)]", 1), ("KD [N s/m]", 2)]
@@ -24,12 +25,14 @@ TUNED_ROLES = frozenset({"lti_fixed", "lti_sweep", "lpv_opt"})
 
 def _status(res: dict[str, Any], role: str) -> str:
     """Whether the job computed its design: ``ok``, ``evaluated`` (given gains, no
-    optimisation), or ``not converged``."""
+    optimisation), or ``not converged``; `` (starts disagree)`` added when LM runs from
+    different starts ended at different designs (the best by the objective is kept)."""
     if role not in TUNED_ROLES:
         return "evaluated"
+    apart = " (starts disagree)" if STARTS_DISAGREE in str(res.get("message", "")) else ""
     if res.get("converged", res["success"] or not res["stable"]):
-        return "ok"
-    return "not converged"
+        return "ok" + apart
+    return "not converged" + apart
 
 
 def _verdict(res: dict[str, Any], metrics: dict[str, Any] | None, study: dict[str, Any]

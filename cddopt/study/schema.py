@@ -39,8 +39,10 @@ from cddopt.tuning import (
     DEFAULT_DAMPING_RANGE,
     DEFAULT_FULL_RUNS,
     DEFAULT_INTEGRAL_RATIO_RANGE,
+    DEFAULT_SETTLE_WINDOW,
     DEFAULT_START_BANDWIDTHS_HZ,
 )
+from cddopt.verdict import DEFAULT_SETTLE_BAND
 
 __all__ = ["Study", "Variation", "load_study", "study_problems", "varied_study", "SAFE_NAME",
            "SAFE_PATH_PART", "MAX_RADIUS_M", "MAX_SIMULATION_BYTES", "MAX_STEPS_PER_SIMULATION",
@@ -312,6 +314,11 @@ class VerdictSection(_Model):
     min_bandwidth_hz: float = Field(0.5, gt=0.0, le=1000.0, allow_inf_nan=False,
                                     description="smallest position bandwidth √(K_P/m)/2π "
                                     "that counts as a position loop, Hz, (0, 1000]")
+    settle_band: float = Field(DEFAULT_SETTLE_BAND, gt=0.0, le=0.1, allow_inf_nan=False,
+                               description="band around a move's target in which the "
+                               "gripper counts as settled (settle times; the "
+                               "move_and_settle objective), m, (0, 0.1]; default 50 µm, "
+                               "the placement accuracy of a chip shooter")
 
 
 class ControllerSection(_Model):
@@ -449,6 +456,16 @@ class OptimiserSection(_Model):
     integral_ratio_range: Pair = Field(
         DEFAULT_INTEGRAL_RATIO_RANGE, description="[min, max] integrator zero K_I/K_P over "
         "2π f_bw, 0 < min < max")
+    objective: Literal["tracking", "move_and_settle"] = Field(
+        "tracking", description="what LM minimises (docs/model.md §2.7): 'tracking', the "
+        "paper's Σ (r − x_g)² (eq. 17); 'move_and_settle', that plus the gripper inside "
+        "verdict.settle_band in the settle window of every plateau of r and TV2 ≤ "
+        "verdict.tv_limit as a soft constraint")
+    settle_window: float = Field(DEFAULT_SETTLE_WINDOW, gt=0.0, le=1.0, allow_inf_nan=False,
+                                 description="move_and_settle: the fraction of each plateau "
+                                 "of r, at its end, in which the gripper is asked inside the "
+                                 "band, (0, 1]; default 0.5: the second half (the dwell), the "
+                                 "first being the move's time budget")
 
     @model_validator(mode="after")
     def _consistent(self) -> OptimiserSection:
