@@ -143,3 +143,46 @@ def test_tracking_residuals_are_eq_17():
         make_objective("fastest")
     with pytest.raises(ParameterError, match="settle band"):
         make_objective("move_and_settle")
+
+
+# --------------------------------------------------------------------------- whole study
+@pytest.mark.slow
+def test_move_and_settle_settles_where_the_tracking_optimum_does_not(tmp_path, monkeypatch):
+    """r = 16 mm, LTI PID on the paper's pulses (issue 19): LM on eq. 17 ends at a loop
+    whose moves end 30 % of the stroke short; on move_and_settle every move ends inside
+    the 2 % band and settles into it."""
+    import json
+    import pathlib
+
+    from typer.testing import CliRunner
+
+    from cddopt.cli import app
+
+    root = pathlib.Path(__file__).resolve().parents[1]
+    runner = CliRunner()
+    monkeypatch.chdir(tmp_path)
+    out = {}
+    for name in ("paper", "paper-tracking"):
+        text = (root / "configs" / f"{name}.yaml").read_text()
+        text = text.replace("radii: [0.010, 0.012, 0.016, 0.020]", "radii: [0.016]")
+        text = text.replace("nominal_radius: 0.012", "nominal_radius: 0.016")
+        for t in ("table1", "table3", "table4"):
+            text = text.replace(f"{t}: {{enabled: true", f"{t}: {{enabled: false")
+        assert "radii: [0.016]" in text and "table1: {enabled: false" in text
+        (tmp_path / f"{name}.yaml").write_text(text)
+        res = runner.invoke(app, ["run", f"{name}.yaml", "-q", "--out", name, "--cache", "c"])
+        assert res.exit_code == 0, res.output
+        rep = runner.invoke(app, ["report", name, "--format", "json"])
+        out[name] = json.loads(rep.stdout)["table2"][0]
+    from cddopt.study.results import read_results
+
+    def settled_in_2_percent(name):
+        rsp = read_results(tmp_path / name)["jobs"]["r0.016__lti_sweep"]["response"]
+        m = move_settle_times(rsp["t"], rsp["r"], rsp["x_g"], 0.02 * 0.1)
+        return m.n_never == 0
+
+    assert out["paper-tracking"]["end-of-move error [%]"] > 2.0
+    assert not settled_in_2_percent("paper-tracking")
+    assert out["paper"]["end-of-move error [%]"] <= 2.0
+    assert out["paper"]["meets TV2<=2"]
+    assert settled_in_2_percent("paper")
