@@ -1,8 +1,9 @@
 """Which modelling choice changes which of the paper's conclusions.
 
 Runs configs/paper.yaml and each shipped variant configs/paper-*.yaml (each changes one
-choice of the shipped study back: derivative on the error, no force limit, a 1 m stroke,
-the affine law in l; and all of them at once, the paper as published), then prints one
+choice of the shipped study back: the paper's objective eq. 17 alone, derivative on the
+error, no force limit, a 1 m stroke, the affine law in l; and all of them at once, the
+paper as published), then prints one
 markdown row per study: the five conclusions (reproduced or not, README "Sensitivity"),
 the nominal LTI design of Table II and the number of designs that meet TV2 ≤ 2.
 
@@ -21,8 +22,8 @@ import sys
 import time
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
-STUDIES = ["paper", "paper-derivative-on-error", "paper-no-force-limit", "paper-unit-stroke",
-           "paper-affine-l", "paper-as-published"]
+STUDIES = ["paper", "paper-tracking", "paper-derivative-on-error", "paper-no-force-limit",
+           "paper-unit-stroke", "paper-affine-l", "paper-as-published"]
 
 
 def _cddopt(*args: str) -> subprocess.CompletedProcess:

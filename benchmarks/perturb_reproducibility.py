@@ -1,11 +1,13 @@
 """How much the tables move when the model is perturbed at rounding level.
 
 Run: ``.venv/bin/python benchmarks/perturb_reproducibility.py [STUDY] [--rel 1e-12]
-[--jobs N]`` (default: configs/smoke.yaml).
+[--params youngs_modulus,density,gripper_mass,clamp_stiffness] [--jobs N]`` (default:
+configs/smoke.yaml, all four parameters).
 
-The study is run twice with the CLI (real subprocesses, empty caches, in a temporary
-folder): as given, and with Young's modulus ``plant.beam.youngs_modulus`` multiplied by
-``1 + rel``.  A change of 1e-12 relative is far below anything measurable about a
+The study is run with the CLI (real subprocesses, empty caches, in a temporary folder):
+as given, and once per parameter with that plant parameter (``plant.beam.<name>``:
+Young's modulus E, density ρ, gripper mass, clamp stiffness) multiplied by ``1 + rel``.
+A change of 1e-12 relative is far below anything measurable about a
 beam; it is the size of a rounding difference, so how much each table number moves is
 the reproducibility of a design: a result that moves by more than its last printed
 digit is decided by rounding, not by the physics.
@@ -47,22 +49,51 @@ def _run(study: Path, cwd: Path, jobs: int) -> dict:
     return json.loads((cwd / "run" / "tables.json").read_text(encoding="utf-8"))
 
 
-def _perturbed(text: str, rel: float) -> str:
-    """The study text with plant.beam.youngs_modulus multiplied by 1 + rel."""
+#: The plant parameters perturbed by default (``plant.beam.<name>``).
+PARAMS = ("youngs_modulus", "density", "gripper_mass", "clamp_stiffness")
+
+
+def _perturbed(text: str, rel: float, key: str = "youngs_modulus") -> str:
+    """The study text with plant.beam.<key> multiplied by 1 + rel."""
     from cddopt.study.schema import BeamSection
 
-    m = re.search(r"^(\s*)youngs_modulus:\s*([^\s#,}]+)", text, flags=re.M)
+    m = re.search(rf"^(\s*){key}:\s*([^\s#,}}]+)", text, flags=re.M)
     if m:
         e = float(m.group(2)) * (1 + rel)
         return text[:m.start(2)] + repr(e) + text[m.end(2):]
-    e = BeamSection().youngs_modulus * (1 + rel)
+    e = getattr(BeamSection(), key) * (1 + rel)
     if re.search(r"^plant:", text, flags=re.M):
         if re.search(r"^  beam:", text, flags=re.M):
-            return re.sub(r"^  beam:[ \t]*\n", f"  beam:\n    youngs_modulus: {e!r}\n", text,
+            return re.sub(r"^  beam:[ \t]*\n", f"  beam:\n    {key}: {e!r}\n", text,
                           count=1, flags=re.M)
-        return re.sub(r"^plant:[ \t]*\n", f"plant:\n  beam:\n    youngs_modulus: {e!r}\n",
+        return re.sub(r"^plant:[ \t]*\n", f"plant:\n  beam:\n    {key}: {e!r}\n",
                       text, count=1, flags=re.M)
-    return text.rstrip("\n") + f"\nplant:\n  beam:\n    youngs_modulus: {e!r}\n"
+    return text.rstrip("\n") + f"\nplant:\n  beam:\n    {key}: {e!r}\n"
+
+
+#: The tables of designs whose verdicts and TVs the summary compares.
+DESIGN_TABLES = ("table1", "table2", "table3", "table4", "tradeoff", "design_space")
+
+
+def summary(a: dict, b: dict) -> tuple[int, float, float, str]:
+    """Over the design tables: rows whose verdict changed, the largest relative change
+    of TV1 and of TV2, and where the largest TV change is ("table row: a -> b")."""
+    verdicts, worst = 0, {"TV1": 0.0, "TV2": 0.0}
+    where, top = "", 0.0
+    for name in DESIGN_TABLES:
+        for k, (ra, rb) in enumerate(zip(a.get(name, []), b.get(name, []), strict=False)):
+            if ra.get("verdict") != rb.get("verdict") or \
+                    ra.get("meets TV2<=2") != rb.get("meets TV2<=2"):
+                verdicts += 1
+            for col in worst:
+                va, vb = ra.get(col), rb.get(col)
+                if not all(isinstance(v, (int, float)) and math.isfinite(v) for v in (va, vb)):
+                    continue
+                rel = abs(vb - va) / max(abs(va), TINY)
+                worst[col] = max(worst[col], rel)
+                if rel > top:
+                    top, where = rel, f"{name} row {k + 1} {col}: {va:.4g} -> {vb:.4g}"
+    return verdicts, worst["TV1"], worst["TV2"], where
 
 
 def compare(a: dict, b: dict) -> list[tuple[str, float, str, str, float, int, int]]:
@@ -107,22 +138,36 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("study", nargs="?", default=str(ROOT / "configs" / "smoke.yaml"))
     ap.add_argument("--rel", type=float, default=1e-12,
-                    help="relative perturbation of Young's modulus (default 1e-12)")
+                    help="relative perturbation of each parameter (default 1e-12)")
+    ap.add_argument("--params", default=",".join(PARAMS),
+                    help="plant.beam parameters to perturb, one run each")
     ap.add_argument("--jobs", type=int, default=2)
     args = ap.parse_args()
     study = Path(args.study).resolve()
     text = study.read_text(encoding="utf-8")
+    results = {}
     with tempfile.TemporaryDirectory() as tmp:
-        base, pert = Path(tmp) / "nominal", Path(tmp) / "perturbed"
+        base = Path(tmp) / "nominal"
         base.mkdir()
-        pert.mkdir()
         (base / study.name).write_text(text, encoding="utf-8")
-        (pert / study.name).write_text(_perturbed(text, args.rel), encoding="utf-8")
         a = _run(base / study.name, base, args.jobs)
-        b = _run(pert / study.name, pert, args.jobs)
-    rows = compare(a, b)
-    print(f"study {study.name}: Young's modulus x (1 + {args.rel:g}); max relative change of "
-          "the numbers of each table")
+        for key in args.params.split(","):
+            pert = Path(tmp) / key
+            pert.mkdir()
+            (pert / study.name).write_text(_perturbed(text, args.rel, key), encoding="utf-8")
+            results[key] = _run(pert / study.name, pert, args.jobs)
+    print(f"study {study.name}: each plant parameter x (1 + {args.rel:g}), one run each\n")
+    print("| parameter | verdicts changed | max TV1 change | max TV2 change | largest TV change |")
+    print("|---|---|---|---|---|")
+    for key, b in results.items():
+        n, tv1, tv2, where = summary(a, b)
+        print(f"| {key} | {n} | {100 * tv1:.3g} % | {100 * tv2:.3g} % | {where or '—'} |")
+    for key, b in results.items():
+        print(f"\n{key}: max relative change of the numbers of each table")
+        _print_tables(compare(a, b))
+
+
+def _print_tables(rows) -> None:
     print(f"| {'table':<10} | rows | max rel. change | column {'':<16} | {'values':<27} | "
           "max change / column max | status changed |")
     print(f"|{'-' * 12}|------|-----------------|{'-' * 25}|{'-' * 29}|"

@@ -535,7 +535,8 @@ def _show_record(run_dir: Path, d) -> dict[str, Any]:
     stable, reason = stability_verdict(d.result, d.frozen,
                                        ki_at(d.gain_vector, d.controller, d.fixed_length))
     metrics = quietly(design_metrics, d.sim, d.result, d.gain_vector, d.controller,
-                      moving_mass(d.study, d.radius)) if d.result.stable else None
+                      moving_mass(d.study, d.radius),
+                      d.study.verdict.settle_band) if d.result.stable else None
     tv1 = float(metrics["tv1"]) if metrics and stable else math.inf
     tv2 = float(metrics["tv2"]) if metrics and stable else math.inf
     # the table's verdict (cddopt.verdict), from the re-simulated metrics
@@ -554,6 +555,16 @@ def _show_record(run_dir: Path, d) -> dict[str, Any]:
             "metrics": metrics, "frozen_loop": frozen}
 
 
+def _settle_line(metrics: dict[str, float], band: float) -> str:
+    """Move-and-settle times in words: a move that never settles is said, not timed."""
+    never, moves = int(metrics["settle_never"]), int(metrics["settle_moves"])
+    head = f"move-and-settle into ±{band * 1e6:g} µm: "
+    if never:
+        return head + f"{never} of {moves} moves never settle before the next move"
+    return head + (f"worst {metrics['settle_time_worst']:.4g} s, mean "
+                   f"{metrics['settle_time_mean']:.4g} s over {moves} moves")
+
+
 def _print_show(run_dir: Path, d, out: dict[str, Any]) -> None:
     """The text report of ``cddopt show``."""
     where = (f"l = {d.fixed_length:g} m" if d.fixed_length is not None
@@ -570,6 +581,7 @@ def _print_show(run_dir: Path, d, out: dict[str, Any]) -> None:
     if metrics is not None and out["stable"]:
         typer.echo(f"RMS gripper error {metrics['rms_gripper_error']:.4g} m, peak force "
                    f"{metrics['peak_force']:.4g} N")
+        typer.echo(_settle_line(metrics, d.study.verdict.settle_band))
     if out["frozen_loop"] is not None:
         typer.echo(_fmt_frozen(out["frozen_loop"]))
     for p in out.get("figures", []):

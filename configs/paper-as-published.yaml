@@ -1,4 +1,5 @@
-# Sensitivity variant of configs/paper.yaml: the paper as published: unit strokes, no force limit, derivative on the error, f(l) = l
+# Sensitivity variant of configs/paper.yaml: the paper as published: unit strokes, no force limit, derivative on the error, f(l) = l,
+# and its objective (eq. 17 alone, one LM run from the best-screened start, ftol 1e-8)
 # Everything else as in paper.yaml (README, "Sensitivity").
 #
 # The paper's studies (da Silva, Desmet, Van Brussel 2008, Tables I-IV) on the
@@ -89,6 +90,7 @@ optimiser:                            # LM tuning inside the physical gain box (
   bandwidth_range_hz: [0.5, 200.0]    # f_bw = sqrt(K_P/m)/2pi
   damping_range: [0.1, 5.0]           # zeta = K_D / (2 sqrt(m K_P))
   integral_ratio_range: [1.0e-3, 1.0] # (K_I/K_P) / (2 pi f_bw)
+  objective: tracking                 # eq. 17: 1/2 sum (r - x_g)^2 alone (the paper)
 
 output:
   directory: results/{name}

@@ -186,3 +186,20 @@ def test_move_and_settle_settles_where_the_tracking_optimum_does_not(tmp_path, m
     assert out["paper"]["end-of-move error [%]"] <= 2.0
     assert out["paper"]["meets TV2<=2"]
     assert settled_in_2_percent("paper")
+
+
+def test_a_move_that_never_settles_is_words_in_the_table_and_empty_in_the_csv():
+    from cddopt.study.report import render, render_csv
+    from cddopt.study.rows import settle_columns
+
+    never = settle_columns({"settle_time_worst": math.nan, "settle_time_mean": math.nan,
+                            "settle_moves": 10.0, "settle_never": 4.0})
+    fine = settle_columns({"settle_time_worst": 0.18, "settle_time_mean": 0.12,
+                           "settle_moves": 10.0, "settle_never": 0.0})
+    md = render({"table2": [never, fine]})
+    assert "| never settles | never settles | 4 of 10 |" in md
+    assert "| 0.18 | 0.12 | 0 of 10 |" in md
+    csv = render_csv([never, fine]).splitlines()
+    assert csv[0] == "settle_worst_s,settle_mean_s,moves_never_settled"
+    assert csv[1] == ",,4 of 10" and csv[2] == "0.18,0.12,0 of 10"
+    assert settle_columns({}) == dict.fromkeys(never)  # a run made before: no numbers

@@ -24,7 +24,7 @@ from collections.abc import Sequence
 from typing import Any
 
 from cddopt.model import BeamParameters
-from cddopt.study.rows import _status, _verdict
+from cddopt.study.rows import _status, _verdict, settle_columns
 
 __all__ = ["design_rows", "design_space_tables", "pareto_front"]
 
@@ -107,6 +107,7 @@ def design_rows(results: dict[str, Any], study: dict[str, Any]) -> list[dict[str
             "controller": _LABEL[d["controller"]], **_gain_columns(job),
             "TV1": tv1, "TV2": tv2,
             "RMS gripper error [m]": metrics.get("rms_gripper_error"),
+            **settle_columns(metrics),
             "worst TV1": worst1, "worst TV2": worst2,
             "stable plants": f"{n_stable}/{len(var) + 1}",
             "meets TV2<=2": bool(verdict and verdict.meets),

@@ -20,10 +20,12 @@ import numpy as np
 from cddopt.study.rows import (  # noqa: F401 - TUNED_ROLES, credible_row, _verdict re-exported
     _LPV,
     _LTI,
+    SETTLE_COLUMNS,
     TUNED_ROLES,
     _status,
     _verdict,
     credible_row,
+    settle_columns,
 )
 
 __all__ = ["TV_LIMIT", "build_tables", "csv_column", "fit_table", "render", "render_csv",
@@ -54,24 +56,6 @@ def _metrics(res: dict[str, Any], metrics: dict[str, Any] | None, study: dict[st
     row.update({"meets TV2<=2": verdict.meets, "verdict": verdict.label,
                 "status": _status(res, role), "message": str(res["message"])})
     return row
-
-
-#: The move-and-settle columns (:func:`settle_columns`); a NaN settle time is a move that
-#: never settles, printed in words.
-SETTLE_COLUMNS = ("settle worst [s]", "settle mean [s]", "moves never settled")
-
-
-def settle_columns(m: dict[str, Any]) -> dict[str, Any]:
-    """Worst and mean move-and-settle time (s; NaN: some move never settles, in the
-    markdown "never settles") and the count of moves that never settle, from a design's
-    metrics (:func:`cddopt.study.design.design_metrics`); None for a run made before
-    they were computed."""
-    if "settle_time_worst" not in m:
-        return dict.fromkeys(SETTLE_COLUMNS)
-    never, moves = int(m["settle_never"]), int(m["settle_moves"])
-    return {SETTLE_COLUMNS[0]: float(m["settle_time_worst"]),
-            SETTLE_COLUMNS[1]: float(m["settle_time_mean"]),
-            SETTLE_COLUMNS[2]: f"{never} of {moves}"}
 
 
 #: A gain whose term is below this fraction of the largest term of its controller is

@@ -282,7 +282,8 @@ METRIC_UNITS: dict[str, str] = {
     "tv1": "1", "tv2": "1", "overshoot_encoder": "1", "overshoot_gripper": "1",
     "settling_time_encoder": "s", "settling_time_gripper": "s", "rms_gripper_error": "m",
     "peak_force": "N", "peak_force_ratio": "1", "saturated_fraction": "1",
-    "end_of_move_error": "1", "moving_mass": "kg", "kp_min": "N/m",
+    "end_of_move_error": "1", "settle_time_worst": "s", "settle_time_mean": "s",
+    "settle_moves": "1", "settle_never": "1", "moving_mass": "kg", "kp_min": "N/m",
     "position_bandwidth_hz": "Hz", "gain_margin_db": "dB", "phase_margin_deg": "deg",
     "crossover_freq_hz": "Hz", "m_s": "1", "m_t": "1",
 }

@@ -1,6 +1,7 @@
 """The pieces of a design's table row that the tables share (:mod:`cddopt.study.report`,
 :mod:`cddopt.study.design_space`, :mod:`cddopt.study.conclusions`): the gain columns,
-the job's status, its verdict and the rule for a credible row.
+the job's status, its verdict, the move-and-settle columns and the rule for a credible
+row.
 
 A module of its own so that the report imports the design-space and conclusions tables
 and they import these pieces, without importing the report back.
@@ -55,3 +56,21 @@ def credible_row(row: dict[str, Any]) -> bool:
     it meets the limit, or fails only TV2 ≤ limit)."""
     return bool(row.get("meets TV2<=2")) or str(row.get("verdict", "")).startswith(
         TV2_PROBLEM)
+
+
+#: The move-and-settle columns (:func:`settle_columns`); a NaN settle time is a move that
+#: never settles, printed in words.
+SETTLE_COLUMNS = ("settle worst [s]", "settle mean [s]", "moves never settled")
+
+
+def settle_columns(m: dict[str, Any]) -> dict[str, Any]:
+    """Worst and mean move-and-settle time (s; NaN: some move never settles, in the
+    markdown "never settles") and the count of moves that never settle, from a design's
+    metrics (:func:`cddopt.study.design.design_metrics`); None for a run made before
+    they were computed."""
+    if "settle_time_worst" not in m:
+        return dict.fromkeys(SETTLE_COLUMNS)
+    never, moves = int(m["settle_never"]), int(m["settle_moves"])
+    return {SETTLE_COLUMNS[0]: float(m["settle_time_worst"]),
+            SETTLE_COLUMNS[1]: float(m["settle_time_mean"]),
+            SETTLE_COLUMNS[2]: f"{never} of {moves}"}
