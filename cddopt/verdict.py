@@ -47,6 +47,11 @@ DEFAULT_TV_LIMIT: float = 2.0
 #: Band around the reference a move must reach, as a fraction of the stroke (the usual
 #: 2 % settling band).
 DEFAULT_REACH_TOLERANCE: float = 0.02
+#: How the problem of a design that does not reach the reference begins.
+REACH_PROBLEM: str = "does not reach the reference"
+#: What the tables add to it when none of the run's controllers for that beam reaches the
+#: reference (``benchmarks/cross_gains.py`` also tries the other beams' gains).
+NONE_REACHES: str = "no controller of this run for this beam reaches it"
 #: How the one problem that leaves a design credible (:attr:`Verdict.credible`) begins.
 TV2_PROBLEM: str = "TV2 = "
 #: Settle band of a move, m: the gripper has settled when it stays within this distance
@@ -183,11 +188,11 @@ def judge(*, stable: bool, tv2: float, end_of_move: float, peak_force: float,
     tv_floor = 1.0 - 2.0 * reach_tolerance
     if stable:
         if not end_of_move <= reach_tolerance:
-            problems.append(f"does not reach the reference (end-of-move error "
+            problems.append(f"{REACH_PROBLEM} (end-of-move error "
                             f"{100 * end_of_move:.3g} % of the stroke > "
                             f"{100 * reach_tolerance:g} %)")
         elif not tv2 >= tv_floor:
-            problems.append(f"does not reach the reference (TV2 = {tv2:.3g} < {tv_floor:g})")
+            problems.append(f"{REACH_PROBLEM} (TV2 = {tv2:.3g} < {tv_floor:g})")
     if force_limit is None:
         notes.append(f"no force limit given: peak force {peak_force:.4g} N not checked")
     elif not peak_force <= force_limit * (1 + 1e-9):

@@ -27,6 +27,7 @@ from cddopt.study.rows import (  # noqa: F401 - TUNED_ROLES, credible_row, _verd
     credible_row,
     settle_columns,
 )
+from cddopt.verdict import NONE_REACHES, REACH_PROBLEM
 
 __all__ = ["TV_LIMIT", "build_tables", "csv_column", "fit_table", "render", "render_csv",
            "table_files"]
@@ -153,6 +154,7 @@ def build_tables(results: dict[str, Any]) -> dict[str, list[dict[str, Any]]]:
                             if not k.startswith("K")}}
                         for j in run.find("lpv_opt")] if enabled["table4"] else []
     tables["tradeoff"] = _tradeoff(run)
+    _say_when_none_reaches(tables, nominal)
     from cddopt.study.conclusions import paper_conclusions
 
     tables["conclusions"] = paper_conclusions(tables)
@@ -163,6 +165,23 @@ def build_tables(results: dict[str, Any]) -> dict[str, list[dict[str, Any]]]:
     tables["failures"] = [{"job": k.replace("__", "/"), "reason": v}
                           for k, v in sorted(results["failures"].items())]
     return tables
+
+
+def _say_when_none_reaches(tables: dict[str, list[dict[str, Any]]], nominal: float) -> None:
+    """Add :data:`cddopt.verdict.NONE_REACHES` to the verdict of a design that does not
+    reach the reference when no controller of the trade-off on its beam does (the full
+    check, every beam with the gains of every design, is ``benchmarks/cross_gains.py``)."""
+    reached: dict[float, bool] = {}
+    for r in tables["tradeoff"]:
+        ok = not str(r.get("verdict", "")).startswith((REACH_PROBLEM, "unstable",
+                                                         "not computed"))
+        reached[float(r["radius [m]"])] = reached.get(float(r["radius [m]"]), False) or ok
+    for name in ("table2", "table3", "table4", "tradeoff"):
+        for row in tables[name]:
+            radius = float(row.get("radius [m]", nominal))
+            if str(row.get("verdict", "")).startswith(REACH_PROBLEM) and \
+                    not reached.get(radius, True):
+                row["verdict"] = f"{row['verdict']}; {NONE_REACHES}"
 
 
 def _table3(run: _PaperJobs) -> list[dict[str, Any]]:
