@@ -61,7 +61,10 @@ Several starts
 simulation; LM runs from the ``n_full`` best-screened starts (default 1), to
 convergence or to the remaining evaluation budget, and the best final cost wins.
 The cost of every simulation, in the order run, is kept (``cost_history``), and
-each start's final cost (its screening cost if LM did not run from it).
+each start's final cost (its screening cost if LM did not run from it).  When LM ran
+from several starts and a run ended more than :data:`START_AGREEMENT_RTOL` (1 %) away
+from the kept design in any gain, the message says so ("starts disagree: start 3 ended
+…"); the best by the objective is kept.
 
 Unstable candidates
 -------------------
@@ -601,7 +604,8 @@ class TuningResult:
     n_evaluations : int
         Closed-loop simulations run, all starts, finite-difference ones included.
     cost, initial_cost : float
-        ½ Σ (r_i − x_g,i)², m²: final, and at the winning run's start.
+        ½ Σ f_i², the objective's cost (m² for ``tracking``, ½ Σ (r_i − x_g,i)²;
+        dimensionless for ``move_and_settle``): final, and at the winning run's start.
     stable : bool
         The final gains give a stable closed loop.
     tv1, tv2 : float
