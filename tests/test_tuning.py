@@ -239,6 +239,20 @@ def test_multistart_returns_the_best_of_the_starts_and_records_every_one():
     assert res.cost_history.min() == pytest.approx(res.cost, rel=1e-12)
 
 
+def test_starts_that_end_in_other_basins_are_named_and_the_best_is_kept():
+    simulate = _two_basins()
+    # 3 Hz ends at the 4 Hz minimum, 40 and 80 Hz at the 60 Hz one (within 1 %)
+    starts = np.stack([box_start(BOX, f) for f in (3.0, 40.0, 80.0)])
+    res = tune_pid(simulate, starts, lti_parametrisation(BOX), no_metrics, n_full=3,
+                   max_evaluations=600, ftol=1e-12, xtol=1e-12)
+    assert BOX.coordinates(res.gains)[0] == pytest.approx(60.0, rel=0.05)
+    assert "starts disagree: start 1 ended" in res.message
+    assert "start 3" not in res.message.split("starts disagree")[1]
+    one = tune_pid(simulate, starts[1:], lti_parametrisation(BOX), no_metrics, n_full=2,
+                   max_evaluations=600, ftol=1e-12, xtol=1e-12)
+    assert "disagree" not in one.message
+
+
 def _e(simulate, g):
     out = simulate(g)
     return out.r - out.x_g
