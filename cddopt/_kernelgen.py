@@ -71,9 +71,12 @@ def _errors_lines(ind: str, p: Pattern, r: str, x: list[str]) -> list[str]:
 
 
 def _force_lines(ind: str, f: str, zi: str, zd: str, kp: str, ki: str,
-                 kd: str) -> list[str]:
-    """fu = F_u of the 2-DOF PID and f = sat(fu) (from e_p, e_d)."""
+                 kd: str, ffv: str) -> list[str]:
+    """fu = F_u of the 2-DOF PID (plus the feedforward ``ffv`` when ``ff``) and
+    f = sat(fu) (from e_p, e_d)."""
     return [f"{ind}fu = {kp} * ep + {ki} * {zi} + {kd} * wd * (ed - {zd})",
+            f"{ind}if ff:",
+            f"{ind}    fu += {ffv}",
             f"{ind}{f} = fu",
             f"{ind}if fmax > 0.0:",
             f"{ind}    if {f} > fmax:",
@@ -97,7 +100,8 @@ def _prologue_lines(name: str, p: Pattern, X: list[str]) -> list[str]:
     the first knot."""
     n, nnz = p["n"], len(p["rows"])
     L = ["", "", "@njit(cache=True)",
-         f"def rk4_{name}(xinit, hs, kidx, th0, dth, r0, r1, nsub, rec, vals, lknot, interp,",
+         f"def rk4_{name}(xinit, hs, kidx, th0, dth, r0, r1, f0, f1, ff, nsub, rec, vals, lknot,",
+         "        interp,",
          "        gains, wd, fmax, bw, cw, clamp, bound, out):",
          f'    """Unrolled RK4 of pattern ``{name}`` ({n} states, {nnz} product terms, '
          f'{len(p["unit_rows"])} kinematic rows)."""']
@@ -107,7 +111,7 @@ def _prologue_lines(name: str, p: Pattern, X: list[str]) -> list[str]:
           "    l = lknot[k0] + th0[0] * (lknot[k0 + 1] - lknot[k0])"]
     L += _errors_lines("    ", p, "r0[0]", X)
     L += _force_lines("    ", "f", X[p["iz_i"]], X[p["iz_d"]], "(gains[0] + l * gains[1])",
-                      "(gains[2] + l * gains[3])", "(gains[4] + l * gains[5])")
+                      "(gains[2] + l * gains[3])", "(gains[4] + l * gains[5])", "f0[0]")
     L += _record_lines("    ", p, X, "0", "f")
     L.append("    n_done = 1")
     L += [f"    v{k} = vals[0, {k}]" for k in range(nnz)]
@@ -128,6 +132,7 @@ def _step_head_lines(nnz: int) -> list[str]:
          "        dl = lknot[kk + 1] - la",
          "        dt_sub = dth[s] / nsub",
          "        dr = (r1[s] - r0[s]) / nsub",
+         "        dff = (f1[s] - f0[s]) / nsub",
          "        for j in range(nsub):",
          "            if interp:",
          "                tm = th0[s] + (j + 0.5) * dt_sub"]
@@ -139,7 +144,10 @@ def _step_head_lines(nnz: int) -> list[str]:
           "                kd = gains[4] + lm * gains[5]",
           "            ra = r0[s] + j * dr",
           "            rb = ra + dr",
-          "            rmid = 0.5 * (ra + rb)"]
+          "            rmid = 0.5 * (ra + rb)",
+          "            fa = f0[s] + j * dff",
+          "            fb = fa + dff",
+          "            fmid = 0.5 * (fa + fb)"]
     return L
 
 
@@ -176,6 +184,7 @@ def _rk4_lines(p: Pattern, X: list[str]) -> list[str]:
     ind = "            "
     stages = (("a", X, "ra", None), ("b", S, "rmid", ("a", "0.5 * h")),
               ("c", S, "rmid", ("b", "0.5 * h")), ("d", S, "rb", ("c", "h")))
+    ffs = {"ra": "fa", "rmid": "fmid", "rb": "fb"}
     L: list[str] = []
     for kname, src, r, prev in stages:
         if prev is not None:
@@ -183,7 +192,7 @@ def _rk4_lines(p: Pattern, X: list[str]) -> list[str]:
             # the states a stage reads (x_g is only an output)
             L += [f"{ind}s{i} = x{i} + {coef} * {pk}{i}" for i in range(n) if i in read]
         L += _errors_lines(ind, p, r, src)
-        L += _force_lines(ind, "f", src[p["iz_i"]], src[p["iz_d"]], "kp", "ki", "kd")
+        L += _force_lines(ind, "f", src[p["iz_i"]], src[p["iz_d"]], "kp", "ki", "kd", ffs[r])
         L += _slope_lines(ind, p, kname, src)
     L += [f"{ind}x{i} += h / 6.0 * (a{i} + 2.0 * b{i} + 2.0 * c{i} + d{i})" for i in range(n)]
     return L
@@ -196,10 +205,11 @@ def _output_lines(p: Pattern, X: list[str]) -> list[str]:
     L = ["        jrow = rec[s]",
          "        if jrow >= 0:",
          f"{ind}rnext = r0[s + 1] if s + 1 < n_steps else r1[s]",
+         f"{ind}fnext = f0[s + 1] if s + 1 < n_steps else f1[s]",
          f"{ind}ln = la + (th0[s] + dth[s]) * dl"]
     L += _errors_lines(ind, p, "rnext", X)
     L += _force_lines(ind, "f", X[p["iz_i"]], X[p["iz_d"]], "(gains[0] + ln * gains[1])",
-                      "(gains[2] + ln * gains[3])", "(gains[4] + ln * gains[5])")
+                      "(gains[2] + ln * gains[3])", "(gains[4] + ln * gains[5])", "fnext")
     L += _record_lines(ind, p, X, "jrow", "f")
     L += [f"{ind}if not (np.isfinite(abs(out[jrow, 3])) and np.isfinite(abs(out[jrow, 2]))",
           f"{ind}        and np.isfinite(abs(f))):",

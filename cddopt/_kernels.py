@@ -9,7 +9,7 @@ The plant right-hand side is one sparse (CSR) product with the augmented vector
 
     ẋ = A_aug(l_block) w    (rows z_i, z_d of A_aug are zero),
     y = c_encᵀ x,   e = r − y,   e_p = b r − y,   e_d = c r − y,
-    F_u = K_P e_p + K_I z_i + K_D ω_d (e_d − z_d),   F_m = sat(F_u),
+    F_u = K_P e_p + K_I z_i + K_D ω_d (e_d − z_d) (+ F_ff),   F_m = sat(F_u),
     ż_i = 0 if (clamp and |F_u| > F_max and e F_u > 0) else e,
     ż_d = −ω_d z_d + ω_d e_d,                       K_X = K_X0 + l_block K_X1
 
@@ -18,6 +18,12 @@ as the CSR row ``0 + (−ω_d) z_d + ω_d e`` was, so that b = c = 1 without a c
 the operations of the 1-DOF law bit for bit).  ``A_aug`` holds the plant and the
 frame/carriage; its values are prepared per length block, its sparsity pattern is
 shared.  ``clamp`` is true when a force limit is set and anti-windup is on.
+
+Feedforward (``ff`` true): F_ff is given per step at its ends (``f0``, ``f1``, N) and
+interpolated linearly inside it as r is (exact for the mass term of a point-to-point
+profile, whose acceleration is piecewise linear); it is added to F_u after the PID
+terms, so that with ``ff`` false the operations are those without feedforward, bit
+for bit.  A sampled controller samples it with the PID.
 
 Status codes returned by the kernels: 0 ok, 1 the output left the divergence bound,
 2 a state became non-finite.
@@ -43,9 +49,12 @@ def _sat(f, fmax):
 
 
 @njit(cache=True, inline="always")
-def _force(ep, ed, zi, zd, kp, ki, kd, wd, fmax):
-    """F_m = sat(F_u) of the 2-DOF PID (e_p = b r − y, e_d = c r − y)."""
-    return _sat(kp * ep + ki * zi + kd * wd * (ed - zd), fmax)
+def _force_ff(ep, ed, zi, zd, kp, ki, kd, wd, fmax, ffv, ff):
+    """F_m = sat(F_u + F_ff) (F_ff = ``ffv`` added after the PID terms when ``ff``)."""
+    fu = kp * ep + ki * zi + kd * wd * (ed - zd)
+    if ff:
+        fu += ffv
+    return _sat(fu, fmax)
 
 
 @njit(cache=True, inline="always")
@@ -98,7 +107,10 @@ def _record(x, n, c_m, c_c, c_g, f, out, j):
 
 @njit(cache=True)
 def _rhs(xs, rr, w, kout, lo, hi, n1, indptr, indices, v, c_enc, c_m, cosim, xc_hold,
-         f_frame, sampled, fhold, kp, ki, kd, wd, fmax, iz_i, iz_d, bw, cw, clamp):
+         f_frame, ffv, ff, kp, ki, kd, wd, fmax, iz_i, iz_d, bw, cw, clamp):
+    """Slopes of rows [lo, hi) at the stage state xs, reference rr and feedforward ffv
+    (continuous controller; ``cosim``: the encoder with the held x_c, the frame rows
+    driven by the held ``f_frame``)."""
     n = c_enc.size
     if cosim:
         y = _dot(c_m, xs, n) - xc_hold
@@ -108,10 +120,9 @@ def _rhs(xs, rr, w, kout, lo, hi, n1, indptr, indices, v, c_enc, c_m, cosim, xc_
     ep = bw * rr - y
     ed = cw * rr - y
     fu = kp * ep + ki * xs[iz_i] + kd * wd * (ed - xs[iz_d])
-    if sampled:
-        f = fhold
-    else:
-        f = _force(ep, ed, xs[iz_i], xs[iz_d], kp, ki, kd, wd, fmax)
+    if ff:
+        fu += ffv
+    f = _sat(fu, fmax)
     for i in range(n):
         w[i] = xs[i]
     w[n] = f
@@ -123,15 +134,16 @@ def _rhs(xs, rr, w, kout, lo, hi, n1, indptr, indices, v, c_enc, c_m, cosim, xc_
             _csr_rows(indptr, indices, v, w, kout, max(lo, n1), hi)
     else:
         _csr_rows(indptr, indices, v, w, kout, lo, hi)
-    if not sampled and lo <= iz_i < hi:
+    if lo <= iz_i < hi:
         kout[iz_d] = -wd * xs[iz_d] + wd * ed
         kout[iz_i] = 0.0 if _clamped(e, fu, fmax, clamp) else e
 
 
 @njit(cache=True)
 def _rk4(x, h, ra, rb, lo, hi, n1, work, indptr, indices, v, c_enc, c_m, cosim, xc_hold,
-         f_frame, sampled, fhold, kp, ki, kd, wd, fmax, iz_i, iz_d, bw, cw, clamp):
-    """One classical RK4 step of size h on rows [lo, hi); r linear from ra to rb."""
+         f_frame, ffs, kp, ki, kd, wd, fmax, iz_i, iz_d, bw, cw, clamp):
+    """One classical RK4 step of size h on rows [lo, hi); r linear from ra to rb, the
+    feedforward ``ffs = (F_ff at the start, at the end, on)`` likewise."""
     n = x.size
     w = work[0]
     k1 = work[1]
@@ -140,22 +152,24 @@ def _rk4(x, h, ra, rb, lo, hi, n1, work, indptr, indices, v, c_enc, c_m, cosim, 
     k4 = work[4]
     xs = work[5]
     rmid = 0.5 * (ra + rb)
+    fa, fb, ff = ffs
+    fmid = 0.5 * (fa + fb)
     for i in range(n):
         xs[i] = x[i]
     _rhs(xs, ra, w, k1, lo, hi, n1, indptr, indices, v, c_enc, c_m, cosim, xc_hold,
-         f_frame, sampled, fhold, kp, ki, kd, wd, fmax, iz_i, iz_d, bw, cw, clamp)
+         f_frame, fa, ff, kp, ki, kd, wd, fmax, iz_i, iz_d, bw, cw, clamp)
     for i in range(lo, hi):
         xs[i] = x[i] + 0.5 * h * k1[i]
     _rhs(xs, rmid, w, k2, lo, hi, n1, indptr, indices, v, c_enc, c_m, cosim, xc_hold,
-         f_frame, sampled, fhold, kp, ki, kd, wd, fmax, iz_i, iz_d, bw, cw, clamp)
+         f_frame, fmid, ff, kp, ki, kd, wd, fmax, iz_i, iz_d, bw, cw, clamp)
     for i in range(lo, hi):
         xs[i] = x[i] + 0.5 * h * k2[i]
     _rhs(xs, rmid, w, k3, lo, hi, n1, indptr, indices, v, c_enc, c_m, cosim, xc_hold,
-         f_frame, sampled, fhold, kp, ki, kd, wd, fmax, iz_i, iz_d, bw, cw, clamp)
+         f_frame, fmid, ff, kp, ki, kd, wd, fmax, iz_i, iz_d, bw, cw, clamp)
     for i in range(lo, hi):
         xs[i] = x[i] + h * k3[i]
     _rhs(xs, rb, w, k4, lo, hi, n1, indptr, indices, v, c_enc, c_m, cosim, xc_hold,
-         f_frame, sampled, fhold, kp, ki, kd, wd, fmax, iz_i, iz_d, bw, cw, clamp)
+         f_frame, fb, ff, kp, ki, kd, wd, fmax, iz_i, iz_d, bw, cw, clamp)
     for i in range(lo, hi):
         x[i] += h / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
 
@@ -186,12 +200,13 @@ def _check(out, j):
 
 @njit(cache=True, inline="always")
 def _stage(S, K, indptr, indices, v, unit_rows, unit_cols, enc_idx, enc_val, n, r, kp, ki,
-           kd, wd, fmax, sampled, fhold, iz_i, iz_d, bw, cw, clamp):
+           kd, wd, fmax, sampled, fhold, iz_i, iz_d, bw, cw, clamp, ffv, ff):
     """K[:n] = A_aug(v) [S[:n]; F] plus the PID rows, monolithic loop (S[n] set here).
 
     Rows ``unit_rows`` are kinematic (ẋ_i = x_j, coefficient 1) and bypass the CSR
     product (their CSR rows are empty); the PID rows are empty in the CSR and written
-    after it (continuous controller; zero for a sampled one).
+    after it (continuous controller; zero for a sampled one).  ``ffv``: F_ff at this
+    stage (added when ``ff``).
     """
     e, ep, ed = _errors(S, r, enc_idx, enc_val, bw, cw)
     fu = 0.0
@@ -199,6 +214,8 @@ def _stage(S, K, indptr, indices, v, unit_rows, unit_cols, enc_idx, enc_val, n, 
         f = fhold
     else:
         fu = kp * ep + ki * S[iz_i] + kd * wd * (ed - S[iz_d])
+        if ff:
+            fu += ffv
         f = _sat(fu, fmax)
     S[n] = f
     for i in range(n):
@@ -215,12 +232,14 @@ def _stage(S, K, indptr, indices, v, unit_rows, unit_cols, enc_idx, enc_val, n, 
 
 @njit(cache=True, inline="always")
 def _sample(X, r, enc_idx, enc_val, kp, ki, kd, wd, fmax, iz_i, iz_d, bw, cw, clamp, update,
-            ad, ts):
-    """F_m = sat(F_u) at the state X and reference r (right-continuous values); with
-    ``update`` also the sampled-data controller update of X[iz_i], X[iz_d] (module notes
-    of :mod:`cddopt.controllers`)."""
+            ad, ts, ffv, ff):
+    """F_m = sat(F_u + F_ff) at the state X, reference r and feedforward ffv (right-
+    continuous values); with ``update`` also the sampled-data controller update of
+    X[iz_i], X[iz_d] (module notes of :mod:`cddopt.controllers`)."""
     e, ep, ed = _errors(X, r, enc_idx, enc_val, bw, cw)
     fu = kp * ep + ki * X[iz_i] + kd * wd * (ed - X[iz_d])
+    if ff:
+        fu += ffv
     f = _sat(fu, fmax)
     if update:
         if not _clamped(e, fu, fmax, clamp):
@@ -244,7 +263,7 @@ def _interp_vals(vals, kk, tm, vm, nnz):
 
 
 @njit(cache=True)
-def closed_loop_kernel(x0, hs, kidx, th0, dth, r0, r1, nsub, rec, sample_end, indptr,
+def closed_loop_kernel(x0, hs, kidx, th0, dth, r0, r1, f0, f1, ff, nsub, rec, sample_end, indptr,
                        indices, vals, unit_rows, unit_cols, lknot, interp, enc_idx, enc_val,
                        optr, oidx, oval, gains, wd, fmax, sampled, iz_i, iz_d, ad, ts, bw, cw,
                        clamp, bound, out):
@@ -255,7 +274,9 @@ def closed_loop_kernel(x0, hs, kidx, th0, dth, r0, r1, nsub, rec, sample_end, in
     middle of each (sub-)step, ``θ = th0[s] + …`` with ``dth[s]`` = step / knot spacing,
     and held over that (sub-)step (a second-order error in the step, ~1e-9 here).
     ``r0[s]``, ``r1[s]``: reference at the start (right value) and end (left value) of
-    step s; r is linear inside a step because every breakpoint is a grid node.
+    step s; r is linear inside a step because every breakpoint is a grid node (the
+    exact values of a point-to-point profile at the ends, linear in between);
+    ``f0[s]``, ``f1[s]``: the feedforward force likewise (used when ``ff``).
     ``rec[s]``: output row written at the end of step s (−1: none).  ``sample_end[s]``:
     a controller sample at the end of step s (sampled-data mode).  The encoder row is
     given sparse (``enc_idx``, ``enc_val``).  Columns of ``out``: x_m, x_c, x_g,
@@ -271,7 +292,7 @@ def closed_loop_kernel(x0, hs, kidx, th0, dth, r0, r1, nsub, rec, sample_end, in
     l = lknot[kidx[0]] + th0[0] * (lknot[kidx[0] + 1] - lknot[kidx[0]])
     kp, ki, kd = _gains_at(gains, l)
     f = _sample(X, r0[0], enc_idx, enc_val, kp, ki, kd, wd, fmax, iz_i, iz_d, bw, cw, clamp,
-                sampled, ad, ts)
+                sampled, ad, ts, f0[0], ff)
     if sampled:
         fhold = f
     _record_csr(X, optr, oidx, oval, f, out, 0, iz_i)
@@ -287,6 +308,7 @@ def closed_loop_kernel(x0, hs, kidx, th0, dth, r0, r1, nsub, rec, sample_end, in
         dl = lknot[kk + 1] - la
         dt_sub = dth[s] / nsub
         dr = (r1[s] - r0[s]) / nsub
+        dff = (f1[s] - f0[s]) / nsub
         for j in range(nsub):
             if interp:
                 tm = th0[s] + (j + 0.5) * dt_sub
@@ -295,30 +317,38 @@ def closed_loop_kernel(x0, hs, kidx, th0, dth, r0, r1, nsub, rec, sample_end, in
             ra = r0[s] + j * dr
             rb = ra + dr
             rmid = 0.5 * (ra + rb)
+            fa = f0[s] + j * dff
+            fb = fa + dff
+            fmid = 0.5 * (fa + fb)
             for i in range(n):
                 S[i] = X[i]
             _stage(S, k1, indptr, indices, vm, unit_rows, unit_cols, enc_idx, enc_val, n,
-                   ra, kp, ki, kd, wd, fmax, sampled, fhold, iz_i, iz_d, bw, cw, clamp)
+                   ra, kp, ki, kd, wd, fmax, sampled, fhold, iz_i, iz_d, bw, cw, clamp,
+                   fa, ff)
             for i in range(n):
                 S[i] = X[i] + 0.5 * h * k1[i]
             _stage(S, k2, indptr, indices, vm, unit_rows, unit_cols, enc_idx, enc_val, n,
-                   rmid, kp, ki, kd, wd, fmax, sampled, fhold, iz_i, iz_d, bw, cw, clamp)
+                   rmid, kp, ki, kd, wd, fmax, sampled, fhold, iz_i, iz_d, bw, cw, clamp,
+                   fmid, ff)
             for i in range(n):
                 S[i] = X[i] + 0.5 * h * k2[i]
             _stage(S, k3, indptr, indices, vm, unit_rows, unit_cols, enc_idx, enc_val, n,
-                   rmid, kp, ki, kd, wd, fmax, sampled, fhold, iz_i, iz_d, bw, cw, clamp)
+                   rmid, kp, ki, kd, wd, fmax, sampled, fhold, iz_i, iz_d, bw, cw, clamp,
+                   fmid, ff)
             for i in range(n):
                 S[i] = X[i] + h * k3[i]
             _stage(S, k4, indptr, indices, vm, unit_rows, unit_cols, enc_idx, enc_val, n,
-                   rb, kp, ki, kd, wd, fmax, sampled, fhold, iz_i, iz_d, bw, cw, clamp)
+                   rb, kp, ki, kd, wd, fmax, sampled, fhold, iz_i, iz_d, bw, cw, clamp,
+                   fb, ff)
             for i in range(n):
                 X[i] += h / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
         if sample_end[s] or rec[s] >= 0:
             # right-continuous values at the end of the step
             rnext = r0[s + 1] if s + 1 < n_steps else r1[s]
+            fnext = f0[s + 1] if s + 1 < n_steps else f1[s]
             kpn, kin, kdn = _gains_at(gains, la + (th0[s] + dth[s]) * dl)
             f = _sample(X, rnext, enc_idx, enc_val, kpn, kin, kdn, wd, fmax, iz_i, iz_d, bw,
-                        cw, clamp, sampled and sample_end[s], ad, ts)
+                        cw, clamp, sampled and sample_end[s], ad, ts, fnext, ff)
             if sampled and sample_end[s]:
                 fhold = f
             if rec[s] >= 0:
@@ -335,7 +365,8 @@ def closed_loop_kernel(x0, hs, kidx, th0, dth, r0, r1, nsub, rec, sample_end, in
 
 
 @njit(cache=True)
-def cosim_kernel(x0, hs, kidx, th0, dth, r0, r1, nsub, rec, group_ptr, indptr, indices, vals,
+def cosim_kernel(x0, hs, kidx, th0, dth, r0, r1, f0, f1, ff, nsub, rec, group_ptr, indptr,
+                 indices, vals,
                  lknot, interp,
                  c_enc, c_m, c_c, c_g, gains, wd, fmax, iz_i, iz_d, n1, gauss_seidel,
                  bw, cw, clamp, bound, out):
@@ -349,6 +380,8 @@ def cosim_kernel(x0, hs, kidx, th0, dth, r0, r1, nsub, rec, group_ptr, indptr, i
     advanced with x_c held at subsystem 2's new value at the end of the macro step.
     Recorded F_m is the controller output (computed with the held x_c).  The LPV
     values are interpolated between length knots at the middle of each fine step.
+    The feedforward (``ff``: ``f0``, ``f1`` as in :func:`closed_loop_kernel`) enters
+    the controller's force, the held F_m of the frame included.
     """
     n = x0.size
     x = x0.copy()
@@ -358,8 +391,9 @@ def cosim_kernel(x0, hs, kidx, th0, dth, r0, r1, nsub, rec, group_ptr, indptr, i
     l0 = lknot[kidx[0]] + th0[0] * (lknot[kidx[0] + 1] - lknot[kidx[0]])
     y = _dot(c_enc, x, n)
     kp, ki, kd = _gains_at(gains, l0)
-    f0 = _force(bw * r0[0] - y, cw * r0[0] - y, x[iz_i], x[iz_d], kp, ki, kd, wd, fmax)
-    _record(x, n, c_m, c_c, c_g, f0, out, 0)
+    fstart = _force_ff(bw * r0[0] - y, cw * r0[0] - y, x[iz_i], x[iz_d], kp, ki, kd, wd,
+                       fmax, f0[0], ff)
+    _record(x, n, c_m, c_c, c_g, fstart, out, 0)
     out[0, 5] = x[iz_i]
     n_done = 1
     n_steps = hs.size
@@ -371,8 +405,8 @@ def cosim_kernel(x0, hs, kidx, th0, dth, r0, r1, nsub, rec, group_ptr, indptr, i
         xc_hold = _dot(c_c, x, n)
         y = _dot(c_m, x, n) - xc_hold
         kp, ki, kd = _gains_at(gains, lb)
-        f_hold = _force(bw * r0[s0] - y, cw * r0[s0] - y, x[iz_i], x[iz_d], kp, ki, kd, wd,
-                        fmax)
+        f_hold = _force_ff(bw * r0[s0] - y, cw * r0[s0] - y, x[iz_i], x[iz_d], kp, ki, kd,
+                           wd, fmax, f0[s0], ff)
         for p in range(n_pass):
             # Gauss–Seidel: the frame/carriage rows first, then beam + controller
             lo = (n1 if p == 0 else 0) if gauss_seidel else 0
@@ -387,9 +421,11 @@ def cosim_kernel(x0, hs, kidx, th0, dth, r0, r1, nsub, rec, group_ptr, indptr, i
                 kp, ki, kd = _gains_at(gains, lknot[kq] + tm * (lknot[kq + 1] - lknot[kq]))
                 hsub = hs[s] / nsub
                 dr = (r1[s] - r0[s]) / nsub
+                dff = (f1[s] - f0[s]) / nsub
                 for j in range(nsub):
                     _rk4(x, hsub, r0[s] + j * dr, r0[s] + (j + 1) * dr, lo, hi, n1, work,
-                         indptr, indices, v, c_enc, c_m, True, xc_hold, f_hold, False, 0.0,
+                         indptr, indices, v, c_enc, c_m, True, xc_hold, f_hold,
+                         (f0[s] + j * dff, f0[s] + (j + 1) * dff, ff),
                          kp, ki, kd, wd, fmax, iz_i, iz_d, bw, cw, clamp)
                 if rec[s] >= 0:
                     j = rec[s]
@@ -397,12 +433,13 @@ def cosim_kernel(x0, hs, kidx, th0, dth, r0, r1, nsub, rec, group_ptr, indptr, i
                         out[j, 1] = _dot(c_c, x, n)
                     if lo < n1:  # subsystem 1 advanced in this pass
                         rnext = r0[s + 1] if s + 1 < n_steps else r1[s]
+                        fnext = f0[s + 1] if s + 1 < n_steps else f1[s]
                         xm = _dot(c_m, x, n)
                         y = xm - xc_hold
                         out[j, 0] = xm
                         out[j, 2] = _dot(c_g, x, n)
-                        out[j, 4] = _force(bw * rnext - y, cw * rnext - y, x[iz_i], x[iz_d],
-                                           kp, ki, kd, wd, fmax)
+                        out[j, 4] = _force_ff(bw * rnext - y, cw * rnext - y, x[iz_i],
+                                              x[iz_d], kp, ki, kd, wd, fmax, fnext, ff)
                         out[j, 5] = x[iz_i]
                     if p == n_pass - 1:  # both subsystems advanced now
                         out[j, 3] = out[j, 0] - out[j, 1]
@@ -417,8 +454,10 @@ def cosim_kernel(x0, hs, kidx, th0, dth, r0, r1, nsub, rec, group_ptr, indptr, i
 @njit(cache=True, inline="always")
 def _stage_batch(S, K, indptr, indices, v, unit_rows, unit_cols, enc_idx, enc_val, n, nb, r,
                  kp, ki, kd, wd, fmax, sampled, fhold, iz_i, iz_d, e, ep, ed, fu, bw, cw,
-                 clamp):
-    """:func:`_stage` for ``nb`` gain sets at once (last axis = gain set)."""
+                 clamp, ffx):
+    """:func:`_stage` for ``nb`` gain sets at once (last axis = gain set); ``ffx =
+    (F_ff, on)``."""
+    ffv, ff = ffx
     for b in range(nb):
         e[b] = r
         ep[b] = bw * r
@@ -436,6 +475,8 @@ def _stage_batch(S, K, indptr, indices, v, unit_rows, unit_cols, enc_idx, enc_va
             f = fhold[b]
         else:
             fu[b] = kp[b] * ep[b] + ki[b] * S[iz_i, b] + kd[b] * wd * (ed[b] - S[iz_d, b])
+            if ff:
+                fu[b] += ffv
             f = _sat(fu[b], fmax)
         S[n, b] = f
     for i in range(n):
@@ -457,7 +498,7 @@ def _stage_batch(S, K, indptr, indices, v, unit_rows, unit_cols, enc_idx, enc_va
 
 @njit(cache=True, inline="always")
 def _sample_batch(X, b, r, enc_idx, enc_val, kp, ki, kd, wd, fmax, iz_i, iz_d, bw, cw, clamp,
-                  update, ad, ts):
+                  update, ad, ts, ffv, ff):
     """:func:`_sample` for column ``b`` of the batch state ``X``."""
     e = r
     ep = bw * r
@@ -468,6 +509,8 @@ def _sample_batch(X, b, r, enc_idx, enc_val, kp, ki, kd, wd, fmax, iz_i, iz_d, b
         ep -= c
         ed -= c
     fu = kp * ep + ki * X[iz_i, b] + kd * wd * (ed - X[iz_d, b])
+    if ff:
+        fu += ffv
     f = _sat(fu, fmax)
     if update:
         if not _clamped(e, fu, fmax, clamp):
@@ -501,11 +544,12 @@ def _record_batch(X, b, optr, oidx, oval, f, out, j, iz_i):
 @njit(cache=True, inline="always")
 def _rk4_step_batch(X, work, h, ra, rb, indptr, indices, vm, unit_rows, unit_cols, enc_idx,
                     enc_val, n, nb, gk, wd, fmax, sampled, fhold, iz_i, iz_d, errs, bw, cw,
-                    clamp):
+                    clamp, ffs):
     """:func:`_rk4_step` for ``nb`` gain sets at once (:func:`_stage_batch` per stage).
 
     ``work = (S, k1, k2, k3, k4)``, ``gk = (kp, ki, kd)``, ``errs = (e, ep, ed, fu)``:
-    the stage state, the slopes, the gains and the per-set scratch, grouped so that
+    the stage state, the slopes, the gains and the per-set scratch, ``ffs = (F_ff at
+    the start, at the end, on)``, grouped so that
     the call stays below CPython's 30 positional arguments (beyond them it compiles to
     a ``*args`` call, which numba cannot inline).
     """
@@ -513,30 +557,32 @@ def _rk4_step_batch(X, work, h, ra, rb, indptr, indices, vm, unit_rows, unit_col
     kp, ki, kd = gk
     e, ep, ed, fu = errs
     rmid = 0.5 * (ra + rb)
+    fa, fb, ff = ffs
+    fmid = 0.5 * (fa + fb)
     for i in range(n):
         for b in range(nb):
             S[i, b] = X[i, b]
     _stage_batch(S, k1, indptr, indices, vm, unit_rows, unit_cols, enc_idx, enc_val,
                  n, nb, ra, kp, ki, kd, wd, fmax, sampled, fhold, iz_i, iz_d, e,
-                 ep, ed, fu, bw, cw, clamp)
+                 ep, ed, fu, bw, cw, clamp, (fa, ff))
     for i in range(n):
         for b in range(nb):
             S[i, b] = X[i, b] + 0.5 * h * k1[i, b]
     _stage_batch(S, k2, indptr, indices, vm, unit_rows, unit_cols, enc_idx, enc_val,
                  n, nb, rmid, kp, ki, kd, wd, fmax, sampled, fhold, iz_i, iz_d, e,
-                 ep, ed, fu, bw, cw, clamp)
+                 ep, ed, fu, bw, cw, clamp, (fmid, ff))
     for i in range(n):
         for b in range(nb):
             S[i, b] = X[i, b] + 0.5 * h * k2[i, b]
     _stage_batch(S, k3, indptr, indices, vm, unit_rows, unit_cols, enc_idx, enc_val,
                  n, nb, rmid, kp, ki, kd, wd, fmax, sampled, fhold, iz_i, iz_d, e,
-                 ep, ed, fu, bw, cw, clamp)
+                 ep, ed, fu, bw, cw, clamp, (fmid, ff))
     for i in range(n):
         for b in range(nb):
             S[i, b] = X[i, b] + h * k3[i, b]
     _stage_batch(S, k4, indptr, indices, vm, unit_rows, unit_cols, enc_idx, enc_val,
                  n, nb, rb, kp, ki, kd, wd, fmax, sampled, fhold, iz_i, iz_d, e,
-                 ep, ed, fu, bw, cw, clamp)
+                 ep, ed, fu, bw, cw, clamp, (fb, ff))
     for i in range(n):
         for b in range(nb):
             X[i, b] += h / 6.0 * (k1[i, b] + 2.0 * k2[i, b] + 2.0 * k3[i, b]
@@ -546,17 +592,19 @@ def _rk4_step_batch(X, work, h, ra, rb, indptr, indices, vm, unit_rows, unit_col
 @njit(cache=True, inline="always")
 def _end_of_step_batch(X, active, status, n_done, fhold, j, rnext, ln, gains, enc_idx,
                        enc_val, optr, oidx, oval, wd, fmax, iz_i, iz_d, bw, cw, clamp,
-                       sampled, update, ad, ts, bound, out):
+                       sampled, update, ad, ts, bound, out, ffx):
     """At the end of a step with a sample or an output row j (−1: none), for every active
     gain set: the sample (:func:`_sample_batch`, the controller update when ``update``;
     with ``sampled`` the recorded F_m is the held one),
-    the output row, the checks; a gain set that fails is made inactive."""
+    the output row, the checks; a gain set that fails is made inactive.  ``ffx =
+    (F_ff, on)`` at the end of the step."""
+    ffv, ff = ffx
     for b in range(gains.shape[0]):
         if not active[b]:
             continue
         f = _sample_batch(X, b, rnext, enc_idx, enc_val, gains[b, 0] + ln * gains[b, 1],
                           gains[b, 2] + ln * gains[b, 3], gains[b, 4] + ln * gains[b, 5],
-                          wd, fmax, iz_i, iz_d, bw, cw, clamp, update, ad, ts)
+                          wd, fmax, iz_i, iz_d, bw, cw, clamp, update, ad, ts, ffv, ff)
         if update:
             fhold[b] = f
         if j >= 0:
@@ -575,7 +623,8 @@ def _end_of_step_batch(X, active, status, n_done, fhold, j, rnext, ln, gains, en
 
 
 @njit(cache=True)
-def closed_loop_batch_kernel(x0, hs, kidx, th0, dth, r0, r1, nsub, rec, sample_end, indptr,
+def closed_loop_batch_kernel(x0, hs, kidx, th0, dth, r0, r1, f0, f1, ff, nsub, rec, sample_end,
+                             indptr,
                              indices, vals, unit_rows, unit_cols, lknot, interp, enc_idx,
                              enc_val, optr, oidx, oval, gains, wd, fmax, sampled, iz_i, iz_d,
                              ad, ts, bw, cw, clamp, bound, out, status, n_done):
@@ -612,7 +661,7 @@ def closed_loop_batch_kernel(x0, hs, kidx, th0, dth, r0, r1, nsub, rec, sample_e
     _gains_at_batch(gains, l0, kp, ki, kd)
     for b in range(nb):
         f = _sample_batch(X, b, r0[0], enc_idx, enc_val, kp[b], ki[b], kd[b], wd, fmax, iz_i,
-                          iz_d, bw, cw, clamp, sampled, ad, ts)
+                          iz_d, bw, cw, clamp, sampled, ad, ts, f0[0], ff)
         if sampled:
             fhold[b] = f
         _record_batch(X, b, optr, oidx, oval, f, out, 0, iz_i)
@@ -632,22 +681,26 @@ def closed_loop_batch_kernel(x0, hs, kidx, th0, dth, r0, r1, nsub, rec, sample_e
         dl = lknot[kk + 1] - la
         dt_sub = dth[s] / nsub
         dr = (r1[s] - r0[s]) / nsub
+        dff = (f1[s] - f0[s]) / nsub
         for j in range(nsub):
             if interp:
                 tm = th0[s] + (j + 0.5) * dt_sub
                 _interp_vals(vals, kk, tm, vm, nnz)
                 _gains_at_batch(gains, la + tm * dl, kp, ki, kd)
             ra = r0[s] + j * dr
+            fa = f0[s] + j * dff
             _rk4_step_batch(X, work, h, ra, ra + dr, indptr, indices, vm, unit_rows,
                             unit_cols, enc_idx, enc_val, n, nb, gk, wd, fmax, sampled, fhold,
-                            iz_i, iz_d, errs, bw, cw, clamp)
+                            iz_i, iz_d, errs, bw, cw, clamp, (fa, fa + dff, ff))
         if sample_end[s] or rec[s] >= 0:
             rnext = r0[s + 1] if s + 1 < n_steps else r1[s]
+            fnext = f0[s + 1] if s + 1 < n_steps else f1[s]
             j = rec[s]
             _end_of_step_batch(X, active, status, n_done, fhold, j, rnext,
                                la + (th0[s] + dth[s]) * dl, gains, enc_idx, enc_val, optr,
                                oidx, oval, wd, fmax, iz_i, iz_d, bw, cw, clamp,
-                               sampled, sampled and sample_end[s], ad, ts, bound, out)
+                               sampled, sampled and sample_end[s], ad, ts, bound, out,
+                               (fnext, ff))
             if j >= 0 and not np.any(active):
                 return
             # frozen (diverged) gain sets: keep their states finite

@@ -33,7 +33,8 @@ PATTERNS = {
 
 
 @njit(cache=True)
-def rk4_lpv_2modes(xinit, hs, kidx, th0, dth, r0, r1, nsub, rec, vals, lknot, interp,
+def rk4_lpv_2modes(xinit, hs, kidx, th0, dth, r0, r1, f0, f1, ff, nsub, rec, vals, lknot,
+        interp,
         gains, wd, fmax, bw, cw, clamp, bound, out):
     """Unrolled RK4 of pattern ``lpv_2modes`` (18 states, 35 product terms, 8 kinematic rows)."""
     x0 = xinit[0]
@@ -61,6 +62,8 @@ def rk4_lpv_2modes(xinit, hs, kidx, th0, dth, r0, r1, nsub, rec, vals, lknot, in
     ep = ((bw * r0[0] - 1.0 * x11) - -1.0 * x15)
     ed = ((cw * r0[0] - 1.0 * x11) - -1.0 * x15)
     fu = (gains[0] + l * gains[1]) * ep + (gains[2] + l * gains[3]) * x12 + (gains[4] + l * gains[5]) * wd * (ed - x13)
+    if ff:
+        fu += f0[0]
     f = fu
     if fmax > 0.0:
         if f > fmax:
@@ -120,6 +123,7 @@ def rk4_lpv_2modes(xinit, hs, kidx, th0, dth, r0, r1, nsub, rec, vals, lknot, in
         dl = lknot[kk + 1] - la
         dt_sub = dth[s] / nsub
         dr = (r1[s] - r0[s]) / nsub
+        dff = (f1[s] - f0[s]) / nsub
         for j in range(nsub):
             if interp:
                 tm = th0[s] + (j + 0.5) * dt_sub
@@ -165,10 +169,15 @@ def rk4_lpv_2modes(xinit, hs, kidx, th0, dth, r0, r1, nsub, rec, vals, lknot, in
             ra = r0[s] + j * dr
             rb = ra + dr
             rmid = 0.5 * (ra + rb)
+            fa = f0[s] + j * dff
+            fb = fa + dff
+            fmid = 0.5 * (fa + fb)
             e = ((ra - 1.0 * x11) - -1.0 * x15)
             ep = ((bw * ra - 1.0 * x11) - -1.0 * x15)
             ed = ((cw * ra - 1.0 * x11) - -1.0 * x15)
             fu = kp * ep + ki * x12 + kd * wd * (ed - x13)
+            if ff:
+                fu += fa
             f = fu
             if fmax > 0.0:
                 if f > fmax:
@@ -216,6 +225,8 @@ def rk4_lpv_2modes(xinit, hs, kidx, th0, dth, r0, r1, nsub, rec, vals, lknot, in
             ep = ((bw * rmid - 1.0 * s11) - -1.0 * s15)
             ed = ((cw * rmid - 1.0 * s11) - -1.0 * s15)
             fu = kp * ep + ki * s12 + kd * wd * (ed - s13)
+            if ff:
+                fu += fmid
             f = fu
             if fmax > 0.0:
                 if f > fmax:
@@ -263,6 +274,8 @@ def rk4_lpv_2modes(xinit, hs, kidx, th0, dth, r0, r1, nsub, rec, vals, lknot, in
             ep = ((bw * rmid - 1.0 * s11) - -1.0 * s15)
             ed = ((cw * rmid - 1.0 * s11) - -1.0 * s15)
             fu = kp * ep + ki * s12 + kd * wd * (ed - s13)
+            if ff:
+                fu += fmid
             f = fu
             if fmax > 0.0:
                 if f > fmax:
@@ -310,6 +323,8 @@ def rk4_lpv_2modes(xinit, hs, kidx, th0, dth, r0, r1, nsub, rec, vals, lknot, in
             ep = ((bw * rb - 1.0 * s11) - -1.0 * s15)
             ed = ((cw * rb - 1.0 * s11) - -1.0 * s15)
             fu = kp * ep + ki * s12 + kd * wd * (ed - s13)
+            if ff:
+                fu += fb
             f = fu
             if fmax > 0.0:
                 if f > fmax:
@@ -357,11 +372,14 @@ def rk4_lpv_2modes(xinit, hs, kidx, th0, dth, r0, r1, nsub, rec, vals, lknot, in
         jrow = rec[s]
         if jrow >= 0:
             rnext = r0[s + 1] if s + 1 < n_steps else r1[s]
+            fnext = f0[s + 1] if s + 1 < n_steps else f1[s]
             ln = la + (th0[s] + dth[s]) * dl
             e = ((rnext - 1.0 * x11) - -1.0 * x15)
             ep = ((bw * rnext - 1.0 * x11) - -1.0 * x15)
             ed = ((cw * rnext - 1.0 * x11) - -1.0 * x15)
             fu = (gains[0] + ln * gains[1]) * ep + (gains[2] + ln * gains[3]) * x12 + (gains[4] + ln * gains[5]) * wd * (ed - x13)
+            if ff:
+                fu += fnext
             f = fu
             if fmax > 0.0:
                 if f > fmax:

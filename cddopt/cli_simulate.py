@@ -214,7 +214,7 @@ def _controller_options(q: _Request):
     from cddopt.controllers import ControllerOptions
     from cddopt.study import physics
 
-    base = (physics.controller_options(q.study, q.controller) if q.study is not None
+    base = (physics.controller_options(q.study, q.controller, q.radius) if q.study is not None
             else ControllerOptions(q.controller))
     given: dict[str, Any] = {}
     if q.derivative_freq_hz is not None:

@@ -17,13 +17,16 @@ carriage last, so that the co-simulation subsystems are contiguous)::
     beam (reduced):  ẋ_cb = A x_cb + B F_m,  (x_g, x_m) = C_disp x_cb   (CB at one length)
     frame/carriage:  ż = A_f z + B_f F_m,  x_c = C_f z        (−F_m on the carriage)
     PID (2-DOF):     y = x_m − x_c,  e = r − y,  e_d = c r − y,
-                     F_u = K_P (b r − y) + K_I z_i + K_D ω_d (e_d − z_d),  F_m = sat(F_u)
+                     F_u = K_P (b r − y) + K_I z_i + K_D ω_d (e_d − z_d) (+ F_ff),
+                     F_m = sat(F_u)
                      ż_i = e  (0 while clamped: |F_u| > F_max and e F_u > 0),
                      ż_d = ω_d (e_d − z_d)
 
 b, c are the set-point weights (b = c = 1: the PID on the error e; c = 0: derivative
-on the measurement), the clamp is the conditional-integration anti-windup of
-:mod:`cddopt.controllers`, active when a force limit is set.  In every solver the
+on the measurement), F_ff = m̂ a_r + c_v v_r the optional force feedforward of the
+reference's acceleration and velocity, the clamp is the conditional-integration
+anti-windup of :mod:`cddopt.controllers`, active when a force limit is set (it tests
+the total force).  In every solver the
 plant and frame/carriage rows are a linear map of ``[x; F_m]`` (``A_aug``) and the two
 PID rows are computed explicitly from e, e_d and the clamp.
 
@@ -292,17 +295,30 @@ class ClosedLoopModel:
                                    pid_state_space(kp, ki, kd,
                                                    self.controller.derivative_omega), length)
 
-    def force(self, r, y, zi, zd, kp, ki, kd, saturate: bool = True):
-        """2-DOF PID law (vectorised), N: ``sat(F_u)``, or F_u with ``saturate=False``.
+    def force(self, r, y, zi, zd, kp, ki, kd, saturate: bool = True, ff=None):
+        """2-DOF PID law (vectorised), N: ``sat(F_u + F_ff)``, or the sum unsaturated
+        with ``saturate=False``.
 
-        ``r`` reference (m), ``y`` encoder (m), ``zi``, ``zd`` the PID states.
+        ``r`` reference (m), ``y`` encoder (m), ``zi``, ``zd`` the PID states, ``ff``
+        the feedforward force F_ff (N; ``None``: none, :meth:`feedforward_force`).
         """
         wd = self.controller.derivative_omega
         bw = self.controller.setpoint_weight_p
         cw = self.controller.setpoint_weight_d
         f = kp * (bw * r - y) + ki * zi + kd * wd * ((cw * r - y) - zd)
+        if ff is not None:
+            f = f + ff
         fm = self.controller.force_limit
         return np.clip(f, -fm, fm) if (fm is not None and saturate) else f
+
+    def feedforward_force(self, reference, t, side: str = "right"):
+        """``F_ff = m̂ a_r(t) + c_v v_r(t)`` (N) of the reference at times ``t`` (s), or
+        ``None`` without feedforward (:mod:`cddopt.controllers`, module notes)."""
+        c = self.controller
+        if not c.feedforward:
+            return None
+        return (c.feedforward_mass * reference.acceleration(t, side)
+                + c.feedforward_viscous * reference.velocity(t, side))
 
     def clamped(self, e, fu):
         """Whether the anti-windup holds z_i (vectorised): a force limit is set,

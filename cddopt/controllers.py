@@ -52,6 +52,16 @@ by the step-invariant (ZOH-equivalent) discretisation of the equations above,
 ``z_i ← z_i + T_s e_k`` (unless clamped at t_k by the rule above, evaluated on F_u,k),
 ``z_d ← a z_d + (1 − a) e_d,k`` with ``a = exp(−ω_d T_s)``, and ``F_m(t) = sat(F_u,k)`` is
 held (zero-order hold) until the next sample.
+
+Feedforward (``feedforward_mass`` set): the motor force is ``F_m = sat(F_ff + F_u)`` with
+``F_ff = m̂ a_r + c_v v_r`` (m̂ in kg, ``feedforward_mass``; c_v in N s/m,
+``feedforward_viscous``; a_r, v_r the reference's acceleration and velocity, m/s²,
+m/s).  The PID (its set-point weights included) is unchanged; F_ff only adds the
+force a rigid mass m̂ with viscous friction c_v needs to follow r.  The anti-windup
+clamp tests the total force ``F_ff + F_u``.  A step, a pulse train or a table has no
+acceleration but impulses at its knots (and a step no velocity): the feedforward of a
+step is not defined, F_ff is 0 there (and ``c_v`` × the slope of a table's ramps).
+A sampled controller samples F_ff with the PID and holds the sum.
 """
 
 from __future__ import annotations
@@ -108,6 +118,12 @@ class ControllerOptions:
     anti_windup : bool
         Conditional integration while the force saturates (default True; only acts
         with a force limit; False for tests and comparisons).
+    feedforward_mass : float or None
+        m̂, kg, ≥ 0: the mass of the feedforward ``F_ff = m̂ a_r + c_v v_r`` (module
+        notes); ``None`` (default): no feedforward (the paper's loop).
+    feedforward_viscous : float
+        c_v, N s/m, ≥ 0 (default 0: the model has no friction on the carriage); only
+        with a ``feedforward_mass``.
     """
 
     kind: ControllerKind = "lti"
@@ -120,6 +136,10 @@ class ControllerOptions:
     setpoint_weight_d: float = 1.0
     #: Clamping on: without it a saturated loop winds the integral up and overshoots.
     anti_windup: bool = True
+    #: None: the paper's loop has no feedforward.
+    feedforward_mass: float | None = None
+    #: 0: the plant model has no viscous friction to compensate.
+    feedforward_viscous: float = 0.0
 
     def __post_init__(self) -> None:
         if self.kind not in GAIN_NAMES:
@@ -141,6 +161,21 @@ class ControllerOptions:
         if not isinstance(self.anti_windup, (bool, np.bool_)):
             raise ParameterError(f"anti_windup must be true or false, got "
                                  f"{self.anti_windup!r}")
+        for name in ("feedforward_mass", "feedforward_viscous"):
+            v = getattr(self, name)
+            if v is None and name == "feedforward_mass":
+                continue
+            if not (isinstance(v, (int, float)) and not isinstance(v, bool)
+                    and math.isfinite(v) and v >= 0.0):
+                raise ParameterError(f"{name} must be a number >= 0, got {v!r}")
+        if self.feedforward_mass is None and self.feedforward_viscous != 0.0:
+            raise ParameterError("feedforward_viscous needs a feedforward_mass (set it to "
+                                 "0 kg for a viscous feedforward alone)")
+
+    @property
+    def feedforward(self) -> bool:
+        """Whether the force feedforward ``F_ff = m̂ a_r + c_v v_r`` is on."""
+        return self.feedforward_mass is not None
 
     @property
     def n_gains(self) -> int:
@@ -155,7 +190,11 @@ class ControllerOptions:
                 "sample_period": self.sample_period, "force_limit": self.force_limit,
                 "setpoint_weight_p": self.setpoint_weight_p,
                 "setpoint_weight_d": self.setpoint_weight_d,
-                "anti_windup": self.anti_windup}
+                "anti_windup": self.anti_windup,
+                # only when on: the inputs of a run without feedforward stay as before
+                **({"feedforward_mass": self.feedforward_mass,
+                    "feedforward_viscous": self.feedforward_viscous}
+                   if self.feedforward else {})}
 
     @property
     def clamping(self) -> bool:

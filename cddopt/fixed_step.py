@@ -163,6 +163,8 @@ class KernelArgs:
         Set-point weights b, c.
     clamp : bool
         Conditional integration in saturation (force limit and anti-windup).
+    ff : bool
+        Force feedforward on (its values per step: ``grid.f0``, ``grid.f1``).
     bound : float
         Divergence bound on the encoder and gripper, m.
     c_enc, c_m, c_c, c_g : ndarray, shape (n,)
@@ -197,6 +199,7 @@ class KernelArgs:
     bw: float
     cw: float
     clamp: bool
+    ff: bool
     bound: float
     c_enc: np.ndarray
     c_m: np.ndarray
@@ -209,7 +212,8 @@ class KernelArgs:
     def closed_loop(self, gains: np.ndarray, nsub: int, out: np.ndarray) -> tuple:
         """Arguments of :func:`cddopt._kernels.closed_loop_kernel`."""
         g = self.grid
-        return (self.x0, g.hs, g.kidx, g.th0, g.dth, g.r0, g.r1, nsub, g.rec, g.sample_end,
+        return (self.x0, g.hs, g.kidx, g.th0, g.dth, g.r0, g.r1, g.f0, g.f1, self.ff, nsub,
+                g.rec, g.sample_end,
                 self.indptr, self.indices, self.vals, self.unit_rows, self.unit_cols,
                 g.lknot, g.interp, self.enc_idx, self.enc_val, self.optr, self.oidx,
                 self.oval, gains, self.wd, self.fmax, self.sampled, self.iz_i, self.iz_d,
@@ -224,14 +228,15 @@ class KernelArgs:
     def unrolled(self, gains: np.ndarray, nsub: int, out: np.ndarray) -> tuple:
         """Arguments of an unrolled kernel ``rk4_<name>`` (:mod:`cddopt._kernels_unrolled`)."""
         g = self.grid
-        return (self.x0, g.hs, g.kidx, g.th0, g.dth, g.r0, g.r1, nsub, g.rec,
-                self.unrolled_vals, g.lknot, g.interp, gains, self.wd, self.fmax, self.bw,
+        return (self.x0, g.hs, g.kidx, g.th0, g.dth, g.r0, g.r1, g.f0, g.f1, self.ff, nsub,
+                g.rec, self.unrolled_vals, g.lknot, g.interp, gains, self.wd, self.fmax, self.bw,
                 self.cw, self.clamp, self.bound, out)
 
     def cosim(self, gains: np.ndarray, nsub: int, out: np.ndarray) -> tuple:
         """Arguments of :func:`cddopt._kernels.cosim_kernel`."""
         g = self.grid
-        return (self.x0, g.hs, g.kidx, g.th0, g.dth, g.r0, g.r1, nsub, g.rec, g.group_ptr,
+        return (self.x0, g.hs, g.kidx, g.th0, g.dth, g.r0, g.r1, g.f0, g.f1, self.ff, nsub,
+                g.rec, g.group_ptr,
                 self.indptr, self.indices, self.vals, g.lknot, g.interp, self.c_enc,
                 self.c_m, self.c_c, self.c_g, gains, self.wd, self.fmax, self.iz_i,
                 self.iz_d, self.n1, self.gauss_seidel, self.bw, self.cw, self.clamp,
@@ -327,6 +332,8 @@ class Simulator:
             out[bad] = 0.0
             stable = False
             reason = reason or "non-finite values"
+        if self.notes:  # only then: the info of other runs stays as it was
+            info = {**info, "reference_notes": list(self.notes)}
         cols = np.ascontiguousarray(out.T)  # one copy; the fields are read-only views
         cols.setflags(write=False)
         return SimResult(
@@ -335,6 +342,17 @@ class Simulator:
             stable=stable, reason=reason, reference_tv=self.reference_tv,
             reference_jump_time=self.jump_time, reference_jump=self.jump,
             solver=self.solver, info=info, force_limit=self.controller.force_limit)
+
+    def _feedforward(self):
+        """``F_ff(t, side)`` (N) of this run's reference, or ``None`` without feedforward."""
+        if not self.controller.feedforward:
+            return None
+        return lambda t, side="right": self.model.feedforward_force(self.reference, t, side)
+
+    @property
+    def notes(self) -> tuple[str, ...]:
+        """The reference's notes (e.g. the moves of a profile that do not reach v_max)."""
+        return tuple(getattr(self.reference, "notes", ()))
 
     def frozen_metrics(self, gains) -> FrozenLoopMetrics | None:
         """Frequency-domain metrics if the length is constant, else ``None``."""
@@ -359,7 +377,8 @@ class _FixedStep(Simulator):
         self.max_step = check_positive("max_step", max_step)
         self.length_block = check_positive("length_block", length_block)
         self.grid = build_grid(self.t, self.max_step, self.reference, self.length,
-                                self.length_block, self.controller.sample_period, macro_step)
+                                self.length_block, self.controller.sample_period, macro_step,
+                                self._feedforward())
         Aa = self.model.augmented(self.grid.lknot)
         mask = np.any(Aa != 0.0, axis=0)
         rows, cols = np.nonzero(mask)
@@ -393,7 +412,8 @@ class _FixedStep(Simulator):
             sampled=ts is not None, iz_i=m.iz_i, iz_d=m.iz_d,
             ad=math.exp(-c.derivative_omega * ts) if ts is not None else 0.0,
             ts=float(ts) if ts is not None else 0.0, bw=float(c.setpoint_weight_p),
-            cw=float(c.setpoint_weight_d), clamp=bool(c.clamping), bound=self.bound,
+            cw=float(c.setpoint_weight_d), clamp=bool(c.clamping), ff=c.feedforward,
+            bound=self.bound,
             c_enc=m.c_enc, c_m=m.c_m, c_c=m.c_c, c_g=m.c_g, n1=m.n_sub1,
             gauss_seidel=gauss_seidel, unrolled_vals=unrolled_vals)
 
@@ -719,14 +739,15 @@ def _toy_kernel_args(n: int, nnz: int = 0) -> KernelArgs:
     z = np.zeros(n)
     grid = Grid(t_out=np.array([0.0, 1e-3]), hs=np.array([1e-3]), t_start=np.zeros(1),
                 rec=np.array([1], dtype=np.int64), sample_end=np.zeros(1, np.bool_),
-                group_ptr=np.array([0, 1], dtype=np.int64), r0=f1, r1=f1, kidx=i64,
+                group_ptr=np.array([0, 1], dtype=np.int64), r0=f1, r1=f1, f0=f1, f1=f1,
+                kidx=i64,
                 th0=np.zeros(1), dth=f1, knots=np.array([0.0, 1e-3]),
                 lknot=np.array([0.4, 0.4]), interp=False)
     return KernelArgs(
         grid=grid, x0=z, indptr=np.zeros(n + 1, dtype=np.int64), indices=idx,
         vals=np.zeros((2, 0)), unit_rows=idx, unit_cols=idx, enc_idx=i64, enc_val=f1,
         optr=np.zeros(4, dtype=np.int64), oidx=idx, oval=np.zeros(0), wd=1.0, fmax=0.0,
-        sampled=False, iz_i=0, iz_d=1, ad=0.0, ts=0.0, bw=1.0, cw=1.0, clamp=False,
+        sampled=False, iz_i=0, iz_d=1, ad=0.0, ts=0.0, bw=1.0, cw=1.0, clamp=False, ff=False,
         bound=1e9, c_enc=z, c_m=z, c_c=z, c_g=z, n1=1, unrolled_vals=np.zeros((2, nnz)))
 
 

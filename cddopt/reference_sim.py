@@ -14,7 +14,9 @@ Solver
     piecewise between the breakpoints of r(t) and l(t) (and the controller samples),
     with the LPV model re-evaluated at l(t) in every right-hand-side call (through an
     exact Chebyshev expansion of its realisation in l, checked to 1e-11 against the
-    model, see ``_ChebyshevInLength``).
+    model, see ``_ChebyshevInLength``).  Between two breakpoints r is linear (a step,
+    pulses, a table) or one cubic of a point-to-point profile, evaluated exactly in
+    every call, and so is the force feedforward ``m̂ a_r + c_v v_r``.
 """
 
 from __future__ import annotations
@@ -29,7 +31,7 @@ from cddopt.errors import ModelError, ParameterError
 from cddopt.fixed_step import Simulator
 from cddopt.metrics import SimResult
 from cddopt.timegrid import DEFAULT_OUTPUT_DT, merge_nodes, nearest_node
-from cddopt.trajectories import PiecewiseLinear
+from cddopt.trajectories import PiecewiseLinear, PointToPoint
 
 __all__ = ["ReferenceSimulator"]
 
@@ -148,6 +150,38 @@ class ReferenceSimulator(Simulator):
                                 "reason": f"{res.reason}; {status_reason}".strip("; ")})
         return self._result(out, 0, self.t.size, reason, info)
 
+    def _segment_reference(self, a: float, b: float, ra: float, rb: float):
+        """``(r(t), F_ff(t))`` on the segment [a, b] (s) between breakpoints: r linear
+        from ``ra`` to ``rb`` (m), or the profile's cubic there; F_ff (N) 0 without
+        feedforward."""
+        c = self.controller
+        mass = c.feedforward_mass if c.feedforward else 0.0
+        visc = c.feedforward_viscous
+        ref = self.reference
+        if isinstance(ref, PointToPoint):
+            k = int(np.clip(np.searchsorted(ref.times, 0.5 * (a + b), "right") - 1, 0,
+                            ref.times.size - 2))
+            tk = float(ref.times[k])
+            p0, v0, a0, j0 = (float(q) for q in ref.coef[k])
+            if 0.5 * (a + b) >= ref.times[-1]:
+                p0, v0, a0, j0 = float(ref.values[-1]), 0.0, 0.0, 0.0
+
+            def rf(t):
+                tau = t - tk
+                return p0 + tau * (v0 + tau * (0.5 * a0 + tau * (j0 / 6.0)))
+
+            def ff(t):
+                tau = t - tk
+                return mass * (a0 + tau * j0) + visc * (v0 + tau * (a0 + tau * 0.5 * j0))
+
+            return rf, ff
+        slope = (rb - ra) / (b - a)
+
+        def rl(t):
+            return ra + (rb - ra) * (t - a) / (b - a)
+
+        return rl, (lambda t: visc * slope)
+
     def _sample(self, g6: np.ndarray, t: float, r: float, x: np.ndarray) -> float:
         """Sampled-data controller sample at t (r right-continuous): update the PID states
         of x in place (:mod:`cddopt.controllers`), → the F_m held until the next one, N."""
@@ -157,8 +191,10 @@ class ReferenceSimulator(Simulator):
         cw = self.controller.setpoint_weight_d
         kp, ki, kd = gains_at_length(g6, float(self.length(t)))
         y = float(m.c_enc @ x)
-        fu = float(m.force(r, y, x[m.iz_i], x[m.iz_d], kp, ki, kd, saturate=False))
-        f = float(m.force(r, y, x[m.iz_i], x[m.iz_d], kp, ki, kd))
+        ff = m.feedforward_force(self.reference, t)
+        ff = None if ff is None else float(ff)
+        fu = float(m.force(r, y, x[m.iz_i], x[m.iz_d], kp, ki, kd, saturate=False, ff=ff))
+        f = float(m.force(r, y, x[m.iz_i], x[m.iz_d], kp, ki, kd, ff=ff))
         if not m.clamped(r - y, fu):
             x[m.iz_i] += ts * (r - y)
         x[m.iz_d] = ad * x[m.iz_d] + (1 - ad) * (cw * r - y)
@@ -177,12 +213,14 @@ class ReferenceSimulator(Simulator):
         cw = self.controller.setpoint_weight_d
         clamp = self.controller.clamping
         sampled = self.controller.sample_period is not None
+        ffon = self.controller.feedforward
+        rfun, fffun = self._segment_reference(a, b, ra, rb)
 
         def rhs(t, xx):
             calls[0] += 1
             l = float(self.length(t)) if not self._constant else float(self.length.values[0])
             Aa = self._aug(l)
-            r = ra + (rb - ra) * (t - a) / (b - a)
+            r = rfun(t)
             y = m.c_enc @ xx
             e = r - y
             if sampled:
@@ -191,6 +229,8 @@ class ReferenceSimulator(Simulator):
             kp, ki, kd = gains_at_length(g6, l)
             ed = cw * r - y
             fu = kp * (bw * r - y) + ki * xx[m.iz_i] + kd * wd * (ed - xx[m.iz_d])
+            if ffon:
+                fu += fffun(t)
             f = fu if fm is None else min(max(fu, -fm), fm)
             dx = Aa[:, :n] @ xx + Aa[:, n] * f
             dx[m.iz_i] = 0.0 if (clamp and abs(fu) > fm and e * fu > 0) else e
@@ -258,6 +298,6 @@ class ReferenceSimulator(Simulator):
         else:
             kp, ki, kd = gains_at_length(g6, self.l)
             F = m.force(self.r, states @ m.c_enc, states[:, m.iz_i], states[:, m.iz_d], kp, ki,
-                        kd)
+                        kd, ff=m.feedforward_force(self.reference, self.t))
         return np.column_stack([states @ m.c_m, states @ m.c_c, states @ m.c_g,
                                 states @ m.c_enc, F, states[:, m.iz_i]])

@@ -54,6 +54,7 @@ class Grid:
     Per step ``s``: size ``hs[s]`` (s), start ``t_start[s]`` (s), output row written at
     its end ``rec[s]`` (−1: none), controller sample at its end ``sample_end[s]``,
     reference at its start (right value) ``r0[s]`` and end (left value) ``r1[s]`` (m),
+    the feedforward force there ``f0[s]``, ``f1[s]`` (N; zeros without feedforward),
     length-knot interval ``kidx[s]`` with the position ``th0[s]`` of its start in it and
     its size ``dth[s]`` as fractions of the knot spacing.  ``group_ptr``: first step of
     each co-simulation macro step (and of each reference segment).  ``knots`` (s) and
@@ -69,6 +70,8 @@ class Grid:
     group_ptr: np.ndarray
     r0: np.ndarray
     r1: np.ndarray
+    f0: np.ndarray
+    f1: np.ndarray
     kidx: np.ndarray
     th0: np.ndarray
     dth: np.ndarray
@@ -133,10 +136,19 @@ def snap(t: np.ndarray, points: np.ndarray, duration: float) -> np.ndarray:
 
 def build_grid(t_out: np.ndarray, max_step: float, reference: PiecewiseLinear,
                 length: PiecewiseLinear, length_block: float,
-                sample_period: float | None = None, macro_step: float | None = None
-                ) -> Grid:
+                sample_period: float | None = None, macro_step: float | None = None,
+                feedforward=None) -> Grid:
     """The fixed-step grid: nodes at every breakpoint, sample, macro step and output
-    time, each node interval split in equal steps ≤ ``max_step`` (s)."""
+    time, each node interval split in equal steps ≤ ``max_step`` (s).
+
+    r0, r1 are the reference's exact values at the ends of each step (every knot of a
+    point-to-point profile is a node, so each step lies inside one of its cubic
+    segments); the kernels interpolate r linearly inside a step, an error of at most
+    ``a_max h²/8`` at the step's middle (1.2e-7 m at a_max = 100 m/s², h = 100 µs;
+    measured in tests/test_profiles.py).  ``feedforward``: ``F_ff(t, side)`` (N) or
+    ``None``; f0, f1 are its values at the ends of each step (linear inside a step for
+    the mass term of a point-to-point profile: exact).
+    """
     duration = float(t_out[-1])
     constant = bool(np.all(length.values == length.values[0]))
     if constant:
@@ -181,6 +193,10 @@ def build_grid(t_out: np.ndarray, max_step: float, reference: PiecewiseLinear,
     t_end[last_of_node] = nodes[1:]
     r0 = reference(t_start, "right")
     r1 = reference(t_end, "left")
+    if feedforward is not None:
+        f0, f1 = feedforward(t_start, "right"), feedforward(t_end, "left")
+    else:
+        f0 = f1 = np.zeros(hs.size)
     # length knots: every step lies inside one knot interval (knots are nodes)
     t_mid = t_start + 0.5 * hs
     kidx = np.clip(np.searchsorted(knots, t_mid) - 1, 0, knots.size - 2).astype(np.int64)
@@ -190,7 +206,8 @@ def build_grid(t_out: np.ndarray, max_step: float, reference: PiecewiseLinear,
     lknot = length(knots)
     c = np.ascontiguousarray
     return Grid(c(t_out), c(hs), c(t_start), c(rec), c(sample_end), c(group_ptr),
-                 c(r0, dtype=float), c(r1, dtype=float), c(kidx), c(th0), c(dth), c(knots),
+                 c(r0, dtype=float), c(r1, dtype=float), c(f0, dtype=float),
+                 c(f1, dtype=float), c(kidx), c(th0), c(dth), c(knots),
                  c(lknot, dtype=float), not constant)
 
 

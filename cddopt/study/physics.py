@@ -39,6 +39,7 @@ import numpy as np
 from cddopt.model import BeamParameters, FrameCarriage
 from cddopt.study.schema import (
     ConstantLength,
+    PointToPointReference,
     PulsesReference,
     StepReference,
     Study,
@@ -164,6 +165,8 @@ def reference_of(tr: Trajectory) -> PiecewiseLinear:
         return step_reference(ref.amplitude, ref.delay)
     if isinstance(ref, PulsesReference):
         return pulse_train(ref.amplitude, ref.period, ref.duty, ref.count, ref.delay)
+    if isinstance(ref, PointToPointReference):
+        return ref.profile()
     return table_reference(ref.times, ref.values)
 
 
@@ -185,16 +188,30 @@ def length_of(tr: Trajectory, study: Study, fixed_length: float | None
     return table_length(ln.times, ln.values)
 
 
-def controller_options(study: Study, kind: str) -> ControllerOptions:
-    """The PID options of the ``controller`` section for a ``kind`` ("lti" | "lpv")."""
+def controller_options(study: Study, kind: str, radius: float | None = None
+                       ) -> ControllerOptions:
+    """The PID options of the ``controller`` section for a ``kind`` ("lti" | "lpv").
+
+    A feedforward with ``mass: moving_mass`` takes :func:`moving_mass` at ``radius`` (m),
+    which must then be given.
+    """
     from cddopt.controllers import ControllerOptions
 
     c = study.controller
+    ff: dict[str, Any] = {}
+    if c.feedforward is not None:
+        if c.feedforward.mass == "moving_mass":
+            if radius is None:
+                raise ValueError("controller.feedforward.mass: moving_mass needs the radius")
+            mass = moving_mass(study, radius)
+        else:
+            mass = float(c.feedforward.mass)
+        ff = {"feedforward_mass": mass, "feedforward_viscous": c.feedforward.viscous}
     return ControllerOptions(kind=kind, derivative_omega=2 * math.pi * c.derivative_freq_hz,
                              sample_period=c.sample_period, force_limit=c.force_limit,
                              setpoint_weight_p=c.setpoint_weights.proportional,
                              setpoint_weight_d=c.setpoint_weights.derivative,
-                             anti_windup=c.anti_windup)
+                             anti_windup=c.anti_windup, **ff)
 
 
 def build_simulator(study: Study, lpv: BeamLPV, kind: str, trajectory: str,
@@ -208,5 +225,6 @@ def build_simulator(study: Study, lpv: BeamLPV, kind: str, trajectory: str,
     if study.solver.step is not None:
         kwargs["max_step"] = study.solver.step
     return make_simulator(study.solver.method, lpv, frame_params(study), reference_of(tr),
-                          length_of(tr, study, fixed_length), controller_options(study, kind),
+                          length_of(tr, study, fixed_length),
+                          controller_options(study, kind, float(lpv.radius)),
                           tr.duration, **kwargs)

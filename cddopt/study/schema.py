@@ -33,7 +33,7 @@ from cddopt.model import (
     FrameCarriage,
 )
 from cddopt.solvers import SolverName
-from cddopt.trajectories import pulse_train, step_reference
+from cddopt.trajectories import point_to_point, pulse_train, step_reference
 from cddopt.tuning import (
     DEFAULT_BANDWIDTH_RANGE_HZ,
     DEFAULT_DAMPING_RANGE,
@@ -241,8 +241,50 @@ class TableReference(_Model):
         return self
 
 
-Reference = Annotated[StepReference | PulsesReference | TableReference,
-                      Field(discriminator="kind")]
+class PointToPointReference(_Model):
+    """A jerk-limited (S-curve) profile from 0 m through ``targets``, or back and forth
+    over ``stroke`` ``count`` times (:func:`cddopt.trajectories.point_to_point`)."""
+
+    kind: Literal["point_to_point"]
+    targets: list[Annotated[float, Field(allow_inf_nan=False)]] | None = Field(
+        None, min_length=1, description="positions visited in turn from 0 m, m; give "
+        "either targets or stroke")
+    stroke: float | None = Field(None, allow_inf_nan=False, description="back and forth "
+                                 "0 → stroke → 0, m, ≠ 0; instead of targets")
+    count: int = Field(1, ge=1, le=10000, description="back-and-forth cycles of a stroke, "
+                       "1…10000")
+    v_max: PosFloat = Field(_signature_default(point_to_point, "v_max"),
+                            description="largest speed, m/s, > 0 (default: linear-motor "
+                            "placement axes run at 1–3 m/s)")
+    a_max: PosFloat = Field(_signature_default(point_to_point, "a_max"),
+                            description="largest acceleration, m/s², > 0 (default ≈ 3 g: "
+                            "0.84 kN of the 2 kN motor at 28 kg, the rest left to the PID)")
+    j_max: PosFloat = Field(_signature_default(point_to_point, "j_max"),
+                            description="largest jerk, m/s³, > 0 (default: a jerk phase "
+                            "a_max/j_max = 30 ms, one period of the 34 Hz first beam mode)")
+    dwell: NonNegFloat = Field(_signature_default(point_to_point, "dwell"),
+                               description="rest at each target, s, ≥ 0 (default 0.1 s: a "
+                               "pick or place plus the settling of the move)")
+    delay: NonNegFloat = Field(_signature_default(point_to_point, "delay"),
+                               description="rest at 0 m before the first move, s, ≥ 0")
+
+    @model_validator(mode="after")
+    def _one_path(self) -> PointToPointReference:
+        if (self.targets is None) == (self.stroke is None):
+            raise ValueError("give either targets or stroke")
+        if self.stroke == 0:
+            raise ValueError("stroke must be ≠ 0 m")
+        return self
+
+    def profile(self):
+        """The :class:`~cddopt.trajectories.PointToPoint` of this section."""
+        return point_to_point(self.targets, stroke=self.stroke, count=self.count,
+                              v_max=self.v_max, a_max=self.a_max, j_max=self.j_max,
+                              dwell=self.dwell, delay=self.delay)
+
+
+Reference = Annotated[StepReference | PulsesReference | TableReference
+                      | PointToPointReference, Field(discriminator="kind")]
 
 
 class ConstantLength(_Model):
@@ -314,6 +356,16 @@ class VerdictSection(_Model):
                                     "that counts as a position loop, Hz, (0, 1000]")
 
 
+class Feedforward(_Model):
+    """Force feedforward F_ff = m̂ a_r + c_v v_r added to the PID (cddopt.controllers)."""
+
+    mass: PosFloat | Literal["moving_mass"] = Field(
+        "moving_mass", description="m̂, kg, > 0, or moving_mass (default: the rigid mass "
+        "the motor accelerates at each design's radius, plant.beam: motor + beam + gripper)")
+    viscous: NonNegFloat = Field(0.0, description="c_v, N s/m, ≥ 0 (default 0: the plant "
+                                 "model has no viscous friction to compensate)")
+
+
 class ControllerSection(_Model):
     derivative_freq_hz: PosFloat = Field(1000.0, description="derivative filter corner "
                                          "ω_d/2π, Hz, > 0")
@@ -327,6 +379,10 @@ class ControllerSection(_Model):
         "F = K_P (b r − y) + K_I ∫(r − y) + K_D s/(1 + s/ω_d) (c r − y)")
     anti_windup: bool = Field(True, description="conditional integration while F_m is "
                               "saturated (only with a force_limit); false only for comparisons")
+    feedforward: Feedforward | None = Field(
+        None, description="force feedforward of the reference's acceleration (and "
+        "velocity), F_m = sat(F_ff + F_PID); null (default) = none, the paper's loop; a "
+        "step or pulse train has no acceleration to feed forward (F_ff = 0 there)")
 
 
 class Table1(_Model):
@@ -643,7 +699,8 @@ def study_problems(study: Study) -> list[tuple[StudyPath, str]]:
         offending value, used by :func:`load_study` to report its line.
     """
     return (_name_problems(study) + _radius_problems(study) + _model_problems(study)
-            + _trajectory_problems(study) + _reference_problems(study)
+            + _trajectory_problems(study) + _profile_problems(study)
+            + _reference_problems(study)
             + _table1_problems(study) + work_problems(study))
 
 
@@ -735,6 +792,45 @@ def _trajectory_problems(study: Study) -> list[tuple[StudyPath, str]]:
         if ts is not None and ts >= tr.duration:
             out.append((("controller", "sample_period"), f"{ts} s is not shorter than "
                         f"trajectories.{name}.duration {tr.duration} s"))
+    return out
+
+
+def _profile_problems(study: Study) -> list[tuple[StudyPath, str]]:
+    """Point-to-point profiles that cannot be built, or whose peak feedforward force
+    m̂ |a_r| + c_v |v_r| exceeds ``controller.force_limit`` (m̂ the feedforward mass, or
+    the moving mass of the heaviest radius: the force a rigid axis needs to follow r)."""
+    from cddopt.errors import ParameterError
+
+    out: list[tuple[StudyPath, str]] = []
+    c = study.controller
+    ff = c.feedforward
+    beam = BeamParameters(**study.plant.beam.model_dump())
+    if ff is not None and ff.mass != "moving_mass":
+        mass, who = float(ff.mass), "controller.feedforward.mass"
+    else:
+        r_max = max(study.radii)
+        mass, who = beam.moving_mass(r_max), f"the moving mass at r = {r_max:g} m"
+    visc = ff.viscous if ff is not None else 0.0
+    for name, tr in study.trajectories.items():
+        ref = tr.reference
+        if not isinstance(ref, PointToPointReference):
+            continue
+        base: StudyPath = ("trajectories", name, "reference")
+        try:
+            prof = ref.profile()
+        except ParameterError as exc:
+            out.append((base, str(exc)))
+            continue
+        a_pk = float(max(abs(prof.acceleration(prof.times)).max(), 0.0))
+        v_pk = float(abs(prof.velocity(prof.times)).max())
+        peak = mass * a_pk + visc * v_pk
+        if c.force_limit is not None and peak > c.force_limit:
+            out.append(((*base, "a_max"), f"peak feedforward force {peak:.4g} N "
+                        f"(m̂ = {mass:.4g} kg, {who}, × peak acceleration {a_pk:.4g} m/s² "
+                        f"of a_max {ref.a_max:g}" + (f", + c_v {visc:g} N s/m × "
+                                                      f"{v_pk:.4g} m/s" if visc else "")
+                        + f") exceeds controller.force_limit {c.force_limit:g} N; need "
+                        f"a_max ≤ {(c.force_limit - visc * v_pk) / mass:.4g} m/s²"))
     return out
 
 
