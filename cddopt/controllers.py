@@ -61,7 +61,10 @@ force a rigid mass m̂ with viscous friction c_v needs to follow r.  The anti-wi
 clamp tests the total force ``F_ff + F_u``.  A step, a pulse train or a table has no
 acceleration but impulses at its knots (and a step no velocity): the feedforward of a
 step is not defined, F_ff is 0 there (and ``c_v`` × the slope of a table's ramps).
-A sampled controller samples F_ff with the PID and holds the sum.
+A sampled controller samples F_ff with the PID and holds the sum.  With a set-point
+weight c < 1 the derivative term acts on (c r − y) and brakes a move with
+(1 − c) K_D v_r; F_ff does not compensate that (it is the PID's, not the plant's):
+c = 1 suits a smooth profile, which has no edge to kick.
 """
 
 from __future__ import annotations
