@@ -147,9 +147,9 @@ def build_grid(t_out: np.ndarray, max_step: float, reference: PiecewiseLinear,
     ``a h²/8`` at the step's middle, a the acceleration there (measured 3.75e-8 m at
     a_max = 30 m/s², h = 100 µs: the bound is attained in the constant-acceleration
     phases, tests/test_profiles.py; on a rigid mass with exact feedforward it leaves a
-    tracking error of 2.7e-8 m, tests/test_feedforward.py).  ``feedforward``: ``F_ff(t, side)`` (N) or
-    ``None``; f0, f1 are its values at the ends of each step (linear inside a step for
-    the mass term of a point-to-point profile: exact).
+    tracking error of 2.7e-8 m, tests/test_feedforward.py).  ``feedforward``:
+    ``F_ff(t, side)`` (N) or ``None``; f0, f1 are its values at the ends of each step
+    (linear inside a step for the mass term of a point-to-point profile: exact).
     """
     duration = float(t_out[-1])
     constant = bool(np.all(length.values == length.values[0]))
