@@ -399,6 +399,8 @@ def _print_simulation(q: _Request, inputs: dict, ref_kind: str, length_range, ti
                + ", ".join(f"{k}={v:.6g}" for k, v in inputs["gains"].items()))
     typer.echo(f"reference {ref_kind}, {where}, T = {q.duration:g} s, "
                f"wall {1e3 * wall_s:.2f} ms (model {model_s:.2f} s, compile {compile_s:.2f} s)")
+    for note in inputs["reference"].get("notes", ()):  # e.g. a move short of v_max
+        typer.echo(f"reference note: {note}")
     typer.echo(f"stable: {'yes' if stable else 'NO - ' + reason}")
     if not stable:
         typer.echo("(the metrics below are those of an unstable run: not a design result)")

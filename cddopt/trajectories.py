@@ -343,6 +343,9 @@ class PointToPoint(PiecewiseLinear):
     def jumps(self) -> np.ndarray:
         return np.zeros(0)
 
+    def describe(self) -> dict:
+        return {"kind": self.kind, **self.params, "notes": list(self.notes)}
+
     def total_variation(self, t_end: float) -> float:
         """Σ |Δr| over the knots in [0, t_end] (r is monotone between knots)."""
         tk = self.times
