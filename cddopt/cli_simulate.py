@@ -214,7 +214,7 @@ def _controller_options(q: _Request):
     from cddopt.controllers import ControllerOptions
     from cddopt.study import physics
 
-    base = (physics.controller_options(q.study, q.controller) if q.study is not None
+    base = (physics.controller_options(q.study, q.controller, q.radius) if q.study is not None
             else ControllerOptions(q.controller))
     given: dict[str, Any] = {}
     if q.derivative_freq_hz is not None:
@@ -399,6 +399,8 @@ def _print_simulation(q: _Request, inputs: dict, ref_kind: str, length_range, ti
                + ", ".join(f"{k}={v:.6g}" for k, v in inputs["gains"].items()))
     typer.echo(f"reference {ref_kind}, {where}, T = {q.duration:g} s, "
                f"wall {1e3 * wall_s:.2f} ms (model {model_s:.2f} s, compile {compile_s:.2f} s)")
+    for note in inputs["reference"].get("notes", ()):  # e.g. a move short of v_max
+        typer.echo(f"reference note: {note}")
     typer.echo(f"stable: {'yes' if stable else 'NO - ' + reason}")
     if not stable:
         typer.echo("(the metrics below are those of an unstable run: not a design result)")
