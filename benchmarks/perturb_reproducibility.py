@@ -75,25 +75,30 @@ def _perturbed(text: str, rel: float, key: str = "youngs_modulus") -> str:
 DESIGN_TABLES = ("table1", "table2", "table3", "table4", "tradeoff", "design_space")
 
 
-def summary(a: dict, b: dict) -> tuple[int, float, float, str]:
-    """Over the design tables: rows whose verdict changed, the largest relative change
-    of TV1 and of TV2, and where the largest TV change is ("table row: a -> b")."""
-    verdicts, worst = 0, {"TV1": 0.0, "TV2": 0.0}
+def summary(a: dict, b: dict) -> tuple[int, dict[str, float], str]:
+    """Over the design tables: rows whose verdict changed; the largest relative change of
+    TV1 and of TV2 among tuned designs (``tuned TV1``, ``tuned TV2``) and among designs
+    evaluated with given gains (``evaluated TV``: the interpolated LPV schedules); and
+    where the largest TV change is ("table row column: a -> b")."""
+    verdicts = 0
+    worst = {"tuned TV1": 0.0, "tuned TV2": 0.0, "evaluated TV": 0.0}
     where, top = "", 0.0
     for name in DESIGN_TABLES:
         for k, (ra, rb) in enumerate(zip(a.get(name, []), b.get(name, []), strict=False)):
             if ra.get("verdict") != rb.get("verdict") or \
                     ra.get("meets TV2<=2") != rb.get("meets TV2<=2"):
                 verdicts += 1
-            for col in worst:
+            evaluated = str(ra.get("status", "")).startswith("evaluated")
+            for col in ("TV1", "TV2"):
                 va, vb = ra.get(col), rb.get(col)
                 if not all(isinstance(v, (int, float)) and math.isfinite(v) for v in (va, vb)):
                     continue
                 rel = abs(vb - va) / max(abs(va), TINY)
-                worst[col] = max(worst[col], rel)
+                key = "evaluated TV" if evaluated else f"tuned {col}"
+                worst[key] = max(worst[key], rel)
                 if rel > top:
                     top, where = rel, f"{name} row {k + 1} {col}: {va:.4g} -> {vb:.4g}"
-    return verdicts, worst["TV1"], worst["TV2"], where
+    return verdicts, worst, where
 
 
 def compare(a: dict, b: dict) -> list[tuple[str, float, str, str, float, int, int]]:
@@ -142,6 +147,8 @@ def main() -> None:
     ap.add_argument("--params", default=",".join(PARAMS),
                     help="plant.beam parameters to perturb, one run each")
     ap.add_argument("--jobs", type=int, default=2)
+    ap.add_argument("--keep", type=Path, default=None,
+                    help="folder to keep each run's tables.json in (<parameter>.json)")
     args = ap.parse_args()
     study = Path(args.study).resolve()
     text = study.read_text(encoding="utf-8")
@@ -156,12 +163,18 @@ def main() -> None:
             pert.mkdir()
             (pert / study.name).write_text(_perturbed(text, args.rel, key), encoding="utf-8")
             results[key] = _run(pert / study.name, pert, args.jobs)
+    if args.keep is not None:
+        args.keep.mkdir(parents=True, exist_ok=True)
+        for key, tables in {"nominal": a, **results}.items():
+            (args.keep / f"{key}.json").write_text(json.dumps(tables), encoding="utf-8")
     print(f"study {study.name}: each plant parameter x (1 + {args.rel:g}), one run each\n")
-    print("| parameter | verdicts changed | max TV1 change | max TV2 change | largest TV change |")
-    print("|---|---|---|---|---|")
+    print("| parameter | verdicts changed | max TV1 change, tuned | max TV2 change, tuned | "
+          "max TV change, evaluated | largest TV change |")
+    print("|---|---|---|---|---|---|")
     for key, b in results.items():
-        n, tv1, tv2, where = summary(a, b)
-        print(f"| {key} | {n} | {100 * tv1:.3g} % | {100 * tv2:.3g} % | {where or '—'} |")
+        n, w, where = summary(a, b)
+        print(f"| {key} | {n} | {100 * w['tuned TV1']:.3g} % | {100 * w['tuned TV2']:.3g} % | "
+              f"{100 * w['evaluated TV']:.3g} % | {where or '—'} |")
     for key, b in results.items():
         print(f"\n{key}: max relative change of the numbers of each table")
         _print_tables(compare(a, b))
