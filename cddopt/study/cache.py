@@ -66,10 +66,9 @@ import h5py
 from cddopt.study import fsio
 from cddopt.study.errors import CacheConflict, CacheError
 from cddopt.study.h5codec import (
-    OPEN_KW,
-    OversizedData,
-    check_declared_sizes,
+    UntrustedFile,
     h5_file_image,
+    open_untrusted,
     payload_digest,
     read_payload,
     write_payload,
@@ -252,7 +251,10 @@ class StageCache:
         path = self.entry_path(stage, key)
         st = self._stat(stage)
         try:
-            ident = os.stat(path)
+            if not fsio.check_folder(path.parent, self.root):  # no symlinked stage folder
+                st.misses += 1
+                return CacheLookup("miss")
+            ident = os.lstat(path)
         except FileNotFoundError:
             st.misses += 1
             return CacheLookup("miss")
@@ -287,7 +289,7 @@ class StageCache:
         validate: Callable[[dict[str, Any]], Any] | None = None,
     ) -> dict[str, Any]:
         try:
-            with h5py.File(path, "r", **OPEN_KW) as f:
+            with open_untrusted(path) as f:  # no FIFO, link or oversized dataset is read
                 attrs = f.attrs
                 schema = _as_int(attrs.get("schema_version"))
                 if schema != SCHEMA_VERSION:
@@ -298,11 +300,10 @@ class StageCache:
                 if version is not None and stored_version != int(version):
                     raise _Corrupt(f"stage version {stored_version}, expected {version}")
                 expected = _as_str(attrs.get("payload_sha256"))
-                check_declared_sizes(f, path.stat().st_size)
                 payload = read_payload(f["payload"])
         except _Corrupt:
             raise
-        except OversizedData as exc:
+        except UntrustedFile as exc:
             raise _Corrupt(str(exc)) from None
         except Exception as exc:  # noqa: BLE001 - anything unreadable is corrupt
             raise _Corrupt(f"unreadable ({type(exc).__name__}: {_short(exc)})") from None
@@ -327,14 +328,14 @@ class StageCache:
         dest_dir = self.root / QUARANTINE / stage
         dest = dest_dir / f"{key}.{stamp}.{os.getpid()}.h5"
         try:
-            now = os.stat(path)
+            now = os.lstat(path)
             if (now.st_ino, now.st_dev, now.st_mtime_ns) != (
                 ident.st_ino,
                 ident.st_dev,
                 ident.st_mtime_ns,
             ):
                 return None  # another process replaced it meanwhile; leave the new one
-            dest_dir.mkdir(parents=True, exist_ok=True)
+            fsio.make_folder(dest_dir, self.root)  # never through a planted symlink
             os.replace(path, dest)
         except OSError:
             return None
@@ -396,7 +397,9 @@ class StageCache:
         }
         try:
             self._ensure_root()
-            path.parent.mkdir(parents=True, exist_ok=True)
+            fsio.make_folder(path.parent, self.root)  # real folders inside the cache only
+        except fsio.OutputRefused as exc:
+            raise CacheError(str(exc)) from None
         except OSError as exc:
             raise _cache_error(f"cannot create cache folder {path.parent}", exc) from None
         image = _entry_image(attrs, payload)
@@ -425,7 +428,7 @@ class StageCache:
             except (OSError, RuntimeError) as exc:
                 raise _cache_error(f"cannot write cache entry {path}", exc) from None
             return
-        with h5py.File(path, "r", **OPEN_KW) as f:
+        with open_untrusted(path) as f:
             stored = _as_str(f.attrs.get("payload_sha256"))
         if stored != digest:
             raise CacheConflict(

@@ -44,7 +44,8 @@ from pathlib import Path
 from cddopt.errors import CddoptError
 
 __all__ = ["HOST", "LOCK_NAME", "TEMP_RE", "FolderBusy", "OutputRefused", "atomic_write",
-           "check_target", "folder_lock", "is_temp_file", "probe_writable",
+           "check_folder", "check_target", "folder_lock", "is_temp_file", "make_folder",
+           "probe_writable",
            "remove_dead_temps", "temp_owner_alive", "temp_path"]
 
 #: Host name as written into temporary file names (``~`` replaced).
@@ -103,6 +104,87 @@ def check_target(path: str | Path) -> Path:
         raise OutputRefused(f"refusing to write {path}: it is {_kind(st.st_mode)}; cddopt "
                             "writes only regular files (give a path to a new or regular file)")
     return path
+
+
+def make_folder(folder: str | Path, root: str | Path | None = None) -> Path:
+    """Create ``folder`` (and its parents) as real folders, never through a symlink.
+
+    Every folder cddopt writes into goes through here (the run folder's ``shards/``, a
+    figures folder, the cache's stage and quarantine folders), as every file goes
+    through :func:`atomic_write`.
+
+    Parameters
+    ----------
+    folder : path-like
+    root : path-like, optional
+        A folder ``folder`` must stay inside (the run folder, the cache): each component
+        below ``root`` is checked (created if missing) to be a folder, not a symlink, so
+        nothing planted there leads a write outside ``root``.  ``root`` itself is the
+        user's choice and is not checked.  Without ``root`` only ``folder`` itself is
+        checked.
+
+    Returns
+    -------
+    Path
+
+    Raises
+    ------
+    OutputRefused
+        A component is a symlink, or exists and is not a folder.
+    OSError
+        A folder cannot be created.
+    """
+    folder = Path(folder)
+    if root is None:
+        folder.parent.mkdir(parents=True, exist_ok=True)
+        _make_one_folder(folder)
+        return folder
+    root = Path(root)
+    try:
+        parts = folder.relative_to(root).parts
+    except ValueError:
+        raise OutputRefused(f"refusing to write into {folder}: it is not inside {root}") \
+            from None
+    if any(p in ("..", ".") for p in parts):
+        raise OutputRefused(f"refusing to write into {folder}: it leaves {root}")
+    root.mkdir(parents=True, exist_ok=True)
+    here = root
+    for part in parts:
+        here = here / part
+        _make_one_folder(here)
+    return folder
+
+
+def _make_one_folder(path: Path) -> None:
+    """Create the folder ``path`` if missing; refuse a symlink or a non-folder there."""
+    try:
+        os.mkdir(path)
+        return
+    except FileExistsError:
+        pass
+    st = os.lstat(path)
+    if not stat.S_ISDIR(st.st_mode):
+        raise OutputRefused(f"refusing to write into {path}: it is {_kind(st.st_mode)}; cddopt "
+                            "writes only into real folders (remove it, or choose another path)")
+
+
+def check_folder(folder: str | Path, root: str | Path) -> bool:
+    """Whether ``folder`` exists as real folders (no symlink) everywhere below ``root``.
+
+    The read-side twin of :func:`make_folder` (creates nothing): False when a component
+    is missing; :class:`OutputRefused` when one is a symlink or not a folder.
+    """
+    here = Path(root)
+    for part in Path(folder).relative_to(here).parts:
+        here = here / part
+        try:
+            st = os.lstat(here)
+        except FileNotFoundError:
+            return False
+        if not stat.S_ISDIR(st.st_mode):
+            raise OutputRefused(f"refusing to use {here}: it is {_kind(st.st_mode)}, not a "
+                                "real folder")
+    return True
 
 
 def atomic_write(path: str | Path, data: bytes | str, *, durable: bool = True,

@@ -28,16 +28,19 @@ carries its kind in the ``cddopt_kind`` attribute (:data:`KIND_ATTR`).
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
+import os
 import struct
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Iterator, Mapping
 from typing import Any
 
 import h5py
 import numpy as np
 
-__all__ = ["H5_LIBVER", "H5_LOCKING", "KIND_ATTR", "OPEN_KW", "OversizedData",
-           "check_declared_sizes", "h5_file_image", "payload_digest", "read_payload",
+__all__ = ["H5_LIBVER", "H5_LOCKING", "KIND_ATTR", "MAX_DEPTH", "MAX_READ_BYTES", "OPEN_KW",
+           "OversizedData", "UntrustedFile", "check_declared_sizes", "h5_file_image",
+           "open_untrusted", "payload_digest", "read_payload", "read_regular_file",
            "write_payload"]
 
 #: Oldest/newest HDF5 file-format versions used when writing.
@@ -63,10 +66,6 @@ def _locking_supported() -> bool:
 H5_LOCKING: bool = _locking_supported()
 #: Keyword arguments of ``h5py.File`` for reading a cache entry.
 OPEN_KW: dict[str, Any] = {"locking": "best-effort"} if H5_LOCKING else {}
-
-
-class OversizedData(ValueError):
-    """A file declares more bytes in its datasets than it holds (corrupt, not read)."""
 
 
 def _str_ok_for_hdf5(s: str) -> bool:
@@ -343,30 +342,231 @@ def read_payload(group: h5py.Group) -> dict[str, Any]:
     return out
 
 
-def check_declared_sizes(f: h5py.File, file_size: int) -> None:
-    """Raise :class:`OversizedData` if the datasets declare more bytes than the file holds.
+#: Largest file cddopt reads back (``results.h5``, a shard, a cache entry), bytes.  The
+#: file is read into memory whole (one ``os.read`` loop on a descriptor opened without
+#: blocking), so this bounds the memory a read takes besides the data it decodes; the
+#: design-space study's results.h5 (432 designs with responses) is far below it.
+MAX_READ_BYTES: int = 4 * 2**30
+#: Deepest group nesting read back: payloads nest a few levels (results: designs/<id>/
+#: tuning/<field>/...); a deeper file is not one cddopt wrote (and would exhaust the
+#: recursion of the reader).
+MAX_DEPTH: int = 32
+#: Bytes one variable-length element takes in the file (an HDF5 global-heap id).
+_VLEN_ITEM: int = 16
+_O_READ = (os.O_RDONLY | getattr(os, "O_NONBLOCK", 0) | getattr(os, "O_NOFOLLOW", 0)
+           | getattr(os, "O_CLOEXEC", 0))
 
-    Entries are written uncompressed, so a dataset cannot hold more bytes than its
-    file: a small file declaring a huge dataset is corrupt, and is not read.
+
+class UntrustedFile(ValueError):
+    """A file cddopt reads back is not one it writes: not a regular file, or its HDF5
+    structure reaches outside the file (links, external or virtual storage), declares
+    more data than it holds, or holds the wrong kind of value.  The message names the
+    file or the dataset and why; nothing of it was read."""
+
+
+class OversizedData(UntrustedFile):
+    """A file declares more bytes in its datasets than it holds (corrupt, not read)."""
+
+
+def _file_kind(mode: int) -> str:
+    import stat
+
+    for test, what in ((stat.S_ISDIR, "a folder"), (stat.S_ISFIFO, "a FIFO (named pipe)"),
+                       (stat.S_ISCHR, "a device"), (stat.S_ISBLK, "a device"),
+                       (stat.S_ISSOCK, "a socket")):
+        if test(mode):
+            return what
+    return "not a regular file"
+
+
+def read_regular_file(path: str | os.PathLike, max_bytes: int = MAX_READ_BYTES) -> bytes:
+    """The bytes of the regular file ``path``, opened without blocking and not through a
+    symlink: a FIFO, device, socket or folder is refused at once, never waited on.
+
+    Raises
+    ------
+    UntrustedFile
+        ``path`` is a symlink or not a regular file, or larger than ``max_bytes``.
+    OSError
+        It cannot be opened (missing, permission denied, ...).
     """
+    import errno
+    import stat
+
+    try:
+        fd = os.open(path, _O_READ)
+    except OSError as exc:
+        if exc.errno == errno.ELOOP:
+            raise UntrustedFile(f"{path} is a symbolic link; cddopt reads only the regular "
+                                "files it wrote (not read)") from None
+        raise
+    try:
+        st = os.fstat(fd)
+        if not stat.S_ISREG(st.st_mode):
+            raise UntrustedFile(f"{path} is {_file_kind(st.st_mode)}, not a regular file "
+                                "(not read)")
+        if st.st_size > max_bytes:
+            raise UntrustedFile(f"{path} has {st.st_size} bytes, more than the "
+                                f"{max_bytes} bytes cddopt reads back (not read)")
+        chunks, left = [], st.st_size
+        while left > 0:
+            chunk = os.read(fd, min(left, 1 << 24))
+            if not chunk:
+                break
+            chunks.append(chunk)
+            left -= len(chunk)
+        return b"".join(chunks)
+    finally:
+        os.close(fd)
+
+
+def _image_file(data: bytes) -> h5py.File:
+    """An HDF5 file opened read-only from its bytes (HDF5's core driver, no disk access;
+    each image gets its own name: HDF5 refuses a second open file of the same name)."""
+    import secrets
+
+    fapl = h5py.h5p.create(h5py.h5p.FILE_ACCESS)
+    fapl.set_fapl_core(backing_store=False)
+    fapl.set_file_image(data)
+    name = f"cddopt-image-{os.getpid()}-{secrets.token_hex(8)}".encode()
+    return h5py.File(h5py.h5f.open(name, h5py.h5f.ACC_RDONLY, fapl=fapl))
+
+
+@contextlib.contextmanager
+def open_untrusted(path: str | os.PathLike) -> Iterator[h5py.File]:
+    """Open a file cddopt wrote earlier (``results.h5``, a shard, a cache entry) as
+    untrusted input: the one reader of every HDF5 file cddopt reads back.
+
+    The file is read whole through :func:`read_regular_file` (no FIFO, device or
+    symlink, never blocking) and opened from memory; then its structure is checked
+    (:func:`check_declared_sizes`) before any dataset is read.
+
+    Raises
+    ------
+    UntrustedFile
+        The file or its structure is refused (the message names the dataset).
+    OSError
+        It cannot be opened.
+    Exception
+        h5py's own error for bytes that are not an HDF5 file.
+    """
+    data = read_regular_file(path)
+    f = _image_file(data)
+    try:
+        check_declared_sizes(f, len(data))
+        yield f
+    finally:
+        f.close()
+
+
+def _declared_bytes(shape: tuple[int, ...] | None, dtype: np.dtype) -> int:
+    if shape is None:  # a null dataspace (h5py.Empty)
+        return 0
+    item = _VLEN_ITEM if dtype.kind == "O" else dtype.itemsize
+    return int(np.prod(shape, dtype=object)) * item
+
+
+def _attribute_bytes(oid: Any, name: str, file_size: int) -> int:
+    """The bytes the attributes of object ``oid`` declare (each bounded by the file)."""
     total = 0
-
-    def visit(name: str, obj: Any) -> None:
-        nonlocal total
-        if not isinstance(obj, h5py.Dataset) or obj.shape is None:
-            return
-        n = int(np.prod(obj.shape, dtype=object))
-        item = obj.dtype.itemsize if obj.dtype.kind != "O" else 1  # vlen: >= 1 byte each
-        declared = n * item
+    for i in range(h5py.h5a.get_num_attrs(oid)):
+        a = h5py.h5a.open(oid, index=i)
+        declared = _declared_bytes(a.shape, a.dtype)
         if declared > file_size:
-            raise OversizedData(f"dataset {name} declares {declared} bytes ({obj.shape}, "
-                                f"{obj.dtype}) in a file of {file_size} bytes; not read")
+            raise OversizedData(f"attribute {a.name.decode('utf-8', 'replace')!r} of "
+                                f"{name or '/'} declares {declared} bytes in a file of "
+                                f"{file_size} bytes; not read")
         total += declared
-        if total > file_size:
-            raise OversizedData(f"datasets declare more than the {file_size} bytes of the "
-                                "file; not read")
+    return total
 
-    f.visititems(visit)
+
+def _dataset_bytes(dsid: Any, name: str, file_size: int) -> int:
+    """The bytes dataset ``dsid`` declares, after refusing storage outside the file and
+    dtypes no payload has (compound, opaque, references, vlen sequences)."""
+    dcpl = dsid.get_create_plist()
+    if dcpl.get_layout() == h5py.h5d.VIRTUAL:
+        raise UntrustedFile(f"dataset {name} is a virtual dataset (its data would come from "
+                            "other files); cddopt writes none; not read")
+    if dcpl.get_external_count() > 0:
+        target = dcpl.get_external(0)[0].decode("utf-8", "replace")
+        raise UntrustedFile(f"dataset {name} keeps its data in the external file "
+                            f"{target!r}; cddopt writes none; not read")
+    dtype = dsid.dtype
+    if dtype.kind not in "biufcS" and not (dtype.kind == "O" and h5py.check_string_dtype(dtype)):
+        raise UntrustedFile(f"dataset {name} has dtype {dtype}, which cddopt does not write; "
+                            "not read")
+    space = dsid.get_space()
+    shape = None if space.get_simple_extent_type() == h5py.h5s.NULL else dsid.shape
+    declared = _declared_bytes(shape, dtype)
+    if declared > file_size:
+        raise OversizedData(f"dataset {name} declares {declared} bytes ({shape}, {dtype}) "
+                            f"in a file of {file_size} bytes; not read")
+    return declared
+
+
+def _link_problem(gid: Any, raw: bytes, name: str) -> str | None:
+    """Why the link ``raw`` of group ``gid`` is refused (None for a hard link)."""
+    kind = gid.links.get_info(raw).type
+    if kind == h5py.h5l.TYPE_HARD:
+        return None
+    if kind == h5py.h5l.TYPE_SOFT:
+        target = gid.links.get_val(raw).decode("utf-8", "replace")
+        return f"{name} is a soft link to {target!r}"
+    if kind == h5py.h5l.TYPE_EXTERNAL:
+        file_name, obj = (v.decode("utf-8", "replace") for v in gid.links.get_val(raw))
+        return f"{name} is an external link to {obj!r} in the file {file_name!r}"
+    return f"{name} is a user-defined link (type {kind})"
+
+
+def check_declared_sizes(f: h5py.File, file_size: int) -> None:
+    """Refuse a file whose structure is not one cddopt writes, before any data is read.
+
+    The one rule for every file cddopt reads back (cache entries and results files are
+    written uncompressed, with hard links only, one link per object).  The file is walked
+    without following any link: soft, external and user-defined links, objects linked
+    twice, named datatypes, groups nested deeper than :data:`MAX_DEPTH`, virtual
+    datasets, external raw storage and dtypes no payload has are refused; and no dataset
+    or attribute may declare more bytes than the file holds, nor all of them together
+    (a small file declaring a huge, e.g. compressed or unallocated, dataset is not read).
+
+    Raises
+    ------
+    UntrustedFile
+        The structure is refused (:class:`OversizedData` for the sizes); the message
+        names the dataset, group or link.
+    """
+    root = h5py.h5g.open(f.id, b"/")
+    total = _attribute_bytes(root, "", file_size)
+    seen: set[int] = set()
+    stack = [(root, "", 0)]
+    while stack:
+        gid, gname, depth = stack.pop()
+        names: list[bytes] = []
+        gid.links.iterate(names.append)
+        for raw in names:
+            name = f"{gname}/{raw.decode('utf-8', 'replace')}".lstrip("/")
+            problem = _link_problem(gid, raw, name)
+            if problem:
+                raise UntrustedFile(f"{problem}; cddopt writes no links; not read")
+            oid = h5py.h5o.open(gid, raw)
+            info = h5py.h5o.get_info(oid)
+            if info.rc != 1 or info.addr in seen:
+                raise UntrustedFile(f"{name} is linked from more than one place; cddopt "
+                                    "writes each object once; not read")
+            seen.add(info.addr)
+            total += _attribute_bytes(oid, name, file_size)
+            if isinstance(oid, h5py.h5g.GroupID):
+                if depth + 1 > MAX_DEPTH:
+                    raise UntrustedFile(f"group {name} is nested {depth + 1} levels deep, "
+                                        f"more than the {MAX_DEPTH} cddopt writes; not read")
+                stack.append((oid, name, depth + 1))
+            elif isinstance(oid, h5py.h5d.DatasetID):
+                total += _dataset_bytes(oid, name, file_size)
+            else:
+                raise UntrustedFile(f"{name} is a named datatype; cddopt writes none; not read")
+            if total > file_size:
+                raise OversizedData(f"datasets declare more than the {file_size} bytes of "
+                                    f"the file (at {name}); not read")
 
 
 def h5_file_image(fill: Callable[[h5py.File], None]) -> bytes:

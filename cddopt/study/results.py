@@ -48,6 +48,7 @@ from __future__ import annotations
 
 import datetime as _dt
 import json
+import os
 from importlib import metadata
 from pathlib import Path
 from typing import Any
@@ -58,7 +59,13 @@ import numpy as np
 from cddopt import __version__
 from cddopt.study import fsio
 from cddopt.study.errors import CacheError, StudyFileError
-from cddopt.study.h5codec import h5_file_image, read_payload, write_payload
+from cddopt.study.h5codec import (
+    UntrustedFile,
+    h5_file_image,
+    open_untrusted,
+    read_payload,
+    write_payload,
+)
 
 __all__ = ["LAYOUT_VERSION", "RESULTS_FILE", "SHARDS_DIR", "OldLayoutError", "ResultsFileError",
            "merge_results", "package_versions", "read_results", "shard_file_name",
@@ -166,17 +173,23 @@ class ResultsFileError(CacheError):
 
 
 def _read_file(path: Path) -> dict[str, Any]:
+    """One results file, read as untrusted input (:func:`~cddopt.study.h5codec.open_untrusted`:
+    regular file, nothing outside it, sizes bounded, every value of the kind written)."""
     try:
-        with h5py.File(path, "r") as f:
+        with open_untrusted(path) as f:
             tree = read_layout(f, path)
     except OldLayoutError:
         raise
+    except UntrustedFile as exc:
+        raise ResultsFileError(f"refusing the results file {path}: {exc} (not written by "
+                               "cddopt run, or changed since; rerun the study to rewrite it)"
+                               ) from None
     except Exception as exc:  # noqa: BLE001 - any unreadable file is reported with its path
         text = " ".join(str(exc).split())[:200]
         raise ResultsFileError(f"cannot read the results file {path}: {type(exc).__name__}: "
                                f"{text} (truncated, or not written by cddopt run; rerun the "
                                "study to rewrite it)") from None
-    if not isinstance(tree["meta"].get("study_json"), str) or not tree["meta"]["study_json"]:
+    if not tree["meta"]["study_json"]:
         raise ResultsFileError(f"the results file {path} is not a cddopt results tree "
                                "(missing or malformed: meta/study_json); rerun the study to "
                                "rewrite it")
@@ -184,10 +197,18 @@ def _read_file(path: Path) -> dict[str, Any]:
 
 
 def result_files(directory: Path) -> list[Path]:
-    """``results.h5`` and the shard files of a run folder, in a fixed order."""
+    """``results.h5`` and the shard files of a run folder, in a fixed order.
+
+    Whatever has those names is listed (a FIFO or symlink too: the reader then refuses
+    it by name); a ``shards`` that is not a real folder is refused
+    (:func:`cddopt.study.fsio.check_folder`), so no read leaves the run folder.
+    """
     directory = Path(directory)
-    full = [directory / RESULTS_FILE] if (directory / RESULTS_FILE).is_file() else []
-    return full + sorted((directory / SHARDS_DIR).glob("shard-*-of-*.h5"))
+    full = [directory / RESULTS_FILE] if os.path.lexists(directory / RESULTS_FILE) else []
+    shards = directory / SHARDS_DIR
+    if not os.path.lexists(shards) or not fsio.check_folder(shards, directory):
+        return full
+    return full + sorted(shards.glob("shard-*-of-*.h5"))
 
 
 def read_results(directory: Path) -> dict[str, Any]:
@@ -198,7 +219,12 @@ def read_results(directory: Path) -> dict[str, Any]:
                                 "(run `cddopt run` first)", str(Path(directory) / RESULTS_FILE))
     if len(files) == 1 and files[0].name == RESULTS_FILE:
         return _read_file(files[0])
-    return merge_results([_read_file(p) for p in files], [p.name for p in files])
+    trees = [_read_file(p) for p in files]
+    try:
+        return merge_results(trees, [p.name for p in files])
+    except (KeyError, TypeError, AttributeError, IndexError) as exc:
+        raise ResultsFileError(f"the result files of {directory} do not fit together "
+                               f"({type(exc).__name__}: {exc}); rerun the study") from None
 
 
 def merge_results(trees: list[dict[str, Any]], names: list[str]) -> dict[str, Any]:
@@ -305,10 +331,75 @@ def _py(v: Any) -> Any:
     return v
 
 
+def _path(group: h5py.Group, name: str) -> str:
+    return f"{group.name.rstrip('/')}/{name}".lstrip("/")
+
+
+def _what(shape: Any, dtype: np.dtype) -> str:
+    """What a dataset holds, in words (for the messages)."""
+    if dtype.kind in "OSU":
+        return "a string" if shape == () else f"strings of shape {shape}"
+    return f"a {dtype} value" if shape == () else f"a {dtype} array of shape {shape}"
+
+
+def _refuse(where: str, shape: Any, dtype: np.dtype, expected: str) -> UntrustedFile:
+    return UntrustedFile(f"dataset {where} holds {_what(shape, dtype)} where {expected} "
+                         "belongs")
+
+
+def _member(group: h5py.Group, name: str, kind: type) -> Any:
+    """The dataset or group ``name`` of ``group``; :class:`UntrustedFile` if missing or
+    of the other kind."""
+    obj = group.get(name)
+    if not isinstance(obj, kind):
+        what = "missing" if obj is None else f"a {type(obj).__name__.lower()}"
+        raise UntrustedFile(f"{_path(group, name)} is {what} where a "
+                            f"{kind.__name__.lower()} belongs")
+    return obj
+
+
+def _floats(group: h5py.Group, name: str, ndim: int, rows: int | None = None) -> np.ndarray:
+    """A real array of ``ndim`` dimensions (and ``rows`` rows), as float64."""
+    ds = _member(group, name, h5py.Dataset)
+    if ds.shape is None or ds.dtype.kind not in "fiu" or len(ds.shape) != ndim or \
+            (rows is not None and ds.shape[0] != rows):
+        want = f"a {ndim}-d array of numbers" + (f" with {rows} rows" if rows is not None
+                                                  else "")
+        raise _refuse(_path(group, name), ds.shape, ds.dtype, want)
+    return np.asarray(ds[()], dtype=np.float64)
+
+
+def _string(group: h5py.Group, name: str) -> str:
+    """A scalar string dataset."""
+    ds = _member(group, name, h5py.Dataset)
+    if ds.shape != () or not h5py.check_string_dtype(ds.dtype):
+        raise _refuse(_path(group, name), ds.shape, ds.dtype, "a string")
+    return str(_py(ds[()]))
+
+
+def _typed_attrs(obj: h5py.HLObject, types: dict[str, type]) -> dict[str, Any]:
+    """The attributes of ``obj``; each one named in ``types`` must be there, of that type."""
+    out = _attrs(obj)
+    for k, t in types.items():
+        v = out.get(k)
+        if not isinstance(v, t) or (t is int and isinstance(v, bool)):
+            got = "missing" if k not in out else f"{type(v).__name__} {str(v)[:40]!r}"
+            raise UntrustedFile(f"attribute {k!r} of {obj.name.lstrip('/') or '/'} is {got} "
+                                f"where a {t.__name__} belongs")
+    return out
+
+
 def _f64(group: h5py.Group, name: str) -> float:
     """A scalar float64 dataset, read through h5py's low-level API (the high-level
     ``ds[()]`` costs ~4× more per dataset, and a design-space run has thousands)."""
-    ds = h5py.h5d.open(group.id, name.encode())
+    try:
+        ds = h5py.h5d.open(group.id, name.encode())
+    except (KeyError, ValueError, TypeError):
+        ds = None
+    if ds is None or not isinstance(ds, h5py.h5d.DatasetID):
+        raise UntrustedFile(f"{_path(group, name)} is missing where a number belongs")
+    if ds.shape != () or ds.dtype.kind not in "fiu":
+        raise _refuse(_path(group, name), ds.shape, ds.dtype, "a number")
     out = np.empty((), np.float64)
     ds.read(h5py.h5s.ALL, h5py.h5s.ALL, out)
     return float(out)
@@ -358,8 +449,8 @@ def _write_gains(group: h5py.Group, name: str, controller: str, gains) -> None:
 
 
 def _read_gains(g: h5py.Group) -> np.ndarray:
-    names = str(_py(g.attrs["order"])).split(",") if g.attrs.get("order") else []
-    return np.array([_f64(g, n) for n in names], float)
+    order = _typed_attrs(g, {"order": str})["order"]
+    return np.array([_f64(g, n) for n in order.split(",")] if order else [], float)
 
 
 def _write_tuning(group: h5py.Group, res: dict[str, Any]) -> None:
@@ -382,13 +473,13 @@ def _read_tuning(t: h5py.Group) -> dict[str, Any]:
     out = {k: v for k, v in _attrs(t).items() if k != "units"}
     for k in t:
         if k in ("gains", "initial_gains"):
-            out[k] = _read_gains(t[k])
+            out[k] = _read_gains(_member(t, k, h5py.Group))
             continue
         obj = t[k]
         if isinstance(obj, h5py.Group):
             out[k] = read_payload(obj)
-        else:
-            out[k] = obj[()]
+        else:  # the optimiser's arrays (cost_history, start_gains, ...)
+            out[k] = _floats(t, k, len(obj.shape or ()))
     return out
 
 
@@ -412,8 +503,9 @@ def _write_response(group: h5py.Group, rsp: dict[str, Any]) -> None:
 
 
 def _read_response(g: h5py.Group) -> dict[str, Any]:
-    out: dict[str, Any] = {k: g[k][()] for k in g}
-    out.update({k: _py(v) for k, v in g.attrs.items()})
+    t = _floats(g, "t", 1)  # every channel: one number per output time
+    out: dict[str, Any] = {k: t if k == "t" else _floats(g, k, 1, rows=t.size) for k in g}
+    out.update(_attrs(g))
     return out
 
 
@@ -440,8 +532,19 @@ def _write_design(group: h5py.Group, entry: dict[str, Any]) -> None:
             group.attrs[k] = v
 
 
+#: The attributes of a design group and their types.
+_DESIGN_TYPES: dict[str, type] = {"job_id": str, "role": str, "controller": str,
+                                  "trajectory": str, "key": str, "done": bool, "group": str,
+                                  "variant": str, "in_run": bool}
+
+
 def _read_design(g: h5py.Group) -> dict[str, Any]:
-    out: dict[str, Any] = _attrs(g)
+    from cddopt.controllers import GAIN_NAMES
+
+    out: dict[str, Any] = _typed_attrs(g, _DESIGN_TYPES)
+    if out["controller"] not in GAIN_NAMES:
+        raise UntrustedFile(f"attribute 'controller' of {g.name.lstrip('/')} is "
+                            f"{out['controller'][:40]!r}, not one of {', '.join(GAIN_NAMES)}")
     out["radius"] = _f64(g, "radius")
     out["fixed_length"] = _f64(g, "fixed_length")
     for k in g:
@@ -453,8 +556,37 @@ def _read_design(g: h5py.Group) -> dict[str, Any]:
             m = g[k]
             out["metrics"] = {n: _f64(m, n) for n in m}
         elif k not in ("radius", "fixed_length"):
-            out[k] = read_payload(g[k])
+            out[k] = read_payload(_member(g, k, h5py.Group))
+    if out["done"]:
+        _check_design(g.name.lstrip("/"), out)
     return out
+
+
+#: The fields of a done design's tuning result the tables, figures and `show` read.
+_RESULT_TYPES: dict[str, tuple[type, ...]] = {"success": (bool,), "stable": (bool,),
+                                              "tv1": (float, int), "tv2": (float, int),
+                                              "message": (str,), "status": (int,)}
+
+
+def _check_design(where: str, entry: dict[str, Any]) -> None:
+    """A done design holds what the tables, figures and `show` read: a result with
+    those fields (:data:`_RESULT_TYPES`) and the gains of its controller (the response
+    channels and metrics were checked as they were read)."""
+    from cddopt.controllers import GAIN_NAMES
+
+    res = entry.get("result")
+    if not isinstance(res, dict):
+        raise UntrustedFile(f"{where}/tuning is missing where a done design's result belongs")
+    for k, types in _RESULT_TYPES.items():
+        if k in res and (not isinstance(res[k], types) or
+                         (bool not in types and isinstance(res[k], bool))):
+            raise UntrustedFile(f"attribute {k!r} of {where}/tuning is "
+                                f"{type(res[k]).__name__} where a {types[0].__name__} belongs")
+    n = len(GAIN_NAMES[entry["controller"]])
+    gains = res.get("gains")
+    if not isinstance(gains, np.ndarray) or gains.shape != (n,):
+        raise UntrustedFile(f"{where}/tuning/gains holds {0 if gains is None else gains.size} "
+                            f"gains; a {entry['controller']} design has {n}")
 
 
 def _write_model(group: h5py.Group, m: dict[str, Any]) -> None:
@@ -484,17 +616,37 @@ def _write_model(group: h5py.Group, m: dict[str, Any]) -> None:
 
 
 def _read_model(g: h5py.Group) -> dict[str, Any]:
-    out: dict[str, Any] = {k: _py(v) for k, v in g.attrs.items()}
-    out["radius"] = float(g["radius"][()])
-    for k in ("grid", "reduced_hz", "fixed_interface_hz"):
-        out[k] = g[k][()]
-    out["keys"] = {k: str(_py(v)) for k, v in g["keys"].attrs.items()}
-    out["quality"] = {n: {k: float(v) for k, v in q.attrs.items()} for n, q in g["quality"].items()}
-    out["lpv"] = read_payload(g["lpv"])
-    for k, obj in g.items():
+    from cddopt.study.serialize import lpv_from_payload
+
+    out: dict[str, Any] = _attrs(g)
+    out["radius"] = _f64(g, "radius")
+    out["grid"] = _floats(g, "grid", 1)
+    for k in ("reduced_hz", "fixed_interface_hz"):
+        out[k] = _floats(g, k, 2, rows=out["grid"].size)
+    out["keys"] = {k: str(v) for k, v in _attrs(_member(g, "keys", h5py.Group)).items()}
+    quality = _member(g, "quality", h5py.Group)
+    out["quality"] = {n: _number_attrs(_member(quality, n, h5py.Group)) for n in quality}
+    out["lpv"] = read_payload(_member(g, "lpv", h5py.Group))
+    try:  # the fitted pair the figures and `show` rebuild
+        lpv_from_payload(out["lpv"])
+    except (KeyError, TypeError, ValueError, AttributeError, IndexError) as exc:
+        raise UntrustedFile(f"{g.name.lstrip('/')}/lpv is not a fitted LPV model "
+                            f"({type(exc).__name__}: {' '.join(str(exc).split())[:160]})"
+                            ) from None
+    for k in g:
         if k not in out:
-            out[k] = read_payload(obj)
+            out[k] = read_payload(_member(g, k, h5py.Group))
     return out
+
+
+def _number_attrs(obj: h5py.HLObject) -> dict[str, float]:
+    """Every attribute of ``obj``, each a real number, as floats."""
+    out = _attrs(obj)
+    for k, v in out.items():
+        if isinstance(v, bool) or not isinstance(v, int | float):
+            raise UntrustedFile(f"attribute {k!r} of {obj.name.lstrip('/')} is "
+                                f"{type(v).__name__} where a number belongs")
+    return {k: float(v) for k, v in out.items()}
 
 
 def write_layout(f: h5py.File, payload: dict[str, Any]) -> None:
@@ -537,32 +689,36 @@ def read_layout(f: h5py.File, path: Path | str = "results.h5") -> dict[str, Any]
             f"{path} was written by an older cddopt (results layout 1, a tagged payload dump); "
             "rerun the study with `cddopt run STUDY --out <its folder>` to rewrite it in layout "
             f"{LAYOUT_VERSION} (the stage cache makes that quick)")
-    version = int(_py(f.attrs["layout_version"]))
+    version = _typed_attrs(f, {"layout_version": int})["layout_version"]
     if version != LAYOUT_VERSION:
         raise OldLayoutError(f"{path} has results layout {version}; this cddopt reads layout "
                              f"{LAYOUT_VERSION} — rerun the study to rewrite it")
-    mg = f["meta"]
-    meta: dict[str, Any] = {k: str(_py(v)) for k, v in mg.attrs.items()}
+    mg = _member(f, "meta", h5py.Group)
+    meta: dict[str, Any] = {k: str(v) for k, v in _attrs(mg).items()}
     for k, obj in mg.items():
         if isinstance(obj, h5py.Dataset):
-            meta[k] = str(_py(obj[()]))
-    meta["study_file"] = str(_py(f["study_file"][()]))
-    meta["packages"] = json.dumps({k: str(_py(v)) for k, v in mg["packages"].attrs.items()},
+            meta[k] = _string(mg, k)
+    meta["study_file"] = _string(f, "study_file")
+    meta["study_json"] = _string(mg, "study_json")
+    meta["packages"] = json.dumps({k: str(v) for k, v in
+                                   _attrs(_member(mg, "packages", h5py.Group)).items()},
                                   sort_keys=True)
-    models = {name: _read_model(g) for name, g in f["models"].items()}
-    jobs = {name: _read_design(g) for name, g in f["designs"].items()}
-    failures = {k: str(_py(v)) for k, v in f["failures"].attrs.items()}
+    models = {name: _read_model(_member(f["models"], name, h5py.Group))
+              for name in _member(f, "models", h5py.Group)}
+    jobs = {name: _read_design(_member(f["designs"], name, h5py.Group))
+            for name in _member(f, "designs", h5py.Group)}
+    failures = {k: str(v) for k, v in _attrs(_member(f, "failures", h5py.Group)).items()}
     return {"meta": meta, "models": models, "jobs": jobs, "failures": failures}
 
 
 def read_meta(path: Path) -> dict[str, Any]:
-    """``meta`` of a results file (study name and normalised study), quickly."""
-    with h5py.File(path, "r") as f:
+    """``meta`` of a results file (study name and normalised study), quickly; read as
+    untrusted input (:func:`~cddopt.study.h5codec.open_untrusted`)."""
+    with open_untrusted(path) as f:
         if _py(f.attrs.get("format", "")) != _FORMAT:
             raise OldLayoutError(f"{path} is not a layout-{LAYOUT_VERSION} results file")
-        mg = f["meta"]
-        return {"study_name": str(_py(f.attrs["study_name"])),
-                "study_json": str(_py(mg["study_json"][()]))}
+        return {"study_name": str(_typed_attrs(f, {"study_name": str})["study_name"]),
+                "study_json": _string(_member(f, "meta", h5py.Group), "study_json")}
 
 
 def study_of_results(results: dict[str, Any]):
