@@ -239,6 +239,7 @@ def _run_folders_locked(study, study_file: Path, out_dir: Path, cache_dir: Path,
                                                           "the cache": cache_dir})
         _check_writable(cache_dir, "cache folder")
         _check_writable(out_dir, "output folder")
+        _check_run_targets(out_dir, sharded)
         _lock_folder(locks, cache_dir, "cache", True)
         if moved or not locked_out:
             # a new folder, or the old one went aside with its lock: lock this one, and
@@ -246,6 +247,25 @@ def _run_folders_locked(study, study_file: Path, out_dir: Path, cache_dir: Path,
             _lock_folder(locks, out_dir, "output folder", sharded)
             _claim_output_dir(out_dir, study, force=False, keep={})
         yield
+
+
+def _check_run_targets(out_dir: Path, sharded: bool) -> None:
+    """Before any work: every file the run will write into ``out_dir`` (results.h5, the
+    tables, or the shard file and its ``shards/`` folder) is a regular file or absent,
+    and ``shards/`` a real folder (exit 3 naming the path otherwise)."""
+    from cddopt.study import fsio
+    from cddopt.study.results import RESULTS_FILE, SHARDS_DIR
+
+    try:
+        if sharded:
+            fsio.check_folder(out_dir / SHARDS_DIR, out_dir)
+            return
+        names = [RESULTS_FILE, "tables.md", "tables.json"]
+        names += [p.name for p in out_dir.glob("*.csv")] if out_dir.is_dir() else []
+        for name in names:
+            fsio.check_target(out_dir / name)
+    except fsio.OutputRefused as exc:
+        _fail(f"{exc}; nothing was computed", EXIT_IO)
 
 
 def _lock_folder(locks, folder: Path, what: str, shared: bool) -> None:
@@ -333,24 +353,33 @@ def _run_pipeline(study, cache_dir: Path, n_jobs: int, backend: str, scheduler: 
         _fail(str(exc), EXIT_IO)
 
 
+def _run_files(tables) -> dict[str, str]:
+    """The text files of a run folder beside results.h5: tables.md, one CSV per table,
+    tables.json."""
+    from cddopt.study.report import render, table_files
+
+    return {"tables.md": render(tables, "markdown"), **table_files(tables),
+            "tables.json": json.dumps(finite_or_none(tables), indent=1)}
+
+
 def _write_run_files(payload, out_dir: Path, cache_dir: Path):
-    """Write results.h5, tables.md, one CSV per table and tables.json into ``out_dir``;
-    return the results path and the tables (exit 3 if they cannot be written)."""
+    """Publish results.h5, tables.md, one CSV per table and tables.json into ``out_dir``
+    as a whole (:func:`cddopt.study.fsio.publish_folder`: a refused or killed run leaves
+    the old files or the new ones, never a mix); return the results path and the tables
+    (exit 3 if they cannot be written)."""
     from cddopt.study import fsio
-    from cddopt.study.report import build_tables, render, table_files
-    from cddopt.study.results import write_results
+    from cddopt.study.report import build_tables
+    from cddopt.study.results import RESULTS_FILE, results_image
 
     try:
-        path = write_results(out_dir, payload)
         tables = build_tables(payload)  # the same tree as read_results(out_dir) returns
-        fsio.atomic_write(out_dir / "tables.md", render(tables, "markdown"))
-        for name, text in table_files(tables).items():  # one loadable CSV per table
-            fsio.atomic_write(out_dir / name, text)
-        fsio.atomic_write(out_dir / "tables.json", json.dumps(finite_or_none(tables), indent=1))
-    except OSError as exc:
-        _fail(f"cannot write the results into {out_dir}: {exc}; the stage results are in the "
-              f"cache {cache_dir} (a rerun with another --out reuses them)", EXIT_IO)
-    return path, tables
+        fsio.publish_folder(out_dir, {RESULTS_FILE: results_image(payload),
+                                      **_run_files(tables)})
+    except (OSError, RuntimeError) as exc:
+        _fail(f"cannot write the results into {out_dir}: {exc}; nothing there was changed; the "
+              f"stage results are in the cache {cache_dir} (a rerun with another --out reuses "
+              "them)", EXIT_IO)
+    return out_dir / RESULTS_FILE, tables
 
 
 def _summary(tables) -> str:
@@ -419,7 +448,7 @@ def _finish_shard(run_, payload, out_dir: Path, cache_dir: Path, shard: str) -> 
 
     i, n = run_.shard
     try:
-        path = write_results(out_dir / SHARDS_DIR, payload, shard_file_name(i, n))
+        path = write_results(out_dir / SHARDS_DIR, payload, shard_file_name(i, n), root=out_dir)
     except OSError as exc:
         _fail(f"cannot write the shard results into {out_dir}: {exc}; the stage results are in "
               f"the cache {cache_dir}", EXIT_IO)
@@ -450,11 +479,6 @@ def _write_figures_and_html(results, tables, html_path: Path | None,
 
     from cddopt.study import fsio
 
-    if html_path is not None:
-        if html_path.is_dir() and not html_path.is_symlink():
-            html_path = html_path / "report.html"
-        fsio.check_target(html_path)  # a device, FIFO or symlink: refused before any work
-
     try:
         fg = importlib.import_module("cddopt.study.figures")
         from cddopt.study.html import render_html
@@ -481,7 +505,7 @@ def _write_figures_and_html(results, tables, html_path: Path | None,
     if tty:
         typer.echo("", err=True)
     if figures_dir is not None:
-        figures_dir.mkdir(parents=True, exist_ok=True)
+        fsio.make_folder(figures_dir)
         for f in figs:
             for fmt in fg.FORMATS:
                 p = figures_dir / f"{f.name}.{fmt}"
@@ -489,7 +513,6 @@ def _write_figures_and_html(results, tables, html_path: Path | None,
                                   durable=False)
                 typer.echo(str(p))
     if html_path is not None:
-        html_path.parent.mkdir(parents=True, exist_ok=True)
         fsio.atomic_write(html_path, render_html(results, tables, figs, images))
         typer.echo(str(html_path))
 
@@ -518,12 +541,11 @@ def report(
     if fmt not in ("markdown", "csv", "json"):
         _fail(f"--format must be markdown, csv or json, got {fmt!r}")
     run_dir = run_dir or _latest_run()
+    html_target = _report_targets(run_dir, html or html_path is not None, html_path, figures)
     results = read_results(run_dir)
     tables = build_tables(results)
-    if html or html_path is not None or figures is not None:
-        _write_figures_and_html(results, tables,
-                                (html_path or run_dir / "report.html")
-                                if html or html_path is not None else None, figures)
+    if html_target is not None or figures is not None:
+        _write_figures_and_html(results, tables, html_target, figures)
         _say_missing(results)
         return
     if fmt == "json":
@@ -531,6 +553,31 @@ def report(
     else:
         typer.echo(render(tables, fmt), nl=False)
     _say_missing(results)
+
+
+def _report_targets(run_dir: Path, html: bool, html_path: Path | None,
+                    figures: Path | None) -> Path | None:
+    """Before any work: the HTML page's path (None without --html) is a regular file or
+    absent in a writable folder, and the figures folder a real, writable folder (exit 3
+    naming the path otherwise)."""
+    from cddopt.study import fsio
+
+    target = (html_path or run_dir / "report.html") if html else None
+    if target is not None and target.is_dir() and not target.is_symlink():
+        target = target / "report.html"
+    try:
+        if target is not None:
+            fsio.check_target(target)  # a device, FIFO or symlink: refused
+            fsio.make_folder(target.parent)
+        if figures is not None:
+            fsio.make_folder(figures)
+    except fsio.OutputRefused as exc:
+        _fail(f"{exc}; nothing was rendered", EXIT_IO)
+    for folder, what in ((None if target is None else target.parent, "the HTML page's folder"),
+                         (figures, "figures folder")):
+        if folder is not None:
+            _check_writable(folder, what)
+    return target
 
 
 def _say_missing(results) -> None:

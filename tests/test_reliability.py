@@ -547,7 +547,6 @@ def test_enospc_while_storing_entries_or_results_is_exit_3_and_keeps_old_results
         tmp_path, monkeypatch, reference):
     """The same without mounts: ENOSPC injected when an entry / results.h5 is written."""
     from cddopt.study import cache as cache_mod
-    from cddopt.study import results as results_mod
 
     monkeypatch.chdir(tmp_path)
     (tmp_path / "smoke.yaml").write_text(SMOKE_TEXT)
@@ -563,15 +562,19 @@ def test_enospc_while_storing_entries_or_results_is_exit_3_and_keeps_old_results
 
     # the one writer (fsio.atomic_write) fails, as seen from one module at a time
     failing = types.SimpleNamespace(**{**vars(fsio), "atomic_write": full_disk})
-    monkeypatch.setattr(results_mod, "fsio", failing)
+    # the run folder is published as a whole (fsio.publish_folder): its writes fail
+    monkeypatch.setattr(fsio, "atomic_write", full_disk)
     res = _invoke(["run", "smoke.yaml", "-q", "--out", "run", "--cache", "cache"])
     assert res.exit_code == 3, res.output
-    assert "error: cannot write the results into run: cannot write run/results.h5: No space " \
-           "left on device; the stage results are in the cache cache" in res.output
+    assert re.search(r"error: cannot write the results into run: \[Errno 28\] No space left on "
+                     r"device: '.*results\.h5'; nothing there was changed; the stage results "
+                     r"are in the cache cache", res.output), res.output
     assert (tmp_path / "run" / "results.h5").read_bytes() == old
     assert _temp_files(tmp_path / "run", tmp_path / "cache") == []
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["cache", "run", "smoke.yaml"]
+    monkeypatch.undo()
+    monkeypatch.chdir(tmp_path)
     # entries: a fresh cache whose writes fail
-    monkeypatch.setattr(results_mod, "fsio", fsio)
     monkeypatch.setattr(cache_mod, "fsio", failing)
     (tmp_path / "tiny.yaml").write_text(TINY)
     res = _invoke(["run", "tiny.yaml", "-q", "--out", "run2", "--cache", "cache2"])

@@ -547,3 +547,133 @@ def _same_file(path: Path, fd: int) -> bool:
     except OSError:
         return False
     return (a.st_ino, a.st_dev) == (b.st_ino, b.st_dev)
+
+
+# --------------------------------------------------------------------------- folder publish
+_RENAME_EXCHANGE = 2  # linux/fs.h
+
+
+def _exchange(a: Path, b: Path) -> bool:
+    """Swap the folders ``a`` and ``b`` atomically (Linux ``renameat2(RENAME_EXCHANGE)``);
+    False where the system or file system cannot."""
+    import ctypes
+
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        fn = libc.renameat2
+    except (OSError, AttributeError):
+        return False
+    at_fdcwd = -100
+    rc = fn(at_fdcwd, os.fsencode(a), at_fdcwd, os.fsencode(b), _RENAME_EXCHANGE)
+    if rc == 0:
+        return True
+    code = ctypes.get_errno()
+    if code in (errno.EINVAL, errno.ENOSYS, errno.ENOTSUP, errno.EOPNOTSUPP):
+        return False
+    raise OSError(code, os.strerror(code), str(b))
+
+
+def _carry(src: Path, dst: Path, skip: set[str]) -> None:
+    """Hard-link (copy where links are not supported) everything of ``src`` into ``dst``,
+    folders recreated, except the names in ``skip`` and temporary files; symlinks are
+    carried as they are (never followed)."""
+    import shutil
+
+    for entry in os.scandir(src):
+        if entry.name in skip or is_temp_file(entry.name):
+            continue
+        target = dst / entry.name
+        if entry.is_dir(follow_symlinks=False):
+            os.mkdir(target)
+            _carry(Path(entry.path), target, set())
+            continue
+        try:
+            os.link(entry.path, target, follow_symlinks=False)
+        except OSError as exc:
+            if exc.errno not in _NO_HARD_LINKS:
+                raise
+            if entry.is_symlink():
+                os.symlink(os.readlink(entry.path), target)
+            elif entry.is_file(follow_symlinks=False):
+                shutil.copy2(entry.path, target, follow_symlinks=False)
+
+
+def _remove_tree(path: Path) -> None:
+    """Remove a staging or old folder of :func:`publish_folder` (best effort)."""
+    import shutil
+
+    shutil.rmtree(path, ignore_errors=True)
+
+
+def remove_dead_stages(folder: str | Path) -> int:
+    """Remove the staging folders (temporary names beside ``folder``) that killed
+    :func:`publish_folder` calls of this host left; returns how many."""
+    folder = Path(folder)
+    removed = 0
+    try:
+        names = os.listdir(folder.parent)
+    except OSError:
+        return 0
+    for name in names:
+        m = TEMP_RE.match(name)
+        if not m or m["target"] != folder.name or temp_owner_alive(name):
+            continue
+        path = folder.parent / name
+        if path.is_dir() and not path.is_symlink():
+            _remove_tree(path)
+            removed += 1
+    return removed
+
+
+def publish_folder(folder: str | Path, files: dict[str, bytes | str], *,
+                   durable: bool = True) -> Path:
+    """Replace the files ``files`` (name → content) of the existing ``folder`` as a whole.
+
+    The new files are written into a staging folder beside ``folder`` (a temporary name,
+    :func:`temp_path`), with everything else ``folder`` holds hard-linked in (its lock
+    file too, so a lock held on it stays held); then the two folders are swapped in one
+    atomic ``renameat2(RENAME_EXCHANGE)`` and the old one removed.  A refused, failed or
+    killed publish leaves the old folder as it was, or the new one complete, never a
+    mix.  (Where the exchange is not supported — not Linux, or a file system without it
+    — the old folder is renamed aside and the new one renamed in: a kill between the two
+    renames leaves both under their temporary names.)  A folder holding the current
+    directory is written file by file instead.  Staging folders of killed
+    publishes are removed by the next one (:func:`remove_dead_stages`).
+
+    Raises
+    ------
+    OutputRefused
+        A target name in ``folder`` is a symlink, folder, FIFO or device (nothing
+        changed).
+    OSError
+        The staging folder cannot be written (nothing changed).
+    """
+    folder = Path(os.path.abspath(folder))
+    for name in files:
+        check_target(folder / name)
+    cwd = Path.cwd()
+    if folder == cwd or folder in cwd.parents:  # the process lives in it: file by file
+        for name, data in files.items():
+            atomic_write(folder / name, data, durable=durable)
+        return folder
+    remove_dead_stages(folder)
+    stage = temp_path(folder)
+    os.mkdir(stage)
+    try:
+        for name, data in files.items():
+            atomic_write(stage / name, data, durable=durable)
+        _carry(folder, stage, set(files))
+        for name in files:  # again: one may have been planted meanwhile
+            check_target(folder / name)
+        if not _exchange(stage, folder):
+            aside = temp_path(folder)
+            os.rename(folder, aside)
+            os.rename(stage, folder)
+            stage = aside
+    except BaseException:
+        _remove_tree(stage)
+        raise
+    if durable:
+        _fsync_dir(folder.parent)
+    _remove_tree(stage)  # now the old folder
+    return folder

@@ -68,8 +68,8 @@ from cddopt.study.h5codec import (
 )
 
 __all__ = ["LAYOUT_VERSION", "RESULTS_FILE", "SHARDS_DIR", "OldLayoutError", "ResultsFileError",
-           "merge_results", "package_versions", "read_results", "shard_file_name",
-           "write_results"]
+           "merge_results", "package_versions", "read_results", "results_image",
+           "shard_file_name", "write_results"]
 
 RESULTS_FILE = "results.h5"
 #: Version of the ``results.h5`` layout written here (1 was the tagged payload dump).
@@ -148,18 +148,32 @@ def shard_file_name(index: int, count: int) -> str:
     return f"shard-{index}-of-{count}.h5"
 
 
-def write_results(directory: Path, payload: dict[str, Any], name: str = RESULTS_FILE) -> Path:
+def results_image(payload: dict[str, Any]) -> bytes:
+    """The bytes of ``results.h5`` for a results payload (built in memory)."""
+    return h5_file_image(lambda f: write_layout(f, payload))
+
+
+def write_results(directory: Path, payload: dict[str, Any], name: str = RESULTS_FILE, *,
+                  root: Path | None = None) -> Path:
     """Write ``results.h5`` (or ``name``) atomically into ``directory`` (created if needed),
-    through :func:`cddopt.study.fsio.atomic_write` (never through a symlink)."""
+    through :func:`cddopt.study.fsio.atomic_write` (never through a symlink).
+
+    ``root``: the run folder ``directory`` lies in (e.g. for ``shards/``); every folder
+    below it must be a real folder (:func:`cddopt.study.fsio.make_folder`)."""
     directory = Path(directory)
     try:
-        directory.mkdir(parents=True, exist_ok=True)
+        if root is not None:
+            fsio.make_folder(directory, root)
+        else:
+            directory.mkdir(parents=True, exist_ok=True)
+    except fsio.OutputRefused:
+        raise
     except OSError as exc:
         raise CacheError(f"cannot create output folder {directory}: {exc.strerror or exc}") \
             from None
     path = directory / name
     try:
-        fsio.atomic_write(path, h5_file_image(lambda f: write_layout(f, payload)))
+        fsio.atomic_write(path, results_image(payload))
     except fsio.OutputRefused:
         raise
     except (OSError, RuntimeError) as exc:  # h5py reports some write errors as RuntimeError
