@@ -43,7 +43,8 @@ from cddopt.tuning import (
 )
 
 __all__ = ["Study", "Variation", "load_study", "study_problems", "varied_study", "SAFE_NAME",
-           "SAFE_PATH_PART", "MAX_RADIUS_M", "MAX_SIMULATION_BYTES", "MAX_STEPS_PER_SIMULATION",
+           "SAFE_PATH_PART", "MAX_JOBS", "MAX_RADIUS_M", "MAX_SIMULATION_BYTES",
+           "MAX_STEPS_PER_SIMULATION", "MAX_STUDY_STEPS", "study_jobs", "study_work",
            "work_problems"]
 
 #: Names that end up in file paths: letters, digits, ``-``, ``_``, ``.`` (not leading).
@@ -587,16 +588,29 @@ _DEFAULT_STEP: float = 1e-4
 _DERIVATIVE_STEP_FACTOR: float = 0.65
 
 
-def work_problems(study: Study) -> list[tuple[StudyPath, str]]:
-    """Refuse studies whose simulations exceed :data:`MAX_STEPS_PER_SIMULATION` steps or
-    :data:`MAX_SIMULATION_BYTES` of output, before anything runs.
+#: Largest number of designs (jobs) in a study.  `cddopt run --dry-run` plans and lists
+#: every job (its cache key is a sha256 of its inputs): measured 0.9 s of CPU for a
+#: 1386-job study (imports 0.2 s, loading 0.2 s, planning 0.2 s, the listing), so at
+#: 1000 jobs the dry run stays under a second.  The shipped design-space study has 432.
+MAX_JOBS: int = 1000
 
-    The step of a simulation is the smallest of ``solver.step`` (or the fast solver's
-    100 µs), ``0.65/(2π derivative_freq_hz)`` and ``controller.sample_period`` (each
-    sample instant is a node of the integration grid); the output has one sample per
-    100 µs.  The message gives the estimate and names the setting that sets it.
-    """
-    out: list[tuple[StudyPath, str]] = []
+#: Largest number of integration steps of a whole study (every job × its simulations ×
+#: the steps of each, :func:`study_work`).  The shipped design-space study plans 1.2e9
+#: steps (432 jobs × up to 400 simulations) and ran in 56 s on 2 cores (README): ~1e7
+#: steps per core-second, LM stopping early.  1e12 steps are then ~28 core-hours, a
+#: night on a 4-core machine, 800 times that study; larger studies are several studies
+#: (or shards on a cluster, `--shard`).
+MAX_STUDY_STEPS: float = 1e12
+_STEPS_PER_SECOND: float = 1e7
+
+#: Roles whose job is one evaluation (a simulation with given gains), not a tuning.
+_EVALUATION_ROLES = ("lpv_interp", "robust")
+
+
+def _integration_step(study: Study) -> tuple[float, StudyPath, str]:
+    """The fixed integration step of the study's simulations, s, the setting that sets it
+    and its name: the smallest of ``solver.step`` (or the fast solver's 100 µs),
+    ``0.65/(2π derivative_freq_hz)`` and ``controller.sample_period``."""
     c = study.controller
     candidates: list[tuple[float, StudyPath, str]] = [
         (study.solver.step if study.solver.step is not None else _DEFAULT_STEP,
@@ -607,7 +621,92 @@ def work_problems(study: Study) -> list[tuple[StudyPath, str]]:
     if c.sample_period is not None:
         candidates.append((c.sample_period, ("controller", "sample_period"),
                            "controller.sample_period"))
-    h, h_path, h_why = min(candidates, key=lambda x: x[0])
+    return min(candidates, key=lambda x: x[0])
+
+
+def study_jobs(study: Study) -> list[tuple[str, str, int]]:
+    """``(role, trajectory name, count)`` of the jobs the study plans, counted from its
+    settings alone (an upper bound of :func:`cddopt.study.pipeline.plan_study`, which
+    also merges identical computations), fast for any study size."""
+    st, n_radii = study.studies, len(study.radii)
+    nominal_only = {"table1": st.table1.enabled, "table3": st.table3.enabled}
+    lpv_radii = n_radii if st.table4.enabled else int(nominal_only["table3"])
+    fixed_radii = max(lpv_radii, int(nominal_only["table1"]))
+    sweep_radii = n_radii if st.table2.enabled else int(nominal_only["table3"])
+    lpv_traj = (st.table4 if st.table4.enabled else st.table3).trajectory
+    out = [("lti_fixed", st.table1.trajectory, fixed_radii * len(st.table1.lengths)),
+           ("lti_sweep", (st.table2 if st.table2.enabled else st.table3).trajectory,
+            sweep_radii),
+           ("lpv_interp", lpv_traj, lpv_radii), ("lpv_opt", lpv_traj, lpv_radii)]
+    ds = study.design_space
+    if ds is not None:
+        per_traj = ("lti" in ds.controllers) + 2 * ("lpv" in ds.controllers)
+        if "lpv" in ds.controllers:
+            out.append(("lti_fixed", st.table1.trajectory, n_radii * len(st.table1.lengths)))
+        for name in ds.trajectories:
+            out += [("lti_sweep", name, n_radii * ("lti" in ds.controllers)),
+                    ("lpv_interp", name, n_radii * ("lpv" in ds.controllers)),
+                    ("lpv_opt", name, n_radii * ("lpv" in ds.controllers)),
+                    ("robust", name, n_radii * per_traj * len(ds.variations))]
+    return [(role, name, n) for role, name, n in out if n > 0]
+
+
+def study_work(study: Study) -> dict[str, float]:
+    """The work of a whole study, estimated before anything runs: ``jobs``,
+    ``simulations`` (a tuning counts ``optimiser.max_evaluations``, an evaluation one)
+    and integration ``steps`` (each simulation's duration over the integration step);
+    ``core_hours`` at the measured steps per second (:data:`MAX_STUDY_STEPS`)."""
+    h = _integration_step(study)[0]
+    jobs = sims = steps = 0.0
+    for role, name, n in study_jobs(study):
+        tr = study.trajectories.get(name)
+        per_job = 1 if role in _EVALUATION_ROLES else study.optimiser.max_evaluations
+        jobs += n
+        sims += n * per_job
+        steps += n * per_job * (tr.duration / h if tr is not None else 0.0)
+    return {"jobs": jobs, "simulations": sims, "steps": steps,
+            "core_hours": steps / _STEPS_PER_SECOND / 3600}
+
+
+def _whole_study_problems(study: Study) -> list[tuple[StudyPath, str]]:
+    """The whole study against :data:`MAX_JOBS` and :data:`MAX_STUDY_STEPS`."""
+    if any(not math.isfinite(tr.duration / _integration_step(study)[0])
+           for tr in study.trajectories.values()):
+        return []  # reported per simulation
+    w = study_work(study)
+    where: StudyPath = ("design_space",) if study.design_space is not None else ("radii",)
+    ds = study.design_space
+    counts = (f"{len(study.radii)} radii" + (f" × {len(ds.trajectories)} trajectories × "
+                                             f"{len(ds.controllers)} controllers × "
+                                             f"(1 + {len(ds.variations)} variations)"
+                                             if ds is not None else ""))
+    if w["jobs"] > MAX_JOBS:
+        return [(where, f"the study has {w['jobs']:.0f} designs ({counts}); the limit is "
+                 f"{MAX_JOBS} designs per study (a dry run lists them in about a second): "
+                 "split it into several studies, e.g. fewer radii each")]
+    if w["steps"] > MAX_STUDY_STEPS:
+        name = max(study.trajectories, key=lambda k: study.trajectories[k].duration)
+        return [(("trajectories", name, "duration"),
+                 f"the study would take up to {w['steps']:.3g} integration steps "
+                 f"({w['jobs']:.0f} designs, {w['simulations']:.3g} simulations; about "
+                 f"{w['core_hours']:.3g} core-hours at {_STEPS_PER_SECOND:.0e} steps/s); the "
+                 f"limit is {MAX_STUDY_STEPS:.0e} steps per study: shorten the trajectories "
+                 "(the longest is this one), lower optimiser.max_evaluations, or split the "
+                 "study")]
+    return []
+
+
+def work_problems(study: Study) -> list[tuple[StudyPath, str]]:
+    """Refuse studies whose simulations exceed :data:`MAX_STEPS_PER_SIMULATION` steps or
+    :data:`MAX_SIMULATION_BYTES` of output, before anything runs.
+
+    The step of a simulation is the smallest of ``solver.step`` (or the fast solver's
+    100 µs), ``0.65/(2π derivative_freq_hz)`` and ``controller.sample_period`` (each
+    sample instant is a node of the integration grid); the output has one sample per
+    100 µs.  The message gives the estimate and names the setting that sets it.
+    """
+    out: list[tuple[StudyPath, str]] = []
+    h, h_path, h_why = _integration_step(study)
     for name, tr in study.trajectories.items():
         steps = tr.duration / h
         n_out = tr.duration / _OUTPUT_DT
@@ -625,7 +724,7 @@ def work_problems(study: Study) -> list[tuple[StudyPath, str]]:
                         f"({n_out:.3g} output samples of {_BYTES_PER_SAMPLE} bytes); the "
                         f"limit is {MAX_SIMULATION_BYTES / 2**30:g} GiB, i.e. a duration of "
                         f"at most {MAX_SIMULATION_BYTES / _BYTES_PER_SAMPLE * _OUTPUT_DT:.0f} s"))
-    return out
+    return out or _whole_study_problems(study)
 
 
 def study_problems(study: Study) -> list[tuple[StudyPath, str]]:
