@@ -696,6 +696,105 @@ def _whole_study_problems(study: Study) -> list[tuple[StudyPath, str]]:
     return []
 
 
+# --------------------------------------------------------------------------- plausibility
+#: Physically plausible ranges of the plant parameters: (lowest, highest, unit, reason).
+#: Outside them a value is a typo or a unit slip, not a machine (the checks name the
+#: setting and say why); the defaults (docs/model.md §1) sit well inside each.
+PLAUSIBLE: dict[str, tuple[float, float, str, str]] = {
+    "youngs_modulus": (1e8, 2e12, "N/m²", "from stiff polymers (~1e9) to diamond (1.2e12); "
+                       "E is in Pa — did you give GPa or MPa?"),
+    "density": (100.0, 25000.0, "kg/m³", "from foams (~100) to osmium (22600); did you give "
+                "g/cm³?"),
+    "total_length": (0.01, 10.0, "m", "a beam on a pick-and-place axis; lengths are in "
+                     "metres — did you give mm?"),
+    "motor_mass": (0.01, 1e4, "kg", "a linear motor's moving mass; did you give g?"),
+    "clamp_stiffness": (1e2, 1e13, "N/m", "a bolted steel clamp is ~1e8–1e11; above 1e13 it "
+                        "is rigid to double precision"),
+    "gripper_mass": (0.0, 1e3, "kg", "a gripper point mass; did you give g?"),
+    "frame_mass": (0.01, 1e5, "kg", "a machine frame; did you give g?"),
+    "frame_stiffness": (1.0, 1e13, "N/m", "a machine frame's mounting"),
+    "frame_damping": (0.0, 1e9, "N s/m", "a machine frame's mounting"),
+    "carriage_mass": (0.01, 1e4, "kg", "a carriage; did you give g?"),
+    "carriage_stiffness": (1.0, 1e13, "N/m", "a carriage guide"),
+    "carriage_damping": (0.0, 1e9, "N s/m", "a carriage guide"),
+    "derivative_freq_hz": (1e-3, 1e6, "Hz", "a derivative filter above 1 MHz is beyond any "
+                           "servo drive (and needs integration steps below 0.1 µs)"),
+    "force_limit": (10.0, 1e7, "N", "below 10 N a 28 kg axis barely moves (is it in kN? "
+                    "force_limit is in N, e.g. 2000 for 2 kN); above 10 MN no linear motor"),
+    "amplitude": (1e-6, 10.0, "m", "a move of the X axis, 1 µm to 10 m (not 0); lengths are "
+                  "in metres — did you give mm?"),
+    "gain": (0.0, 1e15, "SI", "a PID gain in N/m, N/(m s) or N s/m; above 1e15 the loop "
+             "overflows double precision within one step"),
+}
+
+
+def plausibility_problem(name: str, value: float, what: str | None = None) -> str | None:
+    """Why ``value`` of the quantity ``name`` (a key of :data:`PLAUSIBLE`; its magnitude
+    for amplitudes and gains) is not plausible, or None.  The one rule of the study file
+    and the command-line options."""
+    lo, hi, unit, reason = PLAUSIBLE[name]
+    v = abs(value) if name in ("amplitude", "gain") else value
+    if math.isfinite(v) and lo <= v <= hi:
+        return None
+    shown = f"{name if what is None else what} ".lstrip()
+    return (f"{shown}{value:g} {unit} is outside the plausible range [{lo:g}, {hi:g}] {unit}: "
+            f"{reason}")
+
+
+def radius_problem(value: float, what: str = "radius",
+                   total_length: float = _BEAM.total_length) -> str | None:
+    """Why a beam radius (m) is not plausible: above :data:`MAX_RADIUS_M` (a radius in mm?)
+    or below 0.1 mm (the same rule for the study's radii and every ``--radius``)."""
+    if math.isfinite(value) and 1e-4 <= value <= MAX_RADIUS_M:
+        return None
+    if math.isfinite(value) and value > MAX_RADIUS_M:
+        return (f"{what} {value:g} m is above {MAX_RADIUS_M} m (a beam of L/r < "
+                f"{total_length / MAX_RADIUS_M:.3g} is no longer slender); radii are in "
+                "metres — did you give mm?")
+    return f"{what} {value:g} m is outside [0.0001, {MAX_RADIUS_M}] m (0.1 mm to 100 mm)"
+
+
+def length_problem(value: float, total: float, what: str = "length") -> str | None:
+    """Why a free length (m) of a beam of ``total`` m is not plausible: in (0, total]; a
+    "did you give mm?" hint when it is far longer (the rule of every length option)."""
+    if math.isfinite(value) and 0 < value <= total * (1 + 1e-12):
+        return None
+    hint = " — lengths are in metres: did you give mm?" if math.isfinite(value) and \
+        value > total else ""
+    return f"{what} {value:g} m is outside (0, {total:g}] m, the beam's length{hint}"
+
+
+def _plausibility_problems(study: Study) -> list[tuple[StudyPath, str]]:
+    """Every plant parameter, the controller's filter and force limit, and every
+    trajectory's amplitude and delays against :data:`PLAUSIBLE` and the duration."""
+    out: list[tuple[StudyPath, str]] = []
+    for section, values in (("beam", study.plant.beam), ("frame", study.plant.frame)):
+        for k, v in values.model_dump().items():
+            if k in PLAUSIBLE and (msg := plausibility_problem(k, v, "")):
+                out.append((("plant", section, k), msg))
+    c = study.controller
+    for k in ("derivative_freq_hz", "force_limit"):
+        v = getattr(c, k, None)
+        if isinstance(v, int | float) and (msg := plausibility_problem(k, v, "")):
+            out.append((("controller", k), msg))
+    for name, tr in study.trajectories.items():
+        ref = tr.reference
+        base: StudyPath = ("trajectories", name, "reference")
+        amplitude = getattr(ref, "amplitude", None)
+        if isinstance(amplitude, int | float) and \
+                (msg := plausibility_problem("amplitude", amplitude, "")):
+            out.append(((*base, "amplitude"), msg))
+        for i, v in enumerate(getattr(ref, "values", None) or ()):
+            if abs(v) > PLAUSIBLE["amplitude"][1]:
+                out.append(((*base, "values", i), plausibility_problem("amplitude", v, "") or ""))
+        delay = getattr(ref, "delay", None)
+        if isinstance(delay, int | float) and delay >= tr.duration:
+            out.append(((*base, "delay"), f"{delay:g} s is not before the end of the "
+                        f"trajectory (duration {tr.duration:g} s): the reference would never "
+                        "move"))
+    return out
+
+
 def work_problems(study: Study) -> list[tuple[StudyPath, str]]:
     """Refuse studies whose simulations exceed :data:`MAX_STEPS_PER_SIMULATION` steps or
     :data:`MAX_SIMULATION_BYTES` of output, before anything runs.
@@ -741,9 +840,22 @@ def study_problems(study: Study) -> list[tuple[StudyPath, str]]:
         Empty when the study is consistent.  ``path`` is the data path of the
         offending value, used by :func:`load_study` to report its line.
     """
+    implausible = _plausibility_problems(study)
     return (_name_problems(study) + _radius_problems(study) + _model_problems(study)
             + _trajectory_problems(study) + _reference_problems(study)
-            + _table1_problems(study) + work_problems(study))
+            + _table1_problems(study) + implausible + _design_problems(study)
+            # the work is estimated from plausible values only (ω_d = 1e308 would divide by 0)
+            + ([] if implausible else work_problems(study)))
+
+
+def _design_problems(study: Study) -> list[tuple[StudyPath, str]]:
+    """A study must ask for at least one design (a table or the design space)."""
+    st = study.studies
+    if study.design_space is None and not any(
+            getattr(st, k).enabled for k in ("table1", "table2", "table3", "table4")):
+        return [(("studies",), "every table is disabled and there is no design_space: the "
+                 "study asks for no design; enable a table or add a design_space")]
+    return []
 
 
 def _name_problems(study: Study) -> list[tuple[StudyPath, str]]:
@@ -763,10 +875,8 @@ def _radius_problems(study: Study) -> list[tuple[StudyPath, str]]:
     beam = study.plant.beam
     seen: set[float] = set()
     for i, r in enumerate(study.radii):
-        if r > MAX_RADIUS_M:
-            out.append((("radii", i), f"radius {r:g} m is above {MAX_RADIUS_M} m (a beam "
-                        f"of L/r < {beam.total_length / MAX_RADIUS_M:.3g} is no longer "
-                        "slender); radii are in metres — did you give mm?"))
+        if msg := radius_problem(r, total_length=beam.total_length):
+            out.append((("radii", i), msg))
         if r in seen:
             out.append((("radii", i), f"radius {r} m appears twice; radii must be distinct"))
         seen.add(r)
