@@ -33,6 +33,39 @@ from typing import Annotated
 import typer
 
 
+# --------------------------------------------------------------------------- bounds
+def _check_beam_options(radius: float, lengths: list[float], n_elements: int,
+                        n_solves: int, option: str) -> None:
+    """The rules of the study file for `modes`/`lpv`: a plausible radius and lengths
+    ("did you give mm?"), 1…MAX_ELEMENTS elements, and the FE time estimated before any
+    work (printed when long, exit 2 beyond an hour)."""
+    from cddopt.model import MAX_ELEMENTS, BeamParameters
+    from cddopt.study.schema import (
+        FE_NOTE_SECONDS,
+        MAX_INTERACTIVE_SECONDS,
+        fe_seconds,
+        length_problem,
+        radius_problem,
+    )
+
+    if msg := radius_problem(radius, "--radius"):
+        _fail(msg)
+    total = BeamParameters().total_length
+    for l in lengths:
+        if msg := length_problem(l, total, "--length"):
+            _fail(msg)
+    if not 1 <= n_elements <= MAX_ELEMENTS:
+        _fail(f"--n-elements must be in 1…{MAX_ELEMENTS}, got {n_elements}")
+    seconds = fe_seconds(n_elements, n_solves)
+    what = f"{n_solves} FE solve(s) of {n_elements} elements ({option})"
+    if seconds > MAX_INTERACTIVE_SECONDS:
+        _fail(f"{what} would take about {seconds:.3g} s, more than the "
+              f"{MAX_INTERACTIVE_SECONDS:g} s cddopt runs interactively; use fewer elements or "
+              "lengths (or a study file: its stages are cached)")
+    if seconds > FE_NOTE_SECONDS:
+        typer.echo(f"note: {what}: about {seconds:.0f} s", err=True)
+
+
 # --------------------------------------------------------------------------- modes
 @command()
 def modes(
@@ -53,6 +86,7 @@ def modes(
 
     params = BeamParameters()
     lengths = length or [0.53, 0.43, 0.33]
+    _check_beam_options(radius, lengths, n_elements, len(lengths), "one per --length")
     fe_hz, fi_hz, red_hz = [], [], []
     for l in lengths:
         fe = assemble_beam(radius, l, params, n_elements, theory)  # type: ignore[arg-type]
@@ -98,6 +132,9 @@ def lpv(
 
     if grid < degree + 1:
         _fail(f"--grid must be >= degree + 1 = {degree + 1} lengths, got {grid}")
+    if grid > 400:  # the study file's model.grid.n_lengths range
+        _fail(f"--grid must be <= 400 lengths, got {grid}")
+    _check_beam_options(radius, [], n_elements, 2 * grid - 1, "grid and off-grid lengths")
     b = basis if basis.strip() == "auto" else Basis.parse(basis, degree)
     g = length_grid(grid)
     if gain not in ("low-frequency", "high-frequency"):
@@ -150,13 +187,36 @@ def schema() -> None:
     typer.echo(schema_markdown(), nl=False)
 
 
+def _located_warnings() -> None:
+    """Show a numerical warning of numpy, scipy or python-control as one located note
+    (``note: <module>:<line>: <message>``, once per place), never as the raw two-line
+    warning with a source excerpt."""
+    import os
+    import sys
+    import warnings
+
+    seen: set[tuple[str, int]] = set()
+
+    def show(message, category, filename, lineno, file=None, line=None) -> None:
+        if (filename, lineno) in seen:
+            return
+        seen.add((filename, lineno))
+        parts = os.path.normpath(filename).split(os.sep)
+        where = "/".join(parts[-2:])
+        text = " ".join(str(message).split())[:200]
+        print(f"note: {where}:{lineno}: {category.__name__}: {text}", file=sys.stderr)
+
+    warnings.showwarning = show
+
+
 def main() -> None:
     """Console entry point (SIGTERM is handled like Ctrl-C, with exit 143; a closed
-    pipe on stdout ends quietly with exit 0)."""
+    pipe on stdout ends quietly with exit 0; numerical warnings are one located line)."""
     import signal
     import sys
 
     signal.signal(signal.SIGTERM, _on_sigterm)
+    _located_warnings()
     try:
         app()
     except BrokenPipeError:  # raised outside a command (e.g. while printing help)

@@ -336,7 +336,50 @@ def simulate(
                  output_dt, macro_step, coupling, sample_period, force_limit,
                  setpoint_weights, no_anti_windup, derivative_freq_hz, study_file, trajectory)
     _validate(q, gains)
+    _check_bounds(q)
     _run_simulation(q, as_json)
+
+
+def _check_bounds(q: _Request) -> None:
+    """The study file's rules for one simulation, before any work: a plausible radius,
+    length ("did you give mm?"), force limit ("kN?"), derivative filter and gains, and the
+    work of the run (integration steps, output memory) within the study's limits; exit
+    2 with the estimate otherwise."""
+    from cddopt.model import BeamParameters
+    from cddopt.study import schema
+
+    total = (q.study.plant.beam.total_length if q.study is not None
+             else BeamParameters().total_length)
+    problems = [schema.radius_problem(q.radius, "--radius", total)]
+    if q.length is not None:
+        problems.append(schema.length_problem(q.length, total, "--length"))
+    for name, option, v in (("force_limit", "--force-limit", q.force_limit),
+                            ("derivative_freq_hz", "--derivative-freq-hz",
+                             q.derivative_freq_hz)):
+        if v is not None:
+            problems.append(schema.plausibility_problem(name, v, option))
+    problems += [schema.plausibility_problem("gain", g, f"--gains value {i + 1}")
+                 for i, g in enumerate(q.gains)]
+    problems.append(schema.simulation_problem(q.duration, _step_of(q), q.output_dt))
+    for msg in problems:
+        if msg:
+            _fail(msg)
+
+
+def _step_of(q: _Request) -> float:
+    """The integration step of ``q``'s simulation, s: the solver's (100 µs, or the study's
+    solver.step, or the cosim macro step) or less, for the derivative filter (0.65/ω_d)
+    and the sample period (the study's rule, :func:`cddopt.study.schema.work_problems`)."""
+    f_d = q.derivative_freq_hz or (q.study.controller.derivative_freq_hz
+                                   if q.study is not None else 1000.0)
+    period = q.sample_period or (q.study.controller.sample_period if q.study is not None
+                                 else None)
+    steps = [q.max_step or 1e-4, 0.65 / (2 * math.pi * f_d)]
+    if q.solver == "cosim":
+        steps.append(q.macro_step)
+    if period:
+        steps.append(period)
+    return min(steps)
 
 
 def _run_simulation(q: _Request, as_json: bool) -> None:

@@ -157,6 +157,7 @@ def run(
                                                        "output.directory", "--out")
     cache_dir = cache if cache is not None else _inside_cwd(Path(study.output.cache),
                                                             "output.cache", "--cache")
+    _model_time_note(study)
     if dry_run:
         _dry_run(study, cache_dir, out_dir, shard, shard_ij)
         return
@@ -165,6 +166,18 @@ def run(
                              shard_ij is not None):
         _run_locked(study, study_text, out_dir, cache_dir, n_jobs, backend, scheduler, quiet,
                     shard, shard_ij, summary)
+
+
+def _model_time_note(study) -> None:
+    """Before any work: the time of the model stages (FE → CB per grid length, radius and
+    plant variation) when it is long, e.g. for a fine mesh (on a cold cache)."""
+    from cddopt.study.schema import FE_NOTE_SECONDS, fe_seconds, model_solves
+
+    n = model_solves(study)
+    seconds = fe_seconds(study.model.fem.n_elements, n)
+    if seconds > 3 * FE_NOTE_SECONDS:
+        typer.echo(f"note: the model stages take about {seconds:.0f} s of CPU on a cold cache "
+                   f"({n} FE solves of {study.model.fem.n_elements} elements)", err=True)
 
 
 def _check_backend(backend: str, scheduler: str | None) -> None:

@@ -44,8 +44,9 @@ from cddopt.tuning import (
 
 __all__ = ["Study", "Variation", "load_study", "study_problems", "varied_study", "SAFE_NAME",
            "SAFE_PATH_PART", "MAX_JOBS", "MAX_RADIUS_M", "MAX_SIMULATION_BYTES",
-           "MAX_STEPS_PER_SIMULATION", "MAX_STUDY_STEPS", "study_jobs", "study_work",
-           "work_problems"]
+           "MAX_STEPS_PER_SIMULATION", "MAX_STUDY_STEPS", "PLAUSIBLE", "fe_seconds",
+           "length_problem", "model_solves", "plausibility_problem", "radius_problem",
+           "simulation_problem", "study_jobs", "study_work", "work_problems"]
 
 #: Names that end up in file paths: letters, digits, ``-``, ``_``, ``.`` (not leading).
 SAFE_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")
@@ -694,6 +695,48 @@ def _whole_study_problems(study: Study) -> list[tuple[StudyPath, str]]:
                  "(the longest is this one), lower optimiser.max_evaluations, or split the "
                  "study")]
     return []
+
+
+# --------------------------------------------------------------------------- model work
+#: Seconds of one FE → Craig–Bampton solve (one length) at 1000 elements, and the power
+#: of the element count it grows with: measured with `cddopt modes --length 0.5` (one
+#: length, 1 s of start-up taken off): 0.7 s at 300 elements, 8.5 s at 1000.
+_FE_SECONDS_1000: float = 8.5
+_FE_POWER: float = 2.3
+#: Estimated model time (s) above which a command says how long it will take before it
+#: starts, and the time above which `modes`/`lpv` refuse (an hour: a study, with its
+#: cache, is the place for such meshes).
+FE_NOTE_SECONDS: float = 10.0
+MAX_INTERACTIVE_SECONDS: float = 3600.0
+
+
+def fe_seconds(n_elements: int, n_solves: int) -> float:
+    """Estimated seconds of ``n_solves`` FE → CB solves of ``n_elements`` elements."""
+    return n_solves * _FE_SECONDS_1000 * (n_elements / 1000) ** _FE_POWER
+
+
+def model_solves(study: Study) -> int:
+    """FE → CB solves of a study's model stages: every radius and plant variation, on the
+    grid lengths and the off-grid midpoints."""
+    plants = len(study.radii) * (1 + (len(study.design_space.variations)
+                                      if study.design_space is not None else 0))
+    return plants * (2 * study.model.grid.n_lengths - 1)
+
+
+def simulation_problem(duration: float, step: float, output_dt: float) -> str | None:
+    """Why one simulation of ``duration`` s at integration ``step`` s with output every
+    ``output_dt`` s is too large (:data:`MAX_STEPS_PER_SIMULATION`,
+    :data:`MAX_SIMULATION_BYTES`; the rule of the study file, for `cddopt simulate`)."""
+    steps = duration / step if step > 0 else math.inf
+    mem = duration / output_dt * _BYTES_PER_SAMPLE if output_dt > 0 else math.inf
+    if not steps <= MAX_STEPS_PER_SIMULATION:
+        return (f"a simulation of {duration:g} s at a step of {step:.3g} s would take "
+                f"{steps:.3g} integration steps; the limit is {MAX_STEPS_PER_SIMULATION:.0e}")
+    if not mem <= MAX_SIMULATION_BYTES:
+        return (f"a simulation of {duration:g} s with an output every {output_dt:.3g} s would "
+                f"need about {mem / 2**30:.3g} GiB ({duration / output_dt:.3g} samples of "
+                f"{_BYTES_PER_SAMPLE} bytes); the limit is {MAX_SIMULATION_BYTES / 2**30:g} GiB")
+    return None
 
 
 # --------------------------------------------------------------------------- plausibility
