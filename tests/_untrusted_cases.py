@@ -73,10 +73,12 @@ class Outcome:
 
 
 def run_cddopt(args: list[str], cwd: Path, timeout: float = 5.0, src: Path | None = None,
-               stdin: str = "") -> Outcome:
-    """Run ``cddopt args`` in ``cwd``; kill it after ``timeout`` s (then ``code`` is None).
-    Peak RSS from ``os.wait4`` of that child only."""
+               python: bool = False) -> Outcome:
+    """Run ``cddopt args`` (with ``python``: ``python args``) in ``cwd``; kill it after
+    ``timeout`` s (then ``code`` is None).  Peak RSS from ``os.wait4`` of that child only."""
     cmd, env = cddopt_cmd(src)
+    if python:
+        cmd = [sys.executable]
     t0 = time.perf_counter()
     with tempfile.TemporaryFile() as out, tempfile.TemporaryFile() as err:
         proc = subprocess.Popen(cmd + args, cwd=cwd, env=env, stdout=out, stderr=err,
@@ -460,18 +462,8 @@ def run_case(case: Case, base: Path, src: Path | None = None) -> tuple[Outcome, 
     """Set up ``case`` in the fresh tiny run ``base``, run it in a process of its own, and
     return its outcome and what else went wrong."""
     args = case.setup(base)
-    if args and args[0] == "-c":  # a Python snippet (load_run)
-        cmd, env = cddopt_cmd(src)
-        t0 = time.perf_counter()
-        try:
-            p = subprocess.run([sys.executable, *args], cwd=base, env=env, capture_output=True,
-                               text=True, timeout=case.timeout)
-            out = Outcome(p.returncode, time.perf_counter() - t0, float("nan"), p.stdout,
-                          p.stderr)
-        except subprocess.TimeoutExpired:
-            out = Outcome(None, case.timeout, float("nan"), "", "")
-    else:
-        out = run_cddopt(args, base, timeout=case.timeout, src=src)
+    out = run_cddopt(args, base, timeout=case.timeout, src=src,
+                     python=bool(args) and args[0] == "-c")  # a Python snippet: load_run
     problems = [p for p in (_no_secret(base, out), case.check(base) if case.check else "")
                 if p]
     return out, "; ".join(problems)
