@@ -170,14 +170,20 @@ def run(
 
 def _model_time_note(study) -> None:
     """Before any work: the time of the model stages (FE → CB per grid length, radius and
-    plant variation) when it is long, e.g. for a fine mesh (on a cold cache)."""
-    from cddopt.study.schema import FE_NOTE_SECONDS, fe_seconds, model_solves
+    plant variation; on a cold cache) and of the simulations, when long (an upper bound:
+    LM stops early, the cache skips what is done)."""
+    from cddopt.study.schema import FE_NOTE_SECONDS, fe_seconds, model_solves, study_work
 
     n = model_solves(study)
     seconds = fe_seconds(study.model.fem.n_elements, n)
     if seconds > 3 * FE_NOTE_SECONDS:
         typer.echo(f"note: the model stages take about {seconds:.0f} s of CPU on a cold cache "
                    f"({n} FE solves of {study.model.fem.n_elements} elements)", err=True)
+    w = study_work(study)
+    if w["core_hours"] > 1 / 6:
+        typer.echo(f"note: the tunings take up to about {w['core_hours'] * 60:.0f} CPU minutes "
+                   f"on a cold cache ({w['jobs']:.0f} designs, {w['simulations']:.3g} "
+                   f"simulations, {w['steps']:.3g} integration steps)", err=True)
 
 
 def _check_backend(backend: str, scheduler: str | None) -> None:

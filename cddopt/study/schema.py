@@ -598,10 +598,10 @@ MAX_JOBS: int = 1000
 #: Largest number of integration steps of a whole study (every job × its simulations ×
 #: the steps of each, :func:`study_work`).  The shipped design-space study plans 1.2e9
 #: steps (432 jobs × up to 400 simulations) and ran in 56 s on 2 cores (README): ~1e7
-#: steps per core-second, LM stopping early.  1e12 steps are then ~28 core-hours, a
-#: night on a 4-core machine, 800 times that study; larger studies are several studies
-#: (or shards on a cluster, `--shard`).
-MAX_STUDY_STEPS: float = 1e12
+#: steps per core-second, LM stopping early.  2e10 steps, 17 times that study, are then
+#: up to ~30 core-minutes; a larger study is several studies.  (The default study with
+#: 800 s trajectories plans 6.4e10.)
+MAX_STUDY_STEPS: float = 2e10
 _STEPS_PER_SECOND: float = 1e7
 
 #: Roles whose job is one evaluation (a simulation with given gains), not a tuning.
