@@ -337,19 +337,15 @@ def _tables_symlink(base: Path):
     (base / "run" / "tables.json").unlink()
     (base / "run" / "tables.json").symlink_to(victim)
     (base / "run.before").write_bytes(_results(base).read_bytes())
-    # another study's settings: the run recomputes (cache) and would rewrite every file
-    (base / "tiny.yaml").write_text(TINY.replace("duration: 0.1\n  pulses", "duration: 0.11\n"
-                                                 "  pulses"))
-    return ["run", "tiny.yaml", "-q", "--out", "run", "--cache", "cache", "--force"]
+    # the same study again: from the cache, the run would rewrite every file
+    return ["run", "tiny.yaml", "-q", "--out", "run", "--cache", "cache"]
 
 
 def _tables_symlink_check(base: Path) -> str:
     out = []
     if (base / "outside" / "victim.txt").read_text() != "victim\n":
         out.append("victim changed")
-    kept = sorted(base.glob("run.previous-*"))
-    folder = kept[0] if kept else base / "run"
-    if (folder / "results.h5").read_bytes() != (base / "run.before").read_bytes():
+    if _results(base).read_bytes() != (base / "run.before").read_bytes():
         out.append("results.h5 changed beside the planted tables.json (a mixed folder)")
     return "; ".join(out)
 
@@ -414,7 +410,7 @@ CASES: list[Case] = [
     Case("report: x_g of the wrong shape", _tamper(wrong_shape), 3),
     Case("run --shard 1/2: shards/ a symlink out of the run folder", _shards_symlink, 3,
          check=_no_shard_outside),
-    Case("run --force: tables.json planted as a symlink", _tables_symlink, 3,
+    Case("run: tables.json planted as a symlink", _tables_symlink, 3,
          check=_tables_symlink_check, subprocess=True, timeout=60),
     Case("report --figures /dev/null", _figures_devnull, 3),
     Case("report --html-path in an unwritable folder", _html_unwritable, 3),

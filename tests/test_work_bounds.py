@@ -13,7 +13,7 @@ from cddopt.study import schema
 
 BOUND_CASES = [c for c in cases.CASES if c.name.startswith(("run:", "run --dry-run",
                                                             "simulate", "modes", "lpv"))
-               and "FIFO" not in c.name]
+               and "FIFO" not in c.name and "tables.json" not in c.name]
 #: What each refusal must name (the field or option, and the hint).
 NAMED = {
     "derivative_freq_hz": "controller.derivative_freq_hz",
