@@ -5,9 +5,11 @@ This module owns the payload format shared by the stage cache
 :func:`write_payload` / :func:`read_payload` (exact round trips into an HDF5
 group), :func:`payload_digest` (the sha256 of a payload's content, equal for a
 payload and its round trip), :func:`h5_file_image` (an HDF5 file built in memory,
-so that only :func:`cddopt.study.fsio.atomic_write` touches the disk),
-:func:`check_declared_sizes` (a file that declares more data than it holds is not
-read) and the options files are written and opened with (:data:`H5_LIBVER`,
+so that only :func:`cddopt.study.fsio.atomic_write` touches the disk), the one reader
+of every file cddopt reads back, :func:`open_untrusted` (a regular file read without
+blocking, its structure checked by :func:`check_declared_sizes` before any data is
+read: no links, no storage outside the file, no dataset declaring more than the file
+holds) and the options files are written and opened with (:data:`H5_LIBVER`,
 :data:`H5_LOCKING`, :data:`OPEN_KW`).  Keys are in :mod:`cddopt.study.keys`.
 
 Files are created with ``libver=("earliest", "v110")`` so that HDF5 1.10
