@@ -48,14 +48,14 @@ def _check_beam_options(radius: float, lengths: list[float], n_elements: int,
         radius_problem,
     )
 
-    if msg := radius_problem(radius, "--radius"):
+    if radius > 0 and (msg := radius_problem(radius, "--radius")):  # <= 0: the model's
         _fail(msg)
     total = BeamParameters().total_length
     for l in lengths:
-        if msg := length_problem(l, total, "--length"):
+        if l > 0 and (msg := length_problem(l, total)):
             _fail(msg)
     if not 1 <= n_elements <= MAX_ELEMENTS:
-        _fail(f"--n-elements must be in 1…{MAX_ELEMENTS}, got {n_elements}")
+        return  # the FE model's own message
     seconds = fe_seconds(n_elements, n_solves)
     what = f"{n_solves} FE solve(s) of {n_elements} elements ({option})"
     if seconds > MAX_INTERACTIVE_SECONDS:

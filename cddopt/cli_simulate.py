@@ -552,6 +552,7 @@ def show(
     from cddopt.study.reproduce import reproduce_design
     from cddopt.study.results import read_results
 
+    _check_plot_folder(plot)
     results = read_results(run_dir)
     numba_notice()
     d = quietly(reproduce_design, results, design)
@@ -564,6 +565,20 @@ def show(
         emit_json(out)
         return
     _print_show(run_dir, d, out)
+
+
+def _check_plot_folder(plot: Path | None) -> None:
+    """Before any work: ``--plot`` is a real, writable folder (exit 3 naming it)."""
+    if plot is None:
+        return
+    from cddopt.cli_app import EXIT_IO
+    from cddopt.study import fsio
+
+    try:
+        fsio.make_folder(plot)
+        fsio.probe_writable(plot)
+    except OSError as exc:
+        _fail(f"--plot {plot}: {exc.strerror or exc}; nothing was simulated", EXIT_IO)
 
 
 def _show_record(run_dir: Path, d) -> dict[str, Any]:

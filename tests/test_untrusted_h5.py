@@ -251,3 +251,21 @@ def _check_cache_entry(base: Path, tree, outside) -> None:
     assert found.status in ("hit", "corrupt")
     if found.status == "corrupt":
         assert not path.exists()
+
+
+def test_cache_clear_never_follows_a_planted_symlink(tmp_path):
+    """A stage, entry or quarantine folder planted as a symlink: `cache clear` removes
+    nothing outside the cache."""
+    outside = tmp_path / "outside"
+    (outside / "ab").mkdir(parents=True)
+    victim = outside / "ab" / ("ab" + "0" * 62 + ".h5")
+    victim.write_bytes(b"victim")
+    (outside / "v.h5").write_bytes(b"victim")
+    cache = StageCache(tmp_path / "c")
+    cache.put("fe", "cd" + "0" * 62, {"x": 1.0}, version=1)
+    (tmp_path / "c" / "cb").symlink_to(outside)
+    (tmp_path / "c" / "fe" / "ab").symlink_to(outside / "ab")
+    (tmp_path / "c" / "quarantine").mkdir()
+    (tmp_path / "c" / "quarantine" / "fe").symlink_to(outside)
+    assert cache.clear() == 1
+    assert victim.read_bytes() == b"victim" and (outside / "v.h5").read_bytes() == b"victim"

@@ -170,6 +170,11 @@ def load_run(path: str | Path) -> Run:
         No results in the folder.
     cddopt.study.results.OldLayoutError
         A results file of an older layout (rerun the study).
+    cddopt.study.results.ResultsFileError
+        A results file that is not what cddopt writes (truncated, or tampered with: a
+        link, storage outside the file, a declared size beyond the file's, a value of
+        the wrong kind); the message names the dataset.  Nothing outside the run folder
+        is ever read.
 
     Examples
     --------

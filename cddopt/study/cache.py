@@ -528,16 +528,16 @@ class StageCache:
         return sorted(
             p.name
             for p in self.root.iterdir()
-            if p.is_dir() and p.name != QUARANTINE and STAGE_RE.match(p.name)
+            if _real_dir(p) and p.name != QUARANTINE and STAGE_RE.match(p.name)
         )
 
     def _entry_folders(self, stage: str) -> Iterator[Path]:
         """The ``<root>/<stage>/<xx>/`` folders of one stage, in order."""
         base = self.root / stage
-        if not base.is_dir():
+        if not _real_dir(base):  # a symlink planted there is never walked
             return
         for sub in sorted(base.iterdir()):
-            if sub.is_dir() and re.fullmatch(r"[0-9a-f]{2}", sub.name):
+            if _real_dir(sub) and re.fullmatch(r"[0-9a-f]{2}", sub.name):
                 yield sub
 
     def _stage_files(self, stage: str) -> Iterator[Path]:
@@ -550,8 +550,8 @@ class StageCache:
         out: dict[str, StageInfo] = {}
         qroot = self.root / QUARANTINE
         names = set(self.stages())
-        if qroot.is_dir():
-            names |= {p.name for p in qroot.iterdir() if p.is_dir()}
+        if _real_dir(qroot):
+            names |= {p.name for p in qroot.iterdir() if _real_dir(p)}
         for stage in sorted(names):
             entries = size = temps = 0
             for p in self._stage_files(stage):
@@ -564,7 +564,7 @@ class StageCache:
                 elif fsio.is_temp_file(p.name):
                     temps += 1
             qdir = qroot / stage
-            quarantined = len(list(qdir.glob("*.h5"))) if qdir.is_dir() else 0
+            quarantined = len(list(qdir.glob("*.h5"))) if _real_dir(qdir) else 0
             out[stage] = StageInfo(entries, size, temps, quarantined)
         return out
 
@@ -600,7 +600,8 @@ class StageCache:
         int
             Number of files removed.
         """
-        return sum(fsio.remove_dead_temps(folder) for folder in self.root.glob("*/*/"))
+        return sum(fsio.remove_dead_temps(folder) for folder in self.root.glob("*/*/")
+                   if _real_dir(folder.parent) and _real_dir(folder))
 
     def clear(self, stage: str | None = None) -> int:
         """Delete the entries of one stage, or of every stage and the quarantine.
@@ -630,7 +631,7 @@ class StageCache:
                 if stage is not None:
                     _remove_quarantined(qroot / s)
                 _rmdir_empty(self.root / s)
-            if stage is None and qroot.is_dir():
+            if stage is None and _real_dir(qroot):
                 for qdir in qroot.iterdir():
                     _remove_quarantined(qdir)
             _rmdir_empty(qroot)
@@ -670,9 +671,14 @@ def _is_entry_name(name: str) -> bool:
     return name.endswith(".h5") and KEY_RE.match(name[:-3]) is not None
 
 
+def _real_dir(path: Path) -> bool:
+    """A folder, not a symlink to one (nothing planted in the cache leads outside it)."""
+    return path.is_dir() and not path.is_symlink()
+
+
 def _remove_quarantined(qdir: Path) -> None:
     """Remove the quarantined entries and their reasons in ``qdir`` (if it is a folder)."""
-    if qdir.is_dir():
+    if _real_dir(qdir):
         for p in qdir.iterdir():
             if p.suffix in (".h5", ".txt"):
                 p.unlink(missing_ok=True)

@@ -799,12 +799,12 @@ def radius_problem(value: float, what: str = "radius",
 
 def length_problem(value: float, total: float, what: str = "length") -> str | None:
     """Why a free length (m) of a beam of ``total`` m is not plausible: in (0, total]; a
-    "did you give mm?" hint when it is far longer (the rule of every length option)."""
+    "did you give mm?" hint when it is longer (the rule of every length option)."""
     if math.isfinite(value) and 0 < value <= total * (1 + 1e-12):
         return None
-    hint = " — lengths are in metres: did you give mm?" if math.isfinite(value) and \
-        value > total else ""
-    return f"{what} {value:g} m is outside (0, {total:g}] m, the beam's length{hint}"
+    hint = (" (outside the range of the beam's length; lengths are in metres — did you "
+            "give mm?)") if math.isfinite(value) and value > total else ""
+    return f"{what} must be in (0, {total:g}] m, got {value:g}{hint}"
 
 
 def _plausibility_problems(study: Study) -> list[tuple[StudyPath, str]]:
