@@ -197,18 +197,19 @@ def tiny_base(tmp_path_factory):
     return cases.tiny_copy(tmp_path_factory.mktemp("prop") / "t")
 
 
-@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow,
-                                                                 HealthCheck.function_scoped_fixture])
-@given(tree=st.dictionaries(_NAMES, _objects(), min_size=1, max_size=4),
-       into=st.sampled_from(["results", "designs", "response", "cache"]))
-def test_random_hdf5_structures_are_read_or_refused(tree, into, tiny_base, tmp_path_factory):
+def _reaches_outside(tree) -> bool:
+    """Whether a random tree holds an object whose data would come from outside the file."""
+    return any(v[0] in ("external", "extlink", "virtual") or
+               (v[0] == "group" and _reaches_outside(v[1])) for v in tree.values())
+
+
+def _property_case(tree, into, tiny_base, base) -> None:
     """Random structures written as results.h5, into a design or its response, or as a
-    cache entry: `report` exits 0 or 3 (never 4), within 5 s and without the RSS growing
-    by more than 200 MB, never showing the outside file; a cache entry is a hit or
-    quarantined."""
+    cache entry: `report` exits 0 or 3 (never 4), 3 whenever the tree reaches outside the
+    file, within 5 s (an alarm) and without the RSS growing by more than 200 MB, never
+    showing the outside file; a cache entry is a hit or quarantined."""
     import shutil
 
-    base = tmp_path_factory.mktemp("ex")
     shutil.copytree(tiny_base / "run", base / "run")
     outside = cases.outside_files(base)
     results = base / "run" / "results.h5"
@@ -235,8 +236,29 @@ def test_random_hdf5_structures_are_read_or_refused(tree, into, tiny_base, tmp_p
     finally:
         signal.alarm(0)
     assert res.exit_code in (0, 3), res.output
+    if _reaches_outside(tree):
+        assert res.exit_code == 3, res.output
     assert cases.SECRET[:16].decode() not in res.output
     assert cases.rss_mb() - rss0 < 200
+
+
+_TREES = st.dictionaries(_NAMES, _objects(), min_size=1, max_size=4)
+_INTO = st.sampled_from(["results", "designs", "response", "cache"])
+_SETTINGS = {"deadline": None, "suppress_health_check": [HealthCheck.too_slow,
+                                                         HealthCheck.function_scoped_fixture]}
+
+
+@settings(max_examples=25, **_SETTINGS)
+@given(tree=_TREES, into=_INTO)
+def test_random_hdf5_structures_are_read_or_refused(tree, into, tiny_base, tmp_path_factory):
+    _property_case(tree, into, tiny_base, tmp_path_factory.mktemp("ex"))
+
+
+@pytest.mark.slow
+@settings(max_examples=300, **_SETTINGS)
+@given(tree=_TREES, into=_INTO)
+def test_random_hdf5_structures_many(tree, into, tiny_base, tmp_path_factory):
+    _property_case(tree, into, tiny_base, tmp_path_factory.mktemp("ex"))
 
 
 def _check_cache_entry(base: Path, tree, outside) -> None:
