@@ -31,27 +31,36 @@ def _cell(out, problems: str) -> str:
     return f"{code} | {out.seconds:.1f} | {out.rss_mb:.0f} | {problems or '-'}"
 
 
-def _dry_run_times(src: Path | None, repeats: int) -> tuple[float, float]:
+def _dry_run_times(src: Path | None, repeats: int, timeout: float = 120.0
+                   ) -> tuple[float, float, bool]:
     """Median wall and CPU seconds of `run huge.yaml --dry-run` (CPU: user + sys of the
-    child, from os.wait4)."""
+    child, from os.wait4), and whether it was killed at ``timeout`` (then one run only)."""
     import os
     import subprocess
 
     base = Path(tempfile.mkdtemp(prefix="cddopt-huge-"))
     (base / "huge.yaml").write_text(cases.huge_study_text())
     cmd, env = cases.cddopt_cmd(src)
-    walls, cpus = [], []
+    walls, cpus, killed = [], [], False
     for _ in range(repeats):
         t0 = time.perf_counter()
         p = subprocess.Popen(cmd + ["run", "huge.yaml", "--dry-run", "--out", "h", "--cache",
                                     "hc"], cwd=base, env=env, stdout=subprocess.DEVNULL,
                              stderr=subprocess.DEVNULL)
-        _, _, usage = os.wait4(p.pid, 0)
+        while not (done := os.wait4(p.pid, os.WNOHANG))[0]:
+            if time.perf_counter() - t0 > timeout:
+                p.kill()
+                done = os.wait4(p.pid, 0)
+                killed = True
+                break
+            time.sleep(0.01)
         p.returncode = 0
         walls.append(time.perf_counter() - t0)
-        cpus.append(usage.ru_utime + usage.ru_stime)
+        cpus.append(done[2].ru_utime + done[2].ru_stime)
+        if killed:
+            break
     shutil.rmtree(base, ignore_errors=True)
-    return statistics.median(walls), statistics.median(cpus)
+    return statistics.median(walls), statistics.median(cpus), killed
 
 
 def main() -> None:
@@ -61,6 +70,10 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=3, help="dry-run timing repeats")
     args = ap.parse_args()
     versions = ([("before", args.before)] if args.before else []) + [("after", None)]
+    for _, src in versions:  # compile (or load) each version's numba kernels once, so that
+        # no case's time is the one-off compilation
+        cases.run_cddopt(["simulate", "--gains", "5e5,1e6,1e4", "--duration", "0.01"],
+                         Path(tempfile.gettempdir()), timeout=900, src=src)
     head = " | ".join(f"{v} exit | s | RSS MB | other" for v, _ in versions)
     print(f"| case | {head} |")
     print("|---|" + "---|---|---|---|" * len(versions))
@@ -76,11 +89,12 @@ def main() -> None:
             cells.append(_cell(out, problems))
             shutil.rmtree(base, ignore_errors=True)
         print(f"| {case.name} | " + " | ".join(cells) + " |", flush=True)
-    if not args.only:
+    if args.only in ("", "dry-run"):
         for name, src in versions:
-            wall, cpu = _dry_run_times(src, args.repeats)
-            print(f"\n{name}: `run --dry-run` of the huge study: median {wall:.2f} s wall, "
-                  f"{cpu:.2f} s CPU ({args.repeats} runs)")
+            wall, cpu, killed = _dry_run_times(src, args.repeats)
+            print(f"\n{name}: `run --dry-run` of the huge study: "
+                  + (f"killed after {wall:.0f} s wall ({cpu:.0f} s CPU), unfinished" if killed
+                     else f"median {wall:.2f} s wall, {cpu:.2f} s CPU ({args.repeats} runs)"))
 
 
 if __name__ == "__main__":
