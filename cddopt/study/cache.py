@@ -66,10 +66,9 @@ import h5py
 from cddopt.study import fsio
 from cddopt.study.errors import CacheConflict, CacheError
 from cddopt.study.h5codec import (
-    OPEN_KW,
-    OversizedData,
-    check_declared_sizes,
+    UntrustedFile,
     h5_file_image,
+    open_untrusted,
     payload_digest,
     read_payload,
     write_payload,
@@ -252,7 +251,10 @@ class StageCache:
         path = self.entry_path(stage, key)
         st = self._stat(stage)
         try:
-            ident = os.stat(path)
+            if not fsio.check_folder(path.parent, self.root):  # no symlinked stage folder
+                st.misses += 1
+                return CacheLookup("miss")
+            ident = os.lstat(path)
         except FileNotFoundError:
             st.misses += 1
             return CacheLookup("miss")
@@ -287,7 +289,7 @@ class StageCache:
         validate: Callable[[dict[str, Any]], Any] | None = None,
     ) -> dict[str, Any]:
         try:
-            with h5py.File(path, "r", **OPEN_KW) as f:
+            with open_untrusted(path) as f:  # no FIFO, link or oversized dataset is read
                 attrs = f.attrs
                 schema = _as_int(attrs.get("schema_version"))
                 if schema != SCHEMA_VERSION:
@@ -298,11 +300,10 @@ class StageCache:
                 if version is not None and stored_version != int(version):
                     raise _Corrupt(f"stage version {stored_version}, expected {version}")
                 expected = _as_str(attrs.get("payload_sha256"))
-                check_declared_sizes(f, path.stat().st_size)
                 payload = read_payload(f["payload"])
         except _Corrupt:
             raise
-        except OversizedData as exc:
+        except UntrustedFile as exc:
             raise _Corrupt(str(exc)) from None
         except Exception as exc:  # noqa: BLE001 - anything unreadable is corrupt
             raise _Corrupt(f"unreadable ({type(exc).__name__}: {_short(exc)})") from None
@@ -327,14 +328,14 @@ class StageCache:
         dest_dir = self.root / QUARANTINE / stage
         dest = dest_dir / f"{key}.{stamp}.{os.getpid()}.h5"
         try:
-            now = os.stat(path)
+            now = os.lstat(path)
             if (now.st_ino, now.st_dev, now.st_mtime_ns) != (
                 ident.st_ino,
                 ident.st_dev,
                 ident.st_mtime_ns,
             ):
                 return None  # another process replaced it meanwhile; leave the new one
-            dest_dir.mkdir(parents=True, exist_ok=True)
+            fsio.make_folder(dest_dir, self.root)  # never through a planted symlink
             os.replace(path, dest)
         except OSError:
             return None
@@ -396,7 +397,9 @@ class StageCache:
         }
         try:
             self._ensure_root()
-            path.parent.mkdir(parents=True, exist_ok=True)
+            fsio.make_folder(path.parent, self.root)  # real folders inside the cache only
+        except fsio.OutputRefused as exc:
+            raise CacheError(str(exc)) from None
         except OSError as exc:
             raise _cache_error(f"cannot create cache folder {path.parent}", exc) from None
         image = _entry_image(attrs, payload)
@@ -425,7 +428,7 @@ class StageCache:
             except (OSError, RuntimeError) as exc:
                 raise _cache_error(f"cannot write cache entry {path}", exc) from None
             return
-        with h5py.File(path, "r", **OPEN_KW) as f:
+        with open_untrusted(path) as f:
             stored = _as_str(f.attrs.get("payload_sha256"))
         if stored != digest:
             raise CacheConflict(
@@ -525,16 +528,16 @@ class StageCache:
         return sorted(
             p.name
             for p in self.root.iterdir()
-            if p.is_dir() and p.name != QUARANTINE and STAGE_RE.match(p.name)
+            if _real_dir(p) and p.name != QUARANTINE and STAGE_RE.match(p.name)
         )
 
     def _entry_folders(self, stage: str) -> Iterator[Path]:
         """The ``<root>/<stage>/<xx>/`` folders of one stage, in order."""
         base = self.root / stage
-        if not base.is_dir():
+        if not _real_dir(base):  # a symlink planted there is never walked
             return
         for sub in sorted(base.iterdir()):
-            if sub.is_dir() and re.fullmatch(r"[0-9a-f]{2}", sub.name):
+            if _real_dir(sub) and re.fullmatch(r"[0-9a-f]{2}", sub.name):
                 yield sub
 
     def _stage_files(self, stage: str) -> Iterator[Path]:
@@ -547,8 +550,8 @@ class StageCache:
         out: dict[str, StageInfo] = {}
         qroot = self.root / QUARANTINE
         names = set(self.stages())
-        if qroot.is_dir():
-            names |= {p.name for p in qroot.iterdir() if p.is_dir()}
+        if _real_dir(qroot):
+            names |= {p.name for p in qroot.iterdir() if _real_dir(p)}
         for stage in sorted(names):
             entries = size = temps = 0
             for p in self._stage_files(stage):
@@ -561,7 +564,7 @@ class StageCache:
                 elif fsio.is_temp_file(p.name):
                     temps += 1
             qdir = qroot / stage
-            quarantined = len(list(qdir.glob("*.h5"))) if qdir.is_dir() else 0
+            quarantined = len(list(qdir.glob("*.h5"))) if _real_dir(qdir) else 0
             out[stage] = StageInfo(entries, size, temps, quarantined)
         return out
 
@@ -597,7 +600,8 @@ class StageCache:
         int
             Number of files removed.
         """
-        return sum(fsio.remove_dead_temps(folder) for folder in self.root.glob("*/*/"))
+        return sum(fsio.remove_dead_temps(folder) for folder in self.root.glob("*/*/")
+                   if _real_dir(folder.parent) and _real_dir(folder))
 
     def clear(self, stage: str | None = None) -> int:
         """Delete the entries of one stage, or of every stage and the quarantine.
@@ -627,7 +631,7 @@ class StageCache:
                 if stage is not None:
                     _remove_quarantined(qroot / s)
                 _rmdir_empty(self.root / s)
-            if stage is None and qroot.is_dir():
+            if stage is None and _real_dir(qroot):
                 for qdir in qroot.iterdir():
                     _remove_quarantined(qdir)
             _rmdir_empty(qroot)
@@ -667,9 +671,14 @@ def _is_entry_name(name: str) -> bool:
     return name.endswith(".h5") and KEY_RE.match(name[:-3]) is not None
 
 
+def _real_dir(path: Path) -> bool:
+    """A folder, not a symlink to one (nothing planted in the cache leads outside it)."""
+    return path.is_dir() and not path.is_symlink()
+
+
 def _remove_quarantined(qdir: Path) -> None:
     """Remove the quarantined entries and their reasons in ``qdir`` (if it is a folder)."""
-    if qdir.is_dir():
+    if _real_dir(qdir):
         for p in qdir.iterdir():
             if p.suffix in (".h5", ".txt"):
                 p.unlink(missing_ok=True)
