@@ -122,7 +122,9 @@ def _check_writable(folder: Path, what: str) -> None:
 
 @command()
 def run(
-    study_file: Annotated[Path, typer.Argument(help="Study YAML file.", show_default=False)],
+    study_file: Annotated[Path, typer.Argument(
+        help="Study YAML file, or the name of a shipped study (paper, design-space, ...).",
+        show_default=False)],
     jobs: Annotated[int | None, typer.Option(
         "--jobs", "-j", help="Parallel workers (default: the study's `jobs`).")] = None,
     out: Annotated[Path | None, typer.Option(help="Run folder (default: the study's "
@@ -151,6 +153,9 @@ def run(
 
     _check_backend(backend, scheduler)
     shard_ij = _parse_shard(shard) if shard is not None else None
+    from cddopt.study.shipped import study_argument
+
+    study_file = study_argument(study_file)
     study = load_study(study_file)
     n_jobs = _n_jobs(jobs, study.jobs, scheduler)
     out_dir = out if out is not None else _inside_cwd(study.output_directory(),

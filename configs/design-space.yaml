@@ -1,4 +1,4 @@
-# A design-space exploration of the X axis (README "Design space and clusters"):
+# A design-space exploration of the X axis (docs/development.md "Design space, clusters and shards"):
 # 9 beam radii × {LTI PID, interpolated LPV PID, optimised LPV PID} × 3 trajectories,
 # each design re-evaluated on 4 plant variations (±10 % bending stiffness E, ±10 %
 # beam mass density ρ) for a robustness view.  108 tuning jobs + 324 evaluations on
@@ -20,7 +20,7 @@ model:
   reduction: {n_modes: 2}
   grid: {n_lengths: 12, min_length: 0.33, max_length: 0.53}
   # Not the paper's affine law in l (up to 15 % frequency error over this range):
-  # a cubic in l^-1.5 (< 0.01 %, README "Modelling choices"), so that the ranking of
+  # a cubic in l^-1.5 (< 0.01 %, docs/development.md "Modelling choices"), so that the ranking of
   # designs is not an artefact of the plant fit.
   fit: {basis: "power:-1.5", degree: 3}
 
@@ -72,7 +72,7 @@ controller:
   anti_windup: true
 
 solver: {method: fast, step: null}
-optimiser:                            # LM tuning inside the physical gain box (README "Tuning")
+optimiser:                            # LM tuning inside the physical gain box (docs/development.md "Tuning")
   max_evaluations: 1000               # simulations per tuning (as paper.yaml: saturated costs are flat)
   ftol: 1.0e-8                        # relative cost change at which LM stops
   xtol: 1.0e-8

@@ -61,11 +61,14 @@ from cddopt.errors import did_you_mean
 from cddopt.study.errors import StudyFileError
 
 __all__ = [
+    "EXTENDS_KEY",
     "MAX_DEPTH",
     "MAX_FILE_BYTES",
     "Locations",
     "LoadedYAML",
+    "deep_merge",
     "format_validation_error",
+    "load_extended",
     "load_model",
     "load_yaml",
     "load_yaml_text",
@@ -103,6 +106,24 @@ class Locations:
 
     source: str
     positions: dict[DataPath, tuple[int, int]] = field(default_factory=dict)
+    #: The file that set each path, when it is not ``source`` (a study that ``extends``
+    #: another: a value inherited from the base points at the base's file).
+    sources: dict[DataPath, str] = field(default_factory=dict)
+
+    def known(self, path: Sequence[Any]) -> DataPath | None:
+        """The longest prefix of ``path`` whose position is known (``None``: not even
+        the root)."""
+        p = tuple(path)
+        while p not in self.positions:
+            if not p:
+                return None
+            p = p[:-1]
+        return p
+
+    def source_of(self, path: Sequence[Any]) -> str:
+        """The file that set ``path`` (or its longest known prefix)."""
+        p = self.known(path)
+        return self.source if p is None else self.sources.get(p, self.source)
 
     def position(self, path: Sequence[Any]) -> tuple[int, int] | None:
         """Position of ``path`` or of its longest known prefix.
@@ -118,19 +139,16 @@ class Locations:
         (int, int) or None
             1-based line and column, ``None`` if not even the root is known.
         """
-        p = tuple(path)
-        while True:
-            pos = self.positions.get(p)
-            if pos is not None:
-                return pos
-            if not p:
-                return None
-            p = p[:-1]
+        p = self.known(path)
+        return None if p is None else self.positions[p]
 
     def where(self, path: Sequence[Any] = ()) -> str:
-        """``"source:line:col"`` of ``path`` (or ``"source"`` if unknown)."""
-        pos = self.position(path)
-        return self.source if pos is None else f"{self.source}:{pos[0]}:{pos[1]}"
+        """``"file:line:col"`` of ``path`` in the file that set it (or ``"source"``)."""
+        p = self.known(path)
+        if p is None:
+            return self.source
+        line, col = self.positions[p]
+        return f"{self.sources.get(p, self.source)}:{line}:{col}"
 
 
 @dataclass(frozen=True, slots=True)
@@ -686,3 +704,116 @@ def load_model(path: str | os.PathLike[str], model_cls: type[_M]) -> _M:
     True
     """
     return validate_model(load_yaml(path), model_cls)
+
+
+# --------------------------------------------------------------------------- extends
+#: The key of a study file naming the study it changes (a shipped name or a path).
+EXTENDS_KEY = "extends"
+
+#: Keys a study never takes from the study it extends: its own name (which names its
+#: run folder, so a variant never writes into the base's results).
+NOT_INHERITED = ("name",)
+
+#: Longest chain of ``extends`` followed (a → b → … ); a longer one is refused.
+MAX_EXTENDS_DEPTH = 8
+
+
+def deep_merge(base: Any, over: Any) -> Any:
+    """``over`` on top of ``base``: what ``over`` does not set is ``base``'s.
+
+    Mappings merge key by key, recursively, so a partial section changes only its own
+    keys.  A list, a scalar or ``null`` replaces the base value whole, and so does a
+    mapping whose ``kind`` differs from the base's (another reference or length law:
+    the base's other keys belong to its kind).
+
+    Examples
+    --------
+    >>> deep_merge({"c": {"f": 2000.0, "w": {"b": 1, "c": 0}}}, {"c": {"f": 1500.0}})
+    {'c': {'f': 1500.0, 'w': {'b': 1, 'c': 0}}}
+    >>> deep_merge({"r": {"kind": "pulses", "period": 0.4}}, {"r": {"kind": "step"}})
+    {'r': {'kind': 'step'}}
+    >>> deep_merge({"radii": [1, 2, 3]}, {"radii": [4]})
+    {'radii': [4]}
+    """
+    if not (isinstance(base, dict) and isinstance(over, dict)):
+        return over
+    if "kind" in base and "kind" in over and base["kind"] != over["kind"]:
+        return over
+    out = dict(base)
+    for key, value in over.items():
+        out[key] = deep_merge(base[key], value) if key in base else value
+    return out
+
+
+def _data_paths(data: Any, path: DataPath = ()) -> Iterable[DataPath]:
+    yield path
+    if isinstance(data, dict):
+        for key, value in data.items():
+            yield from _data_paths(value, (*path, key))
+    elif isinstance(data, list):
+        for i, value in enumerate(data):
+            yield from _data_paths(value, (*path, i))
+
+
+def _merged_locations(base: LoadedYAML, over: LoadedYAML, data: dict[str, Any]) -> Locations:
+    """Where each part of the merged ``data`` was written: ``over``'s file where it sets
+    the path, else the base's (and, through it, the file the base took it from)."""
+    positions: dict[DataPath, tuple[int, int]] = {}
+    sources: dict[DataPath, str] = {}
+    for path in _data_paths(data):
+        loc = over.locations if path in over.locations.positions else base.locations
+        if path in loc.positions:
+            positions[path] = loc.positions[path]
+            sources[path] = loc.sources.get(path, loc.source)
+    return Locations(over.source, positions, sources)
+
+
+def load_extended(path: str | os.PathLike[str],
+                  resolve: typing.Callable[[str, Path], Path],
+                  _chain: tuple[Path, ...] = ()) -> LoadedYAML:
+    """Load a study file and, if it has ``extends: BASE``, the base under it (deep merge).
+
+    Parameters
+    ----------
+    path : path-like
+        The study file.
+    resolve : callable
+        ``resolve(BASE, folder of the file) -> Path`` of the base file; raises
+        :class:`StudyFileError` (without a position) for an unknown one.
+
+    Returns
+    -------
+    LoadedYAML
+        The merged data without ``extends`` and without the base's ``name``
+        (:data:`NOT_INHERITED`); every path points at the file and line that set it.
+
+    Raises
+    ------
+    StudyFileError
+        As :func:`load_yaml`, or a bad, unknown or circular ``extends`` (located).
+    """
+    loaded = load_yaml(path)
+    if EXTENDS_KEY not in loaded.data:
+        return loaded
+    chain = (*_chain, Path(path).resolve())
+    ref = loaded.data[EXTENDS_KEY]
+    where = (EXTENDS_KEY,)
+    if not isinstance(ref, str) or not ref.strip():
+        raise loaded.error(where, f"must be the name of a shipped study or the path of a "
+                           f"study file, got {_short_repr(ref)}")
+    try:
+        base_path = resolve(ref, Path(path).parent)
+    except StudyFileError as exc:
+        raise loaded.error(where, str(exc)) from None
+    if base_path.resolve() in chain:
+        raise loaded.error(where, f"{ref!r} extends this file again (a cycle: "
+                           f"{' -> '.join(p.name for p in (*chain, base_path))})")
+    if len(chain) > MAX_EXTENDS_DEPTH:
+        raise loaded.error(where, f"more than {MAX_EXTENDS_DEPTH} files extend each other")
+    base = load_extended(base_path, resolve, chain)
+    base = LoadedYAML({k: v for k, v in base.data.items() if k not in NOT_INHERITED},
+                      base.locations)
+    over = LoadedYAML({k: v for k, v in loaded.data.items() if k != EXTENDS_KEY},
+                      loaded.locations)
+    data = deep_merge(base.data, over.data)
+    return LoadedYAML(data, _merged_locations(base, over, data))

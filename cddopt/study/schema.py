@@ -817,6 +817,9 @@ def _variation_problems(study: Study, variation: Variation, path: StudyPath
 def load_study(path: str | Path) -> Study:
     """Load and validate a study file (errors name file, line, column and field).
 
+    ``path`` may name a shipped study (``paper``); a file with ``extends: BASE`` is
+    merged onto BASE (:func:`cddopt.study.loader.load_extended`: a partial section
+    changes only its own keys), and a bad value points at the file that set it.
     Every problem, including those between settings (:func:`study_problems`),
     is reported as ``file:line:col: dotted.path: message``.
 
@@ -826,9 +829,10 @@ def load_study(path: str | Path) -> Study:
         The file cannot be read or parsed, or a setting is invalid.
     """
     from cddopt.study.errors import StudyFileError
-    from cddopt.study.loader import format_validation_error, load_yaml
+    from cddopt.study.loader import format_validation_error, load_extended
+    from cddopt.study.shipped import resolve_extends, study_argument
 
-    loaded = load_yaml(path)
+    loaded = load_extended(study_argument(Path(path)), resolve_extends)
     try:
         study = Study.model_validate(loaded.data, context={_DEFER_CHECKS: True})
     except ValidationError as exc:
