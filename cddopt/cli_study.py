@@ -359,13 +359,12 @@ def _write_run_files(payload, out_dir: Path, cache_dir: Path):
 
 
 def _summary(tables) -> str:
-    """A few lines: per trajectory (or the trade-off), the designs meeting TV2 <= 2."""
+    """A few lines: per trajectory (or the trade-off), the designs whose verdict meets
+    the limit (stable, reaches every move, force within the limit, TV2 <= 2)."""
     import math
 
     from cddopt.study.report import TV_LIMIT
-
-    def meets(x) -> bool:
-        return x is not None and math.isfinite(x) and x <= TV_LIMIT
+    from cddopt.study.rows import MEETS
 
     def label(r) -> str:
         return (f"r = {r['radius [m]'] * 1e3:g} mm {r['controller']} (TV1 {r['TV1']:.3g}, "
@@ -381,16 +380,13 @@ def _summary(tables) -> str:
     for what, rows in groups:
         ok = sorted((r for r in rows if r.get("TV2") is not None and math.isfinite(r["TV2"])
                      and math.isfinite(r["TV1"])), key=lambda r: (r["TV2"], r["TV1"]))
-        # the tables' verdict when they carry one (stable, reaches every move, force
-        # within the limit, TV2 <= 2), else the TV2 limit alone
-        good = [r for r in ok if (r["meets TV2<=2"] if "meets TV2<=2" in r
-                                  else meets(r["TV2"]))]
+        good = [r for r in ok if r.get(MEETS)]
         if good:
-            out.append(f"{what}: {len(good)} of {len(rows)} designs meet TV2 <= "
-                       f"{TV_LIMIT:g}; best {label(good[0])}")
+            out.append(f"{what}: {len(good)} of {len(rows)} designs meet the verdict "
+                       f"(TV2 <= {TV_LIMIT:g} and the rest); best {label(good[0])}")
         elif ok:
-            out.append(f"{what}: no design of {len(rows)} meets TV2 <= {TV_LIMIT:g} with the "
-                       f"verdict; lowest TV2 {label(ok[0])}"
+            out.append(f"{what}: no design of {len(rows)} meets the verdict (TV2 <= "
+                       f"{TV_LIMIT:g} and the rest); lowest TV2 {label(ok[0])}"
                        + (f": {ok[0]['verdict']}" if ok[0].get("verdict") else ""))
         else:
             out.append(f"{what}: no stable design of {len(rows)}")

@@ -7,7 +7,7 @@ from cddopt.study.conclusions import paper_conclusions
 
 def _row(r, tv1, tv2, verdict="TV2 = 3 > 2", **kw):
     return {"radius [m]": r, "TV1": tv1, "TV2": tv2, "verdict": verdict,
-            "meets TV2<=2": verdict.startswith("meets"), **kw}
+            "meets": verdict.startswith("meets"), **kw}
 
 
 def _tables(t2, t3, t4):

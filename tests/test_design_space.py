@@ -236,7 +236,7 @@ def test_full_run_has_design_space_tables(tiny, full_run):
         assert not any(r["front TV1-TV2"] or r["front mass-TV2"] for r in rows
                        if not r["credible"])
         for r in rows:  # credible: it fails at most the TV2 limit itself
-            assert r["credible"] == (r["meets TV2<=2"] or r["verdict"].startswith("TV2 ="))
+            assert r["credible"] == (r["meets"] or r["verdict"].startswith("TV2 ="))
 
 
 def test_union_of_shards_equals_full_run(tiny_file, full_run, tmp_path):

@@ -13,7 +13,8 @@ import pytest
 from cddopt.chain import reduced_models
 from cddopt.study import figures as fg
 from cddopt.study.physics import beam_params, frame_params
-from cddopt.study.report import TV_LIMIT
+from cddopt.study.report import TV_LIMIT, build_tables
+from cddopt.study.rows import MEETS
 from cddopt.study.serialize import lpv_from_payload
 
 PER_RADIUS = ("frf", "frf_disp", "loci_ag", "loci_am", "step", "sweep", "gains")
@@ -67,14 +68,41 @@ def test_tradeoff_points_are_the_tvs_of_every_sweep_design(smoke_results, figure
     sweep = [j for j in smoke_results["jobs"].values()
              if j["role"] in ("lti_sweep", "lpv_interp", "lpv_opt")]
     assert len(sweep) == 6
+    label = {"lti_sweep": "LTI PID", "lpv_interp": "interpolated LPV PID",
+             "lpv_opt": "optimised LPV PID"}
+    rows = {(r["radius [m]"], r["controller"]): r
+            for r in build_tables(smoke_results)["tradeoff"]}
     for j in sweep:
         res = j["result"]
         ln = lines[f"tv:{j['job_id']}"]
         assert list(ln.get_xdata()) == [res["tv1"]] and list(ln.get_ydata()) == [res["tv2"]]
         filled = ln.get_markerfacecolor() != "white"
-        assert filled == (res["tv2"] <= TV_LIMIT)
+        assert filled == rows[(j["radius"], label[j["role"]])][MEETS]  # fill = the verdict
     limit = lines["limit:tv2"]
     assert set(limit.get_ydata()) == {TV_LIMIT}
+
+
+def test_the_tradeoff_summary_counts_what_its_table_counts(smoke_results, figures):
+    """"N of M designs meet" in the figure's title, the page's summary, `run --summary`
+    and the table's `meets` column are one count."""
+    from cddopt.cli_study import _summary
+    from cddopt.study.html import render_html
+
+    tables = build_tables(smoke_results)
+    n = sum(bool(r[MEETS]) for r in tables["tradeoff"])
+    m = len(tables["tradeoff"])
+    title = figures["tradeoff"].figure.axes[0].get_title(loc="left")
+    assert title.startswith(f"{n} of {m} designs meet the verdict")
+    filled = [ln for gid, ln in figures["tradeoff"].lines().items()
+              if gid.startswith("tv:") and ln.get_markerfacecolor() != "white"]
+    assert len(filled) == n
+    page = render_html(smoke_results, tables, [figures["tradeoff"]])
+    summary = page[page.index('<div class="verdict'):]
+    summary = summary[:summary.index("</div>")]
+    assert (f"{n} of {m} designs meet the verdict" in summary if n else
+            "No design meets the verdict" in summary)
+    assert any(line.startswith(f"varying-length trajectory: {n} of {m} designs meet")
+               or (n == 0 and "no design of" in line) for line in _summary(tables).splitlines())
 
 
 def test_responses_are_the_stored_time_responses(smoke_results, figures):

@@ -135,7 +135,7 @@ def test_page_order_summary_first_then_tables_figures_study_provenance(page):
 def test_summary_names_the_design_to_pick():
     def row(r, ctrl, tv1, tv2, verdict, status="ok"):
         return {"radius [m]": r, "controller": ctrl, "TV1": tv1, "TV2": tv2, "status": status,
-                "verdict": verdict, "meets TV2<=2": verdict.startswith("meets")}
+                "verdict": verdict, "meets": verdict.startswith("meets")}
 
     rows = [
         row(0.012, "LTI PID", 1.5, 2.6, "TV2 = 2.6 > 2"),
@@ -154,7 +154,7 @@ def test_summary_names_the_design_to_pick():
 
     v = _verdict({"tradeoff": rows})
     assert "2 of 5 designs meet" in v and "r = 20 mm</b> with the <b>LTI PID" in v
-    assert "Lightest beam that meets the limit: <b>r = 16 mm" in v
+    assert "Lightest beam that meets the verdict: <b>r = 16 mm" in v
     assert "Rejected (a machine could not run them): 10 mm optimised LPV PID (no position" in v
     none = _verdict({"tradeoff": rows[:1]})
     assert "No design meets" in none and "r = 12 mm" in none

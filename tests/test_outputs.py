@@ -201,8 +201,16 @@ def test_design_space_page_has_a_point_for_every_stable_design(tmp_path):
         for r in stable:
             ln = lines[f"ds-tv:{r['job']}"]
             assert ln.get_xdata()[0] == r["TV1"] and ln.get_ydata()[0] == r["TV2"]
-    styles = fg.radius_styles([0.008 + 0.002 * i for i in range(9)])
-    assert len(set(styles.values())) == 9
+    colors = fg.radius_colors([0.008 + 0.002 * i for i in range(9)])
+    assert len(set(colors.values())) == 9  # a distinct colour for every radius
+
+    def luminance(hex_color):  # WCAG relative luminance
+        c = [int(hex_color[i:i + 2], 16) / 255 for i in (1, 3, 5)]
+        c = [x / 12.92 if x <= 0.03928 else ((x + 0.055) / 1.055) ** 2.4 for x in c]
+        return 0.2126 * c[0] + 0.7152 * c[1] + 0.0722 * c[2]
+    # no faint colour on the white page: contrast (1.05)/(L + 0.05) >= 1.5 (Okabe-Ito
+    # yellow #F0E442, the 20 mm colour before, has 1.26)
+    assert all(1.05 / (luminance(c) + 0.05) >= 1.5 for c in colors.values())
     tables = build_tables(results)
     assert "KP0 [N/m]" in tables["design_space"][0]
     page = render_html(results, tables, list(figs.values()))

@@ -119,14 +119,14 @@ def test_a_500_newton_study_never_recommends_a_design_without_gains(tmp_path, mo
             for r in tables[name]]
     assert rows
     for r in rows:
-        if r.get("meets TV2<=2"):
+        if r.get("meets"):
             assert r["position bandwidth [Hz]"] >= 0.5, r
             assert r["end-of-move error [%]"] <= 2.0 and r["TV2"] >= 0.96, r
             assert r["peak force [N]"] <= 500.0 * (1 + 1e-9), r
             gains = [v for k, v in r.items() if k.startswith("KP")]
             assert any(g > 0 for g in gains), r
     for r in recommendation(tables)["meets"]:
-        assert r["meets TV2<=2"] and r["position bandwidth [Hz]"] >= 0.5
+        assert r["meets"] and r["position bandwidth [Hz]"] >= 0.5
 
 
 def test_a_step_at_time_zero_has_the_stroke_from_rest():

@@ -24,7 +24,7 @@ from collections.abc import Sequence
 from typing import Any
 
 from cddopt.model import BeamParameters
-from cddopt.study.rows import _status, _verdict
+from cddopt.study.rows import MEETS, _status, _verdict
 
 __all__ = ["design_rows", "design_space_tables", "pareto_front"]
 
@@ -109,7 +109,7 @@ def design_rows(results: dict[str, Any], study: dict[str, Any]) -> list[dict[str
             "RMS gripper error [m]": metrics.get("rms_gripper_error"),
             "worst TV1": worst1, "worst TV2": worst2,
             "stable plants": f"{n_stable}/{len(var) + 1}",
-            "meets TV2<=2": bool(verdict and verdict.meets),
+            MEETS: bool(verdict and verdict.meets),
             "meets on every plant": bool(verdict and verdict.meets and not missing
                                          and all(v.meets for v in var_verdicts)),
             "verdict": verdict.label if verdict else "not computed",

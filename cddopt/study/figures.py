@@ -64,6 +64,7 @@ from cddopt.reduction import CBModel
 from cddopt.simulate import ClosedLoopModel
 from cddopt.study.physics import fit_radius, frame_params, reduced_at
 from cddopt.study.report import TV_LIMIT
+from cddopt.study.rows import MEETS, MEETS_TEXT
 from cddopt.study.schema import Study
 from cddopt.study.serialize import lpv_from_payload
 
@@ -77,16 +78,51 @@ FORMATS: tuple[str, ...] = ("png", "svg")
 PALETTE = ("#0072B2", "#D55E00", "#009E73", "#CC79A7", "#E69F00", "#56B4E9", "#F0E442",
            "#000000")
 
-#: Marker shapes, one per radius together with a colour (no two radii look alike).
-MARKERS = ("o", "s", "^", "D", "v", "P", "X", "p", "h", "<", ">", "*")
+#: The one visual encoding of a design on every page and figure: colour = beam radius
+#: (:func:`radius_colors`), marker = controller (:data:`CONTROLLER_MARKER`), fill = the
+#: verdict (filled: meets, hollow: does not; :data:`cddopt.study.rows.MEETS`).
+CONTROLLER_MARKER = {"LTI PID": "o", "LTI PID (fixed length)": "o",
+                     "interpolated LPV PID": "s", "optimised LPV PID": "^"}
+
+#: The encoding in words, for captions.
+ENCODING_TEXT = ("Colour: beam radius (dark thin, light thick); marker: controller (● LTI, "
+                 "■ interpolated LPV, ▲ optimised LPV); filled: the design meets its verdict, "
+                 "hollow: it does not.")
 
 
-def radius_styles(radii: Sequence[float]) -> dict[float, tuple[str, str]]:
-    """(colour, marker) per radius: the Okabe–Ito colours (qualitative, colour-blind
-    safe) and the marker shapes each cycle, so every pair differs for up to
-    lcm(8, 12) = 24 radii, and radii sharing a colour differ in shape."""
-    return {r: (PALETTE[i % len(PALETTE)], MARKERS[i % len(MARKERS)])
-            for i, r in enumerate(sorted(radii))}
+def radius_colors(radii: Sequence[float]) -> dict[float, str]:
+    """One colour per radius, distinct for every radius: evenly spaced on viridis from
+    its dark end to 85 % (the last 15 % are yellows too faint on white), thin beams
+    dark and thick ones light, so the order of the radii reads off the colour."""
+    rs = sorted(set(float(r) for r in radii))
+    cmap = mpl.colormaps["viridis"]
+    pos = [0.0] if len(rs) == 1 else list(np.linspace(0.0, 0.85, len(rs)))
+    return {r: mpl.colors.to_hex(cmap(p)) for r, p in zip(rs, pos, strict=True)}
+
+
+def design_marker(row: dict[str, Any], radii: Sequence[float]) -> dict[str, Any]:
+    """``ax.plot`` keywords of a design row (``radius [m]``, ``controller``, ``meets``)
+    in the one encoding (:data:`CONTROLLER_MARKER`)."""
+    c = radius_colors(radii)[float(row["radius [m]"])]
+    return {"marker": CONTROLLER_MARKER[row["controller"]], "color": c, "mec": c,
+            "mfc": c if row.get(MEETS) else "white"}
+
+
+def encoding_legend(radii: Sequence[float], beam: BeamParameters | None,
+                    controllers: Sequence[str]) -> list[Line2D]:
+    """Legend handles of the encoding: one per radius (with its beam mass), one per
+    controller, filled/hollow."""
+    colors = radius_colors(radii)
+    out = [Line2D([], [], marker="o", ls="none", ms=8, color=colors[r],
+                  label=f"r = {r * 1e3:g} mm" + (f" ({beam.beam_mass(r):.2f} kg beam)"
+                                                  if beam is not None else ""))
+           for r in sorted(colors)]
+    out += [Line2D([], [], marker=CONTROLLER_MARKER[k], ls="none", ms=8, color="0.3",
+                   label=k) for k in controllers]
+    out += [Line2D([], [], marker="o", ls="none", ms=8, color="0.3", label="filled: meets"),
+            Line2D([], [], marker="o", ls="none", ms=8, mec="0.3", mfc="white",
+                   label="hollow: does not meet")]
+    return out
 
 
 #: rcParams on top of matplotlib's default style; nothing else is read from the user's setup.
@@ -304,9 +340,10 @@ def _frf_figure(m: RadiusModels, results) -> StudyFigure:
         axp.set_ylabel(f"phase of {out[0]}_{out[1]}/F_m [deg]")
         axp.set_xlabel("frequency [Hz]")
         qq = q[out]
-        ax.set_title(f"{_SISO_LABEL[out]}\nLPV vs reduced, largest magnitude error over "
-                     f"1 Hz–1 kHz: {qq['grid_frf_db_err']:.1f} dB on the grid, "
-                     f"{qq['offgrid_frf_db_err']:.1f} dB between", loc="left")
+        ax.set_title(f"{_SISO_LABEL[out]}\nLPV vs reduced, largest |error| over 1 Hz–1 kHz:"
+                     f"\n{qq['grid_frf_db_err']:.1f} dB on the grid, "
+                     f"{qq['offgrid_frf_db_err']:.1f} dB between grid lengths", loc="left",
+                     fontsize=8.5)
         ax.set_ylabel(f"|{out[0]}_{out[1]}/F_m| [(m/s²)/N]")
     _frf_legend(axes[0, 0], m.lengths, "lower left")
     axes[-1, 0].set_xlim(f[0], f[-1])
@@ -440,8 +477,31 @@ def _tv_text(res) -> str:
     return f"TV1 {f(res['tv1'])}, TV2 {f(res['tv2'])}"
 
 
-def _plot_response(ax, job):
+def _study_limits(results) -> tuple[float | None, float]:
+    """The force limit F_max (N, ``None``: none) and the verdict's reach tolerance
+    (fraction of the stroke) of the run's study."""
+    study = json.loads(results["meta"]["study_json"])
+    tol = float((study.get("verdict") or {}).get("reach_tolerance", 0.02))
+    return study.get("controller", {}).get("force_limit"), tol
+
+
+def _stroke(rsp) -> float:
+    """The stroke of a response: the largest |r| (m)."""
+    return float(np.max(np.abs(rsp["r"]))) if np.size(rsp["r"]) else 0.0
+
+
+def _plot_band(ax, rsp, tol: float, gid: str) -> None:
+    """The verdict's reach band r ± tol·stroke around the reference (docs/model.md §6)."""
+    a = tol * _stroke(rsp)
+    ax.fill_between(rsp["t"], rsp["r"] - a, rsp["r"] + a, color="0.55", alpha=0.22, lw=0,
+                    step="post", label=f"reach band r ± {tol * 100:g} % of the stroke",
+                    gid=gid, zorder=1)
+
+
+def _plot_response(ax, job, tol: float | None = None):
     rsp, jid = job["response"], job["job_id"]
+    if tol is not None:
+        _plot_band(ax, rsp, tol, f"band:{jid}")
     # the encoder on top of the gripper (which rings more and would hide it)
     ax.plot(rsp["t"], rsp["encoder"], color=PALETTE[0], label="encoder x_m − x_c", zorder=3,
             gid=f"resp:{jid}:encoder")
@@ -452,9 +512,21 @@ def _plot_response(ax, job):
     ax.set_ylabel("position [m]")
 
 
-def _plot_force(ax, job) -> None:
+def _plot_force_limit(ax, fmax: float | None) -> None:
+    """±F_max, the motor's force limit, as dashed lines (nothing without a limit)."""
+    if fmax is None:
+        return
+    for sign in (1, -1):
+        ax.axhline(sign * float(fmax), color="0.25", lw=0.9, ls="--",
+                   label=f"±F_max = {float(fmax):g} N" if sign > 0 else None,
+                   gid=f"limit:force:{'+' if sign > 0 else '-'}")
+
+
+def _plot_force(ax, job, fmax: float | None = None) -> None:
     rsp, jid = job["response"], job["job_id"]
-    ax.plot(rsp["t"], rsp["F_m"], color=PALETTE[3], lw=1.0, gid=f"resp:{jid}:F_m")
+    ax.plot(rsp["t"], rsp["F_m"], color=PALETTE[3], lw=1.0, label="motor force F_m",
+            gid=f"resp:{jid}:F_m")
+    _plot_force_limit(ax, fmax)
     ax.set_ylabel("F_m [N]")
     ax.ticklabel_format(axis="y", style="sci", scilimits=(-3, 4))
 
@@ -463,35 +535,40 @@ def _step_figure(results, r: float) -> StudyFigure | None:
     jobs = _jobs(results, "lti_fixed", r)
     if not jobs:
         return None
+    fmax, tol = _study_limits(results)
     fig, axes = _new(3.0 * len(jobs) + 1.0, 5.0, 2, len(jobs), sharex=True, sharey="row",
                      gridspec_kw={"height_ratios": [3, 1.3]})
     for k, j in enumerate(jobs):
         ax = axes[0, k]
-        _plot_response(ax, j)
+        _plot_response(ax, j, tol)
         ax.set_title(f"l = {j['fixed_length']:.3g} m{_status_text(j['result'])} — "
                      f"{_tv_text(j['result'])}", loc="left")
-        _plot_force(axes[1, k], j)
+        _plot_force(axes[1, k], j, fmax)
         axes[1, k].set_xlabel("time [s]")
     h, lab = axes[0, 0].get_legend_handles_labels()
-    fig.legend(h, lab, loc="outside lower center", ncols=3)
+    h2, lab2 = axes[1, 0].get_legend_handles_labels()
+    fig.legend(h + h2, lab + lab2, loc="outside lower center", ncols=3)
+    stroke = _stroke(jobs[0]["response"])
     fig.suptitle(f"Beam r = {r * 1e3:g} mm: LTI PID tuned on the step at fixed lengths")
     return StudyFigure(f"step_{_rkey(r)}", "responses",
                        f"Step responses at fixed lengths, r = {r * 1e3:g} mm",
-                       "Unit-step responses of the LTI PIDs tuned at each fixed length "
-                       "(Table I): encoder and gripper, reference dashed; the motor force "
-                       "F_m beneath.", fig)
+                       f"Responses to a {stroke:g} m step of the LTI PIDs tuned at each "
+                       "fixed length (Table I): encoder and gripper, reference dashed, the "
+                       "grey band the verdict's reach tolerance around it; the motor force "
+                       "F_m beneath with the force limit ±F_max dashed.", fig)
 
 
 def _sweep_figure(results, r: float) -> StudyFigure | None:
     jobs = [j for role in _SWEEP_ROLES for j in _jobs(results, role, r)]
     if not jobs:
         return None
+    fmax, tol = _study_limits(results)
     fig, axes = _new(3.2 * len(jobs) + 1.0, 6.2, 3, len(jobs), sharex=True, sharey="row",
                      gridspec_kw={"height_ratios": [3, 1.2, 1]})
     for k, j in enumerate(jobs):
         ax, axl = axes[0, k], axes[2, k]
-        _plot_force(axes[1, k], j)
-        _plot_response(ax, j)
+        _plot_force(axes[1, k], j, fmax)
+        _plot_response(ax, j, tol)
         ax.set_title(f"{_ROLE_LABEL[j['role']]}{_status_text(j['result'])}\n"
                      f"{_tv_text(j['result'])}", loc="left")
         rsp = j["response"]
@@ -500,15 +577,17 @@ def _sweep_figure(results, r: float) -> StudyFigure | None:
         axl.set_xlabel("time [s]")
         axl.set_ylabel("l [m]")
     h, lab = axes[0, 0].get_legend_handles_labels()
+    h1, lab1 = axes[1, 0].get_legend_handles_labels()
     h2, lab2 = axes[2, 0].get_legend_handles_labels()
-    fig.legend(h + h2, lab + lab2, loc="outside lower center", ncols=4)
+    fig.legend(h + h1 + h2, lab + lab1 + lab2, loc="outside lower center", ncols=4)
     fig.suptitle(f"Beam r = {r * 1e3:g} mm: pulse train while the length varies")
     return StudyFigure(f"sweep_{_rkey(r)}", "responses",
                        f"Pulse-train responses with varying length, r = {r * 1e3:g} mm",
                        "Every controller tuned (or, for the interpolated schedule, evaluated) "
                        "on the varying-length trajectory: encoder and gripper, reference "
-                       "dashed, the motor force F_m and the free length l(t) beneath. Paper "
-                       "Fig. 11.", fig)
+                       "dashed, the grey band the verdict's reach tolerance around it; the "
+                       "motor force F_m (±F_max dashed) and the free length l(t) beneath. "
+                       "Paper Fig. 11.", fig)
 
 
 # =========================================================================== gains
@@ -520,6 +599,18 @@ def lpv_gain_at(gains6: np.ndarray, lengths: np.ndarray) -> np.ndarray:
     g = np.asarray(gains6, float)
     lengths = np.asarray(lengths, float)
     return np.stack([g[2 * i] + lengths * g[2 * i + 1] for i in range(3)])
+
+
+def _log_y(ax) -> None:
+    """A log y axis when every plotted value is > 0; symmetric log (linear within a
+    decade of the smallest non-zero |value|) when some are ≤ 0."""
+    ys = np.concatenate([np.asarray(ln.get_ydata(), float) for ln in ax.get_lines()] or
+                        [np.zeros(0)])
+    ys = ys[np.isfinite(ys)]
+    if ys.size and np.all(ys > 0):
+        ax.set_yscale("log")
+    elif ys.size and np.any(ys != 0):
+        ax.set_yscale("symlog", linthresh=float(np.min(np.abs(ys[ys != 0]))))
 
 
 def _gains_figure(results, r: float) -> StudyFigure | None:
@@ -549,7 +640,10 @@ def _gains_figure(results, r: float) -> StudyFigure | None:
         ax.set_title(name, loc="left")
         ax.set_xlabel("free length l [m]")
         ax.set_ylabel(f"{name} {unit}")
-        ax.ticklabel_format(axis="y", style="sci", scilimits=(-3, 4))
+        if name == "K_I":  # the optima span decades (a slow and a fast integrator)
+            _log_y(ax)
+        else:
+            ax.ticklabel_format(axis="y", style="sci", scilimits=(-3, 4))
     axes[0, 0].legend(loc="best")
     fig.suptitle(f"Beam r = {r * 1e3:g} mm: PID gains against length")
     return StudyFigure(f"gains_{rk}", "gains", f"PID gains against length, r = {r * 1e3:g} mm",
@@ -566,27 +660,29 @@ def tradeoff_designs(results) -> list[dict[str, Any]]:
 
 
 def _tradeoff_figure(results) -> StudyFigure:
+    """TV1–TV2 of the trade-off table's rows: fill = the row's verdict (``meets``), the
+    count in the title is that of the table (one meaning of "meets")."""
+    from cddopt.study.report import _CONTROLLERS, _PaperJobs, _tradeoff
+
     study = json.loads(results["meta"]["study_json"])
     beam = BeamParameters(**study["plant"]["beam"])
-    designs = tradeoff_designs(results)
+    rows = _tradeoff(_PaperJobs(results))
+    role_of = {label: role for role, label in _CONTROLLERS}
     radii = sorted({float(j["radius"]) for j in results["jobs"].values()})
-    color = {r: c for r, (c, _m) in radius_styles(radii).items()}
     fig, axes = _new(9.0, 5.2)
     ax = axes[0, 0]
     left_out, plotted = [], []
-    for j in designs:
-        res = j["result"]
-        tv1, tv2 = float(res["tv1"]), float(res["tv2"])
-        label = f"r = {j['radius'] * 1e3:g} mm, {_ROLE_LABEL[j['role']]}"
-        if not (res["stable"] and math.isfinite(tv1) and math.isfinite(tv2)):
-            left_out.append(f"{label}: unstable")
+    for r in rows:
+        role, tv1, tv2 = role_of[r["controller"]], r["TV1"], r["TV2"]
+        label = f"r = {r['radius [m]'] * 1e3:g} mm, {r['controller']}"
+        if tv1 is None or tv2 is None or not (math.isfinite(tv1) and math.isfinite(tv2)):
+            left_out.append(f"{label}: {r['verdict']}")
             continue
-        ok = tv2 <= TV_LIMIT
-        c = color[float(j["radius"])]
-        ax.plot([tv1], [tv2], _ROLE_MARKER[j["role"]], ms=9, mec=c, mew=1.8,
-                mfc=c if ok else "white", linestyle="none", gid=f"tv:{j['job_id']}")
+        job = f"{_rkey(r['radius [m]'])}/{role}"
+        ax.plot([tv1], [tv2], **design_marker(r, radii), ms=9, mew=1.8, linestyle="none",
+                gid=f"tv:{job}")
         plotted.append((tv1, tv2))
-        if not res["success"]:
+        if r["status"] == "not converged":
             left_out.append(f"{label}: not converged (plotted)")
     ax.axhline(TV_LIMIT, color="black", lw=1.2, ls="--", gid="limit:tv2")
     ax.axhspan(0.0, TV_LIMIT, color=PALETTE[2], alpha=0.10, lw=0)
@@ -597,26 +693,18 @@ def _tradeoff_figure(results) -> StudyFigure:
     ax.set_xlim(min(1.0, min(xs)) - pad_x, max(xs) + pad_x)
     ax.set_ylim(min(1.0, min(ys)) - pad_y, max(ys) + pad_y)
     ax.plot([1.0], [1.0], marker="*", ms=12, color="0.4", linestyle="none", gid="ideal")
-    ax.text(0.01, TV_LIMIT, "  TV2 = 2: the paper's limit (below: meets it)", va="bottom",
+    ax.text(0.01, TV_LIMIT, "  TV2 = 2: the paper's limit", va="bottom",
             ha="left", fontsize=8, transform=ax.get_yaxis_transform())
     ax.set_xlabel("TV1 — total variation of the encoder / that of the reference [-]")
     ax.set_ylabel("TV2 — total variation of the gripper / that of the reference [-]")
-    n_ok = sum(1 for p in plotted if p[1] <= TV_LIMIT)
-    ax.set_title(f"{n_ok} of {len(designs)} designs meet TV2 ≤ 2 "
-                 "(lower is better on both axes; ideal 1, 1)", loc="left")
-    handles = [Line2D([], [], marker="o", ls="none", ms=8, color=color[r],
-                      label=f"r = {r * 1e3:g} mm ({beam.beam_mass(r):.2f} kg beam)")
-               for r in radii]
-    handles += [Line2D([], [], marker=_ROLE_MARKER[k], ls="none", ms=8, color="0.3",
-                       label=_ROLE_LABEL[k]) for k in _SWEEP_ROLES]
-    handles += [Line2D([], [], marker="o", ls="none", ms=8, color="0.3",
-                       label="filled: meets TV2 ≤ 2"),
-                Line2D([], [], marker="o", ls="none", ms=8, mec="0.3", mfc="white",
-                       label="hollow: misses TV2 ≤ 2"),
-                Line2D([], [], ls="--", color="black", label="TV2 = 2 limit"),
+    n_ok = sum(1 for r in rows if r.get(MEETS))
+    ax.set_title(f"{n_ok} of {len(rows)} designs {MEETS_TEXT} "
+                 "(lower is better on both axes; ideal 1, 1)", loc="left", fontsize=8.5)
+    handles = encoding_legend(radii, beam, [_ROLE_LABEL[k] for k in _SWEEP_ROLES])
+    handles += [Line2D([], [], ls="--", color="black", label="TV2 = 2 limit"),
                 Line2D([], [], marker="*", ls="none", ms=10, color="0.4", label="ideal (1, 1)")]
     ax.legend(handles=handles, loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0,
-              title="colour: beam radius\nmarker: controller", alignment="left")
+              alignment="left")
     if left_out:
         ax.text(0.99, 0.02, "\n".join(left_out), transform=ax.transAxes, ha="right",
                 va="bottom", fontsize=7.5, color="0.25",
@@ -624,16 +712,12 @@ def _tradeoff_figure(results) -> StudyFigure:
     fig.suptitle("Motor (TV1) against gripper (TV2) on the varying-length trajectory")
     return StudyFigure("tradeoff", "summary", "Trade-off: TV1 against TV2",
                        "Every beam radius × controller tuned on the pulse train with varying "
-                       "length. Colour is the beam radius, the marker the controller; filled "
-                       "markers meet the paper's limit TV2 ≤ 2 (dashed line, shaded region). "
-                       "Unstable designs are listed in the box, not plotted.", fig)
+                       f"length (the trade-off table). {ENCODING_TEXT} The dashed line and "
+                       "the shaded region are TV2 ≤ 2. Designs without a finite TV are "
+                       "listed in the box, not plotted.", fig)
 
 
 # =========================================================================== design space
-#: Marker fill by controller in the design-space charts (the shape is the radius's).
-_FILL = {"LTI PID": "full", "interpolated LPV PID": "none", "optimised LPV PID": "top"}
-
-
 def _front_line(ax, rows, x: str, y: str, **kw) -> None:
     """The Pareto front of ``rows`` (already the front) as a staircase in ``x``/``y``."""
     pts = sorted((float(r[x]), float(r[y])) for r in rows)
@@ -656,26 +740,23 @@ def _design_space_figures(results) -> list[StudyFigure]:
         return []
     rows = design_rows(results, study)
     radii = sorted({r["radius [m]"] for r in rows})
-    style = radius_styles(radii)
-    return [_design_space_figure(traj, [r for r in rows if r["trajectory"] == traj], radii,
-                                 style)
+    return [_design_space_figure(traj, [r for r in rows if r["trajectory"] == traj], radii)
             for traj in dict.fromkeys(r["trajectory"] for r in rows)]
 
 
-def _design_space_points(a, b, ok: list[dict[str, Any]],
-                         style: dict[float, tuple[str, str]]) -> None:
+def _design_space_points(a, b, ok: list[dict[str, Any]], radii: Sequence[float]) -> None:
     """The designs of one trajectory on TV1–TV2 (``a``) and beam mass–TV2 (``b``), and
     their fronts."""
     for r in ok:
-        c, mk = style[r["radius [m]"]]
-        fill = _FILL[r["controller"]]
+        mk = design_marker(r, radii)
+        c = mk["color"]
         if r["front TV1-TV2"]:  # a grey ring behind the marker: on the front
             a.plot([r["TV1"]], [r["TV2"]], "o", ms=14, mfc="none", mec="0.55", mew=1.0,
                    linestyle="none", zorder=1)
-        a.plot([r["TV1"]], [r["TV2"]], mk, ms=7, color=c, mec=c, mew=1.3, fillstyle=fill,
+        a.plot([r["TV1"]], [r["TV2"]], **mk, ms=7, mew=1.3,
                linestyle="none", gid=f"ds-tv:{r['job']}", zorder=2)
-        b.plot([r["beam mass [kg]"]], [r["TV2"]], mk, ms=7, color=c, mec=c, mew=1.3,
-               fillstyle=fill, linestyle="none", gid=f"ds-mass:{r['job']}", zorder=2)
+        b.plot([r["beam mass [kg]"]], [r["TV2"]], **mk, ms=7, mew=1.3,
+               linestyle="none", gid=f"ds-mass:{r['job']}", zorder=2)
         if math.isfinite(r["worst TV2"]):
             b.plot([r["beam mass [kg]"]] * 2, [r["TV2"], r["worst TV2"]], color=c, lw=0.8)
             b.plot([r["beam mass [kg]"]], [r["worst TV2"]], "_", ms=10, mew=1.6, color=c,
@@ -689,15 +770,15 @@ def _design_space_points(a, b, ok: list[dict[str, Any]],
                 color="black", lw=1.0, ls="--", gid="front:mass-worst-tv2")
 
 
-def _design_space_figure(traj: str, mine: list[dict[str, Any]], radii: list[float],
-                         style: dict[float, tuple[str, str]]) -> StudyFigure:
+def _design_space_figure(traj: str, mine: list[dict[str, Any]], radii: list[float]
+                         ) -> StudyFigure:
     """The Pareto figure of one trajectory of the design space."""
     ok = [r for r in mine if math.isfinite(r["TV1"]) and math.isfinite(r["TV2"])]
     left_out = [f"r = {r['radius [m]'] * 1e3:g} mm, {r['controller']}: {r['status']}"
                 for r in mine if r not in ok]
     fig, axes = _new(11.0, 4.8, 1, 2)
     a, b = axes[0]
-    _design_space_points(a, b, ok, style)
+    _design_space_points(a, b, ok, radii)
     if not any(r["front TV1-TV2"] for r in ok):
         a.text(0.02, 0.02, "no front: no design passes the verdict (see the table)",
                transform=a.transAxes, fontsize=7.5, color="0.25")
@@ -709,10 +790,8 @@ def _design_space_figure(traj: str, mine: list[dict[str, Any]], radii: list[floa
     a.set_title("TV1 against TV2 (grey ring: on the front)", loc="left")
     b.set_title("beam mass against TV2: nominal (marker), worst over the variations "
                 "(bar)", loc="left", fontsize=8.5)
-    handles = [Line2D([], [], marker=style[r][1], ls="none", ms=7, color=style[r][0],
-                      label=f"r = {r * 1e3:g} mm") for r in radii]
-    handles += [Line2D([], [], marker="o", ls="none", ms=7, color="0.3", fillstyle=f,
-                       label=k) for k, f in _FILL.items()]
+    handles = encoding_legend(radii, None, sorted({r["controller"] for r in mine},
+                                                  key=list(CONTROLLER_MARKER).index))
     handles += [Line2D([], [], color="black", label="Pareto front (nominal)"),
                 Line2D([], [], color="black", ls="--", label="front of the worst case"),
                 Line2D([], [], color="0.3", ls=":", label="TV2 = 2")]
@@ -727,9 +806,8 @@ def _design_space_figure(traj: str, mine: list[dict[str, Any]], radii: list[floa
                  "stable")
     return StudyFigure(
         f"pareto_{traj}", "design", f"Design space, trajectory {traj}: Pareto fronts",
-        "Every radius (colour and marker shape, Okabe–Ito colours) × controller (marker "
-        "fill: full LTI, hollow interpolated LPV, half optimised LPV) tuned on this "
-        "trajectory. Left: motor TV1 against gripper TV2, the staircase is the "
+        f"Every radius × controller tuned on this trajectory. {ENCODING_TEXT} Left: motor "
+        "TV1 against gripper TV2, the staircase is the "
         "non-dominated front (designs on it ringed). Right: beam mass against TV2 on the "
         "nominal plant (marker) and the worst TV2 over the plant variations (bar, joined "
         "by a line); solid staircase: front of mass–TV2, dashed: front of mass–worst TV2. "
@@ -875,32 +953,51 @@ def _loop_figure(results, m: RadiusModels, frame, wd: float) -> StudyFigure | No
 
 
 # =========================================================================== convergence
+def mean_square_history(job: dict[str, Any]) -> np.ndarray:
+    """The LM cost history of a tuned design as the mean square tracking error
+    mean((r − x_g)²) = 2·cost/N (m²), N the output samples of its response: the cost
+    ½Σ(r − x_g)² divided out of its dependence on the output step."""
+    h = np.asarray(job["result"]["cost_history"], float).ravel()
+    n = int(np.size(job["response"]["t"]))
+    h = np.where(np.isfinite(h) & (h > 0), h, np.nan)  # a guarded (diverged) trial
+    return 2.0 * h / max(n, 1)
+
+
+_ROLE_LINE = {"lti_fixed": ":", "lti_sweep": "-", "lpv_opt": "--"}
+
+
 def _cost_figure(results) -> StudyFigure | None:
-    """LM cost against evaluations of every tuned design that reports its history."""
-    jobs = [j for j in results["jobs"].values() if j.get("done")
-            and j.get("group", "paper") == "paper"
+    """LM convergence of every tuned design (not the evaluated interpolated schedule)."""
+    from cddopt.study.rows import TUNED_ROLES
+
+    jobs = [j for j in results["jobs"].values() if j.get("done") and "response" in j
+            and j.get("group", "paper") == "paper" and j["role"] in TUNED_ROLES
             and np.asarray((j.get("result") or {}).get("cost_history", [])).size > 0]
     if not jobs:
         return None
     radii = sorted({float(j["radius"]) for j in jobs})
-    style = radius_styles(radii)
+    colors = radius_colors(radii)
     fig, axes = _new(9.0, 4.6)
     ax = axes[0, 0]
-    ls = {"lti_fixed": ":", "lti_sweep": "-", "lpv_opt": "--"}
     for j in sorted(jobs, key=lambda j: (j["radius"], j["role"], j["fixed_length"])):
-        h = np.asarray(j["result"]["cost_history"], float).ravel()
-        h = np.where(np.isfinite(h) & (h > 0), h, np.nan)  # a guarded (diverged) trial
-        c, mk = style[float(j["radius"])]
-        ax.semilogy(np.arange(1, h.size + 1), h, color=c, ls=ls.get(j["role"], "-"),
-                    marker=mk, ms=3, markevery=max(1, h.size // 8),
-                    label=f"{j['job_id']}", gid=f"cost:{j['job_id']}")
-    ax.set_xlabel("evaluation [-]")
-    ax.set_ylabel("cost ½Σ(r − x_g)² [m²]")
-    ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=7)
-    fig.suptitle("Levenberg–Marquardt convergence: cost against evaluations")
+        h = mean_square_history(j)
+        ax.semilogy(np.arange(1, h.size + 1), h, color=colors[float(j["radius"])],
+                    ls=_ROLE_LINE[j["role"]], lw=1.0, gid=f"cost:{j['job_id']}")
+    ax.set_xlabel("simulation of the tuning [-]")
+    ax.set_ylabel("mean square error mean((r − x_g)²) [m²]")
+    roles = [k for k in _ROLE_LINE if any(j["role"] == k for j in jobs)]
+    handles = [Line2D([], [], color=colors[r], label=f"r = {r * 1e3:g} mm") for r in radii]
+    handles += [Line2D([], [], color="0.3", ls=_ROLE_LINE[k], label=_ROLE_LABEL[k])
+                for k in roles]
+    ax.legend(handles=handles, loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=7.5)
+    fig.suptitle("Levenberg–Marquardt convergence: tracking error against simulations")
     return StudyFigure("convergence", "convergence", "Optimiser convergence",
-                       "The cost the LM optimiser minimises at each simulation it made, per "
-                       "tuned design (colour and marker: radius; line: role).", fig)
+                       "The cost the LM optimiser minimises at each simulation it made "
+                       "(screening, steps and finite differences), per tuned design, as the "
+                       "mean square gripper error 2·cost/N over the N output samples "
+                       "(independent of the output step). Colour: beam radius; line: "
+                       "controller. The interpolated LPV schedule is evaluated, not tuned, "
+                       "and is not shown.", fig)
 
 
 # =========================================================================== fronts
@@ -914,7 +1011,8 @@ def _front_responses_figures(results) -> list[StudyFigure]:
     if not study.get("design_space"):
         return []
     rows = design_rows(results, study)
-    style = radius_styles({r["radius [m]"] for r in rows})
+    radii = sorted({r["radius [m]"] for r in rows})
+    fmax, _tol = _study_limits(results)
     figs = []
     for traj in dict.fromkeys(r["trajectory"] for r in rows):
         stable = [r for r in rows if r["trajectory"] == traj and math.isfinite(r["TV2"])]
@@ -934,14 +1032,16 @@ def _front_responses_figures(results) -> list[StudyFigure]:
         a.plot(ref["t"], ref["r"], color="black", ls="--", lw=1.0, label="reference r",
                gid=f"front:{traj}:r")
         for r, j in jobs:
-            c, mk = style[r["radius [m]"]]
+            mk = design_marker(r, radii)
             rsp = j["response"]
             lab = f"r = {r['radius [m]'] * 1e3:g} mm, {r['controller']} (TV2 {r['TV2']:.3g})"
-            a.plot(rsp["t"], rsp["x_g"], color=c, lw=1.0, marker=mk, ms=4,
+            a.plot(rsp["t"], rsp["x_g"], **mk, lw=1.0, ms=4,
                    ls={"LTI PID": "-", "interpolated LPV PID": "--"}.get(r["controller"], ":"),
-                   fillstyle=_FILL[r["controller"]], markevery=max(1, rsp["t"].size // 12),
+                   markevery=max(1, rsp["t"].size // 12),
                    label=lab, gid=f"resp:{j['job_id']}:x_g")
-            b.plot(rsp["t"], rsp["F_m"], color=c, lw=0.9, gid=f"resp:{j['job_id']}:F_m")
+            b.plot(rsp["t"], rsp["F_m"], color=mk["color"], lw=0.9,
+                   gid=f"resp:{j['job_id']}:F_m")
+        _plot_force_limit(b, fmax)
         a.set_ylabel("gripper x_g [m]")
         b.set_ylabel("F_m [N]")
         b.set_xlabel("time [s]")
@@ -951,9 +1051,9 @@ def _front_responses_figures(results) -> list[StudyFigure]:
         figs.append(StudyFigure(
             f"front_responses_{traj}", "design", f"Responses of the front designs, {traj}",
             f"Gripper position and motor force of {what} (a design is on a front when it is "
-            "on the TV1–TV2 or the beam mass–TV2 front of this trajectory; colour and marker: "
-            "radius; marker fill and line: controller — full and solid LTI, hollow and dashed "
-            "interpolated LPV, half and dotted optimised LPV).", fig))
+            f"on the TV1–TV2 or the beam mass–TV2 front of this trajectory). {ENCODING_TEXT} "
+            "Line: solid LTI, dashed interpolated LPV, dotted optimised LPV; ±F_max dashed "
+            "under the force.", fig))
     return figs
 
 

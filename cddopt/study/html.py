@@ -21,6 +21,7 @@ from typing import Any
 
 from cddopt.study.figures import StudyFigure, figure_bytes
 from cddopt.study.report import _TITLES, _cell, credible_row
+from cddopt.study.rows import MEETS, MEETS_TEXT
 
 __all__ = ["render_html", "recommendation"]
 
@@ -110,7 +111,7 @@ def recommendation(tables: Mapping[str, list[dict[str, Any]]]) -> dict[str, Any]
 
     ranked = sorted((r for r in rows if finite(r) and credible_row(r)),
                     key=lambda r: (r["TV2"], r["TV1"]))
-    return {"meets": [r for r in ranked if r.get("meets TV2<=2")], "ranked": ranked,
+    return {"meets": [r for r in ranked if r.get(MEETS)], "ranked": ranked,
             "unstable": [r for r in rows if not finite(r)],
             "rejected": [r for r in rows if finite(r) and not credible_row(r)]}
 
@@ -133,16 +134,16 @@ def _verdict(tables) -> str:
         best = rec["meets"][0]
         lightest = min(rec["meets"], key=lambda r: (r["radius [m]"], r["TV2"]))
         out.append(f'<div class="verdict"><p><b>{len(rec["meets"])} of '
-                   f'{len(tables["tradeoff"])} designs meet the paper\'s limit TV2 ≤ 2.</b> '
+                   f'{len(tables["tradeoff"])} designs {_e(MEETS_TEXT)}.</b> '
                    f"Best gripper behaviour: {_design(best)}.")
         if lightest is not best:
-            out.append(f" Lightest beam that meets the limit: {_design(lightest)}.")
+            out.append(f" Lightest beam that meets the verdict: {_design(lightest)}.")
         out.append("</p>")
     else:
         best = rec["ranked"][0]
-        out.append(f'<div class="verdict none"><p><b>No design meets the paper\'s limit '
-                   f"TV2 ≤ 2</b> ({len(tables['tradeoff'])} designs). Closest: {_design(best)}."
-                   " By the paper's criterion none of the designs is acceptable.")
+        out.append(f'<div class="verdict none"><p><b>No design meets the verdict</b> '
+                   f"({len(tables['tradeoff'])} designs; {_e(MEETS_TEXT[5:])}). Closest: "
+                   f"{_design(best)}. None of the designs is acceptable.")
         out.append("</p>")
     best_tv1 = min(rec["ranked"], key=lambda r: (r["TV1"], r["TV2"]))
     if best_tv1 is not best:
@@ -182,7 +183,7 @@ def _design_verdict(tables) -> str:
         mine = sorted((r for r in rows if r["trajectory"] == traj),
                       key=lambda r: r["beam mass [kg]"])
         robust = [r for r in mine if r.get("meets on every plant")]
-        nominal = [r for r in mine if r.get("meets TV2<=2")]
+        nominal = [r for r in mine if r.get(MEETS)]
         front = [r for r in mine if r.get("front mass-worst TV2")]
         if robust:
             text = (f"{len(robust)} design(s) meet TV2 ≤ 2 on every plant variation: "
@@ -206,7 +207,7 @@ def _table(name: str, rows: list[dict[str, Any]]) -> str:
                    f'">{_e(c)}</th>' for c in cols)
     body = []
     for r in rows:
-        cls = ' class="meets"' if name == "tradeoff" and r.get("meets TV2<=2") else ""
+        cls = ' class="meets"' if name == "tradeoff" and r.get(MEETS) else ""
         cells = "".join(
             f'<td class="{"text" if isinstance(r.get(c), str) else ""}">{_e(_cell(r.get(c)))}'
             "</td>" for c in cols)

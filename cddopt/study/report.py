@@ -20,6 +20,7 @@ import numpy as np
 from cddopt.study.rows import (  # noqa: F401 - TUNED_ROLES, credible_row, _verdict re-exported
     _LPV,
     _LTI,
+    MEETS,
     TUNED_ROLES,
     _status,
     _verdict,
@@ -50,7 +51,7 @@ def _metrics(res: dict[str, Any], metrics: dict[str, Any] | None, study: dict[st
     if margins:
         row.update({"GM [dB]": get("gain_margin_db"), "PM [deg]": get("phase_margin_deg"),
                     "M_S": get("m_s"), "M_T": get("m_t")})
-    row.update({"meets TV2<=2": verdict.meets, "verdict": verdict.label,
+    row.update({MEETS: verdict.meets, "verdict": verdict.label,
                 "status": _status(res, role), "message": str(res["message"])})
     return row
 
@@ -92,7 +93,7 @@ def _gains(res: dict[str, Any], cols, metrics=None, length_range=(0.33, 0.53)
 
 
 #: The row of a job that did not finish: no metrics, not a design that meets the bound.
-_MISSING = {"TV1": None, "TV2": None, "RMS gripper error [m]": None, "meets TV2<=2": False}
+_MISSING = {"TV1": None, "TV2": None, "RMS gripper error [m]": None, MEETS: False}
 #: The controllers of Table III and of the trade-off, in their order, with their labels.
 _CONTROLLERS = (("lti_sweep", "LTI PID"), ("lpv_interp", "interpolated LPV PID"),
                 ("lpv_opt", "optimised LPV PID"))
@@ -245,6 +246,8 @@ def csv_column(header: str) -> str:
     >>> [csv_column(h) for h in ("radius [m]", "KI [N/(m s)]", "first mode min [Hz]",
     ...                          "TV2<=2", "saturated [%]")]
     ['radius_m', 'ki_N_per_m_s', 'first_mode_min_hz', 'tv2_le_2', 'saturated_pct']
+    >>> csv_column(MEETS)
+    'meets'
     """
     import re
 

@@ -18,6 +18,16 @@ _LPV = [("KP0 [N/m]", 0), ("KP1 [N/m^2]", 1), ("KI0 [N/(m s)]", 2), ("KI1 [N/(m^
         ("KD0 [N s/m]", 4), ("KD1 [N s/m^2]", 5)]
 
 
+#: The column of a design's verdict as a yes/no: ``True`` when the design meets every
+#: condition of :func:`cddopt.verdict.judge` (stable, a position loop, reaches the
+#: reference, within the force limit, TV2 ≤ the study's ``verdict.tv_limit``), the same
+#: "meets" as the ``verdict`` text, every figure and every summary.  Not "TV2 ≤ 2" alone.
+MEETS = "meets"
+
+#: What a design that ``meets`` meets, in words (figures, page and summaries).
+MEETS_TEXT = ("meet the verdict (stable, a position loop, every move reached, force "
+              "within the limit, TV2 ≤ 2)")
+
 #: Roles whose job is an optimisation; the others evaluate given gains.
 TUNED_ROLES = frozenset({"lti_fixed", "lti_sweep", "lpv_opt"})
 
@@ -50,5 +60,5 @@ def _verdict(res: dict[str, Any], metrics: dict[str, Any] | None, study: dict[st
 def credible_row(row: dict[str, Any]) -> bool:
     """A table row of a design a machine could run (:attr:`cddopt.verdict.Verdict.credible`:
     it meets the limit, or fails only TV2 ≤ limit)."""
-    return bool(row.get("meets TV2<=2")) or str(row.get("verdict", "")).startswith(
+    return bool(row.get(MEETS)) or str(row.get("verdict", "")).startswith(
         TV2_PROBLEM)
