@@ -79,22 +79,46 @@ def modes(
 # --------------------------------------------------------------------------- lpv
 @command()
 def lpv(
-    radius: Annotated[float, typer.Option(help="Beam radius r, m (> 0).")] = 0.012,
-    grid: Annotated[int, typer.Option(help="Grid lengths over [0.33, 0.53] m (>= 2).")] = 20,
-    degree: Annotated[int, typer.Option(help="Polynomial degree of the fit (>= 1).")] = 1,
-    basis: Annotated[str, typer.Option(
-        help="Basis f(l): 'l' (paper), 'power:K' for l^K (e.g. power:-1.5), or 'auto' "
-             "(the l^k of least off-grid frequency error).")] = "l",
+    radius: Annotated[float | None, typer.Option(
+        help="Beam radius r, m (> 0); default: the paper study's nominal radius.",
+        show_default=False)] = None,
+    grid: Annotated[int | None, typer.Option(
+        help="Grid lengths over [0.33, 0.53] m (>= 2); default: the paper study's.",
+        show_default=False)] = None,
+    degree: Annotated[int | None, typer.Option(
+        help="Polynomial degree of the fit (>= 1); default: the paper study's.",
+        show_default=False)] = None,
+    basis: Annotated[str | None, typer.Option(
+        help="Basis f(l): 'l' (paper's affine law), 'power:K' for l^K (e.g. power:-1.5), "
+             "or 'auto' (the l^k of least off-grid frequency error); default: the paper "
+             "study's (auto).", show_default=False)] = None,
     gain: Annotated[str, typer.Option(
         help="Fitted gain: low-frequency (rigid-body G(0)) | high-frequency (k).")] = (
         "low-frequency"),
-    n_elements: Annotated[int, typer.Option(help="Beam elements, 1...1000.")] = 100,
-    n_modes: Annotated[int, typer.Option(help="Fixed-interface modes kept by CB (>= 1).")] = 2,
+    n_elements: Annotated[int | None, typer.Option(
+        help="Beam elements, 1...1000; default: the paper study's.", show_default=False)
+    ] = None,
+    n_modes: Annotated[int | None, typer.Option(
+        help="Fixed-interface modes kept by CB (>= 1); default: the paper study's.",
+        show_default=False)] = None,
     as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
 ) -> None:
-    """Fit the affine LPV models a_g/F_m and a_m/F_m; print coefficients and fit quality."""
+    """Fit the affine LPV models a_g/F_m and a_m/F_m; print coefficients and fit quality.
+
+    Every default is the shipped paper study's (model.fit, model.grid, model.fem,
+    model.reduction, nominal_radius), as for `simulate`."""
     from cddopt.chain import basis_summary, length_grid, lpv_fit_report
+    from cddopt.cli_simulate import DEFAULTS_STUDY
     from cddopt.lpv import Basis
+    from cddopt.study.schema import load_study
+
+    m0 = load_study(DEFAULTS_STUDY)
+    radius = m0.nominal_radius if radius is None else radius
+    grid = m0.model.grid.n_lengths if grid is None else grid
+    degree = m0.model.fit.degree if degree is None else degree
+    basis = m0.model.fit.basis if basis is None else basis
+    n_elements = m0.model.fem.n_elements if n_elements is None else n_elements
+    n_modes = m0.model.reduction.n_modes if n_modes is None else n_modes
 
     if grid < degree + 1:
         _fail(f"--grid must be >= degree + 1 = {degree + 1} lengths, got {grid}")

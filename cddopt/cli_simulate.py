@@ -16,6 +16,7 @@ JSON output (``--json``): exactly one object with the keys
                   ``tv_bound`` = the check M_T ≤ TV1 ≤ (2n+1) M_T (step reference only);
                   ``null`` for a varying length;
 ``solver_info``   step, number of steps, sub-steps, …;
+``flags``         what disagrees with the study followed (:func:`result_flags`);
 ``wall_s``        seconds of the simulation itself: the gain-independent preparation and
                   the run, excluding start-up, the model chain (``model_s``) and the
                   one-off numba compilation/cache load (``compile_s``).
@@ -33,6 +34,14 @@ from the study → physics adapter (:mod:`cddopt.study.physics`), through the sa
 functions FE → CB → fit as the pipeline's, so it is bit for bit the model the study's
 designs are tuned with; they are computed here, not read from the study's stage cache
 (which ``simulate`` never writes).  ``inputs.study`` names the file.
+
+Without ``--study`` the shipped study :data:`DEFAULTS_STUDY` (configs/paper.yaml) is the
+study, so that every command has one set of defaults (force limit, set-point weights,
+stroke, fit basis, solver); one line on stderr says which (:func:`defaults_line`).
+``--reference KIND`` takes the stroke (and, without ``--duration``, the duration) of
+the study's first trajectory of that kind.  ``flags`` (JSON) / ``FLAG:`` lines: a
+result that disagrees with the study it follows — a peak force above its force limit
+(:func:`result_flags`).
 
 Steps: :func:`_resolve` (the study under the options), :func:`_validate`,
 :func:`_length_range`, :func:`_beam_model`, :func:`_trajectory`, the simulation,
@@ -92,27 +101,34 @@ class _Request:
     study: Any = None
     tr: Any = None
     max_step: float | None = None
+    #: the study's trajectory whose reference ``--reference KIND`` takes (its stroke)
+    ref_tr: Any = None
+    #: no ``--study``: the shipped study :data:`DEFAULTS_STUDY` gave the defaults
+    defaults: bool = False
+
+
+#: The shipped study whose settings are every command's defaults (force limit, set-point
+#: weights, stroke, fit basis, solver, plant): the machine docs/model.md §5 describes.
+DEFAULTS_STUDY = "paper"
 
 
 def _resolve(radius, controller, reference, length, length_sweep, duration, plant,
              solver, output_dt, macro_step, coupling, sample_period, force_limit,
              setpoint_weights, no_anti_windup, derivative_freq_hz, study_file,
              trajectory) -> _Request:
-    """Step 1: the study file (if any) under the options given, then the defaults."""
-    study = None
-    max_step = None
-    if study_file is not None:
-        from cddopt.study.schema import load_study
+    """Step 1: the study file (the shipped :data:`DEFAULTS_STUDY` without ``--study``)
+    under the options given."""
+    from cddopt.study.schema import load_study
+    from cddopt.study.shipped import shipped_study
 
-        # a bad file raises StudyFileError: `file:line:col: field: message`, exit 2 (as run)
-        study = load_study(study_file)
-        radius = study.nominal_radius if radius is None else radius
-        solver = study.solver.method if solver is None else solver
-        max_step = study.solver.step
-    tr = None
+    defaults = study_file is None
+    # a bad file raises StudyFileError: `file:line:col: field: message`, exit 2 (as run)
+    study = load_study(shipped_study(DEFAULTS_STUDY) if defaults else study_file)
+    radius = study.nominal_radius if radius is None else radius
+    solver = study.solver.method if solver is None else solver
+    max_step = study.solver.step
+    tr = ref_tr = None
     if trajectory is not None:
-        if study is None:
-            _fail("--trajectory needs --study (it names a trajectory of the study file)")
         if trajectory not in study.trajectories:
             _fail(f"--trajectory {trajectory!r} is not a trajectory of {study_file}; it has "
                   + ", ".join(study.trajectories))
@@ -120,9 +136,15 @@ def _resolve(radius, controller, reference, length, length_sweep, duration, plan
             _fail("give either --trajectory or --reference, not both")
         tr = study.trajectories[trajectory]
         duration = tr.duration if duration is None else duration
+    else:  # --reference KIND: the study's trajectory of that kind gives stroke and duration
+        kind = reference or ("step" if length is not None else "pulses")
+        ref_tr = next((t for t in study.trajectories.values() if t.reference.kind == kind),
+                      None)
+        if ref_tr is not None and duration is None:
+            duration = ref_tr.duration
     weights = _setpoint_weights(setpoint_weights)
     return _Request(
-        radius=0.012 if radius is None else radius, controller=controller,
+        radius=radius, controller=controller,
         gains=[], reference=reference, length=length, length_sweep=length_sweep,
         duration=2.0 if duration is None else duration, plant=plant,
         solver="fast" if solver is None else solver, output_dt=output_dt,
@@ -130,7 +152,7 @@ def _resolve(radius, controller, reference, length, length_sweep, duration, plan
         force_limit=force_limit, weights=weights, no_anti_windup=no_anti_windup,
         derivative_freq_hz=derivative_freq_hz,
         study_file=study_file, trajectory=trajectory, study=study, tr=tr,
-        max_step=max_step)
+        max_step=max_step, ref_tr=ref_tr, defaults=defaults)
 
 
 def _setpoint_weights(setpoint_weights: str | None) -> tuple[float, ...] | None:
@@ -188,16 +210,11 @@ def _validate(q: _Request, gains: str) -> None:
 def _length_range(q: _Request) -> tuple[float, float]:
     """Step 3: the length range of the LPV model, m (the study's grid, or the paper's);
     checks ``--length`` against it (any l in (0, L] for the exact reduced plant)."""
-    from cddopt.model import LENGTH_RANGE_M, BeamParameters
     from cddopt.study import physics
 
-    if q.study is not None:
-        grid = physics.grid_lengths(q.study)[0]
-        lo, hi = float(grid[0]), float(grid[-1])
-        params = physics.beam_params(q.study)
-    else:
-        lo, hi = LENGTH_RANGE_M
-        params = BeamParameters()
+    grid = physics.grid_lengths(q.study)[0]
+    lo, hi = float(grid[0]), float(grid[-1])
+    params = physics.beam_params(q.study)
     if q.plant == "reduced" and q.length is not None:
         q.length = params.check_length(q.length)  # CB is exact at any l in (0, L]
     elif q.length is not None and not (lo - 1e-12 <= q.length <= hi + 1e-12):
@@ -211,11 +228,9 @@ def _controller_options(q: _Request):
     defaults of :class:`~cddopt.controllers.ControllerOptions`, under the options given."""
     import dataclasses
 
-    from cddopt.controllers import ControllerOptions
     from cddopt.study import physics
 
-    base = (physics.controller_options(q.study, q.controller) if q.study is not None
-            else ControllerOptions(q.controller))
+    base = physics.controller_options(q.study, q.controller)
     given: dict[str, Any] = {}
     if q.derivative_freq_hz is not None:
         given["derivative_omega"] = 2 * math.pi * q.derivative_freq_hz
@@ -234,17 +249,12 @@ def _beam_model(q: _Request):
     """Step 4: the beam model, and the frame (None: the default one).  With a study,
     through the study → physics adapter, the same stage functions as the pipeline's
     (so the LPV model is bit for bit the one the study's designs are tuned with)."""
-    from cddopt.chain import build_lpv, length_grid, reduced_models
     from cddopt.study import physics
 
-    if q.study is not None:
-        frame = physics.frame_params(q.study)
-        if q.plant == "reduced":
-            return physics.reduced_at(q.study, q.radius, [q.length])[0], frame
-        return physics.fit_radius(q.study, q.radius), frame
+    frame = physics.frame_params(q.study)
     if q.plant == "reduced":
-        return reduced_models(q.radius, [q.length])[0], None
-    return build_lpv(reduced_models(q.radius, length_grid(20))), None
+        return physics.reduced_at(q.study, q.radius, [q.length])[0], frame
+    return physics.fit_radius(q.study, q.radius), frame
 
 
 def _trajectory(q: _Request, ref_kind: str, lo: float, hi: float):
@@ -254,7 +264,10 @@ def _trajectory(q: _Request, ref_kind: str, lo: float, hi: float):
 
     if q.tr is not None:
         return physics.reference_of(q.tr), physics.length_of(q.tr, q.study, q.length)
-    ref = step_reference() if ref_kind == "step" else default_pulses(q.duration)
+    if q.ref_tr is not None:
+        ref = physics.reference_of(q.ref_tr)
+    else:  # the study has no trajectory of this kind: the unit ones of docs/model.md §4
+        ref = step_reference() if ref_kind == "step" else default_pulses(q.duration)
     return ref, (constant_length(q.length) if q.length is not None
                  else varying_length(q.duration, (lo, hi)))
 
@@ -269,7 +282,8 @@ def _outcome(q: _Request, sim, res, ref_kind: str) -> tuple[dict, bool, str, dic
         frozen = fm.as_dict()
         frozen["stable"] = stable  # the one verdict (a K_I = 0 integrator pole at 0 aside)
         frozen["gain_margin_db"] = gain_margin_db(frozen["gain_margin"])
-        if ref_kind == "step" and stable:
+        # the bound is the linear loop's: it says nothing of a saturated run
+        if ref_kind == "step" and stable and not metrics.get("saturated_fraction"):
             frozen["tv_bound"] = fm.tv_bound_check(metrics["tv1"])
     return metrics, stable, reason, frozen
 
@@ -277,7 +291,7 @@ def _outcome(q: _Request, sim, res, ref_kind: str) -> tuple[dict, bool, str, dic
 @command()
 def simulate(
     radius: Annotated[float | None, typer.Option(
-        help="Beam radius r, m (> 0); default 0.012, or the study's nominal_radius.",
+        help="Beam radius r, m (> 0); default: the study's nominal_radius.",
         show_default=False)] = None,
     controller: Annotated[str, typer.Option(help="lti (3 gains) | lpv (6 gains).")] = "lti",
     gains: Annotated[str, typer.Option(
@@ -292,38 +306,39 @@ def simulate(
         "range) during the run (default).")
     ] = False,
     duration: Annotated[float | None, typer.Option(
-        help="Simulated time T, s (> 0); default 2, or the --trajectory's duration.",
+        help="Simulated time T, s (> 0); default: the duration of the --trajectory (or of "
+             "the study's trajectory of the --reference kind).",
         show_default=False)] = None,
     plant: Annotated[str, typer.Option(
         help="lpv (fitted LPV model) | reduced (exact Craig-Bampton at --length).")] = "lpv",
     solver: Annotated[str | None, typer.Option(
-        help="fast | reference | cosim; default fast, or the study's solver.method.",
+        help="fast | reference | cosim; default: the study's solver.method.",
         show_default=False)] = None,
     output_dt: Annotated[float, typer.Option(help="Output/TV sample period, s.")] = 1e-4,
     macro_step: Annotated[float, typer.Option(help="cosim macro step H, s.")] = 1e-3,
     coupling: Annotated[str, typer.Option(help="cosim: jacobi | gauss-seidel.")] = "jacobi",
     sample_period: Annotated[float | None, typer.Option(
-        help="Sampled-data controller period T_s, s; default continuous, or the study's "
+        help="Sampled-data controller period T_s, s; default: the study's "
              "controller.sample_period.", show_default=False)] = None,
     force_limit: Annotated[float | None, typer.Option(
-        help="Force saturation F_max, N; default none, or the study's "
-             "controller.force_limit.", show_default=False)] = None,
+        help="Force saturation F_max, N; default: the study's controller.force_limit (a "
+             "peak force above it is flagged).", show_default=False)] = None,
     setpoint_weights: Annotated[str | None, typer.Option(
         help="Set-point weights B,C of the 2-DOF PID, each in [0, 1] (proportional, "
-             "derivative); default 1,1 (PID on the error), or the study's "
-             "controller.setpoint_weights.",
+             "derivative); default: the study's controller.setpoint_weights.",
         show_default=False)] = None,
     no_anti_windup: Annotated[bool, typer.Option(
         "--no-anti-windup", help="Integrate the error also in saturation (for "
         "comparisons; default: conditional integration when a force limit is set).")
     ] = False,
     derivative_freq_hz: Annotated[float | None, typer.Option(
-        help="Derivative filter corner, Hz (omega_d = 2 pi f); default 1000, or the "
-             "study's controller.derivative_freq_hz.", show_default=False)] = None,
+        help="Derivative filter corner, Hz (omega_d = 2 pi f); default: the study's "
+             "controller.derivative_freq_hz.", show_default=False)] = None,
     study_file: Annotated[Path | None, typer.Option(
-        "--study", help="Study YAML file: plant, model chain (FE, CB, grid, fit), "
-        "controller options, solver and nominal radius from it; options given explicitly "
-        "override it.", show_default=False)] = None,
+        "--study", help="Study YAML file (or a shipped study's name): plant, model chain "
+        "(FE, CB, grid, fit), controller options, solver, nominal radius and strokes from "
+        "it; options given explicitly override it. Default: the shipped study 'paper' "
+        "(one line on stderr says so).", show_default=False)] = None,
     trajectory: Annotated[str | None, typer.Option(
         "--trajectory", help="A named trajectory of the --study (its reference, length "
         "profile and duration), as the study's designs are tuned on.", show_default=False)
@@ -331,7 +346,11 @@ def simulate(
     as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
 ) -> None:
     """Simulate the closed loop (LPV or reduced beam + frame/carriage + PID) once and
-    print the metrics TV1, TV2, overshoot, settling time, RMS gripper error, peak force."""
+    print the metrics TV1, TV2, overshoot, settling time, RMS gripper error, peak force.
+
+    Every default is the study's (--study), else the shipped paper study's: force limit,
+    set-point weights, stroke, fit basis, solver. A peak force above the study's force
+    limit is flagged."""
     q = _resolve(radius, controller, reference, length, length_sweep, duration, plant, solver,
                  output_dt, macro_step, coupling, sample_period, force_limit,
                  setpoint_weights, no_anti_windup, derivative_freq_hz, study_file, trajectory)
@@ -348,6 +367,8 @@ def _run_simulation(q: _Request, as_json: bool) -> None:
     ref_kind = q.tr.reference.kind if q.tr is not None else (
         q.reference or ("step" if q.length is not None else "pulses"))
     opts = _controller_options(q)
+    if q.defaults:
+        typer.echo(defaults_line(q.study), err=True)
 
     t0 = time.perf_counter()
     beam, frame = _beam_model(q)
@@ -372,15 +393,47 @@ def _run_simulation(q: _Request, as_json: bool) -> None:
     metrics, stable, reason, frozen = _outcome(q, sim, res, ref_kind)
     inputs = {**sim.inputs(), "gains": dict(zip(GAIN_NAMES[q.controller], q.gains,
                                                 strict=True))}
-    if q.study_file is not None:
-        inputs["study"] = str(q.study_file)
+    inputs["study"] = (f"{DEFAULTS_STUDY} (shipped defaults)" if q.defaults
+                       else str(q.study_file))
+    flags = result_flags(metrics, q.study, inputs["study"])
     if as_json:
         emit_json({"inputs": inputs, "metrics": metrics, "stable": stable,
                    "reason": reason, "frozen_loop": frozen, "solver_info": res.info,
-                   "wall_s": wall_s, "model_s": model_s, "compile_s": compile_s})
+                   "wall_s": wall_s, "model_s": model_s, "compile_s": compile_s,
+                   "flags": flags})
         return
     _print_simulation(q, inputs, ref_kind, (lo, hi), (wall_s, model_s, compile_s), metrics,
                       stable, reason, frozen)
+    for flag in flags:
+        typer.echo(f"FLAG: {flag}")
+
+
+def defaults_line(study) -> str:
+    """The one line ``simulate`` without ``--study`` prints (stderr): what it took from
+    the shipped study :data:`DEFAULTS_STUDY`."""
+    from cddopt.study.shipped import shipped_study
+
+    c = study.controller
+    w = c.setpoint_weights
+    strokes = sorted({t.reference.amplitude for t in study.trajectories.values()
+                      if hasattr(t.reference, "amplitude")})
+    fmax = "none" if c.force_limit is None else f"{c.force_limit:g} N"
+    return (f"defaults from the shipped study {DEFAULTS_STUDY!r} ({shipped_study(DEFAULTS_STUDY)}"
+            f"): r = {study.nominal_radius * 1e3:g} mm, F_max {fmax}, set-point weights "
+            f"b = {w.proportional:g}, c = {w.derivative:g}, stroke "
+            f"{', '.join(f'{a:g}' for a in strokes)} m, fit basis {study.model.fit.basis}, "
+            f"solver {study.solver.method}; --study FILE for another, options override")
+
+
+def result_flags(metrics: dict, study, name: str) -> list[str]:
+    """What makes a result disagree with the study it follows: a peak force above the
+    study's force limit (an option raised it, or the controller ignored it)."""
+    fmax = study.controller.force_limit
+    peak = float(metrics.get("peak_force", math.nan))
+    if fmax is not None and math.isfinite(peak) and peak > fmax * (1 + 1e-9):
+        return [f"peak force {peak:.4g} N exceeds the force limit {fmax:g} N of the study "
+                f"{name}: not a design that study's motor can run"]
+    return []
 
 
 def _print_simulation(q: _Request, inputs: dict, ref_kind: str, length_range, times,
@@ -391,7 +444,7 @@ def _print_simulation(q: _Request, inputs: dict, ref_kind: str, length_range, ti
     where = f"l = {q.length:g} m" if q.length is not None else (
         f"l as in trajectory {q.trajectory!r}" if q.tr is not None
         else f"l: {hi:g} -> {lo:g} -> {hi:g} m")
-    if q.study_file is not None:
+    if not q.defaults:
         typer.echo(f"model from study file {q.study_file}"
                    + (f", trajectory {q.trajectory!r}" if q.trajectory else ""))
     typer.echo(f"radius {q.radius:g} m, plant {q.plant}, solver {q.solver}, "
@@ -416,6 +469,10 @@ def _print_simulation(q: _Request, inputs: dict, ref_kind: str, length_range, ti
             typer.echo(f"check M_T <= TV1 <= (2n+1) M_T: {b['lower']:.3g} <= {b['tv']:.3g} "
                        f"<= {b['upper']:.3g} (n = {b['order']}): "
                        f"{'holds' if b['lower_ok'] and b['upper_ok'] else 'VIOLATED'}")
+        elif ref_kind == "step" and stable and metrics.get("saturated_fraction"):
+            typer.echo("check M_T <= TV1 <= (2n+1) M_T: not made (the force saturates "
+                       f"{100 * metrics['saturated_fraction']:.0f} % of the time; the bound "
+                       "is the linear loop's)")
 
 
 # --------------------------------------------------------------------------- shared

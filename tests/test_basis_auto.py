@@ -213,7 +213,10 @@ def test_cli_lpv_basis_auto_text_and_json():
     assert f"basis auto: f = {sel['label']} chosen" in txt.stdout
     assert all(f"{c['label']} {100 * c['offgrid_freq_rel_err']:.3f} %" in txt.stdout
                for c in sel["candidates"])
+    default = json.loads(runner.invoke(app, ["lpv", "--grid", "6", "--n-elements", "20",
+                                             "--json"]).stdout)
+    assert default["basis_selection"] == sel  # the default is auto (the paper study's)
     fixed = json.loads(runner.invoke(app, ["lpv", "--grid", "6", "--n-elements", "20",
-                                           "--json"]).stdout)
+                                           "--basis", "l", "--json"]).stdout)
     assert fixed["basis_selection"]["requested"] == "l"
     assert [c["label"] for c in fixed["basis_selection"]["candidates"]] == ["l"]

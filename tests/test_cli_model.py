@@ -33,7 +33,15 @@ def test_lpv_json_schema():
     assert res.exit_code == 0, res.output
     out = json.loads(res.stdout)
     assert set(out) == {"radius", "grid", "degree", "basis", "basis_selection", "gain", "models"}
-    assert out["basis"] == "l" and out["degree"] == 1 and len(out["grid"]) == 5
+    # the default basis is the paper study's `auto`: f = l^-2 for this beam (docs/model.md
+    # §5), chosen among the candidates by its off-grid error
+    from cddopt.study.schema import load_study
+
+    assert load_study("paper").model.fit.basis == "auto"
+    sel = out["basis_selection"]
+    assert out["basis"] != "l" and out["degree"] == 1 and len(out["grid"]) == 5
+    assert sel["offgrid_freq_rel_err"] == min(c["offgrid_freq_rel_err"]
+                                              for c in sel["candidates"])
     for name in ("ag", "am"):
         m = out["models"][name]
         for key in ("grid_freq_rel_err", "offgrid_freq_rel_err", "grid_frf_rel_err",

@@ -43,6 +43,8 @@ def _strip(out: dict) -> dict:
 def test_study_file_equals_the_equivalent_flags(tmp_path):
     path = _study(tmp_path, """\
         name: cli-sim
+        extends: paper
+        radii: [0.016]
         nominal_radius: 0.016
         controller:
           derivative_freq_hz: 800.0
@@ -53,13 +55,15 @@ def test_study_file_equals_the_equivalent_flags(tmp_path):
         a = _json("--study", str(path), "--gains", GAINS, *case)
         b = _json("--radius", "0.016", "--derivative-freq-hz", "800", "--force-limit",
                   "20000", "--gains", GAINS, *case)
-        assert a["inputs"]["study"] == str(path) and "study" not in b["inputs"]
+        assert a["inputs"]["study"] == str(path)
+        assert b["inputs"]["study"] == "paper (shipped defaults)"
         assert _strip(a) == _strip(b)
         assert a["inputs"]["radius"] == 0.016
         assert a["inputs"]["controller"]["force_limit"] == 20000.0
     # the sampled-data controller and the solver settings come from the study too
     path2 = _study(tmp_path, """\
         name: cli-sim2
+        extends: paper
         controller: {sample_period: 0.0002}
         solver: {method: reference}
         """, "s2.yaml")
@@ -141,6 +145,7 @@ def test_missing_study_file_exits_2(tmp_path):
 def test_study_setpoint_weights_and_anti_windup_equal_the_flags(tmp_path):
     path = _study(tmp_path, """\
         name: cli-sim-2dof
+        extends: paper
         controller:
           force_limit: 3000.0
           setpoint_weights: {proportional: 0.5, derivative: 0.0}

@@ -14,14 +14,16 @@ from cddopt.cli import app
 runner = CliRunner()
 GAINS = "1e5,6e5,2.3e3"
 KEYS = {"inputs", "metrics", "stable", "reason", "frozen_loop", "solver_info", "wall_s",
-        "model_s", "compile_s"}
+        "model_s", "compile_s", "flags"}
 METRICS = {"tv1", "tv2", "overshoot_encoder", "overshoot_gripper", "settling_time_encoder",
            "settling_time_gripper", "rms_gripper_error", "peak_force", "saturated_fraction"}
 
 
 def test_simulate_step_json():
+    # the linear loop's TV bound needs an unsaturated run: the study without a force limit
     res = runner.invoke(app, ["simulate", "--radius", "0.012", "--gains", GAINS,
-                              "--length", "0.43", "--duration", "0.5", "--json"])
+                              "--length", "0.43", "--duration", "0.5", "--json",
+                              "--study", "paper-no-force-limit"])
     assert res.exit_code == 0, res.output
     out = json.loads(res.stdout)
     assert set(out) == KEYS
@@ -93,8 +95,9 @@ def test_simulate_real_subprocess_exit_codes():
 
 
 def test_simulate_setpoint_weights_and_anti_windup_options():
+    # a 1 m step (the shipped unit-stroke variant) at 3 kN: saturated most of the time
     base = ["simulate", "--gains", "1e5,2e6,2.3e3", "--length", "0.4", "--duration", "0.5",
-            "--force-limit", "3000", "--json"]
+            "--force-limit", "3000", "--json", "--study", "paper-unit-stroke"]
     runs = {}
     for extra in ([], ["--no-anti-windup"], ["--setpoint-weights", "0.5,0"]):
         res = runner.invoke(app, base + extra)
@@ -110,3 +113,38 @@ def test_simulate_setpoint_weights_and_anti_windup_options():
     for bad in ("1.5,0", "0.5", "a,b"):
         res = runner.invoke(app, base + ["--setpoint-weights", bad])
         assert res.exit_code == 2 and "setpoint" in res.output, (bad, res.output)
+
+
+def test_without_a_study_the_shipped_paper_study_gives_every_default():
+    """The issue's command: no --study, yet the paper's 2 kN limit, c = 0 and 0.1 m
+    stroke apply, one stderr line says so, and TV2 is the paper run's (Table II, 12 mm
+    LTI: the same gains give the same design)."""
+    from cddopt.study.schema import load_study
+
+    paper = load_study("paper")
+    args = ["simulate", "--radius", "0.012", "--gains", "700196.44,19016360.7,14573.38",
+            "--reference", "pulses", "--json"]
+    res = runner.invoke(app, args)
+    assert res.exit_code == 0, res.output
+    out = json.loads(res.stdout)
+    c = out["inputs"]["controller"]
+    assert c["force_limit"] == paper.controller.force_limit == 2000.0
+    assert (c["setpoint_weight_p"], c["setpoint_weight_d"]) == (1.0, 0.0)
+    assert out["inputs"]["reference"]["amplitude"] == 0.1
+    assert out["metrics"]["peak_force"] <= 2000.0 * (1 + 1e-12) and out["flags"] == []
+    line = [ln for ln in res.stderr.splitlines() if ln.startswith("defaults")]
+    assert len(line) == 1 and "'paper'" in line[0] and "F_max 2000 N" in line[0] \
+        and "c = 0" in line[0] and "stroke 0.1 m" in line[0] and "basis auto" in line[0]
+    with_study = runner.invoke(app, args[:-1] + ["--study", "paper", "--json"])
+    assert json.loads(with_study.stdout)["metrics"] == out["metrics"]
+    assert "defaults" not in with_study.stderr
+
+
+def test_a_peak_force_above_the_study_limit_is_flagged():
+    args = ["simulate", "--gains", "700196.44,19016360.7,14573.38", "--reference", "pulses",
+            "--force-limit", "1e9"]
+    out = json.loads(runner.invoke(app, args + ["--json"]).stdout)
+    assert out["metrics"]["peak_force"] > 2000.0
+    assert len(out["flags"]) == 1 and "exceeds the force limit 2000 N" in out["flags"][0]
+    text = runner.invoke(app, args).stdout
+    assert "FLAG: peak force" in text

@@ -698,8 +698,8 @@ def _tradeoff_figure(results) -> StudyFigure:
     ax.set_xlabel("TV1 — total variation of the encoder / that of the reference [-]")
     ax.set_ylabel("TV2 — total variation of the gripper / that of the reference [-]")
     n_ok = sum(1 for r in rows if r.get(MEETS))
-    ax.set_title(f"{n_ok} of {len(rows)} designs {MEETS_TEXT} "
-                 "(lower is better on both axes; ideal 1, 1)", loc="left", fontsize=8.5)
+    ax.set_title(f"{n_ok} of {len(rows)} designs {MEETS_TEXT}\n"
+                 "lower is better on both axes; ideal (1, 1)", loc="left", fontsize=8.5)
     handles = encoding_legend(radii, beam, [_ROLE_LABEL[k] for k in _SWEEP_ROLES])
     handles += [Line2D([], [], ls="--", color="black", label="TV2 = 2 limit"),
                 Line2D([], [], marker="*", ls="none", ms=10, color="0.4", label="ideal (1, 1)")]
