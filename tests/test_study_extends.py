@@ -170,3 +170,54 @@ def test_every_pointer_of_a_shipped_config_exists(config):
             assert any(h.startswith(title) for h in heads), f"{config.name}: {doc} {title!r}"
         if section:
             assert any(h.startswith(section) for h in heads), f"{config.name}: {doc} {section}"
+
+
+def test_init_writes_a_commented_study_that_is_its_base_until_edited(tmp_path):
+    res = _cddopt("init", "mine", cwd=tmp_path)
+    assert res.returncode == 0, res.stderr
+    text = (tmp_path / "mine.yaml").read_text(encoding="utf-8")
+    assert "extends: paper" in text and text.count("\n# ") > 5
+    mine, paper = load_study(tmp_path / "mine.yaml"), load_study("paper")
+    assert _changed(paper, mine) == {"name"}
+    # uncommenting a line changes that key only
+    edited = text.replace("#   force_limit: 2000", "controller:\n  force_limit: 1500")
+    (tmp_path / "mine.yaml").write_text(edited.replace("# controller:\n", ""), "utf-8")
+    assert _changed(paper, load_study(tmp_path / "mine.yaml")) == {"name",
+                                                                   "controller.force_limit"}
+    again = _cddopt("init", "mine", cwd=tmp_path)
+    assert again.returncode == 3 and "exists" in again.stderr
+    bad = _cddopt("init", "x", "--from", "papr", cwd=tmp_path)
+    assert bad.returncode == 2 and "did you mean 'paper'" in bad.stderr
+
+
+def _quick_start() -> str:
+    """The README quick start's shell block, verbatim."""
+    readme = (ROOT / "README.md").read_text(encoding="utf-8")
+    part = readme[readme.index("## Quick start"):]
+    return part[part.index("```sh\n") + 6:part.index("\n```", part.index("```sh\n"))]
+
+
+def _bash(script: str, cwd: Path) -> subprocess.CompletedProcess:
+    """``script`` in bash with the README's set-up done: this interpreter's cddopt on PATH."""
+    env = {**os.environ, "PATH": f"{Path(sys.executable).parent}:{os.environ['PATH']}"}
+    return subprocess.run(["bash", "-euo", "pipefail", "-c", script], cwd=cwd, env=env,
+                          capture_output=True, text=True, timeout=1800)
+
+
+def test_the_quick_start_study_is_valid_in_an_empty_folder(tmp_path):
+    block = _quick_start()
+    first = block[:block.index("cddopt show")]
+    # the file it writes, then a dry run of it instead of the run (fast)
+    res = _bash(first.replace("--summary", "--dry-run").split("cddopt report")[0], tmp_path)
+    assert res.returncode == 0, res.stderr
+    s = load_study(tmp_path / "mystudy.yaml")
+    assert s.radii == [0.010, 0.014] and s.controller.force_limit == 1500.0
+    assert s.controller.setpoint_weights == load_study("paper").controller.setpoint_weights
+
+
+@pytest.mark.slow
+def test_the_quick_start_runs_verbatim_in_an_empty_folder(tmp_path):
+    res = _bash(_quick_start(), tmp_path)
+    assert res.returncode == 0, res.stderr
+    assert (tmp_path / "results" / "mystudy" / "report.html").is_file()
+    assert any((tmp_path / "figs").iterdir())
