@@ -54,3 +54,29 @@ def smoke_svgs() -> dict[str, bytes]:
 def cached_figure_bytes(fig: fg.StudyFigure, fmt: str) -> bytes:
     """:func:`cddopt.study.figures.figure_bytes` of the cached smoke figures."""
     return (smoke_pngs() if fmt == "png" else smoke_svgs())[fig.name]
+
+
+def documented_columns() -> dict[str, list[str]]:
+    """The CSV columns of each table as docs/api.md "Table columns" lists them."""
+    import re
+
+    text = (ROOT / "docs" / "api.md").read_text(encoding="utf-8")
+    text = text[text.index("## Table columns"):]
+    return {m.group(1): re.findall(r"`([^`]+)`", m.group(2))
+            for m in re.finditer(r"^- `(\w+)`: (.+)$", text, re.M)}
+
+
+def check_documented_columns(tables: dict) -> list[str]:
+    """Every non-empty table of ``tables`` has exactly the columns docs/api.md lists
+    (asserted); returns the names of the tables checked."""
+    from cddopt.study.report import csv_column
+
+    docs = documented_columns()
+    checked = []
+    for name, rows in tables.items():
+        if not rows:
+            continue
+        cols = [csv_column(c) for c in dict.fromkeys(c for r in rows for c in r)]
+        assert docs.get(name) == cols, (name, cols)
+        checked.append(name)
+    return checked

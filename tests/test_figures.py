@@ -267,3 +267,9 @@ def test_runs_without_a_stored_lpv_are_refitted(smoke_results):
         assert m.lpv_source == "refitted" and stored[r].lpv_source == "results"
         for l in m.lengths:
             np.testing.assert_allclose(m.lpv.ag.frf(l, f), stored[r].lpv.ag.frf(l, f), rtol=1e-9)
+
+
+def test_docs_api_lists_the_columns_of_a_real_run(smoke_results):
+    """docs/api.md "Table columns" is the CSV header of every table of the smoke run."""
+    checked = _smoke_report.check_documented_columns(build_tables(smoke_results))
+    assert {"table1", "table2", "table3", "table4", "tradeoff"} <= set(checked)

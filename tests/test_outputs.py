@@ -213,6 +213,7 @@ def test_design_space_page_has_a_point_for_every_stable_design(tmp_path):
     assert all(1.05 / (luminance(c) + 0.05) >= 1.5 for c in colors.values())
     tables = build_tables(results)
     assert "KP0 [N/m]" in tables["design_space"][0]
+    assert "design_space" in _smoke_report.check_documented_columns(tables)  # docs/api.md
     page = render_html(results, tables, list(figs.values()))
     nums = [int(n) for n in re.findall(r"<b>Figure (\d+)\.", page)]
     assert nums == list(range(1, len(nums) + 1))
