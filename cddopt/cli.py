@@ -189,4 +189,4 @@ def main() -> None:
 
 
 # the study commands (run, report, cache) and `simulate` register themselves on `app`
-from cddopt import cli_init, cli_simulate, cli_study  # noqa: E402,F401
+from cddopt import cli_export, cli_init, cli_simulate, cli_study  # noqa: E402,F401
