@@ -19,7 +19,8 @@ JSON output (``--json``): exactly one object with the keys
 ``flags``         what disagrees with the study followed (:func:`result_flags`);
 ``wall_s``        seconds of the simulation itself: the gain-independent preparation and
                   the run, excluding start-up, the model chain (``model_s``) and the
-                  one-off numba compilation/cache load (``compile_s``).
+                  one-off numba compilation/cache load (``compile_s``: the first of
+                  two identical runs less the second; only the kernel used compiles).
 
 ``--study FILE.yaml`` takes the model from a study file (loaded and validated by
 :func:`cddopt.study.schema.load_study`; a bad file is reported as for ``cddopt run``:
@@ -361,7 +362,7 @@ def simulate(
 def _run_simulation(q: _Request, as_json: bool) -> None:
     """Steps 3-8 of ``cddopt simulate``: model, simulation, verdict, output."""
     from cddopt.controllers import GAIN_NAMES
-    from cddopt.simulate import compile_kernels, make_simulator
+    from cddopt.simulate import make_simulator
 
     lo, hi = _length_range(q)
     ref_kind = q.tr.reference.kind if q.tr is not None else (
@@ -373,12 +374,11 @@ def _run_simulation(q: _Request, as_json: bool) -> None:
     t0 = time.perf_counter()
     beam, frame = _beam_model(q)
     model_s = time.perf_counter() - t0
-    t0 = time.perf_counter()
     numba_notice()
-    compile_kernels()
-    compile_s = time.perf_counter() - t0
 
-    # step 6: simulate
+    # step 6: simulate — twice: the first run compiles (or loads from numba's cache) only
+    # the kernel this solver and plant use, its extra time is compile_s (compiling every
+    # kernel up front cost 3-4 kernels for the one needed)
     ref, len_traj = _trajectory(q, ref_kind, lo, hi)
     kwargs: dict = {"output_dt": q.output_dt}
     if q.solver == "cosim":
@@ -387,8 +387,13 @@ def _run_simulation(q: _Request, as_json: bool) -> None:
         kwargs["max_step"] = q.max_step
     t0 = time.perf_counter()
     sim = make_simulator(q.solver, beam, frame, ref, len_traj, opts, q.duration, **kwargs)
+    quietly(sim.run, q.gains)
+    first_s = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    sim = make_simulator(q.solver, beam, frame, ref, len_traj, opts, q.duration, **kwargs)
     res = quietly(sim.run, q.gains)
     wall_s = time.perf_counter() - t0
+    compile_s = max(0.0, first_s - wall_s)
 
     metrics, stable, reason, frozen = _outcome(q, sim, res, ref_kind)
     inputs = {**sim.inputs(), "gains": dict(zip(GAIN_NAMES[q.controller], q.gains,

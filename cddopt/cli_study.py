@@ -445,8 +445,10 @@ def _latest_run() -> Path:
 
 
 def _write_figures_and_html(results, tables, html_path: Path | None,
-                            figures_dir: Path | None) -> None:
-    """`report --html/--figures`: render every figure once, write the files asked for."""
+                            figures_dir: Path | None, run_dir: Path | None = None) -> None:
+    """`report --html/--figures`: render every figure once, write the files asked for.
+    The page alone takes its PNGs from the run's figure cache, or renders them on 2
+    workers and caches them (:func:`cddopt.study.figures.render_run_figures`)."""
     import importlib
 
     from cddopt.study import fsio
@@ -474,6 +476,15 @@ def _write_figures_and_html(results, tables, html_path: Path | None,
         typer.echo(f"{head}{step}: {name} ({time.perf_counter() - t0:.1f} s){tail}", err=True,
                    nl=not tty)
 
+    if figures_dir is None and run_dir is not None and html_path is not None:
+        rendered = fg.render_run_figures(run_dir, n_jobs=REPORT_WORKERS,
+                                         progress=lambda k, _n, name: progress(
+                                             f"{k} figures", k, name))
+        html_path.parent.mkdir(parents=True, exist_ok=True)
+        fsio.atomic_write(html_path, render_html(results, tables, rendered,
+                                                 {f.name: f.png for f in rendered}))
+        typer.echo(str(html_path))
+        return
     figs = fg.build_figures(results, progress=lambda k, _n, name: progress("figure", k, name))
     images = {}
     for k, f in enumerate(figs, 1):
@@ -493,6 +504,11 @@ def _write_figures_and_html(results, tables, html_path: Path | None,
         html_path.parent.mkdir(parents=True, exist_ok=True)
         fsio.atomic_write(html_path, render_html(results, tables, figs, images))
         typer.echo(str(html_path))
+
+
+#: Workers rendering the page's figures: the 2 cores of the machine class the project
+#: is measured on (a matplotlib figure renders on one core).
+REPORT_WORKERS = 2
 
 
 @command()
@@ -524,7 +540,7 @@ def report(
     if html or html_path is not None or figures is not None:
         _write_figures_and_html(results, tables,
                                 (html_path or run_dir / "report.html")
-                                if html or html_path is not None else None, figures)
+                                if html or html_path is not None else None, figures, run_dir)
         _say_missing(results)
         return
     if fmt == "json":

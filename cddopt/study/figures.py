@@ -1098,6 +1098,67 @@ def design_figures(d) -> list[StudyFigure]:
 MAX_MODEL_RADII = 4
 
 
+def _makers(results: dict[str, Any], models: dict[float, RadiusModels] | None,
+            cache: Path | None) -> list:
+    """The figure makers of a run, in the order of the HTML page (each returns a figure,
+    a list of figures or None).  The list depends on the results only; the models (FE
+    and CB of every radius) are computed by the first maker that needs them."""
+    import functools
+
+    study = study_of(results)
+    radii_all = sorted(float(m["radius"]) for m in results["models"].values())
+    reduced_for = radii_all if len(radii_all) <= MAX_MODEL_RADII else \
+        [r for r in radii_all if math.isclose(r, study.nominal_radius)]
+
+    @functools.cache
+    def mods() -> dict[float, RadiusModels]:
+        return models if models is not None else load_models(results, cache, reduced_for)
+
+    if models is not None:
+        radii_models = sorted(models)
+        model_radii = [r for r in radii_models if models[r].reduced] \
+            if len(models) <= MAX_MODEL_RADII else \
+            [r for r in radii_models if math.isclose(r, study.nominal_radius)
+             and models[r].reduced]
+    else:
+        radii_models, model_radii = radii_all, reduced_for
+    frame = frame_params(study)
+    wd = 2 * math.pi * study.controller.derivative_freq_hz
+    makers = []
+    if tradeoff_designs(results):
+        makers.append(lambda: _tradeoff_figure(results))
+    for r in model_radii:
+        makers += [lambda r=r: _frf_figure(mods()[r], results),
+                   lambda r=r: _frf_disp_figure(mods()[r], frame),
+                   lambda r=r: _loci_figure(mods()[r], "ag", results),
+                   lambda r=r: _loci_figure(mods()[r], "am", results)]
+    if radii_models:
+        makers.append(lambda: _pzmap_figure(mods()))
+    radii = sorted({float(j["radius"]) for j in results["jobs"].values()})
+    for r in radii:
+        makers += [lambda r=r: _step_figure(results, r), lambda r=r: _sweep_figure(results, r)]
+    for r in radii_models:
+        makers.append(lambda r=r: _loop_figure(results, mods()[r], frame, wd))
+    for r in radii:
+        makers.append(lambda r=r: _gains_figure(results, r))
+    makers.append(lambda: _cost_figure(results))
+    makers.append(lambda: _design_space_figures(results))
+    makers.append(lambda: _front_responses_figures(results))
+    return makers
+
+
+def _made(make, freeze: bool = True) -> list[StudyFigure]:
+    """The figures of one maker, laid out once and frozen (every save draws the same
+    picture) unless ``freeze`` is False (one PNG only: the save lays it out)."""
+    out = make()
+    new = out if isinstance(out, list) else [out] if out is not None else []
+    for f in new:
+        if freeze:
+            f.figure.draw_without_rendering()
+            f.figure.set_layout_engine("none")
+    return new
+
+
 def build_figures(results: dict[str, Any], models: dict[float, RadiusModels] | None = None,
                   cache: Path | None = None, progress=None) -> list[StudyFigure]:
     """Every figure of a run, in the order of the HTML page (module notes).
@@ -1105,48 +1166,125 @@ def build_figures(results: dict[str, Any], models: dict[float, RadiusModels] | N
     ``progress(done, total, name)`` is called after each figure (e.g. to print a line).
     """
     with _style():
-        study = study_of(results)
-        radii_all = sorted(float(m["radius"]) for m in results["models"].values())
-        if models is None:
-            models = load_models(results, cache, radii_all if len(radii_all) <= MAX_MODEL_RADII
-                                 else [study.nominal_radius])
-        frame = frame_params(study)
-        wd = 2 * math.pi * study.controller.derivative_freq_hz
-        makers = []
-        if tradeoff_designs(results):
-            makers.append(lambda: _tradeoff_figure(results))
-        model_radii = [r for r in sorted(models) if models[r].reduced] \
-            if len(models) <= MAX_MODEL_RADII else \
-            [r for r in sorted(models) if math.isclose(r, study.nominal_radius)
-             and models[r].reduced]
-        for r in model_radii:
-            m = models[r]
-            makers += [lambda m=m: _frf_figure(m, results),
-                       lambda m=m: _frf_disp_figure(m, frame),
-                       lambda m=m: _loci_figure(m, "ag", results),
-                       lambda m=m: _loci_figure(m, "am", results)]
-        if models:
-            makers.append(lambda: _pzmap_figure(models))
-        radii = sorted({float(j["radius"]) for j in results["jobs"].values()})
-        for r in radii:
-            makers += [lambda r=r: _step_figure(results, r), lambda r=r: _sweep_figure(results, r)]
-        for r in sorted(models):
-            makers.append(lambda r=r: _loop_figure(results, models[r], frame, wd))
-        for r in radii:
-            makers.append(lambda r=r: _gains_figure(results, r))
-        makers.append(lambda: _cost_figure(results))
-        makers.append(lambda: _design_space_figures(results))
-        makers.append(lambda: _front_responses_figures(results))
         figs: list[StudyFigure] = []
-        for make in makers:
-            out = make()
-            new = out if isinstance(out, list) else [out] if out is not None else []
-            for f in new:  # lay out once, then freeze: every save draws the same picture
-                f.figure.draw_without_rendering()
-                f.figure.set_layout_engine("none")
+        for make in _makers(results, models, cache):
+            for f in _made(make):
                 figs.append(f)
                 if progress is not None:
                     progress(len(figs), None, f.name)
+    return figs
+
+
+@dataclass(frozen=True)
+class RenderedFigure:
+    """A figure as the HTML page needs it: its text and its PNG (no matplotlib object)."""
+
+    name: str
+    section: str
+    title: str
+    caption: str
+    png: bytes
+
+
+#: Bump when a figure changes without its source file changing (the cache key also holds
+#: the source of this module and of the package version).
+FIGURE_CACHE_VERSION = 1
+
+
+def figure_cache_key(run_dir: Path) -> str:
+    """The key of a run's rendered figures: the run's result files, this module's source
+    and the package version (another run, or other figure code, renders again)."""
+    import hashlib
+
+    from cddopt import __version__
+    from cddopt.study.results import result_files
+
+    h = hashlib.sha256(f"{FIGURE_CACHE_VERSION}:{__version__}:".encode())
+    h.update(Path(__file__).read_bytes())
+    for p in result_files(Path(run_dir)):
+        h.update(p.name.encode())
+        h.update(p.read_bytes())
+    return h.hexdigest()[:32]
+
+
+def _render_chunk(run_dir: str, indices: Sequence[int]) -> list[tuple[int, RenderedFigure]]:
+    """Build and render the figures of makers ``indices`` of the run (one worker's share)."""
+    from cddopt.study.results import read_results
+
+    results = read_results(Path(run_dir))
+    out: list[tuple[int, RenderedFigure]] = []
+    with _style():
+        makers = _makers(results, None, None)
+        for i in indices:
+            for f in _made(makers[i], freeze=False):
+                buf = io.BytesIO()
+                f.figure.savefig(buf, format="png", metadata=_METADATA["png"])
+                out.append((i, RenderedFigure(f.name, f.section, f.title, f.caption,
+                                              buf.getvalue())))
+    return out
+
+
+def _cache_read(folder: Path) -> list[RenderedFigure] | None:
+    import json as _json
+
+    index = folder / "index.json"
+    if not index.is_file():
+        return None
+    try:
+        meta = _json.loads(index.read_text(encoding="utf-8"))
+        return [RenderedFigure(m["name"], m["section"], m["title"], m["caption"],
+                               (folder / f"{m['name']}.png").read_bytes()) for m in meta]
+    except (OSError, ValueError, KeyError):
+        return None  # a damaged cache renders again
+
+
+def _cache_write(folder: Path, figs: Sequence[RenderedFigure]) -> None:
+    import json as _json
+
+    from cddopt.study import fsio
+
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        for f in figs:
+            fsio.atomic_write(folder / f"{f.name}.png", f.png, durable=False)
+        fsio.atomic_write(folder / "index.json", _json.dumps(
+            [{"name": f.name, "section": f.section, "title": f.title, "caption": f.caption}
+             for f in figs], indent=1).encode(), durable=False)
+    except OSError:
+        pass  # a read-only run folder: the page is still written, only not cached
+
+
+def render_run_figures(run_dir: Path, n_jobs: int = 2, use_cache: bool = True,
+                       progress=None) -> list[RenderedFigure]:
+    """Every figure of the run in ``run_dir`` as PNG, in the page's order: from the run's
+    figure cache (``RUN/.figures/<key>``, :func:`figure_cache_key`) when it holds this
+    run's figures, else built and rendered by ``n_jobs`` joblib workers (makers dealt
+    round-robin, each worker reads the run itself) and cached.  Byte-identical to
+    rendering them one by one in one process."""
+    from cddopt.study.results import read_results
+
+    folder = Path(run_dir) / ".figures" / figure_cache_key(run_dir)
+    if use_cache:
+        hit = _cache_read(folder)
+        if hit is not None:
+            return hit
+    with _style():
+        n = len(_makers(read_results(Path(run_dir)), None, None))
+    chunks = [list(range(k, n, max(1, n_jobs))) for k in range(max(1, n_jobs))]
+    chunks = [c for c in chunks if c]
+    if len(chunks) > 1:
+        from joblib import Parallel, delayed
+
+        parts = Parallel(n_jobs=len(chunks), backend="loky")(
+            delayed(_render_chunk)(str(run_dir), c) for c in chunks)
+    else:
+        parts = [_render_chunk(str(run_dir), range(n))]
+    # a stable sort: the figures of one maker keep their order
+    figs = [f for _i, f in sorted((x for part in parts for x in part), key=lambda x: x[0])]
+    if progress is not None:
+        progress(len(figs), len(figs), "rendered")
+    if use_cache:
+        _cache_write(folder, figs)
     return figs
 
 
