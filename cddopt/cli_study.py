@@ -122,7 +122,9 @@ def _check_writable(folder: Path, what: str) -> None:
 
 @command()
 def run(
-    study_file: Annotated[Path, typer.Argument(help="Study YAML file.", show_default=False)],
+    study_file: Annotated[Path, typer.Argument(
+        help="Study YAML file, or the name of a shipped study (paper, design-space, ...).",
+        show_default=False)],
     jobs: Annotated[int | None, typer.Option(
         "--jobs", "-j", help="Parallel workers (default: the study's `jobs`).")] = None,
     out: Annotated[Path | None, typer.Option(help="Run folder (default: the study's "
@@ -151,6 +153,9 @@ def run(
 
     _check_backend(backend, scheduler)
     shard_ij = _parse_shard(shard) if shard is not None else None
+    from cddopt.study.shipped import study_argument
+
+    study_file = study_argument(study_file)
     study = load_study(study_file)
     n_jobs = _n_jobs(jobs, study.jobs, scheduler)
     out_dir = out if out is not None else _inside_cwd(study.output_directory(),
@@ -402,13 +407,12 @@ def _write_run_files(payload, out_dir: Path, cache_dir: Path):
 
 
 def _summary(tables) -> str:
-    """A few lines: per trajectory (or the trade-off), the designs meeting TV2 <= 2."""
+    """A few lines: per trajectory (or the trade-off), the designs whose verdict meets
+    the limit (stable, reaches every move, force within the limit, TV2 <= 2)."""
     import math
 
     from cddopt.study.report import TV_LIMIT
-
-    def meets(x) -> bool:
-        return x is not None and math.isfinite(x) and x <= TV_LIMIT
+    from cddopt.study.rows import MEETS
 
     def label(r) -> str:
         return (f"r = {r['radius [m]'] * 1e3:g} mm {r['controller']} (TV1 {r['TV1']:.3g}, "
@@ -424,16 +428,13 @@ def _summary(tables) -> str:
     for what, rows in groups:
         ok = sorted((r for r in rows if r.get("TV2") is not None and math.isfinite(r["TV2"])
                      and math.isfinite(r["TV1"])), key=lambda r: (r["TV2"], r["TV1"]))
-        # the tables' verdict when they carry one (stable, reaches every move, force
-        # within the limit, TV2 <= 2), else the TV2 limit alone
-        good = [r for r in ok if (r["meets TV2<=2"] if "meets TV2<=2" in r
-                                  else meets(r["TV2"]))]
+        good = [r for r in ok if r.get(MEETS)]
         if good:
-            out.append(f"{what}: {len(good)} of {len(rows)} designs meet TV2 <= "
-                       f"{TV_LIMIT:g}; best {label(good[0])}")
+            out.append(f"{what}: {len(good)} of {len(rows)} designs meet the verdict "
+                       f"(TV2 <= {TV_LIMIT:g} and the rest); best {label(good[0])}")
         elif ok:
-            out.append(f"{what}: no design of {len(rows)} meets TV2 <= {TV_LIMIT:g} with the "
-                       f"verdict; lowest TV2 {label(ok[0])}"
+            out.append(f"{what}: no design of {len(rows)} meets the verdict (TV2 <= "
+                       f"{TV_LIMIT:g} and the rest); lowest TV2 {label(ok[0])}"
                        + (f": {ok[0]['verdict']}" if ok[0].get("verdict") else ""))
         else:
             out.append(f"{what}: no stable design of {len(rows)}")
@@ -492,8 +493,10 @@ def _latest_run() -> Path:
 
 
 def _write_figures_and_html(results, tables, html_path: Path | None,
-                            figures_dir: Path | None) -> None:
-    """`report --html/--figures`: render every figure once, write the files asked for."""
+                            figures_dir: Path | None, run_dir: Path | None = None) -> None:
+    """`report --html/--figures`: render every figure once, write the files asked for.
+    The page alone takes its PNGs from the run's figure cache, or renders them on 2
+    workers and caches them (:func:`cddopt.study.figures.render_run_figures`)."""
     import importlib
 
     from cddopt.study import fsio
@@ -516,6 +519,15 @@ def _write_figures_and_html(results, tables, html_path: Path | None,
         typer.echo(f"{head}{step}: {name} ({time.perf_counter() - t0:.1f} s){tail}", err=True,
                    nl=not tty)
 
+    if figures_dir is None and run_dir is not None and html_path is not None:
+        rendered = fg.render_run_figures(run_dir, n_jobs=REPORT_WORKERS,
+                                         progress=lambda k, _n, name: progress(
+                                             f"{k} figures", k, name))
+        html_path.parent.mkdir(parents=True, exist_ok=True)
+        fsio.atomic_write(html_path, render_html(results, tables, rendered,
+                                                 {f.name: f.png for f in rendered}))
+        typer.echo(str(html_path))
+        return
     figs = fg.build_figures(results, progress=lambda k, _n, name: progress("figure", k, name))
     images = {}
     for k, f in enumerate(figs, 1):
@@ -534,6 +546,11 @@ def _write_figures_and_html(results, tables, html_path: Path | None,
     if html_path is not None:
         fsio.atomic_write(html_path, render_html(results, tables, figs, images))
         typer.echo(str(html_path))
+
+
+#: Workers rendering the page's figures: the 2 cores of the machine class the project
+#: is measured on (a matplotlib figure renders on one core).
+REPORT_WORKERS = 2
 
 
 @command()
@@ -564,7 +581,7 @@ def report(
     results = read_results(run_dir)
     tables = build_tables(results)
     if html_target is not None or figures is not None:
-        _write_figures_and_html(results, tables, html_target, figures)
+        _write_figures_and_html(results, tables, html_target, figures, run_dir)
         _say_missing(results)
         return
     if fmt == "json":
