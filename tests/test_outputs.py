@@ -254,8 +254,18 @@ def test_cost_history_is_stored_and_plotted_when_present(run_dir, tmp_path):
                                   history)
     fig = fg._cost_figure(back)
     ln = fig.lines()["cost:r0.012/lti_sweep"]
-    np.testing.assert_array_equal(ln.get_ydata(), history)
+    n = back["jobs"]["r0.012__lti_sweep"]["response"]["t"].size  # eq. 17: 2·cost/N, m²
+    np.testing.assert_allclose(ln.get_ydata(), 2.0 * history / n, rtol=1e-15)
     np.testing.assert_array_equal(ln.get_xdata(), [1, 2, 3, 4])
+    # move_and_settle's cost is already a mean, dimensionless: plotted and stored as is
+    study = json.loads(results["meta"]["study_json"])
+    study["optimiser"]["objective"] = "move_and_settle"
+    results["meta"]["study_json"] = json.dumps(study)
+    write_results(tmp_path / "mas", results)
+    with h5py.File(tmp_path / "mas" / "results.h5", "r") as f:
+        assert f["designs/r0.012__lti_sweep/tuning/cost_history"].attrs["units"] == "1"
+    ln = fg._cost_figure(read_results(tmp_path / "mas")).lines()["cost:r0.012/lti_sweep"]
+    np.testing.assert_array_equal(ln.get_ydata(), history)
 
 
 def test_run_summary_is_short_and_keeps_the_exit_code(tmp_path, monkeypatch):

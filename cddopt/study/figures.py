@@ -953,14 +953,28 @@ def _loop_figure(results, m: RadiusModels, frame, wd: float) -> StudyFigure | No
 
 
 # =========================================================================== convergence
-def mean_square_history(job: dict[str, Any]) -> np.ndarray:
-    """The LM cost history of a tuned design as the mean square tracking error
-    mean((r − x_g)²) = 2·cost/N (m²), N the output samples of its response: the cost
-    ½Σ(r − x_g)² divided out of its dependence on the output step."""
+def mean_square_history(job: dict[str, Any], objective: str = "tracking") -> np.ndarray:
+    """The LM cost history of a tuned design on a scale that does not depend on the
+    output step: for ``tracking`` (eq. 17, ½Σ(r − x_g)², m²) the mean square tracking
+    error mean((r − x_g)²) = 2·cost/N (m²), N the output samples of its response; for
+    ``move_and_settle`` the cost itself, which is already a mean (dimensionless,
+    docs/model.md §2.7)."""
     h = np.asarray(job["result"]["cost_history"], float).ravel()
-    n = int(np.size(job["response"]["t"]))
     h = np.where(np.isfinite(h) & (h > 0), h, np.nan)  # a guarded (diverged) trial
+    if objective != "tracking":
+        return h
+    n = int(np.size(job["response"]["t"]))
     return 2.0 * h / max(n, 1)
+
+
+#: The convergence figure's axis label and caption words per objective.
+_COST_WORDS = {
+    "tracking": ("mean square error mean((r − x_g)²) [m²]",
+                 "the mean square gripper error 2·cost/N over the N output samples"),
+    "move_and_settle": ("move-and-settle cost (§2.7) [–]",
+                        "the dimensionless move-and-settle cost of docs/model.md §2.7 "
+                        "(tracking per stroke², settle windows per band², TV2 excess)"),
+}
 
 
 _ROLE_LINE = {"lti_fixed": ":", "lti_sweep": "-", "lpv_opt": "--"}
@@ -975,27 +989,29 @@ def _cost_figure(results) -> StudyFigure | None:
             and np.asarray((j.get("result") or {}).get("cost_history", [])).size > 0]
     if not jobs:
         return None
+    objective = json.loads(results["meta"]["study_json"]).get("optimiser", {}).get(
+        "objective", "tracking")
+    label, words = _COST_WORDS.get(objective, _COST_WORDS["tracking"])
     radii = sorted({float(j["radius"]) for j in jobs})
     colors = radius_colors(radii)
     fig, axes = _new(9.0, 4.6)
     ax = axes[0, 0]
     for j in sorted(jobs, key=lambda j: (j["radius"], j["role"], j["fixed_length"])):
-        h = mean_square_history(j)
+        h = mean_square_history(j, objective)
         ax.semilogy(np.arange(1, h.size + 1), h, color=colors[float(j["radius"])],
                     ls=_ROLE_LINE[j["role"]], lw=1.0, gid=f"cost:{j['job_id']}")
     ax.set_xlabel("simulation of the tuning [-]")
-    ax.set_ylabel("mean square error mean((r − x_g)²) [m²]")
+    ax.set_ylabel(label)
     roles = [k for k in _ROLE_LINE if any(j["role"] == k for j in jobs)]
     handles = [Line2D([], [], color=colors[r], label=f"r = {r * 1e3:g} mm") for r in radii]
     handles += [Line2D([], [], color="0.3", ls=_ROLE_LINE[k], label=_ROLE_LABEL[k])
                 for k in roles]
     ax.legend(handles=handles, loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=7.5)
-    fig.suptitle("Levenberg–Marquardt convergence: tracking error against simulations")
+    fig.suptitle(f"Levenberg–Marquardt convergence: the {objective} cost against simulations")
     return StudyFigure("convergence", "convergence", "Optimiser convergence",
                        "The cost the LM optimiser minimises at each simulation it made "
-                       "(screening, steps and finite differences), per tuned design, as the "
-                       "mean square gripper error 2·cost/N over the N output samples "
-                       "(independent of the output step). Colour: beam radius; line: "
+                       "(screening, steps and finite differences), per tuned design, as "
+                       f"{words} (independent of the output step). Colour: beam radius; line: "
                        "controller. The interpolated LPV schedule is evaluated, not tuned, "
                        "and is not shown.", fig)
 

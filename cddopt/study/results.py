@@ -331,6 +331,19 @@ METRIC_UNITS: dict[str, str] = {
 TUNING_UNITS: dict[str, str] = {"tv1": "1", "tv2": "1", "cost": "m^2", "initial_cost": "m^2",
                                 "wall_s": "s", "cost_history": "m^2", "start_costs": "m^2",
                                 "start_gains": "SI, the units of gains/ in their order"}
+#: The tuning fields whose unit is the objective's cost unit (docs/model.md §2.7).
+_COST_FIELDS = ("cost", "initial_cost", "cost_history", "start_costs")
+
+
+def cost_units(study_json: str) -> dict[str, str]:
+    """:data:`TUNING_UNITS` with the cost fields in the unit of the study's objective:
+    m² for ``tracking`` (eq. 17), dimensionless ("1") for ``move_and_settle``."""
+    try:
+        objective = json.loads(study_json or "{}").get("optimiser", {}).get("objective")
+    except (ValueError, AttributeError):
+        objective = None
+    unit = "m^2" if objective in (None, "tracking") else "1"
+    return {**TUNING_UNITS, **{k: unit for k in _COST_FIELDS}}
 _DESIGN_ATTRS = ("job_id", "role", "controller", "trajectory", "key", "done", "group",
                  "variant", "in_run")
 _LONG_TEXT = 4096  # longer strings go into datasets (attributes are limited to 64 KiB)
@@ -468,7 +481,7 @@ def _read_gains(g: h5py.Group) -> np.ndarray:
     return np.array([_f64(g, n) for n in order.split(",")] if order else [], float)
 
 
-def _write_tuning(group: h5py.Group, res: dict[str, Any]) -> None:
+def _write_tuning(group: h5py.Group, res: dict[str, Any], units: dict[str, str]) -> None:
     t = group.create_group("tuning")
     controller = str(res.get("controller", ""))
     for k, v in res.items():
@@ -476,12 +489,12 @@ def _write_tuning(group: h5py.Group, res: dict[str, Any]) -> None:
             _write_gains(t, k, controller, v)
         elif isinstance(v, np.ndarray) or isinstance(v, list | tuple):
             ds = t.create_dataset(k, data=np.asarray(v))
-            ds.attrs["units"] = TUNING_UNITS.get(k, "")
+            ds.attrs["units"] = units.get(k, "")
         elif isinstance(v, dict):
             write_payload(t.create_group(k), v)
         else:
             t.attrs[k] = v
-    t.attrs["units"] = ", ".join(f"{k} [{u}]" for k, u in TUNING_UNITS.items() if k in res)
+    t.attrs["units"] = ", ".join(f"{k} [{u}]" for k, u in units.items() if k in res)
 
 
 def _read_tuning(t: h5py.Group) -> dict[str, Any]:
@@ -524,7 +537,7 @@ def _read_response(g: h5py.Group) -> dict[str, Any]:
     return out
 
 
-def _write_design(group: h5py.Group, entry: dict[str, Any]) -> None:
+def _write_design(group: h5py.Group, entry: dict[str, Any], units: dict[str, str]) -> None:
     for k in _DESIGN_ATTRS:
         group.attrs[k] = entry[k]
     _scalar(group, "radius", entry["radius"], "m")
@@ -534,7 +547,7 @@ def _write_design(group: h5py.Group, entry: dict[str, Any]) -> None:
         if k in _DESIGN_ATTRS or k in ("radius", "fixed_length"):
             continue
         if k == "result":
-            _write_tuning(group, v)
+            _write_tuning(group, v, units)
         elif k == "response":
             _write_response(group, v)
         elif k == "metrics":
@@ -674,6 +687,7 @@ def write_layout(f: h5py.File, payload: dict[str, Any]) -> None:
     f.attrs["cddopt_version"] = __version__
     f.create_dataset("study_file", data=str(meta.pop("study_file", "")), dtype=_STR)
     mg = f.create_group("meta")
+    units = cost_units(str(meta.get("study_json", "")))
     mg.create_dataset("study_json", data=str(meta.pop("study_json", "")), dtype=_STR)
     pk = mg.create_group("packages")
     pk.attrs.update(json.loads(meta.pop("packages", "{}") or "{}"))
@@ -684,7 +698,7 @@ def write_layout(f: h5py.File, payload: dict[str, Any]) -> None:
         _write_model(models.create_group(name), m)
     designs = f.create_group("designs")
     for name, entry in payload.get("jobs", {}).items():
-        _write_design(designs.create_group(name), entry)
+        _write_design(designs.create_group(name), entry, units)
     fail = f.create_group("failures")
     fail.attrs.update({k: str(v) for k, v in payload.get("failures", {}).items()})
 
