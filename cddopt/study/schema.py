@@ -33,6 +33,7 @@ from cddopt.model import (
     FrameCarriage,
 )
 from cddopt.solvers import SolverName
+from cddopt.study.codesign_schema import CodesignSection, codesign_problems
 from cddopt.trajectories import pulse_train, step_reference
 from cddopt.tuning import (
     DEFAULT_BANDWIDTH_RANGE_HZ,
@@ -511,6 +512,7 @@ class Study(_Model):
     design_space: DesignSpaceSection | None = Field(
         None, description="radius × controller × trajectory sweep with plant variations; "
         "null = the paper's tables only")
+    codesign: CodesignSection | None = Field(None, description="co-design (NSGA-II)")
     solver: SolverSection = Field(default_factory=SolverSection)
     optimiser: OptimiserSection = Field(default_factory=OptimiserSection)
     verdict: VerdictSection = Field(default_factory=VerdictSection)
@@ -644,7 +646,8 @@ def study_problems(study: Study) -> list[tuple[StudyPath, str]]:
     """
     return (_name_problems(study) + _radius_problems(study) + _model_problems(study)
             + _trajectory_problems(study) + _reference_problems(study)
-            + _table1_problems(study) + work_problems(study))
+            + _table1_problems(study) + work_problems(study)
+            + codesign_problems(study, MAX_RADIUS_M))
 
 
 def _name_problems(study: Study) -> list[tuple[StudyPath, str]]:
