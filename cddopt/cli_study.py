@@ -280,6 +280,15 @@ def _run_locked(study, study_text: str, out_dir: Path, cache_dir: Path, n_jobs: 
         _finish_shard(run_, payload, out_dir, cache_dir, shard)
         return
     path, tables = _write_run_files(payload, out_dir, cache_dir)
+    if study.codesign is not None:  # the direct strategy after the sequential designs
+        from cddopt.study.codesign_report import run_and_report
+        from cddopt.study.codesign_run import CodesignFailed
+
+        try:
+            run_and_report(study, run_.results, payload, out_dir, cache_dir, n_jobs, backend,
+                           lambda s: typer.echo(s, err=True))
+        except CodesignFailed as exc:
+            _fail(f"co-design: {exc}", EXIT_PARTIAL)
     hits, misses = sum(run_.hits.values()), sum(run_.misses.values())
     if summary:
         typer.echo(_summary(tables))

@@ -1,0 +1,263 @@
+"""The co-design's outputs: the ``pareto``, ``hypervolume`` and ``sequential`` tables,
+their files (CSV with units in the headers, markdown) and the ``/codesign`` group of
+results.h5.
+
+Tables
+------
+``pareto``        one row per front design (``design`` = ``<controller>/<K>``, K from 0 in
+                  the order of the first objective): radius, gains, motor force limit,
+                  every objective (the worst over the plants when ``robust``), the
+                  verdict's numbers on the nominal plant and its label;
+``hypervolume``   per controller and generation: designs evaluated, feasible, on the
+                  front, hypervolume (of the objectives over the reference point);
+``sequential``    the sequential designs (catalogue × LM) evaluated as co-designs, their
+                  objectives, verdict, and which front design dominates each (or none).
+
+results.h5
+----------
+``/codesign`` (attributes ``objectives`` (JSON), ``reference_point``) holds one group per
+table, one dataset per column (attribute ``column``: the table's header, ``units``: the
+unit in its brackets), and ``/codesign/vectors/<controller>``: the design vectors
+(``x``, the rows of ``pareto`` of that controller, in order).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import re
+from pathlib import Path
+from typing import Any
+
+import h5py
+import numpy as np
+
+from cddopt.codesign import CONSTRAINTS, OBJECTIVES
+from cddopt.study.codesign_run import CodesignRun, hypervolume, verdict_limits
+from cddopt.study.rows import _LPV
+from cddopt.study.schema import Study
+
+__all__ = ["codesign_tables", "read_codesign", "write_codesign", "write_codesign_group"]
+
+_LTI = [("KP [N/m]", 0), ("KI [N/(m s)]", 1), ("KD [N s/m]", 2)]
+FOLDER = "codesign"
+
+
+def _gain_columns(gains: np.ndarray) -> dict[str, float]:
+    g = np.asarray(gains, float)
+    names = _LTI if g.size == 3 else _LPV
+    return {name: float(g[i]) for name, i in names}
+
+
+def _verdict_columns(v: dict[str, Any], study: Study) -> dict[str, Any]:
+    from cddopt.verdict import judge
+
+    lim = verdict_limits(study)
+    fl = None if math.isnan(v["force_limit"]) else v["force_limit"]
+    verdict = judge(stable=v["stable"], tv2=v["tv2"], end_of_move=v["end_of_move_error"],
+                    peak_force=v["peak_force"], force_limit=fl, bandwidth_hz=v["bandwidth_hz"],
+                    tv_limit=lim.tv_limit, reach_tolerance=lim.reach_tolerance,
+                    min_bandwidth_hz=lim.min_bandwidth_hz)
+    return {"TV1": v["tv1"], "TV2": v["tv2"],
+            "end-of-move error [% of stroke]": 100 * v["end_of_move_error"],
+            "peak force [N]": v["peak_force"], "position bandwidth [Hz]": v["bandwidth_hz"],
+            "saturated [%]": 100 * v["saturated_fraction"], "meets": verdict.meets,
+            "verdict": verdict.label}
+
+
+def _objective_columns(F: np.ndarray, objectives: list[str], robust: bool) -> dict[str, float]:
+    pre = "worst " if robust else ""
+    return {pre + OBJECTIVES[o].column: float(f) for o, f in zip(objectives, F, strict=True)}
+
+
+def _dominates(a: np.ndarray, b: np.ndarray) -> bool:
+    return bool(np.all(a <= b) and np.any(a < b))
+
+
+def codesign_tables(run: CodesignRun, study: Study) -> dict[str, list[dict[str, Any]]]:
+    """The ``pareto``, ``hypervolume`` and ``sequential`` tables (module notes)."""
+    robust = bool(study.codesign and study.codesign.robust)
+    pareto = []
+    for kind, front in run.fronts.items():
+        for k, (F, G, rec) in enumerate(zip(front.F, front.G, front.records, strict=True)):
+            nominal = rec["plants"][""]["values"]
+            pareto.append({"design": f"{kind}/{k}", "controller": kind,
+                           "radius [m]": rec["radius"], **_gain_columns(rec["gains"]),
+                           "force limit [N]": rec["force_limit"],
+                           **_objective_columns(F, run.objectives, robust),
+                           **_verdict_columns(nominal, study),
+                           "largest constraint [-]": float(np.max(G))})
+    hv = [{"controller": kind, **{k: v for k, v in row.items() if k != "wall_s"}}
+          for kind, front in run.fronts.items() for row in front.history]
+    seq = []
+    for d in run.sequential:
+        dom = [r["design"] for r in pareto if r["meets"] and _dominates(
+            np.array([r[c] for c in _objective_columns(d["F"], run.objectives, robust)]),
+            d["F"])]
+        seq.append({"design": d["job"], "controller": d["controller"],
+                    "radius [m]": d["radius"], **_gain_columns(d["gains"]),
+                    **_objective_columns(d["F"], run.objectives, robust),
+                    **_verdict_columns(d["record"]["plants"][""]["values"], study),
+                    "dominated by": ", ".join(dom) if dom else "none"})
+    return {"pareto": pareto, "hypervolume": hv, "sequential": seq}
+
+
+TITLES = {
+    "pareto": "Co-design front — radius, gains, objectives and verdict of every front design",
+    "hypervolume": "Co-design progress — designs, feasible, front and hypervolume per "
+                   "generation",
+    "sequential": "Sequential designs (catalogue × LM) as co-designs — and the front designs "
+                  "that dominate them",
+}
+
+
+def render_markdown(tables: dict[str, list[dict[str, Any]]]) -> str:
+    """The co-design tables as markdown, one section each (the cells as in the report)."""
+    from cddopt.study.report import _cell
+
+    out = []
+    for name, rows in tables.items():
+        if not rows:
+            continue
+        cols = list(dict.fromkeys(k for r in rows for k in r))
+        out += [f"### {TITLES[name]}\n", "| " + " | ".join(cols) + " |",
+                "|" + "|".join("---" for _ in cols) + "|"]
+        out += ["| " + " | ".join(_cell(r.get(c)) for c in cols) + " |" for r in rows]
+        out.append("")
+    return "\n".join(out)
+
+
+def summary_lines(run: CodesignRun, tables: dict[str, list[dict[str, Any]]]) -> list[str]:
+    """Hypervolume of each front and of the feasible sequential designs (same reference
+    point), and the sequential designs no front design dominates."""
+    lines = []
+    ref = run.ref if run.ref is not None else np.ones(len(run.objectives))
+    for kind, front in run.fronts.items():
+        hv = front.history[-1]["hypervolume"] if front.history else 0.0
+        lines.append(f"co-design {kind}: {len(front.F)} designs on the front, hypervolume "
+                     f"{hv:.4g}")
+    if run.sequential:
+        F = np.array([d["F"] for d in run.sequential])
+        ok = np.array([d["feasible"] for d in run.sequential])
+        lines.append(f"sequential designs: {int(ok.sum())} of {len(ok)} meet the verdict, "
+                     f"hypervolume {hypervolume(F, ok, ref):.4g}")
+        free = [r["design"] for r in tables["sequential"] if r["meets"]
+                and r["dominated by"] == "none"]
+        if free:
+            lines.append("not dominated by any front design: " + ", ".join(free))
+    return lines
+
+
+def write_codesign(out_dir: Path, run: CodesignRun, study: Study, payload: dict[str, Any]
+                   ) -> dict[str, Any]:
+    """Write ``codesign/<table>.csv``, ``codesign/tables.md`` and results.h5 again, from
+    the run's ``payload`` plus the ``/codesign`` group (atomically); return the tables."""
+    from cddopt.study import fsio
+    from cddopt.study.h5codec import h5_file_image
+    from cddopt.study.report import table_files
+    from cddopt.study.results import RESULTS_FILE, write_layout
+
+    tables = codesign_tables(run, study)
+    folder = Path(out_dir) / FOLDER
+    folder.mkdir(parents=True, exist_ok=True)
+    for name, text in table_files(tables).items():
+        fsio.atomic_write(folder / name, text)
+    fsio.atomic_write(folder / "tables.md", render_markdown(tables) + "\n"
+                      + "\n".join(summary_lines(run, tables)) + "\n")
+    path = Path(out_dir) / RESULTS_FILE
+
+    def fill(f: h5py.File) -> None:
+        write_layout(f, payload)
+        write_codesign_group(f, run, tables)
+
+    fsio.atomic_write(path, h5_file_image(fill))
+    return tables
+
+
+def _units(column: str) -> str:
+    m = re.search(r"\[([^\]]*)\]\s*$", column)
+    return m.group(1) if m else ""
+
+
+def _write_table(group: h5py.Group, rows: list[dict[str, Any]]) -> None:
+    cols = list(dict.fromkeys(k for r in rows for k in r))
+    for i, c in enumerate(cols):
+        vals = [r.get(c) for r in rows]
+        if all(isinstance(v, (bool, np.bool_)) for v in vals):
+            data = np.array(vals, bool)
+        elif all(isinstance(v, (int, float, np.floating)) or v is None for v in vals) and \
+                not all(isinstance(v, bool) for v in vals):
+            data = np.array([np.nan if v is None else float(v) for v in vals], float)
+        else:
+            data = np.array([str(v) for v in vals], dtype=h5py.string_dtype())
+        ds = group.create_dataset(f"{i:03d}", data=data)
+        ds.attrs["column"] = c
+        ds.attrs["units"] = _units(c)
+
+
+def write_codesign_group(f: h5py.File, run: CodesignRun, tables: dict[str, list]) -> None:
+    """The ``/codesign`` group (module notes) into an open results file."""
+    g = f.create_group(FOLDER)
+    g.attrs["objectives"] = json.dumps(run.objectives)
+    g.attrs["constraints"] = json.dumps(list(CONSTRAINTS))
+    g.attrs["reference_point"] = np.asarray(run.ref if run.ref is not None else [], float)
+    for name, rows in tables.items():
+        _write_table(g.create_group(name), rows)
+    vec = g.create_group("vectors")
+    for kind, front in run.fronts.items():
+        vec.create_dataset(kind, data=np.asarray(front.X, float))
+
+
+def read_codesign(run_dir: Path) -> dict[str, Any] | None:
+    """The ``/codesign`` group of a run's results.h5: ``{"tables": {name: rows},
+    "vectors": {controller: X}, "objectives": [...]}``; None when the run has none."""
+    from cddopt.study.results import RESULTS_FILE
+
+    path = Path(run_dir) / RESULTS_FILE
+    if not path.is_file():
+        return None
+    with h5py.File(path, "r") as f:
+        if FOLDER not in f:
+            return None
+        g = f[FOLDER]
+        tables = {}
+        for name in ("pareto", "hypervolume", "sequential"):
+            if name not in g:
+                continue
+            cols = [(ds.attrs["column"], ds[()]) for _, ds in sorted(g[name].items())]
+            n = len(cols[0][1]) if cols else 0
+            tables[name] = [{c: _value(v[i]) for c, v in cols} for i in range(n)]
+        return {"tables": tables, "objectives": json.loads(g.attrs["objectives"]),
+                "reference_point": np.asarray(g.attrs["reference_point"], float),
+                "vectors": {k: np.asarray(ds[()]) for k, ds in g["vectors"].items()}}
+
+
+def _value(v: Any) -> Any:
+    if isinstance(v, bytes):
+        return v.decode()
+    if isinstance(v, np.bool_):
+        return bool(v)
+    if isinstance(v, np.floating):
+        return float(v)
+    return v
+
+
+def run_and_report(study: Study, results: dict[str, Any], payload: dict[str, Any],
+                   out_dir: Path, cache_dir: Path, n_jobs: int, backend: str,
+                   echo) -> dict[str, Any]:
+    """`cddopt run`'s co-design step: run it (progress lines through ``echo``), write its
+    tables, results.h5 group and figures, print its tables and summary."""
+    from cddopt.study.codesign_run import run_codesign
+
+    run = run_codesign(study, results, out_dir, cache_dir, n_jobs, backend, echo)
+    tables = write_codesign(out_dir, run, study, payload)
+    try:
+        from cddopt.study.codesign_figures import write_figures
+
+        write_figures(out_dir / FOLDER, run, study, tables, cache_dir)
+    except ImportError:  # pragma: no cover - figures are optional
+        pass
+    print(render_markdown({"pareto": tables["pareto"]}))
+    for line in summary_lines(run, tables):
+        print(line)
+    return tables
