@@ -511,6 +511,10 @@ def show(
 
     results = read_results(run_dir)
     numba_notice()
+    if design.startswith("pareto/"):  # a co-design front design (cddopt.study.codesign_show)
+        from cddopt.study.codesign_show import show_front_design
+
+        return show_front_design(run_dir, design, results, as_json, plot)
     d = quietly(reproduce_design, results, design)
     out = _show_record(run_dir, d)
     if plot is not None:

@@ -81,7 +81,7 @@ def codesign_tables(run: CodesignRun, study: Study) -> dict[str, list[dict[str, 
     for kind, front in run.fronts.items():
         for k, (F, G, rec) in enumerate(zip(front.F, front.G, front.records, strict=True)):
             nominal = rec["plants"][""]["values"]
-            pareto.append({"design": f"{kind}/{k}", "controller": kind,
+            pareto.append({"design": f"pareto/{len(pareto)}", "controller": kind,
                            "radius [m]": rec["radius"], **_gain_columns(rec["gains"]),
                            "force limit [N]": rec["force_limit"],
                            **_objective_columns(F, run.objectives, robust),
@@ -242,6 +242,13 @@ def _value(v: Any) -> Any:
     return v
 
 
+def results_tree(payload: dict[str, Any]) -> dict[str, Any]:
+    """The payload as :func:`cddopt.study.results.read_results` would return it (the
+    parts the re-simulation reads: meta and models)."""
+    return {"meta": payload["meta"], "models": payload["models"], "jobs": payload["jobs"],
+            "failures": payload.get("failures", {})}
+
+
 def run_and_report(study: Study, results: dict[str, Any], payload: dict[str, Any],
                    out_dir: Path, cache_dir: Path, n_jobs: int, backend: str,
                    echo) -> dict[str, Any]:
@@ -251,12 +258,9 @@ def run_and_report(study: Study, results: dict[str, Any], payload: dict[str, Any
 
     run = run_codesign(study, results, out_dir, cache_dir, n_jobs, backend, echo)
     tables = write_codesign(out_dir, run, study, payload)
-    try:
-        from cddopt.study.codesign_figures import write_figures
+    from cddopt.study.codesign_figures import write_figures
 
-        write_figures(out_dir / FOLDER, run, study, tables, cache_dir)
-    except ImportError:  # pragma: no cover - figures are optional
-        pass
+    write_figures(Path(out_dir) / FOLDER, run, study, tables, cache_dir, results_tree(payload))
     print(render_markdown({"pareto": tables["pareto"]}))
     for line in summary_lines(run, tables):
         print(line)
