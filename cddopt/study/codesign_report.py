@@ -79,7 +79,7 @@ def codesign_tables(run: CodesignRun, study: Study) -> dict[str, list[dict[str, 
     robust = bool(study.codesign and study.codesign.robust)
     pareto = []
     for kind, front in run.fronts.items():
-        for k, (F, G, rec) in enumerate(zip(front.F, front.G, front.records, strict=True)):
+        for F, G, rec in zip(front.F, front.G, front.records, strict=True):
             nominal = rec["plants"][""]["values"]
             pareto.append({"design": f"pareto/{len(pareto)}", "controller": kind,
                            "radius [m]": rec["radius"], **_gain_columns(rec["gains"]),
@@ -185,6 +185,8 @@ def _write_table(group: h5py.Group, rows: list[dict[str, Any]]) -> None:
         vals = [r.get(c) for r in rows]
         if all(isinstance(v, (bool, np.bool_)) for v in vals):
             data = np.array(vals, bool)
+        elif all(isinstance(v, (int, np.integer)) for v in vals):
+            data = np.array(vals, np.int64)
         elif all(isinstance(v, (int, float, np.floating)) or v is None for v in vals) and \
                 not all(isinstance(v, bool) for v in vals):
             data = np.array([np.nan if v is None else float(v) for v in vals], float)
@@ -239,6 +241,8 @@ def _value(v: Any) -> Any:
         return bool(v)
     if isinstance(v, np.floating):
         return float(v)
+    if isinstance(v, np.integer):
+        return int(v)
     return v
 
 
