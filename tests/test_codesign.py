@@ -1,0 +1,187 @@
+"""Co-design core (cddopt.codesign) and driver (cddopt.study.codesign_run), checked
+against answers computed elsewhere: the single-run simulator, the verdict, the tuner's
+gain map, and the analytic front of ZDT1 (Zitzler, Deb, Thiele 2000)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from cddopt.codesign import (
+    CONSTRAINTS,
+    DesignSpace,
+    VerdictLimits,
+    constraint_values,
+    simulate_designs,
+)
+from cddopt.model import BeamParameters
+from cddopt.tuning import GainBox, Parametrisation
+from cddopt.verdict import judge
+
+BOX = ((0.5, 200.0), (0.1, 5.0), (1e-3, 1.0))
+
+
+def _space(kind: str, **kw) -> DesignSpace:
+    args = dict(kind=kind, radius_kind="snapped", radius_range=(0.008, 0.024),
+                radius_step=0.0005, catalogue=(), box_ranges=BOX, length_range=(0.33, 0.53),
+                beam=BeamParameters())
+    args.update(kw)
+    return DesignSpace(**args)
+
+
+# --------------------------------------------------------------------------- variables
+def test_gains_are_the_tuners_map_inside_its_box():
+    rng = np.random.default_rng(3)
+    for kind in ("lti", "lpv"):
+        sp = _space(kind)
+        lo, hi = sp.bounds()
+        for x in rng.uniform(lo, hi, size=(20, lo.size)):
+            r = sp.radius(x)
+            box = GainBox(BeamParameters().moving_mass(r), *BOX)
+            per = 1 if kind == "lti" else 2
+            theta = box.to_free(np.exp(x[1:]).reshape(3, per)).ravel()
+            param = Parametrisation(kind, box, (0.33, 0.53))
+            assert np.array_equal(sp.gains(x), param.to_gains(theta))
+            # back to the box coordinates at the ends: K0 = K(l_a) − l_a K1 cancels digits
+            ends = box.coordinates(param.end_gains(sp.gains(x)))
+            np.testing.assert_allclose(ends, np.exp(x[1:]).reshape(3, per), rtol=1e-9)
+
+
+def test_radius_snaps_to_the_step_inside_the_range_and_catalogue_rounds():
+    sp = _space("lti")
+    assert sp.radius(np.array([0.01224, 0, 0, 0])) == 0.012
+    assert sp.radius(np.array([0.01226, 0, 0, 0])) == 0.0125
+    assert sp.radius(np.array([0.0301, 0, 0, 0])) == 0.024
+    assert len(sp.radius_grid()) == 33 and sp.radius_grid()[0] == 0.008
+    cat = _space("lti", radius_kind="catalogue", catalogue=(0.010, 0.012, 0.016))
+    assert [cat.radius(np.array([v, 0, 0, 0])) for v in (-0.5, 0.49, 0.51, 2.4)] == \
+        [0.010, 0.010, 0.012, 0.016]
+
+
+def test_encode_then_decode_gives_the_gains_back():
+    sp = _space("lpv", force_range=(500.0, 3000.0))
+    g = np.array([6.9e5, -2e5, 1.9e7, 1e6, 1.4e4, 3e3])
+    x = sp.encode(0.012, g, 2000.0)
+    assert x[-1] == 2000.0 and sp.radius(x) == 0.012
+    np.testing.assert_allclose(sp.gains(x), g, rtol=1e-9)
+
+
+# --------------------------------------------------------------------------- constraints
+LIMITS = VerdictLimits(tv_limit=2.0, reach_tolerance=0.02, min_bandwidth_hz=0.5)
+
+
+def _values(rng) -> dict:
+    return {"stable": bool(rng.random() < 0.85), "tv2": float(rng.choice(
+                [rng.uniform(0.5, 3.0), 2.0, 0.96])),
+            "end_of_move_error": float(rng.choice([rng.uniform(0, 0.05), 0.02, 0.0])),
+            "peak_force": float(rng.choice([rng.uniform(1000, 3000), 2000.0,
+                                            2000.0 * (1 + 1e-9)])),
+            "force_limit": float(rng.choice([2000.0, math.nan])),
+            "bandwidth_hz": float(rng.choice([rng.uniform(0, 2), 0.5]))}
+
+
+def test_constraints_are_met_exactly_when_the_verdict_passes():
+    rng = np.random.default_rng(7)
+    n_pass = 0
+    for _ in range(3000):
+        v = _values(rng)
+        G = constraint_values(v, LIMITS)
+        assert G.shape == (len(CONSTRAINTS),)
+        fl = None if math.isnan(v["force_limit"]) else v["force_limit"]
+        meets = judge(stable=v["stable"], tv2=v["tv2"], end_of_move=v["end_of_move_error"],
+                      peak_force=v["peak_force"], force_limit=fl,
+                      bandwidth_hz=v["bandwidth_hz"], tv_limit=2.0, reach_tolerance=0.02,
+                      min_bandwidth_hz=0.5).meets
+        assert bool(np.all(G <= 0.0)) == meets, v
+        n_pass += meets
+    assert 100 < n_pass < 2900  # both sides exercised, the boundaries included
+
+
+def test_constraint_magnitude_is_the_relative_distance():
+    v = {"stable": True, "tv2": 2.5, "end_of_move_error": 0.01, "peak_force": 1000.0,
+         "force_limit": 2000.0, "bandwidth_hz": 25.0}
+    G = dict(zip(CONSTRAINTS, constraint_values(v, LIMITS), strict=True))
+    assert G["tv2_limit"] == pytest.approx(0.25)
+    assert G["reaches_end"] == pytest.approx(-0.5)
+    assert G["force"] == pytest.approx(-0.5)
+    assert G["position_loop"] == pytest.approx(-49.0)
+
+
+# --------------------------------------------------------------------------- batches
+@pytest.fixture(scope="module")
+def sims():
+    from cddopt.study.physics import build_simulator, fit_radius
+    from cddopt.study.schema import load_study
+
+    study = load_study("configs/codesign-smoke.yaml")
+    lpvs = {r: fit_radius(study, r) for r in (0.010, 0.014, 0.020)}  # 0.020 m: 50 µs step
+    return study, lpvs, {r: build_simulator(study, m, "lpv", "pulses", None)
+                         for r, m in lpvs.items()}
+
+
+def test_batch_equals_single_runs_bit_for_bit_across_radii_gains_and_forces(sims):
+    from cddopt.study.physics import build_simulator
+
+    study, lpvs, by_r = sims
+    rng = np.random.default_rng(11)
+    radii = [0.010, 0.014, 0.020] * 4
+    forces = [2000.0, 1200.0, None, 2000.0] * 3
+    gains = []
+    for _ in radii:
+        kp = 4e5 * math.exp(rng.uniform(-1.5, 1.0))
+        gains.append(np.array([kp, kp * rng.uniform(-0.5, 0.5), 12 * kp, 0.0,
+                               2 * math.sqrt(28 * kp) * rng.uniform(0.3, 1.2), 0.0]))
+    gains[5] = np.array([-1e5, 0, 0, 0, 0, 0])  # unstable: refused before the kernel
+    batch = simulate_designs([by_r[r] for r in radii], gains, forces)
+    for r, g, f, res in zip(radii, gains, forces, batch, strict=True):
+        s = study.model_copy(update={"controller": study.controller.model_copy(
+            update={"force_limit": f})})
+        single = build_simulator(s, lpvs[r], "lpv", "pulses", None).run(g)
+        assert single.stable == res.stable and single.force_limit == res.force_limit
+        for k in ("x_m", "x_c", "x_g", "encoder", "F_m", "z_i"):
+            assert np.array_equal(getattr(single, k), getattr(res, k)), (r, f, k)
+    assert not batch[5].stable and sum(res.stable for res in batch) >= 8
+
+
+# --------------------------------------------------------------------------- the driver
+def _zdt1(X):
+    n = X.shape[1]
+    f1 = X[:, 0]
+    g = 1 + 9 * X[:, 1:].sum(axis=1) / (n - 1)
+    return np.c_[f1, g * (1 - np.sqrt(f1 / g))], -np.ones((len(X), 1)), [None] * len(X)
+
+
+def _driver(gens, checkpoint=None, stop_after=None, seed=3):
+    from cddopt.study.codesign_run import initial_population, nsga2
+
+    xl, xu = np.zeros(6), np.ones(6)
+    X0 = initial_population(xl, xu, np.empty((0, 6)), 40, seed)
+    return nsga2(_zdt1, xl, xu, 2, 1, 40, gens, seed, X0, checkpoint, "zdt1",
+                 np.array([1.1, 1.1]), stop_after=stop_after)
+
+
+def test_zdt1_front_within_stated_distance_of_the_analytic_one():
+    front = _driver(80)
+    # analytic front f2 = 1 - sqrt(f1), f1 in [0, 1] (g = 1)
+    gap = front.F[:, 1] - (1 - np.sqrt(front.F[:, 0]))
+    assert len(front.F) >= 30
+    assert np.max(gap) < 0.02 and np.min(gap) > -1e-12   # nothing beyond the true front
+    assert front.F[:, 0].min() < 0.02 and front.F[:, 0].max() > 0.95  # the whole front
+    # dominated area of the true front inside the box [0, 1.1]², over its area:
+    # ∫₀¹ (1.1 − (1 − √f1)) df1 + 0.1 × 1.1 = 0.1 + 2/3 + 0.11
+    hv_true = (0.1 + 2 / 3 + 0.11) / 1.21
+    assert 0.98 * hv_true < front.history[-1]["hypervolume"] <= hv_true
+
+
+def test_resume_from_a_checkpoint_gives_the_same_front(tmp_path):
+    full = _driver(12, seed=5)
+    ck = tmp_path / "z.ckpt"
+    part = _driver(12, ck, stop_after=5, seed=5)
+    assert len(part.history) == 5
+    resumed = _driver(12, ck, seed=5)
+    assert resumed.resumed_from == 5 and len(resumed.history) == 12
+    assert np.array_equal(full.X, resumed.X) and np.array_equal(full.F, resumed.F)
+    assert [h["hypervolume"] for h in full.history] == \
+        [h["hypervolume"] for h in resumed.history]
