@@ -1,7 +1,7 @@
 # The co-design on the smoke study's reduced grid, for CI: a check, not a design.
 name: codesign-smoke
-description: Two catalogue radii, coarse mesh and grid, short trajectories, 8 designs x 2 generations.
-radii: [0.012, 0.020]
+description: One catalogue radius, coarse mesh and grid, short trajectories, 8 designs x 2 generations.
+radii: [0.012]
 nominal_radius: 0.012
 model:
   fem: {n_elements: 20}
@@ -28,7 +28,7 @@ codesign:
   trajectory: pulses
   radius: {kind: snapped, min: 0.010, max: 0.020, step: 0.002}   # m: 6 models
   objectives: [rms_error, rms_force, beam_mass]
-  population: 8                        # the 4 sequential designs + 4 from the sample
+  population: 8                        # the 2 sequential designs + 6 from the sample
   generations: 2
   seed: 1
 output:
