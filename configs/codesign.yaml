@@ -93,9 +93,10 @@ optimiser:                            # LM tuning inside the physical gain box (
 codesign:
   controllers: [lti, lpv]             # one front each: does scheduling buy a thinner beam?
   trajectory: pulses                  # the Tables II-IV trajectory (l sweeps 0.53 -> 0.33 m)
-  # 8-24 mm: the design space's radii (first mode ~25 Hz at 0.53 m for 8 mm); 0.5 mm is
-  # the 1 mm diameter step of standard ground steel bar: at most 33 beam models
-  radius: {kind: snapped, min: 0.008, max: 0.024, step: 0.0005}
+  # 8-24 mm: the design space's radii (first mode ~25 Hz at 0.53 m for 8 mm);
+  # 1 mm on the radius is the 2 mm diameter step of the common ground steel bar sizes: at
+  # most 17 beam models (FE -> CB -> fit, ~0.5 s each), 4x finer than the catalogue
+  radius: {kind: snapped, min: 0.008, max: 0.024, step: 0.001}
   force_limit: null                   # the 2 kN motor of the paper study for every design
   # accuracy, control effort (the follow-up's trade-off) and the beam's mass (kg)
   objectives: [rms_error, rms_force, beam_mass]

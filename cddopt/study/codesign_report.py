@@ -11,7 +11,8 @@ Tables
 ``hypervolume``   per controller and generation: designs evaluated, feasible, on the
                   front, hypervolume (of the objectives over the reference point);
 ``sequential``    the sequential designs (catalogue × LM) evaluated as co-designs, their
-                  objectives, verdict, and which front design dominates each (or none).
+                  objectives, verdict, which front designs dominate each (or none) and
+                  the front design it is itself (the same objectives), if any.
 
 results.h5
 ----------
@@ -91,14 +92,16 @@ def codesign_tables(run: CodesignRun, study: Study) -> dict[str, list[dict[str, 
           for kind, front in run.fronts.items() for row in front.history]
     seq = []
     for d in run.sequential:
-        dom = [r["design"] for r in pareto if r["meets"] and _dominates(
-            np.array([r[c] for c in _objective_columns(d["F"], run.objectives, robust)]),
-            d["F"])]
+        cols = list(_objective_columns(d["F"], run.objectives, robust))
+        front_F = [(r["design"], np.array([r[c] for c in cols])) for r in pareto]
+        dom = [name for name, f in front_F if _dominates(f, d["F"])]
+        same = [name for name, f in front_F if np.array_equal(f, d["F"])]
         seq.append({"design": d["job"], "controller": d["controller"],
                     "radius [m]": d["radius"], **_gain_columns(d["gains"]),
                     **_objective_columns(d["F"], run.objectives, robust),
                     **_verdict_columns(d["record"]["plants"][""]["values"], study),
-                    "dominated by": ", ".join(dom) if dom else "none"})
+                    "dominated by": ", ".join(dom) if dom else "none",
+                    "on the front as": ", ".join(same)})
     return {"pareto": pareto, "hypervolume": hv, "sequential": seq}
 
 
@@ -141,8 +144,12 @@ def summary_lines(run: CodesignRun, tables: dict[str, list[dict[str, Any]]]) -> 
         ok = np.array([d["feasible"] for d in run.sequential])
         lines.append(f"sequential designs: {int(ok.sum())} of {len(ok)} meet the verdict, "
                      f"hypervolume {hypervolume(F, ok, ref):.4g}")
+        on = [f"{r['design']} ({r['on the front as']})" for r in tables["sequential"]
+              if r["on the front as"]]
         free = [r["design"] for r in tables["sequential"] if r["meets"]
-                and r["dominated by"] == "none"]
+                and r["dominated by"] == "none" and not r["on the front as"]]
+        if on:
+            lines.append("on the front themselves: " + ", ".join(on))
         if free:
             lines.append("not dominated by any front design: " + ", ".join(free))
     return lines

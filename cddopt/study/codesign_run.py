@@ -26,13 +26,21 @@ keeps its ``numpy.random.Generator`` on the algorithm), so a resumed run continu
 with the very state an unkilled run has.  Fronts are therefore bit-identical across
 ``--jobs``, backends, reruns and resumes (tests/test_codesign_run.py).
 
+The front
+---------
+The feasible non-dominated designs of everything the run evaluated (an archive kept
+with the checkpoint), not only of the last population: NSGA-II's crowding may drop a
+non-dominated design from its population, the archive never does, so the front and its
+hypervolume only improve from one generation to the next.
+
 Hypervolume
 -----------
 Of the feasible designs' objectives divided by the reference point (so the box is
-``[0, 1]^n``, unitless): ``codesign.reference_point``-free, the point is 1.1 × the worst
+``[0, 1]^n``, unitless); the reference point is 1.1 × the worst
 objective of the feasible sequential designs (of every sequential design with finite
 objectives if none is feasible; of the first generation when there are no sequential
-designs), fixed before the first generation, the same for every controller.
+designs), fixed before the first generation, the same for every controller (so the
+hypervolumes of the fronts and of the sequential designs compare).
 """
 
 from __future__ import annotations
@@ -297,7 +305,7 @@ def nsga2(evaluate_X: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray, list[
         algo.setup(_bare_problem(xl, xu, n_obj, n_constr),
                    termination=MaximumGenerationTermination(generations))
         state = {"version": CHECKPOINT_VERSION, "key": key, "algorithm": algo,
-                 "history": [], "records": {}, "ref": ref}
+                 "history": [], "records": {}, "ref": ref, "archive": None}
     resumed = len(state["history"])
     algo = state["algorithm"]
     while len(state["history"]) < generations and algo.has_next():
@@ -313,11 +321,12 @@ def nsga2(evaluate_X: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray, list[
         feasible = np.all(G <= 0.0, axis=1)
         if state["ref"] is None:
             state["ref"] = _default_ref(F, feasible)
-        now = _front_arrays(algo)
+        state["archive"] = _non_dominated(state.get("archive"), X[feasible], F[feasible],
+                                          G[feasible])
+        arch = state["archive"]
         row = {"generation": len(state["history"]) + 1, "evaluated": int(len(X)),
-               "feasible": int(np.sum(feasible)),
-               "front": int(np.sum(np.all(now[2] <= 0.0, axis=1))),
-               "hypervolume": hypervolume(now[1], np.all(now[2] <= 0.0, axis=1),
+               "feasible": int(np.sum(feasible)), "front": int(len(arch["F"])),
+               "hypervolume": hypervolume(arch["F"], np.ones(len(arch["F"]), bool),
                                           state["ref"]),
                "wall_s": time.perf_counter() - t0}
         state["history"].append(row)
@@ -327,11 +336,33 @@ def nsga2(evaluate_X: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray, list[
             on_generation(row)
         if stop_after is not None and len(state["history"]) >= stop_after:
             break
-    X, F, G = _front_arrays(algo)
-    order = np.lexsort(F.T[::-1])
-    X, F, G = X[order], F[order], G[order]
-    return Front(X, F, G, [state["records"][x.tobytes()] for x in X], state["history"],
+    arch = state.get("archive") or _non_dominated(None, *(np.empty((0, k)) for k in (
+        xl.size, n_obj, n_constr)))
+    return Front(arch["X"], arch["F"], arch["G"],
+                 [state["records"][x.tobytes()] for x in arch["X"]], state["history"],
                  np.asarray(state["ref"]), resumed)
+
+
+def _non_dominated(archive: dict[str, np.ndarray] | None, X: np.ndarray, F: np.ndarray,
+                   G: np.ndarray) -> dict[str, np.ndarray]:
+    """The non-dominated designs (all objectives minimised) of an archive and new
+    feasible designs, sorted by the objectives (then the vector): the front of
+    everything evaluated so far, which never loses a design (its hypervolume never
+    falls, unlike that of NSGA-II's crowded population)."""
+    if archive is not None:
+        X = np.vstack([archive["X"], X])
+        F = np.vstack([archive["F"], F])
+        G = np.vstack([archive["G"], G])
+    if len(F):
+        le = np.all(F[:, None, :] <= F[None, :, :], axis=2)   # [q, p]: q ≤ p everywhere
+        lt = np.any(F[:, None, :] < F[None, :, :], axis=2)
+        keep = ~np.any(le & lt, axis=0)
+        _, first = np.unique(X[keep], axis=0, return_index=True)  # each design once
+        idx = np.flatnonzero(keep)[np.sort(first)]
+        X, F, G = X[idx], F[idx], G[idx]
+        order = np.lexsort((*X.T[::-1], *F.T[::-1]))
+        X, F, G = X[order], F[order], G[order]
+    return {"X": X, "F": F, "G": G}
 
 
 def _default_ref(F: np.ndarray, feasible: np.ndarray) -> np.ndarray:
@@ -339,15 +370,6 @@ def _default_ref(F: np.ndarray, feasible: np.ndarray) -> np.ndarray:
     if rows.size == 0:
         return np.ones(F.shape[1])
     return 1.1 * np.max(rows, axis=0)
-
-
-def _front_arrays(algo) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """X, F, G of the feasible non-dominated designs of the current population."""
-    pop = algo.pop
-    X, F, G = pop.get("X"), pop.get("F"), pop.get("G")
-    feasible = np.all(G <= 0.0, axis=1)
-    keep = feasible & (pop.get("rank") == 0)
-    return X[keep], F[keep], G[keep]
 
 
 def _load_checkpoint(path: Path | None, key: str) -> dict[str, Any] | None:
