@@ -12,8 +12,9 @@ Run: ``.venv/bin/python benchmarks/bench_codesign.py [--repeats 5] [--no-studies
    * *batch*: :func:`cddopt.study.codesign_run.evaluate_task`'s path — one simulator per
      radius, the 64 designs in one compiled call
      (:func:`cddopt.codesign.simulate_designs`), the objectives;
-   * *runs only*: the 64 ``sim.run`` calls on simulators built beforehand (the
-     kernel-and-checks part alone), for reference.
+   * *prebuilt*: 64 ``sim.run`` calls and their objectives on simulators built
+     beforehand (outside the timing): what the batch saves beyond sharing the
+     simulator of a radius (one compiled call instead of 64).
 
    The results of batch and single are checked equal bit for bit.  Medians over
    ``--repeats``; goal: batch ≥ 3× single in throughput, no less than 2×.
@@ -81,14 +82,18 @@ def batch_vs_single(repeats: int) -> None:
     prebuilt = {r: build_simulator(study, lpvs[r], "lpv", "pulses", None) for r in RADII}
 
     def runs_only():
-        return [prebuilt[r].run(g) for r, g in zip(radii, gains, strict=True)]
+        out = []
+        for r, g in zip(radii, gains, strict=True):
+            res = prebuilt[r].run(g)
+            out.append((res, design_values(res, g, "lpv", r, sp.beam)))
+        return out
 
     a, b = single(), batch()  # warm-up (compilation) and the equality check
     same = all(np.array_equal(x[0].x_g, y[0].x_g) and np.array_equal(x[0].F_m, y[0].F_m)
                for x, y in zip(a, b, strict=True))
-    times = {"single": [], "batch": [], "runs only": []}
+    times = {"single": [], "batch": [], "prebuilt": []}
     for _ in range(repeats):  # interleaved: the same machine load for each
-        for name, f in (("single", single), ("batch", batch), ("runs only", runs_only)):
+        for name, f in (("single", single), ("batch", batch), ("prebuilt", runs_only)):
             t0 = time.process_time()
             f()
             times[name].append(time.process_time() - t0)
@@ -99,7 +104,8 @@ def batch_vs_single(repeats: int) -> None:
     for k, v in med.items():
         print(f"  {k:<10} {v:7.3f} s   {1e3 * v / n:6.2f} ms/design")
     print(f"  batch throughput / single: {med['single'] / med['batch']:.2f}x (goal >= 3x, "
-          f"no less than 2x); / runs only: {med['runs only'] / med['batch']:.2f}x")
+          f"no less than 2x); / single on prebuilt simulators: "
+          f"{med['prebuilt'] / med['batch']:.2f}x")
     print(f"  batch results equal to single runs bit for bit: {same}")
 
 
