@@ -190,7 +190,7 @@ def load_run(path: str | Path) -> Run:
         cols = list(dict.fromkeys(k for r in rows for k in r))
         frames[name] = pd.DataFrame(
             [[r.get(c) for c in cols] for r in rows], columns=[csv_column(c) for c in cols])
-    from cddopt.study.codesign_report import read_codesign  # the co-design tables, if any
+    from cddopt.study.codesign_files import read_codesign  # the co-design tables, if any
 
     for name, rows in ((read_codesign(p) or {}).get("tables") or {}).items():
         frames[f"codesign_{name}"] = pd.DataFrame(rows)

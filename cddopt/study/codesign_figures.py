@@ -110,17 +110,12 @@ def response_figure(d: dict[str, Any]) -> StudyFigure:
                        f"{d['controller'].upper()} PID, r = {d['radius'] * 1e3:g} mm.", fig)
 
 
-def write_figures(folder: Path, run, study, tables: dict[str, list], cache_dir: Path,
-                  results: dict[str, Any] | None = None) -> list[Path]:
-    """The front, hypervolume and (with ``results``) knee-design response figures as PNG
-    into ``folder``."""
+def write_figures(folder: Path, run, tables: dict[str, list],
+                  chosen: dict[str, Any] | None = None) -> list[Path]:
+    """The front and hypervolume figures, and the response of ``chosen`` (a front design
+    re-simulated by :func:`cddopt.study.codesign_show.reproduce_front_design`, e.g. the
+    :func:`knee`), as PNG into ``folder``."""
     figs = [front_figure(run, tables), hypervolume_figure(run)]
-    where = knee(run)
-    if where is not None and results is not None:
-        from cddopt.study.codesign_show import reproduce_front_design
-
-        kind, k = where
-        mine = [r["design"] for r in tables["pareto"] if r["controller"] == kind]
-        d = reproduce_front_design(folder.parent, mine[k], results, cache_dir)
-        figs.append(response_figure(d))
+    if chosen is not None:
+        figs.append(response_figure(chosen))
     return save_figures(figs, folder, ("png",))

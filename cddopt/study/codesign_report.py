@@ -24,29 +24,26 @@ unit in its brackets), and ``/codesign/vectors/<controller>``: the design vector
 
 from __future__ import annotations
 
-import json
 import math
-import re
 from pathlib import Path
 from typing import Any
 
 import h5py
 import numpy as np
 
-from cddopt.codesign import CONSTRAINTS, OBJECTIVES
+from cddopt.codesign import OBJECTIVES
+from cddopt.study.codesign_files import FOLDER, LTI_GAIN_COLUMNS, write_codesign_group
 from cddopt.study.codesign_run import CodesignRun, hypervolume, verdict_limits
 from cddopt.study.rows import _LPV
 from cddopt.study.schema import Study
 
-__all__ = ["codesign_tables", "read_codesign", "write_codesign", "write_codesign_group"]
+__all__ = ["codesign_tables", "run_and_report", "write_codesign"]
 
-_LTI = [("KP [N/m]", 0), ("KI [N/(m s)]", 1), ("KD [N s/m]", 2)]
-FOLDER = "codesign"
 
 
 def _gain_columns(gains: np.ndarray) -> dict[str, float]:
     g = np.asarray(gains, float)
-    names = _LTI if g.size == 3 else _LPV
+    names = LTI_GAIN_COLUMNS if g.size == 3 else _LPV
     return {name: float(g[i]) for name, i in names}
 
 
@@ -181,78 +178,6 @@ def write_codesign(out_dir: Path, run: CodesignRun, study: Study, payload: dict[
     return tables
 
 
-def _units(column: str) -> str:
-    m = re.search(r"\[([^\]]*)\]\s*$", column)
-    return m.group(1) if m else ""
-
-
-def _write_table(group: h5py.Group, rows: list[dict[str, Any]]) -> None:
-    cols = list(dict.fromkeys(k for r in rows for k in r))
-    for i, c in enumerate(cols):
-        vals = [r.get(c) for r in rows]
-        if all(isinstance(v, (bool, np.bool_)) for v in vals):
-            data = np.array(vals, bool)
-        elif all(isinstance(v, (int, np.integer)) for v in vals):
-            data = np.array(vals, np.int64)
-        elif all(isinstance(v, (int, float, np.floating)) or v is None for v in vals) and \
-                not all(isinstance(v, bool) for v in vals):
-            data = np.array([np.nan if v is None else float(v) for v in vals], float)
-        else:
-            data = np.array([str(v) for v in vals], dtype=h5py.string_dtype())
-        ds = group.create_dataset(f"{i:03d}", data=data)
-        ds.attrs["column"] = c
-        ds.attrs["units"] = _units(c)
-
-
-def write_codesign_group(f: h5py.File, run: CodesignRun, tables: dict[str, list]) -> None:
-    """The ``/codesign`` group (module notes) into an open results file."""
-    g = f.create_group(FOLDER)
-    g.attrs["objectives"] = json.dumps(run.objectives)
-    g.attrs["constraints"] = json.dumps(list(CONSTRAINTS))
-    g.attrs["reference_point"] = np.asarray(run.ref if run.ref is not None else [], float)
-    for name, rows in tables.items():
-        _write_table(g.create_group(name), rows)
-    vec = g.create_group("vectors")
-    for kind, front in run.fronts.items():
-        vec.create_dataset(kind, data=np.asarray(front.X, float))
-
-
-def read_codesign(run_dir: Path) -> dict[str, Any] | None:
-    """The ``/codesign`` group of a run's results.h5: ``{"tables": {name: rows},
-    "vectors": {controller: X}, "objectives": [...]}``; None when the run has none."""
-    from cddopt.study.results import RESULTS_FILE
-
-    path = Path(run_dir) / RESULTS_FILE
-    if not path.is_file():
-        return None
-    with h5py.File(path, "r") as f:
-        if FOLDER not in f:
-            return None
-        g = f[FOLDER]
-        tables = {}
-        for name in ("pareto", "hypervolume", "sequential"):
-            if name not in g:
-                continue
-            cols = [(ds.attrs["column"], ds[()]) for _, ds in sorted(g[name].items())]
-            n = len(cols[0][1]) if cols else 0
-            tables[name] = [{c: _value(v[i]) for c, v in cols} for i in range(n)]
-        return {"tables": tables, "objectives": json.loads(g.attrs["objectives"]),
-                "reference_point": np.asarray(g.attrs["reference_point"], float),
-                "vectors": {k: np.asarray(ds[()]) for k, ds in g["vectors"].items()}}
-
-
-def _value(v: Any) -> Any:
-    if isinstance(v, bytes):
-        return v.decode()
-    if isinstance(v, np.bool_):
-        return bool(v)
-    if isinstance(v, np.floating):
-        return float(v)
-    if isinstance(v, np.integer):
-        return int(v)
-    return v
-
-
 def results_tree(payload: dict[str, Any]) -> dict[str, Any]:
     """The payload as :func:`cddopt.study.results.read_results` would return it (the
     parts the re-simulation reads: meta and models)."""
@@ -269,9 +194,16 @@ def run_and_report(study: Study, results: dict[str, Any], payload: dict[str, Any
 
     run = run_codesign(study, results, out_dir, cache_dir, n_jobs, backend, echo)
     tables = write_codesign(out_dir, run, study, payload)
-    from cddopt.study.codesign_figures import write_figures
+    from cddopt.study.codesign_figures import knee, write_figures
+    from cddopt.study.codesign_show import reproduce_front_design
 
-    write_figures(Path(out_dir) / FOLDER, run, study, tables, cache_dir, results_tree(payload))
+    chosen = None
+    where = knee(run)
+    if where is not None:  # the knee design's response, re-simulated as `show` does
+        mine = [r["design"] for r in tables["pareto"] if r["controller"] == where[0]]
+        chosen = reproduce_front_design(Path(out_dir), mine[where[1]], results_tree(payload),
+                                        cache_dir)
+    write_figures(Path(out_dir) / FOLDER, run, tables, chosen)
     print(render_markdown({"pareto": tables["pareto"]}))
     for line in summary_lines(run, tables):
         print(line)

@@ -128,9 +128,11 @@ class CodesignSection(_Model):
     population: int = Field(24, ge=4, le=2000, description="NSGA-II population, 4…2000 "
                             "(24: 4 catalogue radii × 2 sequential designs leave 16 "
                             "space-filling ones)")
-    generations: int = Field(12, ge=1, le=10000, description="NSGA-II generations, ≥ 1 "
-                             "(the first holds the sequential designs and the "
-                             "space-filling sample)")
+    generations: int = Field(12, ge=1, le=10000, description="NSGA-II generations, "
+                             "1…10000 (the first holds the sequential designs and the "
+                             "space-filling sample; 12 × 24 designs are ~300 simulations "
+                             "per controller, seconds of work: raise it while the "
+                             "hypervolume table still grows)")
     seed: int = Field(1, ge=0, le=2**32 - 1, description="random seed of the sample and "
                       "of NSGA-II, 0…2³²−1")
     sequential: bool = Field(True, description="put the sequential designs (catalogue × "

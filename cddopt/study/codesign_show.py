@@ -23,7 +23,7 @@ __all__ = ["reproduce_front_design"]
 
 
 def _row(run_dir: Path, design: str) -> tuple[dict[str, Any], dict[str, Any]]:
-    from cddopt.study.codesign_report import read_codesign
+    from cddopt.study.codesign_files import read_codesign
 
     cd = read_codesign(run_dir)
     if cd is None or not cd["tables"].get("pareto"):
@@ -38,10 +38,10 @@ def _row(run_dir: Path, design: str) -> tuple[dict[str, Any], dict[str, Any]]:
 
 
 def _gains(row: dict[str, Any]) -> np.ndarray:
-    from cddopt.study.codesign_report import _LTI
+    from cddopt.study.codesign_files import LTI_GAIN_COLUMNS
     from cddopt.study.rows import _LPV
 
-    names = _LTI if row["controller"] == "lti" else _LPV
+    names = LTI_GAIN_COLUMNS if row["controller"] == "lti" else _LPV
     return np.array([row[n] for n, _ in names], float)
 
 

@@ -512,7 +512,8 @@ class Study(_Model):
     design_space: DesignSpaceSection | None = Field(
         None, description="radius × controller × trajectory sweep with plant variations; "
         "null = the paper's tables only")
-    codesign: CodesignSection | None = Field(None, description="co-design (NSGA-II)")
+    codesign: CodesignSection | None = Field(None, description="direct co-design of radius "
+                                             "and gains by NSGA-II; null = none")
     solver: SolverSection = Field(default_factory=SolverSection)
     optimiser: OptimiserSection = Field(default_factory=OptimiserSection)
     verdict: VerdictSection = Field(default_factory=VerdictSection)
