@@ -96,7 +96,9 @@ def main() -> None:
         span[span == 0] = 1.0
         S = (Q - Q.min(axis=0)) / span
         a, b = S[0], S[-1]
-        d = np.abs(np.cross(b - a, S - a)) / max(np.linalg.norm(b - a), 1e-300)
+        u = b - a
+        d = np.abs(u[0] * (S[:, 1] - a[1]) - u[1] * (S[:, 0] - a[0])) / max(
+            np.linalg.norm(u), 1e-300)
         k = int(np.argmax(d))
         r = front[idx[k]]
         print(f"   bends at {r['design']} ({r['controller']}, r = "

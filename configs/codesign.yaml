@@ -102,7 +102,7 @@ codesign:
   objectives: [rms_error, rms_force, beam_mass]
   robust: false
   population: 32                      # 8 sequential designs + 24 from a Latin hypercube
-  generations: 16
+  generations: 40                     # the hypervolume table: still rising slowly at 40
   seed: 1
   sequential: true
 

@@ -72,6 +72,14 @@ def _dominates(a: np.ndarray, b: np.ndarray) -> bool:
     return bool(np.all(a <= b) and np.any(a < b))
 
 
+def _names(designs: list[str], most: int = 5) -> str:
+    """``a, b, c`` — or the first ``most`` and the count — or ``none``."""
+    if not designs:
+        return "none"
+    more = f" … ({len(designs)} in all)" if len(designs) > most else ""
+    return ", ".join(designs[:most]) + more
+
+
 def codesign_tables(run: CodesignRun, study: Study) -> dict[str, list[dict[str, Any]]]:
     """The ``pareto``, ``hypervolume`` and ``sequential`` tables (module notes)."""
     robust = bool(study.codesign and study.codesign.robust)
@@ -97,7 +105,7 @@ def codesign_tables(run: CodesignRun, study: Study) -> dict[str, list[dict[str, 
                     "radius [m]": d["radius"], **_gain_columns(d["gains"]),
                     **_objective_columns(d["F"], run.objectives, robust),
                     **_verdict_columns(d["record"]["plants"][""]["values"], study),
-                    "dominated by": ", ".join(dom) if dom else "none",
+                    "dominated by": _names(dom),
                     "on the front as": ", ".join(same)})
     return {"pareto": pareto, "hypervolume": hv, "sequential": seq}
 

@@ -357,7 +357,9 @@ def _non_dominated(archive: dict[str, np.ndarray] | None, X: np.ndarray, F: np.n
         le = np.all(F[:, None, :] <= F[None, :, :], axis=2)   # [q, p]: q ≤ p everywhere
         lt = np.any(F[:, None, :] < F[None, :, :], axis=2)
         keep = ~np.any(le & lt, axis=0)
-        _, first = np.unique(X[keep], axis=0, return_index=True)  # each design once
+        # each design once: vectors that decode to the same design (two radius values
+        # snapped to one) give bit-identical objectives; the first evaluated is kept
+        _, first = np.unique(F[keep], axis=0, return_index=True)
         idx = np.flatnonzero(keep)[np.sort(first)]
         X, F, G = X[idx], F[idx], G[idx]
         order = np.lexsort((*X.T[::-1], *F.T[::-1]))
