@@ -24,15 +24,16 @@ __all__ = ["DESIGN_KERNELS", "designs_lpv_2modes"]
 
 
 @njit(cache=True)
-def designs_lpv_2modes(xinit, hs, kidx, th0, dth, r0, r1, nsub, rec, vals, vidx, lknot,
-                       interp, gains, wd, fmax, bw, cw, clamp, bound, out, status, n_done):
+def designs_lpv_2modes(xinit, hs, kidx, th0, dth, r0, r1, f0, f1, ff, nsub, rec, vals, vidx,
+                       lknot, interp, gains, wd, fmax, bw, cw, clamp, bound, out, status,
+                       n_done):
     """Row q: ``rk4_lpv_2modes`` with ``nsub[q]``, ``vals[vidx[q]]``, ``gains[q]``,
     ``fmax[q]``, ``clamp[q]`` into ``out[q]``; its status and rows done in
     ``status[q]``, ``n_done[q]``."""
     for q in range(gains.shape[0]):
-        s, d = rk4_lpv_2modes(xinit, hs, kidx, th0, dth, r0, r1, nsub[q], rec, vals[vidx[q]],
-                              lknot, interp, gains[q], wd, fmax[q], bw, cw, clamp[q], bound,
-                              out[q])
+        s, d = rk4_lpv_2modes(xinit, hs, kidx, th0, dth, r0, r1, f0, f1, ff, nsub[q], rec,
+                              vals[vidx[q]], lknot, interp, gains[q], wd, fmax[q], bw, cw,
+                              clamp[q], bound, out[q])
         status[q] = s
         n_done[q] = d
 

@@ -23,10 +23,9 @@ tunings of the study search.
 
 Objectives (all minimised, :data:`OBJECTIVES`)
 ----------------------------------------------
-RMS gripper error (m), the move-and-settle objective (:data:`SETTLE_SOURCE`: until the
-settle-time metric exists it is the end-of-move error of :func:`cddopt.verdict.end_of_move_error`,
-as a fraction of the stroke), TV2, RMS and peak motor force (N), beam and moving mass
-(kg).
+RMS gripper error (m), the worst move-and-settle time (s; :data:`SETTLE_SOURCE`, ∞
+when a move never settles in its plateau), TV2, RMS and peak motor force (N), beam and
+moving mass (kg).
 
 Constraints (:data:`CONSTRAINTS`)
 ---------------------------------
@@ -49,7 +48,7 @@ import numpy as np
 from cddopt.errors import ParameterError
 from cddopt.model import BeamParameters
 from cddopt.tuning import GainBox, Parametrisation
-from cddopt.verdict import end_of_move_error, judge, position_bandwidth_hz
+from cddopt.verdict import DEFAULT_SETTLE_BAND, end_of_move_error, judge, position_bandwidth_hz
 
 __all__ = ["CONSTRAINTS", "OBJECTIVES", "SETTLE_SOURCE", "DesignSpace", "Objective",
            "VerdictLimits", "constraint_values", "design_values", "simulate_designs"]
@@ -68,13 +67,14 @@ class Objective:
         return f"{self.label} [{self.unit}]"
 
 
-#: Where the move-and-settle objective comes from: ``"end_of_move"`` (the verdict's
-#: end-of-move error, fraction of the stroke) until a settle-time metric lands.
-SETTLE_SOURCE: str = "end_of_move"
+#: Where the move-and-settle objective comes from: the worst of
+#: :func:`cddopt.metrics.move_settle_times` over the run's moves, in the study's
+#: ``verdict.settle_band``; a move that never settles makes it infinite.
+SETTLE_SOURCE: str = "move_settle_times"
 
 OBJECTIVES: dict[str, Objective] = {o.key: o for o in (
     Objective("rms_error", "RMS gripper error", "m"),
-    Objective("settle", "end-of-move error", "-"),
+    Objective("settle", "worst move-and-settle time", "s"),
     Objective("tv2", "TV2", "-"),
     Objective("rms_force", "RMS motor force", "N"),
     Objective("peak_force", "peak motor force", "N"),
@@ -232,8 +232,10 @@ def _kp_min(gains: np.ndarray, kind: str, lengths: tuple[float, float]) -> float
 
 
 def design_values(res, gains: np.ndarray, kind: str, radius: float,
-                  beam: BeamParameters) -> dict[str, float]:
-    """Every objective of :data:`OBJECTIVES` and the verdict's inputs of one run.
+                  beam: BeamParameters, settle_band: float = DEFAULT_SETTLE_BAND
+                  ) -> dict[str, float]:
+    """Every objective of :data:`OBJECTIVES` and the verdict's inputs of one run
+    (``settle_band``: the move-and-settle band, m).
 
     ``res`` is a :class:`cddopt.metrics.SimResult`; an unstable run has infinite
     objectives of its response (its masses stay finite).
@@ -255,13 +257,16 @@ def design_values(res, gains: np.ndarray, kind: str, radius: float,
     out.update(rms_error=tm.rms_gripper_error, tv1=tm.tv1, tv2=tm.tv2,
                peak_force=tm.peak_force, rms_force=float(np.sqrt(np.mean(f * f))),
                end_of_move_error=eom, saturated_fraction=tm.saturated_fraction,
-               settle=_settle(eom))
+               settle=_settle(res, settle_band))
     return out
 
 
-def _settle(end_of_move: float) -> float:
-    """The move-and-settle objective (:data:`SETTLE_SOURCE`)."""
-    return end_of_move
+def _settle(res, band: float) -> float:
+    """The move-and-settle objective (:data:`SETTLE_SOURCE`), s."""
+    from cddopt.metrics import move_settle_times
+
+    worst = move_settle_times(res.t, res.r, res.x_g, band).worst
+    return math.inf if math.isnan(worst) else worst
 
 
 def _signed(passes: bool, distance: float) -> float:
@@ -312,7 +317,7 @@ def constraint_values(v: dict[str, float], limits: VerdictLimits) -> np.ndarray:
 def _group_key(sim) -> tuple:
     ka = sim.kernel_args
     return (sim.kernel, sim.h_max, sim.n_steps, sim.t.size, ka.wd, ka.bw, ka.cw, ka.bound,
-            sim.controller.kind, bool(sim.controller.anti_windup))
+            ka.ff, sim.controller.kind, bool(sim.controller.anti_windup))
 
 
 def simulate_designs(sims: Sequence, gains: Sequence[np.ndarray],
@@ -361,8 +366,8 @@ def _same_grid(sims: Sequence, rows: list[int]) -> list[list[int]]:
         g = sims[q].grid
         for ref, members in parts:
             if ref is g or all(np.array_equal(getattr(ref, a), getattr(g, a)) for a in
-                               ("hs", "kidx", "th0", "dth", "r0", "r1", "rec", "lknot",
-                                "interp")):
+                               ("hs", "kidx", "th0", "dth", "r0", "r1", "f0", "f1", "rec",
+                                "lknot", "interp")):
                 members.append(q)
                 break
         else:
@@ -421,7 +426,7 @@ def _run_group(sims, rows, checks, force_limits, results, kernels) -> None:
     status = np.zeros(len(rows), np.int64)
     n_done = np.zeros(len(rows), np.int64)
     kernels[first._unrolled[0]](
-        ka.x0, g.hs, g.kidx, g.th0, g.dth, g.r0, g.r1,
+        ka.x0, g.hs, g.kidx, g.th0, g.dth, g.r0, g.r1, g.f0, g.f1, ka.ff,
         np.array([checks[q][1] for q in rows], np.int64), g.rec,
         np.ascontiguousarray(np.stack(vals)), vidx, g.lknot, g.interp,
         np.ascontiguousarray(np.stack([checks[q][0] for q in rows])), ka.wd,

@@ -174,7 +174,7 @@ def evaluate_task(task: DesignTask) -> list[dict[str, Any]]:
         results = simulate_designs(sims, gains, forces)
         beam = space.beam if not name else design_space(variant, task.kind).beam
         for rec, res, r, g in zip(out, results, radii, gains, strict=True):
-            v = design_values(res, g, task.kind, r, beam)
+            v = design_values(res, g, task.kind, r, beam, study.verdict.settle_band)
             rec["plants"][name] = {"values": v, "G": constraint_values(v, limits)}
     return out
 

@@ -77,7 +77,8 @@ def reproduce_front_design(run_dir: Path, design: str, results: dict[str, Any],
     res = sim.run(g)
     from cddopt.study.physics import beam_params
 
-    values = design_values(res, g, row["controller"], radius, beam_params(study))
+    values = design_values(res, g, row["controller"], radius, beam_params(study),
+                           study.verdict.settle_band)
     robust = bool(study.codesign.robust)
     table, again, worst = {}, {}, 0.0
     for o in cd["objectives"]:

@@ -20,11 +20,14 @@ import numpy as np
 from cddopt.study.rows import (  # noqa: F401 - TUNED_ROLES, credible_row, _verdict re-exported
     _LPV,
     _LTI,
+    SETTLE_COLUMNS,
     TUNED_ROLES,
     _status,
     _verdict,
     credible_row,
+    settle_columns,
 )
+from cddopt.verdict import NONE_REACHES, REACH_PROBLEM
 
 __all__ = ["TV_LIMIT", "build_tables", "csv_column", "fit_table", "render", "render_csv",
            "table_files"]
@@ -46,7 +49,8 @@ def _metrics(res: dict[str, Any], metrics: dict[str, Any] | None, study: dict[st
            "position bandwidth [Hz]": get("position_bandwidth_hz"),
            "peak force [N]": get("peak_force"),
            "saturated [%]": get("saturated_fraction", 100.0),
-           "end-of-move error [%]": get("end_of_move_error", 100.0)}
+           "end-of-move error [%]": get("end_of_move_error", 100.0),
+           **settle_columns(m)}
     if margins:
         row.update({"GM [dB]": get("gain_margin_db"), "PM [deg]": get("phase_margin_deg"),
                     "M_S": get("m_s"), "M_T": get("m_t")})
@@ -150,6 +154,7 @@ def build_tables(results: dict[str, Any]) -> dict[str, list[dict[str, Any]]]:
                             if not k.startswith("K")}}
                         for j in run.find("lpv_opt")] if enabled["table4"] else []
     tables["tradeoff"] = _tradeoff(run)
+    _say_when_none_reaches(tables, nominal)
     from cddopt.study.conclusions import paper_conclusions
 
     tables["conclusions"] = paper_conclusions(tables)
@@ -160,6 +165,23 @@ def build_tables(results: dict[str, Any]) -> dict[str, list[dict[str, Any]]]:
     tables["failures"] = [{"job": k.replace("__", "/"), "reason": v}
                           for k, v in sorted(results["failures"].items())]
     return tables
+
+
+def _say_when_none_reaches(tables: dict[str, list[dict[str, Any]]], nominal: float) -> None:
+    """Add :data:`cddopt.verdict.NONE_REACHES` to the verdict of a design that does not
+    reach the reference when no controller of the trade-off on its beam does (the full
+    check, every beam with the gains of every design, is ``benchmarks/cross_gains.py``)."""
+    reached: dict[float, bool] = {}
+    for r in tables["tradeoff"]:
+        ok = not str(r.get("verdict", "")).startswith((REACH_PROBLEM, "unstable",
+                                                         "not computed"))
+        reached[float(r["radius [m]"])] = reached.get(float(r["radius [m]"]), False) or ok
+    for name in ("table2", "table3", "table4", "tradeoff"):
+        for row in tables[name]:
+            radius = float(row.get("radius [m]", nominal))
+            if str(row.get("verdict", "")).startswith(REACH_PROBLEM) and \
+                    not reached.get(radius, True):
+                row["verdict"] = f"{row['verdict']}; {NONE_REACHES}"
 
 
 def _table3(run: _PaperJobs) -> list[dict[str, Any]]:
@@ -224,12 +246,14 @@ _TITLES = {
 }
 
 
-def _cell(v: Any) -> str:
+def _cell(v: Any, column: str = "") -> str:
     if v is None:
         return "—"
     if isinstance(v, bool):
         return "yes" if v else "no"
     if isinstance(v, float):
+        if math.isnan(v) and column in SETTLE_COLUMNS:
+            return "never settles"
         if not math.isfinite(v):
             return "inf"
         return f"{v:.4g}" if abs(v) < 1e4 or v == 0 else f"{v:.4e}"
@@ -306,7 +330,7 @@ def render(tables: dict[str, list[dict[str, Any]]], fmt: str = "markdown") -> st
         out.append("| " + " | ".join(cols) + " |")
         out.append("|" + "|".join("---" for _ in cols) + "|")
         for r in rows:
-            out.append("| " + " | ".join(_cell(r.get(c)) for c in cols) + " |")
+            out.append("| " + " | ".join(_cell(r.get(c), c) for c in cols) + " |")
         out.append("")
     return "\n".join(out)
 
