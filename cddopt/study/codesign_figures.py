@@ -82,7 +82,7 @@ def knee(run) -> tuple[str, int] | None:
     ref = run.ref if run.ref is not None else 1.0
     for kind, front in run.fronts.items():
         if len(front.F):
-            d = np.linalg.norm(front.F / ref, axis=1)
+            d = np.linalg.norm(front.F / ref, axis=1)  # inf for a design never settling
             k = int(np.argmin(d))
             if d[k] < best:
                 best, where = d[k], (kind, k)

@@ -36,9 +36,9 @@ hypervolume only improve from one generation to the next.
 Hypervolume
 -----------
 Of the feasible designs' objectives divided by the reference point (so the box is
-``[0, 1]^n``, unitless); the reference point is 1.1 × the worst
-objective of the feasible sequential designs (of every sequential design with finite
-objectives if none is feasible; of the first generation when there are no sequential
+``[0, 1]^n``, unitless); the reference point is 1.1 × the worst finite value of each
+objective over the feasible sequential designs (over every sequential design if no
+feasible one has a finite value; of the first generation when there are no sequential
 designs), fixed before the first generation, the same for every controller (so the
 hypervolumes of the fronts and of the sequential designs compare).
 """
@@ -240,7 +240,7 @@ def hypervolume(F: np.ndarray, feasible: np.ndarray, ref: np.ndarray) -> float:
     from pymoo.indicators.hv import HV
 
     pts = np.asarray(F, float)[np.asarray(feasible, bool)] / ref
-    pts = pts[np.all(pts < 1.0, axis=1)]
+    pts = pts[np.all(pts < 1.0, axis=1)]  # an infinite objective is outside the box
     if pts.size == 0:
         return 0.0
     return float(HV(ref_point=np.ones(pts.shape[1]))(pts))
@@ -368,10 +368,17 @@ def _non_dominated(archive: dict[str, np.ndarray] | None, X: np.ndarray, F: np.n
 
 
 def _default_ref(F: np.ndarray, feasible: np.ndarray) -> np.ndarray:
-    rows = F[feasible] if np.any(feasible) else F[np.all(np.isfinite(F), axis=1)]
-    if rows.size == 0:
-        return np.ones(F.shape[1])
-    return 1.1 * np.max(rows, axis=0)
+    """1.1 × the worst finite value of each objective over the feasible rows (over every
+    row if no feasible row has one; 1 if none has): a design that never settles (an
+    infinite settle time) does not move the point, it lies outside the box."""
+    ref = np.ones(F.shape[1])
+    for j in range(F.shape[1]):
+        for rows in (F[feasible, j], F[:, j]):
+            finite = rows[np.isfinite(rows)]
+            if finite.size:
+                ref[j] = 1.1 * float(np.max(finite))
+                break
+    return ref
 
 
 def _load_checkpoint(path: Path | None, key: str) -> dict[str, Any] | None:
