@@ -125,3 +125,33 @@ def test_bad_settings_exit_2_naming_the_field_and_write_nothing(tmp_path, change
     assert res.exit_code == 2, res.output
     assert field in res.output and "bad.yaml:" in res.output, res.output
     assert not (tmp_path / "out").exists() and not (tmp_path / "cache").exists()
+
+
+@pytest.mark.slow  # three real runs of the smoke co-design, one of them killed
+def test_killed_process_resumes_with_the_front_of_an_unkilled_run(tmp_path):
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    text = SMOKE.read_text().replace("  generations: 2", "  generations: 4")
+    study = tmp_path / "s.yaml"
+    study.write_text(text)
+    cmd = [sys.executable, "-m", "cddopt", "run", str(study), "--quiet", "--jobs", "1",
+           "--cache", str(tmp_path / "cache")]
+    ref = subprocess.run([*cmd, "--out", str(tmp_path / "ref")], capture_output=True,
+                         check=False)
+    assert ref.returncode in (0, 1), ref.stderr
+    p = subprocess.Popen([*cmd, "--out", str(tmp_path / "k")], stdout=subprocess.DEVNULL,
+                         stderr=subprocess.DEVNULL)
+    ck = tmp_path / "k" / "codesign" / "lti.ckpt"
+    t0 = time.monotonic()
+    while not ck.exists() and time.monotonic() - t0 < 300 and p.poll() is None:
+        time.sleep(0.05)
+    os.kill(p.pid, signal.SIGTERM)
+    p.wait()
+    again = subprocess.run([*cmd, "--out", str(tmp_path / "k")], capture_output=True,
+                           text=True, check=False)
+    assert again.returncode in (0, 1), again.stderr
+    assert _front(tmp_path / "k")[0] == _front(tmp_path / "ref")[0]
