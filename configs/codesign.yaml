@@ -3,7 +3,7 @@
 name: codesign
 description: >-
   The direct strategy on the paper study: beam radius and LTI / LPV PID gains chosen
-  together by NSGA-II (accuracy, settling, control effort, beam mass), seeded with the
+  together by NSGA-II (accuracy, control effort, beam mass), seeded with the
   paper's sequential designs (catalogue x LM).
 
 plant:
@@ -112,9 +112,10 @@ codesign:
   # most 17 beam models (FE -> CB -> fit, ~0.5 s each), 4x finer than the catalogue
   radius: {kind: snapped, min: 0.008, max: 0.024, step: 0.001}
   force_limit: null                   # the 2 kN motor of the paper study for every design
-  # accuracy (RMS error and the worst move-and-settle time in verdict.settle_band), control
-  # effort (the follow-up's trade-off) and the beam's mass (kg)
-  objectives: [rms_error, settle, rms_force, beam_mass]
+  # accuracy, control effort (the follow-up's trade-off) and the beam's mass (kg). Not
+  # `settle`: on these 0.2 s plateaus no design settles every move into the 50 um band
+  # (README, "Move-and-settle"; measured: infinite for every design of a 40-generation run)
+  objectives: [rms_error, rms_force, beam_mass]
   robust: false
   population: 32                      # 8 sequential designs + 24 from a Latin hypercube
   generations: 40                     # the hypervolume table: still rising slowly at 40
