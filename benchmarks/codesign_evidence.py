@@ -6,9 +6,9 @@ Run: ``.venv/bin/python benchmarks/codesign_evidence.py RUN_DIR`` (after
 1. **Direct against sequential**: the hypervolume of each front and of the sequential
    designs that meet their verdict (the same reference point), and for every such
    sequential design the front designs that dominate it, or that none does;
-2. **LTI front against LPV front**: for accuracy levels (RMS gripper error), the
-   thinnest beam of each front that reaches it — does gain scheduling let a thinner
-   beam reach the accuracy a thicker one needs with an LTI PID?
+2. **LTI front against LPV front**: the best RMS gripper error of each front per radius,
+   and the pairs (thick, thin) where the LPV PID on the thinner beam reaches the LTI
+   PID's best on the thicker one — the paper's claim, tested on fronts;
 3. **Accuracy against control effort**: the non-dominated (RMS error, RMS force) designs
    of both fronts and where that trade-off bends (the design farthest from the chord
    between its ends, both axes scaled to their ranges).
@@ -66,27 +66,39 @@ def main() -> None:
                 on = f"; is itself {r['on the front as']}" if r["on the front as"] else ""
                 print(f"   {r['design']:<18} r = {1e3 * r['radius [m]']:g} mm: dominated by "
                       f"{r['dominated by']}{on}")
-    print("\n2. LTI front against LPV front: thinnest beam reaching an RMS gripper error")
+    print("\n2. LTI front against LPV front: the best RMS gripper error of each front "
+          "per radius")
     front = t["pareto"]
-    errs = np.array([r[ERR] for r in front])
-    levels = np.quantile(errs, [0.1, 0.25, 0.5, 0.75, 1.0])
-    print(f"   {'RMS error <= [m]':>18} {'LTI: r [mm] (mass kg)':>24} "
-          f"{'LPV: r [mm] (mass kg)':>24}")
-    for e in levels:
+    radii = sorted({r["radius [m]"] for r in front})
+    print(f"   {'r [mm]':>7} {'beam [kg]':>9} {'LTI best [m]':>13} {'LPV best [m]':>13}")
+    best = {}
+    for rad in radii:
         cells = []
         for k in ("lti", "lpv"):
-            ok = [r for r in front if r["controller"] == k and r[ERR] <= e]
-            if ok:
-                best = min(ok, key=lambda r: (r[MASS], r[ERR]))
-                cells.append(f"{1e3 * best['radius [m]']:.0f} ({best[MASS]:.3g})")
-            else:
-                cells.append("none")
-        print(f"   {e:18.5f} {cells[0]:>24} {cells[1]:>24}")
+            e = [r[ERR] for r in front if r["controller"] == k and r["radius [m]"] == rad]
+            best[(k, rad)] = min(e) if e else math.inf
+            cells.append(f"{min(e):.5f}" if e else "-")
+        mass = next(r[MASS] for r in front if r["radius [m]"] == rad)
+        print(f"   {1e3 * rad:7.0f} {mass:9.3g} {cells[0]:>13} {cells[1]:>13}")
+    for k in ("lti", "lpv"):
+        e = min((best[(k, rad)], rad) for rad in radii)
+        print(f"   {k.upper()}: most accurate {e[0]:.5f} m at r = {1e3 * e[1]:.0f} mm")
+    wins = [(rad, thin) for rad in radii for thin in radii if thin < rad
+            and best[("lpv", thin)] <= best[("lti", rad)] < math.inf]
+    if wins:
+        rad, thin = max(wins, key=lambda w: w[0] - w[1])
+        print(f"   an LPV PID on {1e3 * thin:.0f} mm reaches the best LTI error of "
+              f"{1e3 * rad:.0f} mm ({best[('lpv', thin)]:.5f} <= {best[('lti', rad)]:.5f} m)"
+              f"; pairs where it does: {len(wins)}")
+    lti_wins = [(rad, thin) for rad in radii for thin in radii if thin < rad
+                and best[("lti", thin)] <= best[("lti", rad)] < math.inf]
+    print(f"   (an LTI PID on a thinner beam does as well in {len(lti_wins)} pairs)")
     print("\n3. accuracy against control effort (both fronts)")
     P = np.array([[r[ERR], r[FORCE]] for r in front])
     idx = _nd2(P)
     idx = idx[np.argsort(P[idx, 0])]
-    for i in idx:
+    step = max(1, len(idx) // 12)  # about a dozen points along the trade-off
+    for i in list(idx[::step]) + ([idx[-1]] if (len(idx) - 1) % step else []):
         r = front[i]
         print(f"   {r['design']:<12} {r['controller']} r = {1e3 * r['radius [m]']:.0f} mm  "
               f"RMS error {r[ERR]:.5f} m  RMS force {r[FORCE]:.1f} N")
