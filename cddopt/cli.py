@@ -33,6 +33,39 @@ from typing import Annotated
 import typer
 
 
+# --------------------------------------------------------------------------- bounds
+def _check_beam_options(radius: float, lengths: list[float], n_elements: int,
+                        n_solves: int, option: str) -> None:
+    """The rules of the study file for `modes`/`lpv`: a plausible radius and lengths
+    ("did you give mm?"), 1…MAX_ELEMENTS elements, and the FE time estimated before any
+    work (printed when long, exit 2 beyond an hour)."""
+    from cddopt.model import MAX_ELEMENTS, BeamParameters
+    from cddopt.study.schema import (
+        FE_NOTE_SECONDS,
+        MAX_INTERACTIVE_SECONDS,
+        fe_seconds,
+        length_problem,
+        radius_problem,
+    )
+
+    if radius > 0 and (msg := radius_problem(radius, "--radius")):  # <= 0: the model's
+        _fail(msg)
+    total = BeamParameters().total_length
+    for l in lengths:
+        if l > 0 and (msg := length_problem(l, total)):
+            _fail(msg)
+    if not 1 <= n_elements <= MAX_ELEMENTS:
+        return  # the FE model's own message
+    seconds = fe_seconds(n_elements, n_solves)
+    what = f"{n_solves} FE solve(s) of {n_elements} elements ({option})"
+    if seconds > MAX_INTERACTIVE_SECONDS:
+        _fail(f"{what} would take about {seconds:.3g} s, more than the "
+              f"{MAX_INTERACTIVE_SECONDS:g} s cddopt runs interactively; use fewer elements or "
+              "lengths (or a study file: its stages are cached)")
+    if seconds > FE_NOTE_SECONDS:
+        typer.echo(f"note: {what}: about {seconds:.0f} s", err=True)
+
+
 # --------------------------------------------------------------------------- modes
 @command()
 def modes(
@@ -53,6 +86,7 @@ def modes(
 
     params = BeamParameters()
     lengths = length or [0.53, 0.43, 0.33]
+    _check_beam_options(radius, lengths, n_elements, len(lengths), "one per --length")
     fe_hz, fi_hz, red_hz = [], [], []
     for l in lengths:
         fe = assemble_beam(radius, l, params, n_elements, theory)  # type: ignore[arg-type]
@@ -79,25 +113,52 @@ def modes(
 # --------------------------------------------------------------------------- lpv
 @command()
 def lpv(
-    radius: Annotated[float, typer.Option(help="Beam radius r, m (> 0).")] = 0.012,
-    grid: Annotated[int, typer.Option(help="Grid lengths over [0.33, 0.53] m (>= 2).")] = 20,
-    degree: Annotated[int, typer.Option(help="Polynomial degree of the fit (>= 1).")] = 1,
-    basis: Annotated[str, typer.Option(
-        help="Basis f(l): 'l' (paper), 'power:K' for l^K (e.g. power:-1.5), or 'auto' "
-             "(the l^k of least off-grid frequency error).")] = "l",
+    radius: Annotated[float | None, typer.Option(
+        help="Beam radius r, m (> 0); default: the paper study's nominal radius.",
+        show_default=False)] = None,
+    grid: Annotated[int | None, typer.Option(
+        help="Grid lengths over [0.33, 0.53] m (>= 2); default: the paper study's.",
+        show_default=False)] = None,
+    degree: Annotated[int | None, typer.Option(
+        help="Polynomial degree of the fit (>= 1); default: the paper study's.",
+        show_default=False)] = None,
+    basis: Annotated[str | None, typer.Option(
+        help="Basis f(l): 'l' (paper's affine law), 'power:K' for l^K (e.g. power:-1.5), "
+             "or 'auto' (the l^k of least off-grid frequency error); default: the paper "
+             "study's (auto).", show_default=False)] = None,
     gain: Annotated[str, typer.Option(
         help="Fitted gain: low-frequency (rigid-body G(0)) | high-frequency (k).")] = (
         "low-frequency"),
-    n_elements: Annotated[int, typer.Option(help="Beam elements, 1...1000.")] = 100,
-    n_modes: Annotated[int, typer.Option(help="Fixed-interface modes kept by CB (>= 1).")] = 2,
+    n_elements: Annotated[int | None, typer.Option(
+        help="Beam elements, 1...1000; default: the paper study's.", show_default=False)
+    ] = None,
+    n_modes: Annotated[int | None, typer.Option(
+        help="Fixed-interface modes kept by CB (>= 1); default: the paper study's.",
+        show_default=False)] = None,
     as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
 ) -> None:
-    """Fit the affine LPV models a_g/F_m and a_m/F_m; print coefficients and fit quality."""
+    """Fit the affine LPV models a_g/F_m and a_m/F_m; print coefficients and fit quality.
+
+    Every default is the shipped paper study's (model.fit, model.grid, model.fem,
+    model.reduction, nominal_radius), as for `simulate`."""
     from cddopt.chain import basis_summary, length_grid, lpv_fit_report
+    from cddopt.cli_simulate import DEFAULTS_STUDY
     from cddopt.lpv import Basis
+    from cddopt.study.schema import load_study
+
+    m0 = load_study(DEFAULTS_STUDY)
+    radius = m0.nominal_radius if radius is None else radius
+    grid = m0.model.grid.n_lengths if grid is None else grid
+    degree = m0.model.fit.degree if degree is None else degree
+    basis = m0.model.fit.basis if basis is None else basis
+    n_elements = m0.model.fem.n_elements if n_elements is None else n_elements
+    n_modes = m0.model.reduction.n_modes if n_modes is None else n_modes
 
     if grid < degree + 1:
         _fail(f"--grid must be >= degree + 1 = {degree + 1} lengths, got {grid}")
+    if grid > 400:  # the study file's model.grid.n_lengths range
+        _fail(f"--grid must be <= 400 lengths, got {grid}")
+    _check_beam_options(radius, [], n_elements, 2 * grid - 1, "grid and off-grid lengths")
     b = basis if basis.strip() == "auto" else Basis.parse(basis, degree)
     g = length_grid(grid)
     if gain not in ("low-frequency", "high-frequency"):
@@ -150,13 +211,36 @@ def schema() -> None:
     typer.echo(schema_markdown(), nl=False)
 
 
+def _located_warnings() -> None:
+    """Show a numerical warning of numpy, scipy or python-control as one located note
+    (``note: <module>:<line>: <message>``, once per place), never as the raw two-line
+    warning with a source excerpt."""
+    import os
+    import sys
+    import warnings
+
+    seen: set[tuple[str, int]] = set()
+
+    def show(message, category, filename, lineno, file=None, line=None) -> None:
+        if (filename, lineno) in seen:
+            return
+        seen.add((filename, lineno))
+        parts = os.path.normpath(filename).split(os.sep)
+        where = "/".join(parts[-2:])
+        text = " ".join(str(message).split())[:200]
+        print(f"note: {where}:{lineno}: {category.__name__}: {text}", file=sys.stderr)
+
+    warnings.showwarning = show
+
+
 def main() -> None:
     """Console entry point (SIGTERM is handled like Ctrl-C, with exit 143; a closed
-    pipe on stdout ends quietly with exit 0)."""
+    pipe on stdout ends quietly with exit 0; numerical warnings are one located line)."""
     import signal
     import sys
 
     signal.signal(signal.SIGTERM, _on_sigterm)
+    _located_warnings()
     try:
         app()
     except BrokenPipeError:  # raised outside a command (e.g. while printing help)
@@ -165,4 +249,4 @@ def main() -> None:
 
 
 # the study commands (run, report, cache) and `simulate` register themselves on `app`
-from cddopt import cli_simulate, cli_study  # noqa: E402,F401
+from cddopt import cli_export, cli_init, cli_simulate, cli_study  # noqa: E402,F401

@@ -122,7 +122,9 @@ def _check_writable(folder: Path, what: str) -> None:
 
 @command()
 def run(
-    study_file: Annotated[Path, typer.Argument(help="Study YAML file.", show_default=False)],
+    study_file: Annotated[Path, typer.Argument(
+        help="Study YAML file, or the name of a shipped study (paper, design-space, ...).",
+        show_default=False)],
     jobs: Annotated[int | None, typer.Option(
         "--jobs", "-j", help="Parallel workers (default: the study's `jobs`).")] = None,
     out: Annotated[Path | None, typer.Option(help="Run folder (default: the study's "
@@ -151,12 +153,16 @@ def run(
 
     _check_backend(backend, scheduler)
     shard_ij = _parse_shard(shard) if shard is not None else None
+    from cddopt.study.shipped import study_argument
+
+    study_file = study_argument(study_file)
     study = load_study(study_file)
     n_jobs = _n_jobs(jobs, study.jobs, scheduler)
     out_dir = out if out is not None else _inside_cwd(study.output_directory(),
                                                        "output.directory", "--out")
     cache_dir = cache if cache is not None else _inside_cwd(Path(study.output.cache),
                                                             "output.cache", "--cache")
+    _model_time_note(study)
     if dry_run:
         _dry_run(study, cache_dir, out_dir, shard, shard_ij)
         return
@@ -165,6 +171,24 @@ def run(
                              shard_ij is not None):
         _run_locked(study, study_text, out_dir, cache_dir, n_jobs, backend, scheduler, quiet,
                     shard, shard_ij, summary)
+
+
+def _model_time_note(study) -> None:
+    """Before any work: the time of the model stages (FE → CB per grid length, radius and
+    plant variation; on a cold cache) and of the simulations, when long (an upper bound:
+    LM stops early, the cache skips what is done)."""
+    from cddopt.study.schema import FE_NOTE_SECONDS, fe_seconds, model_solves, study_work
+
+    n = model_solves(study)
+    seconds = fe_seconds(study.model.fem.n_elements, n)
+    if seconds > 3 * FE_NOTE_SECONDS:
+        typer.echo(f"note: the model stages take about {seconds:.0f} s of CPU on a cold cache "
+                   f"({n} FE solves of {study.model.fem.n_elements} elements)", err=True)
+    w = study_work(study)
+    if w["core_hours"] > 1 / 6:
+        typer.echo(f"note: the tunings take up to about {w['core_hours'] * 60:.0f} CPU minutes "
+                   f"on a cold cache ({w['jobs']:.0f} designs, {w['simulations']:.3g} "
+                   f"simulations, {w['steps']:.3g} integration steps)", err=True)
 
 
 def _check_backend(backend: str, scheduler: str | None) -> None:
@@ -239,6 +263,7 @@ def _run_folders_locked(study, study_file: Path, out_dir: Path, cache_dir: Path,
                                                           "the cache": cache_dir})
         _check_writable(cache_dir, "cache folder")
         _check_writable(out_dir, "output folder")
+        _check_run_targets(out_dir, sharded)
         _lock_folder(locks, cache_dir, "cache", True)
         if moved or not locked_out:
             # a new folder, or the old one went aside with its lock: lock this one, and
@@ -246,6 +271,25 @@ def _run_folders_locked(study, study_file: Path, out_dir: Path, cache_dir: Path,
             _lock_folder(locks, out_dir, "output folder", sharded)
             _claim_output_dir(out_dir, study, force=False, keep={})
         yield
+
+
+def _check_run_targets(out_dir: Path, sharded: bool) -> None:
+    """Before any work: every file the run will write into ``out_dir`` (results.h5, the
+    tables, or the shard file and its ``shards/`` folder) is a regular file or absent,
+    and ``shards/`` a real folder (exit 3 naming the path otherwise)."""
+    from cddopt.study import fsio
+    from cddopt.study.results import RESULTS_FILE, SHARDS_DIR
+
+    try:
+        if sharded:
+            fsio.check_folder(out_dir / SHARDS_DIR, out_dir)
+            return
+        names = [RESULTS_FILE, "tables.md", "tables.json"]
+        names += [p.name for p in out_dir.glob("*.csv")] if out_dir.is_dir() else []
+        for name in names:
+            fsio.check_target(out_dir / name)
+    except fsio.OutputRefused as exc:
+        _fail(f"{exc}; nothing was computed", EXIT_IO)
 
 
 def _lock_folder(locks, folder: Path, what: str, shared: bool) -> None:
@@ -342,34 +386,42 @@ def _run_pipeline(study, cache_dir: Path, n_jobs: int, backend: str, scheduler: 
         _fail(str(exc), EXIT_IO)
 
 
+def _run_files(tables) -> dict[str, str]:
+    """The text files of a run folder beside results.h5: tables.md, one CSV per table,
+    tables.json."""
+    from cddopt.study.report import render, table_files
+
+    return {"tables.md": render(tables, "markdown"), **table_files(tables),
+            "tables.json": json.dumps(finite_or_none(tables), indent=1)}
+
+
 def _write_run_files(payload, out_dir: Path, cache_dir: Path):
-    """Write results.h5, tables.md, one CSV per table and tables.json into ``out_dir``;
-    return the results path and the tables (exit 3 if they cannot be written)."""
+    """Publish results.h5, tables.md, one CSV per table and tables.json into ``out_dir``
+    as a whole (:func:`cddopt.study.fsio.publish_folder`: a refused or killed run leaves
+    the old files or the new ones, never a mix); return the results path and the tables
+    (exit 3 if they cannot be written)."""
     from cddopt.study import fsio
-    from cddopt.study.report import build_tables, render, table_files
-    from cddopt.study.results import write_results
+    from cddopt.study.report import build_tables
+    from cddopt.study.results import RESULTS_FILE, results_image
 
     try:
-        path = write_results(out_dir, payload)
         tables = build_tables(payload)  # the same tree as read_results(out_dir) returns
-        fsio.atomic_write(out_dir / "tables.md", render(tables, "markdown"))
-        for name, text in table_files(tables).items():  # one loadable CSV per table
-            fsio.atomic_write(out_dir / name, text)
-        fsio.atomic_write(out_dir / "tables.json", json.dumps(finite_or_none(tables), indent=1))
-    except OSError as exc:
-        _fail(f"cannot write the results into {out_dir}: {exc}; the stage results are in the "
-              f"cache {cache_dir} (a rerun with another --out reuses them)", EXIT_IO)
-    return path, tables
+        fsio.publish_folder(out_dir, {RESULTS_FILE: results_image(payload),
+                                      **_run_files(tables)})
+    except (OSError, RuntimeError) as exc:
+        _fail(f"cannot write the results into {out_dir}: {exc}; nothing there was changed; the "
+              f"stage results are in the cache {cache_dir} (a rerun with another --out reuses "
+              "them)", EXIT_IO)
+    return out_dir / RESULTS_FILE, tables
 
 
 def _summary(tables) -> str:
-    """A few lines: per trajectory (or the trade-off), the designs meeting TV2 <= 2."""
+    """A few lines: per trajectory (or the trade-off), the designs whose verdict meets
+    the limit (stable, reaches every move, force within the limit, TV2 <= 2)."""
     import math
 
     from cddopt.study.report import TV_LIMIT
-
-    def meets(x) -> bool:
-        return x is not None and math.isfinite(x) and x <= TV_LIMIT
+    from cddopt.study.rows import MEETS
 
     def label(r) -> str:
         return (f"r = {r['radius [m]'] * 1e3:g} mm {r['controller']} (TV1 {r['TV1']:.3g}, "
@@ -385,16 +437,13 @@ def _summary(tables) -> str:
     for what, rows in groups:
         ok = sorted((r for r in rows if r.get("TV2") is not None and math.isfinite(r["TV2"])
                      and math.isfinite(r["TV1"])), key=lambda r: (r["TV2"], r["TV1"]))
-        # the tables' verdict when they carry one (stable, reaches every move, force
-        # within the limit, TV2 <= 2), else the TV2 limit alone
-        good = [r for r in ok if (r["meets TV2<=2"] if "meets TV2<=2" in r
-                                  else meets(r["TV2"]))]
+        good = [r for r in ok if r.get(MEETS)]
         if good:
-            out.append(f"{what}: {len(good)} of {len(rows)} designs meet TV2 <= "
-                       f"{TV_LIMIT:g}; best {label(good[0])}")
+            out.append(f"{what}: {len(good)} of {len(rows)} designs meet the verdict "
+                       f"(TV2 <= {TV_LIMIT:g} and the rest); best {label(good[0])}")
         elif ok:
-            out.append(f"{what}: no design of {len(rows)} meets TV2 <= {TV_LIMIT:g} with the "
-                       f"verdict; lowest TV2 {label(ok[0])}"
+            out.append(f"{what}: no design of {len(rows)} meets the verdict (TV2 <= "
+                       f"{TV_LIMIT:g} and the rest); lowest TV2 {label(ok[0])}"
                        + (f": {ok[0]['verdict']}" if ok[0].get("verdict") else ""))
         else:
             out.append(f"{what}: no stable design of {len(rows)}")
@@ -428,7 +477,7 @@ def _finish_shard(run_, payload, out_dir: Path, cache_dir: Path, shard: str) -> 
 
     i, n = run_.shard
     try:
-        path = write_results(out_dir / SHARDS_DIR, payload, shard_file_name(i, n))
+        path = write_results(out_dir / SHARDS_DIR, payload, shard_file_name(i, n), root=out_dir)
     except OSError as exc:
         _fail(f"cannot write the shard results into {out_dir}: {exc}; the stage results are in "
               f"the cache {cache_dir}", EXIT_IO)
@@ -453,16 +502,13 @@ def _latest_run() -> Path:
 
 
 def _write_figures_and_html(results, tables, html_path: Path | None,
-                            figures_dir: Path | None) -> None:
-    """`report --html/--figures`: render every figure once, write the files asked for."""
+                            figures_dir: Path | None, run_dir: Path | None = None) -> None:
+    """`report --html/--figures`: render every figure once, write the files asked for.
+    The page alone takes its PNGs from the run's figure cache, or renders them on 2
+    workers and caches them (:func:`cddopt.study.figures.render_run_figures`)."""
     import importlib
 
     from cddopt.study import fsio
-
-    if html_path is not None:
-        if html_path.is_dir() and not html_path.is_symlink():
-            html_path = html_path / "report.html"
-        fsio.check_target(html_path)  # a device, FIFO or symlink: refused before any work
 
     try:
         fg = importlib.import_module("cddopt.study.figures")
@@ -482,6 +528,15 @@ def _write_figures_and_html(results, tables, html_path: Path | None,
         typer.echo(f"{head}{step}: {name} ({time.perf_counter() - t0:.1f} s){tail}", err=True,
                    nl=not tty)
 
+    if figures_dir is None and run_dir is not None and html_path is not None:
+        rendered = fg.render_run_figures(run_dir, n_jobs=REPORT_WORKERS,
+                                         progress=lambda k, _n, name: progress(
+                                             f"{k} figures", k, name))
+        html_path.parent.mkdir(parents=True, exist_ok=True)
+        fsio.atomic_write(html_path, render_html(results, tables, rendered,
+                                                 {f.name: f.png for f in rendered}))
+        typer.echo(str(html_path))
+        return
     figs = fg.build_figures(results, progress=lambda k, _n, name: progress("figure", k, name))
     images = {}
     for k, f in enumerate(figs, 1):
@@ -490,7 +545,7 @@ def _write_figures_and_html(results, tables, html_path: Path | None,
     if tty:
         typer.echo("", err=True)
     if figures_dir is not None:
-        figures_dir.mkdir(parents=True, exist_ok=True)
+        fsio.make_folder(figures_dir)
         for f in figs:
             for fmt in fg.FORMATS:
                 p = figures_dir / f"{f.name}.{fmt}"
@@ -498,9 +553,13 @@ def _write_figures_and_html(results, tables, html_path: Path | None,
                                   durable=False)
                 typer.echo(str(p))
     if html_path is not None:
-        html_path.parent.mkdir(parents=True, exist_ok=True)
         fsio.atomic_write(html_path, render_html(results, tables, figs, images))
         typer.echo(str(html_path))
+
+
+#: Workers rendering the page's figures: the 2 cores of the machine class the project
+#: is measured on (a matplotlib figure renders on one core).
+REPORT_WORKERS = 2
 
 
 @command()
@@ -527,12 +586,11 @@ def report(
     if fmt not in ("markdown", "csv", "json"):
         _fail(f"--format must be markdown, csv or json, got {fmt!r}")
     run_dir = run_dir or _latest_run()
+    html_target = _report_targets(run_dir, html or html_path is not None, html_path, figures)
     results = read_results(run_dir)
     tables = build_tables(results)
-    if html or html_path is not None or figures is not None:
-        _write_figures_and_html(results, tables,
-                                (html_path or run_dir / "report.html")
-                                if html or html_path is not None else None, figures)
+    if html_target is not None or figures is not None:
+        _write_figures_and_html(results, tables, html_target, figures, run_dir)
         _say_missing(results)
         return
     if fmt == "json":
@@ -540,6 +598,31 @@ def report(
     else:
         typer.echo(render(tables, fmt), nl=False)
     _say_missing(results)
+
+
+def _report_targets(run_dir: Path, html: bool, html_path: Path | None,
+                    figures: Path | None) -> Path | None:
+    """Before any work: the HTML page's path (None without --html) is a regular file or
+    absent in a writable folder, and the figures folder a real, writable folder (exit 3
+    naming the path otherwise)."""
+    from cddopt.study import fsio
+
+    target = (html_path or run_dir / "report.html") if html else None
+    if target is not None and target.is_dir() and not target.is_symlink():
+        target = target / "report.html"
+    try:
+        if target is not None:
+            fsio.check_target(target)  # a device, FIFO or symlink: refused
+            fsio.make_folder(target.parent)
+        if figures is not None:
+            fsio.make_folder(figures)
+    except fsio.OutputRefused as exc:
+        _fail(f"{exc}; nothing was rendered", EXIT_IO)
+    for folder, what in ((None if target is None else target.parent, "the HTML page's folder"),
+                         (figures, "figures folder")):
+        if folder is not None:
+            _check_writable(folder, what)
+    return target
 
 
 def _say_missing(results) -> None:

@@ -184,7 +184,7 @@ def test_move_and_settle_settles_where_the_tracking_optimum_does_not(tmp_path, m
     assert out["paper-tracking"]["end-of-move error [%]"] > 2.0
     assert not settled_in_2_percent("paper-tracking")
     assert out["paper"]["end-of-move error [%]"] <= 2.0
-    assert out["paper"]["meets TV2<=2"]
+    assert out["paper"]["meets"]
     assert settled_in_2_percent("paper")
 
 

@@ -46,8 +46,10 @@ from cddopt.tuning import (
 from cddopt.verdict import DEFAULT_SETTLE_BAND
 
 __all__ = ["Study", "Variation", "load_study", "study_problems", "varied_study", "SAFE_NAME",
-           "SAFE_PATH_PART", "MAX_RADIUS_M", "MAX_SIMULATION_BYTES", "MAX_STEPS_PER_SIMULATION",
-           "work_problems"]
+           "SAFE_PATH_PART", "MAX_JOBS", "MAX_RADIUS_M", "MAX_SIMULATION_BYTES",
+           "MAX_STEPS_PER_SIMULATION", "MAX_STUDY_STEPS", "PLAUSIBLE", "fe_seconds",
+           "length_problem", "model_solves", "plausibility_problem", "radius_problem",
+           "simulation_problem", "study_jobs", "study_work", "work_problems"]
 
 #: Names that end up in file paths: letters, digits, ``-``, ``_``, ``.`` (not leading).
 SAFE_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")
@@ -663,16 +665,29 @@ _DEFAULT_STEP: float = 1e-4
 _DERIVATIVE_STEP_FACTOR: float = 0.65
 
 
-def work_problems(study: Study) -> list[tuple[StudyPath, str]]:
-    """Refuse studies whose simulations exceed :data:`MAX_STEPS_PER_SIMULATION` steps or
-    :data:`MAX_SIMULATION_BYTES` of output, before anything runs.
+#: Largest number of designs (jobs) in a study.  `cddopt run --dry-run` plans and lists
+#: every job (its cache key is a sha256 of its inputs): measured 0.9 s of CPU for a
+#: 1386-job study (imports 0.2 s, loading 0.2 s, planning 0.2 s, the listing), so at
+#: 1000 jobs the dry run stays under a second.  The shipped design-space study has 432.
+MAX_JOBS: int = 1000
 
-    The step of a simulation is the smallest of ``solver.step`` (or the fast solver's
-    100 µs), ``0.65/(2π derivative_freq_hz)`` and ``controller.sample_period`` (each
-    sample instant is a node of the integration grid); the output has one sample per
-    100 µs.  The message gives the estimate and names the setting that sets it.
-    """
-    out: list[tuple[StudyPath, str]] = []
+#: Largest number of integration steps of a whole study (every job × its simulations ×
+#: the steps of each, :func:`study_work`).  The shipped design-space study plans 1.2e9
+#: steps (432 jobs × up to 400 simulations) and ran in 56 s on 2 cores (README): ~1e7
+#: steps per core-second, LM stopping early.  2e10 steps, 17 times that study, are then
+#: up to ~30 core-minutes; a larger study is several studies.  (The default study with
+#: 800 s trajectories plans 6.4e10.)
+MAX_STUDY_STEPS: float = 2e10
+_STEPS_PER_SECOND: float = 1e7
+
+#: Roles whose job is one evaluation (a simulation with given gains), not a tuning.
+_EVALUATION_ROLES = ("lpv_interp", "robust")
+
+
+def _integration_step(study: Study) -> tuple[float, StudyPath, str]:
+    """The fixed integration step of the study's simulations, s, the setting that sets it
+    and its name: the smallest of ``solver.step`` (or the fast solver's 100 µs),
+    ``0.65/(2π derivative_freq_hz)`` and ``controller.sample_period``."""
     c = study.controller
     candidates: list[tuple[float, StudyPath, str]] = [
         (study.solver.step if study.solver.step is not None else _DEFAULT_STEP,
@@ -683,7 +698,233 @@ def work_problems(study: Study) -> list[tuple[StudyPath, str]]:
     if c.sample_period is not None:
         candidates.append((c.sample_period, ("controller", "sample_period"),
                            "controller.sample_period"))
-    h, h_path, h_why = min(candidates, key=lambda x: x[0])
+    return min(candidates, key=lambda x: x[0])
+
+
+def study_jobs(study: Study) -> list[tuple[str, str, int]]:
+    """``(role, trajectory name, count)`` of the jobs the study plans, counted from its
+    settings alone (an upper bound of :func:`cddopt.study.pipeline.plan_study`, which
+    also merges identical computations), fast for any study size."""
+    st, n_radii = study.studies, len(study.radii)
+    nominal_only = {"table1": st.table1.enabled, "table3": st.table3.enabled}
+    lpv_radii = n_radii if st.table4.enabled else int(nominal_only["table3"])
+    fixed_radii = max(lpv_radii, int(nominal_only["table1"]))
+    sweep_radii = n_radii if st.table2.enabled else int(nominal_only["table3"])
+    lpv_traj = (st.table4 if st.table4.enabled else st.table3).trajectory
+    out = [("lti_fixed", st.table1.trajectory, fixed_radii * len(st.table1.lengths)),
+           ("lti_sweep", (st.table2 if st.table2.enabled else st.table3).trajectory,
+            sweep_radii),
+           ("lpv_interp", lpv_traj, lpv_radii), ("lpv_opt", lpv_traj, lpv_radii)]
+    ds = study.design_space
+    if ds is not None:
+        per_traj = ("lti" in ds.controllers) + 2 * ("lpv" in ds.controllers)
+        if "lpv" in ds.controllers:
+            out.append(("lti_fixed", st.table1.trajectory, n_radii * len(st.table1.lengths)))
+        for name in ds.trajectories:
+            out += [("lti_sweep", name, n_radii * ("lti" in ds.controllers)),
+                    ("lpv_interp", name, n_radii * ("lpv" in ds.controllers)),
+                    ("lpv_opt", name, n_radii * ("lpv" in ds.controllers)),
+                    ("robust", name, n_radii * per_traj * len(ds.variations))]
+    return [(role, name, n) for role, name, n in out if n > 0]
+
+
+def study_work(study: Study) -> dict[str, float]:
+    """The work of a whole study, estimated before anything runs: ``jobs``,
+    ``simulations`` (a tuning counts ``optimiser.max_evaluations``, an evaluation one)
+    and integration ``steps`` (each simulation's duration over the integration step);
+    ``core_hours`` at the measured steps per second (:data:`MAX_STUDY_STEPS`)."""
+    h = _integration_step(study)[0]
+    jobs = sims = steps = 0.0
+    for role, name, n in study_jobs(study):
+        tr = study.trajectories.get(name)
+        per_job = 1 if role in _EVALUATION_ROLES else study.optimiser.max_evaluations
+        jobs += n
+        sims += n * per_job
+        steps += n * per_job * (tr.duration / h if tr is not None else 0.0)
+    return {"jobs": jobs, "simulations": sims, "steps": steps,
+            "core_hours": steps / _STEPS_PER_SECOND / 3600}
+
+
+def _whole_study_problems(study: Study) -> list[tuple[StudyPath, str]]:
+    """The whole study against :data:`MAX_JOBS` and :data:`MAX_STUDY_STEPS`."""
+    if any(not math.isfinite(tr.duration / _integration_step(study)[0])
+           for tr in study.trajectories.values()):
+        return []  # reported per simulation
+    w = study_work(study)
+    where: StudyPath = ("design_space",) if study.design_space is not None else ("radii",)
+    ds = study.design_space
+    counts = (f"{len(study.radii)} radii" + (f" × {len(ds.trajectories)} trajectories × "
+                                             f"{len(ds.controllers)} controllers × "
+                                             f"(1 + {len(ds.variations)} variations)"
+                                             if ds is not None else ""))
+    if w["jobs"] > MAX_JOBS:
+        return [(where, f"the study has {w['jobs']:.0f} designs ({counts}); the limit is "
+                 f"{MAX_JOBS} designs per study (a dry run lists them in about a second): "
+                 "split it into several studies, e.g. fewer radii each")]
+    if w["steps"] > MAX_STUDY_STEPS:
+        name = max(study.trajectories, key=lambda k: study.trajectories[k].duration)
+        return [(("trajectories", name, "duration"),
+                 f"the study would take up to {w['steps']:.3g} integration steps "
+                 f"({w['jobs']:.0f} designs, {w['simulations']:.3g} simulations; about "
+                 f"{w['core_hours']:.3g} core-hours at {_STEPS_PER_SECOND:.0e} steps/s); the "
+                 f"limit is {MAX_STUDY_STEPS:.0e} steps per study: shorten the trajectories "
+                 "(the longest is this one), lower optimiser.max_evaluations, or split the "
+                 "study")]
+    return []
+
+
+# --------------------------------------------------------------------------- model work
+#: Seconds of one FE → Craig–Bampton solve (one length) at 1000 elements, and the power
+#: of the element count it grows with: measured with `cddopt modes --length 0.5` (one
+#: length, 1 s of start-up taken off): 0.7 s at 300 elements, 8.5 s at 1000.
+_FE_SECONDS_1000: float = 8.5
+_FE_POWER: float = 2.3
+#: Estimated model time (s) above which a command says how long it will take before it
+#: starts, and the time above which `modes`/`lpv` refuse (an hour: a study, with its
+#: cache, is the place for such meshes).
+FE_NOTE_SECONDS: float = 10.0
+MAX_INTERACTIVE_SECONDS: float = 3600.0
+
+
+def fe_seconds(n_elements: int, n_solves: int) -> float:
+    """Estimated seconds of ``n_solves`` FE → CB solves of ``n_elements`` elements."""
+    return n_solves * _FE_SECONDS_1000 * (n_elements / 1000) ** _FE_POWER
+
+
+def model_solves(study: Study) -> int:
+    """FE → CB solves of a study's model stages: every radius and plant variation, on the
+    grid lengths and the off-grid midpoints."""
+    plants = len(study.radii) * (1 + (len(study.design_space.variations)
+                                      if study.design_space is not None else 0))
+    return plants * (2 * study.model.grid.n_lengths - 1)
+
+
+def simulation_problem(duration: float, step: float, output_dt: float) -> str | None:
+    """Why one simulation of ``duration`` s at integration ``step`` s with output every
+    ``output_dt`` s is too large (:data:`MAX_STEPS_PER_SIMULATION`,
+    :data:`MAX_SIMULATION_BYTES`; the rule of the study file, for `cddopt simulate`)."""
+    steps = duration / step if step > 0 else math.inf
+    mem = duration / output_dt * _BYTES_PER_SAMPLE if output_dt > 0 else math.inf
+    if not steps <= MAX_STEPS_PER_SIMULATION:
+        return (f"a simulation of {duration:g} s at a step of {step:.3g} s would take "
+                f"{steps:.3g} integration steps; the limit is {MAX_STEPS_PER_SIMULATION:.0e}")
+    if not mem <= MAX_SIMULATION_BYTES:
+        return (f"a simulation of {duration:g} s with an output every {output_dt:.3g} s would "
+                f"need about {mem / 2**30:.3g} GiB ({duration / output_dt:.3g} samples of "
+                f"{_BYTES_PER_SAMPLE} bytes); the limit is {MAX_SIMULATION_BYTES / 2**30:g} GiB")
+    return None
+
+
+# --------------------------------------------------------------------------- plausibility
+#: Physically plausible ranges of the plant parameters: (lowest, highest, unit, reason).
+#: Outside them a value is a typo or a unit slip, not a machine (the checks name the
+#: setting and say why); the defaults (docs/model.md §1) sit well inside each.
+PLAUSIBLE: dict[str, tuple[float, float, str, str]] = {
+    "youngs_modulus": (1e8, 2e12, "N/m²", "from stiff polymers (~1e9) to diamond (1.2e12); "
+                       "E is in Pa — did you give GPa or MPa?"),
+    "density": (100.0, 25000.0, "kg/m³", "from foams (~100) to osmium (22600); did you give "
+                "g/cm³?"),
+    "total_length": (0.01, 10.0, "m", "a beam on a pick-and-place axis; lengths are in "
+                     "metres — did you give mm?"),
+    "motor_mass": (0.01, 1e4, "kg", "a linear motor's moving mass; did you give g?"),
+    "clamp_stiffness": (1e2, 1e13, "N/m", "a bolted steel clamp is ~1e8–1e11; above 1e13 it "
+                        "is rigid to double precision"),
+    "gripper_mass": (0.0, 1e3, "kg", "a gripper point mass; did you give g?"),
+    "frame_mass": (0.01, 1e5, "kg", "a machine frame; did you give g?"),
+    "frame_stiffness": (1.0, 1e13, "N/m", "a machine frame's mounting"),
+    "frame_damping": (0.0, 1e9, "N s/m", "a machine frame's mounting"),
+    "carriage_mass": (0.01, 1e4, "kg", "a carriage; did you give g?"),
+    "carriage_stiffness": (1.0, 1e13, "N/m", "a carriage guide"),
+    "carriage_damping": (0.0, 1e9, "N s/m", "a carriage guide"),
+    "derivative_freq_hz": (1e-3, 1e6, "Hz", "a derivative filter above 1 MHz is beyond any "
+                           "servo drive (and needs integration steps below 0.1 µs)"),
+    "force_limit": (10.0, 1e7, "N", "below 10 N a 28 kg axis barely moves (is it in kN? "
+                    "force_limit is in N, e.g. 2000 for 2 kN); above 10 MN no linear motor"),
+    "amplitude": (1e-6, 10.0, "m", "a move of the X axis, 1 µm to 10 m (not 0); lengths are "
+                  "in metres — did you give mm?"),
+    "gain": (0.0, 1e15, "SI", "a PID gain in N/m, N/(m s) or N s/m; above 1e15 the loop "
+             "overflows double precision within one step"),
+}
+
+
+def plausibility_problem(name: str, value: float, what: str | None = None) -> str | None:
+    """Why ``value`` of the quantity ``name`` (a key of :data:`PLAUSIBLE`; its magnitude
+    for amplitudes and gains) is not plausible, or None.  The one rule of the study file
+    and the command-line options."""
+    lo, hi, unit, reason = PLAUSIBLE[name]
+    v = abs(value) if name in ("amplitude", "gain") else value
+    if math.isfinite(v) and lo <= v <= hi:
+        return None
+    shown = f"{name if what is None else what} ".lstrip()
+    return (f"{shown}{value:g} {unit} is outside the plausible range [{lo:g}, {hi:g}] {unit}: "
+            f"{reason}")
+
+
+def radius_problem(value: float, what: str = "radius",
+                   total_length: float = _BEAM.total_length) -> str | None:
+    """Why a beam radius (m) is not plausible: above :data:`MAX_RADIUS_M` (a radius in mm?)
+    or below 0.1 mm (the same rule for the study's radii and every ``--radius``)."""
+    if math.isfinite(value) and 1e-4 <= value <= MAX_RADIUS_M:
+        return None
+    if math.isfinite(value) and value > MAX_RADIUS_M:
+        return (f"{what} {value:g} m is above {MAX_RADIUS_M} m (a beam of L/r < "
+                f"{total_length / MAX_RADIUS_M:.3g} is no longer slender); radii are in "
+                "metres — did you give mm?")
+    return f"{what} {value:g} m is outside [0.0001, {MAX_RADIUS_M}] m (0.1 mm to 100 mm)"
+
+
+def length_problem(value: float, total: float, what: str = "length") -> str | None:
+    """Why a free length (m) of a beam of ``total`` m is not plausible: in (0, total]; a
+    "did you give mm?" hint when it is longer (the rule of every length option)."""
+    if math.isfinite(value) and 0 < value <= total * (1 + 1e-12):
+        return None
+    hint = (" (outside the range of the beam's length; lengths are in metres — did you "
+            "give mm?)") if math.isfinite(value) and value > total else ""
+    return f"{what} must be in (0, {total:g}] m, got {value:g}{hint}"
+
+
+def _plausibility_problems(study: Study) -> list[tuple[StudyPath, str]]:
+    """Every plant parameter, the controller's filter and force limit, and every
+    trajectory's amplitude and delays against :data:`PLAUSIBLE` and the duration."""
+    out: list[tuple[StudyPath, str]] = []
+    for section, values in (("beam", study.plant.beam), ("frame", study.plant.frame)):
+        for k, v in values.model_dump().items():
+            if k in PLAUSIBLE and (msg := plausibility_problem(k, v, "")):
+                out.append((("plant", section, k), msg))
+    c = study.controller
+    for k in ("derivative_freq_hz", "force_limit"):
+        v = getattr(c, k, None)
+        if isinstance(v, int | float) and (msg := plausibility_problem(k, v, "")):
+            out.append((("controller", k), msg))
+    for name, tr in study.trajectories.items():
+        ref = tr.reference
+        base: StudyPath = ("trajectories", name, "reference")
+        amplitude = getattr(ref, "amplitude", None)
+        if isinstance(amplitude, int | float) and \
+                (msg := plausibility_problem("amplitude", amplitude, "")):
+            out.append(((*base, "amplitude"), msg))
+        for i, v in enumerate(getattr(ref, "values", None) or ()):
+            if abs(v) > PLAUSIBLE["amplitude"][1]:
+                out.append(((*base, "values", i), plausibility_problem("amplitude", v, "") or ""))
+        delay = getattr(ref, "delay", None)
+        if isinstance(delay, int | float) and delay >= tr.duration:
+            out.append(((*base, "delay"), f"{delay:g} s is not before the end of the "
+                        f"trajectory (duration {tr.duration:g} s): the reference would never "
+                        "move"))
+    return out
+
+
+def work_problems(study: Study) -> list[tuple[StudyPath, str]]:
+    """Refuse studies whose simulations exceed :data:`MAX_STEPS_PER_SIMULATION` steps or
+    :data:`MAX_SIMULATION_BYTES` of output, before anything runs.
+
+    The step of a simulation is the smallest of ``solver.step`` (or the fast solver's
+    100 µs), ``0.65/(2π derivative_freq_hz)`` and ``controller.sample_period`` (each
+    sample instant is a node of the integration grid); the output has one sample per
+    100 µs.  The message gives the estimate and names the setting that sets it.
+    """
+    out: list[tuple[StudyPath, str]] = []
+    h, h_path, h_why = _integration_step(study)
     for name, tr in study.trajectories.items():
         steps = tr.duration / h
         n_out = tr.duration / _OUTPUT_DT
@@ -701,7 +942,7 @@ def work_problems(study: Study) -> list[tuple[StudyPath, str]]:
                         f"({n_out:.3g} output samples of {_BYTES_PER_SAMPLE} bytes); the "
                         f"limit is {MAX_SIMULATION_BYTES / 2**30:g} GiB, i.e. a duration of "
                         f"at most {MAX_SIMULATION_BYTES / _BYTES_PER_SAMPLE * _OUTPUT_DT:.0f} s"))
-    return out
+    return out or _whole_study_problems(study)
 
 
 def study_problems(study: Study) -> list[tuple[StudyPath, str]]:
@@ -718,11 +959,24 @@ def study_problems(study: Study) -> list[tuple[StudyPath, str]]:
         Empty when the study is consistent.  ``path`` is the data path of the
         offending value, used by :func:`load_study` to report its line.
     """
+    implausible = _plausibility_problems(study)
     return (_name_problems(study) + _radius_problems(study) + _model_problems(study)
             + _trajectory_problems(study) + _profile_problems(study)
             + _reference_problems(study)
-            + _table1_problems(study) + work_problems(study)
-            + codesign_problems(study, MAX_RADIUS_M))
+            + _table1_problems(study) + implausible + _design_problems(study)
+            # the work is estimated from plausible values only (ω_d = 1e308 would divide by 0)
+            + ([] if implausible else work_problems(study)
+               + codesign_problems(study, MAX_RADIUS_M)))
+
+
+def _design_problems(study: Study) -> list[tuple[StudyPath, str]]:
+    """A study must ask for at least one design (a table or the design space)."""
+    st = study.studies
+    if study.design_space is None and not any(
+            getattr(st, k).enabled for k in ("table1", "table2", "table3", "table4")):
+        return [(("studies",), "every table is disabled and there is no design_space: the "
+                 "study asks for no design; enable a table or add a design_space")]
+    return []
 
 
 def _name_problems(study: Study) -> list[tuple[StudyPath, str]]:
@@ -742,10 +996,8 @@ def _radius_problems(study: Study) -> list[tuple[StudyPath, str]]:
     beam = study.plant.beam
     seen: set[float] = set()
     for i, r in enumerate(study.radii):
-        if r > MAX_RADIUS_M:
-            out.append((("radii", i), f"radius {r:g} m is above {MAX_RADIUS_M} m (a beam "
-                        f"of L/r < {beam.total_length / MAX_RADIUS_M:.3g} is no longer "
-                        "slender); radii are in metres — did you give mm?"))
+        if msg := radius_problem(r, total_length=beam.total_length):
+            out.append((("radii", i), msg))
         if r in seen:
             out.append((("radii", i), f"radius {r} m appears twice; radii must be distinct"))
         seen.add(r)
@@ -934,6 +1186,9 @@ def _variation_problems(study: Study, variation: Variation, path: StudyPath
 def load_study(path: str | Path) -> Study:
     """Load and validate a study file (errors name file, line, column and field).
 
+    ``path`` may name a shipped study (``paper``); a file with ``extends: BASE`` is
+    merged onto BASE (:func:`cddopt.study.loader.load_extended`: a partial section
+    changes only its own keys), and a bad value points at the file that set it.
     Every problem, including those between settings (:func:`study_problems`),
     is reported as ``file:line:col: dotted.path: message``.
 
@@ -943,9 +1198,10 @@ def load_study(path: str | Path) -> Study:
         The file cannot be read or parsed, or a setting is invalid.
     """
     from cddopt.study.errors import StudyFileError
-    from cddopt.study.loader import format_validation_error, load_yaml
+    from cddopt.study.loader import format_validation_error, load_extended
+    from cddopt.study.shipped import resolve_extends, study_argument
 
-    loaded = load_yaml(path)
+    loaded = load_extended(study_argument(Path(path)), resolve_extends)
     try:
         study = Study.model_validate(loaded.data, context={_DEFER_CHECKS: True})
     except ValidationError as exc:
