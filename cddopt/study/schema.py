@@ -33,6 +33,7 @@ from cddopt.model import (
     FrameCarriage,
 )
 from cddopt.solvers import SolverName
+from cddopt.study.codesign_schema import CodesignSection, codesign_problems
 from cddopt.trajectories import point_to_point, pulse_train, step_reference
 from cddopt.tuning import (
     DEFAULT_BANDWIDTH_RANGE_HZ,
@@ -586,6 +587,8 @@ class Study(_Model):
     design_space: DesignSpaceSection | None = Field(
         None, description="radius × controller × trajectory sweep with plant variations; "
         "null = the paper's tables only")
+    codesign: CodesignSection | None = Field(None, description="direct co-design of radius "
+                                             "and gains by NSGA-II; null = none")
     solver: SolverSection = Field(default_factory=SolverSection)
     optimiser: OptimiserSection = Field(default_factory=OptimiserSection)
     verdict: VerdictSection = Field(default_factory=VerdictSection)
@@ -962,7 +965,8 @@ def study_problems(study: Study) -> list[tuple[StudyPath, str]]:
             + _reference_problems(study)
             + _table1_problems(study) + implausible + _design_problems(study)
             # the work is estimated from plausible values only (ω_d = 1e308 would divide by 0)
-            + ([] if implausible else work_problems(study)))
+            + ([] if implausible else work_problems(study)
+               + codesign_problems(study, MAX_RADIUS_M)))
 
 
 def _design_problems(study: Study) -> list[tuple[StudyPath, str]]:
