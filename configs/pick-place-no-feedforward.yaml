@@ -102,7 +102,7 @@ verdict:                              # when a design counts (cddopt.verdict)
   min_bandwidth_hz: 0.5               # below: no position loop
 
 solver: {method: fast, step: null}
-optimiser:                            # LM tuning inside the physical gain box (README "Tuning")
+optimiser:                            # LM tuning inside the physical gain box (docs/development.md "Tuning")
   # simulations per tuning, all starts included: the most any tuning of this study needs
   # is 776 (r = 10 mm, optimised LPV PID: the saturated cost is flat); 1000 leaves margin
   max_evaluations: 1000
