@@ -182,7 +182,9 @@ def judge(*, stable: bool, tv2: float, end_of_move: float, peak_force: float,
     notes: list[str] = []
     if not stable:
         problems.append("unstable")
-    if not bandwidth_hz >= min_bandwidth_hz:
+    # a loop on the tuner's box floor (the same 0.5 Hz, reached through exp and sin)
+    # lands within rounding of the limit: 1e-9 relative keeps that from deciding
+    if not bandwidth_hz >= min_bandwidth_hz * (1 - 1e-9):
         problems.append(f"no position loop (position bandwidth {bandwidth_hz:.3g} Hz < "
                         f"{min_bandwidth_hz:g} Hz)")
     tv_floor = 1.0 - 2.0 * reach_tolerance

@@ -56,6 +56,14 @@ def test_no_force_limit_is_said_not_hidden():
     assert "not checked" in v.notes[0] and "not checked" in v.label  # ... and it says so
 
 
+def test_a_loop_on_the_box_floor_is_a_position_loop_whatever_the_rounding():
+    # the tuner's floor, 0.5 Hz, comes back through exp(c + h sin(u/h)) as 0.49999999999
+    ok = dict(stable=True, tv2=1.01, end_of_move=0.001, peak_force=900.0,
+              force_limit=2000.0)
+    assert judge(bandwidth_hz=0.5 * (1 - 1e-13), **ok).meets
+    assert not judge(bandwidth_hz=0.499, **ok).meets
+
+
 def test_position_bandwidth_is_the_rigid_mass_natural_frequency():
     m, f = 28.1, 31.0
     assert position_bandwidth_hz(m * (2 * math.pi * f) ** 2, m) == pytest.approx(f, rel=1e-12)
