@@ -98,7 +98,7 @@ def test_page_holds_every_table_cell_for_cell(page):
         cols = [c for c in dict.fromkeys(k for r in rows for k in r)
                 if c != "message" or name == "failures"]
         assert html_rows[0] == cols
-        assert html_rows[1:] == [[_cell(r.get(c)) for c in cols] for r in rows]
+        assert html_rows[1:] == [[_cell(r.get(c), c) for c in cols] for r in rows]
 
 
 def test_page_needs_no_network(page):
