@@ -74,9 +74,15 @@ def _bitwise_differences(a: Path, b: Path) -> list[str]:
                                            else x.tobytes() == y.tobytes())
             if not same:
                 diffs.append(name)
-        elif x != y:
+        elif x != y and not _same_nan(x, y):
             diffs.append(name)
     return diffs
+
+
+def _same_nan(x, y) -> bool:
+    """Two scalar NaNs with the same bits (a settle time that never comes) are the same."""
+    return (isinstance(x, (float, np.floating)) and isinstance(y, (float, np.floating))
+            and np.float64(x).tobytes() == np.float64(y).tobytes())
 
 
 # =========================================================================== 1. determinism
