@@ -807,8 +807,11 @@ def _profile_problems(study: Study) -> list[tuple[StudyPath, str]]:
     beam = BeamParameters(**study.plant.beam.model_dump())
     if ff is not None and ff.mass != "moving_mass":
         mass, who = float(ff.mass), "controller.feedforward.mass"
-    else:
-        r_max = max(study.radii)
+    else:  # (a radius above the slender-beam limit is refused by _radius_problems)
+        sane = [r for r in study.radii if r <= MAX_RADIUS_M]
+        if not sane:
+            return out
+        r_max = max(sane)
         mass, who = beam.moving_mass(r_max), f"the moving mass at r = {r_max:g} m"
     visc = ff.viscous if ff is not None else 0.0
     for name, tr in study.trajectories.items():
