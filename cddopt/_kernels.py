@@ -248,6 +248,59 @@ def _sample(X, r, enc_idx, enc_val, kp, ki, kd, wd, fmax, iz_i, iz_d, bw, cw, cl
     return f
 
 
+@njit(cache=True)
+def _drive_sample(X, r, enc_idx, enc_val, kp, ki, kd, wd, fmax, iz_i, iz_d, bw, cw, clamp,
+                  ad, ts, ffv, ff, dv, st):
+    """The sampled PID through the drive (:mod:`cddopt.controllers`, module notes): the
+    encoder with noise and quantisation, the PID and feedforward, the filter chain, the
+    clamp on the filtered command, the saturation and the delay line; updates the PID
+    and filter states and returns the command applied (held) from now on.
+
+    ``dv = (fA, fB, fC, fD, fidx, noise, qres, xf, xtmp, buf)``: the filter chain's
+    realisations (one per index ``fidx[k]`` of sample k), the noise of each sample (m),
+    the encoder resolution (m, 0: exact), the filter state and scratch, the delay line;
+    ``st = [k, position in the delay line]``.
+    """
+    fA, fB, fC, fD, fidx, noise, qres, xf, xtmp, buf = dv
+    k = st[0]
+    y = 0.0
+    for q in range(enc_idx.size):
+        y += enc_val[q] * X[enc_idx[q]]
+    y += noise[k]
+    if qres > 0.0:
+        y = qres * np.floor(y / qres + 0.5)
+    e = r - y
+    ep = bw * r - y
+    ed = cw * r - y
+    u = kp * ep + ki * X[iz_i] + kd * wd * (ed - X[iz_d])
+    if ff:
+        u += ffv
+    m = fidx[k]
+    nf = xf.size
+    w = fD[m] * u
+    for i in range(nf):
+        w += fC[m, i] * xf[i]
+    for i in range(nf):
+        acc = fB[m, i] * u
+        for j in range(nf):
+            acc += fA[m, i, j] * xf[j]
+        xtmp[i] = acc
+    for i in range(nf):
+        xf[i] = xtmp[i]
+    if not _clamped(e, w, fmax, clamp):
+        X[iz_i] += ts * e
+    X[iz_d] = ad * X[iz_d] + (1.0 - ad) * ed
+    c = _sat(w, fmax)
+    st[0] = k + 1
+    if buf.size == 0:
+        return c
+    p = st[1]
+    applied = buf[p]
+    buf[p] = c
+    st[1] = (p + 1) % buf.size
+    return applied
+
+
 @njit(cache=True, inline="always")
 def _gains_at(gains, l):
     """``(K_P, K_I, K_D)`` at length l: ``K_X = K_X0 + l K_X1`` (``gains`` the 6-vector)."""
@@ -266,7 +319,7 @@ def _interp_vals(vals, kk, tm, vm, nnz):
 def closed_loop_kernel(x0, hs, kidx, th0, dth, r0, r1, f0, f1, ff, nsub, rec, sample_end, indptr,
                        indices, vals, unit_rows, unit_cols, lknot, interp, enc_idx, enc_val,
                        optr, oidx, oval, gains, wd, fmax, sampled, iz_i, iz_d, ad, ts, bw, cw,
-                       clamp, bound, out):
+                       clamp, bound, out, drive_on, dv):
     """Monolithic RK4 over the fixed grid ``hs`` (each step split in ``nsub``).
 
     Step s lies in the length-knot interval ``kidx[s]``; the LPV values and l are
@@ -281,7 +334,8 @@ def closed_loop_kernel(x0, hs, kidx, th0, dth, r0, r1, f0, f1, ff, nsub, rec, sa
     a controller sample at the end of step s (sampled-data mode).  The encoder row is
     given sparse (``enc_idx``, ``enc_val``).  Columns of ``out``: x_m, x_c, x_g,
     encoder, F_m, z_i.  ``bw``, ``cw``: set-point weights b, c; ``clamp``: conditional
-    integration in saturation.  Returns ``(status, n_rows_written)``.
+    integration in saturation.  ``drive_on``: the samples run through the drive
+    (:func:`_drive_sample`, its data ``dv``).  Returns ``(status, n_rows_written)``.
     """
     n = x0.size
     X = np.zeros(n + 1)  # the state, then F_m (the stage product reads [x; F_m])
@@ -291,8 +345,13 @@ def closed_loop_kernel(x0, hs, kidx, th0, dth, r0, r1, f0, f1, ff, nsub, rec, sa
     fhold = 0.0
     l = lknot[kidx[0]] + th0[0] * (lknot[kidx[0] + 1] - lknot[kidx[0]])
     kp, ki, kd = _gains_at(gains, l)
-    f = _sample(X, r0[0], enc_idx, enc_val, kp, ki, kd, wd, fmax, iz_i, iz_d, bw, cw, clamp,
-                sampled, ad, ts, f0[0], ff)
+    st = np.zeros(2, dtype=np.int64)
+    if drive_on:
+        f = _drive_sample(X, r0[0], enc_idx, enc_val, kp, ki, kd, wd, fmax, iz_i, iz_d, bw,
+                          cw, clamp, ad, ts, f0[0], ff, dv, st)
+    else:
+        f = _sample(X, r0[0], enc_idx, enc_val, kp, ki, kd, wd, fmax, iz_i, iz_d, bw, cw,
+                    clamp, sampled, ad, ts, f0[0], ff)
     if sampled:
         fhold = f
     _record_csr(X, optr, oidx, oval, f, out, 0, iz_i)
@@ -347,8 +406,12 @@ def closed_loop_kernel(x0, hs, kidx, th0, dth, r0, r1, f0, f1, ff, nsub, rec, sa
             rnext = r0[s + 1] if s + 1 < n_steps else r1[s]
             fnext = f0[s + 1] if s + 1 < n_steps else f1[s]
             kpn, kin, kdn = _gains_at(gains, la + (th0[s] + dth[s]) * dl)
-            f = _sample(X, rnext, enc_idx, enc_val, kpn, kin, kdn, wd, fmax, iz_i, iz_d, bw,
-                        cw, clamp, sampled and sample_end[s], ad, ts, fnext, ff)
+            if drive_on and sample_end[s]:
+                f = _drive_sample(X, rnext, enc_idx, enc_val, kpn, kin, kdn, wd, fmax, iz_i,
+                                  iz_d, bw, cw, clamp, ad, ts, fnext, ff, dv, st)
+            elif not drive_on:
+                f = _sample(X, rnext, enc_idx, enc_val, kpn, kin, kdn, wd, fmax, iz_i, iz_d,
+                            bw, cw, clamp, sampled and sample_end[s], ad, ts, fnext, ff)
             if sampled and sample_end[s]:
                 fhold = f
             if rec[s] >= 0:
@@ -627,13 +690,14 @@ def closed_loop_batch_kernel(x0, hs, kidx, th0, dth, r0, r1, f0, f1, ff, nsub, r
                              indptr,
                              indices, vals, unit_rows, unit_cols, lknot, interp, enc_idx,
                              enc_val, optr, oidx, oval, gains, wd, fmax, sampled, iz_i, iz_d,
-                             ad, ts, bw, cw, clamp, bound, out, status, n_done):
+                             ad, ts, bw, cw, clamp, bound, out, drive_on, dv, status, n_done):
     """:func:`closed_loop_kernel` for the gain sets ``gains`` (nb, 6) at once.
 
     The gain-independent data are read once per step for all gain sets, and the inner
     loops run over the gain sets (contiguous, vectorisable).  ``out`` has shape
     (nb, n_out, 6); ``status[b]``, ``n_done[b]`` as the single kernel returns them.
-    A gain set that diverges is frozen (its rows stop being written).
+    A gain set that diverges is frozen (its rows stop being written).  A loop through
+    the drive (``drive_on``) is not batched: the caller runs its rows one by one.
     """
     n = x0.size
     nb = gains.shape[0]

@@ -114,14 +114,19 @@ class ClosedLoopModel:
         self.iz_i, self.iz_d = nb, nb + 1
         self.A_f, self.B_f, self.C_f = frame.state_space()
         nf = self.A_f.shape[0]
-        self.n_states = n = nb + 2 + nf
+        # the drive's current loop: states after the frame's, driven by the command
+        cl = self.controller.current_loop
+        self.cl = None if cl is None else cl.state_space()
+        ncl = 0 if self.cl is None else self.cl.A.shape[0]
+        self.i_cl = np.arange(nb + 2 + nf, nb + 2 + nf + ncl)
+        self.n_states = n = nb + 2 + nf + ncl
         self.n_sub1 = nb + 2
         self.c_g = np.zeros(n)
         self.c_g[:nb] = cg
         self.c_m = np.zeros(n)
         self.c_m[:nb] = cm
         self.c_c = np.zeros(n)
-        self.c_c[nb + 2:] = self.C_f
+        self.c_c[nb + 2:nb + 2 + nf] = self.C_f
         self.c_enc = self.c_m - self.c_c
         for a in ("c_g", "c_m", "c_c", "c_enc"):
             setattr(self, a, np.ascontiguousarray(getattr(self, a)))
@@ -189,9 +194,23 @@ class ClosedLoopModel:
         Aa[:, :nb, :nb] = Ab
         Aa[:, :nb, n] = Bb
         f0 = nb + 2
-        Aa[:, f0:, f0:n] = self.A_f
-        Aa[:, f0:, n] = self.B_f
+        nf = self.A_f.shape[0]
+        Aa[:, f0:f0 + nf, f0:f0 + nf] = self.A_f
+        Aa[:, f0:f0 + nf, n] = self.B_f
+        if self.cl is not None:  # F_m = C_cl x_cl, ẋ_cl = A_cl x_cl + B_cl (command)
+            self._route_through_current_loop(Aa)
         return Aa
+
+    def _route_through_current_loop(self, Aa: np.ndarray) -> None:
+        """Move the force column of ``Aa`` (k, n, n + 1) onto the current loop's output
+        ``F_m = C_cl x_cl``; the command (column n) drives the current loop."""
+        n = self.n_states
+        ic = self.i_cl
+        col = Aa[:, :, n].copy()
+        Aa[:, :, n] = 0.0
+        Aa[:, :, ic] += col[:, :, None] * self.cl.C[None, None, :]
+        Aa[:, ic[:, None], ic[None, :]] = self.cl.A
+        Aa[:, ic, n] = self.cl.B
 
     def closed_loop(self, length: float, gains) -> tuple[np.ndarray, np.ndarray]:
         """Continuous closed loop frozen at ``length`` (no saturation, no sampling).
@@ -236,10 +255,15 @@ class ClosedLoopModel:
         A = np.zeros((n, n))
         A[:nb, :nb] = Ab[0]
         f0 = nb + 2
-        A[f0:, f0:] = self.A_f
+        nf = self.A_f.shape[0]
+        A[f0:f0 + nf, f0:f0 + nf] = self.A_f
         bF = np.zeros(n)
         bF[:nb] = Bb[0]
-        bF[f0:] = self.B_f
+        bF[f0:f0 + nf] = self.B_f
+        if self.cl is not None:  # the command drives the current loop, which drives F_m
+            Aa = np.concatenate([A, bF[:, None]], axis=1)[None]
+            self._route_through_current_loop(Aa)
+            A, bF = Aa[0, :, :n].copy(), Aa[0, :, n].copy()
         be = np.zeros(n)
         be[self.iz_i] = 1.0
         be[self.iz_d] = wd

@@ -65,13 +65,23 @@ A sampled controller samples F_ff with the PID and holds the sum.  With a set-po
 weight c < 1 the derivative term acts on (c r − y) and brakes a move with
 (1 − c) K_D v_r; F_ff does not compensate that (it is the PID's, not the plant's):
 c = 1 suits a smooth profile, which has no edge to kick.
+
+The servo drive (``drive``, a :class:`cddopt.drive.Drive`): with a sample period the
+sampled PID reads the encoder quantised (``encoder_resolution_m``) and with seeded
+white noise (``noise_std_m``), its output ``u_k = F_u,k + F_ff,k`` passes the drive's
+discrete filter chain (low-pass, notches: ``w_k``), is saturated (``c_k = sat(w_k)``)
+and applied ``delay_samples`` samples later, held until the next sample; the current
+loop (a continuous lag of the applied command, plant states) makes F_m.  The clamp
+tests the filtered command ``w_k`` (the force that saturates).  The drive's sample
+period is the controller's (one value: ``sample_period``).  A continuous controller
+takes a drive with a current loop only (filters, delay and quantisation are sampled).
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 
@@ -143,6 +153,8 @@ class ControllerOptions:
     feedforward_mass: float | None = None
     #: 0: the plant model has no viscous friction to compensate.
     feedforward_viscous: float = 0.0
+    #: None: the paper's idealised loop (no delay, ideal force source, no filters).
+    drive: Any = None
 
     def __post_init__(self) -> None:
         if self.kind not in GAIN_NAMES:
@@ -171,9 +183,47 @@ class ControllerOptions:
             if not (isinstance(v, (int, float)) and not isinstance(v, bool)
                     and math.isfinite(v) and v >= 0.0):
                 raise ParameterError(f"{name} must be a number >= 0, got {v!r}")
+        self._check_drive()
         if self.feedforward_mass is None and self.feedforward_viscous != 0.0:
             raise ParameterError("feedforward_viscous needs a feedforward_mass (set it to "
                                  "0 kg for a viscous feedforward alone)")
+
+    def _check_drive(self) -> None:
+        """The drive's type and its sample period against the controller's."""
+        d = self.drive
+        if d is None:
+            return
+        from cddopt.drive import Drive
+
+        if not isinstance(d, Drive):
+            raise ParameterError(f"drive must be a cddopt.drive.Drive or None, got {d!r}")
+        if d.sample_period is not None and d.sample_period != self.sample_period:
+            raise ParameterError(f"drive.sample_period {d.sample_period!r} s differs from "
+                                 f"sample_period {self.sample_period!r} s (one sample period)")
+        if self.sample_period is None and not (d.has_filters is False
+                                               and d.encoder_resolution_m is None
+                                               and d.noise_std_m == 0.0):
+            raise ParameterError("a continuous controller takes a drive with a current loop "
+                                 "only: filters, quantisation and noise need sample_period")
+
+    @property
+    def sampled_drive(self) -> bool:
+        """Whether the sampled loop runs through the drive (delay, filters, encoder) rather
+        than the plain sampled PID (a drive with none of them changes nothing)."""
+        d = self.drive
+        return (self.sample_period is not None and d is not None
+                and (d.delay_samples > 0 or d.has_filters or d.encoder_resolution_m is not None
+                     or d.noise_std_m > 0.0))
+
+    @property
+    def current_loop(self):
+        """The drive's current-loop section (:func:`cddopt.drive.current_loop_section`) or
+        ``None`` (an ideal force source)."""
+        if self.drive is None or self.drive.current_loop_bandwidth_hz is None:
+            return None
+        from cddopt.drive import current_loop_section
+
+        return current_loop_section(self.drive)
 
     @property
     def feedforward(self) -> bool:
@@ -197,13 +247,23 @@ class ControllerOptions:
                 # only when on: the inputs of a run without feedforward stay as before
                 **({"feedforward_mass": self.feedforward_mass,
                     "feedforward_viscous": self.feedforward_viscous}
-                   if self.feedforward else {})}
+                   if self.feedforward else {}),
+                **({"drive": _drive_dict(self.drive)} if self.drive is not None else {})}
 
     @property
     def clamping(self) -> bool:
         """Whether the integral is clamped in saturation (a limit is set and anti-windup
         is on)."""
         return self.force_limit is not None and bool(self.anti_windup)
+
+
+def _drive_dict(drive) -> dict:
+    """The drive's settings as plain data (for reports and JSON)."""
+    import dataclasses
+
+    d = dataclasses.asdict(drive)
+    d["notches"] = [dict(n) for n in d["notches"]]
+    return d
 
 
 def expand_gains(gains, kind: ControllerKind) -> np.ndarray:

@@ -175,6 +175,13 @@ class KernelArgs:
         Co-simulation coupling.
     unrolled_vals : ndarray or None
         Values of the matched unrolled kernel's product terms per knot, or ``None``.
+    drive_on : bool
+        The samples run through the drive (delay, filters, encoder; :attr:`drive`).
+    drive : tuple
+        ``(fA, fB, fC, fD, fidx, noise, qres, n_delay)``: the drive's filter-chain
+        realisations, the index of each sample's, the noise of each sample (m), the
+        encoder resolution (m, 0 exact) and the delay in samples; the kernel's state
+        arrays are made fresh for every run (:meth:`drive_data`).
     """
 
     grid: Grid
@@ -208,6 +215,18 @@ class KernelArgs:
     n1: int
     gauss_seidel: bool = False
     unrolled_vals: np.ndarray | None = None
+    drive_on: bool = False
+    drive: tuple = ()
+
+    def drive_data(self) -> tuple:
+        """The kernel's ``dv``: the drive tables with zeroed filter state and delay line."""
+        if not self.drive_on:
+            z = np.zeros(0)
+            return (np.zeros((1, 0, 0)), np.zeros((1, 0)), np.zeros((1, 0)), np.ones(1),
+                    np.zeros(1, dtype=np.int64), np.zeros(1), 0.0, z, z.copy(), z.copy())
+        fA, fB, fC, fD, fidx, noise, qres, nd = self.drive
+        nf = fA.shape[1]
+        return (fA, fB, fC, fD, fidx, noise, qres, np.zeros(nf), np.zeros(nf), np.zeros(nd))
 
     def closed_loop(self, gains: np.ndarray, nsub: int, out: np.ndarray) -> tuple:
         """Arguments of :func:`cddopt._kernels.closed_loop_kernel`."""
@@ -217,7 +236,8 @@ class KernelArgs:
                 self.indptr, self.indices, self.vals, self.unit_rows, self.unit_cols,
                 g.lknot, g.interp, self.enc_idx, self.enc_val, self.optr, self.oidx,
                 self.oval, gains, self.wd, self.fmax, self.sampled, self.iz_i, self.iz_d,
-                self.ad, self.ts, self.bw, self.cw, self.clamp, self.bound, out)
+                self.ad, self.ts, self.bw, self.cw, self.clamp, self.bound, out, self.drive_on,
+                self.drive_data())
 
     def batch(self, gains: np.ndarray, nsub: int, out: np.ndarray, status: np.ndarray,
               n_done: np.ndarray) -> tuple:
@@ -343,6 +363,45 @@ class Simulator:
             reference_jump_time=self.jump_time, reference_jump=self.jump,
             solver=self.solver, info=info, force_limit=self.controller.force_limit)
 
+    def _sample_times(self) -> np.ndarray:
+        """The controller's sample instants k T_s in [0, T], s."""
+        ts = self.controller.sample_period
+        return np.arange(0, int(math.floor(self.duration / ts + 1e-9)) + 1) * ts
+
+    def _drive_tables(self) -> tuple | None:
+        """``(fA, fB, fC, fD, fidx, noise, qres, n_delay)`` of a loop through the drive
+        (:class:`KernelArgs`), or ``None``: the filter chain's Tustin realisation (one,
+        or one per first-mode frequency met by a scheduled notch), the sample's index
+        into them, the seeded noise of each sample (m), the encoder resolution (m)."""
+        c = self.controller
+        if not c.sampled_drive:
+            return None
+        from cddopt.chain import BeamLPV
+        from cddopt.drive import filter_chain_ss, first_mode_hz
+
+        d = c.drive
+        t_samp = self._sample_times()
+        n = t_samp.size + 1  # (one spare: the kernels do not check bounds)
+        if d.scheduled_notch:
+            if not isinstance(self.model.beam, BeamLPV):
+                raise ParameterError("a scheduled notch follows the LPV model's first mode: "
+                                     "it needs the LPV plant")
+            modes = np.atleast_1d(first_mode_hz(self.model.beam, self.length(t_samp)))
+            uniq, fidx = np.unique(modes, return_inverse=True)
+            chains = [filter_chain_ss(d, float(f), discrete=True) for f in uniq]
+        else:
+            chains, fidx = [filter_chain_ss(d, discrete=True)], np.zeros(t_samp.size, int)
+        nf = chains[0].A.shape[0]
+        fA = np.ascontiguousarray(np.stack([np.reshape(ch.A, (nf, nf)) for ch in chains]))
+        fB = np.ascontiguousarray(np.stack([np.reshape(ch.B, (nf,)) for ch in chains]))
+        fC = np.ascontiguousarray(np.stack([np.reshape(ch.C, (nf,)) for ch in chains]))
+        fD = np.ascontiguousarray([float(ch.D) for ch in chains])
+        fidx = np.ascontiguousarray(np.append(fidx, fidx[-1]), dtype=np.int64)
+        noise = (np.random.default_rng(d.noise_seed).normal(0.0, d.noise_std_m, n)
+                 if d.noise_std_m > 0 else np.zeros(n))
+        return (fA, fB, fC, fD, fidx, noise, float(d.encoder_resolution_m or 0.0),
+                int(d.delay_samples))
+
     def _feedforward(self):
         """``F_ff(t, side)`` (N) of this run's reference, or ``None`` without feedforward."""
         if not self.controller.feedforward:
@@ -376,6 +435,7 @@ class _FixedStep(Simulator):
         super().__init__(*args, **kwargs)
         self.max_step = check_positive("max_step", max_step)
         self.length_block = check_positive("length_block", length_block)
+        self._drive = self._drive_tables()
         self.grid = build_grid(self.t, self.max_step, self.reference, self.length,
                                 self.length_block, self.controller.sample_period, macro_step,
                                 self._feedforward())
@@ -415,7 +475,8 @@ class _FixedStep(Simulator):
             cw=float(c.setpoint_weight_d), clamp=bool(c.clamping), ff=c.feedforward,
             bound=self.bound,
             c_enc=m.c_enc, c_m=m.c_m, c_c=m.c_c, c_g=m.c_g, n1=m.n_sub1,
-            gauss_seidel=gauss_seidel, unrolled_vals=unrolled_vals)
+            gauss_seidel=gauss_seidel, unrolled_vals=unrolled_vals,
+            drive_on=self._drive is not None, drive=self._drive or ())
 
     def _substeps(self, gains6: np.ndarray) -> tuple[int, str, float]:
         rho, reason = self._frozen_check(gains6)
@@ -627,7 +688,7 @@ class FastSimulator(_FixedStep):
         from cddopt._kernels import closed_loop_batch_kernel
 
         G = np.atleast_2d(np.asarray(gains, dtype=float))
-        if G.shape[0] < BATCH_MIN_ROWS or self._unrolled is not None:
+        if G.shape[0] < BATCH_MIN_ROWS or self._unrolled is not None or self._drive:
             return [self.run(row) for row in G]
         g6 = np.ascontiguousarray(np.stack([expand_gains(row, self.controller.kind)
                                             for row in G]))
@@ -657,7 +718,8 @@ class FastSimulator(_FixedStep):
 
 
 def default_step(model: ClosedLoopModel) -> float:
-    """Default RK4 step of the fast solver, s: ``min(100 µs, 0.65/ω_d, 0.5/ω_beam)``.
+    """Default RK4 step of the fast solver, s: ``min(100 µs, 0.65/ω_d, 0.5/ω_beam,
+    0.65/ω_c)``, ω_c the drive's current-loop bandwidth (a pole as fast as ω_d).
 
     ω_d is the derivative-filter corner (rad/s) and ω_beam the modulus of the
     stiffest in-loop beam pole at the shortest length of the model (its second mode).
@@ -671,7 +733,11 @@ def default_step(model: ClosedLoopModel) -> float:
     keep = keep[keep < model.n_beam]
     w_beam = float(np.max(np.abs(np.linalg.eigvals(Ab[0][np.ix_(keep, keep)]))))
     beam_limit = 0.5 / w_beam if w_beam > 0 else math.inf
-    return min(DEFAULT_STEP, 0.65 / float(model.controller.derivative_omega), beam_limit)
+    d = model.controller.drive
+    current_limit = (0.65 / (2 * math.pi * d.current_loop_bandwidth_hz)
+                     if d is not None and d.current_loop_bandwidth_hz is not None else math.inf)
+    return min(DEFAULT_STEP, 0.65 / float(model.controller.derivative_omega), beam_limit,
+               current_limit)
 
 
 class CosimSimulator(_FixedStep):
@@ -702,6 +768,9 @@ class CosimSimulator(_FixedStep):
             raise ParameterError(f"coupling must be 'jacobi' or 'gauss-seidel', got {coupling!r}")
         if controller is not None and controller.sample_period is not None:
             raise ParameterError("the co-simulation supports a continuous controller only")
+        if controller is not None and controller.current_loop is not None:
+            raise ParameterError("the co-simulation supports an ideal force source only "
+                                 "(no drive current loop)")
         if max_step is None:
             max_step = default_step(ClosedLoopModel(beam, frame, controller))
         super().__init__(beam, frame, reference, length, controller, duration,

@@ -110,6 +110,7 @@ class ReferenceSimulator(Simulator):
         if not (0 < rtol <= 1e-9):
             raise ParameterError(f"the reference solver needs 0 < rtol <= 1e-9, got {rtol!r}")
         self.method, self.rtol, self.atol = method, float(rtol), float(atol)
+        self._drive = self._drive_tables()
         bps = [self.reference.breakpoints, self.length.breakpoints]
         ts = self.controller.sample_period
         if ts is not None:
@@ -182,9 +183,40 @@ class ReferenceSimulator(Simulator):
 
         return rl, (lambda t: visc * slope)
 
-    def _sample(self, g6: np.ndarray, t: float, r: float, x: np.ndarray) -> float:
+    def _drive_sample(self, g6: np.ndarray, t: float, r: float, x: np.ndarray,
+                      ds: dict) -> float:
+        """A sample through the drive (:func:`cddopt._kernels._drive_sample`, the same
+        steps): ``ds`` holds the filter state, the delay line and the sample count."""
+        m = self.model
+        c = self.controller
+        fA, fB, fC, fD, fidx, noise, qres, _nd = self._drive
+        k = ds["k"]
+        y = float(m.c_enc @ x) + noise[k]
+        if qres > 0:
+            y = qres * math.floor(y / qres + 0.5)
+        kp, ki, kd = gains_at_length(g6, float(self.length(t)))
+        ff = m.feedforward_force(self.reference, t)
+        u = float(m.force(r, y, x[m.iz_i], x[m.iz_d], kp, ki, kd, saturate=False,
+                          ff=None if ff is None else float(ff)))
+        j = fidx[k]
+        w = fD[j] * u + float(fC[j] @ ds["xf"])
+        ds["xf"] = fA[j] @ ds["xf"] + fB[j] * u
+        if not m.clamped(r - y, w):
+            x[m.iz_i] += c.sample_period * (r - y)
+        ad = math.exp(-c.derivative_omega * c.sample_period)
+        x[m.iz_d] = ad * x[m.iz_d] + (1 - ad) * (c.setpoint_weight_d * r - y)
+        cmd = w if c.force_limit is None else min(max(w, -c.force_limit), c.force_limit)
+        ds["k"] = k + 1
+        ds["line"].append(cmd)
+        return ds["line"].pop(0)
+
+    def _sample(self, g6: np.ndarray, t: float, r: float, x: np.ndarray,
+                ds: dict | None = None) -> float:
         """Sampled-data controller sample at t (r right-continuous): update the PID states
-        of x in place (:mod:`cddopt.controllers`), → the F_m held until the next one, N."""
+        of x in place (:mod:`cddopt.controllers`), → the F_m held until the next one, N
+        (through the drive with its state ``ds`` when the loop has one)."""
+        if ds is not None:
+            return self._drive_sample(g6, t, r, x, ds)
         m = self.model
         ts = self.controller.sample_period
         ad = math.exp(-self.controller.derivative_omega * ts)
@@ -259,12 +291,16 @@ class ReferenceSimulator(Simulator):
             samp = np.arange(0, int(math.floor(self.duration / ts + 1e-9)) + 1) * ts
             samples = set(nearest_node(self.nodes, samp).tolist())
         fh_at_out = np.zeros(self.t.size)
+        ds = None
+        if self._drive is not None:
+            ds = {"k": 0, "xf": np.zeros(self._drive[0].shape[1]),
+                  "line": [0.0] * self._drive[7]}
         for k in range(self.nodes.size - 1):
             a, b = float(self.nodes[k]), float(self.nodes[k + 1])
             ra = float(self.reference(a, "right"))
             rb = float(self.reference(b, "left"))
             if sampled and k in samples:
-                fhold = self._sample(g6, a, ra, x)
+                fhold = self._sample(g6, a, ra, x, ds)
             sel = np.nonzero((self.t >= a - t_tol) & (self.t <= b + t_tol))[0]
             t_eval = np.concatenate([np.clip(self.t[sel], a, b), [b]])
             if sel.size and t_eval[-2] >= b:
@@ -284,7 +320,7 @@ class ReferenceSimulator(Simulator):
                 break
         if sampled and not status_reason and (self.nodes.size - 1) in samples:
             # a sample at t = T itself: the last output row shows it (as the fast solver)
-            fh_at_out[-1] = self._sample(g6, self.duration, float(self.r[-1]), x)
+            fh_at_out[-1] = self._sample(g6, self.duration, float(self.r[-1]), x, ds)
             states[-1] = x
         return states, fh_at_out, calls[0], status_reason
 

@@ -1,0 +1,133 @@
+"""The sampled loop through the drive (delay, filters, current loop, encoder) in the
+time-domain solvers, against a python-control discrete-time interconnection.
+
+The yardstick is built from python-control alone: the plant (beam + frame/carriage at
+a frozen length, from the command to the encoder and the gripper) in series with the
+current loop's lag, made discrete by control.sample_system (ZOH: the command is held
+between samples), a one-sample delay z⁻¹, the drive's filter chain (its Tustin
+realisation, :func:`cddopt.drive.filter_chain_ss`) and the sampled 2-DOF PID written
+as a discrete state-space system, closed by control.interconnect and run by
+control.forced_response on a step.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+control = pytest.importorskip("control")
+
+from cddopt.closed_loop import ClosedLoopModel  # noqa: E402
+from cddopt.controllers import ControllerOptions  # noqa: E402
+from cddopt.drive import Drive, LowPass, Notch, filter_chain_ss  # noqa: E402
+from cddopt.fixed_step import FastSimulator  # noqa: E402
+from cddopt.reference_sim import ReferenceSimulator  # noqa: E402
+from cddopt.trajectories import step_reference  # noqa: E402
+
+TS = 2e-4             # 5 kHz, near the low end of a drive of this class (a multiple
+                      # of the 100 µs output period: the outputs fall on the samples)
+LENGTH = 0.43         # m, frozen
+STROKE = 0.1          # m
+# a softer PID than the nominal design: with this drive (5 kHz, one sample of delay,
+# filters, current loop) the nominal gains (7.0e5, 1.9e7, 1.46e4) diverge — in the
+# yardstick as in the solvers
+GAINS = (3.0e5, 3.0e6, 6.0e3)
+DRIVE = Drive(sample_period=TS, delay_samples=1, current_loop_bandwidth_hz=1500.0,
+              lowpass=LowPass(freq_hz=1200.0), notches=(Notch(freq_hz=300.0),))
+
+
+@pytest.fixture(scope="module")
+def lpv():
+    from cddopt.chain import build_lpv, length_grid, reduced_models
+
+    return build_lpv(reduced_models(0.012, length_grid(5), n_elements=20))
+
+
+def _plant(lpv):
+    """Command → (encoder, gripper) of the plant at LENGTH with the current loop, ZOH."""
+    m = ClosedLoopModel(lpv, None, ControllerOptions())
+    Aa = m.augmented([LENGTH])[0]
+    keep = np.setdiff1d(np.arange(m.n_states), [m.iz_i, m.iz_d])
+    A, B = Aa[np.ix_(keep, keep)], Aa[keep, m.n_states]
+    C = np.vstack([m.c_enc[keep], m.c_g[keep]])
+    w = 2 * math.pi * DRIVE.current_loop_bandwidth_hz
+    lag = control.ss(control.tf([w], [1.0, w]))
+    P = control.series(lag, control.ss(A, B.reshape(-1, 1), C, np.zeros((2, 1))))
+    return control.sample_system(P, TS, "zoh")
+
+
+def _pid(b: float, c: float, wd: float):
+    """The sampled 2-DOF PID, [r, y] → u: z_i += T_s e, z_d ← a z_d + (1 − a)(c r − y)."""
+    kp, ki, kd = GAINS
+    a = math.exp(-wd * TS)
+    A = np.array([[1.0, 0.0], [0.0, a]])
+    B = np.array([[TS, -TS], [(1 - a) * c, -(1 - a)]])
+    C = np.array([[ki, -kd * wd]])
+    D = np.array([[kp * b + kd * wd * c, -(kp + kd * wd)]])
+    return control.ss(A, B, C, D, TS)
+
+
+def _yardstick(lpv, n: int, b: float = 1.0, c: float = 0.0):
+    wd = 2 * math.pi * 1000.0
+    fc = filter_chain_ss(DRIVE, discrete=True)
+    filt = control.ss(fc.A, fc.B.reshape(-1, 1), fc.C.reshape(1, -1), [[fc.D]], TS)
+    delay = control.ss([[0.0]], [[1.0]], [[1.0]], [[0.0]], TS)
+    pid = control.ss(_pid(b, c, wd), inputs=["r", "y"], outputs=["u"], name="pid")
+    filt = control.ss(filt, inputs=["u"], outputs=["w"], name="filt")
+    delay = control.ss(delay, inputs=["w"], outputs=["v"], name="delay")
+    plant = control.ss(_plant(lpv), inputs=["v"], outputs=["y", "xg"], name="plant")
+    loop = control.interconnect([pid, filt, delay, plant], inplist=["r"],
+                                outlist=["y", "xg"])
+    t = np.arange(n) * TS
+    res = control.forced_response(loop, T=t, U=np.full(n, STROKE))
+    return t, res.outputs[0], res.outputs[1]
+
+
+@pytest.mark.parametrize("solver", ["fast", pytest.param("reference", marks=pytest.mark.slow)])
+def test_sampled_loop_with_delay_and_filters_matches_python_control(lpv, solver):
+    T = 0.15
+    n = int(round(T / TS)) + 1
+    t, y_ref, xg_ref = _yardstick(lpv, n)
+    ctl = ControllerOptions(sample_period=TS, setpoint_weight_d=0.0, drive=DRIVE)
+    cls = FastSimulator if solver == "fast" else ReferenceSimulator
+    res = cls(lpv, None, step_reference(STROKE), LENGTH, ctl, duration=T).run(GAINS)
+    assert res.stable
+    k = np.round(t / 1e-4).astype(int)  # the output rows at the sample instants
+    np.testing.assert_allclose(res.t[k], t, rtol=0, atol=1e-12)
+    assert np.max(np.abs(res.encoder[k] - y_ref)) < 1e-4 * STROKE
+    assert np.max(np.abs(res.x_g[k] - xg_ref)) < 1e-4 * STROKE
+    # and the drive changes the answer: the same loop without delay and filters
+    ideal = FastSimulator(lpv, None, step_reference(STROKE), LENGTH,
+                          ControllerOptions(sample_period=TS, setpoint_weight_d=0.0),
+                          duration=T).run(GAINS)
+    assert np.max(np.abs(ideal.encoder[k] - y_ref)) > 1e-2 * STROKE
+
+
+def test_encoder_quantisation_and_noise(lpv):
+    import dataclasses
+
+    T = 0.1
+    base = ControllerOptions(sample_period=TS, setpoint_weight_d=0.0, drive=DRIVE)
+    runs = {}
+    for name, kw in (("exact", {}), ("quantised", {"encoder_resolution_m": 1e-6}),
+                     ("noisy", {"noise_std_m": 1e-6, "noise_seed": 3}),
+                     ("noisy again", {"noise_std_m": 1e-6, "noise_seed": 3}),
+                     ("other seed", {"noise_std_m": 1e-6, "noise_seed": 4})):
+        ctl = dataclasses.replace(base, drive=dataclasses.replace(DRIVE, **kw))
+        runs[name] = FastSimulator(lpv, None, step_reference(STROKE), LENGTH, ctl,
+                                   duration=T).run(GAINS)
+    d_q = np.max(np.abs(runs["quantised"].encoder - runs["exact"].encoder))
+    assert 0 < d_q < 1e-4 * STROKE  # a 1 µm encoder: a µm-scale difference, not more
+    np.testing.assert_array_equal(runs["noisy"].x_g, runs["noisy again"].x_g)  # seeded
+    assert np.max(np.abs(runs["noisy"].x_g - runs["other seed"].x_g)) > 0
+
+
+def test_drive_options_are_checked():
+    from cddopt.errors import ParameterError
+
+    with pytest.raises(ParameterError, match="one sample period"):
+        ControllerOptions(sample_period=1e-4, drive=Drive(sample_period=2e-4))
+    with pytest.raises(ParameterError, match="current loop only"):
+        ControllerOptions(drive=Drive(lowpass=LowPass(500.0)))
