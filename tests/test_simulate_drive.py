@@ -131,3 +131,42 @@ def test_drive_options_are_checked():
         ControllerOptions(sample_period=1e-4, drive=Drive(sample_period=2e-4))
     with pytest.raises(ParameterError, match="current loop only"):
         ControllerOptions(drive=Drive(lowpass=LowPass(500.0)))
+
+
+def test_study_drive_defaults_are_the_drive_modules():
+    from cddopt.drive import Drive, LowPass, Notch
+    from cddopt.study.schema import _DRIVE_DEFAULTS, LowPassSection, NotchSection
+
+    for key, value in _DRIVE_DEFAULTS.items():
+        owner, _, name = key.rpartition(".")
+        cls = {"": Drive, "lowpass": LowPass, "notch": Notch}[owner]
+        assert cls.__dataclass_fields__[name].default == value, key
+    assert LowPassSection(freq_hz=1.0).damping == LowPass(1.0).damping
+    assert NotchSection(scheduled=True).width_damping == Notch(scheduled=True).width_damping
+
+
+def test_a_study_drive_reaches_the_simulator(tmp_path):
+    import textwrap
+
+    from cddopt.study import physics
+    from cddopt.study.errors import StudyFileError
+    from cddopt.study.schema import load_study
+
+    def study(drive: str, ts: str = "2.0e-4"):
+        p = tmp_path / "s.yaml"
+        p.write_text(textwrap.dedent(f"""\
+            name: d
+            controller:
+              sample_period: {ts}
+              drive: {drive}
+            """))
+        return load_study(p)
+
+    s = study("{current_loop_bandwidth_hz: 1500.0, lowpass: {freq_hz: 1200.0}, "
+              "notches: [{freq_hz: 300.0}]}")
+    opts = physics.controller_options(s, "lti", 0.012)
+    assert opts.drive == DRIVE
+    with pytest.raises(StudyFileError, match="controller.drive.*Nyquist"):
+        study("{lowpass: {freq_hz: 3000.0}}")
+    with pytest.raises(StudyFileError, match="sample_period"):
+        study("{lowpass: {freq_hz: 300.0}}", ts="null")

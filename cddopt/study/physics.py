@@ -19,7 +19,7 @@ model from the same study.
                         model) and :func:`reduced_at` (Craig–Bampton models at given
                         lengths)
 ``trajectories.*``      :func:`reference_of`, :func:`length_of`
-``controller``          :func:`controller_options`
+``controller``          :func:`controller_options` (with ``controller.drive``)
 ``solver``              :func:`build_simulator` (with the above)
 =====================  =============================================================
 
@@ -46,6 +46,7 @@ from cddopt.study.schema import (
     SweepLength,
     TableLength,
     Trajectory,
+    drive_of,
 )
 
 if TYPE_CHECKING:
@@ -211,7 +212,7 @@ def controller_options(study: Study, kind: str, radius: float | None = None
                              sample_period=c.sample_period, force_limit=c.force_limit,
                              setpoint_weight_p=c.setpoint_weights.proportional,
                              setpoint_weight_d=c.setpoint_weights.derivative,
-                             anti_windup=c.anti_windup, **ff)
+                             anti_windup=c.anti_windup, drive=drive_of(study), **ff)
 
 
 def build_simulator(study: Study, lpv: BeamLPV, kind: str, trajectory: str,

@@ -366,6 +366,70 @@ class Feedforward(_Model):
                                  "model has no viscous friction to compensate)")
 
 
+# The drive's defaults are cddopt.drive's (Drive, LowPass, Notch), restated here so that
+# loading a study does not import scipy; tests/test_simulate_drive.py checks they agree.
+_DRIVE_DEFAULTS: dict[str, object] = {"delay_samples": 1, "current_loop_order": 1,
+                                      "lowpass.damping": 1.0 / math.sqrt(2.0),
+                                      "notch.depth_db": 20.0, "notch.width_damping": 0.2}
+
+
+def _drive_default(name: str) -> object:
+    """The default of a :class:`cddopt.drive.Drive` (or filter) setting."""
+    return _DRIVE_DEFAULTS[name]
+
+
+class LowPassSection(_Model):
+    """Second-order low-pass on the PID output (cddopt.drive.LowPass)."""
+
+    freq_hz: PosFloat = Field(description="corner frequency f_f, Hz, > 0, below the "
+                              "Nyquist frequency 1/(2 sample_period)")
+    damping: float = Field(_drive_default("lowpass.damping"), gt=0.0, le=1.0,
+                           allow_inf_nan=False, description="ζ_f, –, (0, 1] (default 1/√2: "
+                           "Butterworth, flat pass band, −3 dB at f_f)")
+
+
+class NotchSection(_Model):
+    """Notch filter on the PID output (cddopt.drive.Notch)."""
+
+    freq_hz: PosFloat | None = Field(None, description="centre frequency, Hz, > 0, below "
+                                     "Nyquist; null with scheduled: true")
+    depth_db: PosFloat = Field(_drive_default("notch.depth_db"), description="attenuation "
+                               "at the centre, dB, > 0 (default 20: the 34 dB peak of a mode "
+                               "with ζ = 0.01 down to 14 dB)")
+    width_damping: float = Field(_drive_default("notch.width_damping"), gt=0.0, le=1.0,
+                                 allow_inf_nan=False, description="ζ_p of the notch's poles, "
+                                 "–, (0, 1]: −3 dB band ≈ ±ζ_p f_n (default 0.2: covers the "
+                                 "mode's spread between grid lengths and the LPV fit error)")
+    scheduled: bool = Field(False, description="true: the centre follows the LPV model's "
+                            "first mode at the current length (the notch analogue of the "
+                            "LPV PID)")
+
+
+class DriveSection(_Model):
+    """The servo drive around the PID (cddopt.drive.Drive; its sample period is
+    controller.sample_period)."""
+
+    delay_samples: int = Field(_drive_default("delay_samples"), ge=0, le=100,
+                               description="computation delay, whole samples, 0…100 "
+                               "(default 1: read, compute and write once per period)")
+    current_loop_bandwidth_hz: PosFloat | None = Field(
+        None, description="−3 dB bandwidth of the current (force) loop, Hz, > 0; null = an "
+        "ideal force source")
+    current_loop_order: Literal[1, 2] = Field(
+        _drive_default("current_loop_order"), description="1: first-order lag (a PI "
+        "current loop on the motor's R–L closes to it, the default); 2: Butterworth")
+    lowpass: LowPassSection | None = Field(None, description="second-order low-pass on "
+                                           "the PID output; null = none")
+    notches: list[NotchSection] = Field([], max_length=8, description="notch filters on "
+                                        "the PID output, in series (≤ 8)")
+    encoder_resolution_m: PosFloat | None = Field(None, description="encoder quantisation "
+                                                  "step, m, > 0; null = exact")
+    noise_std_m: NonNegFloat = Field(0.0, description="white measurement noise at each "
+                                     "sample, standard deviation, m, ≥ 0 (default 0)")
+    noise_seed: int = Field(0, ge=0, description="seed of the noise (a run repeats bit for "
+                            "bit), ≥ 0")
+
+
 class ControllerSection(_Model):
     derivative_freq_hz: PosFloat = Field(1000.0, description="derivative filter corner "
                                          "ω_d/2π, Hz, > 0")
@@ -383,6 +447,10 @@ class ControllerSection(_Model):
         None, description="force feedforward of the reference's acceleration (and "
         "velocity), F_m = sat(F_ff + F_PID); null (default) = none, the paper's loop; a "
         "step or pulse train has no acceleration to feed forward (F_ff = 0 there)")
+    drive: DriveSection | None = Field(
+        None, description="the servo drive: computation delay, current loop, filters, "
+        "encoder (delay, filters and encoder need sample_period); null (default) = the "
+        "paper's idealised loop")
 
 
 class Table1(_Model):
@@ -699,7 +767,7 @@ def study_problems(study: Study) -> list[tuple[StudyPath, str]]:
         offending value, used by :func:`load_study` to report its line.
     """
     return (_name_problems(study) + _radius_problems(study) + _model_problems(study)
-            + _trajectory_problems(study) + _profile_problems(study)
+            + _trajectory_problems(study) + _profile_problems(study) + _drive_problems(study)
             + _reference_problems(study)
             + _table1_problems(study) + work_problems(study))
 
@@ -793,6 +861,41 @@ def _trajectory_problems(study: Study) -> list[tuple[StudyPath, str]]:
             out.append((("controller", "sample_period"), f"{ts} s is not shorter than "
                         f"trajectories.{name}.duration {tr.duration} s"))
     return out
+
+
+def _drive_problems(study: Study) -> list[tuple[StudyPath, str]]:
+    """A drive the physics refuses (a filter above Nyquist, a notch with no frequency,
+    filters or an encoder model without a sample period)."""
+    from cddopt.errors import ParameterError
+
+    if study.controller.drive is None:
+        return []
+    try:
+        drive_of(study)
+    except ParameterError as exc:
+        return [(("controller", "drive"), str(exc))]
+    return []
+
+
+def drive_of(study: Study):
+    """The :class:`cddopt.drive.Drive` of ``controller.drive`` (None without one); the
+    sample period is ``controller.sample_period``.  Raises ParameterError if invalid."""
+    from cddopt.controllers import ControllerOptions
+    from cddopt.drive import Drive, LowPass, Notch
+
+    c = study.controller
+    d = c.drive
+    if d is None:
+        return None
+    drive = Drive(sample_period=c.sample_period, delay_samples=d.delay_samples,
+                  current_loop_bandwidth_hz=d.current_loop_bandwidth_hz,
+                  current_loop_order=d.current_loop_order,
+                  lowpass=None if d.lowpass is None else LowPass(**d.lowpass.model_dump()),
+                  notches=tuple(Notch(**n.model_dump()) for n in d.notches),
+                  encoder_resolution_m=d.encoder_resolution_m, noise_std_m=d.noise_std_m,
+                  noise_seed=d.noise_seed)
+    ControllerOptions(sample_period=c.sample_period, drive=drive)  # the combination
+    return drive
 
 
 def _profile_problems(study: Study) -> list[tuple[StudyPath, str]]:
