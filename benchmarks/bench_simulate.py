@@ -12,7 +12,11 @@ Printed tables (medians of repeats in this one process; ratios to fast):
    and with the cache filled (load);
 3. accuracy per catalogue radius: fast and cosim (H = 1 ms) vs reference on the
    default varying case and on a step at l = 0.33 m;
-4. cosim error vs macro step H (Jacobi and Gauss–Seidel), observed order.
+4. cosim error vs macro step H (Jacobi and Gauss–Seidel), observed order;
+5. the drive in the loop: the same case sampled at 10 kHz through the drive (one
+   sample of delay, 1.5 kHz current loop, 1.2 kHz low-pass, a notch scheduled on the
+   first mode) against the continuous run and the plain sampled run, side by side
+   (target: the drive <= 1.5x the continuous run).  ``--drive`` runs this table alone.
 
 Set CDDOPT_BENCH_QUICK=1 for fewer repeats (3 reference runs, 1 s simulated is not
 used: the case stays the 2 s default).
@@ -31,6 +35,8 @@ import time
 import numpy as np
 
 from cddopt.chain import build_lpv, length_grid, reduced_models
+from cddopt.controllers import ControllerOptions
+from cddopt.drive import Drive, LowPass, Notch
 from cddopt.fixed_step import CosimSimulator, FastSimulator, compile_kernels
 from cddopt.model import CATALOGUE_RADII_M
 from cddopt.reference_sim import ReferenceSimulator
@@ -90,8 +96,41 @@ def _compile_times() -> tuple[float, float]:
     return cold, warm
 
 
+def drive_table(lpv, r, l) -> None:
+    """Table 5: the sampled loop through the drive vs the continuous run (module notes)."""
+    drive = Drive(sample_period=1e-4, delay_samples=1, current_loop_bandwidth_hz=1500.0,
+                  lowpass=LowPass(freq_hz=1200.0), notches=(Notch(scheduled=True),))
+    cases = (("continuous (paper)", ControllerOptions(), {}),
+             ("continuous, generic kernel", ControllerOptions(), {"kernel": "generic"}),
+             ("sampled 10 kHz, no drive", ControllerOptions(sample_period=1e-4), {}),
+             ("sampled 10 kHz through the drive", ControllerOptions(sample_period=1e-4,
+                                                                    drive=drive), {}))
+    rows = []
+    for name, ctl, kw in cases:
+        t0 = time.perf_counter()
+        sim = FastSimulator(lpv, reference=r, length=l, controller=ctl, duration=DURATION,
+                            **kw)
+        prep = time.perf_counter() - t0
+        sim.run(GAINS)
+        times, res = _time_runs(sim, 21)
+        rows.append((name, prep, statistics.median(times), min(times), sim.kernel,
+                     res.info["n_steps"], res.stable))
+    base = rows[0][2]
+    print("\n| loop | prep [s] | run median [ms] | run min [ms] | x continuous | kernel "
+          "| RK4 steps | stable |")
+    print("|---|---|---|---|---|---|---|---|")
+    for name, prep, med, mn, kern, n, ok in rows:
+        print(f"| {name} | {prep:.3f} | {1e3 * med:.2f} | {1e3 * mn:.2f} | {med / base:.2f} "
+              f"| {kern} | {n} | {ok} |")
+    print("(medians of 21 runs in this process; target: the drive <= 1.5x continuous)")
+
+
 def main() -> None:
     compile_kernels()
+    if "--drive" in sys.argv[1:]:
+        r, l = default_varying_case(DURATION)
+        drive_table(build_lpv(reduced_models(0.012, length_grid(20))), r, l)
+        return
     r, l = default_varying_case(DURATION)
     lpv = build_lpv(reduced_models(0.012, length_grid(20)))
     print(f"default varying case: {DURATION:g} s, 5 unit pulses, l 0.53 -> 0.33 -> 0.53 m, "
@@ -190,6 +229,9 @@ def main() -> None:
             cells += [f"{e:.3e}" if math.isfinite(e) else "diverged",
                       f"{o:.2f}" if math.isfinite(o) else "-"]
         print(f"| {1e3 * H:g} | " + " | ".join(cells) + " |")
+
+    # ---------------------------------------------------------------- 5. the drive
+    drive_table(lpv, r, l)
 
 
 if __name__ == "__main__":

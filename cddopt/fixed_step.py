@@ -371,7 +371,7 @@ class Simulator:
     def _drive_tables(self) -> tuple | None:
         """``(fA, fB, fC, fD, fidx, noise, qres, n_delay)`` of a loop through the drive
         (:class:`KernelArgs`), or ``None``: the filter chain's Tustin realisation (one,
-        or one per first-mode frequency met by a scheduled notch), the sample's index
+        or one per 1 ms length block for a scheduled notch), the sample's index
         into them, the seeded noise of each sample (m), the encoder resolution (m)."""
         c = self.controller
         if not c.sampled_drive:
@@ -386,7 +386,12 @@ class Simulator:
             if not isinstance(self.model.beam, BeamLPV):
                 raise ParameterError("a scheduled notch follows the LPV model's first mode: "
                                      "it needs the LPV plant")
-            modes = np.atleast_1d(first_mode_hz(self.model.beam, self.length(t_samp)))
+            # the centre is updated once per length block (1 ms, as the LPV matrices):
+            # it moves by <= 0.04 Hz per update on the default sweep (34-73 Hz in 1 s),
+            # and one realisation per block, not per sample, is prepared
+            blk = np.round(t_samp / DEFAULT_LENGTH_BLOCK) * DEFAULT_LENGTH_BLOCK
+            modes = np.atleast_1d(first_mode_hz(self.model.beam, self.length(
+                np.minimum(blk, self.duration))))
             uniq, fidx = np.unique(modes, return_inverse=True)
             chains = [filter_chain_ss(d, float(f), discrete=True) for f in uniq]
         else:
