@@ -14,9 +14,10 @@ Printed tables (medians of repeats in this one process; ratios to fast):
    default varying case and on a step at l = 0.33 m;
 4. cosim error vs macro step H (Jacobi and Gauss–Seidel), observed order;
 5. the drive in the loop: the same case sampled at 10 kHz through the drive (one
-   sample of delay, 1.5 kHz current loop, 1.2 kHz low-pass, a notch scheduled on the
-   first mode) against the continuous run and the plain sampled run, side by side
-   (target: the drive <= 1.5x the continuous run).  ``--drive`` runs this table alone.
+   sample of delay, a 1 kHz or a 1.5 kHz current loop, 1.2 kHz low-pass, a notch
+   scheduled on the first mode) against the continuous run and the plain sampled run,
+   side by side, in CPU time (the machine may be shared; target: the drive <= 1.5x the
+   continuous run).  ``--drive`` runs this table alone.
 
 Set CDDOPT_BENCH_QUICK=1 for fewer repeats (3 reference runs, 1 s simulated is not
 used: the case stays the 2 s default).
@@ -98,31 +99,41 @@ def _compile_times() -> tuple[float, float]:
 
 def drive_table(lpv, r, l) -> None:
     """Table 5: the sampled loop through the drive vs the continuous run (module notes)."""
-    drive = Drive(sample_period=1e-4, delay_samples=1, current_loop_bandwidth_hz=1500.0,
-                  lowpass=LowPass(freq_hz=1200.0), notches=(Notch(scheduled=True),))
+    def drive(f_cl: float) -> Drive:
+        return Drive(sample_period=1e-4, delay_samples=1, current_loop_bandwidth_hz=f_cl,
+                     lowpass=LowPass(freq_hz=1200.0), notches=(Notch(scheduled=True),))
+
     cases = (("continuous (paper)", ControllerOptions(), {}),
              ("continuous, generic kernel", ControllerOptions(), {"kernel": "generic"}),
              ("sampled 10 kHz, no drive", ControllerOptions(sample_period=1e-4), {}),
-             ("sampled 10 kHz through the drive", ControllerOptions(sample_period=1e-4,
-                                                                    drive=drive), {}))
-    rows = []
+             ("drive: 10 kHz, delay 1, filters, 1 kHz current loop",
+              ControllerOptions(sample_period=1e-4, drive=drive(1000.0)), {}),
+             ("drive: 10 kHz, delay 1, filters, 1.5 kHz current loop",
+              ControllerOptions(sample_period=1e-4, drive=drive(1500.0)), {}))
+    sims = []
     for name, ctl, kw in cases:
         t0 = time.perf_counter()
         sim = FastSimulator(lpv, reference=r, length=l, controller=ctl, duration=DURATION,
                             **kw)
-        prep = time.perf_counter() - t0
-        sim.run(GAINS)
-        times, res = _time_runs(sim, 21)
-        rows.append((name, prep, statistics.median(times), min(times), sim.kernel,
-                     res.info["n_steps"], res.stable))
+        sims.append((name, time.perf_counter() - t0, sim, sim.run(GAINS)))
+    cpu: list[list[float]] = [[] for _ in sims]
+    for _ in range(25):  # interleaved, so that a change of load hits every row alike
+        for q, (_name, _prep, sim, _res) in enumerate(sims):
+            t0 = time.process_time()
+            sim.run(GAINS)
+            cpu[q].append(time.process_time() - t0)
+    rows = [(name, prep, statistics.median(c), min(c), sim.kernel, res.info["n_steps"],
+             res.stable) for (name, prep, sim, res), c in zip(sims, cpu, strict=True)]
     base = rows[0][2]
-    print("\n| loop | prep [s] | run median [ms] | run min [ms] | x continuous | kernel "
+    print("\n| loop | prep [s] | CPU median [ms] | CPU min [ms] | x continuous | kernel "
           "| RK4 steps | stable |")
     print("|---|---|---|---|---|---|---|---|")
     for name, prep, med, mn, kern, n, ok in rows:
         print(f"| {name} | {prep:.3f} | {1e3 * med:.2f} | {1e3 * mn:.2f} | {med / base:.2f} "
               f"| {kern} | {n} | {ok} |")
-    print("(medians of 21 runs in this process; target: the drive <= 1.5x continuous)")
+    print("(CPU time, medians of 25 interleaved runs in this process; target: the drive <= "
+          "1.5x continuous.  The 1.5 kHz current loop halves the RK4 step to 50 us: "
+          "h <= 0.65/omega_c, fixed_step.default_step)")
 
 
 def main() -> None:

@@ -32,6 +32,8 @@ from typing import Any
 #: docs/model.md §1 frame/carriage, continuous PID) defines the pattern.
 SHIPPED: dict[str, dict[str, Any]] = {
     "lpv_2modes": {"n_modes": 2},  # the default and the paper's model
+    # the same with a first-order current loop of the drive (one more plant state)
+    "lpv_2modes_cl1": {"n_modes": 2, "current_loop_order": 1},
 }
 
 #: A loop's sparsity pattern, the plain data :meth:`cddopt.fixed_step.FastSimulator.pattern`
@@ -42,12 +44,18 @@ Pattern = dict[str, Any]
 def shipped_patterns() -> dict[str, Pattern]:
     """The patterns of :data:`SHIPPED`, computed from small models of the chain."""
     from cddopt.chain import build_lpv, length_grid, reduced_models
+    from cddopt.controllers import ControllerOptions
+    from cddopt.drive import Drive
     from cddopt.fixed_step import FastSimulator
 
     out = {}
     for name, kw in SHIPPED.items():
+        kw = dict(kw)
+        order = kw.pop("current_loop_order", None)
+        ctl = ControllerOptions(drive=Drive(current_loop_bandwidth_hz=1000.0,
+                                            current_loop_order=order)) if order else None
         lpv = build_lpv(reduced_models(0.012, length_grid(5), n_elements=20, **kw))
-        out[name] = FastSimulator(lpv, duration=0.01).pattern()
+        out[name] = FastSimulator(lpv, controller=ctl, duration=0.01).pattern()
     return out
 
 
@@ -151,9 +159,11 @@ def _step_head_lines(nnz: int) -> list[str]:
     return L
 
 
-def _slope_lines(ind: str, p: Pattern, kname: str, src: list[str]) -> list[str]:
+def _slope_lines(ind: str, p: Pattern, kname: str, src: list[str],
+                 sampled: bool = False) -> list[str]:
     """Slope ``<kname>i`` of every state at the stage state ``src`` (the CSR product, the
-    kinematic rows, the two PID rows with the anti-windup clamp)."""
+    kinematic rows, the two PID rows with the anti-windup clamp; with ``sampled`` the
+    PID rows are the CSR's empty rows, 0.0, and F_m is the held ``f``)."""
     n = p["n"]
     unit = dict(zip(p["unit_rows"], p["unit_cols"], strict=True))
     w = [*src, "f"]
@@ -162,7 +172,9 @@ def _slope_lines(ind: str, p: Pattern, kname: str, src: list[str]) -> list[str]:
         terms[i].append(f"v{k} * {w[jcol]}")
     L = []
     for i in range(n):
-        if i == p["iz_i"]:  # conditional integration (anti-windup clamp)
+        if sampled and i in (p["iz_i"], p["iz_d"]):
+            L.append(f"{ind}{kname}{i} = 0.0")
+        elif i == p["iz_i"]:  # conditional integration (anti-windup clamp)
             L += [f"{ind}{kname}{i} = e",
                   f"{ind}if clamp and (fu > fmax or fu < -fmax) and e * fu > 0.0:",
                   f"{ind}    {kname}{i} = 0.0"]
@@ -221,6 +233,94 @@ def _output_lines(p: Pattern, X: list[str]) -> list[str]:
     return L
 
 
+def _sampled_sample_lines(ind: str, p: Pattern, X: list[str], r: str, ffv: str,
+                          l: str) -> list[str]:
+    """A controller sample: the state into the array ``Xa``, :func:`_drive_sample` or
+    :func:`_sample` (the generic kernel's), the PID states back; ``fhold`` the result."""
+    n = p["n"]
+    L = [f"{ind}Xa[{i}] = {X[i]}" for i in range(n)]
+    gains = (f"gains[0] + {l} * gains[1], gains[2] + {l} * gains[3], "
+             f"gains[4] + {l} * gains[5]")
+    L += [f"{ind}if drive_on:",
+          f"{ind}    fhold = _drive_sample(Xa, {r}, enc_idx, enc_val, {gains}, wd, fmax,",
+          f"{ind}                          {p['iz_i']}, {p['iz_d']}, bw, cw, clamp, ad, ts,"
+          f" {ffv}, ff, dv, st)",
+          f"{ind}else:",
+          f"{ind}    fhold = _sample(Xa, {r}, enc_idx, enc_val, {gains}, wd, fmax,",
+          f"{ind}                    {p['iz_i']}, {p['iz_d']}, bw, cw, clamp, True, ad, ts,"
+          f" {ffv}, ff)",
+          f"{ind}{X[p['iz_i']]} = Xa[{p['iz_i']}]",
+          f"{ind}{X[p['iz_d']]} = Xa[{p['iz_d']}]"]
+    return L
+
+
+def sampled_kernel_source(name: str, p: Pattern) -> str:
+    """Source of the sampled-controller kernel ``rk4s_<name>``: the sampled path of
+    :func:`cddopt._kernels.closed_loop_kernel` (F_m held between samples, the PID rows
+    zero, the samples by the generic kernel's own functions, through the drive when
+    ``drive_on``), same operations in the same order."""
+    n, nnz = p["n"], len(p["rows"])
+    X = [f"x{i}" for i in range(n)]
+    S = [f"s{i}" for i in range(n)]
+    enc_i = ", ".join(str(i) for i, _ in p["enc"])
+    enc_v = ", ".join(repr(v) for _, v in p["enc"])
+    L = ["", "", "@njit(cache=True)",
+         f"def rk4s_{name}(xinit, hs, kidx, th0, dth, r0, r1, f0, f1, ff, nsub, rec,",
+         "        sample_end, vals, lknot, interp, gains, wd, fmax, bw, cw, clamp, bound,",
+         "        out, ad, ts, drive_on, dv):",
+         f'    """Unrolled sampled-controller RK4 of pattern ``{name}``."""']
+    L += [f"    x{i} = xinit[{i}]" for i in range(n)]
+    L += [f"    Xa = np.zeros({n + 1})",
+          f"    enc_idx = np.array([{enc_i}], dtype=np.int64)",
+          f"    enc_val = np.array([{enc_v}])",
+          "    st = np.zeros(2, dtype=np.int64)",
+          "    n_steps = hs.size",
+          "    k0 = kidx[0]",
+          "    l = lknot[k0] + th0[0] * (lknot[k0 + 1] - lknot[k0])"]
+    L += _sampled_sample_lines("    ", p, X, "r0[0]", "f0[0]", "l")
+    L += _record_lines("    ", p, X, "0", "fhold")
+    L.append("    n_done = 1")
+    L += [f"    v{k} = vals[0, {k}]" for k in range(nnz)]
+    L += ["    f = fhold",
+          "    for s in range(n_steps):",
+          "        h = hs[s] / nsub",
+          "        kk = kidx[s]",
+          "        la = lknot[kk]",
+          "        dl = lknot[kk + 1] - la",
+          "        dt_sub = dth[s] / nsub",
+          "        for j in range(nsub):",
+          "            if interp:",
+          "                tm = th0[s] + (j + 0.5) * dt_sub"]
+    L += [f"                v{k} = vals[kk, {k}] + tm * (vals[kk + 1, {k}] - vals[kk, {k}])"
+          for k in range(nnz)]
+    read = {j for j in p["cols"] if j < n} | set(p["unit_cols"])  # (no PID at the stages)
+    ind = "            "
+    for kname, src, prev in (("a", X, None), ("b", S, ("a", "0.5 * h")),
+                             ("c", S, ("b", "0.5 * h")), ("d", S, ("c", "h"))):
+        if prev is not None:
+            pk, coef = prev
+            L += [f"{ind}s{i} = x{i} + {coef} * {pk}{i}" for i in range(n) if i in read]
+        L += _slope_lines(ind, p, kname, src, sampled=True)
+    L += [f"{ind}x{i} += h / 6.0 * (a{i} + 2.0 * b{i} + 2.0 * c{i} + d{i})" for i in range(n)]
+    L += ["        if sample_end[s]:",
+          "            rnext = r0[s + 1] if s + 1 < n_steps else r1[s]",
+          "            fnext = f0[s + 1] if s + 1 < n_steps else f1[s]",
+          "            ln = la + (th0[s] + dth[s]) * dl"]
+    L += _sampled_sample_lines(ind, p, X, "rnext", "fnext", "ln")
+    L += ["            f = fhold",
+          "        jrow = rec[s]",
+          "        if jrow >= 0:"]
+    L += _record_lines(ind, p, X, "jrow", "f")
+    L += [f"{ind}if not (np.isfinite(abs(out[jrow, 3])) and np.isfinite(abs(out[jrow, 2]))",
+          f"{ind}        and np.isfinite(abs(f))):",
+          f"{ind}    return STATUS_NONFINITE, jrow",
+          f"{ind}n_done = jrow + 1",
+          f"{ind}if abs(out[jrow, 3]) > bound or abs(out[jrow, 2]) > bound:",
+          f"{ind}    return STATUS_BOUND, n_done",
+          "    return STATUS_OK, n_done"]
+    return "\n".join(L) + "\n"
+
+
 def kernel_source(name: str, p: Pattern) -> str:
     """Source of one unrolled kernel ``rk4_<name>`` (same contract as the continuous,
     monolithic path of :func:`cddopt._kernels.closed_loop_kernel`)."""
@@ -247,7 +347,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from cddopt._kernels import STATUS_BOUND, STATUS_NONFINITE, STATUS_OK
+from cddopt._kernels import STATUS_BOUND, STATUS_NONFINITE, STATUS_OK, _drive_sample, _sample
 '''
 
 
@@ -262,8 +362,11 @@ def module_source(patterns: dict[str, Pattern]) -> str:
     parts.append("}\n")
     for name, p in patterns.items():
         parts.append(kernel_source(name, p))
+        parts.append(sampled_kernel_source(name, p))
     parts.append("\n\nKERNELS = {" + ", ".join(f"{name!r}: rk4_{name}" for name in patterns)
                  + "}\n")
+    parts.append("SAMPLED_KERNELS = {" + ", ".join(f"{name!r}: rk4s_{name}"
+                                                   for name in patterns) + "}\n")
     return "".join(parts)
 
 

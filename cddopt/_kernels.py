@@ -248,7 +248,7 @@ def _sample(X, r, enc_idx, enc_val, kp, ki, kd, wd, fmax, iz_i, iz_d, bw, cw, cl
     return f
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _drive_sample(X, r, enc_idx, enc_val, kp, ki, kd, wd, fmax, iz_i, iz_d, bw, cw, clamp,
                   ad, ts, ffv, ff, dv, st):
     """The sampled PID through the drive (:mod:`cddopt.controllers`, module notes): the

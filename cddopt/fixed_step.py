@@ -252,6 +252,14 @@ class KernelArgs:
                 g.rec, self.unrolled_vals, g.lknot, g.interp, gains, self.wd, self.fmax, self.bw,
                 self.cw, self.clamp, self.bound, out)
 
+    def unrolled_sampled(self, gains: np.ndarray, nsub: int, out: np.ndarray) -> tuple:
+        """Arguments of a sampled unrolled kernel ``rk4s_<name>``."""
+        g = self.grid
+        return (self.x0, g.hs, g.kidx, g.th0, g.dth, g.r0, g.r1, g.f0, g.f1, self.ff, nsub,
+                g.rec, g.sample_end, self.unrolled_vals, g.lknot, g.interp, gains, self.wd,
+                self.fmax, self.bw, self.cw, self.clamp, self.bound, out, self.ad, self.ts,
+                self.drive_on, self.drive_data())
+
     def cosim(self, gains: np.ndarray, nsub: int, out: np.ndarray) -> tuple:
         """Arguments of :func:`cddopt._kernels.cosim_kernel`."""
         g = self.grid
@@ -630,12 +638,11 @@ class FastSimulator(_FixedStep):
         """``(name, kernel, values)`` of the shipped unrolled kernel whose pattern
         contains this loop's (:mod:`cddopt._kernelgen`), or ``None`` (generic kernel).
 
-        Applies to a continuous controller with the same states, kinematic rows, encoder
-        and output rows; every product term of this loop must be one of the kernel's
-        (the kernel's other terms get the value 0).
+        Applies to a loop with the same states, kinematic rows, encoder and output rows;
+        every product term of this loop must be one of the kernel's (the kernel's other
+        terms get the value 0).  A sampled controller (through the drive or not) runs on
+        the pattern's sampled kernel ``rk4s_<name>``.
         """
-        if self.controller.sample_period is not None:
-            return None
         try:
             from cddopt import _kernels_unrolled as U
         except ImportError:  # only while the module is being generated
@@ -651,7 +658,8 @@ class FastSimulator(_FixedStep):
                 continue
             vals = np.zeros((self.vals.shape[0], len(pos)))
             vals[:, idx] = self.vals
-            return name, U.KERNELS[name], np.ascontiguousarray(vals)
+            kernels = U.KERNELS if self.controller.sample_period is None else U.SAMPLED_KERNELS
+            return name, kernels[name], np.ascontiguousarray(vals)
         return None
 
     @property
@@ -672,7 +680,10 @@ class FastSimulator(_FixedStep):
                 "length_knots": int(g.knots.size), "kernel": self.kernel}
         if nsub == 0:
             return self._failed(reason, info)
-        if self._unrolled is not None:
+        if self._unrolled is not None and self.controller.sample_period is not None:
+            status, n_done = self._unrolled[1](*self.kernel_args.unrolled_sampled(
+                g6, nsub, out))
+        elif self._unrolled is not None:
             status, n_done = self._unrolled[1](*self.kernel_args.unrolled(g6, nsub, out))
         else:
             status, n_done = closed_loop_kernel(*self.kernel_args.closed_loop(g6, nsub, out))
@@ -836,10 +847,12 @@ def compile_kernels() -> None:
     K.closed_loop_batch_kernel(*toy.batch(np.zeros((1, 6)), 1, np.zeros((1, 2, 6)),
                                           np.zeros(1, np.int64), np.zeros(1, np.int64)))
     try:
-        from cddopt._kernels_unrolled import KERNELS, PATTERNS
+        from cddopt._kernels_unrolled import KERNELS, PATTERNS, SAMPLED_KERNELS
     except ImportError:  # only while the module is being generated
-        KERNELS, PATTERNS = {}, {}
+        KERNELS, PATTERNS, SAMPLED_KERNELS = {}, {}, {}
     for name, kern in KERNELS.items():
         pat = PATTERNS[name]
-        kern(*_toy_kernel_args(pat["n"], len(pat["rows"])).unrolled(np.zeros(6), 1, out))
+        toy_u = _toy_kernel_args(pat["n"], len(pat["rows"]))
+        kern(*toy_u.unrolled(np.zeros(6), 1, out))
+        SAMPLED_KERNELS[name](*toy_u.unrolled_sampled(np.zeros(6), 1, out))
     K.cosim_kernel(*toy.cosim(np.zeros(6), 1, out))

@@ -170,3 +170,22 @@ def test_a_study_drive_reaches_the_simulator(tmp_path):
         study("{lowpass: {freq_hz: 3000.0}}")
     with pytest.raises(StudyFileError, match="sample_period"):
         study("{lowpass: {freq_hz: 300.0}}", ts="null")
+
+
+@pytest.mark.parametrize("drive", [None, DRIVE, Drive(sample_period=TS, delay_samples=2,
+                                                      current_loop_bandwidth_hz=1500.0,
+                                                      current_loop_order=2)],
+                         ids=["sampled", "drive, current loop 1", "drive, current loop 2"])
+def test_sampled_unrolled_kernels_are_the_generic_bit_for_bit(lpv, drive):
+    from cddopt.trajectories import default_varying_case
+
+    r, l = default_varying_case(0.4)
+    ctl = ControllerOptions(sample_period=TS, force_limit=2000.0, drive=drive)
+    auto = FastSimulator(lpv, None, r, l, ctl, duration=0.4)
+    gen = FastSimulator(lpv, None, r, l, ctl, duration=0.4, kernel="generic")
+    order = None if drive is None else drive.current_loop_order
+    assert auto.kernel == {None: "unrolled:lpv_2modes", 1: "unrolled:lpv_2modes_cl1",
+                           2: "generic"}[order]
+    a, g = auto.run(GAINS), gen.run(GAINS)
+    for sig in ("x_m", "x_c", "x_g", "encoder", "F_m", "z_i"):
+        np.testing.assert_array_equal(getattr(a, sig), getattr(g, sig), sig)

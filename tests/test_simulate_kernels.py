@@ -40,10 +40,17 @@ def test_default_loop_uses_the_unrolled_kernel(radius):
                dict(frame=FrameCarriage(frame_mass=120.0, carriage_damping=0.0))):
         sim = FastSimulator(lpv, duration=0.1, **kw)
         assert sim.kernel == "unrolled:lpv_2modes", kw
-    # patterns without a shipped kernel fall back to the generic one
+    # a sampled controller runs on the pattern's sampled kernel (rk4s_lpv_2modes)
     sampled = FastSimulator(lpv, duration=0.1, controller=ControllerOptions(
         sample_period=1e-4))
-    assert sampled.kernel == "generic"
+    assert sampled.kernel == "unrolled:lpv_2modes"
+    # patterns without a shipped kernel fall back to the generic one (a second-order
+    # current loop of the drive: two more states)
+    from cddopt.drive import Drive
+
+    cl2 = FastSimulator(lpv, duration=0.1, controller=ControllerOptions(
+        drive=Drive(current_loop_bandwidth_hz=1000.0, current_loop_order=2)))
+    assert cl2.kernel == "generic"
     assert FastSimulator(lpv, duration=0.1, kernel="generic").kernel == "generic"
     with pytest.raises(ParameterError, match="kernel"):
         FastSimulator(lpv, duration=0.1, kernel="fast")
