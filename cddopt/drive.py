@@ -59,6 +59,7 @@ __all__ = [
     "LowPass",
     "Notch",
     "Section",
+    "canonical_realisation",
     "StateSpace",
     "current_loop_section",
     "current_loop_ss",
@@ -73,6 +74,7 @@ __all__ = [
     "notch_section",
     "series",
     "tustin_biquad",
+    "zoh_equivalent",
 ]
 
 Discretisation = Literal["zoh", "tustin"]
@@ -309,11 +311,13 @@ class Section:
 
     def state_space(self) -> StateSpace:
         """Observable canonical realisation (continuous)."""
-        return _canonical(np.asarray(self.num, float), np.asarray(self.den, float), None)
+        return canonical_realisation(np.asarray(self.num, float), np.asarray(self.den, float), None)
 
 
-def _canonical(num: np.ndarray, den: np.ndarray, dt: float | None) -> StateSpace:
-    """Observable canonical form of num/den (same length, den[0] = 1), s or z."""
+def canonical_realisation(num: np.ndarray, den: np.ndarray, dt: float | None
+                          ) -> StateSpace:
+    """Observable canonical form of num/den (same length, den[0] = 1; s, or z with
+    ``dt``)."""
     n = den.size - 1
     d0 = num[0] / den[0]
     A = np.zeros((n, n))
@@ -404,7 +408,8 @@ def tustin_biquad(num, den, prewarp_omega, sample_period: float
     return b / a0, a / a0
 
 
-def _zoh(ss: StateSpace, sample_period: float) -> StateSpace:
+def zoh_equivalent(ss: StateSpace, sample_period: float) -> StateSpace:
+    """The step-invariant (ZOH) discretisation of a continuous realisation."""
     n = ss.A.shape[0]
     M = np.zeros((n + 1, n + 1))
     M[:n, :n] = ss.A
@@ -419,7 +424,7 @@ def discretise_section(section: Section, sample_period: float,
     frequency) or ``"zoh"`` (step invariant)."""
     _positive("sample_period", sample_period, "s")
     if method == "zoh":
-        return _zoh(section.state_space(), sample_period)
+        return zoh_equivalent(section.state_space(), sample_period)
     if method != "tustin":
         raise ParameterError(f"discretisation must be 'zoh' or 'tustin', got {method!r}")
     if section.order == 1:
@@ -431,7 +436,7 @@ def discretise_section(section: Section, sample_period: float,
         a = np.array([1.0, (d0 - d1 * K) / (d1 * K + d0)])
     else:
         b, a = tustin_biquad(section.num, section.den, section.prewarp_omega, sample_period)
-    return _canonical(b, a, sample_period)
+    return canonical_realisation(b, a, sample_period)
 
 
 def series(first: StateSpace, second: StateSpace) -> StateSpace:
