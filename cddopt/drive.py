@@ -48,7 +48,6 @@ from dataclasses import dataclass
 from typing import Literal, NamedTuple
 
 import numpy as np
-from scipy.linalg import expm
 
 from cddopt.errors import ParameterError
 
@@ -410,6 +409,8 @@ def tustin_biquad(num, den, prewarp_omega, sample_period: float
 
 def zoh_equivalent(ss: StateSpace, sample_period: float) -> StateSpace:
     """The step-invariant (ZOH) discretisation of a continuous realisation."""
+    from scipy.linalg import expm  # (lazy: the study schema imports this module)
+
     n = ss.A.shape[0]
     M = np.zeros((n + 1, n + 1))
     M[:n, :n] = ss.A

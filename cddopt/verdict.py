@@ -6,20 +6,27 @@ order:
 
 1. **stable** — the closed loop is stable (frozen-length poles and the time run);
 2. **a position loop** — the proportional gain gives the rigid moving mass m a
-   position bandwidth ``f_p = √(K_P/m) / 2π`` of at least ``min_bandwidth_hz``
-   (default 0.5 Hz: a loop slower than that cannot position the axis within the
-   0.2 s moves of the paper's pulse train; K_P ≈ 0 is a velocity servo, which is
-   never recommended).  For an LPV PID the smallest K_P over the length range counts;
-3. **reaches the reference** — at the end of every plateau of r (just before the next
+   rigid-body P frequency ``f_p = √(K_P/m) / 2π`` (not a loop bandwidth: the loop's is
+   its crossover) of at least ``min_bandwidth_hz`` (default 0.5 Hz: a loop slower than
+   that cannot position the axis within the 0.2 s moves of the paper's pulse train;
+   K_P ≈ 0 is a velocity servo, which is never recommended).  For an LPV PID the
+   smallest K_P over the length range counts;
+3. **robust** — the drive's loop (sampling, delay, current loop and filters,
+   :mod:`cddopt.loop_metrics`) is stable with ``M_S = max |1/(1 + L)| ≤ ms_limit``
+   (default 2, the usual 6 dB modulus margin) at every length of the frozen grid.
+   Judged before the time-domain conditions: those are met on one model of the plant
+   and one trajectory, and a loop that an error of 6 dB in its gain or a phase error
+   of 29° can destabilise is not one to sign whatever its response on the model;
+4. **reaches the reference** — at the end of every plateau of r (just before the next
    jump of the reference, and at the end of the run) the gripper is within
    ``reach_tolerance`` (default 2 %, the usual settling band) of the stroke from the
    reference, and ``TV2 ≥ 1 − 2·reach_tolerance`` (a response that covers each
    stroke to within the band has at least that total variation; a TV well below 1
    means the output never got there);
-4. **within the force limit** — the peak motor force is at most the motor's limit
+5. **within the force limit** — the peak motor force is at most the motor's limit
    (always true in a run that saturates F_m at that limit; when the study sets no
    limit the force is reported but cannot be checked, and the verdict says so);
-5. **TV2 ≤ tv_limit** (default 2).
+6. **TV2 ≤ tv_limit** (default 2).
 
 Pure: plain numbers in, a frozen :class:`Verdict` out.
 """
@@ -33,13 +40,15 @@ import numpy as np
 
 __all__ = [
     "DEFAULT_MIN_BANDWIDTH_HZ",
+    "DEFAULT_MS_LIMIT",
     "DEFAULT_REACH_TOLERANCE",
     "DEFAULT_SETTLE_BAND",
     "DEFAULT_TV_LIMIT",
     "Verdict",
     "end_of_move_error",
     "judge",
-    "position_bandwidth_hz",
+    "robustness_problem",
+    "rigid_p_frequency_hz",
 ]
 
 #: The paper's limit on TV2 (M_T < 2 ⇒ GM ≥ 1.5, PM ≥ 29°).
@@ -60,18 +69,23 @@ TV2_PROBLEM: str = "TV2 = "
 #: that cannot place.  Reported (settle times), not judged: the verdict's condition is
 #: ``reach_tolerance``.
 DEFAULT_SETTLE_BAND: float = 50e-6
-#: Smallest position bandwidth that counts as a position loop, Hz (a period of 2 s:
-#: slower than the whole pulse train of the paper's study).
+#: Smallest rigid-body P frequency √(K_P/m)/2π that counts as a position loop, Hz (a
+#: period of 2 s: slower than the whole pulse train of the paper's study).
 DEFAULT_MIN_BANDWIDTH_HZ: float = 0.5
+#: Largest M_S = max |1/(1 + L)| of a robust loop: 2, the usual 6 dB modulus margin
+#: (|1 + L| ≥ 1/2 everywhere ⇒ GM ≥ 2, PM ≥ 29°; Åström & Murray §12.2).
+DEFAULT_MS_LIMIT: float = 2.0
 
 
-def position_bandwidth_hz(kp: float, moving_mass: float) -> float:
+def rigid_p_frequency_hz(kp: float, moving_mass: float) -> float:
     """``√(K_P/m) / 2π`` (Hz): the undamped natural frequency of a rigid mass m (kg)
-    under a proportional position gain K_P (N/m); 0 for K_P ≤ 0.
+    under a proportional position gain K_P (N/m); 0 for K_P ≤ 0.  Not the loop's
+    bandwidth (that is the crossover of L, :mod:`cddopt.loop_metrics`): the rigid-body
+    P frequency of the proportional term alone.
 
     Examples
     --------
-    >>> round(position_bandwidth_hz(28.0 * (2 * math.pi * 30.0) ** 2, 28.0), 9)
+    >>> round(rigid_p_frequency_hz(28.0 * (2 * math.pi * 30.0) ** 2, 28.0), 9)
     30.0
     """
     if not (moving_mass > 0 and math.isfinite(moving_mass)):
@@ -116,6 +130,33 @@ def end_of_move_error(r: np.ndarray, y: np.ndarray) -> float:
     return float(np.max(err)) / stroke
 
 
+#: How the problem of a design that is not robust begins.
+ROBUST_PROBLEM: str = "not robust"
+
+
+def robustness_problem(m_s: float | None, m_s_length: float | None,
+                       frozen_stable: bool | None, ms_limit: float = DEFAULT_MS_LIMIT
+                       ) -> str | None:
+    """The "robust" condition in words, or None when it holds (or was not computed).
+
+    Examples
+    --------
+    >>> robustness_problem(1.4, 0.33, True) is None
+    True
+    >>> robustness_problem(1.4, 0.33, False)
+    'not robust (the loop of the drive is unstable at a frozen length)'
+    """
+    if frozen_stable is not None and not frozen_stable:
+        return f"{ROBUST_PROBLEM} (the loop of the drive is unstable at a frozen length)"
+    if m_s is None:
+        return None
+    if not m_s <= ms_limit:  # NaN fails too
+        where = f" at l = {m_s_length:.3g} m" if m_s_length is not None and math.isfinite(
+            m_s_length) else ""
+        return f"{ROBUST_PROBLEM} (M_S = {m_s:.3g} > {ms_limit:g}{where})"
+    return None
+
+
 @dataclass(frozen=True, slots=True)
 class Verdict:
     """Outcome of :func:`judge`.
@@ -148,10 +189,13 @@ class Verdict:
 
 
 def judge(*, stable: bool, tv2: float, end_of_move: float, peak_force: float,
-          force_limit: float | None, bandwidth_hz: float,
+          force_limit: float | None, p_frequency_hz: float,
+          m_s: float | None = None, m_s_length: float | None = None,
+          frozen_stable: bool | None = None,
           tv_limit: float = DEFAULT_TV_LIMIT,
           reach_tolerance: float = DEFAULT_REACH_TOLERANCE,
-          min_bandwidth_hz: float = DEFAULT_MIN_BANDWIDTH_HZ) -> Verdict:
+          min_bandwidth_hz: float = DEFAULT_MIN_BANDWIDTH_HZ,
+          ms_limit: float = DEFAULT_MS_LIMIT) -> Verdict:
     """Verdict on one design (module notes).
 
     Parameters
@@ -165,9 +209,16 @@ def judge(*, stable: bool, tv2: float, end_of_move: float, peak_force: float,
         max |F_m|, N.
     force_limit : float or None
         The motor's limit, N; ``None``: not given.
-    bandwidth_hz : float
-        Smallest :func:`position_bandwidth_hz` over the length range, Hz.
-    tv_limit, reach_tolerance, min_bandwidth_hz : float
+    p_frequency_hz : float
+        Smallest :func:`rigid_p_frequency_hz` over the length range, Hz.
+    m_s : float or None
+        Largest M_S of the drive's loop over the frozen lengths; None: not computed (the
+        verdict notes that robustness was not checked).
+    m_s_length : float or None
+        Where it occurs, m (reported).
+    frozen_stable : bool or None
+        The drive's loop is stable at every frozen length (None: not computed).
+    tv_limit, reach_tolerance, min_bandwidth_hz, ms_limit : float
         Module constants by default.
 
     Examples
@@ -175,16 +226,27 @@ def judge(*, stable: bool, tv2: float, end_of_move: float, peak_force: float,
     An axis that never moves has TV2 = 0 ≤ 2, and still does not meet the limit:
 
     >>> judge(stable=True, tv2=0.0, end_of_move=1.0, peak_force=0.0, force_limit=2000.0,
-    ...       bandwidth_hz=0.0).label
-    'no position loop (position bandwidth 0 Hz < 0.5 Hz)'
+    ...       p_frequency_hz=0.0).label
+    'no position loop (rigid-body P frequency 0 Hz < 0.5 Hz)'
+
+    A loop with less than 6 dB modulus margin is not robust, whatever its response:
+
+    >>> judge(stable=True, tv2=1.1, end_of_move=0.0, peak_force=10.0, force_limit=2000.0,
+    ...       p_frequency_hz=20.0, m_s=2.6, m_s_length=0.43, frozen_stable=True).label
+    'not robust (M_S = 2.6 > 2 at l = 0.43 m)'
     """
     problems: list[str] = []
     notes: list[str] = []
     if not stable:
         problems.append("unstable")
-    if not bandwidth_hz >= min_bandwidth_hz:
-        problems.append(f"no position loop (position bandwidth {bandwidth_hz:.3g} Hz < "
-                        f"{min_bandwidth_hz:g} Hz)")
+    if not p_frequency_hz >= min_bandwidth_hz:
+        problems.append(f"no position loop (rigid-body P frequency {p_frequency_hz:.3g} Hz "
+                        f"< {min_bandwidth_hz:g} Hz)")
+    robust = robustness_problem(m_s, m_s_length, frozen_stable, ms_limit)
+    if robust is not None:
+        problems.append(robust)
+    elif m_s is None:
+        notes.append("drive-loop margins not computed: robustness not checked")
     tv_floor = 1.0 - 2.0 * reach_tolerance
     if stable:
         if not end_of_move <= reach_tolerance:

@@ -38,7 +38,7 @@ def test_a_reversed_trade_off_and_a_worse_optimum_are_not_reproduced():
 
 
 def test_numbers_on_designs_a_machine_could_not_run_are_flagged():
-    bad = "no position loop (position bandwidth 0 Hz < 0.5 Hz)"
+    bad = "no position loop (rigid-body P frequency 0 Hz < 0.5 Hz)"
     t2 = [_row(0.010, 1.2, 3.0, bad), _row(0.020, 1.6, 2.1)]
     t3 = [dict(_row(0.012, 1.3, 2.6), controller="LTI PID"),
           dict(_row(0.012, 1.3, 2.62), controller="interpolated LPV PID"),

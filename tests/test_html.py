@@ -144,7 +144,7 @@ def test_summary_names_the_design_to_pick():
         row(0.01, "LTI PID", float("inf"), float("inf"), "unstable"),
         # the best TV2 of all, and an axis that never reaches its moves: never picked
         row(0.01, "optimised LPV PID", 0.3, 0.3,
-            "no position loop (position bandwidth 0 Hz < 0.5 Hz)"),
+            "no position loop (rigid-body P frequency 0 Hz < 0.5 Hz)"),
     ]
     rec = recommendation({"tradeoff": rows})
     assert [r["radius [m]"] for r in rec["meets"]] == [0.02, 0.016]

@@ -11,7 +11,7 @@ def test_a_gain_at_rounding_level_is_reported_as_zero():
     # the old tuner's Table I: K_I = 4.5e-14 N/(m s) next to K_P = 1440 N/m
     g = _shown_gains(np.array([1440.0, 4.53e-14, 3326.0]), "lti", None, (0.33, 0.53))
     assert g.tolist() == [1440.0, 0.0, 3326.0]
-    g = _shown_gains(np.array([1e6, 1.9e-265, 2e4]), "lti", {"position_bandwidth_hz": 30.0},
+    g = _shown_gains(np.array([1e6, 1.9e-265, 2e4]), "lti", {"rigid_p_freq_hz": 30.0},
                      (0.33, 0.53))
     assert g[1] == 0.0 and g[0] == 1e6
 
@@ -20,7 +20,7 @@ def test_a_small_but_real_gain_is_kept():
     # K_I = 1e-3 * K_P * omega: an integrator zero three decades below the bandwidth
     w = 2 * np.pi * 30.0
     g0 = np.array([1e6, 1e-3 * 1e6 * w, 1e4])
-    g = _shown_gains(g0, "lti", {"position_bandwidth_hz": 30.0}, (0.33, 0.53))
+    g = _shown_gains(g0, "lti", {"rigid_p_freq_hz": 30.0}, (0.33, 0.53))
     assert np.array_equal(g, g0)
 
 

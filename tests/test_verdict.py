@@ -11,10 +11,10 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from cddopt.trajectories import pulse_train
-from cddopt.verdict import end_of_move_error, judge, position_bandwidth_hz
+from cddopt.verdict import end_of_move_error, judge, rigid_p_frequency_hz
 
 GOOD = dict(stable=True, tv2=1.3, end_of_move=0.001, peak_force=1500.0, force_limit=2000.0,
-            bandwidth_hz=30.0)
+            p_frequency_hz=30.0, m_s=1.4, m_s_length=0.4, frozen_stable=True)
 
 
 def test_a_good_design_meets_the_limit():
@@ -24,12 +24,14 @@ def test_a_good_design_meets_the_limit():
 
 @pytest.mark.parametrize("change, first", [
     ({"stable": False}, "unstable"),
-    ({"bandwidth_hz": 0.0}, "no position loop"),
+    ({"p_frequency_hz": 0.0}, "no position loop"),
+    ({"m_s": 2.4, "m_s_length": 0.43}, "not robust (M_S = 2.4 > 2 at l = 0.43 m)"),
+    ({"frozen_stable": False}, "not robust (the loop"),
     ({"end_of_move": 0.3}, "does not reach the reference"),
     ({"tv2": 0.5}, "does not reach the reference"),
     ({"peak_force": 2500.0}, "peak force"),
     ({"tv2": 2.5}, "TV2 = 2.5 > 2"),
-], ids=["unstable", "no-position-loop", "end-error", "tv-below-1", "force", "tv-limit"])
+], ids=["unstable", "no-position-loop", "ms-above-limit", "frozen-unstable", "end-error", "tv-below-1", "force", "tv-limit"])
 def test_each_condition_fails_the_design(change, first):
     v = judge(**{**GOOD, **change})
     assert not v.meets
@@ -39,7 +41,7 @@ def test_each_condition_fails_the_design(change, first):
 def test_an_axis_that_never_moves_is_not_a_design():
     # gains all zero: the gripper stays at 0, TV2 = 0 <= 2, no force at all
     v = judge(stable=True, tv2=0.0, end_of_move=1.0, peak_force=0.0, force_limit=500.0,
-              bandwidth_hz=position_bandwidth_hz(0.0, 28.0))
+              p_frequency_hz=rigid_p_frequency_hz(0.0, 28.0))
     assert not v.meets
     assert "no position loop" in v.problems[0]
     assert any("does not reach the reference" in p for p in v.problems)
@@ -50,16 +52,40 @@ def test_a_tv_below_one_never_meets_the_limit(tv2):
     assert not judge(**{**GOOD, "tv2": tv2}).meets
 
 
+@given(m_s=st.floats(2.0, 1e6, exclude_min=True, allow_nan=False),
+       limit=st.sampled_from([1.5, 2.0, 3.0]))
+def test_a_design_with_m_s_above_the_limit_is_never_robust(m_s, limit):
+    """Whatever else holds, M_S above the limit is never reported robust or meeting."""
+    if m_s <= limit:
+        return
+    v = judge(**{**GOOD, "tv2": 1.0, "m_s": m_s}, ms_limit=limit)
+    assert not v.meets and any(p.startswith("not robust") for p in v.problems)
+
+
+def test_robust_comes_after_a_position_loop_and_before_the_time_domain_conditions():
+    v = judge(**{**GOOD, "end_of_move": 0.3, "peak_force": 2500.0, "m_s": 3.0})
+    assert v.problems[0].startswith("not robust")
+    v = judge(**{**GOOD, "p_frequency_hz": 0.0, "m_s": 3.0})
+    assert v.problems[0].startswith("no position loop") and v.problems[1].startswith(
+        "not robust")
+
+
+def test_margins_not_computed_are_said_not_hidden():
+    v = judge(**{k: v for k, v in GOOD.items() if k not in ("m_s", "m_s_length",
+                                                          "frozen_stable")})
+    assert v.meets and any("robustness not checked" in n for n in v.notes)
+
+
 def test_no_force_limit_is_said_not_hidden():
     v = judge(**{**GOOD, "force_limit": None, "peak_force": 1e7})
     assert v.meets  # nothing to check against ...
     assert "not checked" in v.notes[0] and "not checked" in v.label  # ... and it says so
 
 
-def test_position_bandwidth_is_the_rigid_mass_natural_frequency():
+def test_rigid_p_frequency_is_the_rigid_mass_natural_frequency():
     m, f = 28.1, 31.0
-    assert position_bandwidth_hz(m * (2 * math.pi * f) ** 2, m) == pytest.approx(f, rel=1e-12)
-    assert position_bandwidth_hz(-1.0, m) == 0.0
+    assert rigid_p_frequency_hz(m * (2 * math.pi * f) ** 2, m) == pytest.approx(f, rel=1e-12)
+    assert rigid_p_frequency_hz(-1.0, m) == 0.0
 
 
 def test_end_of_move_error_of_a_first_order_lag_is_analytic():
@@ -120,13 +146,13 @@ def test_a_500_newton_study_never_recommends_a_design_without_gains(tmp_path, mo
     assert rows
     for r in rows:
         if r.get("meets TV2<=2"):
-            assert r["position bandwidth [Hz]"] >= 0.5, r
+            assert r["rigid-body P frequency [Hz]"] >= 0.5, r
             assert r["end-of-move error [%]"] <= 2.0 and r["TV2"] >= 0.96, r
             assert r["peak force [N]"] <= 500.0 * (1 + 1e-9), r
             gains = [v for k, v in r.items() if k.startswith("KP")]
             assert any(g > 0 for g in gains), r
     for r in recommendation(tables)["meets"]:
-        assert r["meets TV2<=2"] and r["position bandwidth [Hz]"] >= 0.5
+        assert r["meets TV2<=2"] and r["rigid-body P frequency [Hz]"] >= 0.5
 
 
 def test_a_step_at_time_zero_has_the_stroke_from_rest():

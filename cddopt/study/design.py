@@ -30,8 +30,11 @@ from typing import Any
 import numpy as np
 
 from cddopt.chain import BeamLPV
+from cddopt.controllers import expand_gains, gains_at_length
+from cddopt.drive import Drive, first_mode_hz
+from cddopt.loop_metrics import margins_over_lengths
 from cddopt.metrics import move_settle_times
-from cddopt.study.physics import build_simulator
+from cddopt.study.physics import build_simulator, drive_options
 from cddopt.study.schema import Study
 from cddopt.study.serialize import tuning_to_payload
 from cddopt.tuning import (
@@ -45,9 +48,10 @@ from cddopt.tuning import (
     make_objective,
     tune_pid,
 )
-from cddopt.verdict import DEFAULT_SETTLE_BAND, end_of_move_error, position_bandwidth_hz
+from cddopt.verdict import DEFAULT_SETTLE_BAND, end_of_move_error, rigid_p_frequency_hz
 
-__all__ = ["MAX_STORED_SAMPLES", "design_metrics", "study_objective", "tune_job"]
+__all__ = ["MAX_STORED_SAMPLES", "design_margins", "design_metrics", "margin_lengths",
+           "study_objective", "tune_job"]
 
 #: Time responses stored per design are decimated to at most this many samples.
 MAX_STORED_SAMPLES = 4001
@@ -86,9 +90,8 @@ def design_metrics(sim, res, gains: np.ndarray, kind: str, moving_mass: float,
     (:meth:`cddopt.metrics.MoveSettle.summary`: ``settle_time_worst``,
     ``settle_time_mean`` in s, NaN when a move never settles; ``settle_moves``,
     ``settle_never``), ``moving_mass`` (kg), ``kp_min`` (N/m) and
-    ``position_bandwidth_hz`` over the run's length range, and for a run at one fixed
-    length the frozen-loop margins ``gain_margin_db``, ``phase_margin_deg``,
-    ``crossover_freq_hz``, ``m_s``, ``m_t`` (python-control, at that length).
+    ``rigid_p_freq_hz`` (√(K_P/m)/2π of the smallest K_P, not a loop bandwidth) over the
+    run's length range; the loop margins are :func:`design_margins`.
     """
     out = {k: float(v) for k, v in res.metrics().as_dict().items()}
     lengths = (float(np.min(res.l)), float(np.max(res.l)))
@@ -96,15 +99,66 @@ def design_metrics(sim, res, gains: np.ndarray, kind: str, moving_mass: float,
     out.update(end_of_move_error=end_of_move_error(res.r, res.x_g),
                **move_settle_times(res.t, res.r, res.x_g, settle_band).summary(),
                moving_mass=float(moving_mass), kp_min=kp_min,
-               position_bandwidth_hz=position_bandwidth_hz(kp_min, moving_mass))
-    fm = sim.frozen_metrics(gains)
-    if fm is not None:
-        gm = fm.gain_margin
-        out.update(gain_margin_db=20 * math.log10(gm) if gm > 0 else -math.inf,
-                   phase_margin_deg=float(fm.phase_margin_deg),
-                   crossover_freq_hz=float(fm.crossover_freq_hz), m_s=float(fm.m_s),
-                   m_t=float(fm.m_t))
+               rigid_p_freq_hz=rigid_p_frequency_hz(kp_min, moving_mass))
     return out
+
+
+def design_margins(sim, gains: np.ndarray, drive: Drive, lengths: np.ndarray
+                   ) -> tuple[dict[str, float], dict[str, Any]]:
+    """The drive's loop margins of a design at every frozen length of ``lengths`` (m),
+    with its (scheduled) gains (:func:`cddopt.loop_metrics.margins_over_lengths`).
+
+    Returns
+    -------
+    worst : dict of float
+        For the metrics: the worst of each margin over the lengths and the length where it
+        occurs (``gain_margin_db``, ``phase_margin_deg`` (the smallest |PM|),
+        ``delay_margin_s``, ``m_s``, ``m_t``, ``first_crossover_hz`` (lowest),
+        ``last_crossover_hz`` (highest), ``n_crossovers`` (most), each with ``_length``),
+        ``frozen_stable`` (1 if the frozen loop is stable at every length), ``margin_lengths``
+        (how many) and ``loop_sampled`` (1: the sampled loop).
+    per_length : dict of arrays
+        ``length``, the gains ``kp``, ``ki``, ``kd`` and every margin at each length;
+        ``crossover_hz``, ``crossover_pm_deg``, ``crossover_dm_s``: (n_lengths, most
+        crossovers), NaN-padded.
+    """
+    model = sim.model
+    beam = model.beam
+    first = None
+    if drive.scheduled_notch:
+        first = ((lambda l: first_mode_hz(beam, l)) if isinstance(beam, BeamLPV)
+                 else (lambda l: float(beam.freq_hz[1])))
+    r = margins_over_lengths(model, gains, drive, lengths, first)
+    worst = r.worst()
+    stable_all = worst.pop("stable_all")
+    worst.update(frozen_stable=stable_all, margin_lengths=float(len(r.lengths)),
+                 loop_sampled=float(drive.sampled))
+    g6 = expand_gains(gains, model.controller.kind)
+    kp, ki, kd = gains_at_length(g6, r.lengths)
+    per = {"length": np.asarray(r.lengths, float),
+           "kp": np.broadcast_to(kp, r.lengths.shape).astype(float),
+           "ki": np.broadcast_to(ki, r.lengths.shape).astype(float),
+           "kd": np.broadcast_to(kd, r.lengths.shape).astype(float),
+           "stable": np.array([float(m.stable) for m in r.margins])}
+    for name in ("gain_margin_db", "gain_reduction_margin", "phase_margin_deg",
+                 "delay_margin_s", "m_s", "m_t", "first_crossover_hz", "last_crossover_hz",
+                 "n_crossovers"):
+        per[name] = r.column(name)
+    width = max(1, max(m.n_crossovers for m in r.margins))
+    for key, attr in (("crossover_hz", "freq_hz"), ("crossover_pm_deg", "phase_margin_deg"),
+                      ("crossover_dm_s", "delay_margin_s")):
+        a = np.full((len(r.margins), width), np.nan)
+        for i, m in enumerate(r.margins):
+            a[i, :m.n_crossovers] = [getattr(c, attr) for c in m.crossovers]
+        per[key] = a
+    return worst, per
+
+
+def margin_lengths(sim, res, n_lengths: int) -> np.ndarray:
+    """The frozen grid of a design: its one length, or ``n_lengths`` lengths evenly over
+    the length range of its run (m)."""
+    lo, hi = float(np.min(res.l)), float(np.max(res.l))
+    return np.array([lo]) if hi - lo <= 1e-12 else np.linspace(lo, hi, int(n_lengths))
 
 
 def _evaluate(sim, gains: np.ndarray, kind: str, message: str, objective
@@ -139,6 +193,7 @@ def tune_job(study: Study, job, lpv: BeamLPV, start_gains: tuple[np.ndarray, ...
         if final.stable:
             payload["metrics"] = design_metrics(sim, final, result.gains, job.controller,
                                                 moving_mass, study.verdict.settle_band)
+            _add_margins(payload, study, sim, final, result.gains)
         return payload
     if job.role == "lpv_interp":
         gains = interpolate_lpv_gains(start_lengths, start_gains)
@@ -172,7 +227,17 @@ def tune_job(study: Study, job, lpv: BeamLPV, start_gains: tuple[np.ndarray, ...
     if final.stable:
         payload["metrics"] = design_metrics(sim, final, result.gains, job.controller,
                                             moving_mass, study.verdict.settle_band)
+        _add_margins(payload, study, sim, final, result.gains)
     return payload
+
+
+def _add_margins(payload: dict[str, Any], study: Study, sim, res, gains) -> None:
+    """The loop margins of the design (:func:`design_margins`): the worst values into
+    ``metrics``, the per-length arrays as ``margins``."""
+    worst, per = design_margins(sim, gains, drive_options(study),
+                                margin_lengths(sim, res, study.verdict.frozen_lengths))
+    payload["metrics"].update(worst)
+    payload["margins"] = per
 
 
 def study_objective(study: Study):

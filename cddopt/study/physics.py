@@ -50,11 +50,13 @@ from cddopt.study.schema import (
 if TYPE_CHECKING:
     from cddopt.chain import BeamLPV
     from cddopt.controllers import ControllerOptions
+    from cddopt.drive import Drive
     from cddopt.fem import BeamFE
     from cddopt.reduction import CBModel
     from cddopt.trajectories import PiecewiseLinear
 
 __all__ = ["beam_params", "build_simulator", "cb_models", "cb_stage", "controller_options",
+           "drive_options",
            "fe_models", "fe_stage", "fit_radius", "fit_stage", "frame_params", "grid_lengths",
            "length_of", "moving_mass", "reduced_at", "reference_of"]
 
@@ -195,6 +197,21 @@ def controller_options(study: Study, kind: str) -> ControllerOptions:
                              setpoint_weight_p=c.setpoint_weights.proportional,
                              setpoint_weight_d=c.setpoint_weights.derivative,
                              anti_windup=c.anti_windup)
+
+
+def drive_options(study: Study) -> Drive:
+    """The drive of the ``controller`` section (its sample period and ``drive``)."""
+    from cddopt.drive import Drive, LowPass, Notch
+
+    c, d = study.controller, study.controller.drive
+    lp = None if d.lowpass is None else LowPass(d.lowpass.freq_hz, d.lowpass.damping)
+    notches = tuple(Notch(n.freq_hz, n.depth_db, n.width_damping, n.scheduled)
+                    for n in d.notches)
+    return Drive(sample_period=c.sample_period, delay_samples=d.delay_samples,
+                 current_loop_bandwidth_hz=d.current_loop_bandwidth_hz,
+                 current_loop_order=d.current_loop_order, lowpass=lp, notches=notches,
+                 encoder_resolution_m=d.encoder_resolution_m, noise_std_m=d.noise_std_m,
+                 noise_seed=d.noise_seed)
 
 
 def build_simulator(study: Study, lpv: BeamLPV, kind: str, trajectory: str,

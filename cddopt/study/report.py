@@ -20,11 +20,13 @@ import numpy as np
 from cddopt.study.rows import (  # noqa: F401 - TUNED_ROLES, credible_row, _verdict re-exported
     _LPV,
     _LTI,
+    MARGIN_COLUMNS,
     SETTLE_COLUMNS,
     TUNED_ROLES,
     _status,
     _verdict,
     credible_row,
+    margin_columns,
     settle_columns,
 )
 from cddopt.verdict import NONE_REACHES, REACH_PROBLEM
@@ -46,14 +48,12 @@ def _metrics(res: dict[str, Any], metrics: dict[str, Any] | None, study: dict[st
 
     verdict = _verdict(res, metrics, study)
     row = {"TV1": tv1, "TV2": tv2, "RMS gripper error [m]": get("rms_gripper_error"),
-           "position bandwidth [Hz]": get("position_bandwidth_hz"),
+           "rigid-body P frequency [Hz]": get("rigid_p_freq_hz"),
            "peak force [N]": get("peak_force"),
            "saturated [%]": get("saturated_fraction", 100.0),
            "end-of-move error [%]": get("end_of_move_error", 100.0),
            **settle_columns(m)}
-    if margins:
-        row.update({"GM [dB]": get("gain_margin_db"), "PM [deg]": get("phase_margin_deg"),
-                    "M_S": get("m_s"), "M_T": get("m_t")})
+    row.update(margin_columns(m, verdict))
     row.update({"meets TV2<=2": verdict.meets, "verdict": verdict.label,
                 "status": _status(res, role), "message": str(res["message"])})
     return row
@@ -70,11 +70,11 @@ def _shown_gains(g: np.ndarray, kind: str, metrics: dict[str, Any] | None,
     """Gains as reported: a term below :data:`GAIN_RESOLUTION` of the largest is 0.
 
     Each gain is compared as a force per metre of error at the loop's scale
-    ω = 2π·max(1 Hz, position bandwidth): |K_P|, |K_I|/ω, |K_D| ω; an LPV slope K_X1
+    ω = 2π·max(1 Hz, rigid-body P frequency): |K_P|, |K_I|/ω, |K_D| ω; an LPV slope K_X1
     counts with the length span Δl (its largest change of K_X over the range).
     """
     g = np.asarray(g, dtype=float).copy()
-    f = max(1.0, float((metrics or {}).get("position_bandwidth_hz") or 1.0))
+    f = max(1.0, float((metrics or {}).get("rigid_p_freq_hz") or 1.0))
     w = 2 * math.pi * f
     unit = np.array([1.0, 1.0 / w, w])
     if kind == "lti":

@@ -284,8 +284,13 @@ METRIC_UNITS: dict[str, str] = {
     "peak_force": "N", "peak_force_ratio": "1", "saturated_fraction": "1",
     "end_of_move_error": "1", "settle_time_worst": "s", "settle_time_mean": "s",
     "settle_moves": "1", "settle_never": "1", "moving_mass": "kg", "kp_min": "N/m",
-    "position_bandwidth_hz": "Hz", "gain_margin_db": "dB", "phase_margin_deg": "deg",
-    "crossover_freq_hz": "Hz", "m_s": "1", "m_t": "1",
+    "rigid_p_freq_hz": "Hz", "gain_margin_db": "dB", "phase_margin_deg": "deg",
+    "delay_margin_s": "s", "first_crossover_hz": "Hz", "last_crossover_hz": "Hz",
+    "n_crossovers": "1", "m_s": "1", "m_t": "1", "frozen_stable": "1", "margin_lengths": "1",
+    "loop_sampled": "1",
+    **{f"{k}_length": "m" for k in ("gain_margin_db", "phase_margin_deg", "delay_margin_s",
+                                    "m_s", "m_t", "first_crossover_hz", "last_crossover_hz",
+                                    "n_crossovers")},
 }
 #: Units of the scalar fields and arrays of a tuning result.
 TUNING_UNITS: dict[str, str] = {"tv1": "1", "tv2": "1", "cost": "m^2", "initial_cost": "m^2",

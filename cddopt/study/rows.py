@@ -13,7 +13,7 @@ import math
 from typing import Any
 
 from cddopt.tuning import STARTS_DISAGREE
-from cddopt.verdict import TV2_PROBLEM, Verdict, judge
+from cddopt.verdict import ROBUST_PROBLEM, TV2_PROBLEM, Verdict, judge
 
 _LTI = [("KP [N/m]", 0), ("KI [N/(m s)]", 1), ("KD [N s/m]", 2)]
 _LPV = [("KP0 [N/m]", 0), ("KP1 [N/m^2]", 1), ("KI0 [N/(m s)]", 2), ("KI1 [N/(m^2 s)]", 3),
@@ -40,15 +40,42 @@ def _verdict(res: dict[str, Any], metrics: dict[str, Any] | None, study: dict[st
              ) -> Verdict:
     """The one verdict of a design (:func:`cddopt.verdict.judge`)."""
     v = study.get("verdict") or {}
-    limits = {k: float(v[k]) for k in ("tv_limit", "reach_tolerance", "min_bandwidth_hz")
-              if k in v}
+    limits = {k: float(v[k]) for k in ("tv_limit", "reach_tolerance", "min_bandwidth_hz",
+                                       "ms_limit") if k in v}
     m = metrics or {}
     stable = bool(res["stable"]) and bool(metrics)
+    has_margins = "m_s" in m and "frozen_stable" in m
     return judge(stable=stable, tv2=float(res["tv2"]),
                  end_of_move=float(m.get("end_of_move_error", math.inf)),
                  peak_force=float(m.get("peak_force", math.nan)),
                  force_limit=study.get("controller", {}).get("force_limit"),
-                 bandwidth_hz=float(m.get("position_bandwidth_hz", math.nan)), **limits)
+                 p_frequency_hz=float(m.get("rigid_p_freq_hz", math.nan)),
+                 m_s=float(m["m_s"]) if has_margins else None,
+                 m_s_length=float(m.get("m_s_length", math.nan)) if has_margins else None,
+                 frozen_stable=bool(m["frozen_stable"]) if has_margins else None, **limits)
+
+
+#: The drive-loop margin columns (:func:`margin_columns`): the worst value over the
+#: frozen lengths of a design (its one length for a fixed-length design).
+MARGIN_COLUMNS = ("crossover first [Hz]", "crossover last [Hz]", "0 dB crossings",
+                  "GM [dB]", "PM [deg]", "delay margin [ms]", "M_S", "M_S at l [m]", "M_T",
+                  "robust")
+
+
+def margin_columns(m: dict[str, Any], verdict: Verdict) -> dict[str, Any]:
+    """The margins of the drive's loop from a design's metrics (worst over its frozen
+    lengths: lowest first crossover, highest last one, most crossings, smallest GM, |PM|
+    and delay margin, largest M_S, M_T) and whether it is robust (the verdict's
+    condition); None for a run made before they were computed."""
+    if "frozen_stable" not in m:
+        return dict.fromkeys(MARGIN_COLUMNS)
+    vals = [m["first_crossover_hz"], m["last_crossover_hz"], m["n_crossovers"],
+            m["gain_margin_db"], m["phase_margin_deg"], 1e3 * float(m["delay_margin_s"]),
+            m["m_s"], m["m_s_length"], m["m_t"]]
+    out = {k: float(v) for k, v in zip(MARGIN_COLUMNS[:-1], vals, strict=True)}
+    out[MARGIN_COLUMNS[2]] = int(m["n_crossovers"])
+    out["robust"] = not any(p.startswith(ROBUST_PROBLEM) for p in verdict.problems)
+    return out
 
 
 def credible_row(row: dict[str, Any]) -> bool:

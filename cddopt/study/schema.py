@@ -23,6 +23,7 @@ from pydantic import (
     model_validator,
 )
 
+from cddopt.drive import Drive, LowPass, Notch
 from cddopt.errors import did_you_mean
 from cddopt.model import (
     CATALOGUE_RADII_M,
@@ -42,7 +43,7 @@ from cddopt.tuning import (
     DEFAULT_SETTLE_WINDOW,
     DEFAULT_START_BANDWIDTHS_HZ,
 )
-from cddopt.verdict import DEFAULT_SETTLE_BAND
+from cddopt.verdict import DEFAULT_MS_LIMIT, DEFAULT_SETTLE_BAND
 
 __all__ = ["Study", "Variation", "load_study", "study_problems", "varied_study", "SAFE_NAME",
            "SAFE_PATH_PART", "MAX_RADIUS_M", "MAX_SIMULATION_BYTES", "MAX_STEPS_PER_SIMULATION",
@@ -312,13 +313,84 @@ class VerdictSection(_Model):
                                    description="band around the reference every move must "
                                    "reach by the next edge, fraction of the stroke, (0, 0.5]")
     min_bandwidth_hz: float = Field(0.5, gt=0.0, le=1000.0, allow_inf_nan=False,
-                                    description="smallest position bandwidth √(K_P/m)/2π "
-                                    "that counts as a position loop, Hz, (0, 1000]")
+                                    description="smallest rigid-body P frequency √(K_P/m)/2π "
+                                    "(not a loop bandwidth) that counts as a position loop, "
+                                    "Hz, (0, 1000]")
+    ms_limit: float = Field(DEFAULT_MS_LIMIT, ge=1.0, le=100.0, allow_inf_nan=False,
+                            description="largest M_S = max|1/(1 + L)| of the drive's loop at "
+                            "every frozen length that counts as robust, –, [1, 100]; "
+                            "default 2 (the usual 6 dB modulus margin)")
+    frozen_lengths: int = Field(21, ge=2, le=401, description="lengths of the frozen grid "
+                                "over a design's length range where its margins are "
+                                "computed, 2…401; default 21 (every 10 mm of the paper's "
+                                "0.2 m range: the first mode moves ≤ 3 Hz between them)")
     settle_band: float = Field(DEFAULT_SETTLE_BAND, gt=0.0, le=0.1, allow_inf_nan=False,
                                description="band around a move's target in which the "
                                "gripper counts as settled (settle times; the "
                                "move_and_settle objective), m, (0, 0.1]; default 50 µm, "
                                "the placement accuracy of a chip shooter")
+
+
+# The drive's defaults are the dataclass's (cddopt/drive.py, with the reason for each).
+_DRIVE = Drive()
+_NOTCH = Notch(freq_hz=1.0)
+
+
+class LowPassSection(_Model):
+    """Second-order low-pass on the PID output (cddopt.drive)."""
+
+    freq_hz: PosFloat = Field(description="corner (natural) frequency f_f, Hz, > 0, below "
+                              "the Nyquist frequency 1/(2 sample_period)")
+    damping: float = Field(LowPass(1.0).damping, gt=0.0, le=1.0, allow_inf_nan=False,
+                           description="ζ_f, –, (0, 1]; default 1/√2 (Butterworth)")
+
+
+class NotchSection(_Model):
+    """A notch on the PID output: fixed (``freq_hz``) or ``scheduled`` on the first mode
+    of the LPV model at the current length (cddopt.drive)."""
+
+    freq_hz: PosFloat | None = Field(None, description="centre frequency, Hz, > 0; null "
+                                     "with scheduled: true")
+    depth_db: PosFloat = Field(_NOTCH.depth_db, description="attenuation at the centre, "
+                               "dB, > 0")
+    width_damping: float = Field(_NOTCH.width_damping, gt=0.0, le=1.0, allow_inf_nan=False,
+                                 description="ζ_p of the notch's poles, –, (0, 1]: the "
+                                 "−3 dB band is about ±ζ_p·f_n")
+    scheduled: bool = Field(False, description="follow the first mode of the LPV model at "
+                            "the current length (freq_hz must be null)")
+
+    @model_validator(mode="after")
+    def _one_centre(self) -> NotchSection:
+        if self.scheduled == (self.freq_hz is not None):
+            raise ValueError("give freq_hz (Hz) or scheduled: true, not both or neither")
+        return self
+
+
+class DriveSection(_Model):
+    """The digital drive around the PID, besides controller.sample_period (cddopt.drive):
+    computation delay, current loop, filters, encoder quantisation and noise."""
+
+    delay_samples: int = Field(_DRIVE.delay_samples, ge=0, le=100,
+                               description="computation delay, whole samples, 0…100; only "
+                               "with a sample_period; default 1 (read, compute, write once "
+                               "per period)")
+    current_loop_bandwidth_hz: PosFloat | None = Field(
+        _DRIVE.current_loop_bandwidth_hz, description="−3 dB bandwidth of the current "
+        "(force) loop, Hz, > 0; null = ideal force source")
+    current_loop_order: Literal[1, 2] = Field(_DRIVE.current_loop_order,
+                                              description="1: first-order lag; 2: "
+                                              "second-order Butterworth")
+    lowpass: LowPassSection | None = Field(None, description="second-order low-pass on the "
+                                           "PID output; null = none")
+    notches: tuple[NotchSection, ...] = Field((), description="notch filters on the PID "
+                                              "output, in series")
+    encoder_resolution_m: PosFloat | None = Field(
+        _DRIVE.encoder_resolution_m, description="encoder quantisation step, m, > 0; null = "
+        "exact")
+    noise_std_m: NonNegFloat = Field(_DRIVE.noise_std_m, description="white measurement "
+                                     "noise per sample, standard deviation, m, ≥ 0")
+    noise_seed: int = Field(_DRIVE.noise_seed, ge=0, description="seed of the measurement "
+                            "noise, ≥ 0")
 
 
 class ControllerSection(_Model):
@@ -334,6 +406,8 @@ class ControllerSection(_Model):
         "F = K_P (b r − y) + K_I ∫(r − y) + K_D s/(1 + s/ω_d) (c r − y)")
     anti_windup: bool = Field(True, description="conditional integration while F_m is "
                               "saturated (only with a force_limit); false only for comparisons")
+    drive: DriveSection = Field(default_factory=DriveSection, description="the drive around "
+                                "the PID: delay, current loop, filters, encoder")
 
 
 class Table1(_Model):
@@ -661,7 +735,25 @@ def study_problems(study: Study) -> list[tuple[StudyPath, str]]:
     """
     return (_name_problems(study) + _radius_problems(study) + _model_problems(study)
             + _trajectory_problems(study) + _reference_problems(study)
-            + _table1_problems(study) + work_problems(study))
+            + _table1_problems(study) + _drive_problems(study) + work_problems(study))
+
+
+def _drive_problems(study: Study) -> list[tuple[StudyPath, str]]:
+    """Filters at or above the Nyquist frequency of ``controller.sample_period``."""
+    ts = study.controller.sample_period
+    if ts is None:
+        return []
+    d, nyq = study.controller.drive, 0.5 / ts
+    base: StudyPath = ("controller", "drive")
+    out: list[tuple[StudyPath, str]] = []
+    if d.lowpass is not None and d.lowpass.freq_hz >= nyq:
+        out.append(((*base, "lowpass", "freq_hz"), f"{d.lowpass.freq_hz} Hz must be below "
+                    f"the Nyquist frequency 1/(2 sample_period) = {nyq:g} Hz"))
+    for i, n in enumerate(d.notches):
+        if n.freq_hz is not None and n.freq_hz >= nyq:
+            out.append(((*base, "notches", i, "freq_hz"), f"{n.freq_hz} Hz must be below "
+                        f"the Nyquist frequency 1/(2 sample_period) = {nyq:g} Hz"))
+    return out
 
 
 def _name_problems(study: Study) -> list[tuple[StudyPath, str]]:
