@@ -12,7 +12,7 @@ PKG = pathlib.Path(__file__).resolve().parents[1] / "cddopt"
 STAGES = ["model", "errors", "fem", "reduction", "lpv", "chain", "multibody", "controllers",
           "trajectories", "simulate", "closed_loop", "timegrid", "fixed_step", "reference_sim",
           "_kernels", "_kernelgen", "_kernels_unrolled", "metrics", "tuning", "verdict",
-          "solvers", "jsonsafe", "drive", "loop_metrics"]
+          "solvers", "jsonsafe", "drive", "loop_metrics", "ltv_stability"]
 FORBIDDEN = {"yaml", "ruamel", "pydantic", "h5py", "joblib", "dask", "typer", "rich"}
 
 

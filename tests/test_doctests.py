@@ -8,7 +8,7 @@ import importlib
 import pytest
 
 MODULES = ["cddopt.errors", "cddopt.jsonsafe", "cddopt.fem", "cddopt.reduction", "cddopt.lpv",
-           "cddopt.tuning", "cddopt.chain", "cddopt.drive"]
+           "cddopt.tuning", "cddopt.chain", "cddopt.drive", "cddopt.ltv_stability"]
 
 
 @pytest.mark.parametrize("name", MODULES)

@@ -31,7 +31,8 @@ def test_a_good_design_meets_the_limit():
     ({"tv2": 0.5}, "does not reach the reference"),
     ({"peak_force": 2500.0}, "peak force"),
     ({"tv2": 2.5}, "TV2 = 2.5 > 2"),
-], ids=["unstable", "no-position-loop", "ms-above-limit", "frozen-unstable", "end-error", "tv-below-1", "force", "tv-limit"])
+], ids=["unstable", "no-position-loop", "ms-above-limit", "frozen-unstable", "end-error",
+       "tv-below-1", "force", "tv-limit"])
 def test_each_condition_fails_the_design(change, first):
     v = judge(**{**GOOD, **change})
     assert not v.meets
