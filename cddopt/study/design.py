@@ -33,6 +33,7 @@ from cddopt.chain import BeamLPV
 from cddopt.controllers import expand_gains, gains_at_length
 from cddopt.drive import Drive, first_mode_hz
 from cddopt.loop_metrics import margins_over_lengths
+from cddopt.ltv_stability import lyapunov_rate_bound, max_length_rate
 from cddopt.metrics import move_settle_times
 from cddopt.study.physics import build_simulator, drive_options
 from cddopt.study.schema import Study
@@ -50,8 +51,9 @@ from cddopt.tuning import (
 )
 from cddopt.verdict import DEFAULT_SETTLE_BAND, end_of_move_error, rigid_p_frequency_hz
 
-__all__ = ["MAX_STORED_SAMPLES", "design_margins", "design_metrics", "margin_lengths",
-           "study_objective", "tune_job"]
+__all__ = ["MAX_STORED_SAMPLES", "design_margins", "design_metrics",
+           "fastest_length_trajectory", "ltv_evidence", "margin_lengths", "study_objective",
+           "tune_job"]
 
 #: Time responses stored per design are decimated to at most this many samples.
 MAX_STORED_SAMPLES = 4001
@@ -193,7 +195,7 @@ def tune_job(study: Study, job, lpv: BeamLPV, start_gains: tuple[np.ndarray, ...
         if final.stable:
             payload["metrics"] = design_metrics(sim, final, result.gains, job.controller,
                                                 moving_mass, study.verdict.settle_band)
-            _add_margins(payload, study, sim, final, result.gains)
+            _add_margins(payload, study, sim, final, result.gains)  # (no LTV: a variation)
         return payload
     if job.role == "lpv_interp":
         gains = interpolate_lpv_gains(start_lengths, start_gains)
@@ -227,17 +229,71 @@ def tune_job(study: Study, job, lpv: BeamLPV, start_gains: tuple[np.ndarray, ...
     if final.stable:
         payload["metrics"] = design_metrics(sim, final, result.gains, job.controller,
                                             moving_mass, study.verdict.settle_band)
-        _add_margins(payload, study, sim, final, result.gains)
+        _add_margins(payload, study, sim, final, result.gains, job, lpv)
     return payload
 
 
-def _add_margins(payload: dict[str, Any], study: Study, sim, res, gains) -> None:
+def _add_margins(payload: dict[str, Any], study: Study, sim, res, gains, job=None,
+                 lpv: BeamLPV | None = None) -> None:
     """The loop margins of the design (:func:`design_margins`): the worst values into
-    ``metrics``, the per-length arrays as ``margins``."""
-    worst, per = design_margins(sim, gains, drive_options(study),
-                                margin_lengths(sim, res, study.verdict.frozen_lengths))
+    ``metrics``, the per-length arrays as ``margins``; for a design on a varying length
+    also its time-varying stability evidence (:func:`ltv_evidence`)."""
+    lengths = margin_lengths(sim, res, study.verdict.frozen_lengths)
+    worst, per = design_margins(sim, gains, drive_options(study), lengths)
     payload["metrics"].update(worst)
     payload["margins"] = per
+    if lengths.size > 1 and job is not None and lpv is not None:
+        payload["metrics"].update(ltv_evidence(study, sim, res, gains, job, lpv, lengths))
+
+
+def fastest_length_trajectory(study: Study) -> tuple[str | None, float]:
+    """The study's trajectory whose length moves fastest, and that rate, m/s (None, 0 if
+    no length moves)."""
+    from cddopt.study.physics import length_of
+
+    best: tuple[str | None, float] = (None, 0.0)
+    for name, tr in study.trajectories.items():
+        ln = length_of(tr, study, None)
+        rate = 0.0 if isinstance(ln, float) else max_length_rate(ln.times, ln.values)
+        if rate > best[1]:
+            best = (name, rate)
+    return best
+
+
+def ltv_evidence(study: Study, sim, res, gains, job, lpv: BeamLPV, lengths: np.ndarray
+                 ) -> dict[str, float]:
+    """Time-varying stability evidence of a design on a varying length.
+
+    * ``ltv_rate_bound`` (m/s, with ``ltv_rate_bound_length``): the rate |dl/dt| below
+      which the loop is proven exponentially stable (:mod:`cddopt.ltv_stability`, on the
+      feedback loop of the continuous model the simulator integrates, over the frozen
+      grid refined 2×);
+    * ``fastest_rate`` (m/s): the study's fastest length trajectory; ``ltv_proven``: the
+      bound covers it;
+    * ``fastest_run_stable``, ``fastest_run_bounded``: the design run on that trajectory
+      (its own run when it is the design's) is stable (the simulator's checks) and
+      bounded: finite, and its error does not grow (the peak |r − x_g| of the last
+      quarter of the run at most twice that of the first three quarters: an unstable
+      time-varying loop grows exponentially, a stable one driven by the same moves
+      does not).
+    """
+    model = sim.model
+    keep = model.loop_states()
+    fine = np.linspace(lengths[0], lengths[-1], 2 * lengths.size - 1)
+    rb = lyapunov_rate_bound(lambda l: model.closed_loop(l, gains)[0][np.ix_(keep, keep)],
+                             fine)
+    name, rate = fastest_length_trajectory(study)
+    run = res if name in (None, job.trajectory_name) else build_simulator(
+        study, lpv, job.controller, name, None).run(gains)
+    err = np.abs(np.asarray(run.r) - np.asarray(run.x_g))
+    q = (3 * err.size) // 4
+    bounded = bool(np.all(np.isfinite(err)) and err.size > 4
+                   and float(np.max(err[q:])) <= 2.0 * float(np.max(err[:q])))
+    return {"ltv_rate_bound": float(rb.rate_bound),
+            "ltv_rate_bound_length": float(rb.worst_length),
+            "fastest_rate": float(rate), "ltv_proven": float(rb.proves(rate)),
+            "fastest_run_stable": float(run.stable),
+            "fastest_run_bounded": float(bool(run.stable) and bounded)}
 
 
 def study_objective(study: Study):

@@ -26,6 +26,7 @@ from cddopt.study.rows import (  # noqa: F401 - TUNED_ROLES, credible_row, _verd
     _status,
     _verdict,
     credible_row,
+    ltv_columns,
     margin_columns,
     settle_columns,
 )
@@ -54,6 +55,8 @@ def _metrics(res: dict[str, Any], metrics: dict[str, Any] | None, study: dict[st
            "end-of-move error [%]": get("end_of_move_error", 100.0),
            **settle_columns(m)}
     row.update(margin_columns(m, verdict))
+    if role in ("lti_sweep", "lpv_interp", "lpv_opt"):
+        row.update(ltv_columns(m))
     row.update({"meets TV2<=2": verdict.meets, "verdict": verdict.label,
                 "status": _status(res, role), "message": str(res["message"])})
     return row

@@ -85,6 +85,25 @@ def credible_row(row: dict[str, Any]) -> bool:
         TV2_PROBLEM)
 
 
+#: The time-varying stability columns of a design on a varying length (:func:`ltv_columns`).
+LTV_COLUMNS = ("LTV rate bound [m/s]", "fastest dl/dt [m/s]", "LTV stable")
+
+
+def ltv_columns(m: dict[str, Any]) -> dict[str, Any]:
+    """The rate |dl/dt| under which the loop is proven stable, the study's fastest length
+    rate, and the evidence in words: ``proven`` (the bound covers the fastest
+    trajectory and its run is stable and bounded), ``run only`` (the run is, the bound
+    does not cover it), ``no`` (the run is unstable or unbounded); None for a design at a
+    fixed length or a run made before they were computed."""
+    if "ltv_rate_bound" not in m:
+        return dict.fromkeys(LTV_COLUMNS)
+    run_ok = bool(m["fastest_run_stable"]) and bool(m["fastest_run_bounded"])
+    word = ("proven" if run_ok and bool(m["ltv_proven"]) else "run only" if run_ok
+            else "no")
+    return {LTV_COLUMNS[0]: float(m["ltv_rate_bound"]),
+            LTV_COLUMNS[1]: float(m["fastest_rate"]), LTV_COLUMNS[2]: word}
+
+
 #: The move-and-settle columns (:func:`settle_columns`); a NaN settle time is a move that
 #: never settles, printed in words.
 SETTLE_COLUMNS = ("settle worst [s]", "settle mean [s]", "moves never settled")
