@@ -62,6 +62,7 @@ __all__ = [
     "LoopMargins",
     "MarginsOverLengths",
     "SampledLoop",
+    "SensitivityPeaks",
     "loop_margins_at",
     "margins_over_lengths",
     "pid_loop_ss",
@@ -550,3 +551,61 @@ def margins_over_lengths(model, gains, drive: Drive, lengths: Sequence[float],
         out.append(loop_margins_at(loop))
     ls.setflags(write=False)
     return MarginsOverLengths(ls, tuple(out))
+
+
+# --------------------------------------------------------------------------- tuning
+class SensitivityPeaks:
+    """M_S of the drive's loop at every length of a grid, for any gains: the tuner's
+    robustness penalty (:class:`cddopt.tuning.RobustnessPenalty`).
+
+    Everything but the PID is gain-independent: the product F · z^(−d) · P of each
+    length is evaluated once on that length's grid (:func:`loop_margins_at`'s grid,
+    without refinement), so a gain set costs one PID response per length and a maximum.
+    A length whose frozen loop (closed-loop poles) is unstable reports ``inf``.
+
+    Parameters
+    ----------
+    model : cddopt.closed_loop.ClosedLoopModel
+    drive : Drive
+    lengths : sequence of float
+        m.
+    first_mode : callable, optional
+        l → first-mode frequency (Hz), for a scheduled notch.
+    """
+
+    def __init__(self, model, drive: Drive, lengths: Sequence[float], first_mode=None) -> None:
+        self.kind = model.controller.kind
+        self.wd = float(model.controller.derivative_omega)
+        self.ts = drive.sample_period
+        self.lengths = np.asarray(model.check_lengths(np.asarray(lengths, float)), float)
+        self._loops, self._lam, self._rest = [], [], []
+        for length in self.lengths:
+            fm = first_mode(float(length)) if drive.scheduled_notch else None
+            loop = sampled_loop(model.plant_to_encoder(float(length)), (1.0, 0.0, 0.0),
+                                self.wd, drive, float(length), fm)
+            f = _grid(loop)
+            self._loops.append(loop)
+            self._lam.append(loop.plant.lam(f))
+            self._rest.append(loop.response(f))  # K_P = 1: F · delay · P
+
+    def _pid(self, lam: np.ndarray, kp: float, ki: float, kd: float) -> np.ndarray:
+        if self.ts is None:
+            return kp + ki / lam + kd * self.wd * lam / (lam + self.wd)
+        a = math.exp(-self.wd * self.ts)
+        return kp + ki * self.ts / (lam - 1.0) + kd * self.wd * (lam - 1.0) / (lam - a)
+
+    def m_s(self, gains) -> np.ndarray:
+        """M_S at each length (inf where the frozen loop is unstable)."""
+        from cddopt.controllers import expand_gains, gains_at_length
+
+        g6 = expand_gains(gains, self.kind)
+        out = np.empty(self.lengths.size)
+        for i, length in enumerate(self.lengths):
+            kp, ki, kd = gains_at_length(g6, float(length))
+            L = self._pid(self._lam[i], kp, ki, kd) * self._rest[i]
+            loop = self._loops[i]
+            stable = SampledLoop(loop.length, pid_loop_ss(kp, ki, kd, self.wd, self.ts),
+                                 loop.filters, loop.delay_samples, loop.plant,
+                                 loop.resonances).stable()
+            out[i] = float(np.max(np.abs(1.0 / (1.0 + L)))) if stable else math.inf
+        return out

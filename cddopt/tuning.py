@@ -106,6 +106,7 @@ __all__ = [
     "GAIN_UNITS",
     "GainBox",
     "MoveAndSettle",
+    "RobustnessPenalty",
     "OBJECTIVES",
     "Parametrisation",
     "Tracking",
@@ -280,6 +281,47 @@ class MoveAndSettle:
     def still(self, r: np.ndarray) -> np.ndarray:
         r = np.asarray(r, dtype=float)
         return self._stack(r, r, 0.0)
+
+
+#: M_S excess (a fraction of the limit) that costs as much as an axis that never moves.
+ROBUSTNESS_EXCESS_SCALE: float = 0.1
+
+
+@dataclass(frozen=True, slots=True)
+class RobustnessPenalty:
+    """The tuner's robustness constraint M_S ≤ ``limit`` at every frozen length, as a
+    least-squares block appended to the objective's residuals (so LM stays applicable)::
+
+        f_R,k = √(2 C₀ / K) · max(0, M_S(l_k)/limit − 1) / s        k = 1…K lengths
+
+    C₀ the objective's cost of an axis that never moves (its ``still`` residuals), s =
+    :data:`ROBUSTNESS_EXCESS_SCALE`: an M_S 10 % above the limit at every length costs as
+    much as not moving; within the limit the block is 0 (the optimum is the
+    objective's).  A length whose frozen loop is unstable counts as an excess of 1.
+    Continuous in the gains (a hinge), like the objective's TV2 block.
+
+    Parameters
+    ----------
+    peaks : callable
+        gains → M_S at each frozen length (e.g.
+        :meth:`cddopt.loop_metrics.SensitivityPeaks.m_s`; inf = unstable there).
+    limit : float
+        The M_S limit, > 1 (default 2, the 6 dB modulus margin).
+    """
+
+    peaks: Callable[[np.ndarray], np.ndarray]
+    limit: float = 2.0
+
+    def __post_init__(self) -> None:
+        if not (isinstance(self.limit, (int, float)) and math.isfinite(self.limit)
+                and self.limit >= 1.0):
+            raise ParameterError(f"M_S limit must be >= 1, got {self.limit!r}")
+
+    def residuals(self, gains: np.ndarray, still_cost: float) -> np.ndarray:
+        ms = np.asarray(self.peaks(np.asarray(gains, float)), float)
+        excess = np.where(np.isfinite(ms), np.maximum(0.0, ms / self.limit - 1.0), 1.0)
+        scale = math.sqrt(2.0 * max(still_cost, 1e-300) / max(ms.size, 1))
+        return scale * excess / ROBUSTNESS_EXCESS_SCALE
 
 
 def make_objective(name: str = "tracking", *, band: float | None = None,
@@ -665,16 +707,22 @@ class _Unstable:
         return self.r
 
 
-def _residuals(res: Response, penalty: float, objective=None) -> tuple[np.ndarray, bool]:
+def _residuals(res: Response, penalty: float, objective=None,
+               robustness: RobustnessPenalty | None = None, gains=None
+               ) -> tuple[np.ndarray, bool]:
     """The objective's residuals of ``res`` and True, or for an unstable (or non-finite)
-    response the constant vector whose cost is ``penalty`` × that of not moving, and False."""
+    response the constant vector whose cost is ``penalty`` × that of not moving, and False;
+    then the robustness block of ``gains`` when ``robustness`` is given."""
     obj = Tracking() if objective is None else objective
     e = obj.residuals(res)
-    if not res.stable or not np.all(np.isfinite(e)):
+    ok = bool(res.stable) and bool(np.all(np.isfinite(e)))
+    if not ok:
         still = obj.still(res.r)
         c = math.sqrt(2 * penalty * _half_square(still) / still.size) if still.size else 1.0
-        return np.full(still.size, max(c, 1e-300)), False
-    return e, True
+        e = np.full(still.size, max(c, 1e-300))
+    if robustness is not None:
+        e = np.concatenate([e, robustness.residuals(gains, _half_square(obj.still(res.r)))])
+    return e, ok
 
 
 def _half_square(f: np.ndarray) -> float:
@@ -845,6 +893,7 @@ def tune_pid(
     fd_step: float = 1e-6,
     penalty: float = 10.0,
     objective: Tracking | MoveAndSettle | None = None,
+    robustness: RobustnessPenalty | None = None,
 ) -> TuningResult:
     """Tune PID gains inside the physical box by Levenberg–Marquardt, from several starts.
 
@@ -871,6 +920,9 @@ def tune_pid(
         Cost of an unstable candidate as a multiple of that of not moving (module notes).
     objective : Tracking or MoveAndSettle, optional
         The residuals (:func:`make_objective`); default the paper's, :class:`Tracking`.
+    robustness : RobustnessPenalty, optional
+        An M_S ≤ limit block appended to the residuals (a separate block; none by
+        default).
 
     Returns
     -------
@@ -888,10 +940,10 @@ def tune_pid(
     history: list[float] = []
     objective = Tracking() if objective is None else objective
     evaluate = _counting_evaluator(simulate, param, penalty, history, max_evaluations,
-                                   objective)
+                                   objective, robustness)
     runs = _screen_and_run(evaluate, history, param, thetas, moved, n_full, max_evaluations,
                            ftol=ftol, xtol=xtol, fd_step=fd_step)
-    return _tuning_result(param, runs, history, metrics, (penalty, objective), t0,
+    return _tuning_result(param, runs, history, metrics, (penalty, objective, robustness), t0,
                           max_evaluations=max_evaluations, n_full=n_full, ftol=ftol, xtol=xtol)
 
 
@@ -917,14 +969,15 @@ def _checked_starts(starts, param: Parametrisation, n_full: int, max_evaluations
 
 def _counting_evaluator(simulate: Callable[[np.ndarray], Response], param: Parametrisation,
                         penalty: float, history: list[float], max_evaluations: int,
-                        objective=None):
+                        objective=None, robustness: RobustnessPenalty | None = None):
     """``evaluate(θ) -> (residuals, response)``: one simulation, its cost ½ Σ f² in history."""
 
     def evaluate(theta: np.ndarray) -> tuple[np.ndarray, Response]:
         if len(history) >= max_evaluations:
             raise _BudgetSpent
-        res = simulate(param.to_gains(theta))
-        f, _ = _residuals(res, penalty, objective)
+        gains = param.to_gains(theta)
+        res = simulate(gains)
+        f, _ = _residuals(res, penalty, objective, robustness, gains)
         history.append(_half_square(f))
         return f, res
 
@@ -1013,13 +1066,13 @@ def _start_disagreement(param: Parametrisation, runs: _Runs, i_best: int) -> str
 
 def _tuning_result(param: Parametrisation, runs: _Runs, history: list[float],
                    metrics: Callable[[Response], tuple[float, float]],
-                   penalty: tuple[float, Tracking | MoveAndSettle], t0: float, *,
+                   penalty: tuple, t0: float, *,
                    max_evaluations: int, n_full: int, ftol: float, xtol: float
                    ) -> TuningResult:
     """The TuningResult of the best run (lowest cost, then lowest start index)."""
     _, i_best, th_best, status, iters, final = min(runs.runs, key=lambda r: (r[0], r[1]))
     gains = param.to_gains(th_best)
-    e, stable = _residuals(final, *penalty)
+    e, stable = _residuals(final, *penalty, gains)
     tv1, tv2 = metrics(final) if stable else (math.inf, math.inf)
     converged = status > 0
     tags, words = _edge_words(param, gains)

@@ -205,3 +205,20 @@ def test_margins_over_lengths_worst_and_where(model):
     one = loop_margins_at(sampled_loop(model.plant_to_encoder(float(lengths[3])), GAINS, WD,
                                        drive, float(lengths[3])))
     assert r.margins[3].m_s == one.m_s
+
+
+def test_sensitivity_peaks_of_the_tuner_match_the_margins(model):
+    """The tuner's fast M_S (grid only, gain-independent parts precomputed) against the
+    refined margins (themselves checked against python-control above)."""
+    from cddopt.loop_metrics import SensitivityPeaks
+
+    drive = DRIVES["8kHz+current+filters"]
+    lengths = [0.33, 0.43, 0.53]
+    peaks = SensitivityPeaks(model, drive, lengths).m_s(GAINS)
+    for l, ms in zip(lengths, peaks, strict=True):
+        ref = loop_margins_at(sampled_loop(model.plant_to_encoder(l), GAINS, WD, drive, l))
+        assert ref.m_s * (1 - 1e-2) <= ms <= ref.m_s * (1 + 1e-12)  # grid only: within 1 %
+    unstable = SensitivityPeaks(model, Drive(sample_period=2.5e-4, delay_samples=2,
+                                             current_loop_bandwidth_hz=1000.0,
+                                             current_loop_order=2), [0.43]).m_s(GAINS)
+    assert np.isinf(unstable[0])  # that loop is unstable (python-control agrees, above)

@@ -422,3 +422,55 @@ def test_lpv_start_outside_the_box_is_projected_and_said():
     np.testing.assert_allclose(np.log(BOX.coordinates(p.end_gains(res.gains))), want,
                                atol=1e-6)
     assert res.cost < 1e-12
+
+
+# ---------------------------------------------------------------- robustness penalty
+class _RigidMassModel:
+    """The rigid moving mass 1/(m s²) as a frozen plant, for SensitivityPeaks."""
+
+    class controller:  # noqa: N801 - the attribute layout of ClosedLoopModel
+        kind = "lti"
+        derivative_omega = WD
+
+    @staticmethod
+    def check_lengths(lengths):
+        return np.asarray(lengths, float)
+
+    @staticmethod
+    def plant_to_encoder(length):
+        return (np.array([[0.0, 1.0], [0.0, 0.0]]), np.array([[0.0], [1.0 / MASS]]),
+                np.array([[1.0, 0.0]]), np.zeros((1, 1)))
+
+
+def test_ms_penalty_is_zero_within_the_limit_and_grows_above():
+    from cddopt.tuning import RobustnessPenalty
+
+    pen = RobustnessPenalty(lambda g: np.array([1.5, 1.9]), limit=2.0)
+    assert np.all(pen.residuals(np.ones(3), 1.0) == 0.0)
+    pen = RobustnessPenalty(lambda g: np.array([2.2, np.inf]), limit=2.0)
+    f = pen.residuals(np.ones(3), 1.0)
+    # 10 % above the limit at every length costs as much as not moving (C0 = 1)
+    assert f[0] == pytest.approx(math.sqrt(2 / 2) * 0.1 / 0.1)
+    assert f[1] == pytest.approx(math.sqrt(2 / 2) * 1.0 / 0.1)  # unstable: an excess of 1
+
+
+@pytest.mark.slow
+def test_ms_penalty_moves_the_tuning_to_a_robust_design():
+    """On a sampled drive (1 kHz, one sample of delay) the gains that produced the target
+    have M_S > 2; the tuner with the penalty returns a design near the limit instead."""
+    from cddopt.drive import Drive
+    from cddopt.loop_metrics import SensitivityPeaks
+    from cddopt.tuning import RobustnessPenalty
+
+    peaks = SensitivityPeaks(_RigidMassModel(), Drive(sample_period=1e-3, delay_samples=1),
+                             [0.4])
+    true = box_start(BOX, 30.0, damping=0.7, integral_ratio=0.05)
+    assert peaks.m_s(true)[0] > 2.5
+    args = dict(max_evaluations=60, ftol=1e-10, xtol=1e-10)  # 60: the penalised optimum
+    free = tune_pid(target_problem(true), box_start(BOX, 8.0), lti_parametrisation(BOX),
+                    no_metrics, **args)  # is reached to M_S ≈ 2.0004, enough to judge
+    robust = tune_pid(target_problem(true), box_start(BOX, 8.0), lti_parametrisation(BOX),
+                      no_metrics, robustness=RobustnessPenalty(peaks.m_s, 2.0), **args)
+    assert peaks.m_s(free.gains)[0] > 2.5
+    assert peaks.m_s(robust.gains)[0] < 2.2
+    assert robust.cost > free.cost  # the objective pays for the margin

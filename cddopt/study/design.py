@@ -32,7 +32,7 @@ import numpy as np
 from cddopt.chain import BeamLPV
 from cddopt.controllers import expand_gains, gains_at_length
 from cddopt.drive import Drive, first_mode_hz
-from cddopt.loop_metrics import margins_over_lengths
+from cddopt.loop_metrics import SensitivityPeaks, margins_over_lengths
 from cddopt.ltv_stability import lyapunov_rate_bound, max_length_rate
 from cddopt.metrics import move_settle_times
 from cddopt.study.physics import build_simulator, drive_options
@@ -41,6 +41,7 @@ from cddopt.study.serialize import tuning_to_payload
 from cddopt.tuning import (
     GainBox,
     Parametrisation,
+    RobustnessPenalty,
     TuningResult,
     box_start,
     interpolate_lpv_gains,
@@ -52,8 +53,8 @@ from cddopt.tuning import (
 from cddopt.verdict import DEFAULT_SETTLE_BAND, end_of_move_error, rigid_p_frequency_hz
 
 __all__ = ["MAX_STORED_SAMPLES", "design_margins", "design_metrics",
-           "fastest_length_trajectory", "ltv_evidence", "margin_lengths", "study_objective",
-           "tune_job"]
+           "fastest_length_trajectory", "ltv_evidence", "margin_lengths", "robustness_penalty",
+           "study_objective", "tune_job"]
 
 #: Time responses stored per design are decimated to at most this many samples.
 MAX_STORED_SAMPLES = 4001
@@ -105,6 +106,17 @@ def design_metrics(sim, res, gains: np.ndarray, kind: str, moving_mass: float,
     return out
 
 
+def notch_schedule(beam, drive: Drive):
+    """l (m) → the first-mode frequency (Hz) a scheduled notch follows: the LPV model's
+    (:func:`cddopt.drive.first_mode_hz`), or a reduced model's own first flexible mode;
+    None when no notch is scheduled."""
+    if not drive.scheduled_notch:
+        return None
+    if isinstance(beam, BeamLPV):
+        return lambda l: first_mode_hz(beam, l)
+    return lambda l: float(beam.freq_hz[1])
+
+
 def design_margins(sim, gains: np.ndarray, drive: Drive, lengths: np.ndarray
                    ) -> tuple[dict[str, float], dict[str, Any]]:
     """The drive's loop margins of a design at every frozen length of ``lengths`` (m),
@@ -125,12 +137,7 @@ def design_margins(sim, gains: np.ndarray, drive: Drive, lengths: np.ndarray
         crossovers), NaN-padded.
     """
     model = sim.model
-    beam = model.beam
-    first = None
-    if drive.scheduled_notch:
-        first = ((lambda l: first_mode_hz(beam, l)) if isinstance(beam, BeamLPV)
-                 else (lambda l: float(beam.freq_hz[1])))
-    r = margins_over_lengths(model, gains, drive, lengths, first)
+    r = margins_over_lengths(model, gains, drive, lengths, notch_schedule(model.beam, drive))
     worst = r.worst()
     stable_all = worst.pop("stable_all")
     worst.update(frozen_stable=stable_all, margin_lengths=float(len(r.lengths)),
@@ -223,7 +230,8 @@ def tune_job(study: Study, job, lpv: BeamLPV, start_gains: tuple[np.ndarray, ...
 
         result = tune_pid(sim.run, x0, param, tv_of_final, max_evaluations=opt.max_evaluations,
                           n_full=opt.full_runs, ftol=opt.ftol, xtol=opt.xtol,
-                          fd_step=opt.fd_step, objective=study_objective(study))
+                          fd_step=opt.fd_step, objective=study_objective(study),
+                          robustness=robustness_penalty(study, sim))
         final = finals[0] if len(finals) == 1 else sim.run(result.gains)
     payload = {"result": tuning_to_payload(result), "response": _response(final)}
     if final.stable:
@@ -244,6 +252,20 @@ def _add_margins(payload: dict[str, Any], study: Study, sim, res, gains, job=Non
     payload["margins"] = per
     if lengths.size > 1 and job is not None and lpv is not None:
         payload["metrics"].update(ltv_evidence(study, sim, res, gains, job, lpv, lengths))
+
+
+def robustness_penalty(study: Study, sim) -> RobustnessPenalty | None:
+    """The tuner's M_S penalty (``optimiser.ms_penalty``) over the design's frozen grid:
+    its one length, or ``verdict.frozen_lengths`` lengths over its trajectory's range."""
+    if not study.optimiser.ms_penalty:
+        return None
+    v = np.asarray(sim.length.values, float)
+    lo, hi = float(np.min(v)), float(np.max(v))
+    lengths = np.array([lo]) if hi - lo <= 1e-12 else np.linspace(
+        lo, hi, study.verdict.frozen_lengths)
+    drive = drive_options(study)
+    peaks = SensitivityPeaks(sim.model, drive, lengths, notch_schedule(sim.model.beam, drive))
+    return RobustnessPenalty(peaks.m_s, study.verdict.ms_limit)
 
 
 def fastest_length_trajectory(study: Study) -> tuple[str | None, float]:

@@ -540,6 +540,12 @@ class OptimiserSection(_Model):
                                  "of r, at its end, in which the gripper is asked inside the "
                                  "band, (0, 1]; default 0.5: the second half (the dwell), the "
                                  "first being the move's time budget")
+    ms_penalty: bool = Field(False, description="add the robustness constraint M_S ≤ "
+                             "verdict.ms_limit of the drive's loop at every length of the "
+                             "frozen grid (verdict.frozen_lengths) as a least-squares penalty "
+                             "(cddopt.tuning.RobustnessPenalty); default off: the shipped "
+                             "tunings are those of the objective alone, the verdict's "
+                             "'robust' condition judges them")
 
     @model_validator(mode="after")
     def _consistent(self) -> OptimiserSection:
