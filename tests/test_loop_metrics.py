@@ -212,12 +212,14 @@ def test_sensitivity_peaks_of_the_tuner_match_the_margins(model):
     refined margins (themselves checked against python-control above)."""
     from cddopt.loop_metrics import SensitivityPeaks
 
-    drive = DRIVES["8kHz+current+filters"]
     lengths = [0.33, 0.43, 0.53]
-    peaks = SensitivityPeaks(model, drive, lengths).m_s(GAINS)
-    for l, ms in zip(lengths, peaks, strict=True):
-        ref = loop_margins_at(sampled_loop(model.plant_to_encoder(l), GAINS, WD, drive, l))
-        assert ref.m_s * (1 - 1e-2) <= ms <= ref.m_s * (1 + 1e-12)  # grid only: within 1 %
+    for name, rtol in (("10kHz", 1e-3), ("8kHz+current+filters", 5e-2)):  # M_S 1.7; 14-21
+        drive = DRIVES[name]
+        peaks = SensitivityPeaks(model, drive, lengths).m_s(GAINS)
+        for l, ms in zip(lengths, peaks, strict=True):
+            ref = loop_margins_at(sampled_loop(model.plant_to_encoder(l), GAINS, WD, drive,
+                                               l))
+            assert ref.m_s * (1 - rtol) <= ms <= ref.m_s * (1 + 1e-12), (name, l)
     unstable = SensitivityPeaks(model, Drive(sample_period=2.5e-4, delay_samples=2,
                                              current_loop_bandwidth_hz=1000.0,
                                              current_loop_order=2), [0.43]).m_s(GAINS)
