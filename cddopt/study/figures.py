@@ -1030,10 +1030,16 @@ def build_figures(results: dict[str, Any], models: dict[float, RadiusModels] | N
         radii = sorted({float(j["radius"]) for j in results["jobs"].values()})
         for r in radii:
             makers += [lambda r=r: _step_figure(results, r), lambda r=r: _sweep_figure(results, r)]
+        from cddopt.study import loop_figures as lf  # (it imports this module)
+        from cddopt.study.physics import drive_options
+
+        drive = drive_options(study)
         for r in sorted(models):
-            makers.append(lambda r=r: _loop_figure(results, models[r], frame, wd))
+            makers += [lambda r=r: _loop_figure(results, models[r], frame, wd),
+                       lambda r=r: lf.drive_loop_figure(results, models[r], frame, wd, drive)]
         for r in radii:
-            makers.append(lambda r=r: _gains_figure(results, r))
+            makers += [lambda r=r: _gains_figure(results, r),
+                       lambda r=r: lf.margins_against_length_figure(results, r)]
         makers.append(lambda: _cost_figure(results))
         makers.append(lambda: _design_space_figures(results))
         makers.append(lambda: _front_responses_figures(results))
