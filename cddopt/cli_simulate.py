@@ -537,6 +537,13 @@ def _show_record(run_dir: Path, d) -> dict[str, Any]:
     metrics = quietly(design_metrics, d.sim, d.result, d.gain_vector, d.controller,
                       moving_mass(d.study, d.radius),
                       d.study.verdict.settle_band) if d.result.stable else None
+    if metrics is not None:  # the drive's loop margins, as in the tables
+        from cddopt.study.design import design_margins, margin_lengths
+        from cddopt.study.physics import drive_options
+
+        metrics.update(design_margins(d.sim, d.gain_vector, drive_options(d.study),
+                                      margin_lengths(d.sim, d.result,
+                                                     d.study.verdict.frozen_lengths))[0])
     tv1 = float(metrics["tv1"]) if metrics and stable else math.inf
     tv2 = float(metrics["tv2"]) if metrics and stable else math.inf
     # the table's verdict (cddopt.verdict), from the re-simulated metrics
@@ -565,6 +572,20 @@ def _settle_line(metrics: dict[str, float], band: float) -> str:
                    f"{metrics['settle_time_mean']:.4g} s over {moves} moves")
 
 
+def _drive_loop_line(m: dict[str, float], verdict: dict[str, Any], ms_limit: float) -> str:
+    """The drive's loop margins in one line (worst over the frozen lengths) and whether
+    the design is robust (the verdict's condition)."""
+    robust = not any(p.startswith("not robust") for p in verdict["problems"])
+    n = int(m["margin_lengths"])
+    where = "at its length" if n == 1 else f"worst over {n} frozen lengths"
+    return (f"drive loop ({where}): 0 dB crossings {int(m['n_crossovers'])}, first "
+            f"{m['first_crossover_hz']:.4g} Hz, last {m['last_crossover_hz']:.4g} Hz; GM "
+            f"{m['gain_margin_db']:.3g} dB, PM {m['phase_margin_deg']:.3g} deg, delay margin "
+            f"{1e3 * m['delay_margin_s']:.3g} ms, M_S {m['m_s']:.3g} (l = "
+            f"{m['m_s_length']:.3g} m), M_T {m['m_t']:.3g}; robust (M_S <= {ms_limit:g}): "
+            f"{'yes' if robust else 'no'}")
+
+
 def _print_show(run_dir: Path, d, out: dict[str, Any]) -> None:
     """The text report of ``cddopt show``."""
     where = (f"l = {d.fixed_length:g} m" if d.fixed_length is not None
@@ -582,6 +603,8 @@ def _print_show(run_dir: Path, d, out: dict[str, Any]) -> None:
         typer.echo(f"RMS gripper error {metrics['rms_gripper_error']:.4g} m, peak force "
                    f"{metrics['peak_force']:.4g} N")
         typer.echo(_settle_line(metrics, d.study.verdict.settle_band))
+        if "m_s" in metrics:
+            typer.echo(_drive_loop_line(metrics, out["verdict"], d.study.verdict.ms_limit))
     if out["frozen_loop"] is not None:
         typer.echo(_fmt_frozen(out["frozen_loop"]))
     for p in out.get("figures", []):

@@ -363,8 +363,10 @@ def _summary(tables) -> str:
         return x is not None and math.isfinite(x) and x <= TV_LIMIT
 
     def label(r) -> str:
+        robust = "" if r.get("robust") is None else (
+            ", robust" if r["robust"] else ", not robust")
         return (f"r = {r['radius [m]'] * 1e3:g} mm {r['controller']} (TV1 {r['TV1']:.3g}, "
-                f"TV2 {r['TV2']:.3g})")
+                f"TV2 {r['TV2']:.3g}{robust})")
 
     out = []
     groups: list[tuple[str, list]] = []
@@ -389,6 +391,11 @@ def _summary(tables) -> str:
                        + (f": {ok[0]['verdict']}" if ok[0].get("verdict") else ""))
         else:
             out.append(f"{what}: no stable design of {len(rows)}")
+        judged = [r for r in rows if r.get("robust") is not None]
+        if judged:
+            out.append(f"  {sum(bool(r['robust']) for r in judged)} of {len(judged)} robust "
+                       "(the drive's loop stable with M_S within the limit at every frozen "
+                       "length)")
     if tables.get("failures"):
         out.append(f"{len(tables['failures'])} job(s) did not succeed (failures.csv)")
     return "\n".join(out)

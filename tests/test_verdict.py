@@ -196,3 +196,20 @@ def test_gain_margins_of_a_conditionally_stable_pid_loop():
     assert fm.gain_margin == pytest.approx(inv[inv > 1].min(), rel=1e-3)
     assert fm.gain_reduction_margin == pytest.approx(inv[inv < 1].max(), rel=1e-3)
     assert fm.gain_margin > 1 > fm.gain_reduction_margin > 0
+
+
+@given(m_s=st.floats(1.0, 50.0, allow_nan=False))
+def test_the_tables_never_call_a_design_with_m_s_above_the_limit_robust(m_s):
+    """Through the rows the tables, HTML and --summary print (cddopt.study.rows)."""
+    from cddopt.study.rows import _verdict, margin_columns
+
+    metrics = {"end_of_move_error": 0.001, "peak_force": 100.0, "rigid_p_freq_hz": 20.0,
+               "first_crossover_hz": 30.0, "last_crossover_hz": 300.0, "n_crossovers": 3.0,
+               "gain_margin_db": 8.0, "phase_margin_deg": 40.0, "delay_margin_s": 2e-4,
+               "m_s": m_s, "m_s_length": 0.43, "m_t": 1.2, "frozen_stable": 1.0}
+    study = {"controller": {"force_limit": 2000.0}, "verdict": {"ms_limit": 2.0}}
+    v = _verdict({"stable": True, "tv2": 1.2}, metrics, study)
+    row = margin_columns(metrics, v)
+    assert row["robust"] == (m_s <= 2.0)
+    if m_s > 2.0:
+        assert not v.meets and v.label.startswith("not robust")
