@@ -53,9 +53,9 @@ def row(out: dict) -> str:
         v = concl.get(k, "—")
         return short.get(v, v.replace(" (on designs a machine could not run)", " (not credible)"))
 
-    kp, bw = nominal.get("KP [N/m]"), nominal.get("position bandwidth [Hz]")
+    kp, fc = nominal.get("KP [N/m]"), nominal.get("crossover last [Hz]")
     return (f"| {out['name']} | {c('C1')} | {c('C2')} | {c('C3')} | {c('C4')} | {c('C5')} | "
-            f"{kp:.3g} | {bw:.3g} | {nominal.get('peak force [N]', float('nan')):.3g} | "
+            f"{kp:.3g} | {fc:.3g} | {nominal.get('peak force [N]', float('nan')):.3g} | "
             f"{nominal.get('verdict', '—')} | {meets} of {len(designs)} | {out['exit']} |")
 
 
@@ -64,7 +64,7 @@ def main() -> None:
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--only", default=",".join(STUDIES))
     args = ap.parse_args()
-    print("| study | C1 | C2 | C3 | C4 | C5 | K_P 12 mm LTI [N/m] | position bandwidth [Hz] | "
+    print("| study | C1 | C2 | C3 | C4 | C5 | K_P 12 mm LTI [N/m] | last 0 dB crossover [Hz] | "
           "peak force [N] | verdict 12 mm LTI | designs meeting TV2 ≤ 2 | exit |")
     print("|---|---|---|---|---|---|---|---|---|---|---|---|")
     for name in args.only.split(","):
