@@ -202,7 +202,8 @@ def tune_job(study: Study, job, lpv: BeamLPV, start_gains: tuple[np.ndarray, ...
         if final.stable:
             payload["metrics"] = design_metrics(sim, final, result.gains, job.controller,
                                                 moving_mass, study.verdict.settle_band)
-            _add_margins(payload, study, sim, final, result.gains)  # (no LTV: a variation)
+            _add_margins(payload, study, sim, final, result.gains,  # (no LTV: a variation)
+                         n_lengths=VARIATION_FROZEN_LENGTHS)
         return payload
     if job.role == "lpv_interp":
         gains = interpolate_lpv_gains(start_lengths, start_gains)
@@ -241,12 +242,19 @@ def tune_job(study: Study, job, lpv: BeamLPV, start_gains: tuple[np.ndarray, ...
     return payload
 
 
+#: Frozen lengths of the margins of a plant variation (role ``robust``): it re-judges a
+#: design already judged on the full grid (``verdict.frozen_lengths``); 5 lengths (every
+#: 50 mm of the paper's range) keep the margins of the design space's 432 variation jobs
+#: at ~50 ms each instead of ~0.2 s.
+VARIATION_FROZEN_LENGTHS: int = 5
+
+
 def _add_margins(payload: dict[str, Any], study: Study, sim, res, gains, job=None,
-                 lpv: BeamLPV | None = None) -> None:
+                 lpv: BeamLPV | None = None, n_lengths: int | None = None) -> None:
     """The loop margins of the design (:func:`design_margins`): the worst values into
     ``metrics``, the per-length arrays as ``margins``; for a design on a varying length
     also its time-varying stability evidence (:func:`ltv_evidence`)."""
-    lengths = margin_lengths(sim, res, study.verdict.frozen_lengths)
+    lengths = margin_lengths(sim, res, n_lengths or study.verdict.frozen_lengths)
     worst, per = design_margins(sim, gains, drive_options(study), lengths)
     payload["metrics"].update(worst)
     payload["margins"] = per
