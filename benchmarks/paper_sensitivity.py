@@ -1,8 +1,9 @@
 """Which modelling choice changes which of the paper's conclusions.
 
 Runs configs/paper.yaml and each shipped variant configs/paper-*.yaml (each changes one
-choice of the shipped study back: derivative on the error, no force limit, a 1 m stroke,
-the affine law in l; and all of them at once, the paper as published), then prints one
+choice of the shipped study back: the paper's objective eq. 17 alone, derivative on the
+error, no force limit, a 1 m stroke, the affine law in l; and all of them at once, the
+paper as published), then prints one
 markdown row per study: the five conclusions (reproduced or not, README "Sensitivity"),
 the nominal LTI design of Table II and the number of designs that meet TV2 ≤ 2.
 
@@ -21,8 +22,8 @@ import sys
 import time
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
-STUDIES = ["paper", "paper-derivative-on-error", "paper-no-force-limit", "paper-unit-stroke",
-           "paper-affine-l", "paper-as-published"]
+STUDIES = ["paper", "paper-tracking", "paper-derivative-on-error", "paper-no-force-limit",
+           "paper-unit-stroke", "paper-affine-l", "paper-as-published"]
 
 
 def _cddopt(*args: str) -> subprocess.CompletedProcess:
@@ -52,9 +53,9 @@ def row(out: dict) -> str:
         v = concl.get(k, "—")
         return short.get(v, v.replace(" (on designs a machine could not run)", " (not credible)"))
 
-    kp, bw = nominal.get("KP [N/m]"), nominal.get("position bandwidth [Hz]")
+    kp, fc = nominal.get("KP [N/m]"), nominal.get("crossover last [Hz]")
     return (f"| {out['name']} | {c('C1')} | {c('C2')} | {c('C3')} | {c('C4')} | {c('C5')} | "
-            f"{kp:.3g} | {bw:.3g} | {nominal.get('peak force [N]', float('nan')):.3g} | "
+            f"{kp:.3g} | {fc:.3g} | {nominal.get('peak force [N]', float('nan')):.3g} | "
             f"{nominal.get('verdict', '—')} | {meets} of {len(designs)} | {out['exit']} |")
 
 
@@ -63,7 +64,7 @@ def main() -> None:
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--only", default=",".join(STUDIES))
     args = ap.parse_args()
-    print("| study | C1 | C2 | C3 | C4 | C5 | K_P 12 mm LTI [N/m] | position bandwidth [Hz] | "
+    print("| study | C1 | C2 | C3 | C4 | C5 | K_P 12 mm LTI [N/m] | last 0 dB crossover [Hz] | "
           "peak force [N] | verdict 12 mm LTI | designs meeting TV2 ≤ 2 | exit |")
     print("|---|---|---|---|---|---|---|---|---|---|---|---|")
     for name in args.only.split(","):

@@ -248,7 +248,9 @@ class ControllerOptions:
                 **({"feedforward_mass": self.feedforward_mass,
                     "feedforward_viscous": self.feedforward_viscous}
                    if self.feedforward else {}),
-                **({"drive": _drive_dict(self.drive)} if self.drive is not None else {})}
+                # only a drive that changes the loop (the inputs of the others stay)
+                **({"drive": _drive_dict(self.drive)}
+                   if self.sampled_drive or self.current_loop is not None else {})}
 
     @property
     def clamping(self) -> bool:

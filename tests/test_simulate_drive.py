@@ -133,18 +133,6 @@ def test_drive_options_are_checked():
         ControllerOptions(drive=Drive(lowpass=LowPass(500.0)))
 
 
-def test_study_drive_defaults_are_the_drive_modules():
-    from cddopt.drive import Drive, LowPass, Notch
-    from cddopt.study.schema import _DRIVE_DEFAULTS, LowPassSection, NotchSection
-
-    for key, value in _DRIVE_DEFAULTS.items():
-        owner, _, name = key.rpartition(".")
-        cls = {"": Drive, "lowpass": LowPass, "notch": Notch}[owner]
-        assert cls.__dataclass_fields__[name].default == value, key
-    assert LowPassSection(freq_hz=1.0).damping == LowPass(1.0).damping
-    assert NotchSection(scheduled=True).width_damping == Notch(scheduled=True).width_damping
-
-
 def test_a_study_drive_reaches_the_simulator(tmp_path):
     import textwrap
 
@@ -166,7 +154,7 @@ def test_a_study_drive_reaches_the_simulator(tmp_path):
               "notches: [{freq_hz: 300.0}]}")
     opts = physics.controller_options(s, "lti", 0.012)
     assert opts.drive == DRIVE
-    with pytest.raises(StudyFileError, match="controller.drive.*Nyquist"):
+    with pytest.raises(StudyFileError, match="controller.drive.lowpass.freq_hz.*Nyquist"):
         study("{lowpass: {freq_hz: 3000.0}}")
     with pytest.raises(StudyFileError, match="sample_period"):
         study("{lowpass: {freq_hz: 300.0}}", ts="null")

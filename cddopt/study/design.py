@@ -30,22 +30,31 @@ from typing import Any
 import numpy as np
 
 from cddopt.chain import BeamLPV
-from cddopt.study.physics import build_simulator
+from cddopt.controllers import expand_gains, gains_at_length
+from cddopt.drive import Drive, first_mode_hz
+from cddopt.loop_metrics import SensitivityPeaks, margins_over_lengths
+from cddopt.ltv_stability import lyapunov_rate_bound, max_length_rate
+from cddopt.metrics import move_settle_times
+from cddopt.study.physics import build_simulator, drive_options
 from cddopt.study.schema import Study
 from cddopt.study.serialize import tuning_to_payload
 from cddopt.tuning import (
     GainBox,
     Parametrisation,
+    RobustnessPenalty,
     TuningResult,
     box_start,
     interpolate_lpv_gains,
     lpv_parametrisation,
     lti_parametrisation,
+    make_objective,
     tune_pid,
 )
-from cddopt.verdict import end_of_move_error, position_bandwidth_hz
+from cddopt.verdict import DEFAULT_SETTLE_BAND, end_of_move_error, rigid_p_frequency_hz
 
-__all__ = ["MAX_STORED_SAMPLES", "design_metrics", "tune_job"]
+__all__ = ["MAX_STORED_SAMPLES", "design_margins", "design_metrics",
+           "fastest_length_trajectory", "ltv_evidence", "margin_lengths", "robustness_penalty",
+           "study_objective", "tune_job"]
 
 #: Time responses stored per design are decimated to at most this many samples.
 MAX_STORED_SAMPLES = 4001
@@ -74,37 +83,99 @@ def _smallest_kp(gains: np.ndarray, kind: str, length_range: tuple[float, float]
     return float(min(g[0] + length * g[1] for length in length_range))
 
 
-def design_metrics(sim, res, gains: np.ndarray, kind: str, moving_mass: float
-                   ) -> dict[str, float]:
+def design_metrics(sim, res, gains: np.ndarray, kind: str, moving_mass: float,
+                   settle_band: float = DEFAULT_SETTLE_BAND) -> dict[str, float]:
     """Time metrics of ``res`` plus what the verdict needs (:mod:`cddopt.verdict`).
 
     Added to :func:`cddopt.metrics.time_metrics`: ``end_of_move_error`` (gripper, fraction
-    of the stroke, on the full output grid), ``moving_mass`` (kg), ``kp_min`` (N/m) and
-    ``position_bandwidth_hz`` over the run's length range, and for a run at one fixed
-    length the frozen-loop margins ``gain_margin_db``, ``phase_margin_deg``,
-    ``crossover_freq_hz``, ``m_s``, ``m_t`` (python-control, at that length).
+    of the stroke, on the full output grid), the gripper's move-and-settle times in the
+    band ``settle_band`` (m) on the full output grid
+    (:meth:`cddopt.metrics.MoveSettle.summary`: ``settle_time_worst``,
+    ``settle_time_mean`` in s, NaN when a move never settles; ``settle_moves``,
+    ``settle_never``), ``moving_mass`` (kg), ``kp_min`` (N/m) and
+    ``rigid_p_freq_hz`` (√(K_P/m)/2π of the smallest K_P, not a loop bandwidth) over the
+    run's length range; the loop margins are :func:`design_margins`.
     """
     out = {k: float(v) for k, v in res.metrics().as_dict().items()}
     lengths = (float(np.min(res.l)), float(np.max(res.l)))
     kp_min = _smallest_kp(gains, kind, lengths)
     out.update(end_of_move_error=end_of_move_error(res.r, res.x_g),
+               **move_settle_times(res.t, res.r, res.x_g, settle_band).summary(),
                moving_mass=float(moving_mass), kp_min=kp_min,
-               position_bandwidth_hz=position_bandwidth_hz(kp_min, moving_mass))
-    fm = sim.frozen_metrics(gains)
-    if fm is not None:
-        gm = fm.gain_margin
-        out.update(gain_margin_db=20 * math.log10(gm) if gm > 0 else -math.inf,
-                   phase_margin_deg=float(fm.phase_margin_deg),
-                   crossover_freq_hz=float(fm.crossover_freq_hz), m_s=float(fm.m_s),
-                   m_t=float(fm.m_t))
+               rigid_p_freq_hz=rigid_p_frequency_hz(kp_min, moving_mass))
     return out
 
 
-def _evaluate(sim, gains: np.ndarray, kind: str, message: str) -> tuple[TuningResult, Any]:
+def notch_schedule(beam, drive: Drive):
+    """l (m) → the first-mode frequency (Hz) a scheduled notch follows: the LPV model's
+    (:func:`cddopt.drive.first_mode_hz`), or a reduced model's own first flexible mode;
+    None when no notch is scheduled."""
+    if not drive.scheduled_notch:
+        return None
+    if isinstance(beam, BeamLPV):
+        return lambda l: first_mode_hz(beam, l)
+    return lambda l: float(beam.freq_hz[1])
+
+
+def design_margins(sim, gains: np.ndarray, drive: Drive, lengths: np.ndarray
+                   ) -> tuple[dict[str, float], dict[str, Any]]:
+    """The drive's loop margins of a design at every frozen length of ``lengths`` (m),
+    with its (scheduled) gains (:func:`cddopt.loop_metrics.margins_over_lengths`).
+
+    Returns
+    -------
+    worst : dict of float
+        For the metrics: the worst of each margin over the lengths and the length where it
+        occurs (``gain_margin_db``, ``phase_margin_deg`` (the smallest |PM|),
+        ``delay_margin_s``, ``m_s``, ``m_t``, ``first_crossover_hz`` (lowest),
+        ``last_crossover_hz`` (highest), ``n_crossovers`` (most), each with ``_length``),
+        ``frozen_stable`` (1 if the frozen loop is stable at every length), ``margin_lengths``
+        (how many) and ``loop_sampled`` (1: the sampled loop).
+    per_length : dict of arrays
+        ``length``, the gains ``kp``, ``ki``, ``kd`` and every margin at each length;
+        ``crossover_hz``, ``crossover_pm_deg``, ``crossover_dm_s``: (n_lengths, most
+        crossovers), NaN-padded.
+    """
+    model = sim.model
+    r = margins_over_lengths(model, gains, drive, lengths, notch_schedule(model.beam, drive))
+    worst = r.worst()
+    stable_all = worst.pop("stable_all")
+    worst.update(frozen_stable=stable_all, margin_lengths=float(len(r.lengths)),
+                 loop_sampled=float(drive.sampled))
+    g6 = expand_gains(gains, model.controller.kind)
+    kp, ki, kd = gains_at_length(g6, r.lengths)
+    per = {"length": np.asarray(r.lengths, float),
+           "kp": np.broadcast_to(kp, r.lengths.shape).astype(float),
+           "ki": np.broadcast_to(ki, r.lengths.shape).astype(float),
+           "kd": np.broadcast_to(kd, r.lengths.shape).astype(float),
+           "stable": np.array([float(m.stable) for m in r.margins])}
+    for name in ("gain_margin_db", "gain_reduction_margin", "phase_margin_deg",
+                 "delay_margin_s", "m_s", "m_t", "first_crossover_hz", "last_crossover_hz",
+                 "n_crossovers"):
+        per[name] = r.column(name)
+    width = max(1, max(m.n_crossovers for m in r.margins))
+    for key, attr in (("crossover_hz", "freq_hz"), ("crossover_pm_deg", "phase_margin_deg"),
+                      ("crossover_dm_s", "delay_margin_s")):
+        a = np.full((len(r.margins), width), np.nan)
+        for i, m in enumerate(r.margins):
+            a[i, :m.n_crossovers] = [getattr(c, attr) for c in m.crossovers]
+        per[key] = a
+    return worst, per
+
+
+def margin_lengths(sim, res, n_lengths: int) -> np.ndarray:
+    """The frozen grid of a design: its one length, or ``n_lengths`` lengths evenly over
+    the length range of its run (m)."""
+    lo, hi = float(np.min(res.l)), float(np.max(res.l))
+    return np.array([lo]) if hi - lo <= 1e-12 else np.linspace(lo, hi, int(n_lengths))
+
+
+def _evaluate(sim, gains: np.ndarray, kind: str, message: str, objective
+              ) -> tuple[TuningResult, Any]:
     t0 = time.perf_counter()
     res = sim.run(gains)
     tv1, tv2 = _tv(res) if res.stable else (math.inf, math.inf)
-    e = np.asarray(res.r - res.x_g, dtype=float)
+    e = np.asarray(objective.residuals(res), dtype=float)  # the cost the tunings minimise
     cost = 0.5 * float(np.einsum("i,i->", e, e))  # not e @ e: BLAS threads (tuning.py)
     g = np.asarray(gains, float)
     tr = TuningResult(controller=kind, gains=g, initial_gains=g, success=bool(res.stable),
@@ -125,17 +196,21 @@ def tune_job(study: Study, job, lpv: BeamLPV, start_gains: tuple[np.ndarray, ...
     opt = study.optimiser
     if job.role == "robust":
         result, final = _evaluate(sim, np.asarray(start_gains[0], float), job.controller,
-                                  f"design evaluated on plant variation {job.variant}")
+                                  f"design evaluated on plant variation {job.variant}",
+                                  study_objective(study))
         payload: dict[str, Any] = {"result": tuning_to_payload(result)}
         if final.stable:
             payload["metrics"] = design_metrics(sim, final, result.gains, job.controller,
-                                                moving_mass)
+                                                moving_mass, study.verdict.settle_band)
+            _add_margins(payload, study, sim, final, result.gains,  # (no LTV: a variation)
+                         n_lengths=VARIATION_FROZEN_LENGTHS)
         return payload
     if job.role == "lpv_interp":
         gains = interpolate_lpv_gains(start_lengths, start_gains)
         result, final = _evaluate(sim, gains, "lpv",
                                   "interpolated schedule (straight-line fit through the "
-                                  "fixed-length LTI gains), not optimised")
+                                  "fixed-length LTI gains), not optimised",
+                                  study_objective(study))
     else:
         box = GainBox(moving_mass, tuple(opt.bandwidth_range_hz), tuple(opt.damping_range),
                       tuple(opt.integral_ratio_range))
@@ -156,10 +231,103 @@ def tune_job(study: Study, job, lpv: BeamLPV, start_gains: tuple[np.ndarray, ...
 
         result = tune_pid(sim.run, x0, param, tv_of_final, max_evaluations=opt.max_evaluations,
                           n_full=opt.full_runs, ftol=opt.ftol, xtol=opt.xtol,
-                          fd_step=opt.fd_step)
+                          fd_step=opt.fd_step, objective=study_objective(study),
+                          robustness=robustness_penalty(study, sim))
         final = finals[0] if len(finals) == 1 else sim.run(result.gains)
     payload = {"result": tuning_to_payload(result), "response": _response(final)}
     if final.stable:
         payload["metrics"] = design_metrics(sim, final, result.gains, job.controller,
-                                            moving_mass)
+                                            moving_mass, study.verdict.settle_band)
+        _add_margins(payload, study, sim, final, result.gains, job, lpv)
     return payload
+
+
+#: Frozen lengths of the margins of a plant variation (role ``robust``): it re-judges a
+#: design already judged on the full grid (``verdict.frozen_lengths``); 5 lengths (every
+#: 50 mm of the paper's range) keep the margins of the design space's 432 variation jobs
+#: at ~50 ms each instead of ~0.2 s.
+VARIATION_FROZEN_LENGTHS: int = 5
+
+
+def _add_margins(payload: dict[str, Any], study: Study, sim, res, gains, job=None,
+                 lpv: BeamLPV | None = None, n_lengths: int | None = None) -> None:
+    """The loop margins of the design (:func:`design_margins`): the worst values into
+    ``metrics``, the per-length arrays as ``margins``; for a design on a varying length
+    also its time-varying stability evidence (:func:`ltv_evidence`)."""
+    lengths = margin_lengths(sim, res, n_lengths or study.verdict.frozen_lengths)
+    worst, per = design_margins(sim, gains, drive_options(study), lengths)
+    payload["metrics"].update(worst)
+    payload["margins"] = per
+    if lengths.size > 1 and job is not None and lpv is not None:
+        payload["metrics"].update(ltv_evidence(study, sim, res, gains, job, lpv, lengths))
+
+
+def robustness_penalty(study: Study, sim) -> RobustnessPenalty | None:
+    """The tuner's M_S penalty (``optimiser.ms_penalty``) over the design's frozen grid:
+    its one length, or ``verdict.frozen_lengths`` lengths over its trajectory's range."""
+    if not study.optimiser.ms_penalty:
+        return None
+    v = np.asarray(sim.length.values, float)
+    lo, hi = float(np.min(v)), float(np.max(v))
+    lengths = np.array([lo]) if hi - lo <= 1e-12 else np.linspace(
+        lo, hi, study.verdict.frozen_lengths)
+    drive = drive_options(study)
+    peaks = SensitivityPeaks(sim.model, drive, lengths, notch_schedule(sim.model.beam, drive))
+    return RobustnessPenalty(peaks.m_s, study.verdict.ms_limit)
+
+
+def fastest_length_trajectory(study: Study) -> tuple[str | None, float]:
+    """The study's trajectory whose length moves fastest, and that rate, m/s (None, 0 if
+    no length moves)."""
+    from cddopt.study.physics import length_of
+
+    best: tuple[str | None, float] = (None, 0.0)
+    for name, tr in study.trajectories.items():
+        ln = length_of(tr, study, None)
+        rate = 0.0 if isinstance(ln, float) else max_length_rate(ln.times, ln.values)
+        if rate > best[1]:
+            best = (name, rate)
+    return best
+
+
+def ltv_evidence(study: Study, sim, res, gains, job, lpv: BeamLPV, lengths: np.ndarray
+                 ) -> dict[str, float]:
+    """Time-varying stability evidence of a design on a varying length.
+
+    * ``ltv_rate_bound`` (m/s, with ``ltv_rate_bound_length``): the rate |dl/dt| below
+      which the loop is proven exponentially stable (:mod:`cddopt.ltv_stability`, on the
+      feedback loop of the continuous model the simulator integrates, over the frozen
+      grid refined 2×);
+    * ``fastest_rate`` (m/s): the study's fastest length trajectory; ``ltv_proven``: the
+      bound covers it;
+    * ``fastest_run_stable``, ``fastest_run_bounded``: the design run on that trajectory
+      (its own run when it is the design's) is stable (the simulator's checks) and
+      bounded: finite, and its error does not grow (the peak |r − x_g| of the last
+      quarter of the run at most twice that of the first three quarters: an unstable
+      time-varying loop grows exponentially, a stable one driven by the same moves
+      does not).
+    """
+    model = sim.model
+    keep = model.loop_states()
+    fine = np.linspace(lengths[0], lengths[-1], 2 * lengths.size - 1)
+    rb = lyapunov_rate_bound(lambda l: model.closed_loop(l, gains)[0][np.ix_(keep, keep)],
+                             fine)
+    name, rate = fastest_length_trajectory(study)
+    run = res if name in (None, job.trajectory_name) else build_simulator(
+        study, lpv, job.controller, name, None).run(gains)
+    err = np.abs(np.asarray(run.r) - np.asarray(run.x_g))
+    q = (3 * err.size) // 4
+    bounded = bool(np.all(np.isfinite(err)) and err.size > 4
+                   and float(np.max(err[q:])) <= 2.0 * float(np.max(err[:q])))
+    return {"ltv_rate_bound": float(rb.rate_bound),
+            "ltv_rate_bound_length": float(rb.worst_length),
+            "fastest_rate": float(rate), "ltv_proven": float(rb.proves(rate)),
+            "fastest_run_stable": float(run.stable),
+            "fastest_run_bounded": float(bool(run.stable) and bounded)}
+
+
+def study_objective(study: Study):
+    """The tuning objective of ``study`` (``optimiser.objective``, docs/model.md §2.7)."""
+    opt = study.optimiser
+    return make_objective(opt.objective, band=study.verdict.settle_band,
+                          tv_limit=study.verdict.tv_limit, window=opt.settle_window)

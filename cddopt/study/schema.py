@@ -23,6 +23,7 @@ from pydantic import (
     model_validator,
 )
 
+from cddopt.drive import Drive, LowPass, Notch
 from cddopt.errors import did_you_mean
 from cddopt.model import (
     CATALOGUE_RADII_M,
@@ -39,8 +40,10 @@ from cddopt.tuning import (
     DEFAULT_DAMPING_RANGE,
     DEFAULT_FULL_RUNS,
     DEFAULT_INTEGRAL_RATIO_RANGE,
+    DEFAULT_SETTLE_WINDOW,
     DEFAULT_START_BANDWIDTHS_HZ,
 )
+from cddopt.verdict import DEFAULT_MS_LIMIT, DEFAULT_SETTLE_BAND
 
 __all__ = ["Study", "Variation", "load_study", "study_problems", "varied_study", "SAFE_NAME",
            "SAFE_PATH_PART", "MAX_RADIUS_M", "MAX_SIMULATION_BYTES", "MAX_STEPS_PER_SIMULATION",
@@ -352,8 +355,84 @@ class VerdictSection(_Model):
                                    description="band around the reference every move must "
                                    "reach by the next edge, fraction of the stroke, (0, 0.5]")
     min_bandwidth_hz: float = Field(0.5, gt=0.0, le=1000.0, allow_inf_nan=False,
-                                    description="smallest position bandwidth √(K_P/m)/2π "
-                                    "that counts as a position loop, Hz, (0, 1000]")
+                                    description="smallest rigid-body P frequency √(K_P/m)/2π "
+                                    "(not a loop bandwidth) that counts as a position loop, "
+                                    "Hz, (0, 1000]")
+    ms_limit: float = Field(DEFAULT_MS_LIMIT, ge=1.0, le=100.0, allow_inf_nan=False,
+                            description="largest M_S = max|1/(1 + L)| of the drive's loop at "
+                            "every frozen length that counts as robust, –, [1, 100]; "
+                            "default 2 (the usual 6 dB modulus margin)")
+    frozen_lengths: int = Field(21, ge=2, le=401, description="lengths of the frozen grid "
+                                "over a design's length range where its margins are "
+                                "computed, 2…401; default 21 (every 10 mm of the paper's "
+                                "0.2 m range: the first mode moves ≤ 3 Hz between them)")
+    settle_band: float = Field(DEFAULT_SETTLE_BAND, gt=0.0, le=0.1, allow_inf_nan=False,
+                               description="band around a move's target in which the "
+                               "gripper counts as settled (settle times; the "
+                               "move_and_settle objective), m, (0, 0.1]; default 50 µm, "
+                               "the placement accuracy of a chip shooter")
+
+
+# The drive's defaults are the dataclass's (cddopt/drive.py, with the reason for each).
+_DRIVE = Drive()
+_NOTCH = Notch(freq_hz=1.0)
+
+
+class LowPassSection(_Model):
+    """Second-order low-pass on the PID output (cddopt.drive)."""
+
+    freq_hz: PosFloat = Field(description="corner (natural) frequency f_f, Hz, > 0, below "
+                              "the Nyquist frequency 1/(2 sample_period)")
+    damping: float = Field(LowPass(1.0).damping, gt=0.0, le=1.0, allow_inf_nan=False,
+                           description="ζ_f, –, (0, 1]; default 1/√2 (Butterworth)")
+
+
+class NotchSection(_Model):
+    """A notch on the PID output: fixed (``freq_hz``) or ``scheduled`` on the first mode
+    of the LPV model at the current length (cddopt.drive)."""
+
+    freq_hz: PosFloat | None = Field(None, description="centre frequency, Hz, > 0; null "
+                                     "with scheduled: true")
+    depth_db: PosFloat = Field(_NOTCH.depth_db, description="attenuation at the centre, "
+                               "dB, > 0")
+    width_damping: float = Field(_NOTCH.width_damping, gt=0.0, le=1.0, allow_inf_nan=False,
+                                 description="ζ_p of the notch's poles, –, (0, 1]: the "
+                                 "−3 dB band is about ±ζ_p·f_n")
+    scheduled: bool = Field(False, description="follow the first mode of the LPV model at "
+                            "the current length (freq_hz must be null)")
+
+    @model_validator(mode="after")
+    def _one_centre(self) -> NotchSection:
+        if self.scheduled == (self.freq_hz is not None):
+            raise ValueError("give freq_hz (Hz) or scheduled: true, not both or neither")
+        return self
+
+
+class DriveSection(_Model):
+    """The digital drive around the PID, besides controller.sample_period (cddopt.drive):
+    computation delay, current loop, filters, encoder quantisation and noise."""
+
+    delay_samples: int = Field(_DRIVE.delay_samples, ge=0, le=100,
+                               description="computation delay, whole samples, 0…100; only "
+                               "with a sample_period; default 1 (read, compute, write once "
+                               "per period)")
+    current_loop_bandwidth_hz: PosFloat | None = Field(
+        _DRIVE.current_loop_bandwidth_hz, description="−3 dB bandwidth of the current "
+        "(force) loop, Hz, > 0; null = ideal force source")
+    current_loop_order: Literal[1, 2] = Field(_DRIVE.current_loop_order,
+                                              description="1: first-order lag; 2: "
+                                              "second-order Butterworth")
+    lowpass: LowPassSection | None = Field(None, description="second-order low-pass on the "
+                                           "PID output; null = none")
+    notches: tuple[NotchSection, ...] = Field((), description="notch filters on the PID "
+                                              "output, in series")
+    encoder_resolution_m: PosFloat | None = Field(
+        _DRIVE.encoder_resolution_m, description="encoder quantisation step, m, > 0; null = "
+        "exact")
+    noise_std_m: NonNegFloat = Field(_DRIVE.noise_std_m, description="white measurement "
+                                     "noise per sample, standard deviation, m, ≥ 0")
+    noise_seed: int = Field(_DRIVE.noise_seed, ge=0, description="seed of the measurement "
+                            "noise, ≥ 0")
 
 
 class Feedforward(_Model):
@@ -364,70 +443,6 @@ class Feedforward(_Model):
         "the motor accelerates at each design's radius, plant.beam: motor + beam + gripper)")
     viscous: NonNegFloat = Field(0.0, description="c_v, N s/m, ≥ 0 (default 0: the plant "
                                  "model has no viscous friction to compensate)")
-
-
-# The drive's defaults are cddopt.drive's (Drive, LowPass, Notch), restated here so that
-# loading a study does not import scipy; tests/test_simulate_drive.py checks they agree.
-_DRIVE_DEFAULTS: dict[str, object] = {"delay_samples": 1, "current_loop_order": 1,
-                                      "lowpass.damping": 1.0 / math.sqrt(2.0),
-                                      "notch.depth_db": 20.0, "notch.width_damping": 0.2}
-
-
-def _drive_default(name: str) -> object:
-    """The default of a :class:`cddopt.drive.Drive` (or filter) setting."""
-    return _DRIVE_DEFAULTS[name]
-
-
-class LowPassSection(_Model):
-    """Second-order low-pass on the PID output (cddopt.drive.LowPass)."""
-
-    freq_hz: PosFloat = Field(description="corner frequency f_f, Hz, > 0, below the "
-                              "Nyquist frequency 1/(2 sample_period)")
-    damping: float = Field(_drive_default("lowpass.damping"), gt=0.0, le=1.0,
-                           allow_inf_nan=False, description="ζ_f, –, (0, 1] (default 1/√2: "
-                           "Butterworth, flat pass band, −3 dB at f_f)")
-
-
-class NotchSection(_Model):
-    """Notch filter on the PID output (cddopt.drive.Notch)."""
-
-    freq_hz: PosFloat | None = Field(None, description="centre frequency, Hz, > 0, below "
-                                     "Nyquist; null with scheduled: true")
-    depth_db: PosFloat = Field(_drive_default("notch.depth_db"), description="attenuation "
-                               "at the centre, dB, > 0 (default 20: the 34 dB peak of a mode "
-                               "with ζ = 0.01 down to 14 dB)")
-    width_damping: float = Field(_drive_default("notch.width_damping"), gt=0.0, le=1.0,
-                                 allow_inf_nan=False, description="ζ_p of the notch's poles, "
-                                 "–, (0, 1]: −3 dB band ≈ ±ζ_p f_n (default 0.2: covers the "
-                                 "mode's spread between grid lengths and the LPV fit error)")
-    scheduled: bool = Field(False, description="true: the centre follows the LPV model's "
-                            "first mode at the current length (the notch analogue of the "
-                            "LPV PID)")
-
-
-class DriveSection(_Model):
-    """The servo drive around the PID (cddopt.drive.Drive; its sample period is
-    controller.sample_period)."""
-
-    delay_samples: int = Field(_drive_default("delay_samples"), ge=0, le=100,
-                               description="computation delay, whole samples, 0…100 "
-                               "(default 1: read, compute and write once per period)")
-    current_loop_bandwidth_hz: PosFloat | None = Field(
-        None, description="−3 dB bandwidth of the current (force) loop, Hz, > 0; null = an "
-        "ideal force source")
-    current_loop_order: Literal[1, 2] = Field(
-        _drive_default("current_loop_order"), description="1: first-order lag (a PI "
-        "current loop on the motor's R–L closes to it, the default); 2: Butterworth")
-    lowpass: LowPassSection | None = Field(None, description="second-order low-pass on "
-                                           "the PID output; null = none")
-    notches: list[NotchSection] = Field([], max_length=8, description="notch filters on "
-                                        "the PID output, in series (≤ 8)")
-    encoder_resolution_m: PosFloat | None = Field(None, description="encoder quantisation "
-                                                  "step, m, > 0; null = exact")
-    noise_std_m: NonNegFloat = Field(0.0, description="white measurement noise at each "
-                                     "sample, standard deviation, m, ≥ 0 (default 0)")
-    noise_seed: int = Field(0, ge=0, description="seed of the noise (a run repeats bit for "
-                            "bit), ≥ 0")
 
 
 class ControllerSection(_Model):
@@ -447,10 +462,8 @@ class ControllerSection(_Model):
         None, description="force feedforward of the reference's acceleration (and "
         "velocity), F_m = sat(F_ff + F_PID); null (default) = none, the paper's loop; a "
         "step or pulse train has no acceleration to feed forward (F_ff = 0 there)")
-    drive: DriveSection | None = Field(
-        None, description="the servo drive: computation delay, current loop, filters, "
-        "encoder (delay, filters and encoder need sample_period); null (default) = the "
-        "paper's idealised loop")
+    drive: DriveSection = Field(default_factory=DriveSection, description="the drive around "
+                                "the PID: delay, current loop, filters, encoder")
 
 
 class Table1(_Model):
@@ -573,6 +586,22 @@ class OptimiserSection(_Model):
     integral_ratio_range: Pair = Field(
         DEFAULT_INTEGRAL_RATIO_RANGE, description="[min, max] integrator zero K_I/K_P over "
         "2π f_bw, 0 < min < max")
+    objective: Literal["tracking", "move_and_settle"] = Field(
+        "tracking", description="what LM minimises (docs/model.md §2.7): 'tracking', the "
+        "paper's Σ (r − x_g)² (eq. 17); 'move_and_settle', that plus the gripper inside "
+        "verdict.settle_band in the settle window of every plateau of r and TV2 ≤ "
+        "verdict.tv_limit as a soft constraint")
+    settle_window: float = Field(DEFAULT_SETTLE_WINDOW, gt=0.0, le=1.0, allow_inf_nan=False,
+                                 description="move_and_settle: the fraction of each plateau "
+                                 "of r, at its end, in which the gripper is asked inside the "
+                                 "band, (0, 1]; default 0.5: the second half (the dwell), the "
+                                 "first being the move's time budget")
+    ms_penalty: bool = Field(False, description="add the robustness constraint M_S ≤ "
+                             "verdict.ms_limit of the drive's loop at every length of the "
+                             "frozen grid (verdict.frozen_lengths) as a least-squares penalty "
+                             "(cddopt.tuning.RobustnessPenalty); default off: the shipped "
+                             "tunings are those of the objective alone, the verdict's "
+                             "'robust' condition judges them")
 
     @model_validator(mode="after")
     def _consistent(self) -> OptimiserSection:
@@ -767,9 +796,35 @@ def study_problems(study: Study) -> list[tuple[StudyPath, str]]:
         offending value, used by :func:`load_study` to report its line.
     """
     return (_name_problems(study) + _radius_problems(study) + _model_problems(study)
-            + _trajectory_problems(study) + _profile_problems(study) + _drive_problems(study)
+            + _trajectory_problems(study) + _profile_problems(study)
             + _reference_problems(study)
-            + _table1_problems(study) + work_problems(study))
+            + _table1_problems(study) + _drive_problems(study) + work_problems(study))
+
+
+def _drive_problems(study: Study) -> list[tuple[StudyPath, str]]:
+    """Filters at or above the Nyquist frequency of ``controller.sample_period``."""
+    ts = study.controller.sample_period
+    if ts is None:
+        d = study.controller.drive
+        sampled_only = [k for k, on in (("lowpass", d.lowpass is not None),
+                                        ("notches", bool(d.notches)),
+                                        ("encoder_resolution_m",
+                                         d.encoder_resolution_m is not None),
+                                        ("noise_std_m", d.noise_std_m > 0)) if on]
+        return [(("controller", "drive", k), "a continuous controller takes a drive with "
+                 "a current loop only: set controller.sample_period for filters, "
+                 "quantisation and noise") for k in sampled_only]
+    d, nyq = study.controller.drive, 0.5 / ts
+    base: StudyPath = ("controller", "drive")
+    out: list[tuple[StudyPath, str]] = []
+    if d.lowpass is not None and d.lowpass.freq_hz >= nyq:
+        out.append(((*base, "lowpass", "freq_hz"), f"{d.lowpass.freq_hz} Hz must be below "
+                    f"the Nyquist frequency 1/(2 sample_period) = {nyq:g} Hz"))
+    for i, n in enumerate(d.notches):
+        if n.freq_hz is not None and n.freq_hz >= nyq:
+            out.append(((*base, "notches", i, "freq_hz"), f"{n.freq_hz} Hz must be below "
+                        f"the Nyquist frequency 1/(2 sample_period) = {nyq:g} Hz"))
+    return out
 
 
 def _name_problems(study: Study) -> list[tuple[StudyPath, str]]:
@@ -861,41 +916,6 @@ def _trajectory_problems(study: Study) -> list[tuple[StudyPath, str]]:
             out.append((("controller", "sample_period"), f"{ts} s is not shorter than "
                         f"trajectories.{name}.duration {tr.duration} s"))
     return out
-
-
-def _drive_problems(study: Study) -> list[tuple[StudyPath, str]]:
-    """A drive the physics refuses (a filter above Nyquist, a notch with no frequency,
-    filters or an encoder model without a sample period)."""
-    from cddopt.errors import ParameterError
-
-    if study.controller.drive is None:
-        return []
-    try:
-        drive_of(study)
-    except ParameterError as exc:
-        return [(("controller", "drive"), str(exc))]
-    return []
-
-
-def drive_of(study: Study):
-    """The :class:`cddopt.drive.Drive` of ``controller.drive`` (None without one); the
-    sample period is ``controller.sample_period``.  Raises ParameterError if invalid."""
-    from cddopt.controllers import ControllerOptions
-    from cddopt.drive import Drive, LowPass, Notch
-
-    c = study.controller
-    d = c.drive
-    if d is None:
-        return None
-    drive = Drive(sample_period=c.sample_period, delay_samples=d.delay_samples,
-                  current_loop_bandwidth_hz=d.current_loop_bandwidth_hz,
-                  current_loop_order=d.current_loop_order,
-                  lowpass=None if d.lowpass is None else LowPass(**d.lowpass.model_dump()),
-                  notches=tuple(Notch(**n.model_dump()) for n in d.notches),
-                  encoder_resolution_m=d.encoder_resolution_m, noise_std_m=d.noise_std_m,
-                  noise_seed=d.noise_seed)
-    ControllerOptions(sample_period=c.sample_period, drive=drive)  # the combination
-    return drive
 
 
 def _profile_problems(study: Study) -> list[tuple[StudyPath, str]]:
