@@ -71,7 +71,8 @@ sampled PID reads the encoder quantised (``encoder_resolution_m``) and with seed
 white noise (``noise_std_m``), its output ``u_k = F_u,k + F_ff,k`` passes the drive's
 discrete filter chain (low-pass, notches: ``w_k``), is saturated (``c_k = sat(w_k)``)
 and applied ``delay_samples`` samples later, held until the next sample; the current
-loop (a continuous lag of the applied command, plant states) makes F_m.  The clamp
+loop (a continuous lag of the applied command, plant states) makes the force on the
+axis (the simulations record the applied command as ``F_m``: what saturates).  The clamp
 tests the filtered command ``w_k`` (the force that saturates).  The drive's sample
 period is the controller's (one value: ``sample_period``).  A continuous controller
 takes a drive with a current loop only (filters, delay and quantisation are sampled).
