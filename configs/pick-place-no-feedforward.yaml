@@ -100,20 +100,34 @@ verdict:                              # when a design counts (cddopt.verdict)
   tv_limit: 2.0                       # the paper's limit on TV2
   reach_tolerance: 0.02               # every move within 2 % of the stroke by the next edge
   min_bandwidth_hz: 0.5               # below: no position loop
+  # m: a move has settled when the gripper stays this close to its target; 50 um is the
+  # placement accuracy of a chip shooter (+-50 um at 3 sigma for 0402 chips)
+  settle_band: 50.0e-6
 
 solver: {method: fast, step: null}
 optimiser:                            # LM tuning inside the physical gain box (README "Tuning")
   # simulations per tuning, all starts included: the most any tuning of this study needs
   # is 776 (r = 10 mm, optimised LPV PID: the saturated cost is flat); 1000 leaves margin
   max_evaluations: 1000
-  ftol: 1.0e-8                        # relative cost change at which LM stops
+  # relative cost change at which LM stops: 1e-6, as the move_and_settle cost has curved
+  # valleys along which LM creeps by ~1e-6 per iteration (r = 12 mm, l = 0.53 m: 1000
+  # simulations without converging at 1e-8; at 1e-6 258, gains within 0.06 %)
+  ftol: 1.0e-6
   xtol: 1.0e-8
   fd_step: 1.0e-6
   start_bandwidths_hz: [5.0, 15.0, 40.0]   # LTI starts: below / half of / inside the 32-66 Hz first mode
-  full_runs: 1                        # LM from the best-screened start
+  # LM from every start: the study then says when starts end at different designs
+  # (more than 1 % apart) and keeps the best by the objective
+  full_runs: 3
   bandwidth_range_hz: [0.5, 200.0]    # f_bw = sqrt(K_P/m)/2pi
   damping_range: [0.1, 5.0]           # zeta = K_D / (2 sqrt(m K_P))
   integral_ratio_range: [1.0e-3, 1.0] # (K_I/K_P) / (2 pi f_bw)
+  # move_and_settle (docs/model.md §2.7): eq. 17's tracking error plus the gripper inside
+  # verdict.settle_band in the second half of every plateau and TV2 <= tv_limit (soft).
+  # Eq. 17 alone is set by the travel time of a saturated move: its optimum at r = 16 and
+  # 20 mm is a loop that never settles (configs/paper-tracking.yaml keeps it).
+  objective: move_and_settle
+  settle_window: 0.5                  # the second half of each plateau: the dwell
 
 output:
   directory: results/{name}
