@@ -57,10 +57,11 @@ def test_study_file_equals_the_equivalent_flags(tmp_path):
         assert _strip(a) == _strip(b)
         assert a["inputs"]["radius"] == 0.016
         assert a["inputs"]["controller"]["force_limit"] == 20000.0
-    # the sampled-data controller and the solver settings come from the study too
+    # the sampled-data controller and the solver settings come from the study too (the
+    # study's drive without its default one-sample delay: --sample-period adds no drive)
     path2 = _study(tmp_path, """\
         name: cli-sim2
-        controller: {sample_period: 0.0002}
+        controller: {sample_period: 0.0002, drive: {delay_samples: 0}}
         solver: {method: reference}
         """, "s2.yaml")
     a = _json("--study", str(path2), "--gains", GAINS, "--length", "0.43", "--duration", "0.1")
@@ -68,6 +69,15 @@ def test_study_file_equals_the_equivalent_flags(tmp_path):
               "--length", "0.43", "--duration", "0.1")
     assert a["inputs"]["solver"] == "reference"
     assert a["metrics"] == b["metrics"] and a["stable"] == b["stable"]
+    # a study's sample period comes with the drive's default delay of one sample
+    path3 = _study(tmp_path, """\
+        name: cli-sim3
+        controller: {sample_period: 0.0002}
+        """, "s3.yaml")
+    c = _json("--study", str(path3), "--gains", GAINS, "--length", "0.43", "--duration", "0.1")
+    assert c["inputs"]["controller"]["drive"]["delay_samples"] == 1
+    assert c["metrics"] != _json("--sample-period", "0.0002", "--gains", GAINS, "--length",
+                                 "0.43", "--duration", "0.1")["metrics"]
 
 
 def test_study_plant_and_chain_settings_are_used_and_flags_override(tmp_path):
