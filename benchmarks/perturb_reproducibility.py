@@ -86,7 +86,7 @@ def summary(a: dict, b: dict) -> tuple[int, dict[str, float], str]:
     for name in DESIGN_TABLES:
         for k, (ra, rb) in enumerate(zip(a.get(name, []), b.get(name, []), strict=False)):
             if ra.get("verdict") != rb.get("verdict") or \
-                    ra.get("meets TV2<=2") != rb.get("meets TV2<=2"):
+                    ra.get("meets") != rb.get("meets"):
                 verdicts += 1
             evaluated = str(ra.get("status", "")).startswith("evaluated")
             for col in ("TV1", "TV2"):

@@ -48,7 +48,7 @@ import numpy as np
 from cddopt.errors import ParameterError
 from cddopt.model import BeamParameters
 from cddopt.tuning import GainBox, Parametrisation
-from cddopt.verdict import DEFAULT_SETTLE_BAND, end_of_move_error, judge, position_bandwidth_hz
+from cddopt.verdict import DEFAULT_SETTLE_BAND, end_of_move_error, judge, rigid_p_frequency_hz
 
 __all__ = ["CONSTRAINTS", "OBJECTIVES", "SETTLE_SOURCE", "DesignSpace", "Objective",
            "VerdictLimits", "constraint_values", "design_values", "simulate_designs"]
@@ -242,7 +242,7 @@ def design_values(res, gains: np.ndarray, kind: str, radius: float,
     """
     m = beam.moving_mass(radius)
     lengths = (float(np.min(res.l)), float(np.max(res.l)))
-    bw = position_bandwidth_hz(_kp_min(gains, kind, lengths), m)
+    bw = rigid_p_frequency_hz(_kp_min(gains, kind, lengths), m)
     out = {"beam_mass": beam.beam_mass(radius), "moving_mass": m, "bandwidth_hz": bw,
            "stable": bool(res.stable), "force_limit": (
                math.nan if res.force_limit is None else float(res.force_limit))}
@@ -283,7 +283,7 @@ def constraint_values(v: dict[str, float], limits: VerdictLimits) -> np.ndarray:
     threshold (1 for an unstable run's response conditions).
     """
     ok = dict(stable=True, tv2=1.0, end_of_move=0.0, peak_force=0.0, force_limit=None,
-              bandwidth_hz=math.inf, tv_limit=limits.tv_limit,
+              p_frequency_hz=math.inf, tv_limit=limits.tv_limit,
               reach_tolerance=limits.reach_tolerance,
               min_bandwidth_hz=limits.min_bandwidth_hz)
 
@@ -295,7 +295,7 @@ def constraint_values(v: dict[str, float], limits: VerdictLimits) -> np.ndarray:
     floor = 1.0 - 2.0 * tol
     fl = v["force_limit"]
     g = [_signed(stable, 1.0),
-         _signed(passes(bandwidth_hz=v["bandwidth_hz"]),
+         _signed(passes(p_frequency_hz=v["bandwidth_hz"]),
                  1.0 - v["bandwidth_hz"] / limits.min_bandwidth_hz)]
     if not stable:
         g += [1.0, 1.0]

@@ -92,7 +92,7 @@ def test_constraints_are_met_exactly_when_the_verdict_passes():
         fl = None if math.isnan(v["force_limit"]) else v["force_limit"]
         meets = judge(stable=v["stable"], tv2=v["tv2"], end_of_move=v["end_of_move_error"],
                       peak_force=v["peak_force"], force_limit=fl,
-                      bandwidth_hz=v["bandwidth_hz"], tv_limit=2.0, reach_tolerance=0.02,
+                      p_frequency_hz=v["bandwidth_hz"], tv_limit=2.0, reach_tolerance=0.02,
                       min_bandwidth_hz=0.5).meets
         assert bool(np.all(G <= 0.0)) == meets, v
         n_pass += meets
