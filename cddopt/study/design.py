@@ -52,7 +52,8 @@ from cddopt.tuning import (
 )
 from cddopt.verdict import DEFAULT_SETTLE_BAND, end_of_move_error, rigid_p_frequency_hz
 
-__all__ = ["MAX_STORED_SAMPLES", "design_margins", "design_metrics",
+__all__ = ["MAX_STORED_SAMPLES", "design_margins", "design_metrics", "pack_margins",
+           "unpack_margins",
            "fastest_length_trajectory", "ltv_evidence", "margin_lengths", "robustness_penalty",
            "study_objective", "tune_job"]
 
@@ -128,7 +129,8 @@ def design_margins(sim, gains: np.ndarray, drive: Drive, lengths: np.ndarray
         For the metrics: the worst of each margin over the lengths and the length where it
         occurs (``gain_margin_db``, ``phase_margin_deg`` (the smallest |PM|),
         ``delay_margin_s``, ``m_s``, ``m_t``, ``first_crossover_hz`` (lowest),
-        ``last_crossover_hz`` (highest), ``n_crossovers`` (most), each with ``_length``),
+        ``last_crossover_hz`` (highest), ``n_crossovers`` (most); ``m_s_length``, where
+        M_S peaks; where the others occur is read from ``per_length``),
         ``frozen_stable`` (1 if the frozen loop is stable at every length), ``margin_lengths``
         (how many) and ``loop_sampled`` (1: the sampled loop).
     per_length : dict of arrays
@@ -138,9 +140,11 @@ def design_margins(sim, gains: np.ndarray, drive: Drive, lengths: np.ndarray
     """
     model = sim.model
     r = margins_over_lengths(model, gains, drive, lengths, notch_schedule(model.beam, drive))
-    worst = r.worst()
-    stable_all = worst.pop("stable_all")
-    worst.update(frozen_stable=stable_all, margin_lengths=float(len(r.lengths)),
+    full = r.worst()
+    # the metrics keep the worst values and where M_S peaks (the tables' columns); where
+    # each other one occurs is in the per-length table (every stored scalar is a dataset)
+    worst = {k: v for k, v in full.items() if not k.endswith("_length") or k == "m_s_length"}
+    worst.update(frozen_stable=worst.pop("stable_all"), margin_lengths=float(len(r.lengths)),
                  loop_sampled=float(drive.sampled))
     g6 = expand_gains(gains, model.controller.kind)
     kp, ki, kd = gains_at_length(g6, r.lengths)
@@ -161,6 +165,31 @@ def design_margins(sim, gains: np.ndarray, drive: Drive, lengths: np.ndarray
             a[i, :m.n_crossovers] = [getattr(c, attr) for c in m.crossovers]
         per[key] = a
     return worst, per
+
+
+#: The per-length margins stored with a design: one table (a few datasets per design,
+#: not one per column: the cache and results.h5 read and write each dataset).
+_CROSSOVER_KEYS = ("crossover_hz", "crossover_pm_deg", "crossover_dm_s")
+
+
+def pack_margins(per: dict[str, Any]) -> dict[str, Any]:
+    """:func:`design_margins`' per-length arrays as ``table`` (n_lengths × columns, the
+    names in ``columns``, comma-separated) and ``crossovers`` (3 × n_lengths × most
+    crossings: Hz, PM in degrees, delay margin in s; NaN-padded)."""
+    names = [k for k in per if k not in _CROSSOVER_KEYS]
+    return {"columns": ",".join(names),
+            "table": np.stack([np.asarray(per[k], float) for k in names], axis=1),
+            "crossovers": np.stack([np.asarray(per[k], float) for k in _CROSSOVER_KEYS])}
+
+
+def unpack_margins(packed: dict[str, Any]) -> dict[str, np.ndarray]:
+    """The per-length arrays of :func:`pack_margins` by name."""
+    names = str(packed["columns"]).split(",")
+    table = np.asarray(packed["table"], float)
+    out = {k: table[:, i] for i, k in enumerate(names)}
+    cr = np.asarray(packed["crossovers"], float)
+    out.update({k: cr[i] for i, k in enumerate(_CROSSOVER_KEYS)})
+    return out
 
 
 def margin_lengths(sim, res, n_lengths: int) -> np.ndarray:
@@ -257,7 +286,7 @@ def _add_margins(payload: dict[str, Any], study: Study, sim, res, gains, job=Non
     lengths = margin_lengths(sim, res, n_lengths or study.verdict.frozen_lengths)
     worst, per = design_margins(sim, gains, drive_options(study), lengths)
     payload["metrics"].update(worst)
-    payload["margins"] = per
+    payload["margins"] = pack_margins(per)
     if lengths.size > 1 and job is not None and lpv is not None:
         payload["metrics"].update(ltv_evidence(study, sim, res, gains, job, lpv, lengths))
 

@@ -17,6 +17,7 @@ import numpy as np
 from cddopt.drive import Drive
 from cddopt.loop_metrics import _grid, loop_margins_at, sampled_loop
 from cddopt.simulate import ClosedLoopModel
+from cddopt.study.design import unpack_margins
 from cddopt.study.figures import PALETTE, RadiusModels, StudyFigure, _jobs, _new, _rkey
 
 __all__ = ["drive_loop_figure", "margins_against_length_figure"]
@@ -120,9 +121,11 @@ def margins_against_length_figure(results: dict[str, Any], r: float) -> StudyFig
     rows = []
     for role, label in _SWEEP_ROLES:
         for j in _jobs(results, role, r):
-            mg = j.get("margins")
-            if isinstance(mg, dict) and np.asarray(mg.get("length", [])).size > 1:
-                rows.append((label, mg))
+            packed = j.get("margins")
+            if isinstance(packed, dict) and "table" in packed:
+                mg = unpack_margins(packed)
+                if mg["length"].size > 1:
+                    rows.append((label, mg))
     if not rows:
         return None
     fig, axes = _new(7.6, 8.2, 5, 1, sharex=True)

@@ -290,9 +290,7 @@ METRIC_UNITS: dict[str, str] = {
     "loop_sampled": "1", "ltv_rate_bound": "m/s", "ltv_rate_bound_length": "m",
     "fastest_rate": "m/s", "ltv_proven": "1", "fastest_run_stable": "1",
     "fastest_run_bounded": "1",
-    **{f"{k}_length": "m" for k in ("gain_margin_db", "phase_margin_deg", "delay_margin_s",
-                                    "m_s", "m_t", "first_crossover_hz", "last_crossover_hz",
-                                    "n_crossovers")},
+    "m_s_length": "m",
 }
 #: Units of the scalar fields and arrays of a tuning result.
 TUNING_UNITS: dict[str, str] = {"tv1": "1", "tv2": "1", "cost": "m^2", "initial_cost": "m^2",
