@@ -132,6 +132,7 @@ class Run:
 def design_of(j: dict[str, Any]) -> Design:
     """A :class:`Design` from one job entry of the results tree."""
     from cddopt.controllers import GAIN_NAMES
+    from cddopt.study.rows import job_metrics
 
     res = j.get("result") or {}
     gains = np.asarray(res.get("gains", []), float)
@@ -144,7 +145,7 @@ def design_of(j: dict[str, Any]) -> Design:
         gains={n: float(v) for n, v in zip(names, gains, strict=False)},
         tv1=float(res.get("tv1", math.nan)), tv2=float(res.get("tv2", math.nan)),
         stable=bool(res.get("stable", False)), success=bool(res.get("success", False)),
-        metrics=dict(j.get("metrics") or {}),
+        metrics=dict(job_metrics(j) or {}),
         response={k: v for k, v in (j.get("response") or {}).items()
                   if isinstance(v, np.ndarray)},
         tuning=dict(res))

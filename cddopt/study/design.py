@@ -172,14 +172,18 @@ def design_margins(sim, gains: np.ndarray, drive: Drive, lengths: np.ndarray
 _CROSSOVER_KEYS = ("crossover_hz", "crossover_pm_deg", "crossover_dm_s")
 
 
-def pack_margins(per: dict[str, Any]) -> dict[str, Any]:
+def pack_margins(per: dict[str, Any], worst: dict[str, float]) -> dict[str, Any]:
     """:func:`design_margins`' per-length arrays as ``table`` (n_lengths × columns, the
-    names in ``columns``, comma-separated) and ``crossovers`` (3 × n_lengths × most
-    crossings: Hz, PM in degrees, delay margin in s; NaN-padded)."""
+    names in ``columns``, comma-separated), ``crossovers`` (3 × n_lengths × most
+    crossings: Hz, PM in degrees, delay margin in s; NaN-padded), and the worst values
+    (and the time-varying evidence) as ``worst`` with their names in ``worst_columns``:
+    read back into a design's metrics by :func:`cddopt.study.rows.job_metrics`."""
     names = [k for k in per if k not in _CROSSOVER_KEYS]
     return {"columns": ",".join(names),
             "table": np.stack([np.asarray(per[k], float) for k in names], axis=1),
-            "crossovers": np.stack([np.asarray(per[k], float) for k in _CROSSOVER_KEYS])}
+            "crossovers": np.stack([np.asarray(per[k], float) for k in _CROSSOVER_KEYS]),
+            "worst_columns": ",".join(worst),
+            "worst": np.array([float(v) for v in worst.values()])}
 
 
 def unpack_margins(packed: dict[str, Any]) -> dict[str, np.ndarray]:
@@ -285,10 +289,9 @@ def _add_margins(payload: dict[str, Any], study: Study, sim, res, gains, job=Non
     also its time-varying stability evidence (:func:`ltv_evidence`)."""
     lengths = margin_lengths(sim, res, n_lengths or study.verdict.frozen_lengths)
     worst, per = design_margins(sim, gains, drive_options(study), lengths)
-    payload["metrics"].update(worst)
-    payload["margins"] = pack_margins(per)
     if lengths.size > 1 and job is not None and lpv is not None:
-        payload["metrics"].update(ltv_evidence(study, sim, res, gains, job, lpv, lengths))
+        worst.update(ltv_evidence(study, sim, res, gains, job, lpv, lengths))
+    payload["margins"] = pack_margins(per, worst)
 
 
 def robustness_penalty(study: Study, sim) -> RobustnessPenalty | None:

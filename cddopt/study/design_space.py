@@ -24,7 +24,7 @@ from collections.abc import Sequence
 from typing import Any
 
 from cddopt.model import BeamParameters
-from cddopt.study.rows import _status, _verdict, settle_columns
+from cddopt.study.rows import _status, _verdict, job_metrics, settle_columns
 
 __all__ = ["design_rows", "design_space_tables", "pareto_front"]
 
@@ -92,13 +92,13 @@ def design_rows(results: dict[str, Any], study: dict[str, Any]) -> list[dict[str
         missing = job is None or not job.get("done") or len(done_var) < len(var)
         worst1 = max([tv1] + [v[0] for v in done_var]) if not missing else math.nan
         worst2 = max([tv2] + [v[1] for v in done_var]) if not missing else math.nan
-        metrics = (job or {}).get("metrics") or {}
+        metrics = job_metrics(job) or {}
         if job is None or not job.get("done"):
             status, verdict = "missing", None
         else:
             status = _status(job["result"], job["role"])
-            verdict = _verdict(job["result"], job.get("metrics"), study)
-        var_verdicts = [_verdict(j["result"], j.get("metrics"), study)
+            verdict = _verdict(job["result"], job_metrics(job), study)
+        var_verdicts = [_verdict(j["result"], job_metrics(j), study)
                         for j in (_job(results, jid) for jid in d["robust"].values())
                         if j is not None and j.get("done")]
         rows.append({
@@ -157,7 +157,7 @@ def design_space_tables(results: dict[str, Any], study: dict[str, Any]
             robustness.append({"trajectory": d["trajectory"], "radius [m]": float(d["radius"]),
                                "controller": _LABEL[d["controller"]], "variation": name,
                                "TV1": tv1, "TV2": tv2,
-                               "verdict": _verdict(job["result"], job.get("metrics"),
+                               "verdict": _verdict(job["result"], job_metrics(job),
                                                    study).label if done else "not computed",
                                "status": "ok" if done else "missing"})
     robustness.sort(key=lambda r: (r["trajectory"], r["radius [m]"], r["controller"],

@@ -26,6 +26,7 @@ from cddopt.study.rows import (  # noqa: F401 - TUNED_ROLES, credible_row, _verd
     _status,
     _verdict,
     credible_row,
+    job_metrics,
     ltv_columns,
     margin_columns,
     settle_columns,
@@ -130,8 +131,8 @@ class _PaperJobs:
         row = dict(extra)
         if j.get("done"):
             res = j["result"]
-            row.update(_gains(res, cols, j.get("metrics"), self.lrange))
-            row.update(_metrics(res, j.get("metrics"), self.study, j["role"], margins))
+            row.update(_gains(res, cols, job_metrics(j), self.lrange))
+            row.update(_metrics(res, job_metrics(j), self.study, j["role"], margins))
         else:
             row.update({name: None for name, _ in cols})
             reason = self.results["failures"].get(j["job_id"].replace("/", "__"), "not run")
@@ -200,7 +201,7 @@ def _table3(run: _PaperJobs) -> list[dict[str, Any]]:
                     row = {"controller": label,
                            **{n: (row[_LTI[i // 2][0]] if i % 2 == 0 else 0.0)
                               for n, i in _LPV},
-                           **_metrics(j["result"], j.get("metrics"), run.study, j["role"])}
+                           **_metrics(j["result"], job_metrics(j), run.study, j["role"])}
                 t3.append(row)
             else:
                 t3.append(run.row_of(j, _LPV, {"controller": label}))
@@ -224,7 +225,7 @@ def _tradeoff(run: _PaperJobs) -> list[dict[str, Any]]:
                 row["first mode min [Hz]"] = float(f1.min())
                 row["first mode max [Hz]"] = float(f1.max())
             if j.get("done"):
-                row.update({k: v for k, v in _metrics(j["result"], j.get("metrics"),
+                row.update({k: v for k, v in _metrics(j["result"], job_metrics(j),
                                                       run.study, j["role"]).items()
                             if k != "message"})
             else:

@@ -36,6 +36,19 @@ def _status(res: dict[str, Any], role: str) -> str:
     return "not converged" + apart
 
 
+def job_metrics(job: dict[str, Any] | None) -> dict[str, Any] | None:
+    """A design's metrics with the worst drive-loop margins and the time-varying evidence
+    stored beside them (:func:`cddopt.study.design.pack_margins`), or None."""
+    if not job or job.get("metrics") is None:
+        return None
+    out = dict(job["metrics"])
+    packed = job.get("margins")
+    if isinstance(packed, dict) and "worst" in packed:
+        names = str(packed["worst_columns"]).split(",")
+        out.update(zip(names, (float(v) for v in packed["worst"]), strict=True))
+    return out
+
+
 def _verdict(res: dict[str, Any], metrics: dict[str, Any] | None, study: dict[str, Any]
              ) -> Verdict:
     """The one verdict of a design (:func:`cddopt.verdict.judge`)."""
