@@ -37,7 +37,8 @@ def _job(results, job_id):
 def test_every_figure_of_the_smoke_study_is_built(smoke_results, figures):
     radii = sorted(float(m["radius"]) for m in smoke_results["models"].values())
     expected = {"tradeoff", "pzmap"} | {f"{p}_r{r:.6g}" for r in radii for p in PER_RADIUS} \
-        | {f"loop_r{r:.6g}" for r in radii} \
+        | {f"loop_r{r:.6g}" for r in radii} | {f"driveloop_r{r:.6g}" for r in radii} \
+        | {f"margins_vs_length_r{r:.6g}" for r in radii} \
         | ({"convergence"} if any(np.asarray(j["result"].get("cost_history", [])).size
                                   for j in smoke_results["jobs"].values()) else set())
     assert set(figures) == expected

@@ -135,15 +135,19 @@ def margins_against_length_figure(results: dict[str, Any], r: float) -> StudyFig
     for k, (label, mg) in enumerate(rows):
         ls = np.asarray(mg["length"], float)
         for ax, (key, _, scale) in zip(axes[:, 0], panels, strict=True):
-            ax.plot(ls, scale * np.asarray(mg[key], float), "o-", ms=3, color=PALETTE[k],
-                    label=label, gid=f"margins:{_rkey(r)}:{label}:{key}")
+            y = scale * np.asarray(mg[key], float)
+            ok = np.isfinite(y)  # GM = ∞ (no phase crossover) is said, not drawn
+            if np.any(ok):
+                ax.plot(ls[ok], y[ok], "o-", ms=3, color=PALETTE[k], label=label,
+                        gid=f"margins:{_rkey(r)}:{label}:{key}")
     axes[3, 0].axhline(2.0, color="0.3", lw=0.8, ls="--")
     if all(not np.any(np.isfinite(np.asarray(mg["gain_margin_db"], float))) for _, mg in rows):
         axes[1, 0].text(0.5, 0.5, "GM = ∞ at every length: no phase crossover with |L| < 1",
                         transform=axes[1, 0].transAxes, ha="center", fontsize=8)
     for ax, (_, ylabel, _) in zip(axes[:, 0], panels, strict=True):
         ax.set_ylabel(ylabel)
-    axes[0, 0].legend(fontsize=7)
+    if axes[0, 0].get_lines():
+        axes[0, 0].legend(fontsize=7)
     axes[-1, 0].set_xlabel("free length l [m]")
     fig.suptitle(f"Beam r = {r * 1e3:g} mm: margins of the drive's loop along l (frozen "
                  "lengths, scheduled gains)")
