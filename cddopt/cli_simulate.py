@@ -236,7 +236,12 @@ def _controller_options(q: _Request):
     if q.derivative_freq_hz is not None:
         given["derivative_omega"] = 2 * math.pi * q.derivative_freq_hz
     if q.sample_period is not None:
+        # the plain sampled PID: the study's drive keeps its current loop, not its
+        # computation delay (a study file sets controller.drive for that)
         given["sample_period"] = q.sample_period
+        if base.drive is not None:
+            given["drive"] = dataclasses.replace(base.drive, sample_period=q.sample_period,
+                                                 delay_samples=0)
     if q.force_limit is not None:
         given["force_limit"] = q.force_limit
     if q.weights is not None:
