@@ -129,3 +129,13 @@ def frozen_lst(plant: tuple, law: PidLaw, freq_hz) -> dict[str, np.ndarray]:
     num, den = continuous_tf(law, "y")
     L = np.polyval(num, s) / np.polyval(den, s) * P
     return {"L": L, "S": 1.0 / (1.0 + L), "T": L / (1.0 + L)}
+
+
+def loop_gain(plant: tuple, law: PidLaw):
+    """The frozen loop gain L(s) = C_y(s) P(s) as a python-control ``StateSpace`` (for
+    :func:`cddopt.metrics.loop_margins`): P from F_m (N) to the encoder (m)."""
+    import control
+
+    A, B, C, D = (np.atleast_2d(np.asarray(x, float)) for x in plant)
+    num, den = continuous_tf(law, "y")
+    return control.series(control.tf2ss(num, den), control.ss(A, B, C, D))

@@ -330,8 +330,16 @@ def test_pareto_figures_plot_the_table_values(full_run):
 
     base, tables = full_run
     figs = {f.name: f for f in _design_space_figures(read_results(base / "run"))}
-    assert set(figs) == {"pareto_pulses", "pareto_fast"}
+    assert set(figs) == {"pareto_pulses", "pareto_fast", "settle_pulses", "settle_fast"}
     for traj in ("pulses", "fast"):
+        # settle time against beam mass and RMS force: the table's values
+        settle = figs[f"settle_{traj}"].lines()
+        for r in tables["design_space"]:
+            gid = f"ds-settle:beam mass [kg]:{r['job']}"
+            if r["trajectory"] == traj and gid in settle:
+                assert settle[gid].get_ydata()[0] == r["settle time gripper [s]"]
+                assert settle[f"ds-settle:RMS force [N]:{r['job']}"].get_xdata()[0] == \
+                    r["RMS force [N]"]
         lines = figs[f"pareto_{traj}"].lines()
         rows = [r for r in tables["design_space"] if r["trajectory"] == traj
                 and r["TV1"] is not None and r["TV2"] is not None]

@@ -8,7 +8,13 @@ designs take no part).  Three fronts per trajectory:
 ``TV1–TV2``            motor (encoder) against gripper total variation, nominal plant;
 ``mass–TV2``           beam mass ρπr²L against the gripper's TV2, nominal plant;
 ``mass–worst TV2``     beam mass against the worst TV2 over the nominal plant and
-                       every variation (∞ if the design is unstable on any of them).
+                       every variation (∞ if the design is unstable on any of them);
+``mass–settle``,       the gripper's settle time (2 % band, after the last move) against
+``force–settle``       beam mass and against the RMS motor force: what an engineer trades.
+
+Every metric of a design is a column (:func:`_metric_columns`: a metric the stage adds
+appears without this module changing), with the RMS force of its response and the worst
+margins and the crossover range of its loop frozen at three lengths.
 
 Examples
 --------
@@ -78,10 +84,123 @@ def _gain_columns(job: dict[str, Any] | None) -> dict[str, float | None]:
     return {name: g[i] for name, i in _LPV}
 
 
+#: Metric keys of a design (``metrics`` of results.h5) as table columns: (header, scale);
+#: a key not listed here gets a column of its own named after it, so a metric added to
+#: the stage appears in the table without this module changing.
+_METRIC_COLUMNS = {
+    "rms_gripper_error": ("RMS gripper error [m]", 1.0),
+    "peak_force": ("peak force [N]", 1.0),
+    "saturated_fraction": ("saturated [%]", 100.0),
+    "end_of_move_error": ("end-of-move error [%]", 100.0),
+    "position_bandwidth_hz": ("position bandwidth [Hz]", 1.0),
+    "settling_time_encoder": ("settle time encoder [s]", 1.0),
+    "settling_time_gripper": ("settle time gripper [s]", 1.0),
+    "overshoot_encoder": ("overshoot encoder [%]", 100.0),
+    "overshoot_gripper": ("overshoot gripper [%]", 100.0),
+}
+#: Metric keys that are columns already (TV1, TV2) or inputs, not results.
+_NOT_COLUMNS = frozenset({"tv1", "tv2", "moving_mass", "kp_min"})
+
+
+def _metric_columns(metrics: dict[str, Any]) -> dict[str, Any]:
+    """Every result metric of a design as ``{header: value}`` (:data:`_METRIC_COLUMNS`;
+    others by their own name, with the unit their suffix names)."""
+    out: dict[str, Any] = {}
+    for key in sorted(metrics):
+        if key in _NOT_COLUMNS:
+            continue
+        v = metrics[key]
+        try:
+            v = float(v)
+        except (TypeError, ValueError):
+            continue  # an array or a text: not a table cell
+        head, scale = _METRIC_COLUMNS.get(key, (_header(key), 1.0))
+        out[head] = v * scale
+    return out
+
+
+def _header(key: str) -> str:
+    """``"settle_time_s"`` → ``"settle time [s]"`` (the unit from the suffix, if any)."""
+    units = {"hz": "Hz", "s": "s", "m": "m", "n": "N", "deg": "deg", "db": "dB", "kg": "kg"}
+    name, _, suffix = key.rpartition("_")
+    if name and suffix in units:
+        return f"{name.replace('_', ' ')} [{units[suffix]}]"
+    return key.replace("_", " ")
+
+
+def _rms_force(job: dict[str, Any] | None) -> float | None:
+    """√mean(F_m²) of the stored response, N (what heats the motor)."""
+    rsp = (job or {}).get("response")
+    if not rsp or "F_m" not in rsp:
+        return None
+    f = [float(x) for x in rsp["F_m"]]
+    return math.sqrt(sum(x * x for x in f) / len(f)) if f else None
+
+
+def _frozen_margins(job: dict[str, Any] | None, lpv, frame, study: dict[str, Any]
+                    ) -> dict[str, float | None]:
+    """The worst gain and phase margins and the range of the gain crossover of the loop
+    frozen at the grid's shortest, middle and longest length (docs/model.md §4)."""
+    import numpy as np
+
+    from cddopt.closed_loop import ClosedLoopModel
+    from cddopt.controllers import expand_gains
+    from cddopt.export import PidLaw, gain_schedule, loop_gain
+    from cddopt.metrics import loop_margins
+
+    keys = ("GM min [dB]", "PM min [deg]", "crossover min [Hz]", "crossover max [Hz]")
+    if job is None or not job.get("done") or lpv is None or not job["result"]["stable"]:
+        return dict.fromkeys(keys)
+    g = study["model"]["grid"]
+    lo, hi = float(g["min_length"]), float(g["max_length"])
+    c = study["controller"]
+    wd = 2 * math.pi * float(c["derivative_freq_hz"])
+    g6 = expand_gains(np.asarray(job["result"]["gains"], float), job["controller"])
+    model = ClosedLoopModel(lpv, frame)
+    gms, pms, wcs = [], [], []
+    for length in (lo, 0.5 * (lo + hi), hi):
+        kp, ki, kd = (float(v) for v in gain_schedule(g6, [length])[:, 0])
+        m = loop_margins(loop_gain(model.plant_to_encoder(length), PidLaw(kp, ki, kd, wd)))
+        gms.append(20 * math.log10(m["gm"]) if m["gm"] > 0 else -math.inf)
+        pms.append(float(m["pm_deg"]))
+        wcs.append(float(m["w_gc"]) / (2 * math.pi))
+    finite = [w for w in wcs if math.isfinite(w)]
+    return dict(zip(keys, (min(gms), min(pms), min(finite) if finite else None,
+                           max(finite) if finite else None), strict=True))
+
+
+def _models(results: dict[str, Any], study: dict[str, Any]):
+    """The LPV model of every radius (from results.h5) and the frame, for the margins."""
+    from cddopt.study.physics import frame_params
+    from cddopt.study.results import study_of_results
+    from cddopt.study.serialize import lpv_from_payload
+
+    lpvs = {float(m["radius"]): lpv_from_payload(m["lpv"])
+            for m in results["models"].values() if "lpv" in m}
+    return lpvs, frame_params(study_of_results(results))
+
+
+#: What an engineer trades: the settle time of the gripper (the time to the next pick).
+SETTLE = "settle time gripper [s]"
+
+#: The fronts of each trajectory: (flag column, (x objective, y objective)), minimised.
+FRONTS = (("front TV1-TV2", ("TV1", "TV2")),
+          ("front mass-TV2", ("beam mass [kg]", "TV2")),
+          ("front mass-worst TV2", ("beam mass [kg]", "worst TV2")),
+          ("front mass-settle", ("beam mass [kg]", SETTLE)),
+          ("front force-settle", ("RMS force [N]", SETTLE)))
+
+
+def _num(v: Any) -> float:
+    """A cell as a number to minimise (a missing value is never on a front)."""
+    return math.inf if v is None else float(v)
+
+
 def design_rows(results: dict[str, Any], study: dict[str, Any]) -> list[dict[str, Any]]:
     """One row per design of the design_space, with robustness and front flags."""
     designs = json.loads(results["meta"].get("designs", "[]") or "[]")
     beam = BeamParameters(**study["plant"]["beam"])
+    lpvs, frame = _models(results, study) if designs else ({}, None)
     rows = []
     for d in designs:
         job = _job(results, d["job_id"])
@@ -105,8 +224,9 @@ def design_rows(results: dict[str, Any], study: dict[str, Any]) -> list[dict[str
             "trajectory": d["trajectory"], "radius [m]": float(d["radius"]),
             "beam mass [kg]": beam.beam_mass(float(d["radius"])),
             "controller": _LABEL[d["controller"]], **_gain_columns(job),
-            "TV1": tv1, "TV2": tv2,
-            "RMS gripper error [m]": metrics.get("rms_gripper_error"),
+            "TV1": tv1, "TV2": tv2, **_metric_columns(metrics),
+            "RMS force [N]": _rms_force(job),
+            **_frozen_margins(job, lpvs.get(float(d["radius"])), frame, study),
             "worst TV1": worst1, "worst TV2": worst2,
             "stable plants": f"{n_stable}/{len(var) + 1}",
             MEETS: bool(verdict and verdict.meets),
@@ -121,12 +241,10 @@ def design_rows(results: dict[str, Any], study: dict[str, Any]) -> list[dict[str
                              list(_LABEL.values()).index(r["controller"])))
     for traj in order:
         mine = [r for r in rows if r["trajectory"] == traj]
-        for name, objectives in (("front TV1-TV2", ("TV1", "TV2")),
-                                 ("front mass-TV2", ("beam mass [kg]", "TV2")),
-                                 ("front mass-worst TV2", ("beam mass [kg]", "worst TV2"))):
+        for name, objectives in FRONTS:
             # only designs a machine could run compete (stable, a position loop, every
             # move reached, force within the limit); the others are never on a front
-            flags = pareto_front([tuple(float(r[o]) if r["credible"] else math.inf
+            flags = pareto_front([tuple(_num(r.get(o)) if r["credible"] else math.inf
                                         for o in objectives) for r in mine])
             for r, f in zip(mine, flags, strict=True):
                 r[name] = f
@@ -139,8 +257,7 @@ def design_space_tables(results: dict[str, Any], study: dict[str, Any]
     rows = design_rows(results, study)
     pareto = []
     for r in rows:
-        fronts = [n[len("front "):] for n in ("front TV1-TV2", "front mass-TV2",
-                                              "front mass-worst TV2") if r.get(n)]
+        fronts = [n[len("front "):] for n, _ in FRONTS if r.get(n)]
         if fronts:
             pareto.append({"trajectory": r["trajectory"], "radius [m]": r["radius [m]"],
                            "controller": r["controller"], "beam mass [kg]": r["beam mass [kg]"],

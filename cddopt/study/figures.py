@@ -740,8 +740,45 @@ def _design_space_figures(results) -> list[StudyFigure]:
         return []
     rows = design_rows(results, study)
     radii = sorted({r["radius [m]"] for r in rows})
-    return [_design_space_figure(traj, [r for r in rows if r["trajectory"] == traj], radii)
-            for traj in dict.fromkeys(r["trajectory"] for r in rows)]
+    out = []
+    for traj in dict.fromkeys(r["trajectory"] for r in rows):
+        mine = [r for r in rows if r["trajectory"] == traj]
+        out.append(_design_space_figure(traj, mine, radii))
+        out.append(_settle_figure(traj, mine, radii))
+    return out
+
+
+def _settle_figure(traj: str, mine: list[dict[str, Any]], radii: list[float]) -> StudyFigure:
+    """Settle time against beam mass and against RMS force, with their fronts."""
+    from cddopt.study.design_space import SETTLE
+
+    fig, axes = _new(11.0, 4.6, 1, 2, sharey=True)
+    ok = [r for r in mine if r.get(SETTLE) is not None and math.isfinite(r[SETTLE])
+          and r.get("RMS force [N]") is not None]
+    for ax, x, front in ((axes[0, 0], "beam mass [kg]", "front mass-settle"),
+                         (axes[0, 1], "RMS force [N]", "front force-settle")):
+        for r in ok:
+            ax.plot([r[x]], [r[SETTLE]], **design_marker(r, radii), ms=7, mew=1.3,
+                    linestyle="none", gid=f"ds-settle:{x}:{r['job']}")
+        _front_line(ax, [r for r in ok if r.get(front)], x, SETTLE, color="black", lw=1.0,
+                    gid=f"front:{front}")
+        ax.set_xlabel({"beam mass [kg]": "beam mass ρπr²L [kg]",
+                       "RMS force [N]": "RMS motor force √mean(F_m²) [N]"}[x])
+    axes[0, 0].set_ylabel("gripper settle time (2 % band) [s]")
+    handles = encoding_legend(radii, None, sorted({r["controller"] for r in mine},
+                                                  key=list(CONTROLLER_MARKER).index))
+    handles.append(Line2D([], [], color="black", label="front (designs that pass)"))
+    axes[0, 1].legend(handles=handles, loc="upper left", bbox_to_anchor=(1.01, 1.0),
+                      borderaxespad=0, fontsize=7.5)
+    n_out = len(mine) - len(ok)
+    fig.suptitle(f"Trajectory {traj!r}: settle time against beam mass and motor force"
+                 + (f" ({n_out} designs that never settle left out)" if n_out else ""))
+    return StudyFigure(
+        f"settle_{traj}", "design", f"Design space, trajectory {traj}: settle time",
+        "The gripper's settle time into the 2 % band after the last move against the beam "
+        "mass (left) and the RMS motor force (right, what heats the motor); the staircases "
+        f"are the fronts of the designs that pass the verdict's other checks. {ENCODING_TEXT}",
+        fig)
 
 
 def _design_space_points(a, b, ok: list[dict[str, Any]], radii: Sequence[float]) -> None:
@@ -1107,8 +1144,8 @@ def _makers(results: dict[str, Any], models: dict[float, RadiusModels] | None,
 
     study = study_of(results)
     radii_all = sorted(float(m["radius"]) for m in results["models"].values())
-    reduced_for = radii_all if len(radii_all) <= MAX_MODEL_RADII else \
-        [r for r in radii_all if math.isclose(r, study.nominal_radius)]
+    reduced_for = radii_all  # the FRF of every radius (FE + CB at 3 lengths: ~10 ms each)
+    nominal = [r for r in radii_all if math.isclose(r, study.nominal_radius)]
 
     @functools.cache
     def mods() -> dict[float, RadiusModels]:
@@ -1116,12 +1153,13 @@ def _makers(results: dict[str, Any], models: dict[float, RadiusModels] | None,
 
     if models is not None:
         radii_models = sorted(models)
-        model_radii = [r for r in radii_models if models[r].reduced] \
-            if len(models) <= MAX_MODEL_RADII else \
-            [r for r in radii_models if math.isclose(r, study.nominal_radius)
-             and models[r].reduced]
+        reduced_for = [r for r in radii_models if models[r].reduced]
     else:
-        radii_models, model_radii = radii_all, reduced_for
+        radii_models = radii_all
+    # with many radii: the FRF of every one, the other model figures of the nominal one
+    model_radii = reduced_for if len(reduced_for) <= MAX_MODEL_RADII else \
+        [r for r in reduced_for if r in nominal]
+    frf_only = [r for r in reduced_for if r not in model_radii]
     frame = frame_params(study)
     wd = 2 * math.pi * study.controller.derivative_freq_hz
     makers = []
@@ -1132,6 +1170,7 @@ def _makers(results: dict[str, Any], models: dict[float, RadiusModels] | None,
                    lambda r=r: _frf_disp_figure(mods()[r], frame),
                    lambda r=r: _loci_figure(mods()[r], "ag", results),
                    lambda r=r: _loci_figure(mods()[r], "am", results)]
+    makers += [lambda r=r: _frf_figure(mods()[r], results) for r in frf_only]
     if radii_models:
         makers.append(lambda: _pzmap_figure(mods()))
     radii = sorted({float(j["radius"]) for j in results["jobs"].values()})

@@ -55,7 +55,7 @@ th.sortable:after { content: " \\2195"; color: #888; font-size: 0.8em; }
 """
 
 #: Click a column header to sort (numbers numerically, "—" last); inline, no resources.
-_SORT_JS = """
+_SORT_JS = r"""
 document.querySelectorAll("table.sortable").forEach(function (t) {
   t.querySelectorAll("th").forEach(function (th, i) {
     th.classList.add("sortable");
@@ -73,6 +73,16 @@ document.querySelectorAll("table.sortable").forEach(function (t) {
         return typeof x === "number" ? -1 : 1;
       });
       rows.forEach(function (r) { body.appendChild(r); });
+    });
+  });
+});
+document.querySelectorAll("input.filter").forEach(function (box) {
+  box.addEventListener("input", function () {
+    var words = box.value.toLowerCase().split(/\s+/).filter(Boolean);
+    var t = document.getElementById(box.getAttribute("data-table"));
+    Array.prototype.forEach.call(t.tBodies[0].rows, function (r) {
+      var text = r.textContent.toLowerCase();
+      r.style.display = words.every(function (w) { return text.indexOf(w) >= 0; }) ? "" : "none";
     });
   });
 });
@@ -169,34 +179,53 @@ def _verdict(tables) -> str:
     return "".join(out)
 
 
+def design_recommendation(rows: list[dict[str, Any]]) -> str:
+    """One sentence: the design to pick on one trajectory and why.
+
+    Among the designs that meet the verdict on every plant variation (else on the
+    nominal plant), the one that settles first (then the lighter beam); without a
+    settle time, the lowest TV2.  With none that meets: the closest, and what it fails.
+    """
+    from cddopt.study.design_space import SETTLE
+
+    def key(r):
+        t = r.get(SETTLE)
+        return (t if t is not None and math.isfinite(t) else math.inf, r["beam mass [kg]"],
+                r["TV2"])
+
+    def facts(r) -> str:
+        t = r.get(SETTLE)
+        bits = [f"settles in {t:.3g} s" if t is not None and math.isfinite(t) else None,
+                f"TV2 {_fmt_tv(r['TV2'])}", f"{r['beam mass [kg]']:.2f} kg beam",
+                f"{r['RMS force [N]']:.3g} N RMS force" if r.get("RMS force [N]") else None]
+        return ", ".join(b for b in bits if b)
+
+    robust = [r for r in rows if r.get("meets on every plant")]
+    nominal = [r for r in rows if r.get(MEETS)]
+    pick = robust or nominal
+    if pick:
+        best = min(pick, key=key)
+        where = "on every plant variation" if robust else "on the nominal plant only"
+        return (f"{_mm(best['radius [m]'])} with the {best['controller']}: of the "
+                f"{len(pick)} design(s) that meet the verdict {where}, it settles first "
+                f"({facts(best)}).")
+    stable = [r for r in rows if r.get("TV2") is not None and math.isfinite(r["TV2"])]
+    if not stable:
+        return "no design of this trajectory is stable."
+    near = min(stable, key=lambda r: (not r.get("credible"), r["TV2"]))
+    return (f"none: no design meets the verdict; the closest is {_mm(near['radius [m]'])} "
+            f"with the {near['controller']} ({facts(near)}); its verdict: "
+            f"{near['verdict']}.")
+
+
 def _design_verdict(tables) -> str:
-    """Per trajectory: the designs meeting TV2 ≤ 2 on every plant, else on the nominal
-    plant, else the lightest design on the beam mass–worst TV2 front."""
-    def label(r) -> str:
-        return (f"{_mm(r['radius [m]'])} with the {r['controller']} (TV1 {_fmt_tv(r['TV1'])}, "
-                f"TV2 {_fmt_tv(r['TV2'])}, worst {_fmt_tv(r['worst TV2'])})")
-
-
+    """Per trajectory: one recommendation, with its reason, in one sentence."""
     items = []
     rows = tables["design_space"]
     for traj in dict.fromkeys(r["trajectory"] for r in rows):
-        mine = sorted((r for r in rows if r["trajectory"] == traj),
-                      key=lambda r: r["beam mass [kg]"])
-        robust = [r for r in mine if r.get("meets on every plant")]
-        nominal = [r for r in mine if r.get(MEETS)]
-        front = [r for r in mine if r.get("front mass-worst TV2")]
-        if robust:
-            text = (f"{len(robust)} design(s) meet TV2 ≤ 2 on every plant variation: "
-                    + "; ".join(map(label, robust)))
-        elif nominal:
-            text = (f"{len(nominal)} design(s) meet TV2 ≤ 2 on the nominal plant only: "
-                    + "; ".join(map(label, nominal)))
-        else:
-            text = "no design meets TV2 ≤ 2" + (
-                f"; the lightest on the mass–worst TV2 front is {label(front[0])}"
-                if front else "")
+        text = design_recommendation([r for r in rows if r["trajectory"] == traj])
         items.append(f"<li><b>{_e(traj)}</b>: {_e(text)}</li>")
-    return ('<div class="verdict"><p>Per trajectory (the paper\'s limit TV2 ≤ 2):</p><ul>'
+    return ('<div class="verdict"><p>Recommended design per trajectory:</p><ul>'
             + "".join(items) + "</ul></div>")
 
 
@@ -207,12 +236,17 @@ def _table(name: str, rows: list[dict[str, Any]]) -> str:
                    f'">{_e(c)}</th>' for c in cols)
     body = []
     for r in rows:
-        cls = ' class="meets"' if name == "tradeoff" and r.get(MEETS) else ""
+        cls = ' class="meets"' if r.get(MEETS) else ""
         cells = "".join(
-            f'<td class="{"text" if isinstance(r.get(c), str) else ""}">{_e(_cell(r.get(c)))}'
-            "</td>" for c in cols)
+            f'<td class="{"text" if isinstance(r.get(c), str) else ""}">'
+            + (f'<a href="#design-{_e(r[c])}">{_e(r[c])}</a>' if name == "design_space"
+               and c == "job" else _e(_cell(r.get(c)))) + "</td>" for c in cols)
         body.append(f"<tr{cls}>{cells}</tr>")
-    return (f'<table id="table-{_e(name)}" class="sortable"><caption>{_e(_TITLES[name])}</caption>'
+    search = (f'<input class="filter" data-table="table-{_e(name)}" size="60" placeholder='
+              '"filter rows: every word must appear, e.g. pulses optimised yes">'
+              if len(rows) > 8 else "")
+    return (f'{search}<table id="table-{_e(name)}" class="sortable"><caption>'
+            f"{_e(_TITLES[name])}</caption>"
             f"<thead><tr>{head}</tr></thead><tbody>{''.join(body)}</tbody></table>")
 
 
@@ -258,10 +292,91 @@ def render_html(results: dict[str, Any], tables: Mapping[str, list[dict[str, Any
     parts = _head(results, tables, study)
     parts += _summary(tables, figures, fig_html)
     parts += _tables_and_figures(tables, figures, fig_html)
+    parts += _drill_down(results, tables, study)
     parts += _provenance(meta, study)
     parts.append(f"<script>{_SORT_JS}</script>")
     parts.append("</body></html>")
     return "\n".join(parts) + "\n"
+
+
+#: Points per curve of a drill-down sketch (the response decimated to them: enough to
+#: see a move, its overshoot and its settling on a 480 px wide sketch).
+SKETCH_POINTS = 400
+
+
+def _polyline(t, y, box: tuple[float, float, float, float], lim: tuple[float, float],
+              color: str, dash: str = "") -> str:
+    """``y(t)`` as an SVG polyline in ``box`` = (x0, y0, width, height), y over ``lim``."""
+    import numpy as np
+
+    t, y = np.asarray(t, float), np.asarray(y, float)
+    k = max(1, t.size // SKETCH_POINTS)
+    t, y = t[::k], y[::k]
+    x0, y0, w, h = box
+    lo, hi = lim
+    span = (hi - lo) or 1.0
+    xs = x0 + w * (t - t[0]) / ((t[-1] - t[0]) or 1.0)
+    ys = y0 + h * (1 - (np.clip(y, lo, hi) - lo) / span)
+    pts = " ".join(f"{a:.1f},{b:.1f}" for a, b in zip(xs, ys, strict=True))
+    extra = f' stroke-dasharray="{dash}"' if dash else ""
+    return (f'<polyline fill="none" stroke="{color}" stroke-width="1"{extra} '
+            f'points="{pts}"/>')
+
+
+def design_sketch(rsp: Mapping[str, Any], fmax: float | None) -> str:
+    """A design's response as one inline SVG: gripper x_g and reference r above, the
+    motor force F_m with ±F_max beneath (no image files, no script)."""
+    import numpy as np
+
+    t = np.asarray(rsp["t"], float)
+    pos = np.concatenate([np.asarray(rsp["r"], float), np.asarray(rsp["x_g"], float)])
+    plo, phi = float(np.min(pos)), float(np.max(pos))
+    f = np.asarray(rsp["F_m"], float)
+    flim = max(float(np.max(np.abs(f))) if f.size else 1.0, fmax or 0.0) * 1.05
+    top, bottom = (40, 6, 430, 100), (40, 122, 430, 50)
+    parts = [_polyline(t, rsp["r"], top, (plo, phi), "#000", "4 3"),
+             _polyline(t, rsp["x_g"], top, (plo, phi), "#D55E00"),
+             _polyline(t, f, bottom, (-flim, flim), "#CC79A7")]
+    if fmax:
+        for v in (fmax, -fmax):
+            yv = 122 + 50 * (1 - (v + flim) / (2 * flim))
+            parts.append(f'<line x1="40" x2="470" y1="{yv:.1f}" y2="{yv:.1f}" stroke="#444" '
+                         'stroke-dasharray="3 3" stroke-width="0.8"/>')
+    labels = (f'<text x="2" y="14" font-size="9">{phi:.3g} m</text>'
+              f'<text x="2" y="106" font-size="9">{plo:.3g} m</text>'
+              f'<text x="2" y="130" font-size="9">F_m</text>'
+              f'<text x="2" y="170" font-size="9">{flim:.3g} N</text>'
+              f'<text x="40" y="186" font-size="9">0 s</text>'
+              f'<text x="440" y="186" font-size="9">{t[-1]:.3g} s</text>')
+    return ('<svg xmlns="http://www.w3.org/2000/svg" width="480" height="190" '
+            'role="img" aria-label="gripper, reference and motor force against time">'
+            + "".join(parts) + labels + "</svg>")
+
+
+def _drill_down(results: dict[str, Any], tables: Mapping[str, list[dict[str, Any]]],
+                study: dict[str, Any]) -> list[str]:
+    """Every design of the design space: its numbers, its response and its frozen loop,
+    folded (``<details>``), linked from its row's ``job`` cell."""
+    rows = tables.get("design_space") or []
+    if not rows:
+        return []
+    fmax = (study.get("controller") or {}).get("force_limit")
+    skip = {"trajectory", "controller", "job", "verdict", "status"}
+    out = ['<h2 id="designs">Every design: responses and loops</h2>',
+           '<p class="small">Gripper x_g (orange) and reference r (dashed) above, motor '
+           "force F_m with ±F_max (dashed) beneath; margins and crossover of the loop frozen "
+           "at the shortest, middle and longest length in the table.</p>"]
+    for r in rows:
+        j = results["jobs"].get(r["job"].replace("/", "__")) or {}
+        sketch = design_sketch(j["response"], fmax) if "response" in j else \
+            "<p>no response stored</p>"
+        facts = "; ".join(f"{k} {_cell(v)}" for k, v in r.items()
+                          if k not in skip and not k.startswith(("K", "front")))
+        out.append(f'<details id="design-{_e(r["job"])}"><summary><b>{_e(r["trajectory"])}, '
+                   f"{_e(_mm(r['radius [m]']))}, {_e(r['controller'])}</b> — "
+                   f"{_e(r['verdict'])}</summary>{sketch}"
+                   f'<p class="small">{_e(facts)}</p></details>')
+    return out
 
 
 class _FigureHTML:
@@ -295,7 +410,8 @@ def _head(results: dict[str, Any], tables: Mapping[str, list[dict[str, Any]]],
             f"{_e(_mm(study['nominal_radius']))}. {n_done} of {n_jobs} designs done, "
             f"{len(results['failures'])} with a problem. Run {_e(meta['created_utc'])}.</p>",
             '<nav><a href="#summary">Summary</a>'
-            + ('<a href="#design">Design space</a>' if tables.get("design_space") else "")
+            + ('<a href="#design">Design space</a><a href="#designs">Every design</a>'
+               if tables.get("design_space") else "")
             + '<a href="#tables">Tables</a>'
             '<a href="#models">Models</a><a href="#responses">Responses</a>'
             '<a href="#loops">Loops</a><a href="#gains">Gains</a>'

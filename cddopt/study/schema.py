@@ -495,7 +495,11 @@ class OutputSection(_Model):
 
 
 class Study(_Model):
-    """A cddopt study (see README, "Study file")."""
+    """A cddopt study (README "Quick start"). `extends: BASE` — a shipped study's name
+    (`paper`, `design-space`, `smoke`, `paper-*`) or a path relative to the file — merges
+    the file onto BASE: mappings key by key (a partial section changes only its keys), a
+    list, a value or a mapping of another `kind` replaces BASE's; `name` is never
+    inherited; an error points at the file and line that set the value."""
 
     name: str = Field(description="study name: letters, digits, '-', '_', '.'; 1–64 chars")
     description: str = Field("", max_length=2000)
