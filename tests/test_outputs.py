@@ -254,7 +254,9 @@ def test_cost_history_is_stored_and_plotted_when_present(run_dir, tmp_path):
                                   history)
     fig = fg._cost_figure(back)
     ln = fig.lines()["cost:r0.012/lti_sweep"]
-    np.testing.assert_array_equal(ln.get_ydata(), history)
+    # plotted as the mean square 2·cost/N over the N output samples of the response
+    n = back["jobs"]["r0.012__lti_sweep"]["response"]["t"].size
+    np.testing.assert_allclose(ln.get_ydata(), 2.0 * history / n, rtol=1e-15)
     np.testing.assert_array_equal(ln.get_xdata(), [1, 2, 3, 4])
 
 

@@ -765,6 +765,9 @@ def _settle_figure(traj: str, mine: list[dict[str, Any]], radii: list[float]) ->
         ax.set_xlabel({"beam mass [kg]": "beam mass ρπr²L [kg]",
                        "RMS force [N]": "RMS motor force √mean(F_m²) [N]"}[x])
     axes[0, 0].set_ylabel("gripper settle time (2 % band) [s]")
+    if not ok:
+        axes[0, 0].text(0.02, 0.5, "no design settles into the 2 % band on this trajectory",
+                        transform=axes[0, 0].transAxes, fontsize=8, color="0.25")
     handles = encoding_legend(radii, None, sorted({r["controller"] for r in mine},
                                                   key=list(CONTROLLER_MARKER).index))
     handles.append(Line2D([], [], color="black", label="front (designs that pass)"))
