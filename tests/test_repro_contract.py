@@ -360,7 +360,7 @@ BOUND_CASES = [
      "set by controller.sample_period"),
     ("solver.step-1e-12", ("jobs: 1", "solver: {step: 1.0e-12}\njobs: 1"), "set by solver.step"),
     ("derivative_freq_hz-1e12", ("jobs: 1", "controller: {derivative_freq_hz: 1.0e12}\njobs: 1"),
-     "set by the derivative filter"),
+     "controller.derivative_freq_hz: 1e+12 Hz is outside the plausible range"),
     ("radii-mm", ("radii: [0.012, 0.020]", "radii: [12, 20]\nnominal_radius: 12"),
      "did you give mm?"),
     ("radii-1e308", ("radii: [0.012, 0.020]", "radii: [0.012, 1e308]"), "did you give mm?"),

@@ -461,19 +461,14 @@ def open_untrusted(path: str | os.PathLike) -> Iterator[h5py.File]:
         f.close()
 
 
-def _declared_bytes(shape: tuple[int, ...] | None, dtype: np.dtype) -> int:
-    if shape is None:  # a null dataspace (h5py.Empty)
-        return 0
-    item = _VLEN_ITEM if dtype.kind == "O" else dtype.itemsize
-    return int(np.prod(shape, dtype=object)) * item
-
-
-def _attribute_bytes(oid: Any, name: str, file_size: int) -> int:
-    """The bytes the attributes of object ``oid`` declare (each bounded by the file)."""
+def _attribute_bytes(oid: Any, name: str, file_size: int, count: int) -> int:
+    """The bytes the ``count`` attributes of object ``oid`` declare (each bounded by the
+    file), from their dataspace and stored type size (no numpy dtype is built)."""
     total = 0
-    for i in range(h5py.h5a.get_num_attrs(oid)):
+    for i in range(count):
         a = h5py.h5a.open(oid, index=i)
-        declared = _declared_bytes(a.shape, a.dtype)
+        declared = a.get_space().get_simple_extent_npoints() * max(a.get_type().get_size(),
+                                                                   1)
         if declared > file_size:
             raise OversizedData(f"attribute {a.name.decode('utf-8', 'replace')!r} of "
                                 f"{name or '/'} declares {declared} bytes in a file of "
@@ -482,9 +477,16 @@ def _attribute_bytes(oid: Any, name: str, file_size: int) -> int:
     return total
 
 
+#: HDF5 type classes of the datasets payloads and results hold (numbers, booleans as
+#: enums, fixed and variable-length strings; complex numbers as a compound or complex).
+_DATA_CLASSES = {h5py.h5t.INTEGER, h5py.h5t.FLOAT, h5py.h5t.ENUM, h5py.h5t.STRING,
+                 h5py.h5t.COMPOUND, getattr(h5py.h5t, "COMPLEX", h5py.h5t.FLOAT)}
+
+
 def _dataset_bytes(dsid: Any, name: str, file_size: int) -> int:
     """The bytes dataset ``dsid`` declares, after refusing storage outside the file and
-    dtypes no payload has (compound, opaque, references, vlen sequences)."""
+    dtypes no payload has (compound other than complex, opaque, references, vlen
+    sequences).  Low-level calls only: a results file has thousands of datasets."""
     dcpl = dsid.get_create_plist()
     if dcpl.get_layout() == h5py.h5d.VIRTUAL:
         raise UntrustedFile(f"dataset {name} is a virtual dataset (its data would come from "
@@ -493,16 +495,20 @@ def _dataset_bytes(dsid: Any, name: str, file_size: int) -> int:
         target = dcpl.get_external(0)[0].decode("utf-8", "replace")
         raise UntrustedFile(f"dataset {name} keeps its data in the external file "
                             f"{target!r}; cddopt writes none; not read")
-    dtype = dsid.dtype
-    if dtype.kind not in "biufcS" and not (dtype.kind == "O" and h5py.check_string_dtype(dtype)):
-        raise UntrustedFile(f"dataset {name} has dtype {dtype}, which cddopt does not write; "
-                            "not read")
+    tid = dsid.get_type()
+    cls = tid.get_class()
+    if cls not in _DATA_CLASSES or (cls == h5py.h5t.COMPOUND and dsid.dtype.kind != "c"):
+        raise UntrustedFile(f"dataset {name} has dtype {dsid.dtype}, which cddopt does not "
+                            "write; not read")
+    vlen = cls == h5py.h5t.STRING and tid.is_variable_str()
     space = dsid.get_space()
-    shape = None if space.get_simple_extent_type() == h5py.h5s.NULL else dsid.shape
-    declared = _declared_bytes(shape, dtype)
+    if space.get_simple_extent_type() == h5py.h5s.NULL:  # h5py.Empty
+        return 0
+    declared = space.get_simple_extent_npoints() * (_VLEN_ITEM if vlen else tid.get_size())
     if declared > file_size:
-        raise OversizedData(f"dataset {name} declares {declared} bytes ({shape}, {dtype}) "
-                            f"in a file of {file_size} bytes; not read")
+        raise OversizedData(f"dataset {name} declares {declared} bytes "
+                            f"({space.get_simple_extent_dims()}, {dsid.dtype}) in a file of "
+                            f"{file_size} bytes; not read")
     return declared
 
 
@@ -538,7 +544,7 @@ def check_declared_sizes(f: h5py.File, file_size: int) -> None:
         names the dataset, group or link.
     """
     root = h5py.h5g.open(f.id, b"/")
-    total = _attribute_bytes(root, "", file_size)
+    total = _attribute_bytes(root, "", file_size, h5py.h5a.get_num_attrs(root))
     seen: set[int] = set()
     stack = [(root, "", 0)]
     while stack:
@@ -556,7 +562,7 @@ def check_declared_sizes(f: h5py.File, file_size: int) -> None:
                 raise UntrustedFile(f"{name} is linked from more than one place; cddopt "
                                     "writes each object once; not read")
             seen.add(info.addr)
-            total += _attribute_bytes(oid, name, file_size)
+            total += _attribute_bytes(oid, name, file_size, info.num_attrs)
             if isinstance(oid, h5py.h5g.GroupID):
                 if depth + 1 > MAX_DEPTH:
                     raise UntrustedFile(f"group {name} is nested {depth + 1} levels deep, "
