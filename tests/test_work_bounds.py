@@ -110,3 +110,19 @@ def test_simulation_problem_is_the_studys_rule():
 def test_fe_time_estimate_grows_with_the_mesh():
     assert schema.fe_seconds(1000, 1) == pytest.approx(8.5)
     assert schema.fe_seconds(100, 39) < 10 < schema.fe_seconds(1000, 3)
+
+
+def test_numerical_warnings_are_one_located_note():
+    """A numpy warning under `cddopt` (its entry point installs the hook) is one line
+    naming the file and line, once per place, never the raw warning with its source."""
+    import subprocess
+    import sys
+
+    code = ("from cddopt import cli; cli._located_warnings(); import numpy as np\n"
+            "for _ in range(3):\n    np.log(np.zeros(2))\n")
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                       check=True)
+    lines = p.stderr.splitlines()
+    assert len(lines) == 1, p.stderr
+    assert lines[0].startswith("note: ") and "RuntimeWarning: divide by zero" in lines[0]
+    assert ":3: " in lines[0]  # the line of the call
