@@ -84,24 +84,38 @@ def run_cddopt(args: list[str], cwd: Path, timeout: float = 5.0, src: Path | Non
         proc = subprocess.Popen(cmd + args, cwd=cwd, env=env, stdout=out, stderr=err,
                                 stdin=subprocess.DEVNULL, start_new_session=True)
         code: int | None = None
-        usage = None
+        peak_kb = 0
         while True:
-            pid, status, usage = os.wait4(proc.pid, os.WNOHANG)
+            peak_kb = max(peak_kb, _hwm_kb(proc.pid))
+            pid, status, _ = os.wait4(proc.pid, os.WNOHANG)
             if pid:
                 code = os.waitstatus_to_exitcode(status)
                 break
             if time.perf_counter() - t0 > timeout:
                 os.killpg(proc.pid, 9)
-                _, _, usage = os.wait4(proc.pid, 0)
+                os.wait4(proc.pid, 0)
                 break
-            time.sleep(0.02)
+            time.sleep(0.01)
         proc.returncode = -9 if code is None else code  # reaped above
         seconds = time.perf_counter() - t0
         out.seek(0)
         err.seek(0)
-        return Outcome(code, seconds, usage.ru_maxrss / 1024 if usage else float("nan"),
+        return Outcome(code, seconds, peak_kb / 1024,
                        out.read().decode("utf-8", "replace"),
                        err.read().decode("utf-8", "replace"))
+
+
+def _hwm_kb(pid: int) -> int:
+    """Peak RSS of a running process so far (``VmHWM``, kB; reset at its exec, unlike
+    ``ru_maxrss``, which counts the forked parent's pages); 0 when it has ended."""
+    try:
+        with open(f"/proc/{pid}/status") as f:
+            for line in f:
+                if line.startswith("VmHWM:"):
+                    return int(line.split()[1])
+    except OSError:
+        pass
+    return 0
 
 
 @functools.cache
