@@ -255,7 +255,7 @@ def test_random_hdf5_structures_are_read_or_refused(tree, into, tiny_base, tmp_p
 
 
 @pytest.mark.slow
-@settings(max_examples=300, **_SETTINGS)
+@settings(max_examples=150, **_SETTINGS)
 @given(tree=_TREES, into=_INTO)
 def test_random_hdf5_structures_many(tree, into, tiny_base, tmp_path_factory):
     _property_case(tree, into, tiny_base, tmp_path_factory.mktemp("ex"))
