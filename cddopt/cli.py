@@ -211,28 +211,6 @@ def schema() -> None:
     typer.echo(schema_markdown(), nl=False)
 
 
-def _located_warnings() -> None:
-    """Show a numerical warning of numpy, scipy or python-control as one located note
-    (``note: <module>:<line>: <message>``, once per place), never as the raw two-line
-    warning with a source excerpt."""
-    import os
-    import sys
-    import warnings
-
-    seen: set[tuple[str, int]] = set()
-
-    def show(message, category, filename, lineno, file=None, line=None) -> None:
-        if (filename, lineno) in seen:
-            return
-        seen.add((filename, lineno))
-        parts = os.path.normpath(filename).split(os.sep)
-        where = "/".join(parts[-2:])
-        text = " ".join(str(message).split())[:200]
-        print(f"note: {where}:{lineno}: {category.__name__}: {text}", file=sys.stderr)
-
-    warnings.showwarning = show
-
-
 def main() -> None:
     """Console entry point (SIGTERM is handled like Ctrl-C, with exit 143; a closed
     pipe on stdout ends quietly with exit 0; numerical warnings are one located line)."""
@@ -240,7 +218,9 @@ def main() -> None:
     import sys
 
     signal.signal(signal.SIGTERM, _on_sigterm)
-    _located_warnings()
+    from cddopt.study.runner import located_warnings
+
+    located_warnings()
     try:
         app()
     except BrokenPipeError:  # raised outside a command (e.g. while printing help)

@@ -118,11 +118,32 @@ def test_numerical_warnings_are_one_located_note():
     import subprocess
     import sys
 
-    code = ("from cddopt import cli; cli._located_warnings(); import numpy as np\n"
+    code = ("from cddopt.study.runner import located_warnings; located_warnings()\n"
+            "import numpy as np\n"
             "for _ in range(3):\n    np.log(np.zeros(2))\n")
     p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                        check=True)
     lines = p.stderr.splitlines()
     assert len(lines) == 1, p.stderr
     assert lines[0].startswith("note: ") and "RuntimeWarning: divide by zero" in lines[0]
-    assert ":3: " in lines[0]  # the line of the call
+    assert ":4: " in lines[0]  # the line of the call
+
+
+def test_a_numerical_warning_in_a_worker_process_is_one_located_note():
+    """Jobs fanned out to loky workers install the same hook: their warnings reach the
+    run's stderr as located notes, never raw (issue 23 point 4)."""
+    import subprocess
+    import sys
+
+    code = ("from cddopt.study.runner import run_jobs\n"
+            "def log_of_zero(job):\n"
+            "    import numpy as np\n"
+            "    return float(np.log(np.zeros(1))[0])\n"
+            "out = run_jobs(log_of_zero, [0, 1, 2, 3], n_jobs=2, backend='loky')\n"
+            "assert all(o.ok for o in out)\n")
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                       timeout=120)
+    assert p.returncode == 0, p.stderr
+    lines = [ln for ln in p.stderr.splitlines() if ln.strip()]
+    assert lines and all(ln.startswith("note: ") for ln in lines), p.stderr
+    assert any("RuntimeWarning: divide by zero" in ln for ln in lines)

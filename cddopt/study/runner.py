@@ -51,7 +51,7 @@ from dataclasses import dataclass
 from typing import Any, Generic, TypeVar
 
 __all__ = ["WATCHDOG_PERIOD", "BackendError", "JobOutcome", "dask_cluster", "format_error",
-           "pinned_threads", "run_jobs"]
+           "located_warnings", "pinned_threads", "run_jobs"]
 
 J = TypeVar("J")
 R = TypeVar("R")
@@ -214,6 +214,30 @@ def pinned_threads() -> Iterator[None]:
         yield
 
 
+def located_warnings() -> None:
+    """Show a numerical warning of numpy, scipy or python-control as one located note
+    (``note: <module>:<line>: <message>``, once per place and process), never as the raw
+    two-line warning with a source excerpt.  Installed by the CLI's entry point and in
+    every worker process (:func:`_worker_call`), whose stderr is the run's."""
+    import os
+    import sys
+    import warnings
+
+    seen: set[tuple[str, int]] = set()
+
+    def show(message, category, filename, lineno, file=None, line=None) -> None:
+        if (filename, lineno) in seen:
+            return
+        seen.add((filename, lineno))
+        parts = os.path.normpath(filename).split(os.sep)
+        where = "/".join(parts[-2:])
+        text = " ".join(str(message).split())[:200]
+        print(f"note: {where}:{lineno}: {category.__name__}: {text}", file=sys.stderr)
+
+    if getattr(warnings.showwarning, "__name__", "") != "show":
+        warnings.showwarning = show
+
+
 def _call(func: Callable[[Any], Any], index: int, job: Any) -> JobOutcome[Any]:
     t0 = time.perf_counter()
     try:
@@ -234,6 +258,7 @@ def _worker_call(
     func: Callable[[Any], Any], index: int, job: Any, parent_pid: int
 ) -> JobOutcome[Any]:
     _ensure_watchdog(parent_pid)
+    located_warnings()
     return _call(func, index, job)
 
 
