@@ -26,7 +26,7 @@ from cddopt.lpv import (
 from cddopt.model import LENGTH_RANGE_M, BeamParameters, BeamTheory
 from cddopt.reduction import CBModel, craig_bampton
 
-__all__ = ["BeamLPV", "basis_summary", "build_lpv", "fit_beam_lpv", "length_grid", "lpv_fit_report",
+__all__ = ["DEFAULT_GRIPPER_OUTPUT", "GRIPPER_OUTPUTS", "BeamLPV", "basis_summary", "build_lpv", "fit_beam_lpv", "length_grid", "lpv_fit_report",
            "midpoints", "reduced_models"]
 
 
@@ -60,13 +60,38 @@ def reduced_models(
     ]
 
 
+#: How the gripper position x_g is formed from the LPV models (docs/model.md §2.4):
+#: ``paper_double_integral`` — x_g = ∬ a_g, the paper's (eqs. 12–14 realised for a_g/F_m,
+#: integrated twice); ``relative_deflection`` — x_g = x_m + d, d the gripper's deflection
+#: relative to the motor, realised from the fitted d/F_m (no rigid mode, no integrator).
+GRIPPER_OUTPUTS: tuple[str, ...] = ("relative_deflection", "paper_double_integral")
+#: relative_deflection: a beam at rest has x_g = x_m (no static deflection without force),
+#: whatever l did meanwhile; the paper's ∬ a_g keeps a velocity error after l has changed
+#: under load (0.39 mm/s after one 0.1 m move with Z moving, r = 12 mm: docs/model.md §2.4).
+DEFAULT_GRIPPER_OUTPUT: str = "relative_deflection"
+
+
 @dataclass(frozen=True, slots=True)
 class BeamLPV:
-    """The two SISO LPV models of the beam subsystem, F_m → a_g and F_m → a_m."""
+    """The SISO LPV models of the beam subsystem: F_m → a_g, F_m → a_m and, for the
+    ``relative_deflection`` gripper output, F_m → d = x_g − x_m (``dg``).
+
+    ``gripper_output`` (:data:`GRIPPER_OUTPUTS`) says how the closed loop forms x_g.
+    """
 
     radius: float
     ag: AffineLPV
     am: AffineLPV
+    dg: AffineLPV | None = None
+    gripper_output: str = "paper_double_integral"
+
+    def __post_init__(self) -> None:
+        if self.gripper_output not in GRIPPER_OUTPUTS:
+            raise ParameterError(f"gripper_output must be one of {GRIPPER_OUTPUTS}, "
+                                 f"got {self.gripper_output!r}")
+        if self.gripper_output == "relative_deflection" and self.dg is None:
+            raise ParameterError("gripper_output 'relative_deflection' needs the fitted "
+                                 "deflection model dg")
 
     @property
     def length_range(self) -> tuple[float, float]:
@@ -77,10 +102,17 @@ class BeamLPV:
 
 
 def build_lpv(models: Sequence[CBModel], basis: Basis | None = None,
-              gain_kind: GainKind = "low-frequency") -> BeamLPV:
-    """Fit both SISO LPV models on reduced models over a grid."""
+              gain_kind: GainKind = "low-frequency",
+              gripper_output: str = "paper_double_integral") -> BeamLPV:
+    """Fit the SISO LPV models on reduced models over a grid (``dg`` only for the
+    ``relative_deflection`` gripper output, with the same basis)."""
+    if gripper_output not in GRIPPER_OUTPUTS:
+        raise ParameterError(f"gripper_output must be one of {GRIPPER_OUTPUTS}, "
+                             f"got {gripper_output!r}")
+    dg = (fit_affine_lpv(models, "dg", basis, gain_kind)
+          if gripper_output == "relative_deflection" else None)
     return BeamLPV(models[0].radius, fit_affine_lpv(models, "ag", basis, gain_kind),
-                   fit_affine_lpv(models, "am", basis, gain_kind))
+                   fit_affine_lpv(models, "am", basis, gain_kind), dg, gripper_output)
 
 
 def midpoints(grid: Sequence[float]) -> np.ndarray:
@@ -96,6 +128,7 @@ def fit_beam_lpv(
     degree: int = 1,
     gain_kind: GainKind = "low-frequency",
     offgrid: Sequence[CBModel] | Callable[[], Sequence[CBModel]] | None = None,
+    gripper_output: str = "paper_double_integral",
 ) -> tuple[BeamLPV, BasisChoice | None]:
     """Fit both SISO LPV models with a given basis or, for ``basis="auto"``, the best one.
 
@@ -112,6 +145,8 @@ def fit_beam_lpv(
     offgrid : sequence of CBModel, or a callable returning them
         Fresh reduced models between the grid lengths; required (only) for ``"auto"``,
         called only then.
+    gripper_output : str
+        :data:`GRIPPER_OUTPUTS`; the basis is chosen on a_g and a_m either way.
 
     Returns
     -------
@@ -123,9 +158,9 @@ def fit_beam_lpv(
             raise ParameterError("basis 'auto' needs the off-grid reduced models")
         off = offgrid() if callable(offgrid) else offgrid
         choice = select_basis(models, off, auto_candidates(degree), gain_kind)
-        return build_lpv(models, choice.basis, gain_kind), choice
+        return build_lpv(models, choice.basis, gain_kind, gripper_output), choice
     b = Basis.parse(basis, degree) if isinstance(basis, str) else basis
-    return build_lpv(models, b, gain_kind), None
+    return build_lpv(models, b, gain_kind, gripper_output), None
 
 
 def basis_summary(requested: str, lpv: BeamLPV, offgrid_freq_rel_err: float,

@@ -14,6 +14,9 @@ carriage last, so that the co-simulation subsystems are contiguous)::
     beam (LPV):      ẋ_ag = A_g(l) x_ag + B_g(l) F_m,   a_g = C_g(l) x_ag + D_g(l) F_m
                      ẋ_am = A_m(l) x_am + B_m(l) F_m,   a_m = C_m(l) x_am + D_m(l) F_m
                      v̇_g = a_g, ẋ_g = v_g,  v̇_m = a_m, ẋ_m = v_m   (double integrals)
+                     (gripper_output paper_double_integral, the paper's; with
+                     relative_deflection the a_g block is the deflection model
+                     ẋ_d = A_d(l) x_d + B_d(l) F_m, x_g = x_m + x_d[-1], no v_g, x_g)
     beam (reduced):  ẋ_cb = A x_cb + B F_m,  (x_g, x_m) = C_disp x_cb   (CB at one length)
     frame/carriage:  ż = A_f z + B_f F_m,  x_c = C_f z        (−F_m on the carriage)
     PID (2-DOF):     y = x_m − x_c,  e = r − y,  e_d = c r − y,
@@ -99,13 +102,7 @@ class ClosedLoopModel:
         self.controller = controller or ControllerOptions()
         self.plant = "lpv" if isinstance(beam, BeamLPV) else "reduced"
         if self.plant == "lpv":
-            self._ng = beam.ag.n_states
-            self._nm = beam.am.n_states
-            nb = self._ng + self._nm + 4
-            cg = np.zeros(nb)
-            cm = np.zeros(nb)
-            cg[self._ng + self._nm + 1] = 1.0
-            cm[self._ng + self._nm + 3] = 1.0
+            nb, cg, cm = self._lpv_layout(beam)
         else:
             nb = beam.n_states
             cg = np.asarray(beam.C_disp[0], float)
@@ -160,20 +157,45 @@ class ClosedLoopModel:
             B[:] = self.beam.B[:, 0]
             return A, B
         ng, nm = self._ng, self._nm
-        Ag, Bg, Cg, Dg = self.beam.ag.state_space_batch(lengths)
         Am, Bm, Cm, Dm = self.beam.am.state_space_batch(lengths)
+        if self._gripper_ints:
+            Ag, Bg, Cg, Dg = self.beam.ag.state_space_batch(lengths)
+        else:  # relative deflection: its output is its last state, no integrator
+            Ag, Bg = self.beam.dg.deflection_state_space(lengths)
         A[:, :ng, :ng] = Ag
         A[:, ng:ng + nm, ng:ng + nm] = Am
         B[:, :ng] = Bg[:, :, 0]
         B[:, ng:ng + nm] = Bm[:, :, 0]
-        ivg, ixg, ivm, ixm = ng + nm, ng + nm + 1, ng + nm + 2, ng + nm + 3
-        A[:, ivg, :ng] = Cg[:, 0, :]
-        B[:, ivg] = Dg
-        A[:, ixg, ivg] = 1.0
+        ivm = ng + nm + 2 * self._gripper_ints
+        if self._gripper_ints:
+            ivg, ixg = ng + nm, ng + nm + 1
+            A[:, ivg, :ng] = Cg[:, 0, :]
+            B[:, ivg] = Dg
+            A[:, ixg, ivg] = 1.0
         A[:, ivm, ng:ng + nm] = Cm[:, 0, :]
         B[:, ivm] = Dm
-        A[:, ixm, ivm] = 1.0
+        A[:, ivm + 1, ivm] = 1.0
         return A, B
+
+    def _lpv_layout(self, beam: BeamLPV) -> tuple[int, np.ndarray, np.ndarray]:
+        """Beam-block size and the x_g, x_m rows of an LPV beam (module notes).
+
+        ``paper_double_integral``: ``[x_ag, x_am, v_g, x_g, v_m, x_m]``, x_g a state;
+        ``relative_deflection``: ``[x_d, x_am, v_m, x_m]``, x_g = x_m + x_d[-1] (the
+        deflection model's output is its last state, :meth:`AffineLPV.deflection_state_space`).
+        """
+        self._gripper_ints = beam.gripper_output == "paper_double_integral"
+        gripper = beam.ag if self._gripper_ints else beam.dg
+        self._ng, self._nm = gripper.n_states, beam.am.n_states
+        nb = self._ng + self._nm + 2 + 2 * self._gripper_ints
+        cg, cm = np.zeros(nb), np.zeros(nb)
+        cm[nb - 1] = 1.0
+        if self._gripper_ints:
+            cg[nb - 3] = 1.0
+        else:
+            cg[nb - 1] = 1.0
+            cg[self._ng - 1] = 1.0
+        return nb, cg, cm
 
     def augmented(self, lengths) -> np.ndarray:
         """``A_aug`` (k, n, n + 1) with ``ẋ = A_aug [x; F_m]`` for all but the PID rows.
@@ -254,16 +276,15 @@ class ClosedLoopModel:
         if self.plant == "reduced":
             return np.zeros(0, dtype=np.int64)
         ng, nm = self._ng, self._nm
-        return np.concatenate([np.arange(ng), [ng + nm, ng + nm + 1]]).astype(np.int64)
+        ints = [ng + nm, ng + nm + 1] if self._gripper_ints else []
+        return np.concatenate([np.arange(ng), ints]).astype(np.int64)
 
     def loop_states(self) -> np.ndarray:
         """Indices of the states that can influence the encoder (the feedback loop)."""
         if self.plant == "reduced":
             return np.arange(self.n_states)
-        ng = self._ng
         keep = np.ones(self.n_states, dtype=bool)
-        keep[:ng] = False
-        keep[ng + self._nm:ng + self._nm + 2] = False  # v_g, x_g
+        keep[self.gripper_states()] = False
         return np.nonzero(keep)[0]
 
     def plant_to_encoder(self, length: float) -> tuple:

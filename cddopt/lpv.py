@@ -610,6 +610,27 @@ class AffineLPV:
         g = self._k(fl, pw, pr, zw, zr)
         return A, B, C * g[:, None, None], D * g
 
+    def deflection_state_space(self, lengths: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``A, B`` (k, n, n), (k, n, 1) of a strictly proper model whose output is its last
+        state: ``y = x[-1]`` at every length (the gain moved to the input).
+
+        The relative-deflection model x_g − x_m per F_m (docs/model.md §2.4) is realised
+        so: its output row is constant, so a simulator reads it as a state.  Its last
+        section must carry no zero (``C = [0, 1], D = 0``, eq. 12); the tip deflection's
+        one complex zero pair goes to the first pole pair by :func:`_plan_sections`.
+
+        Raises
+        ------
+        ModelError
+            If the last section has a zero (the output would depend on l).
+        """
+        if self.sections[-1].zeros:
+            raise ModelError(f"{self.output}: the last section has zeros, its output is not "
+                             "a state; cannot realise it with a constant output row")
+        A, B, C, D = self.state_space_batch(lengths)
+        g = C[:, 0, -1]
+        return A, B * g[:, None, None]
+
     def state_space(self, length: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
         """``A(l), B(l), C(l), D(l)`` at one length (paper eq. 10)."""
         A, B, C, D = self.state_space_batch(np.array([length]))
@@ -620,7 +641,7 @@ class AffineLPV:
         return self.pole_zero_gain(length).evaluate(2j * math.pi * np.asarray(freq_hz))
 
 
-def fit_affine_lpv(models: Sequence[CBModel], output: Literal["ag", "am"],
+def fit_affine_lpv(models: Sequence[CBModel], output: Literal["ag", "am", "dg"],
                    basis: Basis | None = None, gain_kind: GainKind = "low-frequency"
                    ) -> AffineLPV:
     """Extract, track and fit poles, zeros and gain of one SISO model over a length grid.
@@ -629,8 +650,9 @@ def fit_affine_lpv(models: Sequence[CBModel], output: Literal["ag", "am"],
     ----------
     models : sequence of CBModel
         Reduced models at the grid lengths (ascending or descending; sorted here).
-    output : {"ag", "am"}
-        Which SISO model of F_m → (a_g, a_m).
+    output : {"ag", "am", "dg"}
+        Which SISO model of F_m: the accelerations a_g, a_m, or the gripper's deflection
+        relative to the motor x_g − x_m (:meth:`AffineLPV.deflection_state_space`).
     basis : Basis, optional
         Fit basis; default the paper's ``f(l) = l``, degree 1.
     gain_kind : {"low-frequency", "high-frequency"}
@@ -647,8 +669,8 @@ def fit_affine_lpv(models: Sequence[CBModel], output: Literal["ag", "am"],
     ModelError
         Branches that change kind inside the range (module notes).
     """
-    if output not in ("ag", "am"):
-        raise ParameterError(f"output must be 'ag' or 'am', got {output!r}")
+    if output not in ("ag", "am", "dg"):
+        raise ParameterError(f"output must be 'ag', 'am' or 'dg', got {output!r}")
     models = sorted(models, key=lambda m: m.length)
     lengths = np.array([m.length for m in models])
     pzg = [pole_zero_gain(*m.siso(output)) for m in models]

@@ -132,7 +132,8 @@ def fit_stage(study: Study, cb_payload: dict[str, Any]) -> dict[str, Any]:
     fit = study.model.fit
     grid = [cb_from_payload(p) for p in cb_payload["grid"]]
     off = [cb_from_payload(p) for p in cb_payload["offgrid"]]
-    lpv, choice = fit_beam_lpv(grid, fit.basis, fit.degree, fit.gain, off)
+    lpv, choice = fit_beam_lpv(grid, fit.basis, fit.degree, fit.gain, off,
+                               study.model.gripper_output)
     quality = fit_quality_table({"ag": lpv.ag, "am": lpv.am}, grid, off)
     basis = basis_summary(fit.basis, lpv,
                           max(quality[n]["offgrid_freq_rel_err"] for n in ("ag", "am")), choice)

@@ -102,7 +102,8 @@ def _cb_inputs(study: Study, fe_key: str) -> dict[str, Any]:
 
 
 def _fit_inputs(study: Study, cb_key: str) -> dict[str, Any]:
-    return {"cb": cb_key, **study.model.fit.model_dump()}
+    return {"cb": cb_key, **study.model.fit.model_dump(),
+            "gripper_output": study.model.gripper_output}
 
 
 # --------------------------------------------------------------------------- payload checks
@@ -163,7 +164,8 @@ def _check_fit(study: Study, p: dict[str, Any]) -> None:
 
     if not isinstance(p, dict) or not isinstance(p.get("lpv"), dict):
         raise ValueError("'lpv' must be a group of the fitted models")
-    lpv_from_payload(p["lpv"])
+    if lpv_from_payload(p["lpv"]).gripper_output != study.model.gripper_output:
+        raise ValueError("'lpv' was fitted for another model.gripper_output")
     n = study.model.grid.n_lengths
     _array(p.get("reduced_hz"), "reduced_hz", 2, shape=(n, None))
     _array(p.get("fixed_interface_hz"), "fixed_interface_hz", 2, shape=(n, None))
