@@ -63,7 +63,8 @@ def reduced_models(
 #: How the gripper position x_g is formed from the LPV models (docs/model.md §2.4):
 #: ``paper_double_integral`` — x_g = ∬ a_g, the paper's (eqs. 12–14 realised for a_g/F_m,
 #: integrated twice); ``relative_deflection`` — x_g = x_m + d, d the gripper's deflection
-#: relative to the motor, realised from the fitted d/F_m (no rigid mode, no integrator).
+#: relative to the motor, the elastic part of (a_g − a_m)/F_m / s² (no rigid mode, no
+#: integrator: :func:`cddopt.lpv.relative_deflection_state_space`).
 GRIPPER_OUTPUTS: tuple[str, ...] = ("relative_deflection", "paper_double_integral")
 #: relative_deflection: a beam at rest has x_g = x_m (no static deflection without force),
 #: whatever l did meanwhile; the paper's ∬ a_g keeps a velocity error after l has changed
@@ -73,25 +74,21 @@ DEFAULT_GRIPPER_OUTPUT: str = "relative_deflection"
 
 @dataclass(frozen=True, slots=True)
 class BeamLPV:
-    """The SISO LPV models of the beam subsystem: F_m → a_g, F_m → a_m and, for the
-    ``relative_deflection`` gripper output, F_m → d = x_g − x_m (``dg``).
+    """The two SISO LPV models of the beam subsystem, F_m → a_g and F_m → a_m.
 
-    ``gripper_output`` (:data:`GRIPPER_OUTPUTS`) says how the closed loop forms x_g.
+    ``gripper_output`` (:data:`GRIPPER_OUTPUTS`) says how the closed loop forms x_g from
+    them (:func:`cddopt.lpv.relative_deflection_state_space` for ``relative_deflection``).
     """
 
     radius: float
     ag: AffineLPV
     am: AffineLPV
-    dg: AffineLPV | None = None
     gripper_output: str = "paper_double_integral"
 
     def __post_init__(self) -> None:
         if self.gripper_output not in GRIPPER_OUTPUTS:
             raise ParameterError(f"gripper_output must be one of {GRIPPER_OUTPUTS}, "
                                  f"got {self.gripper_output!r}")
-        if self.gripper_output == "relative_deflection" and self.dg is None:
-            raise ParameterError("gripper_output 'relative_deflection' needs the fitted "
-                                 "deflection model dg")
 
     @property
     def length_range(self) -> tuple[float, float]:
@@ -104,15 +101,10 @@ class BeamLPV:
 def build_lpv(models: Sequence[CBModel], basis: Basis | None = None,
               gain_kind: GainKind = "low-frequency",
               gripper_output: str = "paper_double_integral") -> BeamLPV:
-    """Fit the SISO LPV models on reduced models over a grid (``dg`` only for the
-    ``relative_deflection`` gripper output, with the same basis)."""
-    if gripper_output not in GRIPPER_OUTPUTS:
-        raise ParameterError(f"gripper_output must be one of {GRIPPER_OUTPUTS}, "
-                             f"got {gripper_output!r}")
-    dg = (fit_affine_lpv(models, "dg", basis, gain_kind)
-          if gripper_output == "relative_deflection" else None)
+    """Fit both SISO LPV models on reduced models over a grid; ``gripper_output`` says
+    how x_g is formed from them (:data:`GRIPPER_OUTPUTS`)."""
     return BeamLPV(models[0].radius, fit_affine_lpv(models, "ag", basis, gain_kind),
-                   fit_affine_lpv(models, "am", basis, gain_kind), dg, gripper_output)
+                   fit_affine_lpv(models, "am", basis, gain_kind), gripper_output)
 
 
 def midpoints(grid: Sequence[float]) -> np.ndarray:

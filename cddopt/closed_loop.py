@@ -16,7 +16,7 @@ carriage last, so that the co-simulation subsystems are contiguous)::
                      v̇_g = a_g, ẋ_g = v_g,  v̇_m = a_m, ẋ_m = v_m   (double integrals)
                      (gripper_output paper_double_integral, the paper's; with
                      relative_deflection the a_g block is the deflection model
-                     ẋ_d = A_d(l) x_d + B_d(l) F_m, x_g = x_m + x_d[-1], no v_g, x_g)
+                     ẋ_d = A_d(l) x_d + B_d(l) F_m, x_g = x_m + C_d x_d, no v_g, x_g)
     beam (reduced):  ẋ_cb = A x_cb + B F_m,  (x_g, x_m) = C_disp x_cb   (CB at one length)
     frame/carriage:  ż = A_f z + B_f F_m,  x_c = C_f z        (−F_m on the carriage)
     PID (2-DOF):     y = x_m − x_c,  e = r − y,  e_d = c r − y,
@@ -50,6 +50,7 @@ from cddopt.controllers import (
     pid_state_space,
 )
 from cddopt.errors import ParameterError
+from cddopt.lpv import relative_deflection_state_space
 from cddopt.metrics import FrozenLoopMetrics, frozen_loop_metrics
 from cddopt.model import FrameCarriage
 from cddopt.multibody import MultibodyModel, frame_carriage_model
@@ -160,8 +161,8 @@ class ClosedLoopModel:
         Am, Bm, Cm, Dm = self.beam.am.state_space_batch(lengths)
         if self._gripper_ints:
             Ag, Bg, Cg, Dg = self.beam.ag.state_space_batch(lengths)
-        else:  # relative deflection: its output is its last state, no integrator
-            Ag, Bg = self.beam.dg.deflection_state_space(lengths)
+        else:  # relative deflection: no rigid mode, no integrator
+            Ag, Bg = relative_deflection_state_space(self.beam.ag, self.beam.am, lengths)
         A[:, :ng, :ng] = Ag
         A[:, ng:ng + nm, ng:ng + nm] = Am
         B[:, :ng] = Bg[:, :, 0]
@@ -181,12 +182,11 @@ class ClosedLoopModel:
         """Beam-block size and the x_g, x_m rows of an LPV beam (module notes).
 
         ``paper_double_integral``: ``[x_ag, x_am, v_g, x_g, v_m, x_m]``, x_g a state;
-        ``relative_deflection``: ``[x_d, x_am, v_m, x_m]``, x_g = x_m + x_d[-1] (the
-        deflection model's output is its last state, :meth:`AffineLPV.deflection_state_space`).
+        ``relative_deflection``: ``[x_d, x_am, v_m, x_m]``, x_g = x_m + x_d[0] + x_d[2] + …
+        (one section per mode, :func:`cddopt.lpv.relative_deflection_state_space`).
         """
         self._gripper_ints = beam.gripper_output == "paper_double_integral"
-        gripper = beam.ag if self._gripper_ints else beam.dg
-        self._ng, self._nm = gripper.n_states, beam.am.n_states
+        self._ng, self._nm = beam.ag.n_states, beam.am.n_states
         nb = self._ng + self._nm + 2 + 2 * self._gripper_ints
         cg, cm = np.zeros(nb), np.zeros(nb)
         cm[nb - 1] = 1.0
@@ -194,7 +194,7 @@ class ClosedLoopModel:
             cg[nb - 3] = 1.0
         else:
             cg[nb - 1] = 1.0
-            cg[self._ng - 1] = 1.0
+            cg[0:self._ng:2] = 1.0
         return nb, cg, cm
 
     def augmented(self, lengths) -> np.ndarray:

@@ -610,27 +610,6 @@ class AffineLPV:
         g = self._k(fl, pw, pr, zw, zr)
         return A, B, C * g[:, None, None], D * g
 
-    def deflection_state_space(self, lengths: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """``A, B`` (k, n, n), (k, n, 1) of a strictly proper model whose output is its last
-        state: ``y = x[-1]`` at every length (the gain moved to the input).
-
-        The relative-deflection model x_g − x_m per F_m (docs/model.md §2.4) is realised
-        so: its output row is constant, so a simulator reads it as a state.  Its last
-        section must carry no zero (``C = [0, 1], D = 0``, eq. 12); the tip deflection's
-        one complex zero pair goes to the first pole pair by :func:`_plan_sections`.
-
-        Raises
-        ------
-        ModelError
-            If the last section has a zero (the output would depend on l).
-        """
-        if self.sections[-1].zeros:
-            raise ModelError(f"{self.output}: the last section has zeros, its output is not "
-                             "a state; cannot realise it with a constant output row")
-        A, B, C, D = self.state_space_batch(lengths)
-        g = C[:, 0, -1]
-        return A, B * g[:, None, None]
-
     def state_space(self, length: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
         """``A(l), B(l), C(l), D(l)`` at one length (paper eq. 10)."""
         A, B, C, D = self.state_space_batch(np.array([length]))
@@ -641,7 +620,69 @@ class AffineLPV:
         return self.pole_zero_gain(length).evaluate(2j * math.pi * np.asarray(freq_hz))
 
 
-def fit_affine_lpv(models: Sequence[CBModel], output: Literal["ag", "am", "dg"],
+def _residues(m: AffineLPV, fl: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Upper poles p (k, n) and the residues of G(s) = k Π(s − z)/Π(s − p) at them."""
+    pw, pz, pr = m._roots(fl, m.pole_omega, m.pole_zeta, m.pole_real)
+    zw, zz, zr = m._roots(fl, m.zero_omega, m.zero_zeta, m.zero_real)
+    if pr.shape[-1]:
+        raise ModelError(f"{m.output}: real poles; the relative deflection is realised "
+                         "for complex pole pairs (flexible modes) only")
+    p = pw * (-pz + 1j * np.sqrt(np.maximum(1 - pz**2, 0.0)))
+    zu = zw * (-zz + 1j * np.sqrt(np.maximum(1 - zz**2, 0.0)))
+    zeros = np.concatenate([zu, zu.conj(), zr.astype(complex)], axis=-1)
+    allp = np.concatenate([p, p.conj()], axis=-1)
+    n = p.shape[-1]
+    res = np.empty_like(p)
+    for k in range(n):
+        pk = p[:, k:k + 1]
+        others = np.delete(allp, k, axis=-1)
+        res[:, k] = np.prod(pk - zeros, axis=-1) / np.prod(pk - others, axis=-1)
+    return p, res * m._k(fl, pw, pr, zw, zr)[:, None]
+
+
+def relative_deflection_state_space(ag: AffineLPV, am: AffineLPV, lengths: np.ndarray
+                                    ) -> tuple[np.ndarray, np.ndarray]:
+    """``A, B`` (k, n, n), (k, n, 1) of the gripper's deflection relative to the motor,
+    d = x_g − x_m per F_m, built at each length from the two fitted models; its output
+    is the sum of the odd states, ``d = x[0] + x[2] + …`` (a constant row).
+
+    In partial fractions ``G_g − G_m = (k_g − k_m) + Σ R_j/(s − p_j)`` (the poles are
+    the same fitted laws), so ``(G_g − G_m)/s² = c_0/s² + c_1/s + Σ (R_j/p_j²)/(s − p_j)``
+    with ``c_0 = G_g(0) − G_m(0) = 0`` (the low-frequency gain, module notes) and
+    ``c_1`` the first-order term, zero for the physical beam (the rigid mode is
+    undamped and carries no deflection) and a fit error here.  d is the elastic part,
+    one section per mode in observable form: ``A_j = [[−2ζω, 1], [−ω², 0]]``,
+    ``B_j = [α_j, β_j]``, ``C_j = [1, 0]``, ``(α s + β)/(s² + 2ζω s + ω²)`` with
+    ``α = 2 Re r``, ``β = −2 Re(r p̄)``, ``r = (R_g − R_m)/p²`` (docs/model.md §2.4).
+    At rest (F_m = 0, stable sections) d decays to zero whatever l did.
+
+    Raises
+    ------
+    ModelError
+        If the two models do not share their pole laws, or have real poles.
+    """
+    lengths = np.atleast_1d(ag.check_length(lengths))
+    fl = ag.basis.f(lengths)
+    pg, rg = _residues(ag, fl)
+    pm, rm = _residues(am, fl)
+    if pg.shape != pm.shape or not np.allclose(pg, pm, rtol=1e-9, atol=0.0):
+        raise ModelError("a_g/F_m and a_m/F_m have different pole laws: the relative "
+                         "deflection needs the common modes of one SIMO model")
+    r = (rg - rm) / pg**2
+    k, n = pg.shape
+    A = np.zeros((k, 2 * n, 2 * n))
+    B = np.zeros((k, 2 * n, 1))
+    for j in range(n):
+        a = 2 * j
+        A[:, a, a] = 2 * pg[:, j].real            # −2ζω
+        A[:, a, a + 1] = 1.0
+        A[:, a + 1, a] = -np.abs(pg[:, j]) ** 2   # −ω²
+        B[:, a, 0] = 2 * r[:, j].real
+        B[:, a + 1, 0] = -2 * (r[:, j] * pg[:, j].conj()).real
+    return A, B
+
+
+def fit_affine_lpv(models: Sequence[CBModel], output: Literal["ag", "am"],
                    basis: Basis | None = None, gain_kind: GainKind = "low-frequency"
                    ) -> AffineLPV:
     """Extract, track and fit poles, zeros and gain of one SISO model over a length grid.
@@ -650,9 +691,8 @@ def fit_affine_lpv(models: Sequence[CBModel], output: Literal["ag", "am", "dg"],
     ----------
     models : sequence of CBModel
         Reduced models at the grid lengths (ascending or descending; sorted here).
-    output : {"ag", "am", "dg"}
-        Which SISO model of F_m: the accelerations a_g, a_m, or the gripper's deflection
-        relative to the motor x_g − x_m (:meth:`AffineLPV.deflection_state_space`).
+    output : {"ag", "am"}
+        Which SISO model of F_m → (a_g, a_m).
     basis : Basis, optional
         Fit basis; default the paper's ``f(l) = l``, degree 1.
     gain_kind : {"low-frequency", "high-frequency"}
@@ -669,8 +709,8 @@ def fit_affine_lpv(models: Sequence[CBModel], output: Literal["ag", "am", "dg"],
     ModelError
         Branches that change kind inside the range (module notes).
     """
-    if output not in ("ag", "am", "dg"):
-        raise ParameterError(f"output must be 'ag', 'am' or 'dg', got {output!r}")
+    if output not in ("ag", "am"):
+        raise ParameterError(f"output must be 'ag' or 'am', got {output!r}")
     models = sorted(models, key=lambda m: m.length)
     lengths = np.array([m.length for m in models])
     pzg = [pole_zero_gain(*m.siso(output)) for m in models]

@@ -48,7 +48,7 @@ from cddopt.fem import (
 
 __all__ = ["CBModel", "Output", "craig_bampton"]
 
-Output = Literal["ag", "am", "xg", "xm", "dg"]
+Output = Literal["ag", "am", "xg", "xm"]
 #: Order of the SIMO outputs.
 OUTPUTS: tuple[str, str] = ("ag", "am")
 
@@ -102,15 +102,11 @@ class CBModel:
         return self.A.shape[0]
 
     def siso(self, output: Output) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """``(A, B, C, D)`` from F_m to one output: ``"ag"``, ``"am"``, ``"xg"``, ``"xm"``
-        or ``"dg"``, the gripper's deflection relative to the motor x_g − x_m (m per N;
-        the rigid mode does not reach it, so its double pole at s = 0 is unobservable)."""
-        rows = {"ag": 0, "am": 1, "xg": 0, "xm": 1, "dg": 0}
+        """``(A, B, C, D)`` from F_m to one output: ``"ag"``, ``"am"``, ``"xg"`` or ``"xm"``."""
+        rows = {"ag": 0, "am": 1, "xg": 0, "xm": 1}
         if output not in rows:
             raise ParameterError(f"output must be one of {tuple(rows)}, got {output!r}")
         k = rows[output]
-        if output == "dg":
-            return self.A, self.B, self.C_disp[0:1] - self.C_disp[1:2], np.zeros((1, 1))
         if output.startswith("a"):
             C, D = self.C_acc[k : k + 1], self.D_acc[k : k + 1]
         else:

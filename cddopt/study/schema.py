@@ -207,8 +207,9 @@ class ModelSection(_Model):
     fit: FitSection = Field(default_factory=FitSection)
     gripper_output: Literal["relative_deflection", "paper_double_integral"] = Field(
         "relative_deflection", description="how x_g is formed (docs/model.md §2.4): "
-        "'relative_deflection' x_g = x_m + d, d the fitted deflection model x_g − x_m per "
-        "F_m (no rigid mode: d = 0 at rest, as for a physical beam, whatever l did); "
+        "'relative_deflection' x_g = x_m + d, d the elastic part of (a_g − a_m)/F_m/s² "
+        "(no rigid mode, no integrator: d = 0 at rest, as for a physical beam, whatever l "
+        "did); "
         "'paper_double_integral' x_g = ∬ a_g, the paper's, which keeps a velocity error "
         "once l has changed under load (0.39 mm/s after one 0.1 m move with Z moving)")
 

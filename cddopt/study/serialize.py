@@ -134,14 +134,13 @@ def _affine_from_payload(p: dict[str, Any]) -> AffineLPV:
 def lpv_to_payload(m: BeamLPV) -> dict[str, Any]:
     out = {"radius": m.radius, "ag": _affine_to_payload(m.ag), "am": _affine_to_payload(m.am)}
     if m.gripper_output != "paper_double_integral":  # the paper's payload stays as it was
-        out.update(gripper_output=m.gripper_output, dg=_affine_to_payload(m.dg))
+        out["gripper_output"] = m.gripper_output
     return out
 
 
 def lpv_from_payload(p: dict[str, Any]) -> BeamLPV:
-    dg = _affine_from_payload(p["dg"]) if "dg" in p else None
     return BeamLPV(float(p["radius"]), _affine_from_payload(p["ag"]),
-                   _affine_from_payload(p["am"]), dg,
+                   _affine_from_payload(p["am"]),
                    str(p.get("gripper_output", "paper_double_integral")))
 
 
