@@ -26,8 +26,8 @@ from cddopt.lpv import (
 from cddopt.model import LENGTH_RANGE_M, BeamParameters, BeamTheory
 from cddopt.reduction import CBModel, craig_bampton
 
-__all__ = ["DEFAULT_GRIPPER_OUTPUT", "GRIPPER_OUTPUTS", "BeamLPV", "basis_summary", "build_lpv", "fit_beam_lpv", "length_grid", "lpv_fit_report",
-           "midpoints", "reduced_models"]
+__all__ = ["GRIPPER_OUTPUTS", "BeamLPV", "basis_summary", "build_lpv", "fit_beam_lpv",
+           "length_grid", "lpv_fit_report", "midpoints", "reduced_models"]
 
 
 def length_grid(n_lengths: int = 20, length_range: tuple[float, float] = LENGTH_RANGE_M
@@ -65,11 +65,10 @@ def reduced_models(
 #: integrated twice); ``relative_deflection`` — x_g = x_m + d, d the gripper's deflection
 #: relative to the motor, the elastic part of (a_g − a_m)/F_m / s² (no rigid mode, no
 #: integrator: :func:`cddopt.lpv.relative_deflection_state_space`).
+#: The library's functions keep the paper's as their default (their results as before);
+#: the study schema's default, with its reason, is relative_deflection
+#: (cddopt.study.schema.ModelSection).
 GRIPPER_OUTPUTS: tuple[str, ...] = ("relative_deflection", "paper_double_integral")
-#: relative_deflection: a beam at rest has x_g = x_m (no static deflection without force),
-#: whatever l did meanwhile; the paper's ∬ a_g keeps a velocity error after l has changed
-#: under load (0.39 mm/s after one 0.1 m move with Z moving, r = 12 mm: docs/model.md §2.4).
-DEFAULT_GRIPPER_OUTPUT: str = "relative_deflection"
 
 
 @dataclass(frozen=True, slots=True)

@@ -115,3 +115,14 @@ def test_an_unknown_gripper_output_is_refused(beams):
     b = beams["paper_double_integral"]
     with pytest.raises(ParameterError, match="gripper_output"):
         type(b)(b.radius, b.ag, b.am, "rigid")
+
+
+def test_the_study_schema_offers_the_library_choices():
+    from typing import get_args
+
+    from cddopt.chain import GRIPPER_OUTPUTS
+    from cddopt.study.schema import ModelSection
+
+    ann = ModelSection.model_fields["gripper_output"].annotation
+    assert set(get_args(ann)) == set(GRIPPER_OUTPUTS)
+    assert ModelSection().gripper_output == "relative_deflection"
