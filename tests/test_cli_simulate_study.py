@@ -84,6 +84,7 @@ def test_study_plant_and_chain_settings_are_used_and_flags_override(tmp_path):
         model:
           fem: {n_elements: 40}
           grid: {n_lengths: 8, min_length: 0.35, max_length: 0.5}
+          gripper_output: paper_double_integral   # build_lpv's default below
         controller: {derivative_freq_hz: 1200.0}
         solver: {step: 5.0e-5}
         studies: {table1: {lengths: [0.36, 0.45]}}
