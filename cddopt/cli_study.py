@@ -324,6 +324,15 @@ def _run_locked(study, study_text: str, out_dir: Path, cache_dir: Path, n_jobs: 
         _finish_shard(run_, payload, out_dir, cache_dir, shard)
         return
     path, tables = _write_run_files(payload, out_dir, cache_dir)
+    if study.codesign is not None:  # the direct strategy after the sequential designs
+        from cddopt.study.codesign_report import run_and_report
+        from cddopt.study.codesign_run import CodesignFailed
+
+        try:
+            run_and_report(study, run_.results, payload, out_dir, cache_dir, n_jobs, backend,
+                           lambda s: typer.echo(s, err=True))
+        except CodesignFailed as exc:
+            _fail(f"co-design: {exc}", EXIT_PARTIAL)
     hits, misses = sum(run_.hits.values()), sum(run_.misses.values())
     if summary:
         typer.echo(_summary(tables))
@@ -415,8 +424,10 @@ def _summary(tables) -> str:
     from cddopt.study.rows import MEETS
 
     def label(r) -> str:
+        robust = "" if r.get("robust") is None else (
+            ", robust" if r["robust"] else ", not robust")
         return (f"r = {r['radius [m]'] * 1e3:g} mm {r['controller']} (TV1 {r['TV1']:.3g}, "
-                f"TV2 {r['TV2']:.3g})")
+                f"TV2 {r['TV2']:.3g}{robust})")
 
     out = []
     groups: list[tuple[str, list]] = []
@@ -438,6 +449,11 @@ def _summary(tables) -> str:
                        + (f": {ok[0]['verdict']}" if ok[0].get("verdict") else ""))
         else:
             out.append(f"{what}: no stable design of {len(rows)}")
+        judged = [r for r in rows if r.get("robust") is not None]
+        if judged:
+            out.append(f"  {sum(bool(r['robust']) for r in judged)} of {len(judged)} robust "
+                       "(the drive's loop stable with M_S within the limit at every frozen "
+                       "length)")
     if tables.get("failures"):
         out.append(f"{len(tables['failures'])} job(s) did not succeed (failures.csv)")
     return "\n".join(out)

@@ -20,12 +20,16 @@ import numpy as np
 from cddopt.study.rows import (  # noqa: F401 - TUNED_ROLES, credible_row, _verdict re-exported
     _LPV,
     _LTI,
+    MARGIN_COLUMNS,
     MEETS,
     SETTLE_COLUMNS,
     TUNED_ROLES,
     _status,
     _verdict,
     credible_row,
+    job_metrics,
+    ltv_columns,
+    margin_columns,
     settle_columns,
 )
 from cddopt.verdict import NONE_REACHES, REACH_PROBLEM
@@ -47,14 +51,14 @@ def _metrics(res: dict[str, Any], metrics: dict[str, Any] | None, study: dict[st
 
     verdict = _verdict(res, metrics, study)
     row = {"TV1": tv1, "TV2": tv2, "RMS gripper error [m]": get("rms_gripper_error"),
-           "position bandwidth [Hz]": get("position_bandwidth_hz"),
+           "rigid-body P frequency [Hz]": get("rigid_p_freq_hz"),
            "peak force [N]": get("peak_force"),
            "saturated [%]": get("saturated_fraction", 100.0),
            "end-of-move error [%]": get("end_of_move_error", 100.0),
            **settle_columns(m)}
-    if margins:
-        row.update({"GM [dB]": get("gain_margin_db"), "PM [deg]": get("phase_margin_deg"),
-                    "M_S": get("m_s"), "M_T": get("m_t")})
+    row.update(margin_columns(m, verdict))
+    if role in ("lti_sweep", "lpv_interp", "lpv_opt"):
+        row.update(ltv_columns(m))
     row.update({MEETS: verdict.meets, "verdict": verdict.label,
                 "status": _status(res, role), "message": str(res["message"])})
     return row
@@ -71,11 +75,11 @@ def _shown_gains(g: np.ndarray, kind: str, metrics: dict[str, Any] | None,
     """Gains as reported: a term below :data:`GAIN_RESOLUTION` of the largest is 0.
 
     Each gain is compared as a force per metre of error at the loop's scale
-    ω = 2π·max(1 Hz, position bandwidth): |K_P|, |K_I|/ω, |K_D| ω; an LPV slope K_X1
+    ω = 2π·max(1 Hz, rigid-body P frequency): |K_P|, |K_I|/ω, |K_D| ω; an LPV slope K_X1
     counts with the length span Δl (its largest change of K_X over the range).
     """
     g = np.asarray(g, dtype=float).copy()
-    f = max(1.0, float((metrics or {}).get("position_bandwidth_hz") or 1.0))
+    f = max(1.0, float((metrics or {}).get("rigid_p_freq_hz") or 1.0))
     w = 2 * math.pi * f
     unit = np.array([1.0, 1.0 / w, w])
     if kind == "lti":
@@ -128,8 +132,8 @@ class _PaperJobs:
         row = dict(extra)
         if j.get("done"):
             res = j["result"]
-            row.update(_gains(res, cols, j.get("metrics"), self.lrange))
-            row.update(_metrics(res, j.get("metrics"), self.study, j["role"], margins))
+            row.update(_gains(res, cols, job_metrics(j), self.lrange))
+            row.update(_metrics(res, job_metrics(j), self.study, j["role"], margins))
         else:
             row.update({name: None for name, _ in cols})
             reason = self.results["failures"].get(j["job_id"].replace("/", "__"), "not run")
@@ -198,7 +202,7 @@ def _table3(run: _PaperJobs) -> list[dict[str, Any]]:
                     row = {"controller": label,
                            **{n: (row[_LTI[i // 2][0]] if i % 2 == 0 else 0.0)
                               for n, i in _LPV},
-                           **_metrics(j["result"], j.get("metrics"), run.study, j["role"])}
+                           **_metrics(j["result"], job_metrics(j), run.study, j["role"])}
                 t3.append(row)
             else:
                 t3.append(run.row_of(j, _LPV, {"controller": label}))
@@ -222,7 +226,7 @@ def _tradeoff(run: _PaperJobs) -> list[dict[str, Any]]:
                 row["first mode min [Hz]"] = float(f1.min())
                 row["first mode max [Hz]"] = float(f1.max())
             if j.get("done"):
-                row.update({k: v for k, v in _metrics(j["result"], j.get("metrics"),
+                row.update({k: v for k, v in _metrics(j["result"], job_metrics(j),
                                                       run.study, j["role"]).items()
                             if k != "message"})
             else:
