@@ -36,9 +36,10 @@ model:
   # the 1.2 kg gripper sits in between; k = 1 is the paper's affine law (12 % off-grid).
   fit: {basis: auto, degree: 1}
   # x_g = x_m + d, d the elastic part of (a_g - a_m)/F_m (docs/model.md §2.4): a beam
-  # at rest has x_g = x_m (no deflection without force), whatever l did meanwhile.  The paper's x_g = double
-  # integral of a_g keeps a velocity error once l has changed under load (0.39 mm/s after
-  # one 0.1 m move with Z moving, r = 12 mm, any loop); configs/*-double-integral.yaml.
+  # at rest has x_g = x_m (no deflection without force), whatever l did meanwhile.  The
+  # paper's x_g = double integral of a_g keeps a velocity error once l has changed under
+  # load (0.39 mm/s after one 0.1 m move with Z moving, r = 12 mm, any loop): the variant
+  # configs/*-double-integral.yaml.
   gripper_output: relative_deflection
 
 # The stroke (reference amplitude) is 0.1 m: a feeder-to-board move of a placement head.
