@@ -26,8 +26,8 @@ from cddopt.lpv import (
 from cddopt.model import LENGTH_RANGE_M, BeamParameters, BeamTheory
 from cddopt.reduction import CBModel, craig_bampton
 
-__all__ = ["BeamLPV", "basis_summary", "build_lpv", "fit_beam_lpv", "length_grid", "lpv_fit_report",
-           "midpoints", "reduced_models"]
+__all__ = ["GRIPPER_OUTPUTS", "BeamLPV", "basis_summary", "build_lpv", "fit_beam_lpv",
+           "length_grid", "lpv_fit_report", "midpoints", "reduced_models"]
 
 
 def length_grid(n_lengths: int = 20, length_range: tuple[float, float] = LENGTH_RANGE_M
@@ -60,13 +60,34 @@ def reduced_models(
     ]
 
 
+#: How the gripper position x_g is formed from the LPV models (docs/model.md §2.4):
+#: ``paper_double_integral`` — x_g = ∬ a_g, the paper's (eqs. 12–14 realised for a_g/F_m,
+#: integrated twice); ``relative_deflection`` — x_g = x_m + d, d the gripper's deflection
+#: relative to the motor, the elastic part of (a_g − a_m)/F_m / s² (no rigid mode, no
+#: integrator: :func:`cddopt.lpv.relative_deflection_state_space`).
+#: The library's functions keep the paper's as their default (their results as before);
+#: the study schema's default, with its reason, is relative_deflection
+#: (cddopt.study.schema.ModelSection).
+GRIPPER_OUTPUTS: tuple[str, ...] = ("relative_deflection", "paper_double_integral")
+
+
 @dataclass(frozen=True, slots=True)
 class BeamLPV:
-    """The two SISO LPV models of the beam subsystem, F_m → a_g and F_m → a_m."""
+    """The two SISO LPV models of the beam subsystem, F_m → a_g and F_m → a_m.
+
+    ``gripper_output`` (:data:`GRIPPER_OUTPUTS`) says how the closed loop forms x_g from
+    them (:func:`cddopt.lpv.relative_deflection_state_space` for ``relative_deflection``).
+    """
 
     radius: float
     ag: AffineLPV
     am: AffineLPV
+    gripper_output: str = "paper_double_integral"
+
+    def __post_init__(self) -> None:
+        if self.gripper_output not in GRIPPER_OUTPUTS:
+            raise ParameterError(f"gripper_output must be one of {GRIPPER_OUTPUTS}, "
+                                 f"got {self.gripper_output!r}")
 
     @property
     def length_range(self) -> tuple[float, float]:
@@ -77,10 +98,12 @@ class BeamLPV:
 
 
 def build_lpv(models: Sequence[CBModel], basis: Basis | None = None,
-              gain_kind: GainKind = "low-frequency") -> BeamLPV:
-    """Fit both SISO LPV models on reduced models over a grid."""
+              gain_kind: GainKind = "low-frequency",
+              gripper_output: str = "paper_double_integral") -> BeamLPV:
+    """Fit both SISO LPV models on reduced models over a grid; ``gripper_output`` says
+    how x_g is formed from them (:data:`GRIPPER_OUTPUTS`)."""
     return BeamLPV(models[0].radius, fit_affine_lpv(models, "ag", basis, gain_kind),
-                   fit_affine_lpv(models, "am", basis, gain_kind))
+                   fit_affine_lpv(models, "am", basis, gain_kind), gripper_output)
 
 
 def midpoints(grid: Sequence[float]) -> np.ndarray:
@@ -96,6 +119,7 @@ def fit_beam_lpv(
     degree: int = 1,
     gain_kind: GainKind = "low-frequency",
     offgrid: Sequence[CBModel] | Callable[[], Sequence[CBModel]] | None = None,
+    gripper_output: str = "paper_double_integral",
 ) -> tuple[BeamLPV, BasisChoice | None]:
     """Fit both SISO LPV models with a given basis or, for ``basis="auto"``, the best one.
 
@@ -112,6 +136,8 @@ def fit_beam_lpv(
     offgrid : sequence of CBModel, or a callable returning them
         Fresh reduced models between the grid lengths; required (only) for ``"auto"``,
         called only then.
+    gripper_output : str
+        :data:`GRIPPER_OUTPUTS`; the basis is chosen on a_g and a_m either way.
 
     Returns
     -------
@@ -123,9 +149,9 @@ def fit_beam_lpv(
             raise ParameterError("basis 'auto' needs the off-grid reduced models")
         off = offgrid() if callable(offgrid) else offgrid
         choice = select_basis(models, off, auto_candidates(degree), gain_kind)
-        return build_lpv(models, choice.basis, gain_kind), choice
+        return build_lpv(models, choice.basis, gain_kind, gripper_output), choice
     b = Basis.parse(basis, degree) if isinstance(basis, str) else basis
-    return build_lpv(models, b, gain_kind), None
+    return build_lpv(models, b, gain_kind, gripper_output), None
 
 
 def basis_summary(requested: str, lpv: BeamLPV, offgrid_freq_rel_err: float,

@@ -132,12 +132,16 @@ def _affine_from_payload(p: dict[str, Any]) -> AffineLPV:
 
 
 def lpv_to_payload(m: BeamLPV) -> dict[str, Any]:
-    return {"radius": m.radius, "ag": _affine_to_payload(m.ag), "am": _affine_to_payload(m.am)}
+    out = {"radius": m.radius, "ag": _affine_to_payload(m.ag), "am": _affine_to_payload(m.am)}
+    if m.gripper_output != "paper_double_integral":  # the paper's payload stays as it was
+        out["gripper_output"] = m.gripper_output
+    return out
 
 
 def lpv_from_payload(p: dict[str, Any]) -> BeamLPV:
     return BeamLPV(float(p["radius"]), _affine_from_payload(p["ag"]),
-                   _affine_from_payload(p["am"]))
+                   _affine_from_payload(p["am"]),
+                   str(p.get("gripper_output", "paper_double_integral")))
 
 
 # --------------------------------------------------------------------------- tuning
