@@ -30,7 +30,16 @@ from collections.abc import Sequence
 from typing import Any
 
 from cddopt.model import BeamParameters
-from cddopt.study.rows import MEETS, _status, _verdict, job_metrics, settle_columns
+from cddopt.study.rows import (
+    MARGIN_COLUMNS,
+    MEETS,
+    _status,
+    _verdict,
+    job_metrics,
+    ltv_columns,
+    margin_columns,
+    settle_columns,
+)
 
 __all__ = ["design_rows", "design_space_tables", "pareto_front"]
 
@@ -100,7 +109,15 @@ _METRIC_COLUMNS = {
 }
 #: Metric keys that are columns already (TV1, TV2) or inputs, not results.
 _NOT_COLUMNS = frozenset({"tv1", "tv2", "moving_mass", "kp_min", "settle_time_worst",
-                          "settle_time_mean", "settle_never", "settle_moves"})
+                          "settle_time_mean", "settle_never", "settle_moves",
+                          # margins and LTV evidence: columns through rows.margin_columns
+                          # and rows.ltv_columns, named as in every table
+                          "first_crossover_hz", "last_crossover_hz", "n_crossovers",
+                          "gain_margin_db", "phase_margin_deg", "delay_margin_s", "m_s",
+                          "m_s_length", "m_t", "frozen_stable", "loop_sampled",
+                          "margin_lengths", "ltv_rate_bound", "ltv_rate_bound_length",
+                          "fastest_rate", "fastest_run_stable", "fastest_run_bounded",
+                          "ltv_proven"})
 #: (the move-and-settle times are columns through :func:`rows.settle_columns`)
 
 
@@ -139,50 +156,6 @@ def _rms_force(job: dict[str, Any] | None) -> float | None:
     return math.sqrt(sum(x * x for x in f) / len(f)) if f else None
 
 
-def _frozen_margins(job: dict[str, Any] | None, lpv, frame, study: dict[str, Any]
-                    ) -> dict[str, float | None]:
-    """The worst gain and phase margins and the range of the gain crossover of the loop
-    frozen at the grid's shortest, middle and longest length (docs/model.md §4)."""
-    import numpy as np
-
-    from cddopt.closed_loop import ClosedLoopModel
-    from cddopt.controllers import expand_gains
-    from cddopt.export import PidLaw, gain_schedule, loop_gain
-    from cddopt.metrics import loop_margins
-
-    keys = ("GM min [dB]", "PM min [deg]", "crossover min [Hz]", "crossover max [Hz]")
-    if job is None or not job.get("done") or lpv is None or not job["result"]["stable"]:
-        return dict.fromkeys(keys)
-    g = study["model"]["grid"]
-    lo, hi = float(g["min_length"]), float(g["max_length"])
-    c = study["controller"]
-    wd = 2 * math.pi * float(c["derivative_freq_hz"])
-    g6 = expand_gains(np.asarray(job["result"]["gains"], float), job["controller"])
-    model = ClosedLoopModel(lpv, frame)
-    gms, pms, wcs = [], [], []
-    for length in (lo, 0.5 * (lo + hi), hi):
-        kp, ki, kd = (float(v) for v in gain_schedule(g6, [length])[:, 0])
-        m = loop_margins(loop_gain(model.plant_to_encoder(length), PidLaw(kp, ki, kd, wd)))
-        gms.append(20 * math.log10(m["gm"]) if m["gm"] > 0 else -math.inf)
-        pms.append(float(m["pm_deg"]))
-        wcs.append(float(m["w_gc"]) / (2 * math.pi))
-    finite = [w for w in wcs if math.isfinite(w)]
-    return dict(zip(keys, (min(gms), min(pms), min(finite) if finite else None,
-                           max(finite) if finite else None), strict=True))
-
-
-def _models(results: dict[str, Any], study: dict[str, Any]):
-    """The LPV model of every radius (from results.h5) and the frame, for the margins."""
-    from cddopt.study.physics import frame_params
-    from cddopt.study.results import study_of_results
-    from cddopt.study.serialize import lpv_from_payload
-
-    lpvs = {float(m["radius"]): lpv_from_payload(m["lpv"])
-            for m in results["models"].values() if "lpv" in m}
-    return lpvs, frame_params(study_of_results(results))
-
-
-#: What an engineer trades: the settle time of the gripper (the time to the next pick).
 SETTLE = "settle time gripper [s]"
 
 #: The fronts of each trajectory: (flag column, (x objective, y objective)), minimised.
@@ -202,7 +175,6 @@ def design_rows(results: dict[str, Any], study: dict[str, Any]) -> list[dict[str
     """One row per design of the design_space, with robustness and front flags."""
     designs = json.loads(results["meta"].get("designs", "[]") or "[]")
     beam = BeamParameters(**study["plant"]["beam"])
-    lpvs, frame = _models(results, study) if designs else ({}, None)
     rows = []
     for d in designs:
         job = _job(results, d["job_id"])
@@ -228,7 +200,9 @@ def design_rows(results: dict[str, Any], study: dict[str, Any]) -> list[dict[str
             "controller": _LABEL[d["controller"]], **_gain_columns(job),
             "TV1": tv1, "TV2": tv2, **_metric_columns(metrics), **settle_columns(metrics),
             "RMS force [N]": _rms_force(job),
-            **_frozen_margins(job, lpvs.get(float(d["radius"])), frame, study),
+            # the drive loop's margins and the time-varying evidence, as the tables give them
+            **(margin_columns(metrics, verdict) if verdict else dict.fromkeys(MARGIN_COLUMNS)),
+            **ltv_columns(metrics),
             "worst TV1": worst1, "worst TV2": worst2,
             "stable plants": f"{n_stable}/{len(var) + 1}",
             MEETS: bool(verdict and verdict.meets),
