@@ -50,8 +50,6 @@ import numpy as np
 try:
     import matplotlib as mpl
     import matplotlib.style
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
     from matplotlib.lines import Line2D
 except ImportError as exc:  # pragma: no cover - matplotlib is a main dependency
     raise ImportError("figures need matplotlib (pip install 'matplotlib>=3.8')") from exc
@@ -60,8 +58,8 @@ from cddopt.chain import BeamLPV
 from cddopt.lpv import AffineLPV
 from cddopt.metrics import loop_margins
 from cddopt.model import BeamParameters
-from cddopt.reduction import CBModel
 from cddopt.simulate import ClosedLoopModel
+from cddopt.study.figure_kit import PALETTE, RadiusModels, StudyFigure, _jobs, _new, _rkey
 from cddopt.study.physics import fit_radius, frame_params, reduced_at
 from cddopt.study.report import TV_LIMIT
 from cddopt.study.rows import MEETS, MEETS_TEXT
@@ -73,10 +71,6 @@ __all__ = ["FORMATS", "STYLE", "RadiusModels", "StudyFigure", "build_figures",
 
 #: Formats written by :func:`save_figures`.
 FORMATS: tuple[str, ...] = ("png", "svg")
-
-#: Colours (colour-blind safe, Okabe–Ito) used in a fixed order.
-PALETTE = ("#0072B2", "#D55E00", "#009E73", "#CC79A7", "#E69F00", "#56B4E9", "#F0E442",
-           "#000000")
 
 #: The one visual encoding of a design on every page and figure: colour = beam radius
 #: (:func:`radius_colors`), marker = controller (:data:`CONTROLLER_MARKER`), fill = the
@@ -163,52 +157,7 @@ def _style() -> Iterator[None]:
         yield
 
 
-@dataclass(frozen=True)
-class StudyFigure:
-    """One figure of a run: ``name`` (file stem), ``section`` of the HTML page, text."""
-
-    name: str
-    section: str  # "summary" | "design" | "models" | "responses" | "gains"
-    title: str
-    caption: str
-    figure: Figure
-
-    def lines(self) -> dict[str, Line2D]:
-        """Every data line of the figure by its ``gid``."""
-        return {ln.get_gid(): ln for ax in self.figure.axes for ln in ax.get_lines()
-                if ln.get_gid()}
-
-
 # =========================================================================== models
-@dataclass(frozen=True)
-class RadiusModels:
-    """What the model figures of one radius need.
-
-    Attributes
-    ----------
-    radius : float
-        m.
-    lpv : BeamLPV
-        The fitted LPV pair the designs were tuned with.
-    lengths : tuple of float
-        Shortest, middle and longest grid length, m.
-    reduced : tuple of CBModel
-        Reduced models at ``lengths``.
-    lpv_source : str
-        Where ``lpv`` came from: ``"results"``, ``"cache"`` or ``"refitted"``.
-    """
-
-    radius: float
-    lpv: BeamLPV
-    lengths: tuple[float, float, float]
-    reduced: tuple[CBModel, ...]
-    lpv_source: str
-
-
-def _rkey(r: float) -> str:
-    return f"r{r:.6g}"
-
-
 def study_of(results: dict[str, Any]) -> Study:
     from cddopt.study.results import study_of_results
 
@@ -301,13 +250,6 @@ def displacement_frfs(models: RadiusModels, frame, freq_hz: np.ndarray
         out[("xg", "reduced", l)] = cb.frf("xg", freq_hz)
         out[("xg", "lpv", l)] = models.lpv.ag.frf(l, freq_hz) / s2
     return out
-
-
-def _new(w: float, h: float, nrows: int = 1, ncols: int = 1, **kw):
-    fig = Figure(figsize=(w, h), layout="constrained")
-    FigureCanvasAgg(fig)
-    axes = fig.subplots(nrows, ncols, squeeze=False, **kw)
-    return fig, axes
 
 
 def _length_colors(n: int) -> list[str]:
@@ -456,14 +398,6 @@ def _loci_figure(m: RadiusModels, out: str, results) -> StudyFigure:
 
 
 # =========================================================================== responses
-def _jobs(results, role: str, radius: float | None = None) -> list[dict[str, Any]]:
-    out = [j for j in results["jobs"].values() if j["role"] == role
-           and j.get("group", "paper") == "paper"
-           and (radius is None or math.isclose(j["radius"], radius)) and j.get("done")
-           and "response" in j]
-    return sorted(out, key=lambda j: (j["radius"], j["fixed_length"]))
-
-
 def _status_text(res) -> str:
     """Empty for a converged stable design, else what went wrong, in parentheses."""
     if not res["stable"]:

@@ -18,7 +18,7 @@ from cddopt.drive import Drive
 from cddopt.loop_metrics import _grid, loop_margins_at, sampled_loop
 from cddopt.simulate import ClosedLoopModel
 from cddopt.study.design import unpack_margins
-from cddopt.study.figures import PALETTE, RadiusModels, StudyFigure, _jobs, _new, _rkey
+from cddopt.study.figure_kit import PALETTE, RadiusModels, StudyFigure, _jobs, _new, _rkey
 
 __all__ = ["drive_loop_figure", "margins_against_length_figure"]
 

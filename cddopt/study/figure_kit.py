@@ -1,0 +1,87 @@
+"""The pieces every figure module shares: the palette, the figure record, the models of
+one radius, a new constrained-layout figure and the tuned jobs of a role.
+
+Kept apart from :mod:`cddopt.study.figures` so that the drive-loop figures
+(:mod:`cddopt.study.loop_figures`), which the figure list of a run includes, need not
+import it back (tests/test_import_cycles.py).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
+from matplotlib.lines import Line2D
+
+from cddopt.chain import BeamLPV
+from cddopt.reduction import CBModel
+
+__all__ = ["PALETTE", "RadiusModels", "StudyFigure"]
+
+#: Colours (colour-blind safe, Okabe–Ito) used in a fixed order.
+PALETTE = ("#0072B2", "#D55E00", "#009E73", "#CC79A7", "#E69F00", "#56B4E9", "#F0E442",
+           "#000000")
+
+
+@dataclass(frozen=True)
+class StudyFigure:
+    """One figure of a run: ``name`` (file stem), ``section`` of the HTML page, text."""
+
+    name: str
+    section: str  # "summary" | "design" | "models" | "responses" | "gains"
+    title: str
+    caption: str
+    figure: Figure
+
+    def lines(self) -> dict[str, Line2D]:
+        """Every data line of the figure by its ``gid``."""
+        return {ln.get_gid(): ln for ax in self.figure.axes for ln in ax.get_lines()
+                if ln.get_gid()}
+
+
+@dataclass(frozen=True)
+class RadiusModels:
+    """What the model figures of one radius need.
+
+    Attributes
+    ----------
+    radius : float
+        m.
+    lpv : BeamLPV
+        The fitted LPV pair the designs were tuned with.
+    lengths : tuple of float
+        Shortest, middle and longest grid length, m.
+    reduced : tuple of CBModel
+        Reduced models at ``lengths``.
+    lpv_source : str
+        Where ``lpv`` came from: ``"results"``, ``"cache"`` or ``"refitted"``.
+    """
+
+    radius: float
+    lpv: BeamLPV
+    lengths: tuple[float, float, float]
+    reduced: tuple[CBModel, ...]
+    lpv_source: str
+
+
+def _rkey(r: float) -> str:
+    return f"r{r:.6g}"
+
+
+def _new(w: float, h: float, nrows: int = 1, ncols: int = 1, **kw):
+    fig = Figure(figsize=(w, h), layout="constrained")
+    FigureCanvasAgg(fig)
+    axes = fig.subplots(nrows, ncols, squeeze=False, **kw)
+    return fig, axes
+
+
+
+def _jobs(results, role: str, radius: float | None = None) -> list[dict[str, Any]]:
+    out = [j for j in results["jobs"].values() if j["role"] == role
+           and j.get("group", "paper") == "paper"
+           and (radius is None or math.isclose(j["radius"], radius)) and j.get("done")
+           and "response" in j]
+    return sorted(out, key=lambda j: (j["radius"], j["fixed_length"]))
