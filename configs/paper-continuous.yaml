@@ -4,7 +4,7 @@
 # idealised loop when paper.yaml gets a drive.  Everything else as in paper.yaml.
 #
 # The paper's studies (da Silva, Desmet, Van Brussel 2008, Tables I-IV) on the
-# defaults of docs/model.md §1. Every value is SI; see README "Study file" for every key.
+# defaults of docs/model.md §1. Every value is SI; see docs/study-file.md for every key.
 name: paper-continuous
 description: >-
   X axis of the pick-and-place robot: LTI and LPV PID tuned by Levenberg-Marquardt
@@ -86,7 +86,7 @@ verdict:                              # when a design counts (cddopt.verdict)
   settle_band: 50.0e-6
 
 solver: {method: fast, step: null}
-optimiser:                            # LM tuning inside the physical gain box (README "Tuning")
+optimiser:                            # LM tuning inside the physical gain box (docs/development.md "Tuning")
   # simulations per tuning, all starts included: the most any tuning of this study needs
   # is 776 (r = 10 mm, optimised LPV PID: the saturated cost is flat); 1000 leaves margin
   max_evaluations: 1000
