@@ -207,10 +207,12 @@ def export(
         emit_json(_json_record(rec))
         return
     folder = out if out is not None else run_dir / "export" / rec["design"].replace("/", "__")
-    try:
-        folder.mkdir(parents=True, exist_ok=True)
+    from cddopt.study import fsio
+
+    try:  # the one folder maker and atomic writer (never through a symlink)
+        fsio.make_folder(folder)
         for name, text in _csv_files(rec).items():
-            (folder / name).write_text(text, encoding="utf-8")
+            fsio.atomic_write(folder / name, text)
     except OSError as exc:
         _fail(f"cannot write the export into {folder}: {exc.strerror or exc}", EXIT_IO)
     typer.echo(f"{rec['design']}: {rec['discrete_method']} at T = {rec['sample_period']:g} s "

@@ -78,8 +78,10 @@ def init(
     if out.exists() and not force:
         _fail(f"{out} exists; --force overwrites it", EXIT_IO)
     text = study_template(name, ref, study)
-    try:
-        out.write_text(text, encoding="utf-8")
+    from cddopt.study import fsio
+
+    try:  # the one atomic writer (never through a symlink)
+        fsio.atomic_write(out, text)
     except OSError as exc:
         _fail(f"cannot write {out}: {exc.strerror or exc}", EXIT_IO)
     load_study(out)  # the file written is a valid study

@@ -142,7 +142,7 @@ def test_without_a_study_the_shipped_paper_study_gives_every_default():
 
 def test_a_peak_force_above_the_study_limit_is_flagged():
     args = ["simulate", "--gains", "700196.44,19016360.7,14573.38", "--reference", "pulses",
-            "--force-limit", "1e9"]
+            "--force-limit", "1e6"]
     out = json.loads(runner.invoke(app, args + ["--json"]).stdout)
     assert out["metrics"]["peak_force"] > 2000.0
     assert len(out["flags"]) == 1 and "exceeds the force limit 2000 N" in out["flags"][0]
