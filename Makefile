@@ -23,7 +23,7 @@ run: $(STAMP)
 
 ## the test suite CI runs (slow studies excluded)
 test: $(STAMP)
-	$(PY) -m pytest -m "not slow" -q
+	$(PY) -m pytest -m "not slow" -q --durations=15
 
 test-all: $(STAMP)
 	$(PY) -m pytest -q
