@@ -239,6 +239,7 @@ def test_full_run_has_design_space_tables(tiny, full_run):
             assert r["credible"] == (r["meets"] or r["verdict"].startswith("TV2 ="))
 
 
+@pytest.mark.slow  # 15-25 s each on 2 cores: `make test-all` runs it
 def test_union_of_shards_equals_full_run(tiny_file, full_run, tmp_path):
     base, full_tables = full_run
     runner = CliRunner()
@@ -272,6 +273,7 @@ def test_missing_shard_is_reported(tiny, tiny_file, tmp_path):
                if r["radius [m]"] == 0.012)
 
 
+@pytest.mark.slow  # 15-25 s each on 2 cores: `make test-all` runs it
 def test_shards_of_other_studies_do_not_merge(tiny, tiny_file, tmp_path):
     res = CliRunner().invoke(app, ["run", str(tiny_file), "-q", "--shard", "2/3", "--out",
                                    str(tmp_path / "run"), "--cache", str(tmp_path / "cache")])
@@ -310,6 +312,7 @@ def test_unreachable_scheduler_is_a_clear_error():
             pass
 
 
+@pytest.mark.slow  # 15-25 s each on 2 cores: `make test-all` runs it
 def test_dask_local_cluster_equals_serial(tiny_file, full_run, tmp_path):
     pytest.importorskip("distributed")
     base, full_tables = full_run

@@ -423,6 +423,7 @@ def test_orphaned_workers_stop_after_the_parent_is_killed(tmp_path, reference):
     _assert_same_results(reference[0], tmp_path / "results" / "smoke")
 
 
+@pytest.mark.slow  # 15-25 s each on 2 cores: `make test-all` runs it
 def test_two_runs_on_one_cache_at_the_same_time(tmp_path, reference):
     (tmp_path / "smoke.yaml").write_text(SMOKE_TEXT)
     procs = [_start(tmp_path, "--out", out, "--cache", "shared") for out in ("a", "b")]
