@@ -57,7 +57,9 @@ trajectories:
 
 controller:
   derivative_freq_hz: 1000.0          # derivative filter corner (docs/model.md §3 default)
-  sample_period: null                 # continuous-time PID
+  # s: 8 kHz, the position-loop rate of a servo drive of this class (drives close it at
+  # 4-16 kHz); the PID is sampled, its output held (ZOH) between samples
+  sample_period: 1.25e-4
   # N: peak force of an iron-core linear motor sized for this 28 kg axis (motors of this
   # class give 1.5-3 kN peak); 2 kN is 7 g on the moving mass.
   force_limit: 2000.0
@@ -67,6 +69,12 @@ controller:
     # the derivative kicks the motor with K_D*w_d*stroke at every edge of the reference.
     derivative: 0.0
   anti_windup: true                   # conditional integration while F_m is saturated
+  drive:                              # around the PID (docs/model.md §3, §6 "The drive's loop")
+    delay_samples: 1                  # read the encoder, compute, write: one sample
+    # Hz: the force (current) loop of a linear-motor drive; 1-3 kHz at a 16 kHz PWM, an
+    # iron-core motor's winding inductance puts it at the low end; first-order lag
+    current_loop_bandwidth_hz: 1000.0
+    current_loop_order: 1
 
 studies:
   table1: {enabled: true, lengths: [0.33, 0.43, 0.53], trajectory: step}
