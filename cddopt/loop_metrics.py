@@ -559,8 +559,9 @@ class SensitivityPeaks:
     robustness penalty (:class:`cddopt.tuning.RobustnessPenalty`).
 
     Everything but the PID is gain-independent: the product F · z^(−d) · P of each
-    length is evaluated once on that length's grid (:func:`loop_margins_at`'s grid,
-    without refinement), so a gain set costs one PID response per length and a maximum.
+    length is evaluated once on that length's grid (:func:`loop_margins_at`'s grid), so
+    a gain set costs one PID response per length, a maximum and its refinement (as
+    :func:`loop_margins_at`: the same M_S as the verdict's).
     A length whose frozen loop (closed-loop poles) is unstable reports ``inf``.
 
     Parameters
@@ -578,13 +579,14 @@ class SensitivityPeaks:
         self.wd = float(model.controller.derivative_omega)
         self.ts = drive.sample_period
         self.lengths = np.asarray(model.check_lengths(np.asarray(lengths, float)), float)
-        self._loops, self._lam, self._rest = [], [], []
+        self._loops, self._f, self._lam, self._rest = [], [], [], []
         for length in self.lengths:
             fm = first_mode(float(length)) if drive.scheduled_notch else None
             loop = sampled_loop(model.plant_to_encoder(float(length)), (1.0, 0.0, 0.0),
                                 self.wd, drive, float(length), fm)
             f = _grid(loop)
             self._loops.append(loop)
+            self._f.append(f)
             self._lam.append(loop.plant.lam(f))
             self._rest.append(loop.response(f))  # K_P = 1: F · delay · P
 
@@ -594,18 +596,36 @@ class SensitivityPeaks:
         a = math.exp(-self.wd * self.ts)
         return kp + ki * self.ts / (lam - 1.0) + kd * self.wd * (lam - 1.0) / (lam - a)
 
-    def m_s(self, gains) -> np.ndarray:
-        """M_S at each length (inf where the frozen loop is unstable)."""
+    def _at(self, i: int, kp: float, ki: float, kd: float) -> tuple[SampledLoop, np.ndarray]:
+        """The loop of length ``i`` with these gains and |S| on its grid."""
+        L = self._pid(self._lam[i], kp, ki, kd) * self._rest[i]
+        base = self._loops[i]
+        loop = SampledLoop(base.length, pid_loop_ss(kp, ki, kd, self.wd, self.ts),
+                           base.filters, base.delay_samples, base.plant, base.resonances)
+        return loop, np.abs(1.0 / (1.0 + L))
+
+    def profile(self, gains) -> tuple[np.ndarray, list[np.ndarray]]:
+        """M_S at each length (inf where the frozen loop is unstable) and |S| on each
+        length's grid (NaN where unstable: the same sizes for every gain set).  M_S is
+        the grid peak refined as :func:`loop_margins_at` refines it: the verdict's
+        value, not the grid's (which lies up to 0.3 % below it: 40 random gain sets × 5
+        lengths, r = 12 mm, the paper's drive)."""
         from cddopt.controllers import expand_gains, gains_at_length
 
         g6 = expand_gains(gains, self.kind)
-        out = np.empty(self.lengths.size)
+        ms, prof = np.empty(self.lengths.size), []
         for i, length in enumerate(self.lengths):
             kp, ki, kd = gains_at_length(g6, float(length))
-            L = self._pid(self._lam[i], kp, ki, kd) * self._rest[i]
-            loop = self._loops[i]
-            stable = SampledLoop(loop.length, pid_loop_ss(kp, ki, kd, self.wd, self.ts),
-                                 loop.filters, loop.delay_samples, loop.plant,
-                                 loop.resonances).stable()
-            out[i] = float(np.max(np.abs(1.0 / (1.0 + L)))) if stable else math.inf
-        return out
+            loop, s_abs = self._at(i, kp, ki, kd)
+            if not loop.stable():
+                ms[i] = math.inf
+                prof.append(np.full(s_abs.size, math.nan))
+                continue
+            ms[i] = _peak(lambda x, lp=loop: np.abs(1.0 / (1.0 + lp.response(x))),
+                          self._f[i], s_abs)[0]
+            prof.append(s_abs)
+        return ms, prof
+
+    def m_s(self, gains) -> np.ndarray:
+        """M_S at each length (inf where the frozen loop is unstable)."""
+        return self.profile(gains)[0]

@@ -283,8 +283,16 @@ class MoveAndSettle:
         return self._stack(r, r, 0.0)
 
 
-#: M_S excess (a fraction of the limit) that costs as much as an axis that never moves.
+#: M_S excess (a fraction of the hinge) that costs as much as an axis that never moves.
 ROBUSTNESS_EXCESS_SCALE: float = 0.1
+#: Where the penalty's hinge sits inside the verdict's M_S limit, a fraction of it: the
+#: hinge at (1 − 0.01) · limit (1.98 for the 6 dB limit 2, 0.09 dB inside).  A soft
+#: constraint's optimum lies on or just past its hinge, where the objective's pull meets
+#: the penalty's: with the hinge on the limit itself LM ended 3e-7 past it (Table I,
+#: r = 12 mm, l = 0.43 m: M_S 2.0000006 "> 2"), and a run stopped by ftol or the budget
+#: a little further.  1 % keeps that overshoot inside the verdict's limit by more than
+#: four orders of magnitude and costs the design nothing a drive engineer would trade.
+MS_HINGE_MARGIN: float = 0.01
 
 
 @dataclass(frozen=True, slots=True)
@@ -292,13 +300,24 @@ class RobustnessPenalty:
     """The tuner's robustness constraint M_S ≤ ``limit`` at every frozen length, as a
     least-squares block appended to the objective's residuals (so LM stays applicable)::
 
-        f_R,k = √(2 C₀ / K) · max(0, M_S(l_k)/limit − 1) / s        k = 1…K lengths
+        h = (1 − MS_HINGE_MARGIN) · limit                      the hinge
+        f_R,k = √(2 C₀ / K) · max(0, M_S(l_k)/h − 1) / s        k = 1…K lengths
+        f_S,kj = √(2 C₀ / (K N_k)) · max(0, |S(l_k, f_j)|/h − 1) / s    j = 1…N_k
 
     C₀ the objective's cost of an axis that never moves (its ``still`` residuals), s =
-    :data:`ROBUSTNESS_EXCESS_SCALE`: an M_S 10 % above the limit at every length costs as
-    much as not moving; within the limit the block is 0 (the optimum is the
-    objective's).  A length whose frozen loop is unstable counts as an excess of 1.
-    Continuous in the gains (a hinge), like the objective's TV2 block.
+    :data:`ROBUSTNESS_EXCESS_SCALE`: an M_S 10 % above the hinge at every length costs as
+    much as not moving; below the hinge the block is 0 (the optimum is the objective's).
+    The hinge sits :data:`MS_HINGE_MARGIN` inside the verdict's limit, so that a design
+    tuned onto it is judged robust.  A length whose frozen loop is unstable counts as an
+    excess of 1.  Continuous in the gains (a hinge), like the objective's TV2 block.
+
+    The second block (when ``profile`` is given) is the excess of |S| at every frequency
+    of each length's grid.  M_S alone is a max over frequency: where two peaks of |S|
+    are equal its gradient jumps, and LM stops on that kink above the limit (measured:
+    Table I, r = 12 mm, l = 0.53 m, from the 40 Hz start, LM stopped at M_S = 2.26 and,
+    with the hinge at 1.98, at 2.05).  The excess over every frequency is smooth
+    there and points where every peak above the hinge falls; it vanishes with the first
+    block, so the optimum is unchanged.
 
     Parameters
     ----------
@@ -306,22 +325,42 @@ class RobustnessPenalty:
         gains → M_S at each frozen length (e.g.
         :meth:`cddopt.loop_metrics.SensitivityPeaks.m_s`; inf = unstable there).
     limit : float
-        The M_S limit, > 1 (default 2, the 6 dB modulus margin).
+        The verdict's M_S limit, > 1 (default 2, the 6 dB modulus margin).
+    profile : callable, optional
+        gains → (M_S per length, |S| on each length's grid, NaN where unstable)
+        (:meth:`cddopt.loop_metrics.SensitivityPeaks.profile`); replaces ``peaks``.
     """
 
     peaks: Callable[[np.ndarray], np.ndarray]
     limit: float = 2.0
+    profile: Callable[[np.ndarray], tuple] | None = None
 
     def __post_init__(self) -> None:
         if not (isinstance(self.limit, (int, float)) and math.isfinite(self.limit)
                 and self.limit >= 1.0):
             raise ParameterError(f"M_S limit must be >= 1, got {self.limit!r}")
 
+    @property
+    def hinge(self) -> float:
+        """The M_S above which the penalty acts."""
+        return (1.0 - MS_HINGE_MARGIN) * self.limit
+
     def residuals(self, gains: np.ndarray, still_cost: float) -> np.ndarray:
-        ms = np.asarray(self.peaks(np.asarray(gains, float)), float)
-        excess = np.where(np.isfinite(ms), np.maximum(0.0, ms / self.limit - 1.0), 1.0)
+        g = np.asarray(gains, float)
+        if self.profile is None:
+            ms, prof = np.asarray(self.peaks(g), float), None
+        else:
+            ms, prof = self.profile(g)
+            ms = np.asarray(ms, float)
+        h = self.hinge
+        excess = np.where(np.isfinite(ms), np.maximum(0.0, ms / h - 1.0), 1.0)
         scale = math.sqrt(2.0 * max(still_cost, 1e-300) / max(ms.size, 1))
-        return scale * excess / ROBUSTNESS_EXCESS_SCALE
+        out = [scale * excess / ROBUSTNESS_EXCESS_SCALE]
+        for s_abs in prof or ():  # NaN (an unstable length, counted above): 0
+            s_abs = np.asarray(s_abs, float)
+            ex = np.where(np.isfinite(s_abs), np.maximum(0.0, s_abs / h - 1.0), 0.0)
+            out.append(scale / math.sqrt(max(s_abs.size, 1)) * ex / ROBUSTNESS_EXCESS_SCALE)
+        return np.concatenate(out)
 
 
 def make_objective(name: str = "tracking", *, band: float | None = None,

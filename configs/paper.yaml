@@ -114,6 +114,12 @@ optimiser:                            # LM tuning inside the physical gain box (
   # 20 mm is a loop that never settles (configs/paper-tracking.yaml keeps it).
   objective: move_and_settle
   settle_window: 0.5                  # the second half of each plateau: the dwell
+  # M_S <= verdict.ms_limit (the 6 dB modulus margin) of the drive's loop at every frozen
+  # length, in the tuning (cddopt.tuning.RobustnessPenalty, its hinge 1 % inside the
+  # limit): on the objective alone LM ends, with the drive in the loop, at loops only a
+  # delay-free model runs (Table I l = 0.53 m: M_S 2.13, PM 41 deg; the interpolated
+  # schedules through such designs at 12 and 20 mm: M_S 2.23, 2.03)
+  ms_penalty: true
 
 output:
   directory: results/{name}

@@ -10,6 +10,7 @@ import control
 import numpy as np
 import pytest
 
+from cddopt import loop_metrics as lm
 from cddopt.drive import Drive, LowPass, Notch, current_loop_section, filter_sections
 from cddopt.loop_metrics import loop_margins_at, margins_over_lengths, sampled_loop
 
@@ -208,18 +209,25 @@ def test_margins_over_lengths_worst_and_where(model):
 
 
 def test_sensitivity_peaks_of_the_tuner_match_the_margins(model):
-    """The tuner's fast M_S (grid only, gain-independent parts precomputed) against the
-    refined margins (themselves checked against python-control above)."""
+    """The tuner's fast M_S (gain-independent parts precomputed, the grid peak refined
+    as the margins refine it) against the refined margins (themselves checked against
+    python-control above): the verdict's value, not a grid's underestimate of it."""
     from cddopt.loop_metrics import SensitivityPeaks
 
     lengths = [0.33, 0.43, 0.53]
-    for name, rtol in (("10kHz", 1e-3), ("8kHz+current+filters", 5e-2)):  # M_S 1.7; 14-21
+    for name in ("10kHz", "8kHz+current+filters"):  # M_S 1.7; 14-21
         drive = DRIVES[name]
-        peaks = SensitivityPeaks(model, drive, lengths).m_s(GAINS)
-        for l, ms in zip(lengths, peaks, strict=True):
-            ref = loop_margins_at(sampled_loop(model.plant_to_encoder(l), GAINS, WD, drive,
-                                               l))
-            assert ref.m_s * (1 - rtol) <= ms <= ref.m_s * (1 + 1e-12), (name, l)
+        sp = SensitivityPeaks(model, drive, lengths)
+        peaks, prof = sp.profile(GAINS)
+        np.testing.assert_array_equal(peaks, sp.m_s(GAINS))
+        for l, ms, s_abs in zip(lengths, peaks, prof, strict=True):
+            loop = sampled_loop(model.plant_to_encoder(l), GAINS, WD, drive, l)
+            ref = loop_margins_at(loop)
+            assert ms == pytest.approx(ref.m_s, rel=1e-9), (name, l)
+            # the profile is |S| on the margins' grid
+            f = lm._grid(loop)
+            np.testing.assert_allclose(s_abs, np.abs(1 / (1 + loop.response(f))), rtol=1e-9)
+            assert np.max(s_abs) <= ms * (1 + 1e-12)
     unstable = SensitivityPeaks(model, Drive(sample_period=2.5e-4, delay_samples=2,
                                              current_loop_bandwidth_hz=1000.0,
                                              current_loop_order=2), [0.43]).m_s(GAINS)

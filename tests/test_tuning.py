@@ -442,16 +442,39 @@ class _RigidMassModel:
                 np.array([[1.0, 0.0]]), np.zeros((1, 1)))
 
 
-def test_ms_penalty_is_zero_within_the_limit_and_grows_above():
-    from cddopt.tuning import RobustnessPenalty
+def test_ms_penalty_is_zero_within_the_hinge_and_grows_above():
+    from cddopt.tuning import MS_HINGE_MARGIN, RobustnessPenalty
 
-    pen = RobustnessPenalty(lambda g: np.array([1.5, 1.9]), limit=2.0)
+    h = 2.0 * (1 - MS_HINGE_MARGIN)
+    pen = RobustnessPenalty(lambda g: np.array([1.5, h]), limit=2.0)
+    assert pen.hinge == pytest.approx(1.98)
     assert np.all(pen.residuals(np.ones(3), 1.0) == 0.0)
-    pen = RobustnessPenalty(lambda g: np.array([2.2, np.inf]), limit=2.0)
+    # on the verdict's limit itself the penalty already acts: a design tuned onto the
+    # hinge is judged robust (M_S <= 2), not "M_S = 2 > 2"
+    assert RobustnessPenalty(lambda g: np.array([2.0]), 2.0).residuals(np.ones(3), 1.0)[0] > 0
+    pen = RobustnessPenalty(lambda g: np.array([1.1 * h, np.inf]), limit=2.0)
     f = pen.residuals(np.ones(3), 1.0)
-    # 10 % above the limit at every length costs as much as not moving (C0 = 1)
+    # 10 % above the hinge at every length costs as much as not moving (C0 = 1)
     assert f[0] == pytest.approx(math.sqrt(2 / 2) * 0.1 / 0.1)
     assert f[1] == pytest.approx(math.sqrt(2 / 2) * 1.0 / 0.1)  # unstable: an excess of 1
+
+
+def test_ms_penalty_profile_block_is_the_excess_of_s_at_every_frequency():
+    """|S| above the hinge at every grid frequency, each length's block weighted by
+    1/sqrt(N) of its grid; NaN (an unstable length) contributes nothing there; the
+    residual vector keeps one size whatever the gains."""
+    from cddopt.tuning import RobustnessPenalty
+
+    h = 1.98
+    s1, s2 = np.array([1.0, 2.2 * 0.9, 2.2]), np.full(4, np.nan)
+    pen = RobustnessPenalty(lambda g: None, 2.0,
+                            profile=lambda g: (np.array([2.2, np.inf]), [s1, s2]))
+    f = pen.residuals(np.ones(3), 1.0)
+    assert f.size == 2 + 3 + 4
+    scale = math.sqrt(2 / 2) / 0.1
+    np.testing.assert_allclose(f[:2], [scale * (2.2 / h - 1), scale])
+    np.testing.assert_allclose(f[2:5], scale / math.sqrt(3) * np.maximum(0, s1 / h - 1))
+    assert np.all(f[5:] == 0.0)
 
 
 @pytest.mark.slow
@@ -461,6 +484,7 @@ def test_ms_penalty_moves_the_tuning_to_a_robust_design():
     from cddopt.drive import Drive
     from cddopt.loop_metrics import SensitivityPeaks
     from cddopt.tuning import RobustnessPenalty
+    from cddopt.verdict import robustness_problem
 
     peaks = SensitivityPeaks(_RigidMassModel(), Drive(sample_period=1e-3, delay_samples=1),
                              [0.4])
@@ -468,9 +492,13 @@ def test_ms_penalty_moves_the_tuning_to_a_robust_design():
     assert peaks.m_s(true)[0] > 2.5
     args = dict(max_evaluations=60, ftol=1e-10, xtol=1e-10)  # 60: the penalised optimum
     free = tune_pid(target_problem(true), box_start(BOX, 8.0), lti_parametrisation(BOX),
-                    no_metrics, **args)  # is reached to M_S ≈ 2.0004, enough to judge
+                    no_metrics, **args)  # is reached to within 1e-3 of the hinge
+    pen = RobustnessPenalty(peaks.m_s, 2.0, profile=peaks.profile)
     robust = tune_pid(target_problem(true), box_start(BOX, 8.0), lti_parametrisation(BOX),
-                      no_metrics, robustness=RobustnessPenalty(peaks.m_s, 2.0), **args)
+                      no_metrics, robustness=pen, **args)
     assert peaks.m_s(free.gains)[0] > 2.5
-    assert peaks.m_s(robust.gains)[0] < 2.2
+    ms = peaks.m_s(robust.gains)[0]
+    # inside the verdict's limit (the hinge sits 1 % inside it), and near the hinge
+    assert pen.hinge * 0.995 < ms <= 2.0
+    assert robustness_problem(ms, 0.4, True, 2.0) is None  # the verdict: robust
     assert robust.cost > free.cost  # the objective pays for the margin

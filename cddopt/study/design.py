@@ -305,7 +305,7 @@ def robustness_penalty(study: Study, sim) -> RobustnessPenalty | None:
         lo, hi, study.verdict.frozen_lengths)
     drive = drive_options(study)
     peaks = SensitivityPeaks(sim.model, drive, lengths, notch_schedule(sim.model.beam, drive))
-    return RobustnessPenalty(peaks.m_s, study.verdict.ms_limit)
+    return RobustnessPenalty(peaks.m_s, study.verdict.ms_limit, profile=peaks.profile)
 
 
 def fastest_length_trajectory(study: Study) -> tuple[str | None, float]:

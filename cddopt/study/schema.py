@@ -609,9 +609,10 @@ class OptimiserSection(_Model):
     ms_penalty: bool = Field(False, description="add the robustness constraint M_S ≤ "
                              "verdict.ms_limit of the drive's loop at every length of the "
                              "frozen grid (verdict.frozen_lengths) as a least-squares penalty "
-                             "(cddopt.tuning.RobustnessPenalty); default off: the shipped "
-                             "tunings are those of the objective alone, the verdict's "
-                             "'robust' condition judges them")
+                             "(cddopt.tuning.RobustnessPenalty, its hinge 1 % inside the "
+                             "limit); default off: the tunings are those of the objective "
+                             "alone and the verdict's 'robust' condition judges them "
+                             "(configs/paper.yaml turns it on)")
 
     @model_validator(mode="after")
     def _consistent(self) -> OptimiserSection:
