@@ -237,7 +237,7 @@ def test_fine_mesh_timoshenko_converged():
     np.testing.assert_allclose(fine.freq_hz[1:], coarse.freq_hz[1:], rtol=1e-4)
 
 
-@pytest.mark.parametrize("n_elements", [10, MAX_ELEMENTS])
+@pytest.mark.parametrize("n_elements", [10, pytest.param(MAX_ELEMENTS, marks=pytest.mark.slow)])
 def test_rigid_check_detects_a_small_stiffness_to_ground(n_elements):
     """The rounding-based rigid-mode check still sees a 1e3 N/m spring to ground at the
     tip (≈ 1e-13 of the largest stiffness at 1000 elements), and passes without it."""

@@ -127,15 +127,14 @@ def fit_stage(study: Study, cb_payload: dict[str, Any]) -> dict[str, Any]:
     """Payload of the ``fit`` stage from that of the ``cb`` stage: the LPV pair of
     ``model.fit``, its quality on and off the grid, the basis chosen, and the reduced
     and fixed-interface frequencies (Hz) on the grid."""
-    from cddopt.chain import basis_summary, fit_beam_lpv
+    from cddopt.chain import basis_summary
     from cddopt.lpv import fit_quality_table
     from cddopt.study.serialize import cb_from_payload, lpv_to_payload
 
     fit = study.model.fit
     grid = [cb_from_payload(p) for p in cb_payload["grid"]]
     off = [cb_from_payload(p) for p in cb_payload["offgrid"]]
-    lpv, choice = fit_beam_lpv(grid, fit.basis, fit.degree, fit.gain, off,
-                               study.model.gripper_output)
+    lpv, choice = _fit_lpv(study, grid, off)
     quality = fit_quality_table({"ag": lpv.ag, "am": lpv.am}, grid, off)
     basis = basis_summary(fit.basis, lpv,
                           max(quality[n]["offgrid_freq_rel_err"] for n in ("ag", "am")), choice)
@@ -144,13 +143,26 @@ def fit_stage(study: Study, cb_payload: dict[str, Any]) -> dict[str, Any]:
             "fixed_interface_hz": np.array([m.fixed_interface_hz for m in grid])}
 
 
-def fit_radius(study: Study, radius: float) -> BeamLPV:
-    """The LPV model of one radius, FE → CB → fit through the three stage functions
-    (uncached): the model the pipeline's designs are tuned with, bit for bit."""
-    from cddopt.study.serialize import lpv_from_payload
+def _fit_lpv(study: Study, grid: Sequence[CBModel], off: Sequence[CBModel]):
+    """The LPV pair of ``model.fit`` on the grid's CB models (``off``: the midpoints, for
+    ``basis: auto``), and the basis choice: the fit stage's model, without its quality."""
+    from cddopt.chain import fit_beam_lpv
 
-    fit = fit_stage(study, cb_stage(study, fe_stage(study, radius)))
-    return lpv_from_payload(fit["lpv"])
+    fit = study.model.fit
+    return fit_beam_lpv(grid, fit.basis, fit.degree, fit.gain, off,
+                        study.model.gripper_output)
+
+
+def fit_radius(study: Study, radius: float) -> BeamLPV:
+    """The LPV model of one radius, FE → CB → fit through the stage functions
+    (uncached): the model the pipeline's designs are tuned with, bit for bit (its fit
+    quality, 2/3 of the fit stage's time, is not computed: no caller of this needs it)."""
+    from cddopt.study.serialize import cb_from_payload, lpv_from_payload, lpv_to_payload
+
+    cb = cb_stage(study, fe_stage(study, radius))
+    lpv, _ = _fit_lpv(study, [cb_from_payload(p) for p in cb["grid"]],
+                      [cb_from_payload(p) for p in cb["offgrid"]])
+    return lpv_from_payload(lpv_to_payload(lpv))
 
 
 def reduced_at(study: Study, radius: float, lengths: Sequence[float]) -> list[CBModel]:
