@@ -23,10 +23,10 @@ run: $(STAMP)
 
 ## the test suite CI runs (slow studies excluded)
 test: $(STAMP)
-	$(PY) -m pytest -m "not slow" -q --durations=15
+	$(PY) -m pytest -m "not slow" -q -n 2 --dist loadfile --durations=15
 
 test-all: $(STAMP)
-	$(PY) -m pytest -q
+	$(PY) -m pytest -q -n 2 --dist loadfile
 
 bench: $(STAMP)
 	$(PY) benchmarks/run_all.py
