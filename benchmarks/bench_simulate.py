@@ -14,7 +14,8 @@ Printed tables (medians of repeats in this one process; ratios to fast):
    default varying case and on a step at l = 0.33 m;
 4. cosim error vs macro step H (Jacobi and Gauss–Seidel), observed order;
 5. the drive in the loop: the same case sampled at 10 kHz through the drive (one
-   sample of delay, a 1 kHz or a 1.5 kHz current loop, 1.2 kHz low-pass, a notch
+   sample of delay, a 1 kHz or 1.5 kHz first-order or a 1.5 kHz second-order current
+   loop, 1.2 kHz low-pass, a notch
    scheduled on the first mode) against the continuous run and the plain sampled run,
    side by side, in CPU time (the machine may be shared; target: the drive <= 1.5x the
    continuous run).  ``--drive`` runs this table alone.
@@ -99,9 +100,10 @@ def _compile_times() -> tuple[float, float]:
 
 def drive_table(lpv, r, l) -> None:
     """Table 5: the sampled loop through the drive vs the continuous run (module notes)."""
-    def drive(f_cl: float) -> Drive:
+    def drive(f_cl: float, order: int = 1) -> Drive:
         return Drive(sample_period=1e-4, delay_samples=1, current_loop_bandwidth_hz=f_cl,
-                     lowpass=LowPass(freq_hz=1200.0), notches=(Notch(scheduled=True),))
+                     current_loop_order=order, lowpass=LowPass(freq_hz=1200.0),
+                     notches=(Notch(scheduled=True),))
 
     cases = (("continuous (paper)", ControllerOptions(), {}),
              ("continuous, generic kernel", ControllerOptions(), {"kernel": "generic"}),
@@ -109,7 +111,9 @@ def drive_table(lpv, r, l) -> None:
              ("drive: 10 kHz, delay 1, filters, 1 kHz current loop",
               ControllerOptions(sample_period=1e-4, drive=drive(1000.0)), {}),
              ("drive: 10 kHz, delay 1, filters, 1.5 kHz current loop",
-              ControllerOptions(sample_period=1e-4, drive=drive(1500.0)), {}))
+              ControllerOptions(sample_period=1e-4, drive=drive(1500.0)), {}),
+             ("drive: 10 kHz, delay 1, filters, 1.5 kHz 2nd-order current loop",
+              ControllerOptions(sample_period=1e-4, drive=drive(1500.0, 2)), {}))
     sims = []
     for name, ctl, kw in cases:
         t0 = time.perf_counter()

@@ -34,6 +34,9 @@ SHIPPED: dict[str, dict[str, Any]] = {
     "lpv_2modes": {"n_modes": 2},  # the default and the paper's model
     # the same with a first-order current loop of the drive (one more plant state)
     "lpv_2modes_cl1": {"n_modes": 2, "current_loop_order": 1},
+    # and with a second-order current loop (two more plant states): without it that
+    # drive ran on the generic kernel, 3x slower (1.5 kHz, benchmarks/bench_simulate.py)
+    "lpv_2modes_cl2": {"n_modes": 2, "current_loop_order": 2},
 }
 
 #: A loop's sparsity pattern, the plain data :meth:`cddopt.fixed_step.FastSimulator.pattern`

@@ -173,7 +173,7 @@ def test_sampled_unrolled_kernels_are_the_generic_bit_for_bit(lpv, drive):
     gen = FastSimulator(lpv, None, r, l, ctl, duration=0.4, kernel="generic")
     order = None if drive is None else drive.current_loop_order
     assert auto.kernel == {None: "unrolled:lpv_2modes", 1: "unrolled:lpv_2modes_cl1",
-                           2: "generic"}[order]
+                           2: "unrolled:lpv_2modes_cl2"}[order]
     a, g = auto.run(GAINS), gen.run(GAINS)
     for sig in ("x_m", "x_c", "x_g", "encoder", "F_m", "z_i"):
         np.testing.assert_array_equal(getattr(a, sig), getattr(g, sig), sig)

@@ -44,13 +44,14 @@ def test_default_loop_uses_the_unrolled_kernel(radius):
     sampled = FastSimulator(lpv, duration=0.1, controller=ControllerOptions(
         sample_period=1e-4))
     assert sampled.kernel == "unrolled:lpv_2modes"
-    # patterns without a shipped kernel fall back to the generic one (a second-order
-    # current loop of the drive: two more states)
+    # a current loop of the drive (first or second order: one or two more states) has
+    # its own shipped kernel
     from cddopt.drive import Drive
 
-    cl2 = FastSimulator(lpv, duration=0.1, controller=ControllerOptions(
-        drive=Drive(current_loop_bandwidth_hz=1000.0, current_loop_order=2)))
-    assert cl2.kernel == "generic"
+    for order in (1, 2):
+        cl = FastSimulator(lpv, duration=0.1, controller=ControllerOptions(
+            drive=Drive(current_loop_bandwidth_hz=1000.0, current_loop_order=order)))
+        assert cl.kernel == f"unrolled:lpv_2modes_cl{order}"
     assert FastSimulator(lpv, duration=0.1, kernel="generic").kernel == "generic"
     with pytest.raises(ParameterError, match="kernel"):
         FastSimulator(lpv, duration=0.1, kernel="fast")
