@@ -759,6 +759,17 @@ def default_step(model: ClosedLoopModel) -> float:
 class CosimSimulator(_FixedStep):
     """The paper's co-simulation (module notes); same interface as :class:`FastSimulator`.
 
+    It runs the paper's loop only: a continuous PID on an ideal force source.  A drive
+    (a sampled PID, its delay and filters, a current loop) is refused (ParameterError;
+    a study that asks for one, exit 2 naming ``solver.method``): the co-simulation is
+    the paper's numerical scheme, whose point is the coupling error of holding x_c and
+    F_m over its macro step H (default 1 ms; table 4 of benchmarks/bench_simulate.py).
+    Its frame sees the motor force held for H, a second, coarser zero-order hold of the
+    force the drive already samples (125 µs in configs/paper.yaml) through a current
+    loop of time constant 0.16 ms: the drive's own hold, delay and lag are finer than
+    the exchange, so the scheme would judge its coupling, not the drive.  The ``fast``
+    and ``reference`` solvers run the drive.
+
     Parameters
     ----------
     macro_step : float
@@ -783,10 +794,14 @@ class CosimSimulator(_FixedStep):
         if coupling not in ("jacobi", "gauss-seidel"):
             raise ParameterError(f"coupling must be 'jacobi' or 'gauss-seidel', got {coupling!r}")
         if controller is not None and controller.sample_period is not None:
-            raise ParameterError("the co-simulation supports a continuous controller only")
+            raise ParameterError("the co-simulation (solver cosim) runs the paper's "
+                                 "continuous PID only, not a sampled controller or a drive "
+                                 "(its F_m exchange is itself a hold; CosimSimulator); use "
+                                 "solver fast or reference")
         if controller is not None and controller.current_loop is not None:
-            raise ParameterError("the co-simulation supports an ideal force source only "
-                                 "(no drive current loop)")
+            raise ParameterError("the co-simulation (solver cosim) runs an ideal force "
+                                 "source only, not a drive current loop (CosimSimulator); "
+                                 "use solver fast or reference")
         if max_step is None:
             max_step = default_step(ClosedLoopModel(beam, frame, controller))
         super().__init__(beam, frame, reference, length, controller, duration,
