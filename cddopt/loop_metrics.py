@@ -604,12 +604,15 @@ class SensitivityPeaks:
                            base.filters, base.delay_samples, base.plant, base.resonances)
         return loop, np.abs(1.0 / (1.0 + L))
 
-    def profile(self, gains) -> tuple[np.ndarray, list[np.ndarray]]:
+    def profile(self, gains, refine_above: float = 0.0
+                ) -> tuple[np.ndarray, list[np.ndarray]]:
         """M_S at each length (inf where the frozen loop is unstable) and |S| on each
         length's grid (NaN where unstable: the same sizes for every gain set).  M_S is
         the grid peak refined as :func:`loop_margins_at` refines it: the verdict's
         value, not the grid's (which lies up to 0.3 % below it: 40 random gain sets × 5
-        lengths, r = 12 mm, the paper's drive)."""
+        lengths, r = 12 mm, the paper's drive) — where the grid peak is at least
+        ``refine_above``; below it the grid peak is returned (the penalty's use: far
+        below its hinge the refinement cannot change its excess, 0)."""
         from cddopt.controllers import expand_gains, gains_at_length
 
         g6 = expand_gains(gains, self.kind)
@@ -622,7 +625,8 @@ class SensitivityPeaks:
                 prof.append(np.full(s_abs.size, math.nan))
                 continue
             ms[i] = _peak(lambda x, lp=loop: np.abs(1.0 / (1.0 + lp.response(x))),
-                          self._f[i], s_abs)[0]
+                          self._f[i], s_abs)[0] if np.max(s_abs) >= refine_above else \
+                float(np.max(s_abs))
             prof.append(s_abs)
         return ms, prof
 

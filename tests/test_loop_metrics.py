@@ -228,6 +228,12 @@ def test_sensitivity_peaks_of_the_tuner_match_the_margins(model):
             f = lm._grid(loop)
             np.testing.assert_allclose(s_abs, np.abs(1 / (1 + loop.response(f))), rtol=1e-9)
             assert np.max(s_abs) <= ms * (1 + 1e-12)
+        # above refine_above the refined peak, below it the grid's (the penalty's use)
+        grid_ms, _ = sp.profile(GAINS, refine_above=math.inf)
+        np.testing.assert_array_equal(grid_ms, [np.max(a) for a in prof])
+        split = float(np.median(peaks))
+        mixed, _ = sp.profile(GAINS, refine_above=split)
+        np.testing.assert_array_equal(mixed, np.where(grid_ms >= split, peaks, grid_ms))
     unstable = SensitivityPeaks(model, Drive(sample_period=2.5e-4, delay_samples=2,
                                              current_loop_bandwidth_hz=1000.0,
                                              current_loop_order=2), [0.43]).m_s(GAINS)

@@ -23,6 +23,7 @@ says so when the projection moved it).
 
 from __future__ import annotations
 
+import functools
 import math
 import time
 from typing import Any
@@ -305,7 +306,18 @@ def robustness_penalty(study: Study, sim) -> RobustnessPenalty | None:
         lo, hi, study.verdict.frozen_lengths)
     drive = drive_options(study)
     peaks = SensitivityPeaks(sim.model, drive, lengths, notch_schedule(sim.model.beam, drive))
-    return RobustnessPenalty(peaks.m_s, study.verdict.ms_limit, profile=peaks.profile)
+    limit = study.verdict.ms_limit
+    hinge = RobustnessPenalty(peaks.m_s, limit).hinge
+    return RobustnessPenalty(peaks.m_s, limit, profile=functools.partial(
+        peaks.profile, refine_above=PENALTY_REFINE_FRACTION * hinge))
+
+
+#: Fraction of the penalty's hinge above which the grid's M_S peak is refined
+#: (:func:`robustness_penalty`): the grid lies at most 0.3 % below the refined peak
+#: (:meth:`cddopt.loop_metrics.SensitivityPeaks.profile`), so below 0.9 × the hinge the
+#: excess is 0 either way; the refinement was 60 % of the penalty's time (25 against
+#: 10 ms per gain set over 21 lengths).
+PENALTY_REFINE_FRACTION: float = 0.9
 
 
 def fastest_length_trajectory(study: Study) -> tuple[str | None, float]:
