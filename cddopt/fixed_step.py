@@ -699,7 +699,11 @@ class FastSimulator(_FixedStep):
         (r = 0.012 m, default case): 3.7 ms per row for 16 rows against 6 ms for
         :meth:`run`; below ``BATCH_MIN_ROWS`` = 8 rows the batch is slower and the rows
         are run one by one.  When :meth:`run` uses an unrolled kernel (:attr:`kernel`,
-        ~1.5 ms per run) the rows are always run one by one, which is faster.
+        ~1.5 ms per run) the rows are always run one by one, which is faster.  So are the
+        rows of a loop through the drive: the batch kernel has no per-row drive state
+        (filters, delay line), and the drive's loops of the shipped patterns (no current
+        loop, or one of first or second order) run on unrolled kernels, faster one by
+        one than the batch would be.
         """
         from cddopt._kernels import closed_loop_batch_kernel
 
