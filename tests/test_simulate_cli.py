@@ -47,10 +47,15 @@ def test_simulate_sweep_reduced_and_solvers_agree():
     ref = json.loads(runner.invoke(app, base + ["--length", "0.43", "--plant", "reduced",
                                                 "--solver", "reference"]).stdout)
     assert fast["metrics"]["tv2"] == pytest.approx(ref["metrics"]["tv2"], rel=1e-3)
-    co = runner.invoke(app, base + ["--length", "0.43", "--solver", "cosim",
-                                    "--macro-step", "1e-4", "--coupling", "gauss-seidel"])
+    cosim = ["--length", "0.43", "--solver", "cosim", "--macro-step", "1e-4",
+             "--coupling", "gauss-seidel"]
+    # the co-simulation runs the continuous loop only (the paper study's drive is refused)
+    co = runner.invoke(app, base + cosim + ["--study", "paper-continuous"])
     assert co.exit_code == 0, co.output
     assert json.loads(co.stdout)["inputs"]["coupling"] == "gauss-seidel"
+    refused = runner.invoke(app, base + cosim)
+    assert refused.exit_code == 2 and "use solver fast or reference" in refused.output, \
+        refused.output
 
 
 def test_simulate_lpv_controller_and_human_output():
