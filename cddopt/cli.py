@@ -218,9 +218,16 @@ def main() -> None:
     import sys
 
     signal.signal(signal.SIGTERM, _on_sigterm)
+    from threadpoolctl import threadpool_limits
+
     from cddopt.study.runner import located_warnings
 
     located_warnings()
+    # One BLAS thread for the whole command, as every study stage already runs: the
+    # dense problems here are small (a 200 x 200 eigh per FE model), and on a busy
+    # 2-core machine OpenBLAS's second thread made each 30x slower (0.4 against 0.015 s,
+    # measured 2026-12-17 at load 10); the numbers do not depend on it.
+    threadpool_limits(limits=1)
     try:
         app()
     except BrokenPipeError:  # raised outside a command (e.g. while printing help)

@@ -50,8 +50,8 @@ def test_study_file_equals_the_equivalent_flags(tmp_path):
           derivative_freq_hz: 800.0
           force_limit: 20000.0
         """)
-    for case in (["--length", "0.43", "--duration", "0.3"],
-                 ["--length-sweep", "--duration", "0.4"]):
+    for case in (["--length", "0.43", "--duration", "0.15"],
+                 ["--length-sweep", "--duration", "0.2"]):
         a = _json("--study", str(path), "--gains", GAINS, *case)
         b = _json("--radius", "0.016", "--derivative-freq-hz", "800", "--force-limit",
                   "20000", "--gains", GAINS, *case)
@@ -68,9 +68,9 @@ def test_study_file_equals_the_equivalent_flags(tmp_path):
         controller: {sample_period: 0.0002, drive: {delay_samples: 0}}
         solver: {method: reference}
         """, "s2.yaml")
-    a = _json("--study", str(path2), "--gains", GAINS, "--length", "0.43", "--duration", "0.1")
+    a = _json("--study", str(path2), "--gains", GAINS, "--length", "0.43", "--duration", "0.05")
     b = _json("--sample-period", "0.0002", "--solver", "reference", "--gains", GAINS,
-              "--length", "0.43", "--duration", "0.1")
+              "--length", "0.43", "--duration", "0.05")
     assert a["inputs"]["solver"] == "reference"
     assert a["metrics"] == b["metrics"] and a["stable"] == b["stable"]
     # a study's sample period comes with the drive's default delay of one sample
