@@ -72,9 +72,9 @@ def _time_kernel(sim, n: int) -> list[float]:
     from cddopt.controllers import expand_gains
 
     g6 = expand_gains(GAINS, sim.controller.kind)
-    nsub = sim._substeps(g6)[0]
+    nsub = sim.substeps(g6)[0]
     out = np.zeros((sim.t.size, 6))
-    _, kern = sim._unrolled
+    _, kern = sim.unrolled_kernel
     args = sim.kernel_args.unrolled(g6, nsub, out)  # built once: the loop alone is timed
     times = []
     for _ in range(n):

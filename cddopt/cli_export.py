@@ -36,7 +36,7 @@ SCHEDULE_POINTS = 21
 def _design(run_dir: Path, design: str):
     """The run's study, the job, its LPV beam model and frame."""
     from cddopt.study.physics import frame_params
-    from cddopt.study.reproduce import _variant_lpv, find_job
+    from cddopt.study.reproduce import find_job, variant_lpv
     from cddopt.study.results import read_results, study_of_results
     from cddopt.study.schema import varied_study
     from cddopt.study.serialize import lpv_from_payload
@@ -51,7 +51,7 @@ def _design(run_dir: Path, design: str):
     if j.get("variant"):
         var = next(v for v in study.design_space.variations if v.name == j["variant"])
         study = varied_study(study, var)
-        lpv = _variant_lpv(study, radius, Path(study.output.cache))
+        lpv = variant_lpv(study, radius, Path(study.output.cache))
     else:
         lpv = lpv_from_payload(results["models"][f"r{radius:.6g}"]["lpv"])
     return study, j, lpv, frame_params(study)

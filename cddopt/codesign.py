@@ -341,12 +341,12 @@ def simulate_designs(sims: Sequence, gains: Sequence[np.ndarray],
     for q in range(n):
         sim = sims[q]
         g6 = expand_gains(gains[q], sim.controller.kind)
-        nsub, reason, rho = sim._substeps(g6)
+        nsub, reason, rho = sim.substeps(g6)
         checks.append((g6, nsub, reason, rho))
         if nsub == 0:
-            results[q] = _with_limit(sim._failed(reason, _info(sim, 0, rho)), force_limits[q])
+            results[q] = _with_limit(sim.failed_result(reason, _info(sim, 0, rho)), force_limits[q])
             continue
-        name = sim._unrolled[0] if sim._unrolled is not None else None
+        name = sim.unrolled_kernel[0] if sim.unrolled_kernel is not None else None
         key = _group_key(sim) if name in DESIGN_KERNELS else ("single", q)
         groups.setdefault(key, []).append(q)
     for key, rows in groups.items():
@@ -399,11 +399,11 @@ def _single(sim, check, force_limit: float | None):
     fmax, clamp = _fmax_clamp(sim, force_limit)
     ka = dataclasses.replace(sim.kernel_args, fmax=fmax, clamp=clamp)
     out = np.zeros((sim.t.size, 6))
-    if sim._unrolled is not None:
-        status, n_done = sim._unrolled[1](*ka.unrolled(g6, nsub, out))
+    if sim.unrolled_kernel is not None:
+        status, n_done = sim.unrolled_kernel[1](*ka.unrolled(g6, nsub, out))
     else:
         status, n_done = closed_loop_kernel(*ka.closed_loop(g6, nsub, out))
-    return _with_limit(sim._result(out, int(status), int(n_done), reason,
+    return _with_limit(sim.make_result(out, int(status), int(n_done), reason,
                                    _info(sim, nsub, rho)), force_limit)
 
 
@@ -425,7 +425,7 @@ def _run_group(sims, rows, checks, force_limits, results, kernels) -> None:
     out = np.zeros((len(rows), first.t.size, 6))
     status = np.zeros(len(rows), np.int64)
     n_done = np.zeros(len(rows), np.int64)
-    kernels[first._unrolled[0]](
+    kernels[first.unrolled_kernel[0]](
         ka.x0, g.hs, g.kidx, g.th0, g.dth, g.r0, g.r1, g.f0, g.f1, ka.ff,
         np.array([checks[q][1] for q in rows], np.int64), g.rec,
         np.ascontiguousarray(np.stack(vals)), vidx, g.lknot, g.interp,
@@ -434,6 +434,6 @@ def _run_group(sims, rows, checks, force_limits, results, kernels) -> None:
         np.array([c for _, c in fm], np.bool_), ka.bound, out, status, n_done)
     for i, q in enumerate(rows):
         _, nsub, reason, rho = checks[q]
-        res = sims[q]._result(out[i], int(status[i]), int(n_done[i]), reason,
+        res = sims[q].make_result(out[i], int(status[i]), int(n_done[i]), reason,
                               _info(sims[q], nsub, rho))
         results[q] = _with_limit(res, force_limits[q])

@@ -337,8 +337,10 @@ class Simulator:
                           f"Re = {mr:.4g} rad/s")
         return rho, reason
 
-    def _result(self, out: np.ndarray, status: int, n_done: int, reason: str,
-                info: dict) -> SimResult:
+    def make_result(self, out: np.ndarray, status: int, n_done: int, reason: str,
+                    info: dict) -> SimResult:
+        """The :class:`SimResult` of a kernel's output rows ``out`` (n_out, 6), its status
+        and rows done (the stop and non-finite rules of the module notes)."""
         from cddopt._kernels import STATUS_BOUND, STATUS_NONFINITE
 
         stable = not reason
@@ -491,7 +493,9 @@ class _FixedStep(Simulator):
             gauss_seidel=gauss_seidel, unrolled_vals=unrolled_vals,
             drive_on=self._drive is not None, drive=self._drive or ())
 
-    def _substeps(self, gains6: np.ndarray) -> tuple[int, str, float]:
+    def substeps(self, gains6: np.ndarray) -> tuple[int, str, float]:
+        """``(nsub, reason, ρ)`` of the 6 gains: RK4 sub-steps per step (0: refused), an
+        instability reason ('' if none) and ρ(A_cl), 1/s (module notes, Stability)."""
         rho, reason = self._frozen_check(gains6)
         if not math.isfinite(rho):
             return 0, reason, rho
@@ -502,9 +506,10 @@ class _FixedStep(Simulator):
             return 0, f"{reason}; {why}" if reason else why, rho
         return nsub, reason, rho
 
-    def _failed(self, reason: str, info: dict) -> SimResult:
+    def failed_result(self, reason: str, info: dict) -> SimResult:
+        """The result of a run refused before the kernel (zeros, unstable, ``reason``)."""
         out = np.zeros((self.t.size, 6))
-        return self._result(out, 0, self.t.size, reason, info)
+        return self.make_result(out, 0, self.t.size, reason, info)
 
 
 class FastSimulator(_FixedStep):
@@ -601,7 +606,7 @@ class FastSimulator(_FixedStep):
                                            dtype=np.int64)
         match = self._match_unrolled() if kernel == "auto" else None
         #: ``(pattern name, kernel)`` of the unrolled kernel in use, or ``None``.
-        self._unrolled = match[:2] if match is not None else None
+        self.unrolled_kernel = match[:2] if match is not None else None
         self.kernel_args = self._kernel_args(
             self._unit_rows, self._unit_cols,
             unrolled_vals=match[2] if match is not None else None)
@@ -665,7 +670,8 @@ class FastSimulator(_FixedStep):
     @property
     def kernel(self) -> str:
         """Kernel :meth:`run` uses: ``"unrolled:<pattern>"`` or ``"generic"``."""
-        return f"unrolled:{self._unrolled[0]}" if self._unrolled is not None else "generic"
+        u = self.unrolled_kernel
+        return f"unrolled:{u[0]}" if u is not None else "generic"
 
     def run(self, gains: np.ndarray | list[float]) -> SimResult:
         """Simulate with ``gains`` (3 for LTI, 6 for LPV; SI units) → :class:`SimResult`."""
@@ -674,20 +680,21 @@ class FastSimulator(_FixedStep):
         g6 = expand_gains(gains, self.controller.kind)
         g = self.grid
         out = np.zeros((self.t.size, 6))
-        nsub, reason, rho = self._substeps(g6)
+        nsub, reason, rho = self.substeps(g6)
         info = {"max_step": self.h_max, "n_steps": self.n_steps,
                 "substeps": nsub, "rho_h": rho * self.h_max,
                 "length_knots": int(g.knots.size), "kernel": self.kernel}
         if nsub == 0:
-            return self._failed(reason, info)
-        if self._unrolled is not None and self.controller.sample_period is not None:
-            status, n_done = self._unrolled[1](*self.kernel_args.unrolled_sampled(
+            return self.failed_result(reason, info)
+        if self.unrolled_kernel is not None and self.controller.sample_period is not None:
+            status, n_done = self.unrolled_kernel[1](*self.kernel_args.unrolled_sampled(
                 g6, nsub, out))
-        elif self._unrolled is not None:
-            status, n_done = self._unrolled[1](*self.kernel_args.unrolled(g6, nsub, out))
+        elif self.unrolled_kernel is not None:
+            status, n_done = self.unrolled_kernel[1](*self.kernel_args.unrolled(
+                g6, nsub, out))
         else:
             status, n_done = closed_loop_kernel(*self.kernel_args.closed_loop(g6, nsub, out))
-        return self._result(out, int(status), int(n_done), reason, info)
+        return self.make_result(out, int(status), int(n_done), reason, info)
 
 
     def run_batch(self, gains: np.ndarray) -> list[SimResult]:
@@ -704,18 +711,19 @@ class FastSimulator(_FixedStep):
         from cddopt._kernels import closed_loop_batch_kernel
 
         G = np.atleast_2d(np.asarray(gains, dtype=float))
-        if G.shape[0] < BATCH_MIN_ROWS or self._unrolled is not None or self._drive:
+        if G.shape[0] < BATCH_MIN_ROWS or self.unrolled_kernel is not None or self._drive:
             return [self.run(row) for row in G]
         g6 = np.ascontiguousarray(np.stack([expand_gains(row, self.controller.kind)
                                             for row in G]))
-        checks = [self._substeps(row) for row in g6]
+        checks = [self.substeps(row) for row in g6]
         results: list[SimResult | None] = [None] * len(g6)
         ok = [i for i, (nsub, _, _) in enumerate(checks) if nsub > 0]
         g = self.grid
         for i, (nsub, reason, _rho) in enumerate(checks):
             if nsub == 0:
-                results[i] = self._failed(reason, {"max_step": self.h_max,
-                                                   "n_steps": self.n_steps, "substeps": 0})
+                results[i] = self.failed_result(reason, {"max_step": self.h_max,
+                                                         "n_steps": self.n_steps,
+                                                         "substeps": 0})
         if ok:
             nsub = max(checks[i][0] for i in ok)
             out = np.zeros((len(ok), self.t.size, 6))
@@ -728,8 +736,8 @@ class FastSimulator(_FixedStep):
                 info = {"max_step": self.h_max, "n_steps": self.n_steps, "substeps": nsub,
                         "rho_h": rho * self.h_max, "length_knots": int(g.knots.size),
                         "batch": len(ok)}
-                results[i] = self._result(out[q], int(status[q]), int(n_done[q]), reason,
-                                          info)
+                results[i] = self.make_result(out[q], int(status[q]), int(n_done[q]),
+                                              reason, info)
         return results  # type: ignore[return-value]
 
 
@@ -802,14 +810,14 @@ class CosimSimulator(_FixedStep):
         from cddopt._kernels import cosim_kernel
 
         g6 = expand_gains(gains, self.controller.kind)
-        nsub, reason, rho = self._substeps(g6)
+        nsub, reason, rho = self.substeps(g6)
         info = {"max_step": self.h_max, "n_steps": self.n_steps, "substeps": nsub,
                 "macro_step": self.macro_step, "coupling": self.coupling}
         if nsub == 0:
-            return self._failed(reason, info)
+            return self.failed_result(reason, info)
         out = np.zeros((self.t.size, 6))
         status, n_done = cosim_kernel(*self.kernel_args.cosim(g6, nsub, out))
-        return self._result(out, int(status), int(n_done), reason, info)
+        return self.make_result(out, int(status), int(n_done), reason, info)
 
     def inputs(self) -> dict:
         return {**super().inputs(), "macro_step": self.macro_step, "coupling": self.coupling}

@@ -145,11 +145,11 @@ class ReferenceSimulator(Simulator):
                 "n_rhs": n_rhs, "segments": int(self.nodes.size - 1)}
         if status_reason:
             k = int(np.max(np.nonzero(np.any(states != 0, axis=1))[0], initial=0)) + 1
-            res = self._result(out, 0, k, reason, info)
+            res = self.make_result(out, 0, k, reason, info)
             return SimResult(**{**{f: getattr(res, f) for f in res.__slots__},
                                 "stable": False,
                                 "reason": f"{res.reason}; {status_reason}".strip("; ")})
-        return self._result(out, 0, self.t.size, reason, info)
+        return self.make_result(out, 0, self.t.size, reason, info)
 
     def _segment_reference(self, a: float, b: float, ra: float, rb: float):
         """``(r(t), F_ff(t))`` on the segment [a, b] (s) between breakpoints: r linear

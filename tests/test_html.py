@@ -14,7 +14,7 @@ from typer.testing import CliRunner
 
 from cddopt.cli import app
 from cddopt.study.html import recommendation, render_html
-from cddopt.study.report import _cell, build_tables
+from cddopt.study.report import build_tables, format_cell
 
 
 class _Page(HTMLParser):
@@ -98,7 +98,7 @@ def test_page_holds_every_table_cell_for_cell(page):
         cols = [c for c in dict.fromkeys(k for r in rows for k in r)
                 if c != "message" or name == "failures"]
         assert html_rows[0] == cols
-        assert html_rows[1:] == [[_cell(r.get(c), c) for c in cols] for r in rows]
+        assert html_rows[1:] == [[format_cell(r.get(c), c) for c in cols] for r in rows]
 
 
 def test_page_needs_no_network(page):

@@ -121,7 +121,7 @@ TITLES = {
 
 def render_markdown(tables: dict[str, list[dict[str, Any]]]) -> str:
     """The co-design tables as markdown, one section each (the cells as in the report)."""
-    from cddopt.study.report import _cell
+    from cddopt.study.report import format_cell
 
     out = []
     for name, rows in tables.items():
@@ -130,7 +130,7 @@ def render_markdown(tables: dict[str, list[dict[str, Any]]]) -> str:
         cols = list(dict.fromkeys(k for r in rows for k in r))
         out += [f"### {TITLES[name]}\n", "| " + " | ".join(cols) + " |",
                 "|" + "|".join("---" for _ in cols) + "|"]
-        out += ["| " + " | ".join(_cell(r.get(c)) for c in cols) + " |" for r in rows]
+        out += ["| " + " | ".join(format_cell(r.get(c)) for c in cols) + " |" for r in rows]
         out.append("")
     return "\n".join(out)
 

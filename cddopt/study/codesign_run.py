@@ -190,12 +190,12 @@ def _ensure_models(study: Study, radii: list[float], cache_root: Path, n_jobs: i
                    backend: str) -> None:
     """FE → CB → fit of every (radius, plant) not yet in the stage cache, fanned out."""
     from cddopt.study.cache import StageCache
-    from cddopt.study.pipeline import ModelJob, _model_keys, model_job
+    from cddopt.study.pipeline import ModelJob, model_job, model_stage_keys
     from cddopt.study.runner import run_jobs
 
     cache = StageCache(cache_root)
     todo = [ModelJob(v, r, str(cache_root)) for v in plants(study).values() for r in radii
-            if not cache.contains("fit", _model_keys(v, r)["fit"])]
+            if not cache.contains("fit", model_stage_keys(v, r)["fit"])]
     if not todo:
         return
     outs = run_jobs(model_job, todo, n_jobs=min(n_jobs, len(todo)), backend=backend,

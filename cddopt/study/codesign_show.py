@@ -46,9 +46,9 @@ def _gains(row: dict[str, Any]) -> np.ndarray:
 
 
 def _lpv(study, radius: float):
-    from cddopt.study.reproduce import _variant_lpv
+    from cddopt.study.reproduce import variant_lpv
 
-    return _variant_lpv(study, radius, Path(study.output.cache))
+    return variant_lpv(study, radius, Path(study.output.cache))
 
 
 def reproduce_front_design(run_dir: Path, design: str, results: dict[str, Any],
@@ -59,7 +59,7 @@ def reproduce_front_design(run_dir: Path, design: str, results: dict[str, Any],
     difference between them, the simulator and its result (for figures).
     """
     from cddopt.study.physics import build_simulator
-    from cddopt.study.reproduce import _variant_lpv
+    from cddopt.study.reproduce import variant_lpv
     from cddopt.study.results import study_of_results
 
     row, cd = _row(run_dir, design)
@@ -71,7 +71,7 @@ def reproduce_front_design(run_dir: Path, design: str, results: dict[str, Any],
     if force != study.controller.force_limit:
         study = study.model_copy(update={"controller": study.controller.model_copy(
             update={"force_limit": force})})
-    lpv = _variant_lpv(study, radius, cache if cache is not None else Path(study.output.cache))
+    lpv = variant_lpv(study, radius, cache if cache is not None else Path(study.output.cache))
     g = _gains(row)
     sim = build_simulator(study, lpv, row["controller"], study.codesign.trajectory, None)
     res = sim.run(g)

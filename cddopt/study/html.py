@@ -20,7 +20,7 @@ from collections.abc import Mapping, Sequence
 from typing import Any
 
 from cddopt.study.figures import StudyFigure, figure_bytes
-from cddopt.study.report import _TITLES, _cell, credible_row
+from cddopt.study.report import _TITLES, credible_row, format_cell
 from cddopt.study.rows import MEETS, MEETS_TEXT
 
 __all__ = ["render_html", "recommendation"]
@@ -240,7 +240,7 @@ def _table(name: str, rows: list[dict[str, Any]]) -> str:
         cells = "".join(
             f'<td class="{"text" if isinstance(r.get(c), str) else ""}">'
             + (f'<a href="#design-{_e(r[c])}">{_e(r[c])}</a>' if name == "design_space"
-               and c == "job" else _e(_cell(r.get(c), c))) + "</td>" for c in cols)
+               and c == "job" else _e(format_cell(r.get(c), c))) + "</td>" for c in cols)
         body.append(f"<tr{cls}>{cells}</tr>")
     search = (f'<input class="filter" data-table="table-{_e(name)}" size="60" placeholder='
               '"filter rows: every word must appear, e.g. pulses optimised yes">'
@@ -370,7 +370,7 @@ def _drill_down(results: dict[str, Any], tables: Mapping[str, list[dict[str, Any
         j = results["jobs"].get(r["job"].replace("/", "__")) or {}
         sketch = design_sketch(j["response"], fmax) if "response" in j else \
             "<p>no response stored</p>"
-        facts = "; ".join(f"{k} {_cell(v)}" for k, v in r.items()
+        facts = "; ".join(f"{k} {format_cell(v)}" for k, v in r.items()
                           if k not in skip and not k.startswith(("K", "front")))
         out.append(f'<details id="design-{_e(r["job"])}"><summary><b>{_e(r["trajectory"])}, '
                    f"{_e(_mm(r['radius [m]']))}, {_e(r['controller'])}</b> — "

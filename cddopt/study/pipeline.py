@@ -81,7 +81,8 @@ from cddopt.study.schema import Study, varied_study
 # The physics stages (scipy, numba, python-control) are imported inside the functions
 # that compute: a rerun served from the cache never loads them (~1 s of start-up).
 
-__all__ = ["STAGE_VERSIONS", "Plan", "TuningJob", "plan_study", "run_study", "shard_radii"]
+__all__ = ["STAGE_VERSIONS", "Plan", "TuningJob", "plan_study", "model_stage_keys", "run_study",
+           "shard_radii"]
 
 #: Bump a stage's version when its computation changes; its entries then miss.
 STAGE_VERSIONS: dict[str, int] = {"fe": 1, "cb": 2, "fit": 2, "tuning": 6}
@@ -309,7 +310,8 @@ def _tuning_inputs(study: Study, fit_key: str, role: str, controller: str, traj_
     }
 
 
-def _model_keys(study: Study, r: float) -> dict[str, str]:
+def model_stage_keys(study: Study, r: float) -> dict[str, str]:
+    """The stage-cache keys ``{"fe", "cb", "fit"}`` of the beam model at radius ``r``."""
     fe_key = stage_key("fe", STAGE_VERSIONS["fe"], _fe_inputs(study, r))
     cb_key = stage_key("cb", STAGE_VERSIONS["cb"], _cb_inputs(study, fe_key))
     fit_key = stage_key("fit", STAGE_VERSIONS["fit"], _fit_inputs(study, cb_key))
@@ -324,9 +326,9 @@ def variant_studies(study: Study) -> dict[str, Study]:
 
 def plan_study(study: Study) -> Plan:
     """All jobs and keys of a study, in a deterministic order."""
-    model_keys = {r: _model_keys(study, r) for r in study.radii}
+    model_keys = {r: model_stage_keys(study, r) for r in study.radii}
     variants = variant_studies(study)
-    variant_keys = {(r, name): _model_keys(vs, r) for r in study.radii
+    variant_keys = {(r, name): model_stage_keys(vs, r) for r in study.radii
                     for name, vs in variants.items()}
     st = study.studies
     nominal = study.nominal_radius

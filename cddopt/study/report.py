@@ -34,8 +34,8 @@ from cddopt.study.rows import (  # noqa: F401 - TUNED_ROLES, credible_row, _verd
 )
 from cddopt.verdict import NONE_REACHES, REACH_PROBLEM
 
-__all__ = ["TV_LIMIT", "build_tables", "csv_column", "fit_table", "render", "render_csv",
-           "table_files"]
+__all__ = ["TV_LIMIT", "build_tables", "csv_column", "fit_table", "format_cell", "render",
+           "render_csv", "table_files"]
 
 #: The paper's bound: TV ≤ 2 (M_T < 2 ⇒ GM ≥ 1.5, PM ≥ 29°).
 TV_LIMIT = 2.0
@@ -251,7 +251,8 @@ _TITLES = {
 }
 
 
-def _cell(v: Any, column: str = "") -> str:
+def format_cell(v: Any, column: str = "") -> str:
+    """One table value as cell text (NaN in a settle ``column``: never settles)."""
     if v is None:
         return "—"
     if isinstance(v, bool):
@@ -337,7 +338,7 @@ def render(tables: dict[str, list[dict[str, Any]]], fmt: str = "markdown") -> st
         out.append("| " + " | ".join(cols) + " |")
         out.append("|" + "|".join("---" for _ in cols) + "|")
         for r in rows:
-            out.append("| " + " | ".join(_cell(r.get(c), c) for c in cols) + " |")
+            out.append("| " + " | ".join(format_cell(r.get(c), c) for c in cols) + " |")
         out.append("")
     return "\n".join(out)
 

@@ -20,7 +20,7 @@ import numpy as np
 from cddopt.errors import closest_names
 from cddopt.study.schema import Study, varied_study
 
-__all__ = ["Reproduced", "find_job", "reproduce_design"]
+__all__ = ["Reproduced", "find_job", "reproduce_design", "variant_lpv"]
 
 
 @dataclass(frozen=True)
@@ -66,15 +66,17 @@ def find_job(results: dict[str, Any], job_id: str) -> dict[str, Any]:
     return j
 
 
-def _variant_lpv(study: Study, radius: float, cache: Path | None):
+def variant_lpv(study: Study, radius: float, cache: Path | None):
+    """The LPV model of ``study`` (a variant's or the nominal) at ``radius``: the stage
+    cache's fit when ``cache`` holds it, else fitted afresh."""
     from cddopt.study.physics import fit_radius
-    from cddopt.study.pipeline import _model_keys
+    from cddopt.study.pipeline import model_stage_keys
     from cddopt.study.serialize import lpv_from_payload
 
     if cache is not None and Path(cache).is_dir():
         from cddopt.study.cache import StageCache
 
-        fit = StageCache(Path(cache)).get("fit", _model_keys(study, radius)["fit"])
+        fit = StageCache(Path(cache)).get("fit", model_stage_keys(study, radius)["fit"])
         if fit is not None:
             return lpv_from_payload(fit["lpv"])
     return fit_radius(study, radius)
@@ -113,7 +115,7 @@ def reproduce_design(results: dict[str, Any], job_id: str,
         ds = study.design_space
         var = next(v for v in ds.variations if v.name == variant)  # type: ignore[union-attr]
         study = varied_study(study, var)
-        lpv = _variant_lpv(study, radius,
+        lpv = variant_lpv(study, radius,
                            cache if cache is not None else Path(study.output.cache))
     else:
         lpv = lpv_from_payload(results["models"][f"r{radius:.6g}"]["lpv"])
