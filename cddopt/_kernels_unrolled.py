@@ -40,6 +40,28 @@ PATTERNS = {
         'iz_i': 12,
         'iz_d': 13,
     },
+    'lpv_2modes_rd': {
+        'n': 16,
+        'rows': (0, 0, 0, 1, 1, 2, 2, 2, 3, 3, 4, 4, 4, 6, 6, 6, 6, 6, 8, 8, 8, 8, 8, 14, 14, 14, 14, 15, 15, 15, 15, 15),
+        'cols': (0, 1, 16, 0, 16, 2, 3, 16, 2, 16, 4, 5, 16, 4, 5, 6, 7, 16, 4, 5, 6, 7, 16, 12, 13, 14, 15, 12, 13, 14, 15, 16),
+        'unit_rows': (5, 7, 9, 12, 13),
+        'unit_cols': (4, 6, 8, 14, 15),
+        'enc': ((9, 1.0), (13, -1.0)),
+        'outs': (((9, 1.0),), ((13, 1.0),), ((0, 1.0), (2, 1.0), (9, 1.0))),
+        'iz_i': 10,
+        'iz_d': 11,
+    },
+    'lpv_2modes_rd_cl1': {
+        'n': 17,
+        'rows': (0, 0, 0, 1, 1, 2, 2, 2, 3, 3, 4, 4, 4, 6, 6, 6, 6, 6, 8, 8, 8, 8, 8, 14, 14, 14, 14, 15, 15, 15, 15, 15, 16, 16),
+        'cols': (0, 1, 16, 0, 16, 2, 3, 16, 2, 16, 4, 5, 16, 4, 5, 6, 7, 16, 4, 5, 6, 7, 16, 12, 13, 14, 15, 12, 13, 14, 15, 16, 16, 17),
+        'unit_rows': (5, 7, 9, 12, 13),
+        'unit_cols': (4, 6, 8, 14, 15),
+        'enc': ((9, 1.0), (13, -1.0)),
+        'outs': (((9, 1.0),), ((13, 1.0),), ((0, 1.0), (2, 1.0), (9, 1.0))),
+        'iz_i': 10,
+        'iz_d': 11,
+    },
 }
 
 
@@ -733,6 +755,36 @@ def rk4s_lpv_2modes(xinit, hs, kidx, th0, dth, r0, r1, f0, f1, ff, nsub, rec,
             if abs(out[jrow, 3]) > bound or abs(out[jrow, 2]) > bound:
                 return STATUS_BOUND, n_done
     return STATUS_OK, n_done
+
+
+@njit(cache=True)
+def designs_lpv_2modes(xinit, hs, kidx, th0, dth, r0, r1, f0, f1, ff, nsub, rec, vals, vidx,
+        lknot, interp, gains, wd, fmax, bw, cw, clamp, bound, out, status, n_done):
+    """Many designs on ``rk4_lpv_2modes``: row q with ``nsub[q]``, ``vals[vidx[q]]``,
+    ``gains[q]``, ``fmax[q]``, ``clamp[q]`` into ``out[q]``, ``status[q]``, ``n_done[q]``."""
+    for q in range(gains.shape[0]):
+        s, d = rk4_lpv_2modes(xinit, hs, kidx, th0, dth, r0, r1, f0, f1, ff, nsub[q], rec,
+                          vals[vidx[q]], lknot, interp, gains[q], wd, fmax[q], bw, cw,
+                          clamp[q], bound, out[q])
+        status[q] = s
+        n_done[q] = d
+
+
+@njit(cache=True)
+def designs_slpv_2modes(xinit, hs, kidx, th0, dth, r0, r1, f0, f1, ff, nsub, rec, sample_end,
+        vals, vidx, lknot, interp, gains, wd, fmax, bw, cw, clamp, bound, out, ad, ts,
+        drive_on, fA, fB, fC, fD, fidx, noise, qres, n_delay, status, n_done):
+    """Many designs on ``rk4s_lpv_2modes`` (row q as :func:`designs_lpv_2modes`), the drive's
+    tables ``fA … qres`` shared, each row from a zeroed filter state and delay line."""
+    nf = fA.shape[1]
+    for q in range(gains.shape[0]):
+        dv = (fA, fB, fC, fD, fidx, noise, qres, np.zeros(nf), np.zeros(nf),
+              np.zeros(n_delay))
+        s, d = rk4s_lpv_2modes(xinit, hs, kidx, th0, dth, r0, r1, f0, f1, ff, nsub[q], rec,
+                           sample_end, vals[vidx[q]], lknot, interp, gains[q], wd, fmax[q],
+                           bw, cw, clamp[q], bound, out[q], ad, ts, drive_on, dv)
+        status[q] = s
+        n_done[q] = d
 
 
 @njit(cache=True)
@@ -1455,5 +1507,1417 @@ def rk4s_lpv_2modes_cl1(xinit, hs, kidx, th0, dth, r0, r1, f0, f1, ff, nsub, rec
     return STATUS_OK, n_done
 
 
-KERNELS = {'lpv_2modes': rk4_lpv_2modes, 'lpv_2modes_cl1': rk4_lpv_2modes_cl1}
-SAMPLED_KERNELS = {'lpv_2modes': rk4s_lpv_2modes, 'lpv_2modes_cl1': rk4s_lpv_2modes_cl1}
+@njit(cache=True)
+def designs_lpv_2modes_cl1(xinit, hs, kidx, th0, dth, r0, r1, f0, f1, ff, nsub, rec, vals, vidx,
+        lknot, interp, gains, wd, fmax, bw, cw, clamp, bound, out, status, n_done):
+    """Many designs on ``rk4_lpv_2modes_cl1``: row q with ``nsub[q]``, ``vals[vidx[q]]``,
+    ``gains[q]``, ``fmax[q]``, ``clamp[q]`` into ``out[q]``, ``status[q]``, ``n_done[q]``."""
+    for q in range(gains.shape[0]):
+        s, d = rk4_lpv_2modes_cl1(xinit, hs, kidx, th0, dth, r0, r1, f0, f1, ff, nsub[q], rec,
+                          vals[vidx[q]], lknot, interp, gains[q], wd, fmax[q], bw, cw,
+                          clamp[q], bound, out[q])
+        status[q] = s
+        n_done[q] = d
+
+
+@njit(cache=True)
+def designs_slpv_2modes_cl1(xinit, hs, kidx, th0, dth, r0, r1, f0, f1, ff, nsub, rec, sample_end,
+        vals, vidx, lknot, interp, gains, wd, fmax, bw, cw, clamp, bound, out, ad, ts,
+        drive_on, fA, fB, fC, fD, fidx, noise, qres, n_delay, status, n_done):
+    """Many designs on ``rk4s_lpv_2modes_cl1`` (row q as :func:`designs_lpv_2modes_cl1`), the drive's
+    tables ``fA … qres`` shared, each row from a zeroed filter state and delay line."""
+    nf = fA.shape[1]
+    for q in range(gains.shape[0]):
+        dv = (fA, fB, fC, fD, fidx, noise, qres, np.zeros(nf), np.zeros(nf),
+              np.zeros(n_delay))
+        s, d = rk4s_lpv_2modes_cl1(xinit, hs, kidx, th0, dth, r0, r1, f0, f1, ff, nsub[q], rec,
+                           sample_end, vals[vidx[q]], lknot, interp, gains[q], wd, fmax[q],
+                           bw, cw, clamp[q], bound, out[q], ad, ts, drive_on, dv)
+        status[q] = s
+        n_done[q] = d
+
+
+@njit(cache=True)
+def rk4_lpv_2modes_rd(xinit, hs, kidx, th0, dth, r0, r1, f0, f1, ff, nsub, rec, vals, lknot,
+        interp,
+        gains, wd, fmax, bw, cw, clamp, bound, out):
+    """Unrolled RK4 of pattern ``lpv_2modes_rd`` (16 states, 32 product terms, 5 kinematic rows)."""
+    x0 = xinit[0]
+    x1 = xinit[1]
+    x2 = xinit[2]
+    x3 = xinit[3]
+    x4 = xinit[4]
+    x5 = xinit[5]
+    x6 = xinit[6]
+    x7 = xinit[7]
+    x8 = xinit[8]
+    x9 = xinit[9]
+    x10 = xinit[10]
+    x11 = xinit[11]
+    x12 = xinit[12]
+    x13 = xinit[13]
+    x14 = xinit[14]
+    x15 = xinit[15]
+    n_steps = hs.size
+    k0 = kidx[0]
+    l = lknot[k0] + th0[0] * (lknot[k0 + 1] - lknot[k0])
+    e = ((r0[0] - 1.0 * x9) - -1.0 * x13)
+    ep = ((bw * r0[0] - 1.0 * x9) - -1.0 * x13)
+    ed = ((cw * r0[0] - 1.0 * x9) - -1.0 * x13)
+    fu = (gains[0] + l * gains[1]) * ep + (gains[2] + l * gains[3]) * x10 + (gains[4] + l * gains[5]) * wd * (ed - x11)
+    if ff:
+        fu += f0[0]
+    f = fu
+    if fmax > 0.0:
+        if f > fmax:
+            f = fmax
+        elif f < -fmax:
+            f = -fmax
+    out[0, 0] = 0.0 + 1.0 * x9
+    out[0, 1] = 0.0 + 1.0 * x13
+    out[0, 2] = 0.0 + 1.0 * x0 + 1.0 * x2 + 1.0 * x9
+    out[0, 3] = out[0, 0] - out[0, 1]
+    out[0, 4] = f
+    out[0, 5] = x10
+    n_done = 1
+    v0 = vals[0, 0]
+    v1 = vals[0, 1]
+    v2 = vals[0, 2]
+    v3 = vals[0, 3]
+    v4 = vals[0, 4]
+    v5 = vals[0, 5]
+    v6 = vals[0, 6]
+    v7 = vals[0, 7]
+    v8 = vals[0, 8]
+    v9 = vals[0, 9]
+    v10 = vals[0, 10]
+    v11 = vals[0, 11]
+    v12 = vals[0, 12]
+    v13 = vals[0, 13]
+    v14 = vals[0, 14]
+    v15 = vals[0, 15]
+    v16 = vals[0, 16]
+    v17 = vals[0, 17]
+    v18 = vals[0, 18]
+    v19 = vals[0, 19]
+    v20 = vals[0, 20]
+    v21 = vals[0, 21]
+    v22 = vals[0, 22]
+    v23 = vals[0, 23]
+    v24 = vals[0, 24]
+    v25 = vals[0, 25]
+    v26 = vals[0, 26]
+    v27 = vals[0, 27]
+    v28 = vals[0, 28]
+    v29 = vals[0, 29]
+    v30 = vals[0, 30]
+    v31 = vals[0, 31]
+    lm = lknot[0]
+    kp = gains[0] + lm * gains[1]
+    ki = gains[2] + lm * gains[3]
+    kd = gains[4] + lm * gains[5]
+    for s in range(n_steps):
+        h = hs[s] / nsub
+        kk = kidx[s]
+        la = lknot[kk]
+        dl = lknot[kk + 1] - la
+        dt_sub = dth[s] / nsub
+        dr = (r1[s] - r0[s]) / nsub
+        dff = (f1[s] - f0[s]) / nsub
+        for j in range(nsub):
+            if interp:
+                tm = th0[s] + (j + 0.5) * dt_sub
+                v0 = vals[kk, 0] + tm * (vals[kk + 1, 0] - vals[kk, 0])
+                v1 = vals[kk, 1] + tm * (vals[kk + 1, 1] - vals[kk, 1])
+                v2 = vals[kk, 2] + tm * (vals[kk + 1, 2] - vals[kk, 2])
+                v3 = vals[kk, 3] + tm * (vals[kk + 1, 3] - vals[kk, 3])
+                v4 = vals[kk, 4] + tm * (vals[kk + 1, 4] - vals[kk, 4])
+                v5 = vals[kk, 5] + tm * (vals[kk + 1, 5] - vals[kk, 5])
+                v6 = vals[kk, 6] + tm * (vals[kk + 1, 6] - vals[kk, 6])
+                v7 = vals[kk, 7] + tm * (vals[kk + 1, 7] - vals[kk, 7])
+                v8 = vals[kk, 8] + tm * (vals[kk + 1, 8] - vals[kk, 8])
+                v9 = vals[kk, 9] + tm * (vals[kk + 1, 9] - vals[kk, 9])
+                v10 = vals[kk, 10] + tm * (vals[kk + 1, 10] - vals[kk, 10])
+                v11 = vals[kk, 11] + tm * (vals[kk + 1, 11] - vals[kk, 11])
+                v12 = vals[kk, 12] + tm * (vals[kk + 1, 12] - vals[kk, 12])
+                v13 = vals[kk, 13] + tm * (vals[kk + 1, 13] - vals[kk, 13])
+                v14 = vals[kk, 14] + tm * (vals[kk + 1, 14] - vals[kk, 14])
+                v15 = vals[kk, 15] + tm * (vals[kk + 1, 15] - vals[kk, 15])
+                v16 = vals[kk, 16] + tm * (vals[kk + 1, 16] - vals[kk, 16])
+                v17 = vals[kk, 17] + tm * (vals[kk + 1, 17] - vals[kk, 17])
+                v18 = vals[kk, 18] + tm * (vals[kk + 1, 18] - vals[kk, 18])
+                v19 = vals[kk, 19] + tm * (vals[kk + 1, 19] - vals[kk, 19])
+                v20 = vals[kk, 20] + tm * (vals[kk + 1, 20] - vals[kk, 20])
+                v21 = vals[kk, 21] + tm * (vals[kk + 1, 21] - vals[kk, 21])
+                v22 = vals[kk, 22] + tm * (vals[kk + 1, 22] - vals[kk, 22])
+                v23 = vals[kk, 23] + tm * (vals[kk + 1, 23] - vals[kk, 23])
+                v24 = vals[kk, 24] + tm * (vals[kk + 1, 24] - vals[kk, 24])
+                v25 = vals[kk, 25] + tm * (vals[kk + 1, 25] - vals[kk, 25])
+                v26 = vals[kk, 26] + tm * (vals[kk + 1, 26] - vals[kk, 26])
+                v27 = vals[kk, 27] + tm * (vals[kk + 1, 27] - vals[kk, 27])
+                v28 = vals[kk, 28] + tm * (vals[kk + 1, 28] - vals[kk, 28])
+                v29 = vals[kk, 29] + tm * (vals[kk + 1, 29] - vals[kk, 29])
+                v30 = vals[kk, 30] + tm * (vals[kk + 1, 30] - vals[kk, 30])
+                v31 = vals[kk, 31] + tm * (vals[kk + 1, 31] - vals[kk, 31])
+                lm = la + tm * dl
+                kp = gains[0] + lm * gains[1]
+                ki = gains[2] + lm * gains[3]
+                kd = gains[4] + lm * gains[5]
+            ra = r0[s] + j * dr
+            rb = ra + dr
+            rmid = 0.5 * (ra + rb)
+            fa = f0[s] + j * dff
+            fb = fa + dff
+            fmid = 0.5 * (fa + fb)
+            e = ((ra - 1.0 * x9) - -1.0 * x13)
+            ep = ((bw * ra - 1.0 * x9) - -1.0 * x13)
+            ed = ((cw * ra - 1.0 * x9) - -1.0 * x13)
+            fu = kp * ep + ki * x10 + kd * wd * (ed - x11)
+            if ff:
+                fu += fa
+            f = fu
+            if fmax > 0.0:
+                if f > fmax:
+                    f = fmax
+                elif f < -fmax:
+                    f = -fmax
+            a0 = 0.0 + v0 * x0 + v1 * x1 + v2 * f
+            a1 = 0.0 + v3 * x0 + v4 * f
+            a2 = 0.0 + v5 * x2 + v6 * x3 + v7 * f
+            a3 = 0.0 + v8 * x2 + v9 * f
+            a4 = 0.0 + v10 * x4 + v11 * x5 + v12 * f
+            a5 = x4
+            a6 = 0.0 + v13 * x4 + v14 * x5 + v15 * x6 + v16 * x7 + v17 * f
+            a7 = x6
+            a8 = 0.0 + v18 * x4 + v19 * x5 + v20 * x6 + v21 * x7 + v22 * f
+            a9 = x8
+            a10 = e
+            if clamp and (fu > fmax or fu < -fmax) and e * fu > 0.0:
+                a10 = 0.0
+            a11 = -wd * x11 + wd * ed
+            a12 = x14
+            a13 = x15
+            a14 = 0.0 + v23 * x12 + v24 * x13 + v25 * x14 + v26 * x15
+            a15 = 0.0 + v27 * x12 + v28 * x13 + v29 * x14 + v30 * x15 + v31 * f
+            s0 = x0 + 0.5 * h * a0
+            s1 = x1 + 0.5 * h * a1
+            s2 = x2 + 0.5 * h * a2
+            s3 = x3 + 0.5 * h * a3
+            s4 = x4 + 0.5 * h * a4
+            s5 = x5 + 0.5 * h * a5
+            s6 = x6 + 0.5 * h * a6
+            s7 = x7 + 0.5 * h * a7
+            s8 = x8 + 0.5 * h * a8
+            s9 = x9 + 0.5 * h * a9
+            s10 = x10 + 0.5 * h * a10
+            s11 = x11 + 0.5 * h * a11
+            s12 = x12 + 0.5 * h * a12
+            s13 = x13 + 0.5 * h * a13
+            s14 = x14 + 0.5 * h * a14
+            s15 = x15 + 0.5 * h * a15
+            e = ((rmid - 1.0 * s9) - -1.0 * s13)
+            ep = ((bw * rmid - 1.0 * s9) - -1.0 * s13)
+            ed = ((cw * rmid - 1.0 * s9) - -1.0 * s13)
+            fu = kp * ep + ki * s10 + kd * wd * (ed - s11)
+            if ff:
+                fu += fmid
+            f = fu
+            if fmax > 0.0:
+                if f > fmax:
+                    f = fmax
+                elif f < -fmax:
+                    f = -fmax
+            b0 = 0.0 + v0 * s0 + v1 * s1 + v2 * f
+            b1 = 0.0 + v3 * s0 + v4 * f
+            b2 = 0.0 + v5 * s2 + v6 * s3 + v7 * f
+            b3 = 0.0 + v8 * s2 + v9 * f
+            b4 = 0.0 + v10 * s4 + v11 * s5 + v12 * f
+            b5 = s4
+            b6 = 0.0 + v13 * s4 + v14 * s5 + v15 * s6 + v16 * s7 + v17 * f
+            b7 = s6
+            b8 = 0.0 + v18 * s4 + v19 * s5 + v20 * s6 + v21 * s7 + v22 * f
+            b9 = s8
+            b10 = e
+            if clamp and (fu > fmax or fu < -fmax) and e * fu > 0.0:
+                b10 = 0.0
+            b11 = -wd * s11 + wd * ed
+            b12 = s14
+            b13 = s15
+            b14 = 0.0 + v23 * s12 + v24 * s13 + v25 * s14 + v26 * s15
+            b15 = 0.0 + v27 * s12 + v28 * s13 + v29 * s14 + v30 * s15 + v31 * f
+            s0 = x0 + 0.5 * h * b0
+            s1 = x1 + 0.5 * h * b1
+            s2 = x2 + 0.5 * h * b2
+            s3 = x3 + 0.5 * h * b3
+            s4 = x4 + 0.5 * h * b4
+            s5 = x5 + 0.5 * h * b5
+            s6 = x6 + 0.5 * h * b6
+            s7 = x7 + 0.5 * h * b7
+            s8 = x8 + 0.5 * h * b8
+            s9 = x9 + 0.5 * h * b9
+            s10 = x10 + 0.5 * h * b10
+            s11 = x11 + 0.5 * h * b11
+            s12 = x12 + 0.5 * h * b12
+            s13 = x13 + 0.5 * h * b13
+            s14 = x14 + 0.5 * h * b14
+            s15 = x15 + 0.5 * h * b15
+            e = ((rmid - 1.0 * s9) - -1.0 * s13)
+            ep = ((bw * rmid - 1.0 * s9) - -1.0 * s13)
+            ed = ((cw * rmid - 1.0 * s9) - -1.0 * s13)
+            fu = kp * ep + ki * s10 + kd * wd * (ed - s11)
+            if ff:
+                fu += fmid
+            f = fu
+            if fmax > 0.0:
+                if f > fmax:
+                    f = fmax
+                elif f < -fmax:
+                    f = -fmax
+            c0 = 0.0 + v0 * s0 + v1 * s1 + v2 * f
+            c1 = 0.0 + v3 * s0 + v4 * f
+            c2 = 0.0 + v5 * s2 + v6 * s3 + v7 * f
+            c3 = 0.0 + v8 * s2 + v9 * f
+            c4 = 0.0 + v10 * s4 + v11 * s5 + v12 * f
+            c5 = s4
+            c6 = 0.0 + v13 * s4 + v14 * s5 + v15 * s6 + v16 * s7 + v17 * f
+            c7 = s6
+            c8 = 0.0 + v18 * s4 + v19 * s5 + v20 * s6 + v21 * s7 + v22 * f
+            c9 = s8
+            c10 = e
+            if clamp and (fu > fmax or fu < -fmax) and e * fu > 0.0:
+                c10 = 0.0
+            c11 = -wd * s11 + wd * ed
+            c12 = s14
+            c13 = s15
+            c14 = 0.0 + v23 * s12 + v24 * s13 + v25 * s14 + v26 * s15
+            c15 = 0.0 + v27 * s12 + v28 * s13 + v29 * s14 + v30 * s15 + v31 * f
+            s0 = x0 + h * c0
+            s1 = x1 + h * c1
+            s2 = x2 + h * c2
+            s3 = x3 + h * c3
+            s4 = x4 + h * c4
+            s5 = x5 + h * c5
+            s6 = x6 + h * c6
+            s7 = x7 + h * c7
+            s8 = x8 + h * c8
+            s9 = x9 + h * c9
+            s10 = x10 + h * c10
+            s11 = x11 + h * c11
+            s12 = x12 + h * c12
+            s13 = x13 + h * c13
+            s14 = x14 + h * c14
+            s15 = x15 + h * c15
+            e = ((rb - 1.0 * s9) - -1.0 * s13)
+            ep = ((bw * rb - 1.0 * s9) - -1.0 * s13)
+            ed = ((cw * rb - 1.0 * s9) - -1.0 * s13)
+            fu = kp * ep + ki * s10 + kd * wd * (ed - s11)
+            if ff:
+                fu += fb
+            f = fu
+            if fmax > 0.0:
+                if f > fmax:
+                    f = fmax
+                elif f < -fmax:
+                    f = -fmax
+            d0 = 0.0 + v0 * s0 + v1 * s1 + v2 * f
+            d1 = 0.0 + v3 * s0 + v4 * f
+            d2 = 0.0 + v5 * s2 + v6 * s3 + v7 * f
+            d3 = 0.0 + v8 * s2 + v9 * f
+            d4 = 0.0 + v10 * s4 + v11 * s5 + v12 * f
+            d5 = s4
+            d6 = 0.0 + v13 * s4 + v14 * s5 + v15 * s6 + v16 * s7 + v17 * f
+            d7 = s6
+            d8 = 0.0 + v18 * s4 + v19 * s5 + v20 * s6 + v21 * s7 + v22 * f
+            d9 = s8
+            d10 = e
+            if clamp and (fu > fmax or fu < -fmax) and e * fu > 0.0:
+                d10 = 0.0
+            d11 = -wd * s11 + wd * ed
+            d12 = s14
+            d13 = s15
+            d14 = 0.0 + v23 * s12 + v24 * s13 + v25 * s14 + v26 * s15
+            d15 = 0.0 + v27 * s12 + v28 * s13 + v29 * s14 + v30 * s15 + v31 * f
+            x0 += h / 6.0 * (a0 + 2.0 * b0 + 2.0 * c0 + d0)
+            x1 += h / 6.0 * (a1 + 2.0 * b1 + 2.0 * c1 + d1)
+            x2 += h / 6.0 * (a2 + 2.0 * b2 + 2.0 * c2 + d2)
+            x3 += h / 6.0 * (a3 + 2.0 * b3 + 2.0 * c3 + d3)
+            x4 += h / 6.0 * (a4 + 2.0 * b4 + 2.0 * c4 + d4)
+            x5 += h / 6.0 * (a5 + 2.0 * b5 + 2.0 * c5 + d5)
+            x6 += h / 6.0 * (a6 + 2.0 * b6 + 2.0 * c6 + d6)
+            x7 += h / 6.0 * (a7 + 2.0 * b7 + 2.0 * c7 + d7)
+            x8 += h / 6.0 * (a8 + 2.0 * b8 + 2.0 * c8 + d8)
+            x9 += h / 6.0 * (a9 + 2.0 * b9 + 2.0 * c9 + d9)
+            x10 += h / 6.0 * (a10 + 2.0 * b10 + 2.0 * c10 + d10)
+            x11 += h / 6.0 * (a11 + 2.0 * b11 + 2.0 * c11 + d11)
+            x12 += h / 6.0 * (a12 + 2.0 * b12 + 2.0 * c12 + d12)
+            x13 += h / 6.0 * (a13 + 2.0 * b13 + 2.0 * c13 + d13)
+            x14 += h / 6.0 * (a14 + 2.0 * b14 + 2.0 * c14 + d14)
+            x15 += h / 6.0 * (a15 + 2.0 * b15 + 2.0 * c15 + d15)
+        jrow = rec[s]
+        if jrow >= 0:
+            rnext = r0[s + 1] if s + 1 < n_steps else r1[s]
+            fnext = f0[s + 1] if s + 1 < n_steps else f1[s]
+            ln = la + (th0[s] + dth[s]) * dl
+            e = ((rnext - 1.0 * x9) - -1.0 * x13)
+            ep = ((bw * rnext - 1.0 * x9) - -1.0 * x13)
+            ed = ((cw * rnext - 1.0 * x9) - -1.0 * x13)
+            fu = (gains[0] + ln * gains[1]) * ep + (gains[2] + ln * gains[3]) * x10 + (gains[4] + ln * gains[5]) * wd * (ed - x11)
+            if ff:
+                fu += fnext
+            f = fu
+            if fmax > 0.0:
+                if f > fmax:
+                    f = fmax
+                elif f < -fmax:
+                    f = -fmax
+            out[jrow, 0] = 0.0 + 1.0 * x9
+            out[jrow, 1] = 0.0 + 1.0 * x13
+            out[jrow, 2] = 0.0 + 1.0 * x0 + 1.0 * x2 + 1.0 * x9
+            out[jrow, 3] = out[jrow, 0] - out[jrow, 1]
+            out[jrow, 4] = f
+            out[jrow, 5] = x10
+            if not (np.isfinite(abs(out[jrow, 3])) and np.isfinite(abs(out[jrow, 2]))
+                    and np.isfinite(abs(f))):
+                return STATUS_NONFINITE, jrow
+            n_done = jrow + 1
+            if abs(out[jrow, 3]) > bound or abs(out[jrow, 2]) > bound:
+                return STATUS_BOUND, n_done
+    return STATUS_OK, n_done
+
+
+@njit(cache=True)
+def rk4s_lpv_2modes_rd(xinit, hs, kidx, th0, dth, r0, r1, f0, f1, ff, nsub, rec,
+        sample_end, vals, lknot, interp, gains, wd, fmax, bw, cw, clamp, bound,
+        out, ad, ts, drive_on, dv):
+    """Unrolled sampled-controller RK4 of pattern ``lpv_2modes_rd``."""
+    x0 = xinit[0]
+    x1 = xinit[1]
+    x2 = xinit[2]
+    x3 = xinit[3]
+    x4 = xinit[4]
+    x5 = xinit[5]
+    x6 = xinit[6]
+    x7 = xinit[7]
+    x8 = xinit[8]
+    x9 = xinit[9]
+    x10 = xinit[10]
+    x11 = xinit[11]
+    x12 = xinit[12]
+    x13 = xinit[13]
+    x14 = xinit[14]
+    x15 = xinit[15]
+    Xa = np.zeros(17)
+    enc_idx = np.array([9, 13], dtype=np.int64)
+    enc_val = np.array([1.0, -1.0])
+    st = np.zeros(2, dtype=np.int64)
+    n_steps = hs.size
+    k0 = kidx[0]
+    l = lknot[k0] + th0[0] * (lknot[k0 + 1] - lknot[k0])
+    Xa[0] = x0
+    Xa[1] = x1
+    Xa[2] = x2
+    Xa[3] = x3
+    Xa[4] = x4
+    Xa[5] = x5
+    Xa[6] = x6
+    Xa[7] = x7
+    Xa[8] = x8
+    Xa[9] = x9
+    Xa[10] = x10
+    Xa[11] = x11
+    Xa[12] = x12
+    Xa[13] = x13
+    Xa[14] = x14
+    Xa[15] = x15
+    if drive_on:
+        fhold = _drive_sample(Xa, r0[0], enc_idx, enc_val, gains[0] + l * gains[1], gains[2] + l * gains[3], gains[4] + l * gains[5], wd, fmax,
+                              10, 11, bw, cw, clamp, ad, ts, f0[0], ff, dv, st)
+    else:
+        fhold = _sample(Xa, r0[0], enc_idx, enc_val, gains[0] + l * gains[1], gains[2] + l * gains[3], gains[4] + l * gains[5], wd, fmax,
+                        10, 11, bw, cw, clamp, True, ad, ts, f0[0], ff)
+    x10 = Xa[10]
+    x11 = Xa[11]
+    out[0, 0] = 0.0 + 1.0 * x9
+    out[0, 1] = 0.0 + 1.0 * x13
+    out[0, 2] = 0.0 + 1.0 * x0 + 1.0 * x2 + 1.0 * x9
+    out[0, 3] = out[0, 0] - out[0, 1]
+    out[0, 4] = fhold
+    out[0, 5] = x10
+    n_done = 1
+    v0 = vals[0, 0]
+    v1 = vals[0, 1]
+    v2 = vals[0, 2]
+    v3 = vals[0, 3]
+    v4 = vals[0, 4]
+    v5 = vals[0, 5]
+    v6 = vals[0, 6]
+    v7 = vals[0, 7]
+    v8 = vals[0, 8]
+    v9 = vals[0, 9]
+    v10 = vals[0, 10]
+    v11 = vals[0, 11]
+    v12 = vals[0, 12]
+    v13 = vals[0, 13]
+    v14 = vals[0, 14]
+    v15 = vals[0, 15]
+    v16 = vals[0, 16]
+    v17 = vals[0, 17]
+    v18 = vals[0, 18]
+    v19 = vals[0, 19]
+    v20 = vals[0, 20]
+    v21 = vals[0, 21]
+    v22 = vals[0, 22]
+    v23 = vals[0, 23]
+    v24 = vals[0, 24]
+    v25 = vals[0, 25]
+    v26 = vals[0, 26]
+    v27 = vals[0, 27]
+    v28 = vals[0, 28]
+    v29 = vals[0, 29]
+    v30 = vals[0, 30]
+    v31 = vals[0, 31]
+    f = fhold
+    for s in range(n_steps):
+        h = hs[s] / nsub
+        kk = kidx[s]
+        la = lknot[kk]
+        dl = lknot[kk + 1] - la
+        dt_sub = dth[s] / nsub
+        for j in range(nsub):
+            if interp:
+                tm = th0[s] + (j + 0.5) * dt_sub
+                v0 = vals[kk, 0] + tm * (vals[kk + 1, 0] - vals[kk, 0])
+                v1 = vals[kk, 1] + tm * (vals[kk + 1, 1] - vals[kk, 1])
+                v2 = vals[kk, 2] + tm * (vals[kk + 1, 2] - vals[kk, 2])
+                v3 = vals[kk, 3] + tm * (vals[kk + 1, 3] - vals[kk, 3])
+                v4 = vals[kk, 4] + tm * (vals[kk + 1, 4] - vals[kk, 4])
+                v5 = vals[kk, 5] + tm * (vals[kk + 1, 5] - vals[kk, 5])
+                v6 = vals[kk, 6] + tm * (vals[kk + 1, 6] - vals[kk, 6])
+                v7 = vals[kk, 7] + tm * (vals[kk + 1, 7] - vals[kk, 7])
+                v8 = vals[kk, 8] + tm * (vals[kk + 1, 8] - vals[kk, 8])
+                v9 = vals[kk, 9] + tm * (vals[kk + 1, 9] - vals[kk, 9])
+                v10 = vals[kk, 10] + tm * (vals[kk + 1, 10] - vals[kk, 10])
+                v11 = vals[kk, 11] + tm * (vals[kk + 1, 11] - vals[kk, 11])
+                v12 = vals[kk, 12] + tm * (vals[kk + 1, 12] - vals[kk, 12])
+                v13 = vals[kk, 13] + tm * (vals[kk + 1, 13] - vals[kk, 13])
+                v14 = vals[kk, 14] + tm * (vals[kk + 1, 14] - vals[kk, 14])
+                v15 = vals[kk, 15] + tm * (vals[kk + 1, 15] - vals[kk, 15])
+                v16 = vals[kk, 16] + tm * (vals[kk + 1, 16] - vals[kk, 16])
+                v17 = vals[kk, 17] + tm * (vals[kk + 1, 17] - vals[kk, 17])
+                v18 = vals[kk, 18] + tm * (vals[kk + 1, 18] - vals[kk, 18])
+                v19 = vals[kk, 19] + tm * (vals[kk + 1, 19] - vals[kk, 19])
+                v20 = vals[kk, 20] + tm * (vals[kk + 1, 20] - vals[kk, 20])
+                v21 = vals[kk, 21] + tm * (vals[kk + 1, 21] - vals[kk, 21])
+                v22 = vals[kk, 22] + tm * (vals[kk + 1, 22] - vals[kk, 22])
+                v23 = vals[kk, 23] + tm * (vals[kk + 1, 23] - vals[kk, 23])
+                v24 = vals[kk, 24] + tm * (vals[kk + 1, 24] - vals[kk, 24])
+                v25 = vals[kk, 25] + tm * (vals[kk + 1, 25] - vals[kk, 25])
+                v26 = vals[kk, 26] + tm * (vals[kk + 1, 26] - vals[kk, 26])
+                v27 = vals[kk, 27] + tm * (vals[kk + 1, 27] - vals[kk, 27])
+                v28 = vals[kk, 28] + tm * (vals[kk + 1, 28] - vals[kk, 28])
+                v29 = vals[kk, 29] + tm * (vals[kk + 1, 29] - vals[kk, 29])
+                v30 = vals[kk, 30] + tm * (vals[kk + 1, 30] - vals[kk, 30])
+                v31 = vals[kk, 31] + tm * (vals[kk + 1, 31] - vals[kk, 31])
+            a0 = 0.0 + v0 * x0 + v1 * x1 + v2 * f
+            a1 = 0.0 + v3 * x0 + v4 * f
+            a2 = 0.0 + v5 * x2 + v6 * x3 + v7 * f
+            a3 = 0.0 + v8 * x2 + v9 * f
+            a4 = 0.0 + v10 * x4 + v11 * x5 + v12 * f
+            a5 = x4
+            a6 = 0.0 + v13 * x4 + v14 * x5 + v15 * x6 + v16 * x7 + v17 * f
+            a7 = x6
+            a8 = 0.0 + v18 * x4 + v19 * x5 + v20 * x6 + v21 * x7 + v22 * f
+            a9 = x8
+            a10 = 0.0
+            a11 = 0.0
+            a12 = x14
+            a13 = x15
+            a14 = 0.0 + v23 * x12 + v24 * x13 + v25 * x14 + v26 * x15
+            a15 = 0.0 + v27 * x12 + v28 * x13 + v29 * x14 + v30 * x15 + v31 * f
+            s0 = x0 + 0.5 * h * a0
+            s1 = x1 + 0.5 * h * a1
+            s2 = x2 + 0.5 * h * a2
+            s3 = x3 + 0.5 * h * a3
+            s4 = x4 + 0.5 * h * a4
+            s5 = x5 + 0.5 * h * a5
+            s6 = x6 + 0.5 * h * a6
+            s7 = x7 + 0.5 * h * a7
+            s8 = x8 + 0.5 * h * a8
+            s12 = x12 + 0.5 * h * a12
+            s13 = x13 + 0.5 * h * a13
+            s14 = x14 + 0.5 * h * a14
+            s15 = x15 + 0.5 * h * a15
+            b0 = 0.0 + v0 * s0 + v1 * s1 + v2 * f
+            b1 = 0.0 + v3 * s0 + v4 * f
+            b2 = 0.0 + v5 * s2 + v6 * s3 + v7 * f
+            b3 = 0.0 + v8 * s2 + v9 * f
+            b4 = 0.0 + v10 * s4 + v11 * s5 + v12 * f
+            b5 = s4
+            b6 = 0.0 + v13 * s4 + v14 * s5 + v15 * s6 + v16 * s7 + v17 * f
+            b7 = s6
+            b8 = 0.0 + v18 * s4 + v19 * s5 + v20 * s6 + v21 * s7 + v22 * f
+            b9 = s8
+            b10 = 0.0
+            b11 = 0.0
+            b12 = s14
+            b13 = s15
+            b14 = 0.0 + v23 * s12 + v24 * s13 + v25 * s14 + v26 * s15
+            b15 = 0.0 + v27 * s12 + v28 * s13 + v29 * s14 + v30 * s15 + v31 * f
+            s0 = x0 + 0.5 * h * b0
+            s1 = x1 + 0.5 * h * b1
+            s2 = x2 + 0.5 * h * b2
+            s3 = x3 + 0.5 * h * b3
+            s4 = x4 + 0.5 * h * b4
+            s5 = x5 + 0.5 * h * b5
+            s6 = x6 + 0.5 * h * b6
+            s7 = x7 + 0.5 * h * b7
+            s8 = x8 + 0.5 * h * b8
+            s12 = x12 + 0.5 * h * b12
+            s13 = x13 + 0.5 * h * b13
+            s14 = x14 + 0.5 * h * b14
+            s15 = x15 + 0.5 * h * b15
+            c0 = 0.0 + v0 * s0 + v1 * s1 + v2 * f
+            c1 = 0.0 + v3 * s0 + v4 * f
+            c2 = 0.0 + v5 * s2 + v6 * s3 + v7 * f
+            c3 = 0.0 + v8 * s2 + v9 * f
+            c4 = 0.0 + v10 * s4 + v11 * s5 + v12 * f
+            c5 = s4
+            c6 = 0.0 + v13 * s4 + v14 * s5 + v15 * s6 + v16 * s7 + v17 * f
+            c7 = s6
+            c8 = 0.0 + v18 * s4 + v19 * s5 + v20 * s6 + v21 * s7 + v22 * f
+            c9 = s8
+            c10 = 0.0
+            c11 = 0.0
+            c12 = s14
+            c13 = s15
+            c14 = 0.0 + v23 * s12 + v24 * s13 + v25 * s14 + v26 * s15
+            c15 = 0.0 + v27 * s12 + v28 * s13 + v29 * s14 + v30 * s15 + v31 * f
+            s0 = x0 + h * c0
+            s1 = x1 + h * c1
+            s2 = x2 + h * c2
+            s3 = x3 + h * c3
+            s4 = x4 + h * c4
+            s5 = x5 + h * c5
+            s6 = x6 + h * c6
+            s7 = x7 + h * c7
+            s8 = x8 + h * c8
+            s12 = x12 + h * c12
+            s13 = x13 + h * c13
+            s14 = x14 + h * c14
+            s15 = x15 + h * c15
+            d0 = 0.0 + v0 * s0 + v1 * s1 + v2 * f
+            d1 = 0.0 + v3 * s0 + v4 * f
+            d2 = 0.0 + v5 * s2 + v6 * s3 + v7 * f
+            d3 = 0.0 + v8 * s2 + v9 * f
+            d4 = 0.0 + v10 * s4 + v11 * s5 + v12 * f
+            d5 = s4
+            d6 = 0.0 + v13 * s4 + v14 * s5 + v15 * s6 + v16 * s7 + v17 * f
+            d7 = s6
+            d8 = 0.0 + v18 * s4 + v19 * s5 + v20 * s6 + v21 * s7 + v22 * f
+            d9 = s8
+            d10 = 0.0
+            d11 = 0.0
+            d12 = s14
+            d13 = s15
+            d14 = 0.0 + v23 * s12 + v24 * s13 + v25 * s14 + v26 * s15
+            d15 = 0.0 + v27 * s12 + v28 * s13 + v29 * s14 + v30 * s15 + v31 * f
+            x0 += h / 6.0 * (a0 + 2.0 * b0 + 2.0 * c0 + d0)
+            x1 += h / 6.0 * (a1 + 2.0 * b1 + 2.0 * c1 + d1)
+            x2 += h / 6.0 * (a2 + 2.0 * b2 + 2.0 * c2 + d2)
+            x3 += h / 6.0 * (a3 + 2.0 * b3 + 2.0 * c3 + d3)
+            x4 += h / 6.0 * (a4 + 2.0 * b4 + 2.0 * c4 + d4)
+            x5 += h / 6.0 * (a5 + 2.0 * b5 + 2.0 * c5 + d5)
+            x6 += h / 6.0 * (a6 + 2.0 * b6 + 2.0 * c6 + d6)
+            x7 += h / 6.0 * (a7 + 2.0 * b7 + 2.0 * c7 + d7)
+            x8 += h / 6.0 * (a8 + 2.0 * b8 + 2.0 * c8 + d8)
+            x9 += h / 6.0 * (a9 + 2.0 * b9 + 2.0 * c9 + d9)
+            x10 += h / 6.0 * (a10 + 2.0 * b10 + 2.0 * c10 + d10)
+            x11 += h / 6.0 * (a11 + 2.0 * b11 + 2.0 * c11 + d11)
+            x12 += h / 6.0 * (a12 + 2.0 * b12 + 2.0 * c12 + d12)
+            x13 += h / 6.0 * (a13 + 2.0 * b13 + 2.0 * c13 + d13)
+            x14 += h / 6.0 * (a14 + 2.0 * b14 + 2.0 * c14 + d14)
+            x15 += h / 6.0 * (a15 + 2.0 * b15 + 2.0 * c15 + d15)
+        if sample_end[s]:
+            rnext = r0[s + 1] if s + 1 < n_steps else r1[s]
+            fnext = f0[s + 1] if s + 1 < n_steps else f1[s]
+            ln = la + (th0[s] + dth[s]) * dl
+            Xa[0] = x0
+            Xa[1] = x1
+            Xa[2] = x2
+            Xa[3] = x3
+            Xa[4] = x4
+            Xa[5] = x5
+            Xa[6] = x6
+            Xa[7] = x7
+            Xa[8] = x8
+            Xa[9] = x9
+            Xa[10] = x10
+            Xa[11] = x11
+            Xa[12] = x12
+            Xa[13] = x13
+            Xa[14] = x14
+            Xa[15] = x15
+            if drive_on:
+                fhold = _drive_sample(Xa, rnext, enc_idx, enc_val, gains[0] + ln * gains[1], gains[2] + ln * gains[3], gains[4] + ln * gains[5], wd, fmax,
+                                      10, 11, bw, cw, clamp, ad, ts, fnext, ff, dv, st)
+            else:
+                fhold = _sample(Xa, rnext, enc_idx, enc_val, gains[0] + ln * gains[1], gains[2] + ln * gains[3], gains[4] + ln * gains[5], wd, fmax,
+                                10, 11, bw, cw, clamp, True, ad, ts, fnext, ff)
+            x10 = Xa[10]
+            x11 = Xa[11]
+            f = fhold
+        jrow = rec[s]
+        if jrow >= 0:
+            out[jrow, 0] = 0.0 + 1.0 * x9
+            out[jrow, 1] = 0.0 + 1.0 * x13
+            out[jrow, 2] = 0.0 + 1.0 * x0 + 1.0 * x2 + 1.0 * x9
+            out[jrow, 3] = out[jrow, 0] - out[jrow, 1]
+            out[jrow, 4] = f
+            out[jrow, 5] = x10
+            if not (np.isfinite(abs(out[jrow, 3])) and np.isfinite(abs(out[jrow, 2]))
+                    and np.isfinite(abs(f))):
+                return STATUS_NONFINITE, jrow
+            n_done = jrow + 1
+            if abs(out[jrow, 3]) > bound or abs(out[jrow, 2]) > bound:
+                return STATUS_BOUND, n_done
+    return STATUS_OK, n_done
+
+
+@njit(cache=True)
+def designs_lpv_2modes_rd(xinit, hs, kidx, th0, dth, r0, r1, f0, f1, ff, nsub, rec, vals, vidx,
+        lknot, interp, gains, wd, fmax, bw, cw, clamp, bound, out, status, n_done):
+    """Many designs on ``rk4_lpv_2modes_rd``: row q with ``nsub[q]``, ``vals[vidx[q]]``,
+    ``gains[q]``, ``fmax[q]``, ``clamp[q]`` into ``out[q]``, ``status[q]``, ``n_done[q]``."""
+    for q in range(gains.shape[0]):
+        s, d = rk4_lpv_2modes_rd(xinit, hs, kidx, th0, dth, r0, r1, f0, f1, ff, nsub[q], rec,
+                          vals[vidx[q]], lknot, interp, gains[q], wd, fmax[q], bw, cw,
+                          clamp[q], bound, out[q])
+        status[q] = s
+        n_done[q] = d
+
+
+@njit(cache=True)
+def designs_slpv_2modes_rd(xinit, hs, kidx, th0, dth, r0, r1, f0, f1, ff, nsub, rec, sample_end,
+        vals, vidx, lknot, interp, gains, wd, fmax, bw, cw, clamp, bound, out, ad, ts,
+        drive_on, fA, fB, fC, fD, fidx, noise, qres, n_delay, status, n_done):
+    """Many designs on ``rk4s_lpv_2modes_rd`` (row q as :func:`designs_lpv_2modes_rd`), the drive's
+    tables ``fA … qres`` shared, each row from a zeroed filter state and delay line."""
+    nf = fA.shape[1]
+    for q in range(gains.shape[0]):
+        dv = (fA, fB, fC, fD, fidx, noise, qres, np.zeros(nf), np.zeros(nf),
+              np.zeros(n_delay))
+        s, d = rk4s_lpv_2modes_rd(xinit, hs, kidx, th0, dth, r0, r1, f0, f1, ff, nsub[q], rec,
+                           sample_end, vals[vidx[q]], lknot, interp, gains[q], wd, fmax[q],
+                           bw, cw, clamp[q], bound, out[q], ad, ts, drive_on, dv)
+        status[q] = s
+        n_done[q] = d
+
+
+@njit(cache=True)
+def rk4_lpv_2modes_rd_cl1(xinit, hs, kidx, th0, dth, r0, r1, f0, f1, ff, nsub, rec, vals, lknot,
+        interp,
+        gains, wd, fmax, bw, cw, clamp, bound, out):
+    """Unrolled RK4 of pattern ``lpv_2modes_rd_cl1`` (17 states, 34 product terms, 5 kinematic rows)."""
+    x0 = xinit[0]
+    x1 = xinit[1]
+    x2 = xinit[2]
+    x3 = xinit[3]
+    x4 = xinit[4]
+    x5 = xinit[5]
+    x6 = xinit[6]
+    x7 = xinit[7]
+    x8 = xinit[8]
+    x9 = xinit[9]
+    x10 = xinit[10]
+    x11 = xinit[11]
+    x12 = xinit[12]
+    x13 = xinit[13]
+    x14 = xinit[14]
+    x15 = xinit[15]
+    x16 = xinit[16]
+    n_steps = hs.size
+    k0 = kidx[0]
+    l = lknot[k0] + th0[0] * (lknot[k0 + 1] - lknot[k0])
+    e = ((r0[0] - 1.0 * x9) - -1.0 * x13)
+    ep = ((bw * r0[0] - 1.0 * x9) - -1.0 * x13)
+    ed = ((cw * r0[0] - 1.0 * x9) - -1.0 * x13)
+    fu = (gains[0] + l * gains[1]) * ep + (gains[2] + l * gains[3]) * x10 + (gains[4] + l * gains[5]) * wd * (ed - x11)
+    if ff:
+        fu += f0[0]
+    f = fu
+    if fmax > 0.0:
+        if f > fmax:
+            f = fmax
+        elif f < -fmax:
+            f = -fmax
+    out[0, 0] = 0.0 + 1.0 * x9
+    out[0, 1] = 0.0 + 1.0 * x13
+    out[0, 2] = 0.0 + 1.0 * x0 + 1.0 * x2 + 1.0 * x9
+    out[0, 3] = out[0, 0] - out[0, 1]
+    out[0, 4] = f
+    out[0, 5] = x10
+    n_done = 1
+    v0 = vals[0, 0]
+    v1 = vals[0, 1]
+    v2 = vals[0, 2]
+    v3 = vals[0, 3]
+    v4 = vals[0, 4]
+    v5 = vals[0, 5]
+    v6 = vals[0, 6]
+    v7 = vals[0, 7]
+    v8 = vals[0, 8]
+    v9 = vals[0, 9]
+    v10 = vals[0, 10]
+    v11 = vals[0, 11]
+    v12 = vals[0, 12]
+    v13 = vals[0, 13]
+    v14 = vals[0, 14]
+    v15 = vals[0, 15]
+    v16 = vals[0, 16]
+    v17 = vals[0, 17]
+    v18 = vals[0, 18]
+    v19 = vals[0, 19]
+    v20 = vals[0, 20]
+    v21 = vals[0, 21]
+    v22 = vals[0, 22]
+    v23 = vals[0, 23]
+    v24 = vals[0, 24]
+    v25 = vals[0, 25]
+    v26 = vals[0, 26]
+    v27 = vals[0, 27]
+    v28 = vals[0, 28]
+    v29 = vals[0, 29]
+    v30 = vals[0, 30]
+    v31 = vals[0, 31]
+    v32 = vals[0, 32]
+    v33 = vals[0, 33]
+    lm = lknot[0]
+    kp = gains[0] + lm * gains[1]
+    ki = gains[2] + lm * gains[3]
+    kd = gains[4] + lm * gains[5]
+    for s in range(n_steps):
+        h = hs[s] / nsub
+        kk = kidx[s]
+        la = lknot[kk]
+        dl = lknot[kk + 1] - la
+        dt_sub = dth[s] / nsub
+        dr = (r1[s] - r0[s]) / nsub
+        dff = (f1[s] - f0[s]) / nsub
+        for j in range(nsub):
+            if interp:
+                tm = th0[s] + (j + 0.5) * dt_sub
+                v0 = vals[kk, 0] + tm * (vals[kk + 1, 0] - vals[kk, 0])
+                v1 = vals[kk, 1] + tm * (vals[kk + 1, 1] - vals[kk, 1])
+                v2 = vals[kk, 2] + tm * (vals[kk + 1, 2] - vals[kk, 2])
+                v3 = vals[kk, 3] + tm * (vals[kk + 1, 3] - vals[kk, 3])
+                v4 = vals[kk, 4] + tm * (vals[kk + 1, 4] - vals[kk, 4])
+                v5 = vals[kk, 5] + tm * (vals[kk + 1, 5] - vals[kk, 5])
+                v6 = vals[kk, 6] + tm * (vals[kk + 1, 6] - vals[kk, 6])
+                v7 = vals[kk, 7] + tm * (vals[kk + 1, 7] - vals[kk, 7])
+                v8 = vals[kk, 8] + tm * (vals[kk + 1, 8] - vals[kk, 8])
+                v9 = vals[kk, 9] + tm * (vals[kk + 1, 9] - vals[kk, 9])
+                v10 = vals[kk, 10] + tm * (vals[kk + 1, 10] - vals[kk, 10])
+                v11 = vals[kk, 11] + tm * (vals[kk + 1, 11] - vals[kk, 11])
+                v12 = vals[kk, 12] + tm * (vals[kk + 1, 12] - vals[kk, 12])
+                v13 = vals[kk, 13] + tm * (vals[kk + 1, 13] - vals[kk, 13])
+                v14 = vals[kk, 14] + tm * (vals[kk + 1, 14] - vals[kk, 14])
+                v15 = vals[kk, 15] + tm * (vals[kk + 1, 15] - vals[kk, 15])
+                v16 = vals[kk, 16] + tm * (vals[kk + 1, 16] - vals[kk, 16])
+                v17 = vals[kk, 17] + tm * (vals[kk + 1, 17] - vals[kk, 17])
+                v18 = vals[kk, 18] + tm * (vals[kk + 1, 18] - vals[kk, 18])
+                v19 = vals[kk, 19] + tm * (vals[kk + 1, 19] - vals[kk, 19])
+                v20 = vals[kk, 20] + tm * (vals[kk + 1, 20] - vals[kk, 20])
+                v21 = vals[kk, 21] + tm * (vals[kk + 1, 21] - vals[kk, 21])
+                v22 = vals[kk, 22] + tm * (vals[kk + 1, 22] - vals[kk, 22])
+                v23 = vals[kk, 23] + tm * (vals[kk + 1, 23] - vals[kk, 23])
+                v24 = vals[kk, 24] + tm * (vals[kk + 1, 24] - vals[kk, 24])
+                v25 = vals[kk, 25] + tm * (vals[kk + 1, 25] - vals[kk, 25])
+                v26 = vals[kk, 26] + tm * (vals[kk + 1, 26] - vals[kk, 26])
+                v27 = vals[kk, 27] + tm * (vals[kk + 1, 27] - vals[kk, 27])
+                v28 = vals[kk, 28] + tm * (vals[kk + 1, 28] - vals[kk, 28])
+                v29 = vals[kk, 29] + tm * (vals[kk + 1, 29] - vals[kk, 29])
+                v30 = vals[kk, 30] + tm * (vals[kk + 1, 30] - vals[kk, 30])
+                v31 = vals[kk, 31] + tm * (vals[kk + 1, 31] - vals[kk, 31])
+                v32 = vals[kk, 32] + tm * (vals[kk + 1, 32] - vals[kk, 32])
+                v33 = vals[kk, 33] + tm * (vals[kk + 1, 33] - vals[kk, 33])
+                lm = la + tm * dl
+                kp = gains[0] + lm * gains[1]
+                ki = gains[2] + lm * gains[3]
+                kd = gains[4] + lm * gains[5]
+            ra = r0[s] + j * dr
+            rb = ra + dr
+            rmid = 0.5 * (ra + rb)
+            fa = f0[s] + j * dff
+            fb = fa + dff
+            fmid = 0.5 * (fa + fb)
+            e = ((ra - 1.0 * x9) - -1.0 * x13)
+            ep = ((bw * ra - 1.0 * x9) - -1.0 * x13)
+            ed = ((cw * ra - 1.0 * x9) - -1.0 * x13)
+            fu = kp * ep + ki * x10 + kd * wd * (ed - x11)
+            if ff:
+                fu += fa
+            f = fu
+            if fmax > 0.0:
+                if f > fmax:
+                    f = fmax
+                elif f < -fmax:
+                    f = -fmax
+            a0 = 0.0 + v0 * x0 + v1 * x1 + v2 * x16
+            a1 = 0.0 + v3 * x0 + v4 * x16
+            a2 = 0.0 + v5 * x2 + v6 * x3 + v7 * x16
+            a3 = 0.0 + v8 * x2 + v9 * x16
+            a4 = 0.0 + v10 * x4 + v11 * x5 + v12 * x16
+            a5 = x4
+            a6 = 0.0 + v13 * x4 + v14 * x5 + v15 * x6 + v16 * x7 + v17 * x16
+            a7 = x6
+            a8 = 0.0 + v18 * x4 + v19 * x5 + v20 * x6 + v21 * x7 + v22 * x16
+            a9 = x8
+            a10 = e
+            if clamp and (fu > fmax or fu < -fmax) and e * fu > 0.0:
+                a10 = 0.0
+            a11 = -wd * x11 + wd * ed
+            a12 = x14
+            a13 = x15
+            a14 = 0.0 + v23 * x12 + v24 * x13 + v25 * x14 + v26 * x15
+            a15 = 0.0 + v27 * x12 + v28 * x13 + v29 * x14 + v30 * x15 + v31 * x16
+            a16 = 0.0 + v32 * x16 + v33 * f
+            s0 = x0 + 0.5 * h * a0
+            s1 = x1 + 0.5 * h * a1
+            s2 = x2 + 0.5 * h * a2
+            s3 = x3 + 0.5 * h * a3
+            s4 = x4 + 0.5 * h * a4
+            s5 = x5 + 0.5 * h * a5
+            s6 = x6 + 0.5 * h * a6
+            s7 = x7 + 0.5 * h * a7
+            s8 = x8 + 0.5 * h * a8
+            s9 = x9 + 0.5 * h * a9
+            s10 = x10 + 0.5 * h * a10
+            s11 = x11 + 0.5 * h * a11
+            s12 = x12 + 0.5 * h * a12
+            s13 = x13 + 0.5 * h * a13
+            s14 = x14 + 0.5 * h * a14
+            s15 = x15 + 0.5 * h * a15
+            s16 = x16 + 0.5 * h * a16
+            e = ((rmid - 1.0 * s9) - -1.0 * s13)
+            ep = ((bw * rmid - 1.0 * s9) - -1.0 * s13)
+            ed = ((cw * rmid - 1.0 * s9) - -1.0 * s13)
+            fu = kp * ep + ki * s10 + kd * wd * (ed - s11)
+            if ff:
+                fu += fmid
+            f = fu
+            if fmax > 0.0:
+                if f > fmax:
+                    f = fmax
+                elif f < -fmax:
+                    f = -fmax
+            b0 = 0.0 + v0 * s0 + v1 * s1 + v2 * s16
+            b1 = 0.0 + v3 * s0 + v4 * s16
+            b2 = 0.0 + v5 * s2 + v6 * s3 + v7 * s16
+            b3 = 0.0 + v8 * s2 + v9 * s16
+            b4 = 0.0 + v10 * s4 + v11 * s5 + v12 * s16
+            b5 = s4
+            b6 = 0.0 + v13 * s4 + v14 * s5 + v15 * s6 + v16 * s7 + v17 * s16
+            b7 = s6
+            b8 = 0.0 + v18 * s4 + v19 * s5 + v20 * s6 + v21 * s7 + v22 * s16
+            b9 = s8
+            b10 = e
+            if clamp and (fu > fmax or fu < -fmax) and e * fu > 0.0:
+                b10 = 0.0
+            b11 = -wd * s11 + wd * ed
+            b12 = s14
+            b13 = s15
+            b14 = 0.0 + v23 * s12 + v24 * s13 + v25 * s14 + v26 * s15
+            b15 = 0.0 + v27 * s12 + v28 * s13 + v29 * s14 + v30 * s15 + v31 * s16
+            b16 = 0.0 + v32 * s16 + v33 * f
+            s0 = x0 + 0.5 * h * b0
+            s1 = x1 + 0.5 * h * b1
+            s2 = x2 + 0.5 * h * b2
+            s3 = x3 + 0.5 * h * b3
+            s4 = x4 + 0.5 * h * b4
+            s5 = x5 + 0.5 * h * b5
+            s6 = x6 + 0.5 * h * b6
+            s7 = x7 + 0.5 * h * b7
+            s8 = x8 + 0.5 * h * b8
+            s9 = x9 + 0.5 * h * b9
+            s10 = x10 + 0.5 * h * b10
+            s11 = x11 + 0.5 * h * b11
+            s12 = x12 + 0.5 * h * b12
+            s13 = x13 + 0.5 * h * b13
+            s14 = x14 + 0.5 * h * b14
+            s15 = x15 + 0.5 * h * b15
+            s16 = x16 + 0.5 * h * b16
+            e = ((rmid - 1.0 * s9) - -1.0 * s13)
+            ep = ((bw * rmid - 1.0 * s9) - -1.0 * s13)
+            ed = ((cw * rmid - 1.0 * s9) - -1.0 * s13)
+            fu = kp * ep + ki * s10 + kd * wd * (ed - s11)
+            if ff:
+                fu += fmid
+            f = fu
+            if fmax > 0.0:
+                if f > fmax:
+                    f = fmax
+                elif f < -fmax:
+                    f = -fmax
+            c0 = 0.0 + v0 * s0 + v1 * s1 + v2 * s16
+            c1 = 0.0 + v3 * s0 + v4 * s16
+            c2 = 0.0 + v5 * s2 + v6 * s3 + v7 * s16
+            c3 = 0.0 + v8 * s2 + v9 * s16
+            c4 = 0.0 + v10 * s4 + v11 * s5 + v12 * s16
+            c5 = s4
+            c6 = 0.0 + v13 * s4 + v14 * s5 + v15 * s6 + v16 * s7 + v17 * s16
+            c7 = s6
+            c8 = 0.0 + v18 * s4 + v19 * s5 + v20 * s6 + v21 * s7 + v22 * s16
+            c9 = s8
+            c10 = e
+            if clamp and (fu > fmax or fu < -fmax) and e * fu > 0.0:
+                c10 = 0.0
+            c11 = -wd * s11 + wd * ed
+            c12 = s14
+            c13 = s15
+            c14 = 0.0 + v23 * s12 + v24 * s13 + v25 * s14 + v26 * s15
+            c15 = 0.0 + v27 * s12 + v28 * s13 + v29 * s14 + v30 * s15 + v31 * s16
+            c16 = 0.0 + v32 * s16 + v33 * f
+            s0 = x0 + h * c0
+            s1 = x1 + h * c1
+            s2 = x2 + h * c2
+            s3 = x3 + h * c3
+            s4 = x4 + h * c4
+            s5 = x5 + h * c5
+            s6 = x6 + h * c6
+            s7 = x7 + h * c7
+            s8 = x8 + h * c8
+            s9 = x9 + h * c9
+            s10 = x10 + h * c10
+            s11 = x11 + h * c11
+            s12 = x12 + h * c12
+            s13 = x13 + h * c13
+            s14 = x14 + h * c14
+            s15 = x15 + h * c15
+            s16 = x16 + h * c16
+            e = ((rb - 1.0 * s9) - -1.0 * s13)
+            ep = ((bw * rb - 1.0 * s9) - -1.0 * s13)
+            ed = ((cw * rb - 1.0 * s9) - -1.0 * s13)
+            fu = kp * ep + ki * s10 + kd * wd * (ed - s11)
+            if ff:
+                fu += fb
+            f = fu
+            if fmax > 0.0:
+                if f > fmax:
+                    f = fmax
+                elif f < -fmax:
+                    f = -fmax
+            d0 = 0.0 + v0 * s0 + v1 * s1 + v2 * s16
+            d1 = 0.0 + v3 * s0 + v4 * s16
+            d2 = 0.0 + v5 * s2 + v6 * s3 + v7 * s16
+            d3 = 0.0 + v8 * s2 + v9 * s16
+            d4 = 0.0 + v10 * s4 + v11 * s5 + v12 * s16
+            d5 = s4
+            d6 = 0.0 + v13 * s4 + v14 * s5 + v15 * s6 + v16 * s7 + v17 * s16
+            d7 = s6
+            d8 = 0.0 + v18 * s4 + v19 * s5 + v20 * s6 + v21 * s7 + v22 * s16
+            d9 = s8
+            d10 = e
+            if clamp and (fu > fmax or fu < -fmax) and e * fu > 0.0:
+                d10 = 0.0
+            d11 = -wd * s11 + wd * ed
+            d12 = s14
+            d13 = s15
+            d14 = 0.0 + v23 * s12 + v24 * s13 + v25 * s14 + v26 * s15
+            d15 = 0.0 + v27 * s12 + v28 * s13 + v29 * s14 + v30 * s15 + v31 * s16
+            d16 = 0.0 + v32 * s16 + v33 * f
+            x0 += h / 6.0 * (a0 + 2.0 * b0 + 2.0 * c0 + d0)
+            x1 += h / 6.0 * (a1 + 2.0 * b1 + 2.0 * c1 + d1)
+            x2 += h / 6.0 * (a2 + 2.0 * b2 + 2.0 * c2 + d2)
+            x3 += h / 6.0 * (a3 + 2.0 * b3 + 2.0 * c3 + d3)
+            x4 += h / 6.0 * (a4 + 2.0 * b4 + 2.0 * c4 + d4)
+            x5 += h / 6.0 * (a5 + 2.0 * b5 + 2.0 * c5 + d5)
+            x6 += h / 6.0 * (a6 + 2.0 * b6 + 2.0 * c6 + d6)
+            x7 += h / 6.0 * (a7 + 2.0 * b7 + 2.0 * c7 + d7)
+            x8 += h / 6.0 * (a8 + 2.0 * b8 + 2.0 * c8 + d8)
+            x9 += h / 6.0 * (a9 + 2.0 * b9 + 2.0 * c9 + d9)
+            x10 += h / 6.0 * (a10 + 2.0 * b10 + 2.0 * c10 + d10)
+            x11 += h / 6.0 * (a11 + 2.0 * b11 + 2.0 * c11 + d11)
+            x12 += h / 6.0 * (a12 + 2.0 * b12 + 2.0 * c12 + d12)
+            x13 += h / 6.0 * (a13 + 2.0 * b13 + 2.0 * c13 + d13)
+            x14 += h / 6.0 * (a14 + 2.0 * b14 + 2.0 * c14 + d14)
+            x15 += h / 6.0 * (a15 + 2.0 * b15 + 2.0 * c15 + d15)
+            x16 += h / 6.0 * (a16 + 2.0 * b16 + 2.0 * c16 + d16)
+        jrow = rec[s]
+        if jrow >= 0:
+            rnext = r0[s + 1] if s + 1 < n_steps else r1[s]
+            fnext = f0[s + 1] if s + 1 < n_steps else f1[s]
+            ln = la + (th0[s] + dth[s]) * dl
+            e = ((rnext - 1.0 * x9) - -1.0 * x13)
+            ep = ((bw * rnext - 1.0 * x9) - -1.0 * x13)
+            ed = ((cw * rnext - 1.0 * x9) - -1.0 * x13)
+            fu = (gains[0] + ln * gains[1]) * ep + (gains[2] + ln * gains[3]) * x10 + (gains[4] + ln * gains[5]) * wd * (ed - x11)
+            if ff:
+                fu += fnext
+            f = fu
+            if fmax > 0.0:
+                if f > fmax:
+                    f = fmax
+                elif f < -fmax:
+                    f = -fmax
+            out[jrow, 0] = 0.0 + 1.0 * x9
+            out[jrow, 1] = 0.0 + 1.0 * x13
+            out[jrow, 2] = 0.0 + 1.0 * x0 + 1.0 * x2 + 1.0 * x9
+            out[jrow, 3] = out[jrow, 0] - out[jrow, 1]
+            out[jrow, 4] = f
+            out[jrow, 5] = x10
+            if not (np.isfinite(abs(out[jrow, 3])) and np.isfinite(abs(out[jrow, 2]))
+                    and np.isfinite(abs(f))):
+                return STATUS_NONFINITE, jrow
+            n_done = jrow + 1
+            if abs(out[jrow, 3]) > bound or abs(out[jrow, 2]) > bound:
+                return STATUS_BOUND, n_done
+    return STATUS_OK, n_done
+
+
+@njit(cache=True)
+def rk4s_lpv_2modes_rd_cl1(xinit, hs, kidx, th0, dth, r0, r1, f0, f1, ff, nsub, rec,
+        sample_end, vals, lknot, interp, gains, wd, fmax, bw, cw, clamp, bound,
+        out, ad, ts, drive_on, dv):
+    """Unrolled sampled-controller RK4 of pattern ``lpv_2modes_rd_cl1``."""
+    x0 = xinit[0]
+    x1 = xinit[1]
+    x2 = xinit[2]
+    x3 = xinit[3]
+    x4 = xinit[4]
+    x5 = xinit[5]
+    x6 = xinit[6]
+    x7 = xinit[7]
+    x8 = xinit[8]
+    x9 = xinit[9]
+    x10 = xinit[10]
+    x11 = xinit[11]
+    x12 = xinit[12]
+    x13 = xinit[13]
+    x14 = xinit[14]
+    x15 = xinit[15]
+    x16 = xinit[16]
+    Xa = np.zeros(18)
+    enc_idx = np.array([9, 13], dtype=np.int64)
+    enc_val = np.array([1.0, -1.0])
+    st = np.zeros(2, dtype=np.int64)
+    n_steps = hs.size
+    k0 = kidx[0]
+    l = lknot[k0] + th0[0] * (lknot[k0 + 1] - lknot[k0])
+    Xa[0] = x0
+    Xa[1] = x1
+    Xa[2] = x2
+    Xa[3] = x3
+    Xa[4] = x4
+    Xa[5] = x5
+    Xa[6] = x6
+    Xa[7] = x7
+    Xa[8] = x8
+    Xa[9] = x9
+    Xa[10] = x10
+    Xa[11] = x11
+    Xa[12] = x12
+    Xa[13] = x13
+    Xa[14] = x14
+    Xa[15] = x15
+    Xa[16] = x16
+    if drive_on:
+        fhold = _drive_sample(Xa, r0[0], enc_idx, enc_val, gains[0] + l * gains[1], gains[2] + l * gains[3], gains[4] + l * gains[5], wd, fmax,
+                              10, 11, bw, cw, clamp, ad, ts, f0[0], ff, dv, st)
+    else:
+        fhold = _sample(Xa, r0[0], enc_idx, enc_val, gains[0] + l * gains[1], gains[2] + l * gains[3], gains[4] + l * gains[5], wd, fmax,
+                        10, 11, bw, cw, clamp, True, ad, ts, f0[0], ff)
+    x10 = Xa[10]
+    x11 = Xa[11]
+    out[0, 0] = 0.0 + 1.0 * x9
+    out[0, 1] = 0.0 + 1.0 * x13
+    out[0, 2] = 0.0 + 1.0 * x0 + 1.0 * x2 + 1.0 * x9
+    out[0, 3] = out[0, 0] - out[0, 1]
+    out[0, 4] = fhold
+    out[0, 5] = x10
+    n_done = 1
+    v0 = vals[0, 0]
+    v1 = vals[0, 1]
+    v2 = vals[0, 2]
+    v3 = vals[0, 3]
+    v4 = vals[0, 4]
+    v5 = vals[0, 5]
+    v6 = vals[0, 6]
+    v7 = vals[0, 7]
+    v8 = vals[0, 8]
+    v9 = vals[0, 9]
+    v10 = vals[0, 10]
+    v11 = vals[0, 11]
+    v12 = vals[0, 12]
+    v13 = vals[0, 13]
+    v14 = vals[0, 14]
+    v15 = vals[0, 15]
+    v16 = vals[0, 16]
+    v17 = vals[0, 17]
+    v18 = vals[0, 18]
+    v19 = vals[0, 19]
+    v20 = vals[0, 20]
+    v21 = vals[0, 21]
+    v22 = vals[0, 22]
+    v23 = vals[0, 23]
+    v24 = vals[0, 24]
+    v25 = vals[0, 25]
+    v26 = vals[0, 26]
+    v27 = vals[0, 27]
+    v28 = vals[0, 28]
+    v29 = vals[0, 29]
+    v30 = vals[0, 30]
+    v31 = vals[0, 31]
+    v32 = vals[0, 32]
+    v33 = vals[0, 33]
+    f = fhold
+    for s in range(n_steps):
+        h = hs[s] / nsub
+        kk = kidx[s]
+        la = lknot[kk]
+        dl = lknot[kk + 1] - la
+        dt_sub = dth[s] / nsub
+        for j in range(nsub):
+            if interp:
+                tm = th0[s] + (j + 0.5) * dt_sub
+                v0 = vals[kk, 0] + tm * (vals[kk + 1, 0] - vals[kk, 0])
+                v1 = vals[kk, 1] + tm * (vals[kk + 1, 1] - vals[kk, 1])
+                v2 = vals[kk, 2] + tm * (vals[kk + 1, 2] - vals[kk, 2])
+                v3 = vals[kk, 3] + tm * (vals[kk + 1, 3] - vals[kk, 3])
+                v4 = vals[kk, 4] + tm * (vals[kk + 1, 4] - vals[kk, 4])
+                v5 = vals[kk, 5] + tm * (vals[kk + 1, 5] - vals[kk, 5])
+                v6 = vals[kk, 6] + tm * (vals[kk + 1, 6] - vals[kk, 6])
+                v7 = vals[kk, 7] + tm * (vals[kk + 1, 7] - vals[kk, 7])
+                v8 = vals[kk, 8] + tm * (vals[kk + 1, 8] - vals[kk, 8])
+                v9 = vals[kk, 9] + tm * (vals[kk + 1, 9] - vals[kk, 9])
+                v10 = vals[kk, 10] + tm * (vals[kk + 1, 10] - vals[kk, 10])
+                v11 = vals[kk, 11] + tm * (vals[kk + 1, 11] - vals[kk, 11])
+                v12 = vals[kk, 12] + tm * (vals[kk + 1, 12] - vals[kk, 12])
+                v13 = vals[kk, 13] + tm * (vals[kk + 1, 13] - vals[kk, 13])
+                v14 = vals[kk, 14] + tm * (vals[kk + 1, 14] - vals[kk, 14])
+                v15 = vals[kk, 15] + tm * (vals[kk + 1, 15] - vals[kk, 15])
+                v16 = vals[kk, 16] + tm * (vals[kk + 1, 16] - vals[kk, 16])
+                v17 = vals[kk, 17] + tm * (vals[kk + 1, 17] - vals[kk, 17])
+                v18 = vals[kk, 18] + tm * (vals[kk + 1, 18] - vals[kk, 18])
+                v19 = vals[kk, 19] + tm * (vals[kk + 1, 19] - vals[kk, 19])
+                v20 = vals[kk, 20] + tm * (vals[kk + 1, 20] - vals[kk, 20])
+                v21 = vals[kk, 21] + tm * (vals[kk + 1, 21] - vals[kk, 21])
+                v22 = vals[kk, 22] + tm * (vals[kk + 1, 22] - vals[kk, 22])
+                v23 = vals[kk, 23] + tm * (vals[kk + 1, 23] - vals[kk, 23])
+                v24 = vals[kk, 24] + tm * (vals[kk + 1, 24] - vals[kk, 24])
+                v25 = vals[kk, 25] + tm * (vals[kk + 1, 25] - vals[kk, 25])
+                v26 = vals[kk, 26] + tm * (vals[kk + 1, 26] - vals[kk, 26])
+                v27 = vals[kk, 27] + tm * (vals[kk + 1, 27] - vals[kk, 27])
+                v28 = vals[kk, 28] + tm * (vals[kk + 1, 28] - vals[kk, 28])
+                v29 = vals[kk, 29] + tm * (vals[kk + 1, 29] - vals[kk, 29])
+                v30 = vals[kk, 30] + tm * (vals[kk + 1, 30] - vals[kk, 30])
+                v31 = vals[kk, 31] + tm * (vals[kk + 1, 31] - vals[kk, 31])
+                v32 = vals[kk, 32] + tm * (vals[kk + 1, 32] - vals[kk, 32])
+                v33 = vals[kk, 33] + tm * (vals[kk + 1, 33] - vals[kk, 33])
+            a0 = 0.0 + v0 * x0 + v1 * x1 + v2 * x16
+            a1 = 0.0 + v3 * x0 + v4 * x16
+            a2 = 0.0 + v5 * x2 + v6 * x3 + v7 * x16
+            a3 = 0.0 + v8 * x2 + v9 * x16
+            a4 = 0.0 + v10 * x4 + v11 * x5 + v12 * x16
+            a5 = x4
+            a6 = 0.0 + v13 * x4 + v14 * x5 + v15 * x6 + v16 * x7 + v17 * x16
+            a7 = x6
+            a8 = 0.0 + v18 * x4 + v19 * x5 + v20 * x6 + v21 * x7 + v22 * x16
+            a9 = x8
+            a10 = 0.0
+            a11 = 0.0
+            a12 = x14
+            a13 = x15
+            a14 = 0.0 + v23 * x12 + v24 * x13 + v25 * x14 + v26 * x15
+            a15 = 0.0 + v27 * x12 + v28 * x13 + v29 * x14 + v30 * x15 + v31 * x16
+            a16 = 0.0 + v32 * x16 + v33 * f
+            s0 = x0 + 0.5 * h * a0
+            s1 = x1 + 0.5 * h * a1
+            s2 = x2 + 0.5 * h * a2
+            s3 = x3 + 0.5 * h * a3
+            s4 = x4 + 0.5 * h * a4
+            s5 = x5 + 0.5 * h * a5
+            s6 = x6 + 0.5 * h * a6
+            s7 = x7 + 0.5 * h * a7
+            s8 = x8 + 0.5 * h * a8
+            s12 = x12 + 0.5 * h * a12
+            s13 = x13 + 0.5 * h * a13
+            s14 = x14 + 0.5 * h * a14
+            s15 = x15 + 0.5 * h * a15
+            s16 = x16 + 0.5 * h * a16
+            b0 = 0.0 + v0 * s0 + v1 * s1 + v2 * s16
+            b1 = 0.0 + v3 * s0 + v4 * s16
+            b2 = 0.0 + v5 * s2 + v6 * s3 + v7 * s16
+            b3 = 0.0 + v8 * s2 + v9 * s16
+            b4 = 0.0 + v10 * s4 + v11 * s5 + v12 * s16
+            b5 = s4
+            b6 = 0.0 + v13 * s4 + v14 * s5 + v15 * s6 + v16 * s7 + v17 * s16
+            b7 = s6
+            b8 = 0.0 + v18 * s4 + v19 * s5 + v20 * s6 + v21 * s7 + v22 * s16
+            b9 = s8
+            b10 = 0.0
+            b11 = 0.0
+            b12 = s14
+            b13 = s15
+            b14 = 0.0 + v23 * s12 + v24 * s13 + v25 * s14 + v26 * s15
+            b15 = 0.0 + v27 * s12 + v28 * s13 + v29 * s14 + v30 * s15 + v31 * s16
+            b16 = 0.0 + v32 * s16 + v33 * f
+            s0 = x0 + 0.5 * h * b0
+            s1 = x1 + 0.5 * h * b1
+            s2 = x2 + 0.5 * h * b2
+            s3 = x3 + 0.5 * h * b3
+            s4 = x4 + 0.5 * h * b4
+            s5 = x5 + 0.5 * h * b5
+            s6 = x6 + 0.5 * h * b6
+            s7 = x7 + 0.5 * h * b7
+            s8 = x8 + 0.5 * h * b8
+            s12 = x12 + 0.5 * h * b12
+            s13 = x13 + 0.5 * h * b13
+            s14 = x14 + 0.5 * h * b14
+            s15 = x15 + 0.5 * h * b15
+            s16 = x16 + 0.5 * h * b16
+            c0 = 0.0 + v0 * s0 + v1 * s1 + v2 * s16
+            c1 = 0.0 + v3 * s0 + v4 * s16
+            c2 = 0.0 + v5 * s2 + v6 * s3 + v7 * s16
+            c3 = 0.0 + v8 * s2 + v9 * s16
+            c4 = 0.0 + v10 * s4 + v11 * s5 + v12 * s16
+            c5 = s4
+            c6 = 0.0 + v13 * s4 + v14 * s5 + v15 * s6 + v16 * s7 + v17 * s16
+            c7 = s6
+            c8 = 0.0 + v18 * s4 + v19 * s5 + v20 * s6 + v21 * s7 + v22 * s16
+            c9 = s8
+            c10 = 0.0
+            c11 = 0.0
+            c12 = s14
+            c13 = s15
+            c14 = 0.0 + v23 * s12 + v24 * s13 + v25 * s14 + v26 * s15
+            c15 = 0.0 + v27 * s12 + v28 * s13 + v29 * s14 + v30 * s15 + v31 * s16
+            c16 = 0.0 + v32 * s16 + v33 * f
+            s0 = x0 + h * c0
+            s1 = x1 + h * c1
+            s2 = x2 + h * c2
+            s3 = x3 + h * c3
+            s4 = x4 + h * c4
+            s5 = x5 + h * c5
+            s6 = x6 + h * c6
+            s7 = x7 + h * c7
+            s8 = x8 + h * c8
+            s12 = x12 + h * c12
+            s13 = x13 + h * c13
+            s14 = x14 + h * c14
+            s15 = x15 + h * c15
+            s16 = x16 + h * c16
+            d0 = 0.0 + v0 * s0 + v1 * s1 + v2 * s16
+            d1 = 0.0 + v3 * s0 + v4 * s16
+            d2 = 0.0 + v5 * s2 + v6 * s3 + v7 * s16
+            d3 = 0.0 + v8 * s2 + v9 * s16
+            d4 = 0.0 + v10 * s4 + v11 * s5 + v12 * s16
+            d5 = s4
+            d6 = 0.0 + v13 * s4 + v14 * s5 + v15 * s6 + v16 * s7 + v17 * s16
+            d7 = s6
+            d8 = 0.0 + v18 * s4 + v19 * s5 + v20 * s6 + v21 * s7 + v22 * s16
+            d9 = s8
+            d10 = 0.0
+            d11 = 0.0
+            d12 = s14
+            d13 = s15
+            d14 = 0.0 + v23 * s12 + v24 * s13 + v25 * s14 + v26 * s15
+            d15 = 0.0 + v27 * s12 + v28 * s13 + v29 * s14 + v30 * s15 + v31 * s16
+            d16 = 0.0 + v32 * s16 + v33 * f
+            x0 += h / 6.0 * (a0 + 2.0 * b0 + 2.0 * c0 + d0)
+            x1 += h / 6.0 * (a1 + 2.0 * b1 + 2.0 * c1 + d1)
+            x2 += h / 6.0 * (a2 + 2.0 * b2 + 2.0 * c2 + d2)
+            x3 += h / 6.0 * (a3 + 2.0 * b3 + 2.0 * c3 + d3)
+            x4 += h / 6.0 * (a4 + 2.0 * b4 + 2.0 * c4 + d4)
+            x5 += h / 6.0 * (a5 + 2.0 * b5 + 2.0 * c5 + d5)
+            x6 += h / 6.0 * (a6 + 2.0 * b6 + 2.0 * c6 + d6)
+            x7 += h / 6.0 * (a7 + 2.0 * b7 + 2.0 * c7 + d7)
+            x8 += h / 6.0 * (a8 + 2.0 * b8 + 2.0 * c8 + d8)
+            x9 += h / 6.0 * (a9 + 2.0 * b9 + 2.0 * c9 + d9)
+            x10 += h / 6.0 * (a10 + 2.0 * b10 + 2.0 * c10 + d10)
+            x11 += h / 6.0 * (a11 + 2.0 * b11 + 2.0 * c11 + d11)
+            x12 += h / 6.0 * (a12 + 2.0 * b12 + 2.0 * c12 + d12)
+            x13 += h / 6.0 * (a13 + 2.0 * b13 + 2.0 * c13 + d13)
+            x14 += h / 6.0 * (a14 + 2.0 * b14 + 2.0 * c14 + d14)
+            x15 += h / 6.0 * (a15 + 2.0 * b15 + 2.0 * c15 + d15)
+            x16 += h / 6.0 * (a16 + 2.0 * b16 + 2.0 * c16 + d16)
+        if sample_end[s]:
+            rnext = r0[s + 1] if s + 1 < n_steps else r1[s]
+            fnext = f0[s + 1] if s + 1 < n_steps else f1[s]
+            ln = la + (th0[s] + dth[s]) * dl
+            Xa[0] = x0
+            Xa[1] = x1
+            Xa[2] = x2
+            Xa[3] = x3
+            Xa[4] = x4
+            Xa[5] = x5
+            Xa[6] = x6
+            Xa[7] = x7
+            Xa[8] = x8
+            Xa[9] = x9
+            Xa[10] = x10
+            Xa[11] = x11
+            Xa[12] = x12
+            Xa[13] = x13
+            Xa[14] = x14
+            Xa[15] = x15
+            Xa[16] = x16
+            if drive_on:
+                fhold = _drive_sample(Xa, rnext, enc_idx, enc_val, gains[0] + ln * gains[1], gains[2] + ln * gains[3], gains[4] + ln * gains[5], wd, fmax,
+                                      10, 11, bw, cw, clamp, ad, ts, fnext, ff, dv, st)
+            else:
+                fhold = _sample(Xa, rnext, enc_idx, enc_val, gains[0] + ln * gains[1], gains[2] + ln * gains[3], gains[4] + ln * gains[5], wd, fmax,
+                                10, 11, bw, cw, clamp, True, ad, ts, fnext, ff)
+            x10 = Xa[10]
+            x11 = Xa[11]
+            f = fhold
+        jrow = rec[s]
+        if jrow >= 0:
+            out[jrow, 0] = 0.0 + 1.0 * x9
+            out[jrow, 1] = 0.0 + 1.0 * x13
+            out[jrow, 2] = 0.0 + 1.0 * x0 + 1.0 * x2 + 1.0 * x9
+            out[jrow, 3] = out[jrow, 0] - out[jrow, 1]
+            out[jrow, 4] = f
+            out[jrow, 5] = x10
+            if not (np.isfinite(abs(out[jrow, 3])) and np.isfinite(abs(out[jrow, 2]))
+                    and np.isfinite(abs(f))):
+                return STATUS_NONFINITE, jrow
+            n_done = jrow + 1
+            if abs(out[jrow, 3]) > bound or abs(out[jrow, 2]) > bound:
+                return STATUS_BOUND, n_done
+    return STATUS_OK, n_done
+
+
+@njit(cache=True)
+def designs_lpv_2modes_rd_cl1(xinit, hs, kidx, th0, dth, r0, r1, f0, f1, ff, nsub, rec, vals, vidx,
+        lknot, interp, gains, wd, fmax, bw, cw, clamp, bound, out, status, n_done):
+    """Many designs on ``rk4_lpv_2modes_rd_cl1``: row q with ``nsub[q]``, ``vals[vidx[q]]``,
+    ``gains[q]``, ``fmax[q]``, ``clamp[q]`` into ``out[q]``, ``status[q]``, ``n_done[q]``."""
+    for q in range(gains.shape[0]):
+        s, d = rk4_lpv_2modes_rd_cl1(xinit, hs, kidx, th0, dth, r0, r1, f0, f1, ff, nsub[q], rec,
+                          vals[vidx[q]], lknot, interp, gains[q], wd, fmax[q], bw, cw,
+                          clamp[q], bound, out[q])
+        status[q] = s
+        n_done[q] = d
+
+
+@njit(cache=True)
+def designs_slpv_2modes_rd_cl1(xinit, hs, kidx, th0, dth, r0, r1, f0, f1, ff, nsub, rec, sample_end,
+        vals, vidx, lknot, interp, gains, wd, fmax, bw, cw, clamp, bound, out, ad, ts,
+        drive_on, fA, fB, fC, fD, fidx, noise, qres, n_delay, status, n_done):
+    """Many designs on ``rk4s_lpv_2modes_rd_cl1`` (row q as :func:`designs_lpv_2modes_rd_cl1`), the drive's
+    tables ``fA … qres`` shared, each row from a zeroed filter state and delay line."""
+    nf = fA.shape[1]
+    for q in range(gains.shape[0]):
+        dv = (fA, fB, fC, fD, fidx, noise, qres, np.zeros(nf), np.zeros(nf),
+              np.zeros(n_delay))
+        s, d = rk4s_lpv_2modes_rd_cl1(xinit, hs, kidx, th0, dth, r0, r1, f0, f1, ff, nsub[q], rec,
+                           sample_end, vals[vidx[q]], lknot, interp, gains[q], wd, fmax[q],
+                           bw, cw, clamp[q], bound, out[q], ad, ts, drive_on, dv)
+        status[q] = s
+        n_done[q] = d
+
+
+KERNELS = {'lpv_2modes': rk4_lpv_2modes, 'lpv_2modes_cl1': rk4_lpv_2modes_cl1, 'lpv_2modes_rd': rk4_lpv_2modes_rd, 'lpv_2modes_rd_cl1': rk4_lpv_2modes_rd_cl1}
+SAMPLED_KERNELS = {'lpv_2modes': rk4s_lpv_2modes, 'lpv_2modes_cl1': rk4s_lpv_2modes_cl1, 'lpv_2modes_rd': rk4s_lpv_2modes_rd, 'lpv_2modes_rd_cl1': rk4s_lpv_2modes_rd_cl1}
+DESIGN_KERNELS = {'lpv_2modes': designs_lpv_2modes, 'lpv_2modes_cl1': designs_lpv_2modes_cl1, 'lpv_2modes_rd': designs_lpv_2modes_rd, 'lpv_2modes_rd_cl1': designs_lpv_2modes_rd_cl1}
+SAMPLED_DESIGN_KERNELS = {'lpv_2modes': designs_slpv_2modes, 'lpv_2modes_cl1': designs_slpv_2modes_cl1, 'lpv_2modes_rd': designs_slpv_2modes_rd, 'lpv_2modes_rd_cl1': designs_slpv_2modes_rd_cl1}
