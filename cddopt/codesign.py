@@ -45,6 +45,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from cddopt.controllers import expand_gains
 from cddopt.errors import ParameterError
 from cddopt.model import BeamParameters
 from cddopt.tuning import GainBox, Parametrisation
@@ -314,10 +315,22 @@ def constraint_values(v: dict[str, float], limits: VerdictLimits) -> np.ndarray:
 
 
 # --------------------------------------------------------------------------- batches
+def _design_kernel(sim):
+    """The many-designs kernel of ``sim``'s unrolled pattern (continuous or sampled PID,
+    through the drive or not), or ``None`` (generic kernel: run alone)."""
+    from cddopt._kernels_designs import DESIGN_KERNELS, SAMPLED_DESIGN_KERNELS
+
+    if sim.unrolled_kernel is None:
+        return None
+    table = DESIGN_KERNELS if sim.controller.sample_period is None else SAMPLED_DESIGN_KERNELS
+    return table.get(sim.unrolled_kernel[0])
+
+
 def _group_key(sim) -> tuple:
     ka = sim.kernel_args
-    return (sim.kernel, sim.h_max, sim.n_steps, sim.t.size, ka.wd, ka.bw, ka.cw, ka.bound,
-            ka.ff, sim.controller.kind, bool(sim.controller.anti_windup))
+    return (sim.unrolled_kernel[0], sim.controller.sample_period, sim.h_max, sim.n_steps,
+            sim.t.size, ka.wd, ka.bw, ka.cw, ka.bound, ka.ff, ka.ad, ka.ts, ka.drive_on,
+            sim.controller.kind, bool(sim.controller.anti_windup))
 
 
 def simulate_designs(sims: Sequence, gains: Sequence[np.ndarray],
@@ -327,13 +340,13 @@ def simulate_designs(sims: Sequence, gains: Sequence[np.ndarray],
     (N, None: none) → one :class:`~cddopt.metrics.SimResult` each, equal bit for bit
     to ``sims[q].run(gains[q])`` with that force limit.
 
-    Designs whose simulators share the time grid and the ``lpv_2modes`` pattern (the
-    default loop: any radius of the same default step, any gains and force limit) run
-    in one compiled call (:mod:`cddopt._kernels_designs`); others run one by one.
+    Designs whose simulators share the time grid, an unrolled pattern and the sampled
+    loop's settings (period, drive tables: equal for every radius unless the notch is
+    scheduled on the radius's first mode) run in one compiled call
+    (:mod:`cddopt._kernels_designs`): the default loop, continuous or through the
+    drive, at any radius of the same default step, any gains and force limit.  Loops
+    on the generic kernel run one by one.
     """
-    from cddopt._kernels_designs import DESIGN_KERNELS
-    from cddopt.controllers import expand_gains
-
     n = len(sims)
     results: list = [None] * n
     groups: dict[tuple, list[int]] = {}
@@ -344,10 +357,10 @@ def simulate_designs(sims: Sequence, gains: Sequence[np.ndarray],
         nsub, reason, rho = sim.substeps(g6)
         checks.append((g6, nsub, reason, rho))
         if nsub == 0:
-            results[q] = _with_limit(sim.failed_result(reason, _info(sim, 0, rho)), force_limits[q])
+            results[q] = _with_limit(sim.failed_result(reason, _info(sim, 0, rho)),
+                                     force_limits[q])
             continue
-        name = sim.unrolled_kernel[0] if sim.unrolled_kernel is not None else None
-        key = _group_key(sim) if name in DESIGN_KERNELS else ("single", q)
+        key = _group_key(sim) if _design_kernel(sim) is not None else ("single", q)
         groups.setdefault(key, []).append(q)
     for key, rows in groups.items():
         if key[0] == "single":
@@ -355,23 +368,37 @@ def simulate_designs(sims: Sequence, gains: Sequence[np.ndarray],
                 results[q] = _single(sims[q], checks[q], force_limits[q])
             continue
         for part in _same_grid(sims, rows):
-            _run_group(sims, part, checks, force_limits, results, DESIGN_KERNELS)
+            _run_group(sims, part, checks, force_limits, results)
     return results
 
 
+_GRID_ARRAYS = ("hs", "kidx", "th0", "dth", "r0", "r1", "f0", "f1", "rec", "sample_end",
+                "lknot", "interp")
+
+
+def _same_tables(a, b) -> bool:
+    """The simulators ``a`` and ``b`` have equal grids and drive tables."""
+    if a is b:
+        return True
+    ga, gb = a.grid, b.grid
+    if not (ga is gb or all(np.array_equal(getattr(ga, k), getattr(gb, k))
+                            for k in _GRID_ARRAYS)):
+        return False
+    da, db = a.kernel_args.drive, b.kernel_args.drive
+    return len(da) == len(db) and all(np.array_equal(u, v) for u, v in zip(da, db,
+                                                                          strict=True))
+
+
 def _same_grid(sims: Sequence, rows: list[int]) -> list[list[int]]:
-    """Split ``rows`` into runs whose simulators have identical grids (arrays equal)."""
+    """Split ``rows`` into runs whose simulators have identical grids and drive tables."""
     parts: list[tuple[object, list[int]]] = []
     for q in rows:
-        g = sims[q].grid
         for ref, members in parts:
-            if ref is g or all(np.array_equal(getattr(ref, a), getattr(g, a)) for a in
-                               ("hs", "kidx", "th0", "dth", "r0", "r1", "f0", "f1", "rec",
-                                "lknot", "interp")):
+            if _same_tables(ref, sims[q]):
                 members.append(q)
                 break
         else:
-            parts.append((g, [q]))
+            parts.append((sims[q], [q]))
     return [m for _, m in parts]
 
 
@@ -392,23 +419,20 @@ def _fmax_clamp(sim, force_limit: float | None) -> tuple[float, bool]:
 
 
 def _single(sim, check, force_limit: float | None):
-    """One design through its simulator's own kernel call (with its force limit)."""
+    """One design on the generic kernel (with its force limit)."""
     from cddopt._kernels import closed_loop_kernel
 
     g6, nsub, reason, rho = check
     fmax, clamp = _fmax_clamp(sim, force_limit)
     ka = dataclasses.replace(sim.kernel_args, fmax=fmax, clamp=clamp)
     out = np.zeros((sim.t.size, 6))
-    if sim.unrolled_kernel is not None:
-        status, n_done = sim.unrolled_kernel[1](*ka.unrolled(g6, nsub, out))
-    else:
-        status, n_done = closed_loop_kernel(*ka.closed_loop(g6, nsub, out))
+    status, n_done = closed_loop_kernel(*ka.closed_loop(g6, nsub, out))
     return _with_limit(sim.make_result(out, int(status), int(n_done), reason,
-                                   _info(sim, nsub, rho)), force_limit)
+                                       _info(sim, nsub, rho)), force_limit)
 
 
-def _run_group(sims, rows, checks, force_limits, results, kernels) -> None:
-    """One compiled call for ``rows`` (same grid and pattern)."""
+def _run_group(sims, rows, checks, force_limits, results) -> None:
+    """One compiled call for ``rows`` (same grid, pattern and drive tables)."""
     first = sims[rows[0]]
     ka = first.kernel_args
     g = first.grid
@@ -425,15 +449,24 @@ def _run_group(sims, rows, checks, force_limits, results, kernels) -> None:
     out = np.zeros((len(rows), first.t.size, 6))
     status = np.zeros(len(rows), np.int64)
     n_done = np.zeros(len(rows), np.int64)
-    kernels[first.unrolled_kernel[0]](
-        ka.x0, g.hs, g.kidx, g.th0, g.dth, g.r0, g.r1, g.f0, g.f1, ka.ff,
-        np.array([checks[q][1] for q in rows], np.int64), g.rec,
-        np.ascontiguousarray(np.stack(vals)), vidx, g.lknot, g.interp,
-        np.ascontiguousarray(np.stack([checks[q][0] for q in rows])), ka.wd,
-        np.array([f for f, _ in fm], float), ka.bw, ka.cw,
-        np.array([c for _, c in fm], np.bool_), ka.bound, out, status, n_done)
+    nsub = np.array([checks[q][1] for q in rows], np.int64)
+    V = np.ascontiguousarray(np.stack(vals))
+    G = np.ascontiguousarray(np.stack([checks[q][0] for q in rows]))
+    fmax = np.array([f for f, _ in fm], float)
+    clamp = np.array([c for _, c in fm], np.bool_)
+    head = (ka.x0, g.hs, g.kidx, g.th0, g.dth, g.r0, g.r1, g.f0, g.f1, ka.ff, nsub, g.rec)
+    if first.controller.sample_period is None:
+        _design_kernel(first)(*head, V, vidx, g.lknot, g.interp, G, ka.wd, fmax, ka.bw,
+                              ka.cw, clamp, ka.bound, out, status, n_done)
+    else:
+        fA, fB, fC, fD, fidx, noise, qres = ka.drive_data()[:7]
+        n_delay = ka.drive[7] if ka.drive_on else 0
+        _design_kernel(first)(*head, g.sample_end, V, vidx, g.lknot, g.interp, G, ka.wd,
+                              fmax, ka.bw, ka.cw, clamp, ka.bound, out, ka.ad, ka.ts,
+                              ka.drive_on, fA, fB, fC, fD, fidx, noise, qres, n_delay,
+                              status, n_done)
     for i, q in enumerate(rows):
-        _, nsub, reason, rho = checks[q]
+        _, nsub_q, reason, rho = checks[q]
         res = sims[q].make_result(out[i], int(status[i]), int(n_done[i]), reason,
-                              _info(sims[q], nsub, rho))
+                                  _info(sims[q], nsub_q, rho))
         results[q] = _with_limit(res, force_limits[q])

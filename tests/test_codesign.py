@@ -110,21 +110,43 @@ def test_constraint_magnitude_is_the_relative_distance():
 
 
 # --------------------------------------------------------------------------- batches
-@pytest.fixture(scope="module")
-def sims():
-    from cddopt.study.physics import build_simulator, fit_radius
+#: The drive of configs/paper.yaml (8 kHz, one sample of delay, 1 kHz first-order
+#: current loop) with a low-pass, encoder quantisation and seeded noise besides: every
+#: table the sampled kernels read.
+DRIVE = {"sample_period": 1.25e-4, "anti_windup": True, "drive": {
+    "delay_samples": 1, "current_loop_bandwidth_hz": 1000.0, "current_loop_order": 1,
+    "lowpass": {"freq_hz": 2000.0, "damping": 0.7}, "encoder_resolution_m": 1e-7,
+    "noise_std_m": 2e-7, "noise_seed": 4}}
+
+
+def _smoke(drive: bool):
     from cddopt.study.schema import load_study
 
     study = load_study("configs/codesign-smoke.yaml")
+    if not drive:
+        return study
+    ctl = study.controller.model_validate({**study.controller.model_dump(), **DRIVE})
+    return study.model_copy(update={"controller": ctl})
+
+
+@pytest.fixture(scope="module", params=["continuous", "drive"])
+def sims(request):
+    from cddopt.study.physics import build_simulator, fit_radius
+
+    study = _smoke(request.param == "drive")
     lpvs = {r: fit_radius(study, r) for r in (0.010, 0.014, 0.020)}  # 0.020 m: 50 µs step
     return study, lpvs, {r: build_simulator(study, m, "lpv", "pulses", None)
                          for r, m in lpvs.items()}
 
 
 def test_batch_equals_single_runs_bit_for_bit_across_radii_gains_and_forces(sims):
+    from cddopt._kernels_designs import DESIGN_KERNELS, SAMPLED_DESIGN_KERNELS
+    from cddopt._kernels_unrolled import KERNELS
     from cddopt.study.physics import build_simulator
 
+    assert set(DESIGN_KERNELS) == set(SAMPLED_DESIGN_KERNELS) == set(KERNELS)
     study, lpvs, by_r = sims
+    assert all(s.unrolled_kernel is not None for s in by_r.values())  # batched, not alone
     rng = np.random.default_rng(11)
     radii = [0.010, 0.014, 0.020] * 4
     forces = [2000.0, 1200.0, None, 2000.0] * 3
