@@ -3,9 +3,11 @@ study cold against the paper study cold, each pair measured side by side in one 
 
 Run: ``.venv/bin/python benchmarks/bench_codesign.py [--repeats 5] [--no-studies]``
 
-1. **Batch vs single** (one core, this process, the paper plant of configs/paper.yaml,
-   the 2 s pulse train with the length sweep, LPV PIDs): 64 designs on 4 radii (16 each,
-   all on the 100 µs default grid) with random gains in the tuner's box.
+1. **Batch vs single** (one core, this process, the 2 s pulse train with the length
+   sweep, LPV PIDs), twice: the loop of configs/paper.yaml (*drive*: PID sampled at
+   8 kHz, one sample of delay, 1 kHz current loop) and of configs/paper-continuous.yaml
+   (*continuous*: ideal force source, continuous PID); 64 designs on 4 radii (16 each,
+   all on one default grid) with random gains in the tuner's box.
 
    * *single*: each design evaluated alone, as an evaluator without batches must: the
      simulator of its radius built (from the fitted model), one run, its objectives;
@@ -51,12 +53,12 @@ def _designs(study, n: int = 64, seed: int = 0):
     return sp, X
 
 
-def batch_vs_single(repeats: int) -> None:
+def batch_vs_single(repeats: int, config: str) -> None:
     from cddopt.codesign import design_values, simulate_designs
     from cddopt.study.physics import build_simulator, fit_radius
     from cddopt.study.schema import load_study
 
-    study = load_study(ROOT / "configs" / "paper.yaml")
+    study = load_study(ROOT / "configs" / config)
     study = study.model_copy(update={"codesign": load_study(
         ROOT / "configs" / "codesign.yaml").codesign})
     sp, X = _designs(study)
@@ -99,8 +101,9 @@ def batch_vs_single(repeats: int) -> None:
             times[name].append(time.process_time() - t0)
     med = {k: statistics.median(v) for k, v in times.items()}
     n = len(X)
-    print(f"64 LPV designs on radii {', '.join(f'{r * 1e3:g}' for r in RADII)} mm, "
-          f"paper plant, 2 s pulses; CPU time, median of {repeats}")
+    kernel = prebuilt[RADII[0]].kernel
+    print(f"{config}: 64 LPV designs on radii {', '.join(f'{r * 1e3:g}' for r in RADII)} "
+          f"mm, 2 s pulses, kernel {kernel}; CPU time, median of {repeats}")
     for k, v in med.items():
         print(f"  {k:<10} {v:7.3f} s   {1e3 * v / n:6.2f} ms/design")
     print(f"  batch throughput / single: {med['single'] / med['batch']:.2f}x (goal >= 3x, "
@@ -135,7 +138,8 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--no-studies", action="store_true", help="only the batch comparison")
     args = ap.parse_args()
-    batch_vs_single(args.repeats)
+    for config in ("paper-continuous.yaml", "paper.yaml"):
+        batch_vs_single(args.repeats, config)
     if not args.no_studies:
         studies_cold()
 

@@ -29,11 +29,15 @@ moving mass (kg).
 
 Constraints (:data:`CONSTRAINTS`)
 ---------------------------------
-One per condition of :func:`cddopt.verdict.judge`: stable, a position loop, reaches
-the reference (end-of-move error, TV2 floor), within the force limit, TV2 ≤ the limit.
-Each ``g`` is a relative distance to its threshold (e.g. ``TV2/limit − 1``); its sign is
-set by asking :func:`~cddopt.verdict.judge` about that condition alone, so ``g ≤ 0`` for
-every condition exactly when the verdict passes the design.
+One per condition of :func:`cddopt.verdict.judge`: stable, a position loop, robust
+(the drive's loop stable with ``M_S ≤ ms_limit`` at every length of the frozen grid),
+reaches the reference (end-of-move error, TV2 floor), within the force limit, TV2 ≤ the
+limit.  Each ``g`` is a relative distance to its threshold (e.g. ``TV2/limit − 1``); its
+sign is set by asking :func:`~cddopt.verdict.judge` about that condition alone, so
+``g ≤ 0`` for every condition exactly when the verdict passes the design.  The verdict
+judges no time-varying (LTV) condition: the Lyapunov rate bound of a design on a
+varying length is evidence the study reports (``ltv_proven``), not a condition, so it
+is no constraint either.
 """
 
 from __future__ import annotations
@@ -49,10 +53,17 @@ from cddopt.controllers import expand_gains
 from cddopt.errors import ParameterError
 from cddopt.model import BeamParameters
 from cddopt.tuning import GainBox, Parametrisation
-from cddopt.verdict import DEFAULT_SETTLE_BAND, end_of_move_error, judge, rigid_p_frequency_hz
+from cddopt.verdict import (
+    DEFAULT_MS_LIMIT,
+    DEFAULT_SETTLE_BAND,
+    end_of_move_error,
+    judge,
+    rigid_p_frequency_hz,
+)
 
 __all__ = ["CONSTRAINTS", "OBJECTIVES", "SETTLE_SOURCE", "DesignSpace", "Objective",
-           "VerdictLimits", "constraint_values", "design_values", "simulate_designs"]
+           "VerdictLimits", "constraint_values", "design_values", "design_verdict",
+           "simulate_designs"]
 
 
 @dataclass(frozen=True, slots=True)
@@ -84,8 +95,8 @@ OBJECTIVES: dict[str, Objective] = {o.key: o for o in (
 )}
 
 #: The verdict's conditions, in :mod:`cddopt.verdict`'s order.
-CONSTRAINTS: tuple[str, ...] = ("stable", "position_loop", "reaches_end", "reaches_tv",
-                                "force", "tv2_limit")
+CONSTRAINTS: tuple[str, ...] = ("stable", "position_loop", "robust", "reaches_end",
+                                "reaches_tv", "force", "tv2_limit")
 
 
 @dataclass(frozen=True, slots=True)
@@ -95,6 +106,7 @@ class VerdictLimits:
     tv_limit: float
     reach_tolerance: float
     min_bandwidth_hz: float
+    ms_limit: float = DEFAULT_MS_LIMIT
 
 
 @dataclass(frozen=True)
@@ -233,10 +245,13 @@ def _kp_min(gains: np.ndarray, kind: str, lengths: tuple[float, float]) -> float
 
 
 def design_values(res, gains: np.ndarray, kind: str, radius: float,
-                  beam: BeamParameters, settle_band: float = DEFAULT_SETTLE_BAND
+                  beam: BeamParameters, settle_band: float = DEFAULT_SETTLE_BAND,
+                  m_s: np.ndarray | None = None, ms_lengths: np.ndarray | None = None
                   ) -> dict[str, float]:
     """Every objective of :data:`OBJECTIVES` and the verdict's inputs of one run
-    (``settle_band``: the move-and-settle band, m).
+    (``settle_band``: the move-and-settle band, m; ``m_s``: M_S of the drive's loop at
+    each frozen length ``ms_lengths`` (m), ∞ where that frozen loop is unstable, as
+    :meth:`cddopt.loop_metrics.SensitivityPeaks.m_s` gives it; None: not computed).
 
     ``res`` is a :class:`cddopt.metrics.SimResult`; an unstable run has infinite
     objectives of its response (its masses stay finite).
@@ -246,7 +261,8 @@ def design_values(res, gains: np.ndarray, kind: str, radius: float,
     bw = rigid_p_frequency_hz(_kp_min(gains, kind, lengths), m)
     out = {"beam_mass": beam.beam_mass(radius), "moving_mass": m, "bandwidth_hz": bw,
            "stable": bool(res.stable), "force_limit": (
-               math.nan if res.force_limit is None else float(res.force_limit))}
+               math.nan if res.force_limit is None else float(res.force_limit)),
+           **_robustness(m_s, ms_lengths)}
     if not res.stable:
         out.update(rms_error=math.inf, settle=math.inf, tv1=math.inf, tv2=math.inf,
                    rms_force=math.inf, peak_force=math.inf, end_of_move_error=math.inf,
@@ -262,12 +278,36 @@ def design_values(res, gains: np.ndarray, kind: str, radius: float,
     return out
 
 
+def _robustness(m_s: np.ndarray | None, lengths: np.ndarray | None) -> dict[str, float]:
+    """``m_s`` (the largest over the frozen grid, NaN: not computed), ``m_s_length`` (m)
+    and ``frozen_stable`` (1.0, 0.0; NaN: not computed) of the per-length M_S."""
+    if m_s is None:
+        return {"m_s": math.nan, "m_s_length": math.nan, "frozen_stable": math.nan}
+    a = np.asarray(m_s, float)
+    k = int(np.argmax(a))
+    return {"m_s": float(a[k]), "m_s_length": float(np.asarray(lengths, float)[k]),
+            "frozen_stable": float(bool(np.all(np.isfinite(a))))}
+
+
 def _settle(res, band: float) -> float:
     """The move-and-settle objective (:data:`SETTLE_SOURCE`), s."""
     from cddopt.metrics import move_settle_times
 
     worst = move_settle_times(res.t, res.r, res.x_g, band).worst
     return math.inf if math.isnan(worst) else worst
+
+
+def design_verdict(v: dict[str, float], limits: VerdictLimits):
+    """The :class:`cddopt.verdict.Verdict` of :func:`design_values` ``v``."""
+    fl = None if math.isnan(v["force_limit"]) else v["force_limit"]
+    known = not math.isnan(v.get("m_s", math.nan))
+    return judge(stable=bool(v["stable"]), tv2=v["tv2"], end_of_move=v["end_of_move_error"],
+                 peak_force=v["peak_force"], force_limit=fl, p_frequency_hz=v["bandwidth_hz"],
+                 m_s=v["m_s"] if known else None,
+                 m_s_length=v["m_s_length"] if known else None,
+                 frozen_stable=bool(v["frozen_stable"]) if known else None,
+                 tv_limit=limits.tv_limit, reach_tolerance=limits.reach_tolerance,
+                 min_bandwidth_hz=limits.min_bandwidth_hz, ms_limit=limits.ms_limit)
 
 
 def _signed(passes: bool, distance: float) -> float:
@@ -286,7 +326,7 @@ def constraint_values(v: dict[str, float], limits: VerdictLimits) -> np.ndarray:
     ok = dict(stable=True, tv2=1.0, end_of_move=0.0, peak_force=0.0, force_limit=None,
               p_frequency_hz=math.inf, tv_limit=limits.tv_limit,
               reach_tolerance=limits.reach_tolerance,
-              min_bandwidth_hz=limits.min_bandwidth_hz)
+              min_bandwidth_hz=limits.min_bandwidth_hz, ms_limit=limits.ms_limit)
 
     def passes(**kw) -> bool:
         return judge(**{**ok, **kw}).meets
@@ -297,7 +337,8 @@ def constraint_values(v: dict[str, float], limits: VerdictLimits) -> np.ndarray:
     fl = v["force_limit"]
     g = [_signed(stable, 1.0),
          _signed(passes(p_frequency_hz=v["bandwidth_hz"]),
-                 1.0 - v["bandwidth_hz"] / limits.min_bandwidth_hz)]
+                 1.0 - v["bandwidth_hz"] / limits.min_bandwidth_hz),
+         _robust(v, limits, passes)]
     if not stable:
         g += [1.0, 1.0]
     else:
@@ -312,6 +353,17 @@ def constraint_values(v: dict[str, float], limits: VerdictLimits) -> np.ndarray:
     g.append(_signed(stable and passes(tv2=v["tv2"], reach_tolerance=0.5),
                      v["tv2"] / limits.tv_limit - 1.0) if stable else 1.0)
     return np.array(g, float)
+
+
+def _robust(v: dict[str, float], limits: VerdictLimits, passes) -> float:
+    """The "robust" ``g``: ``M_S/ms_limit − 1`` (1 for a frozen loop that is unstable);
+    0 when M_S was not computed (the verdict notes it, it does not fail)."""
+    m_s = v.get("m_s", math.nan)
+    if math.isnan(m_s):
+        return 0.0
+    fs = bool(v["frozen_stable"])
+    ok = passes(m_s=m_s, m_s_length=v["m_s_length"], frozen_stable=fs)
+    return _signed(ok, m_s / limits.ms_limit - 1.0 if fs and math.isfinite(m_s) else 1.0)
 
 
 # --------------------------------------------------------------------------- batches

@@ -79,7 +79,20 @@ def _values(rng) -> dict:
             "peak_force": float(rng.choice([rng.uniform(1000, 3000), 2000.0,
                                             2000.0 * (1 + 1e-9)])),
             "force_limit": float(rng.choice([2000.0, math.nan])),
-            "bandwidth_hz": float(rng.choice([rng.uniform(0, 2), 0.5]))}
+            "bandwidth_hz": float(rng.choice([rng.uniform(0, 2), 0.5])),
+            **_margins(rng)}
+
+
+def _margins(rng) -> dict:
+    """M_S over a frozen grid as the study computes it: not computed (NaN), a frozen
+    loop unstable at some length (∞), or finite around and on the 2.0 limit."""
+    u = rng.random()
+    if u < 0.1:
+        return {"m_s": math.nan, "m_s_length": math.nan, "frozen_stable": math.nan}
+    if u < 0.25:
+        return {"m_s": math.inf, "m_s_length": 0.4, "frozen_stable": 0.0}
+    return {"m_s": float(rng.choice([rng.uniform(1.1, 2.6), 2.0, 2.0 * (1 + 1e-12)])),
+            "m_s_length": 0.43, "frozen_stable": 1.0}
 
 
 def test_constraints_are_met_exactly_when_the_verdict_passes():
@@ -90,19 +103,30 @@ def test_constraints_are_met_exactly_when_the_verdict_passes():
         G = constraint_values(v, LIMITS)
         assert G.shape == (len(CONSTRAINTS),)
         fl = None if math.isnan(v["force_limit"]) else v["force_limit"]
+        known = not math.isnan(v["m_s"])
+        # judge() called here on the raw numbers, not through codesign.design_verdict
         meets = judge(stable=v["stable"], tv2=v["tv2"], end_of_move=v["end_of_move_error"],
                       peak_force=v["peak_force"], force_limit=fl,
-                      p_frequency_hz=v["bandwidth_hz"], tv_limit=2.0, reach_tolerance=0.02,
-                      min_bandwidth_hz=0.5).meets
+                      p_frequency_hz=v["bandwidth_hz"],
+                      m_s=v["m_s"] if known else None,
+                      m_s_length=v["m_s_length"] if known else None,
+                      frozen_stable=bool(v["frozen_stable"]) if known else None,
+                      tv_limit=2.0, reach_tolerance=0.02, min_bandwidth_hz=0.5,
+                      ms_limit=2.0).meets
         assert bool(np.all(G <= 0.0)) == meets, v
         n_pass += meets
+        if known and v["stable"] and 0.5 <= v["bandwidth_hz"]:  # robust judged alone
+            g = dict(zip(CONSTRAINTS, G, strict=True))["robust"]
+            assert (g <= 0) == (v["m_s"] <= 2.0), v
     assert 100 < n_pass < 2900  # both sides exercised, the boundaries included
 
 
 def test_constraint_magnitude_is_the_relative_distance():
     v = {"stable": True, "tv2": 2.5, "end_of_move_error": 0.01, "peak_force": 1000.0,
-         "force_limit": 2000.0, "bandwidth_hz": 25.0}
+         "force_limit": 2000.0, "bandwidth_hz": 25.0, "m_s": 2.4, "m_s_length": 0.33,
+         "frozen_stable": 1.0}
     G = dict(zip(CONSTRAINTS, constraint_values(v, LIMITS), strict=True))
+    assert G["robust"] == pytest.approx(0.2)
     assert G["tv2_limit"] == pytest.approx(0.25)
     assert G["reaches_end"] == pytest.approx(-0.5)
     assert G["force"] == pytest.approx(-0.5)

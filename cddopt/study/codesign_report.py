@@ -48,19 +48,15 @@ def _gain_columns(gains: np.ndarray) -> dict[str, float]:
 
 
 def _verdict_columns(v: dict[str, Any], study: Study) -> dict[str, Any]:
-    from cddopt.verdict import judge
+    from cddopt.codesign import design_verdict
 
-    lim = verdict_limits(study)
-    fl = None if math.isnan(v["force_limit"]) else v["force_limit"]
-    verdict = judge(stable=v["stable"], tv2=v["tv2"], end_of_move=v["end_of_move_error"],
-                    peak_force=v["peak_force"], force_limit=fl, p_frequency_hz=v["bandwidth_hz"],
-                    tv_limit=lim.tv_limit, reach_tolerance=lim.reach_tolerance,
-                    min_bandwidth_hz=lim.min_bandwidth_hz)
+    verdict = design_verdict(v, verdict_limits(study))
     return {"TV1": v["tv1"], "TV2": v["tv2"],
             "end-of-move error [% of stroke]": 100 * v["end_of_move_error"],
             "peak force [N]": v["peak_force"], "rigid-body P frequency [Hz]": v["bandwidth_hz"],
-            "saturated [%]": 100 * v["saturated_fraction"], "meets": verdict.meets,
-            "verdict": verdict.label}
+            "saturated [%]": 100 * v["saturated_fraction"],
+            "M_S": v.get("m_s", math.nan), "M_S at l [m]": v.get("m_s_length", math.nan),
+            "meets": verdict.meets, "verdict": verdict.label}
 
 
 def _objective_columns(F: np.ndarray, objectives: list[str], robust: bool) -> dict[str, float]:

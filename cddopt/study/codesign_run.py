@@ -73,7 +73,7 @@ BATCH_SIZE: int = 64
 _PENALTY: float = 1e30
 
 #: Checkpoint format; bump when its content changes.
-CHECKPOINT_VERSION: int = 1
+CHECKPOINT_VERSION: int = 2  # 2: the "robust" constraint
 
 
 class CodesignFailed(RuntimeError):
@@ -83,7 +83,7 @@ class CodesignFailed(RuntimeError):
 # --------------------------------------------------------------------------- problem
 def verdict_limits(study: Study) -> VerdictLimits:
     v = study.verdict
-    return VerdictLimits(v.tv_limit, v.reach_tolerance, v.min_bandwidth_hz)
+    return VerdictLimits(v.tv_limit, v.reach_tolerance, v.min_bandwidth_hz, v.ms_limit)
 
 
 def design_space(study: Study, kind: str) -> DesignSpace:
@@ -128,7 +128,8 @@ class DesignTask:
     cache_root: str
 
 
-_SIMULATORS: dict[tuple, Any] = {}  # per process: (study json sha, plant, radius, kind)
+#: Per process: (study json sha, plant, radius, kind) → (simulator, its M_S evaluator).
+_SIMULATORS: dict[tuple, Any] = {}
 
 
 def _study_sha(study: Study) -> str:
@@ -137,7 +138,8 @@ def _study_sha(study: Study) -> str:
 
 def _simulator(study: Study, sha: str, plant: str, variant: Study, radius: float,
                kind: str, cache_root: str):
-    """The simulator of one radius on one plant (its model from the stage cache)."""
+    """The simulator of one radius on one plant (its model from the stage cache) and the
+    M_S of its drive loop on the frozen grid (:func:`_sensitivity`)."""
     from cddopt.study.physics import build_simulator
     from cddopt.study.pipeline import ModelJob, model_job
     from cddopt.study.serialize import lpv_from_payload
@@ -147,9 +149,26 @@ def _simulator(study: Study, sha: str, plant: str, variant: Study, radius: float
         if len(_SIMULATORS) > 256:  # bounded memory per worker
             _SIMULATORS.clear()
         fit = model_job(ModelJob(variant, radius, cache_root))["fit"]
-        _SIMULATORS[key] = build_simulator(variant, lpv_from_payload(fit["lpv"]), kind,
-                                           study.codesign.trajectory, None)
+        sim = build_simulator(variant, lpv_from_payload(fit["lpv"]), kind,
+                              study.codesign.trajectory, None)
+        _SIMULATORS[key] = (sim, _sensitivity(variant, sim))
     return _SIMULATORS[key]
+
+
+def _sensitivity(study: Study, sim):
+    """M_S of the drive's loop at the verdict's frozen grid of ``sim``'s run
+    (``verdict.frozen_lengths`` lengths over its length range, as the study's designs
+    are judged: :func:`cddopt.study.design.margin_lengths`), for any gains:
+    :class:`cddopt.loop_metrics.SensitivityPeaks` (the gain-independent part of every
+    length computed here, once per radius; a design costs one PID response and one
+    stability check per length)."""
+    from cddopt.loop_metrics import SensitivityPeaks
+    from cddopt.study.design import margin_lengths, notch_schedule
+    from cddopt.study.physics import drive_options
+
+    lengths = margin_lengths(sim, sim, study.verdict.frozen_lengths)  # sim.l is the run's l
+    drive = drive_options(study)
+    return SensitivityPeaks(sim.model, drive, lengths, notch_schedule(sim.model.beam, drive))
 
 
 def evaluate_task(task: DesignTask) -> list[dict[str, Any]]:
@@ -169,12 +188,13 @@ def evaluate_task(task: DesignTask) -> list[dict[str, Any]]:
                                                                    strict=True)]
     sha = _study_sha(study)
     for name, variant in plants(study).items():
-        sims = [_simulator(study, sha, name, variant, r, task.kind, task.cache_root)
-                for r in radii]
-        results = simulate_designs(sims, gains, forces)
+        pairs = [_simulator(study, sha, name, variant, r, task.kind, task.cache_root)
+                 for r in radii]
+        results = simulate_designs([p[0] for p in pairs], gains, forces)
         beam = space.beam if not name else design_space(variant, task.kind).beam
-        for rec, res, r, g in zip(out, results, radii, gains, strict=True):
-            v = design_values(res, g, task.kind, r, beam, study.verdict.settle_band)
+        for rec, res, r, g, (_, peaks) in zip(out, results, radii, gains, pairs, strict=True):
+            v = design_values(res, g, task.kind, r, beam, study.verdict.settle_band,
+                              peaks.m_s(g), peaks.lengths)
             rec["plants"][name] = {"values": v, "G": constraint_values(v, limits)}
     return out
 
