@@ -55,6 +55,27 @@ def test_outputs_have_units_a_results_group_and_load_as_frames(base):
     assert (front["meets"]).all()
 
 
+def test_report_shows_the_codesign_tables_in_markdown_and_html(base):
+    from cddopt.study.codesign_files import read_codesign
+
+    tables = read_codesign(base / "a")["tables"]
+    md = runner.invoke(app, ["report", str(base / "a")])
+    assert md.exit_code == 0, md.output
+    assert "## Co-design" in md.output
+    for r in tables["pareto"] + tables["sequential"]:
+        assert f"| {r['design']} |" in md.output  # every front and sequential design
+    page = base / "page.html"
+    res = runner.invoke(app, ["report", str(base / "a"), "--html-path", str(page)])
+    assert res.exit_code == 0, res.output
+    text = page.read_text()
+    for name in ("pareto", "hypervolume", "sequential"):
+        assert f'id="table-codesign-{name}"' in text
+    for png in ("codesign_front", "codesign_hypervolume"):
+        assert f'alt="{png}" src="data:image/png;base64,' in text
+    assert text.count("<tr>", text.index('id="table-codesign-hypervolume"')) >= len(
+        tables["hypervolume"])
+
+
 def test_show_resimulates_every_front_design_to_its_table_objectives(base):
     rows = (base / "a" / "codesign" / "pareto.csv").read_text().splitlines()[1:]
     for k in sorted({0, len(rows) - 1}):  # an LTI and an LPV design (each refits its model)

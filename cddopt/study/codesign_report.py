@@ -37,7 +37,8 @@ from cddopt.study.codesign_run import CodesignRun, hypervolume, verdict_limits
 from cddopt.study.rows import _LPV
 from cddopt.study.schema import Study
 
-__all__ = ["codesign_tables", "run_and_report", "write_codesign"]
+__all__ = ["codesign_tables", "report_html", "report_markdown", "run_and_report",
+           "write_codesign"]
 
 
 
@@ -212,3 +213,45 @@ def run_and_report(study: Study, results: dict[str, Any], payload: dict[str, Any
     for line in summary_lines(run, tables):
         print(line)
     return tables
+
+
+# --------------------------------------------------------------------------- `cddopt report`
+def report_markdown(run_dir: Path) -> str:
+    """The co-design part of ``cddopt report RUN`` (markdown): the run's ``pareto``,
+    ``hypervolume`` and ``sequential`` tables from results.h5; "" without a co-design."""
+    from cddopt.study.codesign_files import read_codesign
+
+    cd = read_codesign(run_dir)
+    return "" if cd is None else "\n## Co-design\n\n" + render_markdown(cd["tables"])
+
+
+def report_html(run_dir: Path) -> list[str]:
+    """The co-design section of ``cddopt report RUN --html``: the three tables and the
+    run's co-design figures (``codesign/*.png``, the front, the hypervolume against
+    generation and the knee design's response) embedded; [] without a co-design."""
+    import base64
+    import html
+
+    from cddopt.study.codesign_files import read_codesign
+    from cddopt.study.report import format_cell
+
+    cd = read_codesign(run_dir)
+    if cd is None:
+        return []
+    parts = ['<h2 id="codesign">Co-design</h2>']
+    for name, rows in cd["tables"].items():
+        if not rows:
+            continue
+        cols = list(dict.fromkeys(k for r in rows for k in r))
+        head = "".join(f"<th>{html.escape(c)}</th>" for c in cols)
+        body = "".join("<tr>" + "".join(f"<td>{html.escape(format_cell(r.get(c), c))}</td>"
+                                        for c in cols) + "</tr>" for r in rows)
+        parts.append(f'<table id="table-codesign-{name}" class="sortable"><caption>'
+                     f"{html.escape(TITLES[name])}</caption><thead><tr>{head}</tr></thead>"
+                     f"<tbody>{body}</tbody></table>")
+    for png in sorted((Path(run_dir) / FOLDER).glob("*.png")):
+        data = base64.b64encode(png.read_bytes()).decode()
+        parts.append(f'<figure><img alt="{html.escape(png.stem)}" '
+                     f'src="data:image/png;base64,{data}"><figcaption>'
+                     f"{html.escape(png.stem)}</figcaption></figure>")
+    return parts
