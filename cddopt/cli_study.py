@@ -535,13 +535,16 @@ def _write_figures_and_html(results, tables, html_path: Path | None,
         typer.echo(f"{head}{step}: {name} ({time.perf_counter() - t0:.1f} s){tail}", err=True,
                    nl=not tty)
 
+    from cddopt.study.codesign_report import report_html
+
+    extra = report_html(run_dir) if run_dir is not None else []
     if figures_dir is None and run_dir is not None and html_path is not None:
         rendered = fg.render_run_figures(run_dir, n_jobs=REPORT_WORKERS,
                                          progress=lambda k, _n, name: progress(
                                              f"{k} figures", k, name))
         html_path.parent.mkdir(parents=True, exist_ok=True)
         fsio.atomic_write(html_path, render_html(results, tables, rendered,
-                                                 {f.name: f.png for f in rendered}))
+                                                 {f.name: f.png for f in rendered}, extra))
         typer.echo(str(html_path))
         return
     figs = fg.build_figures(results, progress=lambda k, _n, name: progress("figure", k, name))
@@ -560,7 +563,7 @@ def _write_figures_and_html(results, tables, html_path: Path | None,
                                   durable=False)
                 typer.echo(str(p))
     if html_path is not None:
-        fsio.atomic_write(html_path, render_html(results, tables, figs, images))
+        fsio.atomic_write(html_path, render_html(results, tables, figs, images, extra))
         typer.echo(str(html_path))
 
 
@@ -604,6 +607,10 @@ def report(
         emit_json(finite_or_none(tables))
     else:
         typer.echo(render(tables, fmt), nl=False)
+        if fmt == "markdown":
+            from cddopt.study.codesign_report import report_markdown
+
+            typer.echo(report_markdown(run_dir), nl=False)
     _say_missing(results)
 
 

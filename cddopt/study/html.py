@@ -267,7 +267,8 @@ def _kv_table(tid: str, caption: str, rows: Sequence[tuple[str, str]]) -> str:
 
 def render_html(results: dict[str, Any], tables: Mapping[str, list[dict[str, Any]]],
                 figures: Sequence[StudyFigure],
-                images: Mapping[str, bytes] | None = None) -> str:
+                images: Mapping[str, bytes] | None = None,
+                extra: Sequence[str] = ()) -> str:
     """The report page.
 
     Parameters
@@ -280,6 +281,9 @@ def render_html(results: dict[str, Any], tables: Mapping[str, list[dict[str, Any
         :func:`cddopt.study.figures.build_figures` of the same run.
     images : mapping, optional
         PNG bytes by figure name (rendered here when missing).
+    extra : sequence of str
+        HTML sections placed after the tables and figures (the co-design's,
+        :func:`cddopt.study.codesign_report.report_html`).
 
     Returns
     -------
@@ -292,6 +296,7 @@ def render_html(results: dict[str, Any], tables: Mapping[str, list[dict[str, Any
     parts = _head(results, tables, study)
     parts += _summary(tables, figures, fig_html)
     parts += _tables_and_figures(tables, figures, fig_html)
+    parts += list(extra)
     parts += _drill_down(results, tables, study)
     parts += _provenance(meta, study)
     parts.append(f"<script>{_SORT_JS}</script>")
