@@ -176,3 +176,51 @@ def test_killed_process_resumes_with_the_front_of_an_unkilled_run(tmp_path):
                            text=True, check=False)
     assert again.returncode in (0, 1), again.stderr
     assert _front(tmp_path / "k")[0] == _front(tmp_path / "ref")[0]
+
+
+def test_robust_objectives_are_the_worst_over_the_variations(tmp_path):
+    """codesign.robust: each plant's values are that varied plant's own single run
+    (its own FE → CB → fit), and the objectives and constraints are their worst."""
+    from cddopt.codesign import design_values
+    from cddopt.study.codesign_run import _worst, design_space, evaluate
+    from cddopt.study.physics import build_simulator, fit_radius
+    from cddopt.study.schema import load_study, varied_study
+
+    text = SMOKE.read_text().replace("codesign:\n", "codesign:\n  robust: true\n") + (
+        "design_space:\n  trajectories: [pulses]\n  variations:\n"
+        "    - {name: E+10, scale: {youngs_modulus: 1.1}}\n"
+        "    - {name: rho-10, scale: {density: 0.9}}\n")
+    path = tmp_path / "robust.yaml"
+    path.write_text(text)
+    study = load_study(path)
+    space = design_space(study, "lti")
+    X = np.array([space.encode(0.012, np.array([4e5, 5e6, 6e3])),
+                  space.encode(0.016, np.array([9e5, 1e7, 1.5e4]))])
+    recs = evaluate(study, "lti", X, tmp_path / "cache")
+    objectives = list(study.codesign.objectives)
+    for x, rec in zip(X, recs, strict=True):
+        assert set(rec["plants"]) == {"", "E+10", "rho-10"}
+        r = space.radius(x)
+        for v in study.design_space.variations:
+            vs = varied_study(study, v)
+            res = build_simulator(vs, fit_radius(vs, r), "lti", "pulses", None).run(
+                rec["gains"])
+            mine = design_values(res, rec["gains"], "lti", r, design_space(vs, "lti").beam)
+            for o in objectives:
+                assert rec["plants"][v.name]["values"][o] == mine[o], (v.name, o)
+        F, G = _worst(rec, objectives)
+        per = np.array([[p["values"][o] for o in objectives] for p in rec["plants"].values()])
+        assert np.array_equal(F, per.max(axis=0))
+        assert np.array_equal(G, np.max([p["G"] for p in rec["plants"].values()], axis=0))
+        assert len({p["values"]["rms_error"] for p in rec["plants"].values()}) == 3
+
+
+def test_dry_run_lists_the_codesign_work_and_writes_nothing(tmp_path):
+    res = runner.invoke(app, ["run", str(SMOKE), "--dry-run", "--out", str(tmp_path / "o"),
+                              "--cache", str(tmp_path / "c")])
+    assert res.exit_code == 0, res.output
+    # the smoke study: 8 designs x 2 generations x 2 controllers, radii 10-20 mm step 2 mm
+    assert "co-design: 8 designs × 2 generations for each of lti, lpv" in res.output
+    assert "(6 radii)" in res.output and "robust" in res.output
+    assert "work: 32 simulations" in res.output and "6 beam models at most" in res.output
+    assert not (tmp_path / "o").exists()

@@ -22,7 +22,7 @@ from cddopt.codesign import OBJECTIVES
 from cddopt.errors import did_you_mean
 
 __all__ = ["CodesignSection", "ForceRange", "RadiusSpace", "codesign_problems",
-           "MAX_CODESIGN_SIMULATIONS", "MAX_CODESIGN_MODELS"]
+           "codesign_work", "plan_lines", "MAX_CODESIGN_SIMULATIONS", "MAX_CODESIGN_MODELS"]
 
 _Pos = Annotated[float, Field(gt=0, allow_inf_nan=False)]
 
@@ -193,18 +193,14 @@ def codesign_problems(study: Any, max_radius: float) -> list[tuple[Path_, str]]:
     return out
 
 
-def _work_problems(study: Any) -> list[tuple[Path_, str]]:
-    """The co-design run's simulations and models, bounded before anything runs."""
+def codesign_work(study: Any) -> dict[str, int]:
+    """The co-design run's size before it runs: ``plants`` (nominal + variations when
+    robust), ``simulations`` (population × generations × controllers × plants),
+    ``radii`` (the radius space's distinct radii; a continuous one: every design) and
+    ``models`` (radii × plants, FE → CB → fit each)."""
     cd = study.codesign
     plants = 1 + (len(study.design_space.variations) if cd.robust and study.design_space
                   else 0)
-    sims = cd.population * cd.generations * len(cd.controllers) * plants
-    out: list[tuple[Path_, str]] = []
-    if sims > MAX_CODESIGN_SIMULATIONS:
-        out.append((("codesign", "generations"), f"{cd.population} designs × "
-                    f"{cd.generations} generations × {len(cd.controllers)} controller(s) × "
-                    f"{plants} plant(s) = {sims} simulations; the limit is "
-                    f"{MAX_CODESIGN_SIMULATIONS}"))
     rs = cd.radius
     if rs.kind == "snapped":
         n_r = math.floor(rs.max / rs.step + 1e-9) - math.ceil(rs.min / rs.step - 1e-9) + 1
@@ -212,11 +208,62 @@ def _work_problems(study: Any) -> list[tuple[Path_, str]]:
         n_r = len(catalogue_radii(study))
     else:
         n_r = cd.population * cd.generations * len(cd.controllers)
-    models = n_r * plants
-    if models > MAX_CODESIGN_MODELS:
+    return {"plants": plants, "radii": n_r, "models": n_r * plants,
+            "simulations": cd.population * cd.generations * len(cd.controllers) * plants}
+
+
+def _work_problems(study: Any) -> list[tuple[Path_, str]]:
+    """The co-design run's simulations and models, bounded before anything runs."""
+    cd = study.codesign
+    w = codesign_work(study)
+    out: list[tuple[Path_, str]] = []
+    if w["simulations"] > MAX_CODESIGN_SIMULATIONS:
+        out.append((("codesign", "generations"), f"{cd.population} designs × "
+                    f"{cd.generations} generations × {len(cd.controllers)} controller(s) × "
+                    f"{w['plants']} plant(s) = {w['simulations']} simulations; the limit is "
+                    f"{MAX_CODESIGN_SIMULATIONS}"))
+    rs = cd.radius
+    if w["models"] > MAX_CODESIGN_MODELS:
         out.append((("codesign", "radius", "step" if rs.kind == "snapped" else "kind"),
-                    f"the radius space needs up to {models} beam models (FE → CB → fit); "
-                    f"the limit is {MAX_CODESIGN_MODELS}" + (
+                    f"the radius space needs up to {w['models']} beam models (FE → CB → fit);"
+                    f" the limit is {MAX_CODESIGN_MODELS}" + (
                         " — use a snapped radius" if rs.kind == "continuous" else
                         " — use a coarser step")))
     return out
+
+
+#: CPU time of one co-design, s, on one core: a 2 s pulse-train simulation through the
+#: drive in a batch (7.4 ms, benchmarks/bench_codesign.py) and its objectives, and M_S
+#: on the 21-length frozen grid (5.1 ms, SensitivityPeaks); for the dry run's estimate.
+SECONDS_PER_DESIGN: float = 0.0125
+
+
+def plan_lines(study: Any) -> list[str]:
+    """What ``cddopt run --dry-run`` says of the co-design: population × generations per
+    controller, the variables, objectives and constraints, and the bounded work."""
+    from cddopt.codesign import CONSTRAINTS
+
+    cd = study.codesign
+    w = codesign_work(study)
+    rs = cd.radius
+    radius = {"snapped": f"snapped [{rs.min:g}, {rs.max:g}] m step {rs.step:g} m",
+              "continuous": f"continuous [{rs.min:g}, {rs.max:g}] m",
+              "catalogue": f"catalogue {catalogue_radii(study)} m"}[rs.kind]
+    gains = {"lti": "3 (ln f_bw, ln ζ, ln ρ)", "lpv": "6 (ln f_bw, ln ζ, ln ρ at both "
+             "ends of the length range)"}
+    force = (f"; motor peak force [{cd.force_limit.min:g}, {cd.force_limit.max:g}] N"
+             if cd.force_limit else "")
+    est = w["simulations"] * SECONDS_PER_DESIGN
+    lines = [f"co-design: {cd.population} designs × {cd.generations} generations for each of "
+             f"{', '.join(cd.controllers)} (NSGA-II, seed {cd.seed}); trajectory "
+             f"{cd.trajectory}" + (f"; robust: worst over {w['plants']} plants"
+                                   if cd.robust else ""),
+             f"  variables: radius {radius} ({w['radii']} radii); gains "
+             + "; ".join(f"{k} {gains[k]}" for k in cd.controllers) + force,
+             f"  objectives: {', '.join(cd.objectives)}; constraints (the verdict): "
+             f"{', '.join(CONSTRAINTS)}",
+             f"  work: {w['simulations']} simulations (limit {MAX_CODESIGN_SIMULATIONS}), "
+             f"{w['models']} beam models at most (limit {MAX_CODESIGN_MODELS}); "
+             f"≈ {est:.0f} s of simulation on one core ({1e3 * SECONDS_PER_DESIGN:g} ms "
+             "a design)"]
+    return lines
