@@ -245,6 +245,11 @@ def _dry_run(study, cache_dir: Path, out_dir: Path, shard: str | None,
         dep = f" (after {', '.join(j.depends)})" if j.depends else ""
         typer.echo(f"  {j.job_id:<40} {j.controller} on {j.trajectory_name:<8} tuning "
                    f"{'hit ' if hit else 'miss'} {j.key[:10]}{dep}")
+    if study.codesign is not None:
+        from cddopt.study.codesign_schema import plan_lines
+
+        for line in plan_lines(study):
+            typer.echo(line)
     typer.echo(f"{n_hit} of {n_all} stage results cached; nothing written (dry run)")
 
 
