@@ -11,7 +11,11 @@ Run: ``.venv/bin/python benchmarks/codesign_evidence.py RUN_DIR`` (after
    PID's best on the thicker one — the paper's claim, tested on fronts;
 3. **Accuracy against control effort**: the non-dominated (RMS error, RMS force) designs
    of both fronts and where that trade-off bends (the design farthest from the chord
-   between its ends, both axes scaled to their ranges).
+   between its ends, both axes scaled to their ranges);
+4. **Can the move-and-settle time be an objective?** Every front design re-simulated
+   (as ``cddopt show RUN pareto/K`` does): how many settle every move into
+   ``verdict.settle_band`` within its plateau, and their worst settle times; and the
+   largest M_S of the front (the robust constraint).
 """
 
 from __future__ import annotations
@@ -118,6 +122,28 @@ def main() -> None:
               f"{r[FORCE]:.1f} N (distance {d[k]:.2f} of the scaled chord)")
     elif not math.isnan(len(idx)):
         print("   fewer than 3 non-dominated designs: no bend to locate")
+    _settle(args.run, front)
+
+
+def _settle(run: Path, front: list[dict]) -> None:
+    """Section 4: the front designs' worst move-and-settle times, re-simulated."""
+    from cddopt.study.codesign_show import reproduce_front_design
+    from cddopt.study.results import read_results
+
+    tree = read_results(run)
+    worst = []
+    for r in front:
+        d = reproduce_front_design(run, r["design"], tree)
+        worst.append(d["values"]["settle"])
+    w = np.array(worst, float)
+    ok = np.isfinite(w)
+    print("\n4. move-and-settle time of the front designs (re-simulated)")
+    print(f"   {int(ok.sum())} of {w.size} settle every move within its plateau"
+          + (f"; worst settle time {np.min(w[ok]) * 1e3:.1f}-{np.max(w[ok]) * 1e3:.1f} ms"
+             if ok.any() else ""))
+    ms = [r.get("M_S") for r in front if r.get("M_S") is not None]
+    if ms:
+        print(f"   M_S of the front: {min(ms):.3g}-{max(ms):.3g} (robust: <= the limit)")
 
 
 if __name__ == "__main__":
