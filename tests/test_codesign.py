@@ -233,11 +233,10 @@ def test_resume_from_a_checkpoint_gives_the_same_front(tmp_path):
         [h["hypervolume"] for h in resumed.history]
 
 
-def test_m_s_near_the_limit_is_the_verdicts_refined_value(sims):
-    """Within MS_RECHECK_BAND below verdict.ms_limit the constraint's M_S is the one the
-    study's verdict computes (design_margins, refined grid); elsewhere the unrefined
-    peaks, on the same side of the limit."""
-    from cddopt.study.codesign_run import _m_s, _sensitivity
+def test_m_s_of_the_constraint_is_the_verdicts(sims):
+    """The robust constraint's M_S (SensitivityPeaks on the verdict's frozen grid) is
+    the M_S the study's verdict computes (design_margins), at every length."""
+    from cddopt.study.codesign_run import _sensitivity
     from cddopt.study.design import design_margins
     from cddopt.study.physics import drive_options
 
@@ -245,14 +244,9 @@ def test_m_s_near_the_limit_is_the_verdicts_refined_value(sims):
     sim = by_r[0.014]
     peaks = _sensitivity(study, sim)
     assert peaks.lengths.size == study.verdict.frozen_lengths
-    g = np.array([2.2e5, 0.0, 1.5e6, 0.0, 9e3, 0.0])
-    worst, _ = design_margins(sim, g, drive_options(study), peaks.lengths)
-    coarse = float(np.max(peaks.m_s(g)))
-    assert math.isfinite(coarse) and coarse <= worst["m_s"] * (1 + 1e-12)
-    near = study.model_copy(update={"verdict": study.verdict.model_copy(
-        update={"ms_limit": coarse * (1 + 1e-5)})})
-    assert float(np.max(_m_s(near, sim, peaks, g)[0])) == pytest.approx(worst["m_s"],
-                                                                         rel=1e-12)
-    far = study.model_copy(update={"verdict": study.verdict.model_copy(
-        update={"ms_limit": coarse * 1.5})})
-    assert float(np.max(_m_s(far, sim, peaks, g)[0])) == coarse
+    for g in (np.array([2.2e5, 0.0, 1.5e6, 0.0, 9e3, 0.0]),
+              np.array([6e5, -2e5, 6e6, 1e6, 2e4, -5e3])):
+        worst, per = design_margins(sim, g, drive_options(study), peaks.lengths)
+        mine = peaks.m_s(g)
+        assert np.isfinite(mine).all() and worst["frozen_stable"]
+        np.testing.assert_allclose(mine, per["m_s"], rtol=1e-12)

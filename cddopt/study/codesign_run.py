@@ -159,9 +159,9 @@ def _sensitivity(study: Study, sim):
     """M_S of the drive's loop at the verdict's frozen grid of ``sim``'s run
     (``verdict.frozen_lengths`` lengths over its length range, as the study's designs
     are judged: :func:`cddopt.study.design.margin_lengths`), for any gains:
-    :class:`cddopt.loop_metrics.SensitivityPeaks` (the gain-independent part of every
-    length computed here, once per radius; a design costs one PID response and one
-    stability check per length)."""
+    :class:`cddopt.loop_metrics.SensitivityPeaks`, the gain-independent part of every
+    length computed here, once per radius; a design costs one PID response, one
+    stability check and the peak's refinement per length: the verdict's M_S."""
     from cddopt.loop_metrics import SensitivityPeaks
     from cddopt.study.design import margin_lengths, notch_schedule
     from cddopt.study.physics import drive_options
@@ -169,31 +169,6 @@ def _sensitivity(study: Study, sim):
     lengths = margin_lengths(sim, sim, study.verdict.frozen_lengths)  # sim.l is the run's l
     drive = drive_options(study)
     return SensitivityPeaks(sim.model, drive, lengths, notch_schedule(sim.model.beam, drive))
-
-
-#: Relative band below ``verdict.ms_limit`` in which a design's M_S is computed again
-#: on the refined frequency grid the study's verdict uses
-#: (:func:`cddopt.study.design.design_margins`): the unrefined grid of
-#: :class:`~cddopt.loop_metrics.SensitivityPeaks` misses up to 1.5e-3 of a peak
-#: (measured on 8 random LPV designs at r = 12 mm, configs/codesign.yaml), so outside
-#: this band both grids give the same side of the limit.
-MS_RECHECK_BAND: float = 0.01
-
-
-def _m_s(study: Study, sim, peaks, gains) -> tuple[np.ndarray, np.ndarray]:
-    """M_S of the drive's loop at each frozen length (∞: unstable there) and the
-    lengths (m): the unrefined peaks (~5 ms per design on 21 lengths), and the study's
-    own margins (~0.12 s) when they fall within :data:`MS_RECHECK_BAND` below the limit."""
-    m_s = peaks.m_s(gains)
-    limit = study.verdict.ms_limit
-    top = float(np.max(m_s))
-    if limit * (1 - MS_RECHECK_BAND) <= top <= limit:
-        from cddopt.study.design import design_margins
-        from cddopt.study.physics import drive_options
-
-        _, per = design_margins(sim, gains, drive_options(study), peaks.lengths)
-        m_s = np.where(per["stable"] > 0, per["m_s"], np.inf)
-    return m_s, peaks.lengths
 
 
 def evaluate_task(task: DesignTask) -> list[dict[str, Any]]:
@@ -217,10 +192,10 @@ def evaluate_task(task: DesignTask) -> list[dict[str, Any]]:
                  for r in radii]
         results = simulate_designs([p[0] for p in pairs], gains, forces)
         beam = space.beam if not name else design_space(variant, task.kind).beam
-        for rec, res, r, g, (sim, peaks) in zip(out, results, radii, gains, pairs,
-                                                strict=True):
+        for rec, res, r, g, (_, peaks) in zip(out, results, radii, gains, pairs,
+                                              strict=True):
             v = design_values(res, g, task.kind, r, beam, study.verdict.settle_band,
-                              *_m_s(variant, sim, peaks, g))
+                              peaks.m_s(g), peaks.lengths)
             rec["plants"][name] = {"values": v, "G": constraint_values(v, limits)}
     return out
 
