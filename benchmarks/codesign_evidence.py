@@ -1,6 +1,6 @@
 """The README's co-design evidence, printed from a finished co-design run.
 
-Run: ``.venv/bin/python benchmarks/codesign_evidence.py RUN_DIR`` (after
+Run: ``.venv/bin/python benchmarks/codesign_evidence.py RUN_DIR [--cache DIR]`` (after
 ``cddopt run configs/codesign.yaml --out RUN_DIR``).  Prints:
 
 1. **Direct against sequential**: the hypervolume of each front and of the sequential
@@ -12,8 +12,9 @@ Run: ``.venv/bin/python benchmarks/codesign_evidence.py RUN_DIR`` (after
 3. **Accuracy against control effort**: the non-dominated (RMS error, RMS force) designs
    of both fronts and where that trade-off bends (the design farthest from the chord
    between its ends, both axes scaled to their ranges);
-4. **Can the move-and-settle time be an objective?** Every front design re-simulated
-   (as ``cddopt show RUN pareto/K`` does): how many settle every move into
+4. **Can the move-and-settle time be an objective?** Front designs re-simulated (as
+   ``cddopt show RUN pareto/K`` does; ``--settle-sample`` of them, evenly spread over
+   the front in table order, default 60): how many settle every move into
    ``verdict.settle_band`` within its plateau, and their worst settle times; and the
    largest M_S of the front (the robust constraint).
 """
@@ -43,6 +44,10 @@ def main() -> None:
 
     ap = argparse.ArgumentParser()
     ap.add_argument("run", type=Path)
+    ap.add_argument("--settle-sample", type=int, default=60,
+                    help="front designs re-simulated in section 4")
+    ap.add_argument("--cache", type=Path, default=None, help="the run's stage cache (for "
+                    "section 4's models; default: the study's output.cache)")
     args = ap.parse_args()
     cd = read_codesign(args.run)
     if cd is None:
@@ -122,10 +127,11 @@ def main() -> None:
               f"{r[FORCE]:.1f} N (distance {d[k]:.2f} of the scaled chord)")
     elif not math.isnan(len(idx)):
         print("   fewer than 3 non-dominated designs: no bend to locate")
-    _settle(args.run, front)
+    k = max(1, len(front) // max(args.settle_sample, 1))
+    _settle(args.run, front[::k], args.cache)
 
 
-def _settle(run: Path, front: list[dict]) -> None:
+def _settle(run: Path, front: list[dict], cache: Path | None) -> None:
     """Section 4: the front designs' worst move-and-settle times, re-simulated."""
     from cddopt.study.codesign_show import reproduce_front_design
     from cddopt.study.results import read_results
@@ -133,7 +139,7 @@ def _settle(run: Path, front: list[dict]) -> None:
     tree = read_results(run)
     worst = []
     for r in front:
-        d = reproduce_front_design(run, r["design"], tree)
+        d = reproduce_front_design(run, r["design"], tree, cache)
         worst.append(d["values"]["settle"])
     w = np.array(worst, float)
     ok = np.isfinite(w)

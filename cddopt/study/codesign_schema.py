@@ -234,8 +234,9 @@ def _work_problems(study: Any) -> list[tuple[Path_, str]]:
 
 #: CPU time of one co-design, s, on one core: a 2 s pulse-train simulation through the
 #: drive in a batch (7.4 ms, benchmarks/bench_codesign.py) and its objectives, and M_S
-#: on the 21-length frozen grid (5.1 ms, SensitivityPeaks); for the dry run's estimate.
-SECONDS_PER_DESIGN: float = 0.0125
+#: on the 21-length frozen grid (~11 ms, SensitivityPeaks with the verdict's
+#: refinement; measured on a loaded machine); for the dry run's estimate.
+SECONDS_PER_DESIGN: float = 0.018
 
 
 def plan_lines(study: Any) -> list[str]:
