@@ -19,7 +19,8 @@ codesign:
   force_limit: null                   # the 2 kN motor of the paper study for every design
   # accuracy, control effort (the follow-up's trade-off) and the beam's mass (kg). Not
   # `settle`: on these 0.2 s plateaus no design settles every move into the 50 um band
-  # (measured: infinite for every design of a 40-generation run; README "Co-design")
+  # (measured with the drive, 2026-12-17: 0 of 61 front designs, 0 of the 12 pulse-train
+  # sequential designs; infinite for all, it would rank nothing; README "Co-design")
   objectives: [rms_error, rms_force, beam_mass]
   robust: false
   population: 32                      # 8 sequential designs + 24 from a Latin hypercube
