@@ -29,11 +29,15 @@ moving mass (kg).
 
 Constraints (:data:`CONSTRAINTS`)
 ---------------------------------
-One per condition of :func:`cddopt.verdict.judge`: stable, a position loop, reaches
-the reference (end-of-move error, TV2 floor), within the force limit, TV2 ≤ the limit.
-Each ``g`` is a relative distance to its threshold (e.g. ``TV2/limit − 1``); its sign is
-set by asking :func:`~cddopt.verdict.judge` about that condition alone, so ``g ≤ 0`` for
-every condition exactly when the verdict passes the design.
+One per condition of :func:`cddopt.verdict.judge`: stable, a position loop, robust
+(the drive's loop stable with ``M_S ≤ ms_limit`` at every length of the frozen grid),
+reaches the reference (end-of-move error, TV2 floor), within the force limit, TV2 ≤ the
+limit.  Each ``g`` is a relative distance to its threshold (e.g. ``TV2/limit − 1``); its
+sign is set by asking :func:`~cddopt.verdict.judge` about that condition alone, so
+``g ≤ 0`` for every condition exactly when the verdict passes the design.  The verdict
+judges no time-varying (LTV) condition: the Lyapunov rate bound of a design on a
+varying length is evidence the study reports (``ltv_proven``), not a condition, so it
+is no constraint either.
 """
 
 from __future__ import annotations
@@ -45,13 +49,21 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from cddopt.controllers import expand_gains
 from cddopt.errors import ParameterError
 from cddopt.model import BeamParameters
 from cddopt.tuning import GainBox, Parametrisation
-from cddopt.verdict import DEFAULT_SETTLE_BAND, end_of_move_error, judge, rigid_p_frequency_hz
+from cddopt.verdict import (
+    DEFAULT_MS_LIMIT,
+    DEFAULT_SETTLE_BAND,
+    end_of_move_error,
+    judge,
+    rigid_p_frequency_hz,
+)
 
 __all__ = ["CONSTRAINTS", "OBJECTIVES", "SETTLE_SOURCE", "DesignSpace", "Objective",
-           "VerdictLimits", "constraint_values", "design_values", "simulate_designs"]
+           "VerdictLimits", "constraint_values", "design_values", "design_verdict",
+           "simulate_designs"]
 
 
 @dataclass(frozen=True, slots=True)
@@ -83,8 +95,8 @@ OBJECTIVES: dict[str, Objective] = {o.key: o for o in (
 )}
 
 #: The verdict's conditions, in :mod:`cddopt.verdict`'s order.
-CONSTRAINTS: tuple[str, ...] = ("stable", "position_loop", "reaches_end", "reaches_tv",
-                                "force", "tv2_limit")
+CONSTRAINTS: tuple[str, ...] = ("stable", "position_loop", "robust", "reaches_end",
+                                "reaches_tv", "force", "tv2_limit")
 
 
 @dataclass(frozen=True, slots=True)
@@ -94,6 +106,7 @@ class VerdictLimits:
     tv_limit: float
     reach_tolerance: float
     min_bandwidth_hz: float
+    ms_limit: float = DEFAULT_MS_LIMIT
 
 
 @dataclass(frozen=True)
@@ -232,10 +245,13 @@ def _kp_min(gains: np.ndarray, kind: str, lengths: tuple[float, float]) -> float
 
 
 def design_values(res, gains: np.ndarray, kind: str, radius: float,
-                  beam: BeamParameters, settle_band: float = DEFAULT_SETTLE_BAND
+                  beam: BeamParameters, settle_band: float = DEFAULT_SETTLE_BAND,
+                  m_s: np.ndarray | None = None, ms_lengths: np.ndarray | None = None
                   ) -> dict[str, float]:
     """Every objective of :data:`OBJECTIVES` and the verdict's inputs of one run
-    (``settle_band``: the move-and-settle band, m).
+    (``settle_band``: the move-and-settle band, m; ``m_s``: M_S of the drive's loop at
+    each frozen length ``ms_lengths`` (m), ∞ where that frozen loop is unstable, as
+    :meth:`cddopt.loop_metrics.SensitivityPeaks.m_s` gives it; None: not computed).
 
     ``res`` is a :class:`cddopt.metrics.SimResult`; an unstable run has infinite
     objectives of its response (its masses stay finite).
@@ -245,7 +261,8 @@ def design_values(res, gains: np.ndarray, kind: str, radius: float,
     bw = rigid_p_frequency_hz(_kp_min(gains, kind, lengths), m)
     out = {"beam_mass": beam.beam_mass(radius), "moving_mass": m, "bandwidth_hz": bw,
            "stable": bool(res.stable), "force_limit": (
-               math.nan if res.force_limit is None else float(res.force_limit))}
+               math.nan if res.force_limit is None else float(res.force_limit)),
+           **_robustness(m_s, ms_lengths)}
     if not res.stable:
         out.update(rms_error=math.inf, settle=math.inf, tv1=math.inf, tv2=math.inf,
                    rms_force=math.inf, peak_force=math.inf, end_of_move_error=math.inf,
@@ -261,12 +278,36 @@ def design_values(res, gains: np.ndarray, kind: str, radius: float,
     return out
 
 
+def _robustness(m_s: np.ndarray | None, lengths: np.ndarray | None) -> dict[str, float]:
+    """``m_s`` (the largest over the frozen grid, NaN: not computed), ``m_s_length`` (m)
+    and ``frozen_stable`` (1.0, 0.0; NaN: not computed) of the per-length M_S."""
+    if m_s is None:
+        return {"m_s": math.nan, "m_s_length": math.nan, "frozen_stable": math.nan}
+    a = np.asarray(m_s, float)
+    k = int(np.argmax(a))
+    return {"m_s": float(a[k]), "m_s_length": float(np.asarray(lengths, float)[k]),
+            "frozen_stable": float(bool(np.all(np.isfinite(a))))}
+
+
 def _settle(res, band: float) -> float:
     """The move-and-settle objective (:data:`SETTLE_SOURCE`), s."""
     from cddopt.metrics import move_settle_times
 
     worst = move_settle_times(res.t, res.r, res.x_g, band).worst
     return math.inf if math.isnan(worst) else worst
+
+
+def design_verdict(v: dict[str, float], limits: VerdictLimits):
+    """The :class:`cddopt.verdict.Verdict` of :func:`design_values` ``v``."""
+    fl = None if math.isnan(v["force_limit"]) else v["force_limit"]
+    known = not math.isnan(v.get("m_s", math.nan))
+    return judge(stable=bool(v["stable"]), tv2=v["tv2"], end_of_move=v["end_of_move_error"],
+                 peak_force=v["peak_force"], force_limit=fl, p_frequency_hz=v["bandwidth_hz"],
+                 m_s=v["m_s"] if known else None,
+                 m_s_length=v["m_s_length"] if known else None,
+                 frozen_stable=bool(v["frozen_stable"]) if known else None,
+                 tv_limit=limits.tv_limit, reach_tolerance=limits.reach_tolerance,
+                 min_bandwidth_hz=limits.min_bandwidth_hz, ms_limit=limits.ms_limit)
 
 
 def _signed(passes: bool, distance: float) -> float:
@@ -285,7 +326,7 @@ def constraint_values(v: dict[str, float], limits: VerdictLimits) -> np.ndarray:
     ok = dict(stable=True, tv2=1.0, end_of_move=0.0, peak_force=0.0, force_limit=None,
               p_frequency_hz=math.inf, tv_limit=limits.tv_limit,
               reach_tolerance=limits.reach_tolerance,
-              min_bandwidth_hz=limits.min_bandwidth_hz)
+              min_bandwidth_hz=limits.min_bandwidth_hz, ms_limit=limits.ms_limit)
 
     def passes(**kw) -> bool:
         return judge(**{**ok, **kw}).meets
@@ -296,7 +337,8 @@ def constraint_values(v: dict[str, float], limits: VerdictLimits) -> np.ndarray:
     fl = v["force_limit"]
     g = [_signed(stable, 1.0),
          _signed(passes(p_frequency_hz=v["bandwidth_hz"]),
-                 1.0 - v["bandwidth_hz"] / limits.min_bandwidth_hz)]
+                 1.0 - v["bandwidth_hz"] / limits.min_bandwidth_hz),
+         _robust(v, limits, passes)]
     if not stable:
         g += [1.0, 1.0]
     else:
@@ -313,11 +355,34 @@ def constraint_values(v: dict[str, float], limits: VerdictLimits) -> np.ndarray:
     return np.array(g, float)
 
 
+def _robust(v: dict[str, float], limits: VerdictLimits, passes) -> float:
+    """The "robust" ``g``: ``M_S/ms_limit − 1`` (1 for a frozen loop that is unstable);
+    0 when M_S was not computed (the verdict notes it, it does not fail)."""
+    m_s = v.get("m_s", math.nan)
+    if math.isnan(m_s):
+        return 0.0
+    fs = bool(v["frozen_stable"])
+    ok = passes(m_s=m_s, m_s_length=v["m_s_length"], frozen_stable=fs)
+    return _signed(ok, m_s / limits.ms_limit - 1.0 if fs and math.isfinite(m_s) else 1.0)
+
+
 # --------------------------------------------------------------------------- batches
+def _design_kernel(sim):
+    """The many-designs kernel of ``sim``'s unrolled pattern (continuous or sampled PID,
+    through the drive or not), or ``None`` (generic kernel: run alone)."""
+    from cddopt._kernels_designs import DESIGN_KERNELS, SAMPLED_DESIGN_KERNELS
+
+    if sim.unrolled_kernel is None:
+        return None
+    table = DESIGN_KERNELS if sim.controller.sample_period is None else SAMPLED_DESIGN_KERNELS
+    return table.get(sim.unrolled_kernel[0])
+
+
 def _group_key(sim) -> tuple:
     ka = sim.kernel_args
-    return (sim.kernel, sim.h_max, sim.n_steps, sim.t.size, ka.wd, ka.bw, ka.cw, ka.bound,
-            ka.ff, sim.controller.kind, bool(sim.controller.anti_windup))
+    return (sim.unrolled_kernel[0], sim.controller.sample_period, sim.h_max, sim.n_steps,
+            sim.t.size, ka.wd, ka.bw, ka.cw, ka.bound, ka.ff, ka.ad, ka.ts, ka.drive_on,
+            sim.controller.kind, bool(sim.controller.anti_windup))
 
 
 def simulate_designs(sims: Sequence, gains: Sequence[np.ndarray],
@@ -327,13 +392,13 @@ def simulate_designs(sims: Sequence, gains: Sequence[np.ndarray],
     (N, None: none) → one :class:`~cddopt.metrics.SimResult` each, equal bit for bit
     to ``sims[q].run(gains[q])`` with that force limit.
 
-    Designs whose simulators share the time grid and the ``lpv_2modes`` pattern (the
-    default loop: any radius of the same default step, any gains and force limit) run
-    in one compiled call (:mod:`cddopt._kernels_designs`); others run one by one.
+    Designs whose simulators share the time grid, an unrolled pattern and the sampled
+    loop's settings (period, drive tables: equal for every radius unless the notch is
+    scheduled on the radius's first mode) run in one compiled call
+    (:mod:`cddopt._kernels_designs`): the default loop, continuous or through the
+    drive, at any radius of the same default step, any gains and force limit.  Loops
+    on the generic kernel run one by one.
     """
-    from cddopt._kernels_designs import DESIGN_KERNELS
-    from cddopt.controllers import expand_gains
-
     n = len(sims)
     results: list = [None] * n
     groups: dict[tuple, list[int]] = {}
@@ -341,13 +406,13 @@ def simulate_designs(sims: Sequence, gains: Sequence[np.ndarray],
     for q in range(n):
         sim = sims[q]
         g6 = expand_gains(gains[q], sim.controller.kind)
-        nsub, reason, rho = sim._substeps(g6)
+        nsub, reason, rho = sim.substeps(g6)
         checks.append((g6, nsub, reason, rho))
         if nsub == 0:
-            results[q] = _with_limit(sim._failed(reason, _info(sim, 0, rho)), force_limits[q])
+            results[q] = _with_limit(sim.failed_result(reason, _info(sim, 0, rho)),
+                                     force_limits[q])
             continue
-        name = sim._unrolled[0] if sim._unrolled is not None else None
-        key = _group_key(sim) if name in DESIGN_KERNELS else ("single", q)
+        key = _group_key(sim) if _design_kernel(sim) is not None else ("single", q)
         groups.setdefault(key, []).append(q)
     for key, rows in groups.items():
         if key[0] == "single":
@@ -355,23 +420,37 @@ def simulate_designs(sims: Sequence, gains: Sequence[np.ndarray],
                 results[q] = _single(sims[q], checks[q], force_limits[q])
             continue
         for part in _same_grid(sims, rows):
-            _run_group(sims, part, checks, force_limits, results, DESIGN_KERNELS)
+            _run_group(sims, part, checks, force_limits, results)
     return results
 
 
+_GRID_ARRAYS = ("hs", "kidx", "th0", "dth", "r0", "r1", "f0", "f1", "rec", "sample_end",
+                "lknot", "interp")
+
+
+def _same_tables(a, b) -> bool:
+    """The simulators ``a`` and ``b`` have equal grids and drive tables."""
+    if a is b:
+        return True
+    ga, gb = a.grid, b.grid
+    if not (ga is gb or all(np.array_equal(getattr(ga, k), getattr(gb, k))
+                            for k in _GRID_ARRAYS)):
+        return False
+    da, db = a.kernel_args.drive, b.kernel_args.drive
+    return len(da) == len(db) and all(np.array_equal(u, v) for u, v in zip(da, db,
+                                                                          strict=True))
+
+
 def _same_grid(sims: Sequence, rows: list[int]) -> list[list[int]]:
-    """Split ``rows`` into runs whose simulators have identical grids (arrays equal)."""
+    """Split ``rows`` into runs whose simulators have identical grids and drive tables."""
     parts: list[tuple[object, list[int]]] = []
     for q in rows:
-        g = sims[q].grid
         for ref, members in parts:
-            if ref is g or all(np.array_equal(getattr(ref, a), getattr(g, a)) for a in
-                               ("hs", "kidx", "th0", "dth", "r0", "r1", "f0", "f1", "rec",
-                                "lknot", "interp")):
+            if _same_tables(ref, sims[q]):
                 members.append(q)
                 break
         else:
-            parts.append((g, [q]))
+            parts.append((sims[q], [q]))
     return [m for _, m in parts]
 
 
@@ -392,23 +471,20 @@ def _fmax_clamp(sim, force_limit: float | None) -> tuple[float, bool]:
 
 
 def _single(sim, check, force_limit: float | None):
-    """One design through its simulator's own kernel call (with its force limit)."""
+    """One design on the generic kernel (with its force limit)."""
     from cddopt._kernels import closed_loop_kernel
 
     g6, nsub, reason, rho = check
     fmax, clamp = _fmax_clamp(sim, force_limit)
     ka = dataclasses.replace(sim.kernel_args, fmax=fmax, clamp=clamp)
     out = np.zeros((sim.t.size, 6))
-    if sim._unrolled is not None:
-        status, n_done = sim._unrolled[1](*ka.unrolled(g6, nsub, out))
-    else:
-        status, n_done = closed_loop_kernel(*ka.closed_loop(g6, nsub, out))
-    return _with_limit(sim._result(out, int(status), int(n_done), reason,
-                                   _info(sim, nsub, rho)), force_limit)
+    status, n_done = closed_loop_kernel(*ka.closed_loop(g6, nsub, out))
+    return _with_limit(sim.make_result(out, int(status), int(n_done), reason,
+                                       _info(sim, nsub, rho)), force_limit)
 
 
-def _run_group(sims, rows, checks, force_limits, results, kernels) -> None:
-    """One compiled call for ``rows`` (same grid and pattern)."""
+def _run_group(sims, rows, checks, force_limits, results) -> None:
+    """One compiled call for ``rows`` (same grid, pattern and drive tables)."""
     first = sims[rows[0]]
     ka = first.kernel_args
     g = first.grid
@@ -425,15 +501,24 @@ def _run_group(sims, rows, checks, force_limits, results, kernels) -> None:
     out = np.zeros((len(rows), first.t.size, 6))
     status = np.zeros(len(rows), np.int64)
     n_done = np.zeros(len(rows), np.int64)
-    kernels[first._unrolled[0]](
-        ka.x0, g.hs, g.kidx, g.th0, g.dth, g.r0, g.r1, g.f0, g.f1, ka.ff,
-        np.array([checks[q][1] for q in rows], np.int64), g.rec,
-        np.ascontiguousarray(np.stack(vals)), vidx, g.lknot, g.interp,
-        np.ascontiguousarray(np.stack([checks[q][0] for q in rows])), ka.wd,
-        np.array([f for f, _ in fm], float), ka.bw, ka.cw,
-        np.array([c for _, c in fm], np.bool_), ka.bound, out, status, n_done)
+    nsub = np.array([checks[q][1] for q in rows], np.int64)
+    V = np.ascontiguousarray(np.stack(vals))
+    G = np.ascontiguousarray(np.stack([checks[q][0] for q in rows]))
+    fmax = np.array([f for f, _ in fm], float)
+    clamp = np.array([c for _, c in fm], np.bool_)
+    head = (ka.x0, g.hs, g.kidx, g.th0, g.dth, g.r0, g.r1, g.f0, g.f1, ka.ff, nsub, g.rec)
+    if first.controller.sample_period is None:
+        _design_kernel(first)(*head, V, vidx, g.lknot, g.interp, G, ka.wd, fmax, ka.bw,
+                              ka.cw, clamp, ka.bound, out, status, n_done)
+    else:
+        fA, fB, fC, fD, fidx, noise, qres = ka.drive_data()[:7]
+        n_delay = ka.drive[7] if ka.drive_on else 0
+        _design_kernel(first)(*head, g.sample_end, V, vidx, g.lknot, g.interp, G, ka.wd,
+                              fmax, ka.bw, ka.cw, clamp, ka.bound, out, ka.ad, ka.ts,
+                              ka.drive_on, fA, fB, fC, fD, fidx, noise, qres, n_delay,
+                              status, n_done)
     for i, q in enumerate(rows):
-        _, nsub, reason, rho = checks[q]
-        res = sims[q]._result(out[i], int(status[i]), int(n_done[i]), reason,
-                              _info(sims[q], nsub, rho))
+        _, nsub_q, reason, rho = checks[q]
+        res = sims[q].make_result(out[i], int(status[i]), int(n_done[i]), reason,
+                                  _info(sims[q], nsub_q, rho))
         results[q] = _with_limit(res, force_limits[q])

@@ -79,7 +79,20 @@ def _values(rng) -> dict:
             "peak_force": float(rng.choice([rng.uniform(1000, 3000), 2000.0,
                                             2000.0 * (1 + 1e-9)])),
             "force_limit": float(rng.choice([2000.0, math.nan])),
-            "bandwidth_hz": float(rng.choice([rng.uniform(0, 2), 0.5]))}
+            "bandwidth_hz": float(rng.choice([rng.uniform(0, 2), 0.5])),
+            **_margins(rng)}
+
+
+def _margins(rng) -> dict:
+    """M_S over a frozen grid as the study computes it: not computed (NaN), a frozen
+    loop unstable at some length (∞), or finite around and on the 2.0 limit."""
+    u = rng.random()
+    if u < 0.1:
+        return {"m_s": math.nan, "m_s_length": math.nan, "frozen_stable": math.nan}
+    if u < 0.25:
+        return {"m_s": math.inf, "m_s_length": 0.4, "frozen_stable": 0.0}
+    return {"m_s": float(rng.choice([rng.uniform(1.1, 2.6), 2.0, 2.0 * (1 + 1e-12)])),
+            "m_s_length": 0.43, "frozen_stable": 1.0}
 
 
 def test_constraints_are_met_exactly_when_the_verdict_passes():
@@ -90,19 +103,30 @@ def test_constraints_are_met_exactly_when_the_verdict_passes():
         G = constraint_values(v, LIMITS)
         assert G.shape == (len(CONSTRAINTS),)
         fl = None if math.isnan(v["force_limit"]) else v["force_limit"]
+        known = not math.isnan(v["m_s"])
+        # judge() called here on the raw numbers, not through codesign.design_verdict
         meets = judge(stable=v["stable"], tv2=v["tv2"], end_of_move=v["end_of_move_error"],
                       peak_force=v["peak_force"], force_limit=fl,
-                      p_frequency_hz=v["bandwidth_hz"], tv_limit=2.0, reach_tolerance=0.02,
-                      min_bandwidth_hz=0.5).meets
+                      p_frequency_hz=v["bandwidth_hz"],
+                      m_s=v["m_s"] if known else None,
+                      m_s_length=v["m_s_length"] if known else None,
+                      frozen_stable=bool(v["frozen_stable"]) if known else None,
+                      tv_limit=2.0, reach_tolerance=0.02, min_bandwidth_hz=0.5,
+                      ms_limit=2.0).meets
         assert bool(np.all(G <= 0.0)) == meets, v
         n_pass += meets
+        if known and v["stable"] and 0.5 <= v["bandwidth_hz"]:  # robust judged alone
+            g = dict(zip(CONSTRAINTS, G, strict=True))["robust"]
+            assert (g <= 0) == (v["m_s"] <= 2.0), v
     assert 100 < n_pass < 2900  # both sides exercised, the boundaries included
 
 
 def test_constraint_magnitude_is_the_relative_distance():
     v = {"stable": True, "tv2": 2.5, "end_of_move_error": 0.01, "peak_force": 1000.0,
-         "force_limit": 2000.0, "bandwidth_hz": 25.0}
+         "force_limit": 2000.0, "bandwidth_hz": 25.0, "m_s": 2.4, "m_s_length": 0.33,
+         "frozen_stable": 1.0}
     G = dict(zip(CONSTRAINTS, constraint_values(v, LIMITS), strict=True))
+    assert G["robust"] == pytest.approx(0.2)
     assert G["tv2_limit"] == pytest.approx(0.25)
     assert G["reaches_end"] == pytest.approx(-0.5)
     assert G["force"] == pytest.approx(-0.5)
@@ -110,21 +134,43 @@ def test_constraint_magnitude_is_the_relative_distance():
 
 
 # --------------------------------------------------------------------------- batches
-@pytest.fixture(scope="module")
-def sims():
-    from cddopt.study.physics import build_simulator, fit_radius
+#: The drive of configs/paper.yaml (8 kHz, one sample of delay, 1 kHz first-order
+#: current loop) with a low-pass, encoder quantisation and seeded noise besides: every
+#: table the sampled kernels read.
+DRIVE = {"sample_period": 1.25e-4, "anti_windup": True, "drive": {
+    "delay_samples": 1, "current_loop_bandwidth_hz": 1000.0, "current_loop_order": 1,
+    "lowpass": {"freq_hz": 2000.0, "damping": 0.7}, "encoder_resolution_m": 1e-7,
+    "noise_std_m": 2e-7, "noise_seed": 4}}
+
+
+def _smoke(drive: bool):
     from cddopt.study.schema import load_study
 
     study = load_study("configs/codesign-smoke.yaml")
+    if not drive:
+        return study
+    ctl = study.controller.model_validate({**study.controller.model_dump(), **DRIVE})
+    return study.model_copy(update={"controller": ctl})
+
+
+@pytest.fixture(scope="module", params=["continuous", "drive"])
+def sims(request):
+    from cddopt.study.physics import build_simulator, fit_radius
+
+    study = _smoke(request.param == "drive")
     lpvs = {r: fit_radius(study, r) for r in (0.010, 0.014, 0.020)}  # 0.020 m: 50 µs step
     return study, lpvs, {r: build_simulator(study, m, "lpv", "pulses", None)
                          for r, m in lpvs.items()}
 
 
 def test_batch_equals_single_runs_bit_for_bit_across_radii_gains_and_forces(sims):
+    from cddopt._kernels_designs import DESIGN_KERNELS, SAMPLED_DESIGN_KERNELS
+    from cddopt._kernels_unrolled import KERNELS
     from cddopt.study.physics import build_simulator
 
+    assert set(DESIGN_KERNELS) == set(SAMPLED_DESIGN_KERNELS) == set(KERNELS)
     study, lpvs, by_r = sims
+    assert all(s.unrolled_kernel is not None for s in by_r.values())  # batched, not alone
     rng = np.random.default_rng(11)
     radii = [0.010, 0.014, 0.020] * 4
     forces = [2000.0, 1200.0, None, 2000.0] * 3
@@ -185,3 +231,22 @@ def test_resume_from_a_checkpoint_gives_the_same_front(tmp_path):
     assert np.array_equal(full.X, resumed.X) and np.array_equal(full.F, resumed.F)
     assert [h["hypervolume"] for h in full.history] == \
         [h["hypervolume"] for h in resumed.history]
+
+
+def test_m_s_of_the_constraint_is_the_verdicts(sims):
+    """The robust constraint's M_S (SensitivityPeaks on the verdict's frozen grid) is
+    the M_S the study's verdict computes (design_margins), at every length."""
+    from cddopt.study.codesign_run import _sensitivity
+    from cddopt.study.design import design_margins
+    from cddopt.study.physics import drive_options
+
+    study, _, by_r = sims
+    sim = by_r[0.014]
+    peaks = _sensitivity(study, sim)
+    assert peaks.lengths.size == study.verdict.frozen_lengths
+    for g in (np.array([2.2e5, 0.0, 1.5e6, 0.0, 9e3, 0.0]),
+              np.array([6e5, -2e5, 6e6, 1e6, 2e4, -5e3])):
+        worst, per = design_margins(sim, g, drive_options(study), peaks.lengths)
+        mine = peaks.m_s(g)
+        assert np.isfinite(mine).all() and worst["frozen_stable"]
+        np.testing.assert_allclose(mine, per["m_s"], rtol=1e-12)

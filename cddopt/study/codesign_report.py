@@ -37,7 +37,8 @@ from cddopt.study.codesign_run import CodesignRun, hypervolume, verdict_limits
 from cddopt.study.rows import _LPV
 from cddopt.study.schema import Study
 
-__all__ = ["codesign_tables", "run_and_report", "write_codesign"]
+__all__ = ["codesign_tables", "report_html", "report_markdown", "run_and_report",
+           "write_codesign"]
 
 
 
@@ -48,19 +49,15 @@ def _gain_columns(gains: np.ndarray) -> dict[str, float]:
 
 
 def _verdict_columns(v: dict[str, Any], study: Study) -> dict[str, Any]:
-    from cddopt.verdict import judge
+    from cddopt.codesign import design_verdict
 
-    lim = verdict_limits(study)
-    fl = None if math.isnan(v["force_limit"]) else v["force_limit"]
-    verdict = judge(stable=v["stable"], tv2=v["tv2"], end_of_move=v["end_of_move_error"],
-                    peak_force=v["peak_force"], force_limit=fl, p_frequency_hz=v["bandwidth_hz"],
-                    tv_limit=lim.tv_limit, reach_tolerance=lim.reach_tolerance,
-                    min_bandwidth_hz=lim.min_bandwidth_hz)
+    verdict = design_verdict(v, verdict_limits(study))
     return {"TV1": v["tv1"], "TV2": v["tv2"],
             "end-of-move error [% of stroke]": 100 * v["end_of_move_error"],
             "peak force [N]": v["peak_force"], "rigid-body P frequency [Hz]": v["bandwidth_hz"],
-            "saturated [%]": 100 * v["saturated_fraction"], "meets": verdict.meets,
-            "verdict": verdict.label}
+            "saturated [%]": 100 * v["saturated_fraction"],
+            "M_S": v.get("m_s", math.nan), "M_S at l [m]": v.get("m_s_length", math.nan),
+            "meets": verdict.meets, "verdict": verdict.label}
 
 
 def _objective_columns(F: np.ndarray, objectives: list[str], robust: bool) -> dict[str, float]:
@@ -121,7 +118,7 @@ TITLES = {
 
 def render_markdown(tables: dict[str, list[dict[str, Any]]]) -> str:
     """The co-design tables as markdown, one section each (the cells as in the report)."""
-    from cddopt.study.report import _cell
+    from cddopt.study.report import format_cell
 
     out = []
     for name, rows in tables.items():
@@ -130,7 +127,7 @@ def render_markdown(tables: dict[str, list[dict[str, Any]]]) -> str:
         cols = list(dict.fromkeys(k for r in rows for k in r))
         out += [f"### {TITLES[name]}\n", "| " + " | ".join(cols) + " |",
                 "|" + "|".join("---" for _ in cols) + "|"]
-        out += ["| " + " | ".join(_cell(r.get(c)) for c in cols) + " |" for r in rows]
+        out += ["| " + " | ".join(format_cell(r.get(c)) for c in cols) + " |" for r in rows]
         out.append("")
     return "\n".join(out)
 
@@ -216,3 +213,45 @@ def run_and_report(study: Study, results: dict[str, Any], payload: dict[str, Any
     for line in summary_lines(run, tables):
         print(line)
     return tables
+
+
+# --------------------------------------------------------------------------- `cddopt report`
+def report_markdown(run_dir: Path) -> str:
+    """The co-design part of ``cddopt report RUN`` (markdown): the run's ``pareto``,
+    ``hypervolume`` and ``sequential`` tables from results.h5; "" without a co-design."""
+    from cddopt.study.codesign_files import read_codesign
+
+    cd = read_codesign(run_dir)
+    return "" if cd is None else "\n## Co-design\n\n" + render_markdown(cd["tables"])
+
+
+def report_html(run_dir: Path) -> list[str]:
+    """The co-design section of ``cddopt report RUN --html``: the three tables and the
+    run's co-design figures (``codesign/*.png``, the front, the hypervolume against
+    generation and the knee design's response) embedded; [] without a co-design."""
+    import base64
+    import html
+
+    from cddopt.study.codesign_files import read_codesign
+    from cddopt.study.report import format_cell
+
+    cd = read_codesign(run_dir)
+    if cd is None:
+        return []
+    parts = ['<h2 id="codesign">Co-design</h2>']
+    for name, rows in cd["tables"].items():
+        if not rows:
+            continue
+        cols = list(dict.fromkeys(k for r in rows for k in r))
+        head = "".join(f"<th>{html.escape(c)}</th>" for c in cols)
+        body = "".join("<tr>" + "".join(f"<td>{html.escape(format_cell(r.get(c), c))}</td>"
+                                        for c in cols) + "</tr>" for r in rows)
+        parts.append(f'<table id="table-codesign-{name}" class="sortable"><caption>'
+                     f"{html.escape(TITLES[name])}</caption><thead><tr>{head}</tr></thead>"
+                     f"<tbody>{body}</tbody></table>")
+    for png in sorted((Path(run_dir) / FOLDER).glob("*.png")):
+        data = base64.b64encode(png.read_bytes()).decode()
+        parts.append(f'<figure><img alt="{html.escape(png.stem)}" '
+                     f'src="data:image/png;base64,{data}"><figcaption>'
+                     f"{html.escape(png.stem)}</figcaption></figure>")
+    return parts
