@@ -79,6 +79,24 @@ def _new(w: float, h: float, nrows: int = 1, ncols: int = 1, **kw):
 
 
 
+#: Minor ticks of a log axis at 2× and 5× each decade (matplotlib's default, every
+#: integer multiple, is eight unlabelled ticks a decade: on the loop figures' five-decade
+#: axes they were half of the rendering time; 2 and 5 still read a frequency off).
+LOG_MINOR_SUBS = (2.0, 5.0)
+
+
+def lean_log_ticks(fig: Figure) -> None:
+    """Minor ticks of every log axis of ``fig`` at :data:`LOG_MINOR_SUBS` (call when its
+    scales are set: ``set_xscale`` resets the locators)."""
+    from matplotlib.ticker import LogLocator, NullFormatter
+
+    for ax in fig.axes:
+        for axis in (ax.xaxis, ax.yaxis):
+            if axis.get_scale() == "log":
+                axis.set_minor_locator(LogLocator(subs=LOG_MINOR_SUBS))
+                axis.set_minor_formatter(NullFormatter())
+
+
 def _jobs(results, role: str, radius: float | None = None) -> list[dict[str, Any]]:
     out = [j for j in results["jobs"].values() if j["role"] == role
            and j.get("group", "paper") == "paper"

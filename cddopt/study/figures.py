@@ -59,7 +59,15 @@ from cddopt.lpv import AffineLPV
 from cddopt.metrics import loop_margins
 from cddopt.model import BeamParameters
 from cddopt.simulate import ClosedLoopModel
-from cddopt.study.figure_kit import PALETTE, RadiusModels, StudyFigure, _jobs, _new, _rkey
+from cddopt.study.figure_kit import (
+    PALETTE,
+    RadiusModels,
+    StudyFigure,
+    _jobs,
+    _new,
+    _rkey,
+    lean_log_ticks,
+)
 from cddopt.study.physics import fit_radius, frame_params, reduced_at
 from cddopt.study.report import TV_LIMIT
 from cddopt.study.rows import MEETS, MEETS_TEXT
@@ -1076,6 +1084,7 @@ def design_figures(d) -> list[StudyFigure]:
             _plot_loop(axes[:, 0], L, f"{d.job_id}, l = {d.fixed_length:g} m", d.job_id)
             figs.append(StudyFigure(f"{stem}_loop", "loops", "Loop", "", fig))
         for f in figs:
+            lean_log_ticks(f.figure)
             f.figure.draw_without_rendering()
             f.figure.set_layout_engine("none")
     return figs
@@ -1151,6 +1160,7 @@ def _made(make, freeze: bool = True) -> list[StudyFigure]:
     out = make()
     new = out if isinstance(out, list) else [out] if out is not None else []
     for f in new:
+        lean_log_ticks(f.figure)
         if freeze:
             f.figure.draw_without_rendering()
             f.figure.set_layout_engine("none")
@@ -1184,21 +1194,25 @@ class RenderedFigure:
     png: bytes
 
 
-#: Bump when a figure changes without its source file changing (the cache key also holds
-#: the source of this module and of the package version).
-FIGURE_CACHE_VERSION = 1
+#: Bump when a figure changes without its source files changing (the cache key also holds
+#: the source of the figure modules, :data:`_FIGURE_MODULES`, and the package version).
+FIGURE_CACHE_VERSION = 2
+#: The modules whose code draws the page's figures (their source is in the cache key).
+_FIGURE_MODULES = ("figures.py", "figure_kit.py", "loop_figures.py")
 
 
 def figure_cache_key(run_dir: Path) -> str:
-    """The key of a run's rendered figures: the run's result files, this module's source
-    and the package version (another run, or other figure code, renders again)."""
+    """The key of a run's rendered figures: the run's result files, the figure modules'
+    source and the package version (another run, or other figure code, renders again)."""
     import hashlib
 
     from cddopt import __version__
     from cddopt.study.results import result_files
 
     h = hashlib.sha256(f"{FIGURE_CACHE_VERSION}:{__version__}:".encode())
-    h.update(Path(__file__).read_bytes())
+    for name in _FIGURE_MODULES:
+        h.update(name.encode())
+        h.update((Path(__file__).parent / name).read_bytes())
     for p in result_files(Path(run_dir)):
         h.update(p.name.encode())
         h.update(p.read_bytes())
