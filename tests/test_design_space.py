@@ -12,7 +12,7 @@ import pytest
 from typer.testing import CliRunner
 
 from cddopt.cli import app
-from cddopt.study.design_space import pareto_front
+from cddopt.study.design_space import SETTLE, pareto_front
 from cddopt.study.errors import StudyFileError
 from cddopt.study.pipeline import plan_chains, plan_study, run_study, shard_radii
 from cddopt.study.results import build_results_payload, merge_results, read_results
@@ -340,7 +340,7 @@ def test_pareto_figures_plot_the_table_values(full_run):
         for r in tables["design_space"]:
             gid = f"ds-settle:beam mass [kg]:{r['job']}"
             if r["trajectory"] == traj and gid in settle:
-                assert settle[gid].get_ydata()[0] == r["settle time gripper [s]"]
+                assert settle[gid].get_ydata()[0] == r[SETTLE]
                 assert settle[f"ds-settle:RMS force [N]:{r['job']}"].get_xdata()[0] == \
                     r["RMS force [N]"]
         lines = figs[f"pareto_{traj}"].lines()
@@ -372,3 +372,32 @@ def test_html_has_the_design_space_section(full_run, tmp_path):
     # the summary speaks of each trajectory, not of an (empty) paper trade-off
     assert "<b>pulses</b>" in page and "<b>fast</b>" in page
     assert "No design of this run has finite TV1" not in page
+
+
+def test_one_settle_time_on_the_page_and_the_recommendation_reads_it():
+    """The design space has one settle time, the tables' move-and-settle one: the 2 %
+    band columns of metrics.time_metrics are not columns; the recommendation picks by it,
+    and when no design settles every move, by the fewest moves that never settle."""
+    from cddopt.study.design_space import _metric_columns
+    from cddopt.study.html import design_recommendation
+    from cddopt.study.rows import SETTLE_COLUMNS
+
+    cols = _metric_columns({"settling_time_encoder": 0.3, "settling_time_gripper": 0.4,
+                            "peak_force": 10.0})
+    assert not any("settl" in c for c in cols) and "peak force [N]" in cols
+    assert SETTLE == SETTLE_COLUMNS[0] == "settle worst [s]"
+
+    def row(r, t, never, tv2):
+        return {"radius [m]": r, "controller": "LTI PID", "beam mass [kg]": 100 * r,
+                "TV2": tv2, "RMS force [N]": 500.0, SETTLE: t,
+                SETTLE_COLUMNS[2]: f"{never} of 10", "meets": True,
+                "meets on every plant": True}
+
+    settled = [row(0.010, 0.20, 0, 1.5), row(0.012, 0.15, 0, 1.6), row(0.014, math.nan, 3, 1.0)]
+    assert design_recommendation(settled).startswith("12 mm with the LTI PID")
+    assert "settles in 0.15 s" in design_recommendation(settled)
+    unsettled = [row(0.010, math.nan, 5, 1.1), row(0.012, math.nan, 2, 1.3),
+                 row(0.014, math.nan, 2, 1.2)]
+    text = design_recommendation(unsettled)
+    assert text.startswith("14 mm with the LTI PID") and "none settles every move" in text
+    assert "2 of 10 moves never settle" in text

@@ -9,8 +9,11 @@ designs take no part).  Three fronts per trajectory:
 ``mass–TV2``           beam mass ρπr²L against the gripper's TV2, nominal plant;
 ``mass–worst TV2``     beam mass against the worst TV2 over the nominal plant and
                        every variation (∞ if the design is unstable on any of them);
-``mass–settle``,       the gripper's settle time (2 % band, after the last move) against
-``force–settle``       beam mass and against the RMS motor force: what an engineer trades.
+``mass–settle``,       the worst move-and-settle time (the gripper inside
+``force–settle``       ``verdict.settle_band`` of every move's target; :data:`SETTLE`)
+                       against beam mass and against the RMS motor force: what an
+                       engineer trades.  A design with a move that never settles is on
+                       neither.
 
 Every metric of a design is a column (:func:`_metric_columns`: a metric the stage adds
 appears without this module changing), with the RMS force of its response and the worst
@@ -38,6 +41,7 @@ from cddopt.study.rows import (
     job_metrics,
     ltv_columns,
     margin_columns,
+    SETTLE_COLUMNS,
     settle_columns,
 )
 
@@ -102,14 +106,16 @@ _METRIC_COLUMNS = {
     "saturated_fraction": ("saturated [%]", 100.0),
     "end_of_move_error": ("end-of-move error [%]", 100.0),
     "rigid_p_freq_hz": ("rigid-body P frequency [Hz]", 1.0),
-    "settling_time_encoder": ("settle time encoder [s]", 1.0),
-    "settling_time_gripper": ("settle time gripper [s]", 1.0),
     "overshoot_encoder": ("overshoot encoder [%]", 100.0),
     "overshoot_gripper": ("overshoot gripper [%]", 100.0),
 }
 #: Metric keys that are columns already (TV1, TV2) or inputs, not results.
 _NOT_COLUMNS = frozenset({"tv1", "tv2", "moving_mass", "kp_min", "settle_time_worst",
                           "settle_time_mean", "settle_never", "settle_moves",
+                          # the 2 % band after the last jump (metrics.time_metrics): a
+                          # second "settle time" beside the move-and-settle one; left out
+                          # so that the page has one (rows.SETTLE_COLUMNS)
+                          "settling_time_encoder", "settling_time_gripper",
                           # margins and LTV evidence: columns through rows.margin_columns
                           # and rows.ltv_columns, named as in every table
                           "first_crossover_hz", "last_crossover_hz", "n_crossovers",
@@ -156,7 +162,9 @@ def _rms_force(job: dict[str, Any] | None) -> float | None:
     return math.sqrt(sum(x * x for x in f) / len(f)) if f else None
 
 
-SETTLE = "settle time gripper [s]"
+#: The settle time of the page (fronts, figure, recommendation): the worst
+#: move-and-settle time, the same column as every table's (NaN: a move never settles).
+SETTLE = SETTLE_COLUMNS[0]
 
 #: The fronts of each trajectory: (flag column, (x objective, y objective)), minimised.
 FRONTS = (("front TV1-TV2", ("TV1", "TV2")),
@@ -167,8 +175,9 @@ FRONTS = (("front TV1-TV2", ("TV1", "TV2")),
 
 
 def _num(v: Any) -> float:
-    """A cell as a number to minimise (a missing value is never on a front)."""
-    return math.inf if v is None else float(v)
+    """A cell as a number to minimise (a missing value, or a NaN settle time, is never
+    on a front)."""
+    return math.inf if v is None or v != v else float(v)
 
 
 def design_rows(results: dict[str, Any], study: dict[str, Any]) -> list[dict[str, Any]]:

@@ -706,9 +706,9 @@ def _settle_figure(traj: str, mine: list[dict[str, Any]], radii: list[float]) ->
                     gid=f"front:{front}")
         ax.set_xlabel({"beam mass [kg]": "beam mass ρπr²L [kg]",
                        "RMS force [N]": "RMS motor force √mean(F_m²) [N]"}[x])
-    axes[0, 0].set_ylabel("gripper settle time (2 % band) [s]")
+    axes[0, 0].set_ylabel("worst move-and-settle time [s]")
     if not ok:
-        axes[0, 0].text(0.02, 0.5, "no design settles into the 2 % band on this trajectory",
+        axes[0, 0].text(0.02, 0.5, "no design settles every move on this trajectory",
                         transform=axes[0, 0].transAxes, fontsize=8, color="0.25")
     handles = encoding_legend(radii, None, sorted({r["controller"] for r in mine},
                                                   key=list(CONTROLLER_MARKER).index))
@@ -717,11 +717,13 @@ def _settle_figure(traj: str, mine: list[dict[str, Any]], radii: list[float]) ->
                       borderaxespad=0, fontsize=7.5)
     n_out = len(mine) - len(ok)
     fig.suptitle(f"Trajectory {traj!r}: settle time against beam mass and motor force"
-                 + (f" ({n_out} designs that never settle left out)" if n_out else ""))
+                 + (f" ({n_out} designs with a move that never settles left out)"
+                    if n_out else ""))
     return StudyFigure(
         f"settle_{traj}", "design", f"Design space, trajectory {traj}: settle time",
-        "The gripper's settle time into the 2 % band after the last move against the beam "
-        "mass (left) and the RMS motor force (right, what heats the motor); the staircases "
+        "The worst move-and-settle time (from the start of a move until the gripper stays "
+        "within the verdict's settle band of its target, the tables' 'settle worst') "
+        "against the beam mass (left) and the RMS motor force (right, what heats the motor); the staircases "
         f"are the fronts of the designs that pass the verdict's other checks. {ENCODING_TEXT}",
         fig)
 

@@ -183,19 +183,30 @@ def design_recommendation(rows: list[dict[str, Any]]) -> str:
     """One sentence: the design to pick on one trajectory and why.
 
     Among the designs that meet the verdict on every plant variation (else on the
-    nominal plant), the one that settles first (then the lighter beam); without a
-    settle time, the lowest TV2.  With none that meets: the closest, and what it fails.
+    nominal plant), the one whose worst move settles first (the tables' ``settle worst``,
+    :data:`cddopt.study.design_space.SETTLE`), then the lighter beam; when none of them
+    settles every move, the one with the fewest moves that never settle, then the
+    lowest TV2.  With none that meets: the closest, and what it fails.
     """
     from cddopt.study.design_space import SETTLE
+    from cddopt.study.rows import SETTLE_COLUMNS
+
+    def settle(r) -> float:
+        t = r.get(SETTLE)
+        return t if t is not None and math.isfinite(t) else math.inf
+
+    def never(r) -> int:  # "k of n" moves never settled (0 for a run without the column)
+        v = r.get(SETTLE_COLUMNS[2])
+        return int(str(v).split()[0]) if v else 0
 
     def key(r):
-        t = r.get(SETTLE)
-        return (t if t is not None and math.isfinite(t) else math.inf, r["beam mass [kg]"],
-                r["TV2"])
+        return (settle(r), never(r), r["TV2"], r["beam mass [kg]"])
 
     def facts(r) -> str:
-        t = r.get(SETTLE)
-        bits = [f"settles in {t:.3g} s" if t is not None and math.isfinite(t) else None,
+        t = settle(r)
+        bits = [f"its worst move settles in {t:.3g} s" if math.isfinite(t) else
+                f"{r.get(SETTLE_COLUMNS[2])} moves never settle"
+                if r.get(SETTLE_COLUMNS[2]) else None,
                 f"TV2 {_fmt_tv(r['TV2'])}", f"{r['beam mass [kg]']:.2f} kg beam",
                 f"{r['RMS force [N]']:.3g} N RMS force" if r.get("RMS force [N]") else None]
         return ", ".join(b for b in bits if b)
@@ -206,8 +217,11 @@ def design_recommendation(rows: list[dict[str, Any]]) -> str:
     if pick:
         best = min(pick, key=key)
         where = "on every plant variation" if robust else "on the nominal plant only"
+        why = ("its worst move settles first" if math.isfinite(settle(best)) else
+               "none settles every move; it leaves the fewest unsettled, then has the "
+               "lowest TV2")
         return (f"{_mm(best['radius [m]'])} with the {best['controller']}: of the "
-                f"{len(pick)} design(s) that meet the verdict {where}, it settles first "
+                f"{len(pick)} design(s) that meet the verdict {where}, {why} "
                 f"({facts(best)}).")
     stable = [r for r in rows if r.get("TV2") is not None and math.isfinite(r["TV2"])]
     if not stable:
