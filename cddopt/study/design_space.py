@@ -36,12 +36,12 @@ from cddopt.model import BeamParameters
 from cddopt.study.rows import (
     MARGIN_COLUMNS,
     MEETS,
+    SETTLE_COLUMNS,
     _status,
     _verdict,
     job_metrics,
     ltv_columns,
     margin_columns,
-    SETTLE_COLUMNS,
     settle_columns,
 )
 
