@@ -723,7 +723,8 @@ def _settle_figure(traj: str, mine: list[dict[str, Any]], radii: list[float]) ->
         f"settle_{traj}", "design", f"Design space, trajectory {traj}: settle time",
         "The worst move-and-settle time (from the start of a move until the gripper stays "
         "within the verdict's settle band of its target, the tables' 'settle worst') "
-        "against the beam mass (left) and the RMS motor force (right, what heats the motor); the staircases "
+        "against the beam mass (left) and the RMS motor force (right, what heats the "
+        "motor); the staircases "
         f"are the fronts of the designs that pass the verdict's other checks. {ENCODING_TEXT}",
         fig)
 
