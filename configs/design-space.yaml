@@ -61,15 +61,21 @@ design_space:
     - {name: rho-10, scale: {density: 0.9}}
     - {name: rho+10, scale: {density: 1.1}}
 
-# The machine of paper.yaml (docs/model.md §5): 0.1 m strokes, a 2 kN motor, derivative on
-# the measurement, anti-windup.  fast_pulses' 0.1 s moves are still feasible at 2 kN
-# (a 0.1 m bang-bang move takes 0.075 s on the 28 kg axis).
+# The machine of paper.yaml (docs/model.md §5; the reasons of each value there): 0.1 m
+# strokes, a 2 kN motor, derivative on the measurement, anti-windup, and the drive (PID
+# sampled at 8 kHz, one sample of delay, a 1 kHz current loop), so that every design is
+# one a drive could run.  fast_pulses' 0.1 s moves are still feasible at 2 kN (a 0.1 m
+# bang-bang move takes 0.075 s on the 28 kg axis).
 controller:
   derivative_freq_hz: 1000.0
-  sample_period: null
+  sample_period: 1.25e-4              # s: 8 kHz, the position-loop rate of a servo drive of this class
   force_limit: 2000.0                 # N, peak force of a linear motor for this axis
   setpoint_weights: {proportional: 1.0, derivative: 0.0}   # derivative on the measurement
   anti_windup: true
+  drive:
+    delay_samples: 1                  # read the encoder, compute, write: one sample
+    current_loop_bandwidth_hz: 1000.0 # Hz: the force loop of a linear-motor drive (1-3 kHz), first order
+    current_loop_order: 1
 
 solver: {method: fast, step: null}
 optimiser:                            # LM tuning inside the physical gain box (docs/development.md "Tuning")
