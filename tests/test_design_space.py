@@ -401,3 +401,43 @@ def test_one_settle_time_on_the_page_and_the_recommendation_reads_it():
     text = design_recommendation(unsettled)
     assert text.startswith("14 mm with the LTI PID") and "none settles every move" in text
     assert "2 of 10 moves never settle" in text
+
+
+def test_every_drill_down_has_its_drive_loop_and_margins(full_run, tmp_path):
+    """Each design's drill-down holds its L/S/T and margins-against-l sketches inline,
+    and the curves are the table's loop: the peak of |S| drawn is the table's M_S (the
+    worst over the frozen grid) to the drawing grid's resolution, never above it."""
+    import numpy as np
+
+    from cddopt.study.html import _loop_parts, render_html
+    from cddopt.study.loop_figures import design_loop_curves
+    from cddopt.study.report import build_tables
+
+    base, _ = full_run
+    results = read_results(base / "run")
+    tables = build_tables(results)
+    page = render_html(results, tables, [], {})
+    rows = [r for r in tables["design_space"] if r["status"] != "missing"]
+    assert rows
+    for r in rows:
+        block = page.split(f'<details id="design-{r["job"]}">', 1)[1].split("</details>")[0]
+        assert "The drive's loop: |L| solid" in block and block.count("<svg") >= 2, r["job"]
+        assert "Margins against the free length" in block
+        assert "http" not in block.replace('xmlns="http://www.w3.org/2000/svg"', "")
+    models, frame, wd, drive = _loop_parts(results)
+    checked = 0
+    for r in rows:
+        if r["M_S"] is None or r["M_S at l [m]"] is None:
+            continue
+        job = results["jobs"][r["job"].replace("/", "__")]
+        m = next(v for rad, v in models.items() if math.isclose(rad, r["radius [m]"]))
+        curves = design_loop_curves(job, m, frame, wd, drive)
+        assert [c[0] for c in curves] == list(m.lengths)
+        peak = max(float(np.max(np.abs(1.0 / (1.0 + L)))) for _, _, L in curves)
+        assert peak <= r["M_S"] * (1 + 1e-9)
+        at = [c for c in curves if math.isclose(c[0], r["M_S at l [m]"])]
+        if at:  # the worst length is one of the drawn ones: its peak is the table's
+            assert float(np.max(np.abs(1.0 / (1.0 + at[0][2])))) == pytest.approx(
+                r["M_S"], rel=0.03)
+            checked += 1
+    assert checked, "no design's worst length is drawn"

@@ -367,19 +367,153 @@ def design_sketch(rsp: Mapping[str, Any], fmax: float | None) -> str:
             + "".join(parts) + labels + "</svg>")
 
 
+def _axis(v, log: bool):
+    import numpy as np
+
+    v = np.asarray(v, float)
+    return np.log10(np.maximum(v, 1e-300)) if log else v
+
+
+def svg_chart(series: Sequence[tuple[Any, Any, str, str]], size: tuple[int, int],
+              log: tuple[bool, bool], ylabel: str, xlabel: str,
+              hlines: Sequence[float] = ()) -> str:
+    """Curves ``(x, y, colour, dash)`` as one inline SVG of ``size`` px, log or linear on
+    each axis (``log`` = (x, y)), the ranges and labels written at the corners, dashed
+    grey horizontal reference lines at ``hlines`` (no script, no file)."""
+    import numpy as np
+
+    w, h = size
+    box = (46, 6, w - 56, h - 30)
+    pts = [(_axis(x, log[0]), _axis(y, log[1])) for x, y, _, _ in series]
+    ok = [(x[np.isfinite(x) & np.isfinite(y)], y[np.isfinite(x) & np.isfinite(y)])
+          for x, y in pts]
+    xs = np.concatenate([np.zeros(0)] + [x for x, _ in ok])
+    ys = np.concatenate([np.zeros(0)] + [y for _, y in ok] + [_axis(hlines, log[1])])
+    if xs.size == 0:
+        return '<p class="small">nothing finite to draw</p>'
+    x0, x1, y0, y1 = float(xs.min()), float(xs.max()), float(ys.min()), float(ys.max())
+    x1, y1 = (x1 if x1 > x0 else x0 + 1.0), (y1 if y1 > y0 else y0 + 1.0)
+
+    def px(x, y):
+        return (box[0] + box[2] * (x - x0) / (x1 - x0),
+                box[1] + box[3] * (1 - (y - y0) / (y1 - y0)))
+
+    parts = [f'<rect x="{box[0]}" y="{box[1]}" width="{box[2]}" height="{box[3]}" '
+             'fill="none" stroke="#bbb" stroke-width="0.6"/>']
+    for v in _axis(hlines, log[1]) if hlines else ():
+        _, yv = px(x0, float(v))
+        parts.append(f'<line x1="{box[0]}" x2="{box[0] + box[2]}" y1="{yv:.1f}" '
+                     f'y2="{yv:.1f}" stroke="#666" stroke-dasharray="3 3" '
+                     'stroke-width="0.7"/>')
+    for (x, y), (_, _, colour, dash) in zip(ok, series, strict=True):
+        if x.size:
+            a, b = px(x, y)
+            p = " ".join(f"{u:.1f},{v:.1f}" for u, v in zip(a, b, strict=True))
+            extra = f' stroke-dasharray="{dash}"' if dash else ""
+            parts.append(f'<polyline fill="none" stroke="{colour}" stroke-width="1"{extra} '
+                         f'points="{p}"/>')
+
+    def tick(v, is_log):
+        return f"{10 ** v:.3g}" if is_log else f"{v:.3g}"
+
+    parts.append(f'<text x="2" y="14" font-size="9">{tick(y1, log[1])}</text>'
+                 f'<text x="2" y="{box[1] + box[3]}" font-size="9">{tick(y0, log[1])}</text>'
+                 f'<text x="2" y="{box[1] + box[3] / 2 + 3:.0f}" font-size="9">'
+                 f"{html.escape(ylabel)}</text>"
+                 f'<text x="{box[0]}" y="{h - 8}" font-size="9">{tick(x0, log[0])}</text>'
+                 f'<text x="{box[0] + box[2] / 2 - 30:.0f}" y="{h - 8}" font-size="9">'
+                 f"{html.escape(xlabel)}</text>"
+                 f'<text x="{box[0] + box[2] - 30}" y="{h - 8}" font-size="9">'
+                 f"{tick(x1, log[0])}</text>")
+    return (f'<svg xmlns="http://www.w3.org/2000/svg" width="{w}" height="{h}" role="img" '
+            f'aria-label="{html.escape(ylabel)} against {html.escape(xlabel)}">'
+            + "".join(parts) + "</svg>")
+
+
+#: Colours of the frozen lengths of a drill-down loop sketch (shortest, middle, longest).
+_LENGTH_COLOURS = ("#0072B2", "#009E73", "#D55E00")
+
+
+def loop_sketch(curves) -> str:
+    """|L| (solid), |S| (dashed) and |T| (dotted) of a design's drive loop at each frozen
+    length (:func:`cddopt.study.loop_figures.design_loop_curves`) as inline SVG, with
+    |L| = 1 and the robust limit |S| = 2 as references."""
+    import numpy as np
+
+    series, names = [], []
+    for (length, f, L), colour in zip(curves, _LENGTH_COLOURS, strict=False):
+        S = 1.0 / (1.0 + L)
+        series += [(f, np.abs(L), colour, ""), (f, np.abs(S), colour, "5 3"),
+                   (f, np.abs(L * S), colour, "1 2")]
+        names.append(f'<span style="color:{colour}">l = {length:.3g} m</span>')
+    return (svg_chart(series, (480, 200), (True, True), "|L|,|S|,|T|", "frequency [Hz]",
+                      hlines=(1.0, 2.0))
+            + '<p class="small">The drive\'s loop: |L| solid, |S| dashed, |T| dotted, at '
+            + ", ".join(names) + "; grey: 1 and the robust limit |S| = 2.</p>")
+
+
+def margins_sketch(mg) -> str:
+    """PM and M_S of a design against l, as the run stored them on its frozen grid."""
+    import numpy as np
+
+    ls = np.asarray(mg["length"], float)
+    if ls.size < 2:
+        return ""
+    pm = svg_chart([(ls, mg["phase_margin_deg"], "#0072B2", "")], (235, 130),
+                   (False, False), "PM [deg]", "l [m]")
+    ms = svg_chart([(ls, mg["m_s"], "#D55E00", "")], (235, 130), (False, False), "M_S",
+                   "l [m]", hlines=(2.0,))
+    return (pm + ms + '<p class="small">Margins against the free length l (frozen '
+            "lengths, scheduled gains): the smallest phase margin over the 0 dB crossings "
+            "and M_S (grey: the robust limit 2).</p>")
+
+
+def _loop_parts(results: dict[str, Any]):
+    """What the drill-down's loop sketches need: the LPV model of every radius (no FE),
+    the frame, the derivative filter and the drive; None if the models are not there."""
+    from cddopt.study.figures import load_models, study_of
+    from cddopt.study.physics import drive_options, frame_params
+
+    try:
+        models = load_models(results, reduced_for=[])
+    except (ValueError, KeyError, OSError):
+        return None
+    study = study_of(results)
+    return (models, frame_params(study), 2 * math.pi * study.controller.derivative_freq_hz,
+            drive_options(study))
+
+
+def _design_loops(job: dict[str, Any], parts) -> str:
+    """The drill-down's loop sketch and margins against l of one design."""
+    from cddopt.study.loop_figures import design_loop_curves, design_margins
+
+    if parts is None or not job.get("done") or "result" not in job:
+        return '<p class="small">no loop: the models of this run are not stored</p>'
+    models, frame, wd, drive = parts
+    m = next((v for r, v in models.items() if math.isclose(r, float(job["radius"]))), None)
+    if m is None:
+        return '<p class="small">no loop: no model of this radius</p>'
+    out = loop_sketch(design_loop_curves(job, m, frame, wd, drive))
+    mg = design_margins(job)
+    return out + (margins_sketch(mg) if mg is not None else "")
+
+
 def _drill_down(results: dict[str, Any], tables: Mapping[str, list[dict[str, Any]]],
                 study: dict[str, Any]) -> list[str]:
-    """Every design of the design space: its numbers, its response and its frozen loop,
-    folded (``<details>``), linked from its row's ``job`` cell."""
+    """Every design of the design space: its numbers, its response, its drive loop (L,
+    S, T at the frozen lengths) and its margins against l, folded (``<details>``), linked
+    from its row's ``job`` cell; all inline SVG (no image file, no script)."""
     rows = tables.get("design_space") or []
     if not rows:
         return []
     fmax = (study.get("controller") or {}).get("force_limit")
     skip = {"trajectory", "controller", "job", "verdict", "status"}
+    parts = _loop_parts(results)
     out = ['<h2 id="designs">Every design: responses and loops</h2>',
            '<p class="small">Gripper x_g (orange) and reference r (dashed) above, motor '
-           "force F_m with ±F_max (dashed) beneath; margins and crossover of the loop frozen "
-           "at the shortest, middle and longest length in the table.</p>"]
+           "force F_m with ±F_max (dashed) beneath; the drive's loop L, S, T frozen at the "
+           "shortest, middle and longest length of the grid, and the margins against l; "
+           "the worst margins and the crossover range are in the table.</p>"]
     for r in rows:
         j = results["jobs"].get(r["job"].replace("/", "__")) or {}
         sketch = design_sketch(j["response"], fmax) if "response" in j else \
@@ -388,7 +522,7 @@ def _drill_down(results: dict[str, Any], tables: Mapping[str, list[dict[str, Any
                           if k not in skip and not k.startswith(("K", "front")))
         out.append(f'<details id="design-{_e(r["job"])}"><summary><b>{_e(r["trajectory"])}, '
                    f"{_e(_mm(r['radius [m]']))}, {_e(r['controller'])}</b> — "
-                   f"{_e(r['verdict'])}</summary>{sketch}"
+                   f"{_e(r['verdict'])}</summary>{sketch}{_design_loops(j, parts)}"
                    f'<p class="small">{_e(facts)}</p></details>')
     return out
 

@@ -20,7 +20,8 @@ from cddopt.simulate import ClosedLoopModel
 from cddopt.study.design import unpack_margins
 from cddopt.study.figure_kit import PALETTE, RadiusModels, StudyFigure, _jobs, _new, _rkey
 
-__all__ = ["drive_loop_figure", "margins_against_length_figure"]
+__all__ = ["design_loop_curves", "design_margins", "drive_loop_figure",
+           "margins_against_length_figure"]
 
 _SWEEP_ROLES = (("lti_sweep", "LTI PID"), ("lpv_interp", "interpolated LPV PID"),
                 ("lpv_opt", "optimised LPV PID"))
@@ -121,11 +122,9 @@ def margins_against_length_figure(results: dict[str, Any], r: float) -> StudyFig
     rows = []
     for role, label in _SWEEP_ROLES:
         for j in _jobs(results, role, r):
-            packed = j.get("margins")
-            if isinstance(packed, dict) and "table" in packed:
-                mg = unpack_margins(packed)
-                if mg["length"].size > 1:
-                    rows.append((label, mg))
+            mg = design_margins(j)
+            if mg is not None and mg["length"].size > 1:
+                rows.append((label, mg))
     if not rows:
         return None
     fig, axes = _new(7.6, 8.2, 5, 1, sharex=True)
@@ -157,3 +156,46 @@ def margins_against_length_figure(results: dict[str, Any], r: float) -> StudyFig
                        "0 dB crossings, GM, delay margin, M_S (dashed: the robust limit 2) "
                        "and the last 0 dB crossing of the drive's loop frozen at each "
                        "length of its grid, with the gains scheduled there.", fig)
+
+
+#: Frequencies of a drill-down curve: a log grid of this many points, plus 7 around each
+#: lightly damped resonance (its peak is narrower than the log grid's step).
+CURVE_POINTS = 160
+
+
+def design_loop_curves(job: dict[str, Any], m: RadiusModels, frame, wd: float,
+                       drive: Drive) -> list[tuple[float, np.ndarray, np.ndarray]]:
+    """The drive's loop of one design (the loop :func:`drive_loop_figure` draws) frozen
+    at its fixed length, or at the shortest, middle and longest length of its radius's
+    grid with its gains scheduled there: ``[(length m, f Hz, L(j2πf)), ...]`` on a grid
+    of about :data:`CURVE_POINTS` frequencies (the drill-down of the design-space page)."""
+    from cddopt.controllers import expand_gains, gains_at_length
+    from cddopt.drive import first_mode_hz
+
+    model = ClosedLoopModel(m.lpv, frame)
+    g6 = expand_gains(np.asarray(job["result"]["gains"], float), job["controller"])
+    fixed = job.get("fixed_length")
+    lengths = [float(fixed)] if fixed is not None and float(fixed) >= 0 else list(m.lengths)
+    # (results.h5 stores -1 for a length that varies along the trajectory)
+    out = []
+    for length in lengths:
+        fm = first_mode_hz(m.lpv, length) if drive.scheduled_notch else None
+        loop = sampled_loop(model.plant_to_encoder(length), gains_at_length(g6, length), wd,
+                            drive, length, fm)
+        full = _grid(loop)
+        f = np.geomspace(full[0], full[-1], CURVE_POINTS)
+        peaks = [fr * (1.0 + np.linspace(-3.0, 3.0, 7) * max(z, 1e-4))
+                 for fr, z in loop.resonances]
+        f = np.unique(np.concatenate([f, *peaks]))
+        f = f[(f >= full[0]) & (f <= full[-1])]
+        out.append((length, f, loop.response(f)))
+    return out
+
+
+def design_margins(job: dict[str, Any]) -> dict[str, np.ndarray] | None:
+    """The margins of a design on its frozen length grid, as the run stored them (what
+    :func:`margins_against_length_figure` draws); None without them."""
+    packed = job.get("margins")
+    if not (isinstance(packed, dict) and "table" in packed):
+        return None
+    return unpack_margins(packed)
