@@ -62,7 +62,7 @@ from cddopt.simulate import ClosedLoopModel
 from cddopt.study.figure_kit import PALETTE, RadiusModels, StudyFigure, _jobs, _new, _rkey
 from cddopt.study.physics import fit_radius, frame_params, reduced_at
 from cddopt.study.report import TV_LIMIT
-from cddopt.study.rows import MEETS, MEETS_TEXT
+from cddopt.study.rows import MEETS, MEETS_TEXT, SETTLE_COLUMNS
 from cddopt.study.schema import Study
 from cddopt.study.serialize import lpv_from_payload
 
@@ -522,6 +522,95 @@ def _sweep_figure(results, r: float) -> StudyFigure | None:
                        "dashed, the grey band the verdict's reach tolerance around it; the "
                        "motor force F_m (±F_max dashed) and the free length l(t) beneath. "
                        "Paper Fig. 11.", fig)
+
+
+# =========================================================================== placement
+def best_placement_row(rows: Sequence[dict[str, Any]]) -> dict[str, Any] | None:
+    """The best design of a placement cycle, from the trade-off rows: among the designs
+    that meet the verdict and settle every move, the shortest worst settle time, ties
+    (equal to 0.1 ms, the resolution a placement cycle is budgeted in) by the RMS gripper
+    error; None when no design qualifies."""
+    worst, rms = SETTLE_COLUMNS[0], "RMS gripper error [m]"
+    ok = [r for r in rows if r.get(MEETS) and r.get(worst) is not None
+          and math.isfinite(float(r[worst])) and r.get(rms) is not None]
+    return min(ok, key=lambda r: (round(float(r[worst]) * 1e4), float(r[rms])),
+               default=None)
+
+
+def _plot_settle_error(ax, rsp, jid: str, band: float) -> tuple[float, float]:
+    """The gripper error r − x_g in um against ±band, a dotted line where each move has
+    settled (:func:`cddopt.metrics.move_settle_times`); returns the peak |error| and the
+    axis limit, um."""
+    from cddopt.metrics import move_settle_times
+
+    err_um = (rsp["r"] - rsp["x_g"]) * 1e6
+    ax.plot(rsp["t"], err_um, color=PALETTE[1], lw=0.9, label="r − x_g",
+            gid=f"place:{jid}:error_um")
+    for sign in (1, -1):
+        ax.axhline(sign * band * 1e6, color=PALETTE[2], lw=1.0, ls="--",
+                   label=f"±settle band {band * 1e6:g} µm" if sign > 0 else None,
+                   gid=f"limit:band:{'+' if sign > 0 else '-'}")
+    moves = move_settle_times(rsp["t"], rsp["r"], rsp["x_g"], band)
+    for k, (t0, ts) in enumerate(zip(moves.start, moves.settle_time, strict=True)):
+        if math.isfinite(ts):
+            ax.axvline(t0 + ts, color="0.4", lw=0.8, ls=":", gid=f"settled:{k}",
+                       label="settled (stays in the band)" if k == 0 else None)
+    peak = float(np.max(np.abs(err_um))) if err_um.size else 0.0
+    # at most 10 bands, so that the band stays readable; the moves' peak is in the caption
+    clip = min(10.0 * band * 1e6, max(2.0 * band * 1e6, 1.1 * peak))
+    ax.set_ylim(-clip, clip)
+    ax.set_ylabel("error [µm]")
+    return peak, clip
+
+
+def _placement_figure(results) -> StudyFigure | None:
+    """The best design of a point-to-point study (:func:`best_placement_row`): the
+    profile with the motor and gripper positions, the gripper error in um against the
+    settle band, the motor force against +-F_max and l(t)."""
+    from cddopt.study.report import _CONTROLLERS, _PaperJobs, _tradeoff
+
+    study = json.loads(results["meta"]["study_json"])
+    best = best_placement_row(_tradeoff(_PaperJobs(results)))
+    if best is None:
+        return None
+    role = {label: role for role, label in _CONTROLLERS}[best["controller"]]
+    jobs = _jobs(results, role, best["radius [m]"])
+    if not jobs or study["trajectories"][jobs[0]["trajectory"]]["reference"]["kind"] \
+            != "point_to_point":
+        return None
+    job, band = jobs[0], float(study["verdict"]["settle_band"])
+    rsp, jid = job["response"], job["job_id"]
+    fmax, _tol = _study_limits(results)
+    name = f"r = {best['radius [m]'] * 1e3:g} mm, {best['controller']}"
+    fig, axes = _new(10.0, 8.4, 4, 1, sharex=True,
+                     gridspec_kw={"height_ratios": [2.2, 2.0, 1.4, 0.9]})
+    a, b, c, d = axes[:, 0]
+    a.plot(rsp["t"], rsp["r"], color="black", ls="--", lw=1.0, label="profile r", zorder=4,
+           gid=f"place:{jid}:r")
+    a.plot(rsp["t"], rsp["x_m"], color=PALETTE[0], label="motor x_m", gid=f"place:{jid}:x_m")
+    a.plot(rsp["t"], rsp["x_g"], color=PALETTE[1], lw=1.0, label="gripper x_g",
+           gid=f"place:{jid}:x_g")
+    a.set_ylabel("position [m]")
+    a.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8)
+    peak, clip = _plot_settle_error(b, rsp, jid, band)
+    b.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8)
+    _plot_force(c, job, fmax)
+    c.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8)
+    d.plot(rsp["t"], rsp["l"], color=PALETTE[2], gid=f"place:{jid}:l")
+    d.set_ylabel("l [m]")
+    d.set_xlabel("time [s]")
+    fig.suptitle(f"Best placement design: {name} — settle worst {best[SETTLE_COLUMNS[0]]:.4g}"
+                 f" s, mean {best[SETTLE_COLUMNS[1]]:.4g} s")
+    return StudyFigure(
+        "placement_best", "summary", f"The best placement design: {name}",
+        f"The design {name}: the shortest worst settle time of the designs that meet the "
+        "verdict, ties (to 0.1 ms) by the RMS gripper error. Top: the jerk-limited "
+        "profile r (dashed), the motor x_m and the gripper x_g. Then the gripper error "
+        f"r − x_g in µm against the ±{band * 1e6:g} µm settle band (verdict.settle_band), "
+        f"its peak {peak:.4g} µm" + (f" (the axis clipped at ±{clip:.4g} µm)"
+                                     if peak > clip else "")
+        + "; dotted: the instant each move has settled. Then the motor force F_m against "
+        "±F_max, and the free length l(t) (Z).", fig)
 
 
 # =========================================================================== gains
@@ -1118,6 +1207,7 @@ def _makers(results: dict[str, Any], models: dict[float, RadiusModels] | None,
     makers = []
     if tradeoff_designs(results):
         makers.append(lambda: _tradeoff_figure(results))
+        makers.append(lambda: _placement_figure(results))  # point-to-point studies only
     for r in model_radii:
         makers += [lambda r=r: _frf_figure(mods()[r], results),
                    lambda r=r: _frf_disp_figure(mods()[r], frame),
