@@ -101,6 +101,26 @@ def test_feedforward_lowers_the_rms_error_of_the_nominal_design(lpv):
     assert rms[_moving_mass()] < 0.5 * rms[None]
 
 
+def test_feedforward_lowers_the_rms_error_through_the_drive(lpv):
+    # the same through configs/paper.yaml's drive (the loop configs/pick-place.yaml runs):
+    # PID sampled at 8 kHz, one sample of delay, a 1 kHz first-order current loop; F_ff
+    # is sampled with the PID (docs/model.md §3)
+    from cddopt.drive import Drive
+
+    drive = Drive(sample_period=1.25e-4, delay_samples=1, current_loop_bandwidth_hz=1000.0,
+                  current_loop_order=1)
+    ref = point_to_point(stroke=STROKE, count=2, dwell=0.15)
+    length = varying_length(1.0, lpv.length_range)
+    rms = {}
+    for ffm in (None, _moving_mass()):
+        c = ControllerOptions(force_limit=2000.0, feedforward_mass=ffm,
+                              sample_period=drive.sample_period, drive=drive)
+        res = FastSimulator(lpv, None, ref, length, c, duration=1.0).run(GAINS)
+        assert res.stable and float(np.max(np.abs(res.F_m))) < 2000.0  # never saturated
+        rms[ffm] = float(np.sqrt(np.mean((res.r - res.x_g) ** 2)))
+    assert rms[_moving_mass()] < 0.5 * rms[None]
+
+
 @pytest.mark.parametrize("sampled, varying", [
     (False, False),
     pytest.param(True, False, marks=pytest.mark.slow),
