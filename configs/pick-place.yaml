@@ -2,9 +2,9 @@
 # on a jerk-limited profile with mass feedforward, Z going down after each X move and
 # up as the next starts, for the four catalogue radii, LTI and optimised LPV PID.
 # It extends paper.yaml and holds only what the placement cycle changes: the plant, the
-# model, the drive (8 kHz PID, one sample of delay, 1 kHz current loop), the verdict and
-# the optimiser are paper.yaml's.  paper.yaml's `step` and `pulses` trajectories are
-# inherited but no table runs them.
+# model, the drive (8 kHz PID, one sample of delay, 1 kHz current loop) and the verdict
+# are paper.yaml's, and so is the optimiser but for the two keys below.  paper.yaml's
+# `step` and `pulses` trajectories are inherited but no table runs them.
 # configs/pick-place-no-feedforward.yaml is the same study without the feedforward
 # (a study has one controller section: two files compare "feedforward on and off").
 extends: paper.yaml
@@ -63,3 +63,19 @@ studies:
   table2: {trajectory: pick_cycle}    # LTI PID per radius
   table3: {trajectory: pick_cycle}    # nominal radius: LTI vs LPV PIDs
   table4: {trajectory: pick_cycle}    # optimised LPV PID per radius
+
+optimiser:
+  # Ask the tuner for the robustness the verdict asks for: M_S <= verdict.ms_limit (2,
+  # 6 dB) of the drive's loop at every frozen length.  Without it 6 of the 12 designs
+  # came out with M_S 2.7 to 353 on this cycle (PM down to 2.6 deg): with mass
+  # feedforward the tracking error hardly depends on the loop, and nothing else in the
+  # cost holds the tuner back from a loop that a drive can barely run.
+  ms_penalty: true
+  # Hz, f_bw = sqrt(K_P/m)/2pi.  Floor 14 Hz: the position loop must hold the head in
+  # its settle band against what the model leaves out (guide and cable-chain friction,
+  # the cogging of an iron-core motor: ~10 N on this 28 kg axis); 10 N within 50 um is
+  # K_P >= 2e5 N/m, f_bw >= 13.4 Hz at 28.1 kg (13.8 Hz at 26.5 kg, r = 10 mm).  Without
+  # it the 16 mm LTI PID came out at K_P = 4.2e3 N/m (1.9 Hz): the feedforward made the
+  # moves, and 10 N would push the head 2.4 mm off (for seconds: K_I/K_P = 0.72 1/s).
+  bandwidth_range_hz: [14.0, 200.0]
+  start_bandwidths_hz: [15.0, 25.0, 40.0]  # LTI starts: at the floor / below / inside the 32-66 Hz first mode
