@@ -66,15 +66,16 @@ studies:
 
 optimiser:
   # Ask the tuner for the robustness the verdict asks for: M_S <= verdict.ms_limit (2,
-  # 6 dB) of the drive's loop at every frozen length.  Without it 6 of the 12 designs
-  # came out with M_S 2.7 to 353 on this cycle (PM down to 2.6 deg): with mass
+  # 6 dB) of the drive's loop at every frozen length.  Without it 5 of the 10 stable
+  # designs came out with M_S 2.7 to 22 or a drive loop unstable at a frozen length
+  # (PM down to 2.6 deg), and the 10 mm LPV PIDs unstable: with mass
   # feedforward the tracking error hardly depends on the loop, and nothing else in the
   # cost holds the tuner back from a loop that a drive can barely run.
   ms_penalty: true
   # Hz, f_bw = sqrt(K_P/m)/2pi.  Floor 14 Hz: the position loop must hold the head in
   # its settle band against what the model leaves out (guide and cable-chain friction,
   # the cogging of an iron-core motor: ~10 N on this 28 kg axis); 10 N within 50 um is
-  # K_P >= 2e5 N/m, f_bw >= 13.4 Hz at 28.1 kg (13.8 Hz at 26.5 kg, r = 10 mm).  Without
+  # K_P >= 2e5 N/m, f_bw >= 12.7 Hz (r = 20 mm, 31.4 kg) to 13.6 Hz (10 mm, 27.5 kg).  Without
   # it the 16 mm LTI PID came out at K_P = 4.2e3 N/m (1.9 Hz): the feedforward made the
   # moves, and 10 N would push the head 2.4 mm off (for seconds: K_I/K_P = 0.72 1/s).
   bandwidth_range_hz: [14.0, 200.0]
