@@ -3,7 +3,8 @@
 # up as the next starts, for the four catalogue radii, LTI and optimised LPV PID.
 # It extends paper.yaml and holds only what the placement cycle changes: the plant, the
 # model, the drive (8 kHz PID, one sample of delay, 1 kHz current loop) and the verdict
-# are paper.yaml's, and so is the optimiser but for the two keys below.  paper.yaml's
+# are paper.yaml's, and so is the optimiser (move_and_settle, M_S <= 2 asked of the
+# drive's loop: ms_penalty) but for its gain box below.  paper.yaml's
 # `step` and `pulses` trajectories are inherited but no table runs them.
 # configs/pick-place-no-feedforward.yaml is the same study without the feedforward
 # (a study has one controller section: two files compare "feedforward on and off").
@@ -65,18 +66,12 @@ studies:
   table4: {trajectory: pick_cycle}    # optimised LPV PID per radius
 
 optimiser:
-  # Ask the tuner for the robustness the verdict asks for: M_S <= verdict.ms_limit (2,
-  # 6 dB) of the drive's loop at every frozen length.  Without it 5 of the 10 stable
-  # designs came out with M_S 2.7 to 22 or a drive loop unstable at a frozen length
-  # (PM down to 2.6 deg), and the 10 mm LPV PIDs unstable: with mass
-  # feedforward the tracking error hardly depends on the loop, and nothing else in the
-  # cost holds the tuner back from a loop that a drive can barely run.
-  ms_penalty: true
   # Hz, f_bw = sqrt(K_P/m)/2pi.  Floor 14 Hz: the position loop must hold the head in
   # its settle band against what the model leaves out (guide and cable-chain friction,
   # the cogging of an iron-core motor: ~10 N on this 28 kg axis); 10 N within 50 um is
   # K_P >= 2e5 N/m, f_bw >= 12.7 Hz (r = 20 mm, 31.4 kg) to 13.6 Hz (10 mm, 27.5 kg).  Without
-  # it the 16 mm LTI PID came out at K_P = 4.2e3 N/m (1.9 Hz): the feedforward made the
+  # it (paper.yaml's 0.5-200 Hz) the 16 mm LTI PID came out at K_P = 4.2e3 N/m (1.9 Hz): the
+  # feedforward made the
   # moves, and 10 N would push the head 2.4 mm off (for seconds: K_I/K_P = 0.72 1/s).
   bandwidth_range_hz: [14.0, 200.0]
   start_bandwidths_hz: [15.0, 25.0, 40.0]  # LTI starts: at the floor / below / inside the 32-66 Hz first mode
