@@ -69,9 +69,9 @@ optimiser:
   # Hz, f_bw = sqrt(K_P/m)/2pi.  Floor 14 Hz: the position loop must hold the head in
   # its settle band against what the model leaves out (guide and cable-chain friction,
   # the cogging of an iron-core motor: ~10 N on this 28 kg axis); 10 N within 50 um is
-  # K_P >= 2e5 N/m, f_bw >= 12.7 Hz (r = 20 mm, 31.4 kg) to 13.6 Hz (10 mm, 27.5 kg).  Without
-  # it (paper.yaml's 0.5-200 Hz) the 16 mm LTI PID came out at K_P = 4.2e3 N/m (1.9 Hz): the
-  # feedforward made the
-  # moves, and 10 N would push the head 2.4 mm off (for seconds: K_I/K_P = 0.72 1/s).
+  # K_P >= 2e5 N/m, f_bw >= 12.7 Hz (r = 20 mm, 31.4 kg) to 13.6 Hz (10 mm, 27.5 kg).
+  # In paper.yaml's 0.5-200 Hz box the 16 mm LTI PID came out at K_P = 4.2e3 N/m
+  # (1.9 Hz): the feedforward made the moves, and 10 N would push the head 2.4 mm off
+  # (for seconds: K_I/K_P = 0.72 1/s).
   bandwidth_range_hz: [14.0, 200.0]
   start_bandwidths_hz: [15.0, 25.0, 40.0]  # LTI starts: at the floor / below / inside the 32-66 Hz first mode
