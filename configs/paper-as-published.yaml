@@ -1,98 +1,27 @@
-# Sensitivity variant of configs/paper.yaml: the paper as published: unit strokes, no force limit, derivative on the error, f(l) = l,
-# and its objective (eq. 17 alone, one LM run from the best-screened start, ftol 1e-8)
-# Everything else as in paper.yaml (README, "Sensitivity").
-#
-# The paper's studies (da Silva, Desmet, Van Brussel 2008, Tables I-IV) on the
-# defaults of docs/model.md §1. Every value is SI; see docs/study-file.md for every key.
+# Sensitivity variant of configs/paper.yaml: the paper as published — unit strokes, no
+# force limit, the derivative on the error, f(l) = l, its objective (eq. 17 alone, one LM
+# run from the best-screened start, ftol 1e-8), and its loop: a continuous-time PID
+# on an ideal force source (the paper has no drive).  Everything else as in paper.yaml
+# (README "Sensitivity").
+extends: paper.yaml
 name: paper-as-published
-description: >-
-  X axis of the pick-and-place robot: LTI and LPV PID tuned by Levenberg-Marquardt
-  on the gripper tracking error, for the four catalogue beam radii.
-
-plant:
-  beam:
-    youngs_modulus: 2.12e11     # N/m^2
-    density: 7800.0             # kg/m^3
-    poisson_ratio: 0.3
-    damping_ratio: 0.01         # modal, flexible modes
-    total_length: 0.53          # m
-    motor_mass: 25.0            # kg
-    clamp_stiffness: 2.5e11     # N/m
-    gripper_mass: 1.2           # kg
-  frame:
-    frame_mass: 169.0           # kg (frame + Y motors)
-    frame_stiffness: 2.6e7      # N/m
-    frame_damping: 2500.0       # N s/m
-    carriage_mass: 13.9         # kg
-    carriage_stiffness: 9.2e6   # N/m
-    carriage_damping: 1000.0    # N s/m
-
-radii: [0.010, 0.012, 0.016, 0.020]   # m, catalogue
-nominal_radius: 0.012                 # m
-
 model:
-  fem: {n_elements: 100, theory: euler-bernoulli}
-  reduction: {n_modes: 2}
-  grid: {n_lengths: 20, min_length: 0.33, max_length: 0.53}
-  # p(l) = p0 + p1 f(l) (eq. 11, degree 1); f is left open by the paper. auto keeps the
-  # f = l^k (k = 1, -1, -1.5, -2, -2.5, -3) with the least off-grid frequency error: a
-  # clamped beam's frequencies go as l^-2, a dominant tip mass makes the first l^-1.5,
-  # the 1.2 kg gripper sits in between; k = 1 is the paper's affine law (12 % off-grid).
   fit: {basis: l, degree: 1}          # VARIANT: the affine law in l
-
-# The stroke (reference amplitude) is 0.1 m: a feeder-to-board move of a placement head.
-# The paper's unit step is a normalisation of a linear model; once the motor force is
-# limited the stroke matters (a 2 kN motor covers 0.1 m in 2*sqrt(0.1 m / 71 m/s^2) =
-# 0.075 s at best, inside the 0.2 s plateaus of the pulse train).
 trajectories:
-  step:                               # Table I: a step at a fixed length
-    reference: {kind: step, amplitude: 1.0, delay: 0.0}   # VARIANT: unit step (m)
-    duration: 0.5                     # s
-  pulses:                             # Tables II-IV: pulses while l sweeps (Fig. 11)
-    reference: {kind: pulses, amplitude: 1.0, period: 0.4, duty: 0.5, count: 5, delay: 0.0}  # VARIANT: 1 m
-    length: {kind: sweep}             # 0.53 -> 0.33 -> 0.53 m over the run
-    duration: 2.0                     # s
-
+  step:
+    reference: {amplitude: 1.0}       # VARIANT: unit step (m)
+  pulses:
+    reference: {amplitude: 1.0}       # VARIANT: 1 m pulses
 controller:
-  derivative_freq_hz: 1000.0          # derivative filter corner (docs/model.md §3 default)
-  sample_period: null                 # continuous-time PID
-  # N: peak force of an iron-core linear motor sized for this 28 kg axis (motors of this
-  # class give 1.5-3 kN peak); 2 kN is 7 g on the moving mass.
+  sample_period: null                 # VARIANT: continuous-time PID
   force_limit: null                   # VARIANT: no motor limit (a linear model)
   setpoint_weights:
-    proportional: 1.0                 # b: proportional on the error (the standard (docs/model.md §3) PID)
-    # c = 0: derivative on the measurement, the usual industrial choice; on the error
-    # the derivative kicks the motor with K_D*w_d*stroke at every edge of the reference.
-    derivative: 1.0                   # VARIANT: derivative on the error (the standard (docs/model.md §3) PID)
-  anti_windup: true                   # conditional integration while F_m is saturated
-
-studies:
-  table1: {enabled: true, lengths: [0.33, 0.43, 0.53], trajectory: step}
-  table2: {enabled: true, trajectory: pulses}
-  table3: {enabled: true, trajectory: pulses}
-  table4: {enabled: true, trajectory: pulses}
-
-verdict:                              # when a design counts (cddopt.verdict)
-  tv_limit: 2.0                       # the paper's limit on TV2
-  reach_tolerance: 0.02               # every move within 2 % of the stroke by the next edge
-  min_bandwidth_hz: 0.5               # below: no position loop
-
-solver: {method: fast, step: null}
-optimiser:                            # LM tuning inside the physical gain box (docs/development.md "Tuning")
-  # simulations per tuning, all starts included: the most any tuning of this study needs
-  # is 776 (r = 10 mm, optimised LPV PID: the saturated cost is flat); 1000 leaves margin
-  max_evaluations: 1000
+    derivative: 1.0                   # VARIANT: derivative on the error
+  drive:                              # VARIANT: no drive around the PID
+    current_loop_bandwidth_hz: null   # an ideal force source (F_m = the command)
+    lowpass: null                     # no filter on the PID output
+    notches: []
+optimiser:
   ftol: 1.0e-8                        # relative cost change at which LM stops
-  xtol: 1.0e-8
-  fd_step: 1.0e-6
-  start_bandwidths_hz: [5.0, 15.0, 40.0]   # LTI starts: below / half of / inside the 32-66 Hz first mode
   full_runs: 1                        # LM from the best-screened start
-  bandwidth_range_hz: [0.5, 200.0]    # f_bw = sqrt(K_P/m)/2pi
-  damping_range: [0.1, 5.0]           # zeta = K_D / (2 sqrt(m K_P))
-  integral_ratio_range: [1.0e-3, 1.0] # (K_I/K_P) / (2 pi f_bw)
-  objective: tracking                 # eq. 17: 1/2 sum (r - x_g)^2 alone (the paper)
-
-output:
-  directory: results/{name}
-  cache: .cddopt-cache
-jobs: 2
+  objective: tracking                 # eq. 17: 1/2 sum (r - x_g)^2 alone

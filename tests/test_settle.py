@@ -163,12 +163,10 @@ def test_move_and_settle_settles_where_the_tracking_optimum_does_not(tmp_path, m
     monkeypatch.chdir(tmp_path)
     out = {}
     for name in ("paper", "paper-tracking"):
-        text = (root / "configs" / f"{name}.yaml").read_text()
-        text = text.replace("radii: [0.010, 0.012, 0.016, 0.020]", "radii: [0.016]")
-        text = text.replace("nominal_radius: 0.012", "nominal_radius: 0.016")
-        for t in ("table1", "table3", "table4"):
-            text = text.replace(f"{t}: {{enabled: true", f"{t}: {{enabled: false")
-        assert "radii: [0.016]" in text and "table1: {enabled: false" in text
+        text = (f"extends: {(root / 'configs' / f'{name}.yaml').as_posix()}\n"
+                f"name: {name}\nradii: [0.016]\nnominal_radius: 0.016\n"
+                "studies: {table1: {enabled: false}, table3: {enabled: false}, "
+                "table4: {enabled: false}}\n")
         (tmp_path / f"{name}.yaml").write_text(text)
         res = runner.invoke(app, ["run", f"{name}.yaml", "-q", "--out", name, "--cache", "c"])
         assert res.exit_code == 0, res.output
