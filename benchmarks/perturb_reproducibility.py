@@ -28,6 +28,7 @@ import json
 import math
 import os
 import re
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -148,25 +149,26 @@ def main() -> None:
                     help="plant.beam parameters to perturb, one run each")
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--keep", type=Path, default=None,
-                    help="folder to keep each run's tables.json in (<parameter>.json)")
+                    help="folder to keep each run's tables.json and results.h5 in "
+                         "(<parameter>.json, <parameter>.h5)")
     args = ap.parse_args()
     study = Path(args.study).resolve()
     text = study.read_text(encoding="utf-8")
     results = {}
-    with tempfile.TemporaryDirectory() as tmp:
-        base = Path(tmp) / "nominal"
-        base.mkdir()
-        (base / study.name).write_text(text, encoding="utf-8")
-        a = _run(base / study.name, base, args.jobs)
-        for key in args.params.split(","):
-            pert = Path(tmp) / key
-            pert.mkdir()
-            (pert / study.name).write_text(_perturbed(text, args.rel, key), encoding="utf-8")
-            results[key] = _run(pert / study.name, pert, args.jobs)
     if args.keep is not None:
         args.keep.mkdir(parents=True, exist_ok=True)
-        for key, tables in {"nominal": a, **results}.items():
-            (args.keep / f"{key}.json").write_text(json.dumps(tables), encoding="utf-8")
+    with tempfile.TemporaryDirectory() as tmp:
+        for key in ("nominal", *args.params.split(",")):
+            folder = Path(tmp) / key
+            folder.mkdir()
+            body = text if key == "nominal" else _perturbed(text, args.rel, key)
+            (folder / study.name).write_text(body, encoding="utf-8")
+            results[key] = _run(folder / study.name, folder, args.jobs)
+            if args.keep is not None:  # the tables, and results.h5 for the tunings' messages
+                (args.keep / f"{key}.json").write_text(json.dumps(results[key]),
+                                                       encoding="utf-8")
+                shutil.copyfile(folder / "run" / "results.h5", args.keep / f"{key}.h5")
+    a = results.pop("nominal")
     print(f"study {study.name}: each plant parameter x (1 + {args.rel:g}), one run each\n")
     print("| parameter | verdicts changed | max TV1 change, tuned | max TV2 change, tuned | "
           "max TV change, evaluated | largest TV change |")
