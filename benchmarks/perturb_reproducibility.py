@@ -76,17 +76,23 @@ def _perturbed(text: str, rel: float, key: str = "youngs_modulus") -> str:
 DESIGN_TABLES = ("table1", "table2", "table3", "table4", "tradeoff", "design_space")
 
 
+def _condition(verdict) -> str:
+    """The condition a verdict names, without the numbers it quotes: "does not reach the
+    reference (end-of-move error 4.86 % ...)" and "... (4.85 % ...)" are one verdict."""
+    return re.sub(r"\s*\(.*\)\s*$", "", str(verdict))
+
+
 def summary(a: dict, b: dict) -> tuple[int, dict[str, float], str]:
-    """Over the design tables: rows whose verdict changed; the largest relative change of
-    TV1 and of TV2 among tuned designs (``tuned TV1``, ``tuned TV2``) and among designs
-    evaluated with given gains (``evaluated TV``: the interpolated LPV schedules); and
-    where the largest TV change is ("table row column: a -> b")."""
+    """Over the design tables: rows whose verdict changed (its condition or ``meets``);
+    the largest relative change of TV1 and of TV2 among tuned designs (``tuned TV1``,
+    ``tuned TV2``) and among designs evaluated with given gains (``evaluated TV``: the
+    interpolated LPV schedules); and where the largest TV change is ("table row column: a -> b")."""
     verdicts = 0
     worst = {"tuned TV1": 0.0, "tuned TV2": 0.0, "evaluated TV": 0.0}
     where, top = "", 0.0
     for name in DESIGN_TABLES:
         for k, (ra, rb) in enumerate(zip(a.get(name, []), b.get(name, []), strict=False)):
-            if ra.get("verdict") != rb.get("verdict") or \
+            if _condition(ra.get("verdict")) != _condition(rb.get("verdict")) or \
                     ra.get("meets") != rb.get("meets"):
                 verdicts += 1
             evaluated = str(ra.get("status", "")).startswith("evaluated")
