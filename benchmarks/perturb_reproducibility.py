@@ -1,7 +1,8 @@
 """How much the tables move when the model is perturbed at rounding level.
 
 Run: ``.venv/bin/python benchmarks/perturb_reproducibility.py [STUDY] [--rel 1e-12]
-[--params youngs_modulus,density,gripper_mass,clamp_stiffness] [--jobs N]`` (default:
+[--params youngs_modulus,density,gripper_mass,clamp_stiffness] [--jobs N] [--keep DIR]
+[--tables DIR]`` (default:
 configs/smoke.yaml, all four parameters).
 
 The study is run with the CLI (real subprocesses, empty caches, in a temporary folder):
@@ -33,6 +34,8 @@ import subprocess
 import sys
 import tempfile
 from pathlib import Path
+
+import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 #: Relative changes below this are rounding of the change itself (float64 epsilon).
@@ -146,6 +149,26 @@ def compare(a: dict, b: dict) -> list[tuple[str, float, str, str, float, int, in
     return out
 
 
+def _run_all(text: str, filename: str, keys, args) -> dict:
+    """The tables of the study as given ("nominal") and of each perturbed study."""
+    results = {}
+    if args.keep is not None:
+        args.keep.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory() as tmp:
+        for key in keys:
+            folder = Path(tmp) / key
+            folder.mkdir()
+            body = text if key == "nominal" else _perturbed(text, args.rel, key)
+            (folder / filename).write_text(body, encoding="utf-8")
+            results[key] = _run(folder / filename, folder, args.jobs)
+            if args.keep is not None:  # the tables, and results.h5 for the tunings' messages
+                (args.keep / f"{key}.json").write_text(json.dumps(results[key]),
+                                                       encoding="utf-8")
+                (args.keep / key).mkdir(exist_ok=True)
+                shutil.copyfile(folder / "run" / "results.h5", args.keep / key / "results.h5")
+    return results
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("study", nargs="?", default=str(ROOT / "configs" / "smoke.yaml"))
@@ -156,24 +179,18 @@ def main() -> None:
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--keep", type=Path, default=None,
                     help="folder to keep each run's tables.json and results.h5 in "
-                         "(<parameter>.json, <parameter>.h5)")
+                         "(<parameter>.json, <parameter>/results.h5)")
+    ap.add_argument("--tables", type=Path, default=None,
+                    help="compare the tables an earlier --keep wrote there; run nothing")
     args = ap.parse_args()
     study = Path(args.study).resolve()
     text = study.read_text(encoding="utf-8")
-    results = {}
-    if args.keep is not None:
-        args.keep.mkdir(parents=True, exist_ok=True)
-    with tempfile.TemporaryDirectory() as tmp:
-        for key in ("nominal", *args.params.split(",")):
-            folder = Path(tmp) / key
-            folder.mkdir()
-            body = text if key == "nominal" else _perturbed(text, args.rel, key)
-            (folder / study.name).write_text(body, encoding="utf-8")
-            results[key] = _run(folder / study.name, folder, args.jobs)
-            if args.keep is not None:  # the tables, and results.h5 for the tunings' messages
-                (args.keep / f"{key}.json").write_text(json.dumps(results[key]),
-                                                       encoding="utf-8")
-                shutil.copyfile(folder / "run" / "results.h5", args.keep / f"{key}.h5")
+    keys = ("nominal", *args.params.split(","))
+    if args.tables is not None:  # the tables of an earlier --keep, no run
+        results = {k: json.loads((args.tables / f"{k}.json").read_text(encoding="utf-8"))
+                   for k in keys}
+    else:
+        results = _run_all(text, study.name, keys, args)
     a = results.pop("nominal")
     print(f"study {study.name}: each plant parameter x (1 + {args.rel:g}), one run each\n")
     print("| parameter | verdicts changed | max TV1 change, tuned | max TV2 change, tuned | "
@@ -183,10 +200,55 @@ def main() -> None:
         n, w, where = summary(a, b)
         print(f"| {key} | {n} | {100 * w['tuned TV1']:.3g} % | {100 * w['tuned TV2']:.3g} % | "
               f"{100 * w['evaluated TV']:.3g} % | {where or '—'} |")
+    folder = args.tables if args.tables is not None else args.keep
+    if folder is not None and (folder / "nominal" / "results.h5").is_file():
+        _print_starts(folder, list(results))
     for key, b in results.items():
         print(f"\n{key}: max relative change of the numbers of each table")
         _print_tables(compare(a, b))
 
+
+def _kept_starts(run: Path) -> dict[str, tuple[int, int, np.ndarray]]:
+    """Per tuning of a kept run: (the start LM's kept design came from, how many LM runs
+    ended more than 1 % from it, the gains)."""
+    from cddopt.study.results import read_results
+    from cddopt.tuning import STARTS_DISAGREE
+
+    out = {}
+    for name, job in read_results(run)["jobs"].items():
+        res = job.get("result") or {}
+        if "start_costs" not in res or len(np.atleast_1d(res["start_costs"])) < 2:
+            continue
+        msg = str(res.get("message", ""))
+        apart = msg.split(STARTS_DISAGREE, 1)[1].count("ended") if STARTS_DISAGREE in msg else 0
+        out[name] = (int(np.argmin(res["start_costs"])), apart, np.asarray(res["gains"], float))
+    return out
+
+
+def _print_starts(folder: Path, keys: list[str]) -> None:
+    """Per perturbed run: the tunings from several starts whose kept design came from
+    another start and lies more than 1 % away (a start-selection flip), and the largest
+    gain change of the others (LM endpoint drift, or a switch between starts that agree)."""
+    from cddopt.tuning import START_AGREEMENT_RTOL
+
+    a = _kept_starts(folder / "nominal")
+    n_apart = sum(v[1] > 0 for v in a.values())
+    print(f"\nLM from several starts: {len(a)} tunings, {n_apart} with starts that end more "
+          "than 1 % apart (the study says which and keeps the best by the objective)\n")
+    print("| parameter | kept design from another start, > 1 % away | max gain change, others "
+          "| where |")
+    print("|---|---|---|---|")
+    for key in keys:
+        b = _kept_starts(folder / key)
+        flips, drift, where = [], 0.0, "—"
+        for n in (n for n in a if n in b):
+            (ia, _, ga), (ib, _, gb) = a[n], b[n]
+            rel = float(np.max(np.abs(gb - ga) / np.maximum(np.abs(ga), TINY)))
+            if ia != ib and rel > START_AGREEMENT_RTOL:
+                flips.append(f"{n} (start {ia + 1} -> {ib + 1}, {100 * rel:.3g} %)")
+            elif rel > drift:
+                drift, where = rel, n + (f" (start {ia + 1} -> {ib + 1})" if ia != ib else "")
+        print(f"| {key} | {', '.join(flips) or 'none'} | {100 * drift:.3g} % | {where} |")
 
 def _print_tables(rows) -> None:
     print(f"| {'table':<10} | rows | max rel. change | column {'':<16} | {'values':<27} | "
