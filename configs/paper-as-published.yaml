@@ -1,8 +1,8 @@
 # Sensitivity variant of configs/paper.yaml: the paper as published — unit strokes, no
 # force limit, the derivative on the error, f(l) = l, its objective (eq. 17 alone, one LM
-# run from the best-screened start, ftol 1e-8), and its loop: a continuous-time PID
-# on an ideal force source (the paper has no drive).  Everything else as in paper.yaml
-# (README "Sensitivity").
+# run from the best-screened start, ftol 1e-8, no robustness penalty), and its loop: a
+# continuous-time PID on an ideal force source (the paper has no drive).  Everything
+# else as in paper.yaml (README "Sensitivity").
 extends: paper.yaml
 name: paper-as-published
 model:
@@ -25,3 +25,4 @@ optimiser:
   ftol: 1.0e-8                        # relative cost change at which LM stops
   full_runs: 1                        # LM from the best-screened start
   objective: tracking                 # eq. 17: 1/2 sum (r - x_g)^2 alone
+  ms_penalty: false                   # VARIANT: the paper tunes without an M_S bound
