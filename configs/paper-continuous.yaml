@@ -1,7 +1,7 @@
 # Variant of configs/paper.yaml: the idealised loop (issue 20) — a continuous-time PID
 # with no sampling, no computation delay, an ideal force source (no current loop) and no
 # filters, the loop of every study before the drive.  Kept to measure what the drive
-# changes (README "Results on the paper's study").  Everything else as in paper.yaml,
+# changes (README "What the drive changed").  Everything else as in paper.yaml,
 # the tuning's M_S bound (optimiser.ms_penalty) included, now on the idealised loop.
 extends: paper.yaml
 name: paper-continuous
