@@ -148,9 +148,10 @@ def test_tracking_residuals_are_eq_17():
 # --------------------------------------------------------------------------- whole study
 @pytest.mark.slow
 def test_move_and_settle_settles_where_the_tracking_optimum_does_not(tmp_path, monkeypatch):
-    """r = 16 mm, LTI PID on the paper's pulses (issue 19): LM on eq. 17 ends at a loop
-    whose moves end 30 % of the stroke short; on move_and_settle every move ends inside
-    the 2 % band and settles into it."""
+    """r = 20 mm, LTI PID on the paper's pulses (issue 19), the drive and the M_S bound of
+    configs/paper.yaml: LM on eq. 17 ends at a loop whose moves end 28 % of the stroke
+    short (before the drive it was r = 16 mm, 30 %; with it 16 mm reaches, 0.27 %); on
+    move_and_settle every move ends inside the 2 % band and settles into it."""
     import json
     import pathlib
 
@@ -164,7 +165,7 @@ def test_move_and_settle_settles_where_the_tracking_optimum_does_not(tmp_path, m
     out = {}
     for name in ("paper", "paper-tracking"):
         text = (f"extends: {(root / 'configs' / f'{name}.yaml').as_posix()}\n"
-                f"name: {name}\nradii: [0.016]\nnominal_radius: 0.016\n"
+                f"name: {name}\nradii: [0.020]\nnominal_radius: 0.020\n"
                 "studies: {table1: {enabled: false}, table3: {enabled: false}, "
                 "table4: {enabled: false}}\n")
         (tmp_path / f"{name}.yaml").write_text(text)
@@ -175,7 +176,7 @@ def test_move_and_settle_settles_where_the_tracking_optimum_does_not(tmp_path, m
     from cddopt.study.results import read_results
 
     def settled_in_2_percent(name):
-        rsp = read_results(tmp_path / name)["jobs"]["r0.016__lti_sweep"]["response"]
+        rsp = read_results(tmp_path / name)["jobs"]["r0.02__lti_sweep"]["response"]
         m = move_settle_times(rsp["t"], rsp["r"], rsp["x_g"], 0.02 * 0.1)
         return m.n_never == 0
 
