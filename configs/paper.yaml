@@ -110,8 +110,10 @@ optimiser:                            # LM tuning inside the physical gain box (
   integral_ratio_range: [1.0e-3, 1.0] # (K_I/K_P) / (2 pi f_bw)
   # move_and_settle (docs/model.md §2.7): eq. 17's tracking error plus the gripper inside
   # verdict.settle_band in the second half of every plateau and TV2 <= tv_limit (soft).
-  # Eq. 17 alone is set by the travel time of a saturated move: its optimum at r = 16 and
-  # 20 mm is a loop that never settles (configs/paper-tracking.yaml keeps it).
+  # Eq. 17 alone is set by the travel time of a saturated move: its LTI optimum at r = 10
+  # and 20 mm does not reach the reference (end-of-move error 2.7 % and 27.9 % with this
+  # drive; 16 and 20 mm without it), while gains of the study that reach it exist on the
+  # same beams (configs/paper-tracking.yaml keeps eq. 17; benchmarks/cross_gains.py).
   objective: move_and_settle
   settle_window: 0.5                  # the second half of each plateau: the dwell
   # M_S <= verdict.ms_limit (the 6 dB modulus margin) of the drive's loop at every frozen
