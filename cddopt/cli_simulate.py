@@ -278,6 +278,13 @@ def _trajectory(q: _Request, ref_kind: str, lo: float, hi: float):
                  else varying_length(q.duration, (lo, hi)))
 
 
+def _runs_ideal_loop(sim) -> bool:
+    """Whether ``sim`` runs the idealised loop (continuous PID, no drive around it): the
+    loop whose frozen metrics (``sim.frozen_metrics``) describe the run."""
+    opts = sim.controller
+    return opts.sample_period is None and (opts.drive is None or opts.drive.ideal)
+
+
 def _outcome(q: _Request, sim, res, ref_kind: str) -> tuple[dict, bool, str, dict | None]:
     """Step 7: metrics, the one stability verdict and the frozen-loop record."""
     metrics = quietly(lambda: res.metrics().as_dict())
@@ -288,8 +295,10 @@ def _outcome(q: _Request, sim, res, ref_kind: str) -> tuple[dict, bool, str, dic
         frozen = fm.as_dict()
         frozen["stable"] = stable  # the one verdict (a K_I = 0 integrator pole at 0 aside)
         frozen["gain_margin_db"] = gain_margin_db(frozen["gain_margin"])
-        # the bound is the linear loop's: it says nothing of a saturated run
-        if ref_kind == "step" and stable and not metrics.get("saturated_fraction"):
+        # the bound is the continuous linear loop's (fm's T): it says nothing of a
+        # saturated run, nor of a run through a sampled drive (delay, current loop)
+        ideal = _runs_ideal_loop(sim)
+        if ref_kind == "step" and stable and ideal and not metrics.get("saturated_fraction"):
             frozen["tv_bound"] = fm.tv_bound_check(metrics["tv1"])
     return metrics, stable, reason, frozen
 

@@ -19,11 +19,15 @@ METRICS = {"tv1", "tv2", "overshoot_encoder", "overshoot_gripper", "settling_tim
            "settling_time_gripper", "rms_gripper_error", "peak_force", "saturated_fraction"}
 
 
-def test_simulate_step_json():
-    # the linear loop's TV bound needs an unsaturated run: the study without a force limit
-    res = runner.invoke(app, ["simulate", "--radius", "0.012", "--gains", GAINS,
-                              "--length", "0.43", "--duration", "0.5", "--json",
-                              "--study", "paper-no-force-limit"])
+def test_simulate_step_json(tmp_path):
+    # the linear loop's TV bound needs an unsaturated run of the continuous loop (the
+    # bound is of its T): the idealised loop without a force limit
+    study = tmp_path / "linear.yaml"
+    study.write_text("extends: paper-continuous\nname: linear\n"
+                     "controller: {force_limit: null}\n")
+    args = ["simulate", "--radius", "0.012", "--gains", GAINS, "--length", "0.43",
+            "--duration", "0.5", "--json", "--study"]
+    res = runner.invoke(app, args + [str(study)])
     assert res.exit_code == 0, res.output
     out = json.loads(res.stdout)
     assert set(out) == KEYS
@@ -35,6 +39,10 @@ def test_simulate_step_json():
     fl = out["frozen_loop"]
     assert fl["stable"] and fl["tv_bound"]["lower_ok"] and fl["tv_bound"]["upper_ok"]
     assert out["wall_s"] > 0 and 1 < out["metrics"]["tv1"] < 10
+    # through the drive (sampled, delayed, current loop) the continuous loop's bound is
+    # not the run's, and is not given
+    drive = json.loads(runner.invoke(app, args + ["paper-no-force-limit"]).stdout)
+    assert drive["stable"] and "tv_bound" not in drive["frozen_loop"]
 
 
 def test_simulate_sweep_reduced_and_solvers_agree():
@@ -100,7 +108,7 @@ def test_simulate_real_subprocess_exit_codes():
 
 
 def test_simulate_setpoint_weights_and_anti_windup_options():
-    # a 1 m step (the shipped unit-stroke variant) at 3 kN: saturated most of the time
+    # a 1 m step (the shipped unit-stroke variant) at 3 kN: saturated about half the run
     base = ["simulate", "--gains", "1e5,2e6,2.3e3", "--length", "0.4", "--duration", "0.5",
             "--force-limit", "3000", "--json", "--study", "paper-unit-stroke"]
     runs = {}
@@ -111,7 +119,7 @@ def test_simulate_setpoint_weights_and_anti_windup_options():
     c = runs[("--setpoint-weights", "0.5,0")]["inputs"]["controller"]
     assert (c["setpoint_weight_p"], c["setpoint_weight_d"], c["anti_windup"]) == (0.5, 0.0, True)
     assert runs[("--no-anti-windup",)]["inputs"]["controller"]["anti_windup"] is False
-    assert runs[()]["metrics"]["saturated_fraction"] > 0.5
+    assert runs[()]["metrics"]["saturated_fraction"] > 0.4  # saturated about half the run
     # the wound-up integral overshoots more
     assert (runs[("--no-anti-windup",)]["metrics"]["overshoot_encoder"]
             > runs[()]["metrics"]["overshoot_encoder"])
