@@ -29,3 +29,10 @@ def test_an_lpv_slope_counts_with_the_length_span():
     g = _shown_gains(np.array([1e6, 1e-9, 1e5, 1e5, 1e4, -2e3]), "lpv", None, (0.33, 0.53))
     assert g[1] == 0.0 and np.count_nonzero(g) == 5
     assert GAIN_RESOLUTION < 1e-9
+
+
+def test_a_negative_zero_is_printed_as_zero():
+    """A feasible co-design's largest constraint is -0.0 (the negated hinge): "0", not "-0"."""
+    from cddopt.study.report import format_cell
+
+    assert [format_cell(v) for v in (-0.0, 0.0, 1.5e5, 3.25)] == ["0", "0", "1.5000e+05", "3.25"]

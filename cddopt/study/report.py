@@ -262,7 +262,9 @@ def format_cell(v: Any, column: str = "") -> str:
             return "never settles"
         if not math.isfinite(v):
             return "inf"
-        return f"{v:.4g}" if abs(v) < 1e4 or v == 0 else f"{v:.4e}"
+        if v == 0:
+            return "0"  # -0.0 too (a feasible design's largest constraint, max(0, -x))
+        return f"{v:.4g}" if abs(v) < 1e4 else f"{v:.4e}"
     return str(v)
 
 
