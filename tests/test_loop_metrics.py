@@ -181,10 +181,23 @@ def test_sampled_margins_match_python_control_stability_margins(model):
                                      length))
     with pytest.warns(UserWarning):
         gms, pms, sms, wpc, wgc, wms = control.stability_margins(L, returnall=True)
-    pms, gms = np.atleast_1d(pms), np.atleast_1d(gms)
+    pms, gms, wpc = np.atleast_1d(pms), np.atleast_1d(gms), np.atleast_1d(wpc)
     assert m.phase_margin_deg == pytest.approx(pms[np.argmin(np.abs(pms))], abs=1e-3)
-    assert m.gain_margin == pytest.approx(gms[gms > 1].min(), rel=1e-5)
-    assert m.m_s == pytest.approx(1.0 / np.min(np.atleast_1d(sms)), rel=1e-4)
+    # python-control 0.10's fallback also returns points that are no phase crossing (on
+    # this loop 84 points, 83 with a phase of L between 92 and 176 deg, e.g. a "GM" of
+    # 2.89 at 5.3 Hz where L is at -175.5 deg): keep those where its own L is at -180 deg
+    phase = np.array([np.angle(L(np.exp(1j * w * drive.sample_period)), deg=True)
+                      for w in wpc])
+    at_180 = np.abs(np.abs(phase) - 180.0) < 0.01
+    assert at_180.any()
+    assert m.gain_margin == pytest.approx(gms[at_180 & (gms > 1)].min(), rel=1e-5)
+    # likewise its stability margins: of 135 points 1 has |1 + L| equal to the margin it
+    # reports (the others give M_S up to 1.5e5); keep the ones that are
+    sms, wms = np.atleast_1d(sms), np.atleast_1d(wms)
+    dist = np.array([abs(1 + L(np.exp(1j * w * drive.sample_period))) for w in wms])
+    true_sm = np.abs(dist - sms) < 1e-6 * np.maximum(1.0, dist)
+    assert true_sm.any()
+    assert m.m_s == pytest.approx(1.0 / sms[true_sm].min(), rel=1e-4)
 
 
 def test_unstable_sampled_loop_is_reported_unstable():
