@@ -148,10 +148,11 @@ def test_dask_and_shards_give_the_same_bits(smoke_runs):
             if name.endswith("/in_run"):
                 continue
             ref = full[name][0]
+            # bits, also of numpy scalars (a never-settled move's NaN != NaN)
             same = (value.tolist() == ref.tolist() if isinstance(value, np.ndarray) and
                     value.dtype.kind == "O" else
-                    value.tobytes() == ref.tobytes() if isinstance(value, np.ndarray)
-                    else value == ref)
+                    np.asarray(value).tobytes() == np.asarray(ref).tobytes()
+                    if isinstance(value, (np.ndarray, np.generic)) else value == ref)
             assert same, f"{shard.name}: {name} differs from the full run"
             compared += 1
     assert compared > 100
