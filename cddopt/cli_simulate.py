@@ -12,9 +12,12 @@ JSON output (``--json``): exactly one object with the keys
                   simulator's divergence guard); ``reason`` why not ("" if stable);
 ``frozen_loop``   for a constant length: gain_margin (ratio), gain_margin_db,
                   phase_margin_deg, crossover_freq_hz,
-                  m_s, m_t, order, poles_real, poles_imag (rad/s), stable, and
-                  ``tv_bound`` = the check M_T ≤ TV1 ≤ (2n+1) M_T (step reference only);
-                  ``null`` for a varying length;
+                  m_s, m_t, order, poles_real, poles_imag (rad/s), stable, ``loop``
+                  ("as simulated", or "continuous PID without the drive" for a run
+                  through a drive: the drive's own loop is in the tables and ``show``),
+                  and ``tv_bound`` = the check M_T ≤ TV1 ≤ (2n+1) M_T (step reference,
+                  unsaturated run of the continuous loop only); ``null`` for a varying
+                  length;
 ``solver_info``   step, number of steps, sub-steps, …;
 ``flags``         what disagrees with the study followed (:func:`result_flags`);
 ``wall_s``        seconds of the simulation itself: the gain-independent preparation and
@@ -278,6 +281,10 @@ def _trajectory(q: _Request, ref_kind: str, lo: float, hi: float):
                  else varying_length(q.duration, (lo, hi)))
 
 
+#: The ``frozen_loop.loop`` of a run through a drive: its frozen metrics are not the run's.
+CONTINUOUS_LOOP = "continuous PID without the drive"
+
+
 def _runs_ideal_loop(sim) -> bool:
     """Whether ``sim`` runs the idealised loop (continuous PID, no drive around it): the
     loop whose frozen metrics (``sim.frozen_metrics``) describe the run."""
@@ -295,9 +302,12 @@ def _outcome(q: _Request, sim, res, ref_kind: str) -> tuple[dict, bool, str, dic
         frozen = fm.as_dict()
         frozen["stable"] = stable  # the one verdict (a K_I = 0 integrator pole at 0 aside)
         frozen["gain_margin_db"] = gain_margin_db(frozen["gain_margin"])
-        # the bound is the continuous linear loop's (fm's T): it says nothing of a
-        # saturated run, nor of a run through a sampled drive (delay, current loop)
+        # fm is the continuous loop's (PID and plant, no drive): say so when the run went
+        # through a drive (the drive's own loop: `cddopt show` and the tables)
         ideal = _runs_ideal_loop(sim)
+        frozen["loop"] = "as simulated" if ideal else CONTINUOUS_LOOP
+        # the bound is of that loop's T: it says nothing of a saturated run, nor of a
+        # run through a sampled drive (delay, current loop)
         if ref_kind == "step" and stable and ideal and not metrics.get("saturated_fraction"):
             frozen["tv_bound"] = fm.tv_bound_check(metrics["tv1"])
     return metrics, stable, reason, frozen
@@ -607,7 +617,9 @@ def numba_notice() -> None:
 
 
 def _fmt_frozen(frozen: dict) -> str:
-    return (f"frozen loop at l = {frozen['length']:g} m: GM {frozen['gain_margin_db']:.3g} dB, "
+    what = ("frozen loop" if frozen.get("loop") != CONTINUOUS_LOOP else
+            "frozen loop of the continuous PID (without the drive of this run)")
+    return (f"{what} at l = {frozen['length']:g} m: GM {frozen['gain_margin_db']:.3g} dB, "
             f"PM {frozen['phase_margin_deg']:.3g} deg at {frozen['crossover_freq_hz']:.3g} Hz, "
             f"M_S {frozen['m_s']:.3g}, M_T {frozen['m_t']:.3g}")
 

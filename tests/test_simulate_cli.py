@@ -43,6 +43,10 @@ def test_simulate_step_json(tmp_path):
     # not the run's, and is not given
     drive = json.loads(runner.invoke(app, args + ["paper-no-force-limit"]).stdout)
     assert drive["stable"] and "tv_bound" not in drive["frozen_loop"]
+    assert fl["loop"] == "as simulated"
+    assert drive["frozen_loop"]["loop"] == "continuous PID without the drive"
+    text = runner.invoke(app, args[:-2] + ["--study", "paper-no-force-limit"]).stdout
+    assert "frozen loop of the continuous PID (without the drive of this run)" in text
 
 
 def test_simulate_sweep_reduced_and_solvers_agree():
