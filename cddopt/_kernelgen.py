@@ -235,14 +235,20 @@ def _output_lines(p: Pattern, X: list[str]) -> list[str]:
     L += _force_lines(ind, "f", X[p["iz_i"]], X[p["iz_d"]], "(gains[0] + ln * gains[1])",
                       "(gains[2] + ln * gains[3])", "(gains[4] + ln * gains[5])", "fnext")
     L += _record_lines(ind, p, X, "jrow", "f")
-    L += [f"{ind}if not (np.isfinite(abs(out[jrow, 3])) and np.isfinite(abs(out[jrow, 2]))",
-          f"{ind}        and np.isfinite(abs(f))):",
-          f"{ind}    return STATUS_NONFINITE, jrow",
-          f"{ind}n_done = jrow + 1",
-          f"{ind}if abs(out[jrow, 3]) > bound or abs(out[jrow, 2]) > bound:",
-          f"{ind}    return STATUS_BOUND, n_done",
-          "    return STATUS_OK, n_done"]
+    L += _finish_lines(ind)
     return L
+
+
+def _finish_lines(ind: str) -> list[str]:
+    """After a recorded row: stop on a non-finite or out-of-bound state, else go on; the
+    kernel's return once every step is done."""
+    return [f"{ind}if not (np.isfinite(abs(out[jrow, 3])) and np.isfinite(abs(out[jrow, 2]))",
+            f"{ind}        and np.isfinite(abs(f))):",
+            f"{ind}    return STATUS_NONFINITE, jrow",
+            f"{ind}n_done = jrow + 1",
+            f"{ind}if abs(out[jrow, 3]) > bound or abs(out[jrow, 2]) > bound:",
+            f"{ind}    return STATUS_BOUND, n_done",
+            "    return STATUS_OK, n_done"]
 
 
 def _sampled_sample_lines(ind: str, p: Pattern, X: list[str], r: str, ffv: str,
@@ -323,13 +329,7 @@ def sampled_kernel_source(name: str, p: Pattern) -> str:
           "        jrow = rec[s]",
           "        if jrow >= 0:"]
     L += _record_lines(ind, p, X, "jrow", "f")
-    L += [f"{ind}if not (np.isfinite(abs(out[jrow, 3])) and np.isfinite(abs(out[jrow, 2]))",
-          f"{ind}        and np.isfinite(abs(f))):",
-          f"{ind}    return STATUS_NONFINITE, jrow",
-          f"{ind}n_done = jrow + 1",
-          f"{ind}if abs(out[jrow, 3]) > bound or abs(out[jrow, 2]) > bound:",
-          f"{ind}    return STATUS_BOUND, n_done",
-          "    return STATUS_OK, n_done"]
+    L += _finish_lines(ind)
     return "\n".join(L) + "\n"
 
 
