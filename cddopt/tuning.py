@@ -283,8 +283,14 @@ class MoveAndSettle:
         return self._stack(r, r, 0.0)
 
 
-#: M_S excess (a fraction of the hinge) that costs as much as an axis that never moves.
-ROBUSTNESS_EXCESS_SCALE: float = 0.1
+#: M_S excess over the hinge (a fraction of it) at one frozen length that doubles the
+#: cost: 1 %.  The penalty multiplies the objective's cost C by 1 + Σ (excess/s)²
+#: (:class:`RobustnessPenalty`), so its optimum lies past the hinge by δ* = κ s²/2, κ =
+#: −d ln C/d excess (how fast the objective falls as M_S rises): 5e-5 κ, inside the
+#: hinge's 1 % margin for κ up to 200 (measured at the placement study's active hinges:
+#: κ ≤ 12, δ* ≤ 6e-4).  Smaller s makes the valley along the hinge narrower than LM's
+#: steps can follow (s² is its width in cost relative to C).
+ROBUSTNESS_EXCESS_SCALE: float = 0.01
 #: Where the penalty's hinge sits inside the verdict's M_S limit, a fraction of it: the
 #: hinge at (1 − 0.01) · limit (1.98 for the 6 dB limit 2, 0.09 dB inside).  A soft
 #: constraint's optimum lies on or just past its hinge, where the objective's pull meets
@@ -301,12 +307,18 @@ class RobustnessPenalty:
     least-squares block appended to the objective's residuals (so LM stays applicable)::
 
         h = (1 − MS_HINGE_MARGIN) · limit                      the hinge
-        f_R,k = √(2 C₀ / K) · max(0, M_S(l_k)/h − 1) / s        k = 1…K lengths
-        f_S,kj = √(2 C₀ / (K N_k)) · max(0, |S(l_k, f_j)|/h − 1) / s    j = 1…N_k
+        f_R,k = √(2 C) · max(0, M_S(l_k)/h − 1) / s             k = 1…K lengths
+        f_S,kj = √(2 C / N_k) · max(0, |S(l_k, f_j)|/h − 1) / s  j = 1…N_k
 
-    C₀ the objective's cost of an axis that never moves (its ``still`` residuals), s =
-    :data:`ROBUSTNESS_EXCESS_SCALE`: an M_S 10 % above the hinge at every length costs as
-    much as not moving; below the hinge the block is 0 (the optimum is the objective's).
+    C the objective's cost ½ Σ f_i² of the same candidate, s =
+    :data:`ROBUSTNESS_EXCESS_SCALE`: the total is C (1 + Σ_k (excess_k/s)² + …), an M_S
+    1 % above the hinge at one length doubles the cost; below the hinge the block is 0
+    (the optimum is the objective's).  Relative to C, not to a fixed cost: the
+    designs LM reaches cost anything from 1e-11 (a placement move inside its band) to a
+    tenth of the cost of not moving (eq. 17 on saturated steps), and a weight fixed
+    against the cost of not moving made the hinge, at the placement study's optima,
+    1e11 times stiffer than the objective — a valley narrower than the finite-difference
+    step, along which LM crept to the evaluation limit (issue 19; docs/model.md §6).
     The hinge sits :data:`MS_HINGE_MARGIN` inside the verdict's limit, so that a design
     tuned onto it is judged robust.  A length whose frozen loop is unstable counts as an
     excess of 1.  Continuous in the gains (a hinge), like the objective's TV2 block.
@@ -345,7 +357,8 @@ class RobustnessPenalty:
         """The M_S above which the penalty acts."""
         return (1.0 - MS_HINGE_MARGIN) * self.limit
 
-    def residuals(self, gains: np.ndarray, still_cost: float) -> np.ndarray:
+    def residuals(self, gains: np.ndarray, cost: float) -> np.ndarray:
+        """The block at ``gains``; ``cost`` is the objective's cost C of the candidate."""
         g = np.asarray(gains, float)
         if self.profile is None:
             ms, prof = np.asarray(self.peaks(g), float), None
@@ -354,7 +367,7 @@ class RobustnessPenalty:
             ms = np.asarray(ms, float)
         h = self.hinge
         excess = np.where(np.isfinite(ms), np.maximum(0.0, ms / h - 1.0), 1.0)
-        scale = math.sqrt(2.0 * max(still_cost, 1e-300) / max(ms.size, 1))
+        scale = math.sqrt(2.0 * max(cost, 1e-300))
         out = [scale * excess / ROBUSTNESS_EXCESS_SCALE]
         for s_abs in prof or ():  # NaN (an unstable length, counted above): 0
             s_abs = np.asarray(s_abs, float)
@@ -760,7 +773,7 @@ def _residuals(res: Response, penalty: float, objective=None,
         c = math.sqrt(2 * penalty * _half_square(still) / still.size) if still.size else 1.0
         e = np.full(still.size, max(c, 1e-300))
     if robustness is not None:
-        e = np.concatenate([e, robustness.residuals(gains, _half_square(obj.still(res.r)))])
+        e = np.concatenate([e, robustness.residuals(gains, _half_square(e))])
     return e, ok
 
 

@@ -454,9 +454,11 @@ def test_ms_penalty_is_zero_within_the_hinge_and_grows_above():
     assert RobustnessPenalty(lambda g: np.array([2.0]), 2.0).residuals(np.ones(3), 1.0)[0] > 0
     pen = RobustnessPenalty(lambda g: np.array([1.1 * h, np.inf]), limit=2.0)
     f = pen.residuals(np.ones(3), 1.0)
-    # 10 % above the hinge at every length costs as much as not moving (C0 = 1)
-    assert f[0] == pytest.approx(math.sqrt(2 / 2) * 0.1 / 0.1)
-    assert f[1] == pytest.approx(math.sqrt(2 / 2) * 1.0 / 0.1)  # unstable: an excess of 1
+    # relative to the objective's cost C of the candidate (here 1): an excess of
+    # ROBUSTNESS_EXCESS_SCALE (1 %) at one length costs C again, 10 % costs 100 C
+    assert 0.5 * f[0] ** 2 == pytest.approx(100.0)
+    assert 0.5 * f[1] ** 2 == pytest.approx(1e4)  # unstable: an excess of 1
+    assert np.allclose(pen.residuals(np.ones(3), 4.0), 2.0 * f)  # √C
 
 
 def test_ms_penalty_profile_block_is_the_excess_of_s_at_every_frequency():
@@ -471,7 +473,7 @@ def test_ms_penalty_profile_block_is_the_excess_of_s_at_every_frequency():
                             profile=lambda g: (np.array([2.2, np.inf]), [s1, s2]))
     f = pen.residuals(np.ones(3), 1.0)
     assert f.size == 2 + 3 + 4
-    scale = math.sqrt(2 / 2) / 0.1
+    scale = math.sqrt(2 * 1.0) / 0.01
     np.testing.assert_allclose(f[:2], [scale * (2.2 / h - 1), scale])
     np.testing.assert_allclose(f[2:5], scale / math.sqrt(3) * np.maximum(0, s1 / h - 1))
     assert np.all(f[5:] == 0.0)
