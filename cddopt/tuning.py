@@ -307,9 +307,10 @@ class RobustnessPenalty:
     least-squares block appended to the objective's residuals (so LM stays applicable)::
 
         h = (1 − MS_HINGE_MARGIN) · limit                      the hinge
-        f_R,k = √(2 C) · max(0, M_S(l_k)/h − 1) / s             k = 1…K lengths
-        f_S,kj = √(2 C / N_k) · max(0, |S(l_k, f_j)|/h − 1) / s  j = 1…N_k
+        f_R,k = √(2 C) · φ(M_S(l_k)/h − 1) / s                 k = 1…K lengths
+        f_S,kj = √(2 C / N_k) · φ(|S(l_k, f_j)|/h − 1) / s      j = 1…N_k
 
+    φ(x) = max(0, x) with its corner rounded over [0, ε] (:data:`HINGE_ROUNDING`),
     C the objective's cost ½ Σ f_i² of the same candidate, s =
     :data:`ROBUSTNESS_EXCESS_SCALE`: the total is C (1 + Σ_k (excess_k/s)² + …), an M_S
     1 % above the hinge at one length doubles the cost; below the hinge the block is 0
@@ -321,7 +322,7 @@ class RobustnessPenalty:
     step, along which LM crept to the evaluation limit (issue 19; docs/model.md §6).
     The hinge sits :data:`MS_HINGE_MARGIN` inside the verdict's limit, so that a design
     tuned onto it is judged robust.  A length whose frozen loop is unstable counts as an
-    excess of 1.  Continuous in the gains (a hinge), like the objective's TV2 block.
+    excess of 1.  Continuous in the gains, with a continuous slope at the hinge.
 
     The second block (when ``profile`` is given) is the excess of |S| at every frequency
     of each length's grid.  M_S alone is a max over frequency: where two peaks of |S|
@@ -366,14 +367,33 @@ class RobustnessPenalty:
             ms, prof = self.profile(g)
             ms = np.asarray(ms, float)
         h = self.hinge
-        excess = np.where(np.isfinite(ms), np.maximum(0.0, ms / h - 1.0), 1.0)
+        excess = np.where(np.isfinite(ms), _rounded_excess(ms / h - 1.0), 1.0)
         scale = math.sqrt(2.0 * max(cost, 1e-300))
         out = [scale * excess / ROBUSTNESS_EXCESS_SCALE]
         for s_abs in prof or ():  # NaN (an unstable length, counted above): 0
             s_abs = np.asarray(s_abs, float)
-            ex = np.where(np.isfinite(s_abs), np.maximum(0.0, s_abs / h - 1.0), 0.0)
+            ex = np.where(np.isfinite(s_abs), _rounded_excess(s_abs / h - 1.0), 0.0)
             out.append(scale / math.sqrt(max(s_abs.size, 1)) * ex / ROBUSTNESS_EXCESS_SCALE)
         return np.concatenate(out)
+
+
+#: Where the penalty's hinge is rounded, as an excess over it: 1e-3, a tenth of the
+#: hinge's margin to the verdict's limit (:data:`MS_HINGE_MARGIN`).  The excess enters
+#: as x²/(2ε) up to ε and as x − ε/2 beyond (:func:`_rounded_excess`), so the block's
+#: derivative is continuous at the hinge: with the plain max(0, x) the Gauss–Newton
+#: model jumped from "no constraint" to "constraint at full slope" as LM crossed it, and
+#: LM alternated between the two sides with a shrinking step (measured, pick-place, r =
+#: 12 mm LTI PID: two of three LM runs stopped at their share of the evaluation limit,
+#: ending 0.6 % and 70 % above the best cost; rounded, all three ended within 1e-5 of it).
+HINGE_ROUNDING: float = 1e-3
+
+
+def _rounded_excess(x: np.ndarray) -> np.ndarray:
+    """max(0, x) with its corner rounded over [0, :data:`HINGE_ROUNDING`] (C¹)."""
+    x = np.asarray(x, float)
+    e = HINGE_ROUNDING
+    with np.errstate(invalid="ignore"):
+        return np.where(x <= 0, 0.0, np.where(x < e, x * x / (2 * e), x - e / 2))
 
 
 def make_objective(name: str = "tracking", *, band: float | None = None,

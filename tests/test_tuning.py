@@ -456,9 +456,25 @@ def test_ms_penalty_is_zero_within_the_hinge_and_grows_above():
     f = pen.residuals(np.ones(3), 1.0)
     # relative to the objective's cost C of the candidate (here 1): an excess of
     # ROBUSTNESS_EXCESS_SCALE (1 %) at one length costs C again, 10 % costs 100 C
-    assert 0.5 * f[0] ** 2 == pytest.approx(100.0)
+    assert 0.5 * f[0] ** 2 == pytest.approx(100.0 * (1 - 0.005) ** 2)  # rounded: 0.1 − ε/2
     assert 0.5 * f[1] ** 2 == pytest.approx(1e4)  # unstable: an excess of 1
     assert np.allclose(pen.residuals(np.ones(3), 4.0), 2.0 * f)  # √C
+
+
+def test_ms_penalty_hinge_is_rounded_with_a_continuous_slope():
+    """The excess is 0 up to the hinge, x²/(2ε) over [0, ε] and x − ε/2 beyond: value and
+    slope continuous at 0 and at ε (central differences against the analytic slope)."""
+    from cddopt.tuning import HINGE_ROUNDING as eps
+    from cddopt.tuning import _rounded_excess
+
+    x = np.array([-1e-2, 0.0, 0.5 * eps, eps, 2 * eps, 0.1])
+    np.testing.assert_allclose(_rounded_excess(x),
+                               [0, 0, eps / 8, eps / 2, 1.5 * eps, 0.1 - eps / 2], rtol=1e-12)
+    h = 1e-9
+    for x0, slope in ((0.0, 0.0), (eps, 1.0)):
+        left = (_rounded_excess(x0) - _rounded_excess(x0 - h)) / h
+        right = (_rounded_excess(x0 + h) - _rounded_excess(x0)) / h
+        assert left == pytest.approx(slope, abs=1e-5) and right == pytest.approx(slope, abs=1e-5)
 
 
 def test_ms_penalty_profile_block_is_the_excess_of_s_at_every_frequency():
@@ -474,8 +490,9 @@ def test_ms_penalty_profile_block_is_the_excess_of_s_at_every_frequency():
     f = pen.residuals(np.ones(3), 1.0)
     assert f.size == 2 + 3 + 4
     scale = math.sqrt(2 * 1.0) / 0.01
-    np.testing.assert_allclose(f[:2], [scale * (2.2 / h - 1), scale])
-    np.testing.assert_allclose(f[2:5], scale / math.sqrt(3) * np.maximum(0, s1 / h - 1))
+    np.testing.assert_allclose(f[:2], [scale * (2.2 / h - 1 - 5e-4), scale])
+    np.testing.assert_allclose(f[2:5], scale / math.sqrt(3) * np.maximum(0, s1 / h - 1 - 5e-4),
+                               atol=1e-20)  # 2.2 * 0.9 / 1.98 - 1: rounding, ~1e-16
     assert np.all(f[5:] == 0.0)
 
 
