@@ -315,11 +315,12 @@ class RobustnessPenalty:
     :data:`ROBUSTNESS_EXCESS_SCALE`: the total is C (1 + Σ_k (excess_k/s)² + …), an M_S
     1 % above the hinge at one length doubles the cost; below the hinge the block is 0
     (the optimum is the objective's).  Relative to C, not to a fixed cost: the
-    designs LM reaches cost anything from 1e-11 (a placement move inside its band) to a
-    tenth of the cost of not moving (eq. 17 on saturated steps), and a weight fixed
+    designs LM reaches cost from ~1e-12 (a placement move inside its band) to a few
+    tenths (eq. 17 on saturated steps) of the cost of not moving, and a weight fixed
     against the cost of not moving made the hinge, at the placement study's optima,
-    1e11 times stiffer than the objective — a valley narrower than the finite-difference
-    step, along which LM crept to the evaluation limit (issue 19; docs/model.md §6).
+    ~1e11 times stiffer than the objective — a valley narrower than the finite-difference
+    step, along which LM crept to the evaluation limit (issue 19; measured, Table I r =
+    16 mm l = 0.43 m: 999 simulations, cost 8.07e-6; relative to C, rounded: 219, 8.80e-7).
     The hinge sits :data:`MS_HINGE_MARGIN` inside the verdict's limit, so that a design
     tuned onto it is judged robust.  A length whose frozen loop is unstable counts as an
     excess of 1.  Continuous in the gains, with a continuous slope at the hinge.
