@@ -283,13 +283,11 @@ class MoveAndSettle:
         return self._stack(r, r, 0.0)
 
 
-#: M_S excess over the hinge (a fraction of it) at one frozen length that doubles the
-#: cost: 1 %.  The penalty multiplies the objective's cost C by 1 + Σ (excess/s)²
-#: (:class:`RobustnessPenalty`), so its optimum lies past the hinge by δ* = κ s²/2, κ =
-#: −d ln C/d excess (how fast the objective falls as M_S rises): 5e-5 κ, inside the
-#: hinge's 1 % margin for κ up to 200 (measured at the placement study's active hinges:
-#: κ ≤ 12, δ* ≤ 6e-4).  Smaller s makes the valley along the hinge narrower than LM's
-#: steps can follow (s² is its width in cost relative to C).
+#: M_S excess over the hinge (a fraction of it) at one frozen length that costs as much as
+#: the tuning's best start (:class:`RobustnessPenalty`): 1 %.  A soft constraint's
+#: optimum lies past its hinge, by δ ≈ G s²/(2 C_ref) (G = −dC/dx, the objective's pull):
+#: with 10 % the rigid-mass test's (tests/test_tuning.py: the objective is 0 at M_S 2.6)
+#: ended at M_S 2.008, past the verdict's limit; with 1 %, at 1.9813 (δ = 6.5e-4).
 ROBUSTNESS_EXCESS_SCALE: float = 0.01
 #: Where the penalty's hinge sits inside the verdict's M_S limit, a fraction of it: the
 #: hinge at (1 − 0.01) · limit (1.98 for the 6 dB limit 2, 0.09 dB inside).  A soft
@@ -306,24 +304,27 @@ class RobustnessPenalty:
     """The tuner's robustness constraint M_S ≤ ``limit`` at every frozen length, as a
     least-squares block appended to the objective's residuals (so LM stays applicable)::
 
-        h = (1 − MS_HINGE_MARGIN) · limit                      the hinge
-        f_R,k = √(2 C) · φ(M_S(l_k)/h − 1) / s                 k = 1…K lengths
-        f_S,kj = √(2 C / N_k) · φ(|S(l_k, f_j)|/h − 1) / s      j = 1…N_k
+        h = (1 − MS_HINGE_MARGIN) · limit                          the hinge
+        f_R,k = √(2 C_ref) · φ(M_S(l_k)/h − 1) / s                 k = 1…K lengths
+        f_S,kj = √(2 C_ref / N_k) · φ(|S(l_k, f_j)|/h − 1) / s      j = 1…N_k
 
     φ(x) = max(0, x) with its corner rounded over [0, ε] (:data:`HINGE_ROUNDING`),
-    C the objective's cost ½ Σ f_i² of the same candidate, s =
-    :data:`ROBUSTNESS_EXCESS_SCALE`: the total is C (1 + Σ_k (excess_k/s)² + …), an M_S
-    1 % above the hinge at one length doubles the cost; below the hinge the block is 0
-    (the optimum is the objective's).  Relative to C, not to a fixed cost: the
+    s = :data:`ROBUSTNESS_EXCESS_SCALE`, C_ref the objective's cost of the tuning's best
+    stable start (fixed once per tuning, by :func:`tune_pid`'s screening): an M_S 1 %
+    above the hinge at one length costs as much as that start; below the hinge the block
+    is 0 (the optimum is the objective's).  C_ref, not the cost of not moving: the
     designs LM reaches cost from ~1e-12 (a placement move inside its band) to a few
     tenths (eq. 17 on saturated steps) of the cost of not moving, and a weight fixed
-    against the cost of not moving made the hinge, at the placement study's optima,
-    ~1e11 times stiffer than the objective — a valley narrower than the finite-difference
-    step, along which LM crept to the evaluation limit (issue 19; measured, Table I r =
-    16 mm l = 0.43 m: 999 simulations, cost 8.07e-6; relative to C, rounded: 219, 8.80e-7).
-    The hinge sits :data:`MS_HINGE_MARGIN` inside the verdict's limit, so that a design
-    tuned onto it is judged robust.  A length whose frozen loop is unstable counts as an
-    excess of 1.  Continuous in the gains, with a continuous slope at the hinge.
+    against it made the hinge, at the placement study's optima, ~1e11 times stiffer than
+    the objective — a valley narrower than the finite-difference step, along which LM
+    crept to the evaluation limit (issue 19; measured, Table I r = 16 mm l = 0.43 m: 999
+    simulations, cost 8.07e-6).  Not the cost C of each candidate either (the product
+    C (1 + Σ (x/s)²)): far above the hinge that pulls as weakly towards it as towards a
+    lower C, and LM crept there instead (paper study, r = 10 mm, l = 0.43 m, from 40 Hz:
+    800 simulations at M_S 2.56).  The hinge sits :data:`MS_HINGE_MARGIN` inside the
+    verdict's limit, so that a design tuned onto it is judged robust.  A length whose
+    frozen loop is unstable counts as an excess of 1.  Continuous in the gains, with a
+    continuous slope at the hinge.
 
     The second block (when ``profile`` is given) is the excess of |S| at every frequency
     of each length's grid.  M_S alone is a max over frequency: where two peaks of |S|
@@ -359,8 +360,8 @@ class RobustnessPenalty:
         """The M_S above which the penalty acts."""
         return (1.0 - MS_HINGE_MARGIN) * self.limit
 
-    def residuals(self, gains: np.ndarray, cost: float) -> np.ndarray:
-        """The block at ``gains``; ``cost`` is the objective's cost C of the candidate."""
+    def residuals(self, gains: np.ndarray, reference: float) -> np.ndarray:
+        """The block at ``gains``; ``reference`` is the cost C_ref (see the class notes)."""
         g = np.asarray(gains, float)
         if self.profile is None:
             ms, prof = np.asarray(self.peaks(g), float), None
@@ -369,7 +370,7 @@ class RobustnessPenalty:
             ms = np.asarray(ms, float)
         h = self.hinge
         excess = np.where(np.isfinite(ms), _rounded_excess(ms / h - 1.0), 1.0)
-        scale = math.sqrt(2.0 * max(cost, 1e-300))
+        scale = math.sqrt(2.0 * max(reference, 1e-300))
         out = [scale * excess / ROBUSTNESS_EXCESS_SCALE]
         for s_abs in prof or ():  # NaN (an unstable length, counted above): 0
             s_abs = np.asarray(s_abs, float)
@@ -780,12 +781,10 @@ class _Unstable:
         return self.r
 
 
-def _residuals(res: Response, penalty: float, objective=None,
-               robustness: RobustnessPenalty | None = None, gains=None
-               ) -> tuple[np.ndarray, bool]:
+def _objective_residuals(res: Response, penalty: float, objective=None
+                         ) -> tuple[np.ndarray, bool]:
     """The objective's residuals of ``res`` and True, or for an unstable (or non-finite)
-    response the constant vector whose cost is ``penalty`` × that of not moving, and False;
-    then the robustness block of ``gains`` when ``robustness`` is given."""
+    response the constant vector whose cost is ``penalty`` × that of not moving, and False."""
     obj = Tracking() if objective is None else objective
     e = obj.residuals(res)
     ok = bool(res.stable) and bool(np.all(np.isfinite(e)))
@@ -793,9 +792,24 @@ def _residuals(res: Response, penalty: float, objective=None,
         still = obj.still(res.r)
         c = math.sqrt(2 * penalty * _half_square(still) / still.size) if still.size else 1.0
         e = np.full(still.size, max(c, 1e-300))
-    if robustness is not None:
-        e = np.concatenate([e, robustness.residuals(gains, _half_square(e))])
     return e, ok
+
+
+def _with_robustness(e: np.ndarray, robustness: RobustnessPenalty | None, gains,
+                     reference: float) -> np.ndarray:
+    """``e`` followed by the robustness block of ``gains`` (reference cost ``reference``)."""
+    if robustness is None:
+        return e
+    return np.concatenate([e, robustness.residuals(gains, reference)])
+
+
+def _residuals(res: Response, penalty: float, objective=None,
+               robustness: RobustnessPenalty | None = None, reference: float = math.nan,
+               gains=None) -> tuple[np.ndarray, bool]:
+    """:func:`_objective_residuals`, then the robustness block of ``gains`` when
+    ``robustness`` is given (:class:`_Evaluator` for ``reference``)."""
+    e, ok = _objective_residuals(res, penalty, objective)
+    return _with_robustness(e, robustness, gains, reference), ok
 
 
 def _half_square(f: np.ndarray) -> float:
@@ -1012,11 +1026,12 @@ def tune_pid(
     thetas, moved = zip(*(param.to_theta(s) for s in S), strict=True)
     history: list[float] = []
     objective = Tracking() if objective is None else objective
-    evaluate = _counting_evaluator(simulate, param, penalty, history, max_evaluations,
-                                   objective, robustness)
+    evaluate = _Evaluator(simulate, param, penalty, history, max_evaluations, objective,
+                          robustness)
     runs = _screen_and_run(evaluate, history, param, thetas, moved, n_full, max_evaluations,
                            ftol=ftol, xtol=xtol, fd_step=fd_step)
-    return _tuning_result(param, runs, history, metrics, (penalty, objective, robustness), t0,
+    return _tuning_result(param, runs, history, metrics,
+                          (penalty, objective, robustness, evaluate.reference), t0,
                           max_evaluations=max_evaluations, n_full=n_full, ftol=ftol, xtol=xtol)
 
 
@@ -1040,21 +1055,44 @@ def _checked_starts(starts, param: Parametrisation, n_full: int, max_evaluations
     return S, n_full
 
 
-def _counting_evaluator(simulate: Callable[[np.ndarray], Response], param: Parametrisation,
-                        penalty: float, history: list[float], max_evaluations: int,
-                        objective=None, robustness: RobustnessPenalty | None = None):
-    """``evaluate(θ) -> (residuals, response)``: one simulation, its cost ½ Σ f² in history."""
+class _Evaluator:
+    """``evaluate(θ) -> (residuals, response)``: one simulation, its cost ½ Σ f² appended
+    to ``history``.  :meth:`screen` simulates the starts first and fixes the robustness
+    block's reference cost: the objective's cost of the best stable start (the objective's
+    cost of not moving if no start is stable)."""
 
-    def evaluate(theta: np.ndarray) -> tuple[np.ndarray, Response]:
-        if len(history) >= max_evaluations:
+    def __init__(self, simulate: Callable[[np.ndarray], Response], param: Parametrisation,
+                 penalty: float, history: list[float], max_evaluations: int, objective,
+                 robustness: RobustnessPenalty | None = None) -> None:
+        self.simulate, self.param, self.penalty = simulate, param, penalty
+        self.history, self.max_evaluations = history, max_evaluations
+        self.objective, self.robustness = objective, robustness
+        self.reference = math.nan
+
+    def _simulate(self, theta: np.ndarray, n_pending: int = 0):
+        if len(self.history) + n_pending >= self.max_evaluations:
             raise _BudgetSpent
-        gains = param.to_gains(theta)
-        res = simulate(gains)
-        f, _ = _residuals(res, penalty, objective, robustness, gains)
-        history.append(_half_square(f))
+        gains = self.param.to_gains(theta)
+        res = self.simulate(gains)
+        return (gains, res, *_objective_residuals(res, self.penalty, self.objective))
+
+    def _finish(self, gains: np.ndarray, res: Response, e: np.ndarray
+                ) -> tuple[np.ndarray, Response]:
+        f = _with_robustness(e, self.robustness, gains, self.reference)
+        self.history.append(_half_square(f))
         return f, res
 
-    return evaluate
+    def __call__(self, theta: np.ndarray) -> tuple[np.ndarray, Response]:
+        gains, res, e, _ = self._simulate(theta)
+        return self._finish(gains, res, e)
+
+    def screen(self, thetas) -> list[tuple[np.ndarray, Response]]:
+        """One simulation per start (in order); sets :attr:`reference`."""
+        sims = [self._simulate(th, k) for k, th in enumerate(thetas)]
+        stable = [_half_square(e) for _, _, e, ok in sims if ok]
+        self.reference = min(stable) if stable else _half_square(
+            self.objective.still(sims[0][1].r))
+        return [self._finish(g, res, e) for g, res, e, _ in sims]
 
 
 @dataclass(frozen=True, slots=True)
@@ -1070,11 +1108,11 @@ class _Runs:
     n_iter: int
 
 
-def _screen_and_run(evaluate, history: list[float], param: Parametrisation, thetas, moved,
-                    n_full: int, max_evaluations: int, *, ftol: float, xtol: float,
+def _screen_and_run(evaluate: _Evaluator, history: list[float], param: Parametrisation,
+                    thetas, moved, n_full: int, max_evaluations: int, *, ftol: float, xtol: float,
                     fd_step: float) -> _Runs:
     """Screen every start by one simulation, then LM from the n_full best (module notes)."""
-    screened = [evaluate(th) for th in thetas]
+    screened = evaluate.screen(thetas)
     screen_cost = np.array(history, dtype=float)
     final_costs = screen_cost.copy()
     order = [int(i) for i in np.argsort(screen_cost, kind="stable")[:n_full]]

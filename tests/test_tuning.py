@@ -454,11 +454,11 @@ def test_ms_penalty_is_zero_within_the_hinge_and_grows_above():
     assert RobustnessPenalty(lambda g: np.array([2.0]), 2.0).residuals(np.ones(3), 1.0)[0] > 0
     pen = RobustnessPenalty(lambda g: np.array([1.1 * h, np.inf]), limit=2.0)
     f = pen.residuals(np.ones(3), 1.0)
-    # relative to the objective's cost C of the candidate (here 1): an excess of
-    # ROBUSTNESS_EXCESS_SCALE (1 %) at one length costs C again, 10 % costs 100 C
-    assert 0.5 * f[0] ** 2 == pytest.approx(100.0 * (1 - 0.005) ** 2)  # rounded: 0.1 − ε/2
+    # against the reference cost C_ref (here 1): an excess of ROBUSTNESS_EXCESS_SCALE
+    # (1 %) at one length costs C_ref, 10 % (less the hinge's rounding, ε/2) 100 C_ref
+    assert 0.5 * f[0] ** 2 == pytest.approx(100 * (1 - 0.005) ** 2)
     assert 0.5 * f[1] ** 2 == pytest.approx(1e4)  # unstable: an excess of 1
-    assert np.allclose(pen.residuals(np.ones(3), 4.0), 2.0 * f)  # √C
+    assert np.allclose(pen.residuals(np.ones(3), 4.0), 2.0 * f)  # √C_ref
 
 
 def test_ms_penalty_hinge_is_rounded_with_a_continuous_slope():
