@@ -284,7 +284,7 @@ class MoveAndSettle:
 
 
 #: M_S excess over the hinge (a fraction of it) at one frozen length that costs as much as
-#: the tuning's best start (:class:`RobustnessPenalty`): 1 %.  A soft constraint's
+#: the tuning's costliest start (:class:`RobustnessPenalty`): 1 %.  A soft constraint's
 #: optimum lies past its hinge, by δ ≈ G s²/(2 C_ref) (G = −dC/dx, the objective's pull):
 #: with 10 % the rigid-mass test's (tests/test_tuning.py: the objective is 0 at M_S 2.6)
 #: ended at M_S 2.008, past the verdict's limit; with 1 %, at 1.9813 (δ = 6.5e-4).
@@ -309,10 +309,15 @@ class RobustnessPenalty:
         f_S,kj = √(2 C_ref / N_k) · φ(|S(l_k, f_j)|/h − 1) / s      j = 1…N_k
 
     φ(x) = max(0, x) with its corner rounded over [0, ε] (:data:`HINGE_ROUNDING`),
-    s = :data:`ROBUSTNESS_EXCESS_SCALE`, C_ref the objective's cost of the tuning's best
-    stable start (fixed once per tuning, by :func:`tune_pid`'s screening): an M_S 1 %
-    above the hinge at one length costs as much as that start; below the hinge the block
-    is 0 (the optimum is the objective's).  C_ref, not the cost of not moving: the
+    s = :data:`ROBUSTNESS_EXCESS_SCALE`, C_ref the objective's largest cost over the
+    tuning's stable starts (fixed once per tuning, by :func:`tune_pid`'s screening): an
+    M_S 1 % above the hinge at one length costs as much as that start, an unstable
+    length 10⁴ times as much, more than LM can gain from any start; below the hinge the
+    block is 0 (the optimum is the objective's).  The largest, not the smallest: the
+    best start may be one the constraint excludes (on a 1 kHz drive with one sample of
+    delay, starts at 15 and 40 Hz are unstable at their length and have 1/240 and 1/13000
+    of the 5 Hz start's cost), and against its cost an unstable length was worth taking
+    (tests/test_tuning.py).  C_ref, not the cost of not moving: the
     designs LM reaches cost from ~1e-12 (a placement move inside its band) to a few
     tenths (eq. 17 on saturated steps) of the cost of not moving, and a weight fixed
     against it made the hinge, at the placement study's optima, ~1e11 times stiffer than
@@ -1058,8 +1063,8 @@ def _checked_starts(starts, param: Parametrisation, n_full: int, max_evaluations
 class _Evaluator:
     """``evaluate(θ) -> (residuals, response)``: one simulation, its cost ½ Σ f² appended
     to ``history``.  :meth:`screen` simulates the starts first and fixes the robustness
-    block's reference cost: the objective's cost of the best stable start (the objective's
-    cost of not moving if no start is stable)."""
+    block's reference cost: the objective's largest cost over the stable starts (its cost
+    of not moving if no start is stable; :class:`RobustnessPenalty`)."""
 
     def __init__(self, simulate: Callable[[np.ndarray], Response], param: Parametrisation,
                  penalty: float, history: list[float], max_evaluations: int, objective,
@@ -1090,7 +1095,7 @@ class _Evaluator:
         """One simulation per start (in order); sets :attr:`reference`."""
         sims = [self._simulate(th, k) for k, th in enumerate(thetas)]
         stable = [_half_square(e) for _, _, e, ok in sims if ok]
-        self.reference = min(stable) if stable else _half_square(
+        self.reference = max(stable) if stable else _half_square(
             self.objective.still(sims[0][1].r))
         return [self._finish(g, res, e) for g, res, e, _ in sims]
 

@@ -496,6 +496,37 @@ def test_ms_penalty_profile_block_is_the_excess_of_s_at_every_frequency():
     assert np.all(f[5:] == 0.0)
 
 
+def test_ms_penalty_on_a_settle_cost_converges_onto_the_hinge():
+    """A move_and_settle cost in a band 1e-3 of the stroke (its optimum costs 2e-8 of not
+    moving, as the placement study's) with M_S <= 2 on a 1 kHz drive with one sample of
+    delay, from the study's three starts (two of them unstable there).  Weighed against
+    the cost of not moving (the tuner before issue 19) LM crept along the hinge to 400
+    simulations and ended at a cost 4500 times this optimum's; now it converges onto the
+    hinge in < 100 and stays inside the verdict's limit."""
+    from cddopt.drive import Drive
+    from cddopt.loop_metrics import SensitivityPeaks
+    from cddopt.tuning import RobustnessPenalty, make_objective
+
+    peaks = SensitivityPeaks(_RigidMassModel(), Drive(sample_period=1e-3, delay_samples=1),
+                             [0.4])
+    r = np.where(T > 0.01, 1.0, 0.0)
+
+    def simulate(g):
+        y, ok = pid_double_integrator(g, r)
+        return Resp(r, y, ok)
+
+    obj = make_objective("move_and_settle", band=1e-3, tv_limit=2.0)
+    starts = [box_start(BOX, f) for f in (5.0, 15.0, 40.0)]
+    assert [math.isinf(peaks.m_s(g)[0]) for g in starts] == [False, True, True]
+    res = tune_pid(simulate, starts, lti_parametrisation(BOX), no_metrics,
+                   robustness=RobustnessPenalty(peaks.m_s, 2.0, profile=peaks.profile),
+                   max_evaluations=400, ftol=1e-6, xtol=1e-8, objective=obj)
+    assert res.converged and res.n_evaluations < 100
+    assert 1.98 <= peaks.m_s(res.gains)[0] <= 2.0
+    still = obj.still(r)
+    assert res.cost < 1e-6 * 0.5 * float(still @ still)
+
+
 @pytest.mark.slow
 def test_ms_penalty_moves_the_tuning_to_a_robust_design():
     """On a sampled drive (1 kHz, one sample of delay) the gains that produced the target
