@@ -309,14 +309,15 @@ class RobustnessPenalty:
         f_S,kj = √(2 C_ref / N_k) · φ(|S(l_k, f_j)|/h − 1) / s      j = 1…N_k
 
     φ(x) = max(0, x) with its corner rounded over [0, ε] (:data:`HINGE_ROUNDING`),
-    s = :data:`ROBUSTNESS_EXCESS_SCALE`, C_ref the objective's largest cost over the
-    tuning's stable starts (fixed once per tuning, by :func:`tune_pid`'s screening): an
-    M_S 1 % above the hinge at one length costs as much as that start, an unstable
-    length 10⁴ times as much, more than LM can gain from any start; below the hinge the
-    block is 0 (the optimum is the objective's).  The largest, not the smallest: the
-    best start may be one the constraint excludes (on a 1 kHz drive with one sample of
-    delay, starts at 15 and 40 Hz are unstable at their length and have 1/240 and 1/13000
-    of the 5 Hz start's cost), and against its cost an unstable length was worth taking
+    s = :data:`ROBUSTNESS_EXCESS_SCALE`, C_ref fixed once per tuning by
+    :func:`tune_pid`'s screening: the objective's cost of the best start the constraint
+    admits (stable, M_S within the hinge at every length), or if none does, the largest
+    over the stable starts (an unstable length then costs 10⁴ times every start).  An
+    M_S 1 % above the hinge at one length costs C_ref; below the hinge the block is 0 (the
+    optimum is the objective's).  Not simply the best start: it may be one the
+    constraint excludes (on a 1 kHz drive with one sample of delay, starts at 15 and 40
+    Hz are unstable at their length and have 1/240 and 1/13000 of the 5 Hz start's
+    cost), and against its cost an unstable length was worth taking
     (tests/test_tuning.py).  C_ref, not the cost of not moving: the
     designs LM reaches cost from ~1e-12 (a placement move inside its band) to a few
     tenths (eq. 17 on saturated steps) of the cost of not moving, and a weight fixed
@@ -1063,8 +1064,7 @@ def _checked_starts(starts, param: Parametrisation, n_full: int, max_evaluations
 class _Evaluator:
     """``evaluate(θ) -> (residuals, response)``: one simulation, its cost ½ Σ f² appended
     to ``history``.  :meth:`screen` simulates the starts first and fixes the robustness
-    block's reference cost: the objective's largest cost over the stable starts (its cost
-    of not moving if no start is stable; :class:`RobustnessPenalty`)."""
+    block's reference cost C_ref (:class:`RobustnessPenalty`)."""
 
     def __init__(self, simulate: Callable[[np.ndarray], Response], param: Parametrisation,
                  penalty: float, history: list[float], max_evaluations: int, objective,
@@ -1094,10 +1094,21 @@ class _Evaluator:
     def screen(self, thetas) -> list[tuple[np.ndarray, Response]]:
         """One simulation per start (in order); sets :attr:`reference`."""
         sims = [self._simulate(th, k) for k, th in enumerate(thetas)]
+        rob = self.robustness
+        # the block is √C_ref times its value at C_ref = 1: computed once per start
+        unit = [rob.residuals(g, 1.0) if rob is not None else np.zeros(0)
+                for g, *_ in sims]
         stable = [_half_square(e) for _, _, e, ok in sims if ok]
-        self.reference = max(stable) if stable else _half_square(
-            self.objective.still(sims[0][1].r))
-        return [self._finish(g, res, e) for g, res, e, _ in sims]
+        admitted = [_half_square(e) for (_, _, e, ok), u in zip(sims, unit, strict=True)
+                    if ok and not np.any(u)]
+        self.reference = (min(admitted) if admitted else max(stable) if stable
+                          else _half_square(self.objective.still(sims[0][1].r)))
+        out = []
+        for (_, res, e, _), u in zip(sims, unit, strict=True):
+            f = np.concatenate([e, math.sqrt(self.reference) * u])
+            self.history.append(_half_square(f))
+            out.append((f, res))
+        return out
 
 
 @dataclass(frozen=True, slots=True)
