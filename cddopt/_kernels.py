@@ -431,8 +431,8 @@ def closed_loop_kernel(x0, hs, kidx, th0, dth, r0, r1, f0, f1, ff, nsub, rec, sa
 def cosim_kernel(x0, hs, kidx, th0, dth, r0, r1, f0, f1, ff, nsub, rec, group_ptr, indptr,
                  indices, vals,
                  lknot, interp,
-                 c_enc, c_m, c_c, c_g, gains, wd, fmax, iz_i, iz_d, n1, gauss_seidel,
-                 bw, cw, clamp, bound, out):
+                 c_enc, c_m, c_c, c_g, c_f, cl_on, gains, wd, fmax, iz_i, iz_d, n1,
+                 gauss_seidel, bw, cw, clamp, bound, out):
     """Co-simulation: subsystem 1 = rows [0, n1) (beam + controller), subsystem 2 = rows
     [n1, n) (frame/carriage), exchanging x_c and F_m by zero-order hold at the start
     of each macro step (fine steps ``group_ptr[g] … group_ptr[g+1]``, RK4 each).
@@ -444,7 +444,9 @@ def cosim_kernel(x0, hs, kidx, th0, dth, r0, r1, f0, f1, ff, nsub, rec, group_pt
     Recorded F_m is the controller output (computed with the held x_c).  The LPV
     values are interpolated between length knots at the middle of each fine step.
     The feedforward (``ff``: ``f0``, ``f1`` as in :func:`closed_loop_kernel`) enters
-    the controller's force, the held F_m of the frame included.
+    the controller's force, the held F_m of the frame included.  With a current loop
+    (``cl_on``) its states are in subsystem 1, driven by the controller's force, and the
+    frame's held F_m is its output ``c_f`` x at the start of the macro step.
     """
     n = x0.size
     x = x0.copy()
@@ -470,6 +472,8 @@ def cosim_kernel(x0, hs, kidx, th0, dth, r0, r1, f0, f1, ff, nsub, rec, group_pt
         kp, ki, kd = _gains_at(gains, lb)
         f_hold = _force_ff(bw * r0[s0] - y, cw * r0[s0] - y, x[iz_i], x[iz_d], kp, ki, kd,
                            wd, fmax, f0[s0], ff)
+        if cl_on:
+            f_hold = _dot(c_f, x, n)
         for p in range(n_pass):
             # Gauss–Seidel: the frame/carriage rows first, then beam + controller
             lo = (n1 if p == 0 else 0) if gauss_seidel else 0
@@ -511,6 +515,114 @@ def cosim_kernel(x0, hs, kidx, th0, dth, r0, r1, f0, f1, ff, nsub, rec, group_pt
                         n_done = j + 1
                         if abs(out[j, 3]) > bound or abs(out[j, 2]) > bound:
                             return STATUS_BOUND, n_done
+    return STATUS_OK, n_done
+
+
+@njit(cache=True)
+def _held_rhs(xs, w, kout, n, n1, indptr, indices, v, u1, u2):
+    """Slopes ``A_aug [xs; u]`` of the co-simulation through the drive: rows [0, n1)
+    (beam, PID, current loop) with u = ``u1`` (the held command), rows [n1, n) (frame/
+    carriage) with u = ``u2`` (the F_m held over the macro step)."""
+    for i in range(n):
+        w[i] = xs[i]
+    w[n] = u1
+    _csr_rows(indptr, indices, v, w, kout, 0, n1)
+    w[n] = u2
+    _csr_rows(indptr, indices, v, w, kout, n1, n)
+
+
+@njit(cache=True)
+def _rk4_held(x, h, n1, work, indptr, indices, v, u1, u2):
+    """One classical RK4 step of size h of the linear subsystems with held inputs
+    (:func:`_held_rhs`)."""
+    n = x.size
+    w = work[0]
+    k1 = work[1]
+    k2 = work[2]
+    k3 = work[3]
+    k4 = work[4]
+    xs = work[5]
+    _held_rhs(x, w, k1, n, n1, indptr, indices, v, u1, u2)
+    for i in range(n):
+        xs[i] = x[i] + 0.5 * h * k1[i]
+    _held_rhs(xs, w, k2, n, n1, indptr, indices, v, u1, u2)
+    for i in range(n):
+        xs[i] = x[i] + 0.5 * h * k2[i]
+    _held_rhs(xs, w, k3, n, n1, indptr, indices, v, u1, u2)
+    for i in range(n):
+        xs[i] = x[i] + h * k3[i]
+    _held_rhs(xs, w, k4, n, n1, indptr, indices, v, u1, u2)
+    for i in range(n):
+        x[i] += h / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
+
+
+@njit(cache=True)
+def cosim_sampled_kernel(x0, hs, kidx, th0, dth, r0, r1, f0, f1, ff, nsub, rec, sample_end,
+                         group_ptr, indptr, indices, vals, lknot, interp, enc_idx, enc_val,
+                         optr, oidx, oval, c_f, cl_on, gains, wd, fmax, iz_i, iz_d, n1, ad,
+                         ts, bw, cw, clamp, bound, out, drive_on, dv):
+    """Co-simulation of a sampled controller (the drive, or the plain sampled PID):
+    subsystem 1 = rows [0, n1) (beam, PID states, current loop), subsystem 2 = rows
+    [n1, n) (frame/carriage), exchanging x_c and F_m at the start of each macro step
+    (fine steps ``group_ptr[g] … group_ptr[g+1]``, RK4 each); the macro step divides the
+    sample period, so every sample ``sample_end[s]`` ends a macro step.
+
+    At a sample the controller reads the encoder x_m − x_c of both subsystems at that
+    instant (the exchanged x_c is exact there) and updates, as the fast kernel does
+    (:func:`_drive_sample` through the drive, :func:`_sample` without); its command c
+    is held until the next sample.  Subsystem 1 integrates the beam and the current
+    loop driven by c (exact: c is constant over the macro step); subsystem 2 the frame
+    with F_m held at its value at the start of the macro step (``c_f`` x, the current
+    loop's output, when ``cl_on``; else c): the coupling error, O(H).  Jacobi and
+    Gauss–Seidel coincide here (the controller reads x_c only at the exchanges).
+    The recorded F_m is the held command, as in :func:`closed_loop_kernel`.
+    """
+    n = x0.size
+    x = x0.copy()
+    work = np.zeros((6, n + 1))
+    nnz = indices.size
+    vm = vals[0].copy()
+    st = np.zeros(2, dtype=np.int64)
+    l = lknot[kidx[0]] + th0[0] * (lknot[kidx[0] + 1] - lknot[kidx[0]])
+    kp, ki, kd = _gains_at(gains, l)
+    if drive_on:
+        c = _drive_sample(x, r0[0], enc_idx, enc_val, kp, ki, kd, wd, fmax, iz_i, iz_d, bw,
+                          cw, clamp, ad, ts, f0[0], ff, dv, st)
+    else:
+        c = _sample(x, r0[0], enc_idx, enc_val, kp, ki, kd, wd, fmax, iz_i, iz_d, bw, cw,
+                    clamp, True, ad, ts, f0[0], ff)
+    _record_csr(x, optr, oidx, oval, c, out, 0, iz_i)
+    n_done = 1
+    n_steps = hs.size
+    for g in range(group_ptr.size - 1):
+        f_frame = _dot(c_f, x, n) if cl_on else c
+        for s in range(group_ptr[g], group_ptr[g + 1]):
+            h = hs[s] / nsub
+            kk = kidx[s]
+            la = lknot[kk]
+            dl = lknot[kk + 1] - la
+            for j in range(nsub):
+                if interp:
+                    _interp_vals(vals, kk, th0[s] + (j + 0.5) * dth[s] / nsub, vm, nnz)
+                _rk4_held(x, h, n1, work, indptr, indices, vm, c, f_frame)
+            if sample_end[s]:
+                rnext = r0[s + 1] if s + 1 < n_steps else r1[s]
+                fnext = f0[s + 1] if s + 1 < n_steps else f1[s]
+                kp, ki, kd = _gains_at(gains, la + (th0[s] + dth[s]) * dl)
+                if drive_on:
+                    c = _drive_sample(x, rnext, enc_idx, enc_val, kp, ki, kd, wd, fmax, iz_i,
+                                      iz_d, bw, cw, clamp, ad, ts, fnext, ff, dv, st)
+                else:
+                    c = _sample(x, rnext, enc_idx, enc_val, kp, ki, kd, wd, fmax, iz_i, iz_d,
+                                bw, cw, clamp, True, ad, ts, fnext, ff)
+            if rec[s] >= 0:
+                j = rec[s]
+                _record_csr(x, optr, oidx, oval, c, out, j, iz_i)
+                if _check(out, j) != STATUS_OK:
+                    return STATUS_NONFINITE, j
+                n_done = j + 1
+                if abs(out[j, 3]) > bound or abs(out[j, 2]) > bound:
+                    return STATUS_BOUND, n_done
     return STATUS_OK, n_done
 
 

@@ -61,6 +61,7 @@ stable.  Arrays never contain NaN.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 from typing import Literal
@@ -98,6 +99,7 @@ __all__ = [
     "Simulator",
     "compile_kernels",
     "default_step",
+    "macro_step_problem",
 ]
 
 Coupling = Literal["jacobi", "gauss-seidel"]
@@ -182,6 +184,9 @@ class KernelArgs:
         realisations, the index of each sample's, the noise of each sample (m), the
         encoder resolution (m, 0 exact) and the delay in samples; the kernel's state
         arrays are made fresh for every run (:meth:`drive_data`).
+    c_f : ndarray, shape (n,), or None
+        Co-simulation of a sampled controller: the row of F_m (the current loop's
+        output ``C_cl x_cl``; ``None`` for an ideal force source, F_m = the command).
     """
 
     grid: Grid
@@ -217,6 +222,7 @@ class KernelArgs:
     unrolled_vals: np.ndarray | None = None
     drive_on: bool = False
     drive: tuple = ()
+    c_f: np.ndarray | None = None
 
     def drive_data(self) -> tuple:
         """The kernel's ``dv``: the drive tables with zeroed filter state and delay line."""
@@ -266,9 +272,24 @@ class KernelArgs:
         return (self.x0, g.hs, g.kidx, g.th0, g.dth, g.r0, g.r1, g.f0, g.f1, self.ff, nsub,
                 g.rec, g.group_ptr,
                 self.indptr, self.indices, self.vals, g.lknot, g.interp, self.c_enc,
-                self.c_m, self.c_c, self.c_g, gains, self.wd, self.fmax, self.iz_i,
-                self.iz_d, self.n1, self.gauss_seidel, self.bw, self.cw, self.clamp,
-                self.bound, out)
+                self.c_m, self.c_c, self.c_g, *self._force_row(), gains, self.wd,
+                self.fmax, self.iz_i, self.iz_d, self.n1, self.gauss_seidel, self.bw,
+                self.cw, self.clamp, self.bound, out)
+
+    def _force_row(self) -> tuple[np.ndarray, bool]:
+        """``(c_f, on)``: the co-simulation's row of F_m (zeros and off without one)."""
+        on = self.c_f is not None
+        return (self.c_f if on else np.zeros(self.x0.size)), on
+
+    def cosim_sampled(self, gains: np.ndarray, nsub: int, out: np.ndarray) -> tuple:
+        """Arguments of :func:`cddopt._kernels.cosim_sampled_kernel`."""
+        g = self.grid
+        return (self.x0, g.hs, g.kidx, g.th0, g.dth, g.r0, g.r1, g.f0, g.f1, self.ff, nsub,
+                g.rec, g.sample_end, g.group_ptr, self.indptr, self.indices, self.vals,
+                g.lknot, g.interp, self.enc_idx, self.enc_val, self.optr, self.oidx,
+                self.oval, *self._force_row(), gains, self.wd, self.fmax, self.iz_i, self.iz_d,
+                self.n1, self.ad, self.ts, self.bw, self.cw, self.clamp, self.bound, out,
+                self.drive_on, self.drive_data())
 
 
 class Simulator:
@@ -768,28 +789,51 @@ def default_step(model: ClosedLoopModel) -> float:
                current_limit)
 
 
+def macro_step_problem(macro_step: float, sample_period: float | None) -> str:
+    """Why the co-simulation cannot run macro step ``macro_step`` (s) with a controller
+    sampled at ``sample_period`` (s), or ``''``.
+
+    H must divide T_s (T_s = k H, k = 1, 2, …): the controller's command then changes
+    only at the exchanges, and every sample reads the x_c exchanged at that instant.
+    """
+    if sample_period is None:
+        return ""
+    k = round(sample_period / macro_step)
+    if k >= 1 and abs(k * macro_step - sample_period) <= 1e-9 * sample_period:
+        return ""
+    allowed = ", ".join(f"{sample_period / q:.6g}" for q in (1, 2, 3, 4))
+    return (f"macro_step (--macro-step) H = {macro_step:g} s does not divide the controller's "
+            f"sample period T_s = {sample_period:g} s: the co-simulation exchanges x_c and "
+            f"F_m at every sample, so H must be T_s/k, k = 1, 2, 3, … ({allowed} s, …)")
+
+
 class CosimSimulator(_FixedStep):
     """The paper's co-simulation (module notes); same interface as :class:`FastSimulator`.
 
-    It runs the paper's loop only: a continuous PID on an ideal force source.  A drive
-    (a sampled PID, its delay and filters, a current loop) is refused (ParameterError;
-    a study that asks for one, exit 2 naming ``solver.method``): the co-simulation is
-    the paper's numerical scheme, whose point is the coupling error of holding x_c and
-    F_m over its macro step H (default 1 ms; table 4 of benchmarks/bench_simulate.py).
-    Its frame sees the motor force held for H, a second, coarser zero-order hold of the
-    force the drive already samples (125 µs in configs/paper.yaml) through a current
-    loop of time constant 0.16 ms: the drive's own hold, delay and lag are finer than
-    the exchange, so the scheme would judge its coupling, not the drive.  The ``fast``
-    and ``reference`` solvers run the drive.
+    Subsystem 1 is the beam with the controller, subsystem 2 the frame/carriage; they
+    exchange x_c and F_m by zero-order hold every macro step H.  A continuous PID runs
+    inside subsystem 1 (:func:`cddopt._kernels.cosim_kernel`; the paper's loop), and so
+    does a drive's current loop, driven by the PID's force (the frame is given its
+    output held over H).  A
+    sampled controller — the plain sampled PID, or the drive with its delay, filters,
+    encoder and current loop (docs/model.md §3) — is itself a hold: H must then divide
+    its sample period (:func:`macro_step_problem`), each sample reads the encoder at an
+    exchange, the command is held until the next sample, and the current loop, driven
+    by the held command, is integrated with the beam in subsystem 1, so the beam sees
+    the F_m the fast solver computes; the frame sees that F_m held over H, the only
+    coupling error (:func:`cddopt._kernels.cosim_sampled_kernel`, docs/model.md §2.5).
 
     Parameters
     ----------
-    macro_step : float
-        H, s (default 1 ms): exchange period of x_c and F_m (zero-order hold).
+    macro_step : float, optional
+        H, s: exchange period of x_c and F_m (zero-order hold).  Default: the sample
+        period T_s of a sampled controller (the coarsest H it allows), else 1 ms (the
+        paper's).
     coupling : {"jacobi", "gauss-seidel"}
         Jacobi (default): both subsystems use the exchanged values of the start of the
         macro step; Gauss–Seidel: the frame/carriage first (F_m of the start of the
-        macro step), then beam + controller with the new x_c.
+        macro step), then beam + controller with the new x_c.  A sampled controller
+        reads x_c only at the exchanges: both give the same run.
     """
 
     solver = "cosim"
@@ -801,19 +845,16 @@ class CosimSimulator(_FixedStep):
                  output_dt: float = DEFAULT_OUTPUT_DT,
                  max_step: float | None = None,
                  length_block: float = DEFAULT_LENGTH_BLOCK,
-                 macro_step: float = DEFAULT_MACRO_STEP, coupling: Coupling = "jacobi") -> None:
+                 macro_step: float | None = None, coupling: Coupling = "jacobi") -> None:
+        ts = controller.sample_period if controller is not None else None
+        if macro_step is None:
+            macro_step = ts if ts is not None else DEFAULT_MACRO_STEP
         macro_step = check_positive("macro_step", macro_step)
         if coupling not in ("jacobi", "gauss-seidel"):
             raise ParameterError(f"coupling must be 'jacobi' or 'gauss-seidel', got {coupling!r}")
-        if controller is not None and controller.sample_period is not None:
-            raise ParameterError("the co-simulation (solver cosim) runs the paper's "
-                                 "continuous PID only, not a sampled controller or a drive "
-                                 "(its F_m exchange is itself a hold; CosimSimulator); use "
-                                 "solver fast or reference")
-        if controller is not None and controller.current_loop is not None:
-            raise ParameterError("the co-simulation (solver cosim) runs an ideal force "
-                                 "source only, not a drive current loop (CosimSimulator); "
-                                 "use solver fast or reference")
+        why = macro_step_problem(macro_step, ts)
+        if why:
+            raise ParameterError(why)
         if max_step is None:
             max_step = default_step(ClosedLoopModel(beam, frame, controller))
         super().__init__(beam, frame, reference, length, controller, duration,
@@ -824,9 +865,45 @@ class CosimSimulator(_FixedStep):
         no_rows = np.zeros(0, dtype=np.int64)
         self.kernel_args = self._kernel_args(no_rows, no_rows,
                                              gauss_seidel=coupling == "gauss-seidel")
+        if ts is not None or self.model.cl is not None:
+            self.kernel_args = self._drive_layout(self.kernel_args)
+
+    def _drive_layout(self, args: KernelArgs) -> KernelArgs:
+        """``args`` in the co-simulation layout of a drive (sampled, or with a current
+        loop): states
+        ``[beam, z_i, z_d, current loop | frame/carriage]`` (subsystem 1 contiguous), the
+        frame rows driven by the exchanged F_m (column n) instead of the current loop's
+        states, and ``c_f`` the row of F_m."""
+        m = self.model
+        n, nb, nf = m.n_states, m.n_beam, m.A_f.shape[0]
+        frame = np.arange(nb + 2, nb + 2 + nf)
+        perm = np.concatenate([np.arange(nb + 2), m.i_cl, frame]).astype(np.int64)
+        Aa = m.augmented(self.grid.lknot)
+        if m.cl is not None:  # the frame sees the exchanged F_m, not the current loop
+            Aa[:, frame[:, None], m.i_cl[None, :]] = 0.0
+            Aa[:, frame, n] = m.B_f
+        Aa = Aa[:, perm][:, :, np.append(perm, n)]
+        rows, cols = np.nonzero(np.any(Aa != 0.0, axis=0))
+        c_f = None
+        if m.cl is not None:
+            c_f = np.zeros(n)
+            c_f[nb + 2:nb + 2 + m.i_cl.size] = m.cl.C
+        out_rows = np.vstack([m.c_m, m.c_c, m.c_g])[:, perm]
+        ro, co = np.nonzero(out_rows)
+        enc = m.c_enc[perm]
+        nz = np.nonzero(enc)[0]
+        c = np.ascontiguousarray
+        return dataclasses.replace(
+            args, indptr=c(np.searchsorted(rows, np.arange(n + 1)), dtype=np.int64),
+            indices=c(cols, dtype=np.int64), vals=c(Aa[:, rows, cols], dtype=float),
+            enc_idx=c(nz, dtype=np.int64), enc_val=c(enc[nz], dtype=float),
+            optr=c(np.searchsorted(ro, np.arange(4)), dtype=np.int64),
+            oidx=c(co, dtype=np.int64), oval=c(out_rows[ro, co], dtype=float),
+            c_enc=c(enc), c_m=c(m.c_m[perm]), c_c=c(m.c_c[perm]), c_g=c(m.c_g[perm]),
+            n1=nb + 2 + m.i_cl.size, c_f=c_f)
 
     def run(self, gains: np.ndarray | list[float]) -> SimResult:
-        from cddopt._kernels import cosim_kernel
+        from cddopt._kernels import cosim_kernel, cosim_sampled_kernel
 
         g6 = expand_gains(gains, self.controller.kind)
         nsub, reason, rho = self.substeps(g6)
@@ -835,7 +912,11 @@ class CosimSimulator(_FixedStep):
         if nsub == 0:
             return self.failed_result(reason, info)
         out = np.zeros((self.t.size, 6))
-        status, n_done = cosim_kernel(*self.kernel_args.cosim(g6, nsub, out))
+        if self.controller.sample_period is not None:
+            status, n_done = cosim_sampled_kernel(*self.kernel_args.cosim_sampled(
+                g6, nsub, out))
+        else:
+            status, n_done = cosim_kernel(*self.kernel_args.cosim(g6, nsub, out))
         return self.make_result(out, int(status), int(n_done), reason, info)
 
     def inputs(self) -> dict:
@@ -883,3 +964,4 @@ def compile_kernels() -> None:
         kern(*toy_u.unrolled(np.zeros(6), 1, out))
         SAMPLED_KERNELS[name](*toy_u.unrolled_sampled(np.zeros(6), 1, out))
     K.cosim_kernel(*toy.cosim(np.zeros(6), 1, out))
+    K.cosim_sampled_kernel(*toy.cosim_sampled(np.zeros(6), 1, out))

@@ -1073,18 +1073,11 @@ def _design_problems(study: Study) -> list[tuple[StudyPath, str]]:
 
 
 def _drive_problems(study: Study) -> list[tuple[StudyPath, str]]:
-    """Filters at or above the Nyquist frequency of ``controller.sample_period``; a
-    drive on the co-simulation (:class:`cddopt.fixed_step.CosimSimulator` says why it
-    refuses one)."""
+    """Filters at or above the Nyquist frequency of ``controller.sample_period``; drive
+    settings a continuous controller cannot take.  (Every solver runs the drive; the
+    co-simulation of a study exchanges at its default macro step, the sample period,
+    which divides it: :class:`cddopt.fixed_step.CosimSimulator`.)"""
     ts = study.controller.sample_period
-    cl = study.controller.drive.current_loop_bandwidth_hz
-    if study.solver.method == "cosim" and (ts is not None or cl is not None):
-        what = " and ".join(k for k, on in (("controller.sample_period", ts is not None),
-                                            ("controller.drive.current_loop_bandwidth_hz",
-                                             cl is not None)) if on)
-        return [(("solver", "method"), f"'cosim' (the paper's co-simulation: a continuous "
-                 f"PID, an ideal force source, F_m exchanged once per macro step) cannot run "
-                 f"the drive this study sets ({what}); use 'fast' or 'reference'")]
     if ts is None:
         d = study.controller.drive
         sampled_only = [k for k, on in (("lowpass", d.lowpass is not None),
