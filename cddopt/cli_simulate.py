@@ -92,7 +92,7 @@ class _Request:
     plant: str
     solver: str
     output_dt: float
-    macro_step: float
+    macro_step: float | None
     coupling: str
     #: the controller options given (None: the study's, else the defaults)
     sample_period: float | None
@@ -340,7 +340,9 @@ def simulate(
         help="fast | reference | cosim; default: the study's solver.method.",
         show_default=False)] = None,
     output_dt: Annotated[float, typer.Option(help="Output/TV sample period, s.")] = 1e-4,
-    macro_step: Annotated[float, typer.Option(help="cosim macro step H, s.")] = 1e-3,
+    macro_step: Annotated[float | None, typer.Option(
+        help="cosim macro step H, s; it must divide a sampled controller's period; default: "
+             "the sample period, else 1 ms.", show_default=False)] = None,
     coupling: Annotated[str, typer.Option(help="cosim: jacobi | gauss-seidel.")] = "jacobi",
     sample_period: Annotated[float | None, typer.Option(
         help="Sampled-data controller period T_s, s; default: the study's "
@@ -405,9 +407,19 @@ def _check_bounds(q: _Request) -> None:
     problems += [schema.plausibility_problem("gain", g, f"--gains value {i + 1}")
                  for i, g in enumerate(q.gains)]
     problems.append(schema.simulation_problem(q.duration, _step_of(q), q.output_dt))
+    if q.solver == "cosim" and q.macro_step is not None:
+        from cddopt.fixed_step import macro_step_problem
+
+        problems.append(macro_step_problem(q.macro_step, _sample_period(q)))
     for msg in problems:
         if msg:
             _fail(msg)
+
+
+def _sample_period(q: _Request) -> float | None:
+    """The controller's sample period of ``q``'s simulation, s (None: continuous)."""
+    return q.sample_period or (q.study.controller.sample_period if q.study is not None
+                               else None)
 
 
 def _step_of(q: _Request) -> float:
@@ -416,11 +428,12 @@ def _step_of(q: _Request) -> float:
     and the sample period (the study's rule, :func:`cddopt.study.schema.work_problems`)."""
     f_d = q.derivative_freq_hz or (q.study.controller.derivative_freq_hz
                                    if q.study is not None else 1000.0)
-    period = q.sample_period or (q.study.controller.sample_period if q.study is not None
-                                 else None)
+    period = _sample_period(q)
     steps = [q.max_step or 1e-4, 0.65 / (2 * math.pi * f_d)]
-    if q.solver == "cosim":
-        steps.append(q.macro_step)
+    if q.solver == "cosim":  # its default macro step (CosimSimulator)
+        from cddopt.fixed_step import DEFAULT_MACRO_STEP
+
+        steps.append(q.macro_step or period or DEFAULT_MACRO_STEP)
     if period:
         steps.append(period)
     return min(steps)

@@ -803,8 +803,8 @@ def macro_step_problem(macro_step: float, sample_period: float | None) -> str:
         return ""
     allowed = ", ".join(f"{sample_period / q:.6g}" for q in (1, 2, 3, 4))
     return (f"macro_step (--macro-step) H = {macro_step:g} s does not divide the controller's "
-            f"sample period T_s = {sample_period:g} s: the co-simulation exchanges x_c and "
-            f"F_m at every sample, so H must be T_s/k, k = 1, 2, 3, … ({allowed} s, …)")
+            f"sample period T_s = {sample_period:g} s: every sample must fall on an exchange "
+            f"of x_c and F_m, so H = T_s/k, k = 1, 2, 3, … ({allowed} s, …)")
 
 
 class CosimSimulator(_FixedStep):

@@ -71,7 +71,7 @@ def simulate_closed_loop(
     solver: SolverName = "fast",
     output_dt: float = DEFAULT_OUTPUT_DT,
     max_step: float | None = None,
-    macro_step: float = DEFAULT_MACRO_STEP,
+    macro_step: float | None = None,
     coupling: Coupling = "jacobi",
     rtol: float = 1e-10,
     atol: float = 1e-12,

@@ -59,15 +59,27 @@ def test_simulate_sweep_reduced_and_solvers_agree():
     ref = json.loads(runner.invoke(app, base + ["--length", "0.43", "--plant", "reduced",
                                                 "--solver", "reference"]).stdout)
     assert fast["metrics"]["tv2"] == pytest.approx(ref["metrics"]["tv2"], rel=1e-3)
-    cosim = ["--length", "0.43", "--solver", "cosim", "--macro-step", "1e-4",
-             "--coupling", "gauss-seidel"]
-    # the co-simulation runs the continuous loop only (the paper study's drive is refused)
-    co = runner.invoke(app, base + cosim + ["--study", "paper-continuous"])
+    # the co-simulation runs the paper study's drive (8 kHz, one sample of delay, 1 kHz
+    # current loop) at a macro step dividing its sample period, and agrees with fast
+    at = ["--length", "0.43"]
+    fast_lpv = json.loads(runner.invoke(app, base + at).stdout)
+    cosim = [*at, "--solver", "cosim", "--macro-step", "6.25e-5", "--coupling",
+             "gauss-seidel"]
+    co = runner.invoke(app, base + cosim)
     assert co.exit_code == 0, co.output
-    assert json.loads(co.stdout)["inputs"]["coupling"] == "gauss-seidel"
-    refused = runner.invoke(app, base + cosim)
-    assert refused.exit_code == 2 and "use solver fast or reference" in refused.output, \
-        refused.output
+    out = json.loads(co.stdout)
+    assert out["inputs"]["coupling"] == "gauss-seidel" and out["stable"]
+    assert out["inputs"]["controller"]["drive"]["delay_samples"] == 1
+    assert out["metrics"]["tv2"] == pytest.approx(fast_lpv["metrics"]["tv2"], rel=1e-3)
+    # and the paper's continuous loop (paper-continuous) as before
+    cont = runner.invoke(app, base + cosim[:-4] + ["--study", "paper-continuous"])
+    assert cont.exit_code == 0, cont.output
+    # a macro step that does not divide the sample period: exit 2, one line saying why
+    refused = runner.invoke(app, base + [*at, "--solver", "cosim", "--macro-step", "1e-4"])
+    err = refused.stderr.strip().splitlines()[-1]
+    assert refused.exit_code == 2 and "Traceback" not in refused.output
+    assert err.startswith("error: macro_step (--macro-step) H = 0.0001 s does not divide")
+    assert "T_s = 0.000125 s" in err and "0.000125, 6.25e-05, 4.16667e-05" in err
 
 
 def test_simulate_lpv_controller_and_human_output():

@@ -177,27 +177,3 @@ def test_sampled_unrolled_kernels_are_the_generic_bit_for_bit(lpv, drive):
     a, g = auto.run(GAINS), gen.run(GAINS)
     for sig in ("x_m", "x_c", "x_g", "encoder", "F_m", "z_i"):
         np.testing.assert_array_equal(getattr(a, sig), getattr(g, sig), sig)
-
-
-def test_the_cosimulation_refuses_a_drive_with_its_reason(lpv, tmp_path):
-    """The co-simulation runs the paper's loop only (CosimSimulator says why): a sampled
-    controller or a current loop is refused by the simulator, and a study that asks for
-    one on solver cosim is refused at its solver.method line (exit 2 in the CLI)."""
-    from cddopt.errors import ParameterError
-    from cddopt.fixed_step import CosimSimulator
-    from cddopt.study.errors import StudyFileError
-    from cddopt.study.schema import load_study
-
-    for ctl in (ControllerOptions(sample_period=TS),
-                ControllerOptions(drive=Drive(current_loop_bandwidth_hz=1000.0))):
-        with pytest.raises(ParameterError, match="co-simulation.*use solver fast or reference"):
-            CosimSimulator(lpv, None, step_reference(STROKE), LENGTH, ctl, duration=0.01)
-    CosimSimulator(lpv, None, step_reference(STROKE), LENGTH, ControllerOptions(),
-                   duration=0.01)  # the paper's loop runs
-    p = tmp_path / "s.yaml"
-    p.write_text("name: c\nsolver: {method: cosim}\ncontroller:\n  sample_period: 2.0e-4\n")
-    with pytest.raises(StudyFileError, match=r"s\.yaml:2:.*solver\.method.*cosim.*"
-                       r"controller\.sample_period.*'fast' or 'reference'"):
-        load_study(p)
-    p.write_text("name: c\nsolver: {method: cosim}\n")
-    assert load_study(p).solver.method == "cosim"
