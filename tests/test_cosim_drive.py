@@ -207,3 +207,24 @@ def test_cosim_sampled_kernel_arguments_match_its_signature(lpv):
     assert where["cl_on"] is True and where["drive_on"] is True and where["ts"] == TS
     m = sim.model
     assert where["n1"] == m.n_beam + 2 + m.i_cl.size  # beam, PID, current loop
+
+
+def test_cosim_with_the_drive_and_feedforward(lpv):
+    """A point-to-point move with the force feedforward m̂ a_r + c_v v_r, sampled with the
+    PID as in the fast solver: the feedforward changes the run, and cosim stays with
+    fast (first order in H)."""
+    from cddopt.model import BeamParameters
+    from cddopt.trajectories import point_to_point
+
+    ref = point_to_point([STROKE], dwell=0.05)
+    runs = {}
+    for ffm in (None, BeamParameters().moving_mass(0.012)):
+        ctl = _controller(force_limit=2000.0, feedforward_mass=ffm,
+                          feedforward_viscous=50.0 if ffm else 0.0)
+        args = (lpv, None, ref, LENGTH, ctl)
+        fast = FastSimulator(*args, duration=0.2).run(GAINS)
+        errs = [_err(CosimSimulator(*args, duration=0.2, macro_step=h).run(GAINS), fast)
+                for h in (TS, TS / 4)]
+        assert errs[1] < errs[0] / 3 and errs[1] < 1e-4, (ffm, errs)
+        runs[ffm is not None] = fast
+    assert np.max(np.abs(runs[True].F_m - runs[False].F_m)) > 100.0  # N: it acts
