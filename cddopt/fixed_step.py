@@ -48,7 +48,12 @@ Solvers
     the start of the macro step), Gauss–Seidel as option (frame/carriage first with the
     held F_m, then beam + controller with the frame's new x_c).  Inside a macro step each
     subsystem is integrated by RK4 with the fast step, so the error measured against
-    the reference is the coupling error, O(H).
+    the reference is the coupling error, O(H).  With the drive (docs/model.md §2.5
+    "The co-simulation"): H divides the sample period (default H = T_s), the drive
+    samples at the exchanges, its current loop is integrated with the beam, and the
+    frame gets the current loop's F_m held over H; measured against fast on the paper
+    study's drive (8 kHz, a 0.1 m step at 2 kN): 1.2e-4 of the stroke at H = T_s,
+    5.5e-5 at T_s/2 (tests/test_cosim_drive.py).
 
 Stability
 ---------
