@@ -386,7 +386,7 @@ def _windup_bound(res) -> np.ndarray:
 
 
 @pytest.mark.parametrize("solver", ["fast", "cosim", "reference", "fast-sampled",
-                                    "reference-sampled"])
+                                    "cosim-sampled", "reference-sampled"])
 def test_anti_windup_bounds_the_integral_and_cuts_the_overshoot(solver):
     """A 0.1 m step with F_max = 200 N (saturated most of the run) and a large K_I."""
     lpv = lpv_model(0.012)
