@@ -48,7 +48,7 @@ Solvers
     the start of the macro step), Gauss–Seidel as option (frame/carriage first with the
     held F_m, then beam + controller with the frame's new x_c).  Inside a macro step each
     subsystem is integrated by RK4 with the fast step, so the error measured against
-    the reference is the coupling error, O(H).  With the drive (docs/model.md §2.5
+    the reference is the coupling error, O(H).  With the drive (docs/model.md §2,
     "The co-simulation"): H divides the sample period (default H = T_s), the drive
     samples at the exchanges, its current loop is integrated with the beam, and the
     frame gets the current loop's F_m held over H; measured against fast on the paper
@@ -819,14 +819,15 @@ class CosimSimulator(_FixedStep):
     exchange x_c and F_m by zero-order hold every macro step H.  A continuous PID runs
     inside subsystem 1 (:func:`cddopt._kernels.cosim_kernel`; the paper's loop), and so
     does a drive's current loop, driven by the PID's force (the frame is given its
-    output held over H).  A
-    sampled controller — the plain sampled PID, or the drive with its delay, filters,
-    encoder and current loop (docs/model.md §3) — is itself a hold: H must then divide
-    its sample period (:func:`macro_step_problem`), each sample reads the encoder at an
-    exchange, the command is held until the next sample, and the current loop, driven
-    by the held command, is integrated with the beam in subsystem 1, so the beam sees
-    the F_m the fast solver computes; the frame sees that F_m held over H, the only
-    coupling error (:func:`cddopt._kernels.cosim_sampled_kernel`, docs/model.md §2.5).
+    output held over H).  A sampled controller — the plain sampled PID, or the drive
+    with its delay, filters, encoder and current loop (docs/model.md §3) — is itself a
+    hold: H must then divide its sample period (:func:`macro_step_problem`), each
+    sample reads the encoder at an exchange, the command is held until the next
+    sample, and the current loop, driven by the held command, is integrated with the
+    beam in subsystem 1, so the beam sees the F_m the fast solver computes; the frame
+    sees that F_m held over H, the only coupling error
+    (:func:`cddopt._kernels.cosim_sampled_kernel`; docs/model.md §2, "The
+    co-simulation").
 
     Parameters
     ----------
