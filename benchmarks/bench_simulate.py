@@ -136,8 +136,9 @@ def drive_table(lpv, r, l) -> None:
         print(f"| {name} | {prep:.3f} | {1e3 * med:.2f} | {1e3 * mn:.2f} | {med / base:.2f} "
               f"| {kern} | {n} | {ok} |")
     print("(CPU time, medians of 25 interleaved runs in this process; target: the drive <= "
-          "1.5x continuous.  The 1.5 kHz current loop halves the RK4 step to 50 us: "
-          "h <= 0.65/omega_c, fixed_step.default_step)")
+          "1.5x continuous.  Behind the sampled PID the current loop's states are set to "
+          "their exact held-command solution: its pole does not limit the RK4 step, "
+          "fixed_step.default_step)")
 
 
 def main() -> None:

@@ -67,7 +67,8 @@ def shipped_patterns() -> dict[str, Pattern]:
                                             current_loop_order=order)) if order else None
         lpv = build_lpv(reduced_models(0.012, length_grid(5), n_elements=20, **kw),
                         gripper_output=gout)
-        out[name] = FastSimulator(lpv, controller=ctl, duration=0.01).pattern()
+        out[name] = FastSimulator(lpv, controller=ctl, duration=0.01,
+                                  kernel="generic").pattern()  # (no match needed)
     return out
 
 
@@ -175,7 +176,8 @@ def _slope_lines(ind: str, p: Pattern, kname: str, src: list[str],
                  sampled: bool = False) -> list[str]:
     """Slope ``<kname>i`` of every state at the stage state ``src`` (the CSR product, the
     kinematic rows, the two PID rows with the anti-windup clamp; with ``sampled`` the
-    PID rows are the CSR's empty rows, 0.0, and F_m is the held ``f``)."""
+    PID rows are the CSR's empty rows, 0.0, F_m is the held ``f`` and the current
+    loop's rows have no slope: its states are set exactly, :func:`_cl_lines`)."""
     n = p["n"]
     unit = dict(zip(p["unit_rows"], p["unit_cols"], strict=True))
     w = [*src, "f"]
@@ -184,6 +186,8 @@ def _slope_lines(ind: str, p: Pattern, kname: str, src: list[str],
         terms[i].append(f"v{k} * {w[jcol]}")
     L = []
     for i in range(n):
+        if sampled and i in p["i_cl"]:
+            continue
         if sampled and i in (p["iz_i"], p["iz_d"]):
             L.append(f"{ind}{kname}{i} = 0.0")
         elif i == p["iz_i"]:  # conditional integration (anti-windup clamp)
@@ -272,10 +276,57 @@ def _sampled_sample_lines(ind: str, p: Pattern, X: list[str], r: str, ffv: str,
     return L
 
 
+def _cl_coefficient_lines(p: Pattern) -> list[str]:
+    """The current loop's ``A``, ``B`` read from the values of knot 0 (the entries of
+    :func:`cddopt._kernels.cl_coefficients`, 0.0 where the pattern has none) and the
+    step its propagators were made for (none yet)."""
+    icl, n = p["i_cl"], p["n"]
+    if not icl:
+        return []
+    where = {(i, j): k for k, (i, j) in enumerate(zip(p["rows"], p["cols"], strict=True))}
+
+    def val(i: int, j: int) -> str:
+        k = where.get((i, j))
+        return "0.0" if k is None else f"vals[0, {k}]"
+
+    pad = [*icl, -1][:2]
+    L = [f"    cla{a}{b} = {val(pad[a], pad[b])}" for a in range(2) for b in range(2)]
+    L += [f"    clb{a} = {val(pad[a], n)}" for a in range(2)]
+    L.append("    ph00 = ph01 = ph10 = ph11 = gh0 = gh1 = 0.0")
+    L.append("    pf00 = pf01 = pf10 = pf11 = gf0 = gf1 = 0.0")
+    return L + ["    hcl = -1.0"]
+
+
+def _cl_propagator_lines(p: Pattern) -> list[str]:
+    """Once per step size: Φ, Γ of the current loop over h/2 (``ph*``, ``gh*``) and h
+    (``pf*``, ``gf*``), :func:`cddopt._kernels.cl_propagator`."""
+    if not p["i_cl"]:
+        return []
+    m = len(p["i_cl"])
+    args = f"{m}, cla00, cla01, cla10, cla11, clb0, clb1"
+    return ["        if h != hcl:",
+            f"            ph00, ph01, ph10, ph11, gh0, gh1 = cl_propagator({args}, 0.5 * h)",
+            f"            pf00, pf01, pf10, pf11, gf0, gf1 = cl_propagator({args}, h)",
+            "            hcl = h"]
+
+
+def _cl_lines(ind: str, p: Pattern, q: str) -> list[str]:
+    """``s_cl = Φ x_cl + Γ f`` (``q`` = "h": after h/2, "f": after h), the operations of
+    :func:`cddopt._kernels._cl_exact`."""
+    icl = p["i_cl"]
+    if len(icl) == 1:
+        c = icl[0]
+        return [f"{ind}s{c} = p{q}00 * x{c} + g{q}0 * f"]
+    c0, c1 = icl
+    return [f"{ind}s{c0} = p{q}00 * x{c0} + p{q}01 * x{c1} + g{q}0 * f",
+            f"{ind}s{c1} = p{q}10 * x{c0} + p{q}11 * x{c1} + g{q}1 * f"]
+
+
 def sampled_kernel_source(name: str, p: Pattern) -> str:
     """Source of the sampled-controller kernel ``rk4s_<name>``: the sampled path of
     :func:`cddopt._kernels.closed_loop_kernel` (F_m held between samples, the PID rows
-    zero, the samples by the generic kernel's own functions, through the drive when
+    zero, the current loop's states at their exact value under the held command, the
+    samples by the generic kernel's own functions, through the drive when
     ``drive_on``), same operations in the same order."""
     n, nnz = p["n"], len(p["rows"])
     X = [f"x{i}" for i in range(n)]
@@ -298,28 +349,37 @@ def sampled_kernel_source(name: str, p: Pattern) -> str:
     L += _sampled_sample_lines("    ", p, X, "r0[0]", "f0[0]", "l")
     L += _record_lines("    ", p, X, "0", "fhold")
     L.append("    n_done = 1")
-    L += [f"    v{k} = vals[0, {k}]" for k in range(nnz)]
+    # the current loop's terms are read once as its A, B (_cl_coefficient_lines)
+    live = [k for k in range(nnz) if p["rows"][k] not in p["i_cl"]]
+    L += [f"    v{k} = vals[0, {k}]" for k in live]
+    L += _cl_coefficient_lines(p)
     L += ["    f = fhold",
           "    for s in range(n_steps):",
           "        h = hs[s] / nsub",
           "        kk = kidx[s]",
           "        la = lknot[kk]",
           "        dl = lknot[kk + 1] - la",
-          "        dt_sub = dth[s] / nsub",
-          "        for j in range(nsub):",
+          "        dt_sub = dth[s] / nsub"]
+    L += _cl_propagator_lines(p)
+    L += ["        for j in range(nsub):",
           "            if interp:",
           "                tm = th0[s] + (j + 0.5) * dt_sub"]
     L += [f"                v{k} = vals[kk, {k}] + tm * (vals[kk + 1, {k}] - vals[kk, {k}])"
-          for k in range(nnz)]
+          for k in live]
     read = {j for j in p["cols"] if j < n} | set(p["unit_cols"])  # (no PID at the stages)
+    icl = set(p["i_cl"])
     ind = "            "
     for kname, src, prev in (("a", X, None), ("b", S, ("a", "0.5 * h")),
                              ("c", S, ("b", "0.5 * h")), ("d", S, ("c", "h"))):
         if prev is not None:
             pk, coef = prev
-            L += [f"{ind}s{i} = x{i} + {coef} * {pk}{i}" for i in range(n) if i in read]
+            L += [f"{ind}s{i} = x{i} + {coef} * {pk}{i}" for i in range(n)
+                  if i in read and i not in icl]
+            if icl:
+                L += _cl_lines(ind, p, "f" if kname == "d" else "h")
         L += _slope_lines(ind, p, kname, src, sampled=True)
-    L += [f"{ind}x{i} += h / 6.0 * (a{i} + 2.0 * b{i} + 2.0 * c{i} + d{i})" for i in range(n)]
+    L += [f"{ind}x{i} = s{i}" if i in icl else
+          f"{ind}x{i} += h / 6.0 * (a{i} + 2.0 * b{i} + 2.0 * c{i} + d{i})" for i in range(n)]
     L += ["        if sample_end[s]:",
           "            rnext = r0[s + 1] if s + 1 < n_steps else r1[s]",
           "            fnext = f0[s + 1] if s + 1 < n_steps else f1[s]",
@@ -399,7 +459,14 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from cddopt._kernels import STATUS_BOUND, STATUS_NONFINITE, STATUS_OK, _drive_sample, _sample
+from cddopt._kernels import (
+    STATUS_BOUND,
+    STATUS_NONFINITE,
+    STATUS_OK,
+    _drive_sample,
+    _sample,
+    cl_propagator,
+)
 '''
 
 

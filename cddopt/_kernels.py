@@ -31,6 +31,8 @@ Status codes returned by the kernels: 0 ok, 1 the output left the divergence bou
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numba import njit
 
@@ -83,6 +85,83 @@ def _dot(c, x, n):
     for i in range(n):
         s += c[i] * x[i]
     return s
+
+
+@njit(cache=True)
+def cl_propagator(m, a00, a01, a10, a11, b0, b1, t):
+    """``Φ = e^{A t}`` and ``Γ = A⁻¹ (e^{A t} − I) B`` of the current loop (``m`` = 1 or
+    2 states, ``A = [[a00, a01], [a10, a11]]``, ``B = [b0, b1]``, A invertible: the lag's
+    poles are in the open left half-plane), so that over an interval of constant command
+    u the loop's state is ``x(τ + t) = Φ x(τ) + Γ u`` exactly (module notes).
+
+    Returns ``(Φ00, Φ01, Φ10, Φ11, Γ0, Γ1)`` (the entries of index 1 are 0 for m = 1).
+    For m = 2 the closed form of the 2 × 2 exponential with eigenvalues σ ± jω
+    (``e^{σt} [cos ωt I + sin ωt / ω (A − σ I)]``), σ ± ω (cosh, sinh) or a double σ.
+    A singular A is taken as A = 0 (Φ = I, Γ = t B): only the all-zero values of
+    :func:`cddopt.fixed_step.compile_kernels` make one.
+    """
+    if m == 1:
+        if a00 == 0.0:
+            return 1.0, 0.0, 0.0, 0.0, t * b0, 0.0
+        return math.exp(a00 * t), 0.0, 0.0, 0.0, math.expm1(a00 * t) / a00 * b0, 0.0
+    det = a00 * a11 - a01 * a10
+    if det == 0.0:
+        return 1.0, 0.0, 0.0, 1.0, t * b0, t * b1
+    sig = 0.5 * (a00 + a11)
+    disc = sig * sig - det
+    if disc < 0.0:
+        w = math.sqrt(-disc)
+        c = math.cos(w * t)
+        q = math.sin(w * t) / w
+    elif disc > 0.0:
+        w = math.sqrt(disc)
+        c = math.cosh(w * t)
+        q = math.sinh(w * t) / w
+    else:
+        c = 1.0
+        q = t
+    g = math.exp(sig * t)
+    p00 = g * (c + q * (a00 - sig))
+    p01 = g * q * a01
+    p10 = g * q * a10
+    p11 = g * (c + q * (a11 - sig))
+    # Γ = A⁻¹ (Φ − I) B, A⁻¹ = [[a11, −a01], [−a10, a00]] / det
+    u0 = (p00 - 1.0) * b0 + p01 * b1
+    u1 = p10 * b0 + (p11 - 1.0) * b1
+    return p00, p01, p10, p11, (a11 * u0 - a01 * u1) / det, (a00 * u1 - a10 * u0) / det
+
+
+@njit(cache=True)
+def cl_coefficients(indptr, indices, vals, icl, n):
+    """``(m, a00, a01, a10, a11, b0, b1)``: the current loop's ``A`` and ``B`` read from
+    its rows ``icl`` of ``A_aug`` (values of knot 0: they do not depend on l; column
+    ``n`` is the held command).  Absent entries are 0."""
+    m = icl.size
+    a = np.zeros((2, 2))
+    b = np.zeros(2)
+    for i in range(m):
+        for k in range(indptr[icl[i]], indptr[icl[i] + 1]):
+            c = indices[k]
+            if c == n:
+                b[i] = vals[0, k]
+            for j in range(m):
+                if c == icl[j]:
+                    a[i, j] = vals[0, k]
+    return m, a[0, 0], a[0, 1], a[1, 0], a[1, 1], b[0], b[1]
+
+
+@njit(cache=True, inline="always")
+def _cl_exact(S, X, icl, P, f):
+    """``S[icl] = Φ X[icl] + Γ f``: the current loop's exact state after the time of
+    ``P = (Φ00, Φ01, Φ10, Φ11, Γ0, Γ1)`` (:func:`cl_propagator`) under the held command
+    f (the operations of the unrolled kernels, :mod:`cddopt._kernelgen`)."""
+    if icl.size == 1:
+        S[icl[0]] = P[0] * X[icl[0]] + P[4] * f
+    else:
+        x0 = X[icl[0]]
+        x1 = X[icl[1]]
+        S[icl[0]] = P[0] * x0 + P[1] * x1 + P[4] * f
+        S[icl[1]] = P[2] * x0 + P[3] * x1 + P[5] * f
 
 
 @njit(cache=True)
@@ -319,7 +398,7 @@ def _interp_vals(vals, kk, tm, vm, nnz):
 def closed_loop_kernel(x0, hs, kidx, th0, dth, r0, r1, f0, f1, ff, nsub, rec, sample_end, indptr,
                        indices, vals, unit_rows, unit_cols, lknot, interp, enc_idx, enc_val,
                        optr, oidx, oval, gains, wd, fmax, sampled, iz_i, iz_d, ad, ts, bw, cw,
-                       clamp, bound, out, drive_on, dv):
+                       clamp, bound, out, drive_on, dv, icl):
     """Monolithic RK4 over the fixed grid ``hs`` (each step split in ``nsub``).
 
     Step s lies in the length-knot interval ``kidx[s]``; the LPV values and l are
@@ -335,7 +414,10 @@ def closed_loop_kernel(x0, hs, kidx, th0, dth, r0, r1, f0, f1, ff, nsub, rec, sa
     given sparse (``enc_idx``, ``enc_val``).  Columns of ``out``: x_m, x_c, x_g,
     encoder, F_m, z_i.  ``bw``, ``cw``: set-point weights b, c; ``clamp``: conditional
     integration in saturation.  ``drive_on``: the samples run through the drive
-    (:func:`_drive_sample`, its data ``dv``).  Returns ``(status, n_rows_written)``.
+    (:func:`_drive_sample`, its data ``dv``).  ``icl``: the current loop's states when
+    its command is held (a sampled controller; else empty): they are not integrated by
+    RK4 but set at each stage to their exact value (:func:`cl_propagator`, the held
+    ``fhold``), which the plant rows read.  Returns ``(status, n_rows_written)``.
     """
     n = x0.size
     X = np.zeros(n + 1)  # the state, then F_m (the stage product reads [x; F_m])
@@ -360,6 +442,11 @@ def closed_loop_kernel(x0, hs, kidx, th0, dth, r0, r1, f0, f1, ff, nsub, rec, sa
     nnz = indices.size
     vm = vals[0].copy()  # the LPV values of the (sub-)step, knot 0 while l is constant
     kp, ki, kd = _gains_at(gains, lknot[0])
+    ncl = icl.size
+    m, a00, a01, a10, a11, b0, b1 = cl_coefficients(indptr, indices, vals, icl, n)
+    hcl = -1.0
+    ph = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+    pf = ph
     for s in range(n_steps):
         h = hs[s] / nsub
         kk = kidx[s]
@@ -368,6 +455,10 @@ def closed_loop_kernel(x0, hs, kidx, th0, dth, r0, r1, f0, f1, ff, nsub, rec, sa
         dt_sub = dth[s] / nsub
         dr = (r1[s] - r0[s]) / nsub
         dff = (f1[s] - f0[s]) / nsub
+        if ncl > 0 and h != hcl:
+            ph = cl_propagator(m, a00, a01, a10, a11, b0, b1, 0.5 * h)
+            pf = cl_propagator(m, a00, a01, a10, a11, b0, b1, h)
+            hcl = h
         for j in range(nsub):
             if interp:
                 tm = th0[s] + (j + 0.5) * dt_sub
@@ -386,21 +477,29 @@ def closed_loop_kernel(x0, hs, kidx, th0, dth, r0, r1, f0, f1, ff, nsub, rec, sa
                    fa, ff)
             for i in range(n):
                 S[i] = X[i] + 0.5 * h * k1[i]
+            if ncl > 0:
+                _cl_exact(S, X, icl, ph, fhold)
             _stage(S, k2, indptr, indices, vm, unit_rows, unit_cols, enc_idx, enc_val, n,
                    rmid, kp, ki, kd, wd, fmax, sampled, fhold, iz_i, iz_d, bw, cw, clamp,
                    fmid, ff)
             for i in range(n):
                 S[i] = X[i] + 0.5 * h * k2[i]
+            if ncl > 0:
+                _cl_exact(S, X, icl, ph, fhold)
             _stage(S, k3, indptr, indices, vm, unit_rows, unit_cols, enc_idx, enc_val, n,
                    rmid, kp, ki, kd, wd, fmax, sampled, fhold, iz_i, iz_d, bw, cw, clamp,
                    fmid, ff)
             for i in range(n):
                 S[i] = X[i] + h * k3[i]
+            if ncl > 0:
+                _cl_exact(S, X, icl, pf, fhold)
             _stage(S, k4, indptr, indices, vm, unit_rows, unit_cols, enc_idx, enc_val, n,
                    rb, kp, ki, kd, wd, fmax, sampled, fhold, iz_i, iz_d, bw, cw, clamp,
                    fb, ff)
             for i in range(n):
                 X[i] += h / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
+            for i in range(ncl):  # the exact end value (stage 4's), not RK4's
+                X[icl[i]] = S[icl[i]]
         if sample_end[s] or rec[s] >= 0:
             # right-continuous values at the end of the step
             rnext = r0[s + 1] if s + 1 < n_steps else r1[s]

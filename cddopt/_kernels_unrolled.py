@@ -15,7 +15,14 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from cddopt._kernels import STATUS_BOUND, STATUS_NONFINITE, STATUS_OK, _drive_sample, _sample
+from cddopt._kernels import (
+    STATUS_BOUND,
+    STATUS_NONFINITE,
+    STATUS_OK,
+    _drive_sample,
+    _sample,
+    cl_propagator,
+)
 
 PATTERNS = {
     'lpv_2modes': {
@@ -28,6 +35,7 @@ PATTERNS = {
         'outs': (((11, 1.0),), ((15, 1.0),), ((9, 1.0),)),
         'iz_i': 12,
         'iz_d': 13,
+        'i_cl': (),
     },
     'lpv_2modes_cl1': {
         'n': 19,
@@ -39,6 +47,7 @@ PATTERNS = {
         'outs': (((11, 1.0),), ((15, 1.0),), ((9, 1.0),)),
         'iz_i': 12,
         'iz_d': 13,
+        'i_cl': (18,),
     },
     'lpv_2modes_cl2': {
         'n': 20,
@@ -50,6 +59,7 @@ PATTERNS = {
         'outs': (((11, 1.0),), ((15, 1.0),), ((9, 1.0),)),
         'iz_i': 12,
         'iz_d': 13,
+        'i_cl': (18, 19),
     },
     'lpv_2modes_rd': {
         'n': 16,
@@ -61,6 +71,7 @@ PATTERNS = {
         'outs': (((9, 1.0),), ((13, 1.0),), ((0, 1.0), (2, 1.0), (9, 1.0))),
         'iz_i': 10,
         'iz_d': 11,
+        'i_cl': (),
     },
     'lpv_2modes_rd_cl1': {
         'n': 17,
@@ -72,6 +83,7 @@ PATTERNS = {
         'outs': (((9, 1.0),), ((13, 1.0),), ((0, 1.0), (2, 1.0), (9, 1.0))),
         'iz_i': 10,
         'iz_d': 11,
+        'i_cl': (16,),
     },
     'lpv_2modes_rd_cl2': {
         'n': 18,
@@ -83,6 +95,7 @@ PATTERNS = {
         'outs': (((9, 1.0),), ((13, 1.0),), ((0, 1.0), (2, 1.0), (9, 1.0))),
         'iz_i': 10,
         'iz_d': 11,
+        'i_cl': (16, 17),
     },
 }
 
@@ -1291,8 +1304,15 @@ def rk4s_lpv_2modes_cl1(xinit, hs, kidx, th0, dth, r0, r1, f0, f1, ff, nsub, rec
     v32 = vals[0, 32]
     v33 = vals[0, 33]
     v34 = vals[0, 34]
-    v35 = vals[0, 35]
-    v36 = vals[0, 36]
+    cla00 = vals[0, 35]
+    cla01 = 0.0
+    cla10 = 0.0
+    cla11 = 0.0
+    clb0 = vals[0, 36]
+    clb1 = 0.0
+    ph00 = ph01 = ph10 = ph11 = gh0 = gh1 = 0.0
+    pf00 = pf01 = pf10 = pf11 = gf0 = gf1 = 0.0
+    hcl = -1.0
     f = fhold
     for s in range(n_steps):
         h = hs[s] / nsub
@@ -1300,6 +1320,10 @@ def rk4s_lpv_2modes_cl1(xinit, hs, kidx, th0, dth, r0, r1, f0, f1, ff, nsub, rec
         la = lknot[kk]
         dl = lknot[kk + 1] - la
         dt_sub = dth[s] / nsub
+        if h != hcl:
+            ph00, ph01, ph10, ph11, gh0, gh1 = cl_propagator(1, cla00, cla01, cla10, cla11, clb0, clb1, 0.5 * h)
+            pf00, pf01, pf10, pf11, gf0, gf1 = cl_propagator(1, cla00, cla01, cla10, cla11, clb0, clb1, h)
+            hcl = h
         for j in range(nsub):
             if interp:
                 tm = th0[s] + (j + 0.5) * dt_sub
@@ -1338,8 +1362,6 @@ def rk4s_lpv_2modes_cl1(xinit, hs, kidx, th0, dth, r0, r1, f0, f1, ff, nsub, rec
                 v32 = vals[kk, 32] + tm * (vals[kk + 1, 32] - vals[kk, 32])
                 v33 = vals[kk, 33] + tm * (vals[kk + 1, 33] - vals[kk, 33])
                 v34 = vals[kk, 34] + tm * (vals[kk + 1, 34] - vals[kk, 34])
-                v35 = vals[kk, 35] + tm * (vals[kk + 1, 35] - vals[kk, 35])
-                v36 = vals[kk, 36] + tm * (vals[kk + 1, 36] - vals[kk, 36])
             a0 = 0.0 + v0 * x0 + v1 * x1 + v2 * x18
             a1 = x0
             a2 = 0.0 + v3 * x0 + v4 * x1 + v5 * x2 + v6 * x3 + v7 * x18
@@ -1358,7 +1380,6 @@ def rk4s_lpv_2modes_cl1(xinit, hs, kidx, th0, dth, r0, r1, f0, f1, ff, nsub, rec
             a15 = x17
             a16 = 0.0 + v26 * x14 + v27 * x15 + v28 * x16 + v29 * x17
             a17 = 0.0 + v30 * x14 + v31 * x15 + v32 * x16 + v33 * x17 + v34 * x18
-            a18 = 0.0 + v35 * x18 + v36 * f
             s0 = x0 + 0.5 * h * a0
             s1 = x1 + 0.5 * h * a1
             s2 = x2 + 0.5 * h * a2
@@ -1373,7 +1394,7 @@ def rk4s_lpv_2modes_cl1(xinit, hs, kidx, th0, dth, r0, r1, f0, f1, ff, nsub, rec
             s15 = x15 + 0.5 * h * a15
             s16 = x16 + 0.5 * h * a16
             s17 = x17 + 0.5 * h * a17
-            s18 = x18 + 0.5 * h * a18
+            s18 = ph00 * x18 + gh0 * f
             b0 = 0.0 + v0 * s0 + v1 * s1 + v2 * s18
             b1 = s0
             b2 = 0.0 + v3 * s0 + v4 * s1 + v5 * s2 + v6 * s3 + v7 * s18
@@ -1392,7 +1413,6 @@ def rk4s_lpv_2modes_cl1(xinit, hs, kidx, th0, dth, r0, r1, f0, f1, ff, nsub, rec
             b15 = s17
             b16 = 0.0 + v26 * s14 + v27 * s15 + v28 * s16 + v29 * s17
             b17 = 0.0 + v30 * s14 + v31 * s15 + v32 * s16 + v33 * s17 + v34 * s18
-            b18 = 0.0 + v35 * s18 + v36 * f
             s0 = x0 + 0.5 * h * b0
             s1 = x1 + 0.5 * h * b1
             s2 = x2 + 0.5 * h * b2
@@ -1407,7 +1427,7 @@ def rk4s_lpv_2modes_cl1(xinit, hs, kidx, th0, dth, r0, r1, f0, f1, ff, nsub, rec
             s15 = x15 + 0.5 * h * b15
             s16 = x16 + 0.5 * h * b16
             s17 = x17 + 0.5 * h * b17
-            s18 = x18 + 0.5 * h * b18
+            s18 = ph00 * x18 + gh0 * f
             c0 = 0.0 + v0 * s0 + v1 * s1 + v2 * s18
             c1 = s0
             c2 = 0.0 + v3 * s0 + v4 * s1 + v5 * s2 + v6 * s3 + v7 * s18
@@ -1426,7 +1446,6 @@ def rk4s_lpv_2modes_cl1(xinit, hs, kidx, th0, dth, r0, r1, f0, f1, ff, nsub, rec
             c15 = s17
             c16 = 0.0 + v26 * s14 + v27 * s15 + v28 * s16 + v29 * s17
             c17 = 0.0 + v30 * s14 + v31 * s15 + v32 * s16 + v33 * s17 + v34 * s18
-            c18 = 0.0 + v35 * s18 + v36 * f
             s0 = x0 + h * c0
             s1 = x1 + h * c1
             s2 = x2 + h * c2
@@ -1441,7 +1460,7 @@ def rk4s_lpv_2modes_cl1(xinit, hs, kidx, th0, dth, r0, r1, f0, f1, ff, nsub, rec
             s15 = x15 + h * c15
             s16 = x16 + h * c16
             s17 = x17 + h * c17
-            s18 = x18 + h * c18
+            s18 = pf00 * x18 + gf0 * f
             d0 = 0.0 + v0 * s0 + v1 * s1 + v2 * s18
             d1 = s0
             d2 = 0.0 + v3 * s0 + v4 * s1 + v5 * s2 + v6 * s3 + v7 * s18
@@ -1460,7 +1479,6 @@ def rk4s_lpv_2modes_cl1(xinit, hs, kidx, th0, dth, r0, r1, f0, f1, ff, nsub, rec
             d15 = s17
             d16 = 0.0 + v26 * s14 + v27 * s15 + v28 * s16 + v29 * s17
             d17 = 0.0 + v30 * s14 + v31 * s15 + v32 * s16 + v33 * s17 + v34 * s18
-            d18 = 0.0 + v35 * s18 + v36 * f
             x0 += h / 6.0 * (a0 + 2.0 * b0 + 2.0 * c0 + d0)
             x1 += h / 6.0 * (a1 + 2.0 * b1 + 2.0 * c1 + d1)
             x2 += h / 6.0 * (a2 + 2.0 * b2 + 2.0 * c2 + d2)
@@ -1479,7 +1497,7 @@ def rk4s_lpv_2modes_cl1(xinit, hs, kidx, th0, dth, r0, r1, f0, f1, ff, nsub, rec
             x15 += h / 6.0 * (a15 + 2.0 * b15 + 2.0 * c15 + d15)
             x16 += h / 6.0 * (a16 + 2.0 * b16 + 2.0 * c16 + d16)
             x17 += h / 6.0 * (a17 + 2.0 * b17 + 2.0 * c17 + d17)
-            x18 += h / 6.0 * (a18 + 2.0 * b18 + 2.0 * c18 + d18)
+            x18 = s18
         if sample_end[s]:
             rnext = r0[s + 1] if s + 1 < n_steps else r1[s]
             fnext = f0[s + 1] if s + 1 < n_steps else f1[s]
@@ -2056,10 +2074,15 @@ def rk4s_lpv_2modes_cl2(xinit, hs, kidx, th0, dth, r0, r1, f0, f1, ff, nsub, rec
     v32 = vals[0, 32]
     v33 = vals[0, 33]
     v34 = vals[0, 34]
-    v35 = vals[0, 35]
-    v36 = vals[0, 36]
-    v37 = vals[0, 37]
-    v38 = vals[0, 38]
+    cla00 = vals[0, 35]
+    cla01 = vals[0, 36]
+    cla10 = vals[0, 37]
+    cla11 = 0.0
+    clb0 = 0.0
+    clb1 = vals[0, 38]
+    ph00 = ph01 = ph10 = ph11 = gh0 = gh1 = 0.0
+    pf00 = pf01 = pf10 = pf11 = gf0 = gf1 = 0.0
+    hcl = -1.0
     f = fhold
     for s in range(n_steps):
         h = hs[s] / nsub
@@ -2067,6 +2090,10 @@ def rk4s_lpv_2modes_cl2(xinit, hs, kidx, th0, dth, r0, r1, f0, f1, ff, nsub, rec
         la = lknot[kk]
         dl = lknot[kk + 1] - la
         dt_sub = dth[s] / nsub
+        if h != hcl:
+            ph00, ph01, ph10, ph11, gh0, gh1 = cl_propagator(2, cla00, cla01, cla10, cla11, clb0, clb1, 0.5 * h)
+            pf00, pf01, pf10, pf11, gf0, gf1 = cl_propagator(2, cla00, cla01, cla10, cla11, clb0, clb1, h)
+            hcl = h
         for j in range(nsub):
             if interp:
                 tm = th0[s] + (j + 0.5) * dt_sub
@@ -2105,10 +2132,6 @@ def rk4s_lpv_2modes_cl2(xinit, hs, kidx, th0, dth, r0, r1, f0, f1, ff, nsub, rec
                 v32 = vals[kk, 32] + tm * (vals[kk + 1, 32] - vals[kk, 32])
                 v33 = vals[kk, 33] + tm * (vals[kk + 1, 33] - vals[kk, 33])
                 v34 = vals[kk, 34] + tm * (vals[kk + 1, 34] - vals[kk, 34])
-                v35 = vals[kk, 35] + tm * (vals[kk + 1, 35] - vals[kk, 35])
-                v36 = vals[kk, 36] + tm * (vals[kk + 1, 36] - vals[kk, 36])
-                v37 = vals[kk, 37] + tm * (vals[kk + 1, 37] - vals[kk, 37])
-                v38 = vals[kk, 38] + tm * (vals[kk + 1, 38] - vals[kk, 38])
             a0 = 0.0 + v0 * x0 + v1 * x1 + v2 * x18
             a1 = x0
             a2 = 0.0 + v3 * x0 + v4 * x1 + v5 * x2 + v6 * x3 + v7 * x18
@@ -2127,8 +2150,6 @@ def rk4s_lpv_2modes_cl2(xinit, hs, kidx, th0, dth, r0, r1, f0, f1, ff, nsub, rec
             a15 = x17
             a16 = 0.0 + v26 * x14 + v27 * x15 + v28 * x16 + v29 * x17
             a17 = 0.0 + v30 * x14 + v31 * x15 + v32 * x16 + v33 * x17 + v34 * x18
-            a18 = 0.0 + v35 * x18 + v36 * x19
-            a19 = 0.0 + v37 * x18 + v38 * f
             s0 = x0 + 0.5 * h * a0
             s1 = x1 + 0.5 * h * a1
             s2 = x2 + 0.5 * h * a2
@@ -2143,8 +2164,8 @@ def rk4s_lpv_2modes_cl2(xinit, hs, kidx, th0, dth, r0, r1, f0, f1, ff, nsub, rec
             s15 = x15 + 0.5 * h * a15
             s16 = x16 + 0.5 * h * a16
             s17 = x17 + 0.5 * h * a17
-            s18 = x18 + 0.5 * h * a18
-            s19 = x19 + 0.5 * h * a19
+            s18 = ph00 * x18 + ph01 * x19 + gh0 * f
+            s19 = ph10 * x18 + ph11 * x19 + gh1 * f
             b0 = 0.0 + v0 * s0 + v1 * s1 + v2 * s18
             b1 = s0
             b2 = 0.0 + v3 * s0 + v4 * s1 + v5 * s2 + v6 * s3 + v7 * s18
@@ -2163,8 +2184,6 @@ def rk4s_lpv_2modes_cl2(xinit, hs, kidx, th0, dth, r0, r1, f0, f1, ff, nsub, rec
             b15 = s17
             b16 = 0.0 + v26 * s14 + v27 * s15 + v28 * s16 + v29 * s17
             b17 = 0.0 + v30 * s14 + v31 * s15 + v32 * s16 + v33 * s17 + v34 * s18
-            b18 = 0.0 + v35 * s18 + v36 * s19
-            b19 = 0.0 + v37 * s18 + v38 * f
             s0 = x0 + 0.5 * h * b0
             s1 = x1 + 0.5 * h * b1
             s2 = x2 + 0.5 * h * b2
@@ -2179,8 +2198,8 @@ def rk4s_lpv_2modes_cl2(xinit, hs, kidx, th0, dth, r0, r1, f0, f1, ff, nsub, rec
             s15 = x15 + 0.5 * h * b15
             s16 = x16 + 0.5 * h * b16
             s17 = x17 + 0.5 * h * b17
-            s18 = x18 + 0.5 * h * b18
-            s19 = x19 + 0.5 * h * b19
+            s18 = ph00 * x18 + ph01 * x19 + gh0 * f
+            s19 = ph10 * x18 + ph11 * x19 + gh1 * f
             c0 = 0.0 + v0 * s0 + v1 * s1 + v2 * s18
             c1 = s0
             c2 = 0.0 + v3 * s0 + v4 * s1 + v5 * s2 + v6 * s3 + v7 * s18
@@ -2199,8 +2218,6 @@ def rk4s_lpv_2modes_cl2(xinit, hs, kidx, th0, dth, r0, r1, f0, f1, ff, nsub, rec
             c15 = s17
             c16 = 0.0 + v26 * s14 + v27 * s15 + v28 * s16 + v29 * s17
             c17 = 0.0 + v30 * s14 + v31 * s15 + v32 * s16 + v33 * s17 + v34 * s18
-            c18 = 0.0 + v35 * s18 + v36 * s19
-            c19 = 0.0 + v37 * s18 + v38 * f
             s0 = x0 + h * c0
             s1 = x1 + h * c1
             s2 = x2 + h * c2
@@ -2215,8 +2232,8 @@ def rk4s_lpv_2modes_cl2(xinit, hs, kidx, th0, dth, r0, r1, f0, f1, ff, nsub, rec
             s15 = x15 + h * c15
             s16 = x16 + h * c16
             s17 = x17 + h * c17
-            s18 = x18 + h * c18
-            s19 = x19 + h * c19
+            s18 = pf00 * x18 + pf01 * x19 + gf0 * f
+            s19 = pf10 * x18 + pf11 * x19 + gf1 * f
             d0 = 0.0 + v0 * s0 + v1 * s1 + v2 * s18
             d1 = s0
             d2 = 0.0 + v3 * s0 + v4 * s1 + v5 * s2 + v6 * s3 + v7 * s18
@@ -2235,8 +2252,6 @@ def rk4s_lpv_2modes_cl2(xinit, hs, kidx, th0, dth, r0, r1, f0, f1, ff, nsub, rec
             d15 = s17
             d16 = 0.0 + v26 * s14 + v27 * s15 + v28 * s16 + v29 * s17
             d17 = 0.0 + v30 * s14 + v31 * s15 + v32 * s16 + v33 * s17 + v34 * s18
-            d18 = 0.0 + v35 * s18 + v36 * s19
-            d19 = 0.0 + v37 * s18 + v38 * f
             x0 += h / 6.0 * (a0 + 2.0 * b0 + 2.0 * c0 + d0)
             x1 += h / 6.0 * (a1 + 2.0 * b1 + 2.0 * c1 + d1)
             x2 += h / 6.0 * (a2 + 2.0 * b2 + 2.0 * c2 + d2)
@@ -2255,8 +2270,8 @@ def rk4s_lpv_2modes_cl2(xinit, hs, kidx, th0, dth, r0, r1, f0, f1, ff, nsub, rec
             x15 += h / 6.0 * (a15 + 2.0 * b15 + 2.0 * c15 + d15)
             x16 += h / 6.0 * (a16 + 2.0 * b16 + 2.0 * c16 + d16)
             x17 += h / 6.0 * (a17 + 2.0 * b17 + 2.0 * c17 + d17)
-            x18 += h / 6.0 * (a18 + 2.0 * b18 + 2.0 * c18 + d18)
-            x19 += h / 6.0 * (a19 + 2.0 * b19 + 2.0 * c19 + d19)
+            x18 = s18
+            x19 = s19
         if sample_end[s]:
             rnext = r0[s + 1] if s + 1 < n_steps else r1[s]
             fnext = f0[s + 1] if s + 1 < n_steps else f1[s]
@@ -3467,8 +3482,15 @@ def rk4s_lpv_2modes_rd_cl1(xinit, hs, kidx, th0, dth, r0, r1, f0, f1, ff, nsub, 
     v29 = vals[0, 29]
     v30 = vals[0, 30]
     v31 = vals[0, 31]
-    v32 = vals[0, 32]
-    v33 = vals[0, 33]
+    cla00 = vals[0, 32]
+    cla01 = 0.0
+    cla10 = 0.0
+    cla11 = 0.0
+    clb0 = vals[0, 33]
+    clb1 = 0.0
+    ph00 = ph01 = ph10 = ph11 = gh0 = gh1 = 0.0
+    pf00 = pf01 = pf10 = pf11 = gf0 = gf1 = 0.0
+    hcl = -1.0
     f = fhold
     for s in range(n_steps):
         h = hs[s] / nsub
@@ -3476,6 +3498,10 @@ def rk4s_lpv_2modes_rd_cl1(xinit, hs, kidx, th0, dth, r0, r1, f0, f1, ff, nsub, 
         la = lknot[kk]
         dl = lknot[kk + 1] - la
         dt_sub = dth[s] / nsub
+        if h != hcl:
+            ph00, ph01, ph10, ph11, gh0, gh1 = cl_propagator(1, cla00, cla01, cla10, cla11, clb0, clb1, 0.5 * h)
+            pf00, pf01, pf10, pf11, gf0, gf1 = cl_propagator(1, cla00, cla01, cla10, cla11, clb0, clb1, h)
+            hcl = h
         for j in range(nsub):
             if interp:
                 tm = th0[s] + (j + 0.5) * dt_sub
@@ -3511,8 +3537,6 @@ def rk4s_lpv_2modes_rd_cl1(xinit, hs, kidx, th0, dth, r0, r1, f0, f1, ff, nsub, 
                 v29 = vals[kk, 29] + tm * (vals[kk + 1, 29] - vals[kk, 29])
                 v30 = vals[kk, 30] + tm * (vals[kk + 1, 30] - vals[kk, 30])
                 v31 = vals[kk, 31] + tm * (vals[kk + 1, 31] - vals[kk, 31])
-                v32 = vals[kk, 32] + tm * (vals[kk + 1, 32] - vals[kk, 32])
-                v33 = vals[kk, 33] + tm * (vals[kk + 1, 33] - vals[kk, 33])
             a0 = 0.0 + v0 * x0 + v1 * x1 + v2 * x16
             a1 = 0.0 + v3 * x0 + v4 * x16
             a2 = 0.0 + v5 * x2 + v6 * x3 + v7 * x16
@@ -3529,7 +3553,6 @@ def rk4s_lpv_2modes_rd_cl1(xinit, hs, kidx, th0, dth, r0, r1, f0, f1, ff, nsub, 
             a13 = x15
             a14 = 0.0 + v23 * x12 + v24 * x13 + v25 * x14 + v26 * x15
             a15 = 0.0 + v27 * x12 + v28 * x13 + v29 * x14 + v30 * x15 + v31 * x16
-            a16 = 0.0 + v32 * x16 + v33 * f
             s0 = x0 + 0.5 * h * a0
             s1 = x1 + 0.5 * h * a1
             s2 = x2 + 0.5 * h * a2
@@ -3543,7 +3566,7 @@ def rk4s_lpv_2modes_rd_cl1(xinit, hs, kidx, th0, dth, r0, r1, f0, f1, ff, nsub, 
             s13 = x13 + 0.5 * h * a13
             s14 = x14 + 0.5 * h * a14
             s15 = x15 + 0.5 * h * a15
-            s16 = x16 + 0.5 * h * a16
+            s16 = ph00 * x16 + gh0 * f
             b0 = 0.0 + v0 * s0 + v1 * s1 + v2 * s16
             b1 = 0.0 + v3 * s0 + v4 * s16
             b2 = 0.0 + v5 * s2 + v6 * s3 + v7 * s16
@@ -3560,7 +3583,6 @@ def rk4s_lpv_2modes_rd_cl1(xinit, hs, kidx, th0, dth, r0, r1, f0, f1, ff, nsub, 
             b13 = s15
             b14 = 0.0 + v23 * s12 + v24 * s13 + v25 * s14 + v26 * s15
             b15 = 0.0 + v27 * s12 + v28 * s13 + v29 * s14 + v30 * s15 + v31 * s16
-            b16 = 0.0 + v32 * s16 + v33 * f
             s0 = x0 + 0.5 * h * b0
             s1 = x1 + 0.5 * h * b1
             s2 = x2 + 0.5 * h * b2
@@ -3574,7 +3596,7 @@ def rk4s_lpv_2modes_rd_cl1(xinit, hs, kidx, th0, dth, r0, r1, f0, f1, ff, nsub, 
             s13 = x13 + 0.5 * h * b13
             s14 = x14 + 0.5 * h * b14
             s15 = x15 + 0.5 * h * b15
-            s16 = x16 + 0.5 * h * b16
+            s16 = ph00 * x16 + gh0 * f
             c0 = 0.0 + v0 * s0 + v1 * s1 + v2 * s16
             c1 = 0.0 + v3 * s0 + v4 * s16
             c2 = 0.0 + v5 * s2 + v6 * s3 + v7 * s16
@@ -3591,7 +3613,6 @@ def rk4s_lpv_2modes_rd_cl1(xinit, hs, kidx, th0, dth, r0, r1, f0, f1, ff, nsub, 
             c13 = s15
             c14 = 0.0 + v23 * s12 + v24 * s13 + v25 * s14 + v26 * s15
             c15 = 0.0 + v27 * s12 + v28 * s13 + v29 * s14 + v30 * s15 + v31 * s16
-            c16 = 0.0 + v32 * s16 + v33 * f
             s0 = x0 + h * c0
             s1 = x1 + h * c1
             s2 = x2 + h * c2
@@ -3605,7 +3626,7 @@ def rk4s_lpv_2modes_rd_cl1(xinit, hs, kidx, th0, dth, r0, r1, f0, f1, ff, nsub, 
             s13 = x13 + h * c13
             s14 = x14 + h * c14
             s15 = x15 + h * c15
-            s16 = x16 + h * c16
+            s16 = pf00 * x16 + gf0 * f
             d0 = 0.0 + v0 * s0 + v1 * s1 + v2 * s16
             d1 = 0.0 + v3 * s0 + v4 * s16
             d2 = 0.0 + v5 * s2 + v6 * s3 + v7 * s16
@@ -3622,7 +3643,6 @@ def rk4s_lpv_2modes_rd_cl1(xinit, hs, kidx, th0, dth, r0, r1, f0, f1, ff, nsub, 
             d13 = s15
             d14 = 0.0 + v23 * s12 + v24 * s13 + v25 * s14 + v26 * s15
             d15 = 0.0 + v27 * s12 + v28 * s13 + v29 * s14 + v30 * s15 + v31 * s16
-            d16 = 0.0 + v32 * s16 + v33 * f
             x0 += h / 6.0 * (a0 + 2.0 * b0 + 2.0 * c0 + d0)
             x1 += h / 6.0 * (a1 + 2.0 * b1 + 2.0 * c1 + d1)
             x2 += h / 6.0 * (a2 + 2.0 * b2 + 2.0 * c2 + d2)
@@ -3639,7 +3659,7 @@ def rk4s_lpv_2modes_rd_cl1(xinit, hs, kidx, th0, dth, r0, r1, f0, f1, ff, nsub, 
             x13 += h / 6.0 * (a13 + 2.0 * b13 + 2.0 * c13 + d13)
             x14 += h / 6.0 * (a14 + 2.0 * b14 + 2.0 * c14 + d14)
             x15 += h / 6.0 * (a15 + 2.0 * b15 + 2.0 * c15 + d15)
-            x16 += h / 6.0 * (a16 + 2.0 * b16 + 2.0 * c16 + d16)
+            x16 = s16
         if sample_end[s]:
             rnext = r0[s + 1] if s + 1 < n_steps else r1[s]
             fnext = f0[s + 1] if s + 1 < n_steps else f1[s]
@@ -4186,10 +4206,15 @@ def rk4s_lpv_2modes_rd_cl2(xinit, hs, kidx, th0, dth, r0, r1, f0, f1, ff, nsub, 
     v29 = vals[0, 29]
     v30 = vals[0, 30]
     v31 = vals[0, 31]
-    v32 = vals[0, 32]
-    v33 = vals[0, 33]
-    v34 = vals[0, 34]
-    v35 = vals[0, 35]
+    cla00 = vals[0, 32]
+    cla01 = vals[0, 33]
+    cla10 = vals[0, 34]
+    cla11 = 0.0
+    clb0 = 0.0
+    clb1 = vals[0, 35]
+    ph00 = ph01 = ph10 = ph11 = gh0 = gh1 = 0.0
+    pf00 = pf01 = pf10 = pf11 = gf0 = gf1 = 0.0
+    hcl = -1.0
     f = fhold
     for s in range(n_steps):
         h = hs[s] / nsub
@@ -4197,6 +4222,10 @@ def rk4s_lpv_2modes_rd_cl2(xinit, hs, kidx, th0, dth, r0, r1, f0, f1, ff, nsub, 
         la = lknot[kk]
         dl = lknot[kk + 1] - la
         dt_sub = dth[s] / nsub
+        if h != hcl:
+            ph00, ph01, ph10, ph11, gh0, gh1 = cl_propagator(2, cla00, cla01, cla10, cla11, clb0, clb1, 0.5 * h)
+            pf00, pf01, pf10, pf11, gf0, gf1 = cl_propagator(2, cla00, cla01, cla10, cla11, clb0, clb1, h)
+            hcl = h
         for j in range(nsub):
             if interp:
                 tm = th0[s] + (j + 0.5) * dt_sub
@@ -4232,10 +4261,6 @@ def rk4s_lpv_2modes_rd_cl2(xinit, hs, kidx, th0, dth, r0, r1, f0, f1, ff, nsub, 
                 v29 = vals[kk, 29] + tm * (vals[kk + 1, 29] - vals[kk, 29])
                 v30 = vals[kk, 30] + tm * (vals[kk + 1, 30] - vals[kk, 30])
                 v31 = vals[kk, 31] + tm * (vals[kk + 1, 31] - vals[kk, 31])
-                v32 = vals[kk, 32] + tm * (vals[kk + 1, 32] - vals[kk, 32])
-                v33 = vals[kk, 33] + tm * (vals[kk + 1, 33] - vals[kk, 33])
-                v34 = vals[kk, 34] + tm * (vals[kk + 1, 34] - vals[kk, 34])
-                v35 = vals[kk, 35] + tm * (vals[kk + 1, 35] - vals[kk, 35])
             a0 = 0.0 + v0 * x0 + v1 * x1 + v2 * x16
             a1 = 0.0 + v3 * x0 + v4 * x16
             a2 = 0.0 + v5 * x2 + v6 * x3 + v7 * x16
@@ -4252,8 +4277,6 @@ def rk4s_lpv_2modes_rd_cl2(xinit, hs, kidx, th0, dth, r0, r1, f0, f1, ff, nsub, 
             a13 = x15
             a14 = 0.0 + v23 * x12 + v24 * x13 + v25 * x14 + v26 * x15
             a15 = 0.0 + v27 * x12 + v28 * x13 + v29 * x14 + v30 * x15 + v31 * x16
-            a16 = 0.0 + v32 * x16 + v33 * x17
-            a17 = 0.0 + v34 * x16 + v35 * f
             s0 = x0 + 0.5 * h * a0
             s1 = x1 + 0.5 * h * a1
             s2 = x2 + 0.5 * h * a2
@@ -4267,8 +4290,8 @@ def rk4s_lpv_2modes_rd_cl2(xinit, hs, kidx, th0, dth, r0, r1, f0, f1, ff, nsub, 
             s13 = x13 + 0.5 * h * a13
             s14 = x14 + 0.5 * h * a14
             s15 = x15 + 0.5 * h * a15
-            s16 = x16 + 0.5 * h * a16
-            s17 = x17 + 0.5 * h * a17
+            s16 = ph00 * x16 + ph01 * x17 + gh0 * f
+            s17 = ph10 * x16 + ph11 * x17 + gh1 * f
             b0 = 0.0 + v0 * s0 + v1 * s1 + v2 * s16
             b1 = 0.0 + v3 * s0 + v4 * s16
             b2 = 0.0 + v5 * s2 + v6 * s3 + v7 * s16
@@ -4285,8 +4308,6 @@ def rk4s_lpv_2modes_rd_cl2(xinit, hs, kidx, th0, dth, r0, r1, f0, f1, ff, nsub, 
             b13 = s15
             b14 = 0.0 + v23 * s12 + v24 * s13 + v25 * s14 + v26 * s15
             b15 = 0.0 + v27 * s12 + v28 * s13 + v29 * s14 + v30 * s15 + v31 * s16
-            b16 = 0.0 + v32 * s16 + v33 * s17
-            b17 = 0.0 + v34 * s16 + v35 * f
             s0 = x0 + 0.5 * h * b0
             s1 = x1 + 0.5 * h * b1
             s2 = x2 + 0.5 * h * b2
@@ -4300,8 +4321,8 @@ def rk4s_lpv_2modes_rd_cl2(xinit, hs, kidx, th0, dth, r0, r1, f0, f1, ff, nsub, 
             s13 = x13 + 0.5 * h * b13
             s14 = x14 + 0.5 * h * b14
             s15 = x15 + 0.5 * h * b15
-            s16 = x16 + 0.5 * h * b16
-            s17 = x17 + 0.5 * h * b17
+            s16 = ph00 * x16 + ph01 * x17 + gh0 * f
+            s17 = ph10 * x16 + ph11 * x17 + gh1 * f
             c0 = 0.0 + v0 * s0 + v1 * s1 + v2 * s16
             c1 = 0.0 + v3 * s0 + v4 * s16
             c2 = 0.0 + v5 * s2 + v6 * s3 + v7 * s16
@@ -4318,8 +4339,6 @@ def rk4s_lpv_2modes_rd_cl2(xinit, hs, kidx, th0, dth, r0, r1, f0, f1, ff, nsub, 
             c13 = s15
             c14 = 0.0 + v23 * s12 + v24 * s13 + v25 * s14 + v26 * s15
             c15 = 0.0 + v27 * s12 + v28 * s13 + v29 * s14 + v30 * s15 + v31 * s16
-            c16 = 0.0 + v32 * s16 + v33 * s17
-            c17 = 0.0 + v34 * s16 + v35 * f
             s0 = x0 + h * c0
             s1 = x1 + h * c1
             s2 = x2 + h * c2
@@ -4333,8 +4352,8 @@ def rk4s_lpv_2modes_rd_cl2(xinit, hs, kidx, th0, dth, r0, r1, f0, f1, ff, nsub, 
             s13 = x13 + h * c13
             s14 = x14 + h * c14
             s15 = x15 + h * c15
-            s16 = x16 + h * c16
-            s17 = x17 + h * c17
+            s16 = pf00 * x16 + pf01 * x17 + gf0 * f
+            s17 = pf10 * x16 + pf11 * x17 + gf1 * f
             d0 = 0.0 + v0 * s0 + v1 * s1 + v2 * s16
             d1 = 0.0 + v3 * s0 + v4 * s16
             d2 = 0.0 + v5 * s2 + v6 * s3 + v7 * s16
@@ -4351,8 +4370,6 @@ def rk4s_lpv_2modes_rd_cl2(xinit, hs, kidx, th0, dth, r0, r1, f0, f1, ff, nsub, 
             d13 = s15
             d14 = 0.0 + v23 * s12 + v24 * s13 + v25 * s14 + v26 * s15
             d15 = 0.0 + v27 * s12 + v28 * s13 + v29 * s14 + v30 * s15 + v31 * s16
-            d16 = 0.0 + v32 * s16 + v33 * s17
-            d17 = 0.0 + v34 * s16 + v35 * f
             x0 += h / 6.0 * (a0 + 2.0 * b0 + 2.0 * c0 + d0)
             x1 += h / 6.0 * (a1 + 2.0 * b1 + 2.0 * c1 + d1)
             x2 += h / 6.0 * (a2 + 2.0 * b2 + 2.0 * c2 + d2)
@@ -4369,8 +4386,8 @@ def rk4s_lpv_2modes_rd_cl2(xinit, hs, kidx, th0, dth, r0, r1, f0, f1, ff, nsub, 
             x13 += h / 6.0 * (a13 + 2.0 * b13 + 2.0 * c13 + d13)
             x14 += h / 6.0 * (a14 + 2.0 * b14 + 2.0 * c14 + d14)
             x15 += h / 6.0 * (a15 + 2.0 * b15 + 2.0 * c15 + d15)
-            x16 += h / 6.0 * (a16 + 2.0 * b16 + 2.0 * c16 + d16)
-            x17 += h / 6.0 * (a17 + 2.0 * b17 + 2.0 * c17 + d17)
+            x16 = s16
+            x17 = s17
         if sample_end[s]:
             rnext = r0[s + 1] if s + 1 < n_steps else r1[s]
             fnext = f0[s + 1] if s + 1 < n_steps else f1[s]

@@ -62,7 +62,7 @@ stable.  Arrays never contain NaN.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Literal
 
 import numpy as np
@@ -182,6 +182,10 @@ class KernelArgs:
         realisations, the index of each sample's, the noise of each sample (m), the
         encoder resolution (m, 0 exact) and the delay in samples; the kernel's state
         arrays are made fresh for every run (:meth:`drive_data`).
+    icl : ndarray of int64
+        The current loop's states when its command is held (a sampled controller), set
+        to their exact value at each RK4 stage instead of integrated (:mod:`cddopt._kernels`,
+        :func:`~cddopt._kernels.cl_propagator`); empty otherwise.
     """
 
     grid: Grid
@@ -217,6 +221,7 @@ class KernelArgs:
     unrolled_vals: np.ndarray | None = None
     drive_on: bool = False
     drive: tuple = ()
+    icl: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
 
     def drive_data(self) -> tuple:
         """The kernel's ``dv``: the drive tables with zeroed filter state and delay line."""
@@ -237,13 +242,14 @@ class KernelArgs:
                 g.lknot, g.interp, self.enc_idx, self.enc_val, self.optr, self.oidx,
                 self.oval, gains, self.wd, self.fmax, self.sampled, self.iz_i, self.iz_d,
                 self.ad, self.ts, self.bw, self.cw, self.clamp, self.bound, out, self.drive_on,
-                self.drive_data())
+                self.drive_data(), self.icl)
 
     def batch(self, gains: np.ndarray, nsub: int, out: np.ndarray, status: np.ndarray,
               n_done: np.ndarray) -> tuple:
         """Arguments of :func:`cddopt._kernels.closed_loop_batch_kernel` (``gains``
         shape (k, 6), ``out`` (k, n_out, 6), ``status``/``n_done`` (k,))."""
-        return (*self.closed_loop(gains, nsub, out), status, n_done)
+        # (no icl: a held current loop's rows run one by one, FastSimulator.run_batch)
+        return (*self.closed_loop(gains, nsub, out)[:-1], status, n_done)
 
     def unrolled(self, gains: np.ndarray, nsub: int, out: np.ndarray) -> tuple:
         """Arguments of an unrolled kernel ``rk4_<name>`` (:mod:`cddopt._kernels_unrolled`)."""
@@ -491,7 +497,8 @@ class _FixedStep(Simulator):
             bound=self.bound,
             c_enc=m.c_enc, c_m=m.c_m, c_c=m.c_c, c_g=m.c_g, n1=m.n_sub1,
             gauss_seidel=gauss_seidel, unrolled_vals=unrolled_vals,
-            drive_on=self._drive is not None, drive=self._drive or ())
+            drive_on=self._drive is not None, drive=self._drive or (),
+            icl=np.ascontiguousarray(m.i_cl if ts is not None else [], dtype=np.int64))
 
     def substeps(self, gains6: np.ndarray) -> tuple[int, str, float]:
         """``(nsub, reason, ρ)`` of the 6 gains: RK4 sub-steps per step (0: refused), an
@@ -617,7 +624,8 @@ class FastSimulator(_FixedStep):
         Number of states ``n``, the (row, column) of every product term of
         ``ẋ = A_aug [x; F_m; e]`` in CSR order (``rows``, ``cols``), the kinematic rows
         (``unit_rows``, ``unit_cols``), the encoder and output rows (index, coefficient;
-        ``enc``, ``outs``), the PID state indices (``iz_i``, ``iz_d``).  The unrolled
+        ``enc``, ``outs``), the PID state indices (``iz_i``, ``iz_d``), the current
+        loop's states (``i_cl``, empty for an ideal force source).  The unrolled
         kernels are generated from it (:mod:`cddopt._kernelgen`) and matched against it.
         """
         n = int(self.model.n_states)
@@ -637,6 +645,7 @@ class FastSimulator(_FixedStep):
             "outs": outs,
             "iz_i": int(self.model.iz_i),
             "iz_d": int(self.model.iz_d),
+            "i_cl": tuple(int(i) for i in self.model.i_cl),
         }
 
     def _match_unrolled(self) -> tuple[str, object, np.ndarray] | None:
@@ -653,7 +662,7 @@ class FastSimulator(_FixedStep):
         except ImportError:  # only while the module is being generated
             return None
         mine = self.pattern()
-        same = ("n", "unit_rows", "unit_cols", "enc", "outs", "iz_i", "iz_d")
+        same = ("n", "unit_rows", "unit_cols", "enc", "outs", "iz_i", "iz_d", "i_cl")
         for name, pat in U.PATTERNS.items():
             if any(mine[k] != pat[k] for k in same):
                 continue
@@ -710,12 +719,14 @@ class FastSimulator(_FixedStep):
         rows of a loop through the drive: the batch kernel has no per-row drive state
         (filters, delay line), and the drive's loops of the shipped patterns (no current
         loop, or one of first or second order) run on unrolled kernels, faster one by
-        one than the batch would be.
+        one than the batch would be; and so are those of a sampled loop with a current
+        loop (its exact held-command solution is in the single kernel only).
         """
         from cddopt._kernels import closed_loop_batch_kernel
 
         G = np.atleast_2d(np.asarray(gains, dtype=float))
-        if G.shape[0] < BATCH_MIN_ROWS or self.unrolled_kernel is not None or self._drive:
+        if (G.shape[0] < BATCH_MIN_ROWS or self.unrolled_kernel is not None or self._drive
+                or self.kernel_args.icl.size):
             return [self.run(row) for row in G]
         g6 = np.ascontiguousarray(np.stack([expand_gains(row, self.controller.kind)
                                             for row in G]))
@@ -746,8 +757,12 @@ class FastSimulator(_FixedStep):
 
 
 def default_step(model: ClosedLoopModel) -> float:
-    """Default RK4 step of the fast solver, s: ``min(100 µs, 0.65/ω_d, 0.5/ω_beam,
-    0.65/ω_c)``, ω_c the drive's current-loop bandwidth (a pole as fast as ω_d).
+    """Default RK4 step of the fast solver, s: ``min(100 µs, 0.65/ω_d, 0.5/ω_beam)``,
+    and ``0.65/ω_c`` with a current loop of bandwidth ω_c behind a *continuous* PID
+    (its pole, as fast as ω_d, is then integrated by RK4).  Behind a sampled PID the
+    command is held between samples and the kernels set the current loop's states to
+    their exact solution (:func:`cddopt._kernels.cl_propagator`): its pole does not
+    limit the step.
 
     ω_d is the derivative-filter corner (rad/s) and ω_beam the modulus of the
     stiffest in-loop beam pole at the shortest length of the model (its second mode).
@@ -763,7 +778,8 @@ def default_step(model: ClosedLoopModel) -> float:
     beam_limit = 0.5 / w_beam if w_beam > 0 else math.inf
     d = model.controller.drive
     current_limit = (0.65 / (2 * math.pi * d.current_loop_bandwidth_hz)
-                     if d is not None and d.current_loop_bandwidth_hz is not None else math.inf)
+                     if d is not None and d.current_loop_bandwidth_hz is not None
+                     and model.controller.sample_period is None else math.inf)
     return min(DEFAULT_STEP, 0.65 / float(model.controller.derivative_omega), beam_limit,
                current_limit)
 

@@ -45,15 +45,22 @@ def lpv():
     return build_lpv(reduced_models(0.012, length_grid(5), n_elements=20))
 
 
-def _plant(lpv):
+def _lag(drive: Drive):
+    """The current loop's lag written from its definition (−3 dB at the bandwidth)."""
+    w = 2 * math.pi * drive.current_loop_bandwidth_hz
+    if drive.current_loop_order == 1:
+        return control.ss(control.tf([w], [1.0, w]))
+    return control.ss(control.tf([w * w], [1.0, math.sqrt(2.0) * w, w * w]))
+
+
+def _plant(lpv, drive: Drive = DRIVE):
     """Command → (encoder, gripper) of the plant at LENGTH with the current loop, ZOH."""
     m = ClosedLoopModel(lpv, None, ControllerOptions())
     Aa = m.augmented([LENGTH])[0]
     keep = np.setdiff1d(np.arange(m.n_states), [m.iz_i, m.iz_d])
     A, B = Aa[np.ix_(keep, keep)], Aa[keep, m.n_states]
     C = np.vstack([m.c_enc[keep], m.c_g[keep]])
-    w = 2 * math.pi * DRIVE.current_loop_bandwidth_hz
-    lag = control.ss(control.tf([w], [1.0, w]))
+    lag = _lag(drive)
     P = control.series(lag, control.ss(A, B.reshape(-1, 1), C, np.zeros((2, 1))))
     return control.sample_system(P, TS, "zoh")
 
@@ -69,15 +76,15 @@ def _pid(b: float, c: float, wd: float):
     return control.ss(A, B, C, D, TS)
 
 
-def _yardstick(lpv, n: int, b: float = 1.0, c: float = 0.0):
+def _yardstick(lpv, n: int, b: float = 1.0, c: float = 0.0, drive: Drive = DRIVE):
     wd = 2 * math.pi * 1000.0
-    fc = filter_chain_ss(DRIVE, discrete=True)
+    fc = filter_chain_ss(drive, discrete=True)
     filt = control.ss(fc.A, fc.B.reshape(-1, 1), fc.C.reshape(1, -1), [[fc.D]], TS)
     delay = control.ss([[0.0]], [[1.0]], [[1.0]], [[0.0]], TS)
     pid = control.ss(_pid(b, c, wd), inputs=["r", "y"], outputs=["u"], name="pid")
     filt = control.ss(filt, inputs=["u"], outputs=["w"], name="filt")
     delay = control.ss(delay, inputs=["w"], outputs=["v"], name="delay")
-    plant = control.ss(_plant(lpv), inputs=["v"], outputs=["y", "xg"], name="plant")
+    plant = control.ss(_plant(lpv, drive), inputs=["v"], outputs=["y", "xg"], name="plant")
     loop = control.interconnect([pid, filt, delay, plant], inplist=["r"],
                                 outlist=["y", "xg"])
     t = np.arange(n) * TS
@@ -85,19 +92,35 @@ def _yardstick(lpv, n: int, b: float = 1.0, c: float = 0.0):
     return t, res.outputs[0], res.outputs[1]
 
 
-@pytest.mark.parametrize("solver", ["fast", pytest.param("reference", marks=pytest.mark.slow)])
-def test_sampled_loop_with_delay_and_filters_matches_python_control(lpv, solver):
+#: current loops (bandwidth Hz, order) the fast solver is checked with at its 100 µs
+#: step: the shipped 1 kHz first-order one, a faster one (its pole, 9.4e3 rad/s, above
+#: the 0.65/h = 6.5e3 rad/s an RK4 of the current loop could follow: the kernels use
+#: its exact held-command solution) and second-order ones
+CURRENT_LOOPS = [(1000.0, 1), (1500.0, 1), (1000.0, 2), (1500.0, 2)]
+
+
+@pytest.mark.parametrize("solver,current_loop",
+                         [("fast", cl) for cl in CURRENT_LOOPS]
+                         + [pytest.param("reference", (1500.0, 1), marks=pytest.mark.slow)],
+                         ids=[f"fast-{f:g}Hz-o{o}" for f, o in CURRENT_LOOPS] + ["reference"])
+def test_sampled_loop_with_delay_and_filters_matches_python_control(lpv, solver,
+                                                                    current_loop):
+    import dataclasses
+
     T = 0.15
     n = int(round(T / TS)) + 1
-    t, y_ref, xg_ref = _yardstick(lpv, n)
-    ctl = ControllerOptions(sample_period=TS, setpoint_weight_d=0.0, drive=DRIVE)
+    drive = dataclasses.replace(DRIVE, current_loop_bandwidth_hz=current_loop[0],
+                                current_loop_order=current_loop[1])
+    t, y_ref, xg_ref = _yardstick(lpv, n, drive=drive)
+    ctl = ControllerOptions(sample_period=TS, setpoint_weight_d=0.0, drive=drive)
     cls = FastSimulator if solver == "fast" else ReferenceSimulator
     res = cls(lpv, None, step_reference(STROKE), LENGTH, ctl, duration=T).run(GAINS)
     assert res.stable
     k = np.round(t / 1e-4).astype(int)  # the output rows at the sample instants
     np.testing.assert_allclose(res.t[k], t, rtol=0, atol=1e-12)
-    assert np.max(np.abs(res.encoder[k] - y_ref)) < 1e-4 * STROKE
-    assert np.max(np.abs(res.x_g[k] - xg_ref)) < 1e-4 * STROKE
+    err = max(np.max(np.abs(res.encoder[k] - y_ref)), np.max(np.abs(res.x_g[k] - xg_ref)))
+    print(f"{solver} {current_loop}: step {res.info.get('max_step')} s, error {err:.3g} m")
+    assert err < 1e-4 * STROKE
     # and the drive changes the answer: the same loop without delay and filters
     ideal = FastSimulator(lpv, None, step_reference(STROKE), LENGTH,
                           ControllerOptions(sample_period=TS, setpoint_weight_d=0.0),
@@ -201,3 +224,61 @@ def test_the_cosimulation_refuses_a_drive_with_its_reason(lpv, tmp_path):
         load_study(p)
     p.write_text("name: c\nsolver: {method: cosim}\n")
     assert load_study(p).solver.method == "cosim"
+
+
+@pytest.mark.parametrize("order,bw", [(1, 1000.0), (2, 1500.0), (2, 20.0)])
+def test_the_current_loop_propagator_is_the_matrix_exponential(order, bw):
+    """Φ = e^{At}, Γ = ∫₀ᵗ e^{Aτ} dτ B against scipy's expm of the augmented matrix
+    [[A, B], [0, 0]] (a lag of the drive; and an A with real distinct eigenvalues)."""
+    from scipy.linalg import expm
+
+    from cddopt._kernels import cl_propagator
+    from cddopt.drive import current_loop_ss
+
+    A, B = (current_loop_ss(Drive(current_loop_bandwidth_hz=bw, current_loop_order=order))
+            [:2] if bw != 20.0 else (np.array([[-300.0, 40.0], [10.0, -900.0]]),
+                                     np.array([2.0, -5.0])))
+    m = A.shape[0]
+    a = np.zeros((2, 2))
+    a[:m, :m] = A
+    b = np.zeros(2)
+    b[:m] = B
+    for t in (5e-5, 1e-4, 1.25e-4):
+        M = np.zeros((m + 1, m + 1))
+        M[:m, :m], M[:m, m] = A, B
+        E = expm(M * t)
+        got = np.array(cl_propagator(m, a[0, 0], a[0, 1], a[1, 0], a[1, 1], b[0], b[1], t))
+        phi = got[:4].reshape(2, 2)[:m, :m]
+        np.testing.assert_allclose(phi, E[:m, :m], rtol=1e-12, atol=1e-14)
+        np.testing.assert_allclose(got[4:4 + m], E[:m, m], rtol=1e-11,
+                                   atol=1e-13 * np.max(np.abs(E[:m, m])))
+
+
+def test_a_held_current_loop_is_not_integrated_and_does_not_cap_the_step(lpv):
+    """Behind a sampled PID the current loop's pole does not shorten the step (its
+    states are exact); behind a continuous PID it does (RK4 integrates it)."""
+    from cddopt.fixed_step import DEFAULT_STEP, default_step
+
+    cl = Drive(sample_period=1e-4, current_loop_bandwidth_hz=1500.0)
+    held = ClosedLoopModel(lpv, None, ControllerOptions(sample_period=1e-4, drive=cl))
+    cont = ClosedLoopModel(lpv, None, ControllerOptions(
+        drive=Drive(current_loop_bandwidth_hz=1500.0)))
+    assert default_step(held) == min(DEFAULT_STEP, 0.65 / (2 * math.pi * 1000.0))
+    assert default_step(cont) == pytest.approx(0.65 / (2 * math.pi * 1500.0), rel=1e-15)
+
+
+def test_batch_rows_of_a_held_current_loop_are_the_single_runs(lpv):
+    """run_batch of a sampled loop with a current loop (no delay line: not the drive's
+    own path) gives each row's single run bit for bit (generic kernel)."""
+    from cddopt.trajectories import default_varying_case
+
+    r, l = default_varying_case(0.2)
+    ctl = ControllerOptions(sample_period=TS, drive=Drive(
+        sample_period=TS, delay_samples=0, current_loop_bandwidth_hz=1500.0,
+        current_loop_order=2))
+    sim = FastSimulator(lpv, None, r, l, ctl, duration=0.2, kernel="generic")
+    G = np.array(GAINS) * np.linspace(0.8, 1.2, 8)[:, None]
+    for row, res in zip(G, sim.run_batch(G), strict=True):
+        one = sim.run(row)
+        for sig in ("x_m", "x_c", "x_g", "encoder", "F_m", "z_i"):
+            np.testing.assert_array_equal(getattr(res, sig), getattr(one, sig), sig)
