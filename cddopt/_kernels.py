@@ -25,6 +25,14 @@ profile, whose acceleration is piecewise linear); it is added to F_u after the P
 terms, so that with ``ff`` false the operations are those without feedforward, bit
 for bit.  A sampled controller samples it with the PID.
 
+Current loop: behind a sampled PID the command c of the drive's current loop is held
+between samples, so its states (``icl``, 1 or 2) have the closed form
+``x_cl(τ + σ) = e^{Aσ} x_cl(τ) + A⁻¹(e^{Aσ} − I) B c`` (:func:`cl_propagator`).  The
+sampled path sets them to it at every RK4 stage (σ = 0, h/2, h) and at the end of the
+step instead of integrating them; the plant rows read F_m = C x_cl from them, so the
+current loop's pole does not limit the step (docs/model.md §3).  Behind a continuous
+PID they are integrated by RK4 with the rest.
+
 Status codes returned by the kernels: 0 ok, 1 the output left the divergence bound,
 2 a state became non-finite.
 """

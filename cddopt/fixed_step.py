@@ -40,7 +40,10 @@ Solvers
     ρ(A_cl)·h > 2.5 (RK4's limit is 2.78) each step is split in ``nsub`` sub-steps
     (≤ 64), beyond that the run is flagged unstable.  The gripper chain must stay in
     the same integrator as the motor chain: x_g and x_m are separate double integrals
-    of a_g and a_m, and any difference in how they see F_m makes x_g drift.
+    of a_g and a_m, and any difference in how they see F_m makes x_g drift.  A drive's
+    current loop behind a sampled PID is not integrated: its states take their exact
+    value under the held command at every RK4 stage (:mod:`cddopt._kernels`), so its
+    pole does not limit the step (:func:`default_step`).
 ``cosim``
     The paper's co-simulation: subsystem 1 (beam + PID) and subsystem 2 (frame/
     carriage) advanced separately over a fixed macro step H (default 1 ms), exchanging

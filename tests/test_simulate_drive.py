@@ -282,3 +282,27 @@ def test_batch_rows_of_a_held_current_loop_are_the_single_runs(lpv):
         one = sim.run(row)
         for sig in ("x_m", "x_c", "x_g", "encoder", "F_m", "z_i"):
             np.testing.assert_array_equal(getattr(res, sig), getattr(one, sig), sig)
+
+
+@pytest.mark.slow  # ~20 s per case: the reference (DOP853) on a varying length
+@pytest.mark.parametrize("bw,order", [(1000.0, 1), (1500.0, 2)])
+def test_fast_and_reference_agree_through_the_drive_on_a_varying_length(lpv, bw, order):
+    """The exact held-command current loop of the fast kernels against the reference,
+    which integrates the current loop as an ODE with the plant: configs/paper.yaml's
+    8 kHz and one sample of delay, a low-pass and a scheduled notch, unit pulses while
+    l sweeps (measured 1.1e-6 and 2.4e-6 m)."""
+    from cddopt.trajectories import default_varying_case
+
+    T = 0.2
+    r, l = default_varying_case(T)
+    d = Drive(sample_period=1.25e-4, delay_samples=1, current_loop_bandwidth_hz=bw,
+              current_loop_order=order, lowpass=LowPass(freq_hz=1200.0),
+              notches=(Notch(scheduled=True),))
+    c = ControllerOptions(sample_period=1.25e-4, drive=d, force_limit=2000.0)
+    ref = ReferenceSimulator(lpv, None, r, l, c, duration=T).run(GAINS)
+    fast = FastSimulator(lpv, None, r, l, c, duration=T).run(GAINS)
+    assert fast.info["kernel"] == f"unrolled:lpv_2modes_cl{order}"
+    assert fast.stable and ref.stable
+    stroke = float(np.max(np.abs(ref.r)))
+    for sig in ("x_m", "x_c", "x_g", "encoder"):
+        assert np.max(np.abs(getattr(fast, sig) - getattr(ref, sig))) < 1e-4 * stroke, sig
