@@ -375,7 +375,7 @@ def sampled_kernel_source(name: str, p: Pattern) -> str:
             pk, coef = prev
             L += [f"{ind}s{i} = x{i} + {coef} * {pk}{i}" for i in range(n)
                   if i in read and i not in icl]
-            if icl:
+            if icl and kname != "c":  # (stage c: s_cl still holds stage b's, the same)
                 L += _cl_lines(ind, p, "f" if kname == "d" else "h")
         L += _slope_lines(ind, p, kname, src, sampled=True)
     L += [f"{ind}x{i} = s{i}" if i in icl else

@@ -1429,7 +1429,6 @@ def rk4s_lpv_2modes_cl1(xinit, hs, kidx, th0, dth, r0, r1, f0, f1, ff, nsub, rec
             s15 = x15 + 0.5 * h * b15
             s16 = x16 + 0.5 * h * b16
             s17 = x17 + 0.5 * h * b17
-            s18 = ph00 * x18 + gh0 * f
             c0 = 0.0 + v0 * s0 + v1 * s1 + v2 * s18
             c1 = s0
             c2 = 0.0 + v3 * s0 + v4 * s1 + v5 * s2 + v6 * s3 + v7 * s18
@@ -2200,8 +2199,6 @@ def rk4s_lpv_2modes_cl2(xinit, hs, kidx, th0, dth, r0, r1, f0, f1, ff, nsub, rec
             s15 = x15 + 0.5 * h * b15
             s16 = x16 + 0.5 * h * b16
             s17 = x17 + 0.5 * h * b17
-            s18 = ph00 * x18 + ph01 * x19 + gh0 * f
-            s19 = ph10 * x18 + ph11 * x19 + gh1 * f
             c0 = 0.0 + v0 * s0 + v1 * s1 + v2 * s18
             c1 = s0
             c2 = 0.0 + v3 * s0 + v4 * s1 + v5 * s2 + v6 * s3 + v7 * s18
@@ -3598,7 +3595,6 @@ def rk4s_lpv_2modes_rd_cl1(xinit, hs, kidx, th0, dth, r0, r1, f0, f1, ff, nsub, 
             s13 = x13 + 0.5 * h * b13
             s14 = x14 + 0.5 * h * b14
             s15 = x15 + 0.5 * h * b15
-            s16 = ph00 * x16 + gh0 * f
             c0 = 0.0 + v0 * s0 + v1 * s1 + v2 * s16
             c1 = 0.0 + v3 * s0 + v4 * s16
             c2 = 0.0 + v5 * s2 + v6 * s3 + v7 * s16
@@ -4323,8 +4319,6 @@ def rk4s_lpv_2modes_rd_cl2(xinit, hs, kidx, th0, dth, r0, r1, f0, f1, ff, nsub, 
             s13 = x13 + 0.5 * h * b13
             s14 = x14 + 0.5 * h * b14
             s15 = x15 + 0.5 * h * b15
-            s16 = ph00 * x16 + ph01 * x17 + gh0 * f
-            s17 = ph10 * x16 + ph11 * x17 + gh1 * f
             c0 = 0.0 + v0 * s0 + v1 * s1 + v2 * s16
             c1 = 0.0 + v3 * s0 + v4 * s16
             c2 = 0.0 + v5 * s2 + v6 * s3 + v7 * s16
