@@ -10,14 +10,19 @@ JSON output (``--json``): exactly one object with the keys
 ``stable``        bool, the one verdict (:func:`stability_verdict`: at a
                   constant length the frozen loop's closed-loop poles, else the
                   simulator's divergence guard); ``reason`` why not ("" if stable);
-``frozen_loop``   for a constant length: gain_margin (ratio), gain_margin_db,
-                  phase_margin_deg, crossover_freq_hz,
-                  m_s, m_t, order, poles_real, poles_imag (rad/s), stable, ``loop``
-                  ("as simulated", or "continuous PID without the drive" for a run
-                  through a drive: the drive's own loop is in the tables and ``show``),
-                  and ``tv_bound`` = the check M_T ≤ TV1 ≤ (2n+1) M_T (step reference,
-                  unsaturated run of the continuous loop only); ``null`` for a varying
-                  length;
+``frozen_loop``   for a constant length, the loop the run goes through, named by
+                  ``loop``.  The idealised loop (continuous PID, no drive):
+                  ``loop`` "as simulated", gain_margin (ratio), gain_margin_db,
+                  phase_margin_deg, crossover_freq_hz, m_s, m_t, order, poles_real,
+                  poles_imag (rad/s), stable (the one verdict) and ``tv_bound`` = the
+                  check M_T ≤ TV1 ≤ (2n+1) M_T (step reference, unsaturated run).  A
+                  run through a drive: ``loop`` "drive", ``drive`` (in words), length
+                  and the drive loop's margins by the tables' function and under their
+                  names (:func:`drive_loop_record`: first_crossover_hz,
+                  last_crossover_hz, n_crossovers, gain_margin_db, phase_margin_deg,
+                  delay_margin_s, m_s, m_s_length, m_t, frozen_stable, loop_sampled, …)
+                  and ``crossovers`` (every 0 dB crossing: freq_hz, phase_margin_deg,
+                  delay_margin_s); ``null`` for a varying length;
 ``solver_info``   step, number of steps, sub-steps, …;
 ``flags``         what disagrees with the study followed (:func:`result_flags`);
 ``wall_s``        seconds of the simulation itself: the gain-independent preparation and
@@ -281,8 +286,11 @@ def _trajectory(q: _Request, ref_kind: str, lo: float, hi: float):
                  else varying_length(q.duration, (lo, hi)))
 
 
-#: The ``frozen_loop.loop`` of a run through a drive: its frozen metrics are not the run's.
+#: The ``frozen_loop.loop`` of the continuous PID's loop without the drive (``show`` of a
+#: design that runs through a drive: its frozen metrics are not the run's).
 CONTINUOUS_LOOP = "continuous PID without the drive"
+#: The ``frozen_loop.loop`` of a run through a drive: the loop the run goes through.
+DRIVE_LOOP = "drive"
 
 
 def _runs_ideal_loop(sim) -> bool:
@@ -292,23 +300,51 @@ def _runs_ideal_loop(sim) -> bool:
     return opts.sample_period is None and (opts.drive is None or opts.drive.ideal)
 
 
+def drive_loop_record(sim, gains, length: float) -> dict[str, Any]:
+    """The frozen margins at ``length`` (m) of the loop a run through a drive goes
+    through (the sampled PID, its delay and filters, the current loop), by the function
+    the tables use (:func:`cddopt.study.design.design_margins`, under the tables' column
+    names): the first and last 0 dB crossing and how many, GM (dB), the smallest PM and
+    delay margin, M_S, M_T, ``frozen_stable`` (its closed-loop poles), and every 0 dB
+    crossing with its PM and delay margin (``crossovers``)."""
+    import numpy as np
+
+    from cddopt.drive import Drive
+    from cddopt.study.design import design_margins
+
+    c = sim.controller
+    drive = c.drive if c.drive is not None else Drive(sample_period=c.sample_period)
+    worst, per = design_margins(sim, np.asarray(gains, float), drive, np.array([length]))
+    rec: dict[str, Any] = {"loop": DRIVE_LOOP, "drive": _drive_words(drive),
+                           "length": float(length), **worst}
+    rec["frozen_stable"] = bool(worst["frozen_stable"])
+    rec["loop_sampled"] = bool(worst["loop_sampled"])
+    rec["n_crossovers"] = int(worst["n_crossovers"])
+    del rec["margin_lengths"]  # (one: the run's length)
+    rec["crossovers"] = [
+        {"freq_hz": float(f), "phase_margin_deg": float(pm), "delay_margin_s": float(dm)}
+        for f, pm, dm in zip(per["crossover_hz"][0], per["crossover_pm_deg"][0],
+                             per["crossover_dm_s"][0], strict=True) if not np.isnan(f)]
+    return rec
+
+
 def _outcome(q: _Request, sim, res, ref_kind: str) -> tuple[dict, bool, str, dict | None]:
-    """Step 7: metrics, the one stability verdict and the frozen-loop record."""
+    """Step 7: metrics, the one stability verdict and the frozen-loop record: the
+    continuous loop's (python-control, with the TV bound check) for the idealised loop,
+    the drive's loop (:func:`drive_loop_record`) for a run through a drive."""
     metrics = quietly(lambda: res.metrics().as_dict())
     frozen = None
     fm = quietly(sim.frozen_metrics, q.gains) if q.length is not None else None
     stable, reason = stability_verdict(res, fm, ki_at(q.gains, q.controller, q.length))
+    if fm is not None and not _runs_ideal_loop(sim):
+        return metrics, stable, reason, quietly(drive_loop_record, sim, q.gains, q.length)
     if fm is not None:
         frozen = fm.as_dict()
         frozen["stable"] = stable  # the one verdict (a K_I = 0 integrator pole at 0 aside)
         frozen["gain_margin_db"] = gain_margin_db(frozen["gain_margin"])
-        # fm is the continuous loop's (PID and plant, no drive): say so when the run went
-        # through a drive (the drive's own loop: `cddopt show` and the tables)
-        ideal = _runs_ideal_loop(sim)
-        frozen["loop"] = "as simulated" if ideal else CONTINUOUS_LOOP
-        # the bound is of that loop's T: it says nothing of a saturated run, nor of a
-        # run through a sampled drive (delay, current loop)
-        if ref_kind == "step" and stable and ideal and not metrics.get("saturated_fraction"):
+        frozen["loop"] = "as simulated"
+        # the bound is of that loop's T: it says nothing of a saturated run
+        if ref_kind == "step" and stable and not metrics.get("saturated_fraction"):
             frozen["tv_bound"] = fm.tv_bound_check(metrics["tv1"])
     return metrics, stable, reason, frozen
 
@@ -536,7 +572,9 @@ def _print_simulation(q: _Request, inputs: dict, ref_kind: str, length_range, ti
                f"{metrics['settling_time_gripper']:.4g} s (after the last reference jump)")
     typer.echo(f"RMS gripper error {metrics['rms_gripper_error']:.4g} m, peak force "
                f"{metrics['peak_force']:.4g} N")
-    if frozen is not None:
+    if frozen is not None and frozen["loop"] == DRIVE_LOOP:
+        typer.echo(_fmt_drive_loop(frozen))
+    elif frozen is not None:
         typer.echo(_fmt_frozen(frozen))
         if "tv_bound" in frozen:
             b = frozen["tv_bound"]
@@ -614,6 +652,36 @@ def numba_notice() -> None:
         return
     typer.echo("compiling the simulation kernels once (numba, ~15-30 s); later runs load "
                "them from the cache", err=True)
+
+
+def _drive_words(d) -> str:
+    """The drive in words: sampling, delay, current loop, filters, encoder."""
+    parts = [f"PID sampled at {1e-3 / d.sample_period:.4g} kHz, delay {d.delay_samples} "
+             f"sample{'s' if d.delay_samples != 1 else ''}" if d.sampled else "continuous PID"]
+    if d.current_loop_bandwidth_hz is not None:
+        parts.append(f"current loop {d.current_loop_bandwidth_hz:g} Hz "
+                     f"(order {d.current_loop_order})")
+    if d.lowpass is not None:
+        parts.append(f"low-pass {d.lowpass.freq_hz:g} Hz")
+    parts += [("scheduled notch" if n.scheduled else f"notch {n.freq_hz:g} Hz")
+              for n in d.notches]
+    return ", ".join(parts)
+
+
+def _fmt_drive_loop(rec: dict) -> str:
+    """The drive's loop frozen at the run's length (:func:`drive_loop_record`): its
+    margins, then every 0 dB crossing with its PM and delay margin."""
+    xs = rec["crossovers"]
+    head = (f"drive loop frozen at l = {rec['length']:g} m ({rec['drive']}): first 0 dB "
+            f"crossing {rec['first_crossover_hz']:.4g} Hz, last "
+            f"{rec['last_crossover_hz']:.4g} Hz; GM {rec['gain_margin_db']:.3g} dB, PM "
+            f"{rec['phase_margin_deg']:.3g} deg, delay margin "
+            f"{1e3 * rec['delay_margin_s']:.3g} ms, M_S {rec['m_s']:.3g}, M_T "
+            f"{rec['m_t']:.3g}; closed loop {'stable' if rec['frozen_stable'] else 'UNSTABLE'}")
+    each = "; ".join(f"{x['freq_hz']:.4g} Hz (PM {x['phase_margin_deg']:.3g} deg, delay "
+                     f"margin {1e3 * x['delay_margin_s']:.3g} ms)" for x in xs)
+    return head + f"\n  {len(xs)} 0 dB crossing{'s' if len(xs) != 1 else ''}" + (
+        f": {each}" if xs else "")
 
 
 def _fmt_frozen(frozen: dict) -> str:
@@ -706,6 +774,9 @@ def _show_record(run_dir: Path, d) -> dict[str, Any]:
         frozen = d.frozen.as_dict()
         frozen["stable"] = stable
         frozen["gain_margin_db"] = gain_margin_db(frozen["gain_margin"])
+        # the continuous loop's: not the run's when the design runs through a drive (whose
+        # loop is in the metrics, as in the tables)
+        frozen["loop"] = "as simulated" if _runs_ideal_loop(d.sim) else CONTINUOUS_LOOP
     return {"run": str(run_dir), "design": d.job_id, "role": d.role, "radius": d.radius,
             "controller": d.controller, "trajectory": d.trajectory,
             "fixed_length": d.fixed_length, "variant": d.variant, "gains": d.gains,
