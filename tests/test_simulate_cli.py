@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 import subprocess
 import sys
 
@@ -39,14 +40,21 @@ def test_simulate_step_json(tmp_path):
     fl = out["frozen_loop"]
     assert fl["stable"] and fl["tv_bound"]["lower_ok"] and fl["tv_bound"]["upper_ok"]
     assert out["wall_s"] > 0 and 1 < out["metrics"]["tv1"] < 10
-    # through the drive (sampled, delayed, current loop) the continuous loop's bound is
-    # not the run's, and is not given
+    # through the drive (sampled, delayed, current loop) the frozen loop is the drive's,
+    # and the continuous loop's bound, not the run's, is not given
     drive = json.loads(runner.invoke(app, args + ["paper-no-force-limit"]).stdout)
-    assert drive["stable"] and "tv_bound" not in drive["frozen_loop"]
+    dl = drive["frozen_loop"]
+    assert drive["stable"] and "tv_bound" not in dl
     assert fl["loop"] == "as simulated"
-    assert drive["frozen_loop"]["loop"] == "continuous PID without the drive"
+    assert dl["loop"] == "drive" and dl["loop_sampled"] and dl["frozen_stable"]
+    assert dl["drive"] == "PID sampled at 8 kHz, delay 1 sample, current loop 1000 Hz (order 1)"
+    assert dl["n_crossovers"] == len(dl["crossovers"]) >= 1
+    assert dl["first_crossover_hz"] == dl["crossovers"][0]["freq_hz"]
+    assert dl["last_crossover_hz"] == dl["crossovers"][-1]["freq_hz"]
+    assert dl["phase_margin_deg"] == min(abs(x["phase_margin_deg"]) for x in dl["crossovers"])
     text = runner.invoke(app, args[:-2] + ["--study", "paper-no-force-limit"]).stdout
-    assert "frozen loop of the continuous PID (without the drive of this run)" in text
+    assert "drive loop frozen at l = 0.43 m (PID sampled at 8 kHz" in text
+    assert "frozen loop of the continuous PID" not in text
 
 
 def test_simulate_sweep_reduced_and_solvers_agree():
@@ -74,7 +82,14 @@ def test_simulate_lpv_controller_and_human_output():
     res = runner.invoke(app, ["simulate", "--controller", "lpv", "--gains",
                               "1e5,0,6e5,0,2.3e3,0", "--length", "0.43", "--duration", "0.2"])
     assert res.exit_code == 0, res.output
-    assert "TV1 (encoder)" in res.stdout and "M_T <= TV1" in res.stdout
+    # through the shipped study's drive: the drive's loop, no TV bound of the ideal loop
+    assert "TV1 (encoder)" in res.stdout and "drive loop frozen at l = 0.43 m" in res.stdout
+    assert "M_T <= TV1" not in res.stdout
+    ideal = runner.invoke(app, ["simulate", "--controller", "lpv", "--gains",
+                                "1e5,0,6e5,0,2.3e3,0", "--length", "0.43", "--duration",
+                                "0.2", "--study", "paper-continuous"])
+    assert ideal.exit_code == 0, ideal.output
+    assert "M_T <= TV1" in ideal.stdout and "drive loop" not in ideal.stdout
 
 
 @pytest.mark.parametrize("args, message", [
@@ -165,3 +180,53 @@ def test_a_peak_force_above_the_study_limit_is_flagged():
     assert len(out["flags"]) == 1 and "exceeds the force limit 2000 N" in out["flags"][0]
     text = runner.invoke(app, args).stdout
     assert "FLAG: peak force" in text
+
+
+DRIVE_STUDY = """\
+extends: smoke
+name: drive-margins
+radii: [0.012]
+controller:
+  sample_period: 1.25e-4
+  drive: {delay_samples: 1, current_loop_bandwidth_hz: 1000.0, current_loop_order: 2,
+          lowpass: {freq_hz: 1500.0}}
+studies:
+  table1: {lengths: [0.33, 0.53]}
+  table2: {enabled: false}
+  table3: {enabled: false}
+  table4: {enabled: false}
+optimiser: {max_evaluations: 10}
+"""
+
+
+def test_simulate_gives_the_tables_drive_loop_margins_of_a_table1_design(tmp_path):
+    """simulate of a Table I design at its length through the study's drive prints the
+    drive loop's margins of the tables (`show`, results.h5) to 1e-9 (a pipeline run of
+    two Table I designs with 10 simulations each: ~4 s)."""
+    from cddopt.study.pipeline import run_study
+    from cddopt.study.results import build_results_payload, read_results, write_results
+    from cddopt.study.schema import load_study
+
+    study = tmp_path / "drive-margins.yaml"
+    study.write_text(DRIVE_STUDY)
+    run = run_study(load_study(study), tmp_path / "cache", n_jobs=1, progress=False)
+    write_results(tmp_path / "run", build_results_payload(run, DRIVE_STUDY))
+    job = "r0.012/lti_fixed/l0.33"
+    shown = json.loads(runner.invoke(app, ["show", str(tmp_path / "run"), job,
+                                           "--json"]).stdout)
+    margins = read_results(tmp_path / "run")["jobs"][job.replace("/", "__")]["margins"]
+    stored = dict(zip(margins["worst_columns"].split(","), margins["worst"], strict=True))
+    gains = ",".join(repr(v) for v in shown["gains"].values())
+    res = runner.invoke(app, ["simulate", "--study", str(study), "--radius", "0.012",
+                              "--gains", gains, "--length", "0.33", "--json"])
+    assert res.exit_code == 0, res.output
+    dl = json.loads(res.stdout)["frozen_loop"]
+    assert dl["loop"] == "drive"
+    keys = ("first_crossover_hz", "last_crossover_hz", "n_crossovers", "gain_margin_db",
+            "phase_margin_deg", "delay_margin_s", "m_s", "m_t")
+    for k in keys:
+        for table in (shown["metrics"], stored):
+            want = float(table[k])
+            assert dl[k] == pytest.approx(want, rel=1e-9, abs=0 if math.isfinite(want)
+                                          else None), (k, dl[k], want)
+    assert dl["frozen_stable"] == bool(stored["frozen_stable"])
