@@ -25,11 +25,21 @@ profile, whose acceleration is piecewise linear); it is added to F_u after the P
 terms, so that with ``ff`` false the operations are those without feedforward, bit
 for bit.  A sampled controller samples it with the PID.
 
+Current loop: behind a sampled PID the command c of the drive's current loop is held
+between samples, so its states (``icl``, 1 or 2) have the closed form
+``x_cl(τ + σ) = e^{Aσ} x_cl(τ) + A⁻¹(e^{Aσ} − I) B c`` (:func:`cl_propagator`).  The
+sampled path sets them to it at every RK4 stage (σ = 0, h/2, h) and at the end of the
+step instead of integrating them; the plant rows read F_m = C x_cl from them, so the
+current loop's pole does not limit the step (docs/model.md §3).  Behind a continuous
+PID they are integrated by RK4 with the rest.
+
 Status codes returned by the kernels: 0 ok, 1 the output left the divergence bound,
 2 a state became non-finite.
 """
 
 from __future__ import annotations
+
+import math
 
 import numpy as np
 from numba import njit
@@ -83,6 +93,83 @@ def _dot(c, x, n):
     for i in range(n):
         s += c[i] * x[i]
     return s
+
+
+@njit(cache=True)
+def cl_propagator(m, a00, a01, a10, a11, b0, b1, t):
+    """``Φ = e^{A t}`` and ``Γ = A⁻¹ (e^{A t} − I) B`` of the current loop (``m`` = 1 or
+    2 states, ``A = [[a00, a01], [a10, a11]]``, ``B = [b0, b1]``, A invertible: the lag's
+    poles are in the open left half-plane), so that over an interval of constant command
+    u the loop's state is ``x(τ + t) = Φ x(τ) + Γ u`` exactly (module notes).
+
+    Returns ``(Φ00, Φ01, Φ10, Φ11, Γ0, Γ1)`` (the entries of index 1 are 0 for m = 1).
+    For m = 2 the closed form of the 2 × 2 exponential with eigenvalues σ ± jω
+    (``e^{σt} [cos ωt I + sin ωt / ω (A − σ I)]``), σ ± ω (cosh, sinh) or a double σ.
+    A singular A is taken as A = 0 (Φ = I, Γ = t B): only the all-zero values of
+    :func:`cddopt.fixed_step.compile_kernels` make one.
+    """
+    if m == 1:
+        if a00 == 0.0:
+            return 1.0, 0.0, 0.0, 0.0, t * b0, 0.0
+        return math.exp(a00 * t), 0.0, 0.0, 0.0, math.expm1(a00 * t) / a00 * b0, 0.0
+    det = a00 * a11 - a01 * a10
+    if det == 0.0:
+        return 1.0, 0.0, 0.0, 1.0, t * b0, t * b1
+    sig = 0.5 * (a00 + a11)
+    disc = sig * sig - det
+    if disc < 0.0:
+        w = math.sqrt(-disc)
+        c = math.cos(w * t)
+        q = math.sin(w * t) / w
+    elif disc > 0.0:
+        w = math.sqrt(disc)
+        c = math.cosh(w * t)
+        q = math.sinh(w * t) / w
+    else:
+        c = 1.0
+        q = t
+    g = math.exp(sig * t)
+    p00 = g * (c + q * (a00 - sig))
+    p01 = g * q * a01
+    p10 = g * q * a10
+    p11 = g * (c + q * (a11 - sig))
+    # Γ = A⁻¹ (Φ − I) B, A⁻¹ = [[a11, −a01], [−a10, a00]] / det
+    u0 = (p00 - 1.0) * b0 + p01 * b1
+    u1 = p10 * b0 + (p11 - 1.0) * b1
+    return p00, p01, p10, p11, (a11 * u0 - a01 * u1) / det, (a00 * u1 - a10 * u0) / det
+
+
+@njit(cache=True)
+def cl_coefficients(indptr, indices, vals, icl, n):
+    """``(m, a00, a01, a10, a11, b0, b1)``: the current loop's ``A`` and ``B`` read from
+    its rows ``icl`` of ``A_aug`` (values of knot 0: they do not depend on l; column
+    ``n`` is the held command).  Absent entries are 0."""
+    m = icl.size
+    a = np.zeros((2, 2))
+    b = np.zeros(2)
+    for i in range(m):
+        for k in range(indptr[icl[i]], indptr[icl[i] + 1]):
+            c = indices[k]
+            if c == n:
+                b[i] = vals[0, k]
+            for j in range(m):
+                if c == icl[j]:
+                    a[i, j] = vals[0, k]
+    return m, a[0, 0], a[0, 1], a[1, 0], a[1, 1], b[0], b[1]
+
+
+@njit(cache=True, inline="always")
+def _cl_exact(S, X, icl, P, f):
+    """``S[icl] = Φ X[icl] + Γ f``: the current loop's exact state after the time of
+    ``P = (Φ00, Φ01, Φ10, Φ11, Γ0, Γ1)`` (:func:`cl_propagator`) under the held command
+    f (the operations of the unrolled kernels, :mod:`cddopt._kernelgen`)."""
+    if icl.size == 1:
+        S[icl[0]] = P[0] * X[icl[0]] + P[4] * f
+    else:
+        x0 = X[icl[0]]
+        x1 = X[icl[1]]
+        S[icl[0]] = P[0] * x0 + P[1] * x1 + P[4] * f
+        S[icl[1]] = P[2] * x0 + P[3] * x1 + P[5] * f
 
 
 @njit(cache=True)
@@ -319,7 +406,7 @@ def _interp_vals(vals, kk, tm, vm, nnz):
 def closed_loop_kernel(x0, hs, kidx, th0, dth, r0, r1, f0, f1, ff, nsub, rec, sample_end, indptr,
                        indices, vals, unit_rows, unit_cols, lknot, interp, enc_idx, enc_val,
                        optr, oidx, oval, gains, wd, fmax, sampled, iz_i, iz_d, ad, ts, bw, cw,
-                       clamp, bound, out, drive_on, dv):
+                       clamp, bound, out, drive_on, dv, icl):
     """Monolithic RK4 over the fixed grid ``hs`` (each step split in ``nsub``).
 
     Step s lies in the length-knot interval ``kidx[s]``; the LPV values and l are
@@ -335,7 +422,10 @@ def closed_loop_kernel(x0, hs, kidx, th0, dth, r0, r1, f0, f1, ff, nsub, rec, sa
     given sparse (``enc_idx``, ``enc_val``).  Columns of ``out``: x_m, x_c, x_g,
     encoder, F_m, z_i.  ``bw``, ``cw``: set-point weights b, c; ``clamp``: conditional
     integration in saturation.  ``drive_on``: the samples run through the drive
-    (:func:`_drive_sample`, its data ``dv``).  Returns ``(status, n_rows_written)``.
+    (:func:`_drive_sample`, its data ``dv``).  ``icl``: the current loop's states when
+    its command is held (a sampled controller; else empty): they are not integrated by
+    RK4 but set at each stage to their exact value (:func:`cl_propagator`, the held
+    ``fhold``), which the plant rows read.  Returns ``(status, n_rows_written)``.
     """
     n = x0.size
     X = np.zeros(n + 1)  # the state, then F_m (the stage product reads [x; F_m])
@@ -360,6 +450,11 @@ def closed_loop_kernel(x0, hs, kidx, th0, dth, r0, r1, f0, f1, ff, nsub, rec, sa
     nnz = indices.size
     vm = vals[0].copy()  # the LPV values of the (sub-)step, knot 0 while l is constant
     kp, ki, kd = _gains_at(gains, lknot[0])
+    ncl = icl.size
+    m, a00, a01, a10, a11, b0, b1 = cl_coefficients(indptr, indices, vals, icl, n)
+    hcl = -1.0
+    ph = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+    pf = ph
     for s in range(n_steps):
         h = hs[s] / nsub
         kk = kidx[s]
@@ -368,6 +463,10 @@ def closed_loop_kernel(x0, hs, kidx, th0, dth, r0, r1, f0, f1, ff, nsub, rec, sa
         dt_sub = dth[s] / nsub
         dr = (r1[s] - r0[s]) / nsub
         dff = (f1[s] - f0[s]) / nsub
+        if ncl > 0 and h != hcl:
+            ph = cl_propagator(m, a00, a01, a10, a11, b0, b1, 0.5 * h)
+            pf = cl_propagator(m, a00, a01, a10, a11, b0, b1, h)
+            hcl = h
         for j in range(nsub):
             if interp:
                 tm = th0[s] + (j + 0.5) * dt_sub
@@ -386,21 +485,29 @@ def closed_loop_kernel(x0, hs, kidx, th0, dth, r0, r1, f0, f1, ff, nsub, rec, sa
                    fa, ff)
             for i in range(n):
                 S[i] = X[i] + 0.5 * h * k1[i]
+            if ncl > 0:
+                _cl_exact(S, X, icl, ph, fhold)
             _stage(S, k2, indptr, indices, vm, unit_rows, unit_cols, enc_idx, enc_val, n,
                    rmid, kp, ki, kd, wd, fmax, sampled, fhold, iz_i, iz_d, bw, cw, clamp,
                    fmid, ff)
             for i in range(n):
                 S[i] = X[i] + 0.5 * h * k2[i]
+            if ncl > 0:
+                _cl_exact(S, X, icl, ph, fhold)
             _stage(S, k3, indptr, indices, vm, unit_rows, unit_cols, enc_idx, enc_val, n,
                    rmid, kp, ki, kd, wd, fmax, sampled, fhold, iz_i, iz_d, bw, cw, clamp,
                    fmid, ff)
             for i in range(n):
                 S[i] = X[i] + h * k3[i]
+            if ncl > 0:
+                _cl_exact(S, X, icl, pf, fhold)
             _stage(S, k4, indptr, indices, vm, unit_rows, unit_cols, enc_idx, enc_val, n,
                    rb, kp, ki, kd, wd, fmax, sampled, fhold, iz_i, iz_d, bw, cw, clamp,
                    fb, ff)
             for i in range(n):
                 X[i] += h / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
+            for i in range(ncl):  # the exact end value (stage 4's), not RK4's
+                X[icl[i]] = S[icl[i]]
         if sample_end[s] or rec[s] >= 0:
             # right-continuous values at the end of the step
             rnext = r0[s + 1] if s + 1 < n_steps else r1[s]
@@ -532,10 +639,13 @@ def _held_rhs(xs, w, kout, n, n1, indptr, indices, v, u1, u2):
 
 
 @njit(cache=True)
-def _rk4_held(x, h, n1, work, indptr, indices, v, u1, u2):
+def _rk4_held(x, h, n1, work, indptr, indices, v, u1, u2, icl, ph, pf):
     """One classical RK4 step of size h of the linear subsystems with held inputs
-    (:func:`_held_rhs`)."""
+    (:func:`_held_rhs`); the current loop's states ``icl`` take their exact value under
+    the held command ``u1`` at each stage and at the end (``ph``, ``pf``: its
+    :func:`cl_propagator` over h/2 and h), as in :func:`closed_loop_kernel`."""
     n = x.size
+    ncl = icl.size
     w = work[0]
     k1 = work[1]
     k2 = work[2]
@@ -545,22 +655,30 @@ def _rk4_held(x, h, n1, work, indptr, indices, v, u1, u2):
     _held_rhs(x, w, k1, n, n1, indptr, indices, v, u1, u2)
     for i in range(n):
         xs[i] = x[i] + 0.5 * h * k1[i]
+    if ncl > 0:
+        _cl_exact(xs, x, icl, ph, u1)
     _held_rhs(xs, w, k2, n, n1, indptr, indices, v, u1, u2)
     for i in range(n):
         xs[i] = x[i] + 0.5 * h * k2[i]
+    if ncl > 0:
+        _cl_exact(xs, x, icl, ph, u1)
     _held_rhs(xs, w, k3, n, n1, indptr, indices, v, u1, u2)
     for i in range(n):
         xs[i] = x[i] + h * k3[i]
+    if ncl > 0:
+        _cl_exact(xs, x, icl, pf, u1)
     _held_rhs(xs, w, k4, n, n1, indptr, indices, v, u1, u2)
     for i in range(n):
         x[i] += h / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
+    for i in range(ncl):  # the exact end value (stage 4's), not RK4's
+        x[icl[i]] = xs[icl[i]]
 
 
 @njit(cache=True)
 def cosim_sampled_kernel(x0, hs, kidx, th0, dth, r0, r1, f0, f1, ff, nsub, rec, sample_end,
                          group_ptr, indptr, indices, vals, lknot, interp, enc_idx, enc_val,
                          optr, oidx, oval, c_f, cl_on, gains, wd, fmax, iz_i, iz_d, n1, ad,
-                         ts, bw, cw, clamp, bound, out, drive_on, dv):
+                         ts, bw, cw, clamp, bound, out, drive_on, dv, icl):
     """Co-simulation of a sampled controller (the drive, or the plain sampled PID):
     subsystem 1 = rows [0, n1) (beam, PID states, current loop), subsystem 2 = rows
     [n1, n) (frame/carriage), exchanging x_c and F_m at the start of each macro step
@@ -571,7 +689,8 @@ def cosim_sampled_kernel(x0, hs, kidx, th0, dth, r0, r1, f0, f1, ff, nsub, rec, 
     instant (the exchanged x_c is exact there) and updates, as the fast kernel does
     (:func:`_drive_sample` through the drive, :func:`_sample` without); its command c
     is held until the next sample.  Subsystem 1 integrates the beam and the current
-    loop driven by c (exact: c is constant over the macro step); subsystem 2 the frame
+    loop driven by c (exact: c is constant over the macro step; the current loop's
+    states ``icl`` in closed form, as in :func:`closed_loop_kernel`); subsystem 2 the frame
     with F_m held at its value at the start of the macro step (``c_f`` x, the current
     loop's output, when ``cl_on``; else c): the coupling error, O(H).  Jacobi and
     Gauss–Seidel coincide here (the controller reads x_c only at the exchanges).
@@ -594,6 +713,10 @@ def cosim_sampled_kernel(x0, hs, kidx, th0, dth, r0, r1, f0, f1, ff, nsub, rec, 
     _record_csr(x, optr, oidx, oval, c, out, 0, iz_i)
     n_done = 1
     n_steps = hs.size
+    m, a00, a01, a10, a11, b0, b1 = cl_coefficients(indptr, indices, vals, icl, n)
+    hcl = -1.0
+    ph = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+    pf = ph
     for g in range(group_ptr.size - 1):
         f_frame = _dot(c_f, x, n) if cl_on else c
         for s in range(group_ptr[g], group_ptr[g + 1]):
@@ -601,10 +724,14 @@ def cosim_sampled_kernel(x0, hs, kidx, th0, dth, r0, r1, f0, f1, ff, nsub, rec, 
             kk = kidx[s]
             la = lknot[kk]
             dl = lknot[kk + 1] - la
+            if icl.size > 0 and h != hcl:
+                ph = cl_propagator(m, a00, a01, a10, a11, b0, b1, 0.5 * h)
+                pf = cl_propagator(m, a00, a01, a10, a11, b0, b1, h)
+                hcl = h
             for j in range(nsub):
                 if interp:
                     _interp_vals(vals, kk, th0[s] + (j + 0.5) * dth[s] / nsub, vm, nnz)
-                _rk4_held(x, h, n1, work, indptr, indices, vm, c, f_frame)
+                _rk4_held(x, h, n1, work, indptr, indices, vm, c, f_frame, icl, ph, pf)
             if sample_end[s]:
                 rnext = r0[s + 1] if s + 1 < n_steps else r1[s]
                 fnext = f0[s + 1] if s + 1 < n_steps else f1[s]

@@ -138,7 +138,7 @@ def test_cosim_with_the_drive_saturated_and_both_couplings(lpv):
 def test_cosim_scheduled_notch_noise_and_quantisation_on_a_moving_length(lpv):
     """LPV gains on the default varying case (1 m pulses, l 0.53 → 0.33 m, 2 kN) with a
     scheduled notch, a 1 µm encoder and seeded noise: the same samples (noise, notch
-    centres) as fast; measured 2.4e-4 and 5.7e-5 per metre of stroke at H = T_s and
+    centres) as fast; measured 2.5e-4 and 5.6e-5 per metre of stroke at H = T_s and
     T_s/4 (on x_m: a saturated 1 m move shifted by the frame's held F_m)."""
     from cddopt.trajectories import default_varying_case
 
@@ -230,3 +230,22 @@ def test_cosim_with_the_drive_and_feedforward(lpv):
         assert errs[1] < errs[0] / 3 and errs[1] < 1e-4, (ffm, errs)
         runs[ffm is not None] = fast
     assert np.max(np.abs(runs[True].F_m - runs[False].F_m)) > 100.0  # N: it acts
+
+
+def test_without_the_frame_reaction_cosim_is_the_fast_solver(lpv):
+    """A frame the motor force does not act on (force influence 0): the exchange of F_m
+    then changes nothing, and the co-simulation through the whole drive (filters, delay,
+    current loop in closed form, saturation) is the fast solver on the same grid, to
+    round-off (measured: bit for bit): the drive, the beam and their F_m are the fast
+    solver's."""
+    from cddopt.model import FrameCarriage
+    from cddopt.multibody import MultibodyModel, frame_carriage_model
+
+    f = frame_carriage_model(FrameCarriage())
+    still = MultibodyModel.from_matrices(f.M, f.K, f.C, [0.0, 0.0], f.output, f.dof_names)
+    args = (lpv, still, step_reference(STROKE), LENGTH, _controller(force_limit=2000.0))
+    fast = FastSimulator(*args, duration=DURATION).run(GAINS)
+    co = CosimSimulator(*args, duration=DURATION).run(GAINS)
+    assert co.stable and np.max(np.abs(co.x_c)) == 0.0
+    assert _err(co, fast) < 1e-10
+    np.testing.assert_allclose(co.F_m, fast.F_m, rtol=0, atol=1e-6)
