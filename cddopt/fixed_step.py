@@ -53,7 +53,7 @@ Solvers
     subsystem is integrated by RK4 with the fast step, so the error measured against
     the reference is the coupling error, O(H).  With the drive (docs/model.md §2,
     "The co-simulation"): H divides the sample period (default H = T_s), the drive
-    samples at the exchanges, its current loop is integrated with the beam, and the
+    samples at the exchanges, its current loop runs with the beam (closed form), and the
     frame gets the current loop's F_m held over H; measured against fast on the paper
     study's drive (8 kHz, a 0.1 m step at 2 kN): 1.2e-4 of the stroke at H = T_s,
     5.5e-5 at T_s/2 (tests/test_cosim_drive.py).
