@@ -40,7 +40,10 @@ Solvers
     ρ(A_cl)·h > 2.5 (RK4's limit is 2.78) each step is split in ``nsub`` sub-steps
     (≤ 64), beyond that the run is flagged unstable.  The gripper chain must stay in
     the same integrator as the motor chain: x_g and x_m are separate double integrals
-    of a_g and a_m, and any difference in how they see F_m makes x_g drift.
+    of a_g and a_m, and any difference in how they see F_m makes x_g drift.  A drive's
+    current loop behind a sampled PID is not integrated: its states take their exact
+    value under the held command at every RK4 stage (:mod:`cddopt._kernels`), so its
+    pole does not limit the step (:func:`default_step`).
 ``cosim``
     The paper's co-simulation: subsystem 1 (beam + PID) and subsystem 2 (frame/
     carriage) advanced separately over a fixed macro step H (default 1 ms), exchanging
@@ -48,7 +51,12 @@ Solvers
     the start of the macro step), Gauss–Seidel as option (frame/carriage first with the
     held F_m, then beam + controller with the frame's new x_c).  Inside a macro step each
     subsystem is integrated by RK4 with the fast step, so the error measured against
-    the reference is the coupling error, O(H).
+    the reference is the coupling error, O(H).  With the drive (docs/model.md §2,
+    "The co-simulation"): H divides the sample period (default H = T_s), the drive
+    samples at the exchanges, its current loop runs with the beam (closed form), and the
+    frame gets the current loop's F_m held over H; measured against fast on the paper
+    study's drive (8 kHz, a 0.1 m step at 2 kN): 1.2e-4 of the stroke at H = T_s,
+    5.5e-5 at T_s/2 (tests/test_cosim_drive.py).
 
 Stability
 ---------
@@ -61,8 +69,9 @@ stable.  Arrays never contain NaN.
 
 from __future__ import annotations
 
+import dataclasses
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Literal
 
 import numpy as np
@@ -98,6 +107,7 @@ __all__ = [
     "Simulator",
     "compile_kernels",
     "default_step",
+    "macro_step_problem",
 ]
 
 Coupling = Literal["jacobi", "gauss-seidel"]
@@ -182,6 +192,13 @@ class KernelArgs:
         realisations, the index of each sample's, the noise of each sample (m), the
         encoder resolution (m, 0 exact) and the delay in samples; the kernel's state
         arrays are made fresh for every run (:meth:`drive_data`).
+    icl : ndarray of int64
+        The current loop's states when its command is held (a sampled controller), set
+        to their exact value at each RK4 stage instead of integrated (:mod:`cddopt._kernels`,
+        :func:`~cddopt._kernels.cl_propagator`); empty otherwise.
+    c_f : ndarray, shape (n,), or None
+        Co-simulation with a current loop: the row of F_m (the current loop's output
+        ``C_cl x_cl``); ``None`` for an ideal force source (F_m = the command).
     """
 
     grid: Grid
@@ -217,6 +234,8 @@ class KernelArgs:
     unrolled_vals: np.ndarray | None = None
     drive_on: bool = False
     drive: tuple = ()
+    icl: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    c_f: np.ndarray | None = None
 
     def drive_data(self) -> tuple:
         """The kernel's ``dv``: the drive tables with zeroed filter state and delay line."""
@@ -237,13 +256,14 @@ class KernelArgs:
                 g.lknot, g.interp, self.enc_idx, self.enc_val, self.optr, self.oidx,
                 self.oval, gains, self.wd, self.fmax, self.sampled, self.iz_i, self.iz_d,
                 self.ad, self.ts, self.bw, self.cw, self.clamp, self.bound, out, self.drive_on,
-                self.drive_data())
+                self.drive_data(), self.icl)
 
     def batch(self, gains: np.ndarray, nsub: int, out: np.ndarray, status: np.ndarray,
               n_done: np.ndarray) -> tuple:
         """Arguments of :func:`cddopt._kernels.closed_loop_batch_kernel` (``gains``
         shape (k, 6), ``out`` (k, n_out, 6), ``status``/``n_done`` (k,))."""
-        return (*self.closed_loop(gains, nsub, out), status, n_done)
+        # (no icl: a held current loop's rows run one by one, FastSimulator.run_batch)
+        return (*self.closed_loop(gains, nsub, out)[:-1], status, n_done)
 
     def unrolled(self, gains: np.ndarray, nsub: int, out: np.ndarray) -> tuple:
         """Arguments of an unrolled kernel ``rk4_<name>`` (:mod:`cddopt._kernels_unrolled`)."""
@@ -266,9 +286,24 @@ class KernelArgs:
         return (self.x0, g.hs, g.kidx, g.th0, g.dth, g.r0, g.r1, g.f0, g.f1, self.ff, nsub,
                 g.rec, g.group_ptr,
                 self.indptr, self.indices, self.vals, g.lknot, g.interp, self.c_enc,
-                self.c_m, self.c_c, self.c_g, gains, self.wd, self.fmax, self.iz_i,
-                self.iz_d, self.n1, self.gauss_seidel, self.bw, self.cw, self.clamp,
-                self.bound, out)
+                self.c_m, self.c_c, self.c_g, *self._force_row(), gains, self.wd,
+                self.fmax, self.iz_i, self.iz_d, self.n1, self.gauss_seidel, self.bw,
+                self.cw, self.clamp, self.bound, out)
+
+    def _force_row(self) -> tuple[np.ndarray, bool]:
+        """``(c_f, on)``: the co-simulation's row of F_m (zeros and off without one)."""
+        on = self.c_f is not None
+        return (self.c_f if on else np.zeros(self.x0.size)), on
+
+    def cosim_sampled(self, gains: np.ndarray, nsub: int, out: np.ndarray) -> tuple:
+        """Arguments of :func:`cddopt._kernels.cosim_sampled_kernel`."""
+        g = self.grid
+        return (self.x0, g.hs, g.kidx, g.th0, g.dth, g.r0, g.r1, g.f0, g.f1, self.ff, nsub,
+                g.rec, g.sample_end, g.group_ptr, self.indptr, self.indices, self.vals,
+                g.lknot, g.interp, self.enc_idx, self.enc_val, self.optr, self.oidx,
+                self.oval, *self._force_row(), gains, self.wd, self.fmax, self.iz_i, self.iz_d,
+                self.n1, self.ad, self.ts, self.bw, self.cw, self.clamp, self.bound, out,
+                self.drive_on, self.drive_data(), self.icl)
 
 
 class Simulator:
@@ -491,7 +526,8 @@ class _FixedStep(Simulator):
             bound=self.bound,
             c_enc=m.c_enc, c_m=m.c_m, c_c=m.c_c, c_g=m.c_g, n1=m.n_sub1,
             gauss_seidel=gauss_seidel, unrolled_vals=unrolled_vals,
-            drive_on=self._drive is not None, drive=self._drive or ())
+            drive_on=self._drive is not None, drive=self._drive or (),
+            icl=np.ascontiguousarray(m.i_cl if ts is not None else [], dtype=np.int64))
 
     def substeps(self, gains6: np.ndarray) -> tuple[int, str, float]:
         """``(nsub, reason, ρ)`` of the 6 gains: RK4 sub-steps per step (0: refused), an
@@ -617,7 +653,8 @@ class FastSimulator(_FixedStep):
         Number of states ``n``, the (row, column) of every product term of
         ``ẋ = A_aug [x; F_m; e]`` in CSR order (``rows``, ``cols``), the kinematic rows
         (``unit_rows``, ``unit_cols``), the encoder and output rows (index, coefficient;
-        ``enc``, ``outs``), the PID state indices (``iz_i``, ``iz_d``).  The unrolled
+        ``enc``, ``outs``), the PID state indices (``iz_i``, ``iz_d``), the current
+        loop's states (``i_cl``, empty for an ideal force source).  The unrolled
         kernels are generated from it (:mod:`cddopt._kernelgen`) and matched against it.
         """
         n = int(self.model.n_states)
@@ -637,6 +674,7 @@ class FastSimulator(_FixedStep):
             "outs": outs,
             "iz_i": int(self.model.iz_i),
             "iz_d": int(self.model.iz_d),
+            "i_cl": tuple(int(i) for i in self.model.i_cl),
         }
 
     def _match_unrolled(self) -> tuple[str, object, np.ndarray] | None:
@@ -653,7 +691,7 @@ class FastSimulator(_FixedStep):
         except ImportError:  # only while the module is being generated
             return None
         mine = self.pattern()
-        same = ("n", "unit_rows", "unit_cols", "enc", "outs", "iz_i", "iz_d")
+        same = ("n", "unit_rows", "unit_cols", "enc", "outs", "iz_i", "iz_d", "i_cl")
         for name, pat in U.PATTERNS.items():
             if any(mine[k] != pat[k] for k in same):
                 continue
@@ -710,12 +748,14 @@ class FastSimulator(_FixedStep):
         rows of a loop through the drive: the batch kernel has no per-row drive state
         (filters, delay line), and the drive's loops of the shipped patterns (no current
         loop, or one of first or second order) run on unrolled kernels, faster one by
-        one than the batch would be.
+        one than the batch would be; and so are those of a sampled loop with a current
+        loop (its exact held-command solution is in the single kernel only).
         """
         from cddopt._kernels import closed_loop_batch_kernel
 
         G = np.atleast_2d(np.asarray(gains, dtype=float))
-        if G.shape[0] < BATCH_MIN_ROWS or self.unrolled_kernel is not None or self._drive:
+        if (G.shape[0] < BATCH_MIN_ROWS or self.unrolled_kernel is not None or self._drive
+                or self.kernel_args.icl.size):
             return [self.run(row) for row in G]
         g6 = np.ascontiguousarray(np.stack([expand_gains(row, self.controller.kind)
                                             for row in G]))
@@ -746,8 +786,12 @@ class FastSimulator(_FixedStep):
 
 
 def default_step(model: ClosedLoopModel) -> float:
-    """Default RK4 step of the fast solver, s: ``min(100 µs, 0.65/ω_d, 0.5/ω_beam,
-    0.65/ω_c)``, ω_c the drive's current-loop bandwidth (a pole as fast as ω_d).
+    """Default RK4 step of the fast solver, s: ``min(100 µs, 0.65/ω_d, 0.5/ω_beam)``,
+    and ``0.65/ω_c`` with a current loop of bandwidth ω_c behind a *continuous* PID
+    (its pole, as fast as ω_d, is then integrated by RK4).  Behind a sampled PID the
+    command is held between samples and the kernels set the current loop's states to
+    their exact solution (:func:`cddopt._kernels.cl_propagator`): its pole does not
+    limit the step.
 
     ω_d is the derivative-filter corner (rad/s) and ω_beam the modulus of the
     stiffest in-loop beam pole at the shortest length of the model (its second mode).
@@ -763,33 +807,58 @@ def default_step(model: ClosedLoopModel) -> float:
     beam_limit = 0.5 / w_beam if w_beam > 0 else math.inf
     d = model.controller.drive
     current_limit = (0.65 / (2 * math.pi * d.current_loop_bandwidth_hz)
-                     if d is not None and d.current_loop_bandwidth_hz is not None else math.inf)
+                     if d is not None and d.current_loop_bandwidth_hz is not None
+                     and model.controller.sample_period is None else math.inf)
     return min(DEFAULT_STEP, 0.65 / float(model.controller.derivative_omega), beam_limit,
                current_limit)
+
+
+def macro_step_problem(macro_step: float, sample_period: float | None) -> str:
+    """Why the co-simulation cannot run macro step ``macro_step`` (s) with a controller
+    sampled at ``sample_period`` (s), or ``''``.
+
+    H must divide T_s (T_s = k H, k = 1, 2, …): the controller's command then changes
+    only at the exchanges, and every sample reads the x_c exchanged at that instant.
+    """
+    if sample_period is None:
+        return ""
+    k = round(sample_period / macro_step)
+    if k >= 1 and abs(k * macro_step - sample_period) <= 1e-9 * sample_period:
+        return ""
+    allowed = ", ".join(f"{sample_period / q:.6g}" for q in (1, 2, 3, 4))
+    return (f"macro_step (--macro-step) H = {macro_step:g} s does not divide the controller's "
+            f"sample period T_s = {sample_period:g} s: every sample must fall on an exchange "
+            f"of x_c and F_m, so H = T_s/k, k = 1, 2, 3, … ({allowed} s, …)")
 
 
 class CosimSimulator(_FixedStep):
     """The paper's co-simulation (module notes); same interface as :class:`FastSimulator`.
 
-    It runs the paper's loop only: a continuous PID on an ideal force source.  A drive
-    (a sampled PID, its delay and filters, a current loop) is refused (ParameterError;
-    a study that asks for one, exit 2 naming ``solver.method``): the co-simulation is
-    the paper's numerical scheme, whose point is the coupling error of holding x_c and
-    F_m over its macro step H (default 1 ms; table 4 of benchmarks/bench_simulate.py).
-    Its frame sees the motor force held for H, a second, coarser zero-order hold of the
-    force the drive already samples (125 µs in configs/paper.yaml) through a current
-    loop of time constant 0.16 ms: the drive's own hold, delay and lag are finer than
-    the exchange, so the scheme would judge its coupling, not the drive.  The ``fast``
-    and ``reference`` solvers run the drive.
+    Subsystem 1 is the beam with the controller, subsystem 2 the frame/carriage; they
+    exchange x_c and F_m by zero-order hold every macro step H.  A continuous PID runs
+    inside subsystem 1 (:func:`cddopt._kernels.cosim_kernel`; the paper's loop), and so
+    does a drive's current loop, driven by the PID's force (the frame is given its
+    output held over H).  A sampled controller — the plain sampled PID, or the drive
+    with its delay, filters, encoder and current loop (docs/model.md §3) — is itself a
+    hold: H must then divide its sample period (:func:`macro_step_problem`), each
+    sample reads the encoder at an exchange, the command is held until the next
+    sample, and the current loop, driven by the held command, is integrated with the
+    beam in subsystem 1, so the beam sees the F_m the fast solver computes; the frame
+    sees that F_m held over H, the only coupling error
+    (:func:`cddopt._kernels.cosim_sampled_kernel`; docs/model.md §2, "The
+    co-simulation").
 
     Parameters
     ----------
-    macro_step : float
-        H, s (default 1 ms): exchange period of x_c and F_m (zero-order hold).
+    macro_step : float, optional
+        H, s: exchange period of x_c and F_m (zero-order hold).  Default: the sample
+        period T_s of a sampled controller (the coarsest H it allows), else 1 ms (the
+        paper's).
     coupling : {"jacobi", "gauss-seidel"}
         Jacobi (default): both subsystems use the exchanged values of the start of the
         macro step; Gauss–Seidel: the frame/carriage first (F_m of the start of the
-        macro step), then beam + controller with the new x_c.
+        macro step), then beam + controller with the new x_c.  A sampled controller
+        reads x_c only at the exchanges: both give the same run.
     """
 
     solver = "cosim"
@@ -801,19 +870,16 @@ class CosimSimulator(_FixedStep):
                  output_dt: float = DEFAULT_OUTPUT_DT,
                  max_step: float | None = None,
                  length_block: float = DEFAULT_LENGTH_BLOCK,
-                 macro_step: float = DEFAULT_MACRO_STEP, coupling: Coupling = "jacobi") -> None:
+                 macro_step: float | None = None, coupling: Coupling = "jacobi") -> None:
+        ts = controller.sample_period if controller is not None else None
+        if macro_step is None:
+            macro_step = ts if ts is not None else DEFAULT_MACRO_STEP
         macro_step = check_positive("macro_step", macro_step)
         if coupling not in ("jacobi", "gauss-seidel"):
             raise ParameterError(f"coupling must be 'jacobi' or 'gauss-seidel', got {coupling!r}")
-        if controller is not None and controller.sample_period is not None:
-            raise ParameterError("the co-simulation (solver cosim) runs the paper's "
-                                 "continuous PID only, not a sampled controller or a drive "
-                                 "(its F_m exchange is itself a hold; CosimSimulator); use "
-                                 "solver fast or reference")
-        if controller is not None and controller.current_loop is not None:
-            raise ParameterError("the co-simulation (solver cosim) runs an ideal force "
-                                 "source only, not a drive current loop (CosimSimulator); "
-                                 "use solver fast or reference")
+        why = macro_step_problem(macro_step, ts)
+        if why:
+            raise ParameterError(why)
         if max_step is None:
             max_step = default_step(ClosedLoopModel(beam, frame, controller))
         super().__init__(beam, frame, reference, length, controller, duration,
@@ -824,9 +890,46 @@ class CosimSimulator(_FixedStep):
         no_rows = np.zeros(0, dtype=np.int64)
         self.kernel_args = self._kernel_args(no_rows, no_rows,
                                              gauss_seidel=coupling == "gauss-seidel")
+        if ts is not None or self.model.cl is not None:
+            self.kernel_args = self._drive_layout(self.kernel_args)
+
+    def _drive_layout(self, args: KernelArgs) -> KernelArgs:
+        """``args`` in the co-simulation layout of a drive (sampled, or with a current
+        loop): states ``[beam, z_i, z_d, current loop | frame/carriage]`` (subsystem 1
+        contiguous), the frame rows driven by the exchanged F_m (column n) instead of the
+        current loop's states, ``c_f`` the row of F_m and ``icl`` the current loop's
+        states there (behind a sampled PID: set in closed form, as in the fast kernels)."""
+        m = self.model
+        n, nb, nf = m.n_states, m.n_beam, m.A_f.shape[0]
+        frame = np.arange(nb + 2, nb + 2 + nf)
+        perm = np.concatenate([np.arange(nb + 2), m.i_cl, frame]).astype(np.int64)
+        Aa = m.augmented(self.grid.lknot)
+        if m.cl is not None:  # the frame sees the exchanged F_m, not the current loop
+            Aa[:, frame[:, None], m.i_cl[None, :]] = 0.0
+            Aa[:, frame, n] = m.B_f
+        Aa = Aa[:, perm][:, :, np.append(perm, n)]
+        rows, cols = np.nonzero(np.any(Aa != 0.0, axis=0))
+        c_f = None
+        if m.cl is not None:
+            c_f = np.zeros(n)
+            c_f[nb + 2:nb + 2 + m.i_cl.size] = m.cl.C
+        out_rows = np.vstack([m.c_m, m.c_c, m.c_g])[:, perm]
+        ro, co = np.nonzero(out_rows)
+        enc = m.c_enc[perm]
+        nz = np.nonzero(enc)[0]
+        c = np.ascontiguousarray
+        return dataclasses.replace(
+            args, indptr=c(np.searchsorted(rows, np.arange(n + 1)), dtype=np.int64),
+            indices=c(cols, dtype=np.int64), vals=c(Aa[:, rows, cols], dtype=float),
+            enc_idx=c(nz, dtype=np.int64), enc_val=c(enc[nz], dtype=float),
+            optr=c(np.searchsorted(ro, np.arange(4)), dtype=np.int64),
+            oidx=c(co, dtype=np.int64), oval=c(out_rows[ro, co], dtype=float),
+            c_enc=c(enc), c_m=c(m.c_m[perm]), c_c=c(m.c_c[perm]), c_g=c(m.c_g[perm]),
+            n1=nb + 2 + m.i_cl.size, c_f=c_f,
+            icl=c(np.arange(nb + 2, nb + 2 + args.icl.size), dtype=np.int64))
 
     def run(self, gains: np.ndarray | list[float]) -> SimResult:
-        from cddopt._kernels import cosim_kernel
+        from cddopt._kernels import cosim_kernel, cosim_sampled_kernel
 
         g6 = expand_gains(gains, self.controller.kind)
         nsub, reason, rho = self.substeps(g6)
@@ -835,7 +938,11 @@ class CosimSimulator(_FixedStep):
         if nsub == 0:
             return self.failed_result(reason, info)
         out = np.zeros((self.t.size, 6))
-        status, n_done = cosim_kernel(*self.kernel_args.cosim(g6, nsub, out))
+        if self.controller.sample_period is not None:
+            status, n_done = cosim_sampled_kernel(*self.kernel_args.cosim_sampled(
+                g6, nsub, out))
+        else:
+            status, n_done = cosim_kernel(*self.kernel_args.cosim(g6, nsub, out))
         return self.make_result(out, int(status), int(n_done), reason, info)
 
     def inputs(self) -> dict:
@@ -883,3 +990,4 @@ def compile_kernels() -> None:
         kern(*toy_u.unrolled(np.zeros(6), 1, out))
         SAMPLED_KERNELS[name](*toy_u.unrolled_sampled(np.zeros(6), 1, out))
     K.cosim_kernel(*toy.cosim(np.zeros(6), 1, out))
+    K.cosim_sampled_kernel(*toy.cosim_sampled(np.zeros(6), 1, out))
