@@ -158,19 +158,30 @@ def test_chain_schedule_respects_dependencies(tiny, tables):
     waves = plan_chains(jobs)
     where = _check_schedule(jobs, waves)
     assert len(waves) == 2
-    needed = {d for j in jobs for d in j.depends if len(j.depends) > 1}
-    # the first wave holds only what the second waits for (the fixed-length starts) ...
-    assert {j.job_id for chain in waves[0] for j in chain} == needed
-    # ... a chain nothing waits for (an LTI design and its evaluations) is in the last
-    assert all(where[j.job_id][0] == 1 for j in jobs if j.role == "lti_sweep")
+    # what a later chain waits for: the dependencies of a job that starts a chain, and
+    # the dependencies of an optimised schedule but the interpolation it follows
+    needed = {d for j in jobs if len(j.depends) > 1
+              for d in (j.depends[1:] if j.role == "lpv_opt" else j.depends)}
+    # the first wave holds only what the second waits for (the fixed-length starts of
+    # the interpolations, the LTI designs the optimised schedules also start from) ...
+    assert {chain[0].job_id for chain in waves[0]} == needed
+    assert all(j.job_id in needed or j.role == "robust" for c in waves[0] for j in c)
+    # ... an optimised schedule runs right after its interpolation, in its chain
+    for j in jobs:
+        if j.role == "lpv_opt":
+            w, c, k = where[j.job_id]
+            assert where[j.depends[0]] == (w, c, k - 1) and len(j.depends) == 2
+    # ... a chain nothing waits for (an LTI design not started from) is in the last
+    assert all(where[j.job_id][0] == 1 for j in jobs if j.role == "lti_sweep"
+               and j.job_id not in needed)
     # a robustness evaluation runs in the chain of its design, right after it or later
     for j in jobs:
         if j.role == "robust":
             assert where[j.job_id][:2] == where[j.depends[0]][:2]
     # within a wave the LPV chains (an LM tuning of the schedule each) come first
     roots = [chain[0].role for chain in waves[1]]
-    first_lti = roots.index("lti_sweep")
-    assert set(roots[:first_lti]) == {"lpv_interp"} and "lpv_interp" not in roots[first_lti:]
+    n_lpv = roots.count("lpv_interp")
+    assert n_lpv > 0 and roots[:n_lpv] == ["lpv_interp"] * n_lpv
 
 
 def test_chain_schedule_of_a_shard(tiny):

@@ -8,7 +8,9 @@ adapter (:func:`cddopt.study.physics.build_simulator`), the tuning from
 ``lti_sweep``   LTI PID by LM on the varying-length trajectory;
 ``lpv_interp``  the straight-line schedule through the radius's ``lti_fixed`` gains,
                 evaluated (not optimised) on the varying-length trajectory;
-``lpv_opt``     the six LPV gains by LM, started from ``lpv_interp``;
+``lpv_opt``     the six LPV gains by LM, started from ``lpv_interp`` and from the
+                radius's ``lti_sweep`` gains as a schedule with K_1 = 0 (when the study
+                tunes it on the same trajectory; the best by the objective is kept);
 ``robust``      the gains of another design, evaluated (not re-tuned) on a varied
                 plant (design_space variations); no time response is stored.
 
@@ -17,8 +19,8 @@ the rigid moving mass (motor + whole beam + gripper) and the ``optimiser`` range
 (``bandwidth_range_hz``, ``damping_range``, ``integral_ratio_range``).  LTI tunings
 start from :func:`cddopt.tuning.box_start` at each of ``optimiser.start_bandwidths_hz``
 (screened by one simulation each, LM from the ``optimiser.full_runs`` best); ``lpv_opt``
-starts from the interpolated schedule, projected into the box (the result's message
-says so when the projection moved it).
+starts from the interpolated schedule and the LTI PID (:func:`lpv_starts`), projected
+into the box (the result's message says so when the projection moved it).
 """
 
 from __future__ import annotations
@@ -53,7 +55,7 @@ from cddopt.tuning import (
 )
 from cddopt.verdict import DEFAULT_SETTLE_BAND, end_of_move_error, rigid_p_frequency_hz
 
-__all__ = ["MAX_STORED_SAMPLES", "design_margins", "design_metrics", "pack_margins",
+__all__ = ["MAX_STORED_SAMPLES", "design_margins", "design_metrics", "lpv_starts", "pack_margins",
            "unpack_margins",
            "fastest_length_trajectory", "ltv_evidence", "margin_lengths", "robustness_penalty",
            "study_objective", "tune_job"]
@@ -223,6 +225,17 @@ def _evaluate(sim, gains: np.ndarray, kind: str, message: str, objective
     return tr, res
 
 
+def lpv_starts(start_gains: tuple[np.ndarray, ...]) -> np.ndarray:
+    """The starts of an ``lpv_opt`` tuning, (k, 6): the interpolated schedule, then the
+    LTI PID of the same radius and trajectory as a schedule with K_1 = 0 when the plan
+    gives it (:func:`cddopt.study.pipeline._lti_start`)."""
+    out = [np.asarray(start_gains[0], float).ravel()]
+    for g in start_gains[1:]:
+        kp, ki, kd = np.asarray(g, float).ravel()
+        out.append(np.array([kp, 0.0, ki, 0.0, kd, 0.0]))
+    return np.stack(out)
+
+
 def tune_job(study: Study, job, lpv: BeamLPV, start_gains: tuple[np.ndarray, ...],
              start_lengths: tuple[float, ...], moving_mass: float) -> dict[str, Any]:
     """Tune or evaluate one design; the payload of the ``tuning`` cache stage."""
@@ -250,7 +263,7 @@ def tune_job(study: Study, job, lpv: BeamLPV, start_gains: tuple[np.ndarray, ...
                       tuple(opt.integral_ratio_range))
         if job.role == "lpv_opt":
             param: Parametrisation = lpv_parametrisation(lpv.length_range, box)
-            x0 = np.asarray(start_gains[0], float).reshape(1, -1)
+            x0 = lpv_starts(start_gains)
         else:
             param = lti_parametrisation(box)
             x0 = np.stack([box_start(box, f) for f in opt.start_bandwidths_hz])

@@ -369,14 +369,23 @@ def plan_study(study: Study) -> Plan:
     fixed_ids: dict[float, list[str]] = {}
     for r in fixed_radii:
         fixed_ids[r] = [add("lti_fixed", r, "lti", t1.trajectory, float(l)) for l in t1.lengths]
-    for r in sweep_radii:
-        add("lti_sweep", r, "lti", (st.table2 if st.table2.enabled else st.table3).trajectory)
+    sweep_traj = (st.table2 if st.table2.enabled else st.table3).trajectory
+    sweep_ids = {r: add("lti_sweep", r, "lti", sweep_traj) for r in sweep_radii}
     lpv_traj = (st.table4 if st.table4.enabled else st.table3).trajectory
     for r in lpv_radii:
         interp = add("lpv_interp", r, "lpv", lpv_traj, None, tuple(fixed_ids[r]))
-        add("lpv_opt", r, "lpv", lpv_traj, None, (interp,))
+        add("lpv_opt", r, "lpv", lpv_traj, None, (interp,) + _lti_start(
+            sweep_ids.get(r) if sweep_traj == lpv_traj else None))
     designs = _plan_design_space(study, add) if study.design_space else []
     return Plan(study, model_keys, jobs, variant_keys, designs)
+
+
+def _lti_start(sweep_id: str | None) -> tuple[str, ...]:
+    """The second start of an ``lpv_opt`` job: the same radius's LTI PID on the same
+    trajectory, when the study tunes one.  The LPV family holds the LTI PID (K_1 = 0), so
+    from it the optimised schedule ends no worse than the LTI PID (paper study, r = 16
+    mm: from the interpolation alone LM ended at cost 525 against the LTI PID's 3.77)."""
+    return () if sweep_id is None else (sweep_id,)
 
 
 def _plan_design_space(study: Study, add: Callable[..., str]) -> list[dict[str, Any]]:
@@ -394,7 +403,9 @@ def _plan_design_space(study: Study, add: Callable[..., str]) -> list[dict[str, 
             if "lpv" in ds.controllers:
                 interp = add("lpv_interp", r, "lpv", traj, None, starts, group="design")
                 made.append(("lpv_interp", "lpv", interp))
-                made.append(("lpv_opt", "lpv", add("lpv_opt", r, "lpv", traj, None, (interp,),
+                lti = made[0][2] if made and made[0][0] == "lti" else None
+                made.append(("lpv_opt", "lpv", add("lpv_opt", r, "lpv", traj, None,
+                                                   (interp,) + _lti_start(lti),
                                                    group="design")))
             for label, kind, job_id in made:
                 robust = {v.name: add("robust", r, kind, traj, None, (job_id,), group="design",
@@ -550,9 +561,10 @@ _COST = {"lpv_opt": 10.0, "lti_sweep": 5.0, "lti_fixed": 1.0, "lpv_interp": 0.1,
 
 
 def plan_chains(jobs: list[TuningJob]) -> list[list[list[TuningJob]]]:
-    """Group jobs into waves of chains (module notes): a job with exactly one
-    dependency runs right after it in the same chain; a job with several (an
-    interpolated LPV schedule) starts a chain in the wave after those it depends on.
+    """Group jobs into waves of chains (module notes): a job runs right after its first
+    dependency in the same chain when its others (if any) run in earlier waves (an
+    optimised LPV schedule after its interpolation; its LTI start before); otherwise (an
+    interpolated LPV schedule) it starts a chain in the wave after those it depends on.
     A chain that no other chain depends on runs in the last wave.  Within a wave,
     chains are ordered by decreasing estimated cost (then plan order), so that the
     long ones do not finish last."""
@@ -562,7 +574,10 @@ def plan_chains(jobs: list[TuningJob]) -> list[list[list[TuningJob]]]:
     wave_of: list[int] = []
     for job in jobs:
         deps = [d for d in job.depends if d in by_id]
-        if len(job.depends) == 1 and deps:
+        if deps and deps[0] == job.depends[0] and all(
+                wave_of[chain_of[d]] < wave_of[chain_of[deps[0]]] for d in deps[1:]):
+            # after its first dependency, in its chain, when the others are done by then
+            # (an optimised LPV schedule after its interpolation, its LTI start earlier)
             k = chain_of[deps[0]]
             chains[k].append(job)
         else:
