@@ -300,17 +300,21 @@ def _runs_ideal_loop(sim) -> bool:
     return opts.sample_period is None and (opts.drive is None or opts.drive.ideal)
 
 
-def drive_loop_record(sim, gains, length: float) -> dict[str, Any]:
+def drive_loop_record(sim, gains, length: float, ms_limit: float) -> dict[str, Any]:
     """The frozen margins at ``length`` (m) of the loop a run through a drive goes
     through (the sampled PID, its delay and filters, the current loop), by the function
     the tables use (:func:`cddopt.study.design.design_margins`, under the tables' column
     names): the first and last 0 dB crossing and how many, GM (dB), the smallest PM and
-    delay margin, M_S, M_T, ``frozen_stable`` (its closed-loop poles), and every 0 dB
-    crossing with its PM and delay margin (``crossovers``)."""
+    delay margin, M_S, M_T, ``frozen_stable`` (its closed-loop poles), every 0 dB
+    crossing with its PM and delay margin (``crossovers``), and the verdict's "robust"
+    condition on them (``robust``, ``robust_problem``: M_S ≤ ``ms_limit`` and the frozen
+    loop stable, :func:`cddopt.verdict.robustness_problem`, as the tables state it).
+    The one stability verdict stays :func:`stability_verdict`'s."""
     import numpy as np
 
     from cddopt.drive import Drive
     from cddopt.study.design import design_margins
+    from cddopt.verdict import robustness_problem
 
     c = sim.controller
     drive = c.drive if c.drive is not None else Drive(sample_period=c.sample_period)
@@ -321,6 +325,9 @@ def drive_loop_record(sim, gains, length: float) -> dict[str, Any]:
     rec["loop_sampled"] = bool(worst["loop_sampled"])
     rec["n_crossovers"] = int(worst["n_crossovers"])
     del rec["margin_lengths"]  # (one: the run's length)
+    problem = robustness_problem(rec["m_s"], rec["m_s_length"], rec["frozen_stable"],
+                                 ms_limit)
+    rec.update(robust=problem is None, robust_problem=problem, ms_limit=float(ms_limit))
     rec["crossovers"] = [
         {"freq_hz": float(f), "phase_margin_deg": float(pm), "delay_margin_s": float(dm)}
         for f, pm, dm in zip(per["crossover_hz"][0], per["crossover_pm_deg"][0],
@@ -337,7 +344,8 @@ def _outcome(q: _Request, sim, res, ref_kind: str) -> tuple[dict, bool, str, dic
     fm = quietly(sim.frozen_metrics, q.gains) if q.length is not None else None
     stable, reason = stability_verdict(res, fm, ki_at(q.gains, q.controller, q.length))
     if fm is not None and not _runs_ideal_loop(sim):
-        return metrics, stable, reason, quietly(drive_loop_record, sim, q.gains, q.length)
+        return metrics, stable, reason, quietly(drive_loop_record, sim, q.gains, q.length,
+                                                q.study.verdict.ms_limit)
     if fm is not None:
         frozen = fm.as_dict()
         frozen["stable"] = stable  # the one verdict (a K_I = 0 integrator pole at 0 aside)
@@ -677,7 +685,8 @@ def _fmt_drive_loop(rec: dict) -> str:
             f"{rec['last_crossover_hz']:.4g} Hz; GM {rec['gain_margin_db']:.3g} dB, PM "
             f"{rec['phase_margin_deg']:.3g} deg, delay margin "
             f"{1e3 * rec['delay_margin_s']:.3g} ms, M_S {rec['m_s']:.3g}, M_T "
-            f"{rec['m_t']:.3g}; closed loop {'stable' if rec['frozen_stable'] else 'UNSTABLE'}")
+            f"{rec['m_t']:.3g}; robust (M_S <= {rec['ms_limit']:g}): "
+            + ("yes" if rec["robust"] else f"no - {rec['robust_problem']}"))
     each = "; ".join(f"{x['freq_hz']:.4g} Hz (PM {x['phase_margin_deg']:.3g} deg, delay "
                      f"margin {1e3 * x['delay_margin_s']:.3g} ms)" for x in xs)
     return head + f"\n  {len(xs)} 0 dB crossing{'s' if len(xs) != 1 else ''}" + (

@@ -52,6 +52,7 @@ def test_simulate_step_json(tmp_path):
     assert dl["first_crossover_hz"] == dl["crossovers"][0]["freq_hz"]
     assert dl["last_crossover_hz"] == dl["crossovers"][-1]["freq_hz"]
     assert dl["phase_margin_deg"] == min(abs(x["phase_margin_deg"]) for x in dl["crossovers"])
+    assert dl["robust"] is (dl["m_s"] <= dl["ms_limit"]) and dl["robust_problem"] is None
     text = runner.invoke(app, args[:-2] + ["--study", "paper-no-force-limit"]).stdout
     assert "drive loop frozen at l = 0.43 m (PID sampled at 8 kHz" in text
     assert "frozen loop of the continuous PID" not in text
