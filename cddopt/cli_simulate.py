@@ -20,9 +20,10 @@ JSON output (``--json``): exactly one object with the keys
                   and the drive loop's margins by the tables' function and under their
                   names (:func:`drive_loop_record`: first_crossover_hz,
                   last_crossover_hz, n_crossovers, gain_margin_db, phase_margin_deg,
-                  delay_margin_s, m_s, m_s_length, m_t, frozen_stable, loop_sampled, …)
-                  and ``crossovers`` (every 0 dB crossing: freq_hz, phase_margin_deg,
-                  delay_margin_s); ``null`` for a varying length;
+                  delay_margin_s, m_s, m_s_length, m_t, frozen_stable, loop_sampled, …),
+                  ``crossovers`` (every 0 dB crossing: freq_hz, phase_margin_deg,
+                  delay_margin_s) and the verdict's robust condition (robust,
+                  robust_problem, ms_limit); ``null`` for a varying length;
 ``solver_info``   step, number of steps, sub-steps, …;
 ``flags``         what disagrees with the study followed (:func:`result_flags`);
 ``wall_s``        seconds of the simulation itself: the gain-independent preparation and
