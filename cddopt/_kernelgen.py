@@ -292,22 +292,40 @@ def _cl_coefficient_lines(p: Pattern) -> list[str]:
     pad = [*icl, -1][:2]
     L = [f"    cla{a}{b} = {val(pad[a], pad[b])}" for a in range(2) for b in range(2)]
     L += [f"    clb{a} = {val(pad[a], n)}" for a in range(2)]
-    L.append("    ph00 = ph01 = ph10 = ph11 = gh0 = gh1 = 0.0")
-    L.append("    pf00 = pf01 = pf10 = pf11 = gf0 = gf1 = 0.0")
-    return L + ["    hcl = -1.0"]
+    L.append("    " + " = ".join(_cl_names(len(icl))) + " = 0.0")
+    return L + ["    clh = np.empty(8)",
+                "    clp = np.empty((8, 12))",
+                "    ncl_rows = 0",
+                "    hcl = -1.0"]
+
+
+#: The locals of the current loop's propagators, in the column order of the rows of
+#: :func:`cddopt._kernels.cl_add` (Φ, Γ over h/2, then over h).
+CL_LOCALS = ("ph00", "ph01", "ph10", "ph11", "gh0", "gh1",
+             "pf00", "pf01", "pf10", "pf11", "gf0", "gf1")
+
+
+def _cl_names(m: int) -> list[str]:
+    """The propagator locals a current loop of ``m`` states reads."""
+    return [CL_LOCALS[i] for i in ((0, 4, 6, 10) if m == 1 else range(12))]
 
 
 def _cl_propagator_lines(p: Pattern) -> list[str]:
-    """Once per step size: Φ, Γ of the current loop over h/2 (``ph*``, ``gh*``) and h
-    (``pf*``, ``gf*``), :func:`cddopt._kernels.cl_propagator`."""
+    """When the step's row of the propagators changes: Φ, Γ of the current loop over
+    h/2 (``ph*``, ``gh*``) and h (``pf*``, ``gf*``) from it
+    (:func:`cddopt._kernels.cl_add`, :func:`cddopt._kernels.cl_row`)."""
     if not p["i_cl"]:
         return []
     m = len(p["i_cl"])
-    args = f"{m}, cla00, cla01, cla10, cla11, clb0, clb1"
-    return ["        if h != hcl:",
-            f"            ph00, ph01, ph10, ph11, gh0, gh1 = cl_propagator({args}, 0.5 * h)",
-            f"            pf00, pf01, pf10, pf11, gf0, gf1 = cl_propagator({args}, h)",
-            "            hcl = h"]
+    return (["        if h != hcl:",
+             "            q = cl_row(clh, ncl_rows, h)",
+             "            if q < 0:",
+             f"                clh, clp = cl_add(clh, clp, ncl_rows, {m}, cla00, cla01, cla10,"
+             " cla11, clb0, clb1, h)",
+             "                q = ncl_rows",
+             "                ncl_rows += 1"]
+            + [f"            {v} = clp[q, {CL_LOCALS.index(v)}]" for v in _cl_names(m)]
+            + ["            hcl = h"])
 
 
 def _cl_lines(ind: str, p: Pattern, q: str) -> list[str]:
@@ -467,7 +485,8 @@ from cddopt._kernels import (
     STATUS_OK,
     _drive_sample,
     _sample,
-    cl_propagator,
+    cl_add,
+    cl_row,
 )
 '''
 

@@ -139,6 +139,45 @@ def cl_propagator(m, a00, a01, a10, a11, b0, b1, t):
     return p00, p01, p10, p11, (a11 * u0 - a01 * u1) / det, (a00 * u1 - a10 * u0) / det
 
 
+#: Relative difference of two RK4 steps that share the current loop's propagators
+#: (:func:`cl_row`).
+CL_STEP_RTOL: float = 1e-12
+
+
+@njit(cache=True)
+def cl_add(clh, clp, k, m, a00, a01, a10, a11, b0, b1, h):
+    """Row ``k`` of the current loop's propagators for the RK4 step h: ``clh[k] = h``
+    and ``clp[k]`` its propagators over h/2 (columns 0-5) and h (6-11) as
+    :func:`cl_propagator` returns them; the arrays, twice as long when they were full.
+
+    A run has a few distinct steps (the output period, the sample period and the
+    remainders between their nodes: 4 at 8 kHz on the 100 µs output grid), so each is
+    computed once, when it first occurs (:func:`cl_row` finds it, inline, after): the
+    exponentials at every change of step cost ~40 ns a step."""
+    if k == clh.size:
+        clh = np.concatenate((clh, np.empty(k)))
+        clp = np.concatenate((clp, np.empty((k, 12))))
+    ph = cl_propagator(m, a00, a01, a10, a11, b0, b1, 0.5 * h)
+    pf = cl_propagator(m, a00, a01, a10, a11, b0, b1, h)
+    for c in range(6):
+        clp[k, c] = ph[c]
+        clp[k, 6 + c] = pf[c]
+    clh[k] = h
+    return clh, clp
+
+
+@njit(cache=True, inline="always")
+def cl_row(clh, k, h) -> int:
+    """The row of step h among the first ``k`` of ``clh`` (:func:`cl_add`), −1 if
+    none.  Steps equal to ``CL_STEP_RTOL`` share a row: a grid's steps differ in their
+    last bits (65 distinct values at 8 kHz on the 100 µs output grid, 4 steps), and the
+    propagators of a step 1e-12 longer differ by ~ω_c·h·1e-12 < 1e-11."""
+    for i in range(k):
+        if abs(clh[i] - h) <= CL_STEP_RTOL * h:
+            return i
+    return -1
+
+
 @njit(cache=True)
 def cl_coefficients(indptr, indices, vals, icl, n):
     """``(m, a00, a01, a10, a11, b0, b1)``: the current loop's ``A`` and ``B`` read from
@@ -159,17 +198,18 @@ def cl_coefficients(indptr, indices, vals, icl, n):
 
 
 @njit(cache=True, inline="always")
-def _cl_exact(S, X, icl, P, f):
-    """``S[icl] = Φ X[icl] + Γ f``: the current loop's exact state after the time of
-    ``P = (Φ00, Φ01, Φ10, Φ11, Γ0, Γ1)`` (:func:`cl_propagator`) under the held command
-    f (the operations of the unrolled kernels, :mod:`cddopt._kernelgen`)."""
+def _cl_exact(S, X, icl, P, q, o, f):
+    """``S[icl] = Φ X[icl] + Γ f``: the current loop's exact state after h/2 (``o`` = 0)
+    or h (``o`` = 6) of row ``q`` of the propagators ``P`` (:func:`cl_add`:
+    ``Φ00, Φ01, Φ10, Φ11, Γ0, Γ1`` from column ``o``) under the held command f (the
+    operations of the unrolled kernels, :mod:`cddopt._kernelgen`)."""
     if icl.size == 1:
-        S[icl[0]] = P[0] * X[icl[0]] + P[4] * f
+        S[icl[0]] = P[q, o] * X[icl[0]] + P[q, o + 4] * f
     else:
         x0 = X[icl[0]]
         x1 = X[icl[1]]
-        S[icl[0]] = P[0] * x0 + P[1] * x1 + P[4] * f
-        S[icl[1]] = P[2] * x0 + P[3] * x1 + P[5] * f
+        S[icl[0]] = P[q, o] * x0 + P[q, o + 1] * x1 + P[q, o + 4] * f
+        S[icl[1]] = P[q, o + 2] * x0 + P[q, o + 3] * x1 + P[q, o + 5] * f
 
 
 @njit(cache=True)
@@ -452,9 +492,11 @@ def closed_loop_kernel(x0, hs, kidx, th0, dth, r0, r1, f0, f1, ff, nsub, rec, sa
     kp, ki, kd = _gains_at(gains, lknot[0])
     ncl = icl.size
     m, a00, a01, a10, a11, b0, b1 = cl_coefficients(indptr, indices, vals, icl, n)
+    clh = np.empty(8)
+    clp = np.empty((8, 12))
+    ncl_rows = 0
     hcl = -1.0
-    ph = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
-    pf = ph
+    q = 0
     for s in range(n_steps):
         h = hs[s] / nsub
         kk = kidx[s]
@@ -464,8 +506,11 @@ def closed_loop_kernel(x0, hs, kidx, th0, dth, r0, r1, f0, f1, ff, nsub, rec, sa
         dr = (r1[s] - r0[s]) / nsub
         dff = (f1[s] - f0[s]) / nsub
         if ncl > 0 and h != hcl:
-            ph = cl_propagator(m, a00, a01, a10, a11, b0, b1, 0.5 * h)
-            pf = cl_propagator(m, a00, a01, a10, a11, b0, b1, h)
+            q = cl_row(clh, ncl_rows, h)
+            if q < 0:  # a step not seen before in this run
+                clh, clp = cl_add(clh, clp, ncl_rows, m, a00, a01, a10, a11, b0, b1, h)
+                q = ncl_rows
+                ncl_rows += 1
             hcl = h
         for j in range(nsub):
             if interp:
@@ -486,21 +531,21 @@ def closed_loop_kernel(x0, hs, kidx, th0, dth, r0, r1, f0, f1, ff, nsub, rec, sa
             for i in range(n):
                 S[i] = X[i] + 0.5 * h * k1[i]
             if ncl > 0:
-                _cl_exact(S, X, icl, ph, fhold)
+                _cl_exact(S, X, icl, clp, q, 0, fhold)
             _stage(S, k2, indptr, indices, vm, unit_rows, unit_cols, enc_idx, enc_val, n,
                    rmid, kp, ki, kd, wd, fmax, sampled, fhold, iz_i, iz_d, bw, cw, clamp,
                    fmid, ff)
             for i in range(n):
                 S[i] = X[i] + 0.5 * h * k2[i]
             if ncl > 0:
-                _cl_exact(S, X, icl, ph, fhold)
+                _cl_exact(S, X, icl, clp, q, 0, fhold)
             _stage(S, k3, indptr, indices, vm, unit_rows, unit_cols, enc_idx, enc_val, n,
                    rmid, kp, ki, kd, wd, fmax, sampled, fhold, iz_i, iz_d, bw, cw, clamp,
                    fmid, ff)
             for i in range(n):
                 S[i] = X[i] + h * k3[i]
             if ncl > 0:
-                _cl_exact(S, X, icl, pf, fhold)
+                _cl_exact(S, X, icl, clp, q, 6, fhold)
             _stage(S, k4, indptr, indices, vm, unit_rows, unit_cols, enc_idx, enc_val, n,
                    rb, kp, ki, kd, wd, fmax, sampled, fhold, iz_i, iz_d, bw, cw, clamp,
                    fb, ff)

@@ -23,7 +23,8 @@ from cddopt._kernels import (
     STATUS_OK,
     _drive_sample,
     _sample,
-    cl_propagator,
+    cl_add,
+    cl_row,
 )
 
 PATTERNS = {
@@ -1312,8 +1313,10 @@ def rk4s_lpv_2modes_cl1(xinit, hs, kidx, th0, dth, r0, r1, f0, f1, ff, nsub, rec
     cla11 = 0.0
     clb0 = vals[0, 36]
     clb1 = 0.0
-    ph00 = ph01 = ph10 = ph11 = gh0 = gh1 = 0.0
-    pf00 = pf01 = pf10 = pf11 = gf0 = gf1 = 0.0
+    ph00 = gh0 = pf00 = gf0 = 0.0
+    clh = np.empty(8)
+    clp = np.empty((8, 12))
+    ncl_rows = 0
     hcl = -1.0
     f = fhold
     for s in range(n_steps):
@@ -1323,8 +1326,15 @@ def rk4s_lpv_2modes_cl1(xinit, hs, kidx, th0, dth, r0, r1, f0, f1, ff, nsub, rec
         dl = lknot[kk + 1] - la
         dt_sub = dth[s] / nsub
         if h != hcl:
-            ph00, ph01, ph10, ph11, gh0, gh1 = cl_propagator(1, cla00, cla01, cla10, cla11, clb0, clb1, 0.5 * h)
-            pf00, pf01, pf10, pf11, gf0, gf1 = cl_propagator(1, cla00, cla01, cla10, cla11, clb0, clb1, h)
+            q = cl_row(clh, ncl_rows, h)
+            if q < 0:
+                clh, clp = cl_add(clh, clp, ncl_rows, 1, cla00, cla01, cla10, cla11, clb0, clb1, h)
+                q = ncl_rows
+                ncl_rows += 1
+            ph00 = clp[q, 0]
+            gh0 = clp[q, 4]
+            pf00 = clp[q, 6]
+            gf0 = clp[q, 10]
             hcl = h
         for j in range(nsub):
             if interp:
@@ -2081,8 +2091,10 @@ def rk4s_lpv_2modes_cl2(xinit, hs, kidx, th0, dth, r0, r1, f0, f1, ff, nsub, rec
     cla11 = 0.0
     clb0 = 0.0
     clb1 = vals[0, 38]
-    ph00 = ph01 = ph10 = ph11 = gh0 = gh1 = 0.0
-    pf00 = pf01 = pf10 = pf11 = gf0 = gf1 = 0.0
+    ph00 = ph01 = ph10 = ph11 = gh0 = gh1 = pf00 = pf01 = pf10 = pf11 = gf0 = gf1 = 0.0
+    clh = np.empty(8)
+    clp = np.empty((8, 12))
+    ncl_rows = 0
     hcl = -1.0
     f = fhold
     for s in range(n_steps):
@@ -2092,8 +2104,23 @@ def rk4s_lpv_2modes_cl2(xinit, hs, kidx, th0, dth, r0, r1, f0, f1, ff, nsub, rec
         dl = lknot[kk + 1] - la
         dt_sub = dth[s] / nsub
         if h != hcl:
-            ph00, ph01, ph10, ph11, gh0, gh1 = cl_propagator(2, cla00, cla01, cla10, cla11, clb0, clb1, 0.5 * h)
-            pf00, pf01, pf10, pf11, gf0, gf1 = cl_propagator(2, cla00, cla01, cla10, cla11, clb0, clb1, h)
+            q = cl_row(clh, ncl_rows, h)
+            if q < 0:
+                clh, clp = cl_add(clh, clp, ncl_rows, 2, cla00, cla01, cla10, cla11, clb0, clb1, h)
+                q = ncl_rows
+                ncl_rows += 1
+            ph00 = clp[q, 0]
+            ph01 = clp[q, 1]
+            ph10 = clp[q, 2]
+            ph11 = clp[q, 3]
+            gh0 = clp[q, 4]
+            gh1 = clp[q, 5]
+            pf00 = clp[q, 6]
+            pf01 = clp[q, 7]
+            pf10 = clp[q, 8]
+            pf11 = clp[q, 9]
+            gf0 = clp[q, 10]
+            gf1 = clp[q, 11]
             hcl = h
         for j in range(nsub):
             if interp:
@@ -3487,8 +3514,10 @@ def rk4s_lpv_2modes_rd_cl1(xinit, hs, kidx, th0, dth, r0, r1, f0, f1, ff, nsub, 
     cla11 = 0.0
     clb0 = vals[0, 33]
     clb1 = 0.0
-    ph00 = ph01 = ph10 = ph11 = gh0 = gh1 = 0.0
-    pf00 = pf01 = pf10 = pf11 = gf0 = gf1 = 0.0
+    ph00 = gh0 = pf00 = gf0 = 0.0
+    clh = np.empty(8)
+    clp = np.empty((8, 12))
+    ncl_rows = 0
     hcl = -1.0
     f = fhold
     for s in range(n_steps):
@@ -3498,8 +3527,15 @@ def rk4s_lpv_2modes_rd_cl1(xinit, hs, kidx, th0, dth, r0, r1, f0, f1, ff, nsub, 
         dl = lknot[kk + 1] - la
         dt_sub = dth[s] / nsub
         if h != hcl:
-            ph00, ph01, ph10, ph11, gh0, gh1 = cl_propagator(1, cla00, cla01, cla10, cla11, clb0, clb1, 0.5 * h)
-            pf00, pf01, pf10, pf11, gf0, gf1 = cl_propagator(1, cla00, cla01, cla10, cla11, clb0, clb1, h)
+            q = cl_row(clh, ncl_rows, h)
+            if q < 0:
+                clh, clp = cl_add(clh, clp, ncl_rows, 1, cla00, cla01, cla10, cla11, clb0, clb1, h)
+                q = ncl_rows
+                ncl_rows += 1
+            ph00 = clp[q, 0]
+            gh0 = clp[q, 4]
+            pf00 = clp[q, 6]
+            gf0 = clp[q, 10]
             hcl = h
         for j in range(nsub):
             if interp:
@@ -4210,8 +4246,10 @@ def rk4s_lpv_2modes_rd_cl2(xinit, hs, kidx, th0, dth, r0, r1, f0, f1, ff, nsub, 
     cla11 = 0.0
     clb0 = 0.0
     clb1 = vals[0, 35]
-    ph00 = ph01 = ph10 = ph11 = gh0 = gh1 = 0.0
-    pf00 = pf01 = pf10 = pf11 = gf0 = gf1 = 0.0
+    ph00 = ph01 = ph10 = ph11 = gh0 = gh1 = pf00 = pf01 = pf10 = pf11 = gf0 = gf1 = 0.0
+    clh = np.empty(8)
+    clp = np.empty((8, 12))
+    ncl_rows = 0
     hcl = -1.0
     f = fhold
     for s in range(n_steps):
@@ -4221,8 +4259,23 @@ def rk4s_lpv_2modes_rd_cl2(xinit, hs, kidx, th0, dth, r0, r1, f0, f1, ff, nsub, 
         dl = lknot[kk + 1] - la
         dt_sub = dth[s] / nsub
         if h != hcl:
-            ph00, ph01, ph10, ph11, gh0, gh1 = cl_propagator(2, cla00, cla01, cla10, cla11, clb0, clb1, 0.5 * h)
-            pf00, pf01, pf10, pf11, gf0, gf1 = cl_propagator(2, cla00, cla01, cla10, cla11, clb0, clb1, h)
+            q = cl_row(clh, ncl_rows, h)
+            if q < 0:
+                clh, clp = cl_add(clh, clp, ncl_rows, 2, cla00, cla01, cla10, cla11, clb0, clb1, h)
+                q = ncl_rows
+                ncl_rows += 1
+            ph00 = clp[q, 0]
+            ph01 = clp[q, 1]
+            ph10 = clp[q, 2]
+            ph11 = clp[q, 3]
+            gh0 = clp[q, 4]
+            gh1 = clp[q, 5]
+            pf00 = clp[q, 6]
+            pf01 = clp[q, 7]
+            pf10 = clp[q, 8]
+            pf11 = clp[q, 9]
+            gf0 = clp[q, 10]
+            gf1 = clp[q, 11]
             hcl = h
         for j in range(nsub):
             if interp:
