@@ -184,6 +184,36 @@ def test_chain_schedule_respects_dependencies(tiny, tables):
     assert n_lpv > 0 and roots[:n_lpv] == ["lpv_interp"] * n_lpv
 
 
+@pytest.mark.parametrize("tables", [False, True])
+def test_chain_gets_the_gains_of_every_outside_dependency(tiny, tables):
+    """A chain's later jobs may start from jobs of earlier waves too (an optimised
+    schedule from its radius's LTI PID): the chain must be handed their gains."""
+    from cddopt.study.pipeline import _chain_tasks
+
+    data = tiny.model_dump()
+    for t in ("table1", "table2", "table3", "table4"):
+        data["studies"][t]["enabled"] = tables
+    study = Study.model_validate(data)
+    plan = plan_study(study)
+    waves = plan_chains(plan.jobs)
+    done = {j.job_id: {"result": {"gains": np.full(3, float(i))}}
+            for i, j in enumerate(c for chain in waves[0] for c in chain)}
+    models = {j.radius: {"fit": {"lpv": {}}} for j in plan.jobs}
+    variants = {j.variant: study for j in plan.jobs if j.variant}
+    vmodels = {(j.radius, j.variant): models[j.radius] for j in plan.jobs if j.variant}
+    tasks = _chain_tasks(waves[1], study, plan, variants, models, vmodels, done,
+                         pathlib.Path("."))
+    n_outside = 0
+    for task in tasks:
+        inside = {j.job_id for j in task.jobs}
+        outside = {d for j in task.jobs for d in j.depends if d not in inside}
+        assert outside <= set(task.upstream), (task.jobs[0].job_id, outside)
+        for d in outside:
+            np.testing.assert_array_equal(task.upstream[d], done[d]["result"]["gains"])
+        n_outside += sum(j.role == "lpv_opt" and j.depends[1] in outside for j in task.jobs)
+    assert n_outside > 0  # the case above occurs in this plan
+
+
 def test_chain_schedule_of_a_shard(tiny):
     jobs = [j for j in plan_study(tiny).jobs if j.radius in shard_radii(tiny, 2, 3)]
     _check_schedule(jobs, plan_chains(jobs))

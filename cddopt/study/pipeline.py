@@ -656,9 +656,10 @@ def _chain_tasks(wave: list[list[TuningJob]], study: Study, plan: Plan,
     the gains of the finished jobs it starts from."""
     tasks = []
     for chain in wave:
-        root = chain[0]
-        upstream = {d: np.asarray(results[d]["result"]["gains"]) for d in root.depends
-                    if d in results}
+        # the gains of every finished job the chain's jobs start from outside the chain
+        # (an optimised schedule's LTI start as well as its root's fixed-length designs)
+        upstream = {d: np.asarray(results[d]["result"]["gains"]) for j in chain
+                    for d in j.depends if d in results}
         payloads, errors = [], []
         for job in chain:
             model = variant_models.get((job.radius, job.variant)) if job.variant else \
