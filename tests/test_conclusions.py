@@ -46,3 +46,17 @@ def test_numbers_on_designs_a_machine_could_not_run_are_flagged():
     rows = paper_conclusions(_tables(t2, t3, T4))
     assert rows[0]["reproduced"] == "yes (on designs a machine could not run)"
     assert paper_conclusions({"table2": t2, "table3": [], "table4": []}) == []
+
+
+def test_an_optimum_within_the_measurable_difference_does_not_beat():
+    """C3 uses C2's 2 %: an optimised LPV PID 1 % below the LTI PID does not beat it,
+    3 % below does (TV2 of the interpolated schedule far above, or unstable)."""
+    def c3(tv2_opt, tv2_interp=2.6):
+        t3 = [dict(_row(0.012, 1.3, 2.0), controller="LTI PID"),
+              dict(_row(0.012, 1.3, tv2_interp), controller="interpolated LPV PID"),
+              dict(_row(0.012, 1.2, tv2_opt), controller="optimised LPV PID")]
+        rows = paper_conclusions(_tables(T2, t3, T4))
+        return next(r["reproduced"] for r in rows if r["conclusion"] == "C3")
+
+    assert c3(1.98) == "no" and c3(1.94) == "yes"
+    assert c3(1.94, float("inf")) == "yes" and c3(1.94, 1.97) == "no"

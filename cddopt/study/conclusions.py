@@ -11,8 +11,9 @@ C2  Table III — the interpolated LPV PID is no improvement on the LTI PID:
     TV2(interpolated) ≥ (1 − 2 %)·TV2(LTI), or the interpolated schedule is unstable.
     (2 %: the reach tolerance of the verdict; a smaller difference is not an
     improvement one could measure on the machine.)
-C3  Table III — the optimised LPV PID beats both: TV2(optimised) < TV2(LTI) and
-    < TV2(interpolated).
+C3  Table III — the optimised LPV PID beats both: TV2(optimised) < (1 − 2 %)·TV2(LTI)
+    and < (1 − 2 %)·TV2(interpolated) (or the interpolated schedule is unstable); the
+    2 % of C2: a smaller difference is no improvement one could measure.
 C4  Tables II/III — the nominal radius with the optimised LPV PID does about as well
     as the thickest radius (the paper's best option) with the LTI PID:
     TV2(nominal, optimised LPV) ≤ (1 + 10 %)·TV2(thickest, LTI).  (10 %: "similar" —
@@ -33,7 +34,7 @@ from cddopt.study.rows import credible_row
 
 __all__ = ["paper_conclusions"]
 
-#: C2: a TV2 change smaller than this fraction is no improvement.
+#: C2, C3: a TV2 change smaller than this fraction is no improvement.
 NO_IMPROVEMENT = 0.02
 #: C4: "about as well": within this fraction.
 SIMILAR = 0.10
@@ -103,7 +104,8 @@ def paper_conclusions(tables: dict[str, list[dict[str, Any]]]) -> list[dict[str,
              "evidence": f"TV2 interpolated {_tv(interp):.3g} ({interp.get('verdict')}) vs "
                          f"LTI {_tv(lti):.3g}"})
     if lti and interp and opt:
-        ok = _tv(opt) < _tv(lti) and (not math.isfinite(_tv(interp)) or _tv(opt) < _tv(interp))
+        better = (1 - NO_IMPROVEMENT) * min(_tv(lti), _tv(interp))  # inf if unstable
+        ok = _tv(opt) < better
         add(3, "Table III: the optimised LPV PID beats the LTI and the interpolated LPV PID",
             {"reproduced": ok, "credible": credible_row(opt),
              "evidence": f"TV2 optimised {_tv(opt):.3g} vs LTI {_tv(lti):.3g} and "
