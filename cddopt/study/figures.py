@@ -1312,13 +1312,18 @@ def figure_cache_key(run_dir: Path) -> str:
     return h.hexdigest()[:32]
 
 
-def _render_chunk(run_dir: str, indices: Sequence[int]) -> list[tuple[int, RenderedFigure]]:
-    """Build and render the figures of makers ``indices`` of the run (one worker's share)."""
-    from cddopt.study.results import read_results
+def _render_chunk(results: dict[str, Any], indices: Sequence[int]
+                  ) -> list[tuple[int, RenderedFigure]]:
+    """Build and render the figures of makers ``indices`` of a run (one worker's share).
 
-    results = read_results(Path(run_dir))
+    BLAS at one thread (:func:`cddopt.study.runner.pinned_threads`): the reduced models
+    are eigenproblems of a few hundred DOFs, which a multi-threaded BLAS on a loaded
+    machine spends ~30× longer on (3.3 s instead of 0.1 s for the paper's four radii),
+    and the numbers then match those of the run, which pinned them too."""
+    from cddopt.study.runner import pinned_threads
+
     out: list[tuple[int, RenderedFigure]] = []
-    with _style():
+    with pinned_threads(), _style():
         makers = _makers(results, None, None)
         for i in indices:
             for f in _made(makers[i], freeze=False):
@@ -1327,6 +1332,49 @@ def _render_chunk(run_dir: str, indices: Sequence[int]) -> list[tuple[int, Rende
                 out.append((i, RenderedFigure(f.name, f.section, f.title, f.caption,
                                               buf.getvalue())))
     return out
+
+
+#: The run a forked render worker draws from (set in the parent before the fork, so the
+#: worker inherits the results, matplotlib and its font cache instead of loading them).
+_FORKED_RESULTS: dict[str, Any] | None = None
+
+
+def _forked_chunk(indices: Sequence[int]) -> list[tuple[int, RenderedFigure]]:
+    assert _FORKED_RESULTS is not None
+    return _render_chunk(_FORKED_RESULTS, indices)
+
+
+def _spawned_chunk(run_dir: str, indices: Sequence[int]) -> list[tuple[int, RenderedFigure]]:
+    from cddopt.study.results import read_results
+
+    return _render_chunk(read_results(Path(run_dir)), indices)
+
+
+def _render_parallel(run_dir: Path, results: dict[str, Any],
+                     chunks: list[list[int]]) -> list[list[tuple[int, RenderedFigure]]]:
+    """The chunks after the first in worker processes, the first in this one meanwhile.
+
+    Linux: forked workers (``fork`` start method), which inherit the imported modules
+    and the results (a spawned worker spends ~2.5 s CPU importing and reading the run
+    again).  Elsewhere (fork is unsafe on macOS): joblib's loky workers."""
+    import multiprocessing
+    import sys
+
+    global _FORKED_RESULTS
+    if sys.platform.startswith("linux"):
+        ctx = multiprocessing.get_context("fork")
+        _FORKED_RESULTS = results
+        try:
+            with ctx.Pool(len(chunks) - 1) as pool:
+                rest = pool.map_async(_forked_chunk, chunks[1:], chunksize=1)
+                first = _render_chunk(results, chunks[0])
+                return [first, *rest.get()]
+        finally:
+            _FORKED_RESULTS = None
+    from joblib import Parallel, delayed
+
+    return Parallel(n_jobs=len(chunks), backend="loky")(
+        delayed(_spawned_chunk)(str(run_dir), c) for c in chunks)
 
 
 def _cache_read(folder: Path) -> list[RenderedFigure] | None:
@@ -1363,8 +1411,9 @@ def render_run_figures(run_dir: Path, n_jobs: int = 2, use_cache: bool = True,
                        progress=None) -> list[RenderedFigure]:
     """Every figure of the run in ``run_dir`` as PNG, in the page's order: from the run's
     figure cache (``RUN/.figures/<key>``, :func:`figure_cache_key`) when it holds this
-    run's figures, else built and rendered by ``n_jobs`` joblib workers (makers dealt
-    round-robin, each worker reads the run itself) and cached.  Byte-identical to
+    run's figures, else built and rendered by ``n_jobs`` processes, this one and
+    ``n_jobs - 1`` workers (makers dealt round-robin, :func:`_render_parallel`), and
+    cached.  Byte-identical to
     rendering them one by one in one process."""
     from cddopt.study.results import read_results
 
@@ -1373,17 +1422,13 @@ def render_run_figures(run_dir: Path, n_jobs: int = 2, use_cache: bool = True,
         hit = _cache_read(folder)
         if hit is not None:
             return hit
+    results = read_results(Path(run_dir))
     with _style():
-        n = len(_makers(read_results(Path(run_dir)), None, None))
+        n = len(_makers(results, None, None))
     chunks = [list(range(k, n, max(1, n_jobs))) for k in range(max(1, n_jobs))]
     chunks = [c for c in chunks if c]
-    if len(chunks) > 1:
-        from joblib import Parallel, delayed
-
-        parts = Parallel(n_jobs=len(chunks), backend="loky")(
-            delayed(_render_chunk)(str(run_dir), c) for c in chunks)
-    else:
-        parts = [_render_chunk(str(run_dir), range(n))]
+    parts = _render_parallel(Path(run_dir), results, chunks) if len(chunks) > 1 else \
+        [_render_chunk(results, range(n))]
     # a stable sort: the figures of one maker keep their order
     figs = [f for _i, f in sorted((x for part in parts for x in part), key=lambda x: x[0])]
     if progress is not None:
