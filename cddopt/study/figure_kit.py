@@ -19,7 +19,7 @@ from matplotlib.lines import Line2D
 from cddopt.chain import BeamLPV
 from cddopt.reduction import CBModel
 
-__all__ = ["PALETTE", "RadiusModels", "StudyFigure"]
+__all__ = ["PALETTE", "RadiusModels", "StudyFigure", "freeze_layout"]
 
 #: Colours (colour-blind safe, Okabe–Ito) used in a fixed order.
 PALETTE = ("#0072B2", "#D55E00", "#009E73", "#CC79A7", "#E69F00", "#56B4E9", "#F0E442",
@@ -95,6 +95,22 @@ def lean_log_ticks(fig: Figure) -> None:
             if axis.get_scale() == "log":
                 axis.set_minor_locator(LogLocator(subs=LOG_MINOR_SUBS))
                 axis.set_minor_formatter(NullFormatter())
+
+
+def freeze_layout(fig: Figure) -> None:
+    """Lay ``fig`` out once with its layout engine and drop the engine (every later save
+    draws the same picture, once).
+
+    With any engine set, even matplotlib's placeholder ``"none"``, each ``savefig``
+    first draws the whole figure without rendering, to run the engine, and then draws
+    it again for real: the first draw was ~40 % of a PNG.  The layout runs at the
+    figure's dpi, which :data:`cddopt.study.figures.STYLE` sets to the PNG's, so the
+    PNG is the one ``savefig`` would lay out itself (byte-identical).
+    """
+    engine = fig.get_layout_engine()
+    if engine is not None:
+        engine.execute(fig)
+    fig.set_layout_engine(None)  # None, not "none": no engine, no layout draw
 
 
 def _jobs(results, role: str, radius: float | None = None) -> list[dict[str, Any]]:

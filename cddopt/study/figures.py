@@ -66,6 +66,7 @@ from cddopt.study.figure_kit import (
     _jobs,
     _new,
     _rkey,
+    freeze_layout,
     lean_log_ticks,
 )
 from cddopt.study.physics import fit_radius, frame_params, reduced_at
@@ -127,6 +128,9 @@ def encoding_legend(radii: Sequence[float], beam: BeamParameters | None,
     return out
 
 
+#: Resolution of the PNGs (the page shows them at their pixel size or smaller).
+PNG_DPI = 110
+
 #: rcParams on top of matplotlib's default style; nothing else is read from the user's setup.
 STYLE: dict[str, Any] = {
     "font.family": "DejaVu Sans",
@@ -142,7 +146,8 @@ STYLE: dict[str, Any] = {
     "grid.linewidth": 0.5,
     "lines.linewidth": 1.3,
     "axes.prop_cycle": mpl.cycler(color=list(PALETTE)),
-    "savefig.dpi": 110,
+    "savefig.dpi": PNG_DPI,
+    "figure.dpi": PNG_DPI,  # the layout is computed at the PNG's dpi (freeze_layout)
     "savefig.facecolor": "white",
     "svg.fonttype": "path",
     "svg.hashsalt": "cddopt",
@@ -1177,8 +1182,7 @@ def design_figures(d) -> list[StudyFigure]:
             figs.append(StudyFigure(f"{stem}_loop", "loops", "Loop", "", fig))
         for f in figs:
             lean_log_ticks(f.figure)
-            f.figure.draw_without_rendering()
-            f.figure.set_layout_engine("none")
+            freeze_layout(f.figure)
     return figs
 
 
@@ -1247,16 +1251,14 @@ def _makers(results: dict[str, Any], models: dict[float, RadiusModels] | None,
     return makers
 
 
-def _made(make, freeze: bool = True) -> list[StudyFigure]:
-    """The figures of one maker, laid out once and frozen (every save draws the same
-    picture) unless ``freeze`` is False (one PNG only: the save lays it out)."""
+def _made(make) -> list[StudyFigure]:
+    """The figures of one maker, laid out once and frozen (:func:`freeze_layout`: every
+    save draws the same picture, in one draw)."""
     out = make()
     new = out if isinstance(out, list) else [out] if out is not None else []
     for f in new:
         lean_log_ticks(f.figure)
-        if freeze:
-            f.figure.draw_without_rendering()
-            f.figure.set_layout_engine("none")
+        freeze_layout(f.figure)
     return new
 
 
@@ -1326,7 +1328,7 @@ def _render_chunk(results: dict[str, Any], indices: Sequence[int]
     with pinned_threads(), _style():
         makers = _makers(results, None, None)
         for i in indices:
-            for f in _made(makers[i], freeze=False):
+            for f in _made(makers[i]):
                 buf = io.BytesIO()
                 f.figure.savefig(buf, format="png", metadata=_METADATA["png"])
                 out.append((i, RenderedFigure(f.name, f.section, f.title, f.caption,
