@@ -12,9 +12,11 @@ import math
 from dataclasses import dataclass
 from typing import Any
 
+import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
+from matplotlib.ticker import Locator
 
 from cddopt.chain import BeamLPV
 from cddopt.reduction import CBModel
@@ -85,16 +87,60 @@ def _new(w: float, h: float, nrows: int = 1, ncols: int = 1, **kw):
 LOG_MINOR_SUBS = (2.0, 5.0)
 
 
+class InViewLocator(Locator):
+    """The ticks of another locator that lie in the axis' view (a tolerance of 1e-9 of
+    its span, in the scale's coordinates, looser than the one matplotlib draws with).
+
+    matplotlib's locators return a tick or a decade beyond each end of the view, and the
+    axis makes, positions and labels a tick object for every one at every layout pass
+    and draw, only to drop them before drawing: a quarter of a figure's ticks.  The
+    ticks drawn are the same; limits and scaling still come from the wrapped locator.
+    """
+
+    def __init__(self, base: Locator) -> None:
+        self.base = base
+
+    def set_axis(self, axis) -> None:
+        super().set_axis(axis)
+        self.base.set_axis(axis)
+
+    def __call__(self):
+        locs = np.asarray(self.base(), float)
+        if locs.size == 0:
+            return locs
+        tr = self.axis.get_transform()
+        lo, hi = sorted(tr.transform(np.asarray(self.axis.get_view_interval(), float)))
+        tol = 1e-9 * (hi - lo)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            t = tr.transform(locs)
+        return locs[(t >= lo - tol) & (t <= hi + tol)]
+
+    def tick_values(self, vmin, vmax):
+        return self.base.tick_values(vmin, vmax)
+
+    def nonsingular(self, v0, v1):
+        return self.base.nonsingular(v0, v1)
+
+    def view_limits(self, vmin, vmax):
+        return self.base.view_limits(vmin, vmax)
+
+
 def lean_log_ticks(fig: Figure) -> None:
-    """Minor ticks of every log axis of ``fig`` at :data:`LOG_MINOR_SUBS` (call when its
-    scales are set: ``set_xscale`` resets the locators)."""
-    from matplotlib.ticker import LogLocator, NullFormatter
+    """Minor ticks of every log axis of ``fig`` at :data:`LOG_MINOR_SUBS`, and every
+    locator in an :class:`InViewLocator` (call when its scales are set:
+    ``set_xscale`` resets the locators)."""
+    from matplotlib.ticker import LogLocator, NullFormatter, NullLocator
 
     for ax in fig.axes:
         for axis in (ax.xaxis, ax.yaxis):
             if axis.get_scale() == "log":
                 axis.set_minor_locator(LogLocator(subs=LOG_MINOR_SUBS))
                 axis.set_minor_formatter(NullFormatter())
+            for get, put in ((axis.get_major_locator, axis.set_major_locator),
+                             (axis.get_minor_locator, axis.set_minor_locator)):
+                loc = get()
+                if not isinstance(loc, InViewLocator | NullLocator):
+                    put(InViewLocator(loc))
 
 
 def freeze_layout(fig: Figure) -> None:
