@@ -5,6 +5,12 @@ paper run cold and warm, and the numba specialisations a `simulate` compiles.
 Run::
 
     python benchmarks/user_speed.py --base /tmp/base [--head .] [--repeats 3]
+        [--runs BASE_RUN HEAD_RUN]
+
+``--runs``: instead of the cold `make run`, report on these finished paper runs (one made
+by each checkout; each is copied first, so its figure cache starts empty and the run
+is not touched).  Each timing is printed as wall time and as the CPU time (user +
+system) of the command and its workers.
 
 Each checkout needs its own ``.venv`` (``make venv`` there).  The repeats alternate
 base and head, so that both see the same machine load; medians are printed (wall time;
@@ -18,6 +24,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import resource
 import shutil
 import statistics
 import subprocess
@@ -49,44 +56,52 @@ print("COUNTS" + json.dumps(counts), file=sys.stderr)
 """
 
 
-def _timed(cmd: list[str], env: dict[str, str], cwd: Path) -> tuple[float, str, str]:
+def _timed(cmd: list[str], env: dict[str, str], cwd: Path) -> tuple[float, float, str, str]:
+    """Wall and CPU (user + system of the command and its workers) seconds, stdout, stderr."""
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.perf_counter()
     p = subprocess.run(cmd, env=env, cwd=cwd, capture_output=True, text=True, timeout=3600)
     wall = time.perf_counter() - t0
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
     if p.returncode not in (0, 1):
         raise RuntimeError(f"{' '.join(cmd)}: exit {p.returncode}\n{p.stderr[-2000:]}")
-    return wall, p.stdout, p.stderr
+    return wall, cpu, p.stdout, p.stderr
 
 
 def _env(numba_dir: Path) -> dict[str, str]:
     return {**os.environ, "NUMBA_CACHE_DIR": str(numba_dir), "PYTHONPATH": ""}
 
 
-def measure(tree: Path, work: Path, first: bool) -> dict[str, float]:
-    """One repeat on one checkout (module notes)."""
+def measure(tree: Path, work: Path, first: bool, run: Path | None = None) -> dict[str, float]:
+    """One repeat on one checkout (module notes); ``run``: its paper run (no `make run`)."""
     cli = str(tree / ".venv" / "bin" / "cddopt")
     py = str(tree / ".venv" / "bin" / "python")
     out: dict[str, float] = {}
     nb = Path(tempfile.mkdtemp(dir=work))
-    wall, stdout, _ = _timed([cli, *SIMULATE], _env(nb), tree)
-    out["simulate cold [s]"] = wall
+    wall, cpu, stdout, _ = _timed([cli, *SIMULATE], _env(nb), tree)
+    out["simulate cold [s]"], out["simulate cold CPU [s]"] = wall, cpu
     out["simulate compile_s [s]"] = float(json.loads(stdout)["compile_s"])
     nb = Path(tempfile.mkdtemp(dir=work))
-    run_dir, cache = work / f"paper-{tree.name}", Path(tempfile.mkdtemp(dir=work))
-    t0 = time.perf_counter()
-    _timed([cli, "modes", "--radius", "0.012", "--length", "0.53", "--length", "0.41",
-            "--length", "0.36", "--length", "0.33"], _env(nb), tree)
-    _timed([cli, "run", "configs/paper.yaml", "--force", "--quiet", "--out", str(run_dir),
-            "--cache", str(cache)], _env(nb), tree)
-    out["make run cold [s]"] = time.perf_counter() - t0
+    run_dir = work / f"paper-{tree.name}"
+    if run is None:
+        cache = Path(tempfile.mkdtemp(dir=work))
+        t0 = time.perf_counter()
+        _timed([cli, "modes", "--radius", "0.012", "--length", "0.53", "--length", "0.41",
+                "--length", "0.36", "--length", "0.33"], _env(nb), tree)
+        _timed([cli, "run", "configs/paper.yaml", "--force", "--quiet", "--out", str(run_dir),
+                "--cache", str(cache)], _env(nb), tree)
+        out["make run cold [s]"] = time.perf_counter() - t0
+    else:
+        shutil.rmtree(run_dir, ignore_errors=True)
+        shutil.copytree(run, run_dir, ignore=shutil.ignore_patterns(".figures", "*.html"))
     shutil.rmtree(run_dir / ".figures", ignore_errors=True)
-    out["report --html cold [s]"] = _timed([cli, "report", str(run_dir), "--html"],
-                                          _env(nb), tree)[0]
-    out["report --html again [s]"] = _timed([cli, "report", str(run_dir), "--html"],
-                                           _env(nb), tree)[0]
+    for name in ("report --html cold", "report --html again"):
+        wall, cpu, _, _ = _timed([cli, "report", str(run_dir), "--html"], _env(nb), tree)
+        out[f"{name} [s]"], out[f"{name} CPU [s]"] = wall, cpu
     if first:
         nb = Path(tempfile.mkdtemp(dir=work))
-        _, _, err = _timed([py, "-c", COUNT, *SIMULATE], _env(nb), tree)
+        _, _, _, err = _timed([py, "-c", COUNT, *SIMULATE], _env(nb), tree)
         counts = json.loads(err.split("COUNTS", 1)[1].splitlines()[0])
         out["numba specialisations [-]"] = float(sum(counts.values()))
         print(f"  {tree}: {counts}", flush=True)
@@ -98,14 +113,17 @@ def main() -> None:
     ap.add_argument("--base", type=Path, required=True, help="the baseline checkout")
     ap.add_argument("--head", type=Path, default=Path(__file__).resolve().parents[1])
     ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--runs", type=Path, nargs=2, metavar=("BASE_RUN", "HEAD_RUN"),
+                    help="finished paper runs to report on instead of a cold `make run`")
     a = ap.parse_args()
     trees = {"base": a.base.resolve(), "head": a.head.resolve()}
+    runs = dict(zip(trees, a.runs, strict=True)) if a.runs else {}
     work = Path(tempfile.mkdtemp(prefix="cddopt-user-speed-"))
     rows: dict[str, dict[str, list[float]]] = {k: {} for k in trees}
     try:
         for i in range(a.repeats):
             for k, tree in trees.items():
-                for name, v in measure(tree, work, i == 0).items():
+                for name, v in measure(tree, work, i == 0, runs.get(k)).items():
                     rows[k].setdefault(name, []).append(v)
                 print(f"repeat {i + 1} {k}: " + ", ".join(
                     f"{n} {v[-1]:.2f}" for n, v in rows[k].items()), flush=True)
