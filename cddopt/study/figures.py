@@ -39,7 +39,7 @@ from __future__ import annotations
 import io
 import json
 import math
-from collections.abc import Iterator, Sequence
+from collections.abc import Iterable, Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
@@ -1314,7 +1314,7 @@ def figure_cache_key(run_dir: Path) -> str:
     return h.hexdigest()[:32]
 
 
-def _render_chunk(results: dict[str, Any], indices: Sequence[int]
+def _render_chunk(results: dict[str, Any], indices: Iterable[int]
                   ) -> list[tuple[int, RenderedFigure]]:
     """Build and render the figures of makers ``indices`` of a run (one worker's share).
 
@@ -1336,14 +1336,28 @@ def _render_chunk(results: dict[str, Any], indices: Sequence[int]
     return out
 
 
-#: The run a forked render worker draws from (set in the parent before the fork, so the
-#: worker inherits the results, matplotlib and its font cache instead of loading them).
-_FORKED_RESULTS: dict[str, Any] | None = None
+#: What a forked render worker draws from: the run, and the counter of the next maker
+#: (set in the parent before the fork, so the worker inherits the results, matplotlib
+#: and its font cache instead of loading them).
+_FORKED: tuple[dict[str, Any], Any, int] | None = None
 
 
-def _forked_chunk(indices: Sequence[int]) -> list[tuple[int, RenderedFigure]]:
-    assert _FORKED_RESULTS is not None
-    return _render_chunk(_FORKED_RESULTS, indices)
+def _next_makers() -> Iterator[int]:
+    """The makers not yet taken by any process, one at a time (shared counter)."""
+    assert _FORKED is not None
+    _results, counter, n = _FORKED
+    while True:
+        with counter.get_lock():
+            i = counter.value
+            counter.value += 1
+        if i >= n:
+            return
+        yield i
+
+
+def _forked_share(_worker: int) -> list[tuple[int, RenderedFigure]]:
+    assert _FORKED is not None
+    return _render_chunk(_FORKED[0], _next_makers())
 
 
 def _spawned_chunk(run_dir: str, indices: Sequence[int]) -> list[tuple[int, RenderedFigure]]:
@@ -1352,31 +1366,34 @@ def _spawned_chunk(run_dir: str, indices: Sequence[int]) -> list[tuple[int, Rend
     return _render_chunk(read_results(Path(run_dir)), indices)
 
 
-def _render_parallel(run_dir: Path, results: dict[str, Any],
-                     chunks: list[list[int]]) -> list[list[tuple[int, RenderedFigure]]]:
-    """The chunks after the first in worker processes, the first in this one meanwhile.
+def _render_parallel(run_dir: Path, results: dict[str, Any], n: int,
+                     n_jobs: int) -> list[list[tuple[int, RenderedFigure]]]:
+    """The ``n`` makers on this process and ``n_jobs - 1`` workers.
 
     Linux: forked workers (``fork`` start method), which inherit the imported modules
     and the results (a spawned worker spends ~2.5 s CPU importing and reading the run
-    again).  Elsewhere (fork is unsafe on macOS): joblib's loky workers."""
+    again); every process takes the next maker when it is done with one, so the
+    processes finish together (the loop figures take 3× the others).  Elsewhere (fork
+    is unsafe on macOS): joblib's loky workers, the makers dealt round-robin."""
     import multiprocessing
     import sys
 
-    global _FORKED_RESULTS
+    global _FORKED
     if sys.platform.startswith("linux"):
         ctx = multiprocessing.get_context("fork")
-        _FORKED_RESULTS = results
+        _FORKED = (results, ctx.Value("i", 0), n)
         try:
-            with ctx.Pool(len(chunks) - 1) as pool:
-                rest = pool.map_async(_forked_chunk, chunks[1:], chunksize=1)
-                first = _render_chunk(results, chunks[0])
+            with ctx.Pool(n_jobs - 1) as pool:
+                rest = pool.map_async(_forked_share, range(n_jobs - 1), chunksize=1)
+                first = _render_chunk(results, _next_makers())
                 return [first, *rest.get()]
         finally:
-            _FORKED_RESULTS = None
+            _FORKED = None
     from joblib import Parallel, delayed
 
-    return Parallel(n_jobs=len(chunks), backend="loky")(
-        delayed(_spawned_chunk)(str(run_dir), c) for c in chunks)
+    chunks = [list(range(k, n, n_jobs)) for k in range(n_jobs)]
+    return Parallel(n_jobs=n_jobs, backend="loky")(
+        delayed(_spawned_chunk)(str(run_dir), c) for c in chunks if c)
 
 
 def _cache_read(folder: Path) -> list[RenderedFigure] | None:
@@ -1414,8 +1431,7 @@ def render_run_figures(run_dir: Path, n_jobs: int = 2, use_cache: bool = True,
     """Every figure of the run in ``run_dir`` as PNG, in the page's order: from the run's
     figure cache (``RUN/.figures/<key>``, :func:`figure_cache_key`) when it holds this
     run's figures, else built and rendered by ``n_jobs`` processes, this one and
-    ``n_jobs - 1`` workers (makers dealt round-robin, :func:`_render_parallel`), and
-    cached.  Byte-identical to
+    ``n_jobs - 1`` workers (:func:`_render_parallel`), and cached.  Byte-identical to
     rendering them one by one in one process."""
     from cddopt.study.results import read_results
 
@@ -1427,9 +1443,8 @@ def render_run_figures(run_dir: Path, n_jobs: int = 2, use_cache: bool = True,
     results = read_results(Path(run_dir))
     with _style():
         n = len(_makers(results, None, None))
-    chunks = [list(range(k, n, max(1, n_jobs))) for k in range(max(1, n_jobs))]
-    chunks = [c for c in chunks if c]
-    parts = _render_parallel(Path(run_dir), results, chunks) if len(chunks) > 1 else \
+    workers = max(1, min(n_jobs, n))
+    parts = _render_parallel(Path(run_dir), results, n, workers) if workers > 1 else \
         [_render_chunk(results, range(n))]
     # a stable sort: the figures of one maker keep their order
     figs = [f for _i, f in sorted((x for part in parts for x in part), key=lambda x: x[0])]
