@@ -16,7 +16,8 @@ Printed tables (medians of repeats in this one process; ratios to fast):
 5. the drive in the loop: the same case sampled at 10 kHz through the drive (one
    sample of delay, a 1 kHz or 1.5 kHz first-order or a 1.5 kHz second-order current
    loop, 1.2 kHz low-pass, a notch
-   scheduled on the first mode) against the continuous run and the plain sampled run,
+   scheduled on the first mode), and at configs/paper.yaml's 8 kHz with a 1 kHz current
+   loop, against the continuous run and the plain sampled run,
    side by side, in CPU time (the machine may be shared; target: the drive <= 1.5x the
    continuous run).  ``--drive`` runs this table alone.
 
@@ -100,8 +101,8 @@ def _compile_times() -> tuple[float, float]:
 
 def drive_table(lpv, r, l) -> None:
     """Table 5: the sampled loop through the drive vs the continuous run (module notes)."""
-    def drive(f_cl: float, order: int = 1) -> Drive:
-        return Drive(sample_period=1e-4, delay_samples=1, current_loop_bandwidth_hz=f_cl,
+    def drive(f_cl: float, order: int = 1, ts: float = 1e-4) -> Drive:
+        return Drive(sample_period=ts, delay_samples=1, current_loop_bandwidth_hz=f_cl,
                      current_loop_order=order, lowpass=LowPass(freq_hz=1200.0),
                      notches=(Notch(scheduled=True),))
 
@@ -113,7 +114,12 @@ def drive_table(lpv, r, l) -> None:
              ("drive: 10 kHz, delay 1, filters, 1.5 kHz current loop",
               ControllerOptions(sample_period=1e-4, drive=drive(1500.0)), {}),
              ("drive: 10 kHz, delay 1, filters, 1.5 kHz 2nd-order current loop",
-              ControllerOptions(sample_period=1e-4, drive=drive(1500.0, 2)), {}))
+              ControllerOptions(sample_period=1e-4, drive=drive(1500.0, 2)), {}),
+             # configs/paper.yaml's rate: its samples and the 100 us outputs make the
+             # steps 25-100 us (32 000 steps)
+             ("sampled 8 kHz, no drive", ControllerOptions(sample_period=1.25e-4), {}),
+             ("drive: 8 kHz, delay 1, filters, 1 kHz current loop",
+              ControllerOptions(sample_period=1.25e-4, drive=drive(1000.0, 1, 1.25e-4)), {}))
     sims = []
     for name, ctl, kw in cases:
         t0 = time.perf_counter()
