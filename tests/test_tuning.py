@@ -454,9 +454,27 @@ def test_ms_penalty_is_zero_within_the_hinge_and_grows_above():
     assert RobustnessPenalty(lambda g: np.array([2.0]), 2.0).residuals(np.ones(3), 1.0)[0] > 0
     pen = RobustnessPenalty(lambda g: np.array([1.1 * h, np.inf]), limit=2.0)
     f = pen.residuals(np.ones(3), 1.0)
-    # 10 % above the hinge at every length costs as much as not moving (C0 = 1)
-    assert f[0] == pytest.approx(math.sqrt(2 / 2) * 0.1 / 0.1)
-    assert f[1] == pytest.approx(math.sqrt(2 / 2) * 1.0 / 0.1)  # unstable: an excess of 1
+    # against the reference cost C_ref (here 1): an excess of ROBUSTNESS_EXCESS_SCALE
+    # (1 %) at one length costs C_ref, 10 % (less the hinge's rounding, ε/2) 100 C_ref
+    assert 0.5 * f[0] ** 2 == pytest.approx(100 * (1 - 0.005) ** 2)
+    assert 0.5 * f[1] ** 2 == pytest.approx(1e4)  # unstable: an excess of 1
+    assert np.allclose(pen.residuals(np.ones(3), 4.0), 2.0 * f)  # √C_ref
+
+
+def test_ms_penalty_hinge_is_rounded_with_a_continuous_slope():
+    """The excess is 0 up to the hinge, x²/(2ε) over [0, ε] and x − ε/2 beyond: value and
+    slope continuous at 0 and at ε (central differences against the analytic slope)."""
+    from cddopt.tuning import HINGE_ROUNDING as eps
+    from cddopt.tuning import _rounded_excess
+
+    x = np.array([-1e-2, 0.0, 0.5 * eps, eps, 2 * eps, 0.1])
+    np.testing.assert_allclose(_rounded_excess(x),
+                               [0, 0, eps / 8, eps / 2, 1.5 * eps, 0.1 - eps / 2], rtol=1e-12)
+    h = 1e-9
+    for x0, slope in ((0.0, 0.0), (eps, 1.0)):
+        left = (_rounded_excess(x0) - _rounded_excess(x0 - h)) / h
+        right = (_rounded_excess(x0 + h) - _rounded_excess(x0)) / h
+        assert left == pytest.approx(slope, abs=1e-5) and right == pytest.approx(slope, abs=1e-5)
 
 
 def test_ms_penalty_profile_block_is_the_excess_of_s_at_every_frequency():
@@ -471,10 +489,42 @@ def test_ms_penalty_profile_block_is_the_excess_of_s_at_every_frequency():
                             profile=lambda g: (np.array([2.2, np.inf]), [s1, s2]))
     f = pen.residuals(np.ones(3), 1.0)
     assert f.size == 2 + 3 + 4
-    scale = math.sqrt(2 / 2) / 0.1
-    np.testing.assert_allclose(f[:2], [scale * (2.2 / h - 1), scale])
-    np.testing.assert_allclose(f[2:5], scale / math.sqrt(3) * np.maximum(0, s1 / h - 1))
+    scale = math.sqrt(2 * 1.0) / 0.01
+    np.testing.assert_allclose(f[:2], [scale * (2.2 / h - 1 - 5e-4), scale])
+    np.testing.assert_allclose(f[2:5], scale / math.sqrt(3) * np.maximum(0, s1 / h - 1 - 5e-4),
+                               atol=1e-20)  # 2.2 * 0.9 / 1.98 - 1: rounding, ~1e-16
     assert np.all(f[5:] == 0.0)
+
+
+def test_ms_penalty_on_a_settle_cost_converges_onto_the_hinge():
+    """A move_and_settle cost in a band 1e-3 of the stroke (its optimum costs 2e-8 of not
+    moving, as the placement study's) with M_S <= 2 on a 1 kHz drive with one sample of
+    delay, from the study's three starts (two of them unstable there).  Weighed against
+    the cost of not moving (the tuner before issue 19) LM crept along the hinge to 400
+    simulations and ended at a cost 4500 times this optimum's; now it converges onto the
+    hinge in < 100 and stays inside the verdict's limit."""
+    from cddopt.drive import Drive
+    from cddopt.loop_metrics import SensitivityPeaks
+    from cddopt.tuning import RobustnessPenalty, make_objective
+
+    peaks = SensitivityPeaks(_RigidMassModel(), Drive(sample_period=1e-3, delay_samples=1),
+                             [0.4])
+    r = np.where(T > 0.01, 1.0, 0.0)
+
+    def simulate(g):
+        y, ok = pid_double_integrator(g, r)
+        return Resp(r, y, ok)
+
+    obj = make_objective("move_and_settle", band=1e-3, tv_limit=2.0)
+    starts = [box_start(BOX, f) for f in (5.0, 15.0, 40.0)]
+    assert [math.isinf(peaks.m_s(g)[0]) for g in starts] == [False, True, True]
+    res = tune_pid(simulate, starts, lti_parametrisation(BOX), no_metrics,
+                   robustness=RobustnessPenalty(peaks.m_s, 2.0, profile=peaks.profile),
+                   max_evaluations=400, ftol=1e-6, xtol=1e-8, objective=obj)
+    assert res.converged and res.n_evaluations < 100
+    assert 1.98 <= peaks.m_s(res.gains)[0] <= 2.0
+    still = obj.still(r)
+    assert res.cost < 1e-6 * 0.5 * float(still @ still)
 
 
 @pytest.mark.slow
