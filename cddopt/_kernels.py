@@ -684,11 +684,11 @@ def _held_rhs(xs, w, kout, n, n1, indptr, indices, v, u1, u2):
 
 
 @njit(cache=True)
-def _rk4_held(x, h, n1, work, indptr, indices, v, u1, u2, icl, ph, pf):
+def _rk4_held(x, h, n1, work, indptr, indices, v, u1, u2, icl, clp, q):
     """One classical RK4 step of size h of the linear subsystems with held inputs
     (:func:`_held_rhs`); the current loop's states ``icl`` take their exact value under
-    the held command ``u1`` at each stage and at the end (``ph``, ``pf``: its
-    :func:`cl_propagator` over h/2 and h), as in :func:`closed_loop_kernel`."""
+    the held command ``u1`` at each stage and at the end (row ``q`` of its propagators
+    ``clp``, :func:`cl_add`), as in :func:`closed_loop_kernel`."""
     n = x.size
     ncl = icl.size
     w = work[0]
@@ -701,17 +701,17 @@ def _rk4_held(x, h, n1, work, indptr, indices, v, u1, u2, icl, ph, pf):
     for i in range(n):
         xs[i] = x[i] + 0.5 * h * k1[i]
     if ncl > 0:
-        _cl_exact(xs, x, icl, ph, u1)
+        _cl_exact(xs, x, icl, clp, q, 0, u1)
     _held_rhs(xs, w, k2, n, n1, indptr, indices, v, u1, u2)
     for i in range(n):
         xs[i] = x[i] + 0.5 * h * k2[i]
     if ncl > 0:
-        _cl_exact(xs, x, icl, ph, u1)
+        _cl_exact(xs, x, icl, clp, q, 0, u1)
     _held_rhs(xs, w, k3, n, n1, indptr, indices, v, u1, u2)
     for i in range(n):
         xs[i] = x[i] + h * k3[i]
     if ncl > 0:
-        _cl_exact(xs, x, icl, pf, u1)
+        _cl_exact(xs, x, icl, clp, q, 6, u1)
     _held_rhs(xs, w, k4, n, n1, indptr, indices, v, u1, u2)
     for i in range(n):
         x[i] += h / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
@@ -759,9 +759,11 @@ def cosim_sampled_kernel(x0, hs, kidx, th0, dth, r0, r1, f0, f1, ff, nsub, rec, 
     n_done = 1
     n_steps = hs.size
     m, a00, a01, a10, a11, b0, b1 = cl_coefficients(indptr, indices, vals, icl, n)
+    clh = np.empty(8)
+    clp = np.empty((8, 12))
+    ncl_rows = 0
     hcl = -1.0
-    ph = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
-    pf = ph
+    q = 0
     for g in range(group_ptr.size - 1):
         f_frame = _dot(c_f, x, n) if cl_on else c
         for s in range(group_ptr[g], group_ptr[g + 1]):
@@ -769,14 +771,17 @@ def cosim_sampled_kernel(x0, hs, kidx, th0, dth, r0, r1, f0, f1, ff, nsub, rec, 
             kk = kidx[s]
             la = lknot[kk]
             dl = lknot[kk + 1] - la
-            if icl.size > 0 and h != hcl:
-                ph = cl_propagator(m, a00, a01, a10, a11, b0, b1, 0.5 * h)
-                pf = cl_propagator(m, a00, a01, a10, a11, b0, b1, h)
+            if icl.size > 0 and h != hcl:  # (the fast kernel's rows, in the same order)
+                q = cl_row(clh, ncl_rows, h)
+                if q < 0:
+                    clh, clp = cl_add(clh, clp, ncl_rows, m, a00, a01, a10, a11, b0, b1, h)
+                    q = ncl_rows
+                    ncl_rows += 1
                 hcl = h
             for j in range(nsub):
                 if interp:
                     _interp_vals(vals, kk, th0[s] + (j + 0.5) * dth[s] / nsub, vm, nnz)
-                _rk4_held(x, h, n1, work, indptr, indices, vm, c, f_frame, icl, ph, pf)
+                _rk4_held(x, h, n1, work, indptr, indices, vm, c, f_frame, icl, clp, q)
             if sample_end[s]:
                 rnext = r0[s + 1] if s + 1 < n_steps else r1[s]
                 fnext = f0[s + 1] if s + 1 < n_steps else f1[s]
