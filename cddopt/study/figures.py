@@ -39,7 +39,7 @@ from __future__ import annotations
 import io
 import json
 import math
-from collections.abc import Iterator, Sequence
+from collections.abc import Iterable, Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
@@ -66,6 +66,7 @@ from cddopt.study.figure_kit import (
     _jobs,
     _new,
     _rkey,
+    freeze_layout,
     lean_log_ticks,
 )
 from cddopt.study.physics import fit_radius, frame_params, reduced_at
@@ -127,6 +128,9 @@ def encoding_legend(radii: Sequence[float], beam: BeamParameters | None,
     return out
 
 
+#: Resolution of the PNGs (the page shows them at their pixel size or smaller).
+PNG_DPI = 110
+
 #: rcParams on top of matplotlib's default style; nothing else is read from the user's setup.
 STYLE: dict[str, Any] = {
     "font.family": "DejaVu Sans",
@@ -142,7 +146,8 @@ STYLE: dict[str, Any] = {
     "grid.linewidth": 0.5,
     "lines.linewidth": 1.3,
     "axes.prop_cycle": mpl.cycler(color=list(PALETTE)),
-    "savefig.dpi": 110,
+    "savefig.dpi": PNG_DPI,
+    "figure.dpi": PNG_DPI,  # the layout is computed at the PNG's dpi (freeze_layout)
     "savefig.facecolor": "white",
     "svg.fonttype": "path",
     "svg.hashsalt": "cddopt",
@@ -1177,8 +1182,7 @@ def design_figures(d) -> list[StudyFigure]:
             figs.append(StudyFigure(f"{stem}_loop", "loops", "Loop", "", fig))
         for f in figs:
             lean_log_ticks(f.figure)
-            f.figure.draw_without_rendering()
-            f.figure.set_layout_engine("none")
+            freeze_layout(f.figure)
     return figs
 
 
@@ -1247,16 +1251,14 @@ def _makers(results: dict[str, Any], models: dict[float, RadiusModels] | None,
     return makers
 
 
-def _made(make, freeze: bool = True) -> list[StudyFigure]:
-    """The figures of one maker, laid out once and frozen (every save draws the same
-    picture) unless ``freeze`` is False (one PNG only: the save lays it out)."""
+def _made(make) -> list[StudyFigure]:
+    """The figures of one maker, laid out once and frozen (:func:`freeze_layout`: every
+    save draws the same picture, in one draw)."""
     out = make()
     new = out if isinstance(out, list) else [out] if out is not None else []
     for f in new:
         lean_log_ticks(f.figure)
-        if freeze:
-            f.figure.draw_without_rendering()
-            f.figure.set_layout_engine("none")
+        freeze_layout(f.figure)
     return new
 
 
@@ -1312,21 +1314,86 @@ def figure_cache_key(run_dir: Path) -> str:
     return h.hexdigest()[:32]
 
 
-def _render_chunk(run_dir: str, indices: Sequence[int]) -> list[tuple[int, RenderedFigure]]:
-    """Build and render the figures of makers ``indices`` of the run (one worker's share)."""
-    from cddopt.study.results import read_results
+def _render_chunk(results: dict[str, Any], indices: Iterable[int]
+                  ) -> list[tuple[int, RenderedFigure]]:
+    """Build and render the figures of makers ``indices`` of a run (one worker's share).
 
-    results = read_results(Path(run_dir))
+    BLAS at one thread (:func:`cddopt.study.runner.pinned_threads`): the reduced models
+    are eigenproblems of a few hundred DOFs, which a multi-threaded BLAS on a loaded
+    machine spends ~30× longer on (3.3 s instead of 0.1 s for the paper's four radii),
+    and the numbers then match those of the run, which pinned them too."""
+    from cddopt.study.runner import pinned_threads
+
     out: list[tuple[int, RenderedFigure]] = []
-    with _style():
+    with pinned_threads(), _style():
         makers = _makers(results, None, None)
         for i in indices:
-            for f in _made(makers[i], freeze=False):
+            for f in _made(makers[i]):
                 buf = io.BytesIO()
                 f.figure.savefig(buf, format="png", metadata=_METADATA["png"])
                 out.append((i, RenderedFigure(f.name, f.section, f.title, f.caption,
                                               buf.getvalue())))
     return out
+
+
+#: What a forked render worker draws from: the run, and the counter of the next maker
+#: (set in the parent before the fork, so the worker inherits the results, matplotlib
+#: and its font cache instead of loading them).
+_FORKED: tuple[dict[str, Any], Any, int] | None = None
+
+
+def _next_makers() -> Iterator[int]:
+    """The makers not yet taken by any process, one at a time (shared counter)."""
+    assert _FORKED is not None
+    _results, counter, n = _FORKED
+    while True:
+        with counter.get_lock():
+            i = counter.value
+            counter.value += 1
+        if i >= n:
+            return
+        yield i
+
+
+def _forked_share(_worker: int) -> list[tuple[int, RenderedFigure]]:
+    assert _FORKED is not None
+    return _render_chunk(_FORKED[0], _next_makers())
+
+
+def _spawned_chunk(run_dir: str, indices: Sequence[int]) -> list[tuple[int, RenderedFigure]]:
+    from cddopt.study.results import read_results
+
+    return _render_chunk(read_results(Path(run_dir)), indices)
+
+
+def _render_parallel(run_dir: Path, results: dict[str, Any], n: int,
+                     n_jobs: int) -> list[list[tuple[int, RenderedFigure]]]:
+    """The ``n`` makers on this process and ``n_jobs - 1`` workers.
+
+    Linux: forked workers (``fork`` start method), which inherit the imported modules
+    and the results (a spawned worker spends ~2.5 s CPU importing and reading the run
+    again); every process takes the next maker when it is done with one, so the
+    processes finish together (the loop figures take 3× the others).  Elsewhere (fork
+    is unsafe on macOS): joblib's loky workers, the makers dealt round-robin."""
+    import multiprocessing
+    import sys
+
+    global _FORKED
+    if sys.platform.startswith("linux"):
+        ctx = multiprocessing.get_context("fork")
+        _FORKED = (results, ctx.Value("i", 0), n)
+        try:
+            with ctx.Pool(n_jobs - 1) as pool:
+                rest = pool.map_async(_forked_share, range(n_jobs - 1), chunksize=1)
+                first = _render_chunk(results, _next_makers())
+                return [first, *rest.get()]
+        finally:
+            _FORKED = None
+    from joblib import Parallel, delayed
+
+    chunks = [list(range(k, n, n_jobs)) for k in range(n_jobs)]
+    return Parallel(n_jobs=n_jobs, backend="loky")(
+        delayed(_spawned_chunk)(str(run_dir), c) for c in chunks if c)
 
 
 def _cache_read(folder: Path) -> list[RenderedFigure] | None:
@@ -1363,8 +1430,8 @@ def render_run_figures(run_dir: Path, n_jobs: int = 2, use_cache: bool = True,
                        progress=None) -> list[RenderedFigure]:
     """Every figure of the run in ``run_dir`` as PNG, in the page's order: from the run's
     figure cache (``RUN/.figures/<key>``, :func:`figure_cache_key`) when it holds this
-    run's figures, else built and rendered by ``n_jobs`` joblib workers (makers dealt
-    round-robin, each worker reads the run itself) and cached.  Byte-identical to
+    run's figures, else built and rendered by ``n_jobs`` processes, this one and
+    ``n_jobs - 1`` workers (:func:`_render_parallel`), and cached.  Byte-identical to
     rendering them one by one in one process."""
     from cddopt.study.results import read_results
 
@@ -1373,17 +1440,12 @@ def render_run_figures(run_dir: Path, n_jobs: int = 2, use_cache: bool = True,
         hit = _cache_read(folder)
         if hit is not None:
             return hit
+    results = read_results(Path(run_dir))
     with _style():
-        n = len(_makers(read_results(Path(run_dir)), None, None))
-    chunks = [list(range(k, n, max(1, n_jobs))) for k in range(max(1, n_jobs))]
-    chunks = [c for c in chunks if c]
-    if len(chunks) > 1:
-        from joblib import Parallel, delayed
-
-        parts = Parallel(n_jobs=len(chunks), backend="loky")(
-            delayed(_render_chunk)(str(run_dir), c) for c in chunks)
-    else:
-        parts = [_render_chunk(str(run_dir), range(n))]
+        n = len(_makers(results, None, None))
+    workers = max(1, min(n_jobs, n))
+    parts = _render_parallel(Path(run_dir), results, n, workers) if workers > 1 else \
+        [_render_chunk(results, range(n))]
     # a stable sort: the figures of one maker keep their order
     figs = [f for _i, f in sorted((x for part in parts for x in part), key=lambda x: x[0])]
     if progress is not None:
