@@ -210,19 +210,33 @@ def main() -> None:
 
 def _kept_starts(run: Path) -> dict[str, tuple[int, int, np.ndarray]]:
     """Per tuning of a kept run: (the start LM's kept design came from, how many LM runs
-    ended more than 1 % from it, the gains)."""
-    from cddopt.study.results import read_results
+    ended more than 1 % from it, the gains at both ends of the length range)."""
+    from cddopt.study.results import read_results, study_of_results
     from cddopt.tuning import STARTS_DISAGREE
 
+    results = read_results(run)
+    grid = study_of_results(results).model.grid
     out = {}
-    for name, job in read_results(run)["jobs"].items():
+    for name, job in results["jobs"].items():
         res = job.get("result") or {}
         if "start_costs" not in res or len(np.atleast_1d(res["start_costs"])) < 2:
             continue
         msg = str(res.get("message", ""))
         apart = msg.split(STARTS_DISAGREE, 1)[1].count("ended") if STARTS_DISAGREE in msg else 0
-        out[name] = (int(np.argmin(res["start_costs"])), apart, np.asarray(res["gains"], float))
+        out[name] = (int(np.argmin(res["start_costs"])), apart,
+                     _end_gains(res["gains"], grid.min_length, grid.max_length))
     return out
+
+
+def _end_gains(gains, l_min: float, l_max: float) -> np.ndarray:
+    """The gains as the tuning compares its starts (``Parametrisation.end_gains``): an LTI
+    set itself, an LPV schedule K0 + l·K1 at both ends of the length range (its K1
+    coefficients alone can differ by several % where the gains differ by < 1 %)."""
+    g = np.asarray(gains, float)
+    if g.size == 3:
+        return g
+    k0, k1 = g[0::2], g[1::2]
+    return np.concatenate([k0 + l_min * k1, k0 + l_max * k1])
 
 
 def _print_starts(folder: Path, keys: list[str]) -> None:
