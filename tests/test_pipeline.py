@@ -106,6 +106,25 @@ def test_second_run_computes_nothing(smoke, smoke_run, monkeypatch):
                                       r["result"]["gains"])
 
 
+def test_optimised_schedule_starts_also_from_the_lti_pid(smoke_run):
+    """lpv_opt depends on its interpolation and on the radius's LTI PID on the same
+    trajectory, and LM starts from both: the second start is the LTI gains as a schedule
+    with K_1 = 0 (the LPV family holds the LTI PID)."""
+    _, first = smoke_run
+    opt = [j for j in first.plan.jobs if j.role == "lpv_opt"]
+    assert opt
+    for job in opt:
+        interp, sweep = job.depends
+        assert first.plan.job(interp).role == "lpv_interp"
+        assert first.plan.job(sweep).role == "lti_sweep"
+        starts = np.asarray(first.results[job.job_id]["result"]["start_gains"], float)
+        lti = np.asarray(first.results[sweep]["result"]["gains"], float)
+        assert starts.shape == (2, 6)
+        np.testing.assert_allclose(starts[1, 1::2], 0.0, atol=1e-9 * np.max(np.abs(lti)))
+        assert starts[1, 0] == pytest.approx(lti[0], rel=0.05)  # K_P (moved in from an
+        # edge of the box at most as every start is, START_INSET)
+
+
 def test_changed_optimiser_option_recomputes_only_tuning(smoke, smoke_run):
     cache, first = smoke_run
     changed = _with(smoke, optimiser__max_evaluations=40)

@@ -656,9 +656,10 @@ def _chain_tasks(wave: list[list[TuningJob]], study: Study, plan: Plan,
     the gains of the finished jobs it starts from."""
     tasks = []
     for chain in wave:
-        root = chain[0]
-        upstream = {d: np.asarray(results[d]["result"]["gains"]) for d in root.depends
-                    if d in results}
+        # the gains every job of the chain starts from that earlier waves made (the
+        # root's dependencies, and e.g. an optimised schedule's LTI start)
+        upstream = {d: np.asarray(results[d]["result"]["gains"]) for job in chain
+                    for d in job.depends if d in results}
         payloads, errors = [], []
         for job in chain:
             model = variant_models.get((job.radius, job.variant)) if job.variant else \
