@@ -111,7 +111,7 @@ optimiser:                            # LM tuning inside the physical gain box (
   # move_and_settle (docs/model.md §2.7): eq. 17's tracking error plus the gripper inside
   # verdict.settle_band in the second half of every plateau and TV2 <= tv_limit (soft).
   # Eq. 17 alone is set by the travel time of a saturated move: its LTI optimum at r = 10
-  # and 20 mm does not reach the reference (end-of-move error 2.7 % and 27.9 % with this
+  # and 20 mm does not reach the reference (end-of-move error 2.7 % and 21.7 % with this
   # drive; 16 and 20 mm without it), while gains of the study that reach it exist on the
   # same beams (configs/paper-tracking.yaml keeps eq. 17; benchmarks/cross_gains.py).
   objective: move_and_settle
