@@ -39,6 +39,7 @@ from dataclasses import dataclass
 import numpy as np
 
 __all__ = [
+    "beyond",
     "DEFAULT_MIN_BANDWIDTH_HZ",
     "DEFAULT_MS_LIMIT",
     "DEFAULT_REACH_TOLERANCE",
@@ -134,6 +135,23 @@ def end_of_move_error(r: np.ndarray, y: np.ndarray) -> float:
 ROBUST_PROBLEM: str = "not robust"
 
 
+def beyond(value: float, limit: float, digits: int = 3) -> str:
+    """``value`` with the fewest significant digits (at least ``digits``) that print it
+    apart from ``limit``: a verdict that says "TV2 = 2 > 2" for 2.0007 reads as a
+    contradiction.
+
+    Examples
+    --------
+    >>> beyond(2.0007, 2.0), beyond(2.34, 2.0), beyond(1.9996, 2.0)
+    ('2.001', '2.34', '1.9996')
+    """
+    for d in range(digits, 18):
+        text = f"{value:.{d}g}"
+        if not math.isfinite(value) or float(text) != limit:
+            return text
+    return repr(value)
+
+
 def robustness_problem(m_s: float | None, m_s_length: float | None,
                        frozen_stable: bool | None, ms_limit: float = DEFAULT_MS_LIMIT
                        ) -> str | None:
@@ -153,7 +171,7 @@ def robustness_problem(m_s: float | None, m_s_length: float | None,
     if not m_s <= ms_limit:  # NaN fails too
         where = f" at l = {m_s_length:.3g} m" if m_s_length is not None and math.isfinite(
             m_s_length) else ""
-        return f"{ROBUST_PROBLEM} (M_S = {m_s:.3g} > {ms_limit:g}{where})"
+        return f"{ROBUST_PROBLEM} (M_S = {beyond(m_s, ms_limit)} > {ms_limit:g}{where})"
     return None
 
 
@@ -256,13 +274,13 @@ def judge(*, stable: bool, tv2: float, end_of_move: float, peak_force: float,
                             f"{100 * end_of_move:.3g} % of the stroke > "
                             f"{100 * reach_tolerance:g} %)")
         elif not tv2 >= tv_floor:
-            problems.append(f"{REACH_PROBLEM} (TV2 = {tv2:.3g} < {tv_floor:g})")
+            problems.append(f"{REACH_PROBLEM} (TV2 = {beyond(tv2, tv_floor)} < {tv_floor:g})")
     if force_limit is None:
         notes.append(f"no force limit given: peak force {peak_force:.4g} N not checked")
     elif not peak_force <= force_limit * (1 + 1e-9):
         problems.append(f"peak force {peak_force:.4g} N exceeds the limit {force_limit:g} N")
     if stable and not tv2 <= tv_limit:
-        problems.append(f"{TV2_PROBLEM}{tv2:.3g} > {tv_limit:g}")
+        problems.append(f"{TV2_PROBLEM}{beyond(tv2, tv_limit)} > {tv_limit:g}")
     meets = not problems
     label = f"meets TV2 ≤ {tv_limit:g}" if meets else problems[0]
     if meets and notes:

@@ -11,7 +11,8 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from cddopt.trajectories import pulse_train
-from cddopt.verdict import end_of_move_error, judge, rigid_p_frequency_hz
+from cddopt.verdict import (beyond, end_of_move_error, judge, rigid_p_frequency_hz,
+                            robustness_problem)
 
 GOOD = dict(stable=True, tv2=1.3, end_of_move=0.001, peak_force=1500.0, force_limit=2000.0,
             p_frequency_hz=30.0, m_s=1.4, m_s_length=0.4, frozen_stable=True)
@@ -221,3 +222,14 @@ def test_the_tables_never_call_a_design_with_m_s_above_the_limit_robust(m_s):
     assert row["robust"] == (m_s <= 2.0)
     if m_s > 2.0:
         assert not v.meets and v.label.startswith("not robust")
+
+
+def test_a_value_past_its_limit_is_printed_apart_from_it():
+    # a design 0.07 % past the TV2 limit (the no-force-limit variant's Table I) must not
+    # read "TV2 = 2 > 2": enough digits to tell the two apart, never fewer than 3
+    v = judge(**{**GOOD, "tv2": 2.0007})
+    assert not v.meets and "2.001 > 2" in v.label
+    assert robustness_problem(2.00004, 0.53, True, 2.0).startswith(
+        "not robust (M_S = 2.00004 > 2")
+    assert beyond(2.34, 2.0) == "2.34" and beyond(float("inf"), 2.0) == "inf"
+    assert float(beyond(1.99999999, 2.0)) != 2.0
