@@ -11,8 +11,13 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from cddopt.trajectories import pulse_train
-from cddopt.verdict import (beyond, end_of_move_error, judge, rigid_p_frequency_hz,
-                            robustness_problem)
+from cddopt.verdict import (
+    beyond,
+    end_of_move_error,
+    judge,
+    rigid_p_frequency_hz,
+    robustness_problem,
+)
 
 GOOD = dict(stable=True, tv2=1.3, end_of_move=0.001, peak_force=1500.0, force_limit=2000.0,
             p_frequency_hz=30.0, m_s=1.4, m_s_length=0.4, frozen_stable=True)
