@@ -21,7 +21,8 @@ from matplotlib.ticker import Locator
 from cddopt.chain import BeamLPV
 from cddopt.reduction import CBModel
 
-__all__ = ["PALETTE", "RadiusModels", "StudyFigure", "freeze_layout"]
+__all__ = ["PALETTE", "Margins", "RadiusModels", "StudyFigure", "fixed_suptitle",
+           "freeze_layout", "grid_margins"]
 
 #: Colours (colour-blind safe, Okabe–Ito) used in a fixed order.
 PALETTE = ("#0072B2", "#D55E00", "#009E73", "#CC79A7", "#E69F00", "#56B4E9", "#F0E442",
@@ -73,11 +74,114 @@ def _rkey(r: float) -> str:
     return f"r{r:.6g}"
 
 
-def _new(w: float, h: float, nrows: int = 1, ncols: int = 1, **kw):
-    fig = Figure(figsize=(w, h), layout="constrained")
+def _new(w: float, h: float, nrows: int = 1, ncols: int = 1,
+         margins: Margins | None = None, **kw):
+    """A figure of ``nrows`` × ``ncols`` axes: laid out by the constrained layout engine,
+    or, with ``margins``, at those fixed margins with no layout engine at all."""
+    if margins is None:
+        fig = Figure(figsize=(w, h), layout="constrained")
+    else:
+        fig = Figure(figsize=(w, h))
+        kw["gridspec_kw"] = {**kw.get("gridspec_kw", {}),
+                             **margins.subplot_params(w, h, nrows, ncols)}
     FigureCanvasAgg(fig)
     axes = fig.subplots(nrows, ncols, squeeze=False, **kw)
     return fig, axes
+
+
+#: Tick labels a figure kind may have to fit, the widest of their kind in DejaVu Sans:
+#: a log axis' decade with a two-digit negative exponent, a phase in degrees, a signed
+#: linear value of four significant digits with an offset-free axis.
+WIDEST_LOG_TICK = "$\\mathdefault{10^{-10}}$"
+WIDEST_DEG_TICK = "−1000"
+WIDEST_LINEAR_TICK = "−0.0000"
+#: Air around the outermost text of a fixed layout, points (the width of a thin stroke,
+#: so that anti-aliasing never touches the figure's edge).
+_EDGE_PT = 4.0
+
+
+@dataclass(frozen=True)
+class Margins:
+    """Fixed margins of a figure kind, inches: around the grid of axes (``left`` …
+    ``top``) and between its columns and rows (``wspace``, ``hspace``)."""
+
+    left: float
+    right: float
+    bottom: float
+    top: float
+    wspace: float
+    hspace: float
+
+    def subplot_params(self, w: float, h: float, nrows: int, ncols: int) -> dict[str, float]:
+        """The GridSpec parameters (fractions) of a ``w`` × ``h`` inch figure."""
+        axw = (w - self.left - self.right - (ncols - 1) * self.wspace) / ncols
+        axh = (h - self.top - self.bottom - (nrows - 1) * self.hspace) / nrows
+        if axw <= 0 or axh <= 0:
+            raise ValueError(f"margins {self} leave no room for {nrows}x{ncols} axes "
+                             f"in a {w:g} x {h:g} in figure")
+        return {"left": self.left / w, "right": 1.0 - self.right / w,
+                "bottom": self.bottom / h, "top": 1.0 - self.top / h,
+                "wspace": self.wspace / axw, "hspace": self.hspace / axh}
+
+
+def text_inches(text: str, size_pt: float) -> tuple[float, float]:
+    """Width and height (with descent) of one line of ``text`` at ``size_pt`` in the
+    current font, inches (mathtext when it has a ``$``)."""
+    from matplotlib.backends.backend_agg import RendererAgg
+    from matplotlib.font_manager import FontProperties
+
+    dpi = 72.0  # one pixel per point
+    w, h, _ = RendererAgg(1, 1, dpi).get_text_width_height_descent(
+        text, FontProperties(size=size_pt), ismath="$" in text)
+    return w / dpi, h / dpi
+
+
+def _pt(key: str) -> float:
+    """An rcParam of a length or a font size, in inches."""
+    from matplotlib import rcParams
+    from matplotlib.font_manager import font_scalings
+
+    v = rcParams[key]
+    if isinstance(v, str):  # "medium", "large", ...
+        v = font_scalings[v] * rcParams["font.size"]
+    return float(v) / 72.0
+
+
+def _line(key: str) -> float:
+    """The height of one line of text at the font size of rcParam ``key``, inches."""
+    return 1.2 * _pt(key)  # matplotlib's default line spacing
+
+
+def grid_margins(*, yticks: tuple[str, ...], xtick: str = WIDEST_LOG_TICK, title_lines: int = 1,
+                 titled_rows: str = "top", suptitle_lines: int = 1, legend_rows: int = 0,
+                 shared_x: bool = True, ylabels: str = "every") -> Margins:
+    """The margins of a grid of axes whose widest y tick label is one of ``yticks``, whose
+    x tick labels are like ``xtick``, from the current font sizes (rcParams).
+
+    ``title_lines``: lines of the axes' titles (``titled_rows``: "top" or "every" row);
+    ``suptitle_lines``: lines of the figure's title; ``legend_rows``: rows of a figure
+    legend at the bottom; ``shared_x``: only the bottom row has x tick labels and the x
+    label; ``ylabels``: "every" column has y tick labels and a y label, or "first".
+    """
+    edge = _EDGE_PT / 72.0
+    tick = max(_pt("ytick.major.size"), 0.0) + _pt("ytick.major.pad")
+    yw = max(text_inches(t, _pt("ytick.labelsize") * 72.0)[0] for t in yticks)
+    ylab = _line("axes.labelsize") + _pt("axes.labelpad")
+    left = edge + ylab + yw + tick
+    xw, xh = text_inches(xtick, _pt("xtick.labelsize") * 72.0)
+    right = edge + 0.5 * xw  # the last x tick label is centred on the axes' edge
+    xlab = _pt("xtick.major.size") + _pt("xtick.major.pad") + xh + _pt("axes.labelpad") \
+        + _line("axes.labelsize")
+    legend = 0.0 if not legend_rows else (
+        (legend_rows * 1.5 + 1.3) * _line("legend.fontsize"))  # rows, border and pad
+    bottom = edge + xlab + legend
+    titles = title_lines * _line("axes.titlesize") + _pt("axes.titlepad")
+    sup = suptitle_lines * _line("figure.titlesize")
+    top = edge + sup + titles  # (the figure title at the top edge: fixed_suptitle)
+    hspace = (0.0 if shared_x else xlab) + (titles if titled_rows == "every" else 0.0) \
+        + 2 * edge
+    wspace = (left - edge if ylabels == "every" else 0.0) + right
+    return Margins(left, right, bottom, top, wspace, hspace)
 
 
 
@@ -157,6 +261,26 @@ def freeze_layout(fig: Figure) -> None:
     if engine is not None:
         engine.execute(fig)
     fig.set_layout_engine(None)  # None, not "none": no engine, no layout draw
+
+
+def wrap_suptitle(text: str, width_in: float) -> str:
+    """``text`` broken at spaces into lines that fit a figure ``width_in`` inches wide
+    at the figure title's font size."""
+    size = _pt("figure.titlesize") * 72.0
+    room = width_in - 2 * _EDGE_PT / 72.0
+    lines: list[str] = []
+    for word in text.split(" "):
+        if lines and text_inches(lines[-1] + " " + word, size)[0] <= room:
+            lines[-1] += " " + word
+        else:
+            lines.append(word)
+    return "\n".join(lines)
+
+
+def fixed_suptitle(fig: Figure, text: str) -> None:
+    """The figure's title at the top edge of a figure with fixed margins (matplotlib
+    puts it 2 % of the height down, which :func:`grid_margins` does not reserve)."""
+    fig.suptitle(text, y=1.0 - _EDGE_PT / 72.0 / fig.get_figheight(), va="top")
 
 
 def _jobs(results, role: str, radius: float | None = None) -> list[dict[str, Any]]:

@@ -61,13 +61,19 @@ from cddopt.model import BeamParameters
 from cddopt.simulate import ClosedLoopModel
 from cddopt.study.figure_kit import (
     PALETTE,
+    WIDEST_DEG_TICK,
+    WIDEST_LINEAR_TICK,
+    WIDEST_LOG_TICK,
     RadiusModels,
     StudyFigure,
     _jobs,
     _new,
     _rkey,
+    fixed_suptitle,
     freeze_layout,
+    grid_margins,
     lean_log_ticks,
+    wrap_suptitle,
 )
 from cddopt.study.physics import fit_radius, frame_params, reduced_at
 from cddopt.study.report import TV_LIMIT
@@ -1015,13 +1021,18 @@ def _loop_figure(results, m: RadiusModels, frame, wd: float) -> StudyFigure | No
     jobs = _jobs(results, "lti_fixed", m.radius)
     if not jobs:
         return None
-    fig, axes = _new(3.6 * len(jobs) + 0.8, 7.2, 3, len(jobs), sharex=True)
+    w = 3.6 * len(jobs) + 0.8
+    title = wrap_suptitle(f"Beam r = {m.radius * 1e3:g} mm: loop gain L = C·P (encoder "
+                          "loop), sensitivity S and complementary sensitivity T of the "
+                          "fixed-length designs", w)
+    margins = grid_margins(yticks=(WIDEST_LOG_TICK, WIDEST_DEG_TICK), title_lines=2,
+                           suptitle_lines=title.count("\n") + 1)
+    fig, axes = _new(w, 7.2, 3, len(jobs), margins, sharex=True)
     for k, j in enumerate(jobs):
         L = loop_transfer(m.lpv, frame, float(j["fixed_length"]), j["result"]["gains"],
                           j["controller"], wd)
         _plot_loop(axes[:, k], L, f"l = {j['fixed_length']:.3g} m", j["job_id"])
-    fig.suptitle(f"Beam r = {m.radius * 1e3:g} mm: loop gain L = C·P (encoder loop), "
-                 "sensitivity S and complementary sensitivity T of the fixed-length designs")
+    fixed_suptitle(fig, title)
     return StudyFigure(f"loop_{_rkey(m.radius)}", "loops",
                        f"Loop gain, S and T, r = {m.radius * 1e3:g} mm",
                        "For each LTI PID tuned at a fixed length: |L| and its phase with "

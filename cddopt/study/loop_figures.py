@@ -18,7 +18,19 @@ from cddopt.drive import Drive
 from cddopt.loop_metrics import _grid, loop_margins_at, sampled_loop
 from cddopt.simulate import ClosedLoopModel
 from cddopt.study.design import unpack_margins
-from cddopt.study.figure_kit import PALETTE, RadiusModels, StudyFigure, _jobs, _new, _rkey
+from cddopt.study.figure_kit import (
+    PALETTE,
+    WIDEST_DEG_TICK,
+    WIDEST_LOG_TICK,
+    RadiusModels,
+    StudyFigure,
+    _jobs,
+    _new,
+    _rkey,
+    fixed_suptitle,
+    grid_margins,
+    wrap_suptitle,
+)
 
 __all__ = ["design_loop_curves", "design_margins", "drive_loop_figure",
            "margins_against_length_figure"]
@@ -41,6 +53,33 @@ def _describe(drive: Drive) -> str:
     return head + cl + filt
 
 
+#: Room a phase-margin label needs on the phase axis, as fractions of the axis' width (a
+#: decade's share of a five-decade axis / 2.5) and height (a label's height at 6.5 pt
+#: on a ~2.2 in axis, twice): closer labels would overlap.
+_LABEL_ROOM = (0.08, 0.09)
+
+
+def _branch_phase(cr) -> float:
+    """∠L at a crossing, deg, on the branch the figure plots (-180 … 180)."""
+    return cr.phase_margin_deg % 360.0 - 180.0
+
+
+def _labelled(crossovers, f: np.ndarray) -> list:
+    """The crossings whose PM label has room beside the labels already placed, placed
+    by increasing |PM| (the smallest, the margin the title gives, always has a label)."""
+    decades = math.log10(f[-1] / f[0])
+    placed: list[tuple[float, float]] = []
+    out = []
+    for cr in sorted(crossovers, key=lambda c: abs(c.phase_margin_deg)):
+        x = math.log10(cr.freq_hz / f[0]) / decades
+        y = (_branch_phase(cr) + 180.0) / 360.0
+        if all(abs(x - u) > _LABEL_ROOM[0] or abs(y - v) > _LABEL_ROOM[1]
+               for u, v in placed):
+            placed.append((x, y))
+            out.append(cr)
+    return out
+
+
 def _plot(axes3, loop, notch_hz: list[float], gid: str, title: str) -> None:
     m = loop_margins_at(loop)
     f = _grid(loop)
@@ -53,12 +92,12 @@ def _plot(axes3, loop, notch_hz: list[float], gid: str, title: str) -> None:
                gid=f"driveloop:{gid}:phase")
     b.axhline(-180.0, color="0.4", lw=0.8, ls=":")
     b.axhline(180.0, color="0.4", lw=0.8, ls=":")
-    for k, cr in enumerate(m.crossovers):  # every 0 dB crossing, with its PM
+    for cr in m.crossovers:  # every 0 dB crossing
         a.plot([cr.freq_hz], [1.0], "o", color=PALETTE[1], ms=4)
-        ph = cr.phase_margin_deg % 360.0 - 180.0  # ∠L, on the plotted branch
-        b.plot([cr.freq_hz], [ph], "o", color=PALETTE[1], ms=4)
-        b.annotate(f"{cr.phase_margin_deg:.0f}°", (cr.freq_hz, ph), fontsize=6.5,
-                   color=PALETTE[1], xytext=(2, 4 if k % 2 else -9),
+        b.plot([cr.freq_hz], [_branch_phase(cr)], "o", color=PALETTE[1], ms=4)
+    for k, cr in enumerate(_labelled(m.crossovers, f)):  # its PM where it has room
+        b.annotate(f"{cr.phase_margin_deg:.0f}°", (cr.freq_hz, _branch_phase(cr)),
+                   fontsize=6.5, color=PALETTE[1], xytext=(2, 4 if k % 2 else -9),
                    textcoords="offset points")
     if math.isfinite(m.gain_margin):
         fp = m.gain_margin_freq_hz
@@ -95,7 +134,12 @@ def drive_loop_figure(results: dict[str, Any], m: RadiusModels, frame, wd: float
     if not jobs:
         return None
     model = ClosedLoopModel(m.lpv, frame)
-    fig, axes = _new(3.8 * len(jobs) + 0.8, 8.0, 3, len(jobs), sharex=True)
+    w = 3.8 * len(jobs) + 0.8
+    title = wrap_suptitle(f"Beam r = {m.radius * 1e3:g} mm: the drive's loop "
+                          f"({_describe(drive)})", w)
+    margins = grid_margins(yticks=(WIDEST_LOG_TICK, WIDEST_DEG_TICK), title_lines=3,
+                           suptitle_lines=title.count("\n") + 1)
+    fig, axes = _new(w, 8.0, 3, len(jobs), margins, sharex=True)
     for k, j in enumerate(jobs):
         length = float(j["fixed_length"])
         fm = first_mode_hz(m.lpv, length) if drive.scheduled_notch else None
@@ -104,14 +148,15 @@ def drive_loop_figure(results: dict[str, Any], m: RadiusModels, frame, wd: float
         loop = sampled_loop(model.plant_to_encoder(length), gains, wd, drive, length, fm)
         notch = [n.centre_hz(fm) for n in drive.notches]
         _plot(axes[:, k], loop, notch, j["job_id"], f"l = {length:.3g} m")
-    fig.suptitle(f"Beam r = {m.radius * 1e3:g} mm: the drive's loop ({_describe(drive)})")
+    fixed_suptitle(fig, title)
     return StudyFigure(f"driveloop_{_rkey(m.radius)}", "loops",
                        f"The drive's loop L, S, T, r = {m.radius * 1e3:g} mm",
                        "For each LTI PID tuned at a fixed length, the loop a drive runs "
                        "(cddopt.loop_metrics: sampled PID, delay, filters, ZOH plant with "
                        "the current loop; continuous when the study has no sample "
                        "period): |L| with every 0 dB crossing (dots) and the gain margin, "
-                       "∠L with the phase margin at each crossing, |S| and |T| with M_S "
+                       "∠L with the phase margin at each crossing where its label has room "
+                       "(the smallest always), |S| and |T| with M_S "
                        "(dashed: the robust limit 2); dashed verticals: notch centres, "
                        "dash-dotted: the Nyquist frequency.", fig)
 
