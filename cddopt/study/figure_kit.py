@@ -95,6 +95,7 @@ def _new(w: float, h: float, nrows: int = 1, ncols: int = 1,
 WIDEST_LOG_TICK = "$\\mathdefault{10^{-10}}$"
 WIDEST_DEG_TICK = "−1000"
 WIDEST_LINEAR_TICK = "−0.0000"
+WIDEST_TIME_TICK = "0.000"
 #: Air around the outermost text of a fixed layout, points (the width of a thin stroke,
 #: so that anti-aliasing never touches the figure's edge).
 _EDGE_PT = 4.0
@@ -161,7 +162,9 @@ def grid_margins(*, yticks: tuple[str, ...], xtick: str = WIDEST_LOG_TICK, title
     ``title_lines``: lines of the axes' titles (``titled_rows``: "top" or "every" row);
     ``suptitle_lines``: lines of the figure's title; ``legend_rows``: rows of a figure
     legend at the bottom; ``shared_x``: only the bottom row has x tick labels and the x
-    label; ``ylabels``: "every" column has y tick labels and a y label, or "first".
+    label; ``ylabels``: "every" column has y tick labels and a y label, "labels": every
+    column a y label but only the first y tick labels (``sharey``), or "first".  Between
+    rows there is room for the offset text (``1e4``) a linear axis writes above itself.
     """
     edge = _EDGE_PT / 72.0
     tick = max(_pt("ytick.major.size"), 0.0) + _pt("ytick.major.pad")
@@ -179,8 +182,8 @@ def grid_margins(*, yticks: tuple[str, ...], xtick: str = WIDEST_LOG_TICK, title
     sup = suptitle_lines * _line("figure.titlesize")
     top = edge + sup + titles  # (the figure title at the top edge: fixed_suptitle)
     hspace = (0.0 if shared_x else xlab) + (titles if titled_rows == "every" else 0.0) \
-        + 2 * edge
-    wspace = (left - edge if ylabels == "every" else 0.0) + right
+        + _line("ytick.labelsize") + 2 * edge
+    wspace = {"every": left - edge, "labels": ylab + edge, "first": 0.0}[ylabels] + right
     return Margins(left, right, bottom, top, wspace, hspace)
 
 

@@ -64,6 +64,7 @@ from cddopt.study.figure_kit import (
     WIDEST_DEG_TICK,
     WIDEST_LINEAR_TICK,
     WIDEST_LOG_TICK,
+    WIDEST_TIME_TICK,
     RadiusModels,
     StudyFigure,
     _jobs,
@@ -484,17 +485,29 @@ def _plot_force(ax, job, fmax: float | None = None) -> None:
     ax.ticklabel_format(axis="y", style="sci", scilimits=(-3, 4))
 
 
+def _response_margins(title: str):
+    """The fixed margins of the step and sweep figures: linear axes sharing y by row,
+    two-line titles, a figure legend of at most two rows (reference, band, encoder,
+    gripper; force, ±F_max; l(t): 7 entries in 4 columns, 6 in 3)."""
+    return grid_margins(yticks=(WIDEST_LINEAR_TICK,), xtick=WIDEST_TIME_TICK,
+                        title_lines=2, suptitle_lines=title.count("\n") + 1,
+                        legend_rows=2, ylabels="labels")
+
+
 def _step_figure(results, r: float) -> StudyFigure | None:
     jobs = _jobs(results, "lti_fixed", r)
     if not jobs:
         return None
     fmax, tol = _study_limits(results)
-    fig, axes = _new(3.0 * len(jobs) + 1.0, 5.0, 2, len(jobs), sharex=True, sharey="row",
-                     gridspec_kw={"height_ratios": [3, 1.3]})
+    w = 3.0 * len(jobs) + 1.0
+    title = wrap_suptitle(f"Beam r = {r * 1e3:g} mm: LTI PID tuned on the step at fixed "
+                          "lengths", w)
+    fig, axes = _new(w, 5.4, 2, len(jobs), _response_margins(title), sharex=True,
+                     sharey="row", gridspec_kw={"height_ratios": [3, 1.3]})
     for k, j in enumerate(jobs):
         ax = axes[0, k]
         _plot_response(ax, j, tol)
-        ax.set_title(f"l = {j['fixed_length']:.3g} m{_status_text(j['result'])} — "
+        ax.set_title(f"l = {j['fixed_length']:.3g} m{_status_text(j['result'])}\n"
                      f"{_tv_text(j['result'])}", loc="left")
         _plot_force(axes[1, k], j, fmax)
         axes[1, k].set_xlabel("time [s]")
@@ -502,7 +515,7 @@ def _step_figure(results, r: float) -> StudyFigure | None:
     h2, lab2 = axes[1, 0].get_legend_handles_labels()
     fig.legend(h + h2, lab + lab2, loc="outside lower center", ncols=3)
     stroke = _stroke(jobs[0]["response"])
-    fig.suptitle(f"Beam r = {r * 1e3:g} mm: LTI PID tuned on the step at fixed lengths")
+    fixed_suptitle(fig, title)
     return StudyFigure(f"step_{_rkey(r)}", "responses",
                        f"Step responses at fixed lengths, r = {r * 1e3:g} mm",
                        f"Responses to a {stroke:g} m step of the LTI PIDs tuned at each "
@@ -516,8 +529,10 @@ def _sweep_figure(results, r: float) -> StudyFigure | None:
     if not jobs:
         return None
     fmax, tol = _study_limits(results)
-    fig, axes = _new(3.2 * len(jobs) + 1.0, 6.2, 3, len(jobs), sharex=True, sharey="row",
-                     gridspec_kw={"height_ratios": [3, 1.2, 1]})
+    w = 3.2 * len(jobs) + 1.0
+    title = wrap_suptitle(f"Beam r = {r * 1e3:g} mm: pulse train while the length varies", w)
+    fig, axes = _new(w, 6.4, 3, len(jobs), _response_margins(title), sharex=True,
+                     sharey="row", gridspec_kw={"height_ratios": [3, 1.2, 1]})
     for k, j in enumerate(jobs):
         ax, axl = axes[0, k], axes[2, k]
         _plot_force(axes[1, k], j, fmax)
@@ -533,7 +548,7 @@ def _sweep_figure(results, r: float) -> StudyFigure | None:
     h1, lab1 = axes[1, 0].get_legend_handles_labels()
     h2, lab2 = axes[2, 0].get_legend_handles_labels()
     fig.legend(h + h1 + h2, lab + lab1 + lab2, loc="outside lower center", ncols=4)
-    fig.suptitle(f"Beam r = {r * 1e3:g} mm: pulse train while the length varies")
+    fixed_suptitle(fig, title)
     return StudyFigure(f"sweep_{_rkey(r)}", "responses",
                        f"Pulse-train responses with varying length, r = {r * 1e3:g} mm",
                        "Every controller tuned (or, for the interpolated schedule, evaluated) "
