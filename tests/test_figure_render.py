@@ -1,5 +1,6 @@
 """How the page's figures are rendered fast without changing them: the in-view tick
-locator, the layout frozen once at the PNG's dpi, and the forked render workers.
+locator, the layout frozen once at the PNG's dpi, and the forked render workers; the
+heaviest kinds at fixed margins with nothing clipped.
 
 Each speed-up is checked against the plain matplotlib path it replaces (the same
 figure saved the ordinary way), so a change of what a figure shows fails here.
@@ -16,10 +17,15 @@ from matplotlib.ticker import AutoLocator, LogLocator
 from cddopt.study import figures as fg
 from cddopt.study.figure_kit import (
     LOG_MINOR_SUBS,
+    WIDEST_DEG_TICK,
+    WIDEST_LOG_TICK,
     InViewLocator,
     _new,
+    fixed_suptitle,
     freeze_layout,
+    grid_margins,
     lean_log_ticks,
+    wrap_suptitle,
 )
 
 
@@ -111,3 +117,71 @@ def test_forked_render_equals_one_process_and_figure_bytes():
     assert all(a.png == b.png for a, b in zip(two, one, strict=True))
     pngs = _smoke_report.smoke_pngs()  # build_figures + figure_bytes, the --figures path
     assert {f.name: f.png for f in one} == pngs
+
+
+#: The figure kinds drawn at fixed margins (figure_kit.grid_margins), by name prefix.
+FIXED_KINDS = ("loop_", "driveloop_", "step_", "sweep_")
+
+
+def _inside(inner, outer, tol_px: float = 0.5) -> bool:
+    return (inner.x0 >= outer.x0 - tol_px and inner.y0 >= outer.y0 - tol_px
+            and inner.x1 <= outer.x1 + tol_px and inner.y1 <= outer.y1 + tol_px)
+
+
+def _layout_defects(fig) -> list[str]:
+    """What of ``fig`` is clipped by its edge (an axis' labels, ticks, title, or the
+    figure's title and legend), or covers another axes' frame."""
+    r = fig.canvas.get_renderer()
+    out = [f"figure: {fig.get_tightbbox(r).transformed(fig.dpi_scale_trans)} beyond "
+           f"{fig.bbox_inches}"] if not _inside(fig.get_tightbbox(r), fig.bbox_inches,
+                                                0.5 / fig.dpi) else []
+    for i, ax in enumerate(fig.axes):
+        tight = ax.get_tightbbox(r)
+        if not _inside(tight, fig.bbox):
+            out.append(f"axes {i} ({ax.get_title(loc='left')!r}): {tight} beyond {fig.bbox}")
+        for k, other in enumerate(fig.axes):
+            if k != i and tight.overlaps(other.bbox) and not ax.bbox.overlaps(other.bbox):
+                out.append(f"axes {i} covers the frame of axes {k}")
+    return out
+
+
+def test_fixed_margins_hold_the_widest_tick_label_they_are_computed_for():
+    with fg._style():
+        m = grid_margins(yticks=(WIDEST_LOG_TICK, WIDEST_DEG_TICK), title_lines=2)
+        fig, axes = _new(6.0, 4.0, 2, 2, m, sharex=True)
+        for ax in axes.ravel():
+            ax.loglog([0.1, 2e4], [1e-10, 1e3])  # decades 10^-10 … 10^3
+            ax.set_ylabel("|L| [-]")
+        for ax in axes[0]:  # titled_rows="top"
+            ax.set_title("two lines\nof title", loc="left")
+        axes[1, 0].set_xlabel("frequency [Hz]")
+        fixed_suptitle(fig, wrap_suptitle("a figure title " * 8, 6.0))
+        assert fig.get_layout_engine() is None
+        fig.canvas.draw()
+        assert _layout_defects(fig) == []
+        # the check sees a clipped label: one wider than the reserved widest
+        axes[0, 0].set_ylabel("a y label far too long for the axes' height " * 2)
+        axes[0, 1].set_yticks([1e-5], ["a much wider tick label than 10^-10"])
+        fig.canvas.draw()
+        defects = _layout_defects(fig)
+        assert any("beyond" in d for d in defects)
+        assert any("covers the frame" in d for d in defects)
+
+
+def test_margins_leave_room_for_the_axes_or_say_so():
+    with fg._style():
+        m = grid_margins(yticks=(WIDEST_LOG_TICK,), title_lines=3, legend_rows=2)
+        with pytest.raises(ValueError, match="no room"):
+            m.subplot_params(1.0, 1.0, 3, 3)
+
+
+def test_fixed_layout_figures_of_the_smoke_run_are_unclipped_and_engine_free():
+    import _smoke_report
+
+    figs = [f for f in _smoke_report.smoke_figures() if f.name.startswith(FIXED_KINDS)]
+    assert {f.name.split("_r")[0] + "_" for f in figs} == set(FIXED_KINDS)
+    with fg._style():
+        for f in figs:
+            assert f.figure.get_layout_engine() is None, f.name
+            f.figure.canvas.draw()
+            assert _layout_defects(f.figure) == [], f.name

@@ -184,7 +184,7 @@ def grid_margins(*, yticks: tuple[str, ...], xtick: str = WIDEST_LOG_TICK, title
     hspace = (0.0 if shared_x else xlab) + (titles if titled_rows == "every" else 0.0) \
         + _line("ytick.labelsize") + 2 * edge
     wspace = {"every": left - edge, "labels": ylab + edge, "first": 0.0}[ylabels] + right
-    return Margins(left, right, bottom, top, wspace, hspace)
+    return Margins(*(float(v) for v in (left, right, bottom, top, wspace, hspace)))
 
 
 
