@@ -120,7 +120,7 @@ def test_forked_render_equals_one_process_and_figure_bytes():
 
 
 #: The figure kinds drawn at fixed margins (figure_kit.grid_margins), by name prefix.
-FIXED_KINDS = ("loop_", "driveloop_", "step_", "sweep_")
+FIXED_KINDS = ("loop_", "driveloop_", "step_", "sweep_", "loci_", "frf_r", "frf_disp_")
 
 
 def _inside(inner, outer, tol_px: float = 0.5) -> bool:
@@ -179,7 +179,7 @@ def test_fixed_layout_figures_of_the_smoke_run_are_unclipped_and_engine_free():
     import _smoke_report
 
     figs = [f for f in _smoke_report.smoke_figures() if f.name.startswith(FIXED_KINDS)]
-    assert {f.name.split("_r")[0] + "_" for f in figs} == set(FIXED_KINDS)
+    assert all(any(f.name.startswith(k) for f in figs) for k in FIXED_KINDS)
     with fg._style():
         for f in figs:
             assert f.figure.get_layout_engine() is None, f.name

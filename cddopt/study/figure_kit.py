@@ -272,11 +272,13 @@ def wrap_suptitle(text: str, width_in: float) -> str:
     size = _pt("figure.titlesize") * 72.0
     room = width_in - 2 * _EDGE_PT / 72.0
     lines: list[str] = []
-    for word in text.split(" "):
-        if lines and text_inches(lines[-1] + " " + word, size)[0] <= room:
-            lines[-1] += " " + word
-        else:
-            lines.append(word)
+    for paragraph in text.split("\n"):  # (a line break of the text is kept)
+        start = len(lines)
+        for word in paragraph.split(" "):
+            if len(lines) > start and text_inches(lines[-1] + " " + word, size)[0] <= room:
+                lines[-1] += " " + word
+            else:
+                lines.append(word)
     return "\n".join(lines)
 
 

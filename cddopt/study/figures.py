@@ -287,7 +287,9 @@ def _frf_legend(ax, lengths, loc: str) -> None:
 
 def _frf_figure(m: RadiusModels, results) -> StudyFigure:
     f = frf_frequencies(m)
-    fig, axes = _new(12.0, 6.4, 2, 2, sharex=True)
+    title = f"Beam r = {m.radius * 1e3:g} mm: acceleration FRFs at three lengths"
+    margins = grid_margins(yticks=(WIDEST_LOG_TICK, WIDEST_DEG_TICK), title_lines=3)
+    fig, axes = _new(12.0, 6.8, 2, 2, margins, sharex=True)
     q = results["models"][_rkey(m.radius)]["quality"]
     for k, out in enumerate(("ag", "am")):
         ax, axp = axes[0, k], axes[1, k]
@@ -310,7 +312,7 @@ def _frf_figure(m: RadiusModels, results) -> StudyFigure:
     _frf_legend(axes[0, 0], m.lengths, "lower left")
     axes[-1, 0].set_xlim(f[0], f[-1])
     name = f"frf_{_rkey(m.radius)}"
-    fig.suptitle(f"Beam r = {m.radius * 1e3:g} mm: acceleration FRFs at three lengths")
+    fixed_suptitle(fig, title)
     return StudyFigure(name, "models", f"Acceleration FRFs (Bode), r = {m.radius * 1e3:g} mm",
                        "Gripper and motor acceleration per newton of motor force at the "
                        "shortest, middle and longest grid length, magnitude above and phase "
@@ -321,7 +323,8 @@ def _frf_figure(m: RadiusModels, results) -> StudyFigure:
 def _frf_disp_figure(m: RadiusModels, frame) -> StudyFigure:
     f = frf_frequencies(m)
     data = displacement_frfs(m, frame, f)
-    fig, axes = _new(8.0, 6.0, 2, 1, sharex=True)
+    margins = grid_margins(yticks=(WIDEST_LOG_TICK,), titled_rows="every")
+    fig, axes = _new(8.0, 6.0, 2, 1, margins, sharex=True)
     titles = {"enc": "encoder x_m − x_c per motor force (frame and carriage included)",
               "xg": "gripper position x_g per motor force"}
     for ax, out in zip(axes[:, 0], ("enc", "xg"), strict=True):
@@ -334,7 +337,8 @@ def _frf_disp_figure(m: RadiusModels, frame) -> StudyFigure:
     _frf_legend(axes[0, 0], m.lengths, "lower left")
     axes[-1, 0].set_xlabel("frequency [Hz]")
     axes[-1, 0].set_xlim(f[0], f[-1])
-    fig.suptitle(f"Beam r = {m.radius * 1e3:g} mm: displacement FRFs with the frame/carriage")
+    fixed_suptitle(fig, f"Beam r = {m.radius * 1e3:g} mm: displacement FRFs with the "
+                   "frame/carriage")
     return StudyFigure(f"frf_disp_{_rkey(m.radius)}", "models",
                        f"Displacement FRFs, r = {m.radius * 1e3:g} mm",
                        "What the controller sees (encoder) and what the process sees "
@@ -370,7 +374,16 @@ def _loci_figure(m: RadiusModels, out: str, results) -> StudyFigure:
     br = _branches(lpv)
     ncols = 3
     nrows = max(1, math.ceil(len(br) / ncols))
-    fig, axes = _new(8.4, 2.5 * nrows + 0.6, nrows, ncols, sharex=True)
+    q = results["models"][_rkey(m.radius)]["quality"][out]
+    title = wrap_suptitle(
+        f"Beam r = {m.radius * 1e3:g} mm, {_SISO_LABEL[out]}: poles and zeros against "
+        f"length\nlargest natural-frequency error of the LPV model "
+        f"{100 * q['grid_freq_rel_err']:.2g} % at the grid lengths, "
+        f"{100 * q['offgrid_freq_rel_err']:.2g} % between them", 8.4)
+    margins = grid_margins(yticks=(WIDEST_LINEAR_TICK,), xtick=WIDEST_TIME_TICK,
+                           titled_rows="every", suptitle_lines=title.count("\n") + 1,
+                           legend_rows=1, shared_x=False)
+    fig, axes = _new(8.4, 2.5 * nrows + 0.9, nrows, ncols, margins, sharex=True)
     grid = np.asarray(lpv.grid)
     lf = np.linspace(grid[0], grid[-1], 200)
     fl, fg = lpv.basis.f(lf), lpv.basis.f(grid)
@@ -401,11 +414,7 @@ def _loci_figure(m: RadiusModels, out: str, results) -> StudyFigure:
     for i in range(len(br)):
         axes.flat[i].xaxis.set_tick_params(labelbottom=True)
         axes.flat[i].set_xlabel("free length l [m]")
-    q = results["models"][rk]["quality"][out]
-    fig.suptitle(f"Beam r = {m.radius * 1e3:g} mm, {_SISO_LABEL[out]}: poles and zeros against "
-                 f"length\nlargest natural-frequency error of the LPV model "
-                 f"{100 * q['grid_freq_rel_err']:.2g} % at the grid lengths, "
-                 f"{100 * q['offgrid_freq_rel_err']:.2g} % between them")
+    fixed_suptitle(fig, title)
     h, lab = axes.flat[0].get_legend_handles_labels()
     fig.legend(h, lab, loc="outside lower center", ncols=2)
     return StudyFigure(f"loci_{out}_{rk}", "models",
