@@ -924,6 +924,13 @@ def _design_space_figure(traj: str, mine: list[dict[str, Any]], radii: list[floa
 
 
 # =========================================================================== pole-zero map
+#: The widest tick labels of the pole–zero maps: an imaginary part in rad/s of a mode
+#: up to ~1.6 kHz (the reduced models keep modes up to a few times the 1 kHz FRF band),
+#: and a decade of the symmetric-log real axis.
+WIDEST_RAD_S_TICK = "−10000"
+WIDEST_SYMLOG_TICK = "$\\mathdefault{-10^{4}}$"
+
+
 def _pzmap_figure(models: dict[float, RadiusModels]) -> StudyFigure:
     """Poles (×) and zeros (○) of a_g/F_m and a_m/F_m in the s-plane at every grid length,
     one panel per radius, colour = length."""
@@ -932,7 +939,14 @@ def _pzmap_figure(models: dict[float, RadiusModels]) -> StudyFigure:
     radii = sorted(models)
     ncols = min(3, len(radii))
     nrows = math.ceil(len(radii) / ncols)
-    fig, axes = _new(3.9 * ncols + 1.2, 3.3 * nrows + 0.6, nrows, ncols)
+    w = 3.9 * ncols + 1.2
+    title = wrap_suptitle("Pole–zero maps of the beam across the grid lengths (tracked "
+                          "from the reduced models)", w)
+    legend_cols = 5 if ncols > 1 else 2  # five entries are ~6.5 in wide in one row
+    margins = grid_margins(yticks=(WIDEST_RAD_S_TICK,), xtick=WIDEST_SYMLOG_TICK,
+                           titled_rows="every", suptitle_lines=title.count("\n") + 1,
+                           legend_rows=math.ceil(5 / legend_cols), shared_x=False)
+    fig, axes = _new(w, 3.3 * nrows + 0.9, nrows, ncols, margins)
     cmap = colormaps["viridis"]
     for ax, r in zip(axes.flat, radii, strict=False):
         lpv = models[r].lpv
@@ -967,9 +981,8 @@ def _pzmap_figure(models: dict[float, RadiusModels]) -> StudyFigure:
                       label="zeros of a_m/F_m"),
                Line2D([], [], color=cmap(0.0), lw=4, label="shortest grid length"),
                Line2D([], [], color=cmap(0.9), lw=4, label="longest grid length")]
-    fig.legend(handles=handles, loc="outside lower center", ncols=5)
-    fig.suptitle("Pole–zero maps of the beam across the grid lengths (tracked from the "
-                 "reduced models)")
+    fig.legend(handles=handles, loc="outside lower center", ncols=legend_cols)
+    fixed_suptitle(fig, title)
     return StudyFigure("pzmap", "models", "Pole–zero maps in the s-plane across lengths",
                        "Poles (×) and zeros (○ gripper, ◇ motor) of a_g/F_m and a_m/F_m at "
                        "every grid length, coloured from the shortest (dark) to the longest "
