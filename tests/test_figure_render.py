@@ -136,11 +136,12 @@ def _layout_defects(fig) -> list[str]:
     out = [f"figure: {fig.get_tightbbox(r).transformed(fig.dpi_scale_trans)} beyond "
            f"{fig.bbox_inches}"] if not _inside(fig.get_tightbbox(r), fig.bbox_inches,
                                                 0.5 / fig.dpi) else []
-    for i, ax in enumerate(fig.axes):
+    shown = [ax for ax in fig.axes if ax.get_visible()]  # (a grid's unused panels)
+    for i, ax in enumerate(shown):
         tight = ax.get_tightbbox(r)
         if not _inside(tight, fig.bbox):
             out.append(f"axes {i} ({ax.get_title(loc='left')!r}): {tight} beyond {fig.bbox}")
-        for k, other in enumerate(fig.axes):
+        for k, other in enumerate(shown):
             if k != i and tight.overlaps(other.bbox) and not ax.bbox.overlaps(other.bbox):
                 out.append(f"axes {i} covers the frame of axes {k}")
     return out

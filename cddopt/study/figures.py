@@ -400,7 +400,7 @@ def _loci_figure(m: RadiusModels, out: str, results) -> StudyFigure:
         if zt is not None:
             zerr = float(np.max(np.abs(zlaw(fg) - zt)))
             ztext = "0" if zerr < 1e-9 else f"{zerr:.2g}"
-            text = f"fit error: ω_n {100 * err:.2g} %, ζ ±{ztext}"
+            text = f"fit error: ω_n {100 * err:.2g} %,\nζ ±{ztext}"  # (a 2 in panel)
             ax.set_ylabel("ω_n/2π [Hz]")
         else:
             ax.set_ylabel("root/2π [Hz]")
