@@ -61,13 +61,20 @@ from cddopt.model import BeamParameters
 from cddopt.simulate import ClosedLoopModel
 from cddopt.study.figure_kit import (
     PALETTE,
+    WIDEST_DEG_TICK,
+    WIDEST_LINEAR_TICK,
+    WIDEST_LOG_TICK,
+    WIDEST_TIME_TICK,
     RadiusModels,
     StudyFigure,
     _jobs,
     _new,
     _rkey,
+    fixed_suptitle,
     freeze_layout,
+    grid_margins,
     lean_log_ticks,
+    wrap_suptitle,
 )
 from cddopt.study.physics import fit_radius, frame_params, reduced_at
 from cddopt.study.report import TV_LIMIT
@@ -280,7 +287,9 @@ def _frf_legend(ax, lengths, loc: str) -> None:
 
 def _frf_figure(m: RadiusModels, results) -> StudyFigure:
     f = frf_frequencies(m)
-    fig, axes = _new(12.0, 6.4, 2, 2, sharex=True)
+    title = f"Beam r = {m.radius * 1e3:g} mm: acceleration FRFs at three lengths"
+    margins = grid_margins(yticks=(WIDEST_LOG_TICK, WIDEST_DEG_TICK), title_lines=3)
+    fig, axes = _new(12.0, 6.8, 2, 2, margins, sharex=True)
     q = results["models"][_rkey(m.radius)]["quality"]
     for k, out in enumerate(("ag", "am")):
         ax, axp = axes[0, k], axes[1, k]
@@ -303,7 +312,7 @@ def _frf_figure(m: RadiusModels, results) -> StudyFigure:
     _frf_legend(axes[0, 0], m.lengths, "lower left")
     axes[-1, 0].set_xlim(f[0], f[-1])
     name = f"frf_{_rkey(m.radius)}"
-    fig.suptitle(f"Beam r = {m.radius * 1e3:g} mm: acceleration FRFs at three lengths")
+    fixed_suptitle(fig, title)
     return StudyFigure(name, "models", f"Acceleration FRFs (Bode), r = {m.radius * 1e3:g} mm",
                        "Gripper and motor acceleration per newton of motor force at the "
                        "shortest, middle and longest grid length, magnitude above and phase "
@@ -314,7 +323,8 @@ def _frf_figure(m: RadiusModels, results) -> StudyFigure:
 def _frf_disp_figure(m: RadiusModels, frame) -> StudyFigure:
     f = frf_frequencies(m)
     data = displacement_frfs(m, frame, f)
-    fig, axes = _new(8.0, 6.0, 2, 1, sharex=True)
+    margins = grid_margins(yticks=(WIDEST_LOG_TICK,), titled_rows="every")
+    fig, axes = _new(8.0, 6.0, 2, 1, margins, sharex=True)
     titles = {"enc": "encoder x_m − x_c per motor force (frame and carriage included)",
               "xg": "gripper position x_g per motor force"}
     for ax, out in zip(axes[:, 0], ("enc", "xg"), strict=True):
@@ -327,7 +337,8 @@ def _frf_disp_figure(m: RadiusModels, frame) -> StudyFigure:
     _frf_legend(axes[0, 0], m.lengths, "lower left")
     axes[-1, 0].set_xlabel("frequency [Hz]")
     axes[-1, 0].set_xlim(f[0], f[-1])
-    fig.suptitle(f"Beam r = {m.radius * 1e3:g} mm: displacement FRFs with the frame/carriage")
+    fixed_suptitle(fig, f"Beam r = {m.radius * 1e3:g} mm: displacement FRFs with the "
+                   "frame/carriage")
     return StudyFigure(f"frf_disp_{_rkey(m.radius)}", "models",
                        f"Displacement FRFs, r = {m.radius * 1e3:g} mm",
                        "What the controller sees (encoder) and what the process sees "
@@ -363,7 +374,16 @@ def _loci_figure(m: RadiusModels, out: str, results) -> StudyFigure:
     br = _branches(lpv)
     ncols = 3
     nrows = max(1, math.ceil(len(br) / ncols))
-    fig, axes = _new(8.4, 2.5 * nrows + 0.6, nrows, ncols, sharex=True)
+    q = results["models"][_rkey(m.radius)]["quality"][out]
+    title = wrap_suptitle(
+        f"Beam r = {m.radius * 1e3:g} mm, {_SISO_LABEL[out]}: poles and zeros against "
+        f"length\nlargest natural-frequency error of the LPV model "
+        f"{100 * q['grid_freq_rel_err']:.2g} % at the grid lengths, "
+        f"{100 * q['offgrid_freq_rel_err']:.2g} % between them", 8.4)
+    margins = grid_margins(yticks=(WIDEST_LINEAR_TICK,), xtick=WIDEST_TIME_TICK,
+                           titled_rows="every", suptitle_lines=title.count("\n") + 1,
+                           legend_rows=1, shared_x=False)
+    fig, axes = _new(8.4, 2.5 * nrows + 0.9, nrows, ncols, margins, sharex=True)
     grid = np.asarray(lpv.grid)
     lf = np.linspace(grid[0], grid[-1], 200)
     fl, fg = lpv.basis.f(lf), lpv.basis.f(grid)
@@ -380,7 +400,7 @@ def _loci_figure(m: RadiusModels, out: str, results) -> StudyFigure:
         if zt is not None:
             zerr = float(np.max(np.abs(zlaw(fg) - zt)))
             ztext = "0" if zerr < 1e-9 else f"{zerr:.2g}"
-            text = f"fit error: ω_n {100 * err:.2g} %, ζ ±{ztext}"
+            text = f"fit error: ω_n {100 * err:.2g} %,\nζ ±{ztext}"  # (a 2 in panel)
             ax.set_ylabel("ω_n/2π [Hz]")
         else:
             ax.set_ylabel("root/2π [Hz]")
@@ -394,11 +414,7 @@ def _loci_figure(m: RadiusModels, out: str, results) -> StudyFigure:
     for i in range(len(br)):
         axes.flat[i].xaxis.set_tick_params(labelbottom=True)
         axes.flat[i].set_xlabel("free length l [m]")
-    q = results["models"][rk]["quality"][out]
-    fig.suptitle(f"Beam r = {m.radius * 1e3:g} mm, {_SISO_LABEL[out]}: poles and zeros against "
-                 f"length\nlargest natural-frequency error of the LPV model "
-                 f"{100 * q['grid_freq_rel_err']:.2g} % at the grid lengths, "
-                 f"{100 * q['offgrid_freq_rel_err']:.2g} % between them")
+    fixed_suptitle(fig, title)
     h, lab = axes.flat[0].get_legend_handles_labels()
     fig.legend(h, lab, loc="outside lower center", ncols=2)
     return StudyFigure(f"loci_{out}_{rk}", "models",
@@ -478,17 +494,29 @@ def _plot_force(ax, job, fmax: float | None = None) -> None:
     ax.ticklabel_format(axis="y", style="sci", scilimits=(-3, 4))
 
 
+def _response_margins(title: str):
+    """The fixed margins of the step and sweep figures: linear axes sharing y by row,
+    two-line titles, a figure legend of at most two rows (reference, band, encoder,
+    gripper; force, ±F_max; l(t): 7 entries in 4 columns, 6 in 3)."""
+    return grid_margins(yticks=(WIDEST_LINEAR_TICK,), xtick=WIDEST_TIME_TICK,
+                        title_lines=2, suptitle_lines=title.count("\n") + 1,
+                        legend_rows=2, ylabels="labels")
+
+
 def _step_figure(results, r: float) -> StudyFigure | None:
     jobs = _jobs(results, "lti_fixed", r)
     if not jobs:
         return None
     fmax, tol = _study_limits(results)
-    fig, axes = _new(3.0 * len(jobs) + 1.0, 5.0, 2, len(jobs), sharex=True, sharey="row",
-                     gridspec_kw={"height_ratios": [3, 1.3]})
+    w = 3.0 * len(jobs) + 1.0
+    title = wrap_suptitle(f"Beam r = {r * 1e3:g} mm: LTI PID tuned on the step at fixed "
+                          "lengths", w)
+    fig, axes = _new(w, 5.4, 2, len(jobs), _response_margins(title), sharex=True,
+                     sharey="row", gridspec_kw={"height_ratios": [3, 1.3]})
     for k, j in enumerate(jobs):
         ax = axes[0, k]
         _plot_response(ax, j, tol)
-        ax.set_title(f"l = {j['fixed_length']:.3g} m{_status_text(j['result'])} — "
+        ax.set_title(f"l = {j['fixed_length']:.3g} m{_status_text(j['result'])}\n"
                      f"{_tv_text(j['result'])}", loc="left")
         _plot_force(axes[1, k], j, fmax)
         axes[1, k].set_xlabel("time [s]")
@@ -496,7 +524,7 @@ def _step_figure(results, r: float) -> StudyFigure | None:
     h2, lab2 = axes[1, 0].get_legend_handles_labels()
     fig.legend(h + h2, lab + lab2, loc="outside lower center", ncols=3)
     stroke = _stroke(jobs[0]["response"])
-    fig.suptitle(f"Beam r = {r * 1e3:g} mm: LTI PID tuned on the step at fixed lengths")
+    fixed_suptitle(fig, title)
     return StudyFigure(f"step_{_rkey(r)}", "responses",
                        f"Step responses at fixed lengths, r = {r * 1e3:g} mm",
                        f"Responses to a {stroke:g} m step of the LTI PIDs tuned at each "
@@ -510,8 +538,10 @@ def _sweep_figure(results, r: float) -> StudyFigure | None:
     if not jobs:
         return None
     fmax, tol = _study_limits(results)
-    fig, axes = _new(3.2 * len(jobs) + 1.0, 6.2, 3, len(jobs), sharex=True, sharey="row",
-                     gridspec_kw={"height_ratios": [3, 1.2, 1]})
+    w = 3.2 * len(jobs) + 1.0
+    title = wrap_suptitle(f"Beam r = {r * 1e3:g} mm: pulse train while the length varies", w)
+    fig, axes = _new(w, 6.4, 3, len(jobs), _response_margins(title), sharex=True,
+                     sharey="row", gridspec_kw={"height_ratios": [3, 1.2, 1]})
     for k, j in enumerate(jobs):
         ax, axl = axes[0, k], axes[2, k]
         _plot_force(axes[1, k], j, fmax)
@@ -527,7 +557,7 @@ def _sweep_figure(results, r: float) -> StudyFigure | None:
     h1, lab1 = axes[1, 0].get_legend_handles_labels()
     h2, lab2 = axes[2, 0].get_legend_handles_labels()
     fig.legend(h + h1 + h2, lab + lab1 + lab2, loc="outside lower center", ncols=4)
-    fig.suptitle(f"Beam r = {r * 1e3:g} mm: pulse train while the length varies")
+    fixed_suptitle(fig, title)
     return StudyFigure(f"sweep_{_rkey(r)}", "responses",
                        f"Pulse-train responses with varying length, r = {r * 1e3:g} mm",
                        "Every controller tuned (or, for the interpolated schedule, evaluated) "
@@ -894,6 +924,13 @@ def _design_space_figure(traj: str, mine: list[dict[str, Any]], radii: list[floa
 
 
 # =========================================================================== pole-zero map
+#: The widest tick labels of the pole–zero maps: an imaginary part in rad/s of a mode
+#: up to ~1.6 kHz (the reduced models keep modes up to a few times the 1 kHz FRF band),
+#: and a decade of the symmetric-log real axis.
+WIDEST_RAD_S_TICK = "−10000"
+WIDEST_SYMLOG_TICK = "$\\mathdefault{-10^{4}}$"
+
+
 def _pzmap_figure(models: dict[float, RadiusModels]) -> StudyFigure:
     """Poles (×) and zeros (○) of a_g/F_m and a_m/F_m in the s-plane at every grid length,
     one panel per radius, colour = length."""
@@ -902,7 +939,14 @@ def _pzmap_figure(models: dict[float, RadiusModels]) -> StudyFigure:
     radii = sorted(models)
     ncols = min(3, len(radii))
     nrows = math.ceil(len(radii) / ncols)
-    fig, axes = _new(3.9 * ncols + 1.2, 3.3 * nrows + 0.6, nrows, ncols)
+    w = 3.9 * ncols + 1.2
+    title = wrap_suptitle("Pole–zero maps of the beam across the grid lengths (tracked "
+                          "from the reduced models)", w)
+    legend_cols = 5 if ncols > 1 else 2  # five entries are ~6.5 in wide in one row
+    margins = grid_margins(yticks=(WIDEST_RAD_S_TICK,), xtick=WIDEST_SYMLOG_TICK,
+                           titled_rows="every", suptitle_lines=title.count("\n") + 1,
+                           legend_rows=math.ceil(5 / legend_cols), shared_x=False)
+    fig, axes = _new(w, 3.3 * nrows + 0.9, nrows, ncols, margins)
     cmap = colormaps["viridis"]
     for ax, r in zip(axes.flat, radii, strict=False):
         lpv = models[r].lpv
@@ -937,9 +981,8 @@ def _pzmap_figure(models: dict[float, RadiusModels]) -> StudyFigure:
                       label="zeros of a_m/F_m"),
                Line2D([], [], color=cmap(0.0), lw=4, label="shortest grid length"),
                Line2D([], [], color=cmap(0.9), lw=4, label="longest grid length")]
-    fig.legend(handles=handles, loc="outside lower center", ncols=5)
-    fig.suptitle("Pole–zero maps of the beam across the grid lengths (tracked from the "
-                 "reduced models)")
+    fig.legend(handles=handles, loc="outside lower center", ncols=legend_cols)
+    fixed_suptitle(fig, title)
     return StudyFigure("pzmap", "models", "Pole–zero maps in the s-plane across lengths",
                        "Poles (×) and zeros (○ gripper, ◇ motor) of a_g/F_m and a_m/F_m at "
                        "every grid length, coloured from the shortest (dark) to the longest "
@@ -1015,13 +1058,18 @@ def _loop_figure(results, m: RadiusModels, frame, wd: float) -> StudyFigure | No
     jobs = _jobs(results, "lti_fixed", m.radius)
     if not jobs:
         return None
-    fig, axes = _new(3.6 * len(jobs) + 0.8, 7.2, 3, len(jobs), sharex=True)
+    w = 3.6 * len(jobs) + 0.8
+    title = wrap_suptitle(f"Beam r = {m.radius * 1e3:g} mm: loop gain L = C·P (encoder "
+                          "loop), sensitivity S and complementary sensitivity T of the "
+                          "fixed-length designs", w)
+    margins = grid_margins(yticks=(WIDEST_LOG_TICK, WIDEST_DEG_TICK), title_lines=2,
+                           suptitle_lines=title.count("\n") + 1)
+    fig, axes = _new(w, 7.2, 3, len(jobs), margins, sharex=True)
     for k, j in enumerate(jobs):
         L = loop_transfer(m.lpv, frame, float(j["fixed_length"]), j["result"]["gains"],
                           j["controller"], wd)
         _plot_loop(axes[:, k], L, f"l = {j['fixed_length']:.3g} m", j["job_id"])
-    fig.suptitle(f"Beam r = {m.radius * 1e3:g} mm: loop gain L = C·P (encoder loop), "
-                 "sensitivity S and complementary sensitivity T of the fixed-length designs")
+    fixed_suptitle(fig, title)
     return StudyFigure(f"loop_{_rkey(m.radius)}", "loops",
                        f"Loop gain, S and T, r = {m.radius * 1e3:g} mm",
                        "For each LTI PID tuned at a fixed length: |L| and its phase with "
