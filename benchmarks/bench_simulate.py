@@ -119,7 +119,14 @@ def drive_table(lpv, r, l) -> None:
              # steps 25-100 us (32 000 steps)
              ("sampled 8 kHz, no drive", ControllerOptions(sample_period=1.25e-4), {}),
              ("drive: 8 kHz, delay 1, filters, 1 kHz current loop",
-              ControllerOptions(sample_period=1.25e-4, drive=drive(1000.0, 1, 1.25e-4)), {}))
+              ControllerOptions(sample_period=1.25e-4, drive=drive(1000.0, 1, 1.25e-4)), {}),
+             # the same on a 125 us output grid (the drive's own sample instants, as a
+             # drive's trace records them): the steps are the samples again; against the
+             # continuous run on that grid
+             ("continuous, 125 us outputs", ControllerOptions(), {"output_dt": 1.25e-4}),
+             ("drive: 8 kHz, delay 1, filters, 1 kHz current loop, 125 us outputs",
+              ControllerOptions(sample_period=1.25e-4, drive=drive(1000.0, 1, 1.25e-4)),
+              {"output_dt": 1.25e-4}))
     sims = []
     for name, ctl, kw in cases:
         t0 = time.perf_counter()
@@ -134,12 +141,14 @@ def drive_table(lpv, r, l) -> None:
             cpu[q].append(time.process_time() - t0)
     rows = [(name, prep, statistics.median(c), min(c), sim.kernel, res.info["n_steps"],
              res.stable) for (name, prep, sim, res), c in zip(sims, cpu, strict=True)]
-    base = rows[0][2]
-    print("\n| loop | prep [s] | CPU median [ms] | CPU min [ms] | x continuous | kernel "
-          "| RK4 steps | stable |")
+    # each row against the continuous run on its own output grid (the first row of it)
+    grid = [kw.get("output_dt") for _name, _ctl, kw in cases]
+    base = [rows[grid.index(g)][2] for g in grid]
+    print("\n| loop | prep [s] | CPU median [ms] | CPU min [ms] | x continuous (same output "
+          "grid) | kernel | RK4 steps | stable |")
     print("|---|---|---|---|---|---|---|---|")
-    for name, prep, med, mn, kern, n, ok in rows:
-        print(f"| {name} | {prep:.3f} | {1e3 * med:.2f} | {1e3 * mn:.2f} | {med / base:.2f} "
+    for (name, prep, med, mn, kern, n, ok), b in zip(rows, base, strict=True):
+        print(f"| {name} | {prep:.3f} | {1e3 * med:.2f} | {1e3 * mn:.2f} | {med / b:.2f} "
               f"| {kern} | {n} | {ok} |")
     print("(CPU time, medians of 25 interleaved runs in this process; target: the drive <= "
           "1.5x continuous.  Behind the sampled PID the current loop's states are set to "
