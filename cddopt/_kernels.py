@@ -326,6 +326,19 @@ def _check(out, j):
 
 
 @njit(cache=True, inline="always")
+def _record_checked(x, optr, oidx, oval, f, out, j, iz_i, bound):
+    """:func:`_record_csr` of output row ``j``, then its status: non-finite, past the
+    divergence ``bound`` (encoder or gripper), or ok — the end of a recorded step of the
+    sampled and the co-simulation kernels."""
+    _record_csr(x, optr, oidx, oval, f, out, j, iz_i)
+    if _check(out, j) != STATUS_OK:
+        return STATUS_NONFINITE
+    if abs(out[j, 3]) > bound or abs(out[j, 2]) > bound:
+        return STATUS_BOUND
+    return STATUS_OK
+
+
+@njit(cache=True, inline="always")
 def _stage(S, K, indptr, indices, v, unit_rows, unit_cols, enc_idx, enc_val, n, r, kp, ki,
            kd, wd, fmax, sampled, fhold, iz_i, iz_d, bw, cw, clamp, ffv, ff):
     """K[:n] = A_aug(v) [S[:n]; F] plus the PID rows, monolithic loop (S[n] set here).
@@ -570,12 +583,12 @@ def closed_loop_kernel(x0, hs, kidx, th0, dth, r0, r1, f0, f1, ff, nsub, rec, sa
                 if sampled:
                     f = fhold
                 j = rec[s]
-                _record_csr(X, optr, oidx, oval, f, out, j, iz_i)
-                if _check(out, j) != STATUS_OK:
-                    return STATUS_NONFINITE, j
+                rec_status = _record_checked(X, optr, oidx, oval, f, out, j, iz_i, bound)
+                if rec_status == STATUS_NONFINITE:
+                    return rec_status, j
                 n_done = j + 1
-                if abs(out[j, 3]) > bound or abs(out[j, 2]) > bound:
-                    return STATUS_BOUND, n_done
+                if rec_status == STATUS_BOUND:
+                    return rec_status, n_done
     return STATUS_OK, n_done
 
 
@@ -794,12 +807,12 @@ def cosim_sampled_kernel(x0, hs, kidx, th0, dth, r0, r1, f0, f1, ff, nsub, rec, 
                                 bw, cw, clamp, True, ad, ts, fnext, ff)
             if rec[s] >= 0:
                 j = rec[s]
-                _record_csr(x, optr, oidx, oval, c, out, j, iz_i)
-                if _check(out, j) != STATUS_OK:
-                    return STATUS_NONFINITE, j
+                rec_status = _record_checked(x, optr, oidx, oval, c, out, j, iz_i, bound)
+                if rec_status == STATUS_NONFINITE:
+                    return rec_status, j
                 n_done = j + 1
-                if abs(out[j, 3]) > bound or abs(out[j, 2]) > bound:
-                    return STATUS_BOUND, n_done
+                if rec_status == STATUS_BOUND:
+                    return rec_status, n_done
     return STATUS_OK, n_done
 
 
