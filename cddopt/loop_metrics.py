@@ -302,6 +302,10 @@ class SampledLoop:
 
     def closed_loop_poles(self) -> np.ndarray:
         """Poles of the unity negative feedback around L (z or s)."""
+        return np.linalg.eigvals(self.closed_loop_matrix())
+
+    def closed_loop_matrix(self) -> np.ndarray:
+        """The state matrix of the unity negative feedback around L."""
         c, p = self.controller_ss(), self.plant.state_space()
         n1, n2 = c.A.shape[0], p.A.shape[0]
         A = np.zeros((n1 + n2, n1 + n2), complex)  # L = p ∘ c, D_p = 0 (strictly proper)
@@ -311,7 +315,7 @@ class SampledLoop:
         A[:n1, n1:] = -np.outer(c.B, p.C)
         A[n1:, :n1] = np.outer(p.B, c.C)
         A[n1:, n1:] = p.A - c.D * np.outer(p.B, p.C)
-        return np.linalg.eigvals(A)
+        return A
 
     def stable(self) -> bool:
         p = self.closed_loop_poles()
@@ -589,6 +593,30 @@ class SensitivityPeaks:
             self._f.append(f)
             self._lam.append(loop.plant.lam(f))
             self._rest.append(loop.response(f))  # K_P = 1: F · delay · P
+        self._cl = self._closed_loop_basis()
+
+    def _closed_loop_basis(self) -> np.ndarray | None:
+        """(4, K, n, n): the closed-loop matrix of every length as ``A_0 + K_P A_P + K_I
+        A_I + K_D A_D`` (:meth:`SampledLoop.closed_loop_poles`'s matrix is affine in the
+        gains: they enter the PID's C and D only, each once), from four gain sets with
+        both PID states kept; None when the lengths' matrices differ in size."""
+        mats = []
+        for g in ((1.0, 1.0, 1.0), (2.0, 1.0, 1.0), (1.0, 2.0, 1.0), (1.0, 1.0, 2.0)):
+            mats.append([self._at(i, *g)[0].closed_loop_matrix()
+                         for i in range(self.lengths.size)])
+        if len({m.shape for row in mats for m in row}) != 1:
+            return None
+        m = np.array(mats)  # (4, K, n, n)
+        d = m[1:] - m[0]  # A_P, A_I, A_D
+        return np.concatenate([(m[0] - d.sum(axis=0))[None], d])
+
+    def _stable(self, gains: np.ndarray) -> np.ndarray:
+        """Frozen-loop stability at every length for per-length gains (K, 3) > 0: the
+        poles of all lengths in one batched eigenvalue call (bool per length)."""
+        cl = self._cl
+        A = cl[0] + np.einsum("kg,gknm->knm", gains, cl[1:])
+        p = np.linalg.eigvals(A)
+        return np.all(np.abs(p) < 1.0, axis=1) if self.ts else np.all(p.real < 0.0, axis=1)
 
     def _pid(self, lam: np.ndarray, kp: float, ki: float, kd: float) -> np.ndarray:
         if self.ts is None:
@@ -616,17 +644,23 @@ class SensitivityPeaks:
         from cddopt.controllers import expand_gains, gains_at_length
 
         g6 = expand_gains(gains, self.kind)
+        k = np.array([gains_at_length(g6, float(length)) for length in self.lengths], float)
+        batched = self._cl is not None and bool(np.all(k[:, 1:] != 0.0))
+        stable = self._stable(k) if batched else None
         ms, prof = np.empty(self.lengths.size), []
-        for i, length in enumerate(self.lengths):
-            kp, ki, kd = gains_at_length(g6, float(length))
-            loop, s_abs = self._at(i, kp, ki, kd)
-            if not loop.stable():
+        for i, (kp, ki, kd) in enumerate(k):
+            s_abs = np.abs(1.0 / (1.0 + self._pid(self._lam[i], kp, ki, kd) * self._rest[i]))
+            loop = None if batched else self._at(i, kp, ki, kd)[0]
+            if not (stable[i] if batched else loop.stable()):
                 ms[i] = math.inf
                 prof.append(np.full(s_abs.size, math.nan))
                 continue
-            ms[i] = _peak(lambda x, lp=loop: np.abs(1.0 / (1.0 + lp.response(x))),
-                          self._f[i], s_abs)[0] if np.max(s_abs) >= refine_above else \
-                float(np.max(s_abs))
+            if np.max(s_abs) >= refine_above:
+                loop = loop or self._at(i, kp, ki, kd)[0]
+                ms[i] = _peak(lambda x, lp=loop: np.abs(1.0 / (1.0 + lp.response(x))),
+                              self._f[i], s_abs)[0]
+            else:
+                ms[i] = float(np.max(s_abs))
             prof.append(s_abs)
         return ms, prof
 

@@ -442,6 +442,33 @@ class _RigidMassModel:
                 np.array([[1.0, 0.0]]), np.zeros((1, 1)))
 
 
+def test_sensitivity_peaks_batched_stability_is_the_loops_own():
+    """The penalty's stability test (every length's closed-loop matrix as A_0 + K_P A_P +
+    K_I A_I + K_D A_D, one batched eigenvalue call) gives the verdict of each frozen
+    loop's own pole computation, and the same M_S bit for bit, on stable and unstable
+    gain sets alike (1 kHz drive, one sample of delay: unstable above ~40 Hz)."""
+    from cddopt.drive import Drive
+    from cddopt.loop_metrics import SensitivityPeaks, _peak
+
+    peaks = SensitivityPeaks(_RigidMassModel(), Drive(sample_period=1e-3, delay_samples=1),
+                             [0.33, 0.43, 0.53])
+    rng = np.random.default_rng(3)
+    seen = set()
+    for f in rng.uniform(2.0, 80.0, 40):
+        g = box_start(BOX, float(f), damping=float(rng.uniform(0.2, 3.0)))
+        ms, prof = peaks.profile(g, refine_above=0.0)
+        for i in range(3):
+            loop, s_abs = peaks._at(i, *g)
+            ok = loop.stable()
+            seen.add(ok)
+            assert math.isfinite(ms[i]) == ok
+            if ok:
+                assert np.array_equal(prof[i], s_abs)
+                assert ms[i] == _peak(lambda x, lp=loop: np.abs(1 / (1 + lp.response(x))),
+                                      peaks._f[i], s_abs)[0]
+    assert seen == {True, False}
+
+
 def test_ms_penalty_is_zero_within_the_hinge_and_grows_above():
     from cddopt.tuning import MS_HINGE_MARGIN, RobustnessPenalty
 
