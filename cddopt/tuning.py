@@ -174,6 +174,12 @@ START_INTEGRAL_RATIO: float = 0.1
 #: could never move a coordinate off it — an interpolated LPV schedule with K_I ≤ 0 at
 #: one end would keep K_I at its floor there.
 START_INSET: float = 0.9
+#: Cost of a trial's robustness block, as a multiple of the current point's cost, from
+#: which the trial is rejected without simulating it (:meth:`_EdgeFreezingLM.fun`): 101,
+#: just above 100 — MINPACK's lmder takes a trial whose residual norm is at least 10
+#: times the current one as actual reduction −1, whatever the excess, so from there the
+#: step, its rejection and the next trust region are the same as after the simulation.
+CERTAIN_REJECTION: float = 101.0
 #: Relative cost decrease per LM iteration below which coordinates at an edge are
 #: fixed there (:func:`_lm_run`): 1e-4 — far above ftol, far below the decrease of an
 #: iteration that is still getting somewhere (1e-2…1e-1 measured on the paper's plant).
@@ -879,6 +885,7 @@ class _EdgeFreezingLM:
         self.n_jac = 0
         self.half = np.repeat(param.box._centre_half()[1], theta0.size // 3)  # θ: (3, k) row-major
         self.last_cost = math.inf
+        self.current_cost = self.best["cost"]  # MINPACK's current point (its fnorm)
 
     def full(self, x: np.ndarray) -> np.ndarray:
         """θ with the free coordinates set to ``x`` (the frozen ones on their edges)."""
@@ -887,13 +894,24 @@ class _EdgeFreezingLM:
         return th
 
     def fun(self, x: np.ndarray) -> np.ndarray:
-        """Residuals at ``x``, one simulation (the last point is cached); tracks the best."""
+        """Residuals at ``x``, one simulation (the last point is cached); tracks the best.
+
+        A trial whose robustness block alone costs :data:`CERTAIN_REJECTION` times the
+        current point's cost is not simulated: MINPACK takes any trial at least 10 times
+        the current residual norm as actual reduction −1 (lmder), and the objective's
+        block can only add to it, so the step is rejected and shrunk exactly as after a
+        simulation; the block and zeros for the objective's block are returned (measured,
+        pick-place: the first crossing of the M_S hinge, invisible to the linear model
+        until crossed, cost LM up to three such trials an iteration)."""
         th = self.full(x)
         if np.array_equal(th, self.cache["theta"]):
             return self.cache["f"]
+        f_r = self.evaluate.robust_block(th)
+        if f_r is not None and _half_square(f_r) >= CERTAIN_REJECTION * self.current_cost:
+            return np.concatenate([np.zeros(self.cache["f"].size - f_r.size), f_r])
         if len(self.history) >= self.limit:
             raise _BudgetSpent
-        f, res = self.evaluate(th)
+        f, res = self.evaluate(th, f_r)
         self.cache["theta"], self.cache["f"] = th, f
         if self.history[-1] < self.best["cost"]:
             self.best.update(cost=self.history[-1], theta=th.copy(), response=res)
@@ -908,7 +926,7 @@ class _EdgeFreezingLM:
         near = self.free & (self.half * (1 - np.abs(s)) <= AT_BOUND_RTOL)  # ln-distance
         if near.any() and self.last_cost - c0 <= EDGE_STALL * c0:
             raise _AtEdge(near)
-        self.last_cost = c0
+        self.last_cost = self.current_cost = c0
         if len(self.history) + x.size > self.limit:
             raise _BudgetSpent
         self.n_jac += 1
@@ -931,6 +949,7 @@ class _EdgeFreezingLM:
         self.theta_all = th
         self.free = self.free & ~on
         self.last_cost = math.inf
+        self.current_cost = self.best["cost"]
         return bool(self.free.any())
 
 
@@ -1081,15 +1100,24 @@ class _Evaluator:
         res = self.simulate(gains)
         return (gains, res, *_objective_residuals(res, self.penalty, self.objective))
 
-    def _finish(self, gains: np.ndarray, res: Response, e: np.ndarray
-                ) -> tuple[np.ndarray, Response]:
-        f = _with_robustness(e, self.robustness, gains, self.reference)
+    def _finish(self, gains: np.ndarray, res: Response, e: np.ndarray,
+                f_r: np.ndarray | None = None) -> tuple[np.ndarray, Response]:
+        f = _with_robustness(e, self.robustness, gains, self.reference) if f_r is None \
+            else np.concatenate([e, f_r])
         self.history.append(_half_square(f))
         return f, res
 
-    def __call__(self, theta: np.ndarray) -> tuple[np.ndarray, Response]:
+    def __call__(self, theta: np.ndarray, f_r: np.ndarray | None = None
+                 ) -> tuple[np.ndarray, Response]:
+        """Simulate ``theta``; ``f_r``: its robustness block if already computed."""
         gains, res, e, _ = self._simulate(theta)
-        return self._finish(gains, res, e)
+        return self._finish(gains, res, e, f_r)
+
+    def robust_block(self, theta: np.ndarray) -> np.ndarray | None:
+        """The robustness block of ``theta`` (no simulation), None without one."""
+        if self.robustness is None:
+            return None
+        return self.robustness.residuals(self.param.to_gains(theta), self.reference)
 
     def screen(self, thetas) -> list[tuple[np.ndarray, Response]]:
         """One simulation per start (in order); sets :attr:`reference`."""
