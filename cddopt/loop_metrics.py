@@ -457,6 +457,77 @@ def _peak(fun, f: np.ndarray, values: np.ndarray) -> tuple[float, float]:
     return best, fbest
 
 
+def _peaks(fun, grids: list[np.ndarray], values: list[np.ndarray]) -> np.ndarray:
+    """:func:`_peak` of K functions at once, bit for bit: ``fun`` maps (K, 41) frequencies
+    to (K, 41) values (row k the k-th function's)."""
+    n = len(grids)
+    i = [int(np.argmax(v)) for v in values]
+    best = np.array([float(v[j]) for v, j in zip(values, i, strict=True)])
+    lo = np.array([f[max(j - 1, 0)] for f, j in zip(grids, i, strict=True)])
+    hi = np.array([f[min(j + 1, f.size - 1)] for f, j in zip(grids, i, strict=True)])
+    live = np.ones(n, dtype=bool)
+    for _ in range(3):
+        live &= hi > lo
+        if not live.any():
+            break
+        # one linspace over all rows is the rows' own linspace while no step is zero
+        sub = np.linspace(lo, hi, 41, axis=1) if live.all() else \
+            np.array([np.linspace(a, b, 41) for a, b in zip(lo, hi, strict=True)])
+        v = fun(sub)
+        j = np.argmax(v, axis=1)
+        r = np.arange(n)
+        better = live & (v[r, j] > best)
+        best = np.where(better, v[r, j], best)
+        lo = np.where(live, sub[r, np.maximum(j - 1, 0)], lo)
+        hi = np.where(live, sub[r, np.minimum(j + 1, 40)], hi)
+    return best
+
+
+def _batchable(loops: list[SampledLoop]) -> bool:
+    """Whether :func:`_batched_s_abs` computes these loops' |S| (a sampled drive, the
+    same filters and delay, plants with a double-integrator block and equal pole counts)."""
+    a = loops[0]
+    return a.dt is not None and all(
+        lp.dt == a.dt and lp.delay_samples == a.delay_samples and lp.plant.A_r.shape == (2, 2)
+        and lp.plant.mu.shape == a.plant.mu.shape and len(lp.filters) == len(a.filters)
+        and all(np.array_equal(n1, n2) and np.array_equal(d1, d2)
+                for (n1, d1), (n2, d2) in zip(lp.filters, a.filters, strict=True))
+        for lp in loops)
+
+
+def _stacked_plants(loops: list[SampledLoop]) -> dict[str, np.ndarray]:
+    """The plants of :func:`_batchable` loops as arrays over the loops."""
+    P = [lp.plant for lp in loops]
+    return {"res": np.array([p.residue for p in P]), "mu": np.array([p.mu for p in P]),
+            "D": np.array([p.D for p in P]), "Ar": np.array([p.A_r for p in P]),
+            "br": np.array([p.b_r for p in P]), "cr": np.array([p.c_r for p in P])}
+
+
+def _batched_s_abs(a: SampledLoop, pid_a: np.ndarray, CB: np.ndarray, D: np.ndarray,
+                   plants: dict[str, np.ndarray], F: np.ndarray) -> np.ndarray:
+    """|S| = |1/(1 + L)| of K loops (:func:`_batchable`; ``a`` one of them, for the
+    filters and delay) at frequencies F (K, m), Hz, with PID poles ``pid_a`` (2,),
+    ``C · B`` (K, 2), ``D`` (K,) and the stacked plants: the operations of
+    :meth:`SampledLoop.response` and :meth:`ModalForm.response`, row by row, so the
+    same numbers."""
+    lam = np.exp(1j * (2 * math.pi * F) * a.dt)
+    h = (CB[:, None, :] / (lam[..., None] - pid_a[None, None, :])).sum(axis=2) + D[:, None]
+    for num, den in a.filters:
+        h = h * np.polyval(num, lam) / np.polyval(den, lam)
+    if a.delay_samples:
+        h = h * lam ** (-a.delay_samples)
+    res, mu = plants["res"], plants["mu"]
+    g = (res[:, None, :] / (lam[..., None] - mu[:, None, :])).sum(axis=2) + plants["D"][:, None]
+    Ar, br, cr = plants["Ar"], plants["br"], plants["cr"]
+    ra, rb, rc, rd = (Ar[:, i, j][:, None] for i, j in ((0, 0), (0, 1), (1, 0), (1, 1)))
+    p_, q_ = lam - ra, lam - rd
+    det = p_ * q_ - rb * rc
+    x0 = (q_ * br[:, 0:1] + rb * br[:, 1:2]) / det
+    x1 = (rc * br[:, 0:1] + p_ * br[:, 1:2]) / det
+    g = g + cr[:, 0:1] * x0 + cr[:, 1:2] * x1
+    return np.abs(1.0 / (1.0 + h * g))
+
+
 def loop_margins_at(loop: SampledLoop, freq_hz: np.ndarray | None = None) -> LoopMargins:
     """All margins of a broken loop (module notes for the definitions)."""
     f = _grid(loop) if freq_hz is None else np.asarray(freq_hz, float)
@@ -594,6 +665,7 @@ class SensitivityPeaks:
             self._lam.append(loop.plant.lam(f))
             self._rest.append(loop.response(f))  # K_P = 1: F · delay · P
         self._cl = self._closed_loop_basis()
+        self._plants = _stacked_plants(self._loops) if _batchable(self._loops) else None
 
     def _closed_loop_basis(self) -> np.ndarray | None:
         """(4, K, n, n): the closed-loop matrix of every length as ``A_0 + K_P A_P + K_I
@@ -647,7 +719,7 @@ class SensitivityPeaks:
         k = np.array([gains_at_length(g6, float(length)) for length in self.lengths], float)
         batched = self._cl is not None and bool(np.all(k[:, 1:] != 0.0))
         stable = self._stable(k) if batched else None
-        ms, prof = np.empty(self.lengths.size), []
+        ms, prof, refine = np.empty(self.lengths.size), [], []
         for i, (kp, ki, kd) in enumerate(k):
             s_abs = np.abs(1.0 / (1.0 + self._pid(self._lam[i], kp, ki, kd) * self._rest[i]))
             loop = None if batched else self._at(i, kp, ki, kd)[0]
@@ -656,13 +728,30 @@ class SensitivityPeaks:
                 prof.append(np.full(s_abs.size, math.nan))
                 continue
             if np.max(s_abs) >= refine_above:
-                loop = loop or self._at(i, kp, ki, kd)[0]
-                ms[i] = _peak(lambda x, lp=loop: np.abs(1.0 / (1.0 + lp.response(x))),
-                              self._f[i], s_abs)[0]
-            else:
-                ms[i] = float(np.max(s_abs))
+                refine.append(i)
+            ms[i] = float(np.max(s_abs))
             prof.append(s_abs)
+        if refine:
+            ms[refine] = self._refined(refine, k[refine], [prof[i] for i in refine])
         return ms, prof
+
+    def _refined(self, idx: list[int], k: np.ndarray, values: list[np.ndarray]) -> np.ndarray:
+        """:func:`_peak` of |S| at the lengths ``idx`` (gains ``k``, grid values
+        ``values``): every length's sub-grids in one evaluation per round when their
+        loops share the batched form (:func:`_batched_s_abs`), each on its own otherwise."""
+        if self._plants is None:
+            loops = [self._at(i, *g)[0] for i, g in zip(idx, k, strict=True)]
+            return np.array([_peak(lambda x, lp=lp: np.abs(1.0 / (1.0 + lp.response(x))),
+                                   self._f[i], v)[0]
+                             for i, lp, v in zip(idx, loops, values, strict=True)])
+        pid = pid_loop_ss(1.0, 1.0, 1.0, self.wd, self.ts)
+        w = self.wd
+        # pid_loop_ss's C * B and D, gain by gain (both states kept: K_I, K_D ≠ 0)
+        CB = np.stack([k[:, 1] * pid.B[0], (-k[:, 2] * w) * pid.B[1]], axis=1)
+        D = k[:, 0] + k[:, 2] * w
+        plants = {key: v[idx] for key, v in self._plants.items()}
+        return _peaks(lambda F: _batched_s_abs(self._loops[0], np.diag(pid.A), CB, D, plants, F),
+                      [self._f[i] for i in idx], values)
 
     def m_s(self, gains) -> np.ndarray:
         """M_S at each length (inf where the frozen loop is unstable)."""
