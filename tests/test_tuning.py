@@ -253,6 +253,64 @@ def test_starts_that_end_in_other_basins_are_named_and_the_best_is_kept():
     assert "disagree" not in one.message
 
 
+def test_a_run_stopped_at_its_share_is_resumed_with_what_the_others_left():
+    """Two LM runs share 64 simulations: the first (from 20 Hz) needs 33 but gets 31, the
+    second (120 Hz) needs 23.  Before, the first stopped at its share and the tuning
+    said "stopped at the evaluation limit" with 9 simulations unused; resumed from its
+    best point it converges within the tuning's budget."""
+    simulate = _two_basins()
+    starts = np.stack([box_start(BOX, f) for f in (20.0, 120.0)])
+    alone = tune_pid(simulate, starts[0], lti_parametrisation(BOX), no_metrics,
+                     max_evaluations=400, ftol=1e-12, xtol=1e-12)
+    assert alone.converged and 31 < alone.n_evaluations - 1
+    res = tune_pid(simulate, starts, lti_parametrisation(BOX), no_metrics, n_full=2,
+                   max_evaluations=64, ftol=1e-12, xtol=1e-12)
+    assert res.converged and res.n_evaluations <= 64
+    assert res.message.startswith("converged")
+    assert BOX.coordinates(res.gains)[0] == pytest.approx(60.0, rel=0.05)
+    assert res.start_costs[0] == pytest.approx(alone.cost, abs=1e-20)
+
+
+def test_a_trial_the_penalty_alone_rejects_is_not_simulated():
+    """The settle cost on the hinge (below), LM from 2 Hz, with and without the shortcut:
+    the same gains bit for bit, fewer simulations (115 against 119: the trials that
+    cross into the unstable region of the 1 kHz drive, where the penalty costs 1e4 times
+    the start)."""
+    import cddopt.tuning as tuning
+    from cddopt.drive import Drive
+    from cddopt.loop_metrics import SensitivityPeaks
+    from cddopt.tuning import RobustnessPenalty, make_objective
+
+    peaks = SensitivityPeaks(_RigidMassModel(), Drive(sample_period=1e-3, delay_samples=1),
+                             [0.4])
+    r = np.where(T > 0.01, 1.0, 0.0)
+    n_sim = [0]
+
+    def simulate(g):
+        n_sim[0] += 1
+        y, ok = pid_double_integrator(g, r)
+        return Resp(r, y, ok)
+
+    def tune():
+        n_sim[0] = 0
+        res = tune_pid(simulate, box_start(BOX, 2.0), lti_parametrisation(BOX), no_metrics,
+                       robustness=RobustnessPenalty(peaks.m_s, 2.0, profile=peaks.profile),
+                       max_evaluations=400, ftol=1e-6, xtol=1e-8,
+                       objective=make_objective("move_and_settle", band=1e-3, tv_limit=2.0))
+        return res, n_sim[0]
+
+    fast, n_fast = tune()
+    saved = tuning.CERTAIN_REJECTION
+    try:
+        tuning.CERTAIN_REJECTION = math.inf
+        slow, n_slow = tune()
+    finally:
+        tuning.CERTAIN_REJECTION = saved
+    assert np.array_equal(fast.gains, slow.gains) and fast.cost == slow.cost
+    assert np.array_equal(fast.start_costs, slow.start_costs)
+    assert n_fast < n_slow and fast.n_evaluations == n_fast
+
+
 def _e(simulate, g):
     out = simulate(g)
     return out.r - out.x_g
