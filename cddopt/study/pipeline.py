@@ -85,7 +85,7 @@ __all__ = ["STAGE_VERSIONS", "Plan", "TuningJob", "plan_study", "model_stage_key
            "shard_radii"]
 
 #: Bump a stage's version when its computation changes; its entries then miss.
-STAGE_VERSIONS: dict[str, int] = {"fe": 1, "cb": 2, "fit": 2, "tuning": 9}
+STAGE_VERSIONS: dict[str, int] = {"fe": 1, "cb": 2, "fit": 2, "tuning": 10}
 
 
 # --------------------------------------------------------------------------- inputs
