@@ -302,6 +302,10 @@ class SampledLoop:
 
     def closed_loop_poles(self) -> np.ndarray:
         """Poles of the unity negative feedback around L (z or s)."""
+        return np.linalg.eigvals(self.closed_loop_matrix())
+
+    def closed_loop_matrix(self) -> np.ndarray:
+        """The state matrix of the unity negative feedback around L."""
         c, p = self.controller_ss(), self.plant.state_space()
         n1, n2 = c.A.shape[0], p.A.shape[0]
         A = np.zeros((n1 + n2, n1 + n2), complex)  # L = p ∘ c, D_p = 0 (strictly proper)
@@ -311,7 +315,7 @@ class SampledLoop:
         A[:n1, n1:] = -np.outer(c.B, p.C)
         A[n1:, :n1] = np.outer(p.B, c.C)
         A[n1:, n1:] = p.A - c.D * np.outer(p.B, p.C)
-        return np.linalg.eigvals(A)
+        return A
 
     def stable(self) -> bool:
         p = self.closed_loop_poles()
@@ -453,6 +457,77 @@ def _peak(fun, f: np.ndarray, values: np.ndarray) -> tuple[float, float]:
     return best, fbest
 
 
+def _peaks(fun, grids: list[np.ndarray], values: list[np.ndarray]) -> np.ndarray:
+    """:func:`_peak` of K functions at once, bit for bit: ``fun`` maps (K, 41) frequencies
+    to (K, 41) values (row k the k-th function's)."""
+    n = len(grids)
+    i = [int(np.argmax(v)) for v in values]
+    best = np.array([float(v[j]) for v, j in zip(values, i, strict=True)])
+    lo = np.array([f[max(j - 1, 0)] for f, j in zip(grids, i, strict=True)])
+    hi = np.array([f[min(j + 1, f.size - 1)] for f, j in zip(grids, i, strict=True)])
+    live = np.ones(n, dtype=bool)
+    for _ in range(3):
+        live &= hi > lo
+        if not live.any():
+            break
+        # one linspace over all rows is the rows' own linspace while no step is zero
+        sub = np.linspace(lo, hi, 41, axis=1) if live.all() else \
+            np.array([np.linspace(a, b, 41) for a, b in zip(lo, hi, strict=True)])
+        v = fun(sub)
+        j = np.argmax(v, axis=1)
+        r = np.arange(n)
+        better = live & (v[r, j] > best)
+        best = np.where(better, v[r, j], best)
+        lo = np.where(live, sub[r, np.maximum(j - 1, 0)], lo)
+        hi = np.where(live, sub[r, np.minimum(j + 1, 40)], hi)
+    return best
+
+
+def _batchable(loops: list[SampledLoop]) -> bool:
+    """Whether :func:`_batched_s_abs` computes these loops' |S| (a sampled drive, the
+    same filters and delay, plants with a double-integrator block and equal pole counts)."""
+    a = loops[0]
+    return a.dt is not None and all(
+        lp.dt == a.dt and lp.delay_samples == a.delay_samples and lp.plant.A_r.shape == (2, 2)
+        and lp.plant.mu.shape == a.plant.mu.shape and len(lp.filters) == len(a.filters)
+        and all(np.array_equal(n1, n2) and np.array_equal(d1, d2)
+                for (n1, d1), (n2, d2) in zip(lp.filters, a.filters, strict=True))
+        for lp in loops)
+
+
+def _stacked_plants(loops: list[SampledLoop]) -> dict[str, np.ndarray]:
+    """The plants of :func:`_batchable` loops as arrays over the loops."""
+    P = [lp.plant for lp in loops]
+    return {"res": np.array([p.residue for p in P]), "mu": np.array([p.mu for p in P]),
+            "D": np.array([p.D for p in P]), "Ar": np.array([p.A_r for p in P]),
+            "br": np.array([p.b_r for p in P]), "cr": np.array([p.c_r for p in P])}
+
+
+def _batched_s_abs(a: SampledLoop, pid_a: np.ndarray, CB: np.ndarray, D: np.ndarray,
+                   plants: dict[str, np.ndarray], F: np.ndarray) -> np.ndarray:
+    """|S| = |1/(1 + L)| of K loops (:func:`_batchable`; ``a`` one of them, for the
+    filters and delay) at frequencies F (K, m), Hz, with PID poles ``pid_a`` (2,),
+    ``C · B`` (K, 2), ``D`` (K,) and the stacked plants: the operations of
+    :meth:`SampledLoop.response` and :meth:`ModalForm.response`, row by row, so the
+    same numbers."""
+    lam = np.exp(1j * (2 * math.pi * F) * a.dt)
+    h = (CB[:, None, :] / (lam[..., None] - pid_a[None, None, :])).sum(axis=2) + D[:, None]
+    for num, den in a.filters:
+        h = h * np.polyval(num, lam) / np.polyval(den, lam)
+    if a.delay_samples:
+        h = h * lam ** (-a.delay_samples)
+    res, mu = plants["res"], plants["mu"]
+    g = (res[:, None, :] / (lam[..., None] - mu[:, None, :])).sum(axis=2) + plants["D"][:, None]
+    Ar, br, cr = plants["Ar"], plants["br"], plants["cr"]
+    ra, rb, rc, rd = (Ar[:, i, j][:, None] for i, j in ((0, 0), (0, 1), (1, 0), (1, 1)))
+    p_, q_ = lam - ra, lam - rd
+    det = p_ * q_ - rb * rc
+    x0 = (q_ * br[:, 0:1] + rb * br[:, 1:2]) / det
+    x1 = (rc * br[:, 0:1] + p_ * br[:, 1:2]) / det
+    g = g + cr[:, 0:1] * x0 + cr[:, 1:2] * x1
+    return np.abs(1.0 / (1.0 + h * g))
+
+
 def loop_margins_at(loop: SampledLoop, freq_hz: np.ndarray | None = None) -> LoopMargins:
     """All margins of a broken loop (module notes for the definitions)."""
     f = _grid(loop) if freq_hz is None else np.asarray(freq_hz, float)
@@ -589,6 +664,31 @@ class SensitivityPeaks:
             self._f.append(f)
             self._lam.append(loop.plant.lam(f))
             self._rest.append(loop.response(f))  # K_P = 1: F · delay · P
+        self._cl = self._closed_loop_basis()
+        self._plants = _stacked_plants(self._loops) if _batchable(self._loops) else None
+
+    def _closed_loop_basis(self) -> np.ndarray | None:
+        """(4, K, n, n): the closed-loop matrix of every length as ``A_0 + K_P A_P + K_I
+        A_I + K_D A_D`` (:meth:`SampledLoop.closed_loop_poles`'s matrix is affine in the
+        gains: they enter the PID's C and D only, each once), from four gain sets with
+        both PID states kept; None when the lengths' matrices differ in size."""
+        mats = []
+        for g in ((1.0, 1.0, 1.0), (2.0, 1.0, 1.0), (1.0, 2.0, 1.0), (1.0, 1.0, 2.0)):
+            mats.append([self._at(i, *g)[0].closed_loop_matrix()
+                         for i in range(self.lengths.size)])
+        if len({m.shape for row in mats for m in row}) != 1:
+            return None
+        m = np.array(mats)  # (4, K, n, n)
+        d = m[1:] - m[0]  # A_P, A_I, A_D
+        return np.concatenate([(m[0] - d.sum(axis=0))[None], d])
+
+    def _stable(self, gains: np.ndarray) -> np.ndarray:
+        """Frozen-loop stability at every length for per-length gains (K, 3) > 0: the
+        poles of all lengths in one batched eigenvalue call (bool per length)."""
+        cl = self._cl
+        A = cl[0] + np.einsum("kg,gknm->knm", gains, cl[1:])
+        p = np.linalg.eigvals(A)
+        return np.all(np.abs(p) < 1.0, axis=1) if self.ts else np.all(p.real < 0.0, axis=1)
 
     def _pid(self, lam: np.ndarray, kp: float, ki: float, kd: float) -> np.ndarray:
         if self.ts is None:
@@ -616,19 +716,42 @@ class SensitivityPeaks:
         from cddopt.controllers import expand_gains, gains_at_length
 
         g6 = expand_gains(gains, self.kind)
-        ms, prof = np.empty(self.lengths.size), []
-        for i, length in enumerate(self.lengths):
-            kp, ki, kd = gains_at_length(g6, float(length))
-            loop, s_abs = self._at(i, kp, ki, kd)
-            if not loop.stable():
+        k = np.array([gains_at_length(g6, float(length)) for length in self.lengths], float)
+        batched = self._cl is not None and bool(np.all(k[:, 1:] != 0.0))
+        stable = self._stable(k) if batched else None
+        ms, prof, refine = np.empty(self.lengths.size), [], []
+        for i, (kp, ki, kd) in enumerate(k):
+            s_abs = np.abs(1.0 / (1.0 + self._pid(self._lam[i], kp, ki, kd) * self._rest[i]))
+            loop = None if batched else self._at(i, kp, ki, kd)[0]
+            if not (stable[i] if batched else loop.stable()):
                 ms[i] = math.inf
                 prof.append(np.full(s_abs.size, math.nan))
                 continue
-            ms[i] = _peak(lambda x, lp=loop: np.abs(1.0 / (1.0 + lp.response(x))),
-                          self._f[i], s_abs)[0] if np.max(s_abs) >= refine_above else \
-                float(np.max(s_abs))
+            if np.max(s_abs) >= refine_above:
+                refine.append(i)
+            ms[i] = float(np.max(s_abs))
             prof.append(s_abs)
+        if refine:
+            ms[refine] = self._refined(refine, k[refine], [prof[i] for i in refine])
         return ms, prof
+
+    def _refined(self, idx: list[int], k: np.ndarray, values: list[np.ndarray]) -> np.ndarray:
+        """:func:`_peak` of |S| at the lengths ``idx`` (gains ``k``, grid values
+        ``values``): every length's sub-grids in one evaluation per round when their
+        loops share the batched form (:func:`_batched_s_abs`), each on its own otherwise."""
+        if self._plants is None:
+            loops = [self._at(i, *g)[0] for i, g in zip(idx, k, strict=True)]
+            return np.array([_peak(lambda x, lp=lp: np.abs(1.0 / (1.0 + lp.response(x))),
+                                   self._f[i], v)[0]
+                             for i, lp, v in zip(idx, loops, values, strict=True)])
+        pid = pid_loop_ss(1.0, 1.0, 1.0, self.wd, self.ts)
+        w = self.wd
+        # pid_loop_ss's C * B and D, gain by gain (both states kept: K_I, K_D ≠ 0)
+        CB = np.stack([k[:, 1] * pid.B[0], (-k[:, 2] * w) * pid.B[1]], axis=1)
+        D = k[:, 0] + k[:, 2] * w
+        plants = {key: v[idx] for key, v in self._plants.items()}
+        return _peaks(lambda F: _batched_s_abs(self._loops[0], np.diag(pid.A), CB, D, plants, F),
+                      [self._f[i] for i in idx], values)
 
     def m_s(self, gains) -> np.ndarray:
         """M_S at each length (inf where the frozen loop is unstable)."""

@@ -77,9 +77,13 @@ of the returned gains is stable.
 Evaluation budget
 -----------------
 ``max_evaluations`` counts simulations (screening, LM and finite-difference ones) of
-the whole tuning.  When it is used up inside an LM run, the run stops and keeps the
-best point it has simulated; the result says "not converged: stopped at the
-evaluation limit".
+the whole tuning.  The LM runs share what the screening leaves equally, a run's unused
+share passing to the next; a run stopped at its share is resumed from its best point
+with what the others left, so that no run stops while the tuning's budget lasts
+(measured, pick-place r = 20 mm optimised LPV PID: the first of two runs stopped at
+its 499 simulations, the second used 333, and resumed the first converged 21 later).
+When the budget is used up inside an LM run, the run stops and keeps the best point it
+has simulated; the result says "not converged: stopped at the evaluation limit".
 """
 
 from __future__ import annotations
@@ -174,6 +178,12 @@ START_INTEGRAL_RATIO: float = 0.1
 #: could never move a coordinate off it — an interpolated LPV schedule with K_I ≤ 0 at
 #: one end would keep K_I at its floor there.
 START_INSET: float = 0.9
+#: Cost of a trial's robustness block, as a multiple of the current point's cost, from
+#: which the trial is rejected without simulating it (:meth:`_EdgeFreezingLM.fun`): 101,
+#: just above 100 — MINPACK's lmder takes a trial whose residual norm is at least 10
+#: times the current one as actual reduction −1, whatever the excess, so from there the
+#: step, its rejection and the next trust region are the same as after the simulation.
+CERTAIN_REJECTION: float = 101.0
 #: Relative cost decrease per LM iteration below which coordinates at an edge are
 #: fixed there (:func:`_lm_run`): 1e-4 — far above ftol, far below the decrease of an
 #: iteration that is still getting somewhere (1e-2…1e-1 measured on the paper's plant).
@@ -879,6 +889,7 @@ class _EdgeFreezingLM:
         self.n_jac = 0
         self.half = np.repeat(param.box._centre_half()[1], theta0.size // 3)  # θ: (3, k) row-major
         self.last_cost = math.inf
+        self.current_cost = self.best["cost"]  # MINPACK's current point (its fnorm)
 
     def full(self, x: np.ndarray) -> np.ndarray:
         """θ with the free coordinates set to ``x`` (the frozen ones on their edges)."""
@@ -887,13 +898,24 @@ class _EdgeFreezingLM:
         return th
 
     def fun(self, x: np.ndarray) -> np.ndarray:
-        """Residuals at ``x``, one simulation (the last point is cached); tracks the best."""
+        """Residuals at ``x``, one simulation (the last point is cached); tracks the best.
+
+        A trial whose robustness block alone costs :data:`CERTAIN_REJECTION` times the
+        current point's cost is not simulated: MINPACK takes any trial at least 10 times
+        the current residual norm as actual reduction −1 (lmder), and the objective's
+        block can only add to it, so the step is rejected and shrunk exactly as after a
+        simulation; the block and zeros for the objective's block are returned (measured,
+        pick-place: the first crossing of the M_S hinge, invisible to the linear model
+        until crossed, cost LM up to three such trials an iteration)."""
         th = self.full(x)
         if np.array_equal(th, self.cache["theta"]):
             return self.cache["f"]
+        f_r = self.evaluate.robust_block(th)
+        if f_r is not None and _half_square(f_r) >= CERTAIN_REJECTION * self.current_cost:
+            return np.concatenate([np.zeros(self.cache["f"].size - f_r.size), f_r])
         if len(self.history) >= self.limit:
             raise _BudgetSpent
-        f, res = self.evaluate(th)
+        f, res = self.evaluate(th, f_r)
         self.cache["theta"], self.cache["f"] = th, f
         if self.history[-1] < self.best["cost"]:
             self.best.update(cost=self.history[-1], theta=th.copy(), response=res)
@@ -908,7 +930,7 @@ class _EdgeFreezingLM:
         near = self.free & (self.half * (1 - np.abs(s)) <= AT_BOUND_RTOL)  # ln-distance
         if near.any() and self.last_cost - c0 <= EDGE_STALL * c0:
             raise _AtEdge(near)
-        self.last_cost = c0
+        self.last_cost = self.current_cost = c0
         if len(self.history) + x.size > self.limit:
             raise _BudgetSpent
         self.n_jac += 1
@@ -931,6 +953,7 @@ class _EdgeFreezingLM:
         self.theta_all = th
         self.free = self.free & ~on
         self.last_cost = math.inf
+        self.current_cost = self.best["cost"]
         return bool(self.free.any())
 
 
@@ -1004,7 +1027,8 @@ def tune_pid(
         Limit on simulations of the whole tuning (screening, LM, finite differences).
     n_full : int
         LM runs, from the best-screened starts (module notes); the remaining budget is
-        shared equally, a run's unused share passing to the next.
+        shared equally, a run's unused share passing to the next, and a run stopped at
+        its share is resumed with what the others left.
     ftol, xtol : float
         MINPACK tolerances on relative cost reduction and step.
     fd_step : float
@@ -1081,15 +1105,31 @@ class _Evaluator:
         res = self.simulate(gains)
         return (gains, res, *_objective_residuals(res, self.penalty, self.objective))
 
-    def _finish(self, gains: np.ndarray, res: Response, e: np.ndarray
-                ) -> tuple[np.ndarray, Response]:
-        f = _with_robustness(e, self.robustness, gains, self.reference)
+    def _finish(self, gains: np.ndarray, res: Response, e: np.ndarray,
+                f_r: np.ndarray | None = None) -> tuple[np.ndarray, Response]:
+        f = _with_robustness(e, self.robustness, gains, self.reference) if f_r is None \
+            else np.concatenate([e, f_r])
         self.history.append(_half_square(f))
         return f, res
 
-    def __call__(self, theta: np.ndarray) -> tuple[np.ndarray, Response]:
+    def __call__(self, theta: np.ndarray, f_r: np.ndarray | None = None
+                 ) -> tuple[np.ndarray, Response]:
+        """Simulate ``theta``; ``f_r``: its robustness block if already computed."""
         gains, res, e, _ = self._simulate(theta)
-        return self._finish(gains, res, e)
+        return self._finish(gains, res, e, f_r)
+
+    def residuals_of(self, theta: np.ndarray, res: Response) -> np.ndarray:
+        """The residuals of ``theta`` from its response ``res`` (no simulation, not
+        counted): a run resumed from its best point starts from them."""
+        gains = self.param.to_gains(theta)
+        e, _ = _objective_residuals(res, self.penalty, self.objective)
+        return _with_robustness(e, self.robustness, gains, self.reference)
+
+    def robust_block(self, theta: np.ndarray) -> np.ndarray | None:
+        """The robustness block of ``theta`` (no simulation), None without one."""
+        if self.robustness is None:
+            return None
+        return self.robustness.residuals(self.param.to_gains(theta), self.reference)
 
     def screen(self, thetas) -> list[tuple[np.ndarray, Response]]:
         """One simulation per start (in order); sets :attr:`reference`."""
@@ -1139,9 +1179,19 @@ def _screen_and_run(evaluate: _Evaluator, history: list[float], param: Parametri
         run = _lm_run(evaluate, history, param, thetas[i], screened[i], len(history) + share,
                       ftol=ftol, xtol=xtol, fd_step=fd_step)
         n_iter += run["iterations"]
-        final_costs[i] = run["cost"]
         runs.append((float(run["cost"]), i, run["theta"], run["status"], run["iterations"],
                      run["response"]))
+    for q, (_, i, theta, status, iters, response) in enumerate(runs):
+        if status != 0 or max_evaluations - len(history) <= param.n + 1:
+            continue  # converged, or nothing left for an LM iteration
+        run = _lm_run(evaluate, history, param, theta,
+                      (evaluate.residuals_of(theta, response), response), max_evaluations,
+                      ftol=ftol, xtol=xtol, fd_step=fd_step)
+        n_iter += run["iterations"]
+        runs[q] = (float(run["cost"]), i, run["theta"], run["status"],
+                   iters + run["iterations"], run["response"])
+    for cost, i, *_ in runs:
+        final_costs[i] = cost
     return _Runs(tuple(thetas), tuple(moved), screen_cost, final_costs, runs, n_iter)
 
 
