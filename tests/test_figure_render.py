@@ -21,6 +21,7 @@ from cddopt.study.figure_kit import (
     WIDEST_LOG_TICK,
     InViewLocator,
     _new,
+    _shared_text_metrics,
     fixed_suptitle,
     freeze_layout,
     grid_margins,
@@ -104,6 +105,25 @@ def test_frozen_layout_is_the_layout_savefig_would_make():
         frozen = _png(fig2)
         assert _png(fig2) == frozen  # every save the same picture
     assert frozen == plain
+
+
+def test_shared_text_metrics_change_no_pixel_and_are_used():
+    """The second of two like figures measures its labels from the first one's cache,
+    and its PNG is the one of a figure that measured its own (plain savefig)."""
+    with fg._style():
+        metrics = _shared_text_metrics(float(fg.PNG_DPI))
+        first, _ = _sample_figure(lean=True)
+        freeze_layout(first)
+        _png(first)
+        hits = metrics.cache_info().hits
+        plain, _ = _sample_figure(lean=True)
+        reference = _png(plain)  # constrained layout by savefig, its own caches
+        shared, _ = _sample_figure(lean=True)
+        freeze_layout(shared)
+        assert shared.canvas.get_renderer().mathtext_parser is \
+            first.canvas.get_renderer().mathtext_parser
+        assert _png(shared) == reference
+        assert metrics.cache_info().hits > hits  # (log ticks: mathtext, linear: plain)
 
 
 @pytest.mark.slow

@@ -10,7 +10,9 @@ import it back (tests/test_import_cycles.py).
 
 from __future__ import annotations
 
+import functools
 import math
+import weakref
 from dataclasses import dataclass
 from typing import Any
 
@@ -252,9 +254,59 @@ def lean_log_ticks(fig: Figure) -> None:
                     put(InViewLocator(loc))
 
 
+@functools.cache
+def _shared_text_metrics(dpi: float):
+    """Text extents at ``dpi`` for every figure: one LRU cache and one mathtext parser.
+
+    matplotlib keeps its text-extent cache (``matplotlib.text._get_text_metrics_function``)
+    and its mathtext parse cache per renderer, that is per figure, so the page measured
+    the same tick labels (``0.1``, ``$10^{2}$``) again in each of its figures: ~2.2 ms a
+    label, 2 300 labels.  An extent depends on the text, the font properties and the dpi
+    only (the fonts themselves are shared by :func:`matplotlib.font_manager.get_font`).
+    """
+    from matplotlib.backends.backend_agg import RendererAgg
+
+    probe = RendererAgg(1, 1, dpi)
+    probe.mathtext_parser = _MATHTEXT[0]
+
+    @functools.lru_cache(8192)
+    def metrics(text, fontprop, ismath, dpi_):  # matplotlib's key (dpi_ is ``dpi``)
+        return probe.get_text_width_height_descent(text, fontprop, ismath)
+
+    return metrics
+
+
+#: The one mathtext parser of the Agg renderers of figures (``"path"``: Agg's own kind);
+#: its parse cache is kept per parser.
+_MATHTEXT: list = []
+
+
+def share_text_metrics(fig: Figure) -> None:
+    """Let ``fig``'s Agg renderer measure and parse text with the caches every other
+    figure uses (:func:`_shared_text_metrics`): the same extents, not recomputed.
+
+    It sets the renderer's entry in matplotlib's per-renderer cache of text extents (a
+    private dictionary: if matplotlib no longer has it, nothing is shared and every
+    figure measures its own text, as before).  A figure saved at another dpi gets a
+    renderer of its own, unshared."""
+    from matplotlib import text as mtext
+    from matplotlib.mathtext import MathTextParser
+
+    defaults = getattr(getattr(mtext, "_get_text_metrics_function", None), "__defaults__", None)
+    per_renderer = defaults[0] if defaults else None
+    if not isinstance(per_renderer, weakref.WeakKeyDictionary):
+        return
+    if not _MATHTEXT:
+        _MATHTEXT.append(MathTextParser("path"))
+    renderer = fig.canvas.get_renderer()
+    renderer.mathtext_parser = _MATHTEXT[0]
+    per_renderer[renderer] = _shared_text_metrics(float(renderer.dpi))
+
+
 def freeze_layout(fig: Figure) -> None:
     """Lay ``fig`` out once with its layout engine and drop the engine (every later save
-    draws the same picture, once).
+    draws the same picture, once), its text measured with the caches of every figure
+    (:func:`share_text_metrics`).
 
     With any engine set, even matplotlib's placeholder ``"none"``, each ``savefig``
     first draws the whole figure without rendering, to run the engine, and then draws
@@ -262,6 +314,7 @@ def freeze_layout(fig: Figure) -> None:
     figure's dpi, which :data:`cddopt.study.figures.STYLE` sets to the PNG's, so the
     PNG is the one ``savefig`` would lay out itself (byte-identical).
     """
+    share_text_metrics(fig)
     engine = fig.get_layout_engine()
     if engine is not None:
         engine.execute(fig)
