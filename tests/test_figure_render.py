@@ -88,7 +88,7 @@ def test_in_view_locator_delegates_limits_to_its_base():
 
 def _png(fig) -> bytes:
     buf = io.BytesIO()
-    fig.savefig(buf, format="png", metadata=fg._METADATA["png"])
+    fig.savefig(buf, format="png", metadata={"Software": None})
     return buf.getvalue()
 
 
@@ -124,6 +124,32 @@ def test_shared_text_metrics_change_no_pixel_and_are_used():
             first.canvas.get_renderer().mathtext_parser
         assert _png(shared) == reference
         assert metrics.cache_info().hits > hits  # (log ticks: mathtext, linear: plain)
+
+
+def _pixels(png: bytes) -> np.ndarray:
+    from PIL import Image
+
+    return np.asarray(Image.open(io.BytesIO(png)).convert("RGBA"))
+
+
+def test_png_bytes_are_the_pixels_of_savefig_smaller_and_opaque_as_rgb():
+    from PIL import Image
+
+    with fg._style():
+        fig, _ = _sample_figure(lean=True)
+        freeze_layout(fig)
+        reference = _png(fig)  # matplotlib's RGBA PNG at zlib level 6
+        ours = fg.png_bytes(fig)
+        img = Image.open(io.BytesIO(ours))
+        assert img.mode == "RGB" and img.info["dpi"] == pytest.approx((fg.PNG_DPI,) * 2, rel=1e-3)
+        assert img.size == Image.open(io.BytesIO(reference)).size
+        assert np.array_equal(_pixels(ours), _pixels(reference))
+        assert len(ours) < len(reference)
+        assert fg.png_bytes(fig) == ours  # deterministic
+        fig.patch.set_alpha(0.0)  # a transparent face keeps its alpha channel
+        clear = fg.png_bytes(fig)
+        assert Image.open(io.BytesIO(clear)).mode == "RGBA"
+        assert np.array_equal(_pixels(clear), _pixels(_png(fig)))
 
 
 @pytest.mark.slow

@@ -162,7 +162,7 @@ STYLE: dict[str, Any] = {
 }
 
 #: Metadata that replaces matplotlib's (no date, no software stamp).
-_METADATA = {"png": {"Software": None}, "svg": {"Date": None, "Creator": None}}
+_METADATA = {"svg": {"Date": None, "Creator": None}}
 
 _ROLE_LABEL = {"lti_fixed": "LTI PID (fixed length)", "lti_sweep": "LTI PID",
                "lpv_interp": "interpolated LPV PID", "lpv_opt": "optimised LPV PID"}
@@ -1377,10 +1377,8 @@ def _render_chunk(results: dict[str, Any], indices: Iterable[int]
         makers = _makers(results, None, None)
         for i in indices:
             for f in _made(makers[i]):
-                buf = io.BytesIO()
-                f.figure.savefig(buf, format="png", metadata=_METADATA["png"])
                 out.append((i, RenderedFigure(f.name, f.section, f.title, f.caption,
-                                              buf.getvalue())))
+                                              png_bytes(f.figure))))
     return out
 
 
@@ -1503,12 +1501,42 @@ def render_run_figures(run_dir: Path, n_jobs: int = 2, use_cache: bool = True,
     return figs
 
 
+#: zlib level of the PNGs: 3 encodes the page's figures in half the time of level 6
+#: (matplotlib's and Pillow's default) for ~4 % more bytes; the pixels are the same.
+PNG_COMPRESS_LEVEL = 3
+
+
+def png_bytes(figure) -> bytes:
+    """``figure`` as a PNG: the pixels of ``savefig(format="png")``, without its alpha
+    channel when every pixel is opaque (the figures have a white face), at
+    :data:`PNG_COMPRESS_LEVEL`, with no date or software stamp.
+
+    Three bytes a pixel instead of four and the lower zlib level halve the encoding
+    (~1.7 → 0.85 s CPU for the paper run's 43 figures) and make the files smaller."""
+    from PIL import Image
+
+    raw = io.BytesIO()
+    figure.savefig(raw, format="rgba")  # the draw of a PNG savefig, not encoded
+    w, h = (int(round(v * figure.dpi)) for v in figure.get_size_inches())
+    rgba = np.frombuffer(raw.getbuffer(), np.uint8).reshape(h, w, 4)
+    opaque = bool(rgba[..., 3].min() == 255)
+    img = Image.fromarray(np.ascontiguousarray(rgba[..., :3]) if opaque else rgba,
+                          "RGB" if opaque else "RGBA")
+    out = io.BytesIO()
+    img.save(out, format="png", compress_level=PNG_COMPRESS_LEVEL,
+             dpi=(figure.dpi, figure.dpi))
+    return out.getvalue()
+
+
 def figure_bytes(fig: StudyFigure, fmt: str) -> bytes:
-    """The figure as PNG or SVG bytes (deterministic: no date, fixed hash salt)."""
+    """The figure as PNG (:func:`png_bytes`) or SVG bytes (deterministic: no date, fixed
+    hash salt)."""
     if fmt not in FORMATS:
         raise ValueError(f"format must be one of {FORMATS}, got {fmt!r}")
-    buf = io.BytesIO()
     with _style():
+        if fmt == "png":
+            return png_bytes(fig.figure)
+        buf = io.BytesIO()
         fig.figure.savefig(buf, format=fmt, metadata=_METADATA[fmt])
     return buf.getvalue()
 
