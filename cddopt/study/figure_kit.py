@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import functools
 import math
+import os
 import weakref
 from dataclasses import dataclass
 from typing import Any
@@ -25,8 +26,8 @@ from matplotlib.ticker import Locator
 from cddopt.chain import BeamLPV
 from cddopt.reduction import CBModel
 
-__all__ = ["PALETTE", "Margins", "RadiusModels", "StudyFigure", "fixed_suptitle",
-           "freeze_layout", "grid_margins"]
+__all__ = ["PALETTE", "WIDEST_NEG_LOG_TICK", "Margins", "RadiusModels", "StudyFigure",
+           "fixed_suptitle", "freeze_layout", "grid_margins", "share_text_metrics"]
 
 #: Colours (colour-blind safe, Okabe–Ito) used in a fixed order.
 PALETTE = ("#0072B2", "#D55E00", "#009E73", "#CC79A7", "#E69F00", "#56B4E9", "#F0E442",
@@ -94,9 +95,10 @@ def _new(w: float, h: float, nrows: int = 1, ncols: int = 1,
 
 
 #: Tick labels a figure kind may have to fit, the widest of their kind in DejaVu Sans:
-#: a log axis' decade with a two-digit negative exponent, a phase in degrees, a signed
-#: linear value of four significant digits with an offset-free axis.
+#: a log axis' decade with a two-digit negative exponent (or a negative decade), a phase
+#: in degrees, a signed linear value of four significant digits with an offset-free axis.
 WIDEST_LOG_TICK = "$\\mathdefault{10^{-10}}$"
+WIDEST_NEG_LOG_TICK = "$\\mathdefault{-10^{10}}$"  # a symmetric-log axis below zero
 WIDEST_DEG_TICK = "−1000"
 WIDEST_LINEAR_TICK = "−0.0000"
 WIDEST_TIME_TICK = "0.000"
@@ -279,6 +281,19 @@ def _shared_text_metrics(dpi: float):
 #: The one mathtext parser of the Agg renderers of figures (``"path"``: Agg's own kind);
 #: its parse cache is kept per parser.
 _MATHTEXT: list = []
+
+
+def _forget_shared_text() -> None:
+    """In a forked child: new caches.  A parse holds the fonts it was made with, and a
+    font inherited through ``fork`` reads its file through the parent's file offset:
+    two processes loading glyphs from it at once read garbage ("invalid outline").
+    (matplotlib itself drops its font cache in a forked child for the same reason.)"""
+    _MATHTEXT.clear()
+    _shared_text_metrics.cache_clear()
+
+
+if hasattr(os, "register_at_fork"):
+    os.register_at_fork(after_in_child=_forget_shared_text)
 
 
 def share_text_metrics(fig: Figure) -> None:
