@@ -546,7 +546,7 @@ def _write_figures_and_html(results, tables, html_path: Path | None,
     if figures_dir is None and run_dir is not None and html_path is not None:
         rendered = fg.render_run_figures(run_dir, n_jobs=REPORT_WORKERS,
                                          progress=lambda k, _n, name: progress(
-                                             f"{k} figures", k, name))
+                                             f"{k} figures", k, name), results=results)
         html_path.parent.mkdir(parents=True, exist_ok=True)
         fsio.atomic_write(html_path, render_html(results, tables, rendered,
                                                  {f.name: f.png for f in rendered}, extra))

@@ -64,6 +64,7 @@ from cddopt.study.figure_kit import (
     WIDEST_DEG_TICK,
     WIDEST_LINEAR_TICK,
     WIDEST_LOG_TICK,
+    WIDEST_NEG_LOG_TICK,
     WIDEST_TIME_TICK,
     RadiusModels,
     StudyFigure,
@@ -686,7 +687,14 @@ def _gains_figure(results, r: float) -> StudyFigure | None:
         return None
     grid = np.asarray(results["models"][_rkey(r)]["grid"], float)
     lf = np.linspace(grid.min(), grid.max(), 101)
-    fig, axes = _new(10.0, 3.3, 1, 3)
+    title = wrap_suptitle(f"Beam r = {r * 1e3:g} mm: PID gains against length", 10.0)
+    # each axes its own y ticks: K_P, K_D linear with an offset (``1e5``) above the axes,
+    # which lifts the one-line title by a line; K_I log, or symmetric log (−10^k)
+    # and a figure legend of two rows beneath (four entries, two columns)
+    margins = grid_margins(yticks=(WIDEST_LINEAR_TICK, WIDEST_LOG_TICK, WIDEST_NEG_LOG_TICK),
+                           xtick=WIDEST_TIME_TICK, title_lines=2, legend_rows=2,
+                           suptitle_lines=title.count("\n") + 1, shared_x=False)
+    fig, axes = _new(10.0, 3.9, 1, 3, margins)
     rk = _rkey(r)
     for i, (ax, (name, unit)) in enumerate(zip(axes[0], _GAIN_AXES, strict=True)):
         for jobs, tag, color, ls, label in ((interp, "interp", PALETTE[0], "-",
@@ -710,8 +718,8 @@ def _gains_figure(results, r: float) -> StudyFigure | None:
             _log_y(ax)
         else:
             ax.ticklabel_format(axis="y", style="sci", scilimits=(-3, 4))
-    axes[0, 0].legend(loc="best")
-    fig.suptitle(f"Beam r = {r * 1e3:g} mm: PID gains against length")
+    fig.legend(*axes[0, 0].get_legend_handles_labels(), loc="lower center", ncols=2)
+    fixed_suptitle(fig, title)
     return StudyFigure(f"gains_{rk}", "gains", f"PID gains against length, r = {r * 1e3:g} mm",
                        "The LPV schedules K = K0 + l·K1 (interpolated: straight line through "
                        "the fixed-length LTI optima; optimised: all six gains by LM), the "
@@ -1473,12 +1481,14 @@ def _cache_write(folder: Path, figs: Sequence[RenderedFigure]) -> None:
 
 
 def render_run_figures(run_dir: Path, n_jobs: int = 2, use_cache: bool = True,
-                       progress=None) -> list[RenderedFigure]:
+                       progress=None, results: dict[str, Any] | None = None
+                       ) -> list[RenderedFigure]:
     """Every figure of the run in ``run_dir`` as PNG, in the page's order: from the run's
     figure cache (``RUN/.figures/<key>``, :func:`figure_cache_key`) when it holds this
     run's figures, else built and rendered by ``n_jobs`` processes, this one and
     ``n_jobs - 1`` workers (:func:`_render_parallel`), and cached.  Byte-identical to
-    rendering them one by one in one process."""
+    rendering them one by one in one process.  ``results``: the run's results if the
+    caller has read them already (``read_results(run_dir)``; else they are read here)."""
     from cddopt.study.results import read_results
 
     folder = Path(run_dir) / ".figures" / figure_cache_key(run_dir)
@@ -1486,7 +1496,8 @@ def render_run_figures(run_dir: Path, n_jobs: int = 2, use_cache: bool = True,
         hit = _cache_read(folder)
         if hit is not None:
             return hit
-    results = read_results(Path(run_dir))
+    if results is None:
+        results = read_results(Path(run_dir))
     with _style():
         n = len(_makers(results, None, None))
     workers = max(1, min(n_jobs, n))

@@ -21,7 +21,9 @@ from cddopt.study.design import unpack_margins
 from cddopt.study.figure_kit import (
     PALETTE,
     WIDEST_DEG_TICK,
+    WIDEST_LINEAR_TICK,
     WIDEST_LOG_TICK,
+    WIDEST_TIME_TICK,
     RadiusModels,
     StudyFigure,
     _jobs,
@@ -172,7 +174,12 @@ def margins_against_length_figure(results: dict[str, Any], r: float) -> StudyFig
                 rows.append((label, mg))
     if not rows:
         return None
-    fig, axes = _new(7.6, 8.2, 5, 1, sharex=True)
+    title = wrap_suptitle(f"Beam r = {r * 1e3:g} mm: margins of the drive's loop along l "
+                          "(frozen lengths, scheduled gains)", 7.6)
+    # linear axes, untitled: a line above the top one for its offset text (``1e-3``)
+    margins = grid_margins(yticks=(WIDEST_LINEAR_TICK,), xtick=WIDEST_TIME_TICK,
+                           title_lines=1, suptitle_lines=title.count("\n") + 1)
+    fig, axes = _new(7.6, 8.2, 5, 1, margins, sharex=True)
     panels = (("phase_margin_deg", "PM [deg]", 1.0), ("gain_margin_db", "GM [dB]", 1.0),
               ("delay_margin_s", "delay margin [ms]", 1e3), ("m_s", "M_S [-]", 1.0),
               ("last_crossover_hz", "last 0 dB crossing [Hz]", 1.0))
@@ -193,8 +200,7 @@ def margins_against_length_figure(results: dict[str, Any], r: float) -> StudyFig
     if axes[0, 0].get_lines():
         axes[0, 0].legend(fontsize=7)
     axes[-1, 0].set_xlabel("free length l [m]")
-    fig.suptitle(f"Beam r = {r * 1e3:g} mm: margins of the drive's loop along l (frozen "
-                 "lengths, scheduled gains)")
+    fixed_suptitle(fig, title)
     return StudyFigure(f"margins_vs_length_{_rkey(r)}", "gains",
                        f"Margins against l, r = {r * 1e3:g} mm",
                        "For each design on the varying length: the smallest |PM| over the "
