@@ -233,3 +233,32 @@ def test_fixed_layout_figures_of_the_smoke_run_are_unclipped_and_engine_free():
             assert f.figure.get_layout_engine() is None, f.name
             f.figure.canvas.draw()
             assert _layout_defects(f.figure) == [], f.name
+
+
+def test_loop_figure_draws_python_controls_frequency_response():
+    """|L| and ∠L of the loop figure (drawn with ss_frf) against python-control's
+    frequency_response of the same loop_transfer (what the figure drew before)."""
+    import _smoke_report
+    import control
+
+    from cddopt.study.physics import frame_params
+    from cddopt.study.serialize import lpv_from_payload
+
+    results = _smoke_report.smoke_results()
+    study = fg.study_of(results)
+    lpv = lpv_from_payload(results["models"]["r0.012"]["lpv"])
+    fig = {f.name: f for f in _smoke_report.smoke_figures()}["loop_r0.012"]
+    lines = fig.lines()
+    jobs = [j for j in results["jobs"].values() if j["role"] == "lti_fixed"
+            and abs(j["radius"] - 0.012) < 1e-12 and j.get("done")]
+    assert jobs
+    for j in jobs:
+        L = fg.loop_transfer(lpv, frame_params(study), float(j["fixed_length"]),
+                             j["result"]["gains"], j["controller"],
+                             2 * np.pi * study.controller.derivative_freq_hz)
+        mag = lines[f"loop:{j['job_id']}:L"]
+        f = np.asarray(mag.get_xdata(), float)
+        ref = np.squeeze(control.frequency_response(L, 2 * np.pi * f).complex)
+        np.testing.assert_allclose(mag.get_ydata(), np.abs(ref), rtol=1e-9)
+        S = lines[f"loop:{j['job_id']}:S"].get_ydata()
+        np.testing.assert_allclose(S, np.abs(1.0 / (1.0 + ref)), rtol=1e-9)

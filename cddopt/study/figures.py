@@ -1019,11 +1019,8 @@ def loop_transfer(lpv: BeamLPV, frame, length: float, gains, controller: str,
 
 def _plot_loop(axes3, L, title: str, gid: str) -> None:
     """|L| and ∠L with GM/PM marked, |S| and |T| with M_S/M_T marked."""
-    import control
-
     freq = np.geomspace(0.1, 2e4, 1500)
-    resp = control.frequency_response(L, 2 * math.pi * freq)
-    Lj = np.asarray(resp.complex).ravel()
+    Lj = ss_frf(L.A, L.B, L.C, L.D, freq)  # (python-control's own loop: 4× longer)
     S, T = 1.0 / (1.0 + Lj), Lj / (1.0 + Lj)
     mg = loop_margins(L)  # the tables' definition (cddopt.metrics)
     gm, pm, wgc = mg["gm"], mg["pm_deg"], mg["w_gc"]
@@ -1084,7 +1081,7 @@ def _loop_figure(results, m: RadiusModels, frame, wd: float) -> StudyFigure | No
                        "the gain margin (GM, at the phase crossover) and the phase margin "
                        "(PM, at the gain crossover) marked, and |S| = |1/(1+L)|, |T| = "
                        "|L/(1+L)| with their peaks M_S, M_T (python-control "
-                       "frequency_response, stability_margins; LPV plant frozen at l).", fig)
+                       "stability_margins; LPV plant frozen at l).", fig)
 
 
 # =========================================================================== convergence
@@ -1434,6 +1431,8 @@ def _render_parallel(run_dir: Path, results: dict[str, Any], n: int,
 
     global _FORKED
     if sys.platform.startswith("linux"):
+        import control  # noqa: F401  (the loop figures' margins: imported once, not per process)
+
         ctx = multiprocessing.get_context("fork")
         _FORKED = (results, ctx.Value("i", 0), n)
         try:
