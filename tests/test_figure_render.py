@@ -190,6 +190,14 @@ def _layout_defects(fig) -> list[str]:
         for k, other in enumerate(shown):
             if k != i and tight.overlaps(other.bbox) and not ax.bbox.overlaps(other.bbox):
                 out.append(f"axes {i} covers the frame of axes {k}")
+        offset = ax.yaxis.offsetText
+        if offset.get_visible() and offset.get_text():
+            for loc in ("left", "center", "right"):
+                title = ax.get_title(loc=loc) and getattr(
+                    ax, {"left": "_left_title", "center": "title", "right": "_right_title"}[loc])
+                if title and title.get_window_extent(r).overlaps(offset.get_window_extent(r)):
+                    out.append(f"axes {i}: its title covers the offset text "
+                               f"{offset.get_text()!r}")
     return out
 
 
@@ -214,6 +222,23 @@ def test_fixed_margins_hold_the_widest_tick_label_they_are_computed_for():
         defects = _layout_defects(fig)
         assert any("beyond" in d for d in defects)
         assert any("covers the frame" in d for d in defects)
+
+
+def test_a_pinned_title_over_an_offset_text_is_caught():
+    with fg._style():
+        m = grid_margins(yticks=(WIDEST_LOG_TICK,), xtick="0.000", shared_x=False)
+        fig, axes = _new(4.0, 3.0, 1, 1, m)  # titles pinned at the top edge
+        ax = axes[0, 0]
+        ax.plot([0.0, 1.0], [2e7, 6e7])
+        ax.set_title("K_P", loc="left")
+        fig.canvas.draw()
+        assert ax.yaxis.offsetText.get_text() == "1e7"
+        assert any("offset text" in d for d in _layout_defects(fig))
+        free, free_axes = _new(4.0, 3.0, 1, 1, m, pin_titles=False)  # matplotlib lifts it
+        free_axes[0, 0].plot([0.0, 1.0], [2e7, 6e7])
+        free_axes[0, 0].set_title("K_P", loc="left")
+        free.canvas.draw()
+        assert not any("offset text" in d for d in _layout_defects(free))
 
 
 def test_margins_leave_room_for_the_axes_or_say_so():

@@ -80,9 +80,11 @@ def _rkey(r: float) -> str:
 
 
 def _new(w: float, h: float, nrows: int = 1, ncols: int = 1,
-         margins: Margins | None = None, **kw):
+         margins: Margins | None = None, pin_titles: bool = True, **kw):
     """A figure of ``nrows`` × ``ncols`` axes: laid out by the constrained layout engine,
-    or, with ``margins``, at those fixed margins with no layout engine at all."""
+    or, with ``margins``, at those fixed margins with no layout engine at all, and the
+    axis labels and titles where the margins put them (:func:`_pin_axis_text`;
+    ``pin_titles=False``: titles that a y axis' offset text, ``1e5``, may lift)."""
     if margins is None:
         fig = Figure(figsize=(w, h), layout="constrained")
     else:
@@ -90,8 +92,35 @@ def _new(w: float, h: float, nrows: int = 1, ncols: int = 1,
         kw["gridspec_kw"] = {**kw.get("gridspec_kw", {}),
                              **margins.subplot_params(w, h, nrows, ncols)}
     FigureCanvasAgg(fig)
-    axes = fig.subplots(nrows, ncols, squeeze=False, **kw)
+    from matplotlib import rc_context
+
+    with rc_context({"axes.titley": 1.0} if margins is not None and pin_titles else {}):
+        axes = fig.subplots(nrows, ncols, squeeze=False, **kw)
+    if margins is not None:
+        _pin_axis_text(fig, axes, margins)
     return fig, axes
+
+
+def _pin_axis_text(fig: Figure, axes: np.ndarray, m: Margins) -> None:
+    """Every axis label at the distance from its spine the margins reserve for it.
+
+    matplotlib places an axis label at each draw beyond the tick labels it measures
+    again for it, and a title above the y axis' offset text it lays out again for it
+    (~15 % of a figure's draw); with fixed margins the places are known: the x label
+    below the x tick labels (their height, :attr:`Margins.xlabel`), the y label beyond
+    the widest y tick label the kind reserves (:attr:`Margins.ylabel`; beside the spine
+    in a column without y tick labels), the title at the top edge (``axes.titley`` = 1,
+    set when the axes are made)."""
+    from matplotlib import rcParams
+
+    pad = _pt("axes.labelpad")
+    for ax in axes.ravel():
+        box = ax.get_position()
+        axw, axh = box.width * fig.get_figwidth(), box.height * fig.get_figheight()
+        ax.xaxis.set_label_coords(0.5, -m.xlabel / axh)
+        ticked = m.ylabels == "every" or ax.get_subplotspec().colspan.start == 0
+        inner = pad + (_pt("ytick.major.size") if rcParams["ytick.direction"] != "in" else 0)
+        ax.yaxis.set_label_coords(-(m.ylabel if ticked else inner) / axw, 0.5)
 
 
 #: Tick labels a figure kind may have to fit, the widest of their kind in DejaVu Sans:
@@ -118,6 +147,12 @@ class Margins:
     top: float
     wspace: float
     hspace: float
+    #: From the bottom spine to the top of the x label, and from the left spine to the
+    #: (rotated) y label's right side: tick, pad, tick labels and label pad, inches.
+    xlabel: float = 0.0
+    ylabel: float = 0.0
+    #: Which columns have y tick labels (:func:`grid_margins`).
+    ylabels: str = "every"
 
     def subplot_params(self, w: float, h: float, nrows: int, ncols: int) -> dict[str, float]:
         """The GridSpec parameters (fractions) of a ``w`` × ``h`` inch figure."""
@@ -186,9 +221,10 @@ def grid_margins(*, yticks: tuple[str, ...], xtick: str = WIDEST_LOG_TICK, title
     ylab = _line("axes.labelsize") + _pt("axes.labelpad")
     left = edge + ylab + yw + tick
     xw, xh = text_inches(xtick, _pt("xtick.labelsize") * 72.0)
+    xh = max(xh, text_inches("lp", _pt("xtick.labelsize") * 72.0)[1])  # (a line's least)
     right = edge + 0.5 * xw  # the last x tick label is centred on the axes' edge
-    xlab = _pt("xtick.major.size") + _pt("xtick.major.pad") + xh + _pt("axes.labelpad") \
-        + _line("axes.labelsize")
+    xdrop = _pt("xtick.major.size") + _pt("xtick.major.pad") + xh + _pt("axes.labelpad")
+    xlab = xdrop + _line("axes.labelsize")
     legend = 0.0 if not legend_rows else (
         (legend_rows * 1.5 + 1.3) * _line("legend.fontsize"))  # rows, border and pad
     bottom = edge + xlab + legend
@@ -198,7 +234,8 @@ def grid_margins(*, yticks: tuple[str, ...], xtick: str = WIDEST_LOG_TICK, title
     hspace = (0.0 if shared_x else xlab) + (titles if titled_rows == "every" else 0.0) \
         + _line("ytick.labelsize") + 2 * edge
     wspace = {"every": left - edge, "labels": ylab + edge, "first": 0.0}[ylabels] + right
-    return Margins(*(float(v) for v in (left, right, bottom, top, wspace, hspace)))
+    return Margins(*(float(v) for v in (left, right, bottom, top, wspace, hspace, xdrop,
+                                        tick + yw + _pt("axes.labelpad"))), ylabels=ylabels)
 
 
 

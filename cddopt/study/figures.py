@@ -694,7 +694,7 @@ def _gains_figure(results, r: float) -> StudyFigure | None:
     margins = grid_margins(yticks=(WIDEST_LINEAR_TICK, WIDEST_LOG_TICK, WIDEST_NEG_LOG_TICK),
                            xtick=WIDEST_TIME_TICK, title_lines=2, legend_rows=2,
                            suptitle_lines=title.count("\n") + 1, shared_x=False)
-    fig, axes = _new(10.0, 3.9, 1, 3, margins)
+    fig, axes = _new(10.0, 3.9, 1, 3, margins, pin_titles=False)
     rk = _rkey(r)
     for i, (ax, (name, unit)) in enumerate(zip(axes[0], _GAIN_AXES, strict=True)):
         for jobs, tag, color, ls, label in ((interp, "interp", PALETTE[0], "-",
