@@ -386,14 +386,23 @@ def wrap_suptitle(text: str, width_in: float) -> str:
     at the figure title's font size."""
     size = _pt("figure.titlesize") * 72.0
     room = width_in - 2 * _EDGE_PT / 72.0
+    space = text_inches("a a", size)[0] - text_inches("aa", size)[0]
     lines: list[str] = []
+    widths: list[float] = []
     for paragraph in text.split("\n"):  # (a line break of the text is kept)
         start = len(lines)
         for word in paragraph.split(" "):
-            if len(lines) > start and text_inches(lines[-1] + " " + word, size)[0] <= room:
-                lines[-1] += " " + word
-            else:
-                lines.append(word)
+            if len(lines) > start:
+                # the sum of the words' widths (each word measured once: the titles of a
+                # page share most words); the joined line measured only near the edge
+                guess = widths[-1] + space + text_inches(word, size)[0]
+                if guess < 0.98 * room or (guess <= 1.02 * room and text_inches(
+                        lines[-1] + " " + word, size)[0] <= room):
+                    lines[-1] += " " + word
+                    widths[-1] = guess
+                    continue
+            lines.append(word)
+            widths.append(text_inches(word, size)[0])
     return "\n".join(lines)
 
 
