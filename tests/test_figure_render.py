@@ -167,7 +167,7 @@ def test_forked_render_equals_one_process_and_figure_bytes():
 
 #: The figure kinds drawn at fixed margins (figure_kit.grid_margins), by name prefix.
 FIXED_KINDS = ("loop_", "driveloop_", "step_", "sweep_", "loci_", "frf_r", "frf_disp_",
-               "pzmap", "gains_", "margins_vs_length_")
+               "pzmap", "gains_", "margins_vs_length_", "convergence", "tradeoff")
 
 
 def _inside(inner, outer, tol_px: float = 0.5) -> bool:

@@ -27,7 +27,8 @@ from cddopt.chain import BeamLPV
 from cddopt.reduction import CBModel
 
 __all__ = ["PALETTE", "WIDEST_NEG_LOG_TICK", "Margins", "RadiusModels", "StudyFigure",
-           "fixed_suptitle", "freeze_layout", "grid_margins", "share_text_metrics"]
+           "fixed_suptitle", "freeze_layout", "grid_margins", "legend_width",
+           "share_text_metrics", "with_legend_right"]
 
 #: Colours (colour-blind safe, Okabe–Ito) used in a fixed order.
 PALETTE = ("#0072B2", "#D55E00", "#009E73", "#CC79A7", "#E69F00", "#56B4E9", "#F0E442",
@@ -237,6 +238,32 @@ def grid_margins(*, yticks: tuple[str, ...], xtick: str = WIDEST_LOG_TICK, title
     return Margins(*(float(v) for v in (left, right, bottom, top, wspace, hspace, xdrop,
                                         tick + yw + _pt("axes.labelpad"))), ylabels=ylabels)
 
+
+
+def legend_width(labels, fontsize_pt: float) -> float:
+    """The width of a one-column legend of ``labels`` at ``fontsize_pt`` with
+    matplotlib's paddings (rcParams ``legend.*``, in font sizes), inches."""
+    from matplotlib import rcParams
+
+    em = fontsize_pt / 72.0
+    text = max((text_inches(str(t), fontsize_pt)[0] for t in labels), default=0.0)
+    pads = 2 * rcParams["legend.borderpad"] + rcParams["legend.handlelength"] \
+        + rcParams["legend.handletextpad"]
+    return text + pads * em + 2 * rcParams["axes.linewidth"] / 72.0  # (its frame)
+
+
+def with_legend_right(m: Margins, w: float, labels, fontsize_pt: float,
+                      anchor: float = 1.01, pad_em: float = 0.0) -> Margins:
+    """``m`` with room on the right for a legend placed ``loc="upper left",
+    bbox_to_anchor=(anchor, 1)`` beside the last column of a ``w`` inch wide figure
+    (``borderaxespad`` = ``pad_em``): its text measured, not laid out by an engine."""
+    from dataclasses import replace
+
+    leg = legend_width(labels, fontsize_pt) + pad_em * fontsize_pt / 72.0
+    edge = _EDGE_PT / 72.0
+    # (anchor - 1)·(the last axes' width) + the legend + air; that width is < w - left
+    right = (anchor - 1.0) * (w - m.left) + leg + edge
+    return replace(m, right=max(m.right, right))
 
 
 #: Minor ticks of a log axis at 2× and 5× each decade (matplotlib's default, every

@@ -75,6 +75,7 @@ from cddopt.study.figure_kit import (
     freeze_layout,
     grid_margins,
     lean_log_ticks,
+    with_legend_right,
     wrap_suptitle,
 )
 from cddopt.study.physics import fit_radius, frame_params, reduced_at
@@ -743,7 +744,18 @@ def _tradeoff_figure(results) -> StudyFigure:
     rows = _tradeoff(_PaperJobs(results))
     role_of = {label: role for role, label in _CONTROLLERS}
     radii = sorted({float(j["radius"]) for j in results["jobs"].values()})
-    fig, axes = _new(9.0, 5.2)
+    handles = encoding_legend(radii, beam, [_ROLE_LABEL[k] for k in _SWEEP_ROLES])
+    handles += [Line2D([], [], ls="--", color="black", label="TV2 = 2 limit"),
+                Line2D([], [], marker="*", ls="none", ms=10, color="0.4", label="ideal (1, 1)")]
+    title = wrap_suptitle("Motor (TV1) against gripper (TV2) on the varying-length "
+                          "trajectory", 9.0)
+    # TV axes (linear, ≥ 0: "1.05", "12.5"), a two-line title, the legend beside (its
+    # text measured)
+    margins = with_legend_right(
+        grid_margins(yticks=(WIDEST_TIME_TICK,), xtick=WIDEST_TIME_TICK, title_lines=2,
+                     suptitle_lines=title.count("\n") + 1, shared_x=False),
+        9.0, [h.get_label() for h in handles], float(mpl.rcParams["legend.fontsize"]))
+    fig, axes = _new(9.0, 5.2, 1, 1, margins)
     ax = axes[0, 0]
     left_out, plotted = [], []
     for r in rows:
@@ -774,16 +786,13 @@ def _tradeoff_figure(results) -> StudyFigure:
     n_ok = sum(1 for r in rows if r.get(MEETS))
     ax.set_title(f"{n_ok} of {len(rows)} designs {MEETS_TEXT}\n"
                  "lower is better on both axes; ideal (1, 1)", loc="left", fontsize=8.5)
-    handles = encoding_legend(radii, beam, [_ROLE_LABEL[k] for k in _SWEEP_ROLES])
-    handles += [Line2D([], [], ls="--", color="black", label="TV2 = 2 limit"),
-                Line2D([], [], marker="*", ls="none", ms=10, color="0.4", label="ideal (1, 1)")]
     ax.legend(handles=handles, loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0,
               alignment="left")
     if left_out:
         ax.text(0.99, 0.02, "\n".join(left_out), transform=ax.transAxes, ha="right",
                 va="bottom", fontsize=7.5, color="0.25",
                 bbox={"boxstyle": "round", "fc": "white", "ec": "0.7"})
-    fig.suptitle("Motor (TV1) against gripper (TV2) on the varying-length trajectory")
+    fixed_suptitle(fig, title)
     return StudyFigure("tradeoff", "summary", "Trade-off: TV1 against TV2",
                        "Every beam radius × controller tuned on the pulse train with varying "
                        f"length (the trade-off table). {ENCODING_TEXT} The dashed line and "
@@ -1126,7 +1135,18 @@ def _cost_figure(results) -> StudyFigure | None:
     label, words = _COST_WORDS.get(objective, _COST_WORDS["tracking"])
     radii = sorted({float(j["radius"]) for j in jobs})
     colors = radius_colors(radii)
-    fig, axes = _new(9.0, 4.6)
+    roles = [k for k in _ROLE_LINE if any(j["role"] == k for j in jobs)]
+    handles = [Line2D([], [], color=colors[r], label=f"r = {r * 1e3:g} mm") for r in radii]
+    handles += [Line2D([], [], color="0.3", ls=_ROLE_LINE[k], label=_ROLE_LABEL[k])
+                for k in roles]
+    title = wrap_suptitle(f"Levenberg–Marquardt convergence: the {objective} cost against "
+                          "simulations", 9.0)
+    # a log cost axis, the simulation count beneath, the legend beside (its text measured)
+    margins = with_legend_right(
+        grid_margins(yticks=(WIDEST_LOG_TICK,), xtick="0000", title_lines=0,
+                     suptitle_lines=title.count("\n") + 1, shared_x=False),
+        9.0, [h.get_label() for h in handles], 7.5, pad_em=0.5)
+    fig, axes = _new(9.0, 4.6, 1, 1, margins)
     ax = axes[0, 0]
     for j in sorted(jobs, key=lambda j: (j["radius"], j["role"], j["fixed_length"])):
         h = mean_square_history(j, objective)
@@ -1134,12 +1154,8 @@ def _cost_figure(results) -> StudyFigure | None:
                     ls=_ROLE_LINE[j["role"]], lw=1.0, gid=f"cost:{j['job_id']}")
     ax.set_xlabel("simulation of the tuning [-]")
     ax.set_ylabel(label)
-    roles = [k for k in _ROLE_LINE if any(j["role"] == k for j in jobs)]
-    handles = [Line2D([], [], color=colors[r], label=f"r = {r * 1e3:g} mm") for r in radii]
-    handles += [Line2D([], [], color="0.3", ls=_ROLE_LINE[k], label=_ROLE_LABEL[k])
-                for k in roles]
     ax.legend(handles=handles, loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=7.5)
-    fig.suptitle(f"Levenberg–Marquardt convergence: the {objective} cost against simulations")
+    fixed_suptitle(fig, title)
     return StudyFigure("convergence", "convergence", "Optimiser convergence",
                        "The cost the LM optimiser minimises at each simulation it made "
                        "(screening, steps and finite differences), per tuned design, as "
