@@ -169,19 +169,20 @@ class Margins:
 
 def text_inches(text: str, size_pt: float) -> tuple[float, float]:
     """Width and height (with descent) of one line of ``text`` at ``size_pt`` in the
-    current font, inches (mathtext when it has a ``$``)."""
+    current font, inches (mathtext when it has a ``$``), as drawn at the figures' dpi
+    (``figure.dpi``: the hinted glyphs of a 110 dpi PNG are ~10 % wider than at 72)."""
+    from matplotlib import rcParams
     from matplotlib.font_manager import FontProperties
 
-    return _text_inches(text, FontProperties(size=size_pt))  # (the rcParams' family)
+    return _text_inches(text, FontProperties(size=size_pt), float(rcParams["figure.dpi"]))
 
 
 @functools.lru_cache(4096)
-def _text_inches(text: str, prop) -> tuple[float, float]:
+def _text_inches(text: str, prop, dpi: float) -> tuple[float, float]:
     """:func:`text_inches` by the font properties (the margins and the title wrapping of
     every figure measure the same tick labels and words: ~2.5 ms each, 570 a page)."""
     from matplotlib.backends.backend_agg import RendererAgg
 
-    dpi = 72.0  # one pixel per point
     w, h, _ = RendererAgg(1, 1, dpi).get_text_width_height_descent(text, prop,
                                                                    ismath="$" in text)
     return w / dpi, h / dpi

@@ -749,10 +749,9 @@ def _tradeoff_figure(results) -> StudyFigure:
                 Line2D([], [], marker="*", ls="none", ms=10, color="0.4", label="ideal (1, 1)")]
     title = wrap_suptitle("Motor (TV1) against gripper (TV2) on the varying-length "
                           "trajectory", 9.0)
-    # TV axes (linear, ≥ 0: "1.05", "12.5"), a two-line title, the legend beside (its
-    # text measured)
+    # TV axes (linear), a two-line title, the legend beside (its text measured)
     margins = with_legend_right(
-        grid_margins(yticks=(WIDEST_TIME_TICK,), xtick=WIDEST_TIME_TICK, title_lines=2,
+        grid_margins(yticks=(WIDEST_LINEAR_TICK,), xtick=WIDEST_TIME_TICK, title_lines=2,
                      suptitle_lines=title.count("\n") + 1, shared_x=False),
         9.0, [h.get_label() for h in handles], float(mpl.rcParams["legend.fontsize"]))
     fig, axes = _new(9.0, 5.2, 1, 1, margins)
@@ -835,9 +834,22 @@ def _settle_figure(traj: str, mine: list[dict[str, Any]], radii: list[float]) ->
     """Settle time against beam mass and against RMS force, with their fronts."""
     from cddopt.study.design_space import SETTLE
 
-    fig, axes = _new(11.0, 4.6, 1, 2, sharey=True)
     ok = [r for r in mine if r.get(SETTLE) is not None and math.isfinite(r[SETTLE])
           and r.get("RMS force [N]") is not None]
+    handles = encoding_legend(radii, None, sorted({r["controller"] for r in mine},
+                                                  key=list(CONTROLLER_MARKER).index))
+    handles.append(Line2D([], [], color="black", label="front (designs that pass)"))
+    n_out = len(mine) - len(ok)
+    title = wrap_suptitle(f"Trajectory {traj!r}: settle time against beam mass and motor "
+                          "force" + (f" ({n_out} designs with a move that never settles "
+                                     "left out)" if n_out else ""), 11.0)
+    # times in s against masses, forces (linear), y shared; the legend beside
+    margins = with_legend_right(
+        grid_margins(yticks=(WIDEST_LINEAR_TICK,), xtick=WIDEST_TIME_TICK, title_lines=0,
+                     suptitle_lines=title.count("\n") + 1, shared_x=False,
+                     ylabels="labels"),
+        11.0, [h.get_label() for h in handles], 7.5)
+    fig, axes = _new(11.0, 4.6, 1, 2, margins, sharey=True)
     for ax, x, front in ((axes[0, 0], "beam mass [kg]", "front mass-settle"),
                          (axes[0, 1], "RMS force [N]", "front force-settle")):
         for r in ok:
@@ -851,15 +863,9 @@ def _settle_figure(traj: str, mine: list[dict[str, Any]], radii: list[float]) ->
     if not ok:
         axes[0, 0].text(0.02, 0.5, "no design settles every move on this trajectory",
                         transform=axes[0, 0].transAxes, fontsize=8, color="0.25")
-    handles = encoding_legend(radii, None, sorted({r["controller"] for r in mine},
-                                                  key=list(CONTROLLER_MARKER).index))
-    handles.append(Line2D([], [], color="black", label="front (designs that pass)"))
     axes[0, 1].legend(handles=handles, loc="upper left", bbox_to_anchor=(1.01, 1.0),
                       borderaxespad=0, fontsize=7.5)
-    n_out = len(mine) - len(ok)
-    fig.suptitle(f"Trajectory {traj!r}: settle time against beam mass and motor force"
-                 + (f" ({n_out} designs with a move that never settles left out)"
-                    if n_out else ""))
+    fixed_suptitle(fig, title)
     return StudyFigure(
         f"settle_{traj}", "design", f"Design space, trajectory {traj}: settle time",
         "The worst move-and-settle time (from the start of a move until the gripper stays "
@@ -902,7 +908,19 @@ def _design_space_figure(traj: str, mine: list[dict[str, Any]], radii: list[floa
     ok = [r for r in mine if math.isfinite(r["TV1"]) and math.isfinite(r["TV2"])]
     left_out = [f"r = {r['radius [m]'] * 1e3:g} mm, {r['controller']}: {r['status']}"
                 for r in mine if r not in ok]
-    fig, axes = _new(11.0, 4.8, 1, 2)
+    handles = encoding_legend(radii, None, sorted({r["controller"] for r in mine},
+                                                  key=list(CONTROLLER_MARKER).index))
+    handles += [Line2D([], [], color="black", label="Pareto front (nominal)"),
+                Line2D([], [], color="black", ls="--", label="front of the worst case"),
+                Line2D([], [], color="0.3", ls=":", label="TV2 = 2")]
+    title = wrap_suptitle(f"Design space on trajectory {traj!r}: {len(ok)} of {len(mine)} "
+                          "designs stable", 11.0)
+    # TV and mass axes (linear), a one-line title over each, the legend beside
+    margins = with_legend_right(
+        grid_margins(yticks=(WIDEST_LINEAR_TICK,), xtick=WIDEST_TIME_TICK,
+                     suptitle_lines=title.count("\n") + 1, shared_x=False),
+        11.0, [h.get_label() for h in handles], 7.5)
+    fig, axes = _new(11.0, 4.8, 1, 2, margins)
     a, b = axes[0]
     _design_space_points(a, b, ok, radii)
     if not any(r["front TV1-TV2"] for r in ok):
@@ -916,11 +934,6 @@ def _design_space_figure(traj: str, mine: list[dict[str, Any]], radii: list[floa
     a.set_title("TV1 against TV2 (grey ring: on the front)", loc="left")
     b.set_title("beam mass against TV2: nominal (marker), worst over the variations "
                 "(bar)", loc="left", fontsize=8.5)
-    handles = encoding_legend(radii, None, sorted({r["controller"] for r in mine},
-                                                  key=list(CONTROLLER_MARKER).index))
-    handles += [Line2D([], [], color="black", label="Pareto front (nominal)"),
-                Line2D([], [], color="black", ls="--", label="front of the worst case"),
-                Line2D([], [], color="0.3", ls=":", label="TV2 = 2")]
     b.legend(handles=handles, loc="upper left", bbox_to_anchor=(1.01, 1.0),
              borderaxespad=0, fontsize=7.5)
     if left_out:
@@ -928,8 +941,7 @@ def _design_space_figure(traj: str, mine: list[dict[str, Any]], radii: list[floa
         a.text(0.99, 0.98, "\n".join(left_out[:12]) + more, transform=a.transAxes,
                ha="right", va="top", fontsize=6.5, color="0.25",
                bbox={"boxstyle": "round", "fc": "white", "ec": "0.7"})
-    fig.suptitle(f"Design space on trajectory {traj!r}: {len(ok)} of {len(mine)} designs "
-                 "stable")
+    fixed_suptitle(fig, title)
     return StudyFigure(
         f"pareto_{traj}", "design", f"Design space, trajectory {traj}: Pareto fronts",
         f"Every radius × controller tuned on this trajectory. {ENCODING_TEXT} Left: motor "
@@ -1190,15 +1202,25 @@ def _front_responses_figures(results) -> list[StudyFigure]:
         jobs = [(r, j) for r, j in jobs if j and j.get("done") and "response" in j]
         if not jobs:
             continue
-        fig, axes = _new(10.0, 6.0, 2, 1, sharex=True, gridspec_kw={"height_ratios": [3, 1.4]})
+        labels = ["reference r"] + [
+            f"r = {r['radius [m]'] * 1e3:g} mm, {r['controller']} (TV2 {r['TV2']:.3g})"
+            for r, _j in jobs]
+        title = wrap_suptitle(f"Trajectory {traj!r}: {what}", 10.0)
+        # position and force (linear; a line above each for an offset text), the legend
+        # beside the top axes
+        margins = with_legend_right(
+            grid_margins(yticks=(WIDEST_LINEAR_TICK,), xtick=WIDEST_TIME_TICK,
+                         suptitle_lines=title.count("\n") + 1),
+            10.0, labels, 7.0, pad_em=0.5)
+        fig, axes = _new(10.0, 6.0, 2, 1, margins, sharex=True,
+                         gridspec_kw={"height_ratios": [3, 1.4]})
         a, b = axes[:, 0]
         ref = jobs[0][1]["response"]
         a.plot(ref["t"], ref["r"], color="black", ls="--", lw=1.0, label="reference r",
                gid=f"front:{traj}:r")
-        for r, j in jobs:
+        for (r, j), lab in zip(jobs, labels[1:], strict=True):
             mk = design_marker(r, radii)
             rsp = j["response"]
-            lab = f"r = {r['radius [m]'] * 1e3:g} mm, {r['controller']} (TV2 {r['TV2']:.3g})"
             a.plot(rsp["t"], rsp["x_g"], **mk, lw=1.0, ms=4,
                    ls={"LTI PID": "-", "interpolated LPV PID": "--"}.get(r["controller"], ":"),
                    markevery=max(1, rsp["t"].size // 12),
@@ -1211,7 +1233,7 @@ def _front_responses_figures(results) -> list[StudyFigure]:
         b.set_xlabel("time [s]")
         b.ticklabel_format(axis="y", style="sci", scilimits=(-3, 4))
         a.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=7)
-        fig.suptitle(f"Trajectory {traj!r}: {what}")
+        fixed_suptitle(fig, title)
         figs.append(StudyFigure(
             f"front_responses_{traj}", "design", f"Responses of the front designs, {traj}",
             f"Gripper position and motor force of {what} (a design is on a front when it is "
