@@ -287,3 +287,27 @@ def test_loop_figure_draws_python_controls_frequency_response():
         np.testing.assert_allclose(mag.get_ydata(), np.abs(ref), rtol=1e-9)
         S = lines[f"loop:{j['job_id']}:S"].get_ydata()
         np.testing.assert_allclose(S, np.abs(1.0 / (1.0 + ref)), rtol=1e-9)
+
+
+@pytest.mark.slow
+def test_design_space_figures_are_unclipped_and_engine_free(tmp_path):
+    """The design-space kinds (Pareto, settle, front responses) on the tiny design-space
+    study of tests/test_design_space.py, at fixed margins with nothing clipped."""
+    from test_design_space import TINY
+
+    from cddopt.study.pipeline import run_study
+    from cddopt.study.results import build_results_payload, read_results, write_results
+    from cddopt.study.schema import load_study
+
+    study_file = tmp_path / "tiny.yaml"
+    study_file.write_text(TINY)
+    run = run_study(load_study(study_file), tmp_path / "cache", n_jobs=1, progress=False)
+    write_results(tmp_path / "run", build_results_payload(run, TINY))
+    figs = [f for f in fg.build_figures(read_results(tmp_path / "run"))
+            if f.name.startswith(("pareto_", "settle_", "front_responses_"))]
+    assert {f.name.split("_")[0] for f in figs} == {"pareto", "settle", "front"}
+    with fg._style():
+        for f in figs:
+            assert f.figure.get_layout_engine() is None, f.name
+            f.figure.canvas.draw()
+            assert _layout_defects(f.figure) == [], f.name
