@@ -151,3 +151,16 @@ def test_cli_report_html_of_a_placement_run_has_the_figure(tiny):
     assert res.exit_code == 0, res.output
     text = (run_dir / "report.html").read_text(encoding="utf-8")
     assert 'id="fig-placement_best"' in text and "r = 16 mm, LTI PID" in text
+
+
+def test_the_figure_has_fixed_margins_and_nothing_clipped(tiny):
+    """Its three legends beside the axes, given room from their labels (no layout
+    engine): nothing leaves the figure or covers another axes."""
+    from test_figure_render import _layout_defects
+
+    _, results = tiny
+    with fg._style():
+        (fig,) = fg._made(lambda: fg._placement_figure(results))
+        assert fig.figure.get_layout_engine() is None
+        fig.figure.canvas.draw()
+        assert _layout_defects(fig.figure) == []

@@ -28,7 +28,7 @@ from cddopt.reduction import CBModel
 
 __all__ = ["PALETTE", "WIDEST_NEG_LOG_TICK", "Margins", "RadiusModels", "StudyFigure",
            "fixed_suptitle", "freeze_layout", "grid_margins", "legend_width",
-           "share_text_metrics", "with_legend_right"]
+           "refit", "share_text_metrics", "with_legend_right"]
 
 #: Colours (colour-blind safe, Okabe–Ito) used in a fixed order.
 PALETTE = ("#0072B2", "#D55E00", "#009E73", "#CC79A7", "#E69F00", "#56B4E9", "#F0E442",
@@ -265,6 +265,18 @@ def with_legend_right(m: Margins, w: float, labels, fontsize_pt: float,
     # (anchor - 1)·(the last axes' width) + the legend + air; that width is < w - left
     right = (anchor - 1.0) * (w - m.left) + leg + edge
     return replace(m, right=max(m.right, right))
+
+
+def refit(fig: Figure, axes: np.ndarray, m: Margins) -> None:
+    """Move the axes of a figure made by :func:`_new` with margins to the margins ``m``
+    (e.g. with the room its legends need, once their labels are known) and pin its axis
+    labels again."""
+    w, h = fig.get_size_inches()
+    axes[0, 0].get_subplotspec().get_gridspec().update(
+        **m.subplot_params(float(w), float(h), *axes.shape))
+    for ax in axes.ravel():  # (the grid moves only the axes of pyplot's figures itself)
+        ax.set_position(ax.get_subplotspec().get_position(fig))
+    _pin_axis_text(fig, axes, m)
 
 
 #: Minor ticks of a log axis at 2× and 5× each decade (matplotlib's default, every

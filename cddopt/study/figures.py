@@ -75,6 +75,7 @@ from cddopt.study.figure_kit import (
     freeze_layout,
     grid_margins,
     lean_log_ticks,
+    refit,
     with_legend_right,
     wrap_suptitle,
 )
@@ -627,7 +628,14 @@ def _placement_figure(results) -> StudyFigure | None:
     rsp, jid = job["response"], job["job_id"]
     fmax, _tol = _study_limits(results)
     name = f"r = {best['radius [m]'] * 1e3:g} mm, {best['controller']}"
-    fig, axes = _new(10.0, 8.4, 4, 1, sharex=True,
+    title = wrap_suptitle(f"Best placement design: {name} — settle worst "
+                          f"{best[SETTLE_COLUMNS[0]]:.4g} s, mean "
+                          f"{best[SETTLE_COLUMNS[1]]:.4g} s", 10.0)
+    # linear axes (a line above each for an offset text), legends beside three of them:
+    # their room is added once their labels are known (refit)
+    margins = grid_margins(yticks=(WIDEST_LINEAR_TICK,), xtick=WIDEST_TIME_TICK,
+                           suptitle_lines=title.count("\n") + 1)
+    fig, axes = _new(10.0, 8.4, 4, 1, margins, sharex=True,
                      gridspec_kw={"height_ratios": [2.2, 2.0, 1.4, 0.9]})
     a, b, c, d = axes[:, 0]
     a.plot(rsp["t"], rsp["r"], color="black", ls="--", lw=1.0, label="profile r", zorder=4,
@@ -644,8 +652,9 @@ def _placement_figure(results) -> StudyFigure | None:
     d.plot(rsp["t"], rsp["l"], color=PALETTE[2], gid=f"place:{jid}:l")
     d.set_ylabel("l [m]")
     d.set_xlabel("time [s]")
-    fig.suptitle(f"Best placement design: {name} — settle worst {best[SETTLE_COLUMNS[0]]:.4g}"
-                 f" s, mean {best[SETTLE_COLUMNS[1]]:.4g} s")
+    labels = [t.get_text() for ax in (a, b, c) for t in ax.get_legend().get_texts()]
+    refit(fig, axes, with_legend_right(margins, 10.0, labels, 8.0, pad_em=0.5))
+    fixed_suptitle(fig, title)
     return StudyFigure(
         "placement_best", "summary", f"The best placement design: {name}",
         f"The design {name}: the shortest worst settle time of the designs that meet the "
