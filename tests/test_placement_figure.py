@@ -158,7 +158,9 @@ def test_the_figure_has_fixed_margins_and_nothing_clipped(tiny):
     engine): nothing leaves the figure or covers another axes."""
     from test_figure_render import _layout_defects
 
-    _, results = tiny
+    from cddopt.study.results import read_results
+
+    results = read_results(tiny[0])  # (an earlier test edits the shared results)
     with fg._style():
         (fig,) = fg._made(lambda: fg._placement_figure(results))
         assert fig.figure.get_layout_engine() is None
