@@ -1,7 +1,9 @@
 """The pieces every figure module shares: the palette, the figure record, the models of
 one radius, a new figure (constrained layout, or fixed margins computed from the font
-sizes and the widest tick label of a figure kind, :func:`grid_margins`) and the tuned
-jobs of a role.
+sizes, the widest tick label of a figure kind and its legend's labels, :func:`grid_margins`,
+:func:`with_legend_right`, with its axis labels and titles pinned there), the text caches
+every figure of a process shares (:func:`share_text_metrics`) and the tuned jobs of a
+role.
 
 Kept apart from :mod:`cddopt.study.figures` so that the drive-loop figures
 (:mod:`cddopt.study.loop_figures`), which the figure list of a run includes, need not
