@@ -150,6 +150,16 @@ def test_png_bytes_are_the_pixels_of_savefig_smaller_and_opaque_as_rgb():
         clear = fg.png_bytes(fig)
         assert Image.open(io.BytesIO(clear)).mode == "RGBA"
         assert np.array_equal(_pixels(clear), _pixels(_png(fig)))
+    # a figure made outside the style (its own dpi, no Agg canvas), saved in it at
+    # savefig.dpi, with a size that is no whole number of pixels
+    from matplotlib.figure import Figure
+
+    odd = Figure(figsize=(3.37, 2.13), dpi=100)
+    odd.add_subplot().plot([0, 1], [1, 0])
+    with fg._style():
+        ours, reference = fg.png_bytes(odd), _png(odd)
+    assert Image.open(io.BytesIO(ours)).size == Image.open(io.BytesIO(reference)).size
+    assert np.array_equal(_pixels(ours), _pixels(reference))
 
 
 @pytest.mark.slow

@@ -1570,18 +1570,22 @@ def png_bytes(figure) -> bytes:
 
     Three bytes a pixel instead of four and the lower zlib level halve the encoding
     (~1.7 → 0.85 s CPU for the paper run's 43 figures) and make the files smaller."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
     from PIL import Image
 
+    canvas = figure.canvas if isinstance(figure.canvas, FigureCanvasAgg) else \
+        FigureCanvasAgg(figure)
     raw = io.BytesIO()
     figure.savefig(raw, format="rgba")  # the draw of a PNG savefig, not encoded
-    w, h = (int(round(v * figure.dpi)) for v in figure.get_size_inches())
+    drawn = canvas.renderer  # the one it drew with, at ``savefig.dpi``
+    w, h = int(drawn.width), int(drawn.height)
     rgba = np.frombuffer(raw.getbuffer(), np.uint8).reshape(h, w, 4)
     opaque = bool(rgba[..., 3].min() == 255)
     img = Image.fromarray(np.ascontiguousarray(rgba[..., :3]) if opaque else rgba,
                           "RGB" if opaque else "RGBA")
     out = io.BytesIO()
     img.save(out, format="png", compress_level=PNG_COMPRESS_LEVEL,
-             dpi=(figure.dpi, figure.dpi))
+             dpi=(drawn.dpi, drawn.dpi))
     return out.getvalue()
 
 
