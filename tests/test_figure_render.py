@@ -21,6 +21,7 @@ from cddopt.study.figure_kit import (
     WIDEST_LOG_TICK,
     InViewLocator,
     _new,
+    _shared_text_metrics,
     fixed_suptitle,
     freeze_layout,
     grid_margins,
@@ -87,7 +88,7 @@ def test_in_view_locator_delegates_limits_to_its_base():
 
 def _png(fig) -> bytes:
     buf = io.BytesIO()
-    fig.savefig(buf, format="png", metadata=fg._METADATA["png"])
+    fig.savefig(buf, format="png", metadata={"Software": None})
     return buf.getvalue()
 
 
@@ -106,6 +107,61 @@ def test_frozen_layout_is_the_layout_savefig_would_make():
     assert frozen == plain
 
 
+def test_shared_text_metrics_change_no_pixel_and_are_used():
+    """The second of two like figures measures its labels from the first one's cache,
+    and its PNG is the one of a figure that measured its own (plain savefig)."""
+    with fg._style():
+        metrics = _shared_text_metrics(float(fg.PNG_DPI))
+        first, _ = _sample_figure(lean=True)
+        freeze_layout(first)
+        _png(first)
+        hits = metrics.cache_info().hits
+        plain, _ = _sample_figure(lean=True)
+        reference = _png(plain)  # constrained layout by savefig, its own caches
+        shared, _ = _sample_figure(lean=True)
+        freeze_layout(shared)
+        assert shared.canvas.get_renderer().mathtext_parser is \
+            first.canvas.get_renderer().mathtext_parser
+        assert _png(shared) == reference
+        assert metrics.cache_info().hits > hits  # (log ticks: mathtext, linear: plain)
+
+
+def _pixels(png: bytes) -> np.ndarray:
+    from PIL import Image
+
+    return np.asarray(Image.open(io.BytesIO(png)).convert("RGBA"))
+
+
+def test_png_bytes_are_the_pixels_of_savefig_smaller_and_opaque_as_rgb():
+    from PIL import Image
+
+    with fg._style():
+        fig, _ = _sample_figure(lean=True)
+        freeze_layout(fig)
+        reference = _png(fig)  # matplotlib's RGBA PNG at zlib level 6
+        ours = fg.png_bytes(fig)
+        img = Image.open(io.BytesIO(ours))
+        assert img.mode == "RGB" and img.info["dpi"] == pytest.approx((fg.PNG_DPI,) * 2, rel=1e-3)
+        assert img.size == Image.open(io.BytesIO(reference)).size
+        assert np.array_equal(_pixels(ours), _pixels(reference))
+        assert len(ours) < len(reference)
+        assert fg.png_bytes(fig) == ours  # deterministic
+        fig.patch.set_alpha(0.0)  # a transparent face keeps its alpha channel
+        clear = fg.png_bytes(fig)
+        assert Image.open(io.BytesIO(clear)).mode == "RGBA"
+        assert np.array_equal(_pixels(clear), _pixels(_png(fig)))
+    # a figure made outside the style (its own dpi, no Agg canvas), saved in it at
+    # savefig.dpi, with a size that is no whole number of pixels
+    from matplotlib.figure import Figure
+
+    odd = Figure(figsize=(3.37, 2.13), dpi=100)
+    odd.add_subplot().plot([0, 1], [1, 0])
+    with fg._style():
+        ours, reference = fg.png_bytes(odd), _png(odd)
+    assert Image.open(io.BytesIO(ours)).size == Image.open(io.BytesIO(reference)).size
+    assert np.array_equal(_pixels(ours), _pixels(reference))
+
+
 @pytest.mark.slow
 def test_forked_render_equals_one_process_and_figure_bytes():
     import _smoke_report
@@ -121,7 +177,7 @@ def test_forked_render_equals_one_process_and_figure_bytes():
 
 #: The figure kinds drawn at fixed margins (figure_kit.grid_margins), by name prefix.
 FIXED_KINDS = ("loop_", "driveloop_", "step_", "sweep_", "loci_", "frf_r", "frf_disp_",
-               "pzmap")
+               "pzmap", "gains_", "margins_vs_length_", "convergence", "tradeoff")
 
 
 def _inside(inner, outer, tol_px: float = 0.5) -> bool:
@@ -144,6 +200,14 @@ def _layout_defects(fig) -> list[str]:
         for k, other in enumerate(shown):
             if k != i and tight.overlaps(other.bbox) and not ax.bbox.overlaps(other.bbox):
                 out.append(f"axes {i} covers the frame of axes {k}")
+        offset = ax.yaxis.offsetText
+        if offset.get_visible() and offset.get_text():
+            for loc in ("left", "center", "right"):
+                title = ax.get_title(loc=loc) and getattr(
+                    ax, {"left": "_left_title", "center": "title", "right": "_right_title"}[loc])
+                if title and title.get_window_extent(r).overlaps(offset.get_window_extent(r)):
+                    out.append(f"axes {i}: its title covers the offset text "
+                               f"{offset.get_text()!r}")
     return out
 
 
@@ -170,6 +234,23 @@ def test_fixed_margins_hold_the_widest_tick_label_they_are_computed_for():
         assert any("covers the frame" in d for d in defects)
 
 
+def test_a_pinned_title_over_an_offset_text_is_caught():
+    with fg._style():
+        m = grid_margins(yticks=(WIDEST_LOG_TICK,), xtick="0.000", shared_x=False)
+        fig, axes = _new(4.0, 3.0, 1, 1, m)  # titles pinned at the top edge
+        ax = axes[0, 0]
+        ax.plot([0.0, 1.0], [2e7, 6e7])
+        ax.set_title("K_P", loc="left")
+        fig.canvas.draw()
+        assert ax.yaxis.offsetText.get_text() == "1e7"
+        assert any("offset text" in d for d in _layout_defects(fig))
+        free, free_axes = _new(4.0, 3.0, 1, 1, m, pin_titles=False)  # matplotlib lifts it
+        free_axes[0, 0].plot([0.0, 1.0], [2e7, 6e7])
+        free_axes[0, 0].set_title("K_P", loc="left")
+        free.canvas.draw()
+        assert not any("offset text" in d for d in _layout_defects(free))
+
+
 def test_margins_leave_room_for_the_axes_or_say_so():
     with fg._style():
         m = grid_margins(yticks=(WIDEST_LOG_TICK,), title_lines=3, legend_rows=2)
@@ -182,6 +263,59 @@ def test_fixed_layout_figures_of_the_smoke_run_are_unclipped_and_engine_free():
 
     figs = [f for f in _smoke_report.smoke_figures() if f.name.startswith(FIXED_KINDS)]
     assert all(any(f.name.startswith(k) for f in figs) for k in FIXED_KINDS)
+    with fg._style():
+        for f in figs:
+            assert f.figure.get_layout_engine() is None, f.name
+            f.figure.canvas.draw()
+            assert _layout_defects(f.figure) == [], f.name
+
+
+def test_loop_figure_draws_python_controls_frequency_response():
+    """|L| and ∠L of the loop figure (drawn with ss_frf) against python-control's
+    frequency_response of the same loop_transfer (what the figure drew before)."""
+    import _smoke_report
+    import control
+
+    from cddopt.study.physics import frame_params
+    from cddopt.study.serialize import lpv_from_payload
+
+    results = _smoke_report.smoke_results()
+    study = fg.study_of(results)
+    lpv = lpv_from_payload(results["models"]["r0.012"]["lpv"])
+    fig = {f.name: f for f in _smoke_report.smoke_figures()}["loop_r0.012"]
+    lines = fig.lines()
+    jobs = [j for j in results["jobs"].values() if j["role"] == "lti_fixed"
+            and abs(j["radius"] - 0.012) < 1e-12 and j.get("done")]
+    assert jobs
+    for j in jobs:
+        L = fg.loop_transfer(lpv, frame_params(study), float(j["fixed_length"]),
+                             j["result"]["gains"], j["controller"],
+                             2 * np.pi * study.controller.derivative_freq_hz)
+        mag = lines[f"loop:{j['job_id']}:L"]
+        f = np.asarray(mag.get_xdata(), float)
+        ref = np.squeeze(control.frequency_response(L, 2 * np.pi * f).complex)
+        np.testing.assert_allclose(mag.get_ydata(), np.abs(ref), rtol=1e-9)
+        S = lines[f"loop:{j['job_id']}:S"].get_ydata()
+        np.testing.assert_allclose(S, np.abs(1.0 / (1.0 + ref)), rtol=1e-9)
+
+
+@pytest.mark.slow
+def test_design_space_figures_are_unclipped_and_engine_free(tmp_path):
+    """The design-space kinds (Pareto, settle, front responses) on the tiny design-space
+    study of tests/test_design_space.py, at fixed margins with nothing clipped."""
+    from test_design_space import TINY
+
+    from cddopt.study.pipeline import run_study
+    from cddopt.study.results import build_results_payload, read_results, write_results
+    from cddopt.study.schema import load_study
+
+    study_file = tmp_path / "tiny.yaml"
+    study_file.write_text(TINY)
+    run = run_study(load_study(study_file), tmp_path / "cache", n_jobs=1, progress=False)
+    write_results(tmp_path / "run", build_results_payload(run, TINY))
+    figs = [f for f in fg.build_figures(read_results(tmp_path / "run"))
+            if f.name.startswith(("pareto_", "settle_", "front_responses_"))]
+    assert {f.name.split("_")[0] for f in figs} == {"pareto", "settle", "front"}
     with fg._style():
         for f in figs:
             assert f.figure.get_layout_engine() is None, f.name

@@ -1,7 +1,9 @@
 """The pieces every figure module shares: the palette, the figure record, the models of
 one radius, a new figure (constrained layout, or fixed margins computed from the font
-sizes and the widest tick label of a figure kind, :func:`grid_margins`) and the tuned
-jobs of a role.
+sizes, the widest tick label of a figure kind and its legend's labels, :func:`grid_margins`,
+:func:`with_legend_right`, with its axis labels and titles pinned there), the text caches
+every figure of a process shares (:func:`share_text_metrics`) and the tuned jobs of a
+role.
 
 Kept apart from :mod:`cddopt.study.figures` so that the drive-loop figures
 (:mod:`cddopt.study.loop_figures`), which the figure list of a run includes, need not
@@ -10,7 +12,10 @@ import it back (tests/test_import_cycles.py).
 
 from __future__ import annotations
 
+import functools
 import math
+import os
+import weakref
 from dataclasses import dataclass
 from typing import Any
 
@@ -23,8 +28,9 @@ from matplotlib.ticker import Locator
 from cddopt.chain import BeamLPV
 from cddopt.reduction import CBModel
 
-__all__ = ["PALETTE", "Margins", "RadiusModels", "StudyFigure", "fixed_suptitle",
-           "freeze_layout", "grid_margins"]
+__all__ = ["PALETTE", "WIDEST_NEG_LOG_TICK", "Margins", "RadiusModels", "StudyFigure",
+           "fixed_suptitle", "freeze_layout", "grid_margins", "legend_width",
+           "refit", "share_text_metrics", "with_legend_right"]
 
 #: Colours (colour-blind safe, Okabe–Ito) used in a fixed order.
 PALETTE = ("#0072B2", "#D55E00", "#009E73", "#CC79A7", "#E69F00", "#56B4E9", "#F0E442",
@@ -77,9 +83,11 @@ def _rkey(r: float) -> str:
 
 
 def _new(w: float, h: float, nrows: int = 1, ncols: int = 1,
-         margins: Margins | None = None, **kw):
+         margins: Margins | None = None, pin_titles: bool = True, **kw):
     """A figure of ``nrows`` × ``ncols`` axes: laid out by the constrained layout engine,
-    or, with ``margins``, at those fixed margins with no layout engine at all."""
+    or, with ``margins``, at those fixed margins with no layout engine at all, and the
+    axis labels and titles where the margins put them (:func:`_pin_axis_text`;
+    ``pin_titles=False``: titles that a y axis' offset text, ``1e5``, may lift)."""
     if margins is None:
         fig = Figure(figsize=(w, h), layout="constrained")
     else:
@@ -87,14 +95,42 @@ def _new(w: float, h: float, nrows: int = 1, ncols: int = 1,
         kw["gridspec_kw"] = {**kw.get("gridspec_kw", {}),
                              **margins.subplot_params(w, h, nrows, ncols)}
     FigureCanvasAgg(fig)
-    axes = fig.subplots(nrows, ncols, squeeze=False, **kw)
+    from matplotlib import rc_context
+
+    with rc_context({"axes.titley": 1.0} if margins is not None and pin_titles else {}):
+        axes = fig.subplots(nrows, ncols, squeeze=False, **kw)
+    if margins is not None:
+        _pin_axis_text(fig, axes, margins)
     return fig, axes
 
 
+def _pin_axis_text(fig: Figure, axes: np.ndarray, m: Margins) -> None:
+    """Every axis label at the distance from its spine the margins reserve for it.
+
+    matplotlib places an axis label at each draw beyond the tick labels it measures
+    again for it, and a title above the y axis' offset text it lays out again for it
+    (~15 % of a figure's draw); with fixed margins the places are known: the x label
+    below the x tick labels (their height, :attr:`Margins.xlabel`), the y label beyond
+    the widest y tick label the kind reserves (:attr:`Margins.ylabel`; beside the spine
+    in a column without y tick labels), the title at the top edge (``axes.titley`` = 1,
+    set when the axes are made)."""
+    from matplotlib import rcParams
+
+    pad = _pt("axes.labelpad")
+    for ax in axes.ravel():
+        box = ax.get_position()
+        axw, axh = box.width * fig.get_figwidth(), box.height * fig.get_figheight()
+        ax.xaxis.set_label_coords(0.5, -m.xlabel / axh)
+        ticked = m.ylabels == "every" or ax.get_subplotspec().colspan.start == 0
+        inner = pad + (_pt("ytick.major.size") if rcParams["ytick.direction"] != "in" else 0)
+        ax.yaxis.set_label_coords(-(m.ylabel if ticked else inner) / axw, 0.5)
+
+
 #: Tick labels a figure kind may have to fit, the widest of their kind in DejaVu Sans:
-#: a log axis' decade with a two-digit negative exponent, a phase in degrees, a signed
-#: linear value of four significant digits with an offset-free axis.
+#: a log axis' decade with a two-digit negative exponent (or a negative decade), a phase
+#: in degrees, a signed linear value of four significant digits with an offset-free axis.
 WIDEST_LOG_TICK = "$\\mathdefault{10^{-10}}$"
+WIDEST_NEG_LOG_TICK = "$\\mathdefault{-10^{10}}$"  # a symmetric-log axis below zero
 WIDEST_DEG_TICK = "−1000"
 WIDEST_LINEAR_TICK = "−0.0000"
 WIDEST_TIME_TICK = "0.000"
@@ -114,6 +150,12 @@ class Margins:
     top: float
     wspace: float
     hspace: float
+    #: From the bottom spine to the top of the x label, and from the left spine to the
+    #: (rotated) y label's right side: tick, pad, tick labels and label pad, inches.
+    xlabel: float = 0.0
+    ylabel: float = 0.0
+    #: Which columns have y tick labels (:func:`grid_margins`).
+    ylabels: str = "every"
 
     def subplot_params(self, w: float, h: float, nrows: int, ncols: int) -> dict[str, float]:
         """The GridSpec parameters (fractions) of a ``w`` × ``h`` inch figure."""
@@ -129,13 +171,22 @@ class Margins:
 
 def text_inches(text: str, size_pt: float) -> tuple[float, float]:
     """Width and height (with descent) of one line of ``text`` at ``size_pt`` in the
-    current font, inches (mathtext when it has a ``$``)."""
-    from matplotlib.backends.backend_agg import RendererAgg
+    current font, inches (mathtext when it has a ``$``), as drawn at the figures' dpi
+    (``figure.dpi``: the hinted glyphs of a 110 dpi PNG are ~10 % wider than at 72)."""
+    from matplotlib import rcParams
     from matplotlib.font_manager import FontProperties
 
-    dpi = 72.0  # one pixel per point
-    w, h, _ = RendererAgg(1, 1, dpi).get_text_width_height_descent(
-        text, FontProperties(size=size_pt), ismath="$" in text)
+    return _text_inches(text, FontProperties(size=size_pt), float(rcParams["figure.dpi"]))
+
+
+@functools.lru_cache(4096)
+def _text_inches(text: str, prop, dpi: float) -> tuple[float, float]:
+    """:func:`text_inches` by the font properties (the margins and the title wrapping of
+    every figure measure the same tick labels and words: ~2.5 ms each, 570 a page)."""
+    from matplotlib.backends.backend_agg import RendererAgg
+
+    w, h, _ = RendererAgg(1, 1, dpi).get_text_width_height_descent(text, prop,
+                                                                   ismath="$" in text)
     return w / dpi, h / dpi
 
 
@@ -174,9 +225,10 @@ def grid_margins(*, yticks: tuple[str, ...], xtick: str = WIDEST_LOG_TICK, title
     ylab = _line("axes.labelsize") + _pt("axes.labelpad")
     left = edge + ylab + yw + tick
     xw, xh = text_inches(xtick, _pt("xtick.labelsize") * 72.0)
+    xh = max(xh, text_inches("lp", _pt("xtick.labelsize") * 72.0)[1])  # (a line's least)
     right = edge + 0.5 * xw  # the last x tick label is centred on the axes' edge
-    xlab = _pt("xtick.major.size") + _pt("xtick.major.pad") + xh + _pt("axes.labelpad") \
-        + _line("axes.labelsize")
+    xdrop = _pt("xtick.major.size") + _pt("xtick.major.pad") + xh + _pt("axes.labelpad")
+    xlab = xdrop + _line("axes.labelsize")
     legend = 0.0 if not legend_rows else (
         (legend_rows * 1.5 + 1.3) * _line("legend.fontsize"))  # rows, border and pad
     bottom = edge + xlab + legend
@@ -186,8 +238,47 @@ def grid_margins(*, yticks: tuple[str, ...], xtick: str = WIDEST_LOG_TICK, title
     hspace = (0.0 if shared_x else xlab) + (titles if titled_rows == "every" else 0.0) \
         + _line("ytick.labelsize") + 2 * edge
     wspace = {"every": left - edge, "labels": ylab + edge, "first": 0.0}[ylabels] + right
-    return Margins(*(float(v) for v in (left, right, bottom, top, wspace, hspace)))
+    return Margins(*(float(v) for v in (left, right, bottom, top, wspace, hspace, xdrop,
+                                        tick + yw + _pt("axes.labelpad"))), ylabels=ylabels)
 
+
+
+def legend_width(labels, fontsize_pt: float) -> float:
+    """The width of a one-column legend of ``labels`` at ``fontsize_pt`` with
+    matplotlib's paddings (rcParams ``legend.*``, in font sizes), inches."""
+    from matplotlib import rcParams
+
+    em = fontsize_pt / 72.0
+    text = max((text_inches(str(t), fontsize_pt)[0] for t in labels), default=0.0)
+    pads = 2 * rcParams["legend.borderpad"] + rcParams["legend.handlelength"] \
+        + rcParams["legend.handletextpad"]
+    return text + pads * em + 2 * rcParams["axes.linewidth"] / 72.0  # (its frame)
+
+
+def with_legend_right(m: Margins, w: float, labels, fontsize_pt: float,
+                      anchor: float = 1.01, pad_em: float = 0.0) -> Margins:
+    """``m`` with room on the right for a legend placed ``loc="upper left",
+    bbox_to_anchor=(anchor, 1)`` beside the last column of a ``w`` inch wide figure
+    (``borderaxespad`` = ``pad_em``): its text measured, not laid out by an engine."""
+    from dataclasses import replace
+
+    leg = legend_width(labels, fontsize_pt) + pad_em * fontsize_pt / 72.0
+    edge = _EDGE_PT / 72.0
+    # (anchor - 1)·(the last axes' width) + the legend + air; that width is < w - left
+    right = (anchor - 1.0) * (w - m.left) + leg + edge
+    return replace(m, right=max(m.right, right))
+
+
+def refit(fig: Figure, axes: np.ndarray, m: Margins) -> None:
+    """Move the axes of a figure made by :func:`_new` with margins to the margins ``m``
+    (e.g. with the room its legends need, once their labels are known) and pin its axis
+    labels again."""
+    w, h = fig.get_size_inches()
+    axes[0, 0].get_subplotspec().get_gridspec().update(
+        **m.subplot_params(float(w), float(h), *axes.shape))
+    for ax in axes.ravel():  # (the grid moves only the axes of pyplot's figures itself)
+        ax.set_position(ax.get_subplotspec().get_position(fig))
+    _pin_axis_text(fig, axes, m)
 
 
 #: Minor ticks of a log axis at 2× and 5× each decade (matplotlib's default, every
@@ -252,9 +343,72 @@ def lean_log_ticks(fig: Figure) -> None:
                     put(InViewLocator(loc))
 
 
+@functools.cache
+def _shared_text_metrics(dpi: float):
+    """Text extents at ``dpi`` for every figure: one LRU cache and one mathtext parser.
+
+    matplotlib keeps its text-extent cache (``matplotlib.text._get_text_metrics_function``)
+    and its mathtext parse cache per renderer, that is per figure, so the page measured
+    the same tick labels (``0.1``, ``$10^{2}$``) again in each of its figures: ~2.2 ms a
+    label, 2 300 labels.  An extent depends on the text, the font properties and the dpi
+    only (the fonts themselves are shared by :func:`matplotlib.font_manager.get_font`).
+    """
+    from matplotlib.backends.backend_agg import RendererAgg
+
+    probe = RendererAgg(1, 1, dpi)
+    probe.mathtext_parser = _MATHTEXT[0]
+
+    @functools.lru_cache(8192)
+    def metrics(text, fontprop, ismath, dpi_):  # matplotlib's key (dpi_ is ``dpi``)
+        return probe.get_text_width_height_descent(text, fontprop, ismath)
+
+    return metrics
+
+
+#: The one mathtext parser of the Agg renderers of figures (``"path"``: Agg's own kind);
+#: its parse cache is kept per parser.
+_MATHTEXT: list = []
+
+
+def _forget_shared_text() -> None:
+    """In a forked child: new caches.  A parse holds the fonts it was made with, and a
+    font inherited through ``fork`` reads its file through the parent's file offset:
+    two processes loading glyphs from it at once read garbage ("invalid outline").
+    (matplotlib itself drops its font cache in a forked child for the same reason.)"""
+    _MATHTEXT.clear()
+    _shared_text_metrics.cache_clear()
+
+
+if hasattr(os, "register_at_fork"):
+    os.register_at_fork(after_in_child=_forget_shared_text)
+
+
+def share_text_metrics(fig: Figure) -> None:
+    """Let ``fig``'s Agg renderer measure and parse text with the caches every other
+    figure uses (:func:`_shared_text_metrics`): the same extents, not recomputed.
+
+    It sets the renderer's entry in matplotlib's per-renderer cache of text extents (a
+    private dictionary: if matplotlib no longer has it, nothing is shared and every
+    figure measures its own text, as before).  A figure saved at another dpi gets a
+    renderer of its own, unshared."""
+    from matplotlib import text as mtext
+    from matplotlib.mathtext import MathTextParser
+
+    defaults = getattr(getattr(mtext, "_get_text_metrics_function", None), "__defaults__", None)
+    per_renderer = defaults[0] if defaults else None
+    if not isinstance(per_renderer, weakref.WeakKeyDictionary):
+        return
+    if not _MATHTEXT:
+        _MATHTEXT.append(MathTextParser("path"))
+    renderer = fig.canvas.get_renderer()
+    renderer.mathtext_parser = _MATHTEXT[0]
+    per_renderer[renderer] = _shared_text_metrics(float(renderer.dpi))
+
+
 def freeze_layout(fig: Figure) -> None:
     """Lay ``fig`` out once with its layout engine and drop the engine (every later save
-    draws the same picture, once).
+    draws the same picture, once), its text measured with the caches of every figure
+    (:func:`share_text_metrics`).
 
     With any engine set, even matplotlib's placeholder ``"none"``, each ``savefig``
     first draws the whole figure without rendering, to run the engine, and then draws
@@ -262,6 +416,7 @@ def freeze_layout(fig: Figure) -> None:
     figure's dpi, which :data:`cddopt.study.figures.STYLE` sets to the PNG's, so the
     PNG is the one ``savefig`` would lay out itself (byte-identical).
     """
+    share_text_metrics(fig)
     engine = fig.get_layout_engine()
     if engine is not None:
         engine.execute(fig)
@@ -273,14 +428,23 @@ def wrap_suptitle(text: str, width_in: float) -> str:
     at the figure title's font size."""
     size = _pt("figure.titlesize") * 72.0
     room = width_in - 2 * _EDGE_PT / 72.0
+    space = text_inches("a a", size)[0] - text_inches("aa", size)[0]
     lines: list[str] = []
+    widths: list[float] = []
     for paragraph in text.split("\n"):  # (a line break of the text is kept)
         start = len(lines)
         for word in paragraph.split(" "):
-            if len(lines) > start and text_inches(lines[-1] + " " + word, size)[0] <= room:
-                lines[-1] += " " + word
-            else:
-                lines.append(word)
+            if len(lines) > start:
+                # the sum of the words' widths (each word measured once: the titles of a
+                # page share most words); the joined line measured only near the edge
+                guess = widths[-1] + space + text_inches(word, size)[0]
+                if guess < 0.98 * room or (guess <= 1.02 * room and text_inches(
+                        lines[-1] + " " + word, size)[0] <= room):
+                    lines[-1] += " " + word
+                    widths[-1] = guess
+                    continue
+            lines.append(word)
+            widths.append(text_inches(word, size)[0])
     return "\n".join(lines)
 
 

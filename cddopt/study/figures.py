@@ -64,6 +64,7 @@ from cddopt.study.figure_kit import (
     WIDEST_DEG_TICK,
     WIDEST_LINEAR_TICK,
     WIDEST_LOG_TICK,
+    WIDEST_NEG_LOG_TICK,
     WIDEST_TIME_TICK,
     RadiusModels,
     StudyFigure,
@@ -74,6 +75,8 @@ from cddopt.study.figure_kit import (
     freeze_layout,
     grid_margins,
     lean_log_ticks,
+    refit,
+    with_legend_right,
     wrap_suptitle,
 )
 from cddopt.study.physics import fit_radius, frame_params, reduced_at
@@ -162,7 +165,7 @@ STYLE: dict[str, Any] = {
 }
 
 #: Metadata that replaces matplotlib's (no date, no software stamp).
-_METADATA = {"png": {"Software": None}, "svg": {"Date": None, "Creator": None}}
+_METADATA = {"svg": {"Date": None, "Creator": None}}
 
 _ROLE_LABEL = {"lti_fixed": "LTI PID (fixed length)", "lti_sweep": "LTI PID",
                "lpv_interp": "interpolated LPV PID", "lpv_opt": "optimised LPV PID"}
@@ -625,7 +628,14 @@ def _placement_figure(results) -> StudyFigure | None:
     rsp, jid = job["response"], job["job_id"]
     fmax, _tol = _study_limits(results)
     name = f"r = {best['radius [m]'] * 1e3:g} mm, {best['controller']}"
-    fig, axes = _new(10.0, 8.4, 4, 1, sharex=True,
+    title = wrap_suptitle(f"Best placement design: {name} — settle worst "
+                          f"{best[SETTLE_COLUMNS[0]]:.4g} s, mean "
+                          f"{best[SETTLE_COLUMNS[1]]:.4g} s", 10.0)
+    # linear axes (a line above each for an offset text), legends beside three of them:
+    # their room is added once their labels are known (refit)
+    margins = grid_margins(yticks=(WIDEST_LINEAR_TICK,), xtick=WIDEST_TIME_TICK,
+                           suptitle_lines=title.count("\n") + 1)
+    fig, axes = _new(10.0, 8.4, 4, 1, margins, sharex=True,
                      gridspec_kw={"height_ratios": [2.2, 2.0, 1.4, 0.9]})
     a, b, c, d = axes[:, 0]
     a.plot(rsp["t"], rsp["r"], color="black", ls="--", lw=1.0, label="profile r", zorder=4,
@@ -642,8 +652,9 @@ def _placement_figure(results) -> StudyFigure | None:
     d.plot(rsp["t"], rsp["l"], color=PALETTE[2], gid=f"place:{jid}:l")
     d.set_ylabel("l [m]")
     d.set_xlabel("time [s]")
-    fig.suptitle(f"Best placement design: {name} — settle worst {best[SETTLE_COLUMNS[0]]:.4g}"
-                 f" s, mean {best[SETTLE_COLUMNS[1]]:.4g} s")
+    labels = [t.get_text() for ax in (a, b, c) for t in ax.get_legend().get_texts()]
+    refit(fig, axes, with_legend_right(margins, 10.0, labels, 8.0, pad_em=0.5))
+    fixed_suptitle(fig, title)
     return StudyFigure(
         "placement_best", "summary", f"The best placement design: {name}",
         f"The design {name}: the shortest worst settle time of the designs that meet the "
@@ -686,7 +697,14 @@ def _gains_figure(results, r: float) -> StudyFigure | None:
         return None
     grid = np.asarray(results["models"][_rkey(r)]["grid"], float)
     lf = np.linspace(grid.min(), grid.max(), 101)
-    fig, axes = _new(10.0, 3.3, 1, 3)
+    title = wrap_suptitle(f"Beam r = {r * 1e3:g} mm: PID gains against length", 10.0)
+    # each axes its own y ticks: K_P, K_D linear with an offset (``1e5``) above the axes,
+    # which lifts the one-line title by a line; K_I log, or symmetric log (−10^k)
+    # and a figure legend of two rows beneath (four entries, two columns)
+    margins = grid_margins(yticks=(WIDEST_LINEAR_TICK, WIDEST_LOG_TICK, WIDEST_NEG_LOG_TICK),
+                           xtick=WIDEST_TIME_TICK, title_lines=2, legend_rows=2,
+                           suptitle_lines=title.count("\n") + 1, shared_x=False)
+    fig, axes = _new(10.0, 3.9, 1, 3, margins, pin_titles=False)
     rk = _rkey(r)
     for i, (ax, (name, unit)) in enumerate(zip(axes[0], _GAIN_AXES, strict=True)):
         for jobs, tag, color, ls, label in ((interp, "interp", PALETTE[0], "-",
@@ -710,8 +728,8 @@ def _gains_figure(results, r: float) -> StudyFigure | None:
             _log_y(ax)
         else:
             ax.ticklabel_format(axis="y", style="sci", scilimits=(-3, 4))
-    axes[0, 0].legend(loc="best")
-    fig.suptitle(f"Beam r = {r * 1e3:g} mm: PID gains against length")
+    fig.legend(*axes[0, 0].get_legend_handles_labels(), loc="lower center", ncols=2)
+    fixed_suptitle(fig, title)
     return StudyFigure(f"gains_{rk}", "gains", f"PID gains against length, r = {r * 1e3:g} mm",
                        "The LPV schedules K = K0 + l·K1 (interpolated: straight line through "
                        "the fixed-length LTI optima; optimised: all six gains by LM), the "
@@ -735,7 +753,17 @@ def _tradeoff_figure(results) -> StudyFigure:
     rows = _tradeoff(_PaperJobs(results))
     role_of = {label: role for role, label in _CONTROLLERS}
     radii = sorted({float(j["radius"]) for j in results["jobs"].values()})
-    fig, axes = _new(9.0, 5.2)
+    handles = encoding_legend(radii, beam, [_ROLE_LABEL[k] for k in _SWEEP_ROLES])
+    handles += [Line2D([], [], ls="--", color="black", label="TV2 = 2 limit"),
+                Line2D([], [], marker="*", ls="none", ms=10, color="0.4", label="ideal (1, 1)")]
+    title = wrap_suptitle("Motor (TV1) against gripper (TV2) on the varying-length "
+                          "trajectory", 9.0)
+    # TV axes (linear), a two-line title, the legend beside (its text measured)
+    margins = with_legend_right(
+        grid_margins(yticks=(WIDEST_LINEAR_TICK,), xtick=WIDEST_TIME_TICK, title_lines=2,
+                     suptitle_lines=title.count("\n") + 1, shared_x=False),
+        9.0, [h.get_label() for h in handles], float(mpl.rcParams["legend.fontsize"]))
+    fig, axes = _new(9.0, 5.2, 1, 1, margins)
     ax = axes[0, 0]
     left_out, plotted = [], []
     for r in rows:
@@ -766,16 +794,13 @@ def _tradeoff_figure(results) -> StudyFigure:
     n_ok = sum(1 for r in rows if r.get(MEETS))
     ax.set_title(f"{n_ok} of {len(rows)} designs {MEETS_TEXT}\n"
                  "lower is better on both axes; ideal (1, 1)", loc="left", fontsize=8.5)
-    handles = encoding_legend(radii, beam, [_ROLE_LABEL[k] for k in _SWEEP_ROLES])
-    handles += [Line2D([], [], ls="--", color="black", label="TV2 = 2 limit"),
-                Line2D([], [], marker="*", ls="none", ms=10, color="0.4", label="ideal (1, 1)")]
     ax.legend(handles=handles, loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0,
               alignment="left")
     if left_out:
         ax.text(0.99, 0.02, "\n".join(left_out), transform=ax.transAxes, ha="right",
                 va="bottom", fontsize=7.5, color="0.25",
                 bbox={"boxstyle": "round", "fc": "white", "ec": "0.7"})
-    fig.suptitle("Motor (TV1) against gripper (TV2) on the varying-length trajectory")
+    fixed_suptitle(fig, title)
     return StudyFigure("tradeoff", "summary", "Trade-off: TV1 against TV2",
                        "Every beam radius × controller tuned on the pulse train with varying "
                        f"length (the trade-off table). {ENCODING_TEXT} The dashed line and "
@@ -818,9 +843,22 @@ def _settle_figure(traj: str, mine: list[dict[str, Any]], radii: list[float]) ->
     """Settle time against beam mass and against RMS force, with their fronts."""
     from cddopt.study.design_space import SETTLE
 
-    fig, axes = _new(11.0, 4.6, 1, 2, sharey=True)
     ok = [r for r in mine if r.get(SETTLE) is not None and math.isfinite(r[SETTLE])
           and r.get("RMS force [N]") is not None]
+    handles = encoding_legend(radii, None, sorted({r["controller"] for r in mine},
+                                                  key=list(CONTROLLER_MARKER).index))
+    handles.append(Line2D([], [], color="black", label="front (designs that pass)"))
+    n_out = len(mine) - len(ok)
+    title = wrap_suptitle(f"Trajectory {traj!r}: settle time against beam mass and motor "
+                          "force" + (f" ({n_out} designs with a move that never settles "
+                                     "left out)" if n_out else ""), 11.0)
+    # times in s against masses, forces (linear), y shared; the legend beside
+    margins = with_legend_right(
+        grid_margins(yticks=(WIDEST_LINEAR_TICK,), xtick=WIDEST_TIME_TICK, title_lines=0,
+                     suptitle_lines=title.count("\n") + 1, shared_x=False,
+                     ylabels="labels"),
+        11.0, [h.get_label() for h in handles], 7.5)
+    fig, axes = _new(11.0, 4.6, 1, 2, margins, sharey=True)
     for ax, x, front in ((axes[0, 0], "beam mass [kg]", "front mass-settle"),
                          (axes[0, 1], "RMS force [N]", "front force-settle")):
         for r in ok:
@@ -834,15 +872,9 @@ def _settle_figure(traj: str, mine: list[dict[str, Any]], radii: list[float]) ->
     if not ok:
         axes[0, 0].text(0.02, 0.5, "no design settles every move on this trajectory",
                         transform=axes[0, 0].transAxes, fontsize=8, color="0.25")
-    handles = encoding_legend(radii, None, sorted({r["controller"] for r in mine},
-                                                  key=list(CONTROLLER_MARKER).index))
-    handles.append(Line2D([], [], color="black", label="front (designs that pass)"))
     axes[0, 1].legend(handles=handles, loc="upper left", bbox_to_anchor=(1.01, 1.0),
                       borderaxespad=0, fontsize=7.5)
-    n_out = len(mine) - len(ok)
-    fig.suptitle(f"Trajectory {traj!r}: settle time against beam mass and motor force"
-                 + (f" ({n_out} designs with a move that never settles left out)"
-                    if n_out else ""))
+    fixed_suptitle(fig, title)
     return StudyFigure(
         f"settle_{traj}", "design", f"Design space, trajectory {traj}: settle time",
         "The worst move-and-settle time (from the start of a move until the gripper stays "
@@ -885,7 +917,19 @@ def _design_space_figure(traj: str, mine: list[dict[str, Any]], radii: list[floa
     ok = [r for r in mine if math.isfinite(r["TV1"]) and math.isfinite(r["TV2"])]
     left_out = [f"r = {r['radius [m]'] * 1e3:g} mm, {r['controller']}: {r['status']}"
                 for r in mine if r not in ok]
-    fig, axes = _new(11.0, 4.8, 1, 2)
+    handles = encoding_legend(radii, None, sorted({r["controller"] for r in mine},
+                                                  key=list(CONTROLLER_MARKER).index))
+    handles += [Line2D([], [], color="black", label="Pareto front (nominal)"),
+                Line2D([], [], color="black", ls="--", label="front of the worst case"),
+                Line2D([], [], color="0.3", ls=":", label="TV2 = 2")]
+    title = wrap_suptitle(f"Design space on trajectory {traj!r}: {len(ok)} of {len(mine)} "
+                          "designs stable", 11.0)
+    # TV and mass axes (linear), a one-line title over each, the legend beside
+    margins = with_legend_right(
+        grid_margins(yticks=(WIDEST_LINEAR_TICK,), xtick=WIDEST_TIME_TICK,
+                     suptitle_lines=title.count("\n") + 1, shared_x=False),
+        11.0, [h.get_label() for h in handles], 7.5)
+    fig, axes = _new(11.0, 4.8, 1, 2, margins)
     a, b = axes[0]
     _design_space_points(a, b, ok, radii)
     if not any(r["front TV1-TV2"] for r in ok):
@@ -899,11 +943,6 @@ def _design_space_figure(traj: str, mine: list[dict[str, Any]], radii: list[floa
     a.set_title("TV1 against TV2 (grey ring: on the front)", loc="left")
     b.set_title("beam mass against TV2: nominal (marker), worst over the variations "
                 "(bar)", loc="left", fontsize=8.5)
-    handles = encoding_legend(radii, None, sorted({r["controller"] for r in mine},
-                                                  key=list(CONTROLLER_MARKER).index))
-    handles += [Line2D([], [], color="black", label="Pareto front (nominal)"),
-                Line2D([], [], color="black", ls="--", label="front of the worst case"),
-                Line2D([], [], color="0.3", ls=":", label="TV2 = 2")]
     b.legend(handles=handles, loc="upper left", bbox_to_anchor=(1.01, 1.0),
              borderaxespad=0, fontsize=7.5)
     if left_out:
@@ -911,8 +950,7 @@ def _design_space_figure(traj: str, mine: list[dict[str, Any]], radii: list[floa
         a.text(0.99, 0.98, "\n".join(left_out[:12]) + more, transform=a.transAxes,
                ha="right", va="top", fontsize=6.5, color="0.25",
                bbox={"boxstyle": "round", "fc": "white", "ec": "0.7"})
-    fig.suptitle(f"Design space on trajectory {traj!r}: {len(ok)} of {len(mine)} designs "
-                 "stable")
+    fixed_suptitle(fig, title)
     return StudyFigure(
         f"pareto_{traj}", "design", f"Design space, trajectory {traj}: Pareto fronts",
         f"Every radius × controller tuned on this trajectory. {ENCODING_TEXT} Left: motor "
@@ -1011,11 +1049,8 @@ def loop_transfer(lpv: BeamLPV, frame, length: float, gains, controller: str,
 
 def _plot_loop(axes3, L, title: str, gid: str) -> None:
     """|L| and ∠L with GM/PM marked, |S| and |T| with M_S/M_T marked."""
-    import control
-
     freq = np.geomspace(0.1, 2e4, 1500)
-    resp = control.frequency_response(L, 2 * math.pi * freq)
-    Lj = np.asarray(resp.complex).ravel()
+    Lj = ss_frf(L.A, L.B, L.C, L.D, freq)  # (python-control's own loop: 4× longer)
     S, T = 1.0 / (1.0 + Lj), Lj / (1.0 + Lj)
     mg = loop_margins(L)  # the tables' definition (cddopt.metrics)
     gm, pm, wgc = mg["gm"], mg["pm_deg"], mg["w_gc"]
@@ -1076,7 +1111,7 @@ def _loop_figure(results, m: RadiusModels, frame, wd: float) -> StudyFigure | No
                        "the gain margin (GM, at the phase crossover) and the phase margin "
                        "(PM, at the gain crossover) marked, and |S| = |1/(1+L)|, |T| = "
                        "|L/(1+L)| with their peaks M_S, M_T (python-control "
-                       "frequency_response, stability_margins; LPV plant frozen at l).", fig)
+                       "stability_margins; LPV plant frozen at l).", fig)
 
 
 # =========================================================================== convergence
@@ -1121,7 +1156,18 @@ def _cost_figure(results) -> StudyFigure | None:
     label, words = _COST_WORDS.get(objective, _COST_WORDS["tracking"])
     radii = sorted({float(j["radius"]) for j in jobs})
     colors = radius_colors(radii)
-    fig, axes = _new(9.0, 4.6)
+    roles = [k for k in _ROLE_LINE if any(j["role"] == k for j in jobs)]
+    handles = [Line2D([], [], color=colors[r], label=f"r = {r * 1e3:g} mm") for r in radii]
+    handles += [Line2D([], [], color="0.3", ls=_ROLE_LINE[k], label=_ROLE_LABEL[k])
+                for k in roles]
+    title = wrap_suptitle(f"Levenberg–Marquardt convergence: the {objective} cost against "
+                          "simulations", 9.0)
+    # a log cost axis, the simulation count beneath, the legend beside (its text measured)
+    margins = with_legend_right(
+        grid_margins(yticks=(WIDEST_LOG_TICK,), xtick="0000", title_lines=0,
+                     suptitle_lines=title.count("\n") + 1, shared_x=False),
+        9.0, [h.get_label() for h in handles], 7.5, pad_em=0.5)
+    fig, axes = _new(9.0, 4.6, 1, 1, margins)
     ax = axes[0, 0]
     for j in sorted(jobs, key=lambda j: (j["radius"], j["role"], j["fixed_length"])):
         h = mean_square_history(j, objective)
@@ -1129,12 +1175,8 @@ def _cost_figure(results) -> StudyFigure | None:
                     ls=_ROLE_LINE[j["role"]], lw=1.0, gid=f"cost:{j['job_id']}")
     ax.set_xlabel("simulation of the tuning [-]")
     ax.set_ylabel(label)
-    roles = [k for k in _ROLE_LINE if any(j["role"] == k for j in jobs)]
-    handles = [Line2D([], [], color=colors[r], label=f"r = {r * 1e3:g} mm") for r in radii]
-    handles += [Line2D([], [], color="0.3", ls=_ROLE_LINE[k], label=_ROLE_LABEL[k])
-                for k in roles]
     ax.legend(handles=handles, loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=7.5)
-    fig.suptitle(f"Levenberg–Marquardt convergence: the {objective} cost against simulations")
+    fixed_suptitle(fig, title)
     return StudyFigure("convergence", "convergence", "Optimiser convergence",
                        "The cost the LM optimiser minimises at each simulation it made "
                        "(screening, steps and finite differences), per tuned design, as "
@@ -1169,15 +1211,25 @@ def _front_responses_figures(results) -> list[StudyFigure]:
         jobs = [(r, j) for r, j in jobs if j and j.get("done") and "response" in j]
         if not jobs:
             continue
-        fig, axes = _new(10.0, 6.0, 2, 1, sharex=True, gridspec_kw={"height_ratios": [3, 1.4]})
+        labels = ["reference r"] + [
+            f"r = {r['radius [m]'] * 1e3:g} mm, {r['controller']} (TV2 {r['TV2']:.3g})"
+            for r, _j in jobs]
+        title = wrap_suptitle(f"Trajectory {traj!r}: {what}", 10.0)
+        # position and force (linear; a line above each for an offset text), the legend
+        # beside the top axes
+        margins = with_legend_right(
+            grid_margins(yticks=(WIDEST_LINEAR_TICK,), xtick=WIDEST_TIME_TICK,
+                         suptitle_lines=title.count("\n") + 1),
+            10.0, labels, 7.0, pad_em=0.5)
+        fig, axes = _new(10.0, 6.0, 2, 1, margins, sharex=True,
+                         gridspec_kw={"height_ratios": [3, 1.4]})
         a, b = axes[:, 0]
         ref = jobs[0][1]["response"]
         a.plot(ref["t"], ref["r"], color="black", ls="--", lw=1.0, label="reference r",
                gid=f"front:{traj}:r")
-        for r, j in jobs:
+        for (r, j), lab in zip(jobs, labels[1:], strict=True):
             mk = design_marker(r, radii)
             rsp = j["response"]
-            lab = f"r = {r['radius [m]'] * 1e3:g} mm, {r['controller']} (TV2 {r['TV2']:.3g})"
             a.plot(rsp["t"], rsp["x_g"], **mk, lw=1.0, ms=4,
                    ls={"LTI PID": "-", "interpolated LPV PID": "--"}.get(r["controller"], ":"),
                    markevery=max(1, rsp["t"].size // 12),
@@ -1190,7 +1242,7 @@ def _front_responses_figures(results) -> list[StudyFigure]:
         b.set_xlabel("time [s]")
         b.ticklabel_format(axis="y", style="sci", scilimits=(-3, 4))
         a.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=7)
-        fig.suptitle(f"Trajectory {traj!r}: {what}")
+        fixed_suptitle(fig, title)
         figs.append(StudyFigure(
             f"front_responses_{traj}", "design", f"Responses of the front designs, {traj}",
             f"Gripper position and motor force of {what} (a design is on a front when it is "
@@ -1377,10 +1429,8 @@ def _render_chunk(results: dict[str, Any], indices: Iterable[int]
         makers = _makers(results, None, None)
         for i in indices:
             for f in _made(makers[i]):
-                buf = io.BytesIO()
-                f.figure.savefig(buf, format="png", metadata=_METADATA["png"])
                 out.append((i, RenderedFigure(f.name, f.section, f.title, f.caption,
-                                              buf.getvalue())))
+                                              png_bytes(f.figure))))
     return out
 
 
@@ -1428,6 +1478,8 @@ def _render_parallel(run_dir: Path, results: dict[str, Any], n: int,
 
     global _FORKED
     if sys.platform.startswith("linux"):
+        import control  # noqa: F401  (the loop figures' margins: imported once, not per process)
+
         ctx = multiprocessing.get_context("fork")
         _FORKED = (results, ctx.Value("i", 0), n)
         try:
@@ -1475,12 +1527,14 @@ def _cache_write(folder: Path, figs: Sequence[RenderedFigure]) -> None:
 
 
 def render_run_figures(run_dir: Path, n_jobs: int = 2, use_cache: bool = True,
-                       progress=None) -> list[RenderedFigure]:
+                       progress=None, results: dict[str, Any] | None = None
+                       ) -> list[RenderedFigure]:
     """Every figure of the run in ``run_dir`` as PNG, in the page's order: from the run's
     figure cache (``RUN/.figures/<key>``, :func:`figure_cache_key`) when it holds this
     run's figures, else built and rendered by ``n_jobs`` processes, this one and
     ``n_jobs - 1`` workers (:func:`_render_parallel`), and cached.  Byte-identical to
-    rendering them one by one in one process."""
+    rendering them one by one in one process.  ``results``: the run's results if the
+    caller has read them already (``read_results(run_dir)``; else they are read here)."""
     from cddopt.study.results import read_results
 
     folder = Path(run_dir) / ".figures" / figure_cache_key(run_dir)
@@ -1488,7 +1542,8 @@ def render_run_figures(run_dir: Path, n_jobs: int = 2, use_cache: bool = True,
         hit = _cache_read(folder)
         if hit is not None:
             return hit
-    results = read_results(Path(run_dir))
+    if results is None:
+        results = read_results(Path(run_dir))
     with _style():
         n = len(_makers(results, None, None))
     workers = max(1, min(n_jobs, n))
@@ -1503,12 +1558,46 @@ def render_run_figures(run_dir: Path, n_jobs: int = 2, use_cache: bool = True,
     return figs
 
 
+#: zlib level of the PNGs: 3 encodes the page's figures in half the time of level 6
+#: (matplotlib's and Pillow's default) for ~4 % more bytes; the pixels are the same.
+PNG_COMPRESS_LEVEL = 3
+
+
+def png_bytes(figure) -> bytes:
+    """``figure`` as a PNG: the pixels of ``savefig(format="png")``, without its alpha
+    channel when every pixel is opaque (the figures have a white face), at
+    :data:`PNG_COMPRESS_LEVEL`, with no date or software stamp.
+
+    Three bytes a pixel instead of four and the lower zlib level halve the encoding
+    (~1.7 → 0.85 s CPU for the paper run's 43 figures) and make the files smaller."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from PIL import Image
+
+    canvas = figure.canvas if isinstance(figure.canvas, FigureCanvasAgg) else \
+        FigureCanvasAgg(figure)
+    raw = io.BytesIO()
+    figure.savefig(raw, format="rgba")  # the draw of a PNG savefig, not encoded
+    drawn = canvas.renderer  # the one it drew with, at ``savefig.dpi``
+    w, h = int(drawn.width), int(drawn.height)
+    rgba = np.frombuffer(raw.getbuffer(), np.uint8).reshape(h, w, 4)
+    opaque = bool(rgba[..., 3].min() == 255)
+    img = Image.fromarray(np.ascontiguousarray(rgba[..., :3]) if opaque else rgba,
+                          "RGB" if opaque else "RGBA")
+    out = io.BytesIO()
+    img.save(out, format="png", compress_level=PNG_COMPRESS_LEVEL,
+             dpi=(drawn.dpi, drawn.dpi))
+    return out.getvalue()
+
+
 def figure_bytes(fig: StudyFigure, fmt: str) -> bytes:
-    """The figure as PNG or SVG bytes (deterministic: no date, fixed hash salt)."""
+    """The figure as PNG (:func:`png_bytes`) or SVG bytes (deterministic: no date, fixed
+    hash salt)."""
     if fmt not in FORMATS:
         raise ValueError(f"format must be one of {FORMATS}, got {fmt!r}")
-    buf = io.BytesIO()
     with _style():
+        if fmt == "png":
+            return png_bytes(fig.figure)
+        buf = io.BytesIO()
         fig.figure.savefig(buf, format=fmt, metadata=_METADATA[fmt])
     return buf.getvalue()
 
