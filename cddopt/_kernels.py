@@ -327,15 +327,16 @@ def _check(out, j):
 
 @njit(cache=True, inline="always")
 def _record_checked(x, optr, oidx, oval, f, out, j, iz_i, bound):
-    """:func:`_record_csr` of output row ``j``, then its status: non-finite, past the
-    divergence ``bound`` (encoder or gripper), or ok — the end of a recorded step of the
-    sampled and the co-simulation kernels."""
+    """:func:`_record_csr` of output row ``j``, then ``(status, rows done)``: non-finite
+    (row ``j`` not counted), past the divergence ``bound`` (encoder or gripper; row ``j``
+    counted), or ok — the end of a recorded step of the sampled and the co-simulation
+    kernels, which return at once unless the status is ok."""
     _record_csr(x, optr, oidx, oval, f, out, j, iz_i)
     if _check(out, j) != STATUS_OK:
-        return STATUS_NONFINITE
+        return STATUS_NONFINITE, j
     if abs(out[j, 3]) > bound or abs(out[j, 2]) > bound:
-        return STATUS_BOUND
-    return STATUS_OK
+        return STATUS_BOUND, j + 1
+    return STATUS_OK, j + 1
 
 
 @njit(cache=True, inline="always")
@@ -583,11 +584,9 @@ def closed_loop_kernel(x0, hs, kidx, th0, dth, r0, r1, f0, f1, ff, nsub, rec, sa
                 if sampled:
                     f = fhold
                 j = rec[s]
-                rec_status = _record_checked(X, optr, oidx, oval, f, out, j, iz_i, bound)
-                if rec_status == STATUS_NONFINITE:
-                    return rec_status, j
-                n_done = j + 1
-                if rec_status == STATUS_BOUND:
+                rec_status, n_done = _record_checked(X, optr, oidx, oval, f, out, j, iz_i,
+                                                     bound)
+                if rec_status != STATUS_OK:
                     return rec_status, n_done
     return STATUS_OK, n_done
 
@@ -807,11 +806,9 @@ def cosim_sampled_kernel(x0, hs, kidx, th0, dth, r0, r1, f0, f1, ff, nsub, rec, 
                                 bw, cw, clamp, True, ad, ts, fnext, ff)
             if rec[s] >= 0:
                 j = rec[s]
-                rec_status = _record_checked(x, optr, oidx, oval, c, out, j, iz_i, bound)
-                if rec_status == STATUS_NONFINITE:
-                    return rec_status, j
-                n_done = j + 1
-                if rec_status == STATUS_BOUND:
+                rec_status, n_done = _record_checked(x, optr, oidx, oval, c, out, j, iz_i,
+                                                     bound)
+                if rec_status != STATUS_OK:
                     return rec_status, n_done
     return STATUS_OK, n_done
 
