@@ -666,6 +666,13 @@ class SensitivityPeaks:
             self._rest.append(loop.response(f))  # K_P = 1: F · delay · P
         self._cl = self._closed_loop_basis()
         self._plants = _stacked_plants(self._loops) if _batchable(self._loops) else None
+        # z (or s) and F · delay · P of every length as (K, m) arrays when the grids have
+        # one size: |S| of all lengths in one pass per operation (:meth:`profile`), the
+        # same element-wise operations as length by length, so the same numbers; the
+        # length-by-length loop was most of the penalty's time outside the eigenvalues
+        # (21 lengths: ~10 numpy calls each per gain set)
+        one_size = len({f.size for f in self._f}) == 1
+        self._stack = (np.array(self._lam), np.array(self._rest)) if one_size else None
 
     def _closed_loop_basis(self) -> np.ndarray | None:
         """(4, K, n, n): the closed-loop matrix of every length as ``A_0 + K_P A_P + K_I
@@ -718,6 +725,13 @@ class SensitivityPeaks:
         g6 = expand_gains(gains, self.kind)
         k = np.array([gains_at_length(g6, float(length)) for length in self.lengths], float)
         batched = self._cl is not None and bool(np.all(k[:, 1:] != 0.0))
+        if batched and self._stack is not None:
+            return self._profile_stacked(k, refine_above)
+        return self._profile_by_length(k, refine_above, batched)
+
+    def _profile_by_length(self, k: np.ndarray, refine_above: float, batched: bool
+                           ) -> tuple[np.ndarray, list[np.ndarray]]:
+        """:meth:`profile` of the per-length gains ``k`` (K, 3), length by length."""
         stable = self._stable(k) if batched else None
         ms, prof, refine = np.empty(self.lengths.size), [], []
         for i, (kp, ki, kd) in enumerate(k):
@@ -734,6 +748,22 @@ class SensitivityPeaks:
         if refine:
             ms[refine] = self._refined(refine, k[refine], [prof[i] for i in refine])
         return ms, prof
+
+    def _profile_stacked(self, k: np.ndarray, refine_above: float
+                         ) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`profile` of the per-length gains ``k`` (K, 3) > 0 on grids of one size:
+        |S| as a (K, m) array (row i length i's; NaN where unstable), every operation
+        over all lengths at once — :meth:`_profile_by_length`'s numbers bit for bit
+        (tests/test_tuning.py)."""
+        lam, rest = self._stack
+        s_abs = np.abs(1.0 / (1.0 + self._pid(lam, k[:, 0:1], k[:, 1:2], k[:, 2:3]) * rest))
+        stable = self._stable(k)
+        s_abs[~stable] = math.nan
+        ms = np.where(stable, np.max(s_abs, axis=1), math.inf)
+        refine = [i for i in range(ms.size) if stable[i] and ms[i] >= refine_above]
+        if refine:
+            ms[refine] = self._refined(refine, k[refine], [s_abs[i] for i in refine])
+        return ms, s_abs
 
     def _refined(self, idx: list[int], k: np.ndarray, values: list[np.ndarray]) -> np.ndarray:
         """:func:`_peak` of |S| at the lengths ``idx`` (gains ``k``, grid values

@@ -388,10 +388,14 @@ class RobustnessPenalty:
         excess = np.where(np.isfinite(ms), _rounded_excess(ms / h - 1.0), 1.0)
         scale = math.sqrt(2.0 * max(reference, 1e-300))
         out = [scale * excess / ROBUSTNESS_EXCESS_SCALE]
-        for s_abs in prof or ():  # NaN (an unstable length, counted above): 0
+        # a (K, m) profile (every length's grid of one size) in one pass, row after row
+        # as the list's arrays: the same element-wise operations, the same numbers
+        stacked = isinstance(prof, np.ndarray) and prof.ndim == 2
+        for s_abs in ([prof] if stacked else prof or ()):  # NaN (unstable, counted above): 0
             s_abs = np.asarray(s_abs, float)
             ex = np.where(np.isfinite(s_abs), _rounded_excess(s_abs / h - 1.0), 0.0)
-            out.append(scale / math.sqrt(max(s_abs.size, 1)) * ex / ROBUSTNESS_EXCESS_SCALE)
+            m = s_abs.shape[-1] if s_abs.ndim else 1
+            out.append((scale / math.sqrt(max(m, 1)) * ex / ROBUSTNESS_EXCESS_SCALE).ravel())
         return np.concatenate(out)
 
 

@@ -637,3 +637,42 @@ def test_ms_penalty_moves_the_tuning_to_a_robust_design():
     assert pen.hinge * 0.995 < ms <= 2.0
     assert robustness_problem(ms, 0.4, True, 2.0) is None  # the verdict: robust
     assert robust.cost > free.cost  # the objective pays for the margin
+
+
+def test_sensitivity_profile_of_all_lengths_at_once_is_the_length_by_length_one():
+    """The penalty's |S| of all frozen lengths as one (K, m) array (every operation over
+    all lengths at once, :meth:`SensitivityPeaks._profile_stacked`) is, bit for bit, the
+    length-by-length computation, and so is the penalty block built from it — on a beam
+    whose modes move with the length, through a drive with delay, current loop and
+    filters (the shipped studies' kind), stable and unstable gain sets alike."""
+    from cddopt.chain import build_lpv, length_grid, reduced_models
+    from cddopt.closed_loop import ClosedLoopModel
+    from cddopt.controllers import gains_at_length
+    from cddopt.drive import Drive, LowPass, Notch
+    from cddopt.loop_metrics import SensitivityPeaks
+    from cddopt.tuning import RobustnessPenalty
+
+    model = ClosedLoopModel(build_lpv(reduced_models(0.012, length_grid(5), n_elements=20)))
+    drive = Drive(sample_period=1.25e-4, delay_samples=1, current_loop_bandwidth_hz=1000.0,
+                  lowpass=LowPass(freq_hz=1000.0),
+                  notches=(Notch(freq_hz=60.0, depth_db=10.0, width_damping=0.1),))
+    peaks = SensitivityPeaks(model, drive, np.linspace(0.33, 0.53, 21))
+    assert peaks._stack is not None  # one grid size: the stacked path is the one taken
+    box = GainBox(28.0)
+    rng = np.random.default_rng(7)
+    seen = set()
+    for f in rng.uniform(5.0, 120.0, 30):
+        g = box.gains(f, rng.uniform(0.2, 3.0), 10 ** rng.uniform(-3.0, 0.0))
+        k = np.array([gains_at_length(np.repeat(g, 2) * [1, 0, 1, 0, 1, 0], float(l))
+                      for l in peaks.lengths])
+        for refine_above in (0.0, 1.5, math.inf):
+            ms, prof = peaks.profile(g, refine_above)
+            ms_1, prof_1 = peaks._profile_by_length(k, refine_above, True)
+            assert np.array_equal(ms, ms_1)
+            assert np.array_equal(prof, np.array(prof_1), equal_nan=True)
+        seen.update(np.isfinite(ms))
+        stacked = RobustnessPenalty(peaks.m_s, 2.0, profile=peaks.profile)
+        by_length = RobustnessPenalty(peaks.m_s, 2.0, profile=lambda g, k=k: (
+            peaks._profile_by_length(k, 0.0, True)))
+        assert np.array_equal(stacked.residuals(g, 0.3), by_length.residuals(g, 0.3))
+    assert seen == {True, False}
