@@ -471,7 +471,7 @@ def _peaks(fun, grids: list[np.ndarray], values: list[np.ndarray]) -> np.ndarray
         if not live.any():
             break
         # one linspace over all rows is the rows' own linspace while no step is zero
-        sub = np.linspace(lo, hi, 41, axis=1) if live.all() else \
+        sub = _linspace_rows(lo, hi) if live.all() else \
             np.array([np.linspace(a, b, 41) for a, b in zip(lo, hi, strict=True)])
         v = fun(sub)
         j = np.argmax(v, axis=1)
@@ -481,6 +481,24 @@ def _peaks(fun, grids: list[np.ndarray], values: list[np.ndarray]) -> np.ndarray
         lo = np.where(live, sub[r, np.maximum(j - 1, 0)], lo)
         hi = np.where(live, sub[r, np.minimum(j + 1, 40)], hi)
     return best
+
+
+_SUB_INDEX = np.arange(41, dtype=float).reshape(-1, 1)
+
+
+def _linspace_rows(lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """``np.linspace(lo, hi, 41, axis=1)`` (K, 41): numpy's own steps (the 41 indices
+    times (hi − lo)/40, plus lo, the last set to hi, the same (41, K) array transposed),
+    without its argument handling — three of them per refinement, ~50 µs each against
+    a refinement of ~0.3 ms on one length.  numpy's own call where a step is zero
+    (its denormal branch); tests/test_tuning.py checks the two are the same."""
+    step = (hi - lo) / 40
+    if np.any(step == 0):
+        return np.linspace(lo, hi, 41, axis=1)
+    y = _SUB_INDEX * step
+    y += lo
+    y[-1, ...] = hi
+    return y.T
 
 
 def _batchable(loops: list[SampledLoop]) -> bool:
@@ -498,9 +516,17 @@ def _batchable(loops: list[SampledLoop]) -> bool:
 def _stacked_plants(loops: list[SampledLoop]) -> dict[str, np.ndarray]:
     """The plants of :func:`_batchable` loops as arrays over the loops."""
     P = [lp.plant for lp in loops]
-    return {"res": np.array([p.residue for p in P]), "mu": np.array([p.mu for p in P]),
-            "D": np.array([p.D for p in P]), "Ar": np.array([p.A_r for p in P]),
-            "br": np.array([p.b_r for p in P]), "cr": np.array([p.c_r for p in P])}
+    Ar, br, cr = (np.array([p.A_r for p in P]), np.array([p.b_r for p in P]),
+                  np.array([p.c_r for p in P]))
+    ra, rb, rc, rd = (Ar[:, i, j][:, None] for i, j in ((0, 0), (0, 1), (1, 0), (1, 1)))
+    # the frequency-independent factors of :func:`_batched_s_abs`, (K, 1) columns, once
+    # here instead of at every round of every refinement (the same numbers: the same
+    # elements, the same products)
+    return {"res": np.array([p.residue for p in P])[:, None, :],
+            "mu": np.array([p.mu for p in P])[:, None, :],
+            "D": np.array([p.D for p in P])[:, None], "ra": ra, "rb": rb, "rc": rc, "rd": rd,
+            "rbrc": rb * rc, "br0": br[:, 0:1], "br1": br[:, 1:2], "cr0": cr[:, 0:1],
+            "cr1": cr[:, 1:2]}
 
 
 def _batched_s_abs(a: SampledLoop, pid_a: np.ndarray, CB: np.ndarray, D: np.ndarray,
@@ -516,15 +542,14 @@ def _batched_s_abs(a: SampledLoop, pid_a: np.ndarray, CB: np.ndarray, D: np.ndar
         h = h * np.polyval(num, lam) / np.polyval(den, lam)
     if a.delay_samples:
         h = h * lam ** (-a.delay_samples)
-    res, mu = plants["res"], plants["mu"]
-    g = (res[:, None, :] / (lam[..., None] - mu[:, None, :])).sum(axis=2) + plants["D"][:, None]
-    Ar, br, cr = plants["Ar"], plants["br"], plants["cr"]
-    ra, rb, rc, rd = (Ar[:, i, j][:, None] for i, j in ((0, 0), (0, 1), (1, 0), (1, 1)))
-    p_, q_ = lam - ra, lam - rd
-    det = p_ * q_ - rb * rc
-    x0 = (q_ * br[:, 0:1] + rb * br[:, 1:2]) / det
-    x1 = (rc * br[:, 0:1] + p_ * br[:, 1:2]) / det
-    g = g + cr[:, 0:1] * x0 + cr[:, 1:2] * x1
+    P = plants  # :func:`_stacked_plants`
+    g = (P["res"] / (lam[..., None] - P["mu"])).sum(axis=2) + P["D"]
+    rb, rc, br0, br1 = P["rb"], P["rc"], P["br0"], P["br1"]
+    p_, q_ = lam - P["ra"], lam - P["rd"]
+    det = p_ * q_ - P["rbrc"]
+    x0 = (q_ * br0 + rb * br1) / det
+    x1 = (rc * br0 + p_ * br1) / det
+    g = g + P["cr0"] * x0 + P["cr1"] * x1
     return np.abs(1.0 / (1.0 + h * g))
 
 
@@ -672,6 +697,9 @@ class SensitivityPeaks:
         # length-by-length loop was most of the penalty's time outside the eigenvalues
         # (21 lengths: ~10 numpy calls each per gain set)
         one_size = len({f.size for f in self._f}) == 1
+        pid = pid_loop_ss(1.0, 1.0, 1.0, self.wd, self.ts)  # the PID's B and poles
+        self._pid_unit = (pid.B, np.diag(pid.A))
+        self._plants_cache: dict[tuple[int, ...], dict[str, np.ndarray]] = {}
         self._stack = (np.array(self._lam), np.array(self._rest)) if one_size else None
 
     def _closed_loop_basis(self) -> np.ndarray | None:
@@ -774,14 +802,25 @@ class SensitivityPeaks:
             return np.array([_peak(lambda x, lp=lp: np.abs(1.0 / (1.0 + lp.response(x))),
                                    self._f[i], v)[0]
                              for i, lp, v in zip(idx, loops, values, strict=True)])
-        pid = pid_loop_ss(1.0, 1.0, 1.0, self.wd, self.ts)
+        pid_b, pid_a = self._pid_unit
         w = self.wd
         # pid_loop_ss's C * B and D, gain by gain (both states kept: K_I, K_D ≠ 0)
-        CB = np.stack([k[:, 1] * pid.B[0], (-k[:, 2] * w) * pid.B[1]], axis=1)
+        CB = np.stack([k[:, 1] * pid_b[0], (-k[:, 2] * w) * pid_b[1]], axis=1)
         D = k[:, 0] + k[:, 2] * w
-        plants = {key: v[idx] for key, v in self._plants.items()}
-        return _peaks(lambda F: _batched_s_abs(self._loops[0], np.diag(pid.A), CB, D, plants, F),
+        plants = self._plants_at(idx)
+        return _peaks(lambda F: _batched_s_abs(self._loops[0], pid_a, CB, D, plants, F),
                       [self._f[i] for i in idx], values)
+
+    def _plants_at(self, idx: list[int]) -> dict[str, np.ndarray]:
+        """The stacked plants of the lengths ``idx`` (kept for the last few index sets:
+        near the hinge the same lengths are refined gain set after gain set)."""
+        key = tuple(idx)
+        hit = self._plants_cache.get(key)
+        if hit is None:
+            if len(self._plants_cache) >= 64:
+                self._plants_cache.clear()
+            hit = self._plants_cache[key] = {k: v[idx] for k, v in self._plants.items()}
+        return hit
 
     def m_s(self, gains) -> np.ndarray:
         """M_S at each length (inf where the frozen loop is unstable)."""

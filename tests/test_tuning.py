@@ -649,7 +649,7 @@ def test_sensitivity_profile_of_all_lengths_at_once_is_the_length_by_length_one(
     from cddopt.closed_loop import ClosedLoopModel
     from cddopt.controllers import gains_at_length
     from cddopt.drive import Drive, LowPass, Notch
-    from cddopt.loop_metrics import SensitivityPeaks
+    from cddopt.loop_metrics import SensitivityPeaks, _peak
     from cddopt.tuning import RobustnessPenalty
 
     model = ClosedLoopModel(build_lpv(reduced_models(0.012, length_grid(5), n_elements=20)))
@@ -661,7 +661,7 @@ def test_sensitivity_profile_of_all_lengths_at_once_is_the_length_by_length_one(
     box = GainBox(28.0)
     rng = np.random.default_rng(7)
     seen = set()
-    for f in rng.uniform(5.0, 120.0, 30):
+    for n, f in enumerate(rng.uniform(5.0, 120.0, 30)):
         g = box.gains(f, rng.uniform(0.2, 3.0), 10 ** rng.uniform(-3.0, 0.0))
         k = np.array([gains_at_length(np.repeat(g, 2) * [1, 0, 1, 0, 1, 0], float(l))
                       for l in peaks.lengths])
@@ -671,6 +671,11 @@ def test_sensitivity_profile_of_all_lengths_at_once_is_the_length_by_length_one(
             assert np.array_equal(ms, ms_1)
             assert np.array_equal(prof, np.array(prof_1), equal_nan=True)
         seen.update(np.isfinite(ms))
+        ms, _ = peaks.profile(g, 0.0)
+        for i in np.flatnonzero(np.isfinite(ms))[n % 7::7]:  # the batched refinement: each
+            loop, s_abs = peaks._at(int(i), *k[i])       # loop's own response, refined
+            assert ms[i] == _peak(lambda x, lp=loop: np.abs(1 / (1 + lp.response(x))),
+                                  peaks._f[i], s_abs)[0]
         stacked = RobustnessPenalty(peaks.m_s, 2.0, profile=peaks.profile)
         by_length = RobustnessPenalty(peaks.m_s, 2.0, profile=lambda g, k=k: (
             peaks._profile_by_length(k, 0.0, True)))
