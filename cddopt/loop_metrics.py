@@ -461,6 +461,8 @@ def _peaks(fun, grids: list[np.ndarray], values: list[np.ndarray]) -> np.ndarray
     """:func:`_peak` of K functions at once, bit for bit: ``fun`` maps (K, 41) frequencies
     to (K, 41) values (row k the k-th function's)."""
     n = len(grids)
+    if n == 1:
+        return np.array([_peak_of_one(fun, grids[0], values[0])])
     i = [int(np.argmax(v)) for v in values]
     best = np.array([float(v[j]) for v, j in zip(values, i, strict=True)])
     lo = np.array([f[max(j - 1, 0)] for f, j in zip(grids, i, strict=True)])
@@ -480,6 +482,24 @@ def _peaks(fun, grids: list[np.ndarray], values: list[np.ndarray]) -> np.ndarray
         best = np.where(better, v[r, j], best)
         lo = np.where(live, sub[r, np.maximum(j - 1, 0)], lo)
         hi = np.where(live, sub[r, np.minimum(j + 1, 40)], hi)
+    return best
+
+
+def _peak_of_one(fun, f: np.ndarray, values: np.ndarray) -> float:
+    """:func:`_peaks` of one function (K = 1, every fixed-length tuning's penalty): the
+    same rounds, the same sub-grids and comparisons on scalars instead of (1, ·) arrays
+    (measured: the array bookkeeping was as costly as the three evaluations)."""
+    i = int(np.argmax(values))
+    best, lo, hi = float(values[i]), f[max(i - 1, 0)], f[min(i + 1, f.size - 1)]
+    for _ in range(3):
+        if not hi > lo:
+            break
+        sub = _linspace_rows(np.array([lo]), np.array([hi]))
+        v = fun(sub)[0]
+        j = int(np.argmax(v))
+        if v[j] > best:
+            best = float(v[j])
+        lo, hi = sub[0, max(j - 1, 0)], sub[0, min(j + 1, 40)]
     return best
 
 

@@ -681,3 +681,24 @@ def test_sensitivity_profile_of_all_lengths_at_once_is_the_length_by_length_one(
             peaks._profile_by_length(k, 0.0, True)))
         assert np.array_equal(stacked.residuals(g, 0.3), by_length.residuals(g, 0.3))
     assert seen == {True, False}
+
+
+def test_one_length_refinement_is_the_batched_one_and_the_loops_own():
+    """The penalty's peak refinement of a single length (scalar bookkeeping) gives, bit
+    for bit, the batched refinement's row and :func:`cddopt.loop_metrics._peak`, on
+    peaks inside the grid, at its ends and on a grid with a repeated point."""
+    from cddopt import loop_metrics as lm
+
+    rng = np.random.default_rng(11)
+    for _ in range(300):
+        f = np.sort(rng.uniform(1.0, 1000.0, int(rng.integers(2, 60))))
+        if rng.uniform() < 0.2:
+            f[1] = f[0]
+        c, w = rng.uniform(-100.0, 1100.0), rng.uniform(0.1, 50.0)
+
+        def fun(x, c=c, w=w):
+            return 1 / (1 + ((x - c) / w) ** 2) + 1e-3 * np.sin(x)
+
+        v = fun(f)
+        one = lm._peaks(fun, [f], [v])[0]
+        assert one == lm._peaks(fun, [f, f], [v, v])[0] == lm._peak(fun, f, v)[0]
