@@ -461,6 +461,8 @@ def _peaks(fun, grids: list[np.ndarray], values: list[np.ndarray]) -> np.ndarray
     """:func:`_peak` of K functions at once, bit for bit: ``fun`` maps (K, 41) frequencies
     to (K, 41) values (row k the k-th function's)."""
     n = len(grids)
+    if n == 1:
+        return np.array([_peak_of_one(fun, grids[0], values[0])])
     i = [int(np.argmax(v)) for v in values]
     best = np.array([float(v[j]) for v, j in zip(values, i, strict=True)])
     lo = np.array([f[max(j - 1, 0)] for f, j in zip(grids, i, strict=True)])
@@ -471,7 +473,7 @@ def _peaks(fun, grids: list[np.ndarray], values: list[np.ndarray]) -> np.ndarray
         if not live.any():
             break
         # one linspace over all rows is the rows' own linspace while no step is zero
-        sub = np.linspace(lo, hi, 41, axis=1) if live.all() else \
+        sub = _linspace_rows(lo, hi) if live.all() else \
             np.array([np.linspace(a, b, 41) for a, b in zip(lo, hi, strict=True)])
         v = fun(sub)
         j = np.argmax(v, axis=1)
@@ -481,6 +483,42 @@ def _peaks(fun, grids: list[np.ndarray], values: list[np.ndarray]) -> np.ndarray
         lo = np.where(live, sub[r, np.maximum(j - 1, 0)], lo)
         hi = np.where(live, sub[r, np.minimum(j + 1, 40)], hi)
     return best
+
+
+def _peak_of_one(fun, f: np.ndarray, values: np.ndarray) -> float:
+    """:func:`_peaks` of one function (K = 1, every fixed-length tuning's penalty): the
+    same rounds, the same sub-grids and comparisons on scalars instead of (1, ·) arrays
+    (measured: the array bookkeeping was as costly as the three evaluations)."""
+    i = int(np.argmax(values))
+    best, lo, hi = float(values[i]), f[max(i - 1, 0)], f[min(i + 1, f.size - 1)]
+    for _ in range(3):
+        if not hi > lo:
+            break
+        sub = _linspace_rows(np.array([lo]), np.array([hi]))
+        v = fun(sub)[0]
+        j = int(np.argmax(v))
+        if v[j] > best:
+            best = float(v[j])
+        lo, hi = sub[0, max(j - 1, 0)], sub[0, min(j + 1, 40)]
+    return best
+
+
+_SUB_INDEX = np.arange(41, dtype=float).reshape(-1, 1)
+
+
+def _linspace_rows(lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """``np.linspace(lo, hi, 41, axis=1)`` (K, 41): numpy's own steps (the 41 indices
+    times (hi − lo)/40, plus lo, the last set to hi, the same (41, K) array transposed),
+    without its argument handling — three of them per refinement, ~50 µs each against
+    a refinement of ~0.3 ms on one length.  numpy's own call where a step is zero
+    (its denormal branch); tests/test_tuning.py checks the two are the same."""
+    step = (hi - lo) / 40
+    if np.any(step == 0):
+        return np.linspace(lo, hi, 41, axis=1)
+    y = _SUB_INDEX * step
+    y += lo
+    y[-1, ...] = hi
+    return y.T
 
 
 def _batchable(loops: list[SampledLoop]) -> bool:
@@ -498,9 +536,17 @@ def _batchable(loops: list[SampledLoop]) -> bool:
 def _stacked_plants(loops: list[SampledLoop]) -> dict[str, np.ndarray]:
     """The plants of :func:`_batchable` loops as arrays over the loops."""
     P = [lp.plant for lp in loops]
-    return {"res": np.array([p.residue for p in P]), "mu": np.array([p.mu for p in P]),
-            "D": np.array([p.D for p in P]), "Ar": np.array([p.A_r for p in P]),
-            "br": np.array([p.b_r for p in P]), "cr": np.array([p.c_r for p in P])}
+    Ar, br, cr = (np.array([p.A_r for p in P]), np.array([p.b_r for p in P]),
+                  np.array([p.c_r for p in P]))
+    ra, rb, rc, rd = (Ar[:, i, j][:, None] for i, j in ((0, 0), (0, 1), (1, 0), (1, 1)))
+    # the frequency-independent factors of :func:`_batched_s_abs`, (K, 1) columns, once
+    # here instead of at every round of every refinement (the same numbers: the same
+    # elements, the same products)
+    return {"res": np.array([p.residue for p in P])[:, None, :],
+            "mu": np.array([p.mu for p in P])[:, None, :],
+            "D": np.array([p.D for p in P])[:, None], "ra": ra, "rb": rb, "rc": rc, "rd": rd,
+            "rbrc": rb * rc, "br0": br[:, 0:1], "br1": br[:, 1:2], "cr0": cr[:, 0:1],
+            "cr1": cr[:, 1:2]}
 
 
 def _batched_s_abs(a: SampledLoop, pid_a: np.ndarray, CB: np.ndarray, D: np.ndarray,
@@ -516,15 +562,14 @@ def _batched_s_abs(a: SampledLoop, pid_a: np.ndarray, CB: np.ndarray, D: np.ndar
         h = h * np.polyval(num, lam) / np.polyval(den, lam)
     if a.delay_samples:
         h = h * lam ** (-a.delay_samples)
-    res, mu = plants["res"], plants["mu"]
-    g = (res[:, None, :] / (lam[..., None] - mu[:, None, :])).sum(axis=2) + plants["D"][:, None]
-    Ar, br, cr = plants["Ar"], plants["br"], plants["cr"]
-    ra, rb, rc, rd = (Ar[:, i, j][:, None] for i, j in ((0, 0), (0, 1), (1, 0), (1, 1)))
-    p_, q_ = lam - ra, lam - rd
-    det = p_ * q_ - rb * rc
-    x0 = (q_ * br[:, 0:1] + rb * br[:, 1:2]) / det
-    x1 = (rc * br[:, 0:1] + p_ * br[:, 1:2]) / det
-    g = g + cr[:, 0:1] * x0 + cr[:, 1:2] * x1
+    P = plants  # :func:`_stacked_plants`
+    g = (P["res"] / (lam[..., None] - P["mu"])).sum(axis=2) + P["D"]
+    rb, rc, br0, br1 = P["rb"], P["rc"], P["br0"], P["br1"]
+    p_, q_ = lam - P["ra"], lam - P["rd"]
+    det = p_ * q_ - P["rbrc"]
+    x0 = (q_ * br0 + rb * br1) / det
+    x1 = (rc * br0 + p_ * br1) / det
+    g = g + P["cr0"] * x0 + P["cr1"] * x1
     return np.abs(1.0 / (1.0 + h * g))
 
 
@@ -666,6 +711,16 @@ class SensitivityPeaks:
             self._rest.append(loop.response(f))  # K_P = 1: F · delay · P
         self._cl = self._closed_loop_basis()
         self._plants = _stacked_plants(self._loops) if _batchable(self._loops) else None
+        # z (or s) and F · delay · P of every length as (K, m) arrays when the grids have
+        # one size: |S| of all lengths in one pass per operation (:meth:`profile`), the
+        # same element-wise operations as length by length, so the same numbers; the
+        # length-by-length loop was most of the penalty's time outside the eigenvalues
+        # (21 lengths: ~10 numpy calls each per gain set)
+        one_size = len({f.size for f in self._f}) == 1
+        pid = pid_loop_ss(1.0, 1.0, 1.0, self.wd, self.ts)  # the PID's B and poles
+        self._pid_unit = (pid.B, np.diag(pid.A))
+        self._plants_cache: dict[tuple[int, ...], dict[str, np.ndarray]] = {}
+        self._stack = (np.array(self._lam), np.array(self._rest)) if one_size else None
 
     def _closed_loop_basis(self) -> np.ndarray | None:
         """(4, K, n, n): the closed-loop matrix of every length as ``A_0 + K_P A_P + K_I
@@ -718,6 +773,13 @@ class SensitivityPeaks:
         g6 = expand_gains(gains, self.kind)
         k = np.array([gains_at_length(g6, float(length)) for length in self.lengths], float)
         batched = self._cl is not None and bool(np.all(k[:, 1:] != 0.0))
+        if batched and self._stack is not None:
+            return self._profile_stacked(k, refine_above)
+        return self._profile_by_length(k, refine_above, batched)
+
+    def _profile_by_length(self, k: np.ndarray, refine_above: float, batched: bool
+                           ) -> tuple[np.ndarray, list[np.ndarray]]:
+        """:meth:`profile` of the per-length gains ``k`` (K, 3), length by length."""
         stable = self._stable(k) if batched else None
         ms, prof, refine = np.empty(self.lengths.size), [], []
         for i, (kp, ki, kd) in enumerate(k):
@@ -735,6 +797,22 @@ class SensitivityPeaks:
             ms[refine] = self._refined(refine, k[refine], [prof[i] for i in refine])
         return ms, prof
 
+    def _profile_stacked(self, k: np.ndarray, refine_above: float
+                         ) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`profile` of the per-length gains ``k`` (K, 3) > 0 on grids of one size:
+        |S| as a (K, m) array (row i length i's; NaN where unstable), every operation
+        over all lengths at once — :meth:`_profile_by_length`'s numbers bit for bit
+        (tests/test_tuning.py)."""
+        lam, rest = self._stack
+        s_abs = np.abs(1.0 / (1.0 + self._pid(lam, k[:, 0:1], k[:, 1:2], k[:, 2:3]) * rest))
+        stable = self._stable(k)
+        s_abs[~stable] = math.nan
+        ms = np.where(stable, np.max(s_abs, axis=1), math.inf)
+        refine = [i for i in range(ms.size) if stable[i] and ms[i] >= refine_above]
+        if refine:
+            ms[refine] = self._refined(refine, k[refine], [s_abs[i] for i in refine])
+        return ms, s_abs
+
     def _refined(self, idx: list[int], k: np.ndarray, values: list[np.ndarray]) -> np.ndarray:
         """:func:`_peak` of |S| at the lengths ``idx`` (gains ``k``, grid values
         ``values``): every length's sub-grids in one evaluation per round when their
@@ -744,14 +822,25 @@ class SensitivityPeaks:
             return np.array([_peak(lambda x, lp=lp: np.abs(1.0 / (1.0 + lp.response(x))),
                                    self._f[i], v)[0]
                              for i, lp, v in zip(idx, loops, values, strict=True)])
-        pid = pid_loop_ss(1.0, 1.0, 1.0, self.wd, self.ts)
+        pid_b, pid_a = self._pid_unit
         w = self.wd
         # pid_loop_ss's C * B and D, gain by gain (both states kept: K_I, K_D ≠ 0)
-        CB = np.stack([k[:, 1] * pid.B[0], (-k[:, 2] * w) * pid.B[1]], axis=1)
+        CB = np.stack([k[:, 1] * pid_b[0], (-k[:, 2] * w) * pid_b[1]], axis=1)
         D = k[:, 0] + k[:, 2] * w
-        plants = {key: v[idx] for key, v in self._plants.items()}
-        return _peaks(lambda F: _batched_s_abs(self._loops[0], np.diag(pid.A), CB, D, plants, F),
+        plants = self._plants_at(idx)
+        return _peaks(lambda F: _batched_s_abs(self._loops[0], pid_a, CB, D, plants, F),
                       [self._f[i] for i in idx], values)
+
+    def _plants_at(self, idx: list[int]) -> dict[str, np.ndarray]:
+        """The stacked plants of the lengths ``idx`` (kept for the last few index sets:
+        near the hinge the same lengths are refined gain set after gain set)."""
+        key = tuple(idx)
+        hit = self._plants_cache.get(key)
+        if hit is None:
+            if len(self._plants_cache) >= 64:
+                self._plants_cache.clear()
+            hit = self._plants_cache[key] = {k: v[idx] for k, v in self._plants.items()}
+        return hit
 
     def m_s(self, gains) -> np.ndarray:
         """M_S at each length (inf where the frozen loop is unstable)."""
