@@ -126,6 +126,42 @@ def test_shared_text_metrics_change_no_pixel_and_are_used():
         assert metrics.cache_info().hits > hits  # (log ticks: mathtext, linear: plain)
 
 
+def _ticked_figure(copied: bool):
+    """A 2 × 2 figure with shared axes, a log grid, rotated and re-styled tick labels set
+    after the first ticks exist; ``copied=False``: matplotlib's own ticks (reference)."""
+    fig, axes = _new(6.0, 4.0, 2, 2, sharex=True)
+    for ax in axes.ravel():
+        for axis in (ax.xaxis, ax.yaxis):
+            if not copied:  # undo copied_ticks: the class' own methods
+                del axis._get_tick, axis._copy_tick_props
+    f = np.geomspace(0.05, 4000.0, 80)
+    axes[0, 0].loglog(f, 1 / f)
+    axes[0, 0].grid(True, which="both")
+    axes[0, 1].semilogx(f, np.sin(np.log(f)))
+    axes[1, 0].plot(f, f**0.5)
+    axes[1, 0].tick_params(axis="x", labelrotation=30, labelsize=6, colors="C1")
+    axes[1, 1].set_xticks(np.geomspace(0.1, 1000.0, 5), [f"t{k}" for k in range(5)])
+    axes[1, 1].tick_params(axis="y", direction="in", length=6, labelcolor="C2")
+    lean_log_ticks(fig)
+    return fig, axes
+
+
+def test_copied_ticks_draw_what_matplotlibs_ticks_draw():
+    with fg._style():
+        reference, _ = _ticked_figure(copied=False)
+        fig, axes = _ticked_figure(copied=True)
+        png = _png(fig)
+        assert png == _png(reference)
+        ticks = axes[0, 0].xaxis.get_major_ticks()
+        assert len(ticks) > 3 and all(t._copied_from is ticks[0] for t in ticks[1:])
+        # a copy's artists are its own: changing one tick leaves the first one as it was
+        ticks[1].label1.set_fontsize(20)
+        ticks[1].tick1line.set_markersize(15)
+        assert ticks[0].label1.get_fontsize() != 20
+        assert ticks[0].tick1line.get_markersize() != 15
+        assert ticks[1].label1._callbacks is not ticks[0].label1._callbacks
+
+
 def _pixels(png: bytes) -> np.ndarray:
     from PIL import Image
 

@@ -12,6 +12,7 @@ import it back (tests/test_import_cycles.py).
 
 from __future__ import annotations
 
+import copy
 import functools
 import math
 import os
@@ -29,7 +30,7 @@ from cddopt.chain import BeamLPV
 from cddopt.reduction import CBModel
 
 __all__ = ["PALETTE", "WIDEST_NEG_LOG_TICK", "Margins", "RadiusModels", "StudyFigure",
-           "fixed_suptitle", "freeze_layout", "grid_margins", "legend_width",
+           "copied_ticks", "fixed_suptitle", "freeze_layout", "grid_margins", "legend_width",
            "refit", "share_text_metrics", "with_legend_right"]
 
 #: Colours (colour-blind safe, Okabe–Ito) used in a fixed order.
@@ -99,6 +100,8 @@ def _new(w: float, h: float, nrows: int = 1, ncols: int = 1,
 
     with rc_context({"axes.titley": 1.0} if margins is not None and pin_titles else {}):
         axes = fig.subplots(nrows, ncols, squeeze=False, **kw)
+    for ax in axes.ravel():
+        copied_ticks(ax)
     if margins is not None:
         _pin_axis_text(fig, axes, margins)
     return fig, axes
@@ -124,6 +127,56 @@ def _pin_axis_text(fig: Figure, axes: np.ndarray, m: Margins) -> None:
         ticked = m.ylabels == "every" or ax.get_subplotspec().colspan.start == 0
         inner = pad + (_pt("ytick.major.size") if rcParams["ytick.direction"] != "in" else 0)
         ax.yaxis.set_label_coords(-(m.ylabel if ticked else inner) / axw, 0.5)
+
+
+_TICK_PARTS = ("label1", "label2", "tick1line", "tick2line", "gridline")
+
+
+def _copied_artist(a):
+    """A shallow copy of an artist with callbacks of its own (and its own font, a
+    :class:`~matplotlib.text.Text`'s being changed in place by ``set_fontsize``)."""
+    from matplotlib import cbook
+
+    b = copy.copy(a)
+    b._callbacks = cbook.CallbackRegistry(signals=["pchanged"])
+    if hasattr(b, "_fontproperties"):
+        b._fontproperties = b._fontproperties.copy()
+    return b
+
+
+def _copy_of_first_tick(axis, major: bool):
+    """A new tick of ``axis``: a copy of its first one, if it has one, else matplotlib's."""
+    ticks = axis.__dict__.get("majorTicks" if major else "minorTicks")
+    if not ticks:  # (none yet, or the lazy list making its first one)
+        return type(axis)._get_tick(axis, major)
+    src = ticks[0]
+    tick = _copied_artist(src)
+    for name in _TICK_PARTS:
+        setattr(tick, name, _copied_artist(getattr(src, name)))
+    tick._copied_from = src
+    return tick
+
+
+def _copy_tick_props(axis, src, dest) -> None:
+    """matplotlib's copy of the first tick's properties, unless ``dest`` is a copy of it."""
+    if getattr(dest, "_copied_from", None) is not src:
+        type(axis)._copy_tick_props(axis, src, dest)
+
+
+def copied_ticks(ax) -> None:
+    """Let the axes' two axes make each new tick as a copy of their first tick.
+
+    An axis makes a tick object for every tick it draws (two lines, a grid line and two
+    labels, each from the rcParams and then given the first tick's properties): ~1 ms a
+    tick, 4 400 on the paper run's page, a quarter of its drawing.  A copy of the first
+    tick (its artists copied shallowly: their positions and texts are set anew at each
+    draw, their paths and markers replaced, never changed in place) is the same tick in
+    ~1/20 of the time; the PNGs are byte-identical (tests/test_figure_render.py)."""
+    import types
+
+    for axis in (ax.xaxis, ax.yaxis):
+        axis._get_tick = types.MethodType(_copy_of_first_tick, axis)
+        axis._copy_tick_props = types.MethodType(_copy_tick_props, axis)
 
 
 #: Tick labels a figure kind may have to fit, the widest of their kind in DejaVu Sans:
