@@ -211,6 +211,37 @@ def test_forked_render_equals_one_process_and_figure_bytes():
     assert {f.name: f.png for f in one} == pngs
 
 
+def test_schedule_gives_one_worker_the_control_makers_and_queues_the_longest_first():
+    def plain():
+        return None
+
+    makers = [plain, fg._costly(lambda: None), plain, fg._costly(lambda: None, control=True),
+              fg._costly(lambda: None)]
+    own, queue = fg._schedule(makers)
+    assert own == [3]  # the one that imports python-control, on one worker only
+    assert queue == [1, 4, 0, 2]  # the costly first, else the page's order
+    # control makers that are more than half of the work go to the shared queue
+    heavy = [fg._costly(lambda: None, control=True) for _ in range(3)] + [plain]
+    assert fg._schedule(heavy) == ([], [0, 1, 2, 3])
+
+
+def test_a_figure_workers_error_is_raised_in_the_parent(monkeypatch, tmp_path):
+    """A maker that raises in a forked worker raises the same error in the report's
+    process (not a hang, not a silently shorter page)."""
+    import sys
+
+    if not sys.platform.startswith("linux"):
+        pytest.skip("forked render workers are Linux only")
+
+    def boom():
+        raise ValueError("a figure maker failed")
+
+    monkeypatch.setattr(fg, "_makers", lambda *a: [lambda: [], boom, lambda: []])
+    with pytest.raises(ValueError, match="a figure maker failed"):
+        fg._render_parallel(tmp_path, {}, 3, 2)
+    assert fg._FORKED is None
+
+
 #: The figure kinds drawn at fixed margins (figure_kit.grid_margins), by name prefix.
 FIXED_KINDS = ("loop_", "driveloop_", "step_", "sweep_", "loci_", "frf_r", "frf_disp_",
                "pzmap", "gains_", "margins_vs_length_", "convergence", "tradeoff")

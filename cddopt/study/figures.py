@@ -1340,15 +1340,43 @@ def _makers(results: dict[str, Any], models: dict[float, RadiusModels] | None,
 
     drive = drive_options(study)
     for r in radii_models:
-        makers += [lambda r=r: _loop_figure(results, mods()[r], frame, wd),
-                   lambda r=r: lf.drive_loop_figure(results, mods()[r], frame, wd, drive)]
+        makers += [_costly(lambda r=r: _loop_figure(results, mods()[r], frame, wd),
+                           control=True),
+                   _costly(lambda r=r: lf.drive_loop_figure(results, mods()[r], frame, wd,
+                                                            drive))]
     for r in radii:
         makers += [lambda r=r: _gains_figure(results, r),
                    lambda r=r: lf.margins_against_length_figure(results, r)]
     makers.append(lambda: _cost_figure(results))
-    makers.append(lambda: _design_space_figures(results))
-    makers.append(lambda: _front_responses_figures(results))
+    makers.append(_costly(lambda: _design_space_figures(results)))
+    makers.append(_costly(lambda: _front_responses_figures(results)))
     return makers
+
+
+#: The render time of a maker marked :func:`_costly` against the others': the nine-axes
+#: loop figures take 0.9–1.3 s of CPU, the other figures 0.2–0.6 s (the paper run).
+COSTLY = 3.0
+
+
+def _costly(make, control: bool = False):
+    """Mark a figure maker as one of the longest (:data:`COSTLY`); ``control``: it needs
+    python-control (the loop figure's margins)."""
+    make.cost, make.control = COSTLY, control
+    return make
+
+
+def _schedule(makers: Sequence) -> tuple[list[int], list[int]]:
+    """The order two render processes take the makers in: this process's own first (the
+    makers that need python-control, so that only one process imports it: 0.75 s), then
+    both from one queue, the longest first (:func:`_costly`, else the page's order), so
+    that what is left at the end is short and the processes finish together.  Own
+    makers only if they are at most half of the work."""
+    cost = [getattr(m, "cost", 1.0) for m in makers]
+    own = [i for i, m in enumerate(makers) if getattr(m, "control", False)]
+    if sum(cost[i] for i in own) > 0.5 * sum(cost):
+        own = []
+    shared = sorted((i for i in range(len(makers)) if i not in own), key=lambda i: -cost[i])
+    return own, shared
 
 
 def _made(make) -> list[StudyFigure]:
@@ -1434,28 +1462,45 @@ def _render_chunk(results: dict[str, Any], indices: Iterable[int]
     return out
 
 
-#: What a forked render worker draws from: the run, and the counter of the next maker
-#: (set in the parent before the fork, so the worker inherits the results, matplotlib
-#: and its font cache instead of loading them).
-_FORKED: tuple[dict[str, Any], Any, int] | None = None
+#: What a forked render worker draws from: the run, the counter of the next maker of the
+#: shared queue, that queue and the first worker's own makers (set in the parent before
+#: the fork, so the workers inherit the results, matplotlib and its font cache instead of
+#: loading them).
+_FORKED: tuple[dict[str, Any], Any, list[int], list[int]] | None = None
 
 
 def _next_makers() -> Iterator[int]:
-    """The makers not yet taken by any process, one at a time (shared counter)."""
+    """The makers of the shared queue not yet taken by any process, one at a time."""
     assert _FORKED is not None
-    _results, counter, n = _FORKED
+    _results, counter, queue, _own = _FORKED
     while True:
         with counter.get_lock():
             i = counter.value
             counter.value += 1
-        if i >= n:
+        if i >= len(queue):
             return
-        yield i
+        yield queue[i]
 
 
-def _forked_share(_worker: int) -> list[tuple[int, RenderedFigure]]:
+def _forked_share(worker: int, conn) -> None:
+    """A forked worker: its own makers (worker 0), then the shared queue; sends
+    ``("ok", figures)`` or ``("error", exception)`` through ``conn``.
+
+    Its garbage collector is off: the process ends (``os._exit``) once its figures are
+    sent, so the cyclic garbage of the figures it drew (~15 000 objects each) need not
+    be traced and freed one figure at a time (~12 % of its CPU, for ~6 MB a figure)."""
+    import gc
+    import itertools
+
     assert _FORKED is not None
-    return _render_chunk(_FORKED[0], _next_makers())
+    gc.disable()
+    try:
+        own = _FORKED[3] if worker == 0 else []
+        conn.send(("ok", _render_chunk(_FORKED[0], itertools.chain(own, _next_makers()))))
+    except BaseException as exc:  # (re-raised in the parent)
+        conn.send(("error", exc))
+    finally:
+        conn.close()
 
 
 def _spawned_chunk(run_dir: str, indices: Sequence[int]) -> list[tuple[int, RenderedFigure]]:
@@ -1466,34 +1511,59 @@ def _spawned_chunk(run_dir: str, indices: Sequence[int]) -> list[tuple[int, Rend
 
 def _render_parallel(run_dir: Path, results: dict[str, Any], n: int,
                      n_jobs: int) -> list[list[tuple[int, RenderedFigure]]]:
-    """The ``n`` makers on this process and ``n_jobs - 1`` workers.
+    """The ``n`` makers on ``n_jobs`` worker processes.
 
     Linux: forked workers (``fork`` start method), which inherit the imported modules
     and the results (a spawned worker spends ~2.5 s CPU importing and reading the run
-    again); every process takes the next maker when it is done with one, so the
-    processes finish together (the loop figures take 3× the others).  Elsewhere (fork
-    is unsafe on macOS): joblib's loky workers, the makers dealt round-robin."""
+    again); the first draws the makers that need python-control first, then every
+    worker takes the next maker of one queue, the longest first, when it is done with
+    one (:func:`_schedule`), so the workers finish together; this process waits (its
+    own garbage collector stays on).  Elsewhere (fork is unsafe on macOS): joblib's
+    loky workers, the makers dealt round-robin."""
     import multiprocessing
     import sys
 
     global _FORKED
     if sys.platform.startswith("linux"):
-        import control  # noqa: F401  (the loop figures' margins: imported once, not per process)
-
         ctx = multiprocessing.get_context("fork")
-        _FORKED = (results, ctx.Value("i", 0), n)
+        with _style():
+            own, queue = _schedule(_makers(results, None, None))
+        _FORKED = (results, ctx.Value("i", 0), queue, own)
+        workers = []
         try:
-            with ctx.Pool(n_jobs - 1) as pool:
-                rest = pool.map_async(_forked_share, range(n_jobs - 1), chunksize=1)
-                first = _render_chunk(results, _next_makers())
-                return [first, *rest.get()]
+            for k in range(n_jobs):
+                receive, send = ctx.Pipe(duplex=False)
+                p = ctx.Process(target=_forked_share, args=(k, send), daemon=True)
+                p.start()
+                send.close()
+                workers.append((p, receive))
+            return [_received(p, receive) for p, receive in workers]
         finally:
             _FORKED = None
+            for p, _ in workers:
+                if p.is_alive():
+                    p.terminate()
+                p.join()
     from joblib import Parallel, delayed
 
     chunks = [list(range(k, n, n_jobs)) for k in range(n_jobs)]
     return Parallel(n_jobs=n_jobs, backend="loky")(
         delayed(_spawned_chunk)(str(run_dir), c) for c in chunks if c)
+
+
+def _received(process, conn) -> list[tuple[int, RenderedFigure]]:
+    """The figures a forked worker sent, or its exception raised here."""
+    try:
+        status, value = conn.recv()
+    except EOFError:
+        process.join()
+        raise RuntimeError(f"a figure worker died (exit code {process.exitcode}) "
+                           "before sending its figures") from None
+    finally:
+        conn.close()
+    if status != "ok":
+        raise value
+    return value
 
 
 def _cache_read(folder: Path) -> list[RenderedFigure] | None:
@@ -1531,8 +1601,8 @@ def render_run_figures(run_dir: Path, n_jobs: int = 2, use_cache: bool = True,
                        ) -> list[RenderedFigure]:
     """Every figure of the run in ``run_dir`` as PNG, in the page's order: from the run's
     figure cache (``RUN/.figures/<key>``, :func:`figure_cache_key`) when it holds this
-    run's figures, else built and rendered by ``n_jobs`` processes, this one and
-    ``n_jobs - 1`` workers (:func:`_render_parallel`), and cached.  Byte-identical to
+    run's figures, else built and rendered by ``n_jobs`` worker processes (this one
+    with ``n_jobs`` = 1; :func:`_render_parallel`), and cached.  Byte-identical to
     rendering them one by one in one process.  ``results``: the run's results if the
     caller has read them already (``read_results(run_dir)``; else they are read here)."""
     from cddopt.study.results import read_results
