@@ -133,7 +133,7 @@ def _ticked_figure(copied: bool):
     for ax in axes.ravel():
         for axis in (ax.xaxis, ax.yaxis):
             if not copied:  # undo copied_ticks: the class' own methods
-                del axis._get_tick, axis._copy_tick_props
+                del axis._get_tick, axis._copy_tick_props, axis._get_ticklabel_bboxes
     f = np.geomspace(0.05, 4000.0, 80)
     axes[0, 0].loglog(f, 1 / f)
     axes[0, 0].grid(True, which="both")
@@ -160,6 +160,30 @@ def test_copied_ticks_draw_what_matplotlibs_ticks_draw():
         assert ticks[0].label1.get_fontsize() != 20
         assert ticks[0].tick1line.get_markersize() != 15
         assert ticks[1].label1._callbacks is not ticks[0].label1._callbacks
+        # the tick labels' boxes measured on demand are matplotlib's
+        r = fig.canvas.get_renderer()
+        for ax, ref in zip(fig.axes, reference.axes, strict=True):
+            assert ax.get_tightbbox(r).bounds == ref.get_tightbbox(r).bounds
+            ours = ax.yaxis._get_ticklabel_bboxes(ax.yaxis._update_ticks(), r)
+            theirs = ref.yaxis._get_ticklabel_bboxes(ref.yaxis._update_ticks(), r)
+            assert [[b.bounds for b in x] for x in ours] == \
+                [[b.bounds for b in x] for x in theirs]
+
+
+def test_a_y_axis_draws_without_measuring_its_tick_labels(monkeypatch):
+    from matplotlib.axis import Axis
+
+    measured = []
+    own = Axis._get_ticklabel_bboxes
+    monkeypatch.setattr(Axis, "_get_ticklabel_bboxes", lambda self, ticks, renderer: (
+        measured.append(self.axis_name), own(self, ticks, renderer))[1])
+    with fg._style():  # a figure at fixed margins (its axis labels pinned), no engine
+        fig, axes = _new(6.0, 4.0, 2, 2, grid_margins(yticks=(WIDEST_LOG_TICK,)), sharex=True)
+        for ax in axes.ravel():
+            ax.loglog([1.0, 10.0, 100.0], [1.0, 5.0, 30.0])
+            ax.set_ylabel("|L| [-]")
+        fg.png_bytes(fig)
+    assert measured and set(measured) == {"x"}  # (an x axis' offset text needs them)
 
 
 def _pixels(png: bytes) -> np.ndarray:

@@ -17,6 +17,7 @@ import functools
 import math
 import os
 import weakref
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -163,6 +164,36 @@ def _copy_tick_props(axis, src, dest) -> None:
         type(axis)._copy_tick_props(axis, src, dest)
 
 
+class _OnDemand(Sequence):
+    """A list computed at its first use (``make()`` of both lists, memoised by ``memo``)."""
+
+    def __init__(self, memo, k: int) -> None:
+        self._memo, self._k = memo, k
+
+    def _items(self) -> list:
+        return self._memo()[self._k]
+
+    def __len__(self) -> int:
+        return len(self._items())
+
+    def __getitem__(self, i):
+        return self._items()[i]
+
+    def __iter__(self):
+        return iter(self._items())
+
+
+def _ticklabel_boxes_on_demand(axis, ticks, renderer):
+    """matplotlib's boxes of the tick labels, measured only when one is used.
+
+    An axis measures its tick labels at each draw to place its label and offset text;
+    a y axis' offset text ignores them and a pinned label (:func:`_pin_axis_text`) does
+    not move, so a y axis' boxes were measured for nothing (~5 % of a page's drawing)."""
+    ticks = list(ticks)
+    memo = functools.cache(lambda: type(axis)._get_ticklabel_bboxes(axis, ticks, renderer))
+    return _OnDemand(memo, 0), _OnDemand(memo, 1)
+
+
 def copied_ticks(ax) -> None:
     """Let the axes' two axes make each new tick as a copy of their first tick.
 
@@ -177,6 +208,7 @@ def copied_ticks(ax) -> None:
     for axis in (ax.xaxis, ax.yaxis):
         axis._get_tick = types.MethodType(_copy_of_first_tick, axis)
         axis._copy_tick_props = types.MethodType(_copy_tick_props, axis)
+        axis._get_ticklabel_bboxes = types.MethodType(_ticklabel_boxes_on_demand, axis)
 
 
 #: Tick labels a figure kind may have to fit, the widest of their kind in DejaVu Sans:
