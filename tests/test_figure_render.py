@@ -126,6 +126,66 @@ def test_shared_text_metrics_change_no_pixel_and_are_used():
         assert metrics.cache_info().hits > hits  # (log ticks: mathtext, linear: plain)
 
 
+def _ticked_figure(copied: bool):
+    """A 2 × 2 figure with shared axes, a log grid, rotated and re-styled tick labels set
+    after the first ticks exist; ``copied=False``: matplotlib's own ticks (reference)."""
+    fig, axes = _new(6.0, 4.0, 2, 2, sharex=True)
+    for ax in axes.ravel():
+        for axis in (ax.xaxis, ax.yaxis):
+            if not copied:  # undo copied_ticks: the class' own methods
+                del axis._get_tick, axis._copy_tick_props, axis._get_ticklabel_bboxes
+    f = np.geomspace(0.05, 4000.0, 80)
+    axes[0, 0].loglog(f, 1 / f)
+    axes[0, 0].grid(True, which="both")
+    axes[0, 1].semilogx(f, np.sin(np.log(f)))
+    axes[1, 0].plot(f, f**0.5)
+    axes[1, 0].tick_params(axis="x", labelrotation=30, labelsize=6, colors="C1")
+    axes[1, 1].set_xticks(np.geomspace(0.1, 1000.0, 5), [f"t{k}" for k in range(5)])
+    axes[1, 1].tick_params(axis="y", direction="in", length=6, labelcolor="C2")
+    lean_log_ticks(fig)
+    return fig, axes
+
+
+def test_copied_ticks_draw_what_matplotlibs_ticks_draw():
+    with fg._style():
+        reference, _ = _ticked_figure(copied=False)
+        fig, axes = _ticked_figure(copied=True)
+        png = _png(fig)
+        assert png == _png(reference)
+        ticks = axes[0, 0].xaxis.get_major_ticks()
+        assert len(ticks) > 3 and all(t._copied_from is ticks[0] for t in ticks[1:])
+        # a copy's artists are its own: changing one tick leaves the first one as it was
+        ticks[1].label1.set_fontsize(20)
+        ticks[1].tick1line.set_markersize(15)
+        assert ticks[0].label1.get_fontsize() != 20
+        assert ticks[0].tick1line.get_markersize() != 15
+        assert ticks[1].label1._callbacks is not ticks[0].label1._callbacks
+        # the tick labels' boxes measured on demand are matplotlib's
+        r = fig.canvas.get_renderer()
+        for ax, ref in zip(fig.axes, reference.axes, strict=True):
+            assert ax.get_tightbbox(r).bounds == ref.get_tightbbox(r).bounds
+            ours = ax.yaxis._get_ticklabel_bboxes(ax.yaxis._update_ticks(), r)
+            theirs = ref.yaxis._get_ticklabel_bboxes(ref.yaxis._update_ticks(), r)
+            assert [[b.bounds for b in x] for x in ours] == \
+                [[b.bounds for b in x] for x in theirs]
+
+
+def test_a_y_axis_draws_without_measuring_its_tick_labels(monkeypatch):
+    from matplotlib.axis import Axis
+
+    measured = []
+    own = Axis._get_ticklabel_bboxes
+    monkeypatch.setattr(Axis, "_get_ticklabel_bboxes", lambda self, ticks, renderer: (
+        measured.append(self.axis_name), own(self, ticks, renderer))[1])
+    with fg._style():  # a figure at fixed margins (its axis labels pinned), no engine
+        fig, axes = _new(6.0, 4.0, 2, 2, grid_margins(yticks=(WIDEST_LOG_TICK,)), sharex=True)
+        for ax in axes.ravel():
+            ax.loglog([1.0, 10.0, 100.0], [1.0, 5.0, 30.0])
+            ax.set_ylabel("|L| [-]")
+        fg.png_bytes(fig)
+    assert measured and set(measured) == {"x"}  # (an x axis' offset text needs them)
+
+
 def _pixels(png: bytes) -> np.ndarray:
     from PIL import Image
 
@@ -173,6 +233,37 @@ def test_forked_render_equals_one_process_and_figure_bytes():
     assert all(a.png == b.png for a, b in zip(two, one, strict=True))
     pngs = _smoke_report.smoke_pngs()  # build_figures + figure_bytes, the --figures path
     assert {f.name: f.png for f in one} == pngs
+
+
+def test_schedule_gives_one_worker_the_control_makers_and_queues_the_longest_first():
+    def plain():
+        return None
+
+    makers = [plain, fg._costly(lambda: None), plain, fg._costly(lambda: None, control=True),
+              fg._costly(lambda: None)]
+    own, queue = fg._schedule(makers)
+    assert own == [3]  # the one that imports python-control, on one worker only
+    assert queue == [1, 4, 0, 2]  # the costly first, else the page's order
+    # control makers that are more than half of the work go to the shared queue
+    heavy = [fg._costly(lambda: None, control=True) for _ in range(3)] + [plain]
+    assert fg._schedule(heavy) == ([], [0, 1, 2, 3])
+
+
+def test_a_figure_workers_error_is_raised_in_the_parent(monkeypatch, tmp_path):
+    """A maker that raises in a forked worker raises the same error in the report's
+    process (not a hang, not a silently shorter page)."""
+    import sys
+
+    if not sys.platform.startswith("linux"):
+        pytest.skip("forked render workers are Linux only")
+
+    def boom():
+        raise ValueError("a figure maker failed")
+
+    monkeypatch.setattr(fg, "_makers", lambda *a: [lambda: [], boom, lambda: []])
+    with pytest.raises(ValueError, match="a figure maker failed"):
+        fg._render_parallel(tmp_path, {}, 3, 2)
+    assert fg._FORKED is None
 
 
 #: The figure kinds drawn at fixed margins (figure_kit.grid_margins), by name prefix.
