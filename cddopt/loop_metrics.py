@@ -439,16 +439,17 @@ def _phase_crossovers(loop: SampledLoop, f: np.ndarray, Lf: np.ndarray
     return out
 
 
-def _peak(fun, f: np.ndarray, values: np.ndarray) -> tuple[float, float]:
+def _peak(fun, f: np.ndarray, values: np.ndarray, sub_grid=None) -> tuple[float, float]:
     """The maximum of ``fun`` (vectorised) near the grid maximum: two rounds of a
-    41-point sub-grid between the neighbours of the best point."""
+    41-point sub-grid between the neighbours of the best point.  ``sub_grid(lo, hi)``:
+    the sub-grid (default ``np.linspace(lo, hi, 41)``)."""
     i = int(np.argmax(values))
     best, fbest = float(values[i]), float(f[i])
     lo, hi = f[max(i - 1, 0)], f[min(i + 1, f.size - 1)]
     for _ in range(3):
         if hi <= lo:
             break
-        sub = np.linspace(lo, hi, 41)
+        sub = np.linspace(lo, hi, 41) if sub_grid is None else sub_grid(lo, hi)
         v = fun(sub)
         j = int(np.argmax(v))
         if v[j] > best:
@@ -461,8 +462,11 @@ def _peaks(fun, grids: list[np.ndarray], values: list[np.ndarray]) -> np.ndarray
     """:func:`_peak` of K functions at once, bit for bit: ``fun`` maps (K, 41) frequencies
     to (K, 41) values (row k the k-th function's)."""
     n = len(grids)
-    if n == 1:
-        return np.array([_peak_of_one(fun, grids[0], values[0])])
+    if n == 1:  # every fixed-length tuning's penalty: the same rounds and sub-grids as
+        # the rows below (not numpy's scalar linspace: its last bits differ), on scalars
+        return np.array([_peak(lambda x: fun(x[None])[0], grids[0], values[0],
+                               lambda lo, hi: _linspace_rows(np.array([lo]),
+                                                             np.array([hi]))[0])[0]])
     i = [int(np.argmax(v)) for v in values]
     best = np.array([float(v[j]) for v, j in zip(values, i, strict=True)])
     lo = np.array([f[max(j - 1, 0)] for f, j in zip(grids, i, strict=True)])
@@ -485,24 +489,6 @@ def _peaks(fun, grids: list[np.ndarray], values: list[np.ndarray]) -> np.ndarray
     return best
 
 
-def _peak_of_one(fun, f: np.ndarray, values: np.ndarray) -> float:
-    """:func:`_peaks` of one function (K = 1, every fixed-length tuning's penalty): the
-    same rounds, the same sub-grids and comparisons on scalars instead of (1, ·) arrays
-    (measured: the array bookkeeping was as costly as the three evaluations)."""
-    i = int(np.argmax(values))
-    best, lo, hi = float(values[i]), f[max(i - 1, 0)], f[min(i + 1, f.size - 1)]
-    for _ in range(3):
-        if not hi > lo:
-            break
-        sub = _linspace_rows(np.array([lo]), np.array([hi]))
-        v = fun(sub)[0]
-        j = int(np.argmax(v))
-        if v[j] > best:
-            best = float(v[j])
-        lo, hi = sub[0, max(j - 1, 0)], sub[0, min(j + 1, 40)]
-    return best
-
-
 _SUB_INDEX = np.arange(41, dtype=float).reshape(-1, 1)
 
 
@@ -510,7 +496,8 @@ def _linspace_rows(lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
     """``np.linspace(lo, hi, 41, axis=1)`` (K, 41): numpy's own steps (the 41 indices
     times (hi − lo)/40, plus lo, the last set to hi, the same (41, K) array transposed),
     without its argument handling — three of them per refinement, ~50 µs each against
-    a refinement of ~0.3 ms on one length.  numpy's own call where a step is zero
+    a refinement of ~0.3 ms on one length (measured: with the (1, ·) bookkeeping it was
+    as costly as the three evaluations).  numpy's own call where a step is zero
     (its denormal branch); tests/test_tuning.py checks the two are the same."""
     step = (hi - lo) / 40
     if np.any(step == 0):

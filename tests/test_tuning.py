@@ -702,3 +702,20 @@ def test_one_length_refinement_is_the_batched_one_and_the_loops_own():
         v = fun(f)
         one = lm._peaks(fun, [f], [v])[0]
         assert one == lm._peaks(fun, [f, f], [v, v])[0] == lm._peak(fun, f, v)[0]
+
+
+def test_refinement_sub_grids_are_numpys_linspace():
+    """The penalty refinement's sub-grids (:func:`cddopt.loop_metrics._linspace_rows`,
+    used by :func:`_peaks`) are ``np.linspace(lo, hi, 41, axis=1)`` bit for bit, on spans
+    from 1e-12 to 1e3 Hz and on a zero span."""
+    from cddopt.loop_metrics import _linspace_rows
+
+    rng = np.random.default_rng(5)
+    for _ in range(300):
+        k = int(rng.integers(1, 22))
+        lo = rng.uniform(0.1, 2000.0, k)
+        hi = lo + 10 ** rng.uniform(-12.0, 3.0, k)
+        if rng.uniform() < 0.1:
+            hi[0] = lo[0]
+        y = _linspace_rows(lo, hi)
+        assert np.array_equal(y, np.linspace(lo, hi, 41, axis=1))
