@@ -131,6 +131,9 @@ def _pin_axis_text(fig: Figure, axes: np.ndarray, m: Margins) -> None:
 
 
 _TICK_PARTS = ("label1", "label2", "tick1line", "tick2line", "gridline")
+#: The private :class:`matplotlib.axis.Axis` methods :func:`copied_ticks` wraps
+#: (matplotlib is not pinned: an axis without them keeps its own).
+_PATCHED = ("_get_tick", "_copy_tick_props", "_get_ticklabel_bboxes")
 
 
 def _copied_artist(a):
@@ -206,6 +209,8 @@ def copied_ticks(ax) -> None:
     import types
 
     for axis in (ax.xaxis, ax.yaxis):
+        if not all(hasattr(type(axis), name) for name in _PATCHED):
+            continue  # a matplotlib without these private hooks: its own ticks (same PNG)
         axis._get_tick = types.MethodType(_copy_of_first_tick, axis)
         axis._copy_tick_props = types.MethodType(_copy_tick_props, axis)
         axis._get_ticklabel_bboxes = types.MethodType(_ticklabel_boxes_on_demand, axis)
