@@ -661,6 +661,56 @@ def margins_over_lengths(model, gains, drive: Drive, lengths: Sequence[float],
 
 
 # --------------------------------------------------------------------------- tuning
+#: Largest imaginary part, relative to the entry's real part, that the real form of a
+#: closed-loop basis matrix (:func:`_real_basis`) may drop.  Where a mode's conjugate
+#: partner carries its residue's conjugate to rounding, as a real plant's does, the
+#: parts left are ≤ 5e-12 (the shipped drive and tests/test_loop_metrics.py's 8 and 10 kHz
+#: drives, r = 10-20 mm, 21 lengths); a modal form
+#: whose eigenvectors are ill-conditioned has residues conjugate only to ~1e-6 (a
+#: second-order current loop at 4 kHz), and there the complex basis is kept.
+REAL_FORM_RTOL: float = 1e-10
+
+
+def _real_basis(basis: np.ndarray, plants: Sequence[ModalForm]) -> np.ndarray | None:
+    """The closed-loop basis (4, K, n, n) in real coordinates, or None if it has none.
+
+    The plant's modal states come in conjugate pairs (x_j, x_k = x̄_j, μ_k = μ̄_j):
+    x_j = y_j + i y_k, x_k = y_j − i y_k makes each pair's block, its input and output
+    rows real (y_j = Re x_j, y_k = Im x_j); the controller's states and the rigid block
+    are real already.  A similarity, applied to each of the four affine terms, so every
+    gain set's closed loop has the complex one's poles (to rounding) — and LAPACK's real
+    eigenvalue solver (dgeev) takes a third of the complex one's time on these 14 × 14
+    matrices (0.49 against 1.55 ms for 21 lengths; the penalty's largest single cost).
+    None — the complex basis is kept — when a mode has no conjugate partner or the
+    transformed matrices keep an imaginary part above :data:`REAL_FORM_RTOL`."""
+    n = basis.shape[-1]
+    out = np.empty(basis.shape, float)
+    for i, p in enumerate(plants):
+        mu = np.asarray(p.mu)
+        off = n - mu.size  # the controller's states and the rigid block come first
+        T, Tinv = np.eye(n, dtype=complex), np.eye(n, dtype=complex)
+        free = set(range(mu.size))
+        for j in range(mu.size):
+            if j not in free or mu[j].imag == 0.0:
+                continue
+            free.discard(j)
+            cands = [k for k in free if mu[k].imag * mu[j].imag < 0.0]
+            if not cands:
+                return None
+            k = min(cands, key=lambda c: abs(mu[c] - np.conj(mu[j])))
+            if abs(mu[k] - np.conj(mu[j])) > 1e-9 * abs(mu[j]):
+                return None
+            free.discard(k)
+            a, b = off + j, off + k
+            T[np.ix_([a, b], [a, b])] = [[1.0, 1j], [1.0, -1j]]
+            Tinv[np.ix_([a, b], [a, b])] = [[0.5, 0.5], [-0.5j, 0.5j]]
+        R = Tinv @ basis[:, i] @ T  # (4, n, n)
+        if np.any(np.abs(R.imag) > REAL_FORM_RTOL * np.abs(R.real)):
+            return None
+        out[:, i] = R.real
+    return out
+
+
 class SensitivityPeaks:
     """M_S of the drive's loop at every length of a grid, for any gains: the tuner's
     robustness penalty (:class:`cddopt.tuning.RobustnessPenalty`).
@@ -708,6 +758,10 @@ class SensitivityPeaks:
         self._pid_unit = (pid.B, np.diag(pid.A))
         self._plants_cache: dict[tuple[int, ...], dict[str, np.ndarray]] = {}
         self._stack = (np.array(self._lam), np.array(self._rest)) if one_size else None
+        if self._stack is not None:
+            lam = self._stack[0]
+            self._stack_pid = (lam, lam + self.wd) if self.ts is None else (
+                lam - 1.0, lam - math.exp(-self.wd * self.ts))
 
     def _closed_loop_basis(self) -> np.ndarray | None:
         """(4, K, n, n): the closed-loop matrix of every length as ``A_0 + K_P A_P + K_I
@@ -722,11 +776,14 @@ class SensitivityPeaks:
             return None
         m = np.array(mats)  # (4, K, n, n)
         d = m[1:] - m[0]  # A_P, A_I, A_D
-        return np.concatenate([(m[0] - d.sum(axis=0))[None], d])
+        basis = np.concatenate([(m[0] - d.sum(axis=0))[None], d])
+        real = _real_basis(basis, [lp.plant for lp in self._loops])
+        return basis if real is None else real
 
     def _stable(self, gains: np.ndarray) -> np.ndarray:
         """Frozen-loop stability at every length for per-length gains (K, 3) > 0: the
-        poles of all lengths in one batched eigenvalue call (bool per length)."""
+        poles of all lengths in one batched eigenvalue call (bool per length), of the
+        real form of the closed loop where it has one (:func:`_real_basis`)."""
         cl = self._cl
         A = cl[0] + np.einsum("kg,gknm->knm", gains, cl[1:])
         p = np.linalg.eigvals(A)
@@ -790,8 +847,7 @@ class SensitivityPeaks:
         |S| as a (K, m) array (row i length i's; NaN where unstable), every operation
         over all lengths at once — :meth:`_profile_by_length`'s numbers bit for bit
         (tests/test_tuning.py)."""
-        lam, rest = self._stack
-        s_abs = np.abs(1.0 / (1.0 + self._pid(lam, k[:, 0:1], k[:, 1:2], k[:, 2:3]) * rest))
+        s_abs = self._s_abs_stacked(k)
         stable = self._stable(k)
         s_abs[~stable] = math.nan
         ms = np.where(stable, np.max(s_abs, axis=1), math.inf)
@@ -799,6 +855,26 @@ class SensitivityPeaks:
         if refine:
             ms[refine] = self._refined(refine, k[refine], [s_abs[i] for i in refine])
         return ms, s_abs
+
+    def _s_abs_stacked(self, k: np.ndarray) -> np.ndarray:
+        """|S| = |1/(1 + PID · rest)| of every length (K, m): :meth:`_pid`'s operations
+        in its order on the stacked grids, with its gain-independent differences (λ − 1,
+        λ − a; continuous: λ + ω_d) taken once in ``__init__`` and the rest in place (the
+        same IEEE operations, so the same numbers; ~30 % of this step's time)."""
+        lam, rest = self._stack
+        u, v = self._stack_pid
+        kp, ki, kd = k[:, 0:1], k[:, 1:2], k[:, 2:3]
+        if self.ts is None:  # kp + ki / λ + kd ω_d λ / (λ + ω_d)
+            h, d = ki / u, (kd * self.wd) * u
+        else:  # kp + ki T_s / (λ − 1) + kd ω_d (λ − 1) / (λ − a)
+            h, d = (ki * self.ts) / u, (kd * self.wd) * u
+        h += kp
+        d /= v
+        h += d
+        h *= rest
+        h += 1.0
+        np.divide(1.0, h, out=h)
+        return np.abs(h)
 
     def _refined(self, idx: list[int], k: np.ndarray, values: list[np.ndarray]) -> np.ndarray:
         """:func:`_peak` of |S| at the lengths ``idx`` (gains ``k``, grid values

@@ -221,6 +221,52 @@ def test_margins_over_lengths_worst_and_where(model):
     assert r.margins[3].m_s == one.m_s
 
 
+def test_penalty_stability_of_the_real_form_equals_the_complex_loops(model):
+    """The penalty's frozen-loop stability (the closed loop in real coordinates, dgeev)
+    against each length's complex closed loop (SampledLoop.stable, zgeev): the same
+    poles to rounding, and the same flag for random gain sets and for gains 1e-6 inside
+    and outside the stability boundary, found by bisection along random directions."""
+    from cddopt.loop_metrics import SensitivityPeaks
+
+    rng = np.random.default_rng(7)
+    lengths = [0.33, 0.43, 0.53]
+    for name in ("10kHz", "8kHz+current+filters", "4kHz delay 2"):
+        drive = DRIVES[name]
+        sp = SensitivityPeaks(model, drive, lengths)
+        # the real form where the modal form's residues are conjugate to rounding; the
+        # second-order current loop's ill-conditioned modes (residues conjugate to
+        # ~4e-6 only) keep the complex basis
+        assert sp._cl.dtype == (complex if name == "4kHz delay 2" else float), name
+
+        def complex_flags(k, sp=sp):
+            return np.array([sp._at(i, *k[i])[0].stable() for i in range(len(lengths))])
+
+        for _ in range(20):
+            k = np.asarray(GAINS) * np.exp(rng.uniform(-2.0, 2.0, (len(lengths), 3)))
+            np.testing.assert_array_equal(sp._stable(k), complex_flags(k))
+            A = sp._cl[0] + np.einsum("kg,gknm->knm", k, sp._cl[1:])
+            for i in range(len(lengths)):
+                ref = sp._at(i, *k[i])[0].closed_loop_poles()
+                got = np.linalg.eigvals(A[i])
+                d = np.abs(got[:, None] - ref[None, :]).min(axis=1)
+                # the poles near z = 0 of a two-sample delay form a defective pair
+                # (their computed values carry ~√eps in either form); the stability
+                # flag reads the largest |z|, which is well conditioned
+                assert np.max(d) < 1e-6, (name, i)
+                assert np.max(np.abs(got)) == pytest.approx(np.max(np.abs(ref)), abs=1e-12)
+        for _ in range(4):  # along a direction: stable at scale 1, unstable at 1e3
+            k0 = np.asarray(GAINS) * np.exp(rng.uniform(-0.5, 0.5, 3))
+            k0 = np.tile(k0, (len(lengths), 1))
+            lo, hi = 1.0, 1e3
+            if not (complex_flags(k0).all() and not complex_flags(hi * k0).any()):
+                continue
+            for _ in range(60):
+                mid = math.sqrt(lo * hi)
+                lo, hi = (mid, hi) if complex_flags(mid * k0).all() else (lo, mid)
+            for s in (lo * (1 - 1e-6), hi * (1 + 1e-6)):
+                np.testing.assert_array_equal(sp._stable(s * k0), complex_flags(s * k0))
+
+
 def test_sensitivity_peaks_of_the_tuner_match_the_margins(model):
     """The tuner's fast M_S (gain-independent parts precomputed, the grid peak refined
     as the margins refine it) against the refined margins (themselves checked against

@@ -639,7 +639,8 @@ def test_ms_penalty_moves_the_tuning_to_a_robust_design():
     assert robust.cost > free.cost  # the objective pays for the margin
 
 
-def test_sensitivity_profile_of_all_lengths_at_once_is_the_length_by_length_one():
+@pytest.mark.parametrize("sampled", [True, False], ids=["8kHz-drive", "continuous"])
+def test_sensitivity_profile_of_all_lengths_at_once_is_the_length_by_length_one(sampled):
     """The penalty's |S| of all frozen lengths as one (K, m) array (every operation over
     all lengths at once, :meth:`SensitivityPeaks._profile_stacked`) is, bit for bit, the
     length-by-length computation, and so is the penalty block built from it — on a beam
@@ -655,7 +656,8 @@ def test_sensitivity_profile_of_all_lengths_at_once_is_the_length_by_length_one(
     model = ClosedLoopModel(build_lpv(reduced_models(0.012, length_grid(5), n_elements=20)))
     drive = Drive(sample_period=1.25e-4, delay_samples=1, current_loop_bandwidth_hz=1000.0,
                   lowpass=LowPass(freq_hz=1000.0),
-                  notches=(Notch(freq_hz=60.0, depth_db=10.0, width_damping=0.1),))
+                  notches=(Notch(freq_hz=60.0, depth_db=10.0, width_damping=0.1),)
+                  ) if sampled else Drive(current_loop_bandwidth_hz=1000.0)
     peaks = SensitivityPeaks(model, drive, np.linspace(0.33, 0.53, 21))
     assert peaks._stack is not None  # one grid size: the stacked path is the one taken
     box = GainBox(28.0)
