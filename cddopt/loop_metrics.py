@@ -808,8 +808,10 @@ class SensitivityPeaks:
         """M_S at each length (inf where the frozen loop is unstable) and |S| on each
         length's grid (NaN where unstable: the same sizes for every gain set).  M_S is
         the grid peak refined as :func:`loop_margins_at` refines it: the verdict's
-        value, not the grid's (which lies up to 0.3 % below it: 40 random gain sets × 5
-        lengths, r = 12 mm, the paper's drive) — where the grid peak is at least
+        value, not the grid's (which lies up to 0.3 % below it on 40 random gain sets × 5
+        lengths, r = 12 mm, the paper's drive, and up to 1.4 % near the penalty's hinge
+        in a pick-place run: :data:`cddopt.study.design.PENALTY_REFINE_FRACTION`) —
+        where the grid peak is at least
         ``refine_above``; below it the grid peak is returned (the penalty's use: far
         below its hinge the refinement cannot change its excess, 0)."""
         from cddopt.controllers import expand_gains, gains_at_length

@@ -326,10 +326,13 @@ def robustness_penalty(study: Study, sim) -> RobustnessPenalty | None:
 
 
 #: Fraction of the penalty's hinge above which the grid's M_S peak is refined
-#: (:func:`robustness_penalty`): the grid lies at most 0.3 % below the refined peak
-#: (:meth:`cddopt.loop_metrics.SensitivityPeaks.profile`), so below 0.9 × the hinge the
-#: excess is 0 either way; the refinement was 60 % of the penalty's time (25 against
-#: 10 ms per gain set over 21 lengths).
+#: (:func:`robustness_penalty`): near the hinge the grid lies at most 1.4 % below the
+#: refined peak (:meth:`cddopt.loop_metrics.SensitivityPeaks.profile`; measured, a cold
+#: pick-place run: 98 859 refinements of lengths whose grid peak was below 1.05 × the
+#: hinge, 469 of them more than 0.3 % up), so below 0.9 × the hinge the excess is 0
+#: either way; the refinement was 60 % of the penalty's time (25 against 10 ms per gain
+#: set over 21 lengths).  (Far above the hinge, at a pole near the unit circle, the grid
+#: can miss most of a sharp peak — 50 against 837 — where the excess is large either way.)
 PENALTY_REFINE_FRACTION: float = 0.9
 
 
