@@ -757,11 +757,9 @@ class SensitivityPeaks:
         pid = pid_loop_ss(1.0, 1.0, 1.0, self.wd, self.ts)  # the PID's B and poles
         self._pid_unit = (pid.B, np.diag(pid.A))
         self._plants_cache: dict[tuple[int, ...], dict[str, np.ndarray]] = {}
-        self._stack = (np.array(self._lam), np.array(self._rest)) if one_size else None
-        if self._stack is not None:
-            lam = self._stack[0]
-            self._stack_pid = (lam, lam + self.wd) if self.ts is None else (
-                lam - 1.0, lam - math.exp(-self.wd * self.ts))
+        # (the PID's gain-independent differences of z (or s), F · delay · P)
+        self._stack = (*self._pid_terms(np.array(self._lam)), np.array(self._rest)
+                       ) if one_size else None
 
     def _closed_loop_basis(self) -> np.ndarray | None:
         """(4, K, n, n): the closed-loop matrix of every length as ``A_0 + K_P A_P + K_I
@@ -789,11 +787,26 @@ class SensitivityPeaks:
         p = np.linalg.eigvals(A)
         return np.all(np.abs(p) < 1.0, axis=1) if self.ts else np.all(p.real < 0.0, axis=1)
 
-    def _pid(self, lam: np.ndarray, kp: float, ki: float, kd: float) -> np.ndarray:
+    def _pid_terms(self, lam: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The gain-independent differences of :meth:`_pid_of`: (λ − 1, λ − a) sampled,
+        (λ, λ + ω_d) continuous."""
         if self.ts is None:
-            return kp + ki / lam + kd * self.wd * lam / (lam + self.wd)
-        a = math.exp(-self.wd * self.ts)
-        return kp + ki * self.ts / (lam - 1.0) + kd * self.wd * (lam - 1.0) / (lam - a)
+            return lam, lam + self.wd
+        return lam - 1.0, lam - math.exp(-self.wd * self.ts)
+
+    def _pid_of(self, u: np.ndarray, v: np.ndarray, kp, ki, kd) -> np.ndarray:
+        """The PID's response from :meth:`_pid_terms` ``(u, v)``: kp + ki T_s / (λ − 1) +
+        kd ω_d (λ − 1) / (λ − a) sampled, kp + ki / λ + kd ω_d λ / (λ + ω_d) continuous —
+        the operations in that order, the sums in place (the same numbers)."""
+        h = (ki / u) if self.ts is None else (ki * self.ts) / u
+        d = (kd * self.wd) * u
+        h += kp
+        d /= v
+        h += d
+        return h
+
+    def _pid(self, lam: np.ndarray, kp: float, ki: float, kd: float) -> np.ndarray:
+        return self._pid_of(*self._pid_terms(lam), kp, ki, kd)
 
     def _at(self, i: int, kp: float, ki: float, kd: float) -> tuple[SampledLoop, np.ndarray]:
         """The loop of length ``i`` with these gains and |S| on its grid."""
@@ -859,20 +872,12 @@ class SensitivityPeaks:
         return ms, s_abs
 
     def _s_abs_stacked(self, k: np.ndarray) -> np.ndarray:
-        """|S| = |1/(1 + PID · rest)| of every length (K, m): :meth:`_pid`'s operations
-        in its order on the stacked grids, with its gain-independent differences (λ − 1,
-        λ − a; continuous: λ + ω_d) taken once in ``__init__`` and the rest in place (the
-        same IEEE operations, so the same numbers; ~30 % of this step's time)."""
-        lam, rest = self._stack
-        u, v = self._stack_pid
-        kp, ki, kd = k[:, 0:1], k[:, 1:2], k[:, 2:3]
-        if self.ts is None:  # kp + ki / λ + kd ω_d λ / (λ + ω_d)
-            h, d = ki / u, (kd * self.wd) * u
-        else:  # kp + ki T_s / (λ − 1) + kd ω_d (λ − 1) / (λ − a)
-            h, d = (ki * self.ts) / u, (kd * self.wd) * u
-        h += kp
-        d /= v
-        h += d
+        """|S| = |1/(1 + PID · rest)| of every length (K, m) on the stacked grids, with
+        the PID's gain-independent differences taken once in ``__init__`` and the rest
+        in place (the same IEEE operations, so the same numbers; ~30 % of this step's
+        time)."""
+        u, v, rest = self._stack
+        h = self._pid_of(u, v, k[:, 0:1], k[:, 1:2], k[:, 2:3])
         h *= rest
         h += 1.0
         np.divide(1.0, h, out=h)
